@@ -1,0 +1,23 @@
+"""ODIN toolkit: model, parameters, thrusters, simulation, fusion, identification and FMU export.
+
+The standard call::
+
+    from odin_id import load_params, simulate
+    from planning.plan import read_plan
+    plan = read_plan("plan.json")
+    res = simulate(plan.control_signal(), load_params(), x0=plan.start)
+    res.x[-1]          # final 12-state
+
+See ``docs/architecture.md`` for the module map.
+"""
+from importlib.metadata import PackageNotFoundError, version as _version
+
+try:
+    __version__ = _version("odin-id")
+except PackageNotFoundError:  # running from a checkout without installing
+    __version__ = "0.1.0+checkout"
+
+from odin_id.params import VehicleParams, load_params, save_params  # noqa: E402
+from odin_id.simulate import simulate  # noqa: E402
+
+__all__ = ["VehicleParams", "load_params", "save_params", "simulate", "__version__"]

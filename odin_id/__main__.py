@@ -1,0 +1,5 @@
+import sys
+
+from odin_id.cli.main import main
+
+sys.exit(main())
