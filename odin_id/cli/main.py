@@ -3,12 +3,23 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import pkgutil
 import sys
 
+import odin_id.cli
 from odin_id import __version__
 
-# command modules of odin_id.cli, in the order `odin --help` lists them (data flows top to bottom)
-COMMANDS = ["simulate"]
+# `odin --help` lists the commands in this order (the order of a pool day); any other command module
+# of odin_id.cli (a module with register(subparsers)) follows alphabetically.
+ORDER = ["demo", "synth", "track", "fuse", "fit", "plan", "replan", "simulate", "schedule", "compare", "report",
+         "export_fmu", "check_fmu", "bench"]
+
+
+def command_modules():
+    """Names of the command modules in odin_id.cli, in help order."""
+    found = {m.name for m in pkgutil.iter_modules(odin_id.cli.__path__) if m.name != "main"
+             and not m.name.startswith("_")}
+    return [n for n in ORDER if n in found] + sorted(found - set(ORDER))
 
 _EPILOG = """\
 A pool day: film a run, `odin track RUN`, `odin fuse RUN`, `odin fit RUN`, `odin replan RUN`,
@@ -27,8 +38,8 @@ def build_parser():
                     "comparison and FMU export.")
     parser.add_argument("--version", action="version", version=f"odin {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
-        importlib.import_module(f"odin_id.cli.{name.replace('-', '_')}").register(sub)
+    for name in command_modules():
+        importlib.import_module(f"odin_id.cli.{name}").register(sub)
     return parser
 
 
