@@ -20,7 +20,7 @@ import numpy as np
 
 __all__ = [
     "pl_basis", "thrust_from_volts", "volts_from_thrust", "thrusts_to_control", "allocate",
-    "AllocationError", "control_from_volts",
+    "AllocationError", "control_from_volts", "thrust_effort_matrix",
 ]
 
 # control components driven by each group: indices into the six DOF control
@@ -225,3 +225,17 @@ def allocate(u, params):
                     f"[{gmin[sl].min():g}, {gmax[sl].max():g}] N")
             out[k, sl] = g
     return out.reshape(u.shape[:-1] + (8,))
+
+
+def thrust_effort_matrix(params):
+    """W (6, 6) with ``sum_i g_i**2 = u @ W @ u`` for the minimum-norm allocation g of control u.
+
+    Exact while the allocation stays inside the thrust bounds (then g = pinv(TCM) u per group);
+    planners use it for the energy term "integral of the sum of squared thrusts".
+    """
+    th, tv = _tcms(params)
+    W = np.zeros((6, 6))
+    for T, rows in ((th, _H_ROWS), (tv, _V_ROWS)):
+        P = np.linalg.pinv(T)                      # g = P w for the group's demand w
+        W[np.ix_(rows, rows)] = P.T @ P
+    return W

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from odin_id.thrusters import (AllocationError, allocate, pl_basis, thrust_from_volts, thrusts_to_control,
-                               volts_from_thrust)
+                               volts_from_thrust, thrust_effort_matrix)
 
 
 def test_tcm_matches_model_md(table2):
@@ -66,3 +66,10 @@ def test_pl_basis_matches_interp_and_casadi(table2, rng):
     fb = ca.Function("b", [s], [ca.vertcat(*pl_basis(s, t.volts, ca.fmin, ca.fmax))])
     for vi in v[::17]:
         np.testing.assert_allclose(np.array(fb(vi)).ravel(), np.array(pl_basis(vi, t.volts)), atol=1e-14)
+
+
+def test_effort_matrix_is_sum_of_squared_thrusts(table2, rng):
+    W = thrust_effort_matrix(table2)
+    for u in rng.uniform(-1, 1, size=(10, 6)) * [8, 8, 10, 3, 3, 1]:
+        g = allocate(u, table2)
+        assert u @ W @ u == pytest.approx(np.sum(g ** 2), rel=1e-10)
