@@ -1,0 +1,119 @@
+"""Compare metrics against cases with a known answer."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from odin_id.compare import align_to_plan, compare_run, plan_start_time, plot_comparison
+from odin_id.controls import arcs_control, thruster_voltage_control
+from odin_id.runs import THRUSTER_COLUMNS, TRUTH_COLUMNS
+from odin_id.simulate import simulate
+from odin_id.thrusters import allocate, volts_from_thrust
+from planning.plan import Arc, Plan
+
+from conftest import holding_control
+
+T0 = 3.0                         # plan start on the vehicle clock
+START_POOL = np.array([8.0, 5.0, 0.6, 0.0, 0.0, 0.4])   # start pose in the pool
+
+
+@pytest.fixture(scope="module")
+def case():
+    from odin_id.params import load_params
+    p = load_params()
+    h = holding_control(p)
+    c1, c2 = h.copy(), h.copy()
+    c1[[0, 1, 5]] = [6.0, 4.0, 0.2]
+    c2[[0, 1, 5]] = [-6.0, -4.0, -0.2]
+    arcs = (Arc(12.0, tuple(c1)), Arc(4.0, tuple(c2)))
+    end = simulate(arcs_control([a.duration_s for a in arcs], [a.control for a in arcs], 0.9), p).x_final
+    plan = Plan("test", (0.0,) * 12, tuple(end[:6]) + (0.0,) * 6, arcs=arcs, ramp_s=0.9)
+    # logged commands: the plan sampled at 33 Hz, through allocation and the inverse maps
+    t_cmd = np.arange(0.0, T0 + plan.final_time_s + 2.0, 1 / 33)
+    u = plan.control_signal()(np.clip(t_cmd - T0, 0, plan.final_time_s))
+    u[t_cmd < T0] = 0.0
+    u[t_cmd > T0 + plan.final_time_s] = 0.0
+    volts = volts_from_thrust(allocate(u, p), p)
+    thr = pd.DataFrame(np.column_stack([t_cmd, volts]), columns=list(THRUSTER_COLUMNS))
+    # "measured" = the vehicle driven by exactly those commands, at rest before the start, moved into the pool
+    sig = thruster_voltage_control(t_cmd, volts, p, t_end=t_cmd[-1] + 1 / 33)
+    x0 = np.zeros(12)
+    res = simulate(sig, p, x0=x0, t_eval=np.arange(0, t_cmd[-1], 0.01))
+    eta = res.x[:, :6].copy()
+    c, s = np.cos(START_POOL[5]), np.sin(START_POOL[5])
+    eta[:, 0], eta[:, 1] = START_POOL[0] + c * res.x[:, 0] - s * res.x[:, 1], START_POOL[1] + s * res.x[:, 0] + c * res.x[:, 1]
+    eta[:, 2] += START_POOL[2]
+    eta[:, 5] += START_POOL[5]
+    meas = pd.DataFrame(np.column_stack([res.t, eta, res.x[:, 6:]]), columns=list(TRUTH_COLUMNS))
+    return p, plan, thr, meas
+
+
+def _plan_as_measurement(p, plan):
+    """The plan's own trajectory (100 Hz), placed in the pool at START_POOL, plan start at T0."""
+    t = np.append(np.arange(0, plan.final_time_s, 0.01), plan.final_time_s)
+    x = simulate(plan.control_signal(), p, t_eval=t).x
+    c, s = np.cos(START_POOL[5]), np.sin(START_POOL[5])
+    eta = np.column_stack([START_POOL[0] + c * x[:, 0] - s * x[:, 1], START_POOL[1] + s * x[:, 0] + c * x[:, 1],
+                           x[:, 2] + START_POOL[2], x[:, 3], x[:, 4], x[:, 5] + START_POOL[5]])
+    return pd.DataFrame(np.column_stack([t + T0, eta]), columns=list(TRUTH_COLUMNS[:7]))
+
+
+def test_run_that_follows_its_plan_has_zero_deviation(case):
+    p, plan, thr, meas = case
+    cmp = compare_run(plan, _plan_as_measurement(p, plan), p, t0_vehicle_s=T0)
+    for ch, m in cmp.metrics["measured"].items():
+        assert m["rmse"] < 1e-9 and m["max_abs"] < 1e-9 and abs(m["end"]) < 1e-9, ch
+    # time to reach within 0.1 m of the target: found independently on a dense grid
+    t = np.linspace(0, plan.final_time_s, 20001)
+    b1 = simulate(plan.control_signal(), p, t_eval=t).x[:, 0]
+    t_ref = t[np.flatnonzero(np.abs(b1 - plan.target[0]) > 0.1)[-1] + 1]
+    assert cmp.metrics["measured"]["b1"]["time_to_target_s"] == pytest.approx(t_ref, abs=0.1 + 1e-3)
+
+
+def test_constant_offset_is_reported_as_that_offset(case):
+    p, plan, thr, meas = case
+    df = _plan_as_measurement(p, plan)
+    df["pitch_rad"] += 0.03          # an absolute channel: a constant bias shows up whole
+    m = compare_run(plan, df, p, t0_vehicle_s=T0).metrics["measured"]
+    for key in ("rmse", "max_abs", "end"):
+        assert m["theta"][key] == pytest.approx(0.03, abs=1e-9)
+    assert m["phi"]["rmse"] < 1e-9
+    # positions and yaw are aligned on the start pose: a constant shift of the whole record changes nothing
+    df = _plan_as_measurement(p, plan)
+    df["x_m"] += 1.5
+    df["z_m"] += 0.2
+    m = compare_run(plan, df, p, t0_vehicle_s=T0).metrics["measured"]
+    for ch in ("b1", "b2", "b3", "psi"):
+        assert m[ch]["rmse"] < 1e-9
+
+
+def test_prediction_with_true_parameters_explains_the_run(case, table2):
+    p, plan, thr, meas = case
+    other = p.replace(drag_lin=(-40.0, -40.0, -40.0), drag_cubic=(-600.0,) * 3)
+    cmp = compare_run(plan, meas, p, thrusters=thr, t0_vehicle_s=T0, table2=other)
+    assert cmp.metrics["prediction_rmse"]["refit"] < 1e-4
+    assert cmp.metrics["prediction_rmse"]["table2"] > 0.05
+    # the measurement follows the plan up to the 33 Hz sampling of the commands
+    assert cmp.metrics["measured"]["b1"]["rmse"] < 0.02
+
+
+def test_plan_start_detection(case):
+    p, plan, thr, meas = case
+    assert plan_start_time(thr) == pytest.approx(T0, abs=1 / 33 + 1e-9)
+    with pytest.raises(ValueError, match="never change"):
+        plan_start_time(thr.iloc[:10])
+
+
+def test_alignment_is_a_rigid_motion():
+    eta = np.array([[3.0, 2.0, 0.5, 0.1, 0.0, 1.0], [4.0, 2.0, 0.7, 0.1, 0.0, 1.0]])
+    a = align_to_plan(eta, np.zeros(6))
+    np.testing.assert_allclose(a[0], [0, 0, 0, 0.1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(a[1, :3], [np.cos(-1.0), np.sin(-1.0), 0.2], atol=1e-12)
+
+
+def test_figures_are_written(case, tmp_path):
+    p, plan, thr, meas = case
+    cmp = compare_run(plan, meas, p, thrusters=thr, t0_vehicle_s=T0)
+    paths = plot_comparison(cmp, tmp_path)
+    assert set(paths) == {"channels", "controls", "path"}
+    for f in paths.values():
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
