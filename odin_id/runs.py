@@ -1,22 +1,51 @@
-"""The run folder (docs/formats.md): column contracts, validated log reading, derived/ outputs.
+"""The run folder (docs/formats.md): experiment.toml, column contracts, validated log reading, derived/ outputs.
 
 The standard calls::
 
+    run = read_experiment("RUN")               # validated experiment.toml -> Experiment
+    imu = read_imu(run)                        # DataFrame t_s, roll_rad, pitch_rad, yaw_rad
+    depth = read_depth(run)                    # t_s, depth_m
+    cmd = read_thrusters(run)                  # t_s, h1_V .. v4_V (commanded)
+    truth = read_truth(run)                    # synthetic runs only (truth.csv, 100 Hz)
+    out = derived_dir(run)                     # RUN/derived/ (created), where every output goes
     df = read_log_csv("RUN/depth.csv", DEPTH_COLUMNS)      # validated: columns, NaN, time order
     write_csv(df, "RUN/derived/track.csv")                 # atomic
     write_trajectory_csv(t, x, "traj.csv")                 # truth.csv columns
 
 Raw files of a run are only ever read; everything the toolkit writes goes to RUN/derived/.
+
+Clock convention: every CSV's ``t_s`` is on the VEHICLE clock (truth.csv included); video frame k was
+taken at vehicle time ``video_start_s + k / fps``. ``[video] start_s`` may be absent (the offset is
+then unknown and the tracker estimates it).
+
+Duplicated log lines: vehicle logs occasionally repeat a line. The log readers (:func:`read_imu`,
+:func:`read_depth`, :func:`read_thrusters`) DROP rows that repeat the previous row exactly (every
+column equal) and report how many in ``df.attrs["dropped_duplicates"]``; two rows with the same
+``t_s`` but different values are refused (time must be strictly increasing). Missing lines (gaps)
+are left as they are. :func:`read_log_csv` itself stays strict.
 """
 from __future__ import annotations
 
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
+import tomli_w
 
-from odin_id.fileio import atomic_path
+from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir
 
 __all__ = ["TRUTH_COLUMNS", "IMU_COLUMNS", "DEPTH_COLUMNS", "THRUSTER_COLUMNS", "read_log_csv",
-           "write_csv", "write_trajectory_csv", "trajectory_frame"]
+           "write_csv", "write_trajectory_csv", "trajectory_frame",
+           "Experiment", "CameraSetup", "PoolGeometry", "read_experiment", "write_experiment",
+           "read_imu", "read_depth", "read_thrusters", "read_truth", "read_truth_info", "derived_dir",
+           "EXPERIMENT_FILE", "DEFAULT_LOGS"]
+
+EXPERIMENT_FILE = "experiment.toml"
+DEFAULT_LOGS = {"imu": "imu.csv", "depth": "depth.csv", "thrusters": "thrusters.csv"}
 
 TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad",
                  "u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
@@ -85,3 +114,357 @@ def trajectory_frame(t, x):
 def write_trajectory_csv(t, x, path):
     """Write a state trajectory with the truth.csv columns, atomically."""
     write_csv(trajectory_frame(t, x), path, float_format="%.12g")
+
+
+# -- experiment.toml ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CameraSetup:
+    """The [camera] section of experiment.toml.
+
+    Attributes
+    ----------
+    position_m : ndarray, shape (3,)
+        Camera centre: pool x, y [m] and height above the water [m].
+    points_pixel : ndarray, shape (n, 2)
+        Pixels of the surface markings [px] (raw, distorted pixels when `distortion` is given).
+    points_pool : ndarray, shape (n, 2)
+        Their pool (x, y) on the water surface [m].
+    matrix : ndarray, shape (3, 3), or None
+        Intrinsic matrix [px].
+    distortion : ndarray, shape (5,), or None
+        OpenCV k1, k2, p1, p2, k3.
+    """
+    position_m: np.ndarray
+    points_pixel: np.ndarray
+    points_pool: np.ndarray
+    matrix: np.ndarray = None
+    distortion: np.ndarray = None
+
+
+@dataclass(frozen=True)
+class PoolGeometry:
+    """The [pool] section: a rectangular pool [m] and the water's refractive index."""
+    length_m: float
+    width_m: float
+    depth_m: float
+    refractive_index: float = 1.333
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A run folder's experiment.toml, validated, with absolute paths.
+
+    Attributes
+    ----------
+    run_dir : Path
+    name : str
+    params_path, plan_path : Path or None
+        Vehicle parameter file and plan (None: packaged Table 2 / no plan).
+    video_path : Path or None
+        None when the run has no [video] section (log-only runs).
+    video_fps : float or None
+    video_start_s : float or None
+        Vehicle-clock time of frame 0 [s]; None when unknown (to be estimated).
+    camera : CameraSetup or None
+    pool : PoolGeometry
+    log_paths : dict
+        "imu", "depth", "thrusters" -> Path.
+    truth_path : Path or None
+        truth.csv of a synthetic run, when present.
+    extra : dict
+        Unknown top-level sections, kept as read.
+    """
+    run_dir: Path
+    name: str
+    params_path: Path = None
+    plan_path: Path = None
+    video_path: Path = None
+    video_fps: float = None
+    video_start_s: float = None
+    camera: CameraSetup = None
+    pool: PoolGeometry = None
+    log_paths: dict = field(default_factory=dict)
+    truth_path: Path = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def experiment_path(self):
+        return self.run_dir / EXPERIMENT_FILE
+
+
+class _Where:
+    def __init__(self, path):
+        self.path = path
+
+    def err(self, key, what):
+        return ValueError(f"{self.path}: key `{key}` {what}")
+
+
+def _section(d, name, where, required=True):
+    sec = d.get(name)
+    if sec is None:
+        if required:
+            raise ValueError(f"{where.path}: missing section [{name}]")
+        return None
+    if not isinstance(sec, dict):
+        raise where.err(name, "must be a table")
+    return sec
+
+
+def _number(sec, key, where, prefix, required=True, default=None, positive=False):
+    if key not in sec:
+        if required:
+            raise where.err(f"{prefix}.{key}", "is missing")
+        return default
+    v = sec[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise where.err(f"{prefix}.{key}", f"must be a finite number, got {v!r}")
+    if positive and v <= 0:
+        raise where.err(f"{prefix}.{key}", f"must be > 0, got {v!r}")
+    return float(v)
+
+
+def _array(v, shape, where, key):
+    try:
+        a = np.array(v, dtype=float)
+    except (TypeError, ValueError):
+        raise where.err(key, f"must be an array of numbers of shape {shape}, got {v!r}") from None
+    if a.shape != shape:
+        raise where.err(key, f"must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise where.err(key, "contains NaN or infinite values")
+    return a
+
+
+def _file(run_dir, value, where, key, must_exist=True):
+    if not isinstance(value, str) or not value:
+        raise where.err(key, f"must be a file name (string), got {value!r}")
+    p = Path(value)
+    p = p if p.is_absolute() else run_dir / p
+    if must_exist and not p.is_file():
+        raise where.err(key, f"names {value!r}, which does not exist in {run_dir}")
+    return p
+
+
+def _camera(sec, where):
+    pos = _array(sec.get("position_m"), (3,), where, "camera.position_m") if "position_m" in sec else None
+    if pos is None:
+        raise where.err("camera.position_m", "is missing (camera x, y and height above the water [m])")
+    if pos[2] <= 0:
+        raise where.err("camera.position_m", f"height above the water must be > 0 m, got {pos[2]}")
+    pts = sec.get("points")
+    if not isinstance(pts, list) or len(pts) < 4:
+        n = len(pts) if isinstance(pts, list) else 0
+        raise where.err("camera.points", f"needs at least 4 pixel <-> pool correspondences, got {n}")
+    px, pool = [], []
+    for i, p in enumerate(pts):
+        if not isinstance(p, dict) or "pixel" not in p or "pool" not in p:
+            raise where.err(f"camera.points[{i}]", "must be a table { pixel = [u, v], pool = [x, y] }")
+        px.append(_array(p["pixel"], (2,), where, f"camera.points[{i}].pixel"))
+        pool.append(_array(p["pool"], (2,), where, f"camera.points[{i}].pool"))
+    K = _array(sec["matrix"], (3, 3), where, "camera.matrix") if "matrix" in sec else None
+    if K is not None and (K[0, 0] <= 0 or K[1, 1] <= 0):
+        raise where.err("camera.matrix", "must have positive focal lengths fx, fy")
+    D = _array(sec["distortion"], (5,), where, "camera.distortion") if "distortion" in sec else None
+    if D is not None and K is None:
+        raise where.err("camera.distortion", "needs `camera.matrix` too")
+    return CameraSetup(pos, np.array(px), np.array(pool), K, D)
+
+
+def read_experiment(run_dir):
+    """Read and validate RUN/experiment.toml (docs/formats.md).
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        The run folder.
+
+    Returns
+    -------
+    Experiment
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the key: missing folder or file, invalid TOML, missing or mis-typed key,
+        a referenced file (video, params, plan) that does not exist.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise ValueError(f"run folder {str(run_dir)!r} not found")
+    path = run_dir / EXPERIMENT_FILE
+    try:
+        with open(path, "rb") as f:
+            d = tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{path} not found: a run folder needs an {EXPERIMENT_FILE} (docs/formats.md)") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path} is not valid TOML: {exc}") from None
+    w = _Where(path)
+    run = _section(d, "run", w, required=False) or {}
+    name = run.get("name", run_dir.name)
+    if not isinstance(name, str):
+        raise w.err("run.name", f"must be a string, got {name!r}")
+    params_path = _file(run_dir, run["params"], w, "run.params") if "params" in run else None
+    plan_path = _file(run_dir, run["plan"], w, "run.plan") if "plan" in run else None
+
+    video = _section(d, "video", w, required=False)
+    video_path = fps = start = None
+    if video is not None:
+        if "file" not in video:
+            raise w.err("video.file", "is missing")
+        video_path = _file(run_dir, video["file"], w, "video.file")
+        fps = _number(video, "fps", w, "video", required=False, positive=True)
+        start = _number(video, "start_s", w, "video", required=False)
+    cam = _section(d, "camera", w, required=video is not None)
+    camera = _camera(cam, w) if cam is not None else None
+
+    pool_sec = _section(d, "pool", w)
+    pool = PoolGeometry(*(_number(pool_sec, k, w, "pool", positive=True) for k in ("length_m", "width_m", "depth_m")),
+                        _number(pool_sec, "refractive_index", w, "pool", required=False, default=1.333,
+                                positive=True))
+    if pool.refractive_index < 1.0:
+        raise w.err("pool.refractive_index", f"must be >= 1, got {pool.refractive_index}")
+
+    logs = _section(d, "logs", w, required=False) or {}
+    log_paths = {}
+    for k, default in DEFAULT_LOGS.items():
+        log_paths[k] = _file(run_dir, logs.get(k, default), w, f"logs.{k}", must_exist=False)
+    truth = run_dir / "truth.csv"
+    known = {"run", "video", "camera", "pool", "logs"}
+    return Experiment(run_dir, name, params_path, plan_path, video_path, fps, start, camera, pool, log_paths,
+                      truth if truth.is_file() else None, {k: v for k, v in d.items() if k not in known})
+
+
+def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=None, start_s=None,
+                     params=None, plan=None, logs=None, extra=None):
+    """Write RUN/experiment.toml atomically (the generator's writer; inverse of :func:`read_experiment`).
+
+    Parameters
+    ----------
+    run_dir : str or Path
+    name : str
+    pool : PoolGeometry
+    camera : CameraSetup, optional
+    video_file : str, optional
+        Video file name inside the run folder; with `fps` [frames/s] and `start_s` [s] (None: omitted).
+    params, plan : str, optional
+        File names inside the run folder.
+    logs : dict, optional
+        "imu"/"depth"/"thrusters" -> file name (default: the standard names).
+    extra : dict, optional
+        Further top-level tables (e.g. {"synth": {...}}).
+    """
+    def fl(a):
+        return np.asarray(a, dtype=float).tolist()
+
+    d = {"run": {"name": str(name)}}
+    if params:
+        d["run"]["params"] = str(params)
+    if plan:
+        d["run"]["plan"] = str(plan)
+    if video_file:
+        d["video"] = {"file": str(video_file)}
+        if fps is not None:
+            d["video"]["fps"] = float(fps)
+        if start_s is not None:
+            d["video"]["start_s"] = float(start_s)
+    if camera is not None:
+        c = {"position_m": fl(camera.position_m),
+             "points": [{"pixel": fl(p), "pool": fl(q)} for p, q in zip(camera.points_pixel, camera.points_pool)]}
+        if camera.matrix is not None:
+            c["matrix"] = fl(camera.matrix)
+        if camera.distortion is not None:
+            c["distortion"] = fl(camera.distortion)
+        d["camera"] = c
+    d["pool"] = {"length_m": float(pool.length_m), "width_m": float(pool.width_m), "depth_m": float(pool.depth_m),
+                 "refractive_index": float(pool.refractive_index)}
+    d["logs"] = dict(DEFAULT_LOGS, **(logs or {}))
+    for k, v in (extra or {}).items():
+        d[k] = v
+    path = Path(run_dir) / EXPERIMENT_FILE
+    atomic_write_text(path, tomli_w.dumps(d))
+    return path
+
+
+# -- logs ----------------------------------------------------------------------------------------------
+
+def _experiment(run):
+    return run if isinstance(run, Experiment) else read_experiment(run)
+
+
+def _read_run_log(run, key, columns):
+    exp = _experiment(run)
+    path = exp.log_paths[key]
+    if not path.is_file():
+        raise ValueError(f"{exp.experiment_path}: key `logs.{key}` names {path.name!r}, which does not exist "
+                         f"in {exp.run_dir}")
+    df = read_log_csv(path, columns, strictly_increasing=False)
+    # only exact repeats of the previous line count as duplicated log lines
+    prev_same = np.zeros(len(df), dtype=bool)
+    if len(df) > 1:
+        vals = df.to_numpy()
+        same = np.all((vals[1:] == vals[:-1]) | (pd.isna(vals[1:]) & pd.isna(vals[:-1])), axis=1)
+        prev_same[1:] = same
+    drop = prev_same
+    n = int(drop.sum())
+    if n:
+        df = df.loc[~drop].reset_index(drop=True)
+    t = df["t_s"].to_numpy(dtype=float)
+    rep = np.diff(t) <= 0
+    if np.any(rep):
+        k = int(np.argmax(rep))
+        raise ValueError(f"{path}: time `t_s` repeats at {t[k + 1]} s with different values (data rows "
+                         f"{k + 1} and {k + 2} after dropping exact duplicates)")
+    df.attrs["dropped_duplicates"] = n
+    df.attrs["path"] = str(path)
+    return df
+
+
+def read_imu(run):
+    """IMU log (t_s [s, vehicle clock], roll_rad, pitch_rad, yaw_rad) of a run (Experiment or folder)."""
+    return _read_run_log(run, "imu", IMU_COLUMNS)
+
+
+def read_depth(run):
+    """Depth log (t_s [s, vehicle clock], depth_m) of a run (Experiment or folder)."""
+    return _read_run_log(run, "depth", DEPTH_COLUMNS)
+
+
+def read_thrusters(run):
+    """Commanded thruster voltages (t_s [s, vehicle clock], h1_V .. v4_V) of a run (Experiment or folder)."""
+    return _read_run_log(run, "thrusters", THRUSTER_COLUMNS)
+
+
+def read_truth(run):
+    """truth.csv of a synthetic run (100 Hz, vehicle clock, TRUTH_COLUMNS).
+
+    Raises
+    ------
+    ValueError
+        If the run has no truth.csv (not a synthetic run).
+    """
+    exp = _experiment(run)
+    if exp.truth_path is None:
+        raise ValueError(f"run {str(exp.run_dir)!r} has no truth.csv (only synthetic runs have ground truth)")
+    return read_log_csv(exp.truth_path, TRUTH_COLUMNS)
+
+
+def read_truth_info(run):
+    """truth.json of a synthetic run: the true video start, seed, truth parameters and every effect size."""
+    exp = _experiment(run)
+    path = exp.run_dir / "truth.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ValueError(f"run {str(exp.run_dir)!r} has no truth.json (only synthetic runs have ground truth)") \
+            from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not valid JSON: {exc}") from None
+
+
+def derived_dir(run):
+    """RUN/derived/ (created if needed): the folder every toolkit output of a run goes to."""
+    exp_dir = run.run_dir if isinstance(run, Experiment) else Path(run)
+    return ensure_writable_dir(exp_dir / "derived")

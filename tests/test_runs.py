@@ -1,0 +1,97 @@
+"""odin_id/runs.py: experiment.toml round trip and validation, log readers (duplicates, gaps), derived/."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from odin_id.runs import (
+    DEPTH_COLUMNS, CameraSetup, PoolGeometry, derived_dir, read_depth, read_experiment, read_imu,
+    read_thrusters, read_truth, write_csv, write_experiment,
+)
+
+POOL = PoolGeometry(25.0, 16.0, 5.0, 1.333)
+CAM = CameraSetup(np.array([12.5, 8.0, 10.0]), np.array([[10.0, 20], [1200, 25], [1190, 700], [15, 690]]),
+                  np.array([[0.0, 0], [25, 0], [25, 16], [0, 16]]),
+                  np.array([[400.0, 0, 640], [0, 400, 360], [0, 0, 1]]), np.array([-0.1, 0.02, 0, 0, 0]))
+
+
+def make_run(tmp_path, **kw):
+    run = tmp_path / "run"
+    run.mkdir(parents=True)
+    (run / "video.mkv").write_bytes(b"x")
+    t = np.arange(10) / 33.0
+    write_csv(pd.DataFrame({"t_s": t, "depth_m": np.linspace(0, 1, 10)}), run / "depth.csv")
+    write_csv(pd.DataFrame({"t_s": t, "roll_rad": 0.0, "pitch_rad": 0.0, "yaw_rad": 0.1}), run / "imu.csv")
+    write_csv(pd.DataFrame({"t_s": t, **{c: 0.5 for c in ("h1_V", "h2_V", "h3_V", "h4_V",
+                                                           "v1_V", "v2_V", "v3_V", "v4_V")}}), run / "thrusters.csv")
+    args = dict(name="r1", pool=POOL, camera=CAM, video_file="video.mkv", fps=30.0)
+    args.update(kw)
+    write_experiment(run, **args)
+    return run
+
+
+def test_round_trip(tmp_path):
+    run = make_run(tmp_path, start_s=0.25, extra={"synth": {"seed": 3}})
+    exp = read_experiment(run)
+    assert exp.name == "r1" and exp.video_path == run / "video.mkv" and exp.video_fps == 30.0
+    assert exp.video_start_s == 0.25
+    np.testing.assert_array_equal(exp.camera.points_pixel, CAM.points_pixel)
+    np.testing.assert_array_equal(exp.camera.points_pool, CAM.points_pool)
+    np.testing.assert_array_equal(exp.camera.matrix, CAM.matrix)
+    np.testing.assert_array_equal(exp.camera.distortion, CAM.distortion)
+    assert exp.pool == POOL and exp.extra == {"synth": {"seed": 3}}
+    assert exp.truth_path is None and exp.plan_path is None
+    assert read_experiment(make_run(tmp_path / "b")).video_start_s is None  # unknown clock offset
+    assert len(read_depth(exp)) == 10 and len(read_imu(run)) == 10 and len(read_thrusters(run)) == 10
+
+
+def test_duplicate_lines_dropped_conflicting_refused(tmp_path):
+    run = make_run(tmp_path)
+    df = pd.read_csv(run / "depth.csv")
+    dup = pd.concat([df.iloc[:4], df.iloc[3:4], df.iloc[4:]]).reset_index(drop=True)
+    write_csv(dup, run / "depth.csv")
+    got = read_depth(run)
+    assert len(got) == 10 and got.attrs["dropped_duplicates"] == 1
+    pd.testing.assert_frame_equal(got, df, check_exact=True)
+    bad = dup.copy()
+    bad.loc[4, "depth_m"] = 7.0
+    write_csv(bad, run / "depth.csv")
+    with pytest.raises(ValueError, match="repeats .* different values"):
+        read_depth(run)
+
+
+@pytest.mark.parametrize("edit,match", [
+    (lambda s: s.replace("[pool]", "[poolx]"), r"missing section \[pool\]"),
+    (lambda s: s.replace('file = "video.mkv"', 'file = "nope.mkv"'), "video.file.*does not exist"),
+    (lambda s: s.replace("length_m = 25.0", "length_m = -25.0"), "pool.length_m.*> 0"),
+    (lambda s: s.replace("fps = 30.0", 'fps = "fast"'), "video.fps.*number"),
+    (lambda s: s.replace("position_m = [", "position_m = [1.0, "), "camera.position_m.*shape"),
+    (lambda s: s.replace("[run]", "[run\n"), "not valid TOML"),
+])
+def test_bad_experiment(tmp_path, edit, match):
+    run = make_run(tmp_path)
+    p = run / "experiment.toml"
+    p.write_text(edit(p.read_text()))
+    with pytest.raises(ValueError, match=match):
+        read_experiment(run)
+
+
+def test_too_few_points_and_missing_log(tmp_path):
+    cam = CameraSetup(CAM.position_m, CAM.points_pixel[:3], CAM.points_pool[:3])
+    run = make_run(tmp_path, camera=cam)
+    with pytest.raises(ValueError, match="camera.points.*at least 4"):
+        read_experiment(run)
+    run2 = make_run(tmp_path / "b")
+    (run2 / "imu.csv").unlink()
+    with pytest.raises(ValueError, match="logs.imu.*does not exist"):
+        read_imu(run2)
+    with pytest.raises(ValueError, match="no truth.csv"):
+        read_truth(run2)
+    with pytest.raises(ValueError, match="not found"):
+        read_experiment(tmp_path / "missing")
+
+
+def test_derived_dir(tmp_path):
+    run = make_run(tmp_path)
+    d = derived_dir(read_experiment(run))
+    assert d == run / "derived" and d.is_dir()
+    assert DEPTH_COLUMNS == ("t_s", "depth_m")
