@@ -1,0 +1,551 @@
+"""Fusion: Kalman filter + Rauch-Tung-Striebel smoother over video track, depth and IMU.
+
+The standard call::
+
+    res = fuse(track_df, depth_df, imu_df)        # DataFrames in the run-folder columns
+    res.state                                      # DataFrame on a uniform time base (STATE_COLUMNS)
+    res.summary                                    # dict written to derived/fusion.json
+
+Each of the six earth-frame coordinates (x, y, z, roll, pitch, yaw) is a constant-acceleration
+(white-jerk) process with its own spectral density; the measurements are the video x, y (and heading
+where the tracker sees the marker), the depth log and the IMU angles, each at its own times and with
+its own noise. All measurement and output times are merged into one time grid (variable steps);
+missing samples are simply absent (gaps, not zeros); innovations larger than ``gate_sigma`` standard
+deviations are rejected and counted; angle innovations are wrapped to (-pi, pi].
+
+The IMU cannot follow heading changes faster than about 6 deg/s: IMU yaw samples taken while its
+own (0.5 s averaged) yaw rate is near that limit are not used, and the IMU's yaw bias/drift is
+estimated against the video heading (a slowly varying offset) before its yaw is fused.
+
+The body velocities and accelerations come from the smoothed earth-frame quantities through the
+kinematics of the shared model (``odin_id.model``, no second copy of the equations):
+``b_dot = R nu`` and ``eta_dot = E Omega`` with R = d b_dot / d nu and E = d eta_dot / d Omega
+taken from the model's exact Jacobian, so ``nu = R^T b_dot``, ``Omega = E^-1 eta_dot``,
+``nu_dot = R^T (b_ddot - (d b_dot / d eta) eta_dot)`` and
+``Omega_dot = E^-1 (eta_ddot - (d eta_dot / d eta) eta_dot)``.
+
+The smoother is this module's own (verified against a dense least-squares solution of the same
+problem and against filterpy's ``KalmanFilter.rts_smoother``; filterpy 2.0's module-level
+``rts_smoother`` pairs the transition matrices with the wrong step when steps vary).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes", "noise_from_config",
+           "wrap_angle", "measurement_channels", "imu_yaw_channel"]
+
+_DEG = np.pi / 180.0
+AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+_POS_COLS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
+_BODY_COLS = ("u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
+_ACC_COLS = ("du_mps2", "dv_mps2", "dw_mps2", "dp_radps2", "dq_radps2", "dr_radps2")
+_RATE_COLS = ("xd_mps", "yd_mps", "zd_mps", "rolld_radps", "pitchd_radps", "yawd_radps")
+STATE_COLUMNS = (("t_s",) + _POS_COLS + _BODY_COLS + _ACC_COLS + _RATE_COLS
+                 + tuple(c + "_sd" for c in _POS_COLS + _BODY_COLS + _ACC_COLS))
+"""Columns of derived/state.csv: time, eta (truth.csv names), nu and Omega, their derivatives,
+the earth-frame rates, and a standard deviation ``*_sd`` for eta, nu, Omega and the accelerations."""
+
+
+@dataclass(frozen=True)
+class FusionNoise:
+    """Measurement and process noise of the fusion (the ``[fusion]`` table of experiment.toml).
+
+    Attributes
+    ----------
+    video_xy_m : float, default 0.01
+        Standard deviation of the tracker's x, y [m].
+    video_heading_deg : float, default 3.0
+        Standard deviation of the tracker's heading [deg].
+    depth_m : float, default 0.006
+        Depth sensor noise [m] (5 mm noise and 1 cm quantisation, in quadrature).
+    imu_angle_deg : float, default 0.2
+        IMU roll and pitch noise [deg].
+    imu_yaw_deg : float, default 0.5
+        IMU yaw noise after its bias is removed [deg].
+    imu_yaw_rate_limit_dps : float, default 6.0
+        Heading rate the IMU can follow [deg/s]; yaw samples at >= 80 % of it are not used.
+    jerk_xy, jerk_z : float, default 0.02, 0.02
+        Spectral density of the translational jerk [m^2/s^5] (process noise).
+    jerk_angle : float, default 2.0
+        Spectral density of the angular jerk of roll, pitch and yaw [rad^2/s^5].
+    gate_sigma : float, default 5.0
+        Innovations beyond this many standard deviations are rejected (Mahalanobis gate).
+    rate_hz : float, default 50.0
+        Rate of the output time base [Hz].
+    """
+    video_xy_m: float = 0.01
+    video_heading_deg: float = 3.0
+    depth_m: float = 0.006
+    imu_angle_deg: float = 0.2
+    imu_yaw_deg: float = 0.5
+    imu_yaw_rate_limit_dps: float = 6.0
+    jerk_xy: float = 0.02
+    jerk_z: float = 0.02
+    jerk_angle: float = 2.0
+    gate_sigma: float = 5.0
+    rate_hz: float = 50.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"fusion noise `{f.name}` must be a positive number, got {v!r}")
+
+    @property
+    def jerk(self):
+        """Process noise per axis (x, y, z, roll, pitch, yaw)."""
+        return np.array([self.jerk_xy, self.jerk_xy, self.jerk_z] + [self.jerk_angle] * 3)
+
+
+def noise_from_config(table, where="[fusion]"):
+    """FusionNoise from the ``[fusion]`` table of experiment.toml (dict; unknown keys are an error)."""
+    table = dict(table or {})
+    names = {f.name for f in fields(FusionNoise)}
+    bad = [k for k in table if k not in names]
+    if bad:
+        raise ValueError(f"{where}: unknown key `{bad[0]}` (valid keys: {', '.join(sorted(names))})")
+    try:
+        return FusionNoise(**{k: float(v) for k, v in table.items()})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """Result of :func:`fuse`.
+
+    Attributes
+    ----------
+    state : DataFrame
+        Smoothed estimates on the uniform time base, columns STATE_COLUMNS.
+    filtered : DataFrame
+        The forward filter alone (same columns), for comparison.
+    summary : dict
+        Noise used, sample and gating counts per source, yaw bias, normalised innovation RMS.
+    yaw_bias : callable
+        IMU yaw bias [rad] as a function of time (0 when it could not be estimated).
+    """
+    success: bool
+    status: int
+    message: str
+    state: pd.DataFrame
+    filtered: pd.DataFrame
+    summary: dict
+    yaw_bias: object = field(repr=False, default=None)
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi) [rad]."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _transition(dt):
+    F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    Q = np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
+                  [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                  [dt ** 3 / 6, dt ** 2 / 2, dt]])
+    return F, Q
+
+
+@dataclass(frozen=True)
+class _Channel:
+    name: str
+    axis: int
+    t: np.ndarray
+    z: np.ndarray
+    sigma: np.ndarray
+    wrap: bool = False
+
+
+def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None):
+    """Constant-acceleration Kalman filter and RTS smoother of independent axes on a time grid.
+
+    Parameters
+    ----------
+    t_grid : ndarray, shape (n,)
+        Strictly increasing times [s]; every measurement time must be one of them.
+    channels : list of (axis, grid_index (m,), z (m,), sigma (m,), wrap, name)
+        Scalar measurements of the position of an axis; `wrap` = angle (innovation wrapped).
+        Channels are applied in list order at each time.
+    jerk : ndarray, shape (A,)
+        Spectral density of the white jerk of each axis.
+    gate_sigma : float
+        Innovations with |nu| / sqrt(S) above this are rejected.
+    x0, p0 : ndarray, shape (A, 3) and (A, 3, 3), optional
+        Prior of the first grid point (default: zero with a vague covariance).
+
+    Returns
+    -------
+    dict with "xs", "Ps" (smoothed), "xf", "Pf" (filtered), "rejected" (per channel name),
+    "used" (per channel name), "nis" (normalised innovation sum of squares per channel), "loglik".
+    """
+    t = np.asarray(t_grid, float)
+    n, A = t.size, len(jerk)
+    jerk = np.asarray(jerk, float)
+    per_step = [[] for _ in range(n)]
+    for c, (axis, idx, z, s, wrap, name) in enumerate(channels):
+        for k, zi, si in zip(idx, z, s):
+            per_step[k].append((c, axis, zi, si * si, wrap))
+    x = np.zeros((A, 3)) if x0 is None else np.array(x0, float)
+    P = np.tile(np.diag([1e4, 1e2, 1e2]), (A, 1, 1)) if p0 is None else np.array(p0, float)
+    xp = np.empty((n, A, 3))
+    Pp = np.empty((n, A, 3, 3))
+    xf = np.empty((n, A, 3))
+    Pf = np.empty((n, A, 3, 3))
+    Fs = np.empty((n, 3, 3))
+    names = [ch[5] for ch in channels]
+    rejected = dict.fromkeys(names, 0)
+    used = dict.fromkeys(names, 0)
+    nis = dict.fromkeys(names, 0.0)
+    gate2 = gate_sigma ** 2
+    loglik = 0.0
+    jq = jerk[:, None, None]
+    cache = {}
+    for k in range(n):
+        if k > 0:
+            dt = t[k] - t[k - 1]
+            key = round(dt, 9)
+            if key not in cache:
+                cache[key] = _transition(dt)
+            F, Q = cache[key]
+            x = x @ F.T
+            P = F @ P @ F.T + jq * Q
+        else:
+            F = np.eye(3)
+        Fs[k] = F
+        xp[k], Pp[k] = x, P
+        for c, a, zi, r, wrap in per_step[k]:
+            Pa = P[a]
+            S = Pa[0, 0] + r
+            inn = zi - x[a, 0]
+            if wrap:
+                inn = (inn + np.pi) % (2 * np.pi) - np.pi
+            d2 = inn * inn / S
+            name = names[c]
+            if d2 > gate2:
+                rejected[name] += 1
+                continue
+            used[name] += 1
+            nis[name] += d2
+            loglik -= 0.5 * (d2 + np.log(2 * np.pi * S))
+            K = Pa[:, 0] / S
+            x[a] = x[a] + K * inn
+            P[a] = Pa - np.outer(K, Pa[0, :])
+        xf[k], Pf[k] = x, P
+    xs = np.empty_like(xf)
+    Ps = np.empty_like(Pf)
+    xs[-1], Ps[-1] = xf[-1], Pf[-1]
+    for k in range(n - 2, -1, -1):
+        F = Fs[k + 1]
+        # C = Pf F^T Pp^-1  (Pp symmetric): solve Pp C^T = F Pf
+        C = np.linalg.solve(Pp[k + 1], F @ Pf[k]).transpose(0, 2, 1)
+        xs[k] = xf[k] + np.einsum("aij,aj->ai", C, xs[k + 1] - xp[k + 1])
+        Ps[k] = Pf[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.transpose(0, 2, 1)
+    return {"xs": xs, "Ps": Ps, "xf": xf, "Pf": Pf, "rejected": rejected, "used": used, "nis": nis,
+            "loglik": loglik}
+
+
+def _sorted_unique(df, what):
+    """Sort by time, drop exact duplicate lines, refuse time going backwards (after sorting: none)."""
+    df = df.drop_duplicates(subset=["t_s"], keep="first")
+    t = df["t_s"].to_numpy(float)
+    if np.any(np.diff(t) < 0):
+        k = int(np.argmax(np.diff(t) < 0))
+        raise ValueError(f"{what}: time `t_s` goes backwards at data row {k + 2}")
+    return df
+
+
+def _rate_over(t, y, half_s):
+    """Rate of y(t) [unit/s] over a window of +-half_s (least-squares slope of the unwrapped signal)."""
+    tl = np.interp(t - half_s, t, t)
+    th = np.interp(t + half_s, t, t)
+    yl = np.interp(tl, t, y)
+    yh = np.interp(th, t, y)
+    span = np.maximum(th - tl, 1e-9)
+    return (yh - yl) / span
+
+
+def _channels_for(grid, sources):
+    out = []
+    for axis, ts, z, sigma, wrap, name in sources:
+        idx = np.searchsorted(grid, ts)
+        out.append((axis, idx, z, sigma, wrap, name))
+    return out
+
+
+def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
+    """Smooth a run's measurements into states with standard deviations on a uniform time base.
+
+    Parameters
+    ----------
+    track : DataFrame or None
+        Video track (columns t_s, x_m, y_m, heading_rad, lost; vehicle clock). Lost frames, NaN
+        positions or headings are gaps. None: no horizontal position (then x, y are not estimated
+        and the call fails).
+    depth : DataFrame
+        Depth log (t_s, depth_m) [s, m].
+    imu : DataFrame
+        IMU log (t_s, roll_rad, pitch_rad, yaw_rad) [s, rad].
+    noise : FusionNoise, optional
+        Default: the documented sensor specs (FusionNoise()).
+    t_range : (float, float), optional
+        Output interval [s]; default: where all three sources overlap.
+    progress : bool, default False
+        Unused placeholder for API symmetry (the smoother takes seconds).
+
+    Returns
+    -------
+    FusionResult
+
+    Raises
+    ------
+    ValueError
+        Missing columns or sources, NaN values in the logs, time going backwards, no overlap.
+    """
+    noise = noise or FusionNoise()
+    base, meta = measurement_channels(track, depth, imu, noise, t_range=t_range)
+    t0, t1 = meta["t_range"]
+    t_out = np.arange(t0, t1 + 1e-9, 1.0 / noise.rate_hz)
+    (_, tx, xm, _, _, _), _, (_, td, dm, _, _, _), (_, ti, roll, _, _, _), (_, _, pitch, _, _, _), \
+        (_, th, hd, _, _, _) = base
+    yaw_raw, limited = meta["imu_yaw_raw"], meta["imu_yaw_rate_limited"]
+    ok_yaw = ~limited
+    grid = np.unique(np.concatenate([t_out, tx, td, ti, th]))
+    jerk = noise.jerk
+    x0 = np.zeros((6, 3))
+    x0[0, 0], x0[1, 0] = xm[0], base[1][2][0]
+    x0[2, 0] = dm[0]
+    x0[3, 0], x0[4, 0] = roll[0], pitch[0]
+    x0[5, 0] = hd[0] if hd.size else yaw_raw[0]
+    p0 = np.tile(np.diag([1.0, 1.0, 1.0]), (6, 1, 1))
+
+    # pass 1 (only when the video sees the heading): IMU yaw bias against the video heading
+    bias_ok = th.size >= 30
+    yaw_bias_info = {"estimated": bool(bias_ok)}
+    if bias_ok:
+        r1 = smooth_axes(grid, _channels_for(grid, [(0,) + base[5][1:]]), jerk[5:6], noise.gate_sigma,
+                         x0[5:6], p0[5:6])
+        psi_s = r1["xs"][:, 0, 0]
+        psi_sd = np.sqrt(r1["Ps"][:, 0, 0, 0])
+        gi = np.searchsorted(grid, ti)
+        d = wrap_angle(yaw_raw - psi_s[gi])
+        good = ok_yaw & (psi_sd[gi] < 5 * _DEG)
+        if good.sum() >= 30:
+            bias_t, bias_v = _slow_offset(ti[good], d[good], window_s=30.0)
+            yaw_bias_info.update(mean_deg=float(np.mean(bias_v) / _DEG),
+                                 drift_deg=float((bias_v.max() - bias_v.min()) / _DEG))
+        else:
+            bias_ok = False
+            yaw_bias_info["estimated"] = False
+    if not bias_ok:
+        bias_t, bias_v = np.array([t0, t1]), np.zeros(2)
+
+    def yaw_bias(tt):
+        return np.interp(tt, bias_t, bias_v)
+
+    chans = base + [imu_yaw_channel(meta, noise, bias_t, bias_v, bias_ok)]
+    r = smooth_axes(grid, _channels_for(grid, chans), jerk, noise.gate_sigma, x0, p0)
+    io = np.searchsorted(grid, t_out)
+    state = _body_frame(t_out, r["xs"][io], r["Ps"][io])
+    filt = _body_frame(t_out, r["xf"][io], r["Pf"][io])
+    counts = {name: {"samples": int(r["used"][name] + r["rejected"][name]), "used": int(r["used"][name]),
+                     "rejected_by_gate": int(r["rejected"][name]),
+                     "normalised_innovation_rms": float(np.sqrt(r["nis"][name] / max(r["used"][name], 1)))}
+              for name in r["used"]}
+    counts["imu_yaw"]["not_used_rate_limited"] = int(limited.sum())
+    summary = {
+        "format": "odin-fusion/1", "method": "constant-acceleration Kalman filter + RTS smoother",
+        "t_start_s": float(t0), "t_end_s": float(t1), "rate_hz": noise.rate_hz, "n_out": int(t_out.size),
+        "noise": {f.name: getattr(noise, f.name) for f in fields(noise)},
+        "sources": counts, "imu_yaw_bias": yaw_bias_info,
+        "imu_yaw_bias_knots": {"t_s": [float(v) for v in bias_t], "rad": [float(v) for v in bias_v],
+                               "estimated": bool(bias_ok)},
+        "rejected_total": int(sum(c["rejected_by_gate"] for c in counts.values())),
+        "track_gaps_s": float(_longest_gap(tx)), "log_likelihood": float(r["loglik"]),
+    }
+    return FusionResult(True, 0, "ok", state, filt, summary, yaw_bias)
+
+
+def measurement_channels(track, depth, imu, noise=None, t_range=None):
+    """The scalar measurement channels of a run (shared by the fusion and the output-error fit).
+
+    Parameters
+    ----------
+    track, depth, imu : DataFrame
+        As for :func:`fuse`.
+    noise : FusionNoise, optional
+    t_range : (float, float), optional
+        Keep samples in this interval [s]; default: where the three sources overlap.
+
+    Returns
+    -------
+    channels : list of (axis, t (m,), z (m,), sigma (m,), is_angle, name)
+        video_x, video_y, depth, imu_roll, imu_pitch, video_heading (axis 0..5 = x, y, z, roll,
+        pitch, yaw), raw values; gaps are absent samples.
+    meta : dict
+        "t_range", "imu_t", "imu_yaw_raw", "imu_yaw_rate_limited" (bool mask).
+
+    Raises
+    ------
+    ValueError
+        Missing columns, NaN values in the logs, time going backwards, too few track frames,
+        logs that do not overlap.
+    """
+    noise = noise or FusionNoise()
+    if track is None:
+        raise ValueError("fusion needs the video track (derived/track.csv): run `odin track RUN_DIR` first")
+    for df, cols, what in ((track, ("t_s", "x_m", "y_m"), "track"),
+                           (depth, ("t_s", "depth_m"), "depth log"),
+                           (imu, ("t_s", "roll_rad", "pitch_rad", "yaw_rad"), "IMU log")):
+        missing = [c for c in cols if c not in df.columns]
+        if missing:
+            raise ValueError(f"{what}: missing column `{missing[0]}` (expected {', '.join(cols)})")
+        if df["t_s"].isna().any() or not np.all(np.isfinite(df["t_s"].to_numpy(float))):
+            raise ValueError(f"{what}: column `t_s` has NaN or infinite values")
+    for df, cols, what in ((depth, ("depth_m",), "depth log"),
+                           (imu, ("roll_rad", "pitch_rad", "yaw_rad"), "IMU log")):
+        for c in cols:
+            if df[c].isna().any():
+                row = int(np.flatnonzero(df[c].isna().to_numpy())[0])
+                raise ValueError(f"{what}: column `{c}` has a NaN value at data row {row + 1}")
+    track = _sorted_unique(track, "track")
+    depth = _sorted_unique(depth, "depth log")
+    imu = _sorted_unique(imu, "IMU log")
+    tr = track
+    if "lost" in tr.columns:
+        tr = tr[tr["lost"].fillna(1).to_numpy() == 0]
+    tr_xy = tr[np.isfinite(tr["x_m"].to_numpy(float)) & np.isfinite(tr["y_m"].to_numpy(float))]
+    if len(tr_xy) < 10:
+        raise ValueError(f"track: only {len(tr_xy)} frames with a position (need at least 10)")
+    tr_h = tr[np.isfinite(tr["heading_rad"].to_numpy(float))] if "heading_rad" in tr.columns else tr.iloc[:0]
+    if t_range is None:
+        t0 = max(tr_xy["t_s"].iloc[0], depth["t_s"].iloc[0], imu["t_s"].iloc[0])
+        t1 = min(tr_xy["t_s"].iloc[-1], depth["t_s"].iloc[-1], imu["t_s"].iloc[-1])
+    else:
+        t0, t1 = map(float, t_range)
+    if not t1 - t0 > 1.0:
+        raise ValueError(f"the track, depth and IMU logs overlap for {max(t1 - t0, 0):.3g} s only "
+                         "(check the clocks: all t_s must be on the vehicle clock)")
+
+    def win(df):
+        tt = df["t_s"].to_numpy(float)
+        return df[(tt >= t0) & (tt <= t1)]
+    tr_xy, tr_h, dep, im = win(tr_xy), win(tr_h), win(depth), win(imu)
+    ti = im["t_s"].to_numpy(float)
+    yaw_raw = im["yaw_rad"].to_numpy(float)
+    rate = np.abs(_rate_over(ti, np.unwrap(yaw_raw), 0.25)) / _DEG
+    limited = rate >= 0.8 * noise.imu_yaw_rate_limit_dps
+    if limited.any():                      # widen by 0.3 s on both sides
+        lim_t = ti[limited]
+        j = np.searchsorted(lim_t, ti)
+        d1 = np.abs(ti - lim_t[np.clip(j - 1, 0, lim_t.size - 1)])
+        d2 = np.abs(ti - lim_t[np.clip(j, 0, lim_t.size - 1)])
+        limited = np.minimum(d1, d2) <= 0.3
+    tx, td, th = (df["t_s"].to_numpy(float) for df in (tr_xy, dep, tr_h))
+    s_ang = noise.imu_angle_deg * _DEG
+    chans = [
+        (0, tx, tr_xy["x_m"].to_numpy(float), np.full(tx.size, noise.video_xy_m), False, "video_x"),
+        (1, tx, tr_xy["y_m"].to_numpy(float), np.full(tx.size, noise.video_xy_m), False, "video_y"),
+        (2, td, dep["depth_m"].to_numpy(float), np.full(td.size, noise.depth_m), False, "depth"),
+        (3, ti, im["roll_rad"].to_numpy(float), np.full(ti.size, s_ang), True, "imu_roll"),
+        (4, ti, im["pitch_rad"].to_numpy(float), np.full(ti.size, s_ang), True, "imu_pitch"),
+        (5, th, tr_h["heading_rad"].to_numpy(float) if th.size else np.zeros(0),
+         np.full(th.size, noise.video_heading_deg * _DEG), True, "video_heading"),
+    ]
+    meta = {"t_range": (float(t0), float(t1)), "imu_t": ti, "imu_yaw_raw": yaw_raw,
+            "imu_yaw_rate_limited": limited}
+    return chans, meta
+
+
+def imu_yaw_channel(meta, noise, bias_t, bias_v, bias_estimated=True):
+    """The IMU yaw channel: bias-corrected samples where the IMU follows the heading.
+
+    Parameters
+    ----------
+    meta : dict
+        From :func:`measurement_channels`.
+    bias_t, bias_v : array_like
+        Knots of the IMU yaw bias [s], [rad] (``summary["imu_yaw_bias_knots"]`` of a fusion).
+    bias_estimated : bool
+        False: the bias is unknown, the yaw noise is taken as at least 3 deg.
+    """
+    ti, ok = meta["imu_t"], ~meta["imu_yaw_rate_limited"]
+    corr = wrap_angle(meta["imu_yaw_raw"] - np.interp(ti, bias_t, bias_v))
+    sy = noise.imu_yaw_deg * _DEG if bias_estimated else max(noise.imu_yaw_deg, 3.0) * _DEG
+    return (5, ti[ok], corr[ok], np.full(int(ok.sum()), sy), True, "imu_yaw")
+
+
+def _longest_gap(t):
+    return float(np.max(np.diff(t))) if t.size > 1 else float("inf")
+
+
+def _slow_offset(t, d, window_s):
+    """A slowly varying offset through samples d(t): running median on a coarse grid, interpolated."""
+    d = np.unwrap(d)
+    knots = np.arange(t[0], t[-1] + window_s / 2, window_s / 3)
+    vals = []
+    kt = []
+    for c in knots:
+        m = np.abs(t - c) <= window_s / 2
+        if m.sum() >= 10:
+            kt.append(c)
+            vals.append(np.median(d[m]))
+    if not kt:
+        return np.array([t[0], t[-1]]), np.full(2, np.median(d))
+    return np.array(kt), np.array(vals)
+
+
+def _kinematic_jacobians(eta, nu_om):
+    """Model Jacobian A (n, 12, 12) at states with angles `eta` (n, 3) and velocities (n, 6)."""
+    from odin_id.model import jacobian_function
+    from odin_id.params import load_params
+    n = eta.shape[0]
+    X = np.zeros((12, n))
+    X[3:6] = eta.T
+    X[6:12] = nu_om.T
+    f = jacobian_function().map(n)
+    # the kinematic blocks do not depend on the parameters or control
+    A = np.array(f(X, np.zeros((6, n)), load_params().to_vector())[0])
+    return A.reshape(12, n, 12).transpose(1, 0, 2)
+
+
+def _body_frame(t, xs, Ps):
+    """Earth-frame axis estimates (n, 6, 3) with covariances -> the state.csv DataFrame."""
+    pos = xs[:, :, 0]
+    rate = xs[:, :, 1]
+    acc = xs[:, :, 2]
+    var = np.stack([Ps[:, :, i, i] for i in range(3)], axis=2)  # (n, 6, 3)
+    eta = pos[:, 3:6]
+    A0 = _kinematic_jacobians(eta, np.zeros((t.size, 6)))
+    R = A0[:, 0:3, 6:9]
+    E = A0[:, 3:6, 9:12]
+    nu = np.einsum("nji,nj->ni", R, rate[:, 0:3])
+    om = np.linalg.solve(E, rate[:, 3:6, None])[..., 0]
+    A = _kinematic_jacobians(eta, np.concatenate([nu, om], axis=1))
+    nud = np.einsum("nji,nj->ni", R, acc[:, 0:3] - np.einsum("nij,nj->ni", A[:, 0:3, 3:6], rate[:, 3:6]))
+    omd = np.linalg.solve(E, (acc[:, 3:6] - np.einsum("nij,nj->ni", A[:, 3:6, 3:6], rate[:, 3:6]))[..., None])[..., 0]
+    Einv = np.linalg.inv(E)
+    sd_nu = np.sqrt(np.einsum("nji,nj->ni", R ** 2, var[:, 0:3, 1]))
+    sd_om = np.sqrt(np.einsum("nij,nj->ni", Einv ** 2, var[:, 3:6, 1]))
+    sd_nud = np.sqrt(np.einsum("nji,nj->ni", R ** 2, var[:, 0:3, 2]))
+    sd_omd = np.sqrt(np.einsum("nij,nj->ni", Einv ** 2, var[:, 3:6, 2]))
+    cols = {"t_s": t}
+    for j, c in enumerate(_POS_COLS):
+        cols[c] = pos[:, j]
+    for j, c in enumerate(_BODY_COLS):
+        cols[c] = (nu if j < 3 else om)[:, j % 3]
+    for j, c in enumerate(_ACC_COLS):
+        cols[c] = (nud if j < 3 else omd)[:, j % 3]
+    for j, c in enumerate(_RATE_COLS):
+        cols[c] = rate[:, j]
+    for j, c in enumerate(_POS_COLS):
+        cols[c + "_sd"] = np.sqrt(var[:, j, 0])
+    for j, c in enumerate(_BODY_COLS):
+        cols[c + "_sd"] = (sd_nu if j < 3 else sd_om)[:, j % 3]
+    for j, c in enumerate(_ACC_COLS):
+        cols[c + "_sd"] = (sd_nud if j < 3 else sd_omd)[:, j % 3]
+    return pd.DataFrame(cols, columns=list(STATE_COLUMNS))
