@@ -1,0 +1,272 @@
+/* ODIN FMU: instance creation, logging, argument checks and the co-simulation integrator.
+ * Shared by fmi2Functions.c and fmi3Functions.c; model specifics are in config.h and model.c. */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "model.h"
+
+static const char *const logCategoryNames[N_LOG_CATEGORIES] = {"logEvents", "logStatusError", "logFmiCalls"};
+
+static char *copyString(const char *s) {
+    size_t n;
+    char *out;
+    if (!s) return NULL;
+    n = strlen(s);
+    out = (char *)malloc(n + 1);
+    if (out) memcpy(out, s, n + 1);
+    return out;
+}
+
+static void forwardMessage(ModelInstance *comp, Status status, int category, const char *format, va_list args) {
+    char message[1024];
+    if (!comp || !comp->forward) return;
+    vsnprintf(message, sizeof(message), format, args);
+    comp->forward(comp, status, logCategoryNames[category], message);
+}
+
+void logEvent(ModelInstance *comp, const char *format, ...) {
+    va_list args;
+    if (!comp || !comp->loggingOn || !comp->logCategories[LOG_EVENTS]) return;
+    va_start(args, format);
+    forwardMessage(comp, OK, LOG_EVENTS, format, args);
+    va_end(args);
+}
+
+/* Errors are always reported: an importer needs the reason of an fmiError even with logging off. */
+void logError(ModelInstance *comp, const char *format, ...) {
+    va_list args;
+    if (!comp) return;
+    va_start(args, format);
+    forwardMessage(comp, Error, LOG_ERRORS, format, args);
+    va_end(args);
+}
+
+void logCall(ModelInstance *comp, const char *function) {
+    if (!comp || !comp->loggingOn || !comp->logCategories[LOG_FMI_CALLS]) return;
+    {
+        char message[256];
+        snprintf(message, sizeof(message), "%s (state %s, time %.17g)", function, stateName(comp->state),
+                 comp->time);
+        comp->forward(comp, OK, logCategoryNames[LOG_FMI_CALLS], message);
+    }
+}
+
+const char *stateName(ModelState state) {
+    switch (state) {
+        case StartAndEnd: return "StartAndEnd";
+        case Instantiated: return "Instantiated";
+        case InitializationMode: return "InitializationMode";
+        case EventMode: return "EventMode";
+        case ContinuousTimeMode: return "ContinuousTimeMode";
+        case StepMode: return "StepMode";
+        case StepInProgress: return "StepInProgress";
+        case StepFailed: return "StepFailed";
+        case StepCanceled: return "StepCanceled";
+        case Terminated: return "Terminated";
+        case ErrorState: return "Error";
+        case FatalState: return "Fatal";
+        case ConfigurationMode: return "ConfigurationMode";
+        default: return "unknown state";
+    }
+}
+
+ModelInstance *createModelInstance(const char *instanceName, const char *token, const char *resourceLocation,
+                                   bool loggingOn, InterfaceType type, void *environment,
+                                   void *importerLogger, MessageForwarder forward, const char *function) {
+    ModelInstance tmp, *comp;
+    int i;
+
+    /* a temporary instance so that argument errors can be logged before allocation */
+    memset(&tmp, 0, sizeof(tmp));
+    tmp.instanceName = (char *)(instanceName ? instanceName : "?");
+    tmp.environment = environment;
+    tmp.importerLogger = importerLogger;
+    tmp.forward = importerLogger ? forward : NULL;
+
+    if (!instanceName || instanceName[0] == '\0') {
+        logError(&tmp, "%s: Missing instance name.", function);
+        return NULL;
+    }
+    if (!token || strcmp(token, INSTANTIATION_TOKEN) != 0) {
+        logError(&tmp, "%s: Wrong instantiation token (GUID) \"%s\", expected \"%s\": the binary does not "
+                 "belong to this modelDescription.xml.", function, token ? token : "NULL", INSTANTIATION_TOKEN);
+        return NULL;
+    }
+    comp = (ModelInstance *)calloc(1, sizeof(ModelInstance));
+    if (!comp) {
+        logError(&tmp, "%s: Out of memory.", function);
+        return NULL;
+    }
+    comp->instanceName = copyString(instanceName);
+    comp->resourceLocation = copyString(resourceLocation);
+    comp->type = type;
+    comp->environment = environment;
+    comp->importerLogger = importerLogger;
+    comp->forward = tmp.forward;
+    comp->loggingOn = loggingOn;
+    for (i = 0; i < N_LOG_CATEGORIES; i++) comp->logCategories[i] = true;
+    comp->state = Instantiated;
+    comp->time = 0.0;
+    comp->startTime = 0.0;
+    setStartValues(comp);
+    comp->isDirtyValues = true;
+    logEvent(comp, "%s: instance \"%s\" of %s created (%s).", function, instanceName, MODEL_IDENTIFIER_STRING,
+             type == ModelExchange ? "Model Exchange" : "Co-Simulation");
+    return comp;
+}
+
+void freeModelInstance(ModelInstance *comp) {
+    if (!comp) return;
+    free(comp->instanceName);
+    free(comp->resourceLocation);
+    free(comp);
+}
+
+Status setDebugLogging(ModelInstance *comp, bool loggingOn, size_t nCategories, const char *const categories[]) {
+    size_t i;
+    int j;
+    if (nCategories > 0 && nullPointer(comp, "SetDebugLogging", "categories[]", categories)) return Error;
+    comp->loggingOn = loggingOn;
+    for (j = 0; j < N_LOG_CATEGORIES; j++) comp->logCategories[j] = nCategories == 0 ? loggingOn : false;
+    for (i = 0; i < nCategories; i++) {
+        bool found = false;
+        if (nullPointer(comp, "SetDebugLogging", "categories[i]", categories[i])) return Error;
+        for (j = 0; j < N_LOG_CATEGORIES; j++) {
+            if (strcmp(categories[i], logCategoryNames[j]) == 0) {
+                comp->logCategories[j] = loggingOn;
+                found = true;
+            }
+        }
+        if (!found) {
+            logError(comp, "SetDebugLogging: Unknown log category \"%s\" (known: logEvents, logStatusError, "
+                     "logFmiCalls).", categories[i]);
+            return Error;
+        }
+    }
+    return OK;
+}
+
+bool allowedState(ModelInstance *comp, int mask, const char *function) {
+    if (!comp) return false;  /* nothing to log to: the importer passed a NULL instance */
+    logCall(comp, function);
+    if (!(comp->state & mask)) {
+        logError(comp, "%s: Illegal call sequence: not allowed in state %s.", function, stateName(comp->state));
+        return false;
+    }
+    return true;
+}
+
+bool nullPointer(ModelInstance *comp, const char *function, const char *argument, const void *pointer) {
+    if (pointer == NULL) {
+        logError(comp, "%s: Invalid argument %s = NULL.", function, argument);
+        return true;
+    }
+    return false;
+}
+
+bool invalidNumber(ModelInstance *comp, const char *function, const char *argument, size_t actual,
+                   size_t expected) {
+    if (actual != expected) {
+        logError(comp, "%s: Invalid argument %s = %lu, expected %lu.", function, argument, (unsigned long)actual,
+                 (unsigned long)expected);
+        return true;
+    }
+    return false;
+}
+
+bool settable(ModelInstance *comp, ValueReference vr, int mask) {
+    if (!(comp->state & mask)) {
+        logError(comp, "Variable %s (value reference %u) cannot be set in state %s.", variableName(vr),
+                 (unsigned)vr, stateName(comp->state));
+        return false;
+    }
+    return true;
+}
+
+Status unexpectedValueReference(ModelInstance *comp, const char *function, ValueReference vr) {
+    logError(comp, "%s: Unexpected value reference: %u.", function, (unsigned)vr);
+    return Error;
+}
+
+Status notSupported(ModelInstance *comp, const char *function, const char *reason) {
+    logError(comp, "%s: Not supported by this FMU (%s).", function, reason);
+    return Error;
+}
+
+Status getDerivatives(ModelInstance *comp, double dx[]) {
+    Status status = OK;
+    int i;
+    if (comp->isDirtyValues) {
+        status = calculateValues(comp);
+        if (status > Warning) return status;
+        comp->isDirtyValues = false;
+    }
+    for (i = 0; i < NX; i++) dx[i] = M(dx)[i];
+    return status;
+}
+
+/* Co-simulation: classical fixed-step Runge-Kutta 4 with the inputs held over the communication step.
+ * The step h is split into n = ceil(h / integrator_step) equal sub-steps. */
+Status doFixedStep(ModelInstance *comp, double h) {
+    double x[NX], k1[NX], k2[NX], k3[NX], k4[NX], xs[NX];
+    double hs;
+    long n, s;
+    int i;
+    Status status;
+
+    n = (long)ceil(h / M(integrator_step) - 1e-9);
+    if (n < 1) n = 1;
+    hs = h / (double)n;
+    getContinuousStates(comp, x);
+    for (s = 0; s < n; s++) {
+        if ((status = evaluateDerivatives(comp, x, k1)) > Warning) return status;
+        for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k1[i];
+        if ((status = evaluateDerivatives(comp, xs, k2)) > Warning) return status;
+        for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k2[i];
+        if ((status = evaluateDerivatives(comp, xs, k3)) > Warning) return status;
+        for (i = 0; i < NX; i++) xs[i] = x[i] + hs * k3[i];
+        if ((status = evaluateDerivatives(comp, xs, k4)) > Warning) return status;
+        for (i = 0; i < NX; i++) x[i] += hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    setContinuousStates(comp, x);
+    comp->time += h;
+    comp->isDirtyValues = true;
+    return OK;
+}
+
+void readSnapshot(ModelInstance *comp, Snapshot *snapshot) {
+    snapshot->time = comp->time;
+    snapshot->data = comp->data;
+}
+
+void writeSnapshot(ModelInstance *comp, const Snapshot *snapshot) {
+    comp->time = snapshot->time;
+    comp->data = snapshot->data;
+    comp->isDirtyValues = true;
+}
+
+/* Serialized FMU state: the instantiation token (so a state from another FMU is refused), then the
+ * snapshot's bytes. Valid on the same platform and build only, as the FMI standard allows. */
+size_t serializedSnapshotSize(void) {
+    return sizeof(INSTANTIATION_TOKEN) + sizeof(Snapshot);
+}
+
+void serializeSnapshot(const Snapshot *snapshot, unsigned char buffer[]) {
+    memcpy(buffer, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN));
+    memcpy(buffer + sizeof(INSTANTIATION_TOKEN), snapshot, sizeof(Snapshot));
+}
+
+Status deserializeSnapshot(ModelInstance *comp, const char *function, const unsigned char buffer[], size_t size,
+                           Snapshot *snapshot) {
+    if (invalidNumber(comp, function, "size", size, serializedSnapshotSize())) return Error;
+    if (memcmp(buffer, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN)) != 0) {
+        logError(comp, "%s: The serialized state was not made by this FMU (instantiation token differs).",
+                 function);
+        return Error;
+    }
+    memcpy(snapshot, buffer + sizeof(INSTANTIATION_TOKEN), sizeof(Snapshot));
+    return OK;
+}
