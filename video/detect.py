@@ -526,28 +526,37 @@ def measure_heading_marker(gray, det, polarity=0, n_bins=72, ring=(0.25, 0.8)):
     radii = np.linspace(ring[0], ring[1], 6, dtype=np.float32) * np.float32(det.radius_px)
     xs = (det.u_px + c[:, None] * radii[None, :]).astype(np.float32)
     ys = (det.v_px + s[:, None] * radii[None, :]).astype(np.float32)
-    prof = _sample(gray, xs, ys).astype(np.float32).mean(axis=1)
-    q = prof - np.tile(np.mean(prof.reshape(4, -1), axis=0), 4)
-    ang = np.arange(n_bins) * (2 * np.pi / n_bins)
-    basis = np.column_stack([np.cos(ang), np.sin(ang)])
-    coef, *_ = np.linalg.lstsq(basis, q, rcond=None)
-    q = q - basis @ coef
+    prof = _sample(gray, xs, ys).astype(np.float32).mean(axis=1).astype(float)
+    q = prof - np.median(prof)
     if polarity == 0:
-        kp, kn = int(np.argmax(q)), int(np.argmin(q))
-        sign = 1.0 if q[kp] >= -q[kn] else -1.0
+        sign = 1.0 if q.max() >= -q.min() else -1.0
     else:
         sign = float(np.sign(polarity))
-    qs = q * sign
-    k = int(np.argmax(qs))
-    q0, q1, q2 = qs[(k - 1) % n_bins], qs[k], qs[(k + 1) % n_bins]
-    den = q0 - 2 * q1 + q2
-    off = float(np.clip(0.5 * (q0 - q2) / den, -0.5, 0.5)) if den < 0 else 0.0
-    angle = (k + off) * (2 * np.pi / n_bins)
-    # noise: robust spread of the profile away from the peak and its three 90-degree ghosts
-    d = np.minimum.reduce([np.abs(((np.arange(n_bins) - k - j * n_bins // 4 + n_bins // 2) % n_bins)
-                                  - n_bins // 2) for j in range(4)])
-    rest = qs[d > max(3, n_bins // 24)]
-    noise = 1.4826 * np.median(np.abs(rest - np.median(rest))) + 0.3
+    k = int(np.argmax(sign * q))
+    # the peak region (bins above 30 % of the peak, plus two), excluded from the baseline and the noise
+    above = sign * q > 0.3 * sign * q[k]
+    region = np.zeros(n_bins, bool)
+    for direction in (1, -1):
+        j = k
+        while above[j % n_bins] and abs(j - k) < n_bins // 2:
+            region[j % n_bins] = True
+            j += direction
+    region = np.convolve(np.concatenate([region[-2:], region, region[:2]]).astype(float), np.ones(5), "valid") > 0
+    ang = np.arange(n_bins) * (2 * np.pi / n_bins)
+    basis = np.column_stack([np.ones(n_bins), np.cos(ang), np.sin(ang)])   # offset + directional shading
+    out = ~region
+    if out.sum() < 8:
+        return MarkerDetection(float("nan"), 0.0, 0.0)
+    coef, *_ = np.linalg.lstsq(basis[out], prof[out], rcond=None)
+    qs = sign * (prof - basis @ coef)
+    k = int(np.argmax(np.where(region, qs, -np.inf)))
+    q1 = qs[k]
+    # the marker's angle: circular centroid of the peak region weighted by its depth above 30 % of the peak
+    wgt = np.where(region, np.clip(qs - 0.3 * q1, 0, None), 0.0)
+    angle = float(np.angle(np.sum(wgt * np.exp(1j * ang)))) if wgt.sum() > 0 else float(ang[k])
+    rest = qs[out]
+    noise = 1.4826 * np.median(np.abs(rest - np.median(rest))) + 0.5
     strength = float(q1 / noise)
-    conf = float(np.clip((strength - 4.0) / 8.0, 0.0, 1.0))
+    # a marker is narrow: a peak region wider than a quarter turn is shading, not a marker
+    conf = float(np.clip((strength - 4.0) / 8.0, 0.0, 1.0)) if region.sum() <= n_bins // 4 + 4 else 0.0
     return MarkerDetection(float(np.arctan2(np.sin(angle), np.cos(angle))), conf, strength)
