@@ -1,0 +1,371 @@
+"""FMU export (odin_id.fmu): validation, simulation against the native simulator, tunable parameters,
+the FMI layer's defensive checks, FMU state, the binary's dependencies and rebuilding from sources/.
+
+Each needed FMU variant is compiled once per module (fixtures); the native reference is
+odin_id.simulate.simulate (DOP853, rtol 1e-10) on the same zero-order-hold inputs.
+"""
+import ctypes
+import re
+import shutil
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
+
+from odin_id.controls import sampled_control, thruster_voltage_control
+from odin_id.fmu import FmuBuildError, export_fmu
+from odin_id.fmu.check import fmpy_input_table, reference_inputs
+from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
+from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
+from odin_id.simulate import simulate
+
+X0 = np.array([0.3, -0.2, 1.0, 0.05, -0.04, 0.3, 0.1, 0.0, -0.05, 0.0, 0.02, -0.01])
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory, table2):
+    """FMI 2 and FMI 3, ME + CS, thruster inputs; FMI 2 ME + CS force inputs."""
+    d = tmp_path_factory.mktemp("fmu")
+    out = {}
+    for key, fmi, inputs in (("fmi2", 2, "thrusters"), ("fmi3", 3, "thrusters"), ("forces", 2, "forces")):
+        out[key] = export_fmu(table2, d / f"odin_{key}.fmu", fmi_version=fmi, kind="both", inputs=inputs).path
+    return out
+
+
+def _thruster_run(table2, t_end=30.0):
+    t_s, volts = reference_inputs("thrusters", t_end)
+    return t_s, volts, fmpy_input_table(t_s, volts, THRUSTER_NAMES, t_end)
+
+
+def _fmpy(path, kind, table, t_end, start_values, rtol=1e-10, step=0.01):
+    args = dict(stop_time=t_end, input=table, start_values=start_values, output=list(STATE_NAMES),
+                output_interval=step)
+    if kind == "me":
+        res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=rtol,
+                           record_events=False, **args)
+    else:
+        res = simulate_fmu(str(path), fmi_type="CoSimulation", **args)
+    return res["time"], np.column_stack([res[n] for n in STATE_NAMES])
+
+
+# -- modelDescription.xml ---------------------------------------------------------------------------
+@pytest.mark.parametrize("key", ["fmi2", "fmi3", "forces"])
+def test_validator_reports_no_problems(fmus, key):
+    assert validate_fmu(str(fmus[key])) == []
+    md = read_model_description(str(fmus[key]))
+    assert md.modelExchange is not None and md.coSimulation is not None
+    assert md.fmiVersion == ("3.0" if key == "fmi3" else "2.0")
+
+
+@pytest.mark.parametrize("key", ["fmi2", "fmi3"])
+def test_variables_names_units_order_and_start_values(fmus, key, table2):
+    md = read_model_description(str(fmus[key]))
+    by_causality = lambda c: [v for v in md.modelVariables if v.causality == c]  # noqa: E731
+    outs = by_causality("output")
+    assert [v.name for v in outs] == list(STATE_NAMES)
+    assert [v.unit for v in outs] == list(STATE_UNITS)
+    assert all(v.description for v in outs)
+    assert [v.name for v in by_causality("input")] == list(THRUSTER_NAMES)
+    assert {v.unit for v in by_causality("input")} == {"V"}
+    params = {v.name: v for v in by_causality("parameter")}
+    for name, unit, value in zip(MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, table2.to_vector()):
+        assert params[name].variability == "tunable" and params[name].unit == unit
+        assert float(params[name].start) == value
+    for t in table2.thrusters:
+        for j, n in enumerate(t.newtons):
+            v = params[f"thrust_{t.name}_{j + 1}"]
+            assert v.variability == "tunable" and v.unit == "N" and float(v.start) == n
+    assert params["integrator_step_s"].unit == "s"
+    assert len(params) == 27 + sum(len(t.newtons) for t in table2.thrusters) + 1
+    units = {u.name for u in md.unitDefinitions}
+    assert {"N.s/m", "N.m.s3/rad3", "kg.m2", "V", "rad/s2"} <= units
+    # derivatives point at their states, in order
+    ders = [d.variable for d in md.derivatives]
+    assert [d.derivative.name for d in ders] == list(STATE_NAMES)
+
+
+def test_force_inputs_in_model_order(fmus):
+    md = read_model_description(str(fmus["forces"]))
+    ins = [v for v in md.modelVariables if v.causality == "input"]
+    assert [v.name for v in ins] == list(CONTROL_NAMES)
+    assert [v.unit for v in ins] == list(CONTROL_UNITS)
+    assert not any(v.name.startswith("thrust_") for v in md.modelVariables)
+
+
+# -- simulation against the native model --------------------------------------------------------------
+@pytest.mark.parametrize("key", ["fmi2", "fmi3"])
+def test_model_exchange_matches_native_dop853(fmus, key, table2):
+    t_s, volts, table = _thruster_run(table2)
+    sv = dict(zip(STATE_NAMES, X0))
+    t, x = _fmpy(fmus[key], "me", table, 30.0, sv)
+    native = simulate(thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, x0=X0, t_eval=t)
+    assert t[0] == 0.0 and t[-1] == pytest.approx(30.0) and t.size == 3001
+    err = np.max(np.abs(x - native.x), axis=0)
+    assert np.all(err <= 1e-6), dict(zip(STATE_NAMES, err))
+    assert np.ptp(native.x[:, 0]) > 0.5 and np.ptp(native.x[:, 5]) > 0.5   # the run really moves and turns
+
+
+@pytest.mark.parametrize("key", ["fmi2", "fmi3"])
+def test_co_simulation_10ms_matches_native(fmus, key, table2):
+    t_s, volts, table = _thruster_run(table2)
+    t, x = _fmpy(fmus[key], "cs", table, 30.0, dict(zip(STATE_NAMES, X0)))
+    native = simulate(thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, x0=X0, t_eval=t)
+    assert t.size == 3001
+    err = np.max(np.abs(x - native.x), axis=0)
+    assert np.all(err <= 1e-4), dict(zip(STATE_NAMES, err))
+
+
+def test_co_simulation_substeps_follow_the_step_parameter(fmus, table2):
+    """A 0.5 s RK4 step is visibly less accurate than 10 ms sub-steps: the parameter is used."""
+    t_s, volts, table = _thruster_run(table2)
+    native = simulate(thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, t_eval=np.arange(61) * 0.5)
+    errs = []
+    for h in (0.5, 0.01):
+        t, x = _fmpy(fmus["fmi2"], "cs", table, 30.0, {"integrator_step_s": h}, step=0.5)
+        errs.append(np.max(np.abs(x - native.x)))
+    assert errs[1] < 1e-6 < errs[0]
+
+
+def test_force_inputs_match_native(fmus, table2):
+    t_s, u = reference_inputs("forces", 30.0)
+    table = fmpy_input_table(t_s, u, CONTROL_NAMES, 30.0)
+    t, x = _fmpy(fmus["forces"], "me", table, 30.0, {})
+    native = simulate(sampled_control(t_s, u, t_end=30.0), table2, t_eval=t)
+    assert np.max(np.abs(x - native.x)) <= 1e-6
+
+
+def test_tunable_parameters_change_the_result_as_the_native_model(fmus, table2):
+    t_s, volts, table = _thruster_run(table2, t_end=20.0)
+    changes = {"drag_lin_1": -60.0, "rot_drag_lin_3": -4.0, "zB": -0.02, "thrust_h2_7": 8.0}
+    t, x_changed = _fmpy(fmus["fmi3"], "me", table, 20.0, dict(changes))
+    newtons = [list(n) for n in table2.thruster_newtons]
+    newtons[1][6] = 8.0
+    changed = table2.replace(drag_lin=(-60.0, -27.03, -27.03), rot_drag_lin=(-13.79, -13.79, -4.0),
+                             cb_m=(0.0009, 0.0002, -0.02)).with_thruster_newtons(newtons)
+    native = simulate(thruster_voltage_control(t_s, volts, changed, t_end=20.0), changed, t_eval=t)
+    baseline = simulate(thruster_voltage_control(t_s, volts, table2, t_end=20.0), table2, t_eval=t)
+    assert np.max(np.abs(x_changed - native.x)) <= 1e-6
+    assert np.max(np.abs(x_changed - baseline.x)) > 1e-2      # the change matters
+
+
+# -- the shared library ------------------------------------------------------------------------------
+def _unzip(path, tmp_path):
+    d = tmp_path / path.stem
+    with zipfile.ZipFile(path) as zf:
+        zf.extractall(d)
+    return d
+
+
+@pytest.mark.parametrize("key,folder", [("fmi2", "linux64"), ("fmi3", "x86_64-linux")])
+def test_binary_needs_only_the_c_runtime(fmus, key, folder, tmp_path):
+    so = _unzip(fmus[key], tmp_path) / "binaries" / folder / "odin.so"
+    out = subprocess.run(["ldd", str(so)], capture_output=True, text=True, check=True).stdout
+    libs = re.findall(r"^\s*(\S+)", out, flags=re.M)
+    assert not re.search(r"casadi|python", out, flags=re.I)
+    assert all(re.match(r"(linux-vdso|libc\.so|libm\.so|/lib64/ld-linux)", lib) for lib in libs), libs
+
+
+@pytest.mark.parametrize("key,version", [("fmi2", 2), ("fmi3", 3)])
+def test_every_standard_function_is_exported_and_sources_rebuild(fmus, key, version, tmp_path):
+    """Every function the FMI header declares is in the binary; sources/ alone compiles to the same set."""
+    d = _unzip(fmus[key], tmp_path)
+    header = (d / "sources" / f"fmi{version}Functions.h").read_text()
+    declared = set(re.findall(rf"FMI{version}_Export\s+\w+TYPE\s+(fmi{version}\w+);", header))
+    assert len(declared) == {2: 44, 3: 75}[version]       # the regex found the whole API
+    # FMI 3: sources/buildDescription.xml (schema-validated by fmpy); FMI 2: <SourceFiles> of the description
+    (config,) = read_model_description(str(d)).buildConfigurations
+    files = config.sourceFileSets[0].sourceFiles
+    if version == 3:
+        from fmpy.model_description import read_build_description
+        (config3,) = read_build_description(str(d), validate=True)
+        assert config3.sourceFileSets[0].sourceFiles == files
+    rebuilt = tmp_path / "rebuilt.so"
+    subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-I", str(d / "sources"), "-o",
+                    str(rebuilt), *[str(d / "sources" / f) for f in files], "-lm"], check=True)
+    for so in (rebuilt, next((d / "binaries").rglob("odin.so"))):
+        names = set(subprocess.run(["nm", "-D", "--defined-only", str(so)], capture_output=True, text=True,
+                                   check=True).stdout.split())
+        assert declared <= names, declared - names
+        assert not {n for n in names if n.startswith("odin_")}, "internal symbols must stay hidden"
+
+
+# -- the FMI layer: call sequence, value references, NULL pointers, FMU state -------------------------
+class _Log2:
+    """fmi2 callbacks collecting the FMU's log messages."""
+
+    def __init__(self):
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
+            fmi2CallbackFreeMemoryTYPE
+        from fmpy import calloc, free
+        self.messages = []
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+
+    def _log(self, env, name, status, category, message):
+        self.messages.append((status, category.decode(), message.decode()))
+
+
+def _slave2(path, tmp_path, kind="cs"):
+    from fmpy.fmi2 import FMU2Model, FMU2Slave
+    md = read_model_description(str(path))
+    unzip = extract(str(path), str(tmp_path / f"x_{kind}"))
+    cls = FMU2Slave if kind == "cs" else FMU2Model
+    fmu = cls(guid=md.guid, unzipDirectory=unzip, modelIdentifier="odin", instanceName="test")
+    return md, fmu
+
+
+def _vr(md, name):
+    return next(v.valueReference for v in md.modelVariables if v.name == name)
+
+
+def test_fmi2_call_sequence_value_references_and_null_pointers(fmus, tmp_path):
+    md, fmu = _slave2(fmus["fmi2"], tmp_path)
+    log = _Log2()
+    fmu.instantiate(callbacks=log.callbacks)
+    with pytest.raises(FMICallException):           # before initialization
+        fmu.doStep(0.0, 0.01)
+    assert any("fmi2DoStep: Illegal call sequence" in m for _, _, m in log.messages)
+    with pytest.raises(FMICallException):
+        fmu.getReal([_vr(md, "b1")])                  # not allowed in Instantiated
+    fmu.setReal([_vr(md, "b3")], [2.0])               # a state start value: allowed before initialization
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    assert fmu.getReal([_vr(md, "b3")]) == [2.0]
+    for bad in ([9999], [_vr(md, "der(b1)")], [_vr(md, "integrator_step_s")]):
+        log.messages.clear()
+        with pytest.raises(FMICallException):
+            fmu.setReal(bad, [1.0])
+        assert log.messages and log.messages[-1][0] == 3          # fmi2Error, with a message
+    msgs = " ".join(m for _, _, m in log.messages)
+    log.messages.clear()
+    with pytest.raises(FMICallException):
+        fmu.getReal([9999])
+    assert "Unexpected value reference: 9999" in log.messages[-1][2]
+    assert "integrator_step_s" in msgs and "cannot be set in state StepMode" in msgs
+    with pytest.raises(FMICallException):
+        fmu.setReal([_vr(md, "drag_lin_1")], [float("nan")])
+    assert "drag_lin_1" in log.messages[-1][2] and "non-finite" in log.messages[-1][2]
+    # NULL pointers are refused, not dereferenced
+    status = fmu.dll.fmi2GetReal(ctypes.c_void_p(fmu.component), None, ctypes.c_size_t(1), None)
+    assert status == 3 and "Invalid argument vr = NULL" in log.messages[-1][2]
+    assert fmu.dll.fmi2GetDirectionalDerivative(ctypes.c_void_p(fmu.component), None, 0, None, 0, None, None) == 3
+    assert "Not supported" in log.messages[-1][2]
+    fmu.doStep(0.0, 0.5)
+    with pytest.raises(FMICallException):          # a communication point that is not the FMU's time
+        fmu.doStep(0.2, 0.1)
+    assert "currentCommunicationPoint" in log.messages[-1][2]
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+def test_fmi2_wrong_guid_is_refused(fmus, tmp_path):
+    md, fmu = _slave2(fmus["fmi2"], tmp_path)
+    fmu.guid = "{00000000-0000-0000-0000-000000000000}"
+    log = _Log2()
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        fmu.instantiate(callbacks=log.callbacks)
+    assert "Wrong instantiation token" in log.messages[-1][2]
+
+
+@pytest.mark.parametrize("key", ["fmi2", "fmi3"])
+def test_fmu_state_get_set_and_serialize_restore_exactly(fmus, key, tmp_path):
+    md = read_model_description(str(fmus[key]))
+    unzip = extract(str(fmus[key]), str(tmp_path / "x"))
+    vr_in = [_vr(md, n) for n in THRUSTER_NAMES]
+    vr_x = [_vr(md, n) for n in STATE_NAMES]
+    if key == "fmi2":
+        from fmpy.fmi2 import FMU2Slave
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="odin", instanceName="s")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        get, put = fmu.getReal, fmu.setReal
+        get_state, set_state, ser, deser = fmu.getFMUstate, fmu.setFMUstate, fmu.serializeFMUstate, \
+            fmu.deSerializeFMUstate
+        step = lambda t, h: fmu.doStep(t, h)  # noqa: E731
+    else:
+        from fmpy.fmi3 import FMU3Slave
+        fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="odin", instanceName="s")
+        fmu.instantiate()
+        fmu.enterInitializationMode(startTime=0.0)
+        fmu.exitInitializationMode()
+        get, put = fmu.getFloat64, fmu.setFloat64
+        get_state, set_state, ser, deser = fmu.getFMUState, fmu.setFMUState, fmu.serializeFMUState, \
+            fmu.deserializeFMUState
+        step = lambda t, h: fmu.doStep(t, h)  # noqa: E731
+
+    def run(t0, t1, volts):
+        put(vr_in, list(volts))
+        t = t0
+        while t < t1 - 1e-9:
+            step(t, 0.05)
+            t += 0.05
+        return np.array(get(vr_x))
+
+    run(0.0, 2.0, [3, 3, -3, -3, -4, -4, -4, -4])
+    saved = get_state()
+    blob = ser(saved)
+    x_a = run(2.0, 4.0, [4, -2, 4, -2, -1, -1, 1, 1])
+    set_state(saved)
+    x_b = run(2.0, 4.0, [4, -2, 4, -2, -1, -1, 1, 1])
+    restored = deser(blob)
+    set_state(restored)
+    x_c = run(2.0, 4.0, [4, -2, 4, -2, -1, -1, 1, 1])
+    assert np.linalg.norm(x_a[:3]) > 0.1
+    assert np.array_equal(x_a, x_b) and np.array_equal(x_a, x_c)
+    with pytest.raises(Exception):                        # a corrupted blob is refused
+        deser(b"\0" * len(blob))
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+def test_singular_pitch_is_an_error_with_a_message(fmus, capsys):
+    with pytest.raises(Exception):
+        simulate_fmu(str(fmus["fmi3"]), fmi_type="ModelExchange", stop_time=1.0,
+                     start_values={"theta": np.pi / 2})
+    assert "Euler-angle singularity" in capsys.readouterr().out
+
+
+def test_fmu_kind_me_refuses_co_simulation(tmp_path, table2, capsys):
+    path = export_fmu(table2, tmp_path / "me.fmu", fmi_version=3, kind="me", inputs="forces").path
+    assert validate_fmu(str(path)) == []
+    md = read_model_description(str(path))
+    assert md.coSimulation is None and md.modelExchange is not None
+    with pytest.raises(Exception):
+        simulate_fmu(str(path), fmi_type="CoSimulation", stop_time=0.1)
+    res = simulate_fmu(str(path), fmi_type="ModelExchange", stop_time=1.0, start_values={"phi_nu1": 8.0})
+    assert res["nu1"][-1] > 0.01
+
+
+# -- bad input -----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kw,match", [({"inputs": "volts"}, r"unknown `inputs` 'volts'.*thrusters, forces"),
+                                      ({"kind": "hybrid"}, r"unknown `kind`.*me, cs, both"),
+                                      ({"fmi_version": 1}, r"unknown `fmi_version`"),
+                                      ({"integrator_step_s": 0.0}, r"integrator_step_s")])
+def test_bad_arguments(tmp_path, table2, kw, match):
+    with pytest.raises(ValueError, match=match):
+        export_fmu(table2, tmp_path / "x.fmu", **kw)
+    assert not list(tmp_path.iterdir())
+
+
+def test_failed_compile_leaves_nothing_and_shows_the_compiler_message(tmp_path, table2):
+    cc = tmp_path / "broken-cc"
+    cc.write_text("#!/bin/sh\necho 'model.c:1:1: error: simulated compiler failure' >&2\nexit 1\n")
+    cc.chmod(0o755)
+    out = tmp_path / "out" / "odin.fmu"
+    with pytest.raises(FmuBuildError, match="simulated compiler failure") as exc:
+        export_fmu(table2, out, cc=str(cc))
+    assert "error: simulated compiler failure" in exc.value.compiler_output
+    assert not out.exists()
+    assert not out.parent.exists() or not list(out.parent.iterdir())    # no temporary file left either
+    with pytest.raises(FmuBuildError, match="not found"):
+        export_fmu(table2, out, cc=str(tmp_path / "no-such-compiler"))
+    assert shutil.which("gcc")
