@@ -152,6 +152,17 @@ def test_tunable_parameters_change_the_result_as_the_native_model(fmus, table2):
     assert np.max(np.abs(x_changed - baseline.x)) > 1e-2      # the change matters
 
 
+def test_check_fmu_library_call_and_structure_guard(fmus, table2):
+    from odin_id.fmu import check_fmu
+    res = check_fmu(fmus["fmi2"], t_end=10.0, x0=X0)
+    assert res.success and res.problems == [] and set(res.max_abs_diff) == {"me", "cs"}
+    assert np.max(res.max_abs_diff["me"]) <= 1e-6 and np.max(res.max_abs_diff["cs"]) <= 1e-4
+    maps = list(table2.thrusters)
+    maps[0] = maps[0].__class__("h1", (-5.0, -3.0, -2.0, -0.5, 0.5, 2.0, 3.5, 5.0), maps[0].newtons)
+    with pytest.raises(ValueError, match="fixed structure"):
+        check_fmu(fmus["fmi2"], table2.replace(thrusters=tuple(maps)))
+
+
 # -- the shared library ------------------------------------------------------------------------------
 def _unzip(path, tmp_path):
     d = tmp_path / path.stem

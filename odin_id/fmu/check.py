@@ -158,7 +158,8 @@ def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-
         The .fmu.
     params : VehicleParams, optional
         Parameters for both sides (set in the FMU as start values). Default: the set stored in the
-        FMU. Its thruster-map breakpoints and TCMs must be the FMU's (fixed structure).
+        FMU. For thruster inputs its thruster-map breakpoints and TCMs must be the FMU's (fixed
+        structure).
     t_end : float, default 30.0
         Simulated time [s].
     x0 : array_like, shape (12,), optional
@@ -191,7 +192,7 @@ def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-
     stored = fmu_params(path)
     if params is None:
         params = stored
-    elif not _same_structure(params, stored):
+    elif inputs == "thrusters" and not _same_structure(params, stored):
         raise ValueError("`params`: the thruster maps' voltage breakpoints or the TCMs differ from the FMU's "
                          "(they are fixed structure): re-export the FMU with these parameters")
     kinds = tuple(present if kinds is None else kinds)
