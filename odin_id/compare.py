@@ -28,7 +28,7 @@ from odin_id.runs import THRUSTER_COLUMNS
 from odin_id.simulate import simulate
 
 __all__ = ["CHANNELS", "compare_run", "Comparison", "align_to_plan", "channel_metrics", "plan_start_time",
-           "wrap_angle", "plot_comparison"]
+           "wrap_angle", "plot_comparison", "compare_run_folder"]
 
 CHANNELS = ("b1", "b2", "b3", "phi", "theta", "psi")
 _MEASURED_COLUMNS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
@@ -358,3 +358,79 @@ def _save(fig, path):
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=90)
     return path
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def compare_run_folder(run_dir, params_path=None, plan_path=None, measured="fused", plan_start_s=None,
+                       table2=None):
+    """`odin compare`: compare a run folder's plan with its measured run; write derived/compare/.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        The run folder (docs/formats.md).
+    params_path : str or Path, optional
+        Parameters for the prediction; default RUN/derived/fit/params.toml when it exists, else the
+        run's own parameter file, else Table 2.
+    plan_path : str or Path, optional
+        Default: the plan named in experiment.toml, else RUN/plan.json.
+    measured : {"fused", "truth"}, default "fused"
+        The measured state: RUN/derived/state.csv (from `odin fuse`) or truth.csv (synthetic runs).
+    plan_start_s : float, optional
+        Vehicle-clock time of the plan start; default ``[run] plan_start_s`` of experiment.toml, else
+        the first change of the commanded voltages.
+    table2 : VehicleParams, optional
+        Reference model for the second prediction (default: packaged Table 2).
+
+    Returns
+    -------
+    (Comparison, dict of output paths)
+    """
+    import json
+
+    from odin_id.params import load_params
+    from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth
+    from planning.plan import read_plan
+
+    run = read_experiment(run_dir)
+    plan_file = Path(plan_path) if plan_path else (run.plan_path or run.run_dir / "plan.json")
+    if not Path(plan_file).exists():
+        raise ValueError(f"run {str(run.run_dir)!r} has no plan (no plan.json and none named in experiment.toml); "
+                         "give one with --plan")
+    plan = read_plan(plan_file)
+    if measured == "fused":
+        state = run.run_dir / "derived" / "state.csv"
+        if not state.exists():
+            raise ValueError(f"{state} not found: run `odin fuse {run.run_dir}` first (or use --measured truth)")
+        meas = read_log_csv(state, ("t_s",) + _MEASURED_COLUMNS)
+    elif measured == "truth":
+        meas = read_truth(run)
+    else:
+        raise ValueError(f"unknown measured source {measured!r}; choose 'fused' or 'truth'")
+    if params_path is None:
+        fit = run.run_dir / "derived" / "fit" / "params.toml"
+        params_path = fit if fit.exists() else run.params_path
+    params = load_params(params_path)
+    thr = read_thrusters(run)
+    if plan_start_s is None:
+        plan_start_s = run.plan_start_s
+    cmp = compare_run(plan, meas, params, thrusters=thr, t0_vehicle_s=plan_start_s,
+                      table2=table2 if table2 is not None else load_params())
+    out = derived_dir(run) / "compare"
+    pool = (run.pool.length_m, run.pool.width_m) if run.pool else (25.0, 16.0)
+    paths = plot_comparison(cmp, out, pool_size_m=pool)
+    doc = {"run": str(run.run_dir), "plan": str(plan_file), "measured": measured,
+           "params": {"path": str(params_path) if params_path else "table2", "sha256": params.sha256},
+           "plan_start_vehicle_s": cmp.t0_vehicle_s, "final_time_s": plan.final_time_s,
+           "channels": {k: v for k, v in cmp.metrics.items() if k != "prediction_rmse"},
+           "prediction_rmse": cmp.metrics.get("prediction_rmse", {}),
+           "figures": {k: str(v) for k, v in paths.items()}}
+    paths["metrics"] = out / "metrics.json"
+    with atomic_path(paths["metrics"]) as tmp:
+        tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+    return cmp, paths
