@@ -161,6 +161,9 @@ class Experiment:
     name : str
     params_path, plan_path : Path or None
         Vehicle parameter file and plan (None: packaged Table 2 / no plan).
+    plan_start_s : float or None
+        ``[run] plan_start_s``: vehicle-clock time at which the plan's t = 0 was started [s] (None:
+        not recorded; find it from the first thruster command).
     video_path : Path or None
         None when the run has no [video] section (log-only runs).
     video_fps : float or None
@@ -179,6 +182,7 @@ class Experiment:
     name: str
     params_path: Path = None
     plan_path: Path = None
+    plan_start_s: float = None
     video_path: Path = None
     video_fps: float = None
     video_start_s: float = None
@@ -308,6 +312,7 @@ def read_experiment(run_dir):
         raise w.err("run.name", f"must be a string, got {name!r}")
     params_path = _file(run_dir, run["params"], w, "run.params") if "params" in run else None
     plan_path = _file(run_dir, run["plan"], w, "run.plan") if "plan" in run else None
+    plan_start = _number(run, "plan_start_s", w, "run", required=False)
 
     video = _section(d, "video", w, required=False)
     video_path = fps = start = None
@@ -333,12 +338,12 @@ def read_experiment(run_dir):
         log_paths[k] = _file(run_dir, logs.get(k, default), w, f"logs.{k}", must_exist=False)
     truth = run_dir / "truth.csv"
     known = {"run", "video", "camera", "pool", "logs"}
-    return Experiment(run_dir, name, params_path, plan_path, video_path, fps, start, camera, pool, log_paths,
+    return Experiment(run_dir, name, params_path, plan_path, plan_start, video_path, fps, start, camera, pool, log_paths,
                       truth if truth.is_file() else None, {k: v for k, v in d.items() if k not in known})
 
 
 def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=None, start_s=None,
-                     params=None, plan=None, logs=None, extra=None):
+                     params=None, plan=None, plan_start_s=None, logs=None, extra=None):
     """Write RUN/experiment.toml atomically (the generator's writer; inverse of :func:`read_experiment`).
 
     Parameters
@@ -351,6 +356,8 @@ def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=N
         Video file name inside the run folder; with `fps` [frames/s] and `start_s` [s] (None: omitted).
     params, plan : str, optional
         File names inside the run folder.
+    plan_start_s : float, optional
+        Vehicle-clock time at which the plan started [s].
     logs : dict, optional
         "imu"/"depth"/"thrusters" -> file name (default: the standard names).
     extra : dict, optional
@@ -364,6 +371,8 @@ def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=N
         d["run"]["params"] = str(params)
     if plan:
         d["run"]["plan"] = str(plan)
+    if plan_start_s is not None:
+        d["run"]["plan_start_s"] = float(plan_start_s)
     if video_file:
         d["video"] = {"file": str(video_file)}
         if fps is not None:

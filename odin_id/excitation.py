@@ -1,0 +1,299 @@
+"""Identification excitation: seeded thruster-voltage commands that excite every model term in the pool.
+
+The standard call (the truth simulator calls the commander every 30 ms with the true state)::
+
+    cmd = IdentificationExcitation(nominal_params, pool=(25.0, 16.0, 5.0), seed=7)
+    volts = cmd(t, x)           # eight commanded voltages [V] (h1..h4, v1..v4)
+    cmd.phases                  # [(t_start, kind), ...] what was done when
+
+Phases (drawn from the seed, shuffled in rounds so that every kind recurs):
+
+=========  ============================================================================================
+push       10-16 s of 70-100 % horizontal thrust (well beyond the planning box: all four horizontal
+           thrusters) towards a point >= 6 m away: the vehicle reaches terminal speed (~0.25 m/s),
+           exciting linear AND cubic surge/sway drag; the push direction is fixed in the pool frame, so
+           the body-frame split between surge and sway varies with heading
+spin       6-10 s of yaw torque at 40-100 % of what the horizontal thrusters give, alternating sign
+           every 2-4 s: fast rotations (up to ~50 deg/s) for the yaw drag terms
+heave      5-8 s of heave force steps between -100 % and +100 % (both directions of the vertical maps)
+tilt       6-9 s of roll/pitch torque steps of up to 2.5 N m against the CB restoring moment (CB, roll and
+           pitch drag)
+random     8-14 s of independent random voltages on every thruster (uniform over the full map range,
+           dead band included), held 0.4-1.5 s each: separates the thrusters that the TCMs mix
+           (TCM_h cannot see h1+h2+h3+h4, TCM_v cannot see v1-v2+v3-v4 at a common voltage)
+rest       3-5 s of zero voltage: decay to rest, CB equilibrium
+=========  ============================================================================================
+
+Pool keeping: outside the phases' own motion, a PD law on the TRUE position (as a pool operator would
+steer) holds the depth band and the horizontal safe box (2.5 m from every wall by default); when the
+vehicle leaves the safe box or the depth band it overrides the phase's horizontal or vertical demand.
+The resulting six DOF demand is allocated to thrusts with the NOMINAL parameters (what the vehicle
+knows) and converted to voltages with the nominal PL maps; the voltages are what is logged.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from odin_id.thrusters import AllocationError, allocate, thrust_from_volts, thrusts_to_control, volts_from_thrust
+
+__all__ = ["IdentificationExcitation", "PlanCommander", "PHASE_KINDS", "body_to_pool", "volts_for_control"]
+
+PHASE_KINDS = ("push", "spin", "heave", "tilt", "random", "rest")
+_DURATIONS = {"push": (10.0, 16.0), "spin": (6.0, 10.0), "heave": (5.0, 8.0), "tilt": (6.0, 9.0),
+              "random": (8.0, 14.0), "rest": (3.0, 5.0)}
+
+
+def body_to_pool(x):
+    """Rotation matrix body -> pool frame of state `x` (Euler Z-Y-X: yaw, pitch, roll)."""
+    return Rotation.from_euler("ZYX", [x[5], x[4], x[3]]).as_matrix()
+
+
+@dataclass
+class _Phase:
+    kind: str
+    t0: float
+    t1: float
+    data: dict
+
+
+class IdentificationExcitation:
+    """Seeded excitation commander with pool keeping (see the module docstring).
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Nominal parameters (TCMs, thruster maps, CB and weight for the feed-forward).
+    pool : (float, float, float), default (25, 16, 5)
+        Pool length, width, depth [m].
+    seed : int, default 0
+    margin_m : float, default 2.5
+        Distance of the safe box from the walls [m].
+    depth_band_m : (float, float), default (1.0, 3.5)
+        Depths the vehicle is kept within [m].
+    start_rest_s : float, default 2.0
+        Zero command at the start [s].
+    """
+
+    def __init__(self, params, pool=(25.0, 16.0, 5.0), seed=0, margin_m=2.5, depth_band_m=(1.0, 3.5),
+                 start_rest_s=2.0):
+        self.params = params
+        self.L, self.W, self.D = (float(v) for v in pool)
+        self.margin = float(margin_m)
+        if 2 * self.margin >= min(self.L, self.W):
+            raise ValueError(f"`margin_m` {margin_m} leaves no room in a {self.L} x {self.W} m pool")
+        self.zlo, self.zhi = (float(v) for v in depth_band_m)
+        self.rng = np.random.default_rng(seed)
+        self.start_rest_s = float(start_rest_s)
+        self.phases = []
+        self._cur = None
+        self._queue = []
+        self._hold_u = np.array([0.0, 0.0, -params.net_weight_N, params.rho_g_V_N * params.cb_m[1],
+                                 -params.rho_g_V_N * params.cb_m[0], 0.0])
+        g_h = min(min(-t.gmin, t.gmax) for t in params.thrusters[:4])
+        # horizontal force: 2.83 g_h along surge/sway, 2 g_h along a diagonal (allocation scales it down)
+        self.f_h_max = 2.6 * g_h
+        self.tau3_max = 0.9 * 4 * abs(params.tcm_h[2][0]) * g_h
+        self.g_v_max = min(min(-t.gmin, t.gmax) for t in params.thrusters[4:])
+
+    # -- phase schedule ----------------------------------------------------------------------------
+    def _next_kind(self):
+        if not self._queue:
+            kinds = list(PHASE_KINDS)
+            self.rng.shuffle(kinds)
+            self._queue = kinds
+        return self._queue.pop()
+
+    def _start_phase(self, t, x):
+        kind = self._next_kind()
+        lo, hi = _DURATIONS[kind]
+        dur = self.rng.uniform(lo, hi)
+        data = {"anchor": self._safe_point(x[:2]), "z_ref": float(np.clip(x[2], self.zlo + 0.3, self.zhi - 0.3))}
+        if kind == "push":
+            data["target"] = self._push_target(x[:2])
+            data["level"] = self.rng.uniform(0.7, 1.0)
+        elif kind == "spin":
+            data["level"] = self.rng.uniform(0.4, 1.0)
+            data["sign"] = self.rng.choice([-1.0, 1.0])
+            data["switch"] = self.rng.uniform(2.0, 4.0)
+        elif kind in ("heave", "tilt"):
+            data["steps"] = self._steps(t, dur, 1.0, 2.0, 3 if kind == "tilt" else 1)
+        elif kind == "random":
+            data["steps"] = self._random_volts(t, dur)
+        self._cur = _Phase(kind, t, t + dur, data)
+        self.phases.append((float(t), kind))
+
+    def _safe_point(self, xy):
+        return np.clip(xy, [self.margin, self.margin], [self.L - self.margin, self.W - self.margin])
+
+    def _push_target(self, xy):
+        best, best_d = None, -1.0
+        for _ in range(20):
+            p = self.rng.uniform([self.margin, self.margin], [self.L - self.margin, self.W - self.margin])
+            d = np.linalg.norm(p - xy)
+            if d >= 6.0:
+                return p
+            if d > best_d:
+                best, best_d = p, d
+        return best
+
+    def _steps(self, t0, dur, hold_lo, hold_hi, ncomp):
+        times, vals, t = [], [], t0
+        while t < t0 + dur:
+            times.append(t)
+            vals.append(self.rng.uniform(-1.0, 1.0, ncomp))
+            t += self.rng.uniform(hold_lo, hold_hi)
+        return np.array(times), np.array(vals)
+
+    def _random_volts(self, t0, dur):
+        times, vals, t = [], [], t0
+        p = self.params
+        while t < t0 + dur:
+            vh = [self.rng.uniform(tm.volts[0], tm.volts[-1]) for tm in p.thrusters[:4]]
+            vmaps = p.thrusters[4:]
+            for _ in range(50):
+                c = self.rng.uniform(vmaps[0].volts[0], vmaps[0].volts[-1])
+                vv = np.clip(c + self.rng.uniform(-2.0, 2.0, 4), [m.volts[0] for m in vmaps],
+                             [m.volts[-1] for m in vmaps])
+                u = thrusts_to_control(thrust_from_volts(np.r_[np.zeros(4), vv], p), p)
+                if abs(u[3] - self._hold_u[3]) < 2.5 and abs(u[4] - self._hold_u[4]) < 2.5:
+                    break
+            else:
+                vv = np.zeros(4)
+            times.append(t)
+            vals.append(np.r_[vh, vv])
+            t += self.rng.uniform(0.4, 1.5)
+        return np.array(times), np.array(vals)
+
+    # -- control -----------------------------------------------------------------------------------
+    def _horizontal_pd(self, x, target, kp=6.0, kd=60.0, fmax=12.0):
+        R = body_to_pool(x)
+        v = R @ x[6:9]
+        f = kp * (target - x[:2]) - kd * v[:2]
+        nf = np.linalg.norm(f)
+        if nf > fmax:
+            f *= fmax / nf
+        return (R.T @ np.r_[f, 0.0])[:2]
+
+    def _depth_pd(self, x, z_ref, kp=30.0, kd=150.0):
+        w = (body_to_pool(x) @ x[6:9])[2]
+        return float(np.clip(kp * (z_ref - x[2]) - kd * w, -0.8 * 4 * self.g_v_max, 0.8 * 4 * self.g_v_max))
+
+    def __call__(self, t, x):
+        """Commanded voltages (8,) [V] at time `t` [s] for true state `x` (12,)."""
+        x = np.asarray(x, dtype=float)
+        if t < self.start_rest_s:
+            return np.zeros(8)
+        if self._cur is None or t >= self._cur.t1:
+            self._start_phase(t, x)
+        ph = self._cur
+        d = ph.data
+        u = self._hold_u.copy()
+        raw_volts = None
+        if ph.kind == "push":
+            R = body_to_pool(x)
+            e = d["target"] - x[:2]
+            dist = np.linalg.norm(e)
+            if dist > 1.0:
+                f = d["level"] * self.f_h_max * e / dist
+                u[:2] = (R.T @ np.r_[f, 0.0])[:2]
+            else:
+                u[:2] = self._horizontal_pd(x, d["target"])
+            u[2] += self._depth_pd(x, d["z_ref"])
+            u[5] = -8.0 * x[11]                     # damp yaw so the push stays a push
+        elif ph.kind == "spin":
+            k = int((t - ph.t0) // d["switch"])
+            u[5] = d["sign"] * (-1.0) ** k * d["level"] * self.tau3_max
+            u[:2] = self._horizontal_pd(x, d["anchor"], fmax=4.0)
+            u[2] += self._depth_pd(x, d["z_ref"])
+        elif ph.kind == "heave":
+            times, vals = d["steps"]
+            s = vals[np.searchsorted(times, t, side="right") - 1][0]
+            u[2] = s * 0.8 * 4 * self.g_v_max
+            u[:2] = self._horizontal_pd(x, d["anchor"], fmax=4.0)
+        elif ph.kind == "tilt":
+            times, vals = d["steps"]
+            s = vals[np.searchsorted(times, t, side="right") - 1]
+            u[3] += 2.5 * s[0]
+            u[4] += 2.5 * s[1]
+            u[:2] = self._horizontal_pd(x, d["anchor"], fmax=4.0)
+            u[2] += self._depth_pd(x, d["z_ref"]) + 4.0 * s[2]
+        elif ph.kind == "random":
+            times, vals = d["steps"]
+            raw_volts = vals[np.searchsorted(times, t, side="right") - 1].copy()
+        elif ph.kind == "rest":
+            raw_volts = np.zeros(8)
+
+        # pool keeping: override when out of the safe box / depth band
+        out_xy = bool(np.any(x[:2] < self.margin) or x[0] > self.L - self.margin or x[1] > self.W - self.margin)
+        out_z = bool(x[2] < self.zlo or x[2] > self.zhi)
+        if raw_volts is not None:
+            if not (out_xy or out_z):
+                return raw_volts
+            vol = volts_for_control(self._recovery(x), self.params, self._hold_u)
+            if not out_xy:
+                vol[:4] = raw_volts[:4]
+            if not out_z:
+                vol[4:] = raw_volts[4:]
+            return vol
+        rec = self._recovery(x)
+        if out_xy:
+            u[:2] = rec[:2]
+        if out_z:
+            u[2] = rec[2]
+        return volts_for_control(u, self.params, self._hold_u)
+
+    def _recovery(self, x):
+        """Six DOF demand back into the safe box and the depth band (PD on the true state)."""
+        u = self._hold_u.copy()
+        inward = 0.5 * np.sign(np.array([self.L, self.W]) / 2 - x[:2])
+        u[:2] = self._horizontal_pd(x, self._safe_point(x[:2]) + inward, fmax=self.f_h_max)
+        u[2] += self._depth_pd(x, float(np.clip(x[2], self.zlo + 0.4, self.zhi - 0.4)))
+        u[5] = -8.0 * x[11]
+        return u
+
+
+def volts_for_control(u, params, hold=None):
+    """Voltages (8,) that make the nominal vehicle produce six DOF control `u` [N, N m].
+
+    When the thrusters cannot give `u`, the part of `u` beyond `hold` (default zero) is scaled down
+    until they can.
+    """
+    u = np.asarray(u, dtype=float)
+    hold = np.zeros(6) if hold is None else np.asarray(hold, dtype=float)
+    for scale in (1.0, 0.9, 0.8, 0.65, 0.5, 0.35, 0.2, 0.0):
+        try:
+            return volts_from_thrust(allocate(hold + scale * (u - hold), params), params)
+        except AllocationError:
+            continue
+    return np.zeros(8)
+
+
+class PlanCommander:
+    """Runs a plan open loop as ODIN does: u(t) -> allocation -> nominal PL-map inverse -> voltages.
+
+    Parameters
+    ----------
+    signal : ControlSignal
+        The plan's six DOF control (plan.control_signal()).
+    params : VehicleParams
+        Nominal parameters the vehicle uses on board.
+    t0 : float, default 0
+        Vehicle time at which the plan starts [s]; zero command before, and after its end.
+    """
+
+    def __init__(self, signal, params, t0=0.0):
+        self.signal, self.params, self.t0 = signal, params, float(t0)
+
+    def __call__(self, t, x):
+        tp = t - self.t0
+        if tp < 0 or tp >= self.signal.t_end:
+            return np.zeros(8)
+        u = self.signal(tp)
+        try:
+            return volts_from_thrust(allocate(u, self.params), self.params)
+        except AllocationError as exc:
+            raise ValueError(f"the plan's control at t = {tp:.3f} s cannot be allocated to the thrusters: {exc}") \
+                from None

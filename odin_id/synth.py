@@ -1,0 +1,549 @@
+"""Synthetic pool runs with ground truth: truth vehicle + sensors + rendered video -> a run folder.
+
+The standard calls::
+
+    cfg = SynthConfig(plan_path="plan.json", seconds=None, seed=1)      # or SynthConfig(excite=True)
+    res = generate_run("runs/r1", cfg)                                  # writes the whole run folder
+    run = example_run()                                                  # the packaged example (cached)
+
+What a run contains and every effect's default size: docs/synth.md. Clock convention: every CSV's
+``t_s`` is on the VEHICLE clock (truth.csv included, 100 Hz); video frame k was taken at vehicle time
+``video_start_s + k / fps``. experiment.toml omits ``video.start_s`` unless ``known_clock=True``; the true
+value is in truth.json.
+
+Truth vehicle: the foundation model (odin_id.model, through odin_id.simulate) with the "true"
+parameters (Table 2 perturbed by :func:`perturb_params`, or a given file). The commanded voltages are
+held for each 30 ms control period (33 Hz) and pass through the TRUE thruster maps. The unmodelled
+tether drag is an extra body-frame force added to the control of each period, evaluated from the
+state at the start of the period (zero-order hold at 33 Hz): ``F_pool = -c (vx, vy, 0)``, rotated into
+the body frame; it adds no torque.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from odin_id.controls import sampled_control
+from odin_id.excitation import IdentificationExcitation, PlanCommander, body_to_pool
+from odin_id.params import load_params, save_params
+from odin_id.runs import (
+    THRUSTER_COLUMNS, CameraSetup, PoolGeometry, write_csv, write_experiment, write_trajectory_csv,
+)
+from odin_id.sensors import SensorSpec, depth_log, imu_log, log_glitches, sample_times
+from odin_id.simulate import simulate
+from odin_id.thrusters import control_from_volts
+
+__all__ = ["TruthPerturbation", "perturb_params", "TetherDrag", "TruthRun", "simulate_truth", "SynthConfig",
+           "SynthResult", "generate_run", "example_run", "EXAMPLES", "plan_start_pose", "VEHICLE_RADIUS_M"]
+
+VEHICLE_RADIUS_M = 0.325
+
+
+# -- the truth vehicle -----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TruthPerturbation:
+    """Relative/absolute sizes of the default truth perturbation of Table 2 (all uniform, seeded).
+
+    Attributes
+    ----------
+    drag_rel : float, default 0.15
+        Each of the 12 drag coefficients scaled by U(1 - d, 1 + d).
+    cb_abs_m : (float, float, float), default (0.0006, 0.0006, 0.0015)
+        xB, yB, zB shifted by U(-a, a) [m].
+    thruster_rel : float, default 0.10
+        Each non-zero thrust value of each PL map scaled by U(1 - d, 1 + d), kept monotonic.
+    """
+    drag_rel: float = 0.15
+    cb_abs_m: tuple = (0.0006, 0.0006, 0.0015)
+    thruster_rel: float = 0.10
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+
+def perturb_params(params, rng, spec=TruthPerturbation()):
+    """A "true" vehicle: `params` with drag, CB and thruster maps perturbed (see TruthPerturbation)."""
+    def scale(v):
+        return tuple(float(a * rng.uniform(1 - spec.drag_rel, 1 + spec.drag_rel)) for a in v)
+
+    cb = tuple(float(c + rng.uniform(-a, a)) for c, a in zip(params.cb_m, spec.cb_abs_m))
+    newtons = []
+    for tm in params.thrusters:
+        n = np.array(tm.newtons, dtype=float)
+        n = n * rng.uniform(1 - spec.thruster_rel, 1 + spec.thruster_rel, n.size)
+        # keep the map non-decreasing through zero: negative side increasing, positive side increasing
+        n = np.maximum.accumulate(n)
+        newtons.append(n)
+    p = params.replace(drag_lin=scale(params.drag_lin), drag_cubic=scale(params.drag_cubic),
+                       rot_drag_lin=scale(params.rot_drag_lin), rot_drag_cubic=scale(params.rot_drag_cubic),
+                       cb_m=cb)
+    p = p.with_thruster_newtons(newtons)
+    return p.replace(name="synthetic-truth", description=f"{params.name} perturbed by {spec.to_dict()}")
+
+
+@dataclass(frozen=True)
+class TetherDrag:
+    """Unmodelled tether drag: horizontal force -c (vx, vy) in the pool frame [N], c in [N s/m]."""
+    coefficient_N_s_per_m: float = 1.5
+
+    def body_force(self, x):
+        if self.coefficient_N_s_per_m == 0:
+            return np.zeros(3)
+        R = body_to_pool(x)
+        v = R @ x[6:9]
+        return R.T @ np.array([-self.coefficient_N_s_per_m * v[0], -self.coefficient_N_s_per_m * v[1], 0.0])
+
+
+@dataclass(frozen=True)
+class TruthRun:
+    """Truth of a run: states at 100 Hz and the commanded voltages at 33 Hz (both vehicle clock)."""
+    t: np.ndarray
+    x: np.ndarray
+    command_t: np.ndarray
+    volts: np.ndarray
+
+
+def simulate_truth(commander, truth_params, x0, seconds, tether=TetherDrag(), period_s=0.03, rate_hz=100,
+                   progress=None):
+    """Closed-loop truth: every `period_s` the commander sees the true state and commands voltages.
+
+    Parameters
+    ----------
+    commander : callable (t, x) -> volts (8,)
+    truth_params : VehicleParams
+        The true vehicle (its thruster maps turn the commanded voltages into thrust).
+    x0 : array_like, shape (12,)
+        Initial state (pool frame).
+    seconds : float
+        Duration [s].
+    tether : TetherDrag
+    period_s : float, default 0.03
+        Control period [s]; must be a whole number of output samples.
+    rate_hz : float, default 100
+        Output rate of the truth states [Hz].
+    progress : callable(int), optional
+        Called with the number of periods done.
+
+    Returns
+    -------
+    TruthRun
+    """
+    per = int(round(period_s * rate_hz))
+    if per < 1 or abs(per / rate_hz - period_s) > 1e-12:
+        raise ValueError(f"`period_s` ({period_s}) must be a whole number of truth samples at {rate_hz} Hz")
+    n_per = int(np.floor(seconds / period_s + 1e-9))
+    if n_per < 1:
+        raise ValueError(f"`seconds` must cover at least one control period, got {seconds}")
+    t_out = np.arange(n_per * per + 1) / rate_hz
+    xs = np.empty((t_out.size, 12))
+    x = np.asarray(x0, dtype=float).copy()
+    xs[0] = x
+    volts = np.empty((n_per, 8))
+    for k in range(n_per):
+        i0, i1 = k * per, (k + 1) * per
+        t0, t1 = t_out[i0], t_out[i1]
+        v = np.round(np.asarray(commander(t0, x), dtype=float), 3)
+        volts[k] = v
+        u = control_from_volts(v, truth_params)
+        u[:3] += tether.body_force(x)
+        res = simulate(sampled_control([t0, t1], [u, u]), truth_params, x0=x, t_eval=t_out[i0:i1 + 1],
+                       rtol=1e-9, atol=1e-11)
+        xs[i0:i1 + 1] = res.x
+        x = res.x[-1].copy()
+        if progress is not None:
+            progress(k + 1)
+    return TruthRun(t_out, xs, t_out[:n_per * per:per].copy(), volts)
+
+
+# -- a whole run -------------------------------------------------------------------------------------
+
+DEFAULT_CAMERA = {"position_m": (12.5, 8.0, 10.0), "tilt_deg": (3.0, 0.5), "yaw_deg": 0.5,
+                  "focal_rel": 0.30, "distortion": (-0.10, 0.02, 0.0005, -0.0003, 0.0)}
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Everything `odin synth` can set (defaults: docs/synth.md).
+
+    Attributes
+    ----------
+    plan_path : str or None
+        Drive the vehicle open loop with this plan (plan.json), or
+    excite : bool
+        drive it with the seeded identification excitation (odin_id.excitation).
+    truth_params_path : str or None
+        The true vehicle; default Table 2 perturbed (TruthPerturbation) with the seed.
+    seed : int
+    seconds : float or None
+        Run length [s]; default: plan + 2 s before and after, or 90 s of excitation.
+    size : (int, int)
+        Video width, height [px].
+    fps : float
+    codec : str
+        "ffv1" (lossless .mkv) or "mp4v" (.mp4).
+    video : bool
+        False: logs and truth only (no video, no camera section).
+    known_clock : bool
+        Write the true ``video.start_s`` into experiment.toml.
+    preview : bool
+        Write preview.png (top-down path on the pool outline).
+    tether_N_s_per_m : float
+        Unmodelled tether drag coefficient (0: off).
+    start_pose : (x, y, z, yaw) or None
+        Start pose in the pool [m, rad]; default: a plan's path centred in the pool at 0.6 m depth,
+        or the pool centre at 2 m depth for the excitation.
+    """
+    plan_path: str = None
+    excite: bool = False
+    truth_params_path: str = None
+    seed: int = 0
+    seconds: float = None
+    size: tuple = (1280, 720)
+    fps: float = 30.0
+    codec: str = "ffv1"
+    video: bool = True
+    known_clock: bool = False
+    preview: bool = False
+    tether_N_s_per_m: float = 1.5
+    start_pose: tuple = None
+    name: str = None
+    perturbation: TruthPerturbation = field(default_factory=TruthPerturbation)
+    sensors: SensorSpec = field(default_factory=SensorSpec)
+    effects: object = None            # video.render.RenderEffects; default RenderEffects()
+    pool: tuple = (25.0, 16.0, 5.0)
+    camera: dict = field(default_factory=lambda: dict(DEFAULT_CAMERA))
+    pre_roll_s: float = 2.0
+    post_roll_s: float = 2.0
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    """What :func:`generate_run` made."""
+    run_dir: Path
+    seconds: float
+    n_frames: int
+    video_start_s: float
+    wall_s: dict
+    success: bool = True
+    status: int = 0
+    message: str = "run written"
+
+
+def _validate(cfg):
+    from video.render import CODECS
+    if (cfg.plan_path is None) == (not cfg.excite):
+        raise ValueError("give exactly one of a plan (--plan P.json) or the identification excitation (--excite)")
+    if cfg.codec not in CODECS:
+        raise ValueError(f"unknown codec {cfg.codec!r}; choose one of {', '.join(CODECS)}")
+    w, h = (int(v) for v in cfg.size)
+    if w < 64 or h < 36 or w % 2 or h % 2:
+        raise ValueError(f"video size must be even and at least 64x36 pixels, got {w}x{h}")
+    if not (np.isfinite(cfg.fps) and 1.0 <= cfg.fps <= 240.0):
+        raise ValueError(f"`fps` must be between 1 and 240, got {cfg.fps}")
+    if cfg.seconds is not None and not (np.isfinite(cfg.seconds) and 1.0 <= cfg.seconds <= 3600.0):
+        raise ValueError(f"`seconds` must be between 1 and 3600 s, got {cfg.seconds}")
+    if cfg.tether_N_s_per_m < 0:
+        raise ValueError(f"the tether drag coefficient must be >= 0, got {cfg.tether_N_s_per_m}")
+    if int(cfg.seed) != cfg.seed or cfg.seed < 0:
+        raise ValueError(f"`seed` must be a non-negative integer, got {cfg.seed}")
+
+
+def _prepare_out_dir(out_dir, force):
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"output {str(out)!r} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise ValueError(f"output folder {str(out)!r} exists and is not empty; use --force to replace it")
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"cannot create the folder {str(parent)!r} for the run: {exc.strerror}") from None
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"folder {str(parent)!r} is not writable: cannot write the run {out.name!r} there")
+    return out
+
+
+def plan_start_pose(path_xyz, pool, radius=VEHICLE_RADIUS_M):
+    """Start position that centres a relative path (n, 3) horizontally in the pool, 0.6 m deep at least."""
+    L, W, D = pool
+    lo, hi = path_xyz.min(axis=0), path_xyz.max(axis=0)
+    x0 = L / 2 - (lo[0] + hi[0]) / 2
+    y0 = W / 2 - (lo[1] + hi[1]) / 2
+    z0 = max(0.6, radius + 0.25 - lo[2])
+    return np.array([x0, y0, z0])
+
+
+def _inside_pool(xyz, pool, radius=VEHICLE_RADIUS_M):
+    """(ok, message) for a path of centre positions (n, 3) against the pool walls, floor and surface."""
+    L, W, D = pool
+    lim_lo = np.array([radius, radius, radius])
+    lim_hi = np.array([L - radius, W - radius, D - radius])
+    names = ("x", "y", "depth")
+    for j in range(3):
+        bad = (xyz[:, j] < lim_lo[j]) | (xyz[:, j] > lim_hi[j])
+        if bad.any():
+            k = int(np.argmax(bad))
+            return False, k, (f"{names[j]} = {xyz[k, j]:.3f} m, outside [{lim_lo[j]:.3f}, {lim_hi[j]:.3f}] m "
+                              f"(pool {L} x {W} x {D} m, vehicle radius {radius} m)")
+    return True, -1, ""
+
+
+def _plan_to_pool(xyz, plan, pose):
+    """Plan-frame positions (n, 3) -> pool frame: the plan's start pose is placed at `pose` (x, y, z, yaw)."""
+    from scipy.spatial.transform import Rotation
+    Rz = Rotation.from_euler("z", pose[3] - plan.start[5]).as_matrix()
+    return pose[:3] + (np.asarray(xyz, float) - np.asarray(plan.start[:3], float)) @ Rz.T
+
+
+def _plan_initial_state(plan, pose):
+    x = np.array(plan.start, dtype=float)
+    x[:3] = pose[:3]
+    x[5] = pose[3]
+    return x
+
+
+def generate_run(out_dir, cfg=SynthConfig(), force=False):
+    """Generate a complete synthetic run folder (see docs/synth.md).
+
+    The run is built in a temporary folder next to `out_dir` and renamed into place at the end, so a
+    failure leaves nothing behind.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The run folder to create; an existing non-empty folder is replaced only with `force`.
+    cfg : SynthConfig
+    force : bool, default False
+
+    Returns
+    -------
+    SynthResult
+
+    Raises
+    ------
+    ValueError
+        Bad configuration, an existing non-empty `out_dir` without `force`, an unwritable location,
+        a plan whose path leaves the pool.
+    """
+    import time
+
+    from planning.plan import read_plan
+    from video.render import CODECS, RenderEffects
+
+    walls = {}
+    t_all = time.perf_counter()
+    _validate(cfg)
+    out = _prepare_out_dir(out_dir, force)
+    pool = tuple(float(v) for v in cfg.pool)
+    nominal = load_params()
+    seed = int(cfg.seed)
+
+    def rng(stream):
+        return np.random.default_rng([seed, stream])
+
+    if cfg.truth_params_path:
+        truth_params = load_params(cfg.truth_params_path)
+    else:
+        truth_params = perturb_params(nominal, rng(1), cfg.perturbation)
+    period = cfg.sensors.period_s
+    pre = round(cfg.pre_roll_s / period) * period
+
+    plan = None
+    if cfg.plan_path is not None:
+        plan = read_plan(cfg.plan_path)
+        sig = plan.control_signal()
+        nominal_path = simulate(sig, nominal, x0=np.asarray(plan.start, float)).x
+        if cfg.start_pose is not None:
+            pose = np.asarray(cfg.start_pose, dtype=float)
+            if pose.size != 4:
+                raise ValueError(f"`start_pose` must be x, y, z, yaw, got {cfg.start_pose}")
+        else:
+            pose = np.r_[plan_start_pose(nominal_path[:, :3] - np.asarray(plan.start[:3]), pool), 0.0]
+        x0 = _plan_initial_state(plan, pose)
+        ok, _, msg = _inside_pool(_plan_to_pool(nominal_path[:, :3], plan, pose), pool)
+        if not ok:
+            raise ValueError(f"the plan {cfg.plan_path!r} leaves the pool from start pose "
+                             f"{np.round(pose, 3).tolist()}: the prescribed path reaches {msg}")
+        commander = PlanCommander(sig, nominal, t0=pre)
+        seconds = cfg.seconds if cfg.seconds is not None else pre + sig.t_end + cfg.post_roll_s
+    else:
+        pose = (np.asarray(cfg.start_pose, dtype=float) if cfg.start_pose is not None
+                else np.array([pool[0] / 2, pool[1] / 2, 2.0, 0.0]))
+        x0 = np.zeros(12)
+        x0[:3], x0[5] = pose[:3], pose[3]
+        commander = IdentificationExcitation(nominal, pool=pool, seed=seed, start_rest_s=pre)
+        seconds = cfg.seconds if cfg.seconds is not None else 90.0
+    ok, _, msg = _inside_pool(x0[None, :3], pool)
+    if not ok:
+        raise ValueError(f"the start pose {np.round(pose, 3).tolist()} is not inside the pool: {msg}")
+
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.resolve().parent))
+    try:
+        from tqdm import tqdm
+        t0 = time.perf_counter()
+        n_per = int(np.floor(seconds / period + 1e-9))
+        with tqdm(total=n_per, desc="truth", unit="step", disable=not cfg.progress, leave=False) as bar:
+            truth = simulate_truth(commander, truth_params, x0, seconds, TetherDrag(cfg.tether_N_s_per_m), period,
+                                   progress=lambda k: bar.update(1) if k % 1 == 0 else None)
+        walls["truth_s"] = time.perf_counter() - t0
+        ok, k, msg = _inside_pool(truth.x[:, :3], pool)
+        if not ok:
+            what = f"the plan {cfg.plan_path!r}" if plan is not None else "the excitation"
+            raise ValueError(f"{what} drives the true vehicle out of the pool at t = {truth.t[k]:.2f} s: {msg}")
+
+        # logs
+        sens = cfg.sensors
+        imu = imu_log(truth.t, truth.x, sens, rng(3))
+        depth = depth_log(truth.t, truth.x, sens, rng(4))
+        cmd = pd.DataFrame(np.column_stack([truth.command_t, truth.volts]), columns=list(THRUSTER_COLUMNS))
+        glitches = {}
+        logs = {}
+        for name, df, stream in (("imu", imu, 5), ("depth", depth, 6), ("thrusters", cmd, 7)):
+            g = log_glitches(df, sens, rng(stream))
+            glitches[name] = {"dropped_t_s": g.attrs["dropped"], "duplicated_t_s": g.attrs["duplicated"]}
+            logs[name] = g
+        write_trajectory_csv(truth.t, truth.x, tmp / "truth.csv")
+        write_csv(logs["imu"], tmp / "imu.csv", float_format="%.7f")
+        write_csv(logs["depth"], tmp / "depth.csv", float_format="%.4f")
+        write_csv(logs["thrusters"], tmp / "thrusters.csv", float_format="%.3f")
+        save_params(truth_params, tmp / "truth_params.toml")
+        if plan is not None:
+            shutil.copyfile(cfg.plan_path, tmp / "plan.json")
+
+        # video
+        video_start = float(np.round(rng(8).uniform(0.2, 0.8), 4))
+        n_frames = 0
+        camera_setup = None
+        cam = None
+        effects = cfg.effects if cfg.effects is not None else RenderEffects()
+        video_file = None
+        if cfg.video:
+            from video.calibration import overhead_camera
+            from video.render import PoolScene, Renderer, measure_markers, pose_at, write_video
+            c = cfg.camera
+            w, h = (int(v) for v in cfg.size)
+            cam = overhead_camera(c["position_m"], size=(w, h), focal_px=c["focal_rel"] * w, tilt_deg=c["tilt_deg"],
+                                  yaw_deg=c["yaw_deg"], distortion=c["distortion"])
+            exposure = effects.exposure_s
+            n_frames = int(np.floor((truth.t[-1] - exposure / 2 - video_start) * cfg.fps + 1e-9)) + 1
+            tf = video_start + np.arange(n_frames) / cfg.fps
+            poses = pose_at(tf, truth.t, truth.x)
+            blur = None
+            if exposure > 0:
+                offs = np.array([-0.5, 0.0, 0.5]) * exposure
+                blur = pose_at(np.clip(tf[:, None] + offs[None, :], truth.t[0], truth.t[-1]), truth.t, truth.x)
+            t0 = time.perf_counter()
+            scene = PoolScene(*pool)
+            renderer = Renderer(cam, scene, effects, seed=seed, duration_s=n_frames / cfg.fps)
+            video_file = "video" + CODECS[cfg.codec][1]
+            centres = write_video(tmp / video_file, renderer, poses, cfg.fps, cfg.codec, blur, cfg.progress)
+            walls["video_s"] = time.perf_counter() - t0
+            px, pool_xy = measure_markers(renderer, rng(9))
+            camera_setup = CameraSetup(np.asarray(c["position_m"], float), np.round(px, 2), pool_xy,
+                                       cam.matrix, cam.distortion)
+            pd.DataFrame({"frame": np.arange(n_frames), "t_s": np.round(tf, 6), "u_px": centres[:, 0],
+                          "v_px": centres[:, 1]}).to_csv(tmp / "truth_pixels.csv", index=False, float_format="%.6f")
+
+        name = cfg.name or out.name
+        write_experiment(tmp, name=name, pool=PoolGeometry(*pool, 1.333), camera=camera_setup, video_file=video_file,
+                         fps=cfg.fps if video_file else None,
+                         start_s=video_start if (video_file and cfg.known_clock) else None,
+                         plan="plan.json" if plan is not None else None,
+                         plan_start_s=float(pre) if plan is not None else None,
+                         extra={"synth": {"truth": "truth.json", "seed": seed}})
+        info = {
+            "format": "odin-synth-truth/1",
+            "seed": seed,
+            "driver": "plan" if plan is not None else "excitation",
+            "plan_file": "plan.json" if plan is not None else None,
+            "plan_start_s": float(pre) if plan is not None else None,
+            "start_pose": [float(v) for v in pose],
+            "seconds": float(truth.t[-1]),
+            "command_period_s": period,
+            "video_start_s": video_start if video_file else None,
+            "video_frames": n_frames,
+            "fps": cfg.fps if video_file else None,
+            "truth_params": "truth_params.toml",
+            "truth_params_source": str(cfg.truth_params_path) if cfg.truth_params_path else "table2 perturbed",
+            "perturbation": cfg.perturbation.to_dict() if not cfg.truth_params_path else None,
+            "tether_N_s_per_m": cfg.tether_N_s_per_m,
+            "sensors": sens.to_dict(),
+            "log_glitches": glitches,
+            "effects": effects.to_dict() if video_file else None,
+            "camera": None if cam is None else {
+                "position_m": cam.position_m.tolist(), "matrix": cam.matrix.tolist(),
+                "distortion": cam.distortion.tolist(), "rotation_pool_to_camera": cam.rotation.tolist(),
+                "size": list(cam.size), "marker_click_error_px": 0.7},
+            "excitation_phases": getattr(commander, "phases", None),
+            "clock": "every t_s is vehicle time; video frame k is at vehicle time video_start_s + k / fps",
+        }
+        (tmp / "truth.json").write_text(json.dumps(info, indent=2, default=_json_default), encoding="utf-8")
+        if cfg.preview:
+            write_preview(tmp / "preview.png", truth, pool, plan=plan, pose=pose, nominal=nominal,
+                          camera=cam, markers=None if camera_setup is None else camera_setup.points_pool)
+        # into place
+        if out.exists():
+            shutil.rmtree(out) if any(out.iterdir()) else out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    walls["total_s"] = time.perf_counter() - t_all
+    return SynthResult(out, float(truth.t[-1]), n_frames, video_start, walls)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=None, markers=None):
+    """Top-down check image: the pool outline, lane lines, markers, the true path (and the prescribed one)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    L, W, D = pool
+    fig, ax = plt.subplots(figsize=(9, 6.4), dpi=110)
+    ax.add_patch(plt.Rectangle((0, 0), L, W, fill=True, fc="#d8eef8", ec="k", lw=1.5))
+    for y in np.arange(2.0, W - 1.0 + 1e-9, 2.0):
+        ax.plot([2, L - 2], [y, y], color="#1f3a80", lw=1, alpha=0.5)
+    if markers is not None:
+        ax.plot(markers[:, 0], markers[:, 1], "ks", ms=4, label="calibration markers")
+    if camera is not None:
+        ax.plot(camera.position_m[0], camera.position_m[1], "m^", ms=8, label="camera (below it)")
+    x = truth.x
+    sc = ax.scatter(x[::10, 0], x[::10, 1], c=x[::10, 2], s=3, cmap="viridis", label="true path (colour: depth)")
+    fig.colorbar(sc, ax=ax, label="depth [m]", shrink=0.8)
+    if plan is not None and nominal is not None:
+        res = simulate(plan.control_signal(), nominal, x0=_plan_initial_state(plan, pose))
+        ax.plot(res.x[:, 0], res.x[:, 1], "r--", lw=1.2, label="prescribed (Table 2 model)")
+    ax.plot(x[0, 0], x[0, 1], "go", ms=8, label="start")
+    ax.plot(x[-1, 0], x[-1, 1], "rx", ms=9, mew=2, label="end")
+    ax.set_xlim(-1.5, L + 1.5)
+    ax.set_ylim(W + 1.5, -1.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("pool x [m]")
+    ax.set_ylabel("pool y [m]")
+    ax.set_title(f"synthetic run: {truth.t[-1]:.1f} s, top view (y down as in the video)")
+    ax.legend(loc="lower right", fontsize=7)
+    fig.tight_layout()
+    from odin_id.fileio import atomic_path
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
