@@ -113,19 +113,19 @@ def _model_c(variables, params, inputs):
     for v in variables:
         if v.set_mask is None:
             set_cases.append(f"        case {v.c_name}:\n"
-                             f"            logError(comp, \"Variable {v.name} is {'the independent variable' if v.causality == 'independent' else 'calculated'} "
-                             f"and cannot be set.\");\n            return Error;")
+                             f"            logError(comp, \"%s: Variable {v.name} is {'the independent variable' if v.causality == 'independent' else 'calculated'} "
+                             f"and cannot be set.\", function);\n            return Error;")
             continue
         check = ""
         if v.minimum is not None:
             check = (f"\n            if (!(value > {_c_double(v.minimum)})) {{\n"
-                     f"                logError(comp, \"Variable {v.name} = %g must be > {v.minimum:g}.\", value);\n"
+                     f"                logError(comp, \"%s: Variable {v.name} = %g must be > {v.minimum:g}.\", function, value);\n"
                      "                return Error;\n            }")
         set_cases.append(f"        case {v.c_name}:\n"
-                         f"            if (!settable(comp, vr, {v.set_mask})) return Error;{check}\n"
+                         f"            if (!settable(comp, function, vr, {v.set_mask})) return Error;{check}\n"
                          f"            {v.storage} = value;\n            return OK;")
     set_cases = "\n".join(set_cases)
-    name_cases = "\n".join(f"        case {v.c_name}: return {_c_string(v.name)};" for v in variables)
+    name_rows = "\n".join(f"    {{{v.c_name}, {_c_string(v.name)}}}," for v in variables)
     states = ", ".join(v.c_name for v in variables if v.causality == "output")
     if inputs == "thrusters":
         args = "x, M(u), M(p), M(thrust)"
@@ -191,32 +191,36 @@ void setContinuousStates(ModelInstance *comp, const double x[]) {{
     for (i = 0; i < NX; i++) M(x)[i] = x[i];
 }}
 
-Status getFloat64(ModelInstance *comp, ValueReference vr, double *value) {{
+Status getFloat64(ModelInstance *comp, const char *function, ValueReference vr, double *value) {{
     switch (vr) {{
 {get_cases}
         default:
-            return unexpectedValueReference(comp, "getFloat64", vr);
+            return unexpectedValueReference(comp, function, vr);
     }}
 }}
 
-Status setFloat64(ModelInstance *comp, ValueReference vr, double value) {{
+Status setFloat64(ModelInstance *comp, const char *function, ValueReference vr, double value) {{
     if (!isfinite(value)) {{
-        logError(comp, "Variable %s (value reference %u) cannot be set to the non-finite value %g.",
-                 variableName(vr), vr, value);
+        logError(comp, "%s: Variable %s (value reference %u) cannot be set to the non-finite value %g.",
+                 function, variableName(vr), vr, value);
         return Error;
     }}
     switch (vr) {{
 {set_cases}
         default:
-            return unexpectedValueReference(comp, "setFloat64", vr);
+            return unexpectedValueReference(comp, function, vr);
     }}
 }}
 
+static const struct {{ ValueReference vr; const char *name; }} variableNames[] = {{
+{name_rows}
+}};
+
 const char *variableName(ValueReference vr) {{
-    switch (vr) {{
-{name_cases}
-        default: return "(unknown)";
-    }}
+    size_t i;
+    for (i = 0; i < sizeof(variableNames) / sizeof(variableNames[0]); i++)
+        if (variableNames[i].vr == vr) return variableNames[i].name;
+    return "(unknown)";
 }}
 """
 

@@ -111,7 +111,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     memset(&probe, 0, sizeof(probe));
     probe.instanceName = (char *)(instanceName ? instanceName : "?");
     probe.environment = functions->componentEnvironment;
-    probe.importerLogger = (void *)functions->logger;
+    probe.importerLogger = (GenericFunction)functions->logger;
     probe.forward = forward2;
     if (fmuType == fmi2ModelExchange && !HAS_MODEL_EXCHANGE) {
         logError(&probe, "fmi2Instantiate: This FMU was exported without Model Exchange (--kind cs).");
@@ -127,7 +127,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     }
     return createModelInstance(instanceName, fmuGUID, fmuResourceLocation, loggingOn != fmi2False,
                                fmuType == fmi2ModelExchange ? ModelExchange : CoSimulation,
-                               functions->componentEnvironment, (void *)functions->logger, forward2,
+                               functions->componentEnvironment, (GenericFunction)functions->logger, forward2,
                                "fmi2Instantiate");
 }
 
@@ -197,7 +197,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         S->isDirtyValues = false;
     }
     for (i = 0; i < nvr; i++) {
-        Status s = getFloat64(S, vr[i], &value[i]);
+        Status s = getFloat64(S, "fmi2GetReal", vr[i], &value[i]);
         if (s > status) status = s;
         if (status > Warning) return (fmi2Status)status;
     }
@@ -211,7 +211,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     NOT_NULL(fmi2SetReal, vr)
     NOT_NULL(fmi2SetReal, value)
     for (i = 0; i < nvr; i++) {
-        Status s = setFloat64(S, vr[i], value[i]);
+        Status s = setFloat64(S, "fmi2SetReal", vr[i], value[i]);
         if (s > Warning) return (fmi2Status)s;
     }
     S->isDirtyValues = true;

@@ -88,12 +88,6 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, siz
     return (fmi3Status)setDebugLogging(S, loggingOn, nCategories, categories);
 }
 
-static void *logMessageAsPointer(fmi3LogMessageCallback logMessage) {
-    void *p;
-    memcpy(&p, &logMessage, sizeof(p));
-    return p;
-}
-
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
                                           fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
                                           fmi3InstanceEnvironment instanceEnvironment,
@@ -106,8 +100,8 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
         return NULL;
     }
     return createModelInstance(instanceName, instantiationToken, resourcePath, loggingOn, ModelExchange,
-                               instanceEnvironment, logMessage ? logMessageAsPointer(logMessage) : NULL,
-                               forward3, "fmi3InstantiateModelExchange");
+                               instanceEnvironment, (GenericFunction)logMessage, forward3,
+                               "fmi3InstantiateModelExchange");
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
@@ -127,8 +121,8 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
         return NULL;
     }
     comp = createModelInstance(instanceName, instantiationToken, resourcePath, loggingOn, CoSimulation,
-                               instanceEnvironment, logMessage ? logMessageAsPointer(logMessage) : NULL,
-                               forward3, "fmi3InstantiateCoSimulation");
+                               instanceEnvironment, (GenericFunction)logMessage, forward3,
+                               "fmi3InstantiateCoSimulation");
     if (!comp) return NULL;
     if (eventModeUsed) {
         logError(comp, "fmi3InstantiateCoSimulation: eventModeUsed = true, but hasEventMode is false "
@@ -231,7 +225,7 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueR
         S->isDirtyValues = false;
     }
     for (i = 0; i < nValueReferences; i++) {
-        Status s = getFloat64(S, valueReferences[i], &values[i]);
+        Status s = getFloat64(S, "fmi3GetFloat64", valueReferences[i], &values[i]);
         if (s > status) status = s;
         if (status > Warning) return (fmi3Status)status;
     }
@@ -247,7 +241,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueR
     NOT_NULL(fmi3SetFloat64, values)
     if (invalidNumber(S, "fmi3SetFloat64", "nValues", nValues, nValueReferences)) return fmi3Error;
     for (i = 0; i < nValueReferences; i++) {
-        Status s = setFloat64(S, valueReferences[i], values[i]);
+        Status s = setFloat64(S, "fmi3SetFloat64", valueReferences[i], values[i]);
         if (s > Warning) return (fmi3Status)s;
     }
     S->isDirtyValues = true;

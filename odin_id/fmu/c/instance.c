@@ -75,7 +75,8 @@ const char *stateName(ModelState state) {
 
 ModelInstance *createModelInstance(const char *instanceName, const char *token, const char *resourceLocation,
                                    bool loggingOn, InterfaceType type, void *environment,
-                                   void *importerLogger, MessageForwarder forward, const char *function) {
+                                   GenericFunction importerLogger, MessageForwarder forward,
+                                   const char *function) {
     ModelInstance tmp, *comp;
     int i;
 
@@ -177,10 +178,10 @@ bool invalidNumber(ModelInstance *comp, const char *function, const char *argume
     return false;
 }
 
-bool settable(ModelInstance *comp, ValueReference vr, int mask) {
+bool settable(ModelInstance *comp, const char *function, ValueReference vr, int mask) {
     if (!(comp->state & mask)) {
-        logError(comp, "Variable %s (value reference %u) cannot be set in state %s.", variableName(vr),
-                 (unsigned)vr, stateName(comp->state));
+        logError(comp, "%s: Variable %s (value reference %u) cannot be set in state %s.", function,
+                 variableName(vr), (unsigned)vr, stateName(comp->state));
         return false;
     }
     return true;

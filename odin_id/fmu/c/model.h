@@ -51,6 +51,9 @@ typedef enum { ModelExchange, CoSimulation } InterfaceType;
 
 struct ModelInstance;
 
+/* any function pointer (the importer's logger is stored as one and cast back by the FMI layer) */
+typedef void (*GenericFunction)(void);
+
 /* The FMI layer supplies this: it forwards one formatted message to the importer's logger. */
 typedef void (*MessageForwarder)(struct ModelInstance *comp, Status status, const char *category,
                                  const char *message);
@@ -66,7 +69,7 @@ typedef struct ModelInstance {
     char *resourceLocation;
     InterfaceType type;
     void *environment;          /* fmi2ComponentEnvironment / fmi3InstanceEnvironment */
-    void *importerLogger;       /* the importer's logging callback, called by `forward` */
+    GenericFunction importerLogger;   /* the importer's logging callback, called by `forward` */
     MessageForwarder forward;
     bool loggingOn;
     bool logCategories[N_LOG_CATEGORIES];
@@ -84,8 +87,8 @@ typedef struct ModelInstance {
 void setStartValues(ModelInstance *comp);
 Status calculateValues(ModelInstance *comp);
 Status evaluateDerivatives(ModelInstance *comp, const double x[], double dx[]);
-Status getFloat64(ModelInstance *comp, ValueReference vr, double *value);
-Status setFloat64(ModelInstance *comp, ValueReference vr, double value);
+Status getFloat64(ModelInstance *comp, const char *function, ValueReference vr, double *value);
+Status setFloat64(ModelInstance *comp, const char *function, ValueReference vr, double value);
 const char *variableName(ValueReference vr);
 extern const ValueReference vr_states[NX];   /* value references of the continuous states, in order */
 void getContinuousStates(ModelInstance *comp, double x[]);
@@ -94,7 +97,8 @@ void setContinuousStates(ModelInstance *comp, const double x[]);
 /* ---- implemented by instance.c ------------------------------------------------------------ */
 ModelInstance *createModelInstance(const char *instanceName, const char *token, const char *resourceLocation,
                                    bool loggingOn, InterfaceType type, void *environment,
-                                   void *importerLogger, MessageForwarder forward, const char *function);
+                                   GenericFunction importerLogger, MessageForwarder forward,
+                                   const char *function);
 void freeModelInstance(ModelInstance *comp);
 Status setDebugLogging(ModelInstance *comp, bool loggingOn, size_t nCategories, const char *const categories[]);
 void logEvent(ModelInstance *comp, const char *format, ...);
@@ -104,7 +108,7 @@ bool allowedState(ModelInstance *comp, int mask, const char *function);
 bool nullPointer(ModelInstance *comp, const char *function, const char *argument, const void *pointer);
 bool invalidNumber(ModelInstance *comp, const char *function, const char *argument, size_t actual,
                    size_t expected);
-bool settable(ModelInstance *comp, ValueReference vr, int mask);
+bool settable(ModelInstance *comp, const char *function, ValueReference vr, int mask);
 const char *stateName(ModelState state);
 Status unexpectedValueReference(ModelInstance *comp, const char *function, ValueReference vr);
 Status notSupported(ModelInstance *comp, const char *function, const char *reason);
