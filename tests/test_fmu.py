@@ -276,6 +276,55 @@ def test_fmi2_call_sequence_value_references_and_null_pointers(fmus, tmp_path):
     fmu.freeInstance()
 
 
+def test_fmi3_call_sequence_sizes_and_unsupported_functions(fmus, tmp_path):
+    from fmpy.fmi3 import FMU3Model, FMU3Slave
+    md = read_model_description(str(fmus["fmi3"]))
+    unzip = extract(str(fmus["fmi3"]), str(tmp_path / "x3"))
+    messages = []
+
+    def log(env, status, category, message):
+        messages.append((status, message.decode()))
+
+    fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="odin", instanceName="t3")
+    fmu.instantiate(logMessage=log)
+    with pytest.raises(FMICallException):
+        fmu.doStep(0.0, 0.01)
+    assert "fmi3DoStep: Illegal call sequence: not allowed in state Instantiated" in messages[-1][1]
+    fmu.enterInitializationMode(startTime=1.0)
+    fmu.exitInitializationMode()
+    vr = (ctypes.c_uint32 * 2)(_vr(md, "b1"), _vr(md, "b2"))
+    vals = (ctypes.c_double * 2)()
+    assert fmu.dll.fmi3GetFloat64(ctypes.c_void_p(fmu.component), vr, 2, vals, 1) == 3   # nValues != nvr
+    assert "Invalid argument nValues = 1, expected 2" in messages[-1][1]
+    with pytest.raises(FMICallException):
+        fmu.getInt32([_vr(md, "b1")])
+    assert "fmi3GetInt32: Unexpected value reference: 1" in messages[-1][1]
+    with pytest.raises(FMICallException):
+        fmu.setFloat64([_vr(md, "b1")], [1.0])      # a state cannot be set in step mode
+    assert "fmi3SetFloat64: Variable b1" in messages[-1][1]
+    fmu.setFloat64([_vr(md, "drag_cubic_2")], [-100.0])   # a tunable parameter can
+    with pytest.raises(FMICallException):
+        fmu.enterConfigurationMode()
+    assert "Not supported" in messages[-1][1]
+    fmu.doStep(1.0, 0.1)
+    assert fmu.getFloat64([_vr(md, "time")]) == [pytest.approx(1.1)]
+    fmu.terminate()
+    fmu.freeInstance()
+    me = FMU3Model(guid=md.guid, unzipDirectory=unzip, modelIdentifier="odin", instanceName="m3")
+    me.instantiate(logMessage=log)
+    me.enterInitializationMode()
+    me.exitInitializationMode()
+    with pytest.raises(FMICallException):            # continuous states only in continuous-time mode
+        me.setContinuousStates((ctypes.c_double * 12)(), 12)
+    me.updateDiscreteStates()
+    me.enterContinuousTimeMode()
+    with pytest.raises(FMICallException):
+        me.setContinuousStates((ctypes.c_double * 11)(), 11)
+    assert "nContinuousStates = 11, expected 12" in messages[-1][1]
+    me.terminate()
+    me.freeInstance()
+
+
 def test_fmi2_wrong_guid_is_refused(fmus, tmp_path):
     md, fmu = _slave2(fmus["fmi2"], tmp_path)
     fmu.guid = "{00000000-0000-0000-0000-000000000000}"
