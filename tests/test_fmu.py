@@ -18,7 +18,7 @@ from fmpy.validation import validate_fmu
 
 from odin_id.controls import sampled_control, thruster_voltage_control
 from odin_id.fmu import FmuBuildError, export_fmu
-from odin_id.fmu.check import fmpy_input_table, reference_inputs
+from odin_id.fmu.check import fmpy_input_table, reference_inputs, simulate_fmu_states
 from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
 from odin_id.simulate import simulate
@@ -42,14 +42,7 @@ def _thruster_run(table2, t_end=30.0):
 
 
 def _fmpy(path, kind, table, t_end, start_values, rtol=1e-10, step=0.01):
-    args = dict(stop_time=t_end, input=table, start_values=start_values, output=list(STATE_NAMES),
-                output_interval=step)
-    if kind == "me":
-        res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=rtol,
-                           record_events=False, **args)
-    else:
-        res = simulate_fmu(str(path), fmi_type="CoSimulation", **args)
-    return res["time"], np.column_stack([res[n] for n in STATE_NAMES])
+    return simulate_fmu_states(path, kind, table, t_end, start_values, rtol=rtol, step=step)
 
 
 # -- modelDescription.xml ---------------------------------------------------------------------------

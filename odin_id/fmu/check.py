@@ -27,7 +27,7 @@ from odin_id.params import THRUSTER_NAMES, load_params
 from odin_id.simulate import simulate
 
 __all__ = ["check_fmu", "CheckResult", "reference_inputs", "fmpy_input_table", "fmu_start_values",
-           "fmu_params", "fmu_info"]
+           "fmu_params", "fmu_info", "simulate_fmu_states"]
 
 # Piecewise-constant test sequences: six arcs that move, turn and pitch the vehicle in every axis.
 _VOLTS = np.array([[3, 3, -3, -3, -4, -4, -4, -4], [4, -2, 4, -2, -1, -1, 1, 1], [-3, 2, 2, -3, 2, 1, -2, 1],
@@ -179,7 +179,6 @@ def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-
     -------
     CheckResult
     """
-    from fmpy import simulate_fmu
     from fmpy.validation import validate_fmu
 
     path = Path(path)
@@ -213,15 +212,7 @@ def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-
     sv.update(start_values or {})
     diffs, tols, counts = {}, {}, {}
     for kind in kinds:
-        common = dict(start_time=0.0, stop_time=t_end, input=table, start_values=dict(sv), output=list(STATE_NAMES),
-                      output_interval=cs_step)
-        if kind == "me":
-            res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=rtol,
-                               record_events=False, **common)
-        else:
-            res = simulate_fmu(str(path), fmi_type="CoSimulation", **common)
-        t = np.asarray(res["time"], float)
-        xf = np.column_stack([res[n] for n in STATE_NAMES])
+        t, xf = simulate_fmu_states(path, kind, table, t_end, sv, rtol=rtol, step=cs_step)
         native = simulate(signal, _native_params(params, sv, inputs), x0=x0, t_eval=t, method="DOP853",
                           rtol=1e-10, atol=1e-12)
         diffs[kind] = np.max(np.abs(xf - native.x), axis=0)
@@ -236,6 +227,39 @@ def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-
         parts += [f"{k.upper()} max difference {np.max(diffs[k]):.3g} > {tols[k]:g}" for k in over]
         msg = "; ".join(parts)
     return CheckResult(ok, 0 if ok else 1, msg, problems, diffs, tols, fmi_version, inputs, float(t_end), counts)
+
+
+def simulate_fmu_states(path, kind, table, t_end, start_values=None, *, rtol=1e-10, step=0.01):
+    """Simulate an ODIN FMU with fmpy from t = 0; return (t, x) with x of shape (n, 12).
+
+    Parameters
+    ----------
+    path : str or Path
+        The .fmu (or an unzipped FMU folder).
+    kind : {"me", "cs"}
+        Model Exchange (CVode at `rtol`, no extra output rows at events) or Co-Simulation.
+    table : structured ndarray
+        fmpy input table (see :func:`fmpy_input_table`).
+    t_end : float
+        Stop time [s].
+    start_values : dict, optional
+        fmpy start values (FMU variable names).
+    rtol : float, default 1e-10
+        CVode relative tolerance (Model Exchange).
+    step : float, default 0.01
+        Output interval and co-simulation communication step [s].
+    """
+    from fmpy import simulate_fmu
+    common = dict(start_time=0.0, stop_time=t_end, input=table, start_values=dict(start_values or {}),
+                  output=list(STATE_NAMES), output_interval=step)
+    if kind == "me":
+        res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=rtol,
+                           record_events=False, **common)
+    elif kind == "cs":
+        res = simulate_fmu(str(path), fmi_type="CoSimulation", **common)
+    else:
+        raise ValueError(f"unknown `kind` {kind!r}: choose one of me, cs")
+    return np.asarray(res["time"], float), np.column_stack([res[n] for n in STATE_NAMES])
 
 
 def _native_params(params, start_values, inputs):

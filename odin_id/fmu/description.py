@@ -35,6 +35,16 @@ def _units(variables):
     return units
 
 
+def _common_elements(root, variables, stop_time, step):
+    """UnitDefinitions, LogCategories and DefaultExperiment (the same in FMI 2 and 3)."""
+    root.append(_units(variables))
+    cats = ET.SubElement(root, "LogCategories")
+    for name, text in LOG_CATEGORIES:
+        ET.SubElement(cats, "Category", name=name, description=text)
+    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time), tolerance="1e-06",
+                  stepSize=_fmt(step))
+
+
 def _header(root, fmi_version, token, model_name, description, generation_tool):
     root.set("fmiVersion", "2.0" if fmi_version == 2 else "3.0")
     root.set("modelName", model_name)
@@ -61,12 +71,7 @@ def _fmi2(variables, kinds, token, model_name, description, generation_tool, sou
             files = ET.SubElement(el, "SourceFiles")
             for name in sources:
                 ET.SubElement(files, "File", name=name)
-    root.append(_units(variables))
-    cats = ET.SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES:
-        ET.SubElement(cats, "Category", name=name, description=text)
-    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time), tolerance="1e-06",
-                  stepSize=_fmt(step))
+    _common_elements(root, variables, stop_time, step)
     mv = ET.SubElement(root, "ModelVariables")
     listed = [v for v in variables if v.causality != "independent"]  # FMI 2: time is implicit
     index = {v.vr: i + 1 for i, v in enumerate(listed)}
@@ -110,12 +115,7 @@ def _fmi3(variables, kinds, token, model_name, description, generation_tool, sto
         ET.SubElement(root, "CoSimulation", {**common, "canHandleVariableCommunicationStepSize": "true",
                                              "hasEventMode": "false", "providesIntermediateUpdate": "false",
                                              "maxOutputDerivativeOrder": "0"})
-    root.append(_units(variables))
-    cats = ET.SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES:
-        ET.SubElement(cats, "Category", name=name, description=text)
-    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time), tolerance="1e-06",
-                  stepSize=_fmt(step))
+    _common_elements(root, variables, stop_time, step)
     mv = ET.SubElement(root, "ModelVariables")
     state_vr = [v.vr for v in variables if v.causality == "output"]
     for v in variables:

@@ -237,69 +237,34 @@ NO_VARIABLES_OF_TYPE(fmi2SetString, fmi2String, const)
 
 /* ---- FMU state ------------------------------------------------------------------------------ */
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
-    Snapshot *snapshot;
     ENTER(fmi2GetFMUstate)
-    NOT_NULL(fmi2GetFMUstate, FMUstate)
-    snapshot = (Snapshot *)(*FMUstate ? *FMUstate : calloc(1, sizeof(Snapshot)));
-    if (!snapshot) {
-        logError(S, "fmi2GetFMUstate: Out of memory.");
-        return fmi2Error;
-    }
-    readSnapshot(S, snapshot);
-    *FMUstate = snapshot;
-    return fmi2OK;
+    return (fmi2Status)getFMUState(S, "fmi2GetFMUstate", FMUstate);
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     ENTER(fmi2SetFMUstate)
-    NOT_NULL(fmi2SetFMUstate, FMUstate)
-    writeSnapshot(S, (const Snapshot *)FMUstate);
-    return fmi2OK;
+    return (fmi2Status)setFMUState(S, "fmi2SetFMUstate", FMUstate);
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     ENTER(fmi2FreeFMUstate)
-    NOT_NULL(fmi2FreeFMUstate, FMUstate)
-    free(*FMUstate);
-    *FMUstate = NULL;
-    return fmi2OK;
+    return (fmi2Status)freeFMUState(S, "fmi2FreeFMUstate", FMUstate);
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     ENTER(fmi2SerializedFMUstateSize)
-    NOT_NULL(fmi2SerializedFMUstateSize, FMUstate)
-    NOT_NULL(fmi2SerializedFMUstateSize, size)
-    *size = serializedSnapshotSize();
-    return fmi2OK;
+    return (fmi2Status)serializedFMUStateSize(S, "fmi2SerializedFMUstateSize", FMUstate, size);
 }
 
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[],
-                                 size_t size) {
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size) {
     ENTER(fmi2SerializeFMUstate)
-    NOT_NULL(fmi2SerializeFMUstate, FMUstate)
-    NOT_NULL(fmi2SerializeFMUstate, serializedState)
-    if (invalidNumber(S, "fmi2SerializeFMUstate", "size", size, serializedSnapshotSize())) return fmi2Error;
-    serializeSnapshot((const Snapshot *)FMUstate, (unsigned char *)serializedState);
-    return fmi2OK;
+    return (fmi2Status)serializeFMUState(S, "fmi2SerializeFMUstate", FMUstate, (unsigned char *)serializedState, size);
 }
 
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
-                                   fmi2FMUstate *FMUstate) {
-    Snapshot tmp, *snapshot;
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size, fmi2FMUstate *FMUstate) {
     ENTER(fmi2DeSerializeFMUstate)
-    NOT_NULL(fmi2DeSerializeFMUstate, serializedState)
-    NOT_NULL(fmi2DeSerializeFMUstate, FMUstate)
-    if (deserializeSnapshot(S, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState, size, &tmp)
-        != OK)
-        return fmi2Error;
-    snapshot = (Snapshot *)(*FMUstate ? *FMUstate : malloc(sizeof(Snapshot)));
-    if (!snapshot) {
-        logError(S, "fmi2DeSerializeFMUstate: Out of memory.");
-        return fmi2Error;
-    }
-    *snapshot = tmp;
-    *FMUstate = snapshot;
-    return fmi2OK;
+    return (fmi2Status)deserializeFMUState(S, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState, size,
+                                             FMUstate);
 }
 
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],

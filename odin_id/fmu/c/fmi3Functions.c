@@ -397,68 +397,34 @@ fmi3Status fmi3GetVariableDependencies(fmi3Instance instance, fmi3ValueReference
 }
 
 fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
-    Snapshot *snapshot;
     ENTER(fmi3GetFMUState)
-    NOT_NULL(fmi3GetFMUState, FMUState)
-    snapshot = (Snapshot *)(*FMUState ? *FMUState : calloc(1, sizeof(Snapshot)));
-    if (!snapshot) {
-        logError(S, "fmi3GetFMUState: Out of memory.");
-        return fmi3Error;
-    }
-    readSnapshot(S, snapshot);
-    *FMUState = snapshot;
-    return fmi3OK;
+    return (fmi3Status)getFMUState(S, "fmi3GetFMUState", FMUState);
 }
 
 fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState) {
     ENTER(fmi3SetFMUState)
-    NOT_NULL(fmi3SetFMUState, FMUState)
-    writeSnapshot(S, (const Snapshot *)FMUState);
-    return fmi3OK;
+    return (fmi3Status)setFMUState(S, "fmi3SetFMUState", FMUState);
 }
 
 fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState) {
     ENTER(fmi3FreeFMUState)
-    NOT_NULL(fmi3FreeFMUState, FMUState)
-    free(*FMUState);
-    *FMUState = NULL;
-    return fmi3OK;
+    return (fmi3Status)freeFMUState(S, "fmi3FreeFMUState", FMUState);
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size) {
     ENTER(fmi3SerializedFMUStateSize)
-    NOT_NULL(fmi3SerializedFMUStateSize, FMUState)
-    NOT_NULL(fmi3SerializedFMUStateSize, size)
-    *size = serializedSnapshotSize();
-    return fmi3OK;
+    return (fmi3Status)serializedFMUStateSize(S, "fmi3SerializedFMUStateSize", FMUState, size);
 }
 
-fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
-                                 size_t size) {
+fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[], size_t size) {
     ENTER(fmi3SerializeFMUState)
-    NOT_NULL(fmi3SerializeFMUState, FMUState)
-    NOT_NULL(fmi3SerializeFMUState, serializedState)
-    if (invalidNumber(S, "fmi3SerializeFMUState", "size", size, serializedSnapshotSize())) return fmi3Error;
-    serializeSnapshot((const Snapshot *)FMUState, (unsigned char *)serializedState);
-    return fmi3OK;
+    return (fmi3Status)serializeFMUState(S, "fmi3SerializeFMUState", FMUState, (unsigned char *)serializedState, size);
 }
 
-fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
-                                   fmi3FMUState *FMUState) {
-    Snapshot tmp, *snapshot;
+fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size, fmi3FMUState *FMUState) {
     ENTER(fmi3DeserializeFMUState)
-    NOT_NULL(fmi3DeserializeFMUState, serializedState)
-    NOT_NULL(fmi3DeserializeFMUState, FMUState)
-    if (deserializeSnapshot(S, "fmi3DeserializeFMUState", (const unsigned char *)serializedState, size, &tmp) != OK)
-        return fmi3Error;
-    snapshot = (Snapshot *)(*FMUState ? *FMUState : malloc(sizeof(Snapshot)));
-    if (!snapshot) {
-        logError(S, "fmi3DeserializeFMUState: Out of memory.");
-        return fmi3Error;
-    }
-    *snapshot = tmp;
-    *FMUState = snapshot;
-    return fmi3OK;
+    return (fmi3Status)deserializeFMUState(S, "fmi3DeserializeFMUState", (const unsigned char *)serializedState, size,
+                                             FMUState);
 }
 
 fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,

@@ -238,36 +238,74 @@ Status doFixedStep(ModelInstance *comp, double h) {
     return OK;
 }
 
-void readSnapshot(ModelInstance *comp, Snapshot *snapshot) {
+/* ---- FMU state (Get/Set/Free and serialization; the FMI 2 and FMI 3 functions are thin wrappers) ---- */
+Status getFMUState(ModelInstance *comp, const char *function, void **state) {
+    Snapshot *snapshot;
+    if (nullPointer(comp, function, "FMUState", state)) return Error;
+    snapshot = (Snapshot *)(*state ? *state : calloc(1, sizeof(Snapshot)));  /* reuse a given state */
+    if (!snapshot) {
+        logError(comp, "%s: Out of memory.", function);
+        return Error;
+    }
     snapshot->time = comp->time;
     snapshot->data = comp->data;
+    *state = snapshot;
+    return OK;
 }
 
-void writeSnapshot(ModelInstance *comp, const Snapshot *snapshot) {
+Status setFMUState(ModelInstance *comp, const char *function, const void *state) {
+    const Snapshot *snapshot = (const Snapshot *)state;
+    if (nullPointer(comp, function, "FMUState", state)) return Error;
     comp->time = snapshot->time;
     comp->data = snapshot->data;
     comp->isDirtyValues = true;
+    return OK;
+}
+
+Status freeFMUState(ModelInstance *comp, const char *function, void **state) {
+    if (nullPointer(comp, function, "FMUState", state)) return Error;
+    free(*state);
+    *state = NULL;
+    return OK;
 }
 
 /* Serialized FMU state: the instantiation token (so a state from another FMU is refused), then the
  * snapshot's bytes. Valid on the same platform and build only, as the FMI standard allows. */
-size_t serializedSnapshotSize(void) {
-    return sizeof(INSTANTIATION_TOKEN) + sizeof(Snapshot);
+#define SERIALIZED_SIZE (sizeof(INSTANTIATION_TOKEN) + sizeof(Snapshot))
+
+Status serializedFMUStateSize(ModelInstance *comp, const char *function, const void *state, size_t *size) {
+    if (nullPointer(comp, function, "FMUState", state) || nullPointer(comp, function, "size", size)) return Error;
+    *size = SERIALIZED_SIZE;
+    return OK;
 }
 
-void serializeSnapshot(const Snapshot *snapshot, unsigned char buffer[]) {
+Status serializeFMUState(ModelInstance *comp, const char *function, const void *state, unsigned char buffer[],
+                         size_t size) {
+    if (nullPointer(comp, function, "FMUState", state) || nullPointer(comp, function, "serializedState", buffer))
+        return Error;
+    if (invalidNumber(comp, function, "size", size, SERIALIZED_SIZE)) return Error;
     memcpy(buffer, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN));
-    memcpy(buffer + sizeof(INSTANTIATION_TOKEN), snapshot, sizeof(Snapshot));
+    memcpy(buffer + sizeof(INSTANTIATION_TOKEN), state, sizeof(Snapshot));
+    return OK;
 }
 
-Status deserializeSnapshot(ModelInstance *comp, const char *function, const unsigned char buffer[], size_t size,
-                           Snapshot *snapshot) {
-    if (invalidNumber(comp, function, "size", size, serializedSnapshotSize())) return Error;
+Status deserializeFMUState(ModelInstance *comp, const char *function, const unsigned char buffer[], size_t size,
+                           void **state) {
+    Snapshot *snapshot;
+    if (nullPointer(comp, function, "serializedState", buffer) || nullPointer(comp, function, "FMUState", state))
+        return Error;
+    if (invalidNumber(comp, function, "size", size, SERIALIZED_SIZE)) return Error;
     if (memcmp(buffer, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN)) != 0) {
         logError(comp, "%s: The serialized state was not made by this FMU (instantiation token differs).",
                  function);
         return Error;
     }
+    snapshot = (Snapshot *)(*state ? *state : malloc(sizeof(Snapshot)));
+    if (!snapshot) {
+        logError(comp, "%s: Out of memory.", function);
+        return Error;
+    }
     memcpy(snapshot, buffer + sizeof(INSTANTIATION_TOKEN), sizeof(Snapshot));
+    *state = snapshot;
     return OK;
 }

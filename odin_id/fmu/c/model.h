@@ -114,11 +114,13 @@ Status unexpectedValueReference(ModelInstance *comp, const char *function, Value
 Status notSupported(ModelInstance *comp, const char *function, const char *reason);
 Status getDerivatives(ModelInstance *comp, double dx[]);
 Status doFixedStep(ModelInstance *comp, double communicationStepSize);
-void readSnapshot(ModelInstance *comp, Snapshot *snapshot);
-void writeSnapshot(ModelInstance *comp, const Snapshot *snapshot);
-size_t serializedSnapshotSize(void);
-void serializeSnapshot(const Snapshot *snapshot, unsigned char buffer[]);
-Status deserializeSnapshot(ModelInstance *comp, const char *function, const unsigned char buffer[], size_t size,
-                           Snapshot *snapshot);
+Status getFMUState(ModelInstance *comp, const char *function, void **state);
+Status setFMUState(ModelInstance *comp, const char *function, const void *state);
+Status freeFMUState(ModelInstance *comp, const char *function, void **state);
+Status serializedFMUStateSize(ModelInstance *comp, const char *function, const void *state, size_t *size);
+Status serializeFMUState(ModelInstance *comp, const char *function, const void *state, unsigned char buffer[],
+                         size_t size);
+Status deserializeFMUState(ModelInstance *comp, const char *function, const unsigned char buffer[], size_t size,
+                           void **state);
 
 #endif /* ODIN_MODEL_H */
