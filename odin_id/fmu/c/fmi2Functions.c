@@ -199,6 +199,7 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     for (i = 0; i < nvr; i++) {
         Status s = getFloat64(S, "fmi2GetReal", vr[i], &value[i]);
         if (s > status) status = s;
+        if (s <= Warning) logVariable(S, "fmi2GetReal", vr[i], value[i]);
         if (status > Warning) return (fmi2Status)status;
     }
     return (fmi2Status)status;
@@ -213,6 +214,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     for (i = 0; i < nvr; i++) {
         Status s = setFloat64(S, "fmi2SetReal", vr[i], value[i]);
         if (s > Warning) return (fmi2Status)s;
+        logVariable(S, "fmi2SetReal", vr[i], value[i]);
     }
     S->isDirtyValues = true;
     return fmi2OK;

@@ -227,6 +227,7 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueR
     for (i = 0; i < nValueReferences; i++) {
         Status s = getFloat64(S, "fmi3GetFloat64", valueReferences[i], &values[i]);
         if (s > status) status = s;
+        if (s <= Warning) logVariable(S, "fmi3GetFloat64", valueReferences[i], values[i]);
         if (status > Warning) return (fmi3Status)status;
     }
     return (fmi3Status)status;
@@ -243,6 +244,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueR
     for (i = 0; i < nValueReferences; i++) {
         Status s = setFloat64(S, "fmi3SetFloat64", valueReferences[i], values[i]);
         if (s > Warning) return (fmi3Status)s;
+        logVariable(S, "fmi3SetFloat64", valueReferences[i], values[i]);
     }
     S->isDirtyValues = true;
     return fmi3OK;

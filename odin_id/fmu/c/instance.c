@@ -54,6 +54,16 @@ void logCall(ModelInstance *comp, const char *function) {
     }
 }
 
+/* With logFmiCalls on, every value read or written is logged by name. */
+void logVariable(ModelInstance *comp, const char *function, ValueReference vr, double value) {
+    if (!comp || !comp->loggingOn || !comp->logCategories[LOG_FMI_CALLS]) return;
+    {
+        char message[256];
+        snprintf(message, sizeof(message), "%s: %s = %.17g", function, variableName(vr), value);
+        comp->forward(comp, OK, logCategoryNames[LOG_FMI_CALLS], message);
+    }
+}
+
 const char *stateName(ModelState state) {
     switch (state) {
         case StartAndEnd: return "StartAndEnd";

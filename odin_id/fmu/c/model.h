@@ -104,6 +104,7 @@ Status setDebugLogging(ModelInstance *comp, bool loggingOn, size_t nCategories, 
 void logEvent(ModelInstance *comp, const char *format, ...);
 void logError(ModelInstance *comp, const char *format, ...);
 void logCall(ModelInstance *comp, const char *function);
+void logVariable(ModelInstance *comp, const char *function, ValueReference vr, double value);
 bool allowedState(ModelInstance *comp, int mask, const char *function);
 bool nullPointer(ModelInstance *comp, const char *function, const char *argument, const void *pointer);
 bool invalidNumber(ModelInstance *comp, const char *function, const char *argument, size_t actual,
