@@ -131,6 +131,47 @@ def test_force_inputs_match_native(fmus, table2):
     assert np.max(np.abs(x - native.x)) <= 1e-6
 
 
+@pytest.mark.parametrize("key", ["fmi2", "forces"])
+def test_compiled_derivatives_equal_the_native_rhs_pointwise(fmus, key, table2, rng, tmp_path):
+    """fmi2GetDerivatives at random states, inputs and (tuned) parameters = odin_id.model.rhs."""
+    from fmpy.fmi2 import FMU2Model
+    from odin_id.model import rhs
+    from odin_id.thrusters import control_from_volts
+    md = read_model_description(str(fmus[key]))
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(fmus[key]), str(tmp_path / "x")),
+                    modelIdentifier="odin", instanceName="d")
+    thrusters = key == "fmi2"
+    p = table2.with_vector(table2.to_vector() * rng.uniform(0.7, 1.3, 27))
+    if thrusters:
+        p = p.with_thruster_newtons([np.sort(n * rng.uniform(0.8, 1.2, n.size)) for n in table2.thruster_newtons])
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    sv = {n: float(v) for n, v in zip(MODEL_PARAM_NAMES, p.to_vector())}
+    if thrusters:
+        sv.update({f"thrust_{t.name}_{j + 1}": float(v) for t in p.thrusters for j, v in enumerate(t.newtons)})
+    fmu.setReal([_vr(md, n) for n in sv], list(sv.values()))
+    fmu.exitInitializationMode()
+    fmu.newDiscreteStates()
+    fmu.enterContinuousTimeMode()
+    names = THRUSTER_NAMES if thrusters else CONTROL_NAMES
+    worst = 0.0
+    for _ in range(200):
+        x = rng.normal(0, 0.5, 12)
+        x[4] = rng.uniform(-1.4, 1.4)
+        u = rng.uniform(-6, 6, len(names))
+        fmu.setContinuousStates((ctypes.c_double * 12)(*x), 12)
+        fmu.setReal([_vr(md, n) for n in names], list(u))
+        buf = (ctypes.c_double * 12)()
+        fmu.getDerivatives(buf, 12)
+        dx = np.array(buf)
+        ref = rhs(x, control_from_volts(u, p) if thrusters else u, p)
+        worst = max(worst, np.max(np.abs(dx - ref) / (1.0 + np.abs(ref))))
+    assert worst < 1e-12
+    fmu.terminate()
+    fmu.freeInstance()
+
+
 def test_tunable_parameters_change_the_result_as_the_native_model(fmus, table2):
     t_s, volts, table = _thruster_run(table2, t_end=20.0)
     changes = {"drag_lin_1": -60.0, "rot_drag_lin_3": -4.0, "zB": -0.02, "thrust_h2_7": 8.0}
