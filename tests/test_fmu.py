@@ -172,6 +172,79 @@ def test_compiled_derivatives_equal_the_native_rhs_pointwise(fmus, key, table2, 
     fmu.freeInstance()
 
 
+def _jacobians_fd(x, volts, params, h=1e-6):
+    """Central finite differences of the native rhs through the PL maps: (A, B_volts)."""
+    from odin_id.model import rhs
+    from odin_id.thrusters import control_from_volts
+    f = lambda x_, v_: rhs(x_, control_from_volts(v_, params), params)  # noqa: E731
+    A = np.column_stack([(f(x + h * e, volts) - f(x - h * e, volts)) / (2 * h) for e in np.eye(12)])
+    B = np.column_stack([(f(x, volts + h * e) - f(x, volts - h * e)) / (2 * h) for e in np.eye(8)])
+    return A, B
+
+
+@pytest.mark.parametrize("key", ["fmi2", "forces"])
+def test_fmi2_directional_derivatives_are_the_model_jacobians(fmus, key, table2, tmp_path):
+    from fmpy.fmi2 import FMU2Model
+    from odin_id.model import jacobians
+    md = read_model_description(str(fmus[key]))
+    assert md.modelExchange.providesDirectionalDerivative
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(fmus[key]), str(tmp_path / "x")),
+                    modelIdentifier="odin", instanceName="j")
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.newDiscreteStates()
+    fmu.enterContinuousTimeMode()
+    x = np.array([0.5, -1.0, 2.0, 0.2, -0.3, 0.7, 0.4, -0.2, 0.1, 0.05, -0.08, 0.12])
+    names = THRUSTER_NAMES if key == "fmi2" else CONTROL_NAMES
+    u = np.array([-4.2, -2.7, -1.3, 0.0, 1.2, 2.8, 4.1, 6.0]) if key == "fmi2" else \
+        np.array([5.0, -3.0, 12.0, 0.5, -1.0, 0.3])
+    fmu.setContinuousStates((ctypes.c_double * 12)(*x), 12)
+    fmu.setReal([_vr(md, n) for n in names], list(u))
+    ders = [_vr(md, f"der({n})") for n in STATE_NAMES]
+    vx, vu = [_vr(md, n) for n in STATE_NAMES], [_vr(md, n) for n in names]
+    A = np.column_stack([fmu.getDirectionalDerivative(ders, [k], [1.0]) for k in vx])
+    B = np.column_stack([fmu.getDirectionalDerivative(ders, [k], [1.0]) for k in vu])
+    if key == "forces":
+        A_ref, B_ref = jacobians(x, u, table2)
+        np.testing.assert_allclose(A, A_ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(B, B_ref, rtol=1e-12, atol=1e-12)
+    else:
+        A_ref, B_ref = _jacobians_fd(x, u, table2)
+        np.testing.assert_allclose(A, A_ref, rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(B, B_ref, rtol=1e-6, atol=1e-8)
+        assert np.all(B[:, 7] == 0.0)          # 6 V is beyond the map: saturated, no sensitivity
+    # a combined seed is the matching linear combination; outputs (the states) have the identity
+    seed = np.linspace(-1, 1, 12)
+    np.testing.assert_allclose(fmu.getDirectionalDerivative(ders, vx, list(seed)), A @ seed, rtol=1e-12, atol=1e-12)
+    assert fmu.getDirectionalDerivative(vx, vx, list(seed)) == pytest.approx(list(seed), abs=0)
+    fmu.terminate()
+    fmu.freeInstance()
+
+
+def test_fmi3_directional_and_adjoint_derivatives_agree(fmus, table2, tmp_path):
+    from fmpy.fmi3 import FMU3Model
+    md = read_model_description(str(fmus["fmi3"]))
+    fmu = FMU3Model(guid=md.guid, unzipDirectory=extract(str(fmus["fmi3"]), str(tmp_path / "x")),
+                    modelIdentifier="odin", instanceName="j3")
+    fmu.instantiate()
+    fmu.enterInitializationMode()
+    fmu.setFloat64([_vr(md, n) for n in STATE_NAMES], [0.1, 0.2, 0.3, 0.1, 0.2, -0.4, 0.3, -0.1, 0.2, 0.1, 0, 0.2])
+    fmu.setFloat64([_vr(md, n) for n in THRUSTER_NAMES], [1.0, -1.2, 2.6, -3.0, 0.9, -4.4, 3.0, 1.6])
+    fmu.exitInitializationMode()
+    ders = [_vr(md, f"der({n})") for n in STATE_NAMES]
+    knowns = [_vr(md, n) for n in (*STATE_NAMES, *THRUSTER_NAMES)]
+    J = np.column_stack([fmu.getDirectionalDerivative(ders, [k], [1.0]) for k in knowns])
+    Jt = np.vstack([fmu.getAdjointDerivative(ders, knowns, list(e), len(knowns)) for e in np.eye(12)])
+    np.testing.assert_allclose(J, Jt, rtol=0, atol=0)
+    x = np.array(fmu.getFloat64([_vr(md, n) for n in STATE_NAMES]))
+    A_ref, B_ref = _jacobians_fd(x, np.array(fmu.getFloat64([_vr(md, n) for n in THRUSTER_NAMES])), table2)
+    np.testing.assert_allclose(J, np.hstack([A_ref, B_ref]), rtol=1e-6, atol=1e-8)
+    fmu.terminate()
+    fmu.freeInstance()
+
+
 def test_tunable_parameters_change_the_result_as_the_native_model(fmus, table2):
     t_s, volts, table = _thruster_run(table2, t_end=20.0)
     changes = {"drag_lin_1": -60.0, "rot_drag_lin_3": -4.0, "zB": -0.02, "thrust_h2_7": 8.0}
@@ -300,7 +373,14 @@ def test_fmi2_call_sequence_value_references_and_null_pointers(fmus, tmp_path):
     # NULL pointers are refused, not dereferenced
     status = fmu.dll.fmi2GetReal(ctypes.c_void_p(fmu.component), None, ctypes.c_size_t(1), None)
     assert status == 3 and "Invalid argument vr = NULL" in log.messages[-1][2]
-    assert fmu.dll.fmi2GetDirectionalDerivative(ctypes.c_void_p(fmu.component), None, 0, None, 0, None, None) == 3
+    assert fmu.dll.fmi2GetDirectionalDerivative(ctypes.c_void_p(fmu.component), None, 1, None, 1, None, None) == 3
+    assert "fmi2GetDirectionalDerivative: Invalid argument sensitivity = NULL" in log.messages[-1][2]
+    with pytest.raises(FMICallException):
+        fmu.getDirectionalDerivative([_vr(md, "der(nu1)")], [_vr(md, "drag_lin_1")], [1.0])
+    assert "Unexpected value reference" in log.messages[-1][2] and "knowns must be states or inputs" in \
+        log.messages[-1][2]
+    with pytest.raises(FMICallException):
+        fmu.setRealInputDerivatives([_vr(md, "h1")], [1], [0.0])
     assert "Not supported" in log.messages[-1][2]
     fmu.doStep(0.0, 0.5)
     with pytest.raises(FMICallException):          # a communication point that is not the FMU's time

@@ -61,7 +61,7 @@ def _fmi2(variables, kinds, token, model_name, description, generation_tool, sou
     _header(root, 2, token, model_name, description, generation_tool)
     root.set("numberOfEventIndicators", "0")
     common = {"modelIdentifier": MODEL_IDENTIFIER, "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
-              "canNotUseMemoryManagementFunctions": "true", "providesDirectionalDerivative": "false"}
+              "canNotUseMemoryManagementFunctions": "true", "providesDirectionalDerivative": "true"}
     for kind, tag, extra in (("me", "ModelExchange", {"completedIntegratorStepNotNeeded": "true"}),
                              ("cs", "CoSimulation", {"canHandleVariableCommunicationStepSize": "true",
                                                      "canInterpolateInputs": "false",
@@ -108,7 +108,7 @@ def _fmi3(variables, kinds, token, model_name, description, generation_tool, sto
     root = ET.Element("fmiModelDescription")
     _header(root, 3, token, model_name, description, generation_tool)
     common = {"modelIdentifier": MODEL_IDENTIFIER, "canGetAndSetFMUState": "true", "canSerializeFMUState": "true",
-              "providesDirectionalDerivatives": "false", "providesAdjointDerivatives": "false"}
+              "providesDirectionalDerivatives": "true", "providesAdjointDerivatives": "true"}
     if "me" in kinds:
         ET.SubElement(root, "ModelExchange", {**common, "needsCompletedIntegratorStep": "false"})
     if "cs" in kinds:

@@ -272,10 +272,9 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
                                         size_t nUnknown, const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
-    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
     ENTER(fmi2GetDirectionalDerivative)
-    return (fmi2Status)notSupported(S, "fmi2GetDirectionalDerivative",
-                                    "providesDirectionalDerivative is false");
+    return (fmi2Status)getPartialDerivatives(S, "fmi2GetDirectionalDerivative", vUnknown_ref, nUnknown, vKnown_ref,
+                                             nKnown, dvKnown, dvUnknown, false);
 }
 
 /* ---- Model Exchange ------------------------------------------------------------------------- */

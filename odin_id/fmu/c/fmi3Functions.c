@@ -39,8 +39,8 @@
 #define MASK_fmi3SerializedFMUStateSize   ANY_STATE
 #define MASK_fmi3SerializeFMUState        ANY_STATE
 #define MASK_fmi3DeserializeFMUState      ANY_STATE
-#define MASK_fmi3GetDirectionalDerivative (InitializationMode | EventMode | ContinuousTimeMode | Terminated \
-                                           | ErrorState)
+#define MASK_fmi3GetDirectionalDerivative (InitializationMode | EventMode | ContinuousTimeMode | StepMode \
+                                           | Terminated | ErrorState)
 #define MASK_fmi3GetAdjointDerivative     MASK_fmi3GetDirectionalDerivative
 #define MASK_fmi3EnterConfigurationMode   (Instantiated | StepMode | EventMode)
 #define MASK_fmi3ExitConfigurationMode    ConfigurationMode
@@ -432,19 +432,23 @@ fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte seriali
 fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
                                         const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],
                                         size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
-    (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed; (void)sensitivity;
-    (void)nSensitivity;
     ENTER(fmi3GetDirectionalDerivative)
-    return (fmi3Status)notSupported(S, "fmi3GetDirectionalDerivative", "providesDirectionalDerivatives is false");
+    if (invalidNumber(S, "fmi3GetDirectionalDerivative", "nSeed", nSeed, nKnowns)
+        || invalidNumber(S, "fmi3GetDirectionalDerivative", "nSensitivity", nSensitivity, nUnknowns))
+        return fmi3Error;
+    return (fmi3Status)getPartialDerivatives(S, "fmi3GetDirectionalDerivative", unknowns, nUnknowns, knowns, nKnowns,
+                                             seed, sensitivity, false);
 }
 
 fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
                                     const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[],
                                     size_t nSeed, fmi3Float64 sensitivity[], size_t nSensitivity) {
-    (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed; (void)sensitivity;
-    (void)nSensitivity;
     ENTER(fmi3GetAdjointDerivative)
-    return (fmi3Status)notSupported(S, "fmi3GetAdjointDerivative", "providesAdjointDerivatives is false");
+    if (invalidNumber(S, "fmi3GetAdjointDerivative", "nSeed", nSeed, nUnknowns)
+        || invalidNumber(S, "fmi3GetAdjointDerivative", "nSensitivity", nSensitivity, nKnowns))
+        return fmi3Error;
+    return (fmi3Status)getPartialDerivatives(S, "fmi3GetAdjointDerivative", unknowns, nUnknowns, knowns, nKnowns,
+                                             seed, sensitivity, true);
 }
 
 fmi3Status fmi3EnterConfigurationMode(fmi3Instance instance) {

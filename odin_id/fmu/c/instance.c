@@ -219,6 +219,58 @@ Status getDerivatives(ModelInstance *comp, double dx[]) {
     return status;
 }
 
+static int indexOf(const ValueReference list[], int n, ValueReference vr) {
+    int i;
+    for (i = 0; i < n; i++)
+        if (list[i] == vr) return i;
+    return -1;
+}
+
+/* Directional (J seed) or adjoint (seed^T J) derivatives of the state derivatives and of the outputs (the
+ * states) with respect to the states and the inputs, J from the CasADi-generated Jacobians. */
+Status getPartialDerivatives(ModelInstance *comp, const char *function, const ValueReference unknowns[],
+                             size_t nUnknowns, const ValueReference knowns[], size_t nKnowns, const double seed[],
+                             double sensitivity[], bool adjoint) {
+    double A[NX * NX], B[NX * (NU > 0 ? NU : 1)];
+    size_t i, j, nOut = adjoint ? nKnowns : nUnknowns;
+    Status status;
+    if (nOut > 0 && nullPointer(comp, function, "sensitivity", sensitivity)) return Error;
+    for (i = 0; i < nOut; i++) sensitivity[i] = 0.0;
+    if (nUnknowns == 0 || nKnowns == 0) return OK;
+    if (nullPointer(comp, function, "unknowns", unknowns) || nullPointer(comp, function, "knowns", knowns)
+        || nullPointer(comp, function, "seed", seed))
+        return Error;
+    if ((status = evaluateJacobians(comp, A, B)) > Warning) return status;
+    for (i = 0; i < nUnknowns; i++) {
+        int rowDer = indexOf(vr_derivatives, NX, unknowns[i]);
+        int rowState = indexOf(vr_states, NX, unknowns[i]);
+        if (rowDer < 0 && rowState < 0) {
+            logError(comp, "%s: Unexpected value reference: %u (unknowns must be state derivatives or outputs).",
+                     function, (unsigned)unknowns[i]);
+            return Error;
+        }
+        for (j = 0; j < nKnowns; j++) {
+            int colState = indexOf(vr_states, NX, knowns[j]);
+            int colInput = indexOf(vr_inputs, NU, knowns[j]);
+            double partial;
+            if (colState < 0 && colInput < 0) {
+                logError(comp, "%s: Unexpected value reference: %u (knowns must be states or inputs).", function,
+                         (unsigned)knowns[j]);
+                return Error;
+            }
+            if (rowDer >= 0)
+                partial = colState >= 0 ? A[rowDer + NX * colState] : B[rowDer + NX * colInput];
+            else
+                partial = colState == rowState ? 1.0 : 0.0;   /* an output is its state */
+            if (adjoint)
+                sensitivity[j] += partial * seed[i];
+            else
+                sensitivity[i] += partial * seed[j];
+        }
+    }
+    return OK;
+}
+
 /* Co-simulation: classical fixed-step Runge-Kutta 4 with the inputs held over the communication step.
  * The step h is split into n = ceil(h / integrator_step) equal sub-steps. */
 Status doFixedStep(ModelInstance *comp, double h) {

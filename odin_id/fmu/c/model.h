@@ -90,7 +90,10 @@ Status evaluateDerivatives(ModelInstance *comp, const double x[], double dx[]);
 Status getFloat64(ModelInstance *comp, const char *function, ValueReference vr, double *value);
 Status setFloat64(ModelInstance *comp, const char *function, ValueReference vr, double value);
 const char *variableName(ValueReference vr);
+Status evaluateJacobians(ModelInstance *comp, double A[], double B[]);
 extern const ValueReference vr_states[NX];   /* value references of the continuous states, in order */
+extern const ValueReference vr_derivatives[NX];
+extern const ValueReference vr_inputs[NU];
 void getContinuousStates(ModelInstance *comp, double x[]);
 void setContinuousStates(ModelInstance *comp, const double x[]);
 
@@ -114,6 +117,9 @@ const char *stateName(ModelState state);
 Status unexpectedValueReference(ModelInstance *comp, const char *function, ValueReference vr);
 Status notSupported(ModelInstance *comp, const char *function, const char *reason);
 Status getDerivatives(ModelInstance *comp, double dx[]);
+Status getPartialDerivatives(ModelInstance *comp, const char *function, const ValueReference unknowns[],
+                             size_t nUnknowns, const ValueReference knowns[], size_t nKnowns, const double seed[],
+                             double sensitivity[], bool adjoint);
 Status doFixedStep(ModelInstance *comp, double communicationStepSize);
 Status getFMUState(ModelInstance *comp, const char *function, void **state);
 Status setFMUState(ModelInstance *comp, const char *function, const void *state);
