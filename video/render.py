@@ -62,7 +62,7 @@ class PoolScene:
         Lane lines on the floor at y = spacing, 2 spacing, ... (black-blue stripes, T ends 2 m from walls).
     coping_m : float, default 0.35
         White coping band around the water [m].
-    marker_radius_m : float, default 0.09
+    marker_radius_m : float, default 0.12
         Dark discs on the coping whose pool coordinates are known (calibration markings).
     n_water : float, default 1.333
     """
@@ -71,7 +71,7 @@ class PoolScene:
     depth_m: float = 5.0
     lane_spacing_m: float = 2.0
     coping_m: float = 0.35
-    marker_radius_m: float = 0.09
+    marker_radius_m: float = 0.12
     n_water: float = N_WATER
 
     def lane_lines(self):
@@ -500,17 +500,20 @@ def measure_markers(renderer, rng, click_px=0.7):
     guess = project_surface_points(pool, renderer.camera)
     img = renderer.background.mean(axis=2)
     w, h = renderer.size
+    K = renderer.camera.matrix
+    r = int(np.ceil(K[0, 0] * renderer.scene.marker_radius_m / renderer.camera.position_m[2])) + 2
+    dark, light = _MARK.mean(), _COPING.mean()
     out_px, out_pool = [], []
     for g, p in zip(guess, pool):
         if not np.all(np.isfinite(g)):
             continue
         u, v = int(round(g[0])), int(round(g[1]))
-        r = 6
         if u - r < 0 or v - r < 0 or u + r >= w or v + r >= h:
             continue
         win = img[v - r:v + r + 1, u - r:u + r + 1]
-        wgt = np.clip(_COPING.mean() - win, 0, None)
-        wgt[wgt < 0.25 * wgt.max()] = 0
+        # darkness on the white coping: 1 inside the disc, partial at its rim, 0 on the coping
+        wgt = np.clip((light - win) / (light - dark), 0, 1)
+        wgt[win > 0.5 * (light + dark)] *= 0.0 if r > 3 else 1.0
         if wgt.sum() <= 0:
             continue
         yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
