@@ -36,13 +36,9 @@ def fmus(tmp_path_factory, table2):
     return out
 
 
-def _thruster_run(table2, t_end=30.0):
+def _thruster_run(t_end=30.0):
     t_s, volts = reference_inputs("thrusters", t_end)
     return t_s, volts, fmpy_input_table(t_s, volts, THRUSTER_NAMES, t_end)
-
-
-def _fmpy(path, kind, table, t_end, start_values, rtol=1e-10, step=0.01):
-    return simulate_fmu_states(path, kind, table, t_end, start_values, rtol=rtol, step=step)
 
 
 # -- modelDescription.xml ---------------------------------------------------------------------------
@@ -92,9 +88,9 @@ def test_force_inputs_in_model_order(fmus):
 # -- simulation against the native model --------------------------------------------------------------
 @pytest.mark.parametrize("key", ["fmi2", "fmi3"])
 def test_model_exchange_matches_native_dop853(fmus, key, table2):
-    t_s, volts, table = _thruster_run(table2)
+    t_s, volts, table = _thruster_run()
     sv = dict(zip(STATE_NAMES, X0))
-    t, x = _fmpy(fmus[key], "me", table, 30.0, sv)
+    t, x = simulate_fmu_states(fmus[key], "me", table, 30.0, sv)
     native = simulate(thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, x0=X0, t_eval=t)
     assert t[0] == 0.0 and t[-1] == pytest.approx(30.0) and t.size == 3001
     err = np.max(np.abs(x - native.x), axis=0)
@@ -104,8 +100,8 @@ def test_model_exchange_matches_native_dop853(fmus, key, table2):
 
 @pytest.mark.parametrize("key", ["fmi2", "fmi3"])
 def test_co_simulation_10ms_matches_native(fmus, key, table2):
-    t_s, volts, table = _thruster_run(table2)
-    t, x = _fmpy(fmus[key], "cs", table, 30.0, dict(zip(STATE_NAMES, X0)))
+    t_s, volts, table = _thruster_run()
+    t, x = simulate_fmu_states(fmus[key], "cs", table, 30.0, dict(zip(STATE_NAMES, X0)))
     native = simulate(thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, x0=X0, t_eval=t)
     assert t.size == 3001
     err = np.max(np.abs(x - native.x), axis=0)
@@ -114,11 +110,11 @@ def test_co_simulation_10ms_matches_native(fmus, key, table2):
 
 def test_co_simulation_substeps_follow_the_step_parameter(fmus, table2):
     """A 0.5 s RK4 step is visibly less accurate than 10 ms sub-steps: the parameter is used."""
-    t_s, volts, table = _thruster_run(table2)
+    t_s, volts, table = _thruster_run()
     native = simulate(thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, t_eval=np.arange(61) * 0.5)
     errs = []
     for h in (0.5, 0.01):
-        t, x = _fmpy(fmus["fmi2"], "cs", table, 30.0, {"integrator_step_s": h}, step=0.5)
+        t, x = simulate_fmu_states(fmus["fmi2"], "cs", table, 30.0, {"integrator_step_s": h}, step=0.5)
         errs.append(np.max(np.abs(x - native.x)))
     assert errs[1] < 1e-6 < errs[0]
 
@@ -126,7 +122,7 @@ def test_co_simulation_substeps_follow_the_step_parameter(fmus, table2):
 def test_force_inputs_match_native(fmus, table2):
     t_s, u = reference_inputs("forces", 30.0)
     table = fmpy_input_table(t_s, u, CONTROL_NAMES, 30.0)
-    t, x = _fmpy(fmus["forces"], "me", table, 30.0, {})
+    t, x = simulate_fmu_states(fmus["forces"], "me", table, 30.0, {})
     native = simulate(sampled_control(t_s, u, t_end=30.0), table2, t_eval=t)
     assert np.max(np.abs(x - native.x)) <= 1e-6
 
@@ -246,9 +242,9 @@ def test_fmi3_directional_and_adjoint_derivatives_agree(fmus, table2, tmp_path):
 
 
 def test_tunable_parameters_change_the_result_as_the_native_model(fmus, table2):
-    t_s, volts, table = _thruster_run(table2, t_end=20.0)
+    t_s, volts, table = _thruster_run(t_end=20.0)
     changes = {"drag_lin_1": -60.0, "rot_drag_lin_3": -4.0, "zB": -0.02, "thrust_h2_7": 8.0}
-    t, x_changed = _fmpy(fmus["fmi3"], "me", table, 20.0, dict(changes))
+    t, x_changed = simulate_fmu_states(fmus["fmi3"], "me", table, 20.0, dict(changes))
     newtons = [list(n) for n in table2.thruster_newtons]
     newtons[1][6] = 8.0
     changed = table2.replace(drag_lin=(-60.0, -27.03, -27.03), rot_drag_lin=(-13.79, -13.79, -4.0),

@@ -8,11 +8,11 @@ The standard call::
 
 Steps: write the C sources (CasADi-generated right-hand side, config.h, model.c, shared FMI layer;
 :mod:`odin_id.fmu.sources`) and modelDescription.xml in a temporary folder, compile them with the
-system C compiler into ``binaries/x86_64-linux/odin.so`` (FMI 3; ``binaries/linux64`` for FMI 2) (``-O2 -fPIC -shared``, no CasADi, no Python),
-zip, and move the .fmu into place atomically. A failed compile raises :class:`FmuBuildError` with the
+system C compiler into ``binaries/x86_64-linux/odin.so`` (FMI 3; ``binaries/linux64`` for FMI 2;
+``-O2 -fPIC -shared``, no CasADi, no Python), zip, and move the .fmu into place atomically. A failed compile raises :class:`FmuBuildError` with the
 compiler's message, and nothing is written.
 
-The compiler is ``cc`` argument, else the ``CC`` environment variable, else ``gcc`` (or ``cc``).
+The compiler is the `cc` argument, else the ``CC`` environment variable, else ``gcc`` (or ``cc``).
 """
 from __future__ import annotations
 
@@ -217,8 +217,8 @@ def export_fmu(params, out, *, fmi_version=2, kind="both", inputs="thrusters", i
                 for f in sorted(root.rglob("*")):
                     if f.is_file():
                         zf.write(f, f.relative_to(root).as_posix())
-    return ExportResult(out, fmi_version, kinds, inputs, token, f"binaries/{PLATFORM[fmi_version]}/{MODEL_IDENTIFIER}.so",
-                        len(variables), command)
+    return ExportResult(out, fmi_version, kinds, inputs, token,
+                        f"binaries/{PLATFORM[fmi_version]}/{MODEL_IDENTIFIER}.so", len(variables), command)
 
 
 def _documentation(params, fmi_version, kinds, inputs, command):
