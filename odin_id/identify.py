@@ -1,0 +1,857 @@
+"""Identification: refit drag, centre of buoyancy and thruster maps from fused pool runs.
+
+The standard call::
+
+    data = [FitRun.from_frames(state, thrusters, track, depth, imu, fusion_summary, name="run1")]
+    res = identify(data, params)               # params: the starting VehicleParams (Table 2)
+    res.params                                  # refit VehicleParams (with a [fit] section)
+    res.table                                   # DataFrame: value, se, ci95, crlb, flags per parameter
+
+Unknowns (groups, see ``PARAM_GROUPS``): per-axis linear and cubic drag, translational and
+rotational (12), the CB (xB, yB, zB), and each thruster's thrust value at each of its voltage
+breakpoints. Masses, inertias, added masses, g and rho g V stay at the given parameter file: the
+equations contain them only as m_i nu_dot_i and J_i Omega_dot_i against thrust and drag, so a common
+scale of mass, drag and thrust is not identifiable from motion data (and the buoyancy comes from
+the vehicle's trim).
+
+Stage 1 (equation error): with the smoothed states and accelerations of the fusion, the dynamic
+equations are affine in all unknowns; the exact parameter Jacobian d xdot / d p of the CasADi model
+and d xdot / d u (times the linear PL-map basis) give the regression, solved by weighted (Huber-
+reweighted) linear least squares: a unique start.
+
+Stage 2 (output error, multiple shooting): the run is cut into windows; each window's initial
+state is free, the model (RK4 on the thruster-command grid, one step per command, exact
+sensitivities from the CasADi model's Jacobians of the step) is simulated and its output compared
+with the measurements themselves (video x, y, heading, depth, IMU roll, pitch and bias-corrected
+yaw); window ends are tied to the next window's start by soft continuity residuals; IMU roll/pitch
+biases are nuisance parameters with a prior. Solved by Levenberg-Marquardt on the sparse
+Jacobian (normal equations; the problem has a few hundred unknowns).
+
+Uncertainty: channel noise is re-estimated from the residuals (never below the documented sensor
+noise; inflated for residual autocorrelation); standard errors from the Gauss-Newton covariance,
+the Cramer-Rao bound from the same Jacobian with the documented sensor noise. Parameters the runs
+do not excite are kept at their starting value and flagged "unidentifiable"; relative CRLB above
+1 % is "fair", above 10 % "weak", above 100 % "unidentifiable"; correlations above 0.9 are listed.
+"""
+from __future__ import annotations
+
+import datetime
+import functools
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+import scipy.sparse as sp
+
+from odin_id.fusion import FusionNoise, imu_yaw_channel, measurement_channels, wrap_angle
+from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
+from odin_id.thrusters import pl_basis
+
+__all__ = ["PARAM_GROUPS", "FitRun", "FitResult", "identify", "parameter_layout", "equation_error_fit",
+           "output_error_fit", "predict_windows", "control_basis"]
+
+_STATE_COLS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad",
+               "u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
+_ACC_COLS = ("du_mps2", "dv_mps2", "dw_mps2", "dp_radps2", "dq_radps2", "dr_radps2")
+_MODEL_GROUPS = {"drag_lin": ("drag_lin_1", "drag_lin_2", "drag_lin_3"),
+                 "drag_cubic": ("drag_cubic_1", "drag_cubic_2", "drag_cubic_3"),
+                 "rot_drag_lin": ("rot_drag_lin_1", "rot_drag_lin_2", "rot_drag_lin_3"),
+                 "rot_drag_cubic": ("rot_drag_cubic_1", "rot_drag_cubic_2", "rot_drag_cubic_3"),
+                 "cb": ("xB", "yB", "zB")}
+PARAM_GROUPS = tuple(_MODEL_GROUPS) + ("thrusters",) + tuple(f"thrusters.{n}" for n in THRUSTER_NAMES)
+"""Groups for ``free``/``fix``: the model groups, all thruster maps, or one thruster's map."""
+
+# prior on the IMU roll/pitch bias [rad] (documented IMU spec) and continuity noise per state
+_IMU_BIAS_PRIOR = 0.1 * np.pi / 180
+_CONTINUITY_SD = np.array([2e-3] * 3 + [np.deg2rad(0.1)] * 3 + [2e-3] * 3 + [np.deg2rad(0.2)] * 3)
+_INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
+_MIN_EXCITATION_S = 1.0    # a thruster map point needs this much basis weight x time to be fitted
+
+
+@dataclass(frozen=True)
+class FitRun:
+    """One run's data for the fit (all times on the vehicle clock).
+
+    Attributes
+    ----------
+    name : str
+    state : DataFrame
+        Fusion output (derived/state.csv columns).
+    t_cmd : ndarray (n,)
+        Thruster command times [s] (strictly increasing).
+    volts : ndarray (n, 8)
+        Commanded voltages [V], held until the next command.
+    channels : list
+        Measurement channels (``odin_id.fusion.measurement_channels`` + IMU yaw).
+    """
+    name: str
+    state: pd.DataFrame
+    t_cmd: np.ndarray
+    volts: np.ndarray
+    channels: list = field(repr=False)
+
+    @classmethod
+    def from_frames(cls, state, thrusters, track, depth, imu, fusion_summary=None, noise=None, name="run"):
+        """Build from DataFrames: fusion state, thrusters log, track, depth and IMU logs.
+
+        `fusion_summary` (derived/fusion.json) supplies the IMU yaw bias; without it the IMU yaw
+        is not used.
+        """
+        noise = noise or FusionNoise()
+        missing = [c for c in ("t_s",) + _STATE_COLS + _ACC_COLS if c not in state.columns]
+        if missing:
+            raise ValueError(f"run {name}: state (derived/state.csv) lacks column `{missing[0]}`: "
+                             "run `odin fuse` first")
+        cols = ["t_s"] + [f"{n}_V" for n in THRUSTER_NAMES]
+        miss = [c for c in cols if c not in thrusters.columns]
+        if miss:
+            raise ValueError(f"run {name}: thrusters log lacks column `{miss[0]}`")
+        thr = thrusters.drop_duplicates(subset=["t_s"], keep="first")
+        t_cmd = thr["t_s"].to_numpy(float)
+        V = thr[cols[1:]].to_numpy(float)
+        if not (np.all(np.isfinite(t_cmd)) and np.all(np.isfinite(V))):
+            raise ValueError(f"run {name}: thrusters log has NaN values")
+        if np.any(np.diff(t_cmd) <= 0):
+            raise ValueError(f"run {name}: thrusters log time `t_s` goes backwards")
+        t0, t1 = float(state["t_s"].iloc[0]), float(state["t_s"].iloc[-1])
+        chans, meta = measurement_channels(track, depth, imu, noise, t_range=(t0, t1))
+        if fusion_summary and "imu_yaw_bias_knots" in fusion_summary:
+            k = fusion_summary["imu_yaw_bias_knots"]
+            if k.get("estimated"):
+                chans.append(imu_yaw_channel(meta, noise, k["t_s"], k["rad"], True))
+        return cls(name, state, t_cmd, V, chans)
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of :func:`identify`.
+
+    Attributes
+    ----------
+    params : VehicleParams
+        The refit parameters (fixed and unidentifiable ones at their starting values), with ``fit``.
+    table : DataFrame
+        One row per candidate parameter: name, unit, group, start, stage1, value, se, ci_low,
+        ci_high, crlb, rel_crlb, identifiability, fitted (bool), note.
+    correlations : list of (name_a, name_b, r)
+        Pairs with |r| > 0.9.
+    residuals : dict
+        Per run and channel: t, residual (physical units) of stage 2.
+    channel_sigma : dict
+        Per channel: documented, estimated and used noise.
+    """
+    success: bool
+    status: int
+    message: str
+    params: object
+    table: pd.DataFrame
+    correlations: list
+    residuals: dict = field(repr=False)
+    channel_sigma: dict
+    iterations: int = 0
+    cost: float = float("nan")
+
+
+# ---------------------------------------------------------------------------------------------------
+# parameter layout
+@dataclass(frozen=True)
+class _Layout:
+    names: tuple
+    units: tuple
+    groups: tuple
+    model_idx: np.ndarray      # for each candidate: index into p (27) or -1
+    newton_idx: np.ndarray     # for each candidate: index into concatenated newtons or -1
+    free: np.ndarray           # bool per candidate
+    p0: np.ndarray             # (27,)
+    n0: np.ndarray             # (n_newtons,)
+
+    @property
+    def theta0(self):
+        return np.array([self.p0[m] if m >= 0 else self.n0[k] for m, k in zip(self.model_idx, self.newton_idx)])
+
+    def split(self, theta):
+        """Full p (27) and newtons vectors from candidate values `theta` (all candidates)."""
+        p, n = self.p0.copy(), self.n0.copy()
+        mi, ni = self.model_idx >= 0, self.newton_idx >= 0
+        p[self.model_idx[mi]] = theta[mi]
+        n[self.newton_idx[ni]] = theta[ni]
+        return p, n
+
+
+def parameter_layout(params, free=None, fix=()):
+    """The candidate unknowns of `params` and which are free.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    free : sequence of str, optional
+        Groups to fit (default: all of PARAM_GROUPS).
+    fix : sequence of str
+        Groups to keep at their value (applied after `free`).
+    """
+    for g in list(free or ()) + list(fix):
+        if g not in PARAM_GROUPS:
+            raise ValueError(f"unknown parameter group {g!r} (valid: {', '.join(PARAM_GROUPS)})")
+    free_set = set(free) if free else set(PARAM_GROUPS)
+    if "thrusters" in free_set:
+        free_set |= {f"thrusters.{n}" for n in THRUSTER_NAMES}
+    for g in fix:
+        free_set.discard(g)
+        if g == "thrusters":
+            free_set -= {f"thrusters.{n}" for n in THRUSTER_NAMES}
+    names, units, groups, mi, ni, fr = [], [], [], [], [], []
+    for g, members in _MODEL_GROUPS.items():
+        for m in members:
+            k = MODEL_PARAM_NAMES.index(m)
+            names.append(m)
+            units.append(MODEL_PARAM_UNITS[k])
+            groups.append(g)
+            mi.append(k)
+            ni.append(-1)
+            fr.append(g in free_set)
+    k = 0
+    for t in params.thrusters:
+        for v in t.volts:
+            names.append(f"{t.name}@{v:+g}V")
+            units.append("N")
+            groups.append(f"thrusters.{t.name}")
+            mi.append(-1)
+            ni.append(k)
+            fr.append(f"thrusters.{t.name}" in free_set)
+            k += 1
+    return _Layout(tuple(names), tuple(units), tuple(groups), np.array(mi), np.array(ni), np.array(fr),
+                   params.to_vector(), np.concatenate(params.thruster_newtons))
+
+
+def control_basis(volts, params):
+    """Matrix M (n, 6, n_newtons) with six DOF control u = M @ newtons for voltages `volts` (n, 8).
+
+    The PL maps are linear in their thrust values (hat basis, ``odin_id.thrusters.pl_basis``) and
+    the TCMs are linear in the thrusts, so this is exact.
+    """
+    volts = np.atleast_2d(np.asarray(volts, float))
+    sizes = [len(t.volts) for t in params.thrusters]
+    M = np.zeros((volts.shape[0], 6, sum(sizes)))
+    th, tv = np.array(params.tcm_h), np.array(params.tcm_v)
+    rows_h, rows_v = (0, 1, 5), (2, 3, 4)
+    k = 0
+    for i, t in enumerate(params.thrusters):
+        basis = np.stack(pl_basis(volts[:, i], t.volts), axis=1)      # (n, n_i)
+        col = th[:, i] if i < 4 else tv[:, i - 4]
+        rows = rows_h if i < 4 else rows_v
+        for r, c in zip(rows, col):
+            M[:, r, k:k + sizes[i]] = c * basis
+        k += sizes[i]
+    return M
+
+
+def _zoh_index(t_cmd, t):
+    return np.clip(np.searchsorted(t_cmd, t, side="right") - 1, 0, t_cmd.size - 1)
+
+
+# ---------------------------------------------------------------------------------------------------
+# stage 1
+@functools.lru_cache(maxsize=None)
+def _mapped_jac(n):
+    from odin_id.model import jacobian_function
+    return jacobian_function().map(n)
+
+
+@functools.lru_cache(maxsize=None)
+def _mapped_rhs(n):
+    from odin_id.model import rhs_function
+    return rhs_function().map(n)
+
+
+def _regression(run, layout, params, theta):
+    """Integrated equation-error regression of one run: J (6m, n_cand), residual r (6m,), sd (6m,)."""
+    st = run.state
+    t = st["t_s"].to_numpy(float)
+    keep = t >= run.t_cmd[0]
+    t = t[keep]
+    X = st.loc[keep, list(_STATE_COLS)].to_numpy(float)
+    acc = st.loc[keep, list(_ACC_COLS)].to_numpy(float)
+    sd = st.loc[keep, [c + "_sd" for c in _ACC_COLS]].to_numpy(float)
+    sdx = st.loc[keep, [c + "_sd" for c in _STATE_COLS]].to_numpy(float)
+    V = run.volts[_zoh_index(run.t_cmd, t)]
+    M = control_basis(V, params)
+    p, nw = layout.split(theta)
+    u = M @ nw
+    n = t.size
+    f = np.array(_mapped_rhs(n)(X.T, u.T, p))[6:12].T            # (n, 6)
+    A, B, P = (np.array(a) for a in _mapped_jac(n)(X.T, u.T, p))
+    A = A.reshape(12, n, 12).transpose(1, 0, 2)[:, 6:12]           # (n, 6, 12)
+    # equation-error variance: acceleration noise plus the state uncertainty through d f / d x
+    sd = np.sqrt(sd ** 2 + np.einsum("nij,nj->ni", A ** 2, sdx ** 2))
+    B = B.reshape(12, n, 6).transpose(1, 0, 2)[:, 6:12]            # (n, 6, 6)
+    P = P.reshape(12, n, 27).transpose(1, 0, 2)[:, 6:12]           # (n, 6, 27)
+    J = np.zeros((n, 6, len(layout.names)))
+    mi, ni = layout.model_idx >= 0, layout.newton_idx >= 0
+    J[:, :, mi] = P[:, :, layout.model_idx[mi]]
+    J[:, :, ni] = np.einsum("nij,njk->nik", B, M[:, :, layout.newton_idx[ni]])
+    # integrated equation error over windows of about 0.5 s: (nu, Omega)(b) - (nu, Omega)(a) =
+    # integral of f dt. Velocities are smoothed far better than accelerations (which the smoother
+    # smears at every thrust step), so this removes most of the stage-1 bias.
+    dt = np.diff(t)[:, None]
+    cf = np.concatenate([np.zeros((1, 6)), np.cumsum(0.5 * (f[1:] + f[:-1]) * dt, axis=0)])
+    cJ = np.concatenate([np.zeros((1,) + J.shape[1:]),
+                         np.cumsum(0.5 * (J[1:] + J[:-1]) * dt[:, :, None], axis=0)])
+    var_int = np.concatenate([np.zeros((1, 6)), np.cumsum((sd[1:] ** 2) * dt ** 2, axis=0)])
+    L = max(int(round(_INTEGRAL_WINDOW_S / np.median(dt))), 1)
+    a = np.arange(0, n - L, L)
+    b = a + L
+    vel = X[:, 6:12]
+    sdv = sdx[:, 6:12]
+    r = ((cf[b] - cf[a]) - (vel[b] - vel[a])).reshape(-1)
+    Jw = (cJ[b] - cJ[a]).reshape(a.size * 6, -1)
+    sdw = np.sqrt(sdv[a] ** 2 + sdv[b] ** 2 + (var_int[b] - var_int[a])).reshape(-1)
+    return Jw, r, sdw, M
+
+
+def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
+    """Stage 1: Huber-reweighted weighted linear least squares of the equation error.
+
+    Returns
+    -------
+    theta : ndarray (n_cand,)
+        Candidate values (non-free ones unchanged).
+    info : dict
+        "excitation": per candidate, the time-integrated basis weight for thruster points [s]
+        (inf for model parameters), "rms": weighted residual RMS.
+    """
+    theta = layout.theta0.copy()
+    Js, rs, sds, Ms = zip(*(_regression(r, layout, params, theta) for r in runs))
+    J, r, sd = np.vstack(Js), np.concatenate(rs), np.concatenate(sds)
+    exc = np.full(len(layout.names), np.inf)
+    ni = layout.newton_idx >= 0
+    tot = np.zeros(layout.n0.size)
+    for run in runs:
+        dt = np.diff(np.append(run.t_cmd, run.t_cmd[-1]))
+        sizes = [len(t.volts) for t in params.thrusters]
+        k = 0
+        for i, tmap in enumerate(params.thrusters):
+            b = np.stack(pl_basis(run.volts[:, i], tmap.volts), axis=1)
+            tot[k:k + sizes[i]] += dt @ b
+            k += sizes[i]
+    exc[ni] = tot[layout.newton_idx[ni]]
+    free = layout.free & (exc >= _MIN_EXCITATION_S)
+    # dead band: the zero-thrust breakpoints stay at 0 N (a thrust offset along the null vector of a
+    # TCM, e.g. the same offset on h1..h4, moves no force or torque and cannot be seen in motion)
+    free &= ~((layout.newton_idx >= 0) & (layout.theta0 == 0.0))
+    colnorm = np.linalg.norm(J, axis=0)
+    free &= colnorm > 1e-12 * max(colnorm.max(), 1.0)
+    sd = np.maximum(sd, 1e-6)
+    w = 1.0 / sd
+    Jf = J[:, free]
+    for _ in range(iterations):
+        A = Jf * w[:, None]
+        b = -r * w
+        scale = np.linalg.norm(A, axis=0)
+        scale[scale == 0] = 1.0
+        As = A / scale
+        d = np.linalg.solve(As.T @ As + 1e-12 * np.eye(As.shape[1]), As.T @ b) / scale
+        e = (r + Jf @ d) / sd
+        s = 1.4826 * np.median(np.abs(e))
+        hub = np.where(np.abs(e) <= huber * s, 1.0, huber * s / np.maximum(np.abs(e), 1e-300))
+        w = np.sqrt(hub) / sd
+    theta[free] += d
+    # a drag with the wrong sign is no start for stage 2: use the starting value
+    drag = np.array([g.startswith(("drag", "rot_drag")) for g in layout.groups])
+    wrong = free & drag & (theta > 0)
+    theta[wrong] = layout.theta0[wrong]
+    rms = float(np.sqrt(np.mean(((r + Jf @ d) / sd) ** 2)))
+    return theta, {"excitation": exc, "free": free, "rms": rms}
+
+
+# ---------------------------------------------------------------------------------------------------
+# stage 2: RK4 shooting with exact sensitivities
+@functools.lru_cache(maxsize=None)
+def _step_functions():
+    from odin_id.model import rhs_function
+    f = rhs_function()
+    x = ca.SX.sym("x", 12)
+    u = ca.SX.sym("u", 6)
+    p = ca.SX.sym("p", 27)
+    h = ca.SX.sym("h")
+    k1 = f(x, u, p)
+    k2 = f(x + h / 2 * k1, u, p)
+    k3 = f(x + h / 2 * k2, u, p)
+    k4 = f(x + h * k3, u, p)
+    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    sim = ca.Function("odin_rk4", [x, u, p, h], [xn])
+    sens = ca.Function("odin_rk4_sens", [x, u, p, h], [xn, ca.jacobian(xn, ca.vertcat(x, u, p))])
+    return sim, sens
+
+
+@functools.lru_cache(maxsize=64)
+def _mapped_step(n, with_sens):
+    sim, sens = _step_functions()
+    return (sens if with_sens else sim).map(n)
+
+
+class _Shooter:
+    """Windows of one run on the thruster-command grid, and its measurements assigned to steps."""
+
+    def __init__(self, run, params, window_s):
+        t0, t1 = float(run.state["t_s"].iloc[0]), float(run.state["t_s"].iloc[-1])
+        tc = run.t_cmd
+        grid = np.concatenate([[max(t0, tc[0])], tc[(tc > max(t0, tc[0])) & (tc < t1)], [t1]])
+        if grid.size < 3:
+            raise ValueError(f"run {run.name}: the thruster log does not cover the fused interval")
+        h = np.diff(grid)
+        volts = run.volts[_zoh_index(tc, grid[:-1])]
+        M = control_basis(volts, params)
+        K = max(int(round(window_s / np.median(h))), 4)
+        W = int(np.ceil(h.size / K))
+        pad = W * K - h.size
+        self.K, self.W = K, W
+        self.h = np.concatenate([h, np.zeros(pad)]).reshape(W, K)
+        self.M = np.concatenate([M, np.zeros((pad, 6, M.shape[2]))]).reshape(W, K, 6, -1)
+        tg = np.concatenate([grid, np.full(pad, grid[-1])])
+        self.t_start = tg[:-1].reshape(W, K)                # start time of each step
+        self.t_win0 = self.t_start[:, 0]
+        self.name = run.name
+        st = run.state
+        ts = st["t_s"].to_numpy(float)
+        Xs = st[list(_STATE_COLS)].to_numpy(float)
+        self.x0_guess = np.column_stack([np.interp(self.t_win0, ts, Xs[:, j]) for j in range(12)])
+        # measurements: flat step index s = w * K + j; alpha in [0, 1]
+        flat_t0 = self.t_start.reshape(-1)
+        flat_h = self.h.reshape(-1)
+        self.meas = []
+        for axis, t, z, sig, wrap, name in run.channels:
+            if t.size == 0:
+                continue
+            s = np.clip(np.searchsorted(flat_t0[:h.size], t, side="right") - 1, 0, h.size - 1)
+            a = np.clip((t - flat_t0[s]) / np.maximum(flat_h[s], 1e-12), 0.0, 1.0)
+            self.meas.append(dict(axis=axis, step=s, alpha=a, z=z, sigma=sig, wrap=wrap, name=name, t=t))
+
+    def simulate(self, x0, p, nw, with_sens=False, n_theta_cols=None):
+        """States at every grid point (W, K+1, 12); with sensitivities (W, K+1, 12, 12 + n_cand)."""
+        W, K = self.W, self.K
+        X = np.empty((W, K + 1, 12))
+        X[:, 0] = x0
+        f = _mapped_step(W, with_sens)
+        if with_sens:
+            ncand = n_theta_cols
+            S = np.empty((W, K + 1, 12, 12 + ncand[0].size + ncand[1].size))
+            S[:, 0] = 0.0
+            S[:, 0, :, :12] = np.eye(12)
+        for j in range(K):
+            U = self.M[:, j] @ nw                                     # (W, 6)
+            out = f(X[:, j].T, U.T, p, self.h[:, j][None, :])
+            if not with_sens:
+                X[:, j + 1] = np.array(out).T
+                continue
+            X[:, j + 1] = np.array(out[0]).T
+            J = np.array(out[1]).reshape(12, W, 45).transpose(1, 0, 2)
+            Jx, Ju, Jp = J[:, :, :12], J[:, :, 12:18], J[:, :, 18:]
+            mcols, ncols = ncand
+            Jth = np.concatenate([Jp[:, :, mcols], Ju @ self.M[:, j][:, :, ncols]], axis=2)
+            S[:, j + 1] = Jx @ S[:, j]
+            S[:, j + 1, :, 12:] += Jth
+        if not np.all(np.isfinite(X)):
+            raise RuntimeError(f"run {self.name}: the model simulation diverged during the fit")
+        return (X, S) if with_sens else X
+
+
+def _predict_meas(X, m, K, bias):
+    s = m["step"]
+    w, j = s // K, s % K
+    a = m["alpha"]
+    ax = m["axis"]
+    pred = (1 - a) * X[w, j, ax] + a * X[w, j + 1, ax]
+    if m["name"] == "imu_roll":
+        pred = pred + bias[0]
+    elif m["name"] == "imu_pitch":
+        pred = pred + bias[1]
+    e = pred - m["z"]
+    return wrap_angle(e) if m["wrap"] else e
+
+
+class _Problem:
+    def __init__(self, runs, layout, params, window_s, continuity):
+        self.layout = layout
+        self.sh = [_Shooter(r, params, window_s) for r in runs]
+        self.continuity = continuity
+        self.sigma = {}            # channel name -> used sigma (physical)
+        for s in self.sh:
+            for m in s.meas:
+                self.sigma.setdefault(m["name"], float(np.median(m["sigma"])))
+        self.nominal = dict(self.sigma)
+
+    def set_free(self, free):
+        self.free = free
+        lay = self.layout
+        fm = free & (lay.model_idx >= 0)
+        fn = free & (lay.newton_idx >= 0)
+        self.mcols = lay.model_idx[fm]
+        self.ncols = lay.newton_idx[fn]
+        # order of theta columns inside S: model first then newtons; map to candidate indices
+        self.cand_of_col = np.concatenate([np.flatnonzero(fm), np.flatnonzero(fn)])
+        self.nth = self.cand_of_col.size
+        self.nx = 12 * sum(s.W for s in self.sh)
+        self.nz = self.nth + self.nx + 2 * len(self.sh)
+
+    def unpack(self, z, theta_full):
+        th = theta_full.copy()
+        th[self.cand_of_col] = z[:self.nth]
+        out, k = [], self.nth
+        for s in self.sh:
+            x0 = z[k:k + 12 * s.W].reshape(s.W, 12)
+            k += 12 * s.W
+            out.append(x0)
+        biases = z[k:].reshape(len(self.sh), 2)
+        return th, out, biases
+
+    def pack(self, theta_full, x0s, biases):
+        return np.concatenate([theta_full[self.cand_of_col]] + [x.reshape(-1) for x in x0s]
+                              + [np.asarray(biases).reshape(-1)])
+
+    def residuals(self, z, theta_full, jac=False, sigma=None, physical=False):
+        sigma = sigma or self.sigma
+        th, x0s, biases = self.unpack(z, theta_full)
+        p, nw = self.layout.split(th)
+        rows, cols, vals, res = [], [], [], []
+        phys = {}
+        row_ch = []
+        r0 = 0
+        xoff = self.nth
+        boff = self.nth + self.nx
+        for ir, (s, x0) in enumerate(zip(self.sh, x0s)):
+            if jac:
+                X, S = s.simulate(x0, p, nw, True, (self.mcols, self.ncols))
+            else:
+                X = s.simulate(x0, p, nw)
+            colmap = np.concatenate([xoff + np.arange(12)[None, :] + 12 * np.arange(s.W)[:, None]
+                                     * np.ones((1, 12), int), np.tile(np.arange(self.nth), (s.W, 1))], axis=1)
+            for m in s.meas:
+                e = _predict_meas(X, m, s.K, biases[ir])
+                sg = sigma[m["name"]]
+                res.append(e / sg)
+                row_ch.append(np.full(e.size, m["name"], dtype=object))
+                phys.setdefault(s.name, {})[m["name"]] = (m["t"], e)
+                if jac:
+                    st = m["step"]
+                    w, j = st // s.K, st % s.K
+                    a = m["alpha"][:, None]
+                    D = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg   # (n, 12 + nth)
+                    nrow = e.size
+                    rr = r0 + np.arange(nrow)
+                    rows.append(np.repeat(rr, D.shape[1]))
+                    cols.append(colmap[w].reshape(-1))
+                    vals.append(D.reshape(-1))
+                    if m["name"] in ("imu_roll", "imu_pitch"):
+                        rows.append(rr)
+                        cols.append(np.full(nrow, boff + 2 * ir + (m["name"] == "imu_pitch")))
+                        vals.append(np.full(nrow, 1.0 / sg))
+                r0 += e.size
+            if self.continuity and s.W > 1:
+                e = (X[:-1, -1] - x0[1:]) / _CONTINUITY_SD         # (W-1, 12)
+                row_ch.append(np.full(e.size, None, dtype=object))
+                # padded final window: its x0 follows the previous window only
+                res.append(e.reshape(-1))
+                if jac:
+                    for w in range(s.W - 1):
+                        rr = r0 + 12 * w + np.arange(12)
+                        D = S[w, -1] / _CONTINUITY_SD[:, None]
+                        rows.append(np.repeat(rr, D.shape[1]))
+                        cols.append(np.tile(colmap[w], 12))
+                        vals.append(D.reshape(-1))
+                        rows.append(rr)
+                        cols.append(xoff + 12 * (w + 1) + np.arange(12))
+                        vals.append(-1.0 / _CONTINUITY_SD)
+                r0 += e.size
+            # prior on the IMU biases
+            res.append(biases[ir] / _IMU_BIAS_PRIOR)
+            row_ch.append(np.full(2, None, dtype=object))
+            if jac:
+                rows.append(r0 + np.arange(2))
+                cols.append(boff + 2 * ir + np.arange(2))
+                vals.append(np.full(2, 1.0 / _IMU_BIAS_PRIOR))
+            r0 += 2
+            xoff += 12 * s.W
+        r = np.concatenate(res)
+        if physical:
+            return r, phys
+        if not jac:
+            return r
+        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(r.size, self.nz))
+        self.row_channel = np.concatenate(row_ch)
+        return r, J
+
+    def rescaled(self, J, sigma_from, sigma_to):
+        """J of the same point with the channel noise `sigma_to` instead of `sigma_from`."""
+        f = np.array([1.0 if c is None else sigma_from[c] / sigma_to[c] for c in self.row_channel])
+        return sp.diags(f) @ J
+
+
+def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None):
+    """Levenberg-Marquardt with Marquardt scaling on the sparse Jacobian's normal equations."""
+    z = z0.copy()
+    r, J = problem.residuals(z, theta_full, jac=True)
+    cost = 0.5 * r @ r
+    lam = 1e-3
+    it = 0
+    for it in range(1, max_iter + 1):
+        N = (J.T @ J).toarray()
+        g = J.T @ r
+        dN = np.maximum(np.diag(N), 1e-12 * max(np.diag(N).max(), 1.0))
+        improved = False
+        for _ in range(12):
+            try:
+                dz = -np.linalg.solve(N + lam * np.diag(dN), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            try:
+                r_new = problem.residuals(z + dz, theta_full)
+            except RuntimeError:
+                lam *= 10
+                continue
+            c_new = 0.5 * r_new @ r_new
+            if c_new < cost:
+                improved = True
+                break
+            lam *= 5
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(cost=f"{cost:.6g}", lam=f"{lam:.1e}")
+        if not improved:
+            break
+        rel = (cost - c_new) / max(cost, 1e-300)
+        z = z + dz
+        lam = max(lam / 3, 1e-9)
+        r, J = problem.residuals(z, theta_full, jac=True)
+        cost = 0.5 * r @ r
+        if rel < tol:
+            break
+    return z, r, J, cost, it
+
+
+def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0, continuity=False,
+                     max_iter=30, progress=False):
+    """Stage 2: multiple-shooting output-error fit. Returns (theta, info dict)."""
+    prob = _Problem(runs, layout, params, window_s, continuity)
+    prob.set_free(free)
+    z0 = prob.pack(theta_start, [s.x0_guess for s in prob.sh], np.zeros((len(prob.sh), 2)))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=2 * max_iter, desc="odin fit (output error)", unit="it", leave=False)
+    z, r, J, cost, it1 = _lm(prob, z0, theta_start, max_iter, progress=bar)
+    # re-estimate the channel noise (never below the documented level), refit once
+    theta, _, _ = prob.unpack(z, theta_start)
+    _, phys = prob.residuals(z, theta_start, physical=True)
+    est, infl = {}, {}
+    for name in prob.sigma:
+        e = np.concatenate([phys[run][name][1] for run in phys if name in phys[run]])
+        est[name] = float(np.sqrt(np.mean(e ** 2)))
+        es = [phys[run][name] for run in phys if name in phys[run]]
+        rho = _lag1(es)
+        infl[name] = float(np.sqrt((1 + rho) / (1 - rho))) if rho > 0 else 1.0
+    prob.sigma = {k: est[k] for k in prob.sigma}
+    z, r, J, cost, it2 = _lm(prob, z, theta_start, max_iter, progress=bar)
+    if bar is not None:
+        bar.close()
+    theta, x0s, biases = prob.unpack(z, theta_start)
+    # covariance with the conservative noise; CRLB with the documented noise
+    used = {k: max(est[k], prob.nominal[k]) * infl[k] for k in prob.sigma}
+    Ju = prob.rescaled(J, prob.sigma, used)
+    Jn = prob.rescaled(J, prob.sigma, prob.nominal)
+    cov = _cov(Ju)
+    crlb_cov = _cov(Jn)
+    _, phys = prob.residuals(z, theta_start, physical=True)
+    info = {"cov": cov[:prob.nth, :prob.nth], "crlb_cov": crlb_cov[:prob.nth, :prob.nth],
+            "cand_of_col": prob.cand_of_col, "iterations": it1 + it2, "cost": float(cost),
+            "sigma": {k: {"documented": prob.nominal[k], "estimated": est[k], "autocorr_inflation": infl[k],
+                          "used_for_errors": used[k]} for k in prob.sigma},
+            "residuals": phys, "imu_bias_rad": biases, "x0": x0s}
+    return theta, info
+
+
+def _lag1(series):
+    num = den = 0.0
+    for t, e in series:
+        e = e - e.mean()
+        num += float(e[1:] @ e[:-1])
+        den += float(e @ e)
+    return min(max(num / den, 0.0), 0.95) if den > 0 else 0.0
+
+
+def _cov(J):
+    """(J^T J)^-1 by a scaled eigen-decomposition; directions without information get a huge
+    variance (1e14 times the best-determined one) instead of being dropped, so parameters in a null
+    space of the data show up as unidentifiable rather than falsely precise."""
+    N = (J.T @ J).toarray()
+    d = np.sqrt(np.maximum(np.diag(N), 1e-300))
+    w, V = np.linalg.eigh(N / np.outer(d, d))
+    w = np.maximum(w, 1e-14 * w.max())
+    return (V / w) @ V.T / np.outer(d, d)
+
+
+# ---------------------------------------------------------------------------------------------------
+def predict_windows(run, params, horizon_s=10.0):
+    """Open-loop predictions of `params` over windows of `horizon_s`, each from the smoothed state.
+
+    Returns
+    -------
+    dict with "t" (list of per-channel times), per channel "pred" and "meas" arrays, and
+    "position_rmse_m" (horizontal, against the video track).
+    """
+    sh = _Shooter(run, params, horizon_s)
+    X = sh.simulate(sh.x0_guess, params.to_vector(), np.concatenate(params.thruster_newtons))
+    out = {}
+    for m in sh.meas:
+        e = _predict_meas(X, m, sh.K, (0.0, 0.0))
+        out[m["name"]] = {"t": m["t"], "meas": m["z"], "pred": m["z"] + e, "err": e}
+    ex, ey = out["video_x"]["err"], out["video_y"]["err"]
+    out["position_rmse_m"] = float(np.sqrt(np.mean(ex ** 2 + ey ** 2)))
+    out["depth_rmse_m"] = float(np.sqrt(np.mean(out["depth"]["err"] ** 2)))
+    # the full-resolution simulated states (for comparisons with truth)
+    t = np.concatenate([sh.t_start.reshape(-1), [sh.t_start[-1, -1] + sh.h[-1, -1]]])
+    out["states"] = (sh.t_start, X)
+    return out
+
+
+def _isotonic(y, w):
+    """Pool-adjacent-violators: the non-decreasing sequence closest to y in weighted least squares."""
+    blocks = [[float(y[i]), float(w[i]), 1] for i in range(len(y))]
+    i = 0
+    while i < len(blocks) - 1:
+        if blocks[i][0] > blocks[i + 1][0]:
+            a, b = blocks[i], blocks[i + 1]
+            wt = a[1] + b[1]
+            blocks[i] = [(a[0] * a[1] + b[0] * b[1]) / wt, wt, a[2] + b[2]]
+            del blocks[i + 1]
+            i = max(i - 1, 0)
+        else:
+            i += 1
+    return np.concatenate([[v] * n for v, _, n in blocks])
+
+
+def identify(runs, params, free=None, fix=(), window_s=5.0, continuity=False, max_iter=30,
+             stage2=True, progress=False, source=None):
+    """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
+
+    Parameters
+    ----------
+    runs : list of FitRun
+    params : VehicleParams
+        Starting values; masses, inertias, added masses, g, rho g V and the fixed groups stay.
+    free, fix : sequence of str
+        Parameter groups (PARAM_GROUPS) to fit / to keep.
+    window_s : float, default 5.0
+        Multiple-shooting window length [s] (each window has its own free initial state).
+    continuity : bool, default False
+        Tie consecutive windows by soft continuity residuals (tight ties make the problem as
+        non-convex as single shooting; off by default).
+    stage2 : bool, default True
+        False: stop after the equation-error stage (its covariance is then reported).
+    source : list of str, optional
+        Run names/paths recorded in the [fit] section.
+
+    Returns
+    -------
+    FitResult
+    """
+    if not runs:
+        raise ValueError("identify: give at least one run")
+    lay = parameter_layout(params, free, fix)
+    if not lay.free.any():
+        raise ValueError("identify: every parameter group is fixed; nothing to fit")
+    th1, info1 = equation_error_fit(runs, lay, params)
+    free = info1["free"]
+    notes = {}
+    for i, n in enumerate(lay.names):
+        if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and lay.theta0[i] == 0.0:
+            notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)"
+        elif lay.free[i] and not free[i]:
+            notes[i] = (f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
+                        f"(need {_MIN_EXCITATION_S} s)") if lay.newton_idx[i] >= 0 else "not excited by the runs"
+    if stage2:
+        theta, info2 = output_error_fit(runs, lay, params, th1, free, window_s, continuity, max_iter, progress)
+        cov, crlb = info2["cov"], info2["crlb_cov"]
+        cols = info2["cand_of_col"]
+    else:
+        theta, info2 = th1, None
+        cols = np.flatnonzero(free)
+        cov = crlb = np.full((cols.size, cols.size), np.nan)
+    se = np.full(len(lay.names), np.nan)
+    cr = np.full(len(lay.names), np.nan)
+    se[cols] = np.sqrt(np.maximum(np.diag(cov), 0))
+    cr[cols] = np.sqrt(np.maximum(np.diag(crlb), 0))
+    corr = cov / np.outer(se[cols], se[cols])
+    pairs = []
+    for a in range(cols.size):
+        for b in range(a + 1, cols.size):
+            if abs(corr[a, b]) > 0.9:
+                pairs.append((lay.names[cols[a]], lay.names[cols[b]], float(corr[a, b])))
+    # identifiability from the relative Cramer-Rao bound
+    ident = []
+    for i in range(len(lay.names)):
+        if not lay.free[i] or notes.get(i, "").startswith("dead band"):
+            ident.append("fixed")
+        elif not free[i]:
+            ident.append("unidentifiable")
+        else:
+            ref = abs(theta[i]) if lay.groups[i] != "cb" else 1e-3   # CB: relative to 1 mm
+            rel = cr[i] / max(ref, 1e-12)
+            if not np.isfinite(rel) or rel > 1.0:
+                ident.append("unidentifiable")
+                notes.setdefault(i, "Cramer-Rao bound above 100 % of the value")
+            elif rel > 0.10:
+                ident.append("weak")
+            elif rel > 0.01:
+                ident.append("fair")
+            else:
+                ident.append("good")
+    # a valid parameter file: drag <= 0, monotonic thruster maps
+    final = theta.copy()
+    for i in range(len(lay.names)):
+        if ident[i] == "unidentifiable" and free[i]:
+            notes[i] = notes.get(i, "") + "; kept at the starting value"
+            final[i] = lay.theta0[i]
+        if lay.groups[i].startswith(("drag", "rot_drag")) and final[i] > 0:
+            notes[i] = notes.get(i, "") + f"; fitted {final[i]:.4g} > 0 (wrong sign) clipped to 0"
+            final[i] = 0.0
+    p, nw = lay.split(final)
+    sizes = [len(t.volts) for t in params.thrusters]
+    maps, k = [], 0
+    for ti, n in enumerate(sizes):
+        seg = nw[k:k + n]
+        if np.any(np.diff(seg) < 0):
+            wts = 1.0 / np.maximum(np.nan_to_num(se[np.flatnonzero(lay.newton_idx >= 0)[k:k + n]], nan=1.0), 1e-6) ** 2
+            seg2 = _isotonic(seg, wts)
+            for j in np.flatnonzero(np.abs(seg2 - seg) > 0):
+                ci = np.flatnonzero(lay.newton_idx == k + j)[0]
+                notes[ci] = notes.get(ci, "") + f"; {seg[j]:.4g} N adjusted to {seg2[j]:.4g} N (monotonic map)"
+            seg = seg2
+        maps.append(seg)
+        k += n
+    start = lay.theta0
+    table = pd.DataFrame({
+        "name": lay.names, "unit": lay.units, "group": lay.groups, "start": start, "stage1": th1,
+        "value": np.concatenate([p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps)]),
+        "se": se, "ci_low": theta - 1.96 * se, "ci_high": theta + 1.96 * se, "crlb": cr,
+        "rel_crlb": cr / np.maximum(np.abs(theta), 1e-12), "identifiability": ident,
+        "fitted": free, "note": [notes.get(i, "").lstrip("; ") for i in range(len(lay.names))]})
+    fit_section = {
+        "source_runs": list(source or [r.name for r in runs]),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "method": "equation error (weighted LS) + multiple-shooting output error (LM)" if stage2
+                  else "equation error (weighted LS)",
+        "fitted": [n for n, f in zip(lay.names, free) if f],
+        "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
+        "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
+        "weak": [n for n, s in zip(lay.names, ident) if s == "weak"],
+    }
+    desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
+    newp = params.with_vector(p).with_thruster_newtons(maps)
+    newp = newp.replace(name=f"{params.name}-refit", description=desc, fit=fit_section)
+    res = info2["residuals"] if info2 else {}
+    sig = info2["sigma"] if info2 else {}
+    return FitResult(True, 0, "ok", newp, table, pairs, res, sig,
+                     info2["iterations"] if info2 else 0, info2["cost"] if info2 else float("nan"))
