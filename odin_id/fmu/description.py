@@ -45,6 +45,20 @@ def _common_elements(root, variables, stop_time, step):
                   stepSize=_fmt(step))
 
 
+def _variable_attributes(v):
+    """(variable attributes, value attributes) of one variable; FMI 3 merges them into one element."""
+    attrs = {"name": v.name, "valueReference": str(v.vr), "description": v.description,
+             "causality": v.causality, "variability": v.variability}
+    if v.initial and v.causality != "parameter":
+        attrs["initial"] = v.initial
+    values = {}
+    if v.unit:
+        values["unit"] = v.unit
+    if v.start is not None:
+        values["start"] = _fmt(v.start)
+    return attrs, values
+
+
 def _header(root, fmi_version, token, model_name, description, generation_tool):
     root.set("fmiVersion", "2.0" if fmi_version == 2 else "3.0")
     root.set("modelName", model_name)
@@ -77,19 +91,10 @@ def _fmi2(variables, kinds, token, model_name, description, generation_tool, sou
     index = {v.vr: i + 1 for i, v in enumerate(listed)}
     state_vr = [v.vr for v in listed if v.causality == "output"]
     for v in listed:
-        attrs = {"name": v.name, "valueReference": str(v.vr), "description": v.description,
-                 "causality": v.causality, "variability": v.variability}
-        if v.initial and v.causality not in ("parameter",):
-            attrs["initial"] = v.initial
-        sv = ET.SubElement(mv, "ScalarVariable", attrs)
-        real = {}
-        if v.unit:
-            real["unit"] = v.unit
-        if v.start is not None:
-            real["start"] = _fmt(v.start)
+        attrs, values = _variable_attributes(v)
         if v.derivative_of is not None:
-            real["derivative"] = str(index[state_vr[v.derivative_of]])
-        ET.SubElement(sv, "Real", real)
+            values["derivative"] = str(index[state_vr[v.derivative_of]])   # FMI 2: index of the state
+        ET.SubElement(ET.SubElement(mv, "ScalarVariable", attrs), "Real", values)
     ms = ET.SubElement(root, "ModelStructure")
     outs = ET.SubElement(ms, "Outputs")
     for v in listed:
@@ -119,17 +124,10 @@ def _fmi3(variables, kinds, token, model_name, description, generation_tool, sto
     mv = ET.SubElement(root, "ModelVariables")
     state_vr = [v.vr for v in variables if v.causality == "output"]
     for v in variables:
-        attrs = {"name": v.name, "valueReference": str(v.vr), "description": v.description,
-                 "causality": v.causality, "variability": v.variability}
-        if v.initial and v.causality not in ("parameter",):
-            attrs["initial"] = v.initial
-        if v.unit:
-            attrs["unit"] = v.unit
-        if v.start is not None:
-            attrs["start"] = _fmt(v.start)
+        attrs, values = _variable_attributes(v)
         if v.derivative_of is not None:
-            attrs["derivative"] = str(state_vr[v.derivative_of])
-        ET.SubElement(mv, "Float64", attrs)
+            values["derivative"] = str(state_vr[v.derivative_of])            # FMI 3: value reference
+        ET.SubElement(mv, "Float64", {**attrs, **values})
     ms = ET.SubElement(root, "ModelStructure")
     for v in variables:
         if v.causality == "output":
