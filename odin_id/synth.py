@@ -34,6 +34,7 @@ import pandas as pd
 
 from odin_id.controls import sampled_control
 from odin_id.excitation import IdentificationExcitation, PlanCommander, body_to_pool
+from odin_id.fileio import atomic_path, ensure_writable_dir
 from odin_id.params import load_params, save_params
 from odin_id.runs import (
     THRUSTER_COLUMNS, CameraSetup, PoolGeometry, write_csv, write_experiment, write_trajectory_csv,
@@ -265,13 +266,7 @@ def _prepare_out_dir(out_dir, force):
         raise ValueError(f"output {str(out)!r} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise ValueError(f"output folder {str(out)!r} exists and is not empty; use --force to replace it")
-    parent = out.resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"cannot create the folder {str(parent)!r} for the run: {exc.strerror}") from None
-    if not os.access(parent, os.W_OK):
-        raise ValueError(f"folder {str(parent)!r} is not writable: cannot write the run {out.name!r} there")
+    ensure_writable_dir(out.resolve().parent)
     return out
 
 
@@ -543,7 +538,81 @@ def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=
     ax.set_title(f"synthetic run: {truth.t[-1]:.1f} s, top view (y down as in the video)")
     ax.legend(loc="lower right", fontsize=7)
     fig.tight_layout()
-    from odin_id.fileio import atomic_path
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+# -- packaged examples ---------------------------------------------------------------------------------
+
+EXAMPLES = ("example_run", "example_excite")
+
+
+def _data_dir():
+    return Path(str(resources.files("odin_id.data")))
+
+
+def _recipe(name):
+    import tomllib
+    if name not in EXAMPLES:
+        raise ValueError(f"unknown example {name!r}; choose one of {', '.join(EXAMPLES)}")
+    path = _data_dir() / name / "recipe.toml"
+    with open(path, "rb") as f:
+        r = tomllib.load(f)
+    return path, r
+
+
+def example_config(name="example_run"):
+    """(SynthConfig, cache key) of a packaged example recipe (data/<name>/recipe.toml)."""
+    import hashlib
+
+    from odin_id import __version__
+    path, r = _recipe(name)
+    h = hashlib.sha256(path.read_bytes() + __version__.encode())
+    plan = None
+    if "plan" in r:
+        options = r["plan"] if isinstance(r["plan"], list) else [r["plan"]]
+        found = [_data_dir() / p for p in options if (_data_dir() / p).is_file()]
+        if not found:
+            raise ValueError(f"{path}: none of the plan files {options} exists")
+        plan = str(found[0])
+        h.update(Path(plan).read_bytes())
+    for mod in ("synth", "sensors", "excitation"):      # the generator's own code is part of the key
+        h.update((Path(__file__).parent / f"{mod}.py").read_bytes())
+    import video.calibration
+    import video.render
+    for m in (video.calibration, video.render):
+        h.update(Path(m.__file__).read_bytes())
+    cfg = SynthConfig(plan_path=plan, excite=bool(r.get("excite", False)), seed=int(r.get("seed", 0)),
+                      seconds=r.get("seconds"), size=tuple(r.get("size", (1280, 720))), fps=float(r.get("fps", 30.0)),
+                      codec=r.get("codec", "mp4v"), name=r.get("name", name), preview=True)
+    return cfg, h.hexdigest()
+
+
+def example_run(name="example_run", cache_dir=None, progress=True):
+    """Path of a packaged example run, generated deterministically on first use and cached.
+
+    Parameters
+    ----------
+    name : str, default "example_run"
+        "example_run" (a plan to (6, 4, 1)) or "example_excite" (identification excitation).
+    cache_dir : str or Path, optional
+        Default ``$ODIN_CACHE_DIR`` or ``~/.cache/odin/examples``.
+    progress : bool, default True
+
+    Returns
+    -------
+    Path of the run folder (``derived/`` outputs of later stages go inside it).
+    """
+    cfg, key = example_config(name)
+    base = Path(cache_dir or os.environ.get("ODIN_CACHE_DIR") or Path.home() / ".cache" / "odin" / "examples")
+    out = base / f"{name}-{key[:12]}"
+    if (out / "experiment.toml").is_file():
+        return out
+    try:
+        generate_run(out, dataclasses.replace(cfg, progress=progress))
+    except ValueError:
+        if (out / "experiment.toml").is_file():       # made meanwhile by another process
+            return out
+        raise
+    return out

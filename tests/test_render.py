@@ -1,7 +1,7 @@
 """video/render.py: the vehicle is drawn where an independent refraction + pinhole computation puts it."""
 import numpy as np
 import pytest
-from scipy.optimize import minimize
+from test_calibration import fermat_crossing, pinhole_pixel
 
 from video.calibration import fit_surface_homography, overhead_camera
 from video.render import PoolScene, Renderer, RenderEffects, measure_markers
@@ -11,23 +11,8 @@ DIST = (-0.10, 0.02, 0.0005, -0.0003, 0.0)
 
 def independent_pixel(p, cam, n=1.333):
     """Sphere centre -> pixel: Fermat least-time surface crossing, then pinhole + Brown-Conrady by hand."""
-    C = np.array([cam.position_m[0], cam.position_m[1], -cam.position_m[2]])
-
-    def T(s):
-        S = np.array([s[0], s[1], 0.0])
-        return np.linalg.norm(S - C) + n * np.linalg.norm(p - S)
-
-    s = minimize(T, 0.5 * (C[:2] + p[:2]), method="Nelder-Mead",
-                 options={"xatol": 1e-11, "fatol": 1e-14, "maxiter": 20000}).x
-    Xc = cam.rotation @ (np.array([s[0], s[1], 0.0]) - C)
-    x, y = Xc[0] / Xc[2], Xc[1] / Xc[2]
-    k1, k2, p1, p2, k3 = cam.distortion
-    r2 = x * x + y * y
-    rad = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
-    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    K = cam.matrix
-    return np.array([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+    s = fermat_crossing(np.asarray(p, float), cam.position_m, n)
+    return pinhole_pixel(np.array([s[0], s[1], 0.0]), cam)
 
 
 @pytest.fixture(scope="module")

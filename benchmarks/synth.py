@@ -1,0 +1,46 @@
+"""Generation time of synthetic runs: the two packaged examples and a small test-sized run.
+
+    python benchmarks/synth.py              # all three, in a temporary folder
+    python benchmarks/synth.py --example example_run
+
+Prints wall times of the truth simulation, the video (render + encode) and the whole run, and the
+render rate in frames per second. Timings on a loaded machine are inflated: re-run on a quiet one.
+"""
+import argparse
+import dataclasses
+import tempfile
+import time
+from pathlib import Path
+
+from odin_id.synth import EXAMPLES, SynthConfig, example_config, generate_run
+
+
+def one(label, out, cfg):
+    t0 = time.perf_counter()
+    res = generate_run(out, dataclasses.replace(cfg, progress=False))
+    wall = time.perf_counter() - t0
+    fr = res.n_frames / res.wall_s["video_s"] if res.n_frames else float("nan")
+    size = sum(p.stat().st_size for p in Path(out).iterdir()) / 1e6
+    print(f"{label:16s} {res.seconds:6.1f} s run, {res.n_frames:5d} frames {cfg.size[0]}x{cfg.size[1]} {cfg.codec}: "
+          f"truth {res.wall_s['truth_s']:6.1f} s, video {res.wall_s.get('video_s', 0):6.1f} s "
+          f"({fr:5.1f} frames/s), total {wall:6.1f} s, {size:6.1f} MB")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--example", choices=EXAMPLES, action="append")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        if not args.example:
+            plan = str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json")
+            one("test-size 10 s", Path(tmp) / "small", SynthConfig(plan_path=plan, seconds=10.0, size=(640, 360),
+                                                                    codec="ffv1"))
+            one("test-size mp4v", Path(tmp) / "small2", SynthConfig(plan_path=plan, seconds=10.0, size=(640, 360),
+                                                                     codec="mp4v"))
+        for name in args.example or EXAMPLES:
+            cfg, _ = example_config(name)
+            one(name, Path(tmp) / name, cfg)
+
+
+if __name__ == "__main__":
+    main()
