@@ -1,0 +1,675 @@
+"""Time-optimal direct method: free final time, rest-to-rest, control box, optional state box.
+
+The standard call::
+
+    res = solve_nlp(params, start, target)                 # Heun, N = 1000, IPOPT
+    res.final_time_s, res.switchings, res.singular_components
+    plan = res.to_plan(params)                             # planning.plan.Plan, method "nlp"
+
+The problem (Chyba et al. 2008, direct method): minimise T (+ w * integral of the sum of squared
+thrusts) over the six DOF control u(t) in the box ``params.control_bounds``, subject to the ODIN
+equations (``odin_id.model.odin_dynamics``, the one definition), x(0) = start, x(T) = target (both
+at rest), and optionally ``state_lower <= x(t) <= state_upper``.
+
+Transcription (built directly with ``casadi.nlpsol`` on SX, not Opti):
+
+- normalised time s in [0, 1], t = T s, N intervals with u constant on each; one scheme step per
+  interval (``SCHEMES``: "heun" as in the paper, "rk4");
+- scaled unknowns: states x = S xs (S: 1 m, 1 rad, 0.1 m/s, 0.2 rad/s), controls u = c + r us
+  with us in [-1, 1], final time T = T0 tau with T0 the guess's duration;
+- the stage structure is kept: the variables run x_0, u_0, x_1, u_1, ..., x_N and tau is carried
+  as a 13th state with tau_{k+1} = tau_k, so the KKT matrix is banded (IPOPT/MUMPS) and fatrop,
+  the structure-exploiting interior-point OCP solver shipped with CasADi, can run a Riccati
+  recursion (``SOLVERS``: "ipopt", the reference, and "fatrop");
+- initial guess: a smooth straight-line motion (default), or a Plan / ControlSignal (e.g. an STPP
+  solution) sampled on the grid and simulated with ``odin_id.simulate.simulate``;
+- several deterministic starts (`starts`, `seed`) are solved on a coarse grid and the best is
+  refined; fine grids (N > 250) are always warm-started from a coarse solution, interpolated.
+
+After the solve the sampled controls are re-simulated with DOP853 and the final-state error is
+recorded. A failed solve returns ``success=False`` with the solver status and the constraint
+violation in `message`; :meth:`NLPResult.to_plan` refuses to make a plan from it.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import tempfile
+import time
+from pathlib import Path
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from odin_id.controls import ControlSignal, sampled_control
+from odin_id.model import CONTROL_NAMES, NU, NX, PITCH_LIMIT_RAD, STATE_NAMES, rhs_function
+from odin_id.simulate import simulate
+from odin_id.thrusters import thrust_effort_matrix
+from planning.switching import count_switchings
+
+__all__ = ["solve_nlp", "NLPResult", "SCHEMES", "SOLVERS", "STATE_SCALE", "default_time_guess"]
+
+STATE_SCALE = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.2, 0.2, 0.2])
+"""Scale S of the states in the NLP (x = S xs): [m, m, m, rad, rad, rad, m/s x3, rad/s x3]."""
+
+_NZ = NX + 1            # NLP stage state: scaled x and tau
+_NPAR = 27 + 2 * NU + 3 + NU * NU  # model p, control centre, half-range, dt0 = T0/N, w, 1/T0, W (6x6)
+_TAU_BOUNDS = (0.05, 20.0)
+_PITCH_BOX = 1.45        # default |theta| bound [rad], away from the Euler singularity at pi/2
+_COARSE_NODES = 200      # grid of the multi-start and warm-start solves
+_REFINE_ABOVE = 250      # finer grids are warm-started from a coarse solution
+_COMPILE_ABOVE = 300     # from this grid on the stage derivatives are compiled to C (cached)
+
+
+def _heun(f, x, u, p, h):
+    """Heun's scheme (explicit trapezoidal rule), the paper's discretisation."""
+    k1 = f(x, u, p)
+    k2 = f(x + h * k1, u, p)
+    return x + h / 2 * (k1 + k2)
+
+
+def _rk4(f, x, u, p, h):
+    """Classical fourth-order Runge-Kutta, u held over the step."""
+    k1 = f(x, u, p)
+    k2 = f(x + h / 2 * k1, u, p)
+    k3 = f(x + h / 2 * k2, u, p)
+    k4 = f(x + h * k3, u, p)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+SCHEMES = {"heun": _heun, "rk4": _rk4}
+"""Integration scheme of one interval: name -> step(f, x, u, p, h)."""
+
+SOLVERS = ("ipopt", "ipopt-sx", "fatrop")
+"""NLP solvers: "ipopt" (MUMPS, stage-wise derivatives: the default), "ipopt-sx" (MUMPS, the whole
+NLP differentiated by CasADi: the plain reference), "fatrop" (structure-exploiting, Riccati)."""
+
+_STATUS_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_OPTIONS = {"ipopt": {}, "ipopt-sx": {}, "fatrop": {}}   # extra solver options (benchmarks try variants)
+
+
+@dataclass(frozen=True)
+class NLPResult:
+    """Result of :func:`solve_nlp`.
+
+    Attributes
+    ----------
+    success : bool
+    status : str
+        Solver return status ("Solve_Succeeded", "Maximum_Iterations_Exceeded", ...) or
+        "infeasible_request" when the request was refused before solving.
+    message : str
+    final_time_s : float
+        T [s] (NaN when refused before solving).
+    t : ndarray, shape (N + 1,)
+        Grid times [s].
+    x : ndarray, shape (N + 1, 12)
+        States at the grid times.
+    u : ndarray, shape (N, 6)
+        Control on each interval [t[k], t[k+1]) [N, N m].
+    switchings : int
+    switch_times : ndarray
+        [s], see :func:`planning.switching.count_switchings`.
+    singular_components : tuple of str
+    iterations : int
+        Solver iterations, all starts and the coarse solves included.
+    wall_s : float
+        Wall time of the whole call [s] (building the NLP included).
+    scheme, nodes, solver : str, int, str
+    energy : float
+        Integral of the sum of squared thrusts [N^2 s] (min-norm allocation, u^T W u).
+    start, target : ndarray, shape (12,)
+    check : dict
+        DOP853 re-simulation of the sampled controls: final-state error (max abs over the 12
+        states) and its components.
+    details : dict
+        Per-solve log (grid, start index, iterations, time per iteration, status, T).
+    """
+    success: bool
+    status: str
+    message: str
+    final_time_s: float
+    t: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    switchings: int
+    switch_times: np.ndarray
+    singular_components: tuple
+    iterations: int
+    wall_s: float
+    scheme: str
+    nodes: int
+    solver: str
+    energy: float
+    start: np.ndarray = None
+    target: np.ndarray = None
+    check: dict = field(default_factory=dict)
+    details: dict = field(default_factory=dict)
+
+    def to_plan(self, params):
+        """The solution as a :class:`planning.plan.Plan` (method "nlp", sampled controls).
+
+        Raises
+        ------
+        RuntimeError
+            If the solve failed: a failed solve never becomes a plan.
+        """
+        from planning.plan import Plan
+        if not self.success:
+            raise RuntimeError(f"the NLP solve failed ({self.status}): {self.message}; no plan")
+        control = np.vstack([self.u, self.u[-1:]])     # formats.md: the last sample ends the plan
+        source = params.source_path or params.name
+        return Plan(method="nlp", start=tuple(map(float, self.start)), target=tuple(map(float, self.target)),
+                    arcs=(), ramp_s=0.0, switches=int(self.switchings),
+                    samples={"t_s": self.t.tolist(), "control": control.tolist()},
+                    params={"source": str(source), "sha256": params.sha256},
+                    solver={"name": self.solver, "scheme": self.scheme, "nodes": int(self.nodes),
+                            "iterations": int(self.iterations), "wall_s": round(float(self.wall_s), 3),
+                            "status": self.status, "starts": int(self.details.get("starts", 1)),
+                            "energy_weight": float(self.details.get("energy_weight", 0.0)),
+                            "energy_N2s": float(self.energy),
+                            "switch_times_s": [float(v) for v in self.switch_times],
+                            "singular_components": list(self.singular_components)},
+                    check=dict(self.check))
+
+
+# -- compiled stage derivatives -----------------------------------------------------------------
+def _cache_dir():
+    """Folder of the compiled stage functions: $ODIN_CACHE_DIR, else ~/.cache/odin-toolkit."""
+    root = os.environ.get("ODIN_CACHE_DIR") or str(Path.home() / ".cache" / "odin-toolkit")
+    return Path(root) / "nlp"
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(fun):
+    """`fun` compiled to C (CasADi code generation, the system C compiler), or `fun` itself.
+
+    The shared library is cached by the SHA-256 of its source, so each stage function is compiled
+    once per machine (a few seconds); without a working compiler the SX virtual machine is used
+    (same numbers, about 7x slower per Hessian).
+    """
+    from odin_id.fmu.export import FmuBuildError, compile_binary
+    with tempfile.TemporaryDirectory() as tmp:
+        cg = ca.CodeGenerator(f"{fun.name()}.c")
+        cg.add(fun)
+        cg.generate(tmp + os.sep)
+        src = Path(tmp, f"{fun.name()}.c").read_text()
+        digest = hashlib.sha256((src + ca.__version__).encode()).hexdigest()[:16]
+        lib = _cache_dir() / f"{fun.name()}_{digest}.so"
+        if not lib.is_file():
+            try:
+                lib.parent.mkdir(parents=True, exist_ok=True)
+                part = Path(tmp, lib.name)
+                compile_binary(tmp, [f"{fun.name()}.c"], part)
+                os.replace(part, lib) if lib.parent.stat().st_dev == part.stat().st_dev else \
+                    lib.write_bytes(part.read_bytes())
+            except (FmuBuildError, OSError):
+                return fun
+    try:
+        return ca.external(fun.name(), str(lib))
+    except RuntimeError:
+        return fun
+
+
+# -- the transcription ------------------------------------------------------------------------------
+@functools.lru_cache(maxsize=None)
+def _stage_functions(scheme):
+    """Per-interval SX functions of z = (xs (12), tau, us (6)) and the parameter vector.
+
+    phi: the next stage state (xs_{k+1}, tau_{k+1}) = (step(x, u, h) / S, tau), h = tau T0 / N;
+    cost: the interval's energy term w / T0 * h * u^T W u; jac: d phi / d z (nonzeros);
+    hess: upper triangle of the Hessian of lam_f cost - lam_g . phi (nonzeros).
+    Parameters: model vector, control centre and half-range, dt0 = T0 / N, energy weight w, 1 / T0
+    and the effort matrix W, so one build serves every vehicle, target and time scale.
+    """
+    f = rhs_function()
+    S = ca.DM(STATE_SCALE)
+    z = ca.SX.sym("z", _NZ + NU)
+    par = ca.SX.sym("par", _NPAR)
+    pm, uc, ur = par[:27], par[27:33], par[33:39]
+    dt0, w_e, inv_t0 = par[39], par[40], par[41]
+    W = ca.reshape(par[42:42 + NU * NU], NU, NU)
+    xs, tau, us = z[:NX], z[NX], z[_NZ:]
+    x, u, h = S * xs, uc + ur * us, tau * dt0
+    phi = ca.vertcat(SCHEMES[scheme](f, x, u, pm, h) / S, tau)
+    cost = w_e * inv_t0 * h * ca.bilin(W, u, u)
+    lam_g, lam_f = ca.SX.sym("lam_g", _NZ), ca.SX.sym("lam_f")
+    jac = ca.jacobian(phi, z)
+    hess = ca.triu(ca.hessian(lam_f * cost - ca.dot(lam_g, phi), z)[0])
+    return {"phi": ca.Function("stage_phi", [z, par], [phi]),
+            "cost": ca.Function("stage_cost", [z, par], [cost]),
+            "jac": ca.Function(f"stage_jac_{scheme}", [z, par], [ca.vertcat(*jac.nonzeros())]),
+            "jac_sp": jac.sparsity(),
+            "hess": ca.Function(f"stage_hess_{scheme}", [z, lam_g, lam_f, par], [ca.vertcat(*hess.nonzeros())]),
+            "hess_sp": hess.sparsity()}
+
+
+def _ccs(nrow, ncol, rows, cols):
+    """Sparsity of the triplets (rows, cols) and the permutation that puts their values in CCS order."""
+    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    order = np.lexsort((rows, cols))
+    colind = np.searchsorted(cols[order], np.arange(ncol + 1))
+    return ca.Sparsity(nrow, ncol, colind.tolist(), rows[order].tolist()), order
+
+
+@functools.lru_cache(maxsize=16)
+def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False):
+    """The NLP solver for `nodes` intervals (cached per process).
+
+    Variables, stage-wise: z_k = (xs_k (12), tau_k, us_k (6)) for k < N, then (xs_N, tau_N).
+    Constraints, stage-wise: g_k = (xs_{k+1}, tau_{k+1}) - phi(z_k).
+
+    "ipopt": the stage functions are mapped over the grid (MX) and IPOPT gets the constraint
+    Jacobian and the Lagrangian Hessian assembled from the per-stage derivatives (block-banded and
+    block-diagonal), so the symbolic work is one stage, whatever N. "ipopt-sx" and "fatrop": the
+    whole NLP expanded on SX and differentiated by CasADi (fatrop needs that form to detect the
+    stage structure).
+    """
+    fs = _stage_functions(scheme)
+    nz, nw, ng = _NZ + NU, nodes * (_NZ + NU) + _NZ, nodes * _NZ
+    if solver == "ipopt":
+        w = ca.MX.sym("x", nw)
+        par = ca.MX.sym("p", _NPAR)
+        zk = ca.reshape(w[: nodes * nz], nz, nodes)
+        znext = ca.horzcat(zk[:_NZ, 1:], w[nodes * nz:])
+        g = ca.vec(znext - fs["phi"].map(nodes)(zk, par))
+        cost = ca.sum2(fs["cost"].map(nodes)(zk, par)) + w[-1]
+        jr, jc = fs["jac_sp"].get_triplet()
+        k = np.repeat(np.arange(nodes), len(jr))
+        rows = np.r_[np.tile(jr, nodes) + _NZ * k, np.arange(ng)]
+        cols = np.r_[np.tile(jc, nodes) + nz * k, (np.arange(ng) // _NZ + 1) * nz + np.arange(ng) % _NZ]
+        sp_j, order_j = _ccs(ng, nw, rows, cols)
+        cc = _compiled if nodes >= _COMPILE_ABOVE else (lambda fun: fun)
+        jvals = ca.vertcat(-ca.vec(cc(fs["jac"]).map(nodes)(zk, par)), ca.DM.ones(ng))
+        jac = ca.MX(sp_j, jvals[order_j.tolist()])
+        hr, hc = fs["hess_sp"].get_triplet()
+        k = np.repeat(np.arange(nodes), len(hr))
+        sp_h, order_h = _ccs(nw, nw, np.tile(hr, nodes) + nz * k, np.tile(hc, nodes) + nz * k)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+        hvals = ca.vec(cc(fs["hess"]).map(nodes)(zk, ca.reshape(lam_g, _NZ, nodes), lam_f, par))
+        hess = ca.MX(sp_h, hvals[order_h.tolist()])
+        jac_fun = ca.Function("nlp_jac_g", [w, par], [g, jac], ["x", "p"], ["g", "jac_g_x"])
+        hess_fun = ca.Function("nlp_hess_l", [w, par, lam_f, lam_g], [hess],
+                               ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        nlp = {"x": w, "f": cost, "g": g, "p": par}
+        opts = {"jac_g": jac_fun, "hess_lag": hess_fun}
+    else:
+        par = ca.SX.sym("par", _NPAR)
+        z = [ca.SX.sym(f"z{k}", nz) for k in range(nodes)] + [ca.SX.sym(f"z{nodes}", _NZ)]
+        g, cost = [], z[nodes][NX]
+        for k in range(nodes):
+            g.append(z[k + 1][:_NZ] - fs["phi"](z[k], par))
+            cost = cost + fs["cost"](z[k], par)
+        nlp = {"x": ca.vertcat(*z), "f": cost, "g": ca.vertcat(*g), "p": par}
+        opts = {}
+    opts.update({"print_time": False, "error_on_fail": False})
+    if solver.startswith("ipopt"):
+        opts.update({"ipopt.print_level": 5 if verbose else 0, "ipopt.sb": "yes",
+                     "ipopt.max_iter": int(max_iter), "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6,
+                     "ipopt.acceptable_iter": 10, "ipopt.mumps_pivot_order": 5})
+    else:
+        opts.update({"structure_detection": "auto", "equality": [True] * ng,
+                     "fatrop.print_level": 5 if verbose else 0, "fatrop.max_iter": int(max_iter),
+                     "fatrop.tol": 1e-8, "fatrop.acceptable_tol": 1e-6})
+    if warm and solver.startswith("ipopt"):
+        opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
+                     "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
+                     "ipopt.warm_start_bound_frac": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6})
+    elif warm:
+        opts.update({"fatrop.warm_start_init_point": True, "fatrop.mu_init": 1e-6})
+    opts.update(dict(options))
+    return ca.nlpsol(f"odin_nlp_{scheme}_{solver.replace('-', '_')}_{nodes}", solver.split("-")[0], nlp, opts)
+
+
+def _pack(xs, tau, us):
+    """Stage-wise NLP vector from scaled states (N+1, 12), tau (N+1,) and scaled controls (N, 6)."""
+    n = us.shape[0]
+    head = np.hstack([xs[:n], tau[:n, None], us]).ravel()
+    return np.concatenate([head, xs[n], [tau[n]]])
+
+
+def _unpack(w, n):
+    head = np.asarray(w, dtype=float).ravel()[: n * (_NZ + NU)].reshape(n, _NZ + NU)
+    tail = np.asarray(w, dtype=float).ravel()[n * (_NZ + NU):]
+    xs = np.vstack([head[:, :NX], tail[None, :NX]])
+    tau = np.r_[head[:, NX], tail[NX]]
+    return xs, tau, head[:, _NZ:]
+
+
+# -- guesses ----------------------------------------------------------------------------------------
+def default_time_guess(params, start, target):
+    """A duration [s] for the straight-line guess: the slowest axis at a third of its terminal speed.
+
+    Terminal speed per body axis: the root of -D_nu(v) = the larger force bound; attitude changes
+    at 0.2 rad/s. Only a scale for the NLP (T is free); 30 s for (6, 4, 1, 0, 0, 0).
+    """
+    lo, hi = params.control_bounds
+    d = np.abs(np.asarray(target, float)[:6] - np.asarray(start, float)[:6])
+    times = [5.0]
+    for i in range(3):
+        fmax = max(abs(lo[i]), abs(hi[i]))
+        a3, a1 = -params.drag_cubic[i], -params.drag_lin[i]
+        v = np.real([r for r in np.roots([a3, 0.0, a1, -fmax]) if abs(r.imag) < 1e-9 and r.real > 0][0])
+        times.append(d[i] / (v / 3.0) * 0.5 + 5.0)
+    times.append(float(np.max(d[3:])) / 0.2 + 5.0)
+    return float(np.clip(max(times), 5.0, 600.0))
+
+
+def _straight_line_guess(params, start, target, nodes, T):
+    """States moving along the straight line with a smooth (3s^2 - 2s^3) profile; holding controls."""
+    s = np.linspace(0.0, 1.0, nodes + 1)
+    prof, dprof = 3 * s ** 2 - 2 * s ** 3, (6 * s - 6 * s ** 2) / T
+    x = np.zeros((nodes + 1, NX))
+    d = target[:6] - start[:6]
+    x[:, :6] = start[:6] + np.outer(prof, d)
+    # body velocities from the earth-frame velocity of the line (attitude near zero on the line)
+    x[:, 6:9] = np.outer(dprof, d[:3])
+    x[:, 9:12] = np.outer(dprof, d[3:6])
+    xb, yb, _ = params.cb_m
+    hold = np.array([0.0, 0.0, -params.net_weight_N, params.rho_g_V_N * yb, -params.rho_g_V_N * xb, 0.0])
+    u = np.tile(hold, (nodes, 1))
+    return x, u
+
+
+def _guess_from_signal(params, start, sig, nodes):
+    """Sample a ControlSignal at the interval midpoints and simulate it (DOP853) for the states."""
+    T = sig.t_end - sig.t_start
+    t = sig.t_start + np.linspace(0.0, T, nodes + 1)
+    u = sig(0.5 * (t[:-1] + t[1:]))
+    res = simulate(sig, params, x0=start, t_eval=t)
+    x = res.x if res.success and res.x.shape == (nodes + 1, NX) else None
+    if x is None or not np.all(np.isfinite(x)):
+        raise ValueError(f"`guess`: simulating the guessed control failed ({res.message})")
+    return T, x, u
+
+
+def _perturbed(x, u, T, rng, lo, hi):
+    """A start of the multi-start family: the base guess with random attitude bumps and time scale.
+
+    The yaw bump (up to +-1.2 rad) lets the solver find the rotations that combine the surge and
+    sway thrusters; roll and pitch bumps (up to +-0.35 rad) those that tilt the heave thrust.
+    """
+    n = u.shape[0]
+    s = np.linspace(0.0, 1.0, n + 1)
+    bump = np.sin(np.pi * s)
+    x = x.copy()
+    x[:, 3] += rng.uniform(-0.35, 0.35) * bump
+    x[:, 4] += rng.uniform(-0.35, 0.35) * bump
+    x[:, 5] += rng.uniform(-1.2, 1.2) * bump
+    T = T * rng.uniform(0.8, 1.25)
+    u = np.clip(u + rng.normal(0.0, 0.15, u.shape) * (hi - lo), lo, hi)
+    return x, u, T
+
+
+def _resample(t_old, x_old, u_old, nodes):
+    """Interpolate a solution on a new grid of `nodes` intervals over the same normalised time."""
+    s_old = (t_old - t_old[0]) / (t_old[-1] - t_old[0])
+    s = np.linspace(0.0, 1.0, nodes + 1)
+    x = np.column_stack([np.interp(s, s_old, x_old[:, i]) for i in range(NX)])
+    mid = 0.5 * (s[:-1] + s[1:])
+    k = np.clip(np.searchsorted(s_old, mid, side="right") - 1, 0, u_old.shape[0] - 1)
+    return x, u_old[k]
+
+
+def _resample_multipliers(r, nodes):
+    """Multipliers of solve `r` carried to a grid of `nodes` intervals (for a warm start).
+
+    Dynamics multipliers approximate the costate and are interpolated in normalised time; bound
+    multipliers of the controls and of the interior states carry the interval length h and are
+    rescaled by N_old / N_new; the objective is 1 / T0 times T, so all scale with T0_old / T0_new.
+    """
+    n0 = r["nodes"]
+    scale = r["T_guess"] / r["T"]
+    s_old = np.arange(1, n0 + 1) / n0
+    s_new = np.arange(1, nodes + 1) / nodes
+    lg = r["lam_g"].reshape(n0, _NZ)
+    lam_g = np.column_stack([np.interp(s_new, s_old, lg[:, i]) for i in range(_NZ)]).ravel() * scale
+    lx_head = r["lam_x"][: n0 * (_NZ + NU)].reshape(n0, _NZ + NU)
+    lx_tail = r["lam_x"][n0 * (_NZ + NU):]
+    mid_old, mid_new = (np.arange(n0) + 0.5) / n0, (np.arange(nodes) + 0.5) / nodes
+    k = np.clip(np.searchsorted(mid_old, mid_new) , 0, n0 - 1)
+    head = lx_head[k] * (n0 / nodes)
+    head[0, :_NZ] = lx_head[0, :_NZ]
+    head[:, NX] = 0.0
+    return {"lam_g": lam_g, "lam_x": np.concatenate([head.ravel(), lx_tail]) * scale}
+
+
+# -- one solve ------------------------------------------------------------------------------------
+def _solve_once(params, start, target, x_guess, u_guess, T_guess, nodes, scheme, solver, lbx_state, ubx_state,
+                energy_weight, max_iter, verbose, warm=None):
+    lo, hi = params.control_bounds
+    uc, ur = (hi + lo) / 2, (hi - lo) / 2
+    W = thrust_effort_matrix(params)
+    par = np.concatenate([params.to_vector(), uc, ur, [T_guess / nodes, energy_weight, 1.0 / T_guess],
+                          W.ravel(order="F")])
+    S = STATE_SCALE
+    tb = time.perf_counter()
+    nlp = _build(nodes, scheme, solver, int(max_iter), bool(verbose), tuple(sorted(_OPTIONS[solver].items())),
+                 warm is not None)
+    build_s = time.perf_counter() - tb
+    xs0 = np.clip(x_guess, lbx_state, ubx_state) / S
+    xs0[0], xs0[-1] = start / S, target / S
+    us0 = np.clip((u_guess - uc) / ur, -1.0, 1.0)
+    w0 = _pack(xs0, np.ones(nodes + 1), us0)
+    lbxs = np.tile(lbx_state / S, (nodes + 1, 1))
+    ubxs = np.tile(ubx_state / S, (nodes + 1, 1))
+    lbxs[0] = ubxs[0] = start / S
+    lbxs[-1] = ubxs[-1] = target / S
+    tau_lo = np.full(nodes + 1, _TAU_BOUNDS[0])
+    tau_hi = np.full(nodes + 1, _TAU_BOUNDS[1])
+    lbx = _pack(lbxs, tau_lo, -np.ones((nodes, NU)))
+    ubx = _pack(ubxs, tau_hi, np.ones((nodes, NU)))
+    t0 = time.perf_counter()
+    args = {"x0": w0, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0, "p": par}
+    if warm is not None:
+        args["lam_g0"], args["lam_x0"] = warm["lam_g"], warm["lam_x"]
+    sol = nlp(**args)
+    wall = time.perf_counter() - t0
+    st = nlp.stats()
+    status = str(st.get("return_status", "unknown"))
+    xs, tau, us = _unpack(sol["x"], nodes)
+    T = float(np.mean(tau) * T_guess)
+    x, u = xs * S, uc + ur * us
+    gviol = float(np.max(np.abs(np.asarray(sol["g"]).ravel()))) if nodes else 0.0
+    iters = int(st.get("iter_count", 0) or 0)
+    ok = bool(st.get("success", False)) or status in _STATUS_OK
+    ok = ok and np.all(np.isfinite(x)) and np.isfinite(T) and gviol < 1e-5
+    return {"ok": ok, "status": status, "T": T, "t": np.linspace(0.0, T, nodes + 1), "x": x, "u": u,
+            "iterations": iters, "wall_s": wall, "build_s": build_s, "violation": gviol, "nodes": nodes,
+            "solver": solver, "cost": float(sol["f"]) * T_guess, "T_guess": T_guess,
+            "lam_g": np.asarray(sol["lam_g"]).ravel(), "lam_x": np.asarray(sol["lam_x"]).ravel()}
+
+
+# -- the public entry point -----------------------------------------------------------------------
+def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, starts=1, seed=0,
+              state_lower=None, state_upper=None, energy_weight=0.0, solver="ipopt", max_iter=3000,
+              verbose=False):
+    """Time-optimal (or time + energy) rest-to-rest motion by the direct method.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Model parameters and the control box ``params.control_bounds``.
+    start, target : array_like, shape (12,)
+        Start and target states; the velocities (entries 6..11) must be zero (rest-to-rest).
+    nodes : int, default 1000
+        Number of intervals N of the grid (the control is constant on each).
+    scheme : str, default "heun"
+        Integration scheme per interval, one of ``SCHEMES`` ("heun" as in the paper, "rk4").
+    guess : Plan or ControlSignal, optional
+        Initial guess: sampled on the grid and simulated from `start` for the states (e.g. an STPP
+        or pure-motion plan). Default: a smooth straight-line motion with holding controls.
+    starts : int, default 1
+        Number of starts: the guess and ``starts - 1`` seeded perturbations of it (random attitude
+        bumps, time scale and control noise), each solved on a 200-interval grid; the best is
+        refined on the full grid.
+    seed : int, default 0
+        Seed of the perturbations (the result is deterministic for a given seed).
+    state_lower, state_upper : array_like, shape (12,), optional
+        Box on the state along the motion (pool walls, surface, floor, attitude); +-inf allowed.
+        Pitch is always kept within +-1.45 rad (Euler-angle singularity at pi/2).
+    energy_weight : float, default 0.0
+        w in T + w * integral of sum g_i^2 dt [s / (N^2 s)], thrusts from the min-norm allocation.
+    solver : str, default "ipopt"
+        One of ``SOLVERS``: "ipopt" (reference path, MUMPS) or "fatrop" (Riccati-based).
+    max_iter : int, default 3000
+        Iteration limit of each solve.
+    verbose : bool, default False
+        Print the solver's iteration log.
+
+    Returns
+    -------
+    NLPResult
+        ``success=False`` with the solver status and the constraint violation in `message` when
+        the solve fails, or with status "infeasible_request" when the request is refused before
+        solving (start or target outside the state box).
+
+    Raises
+    ------
+    ValueError
+        For malformed arguments (unknown scheme or solver, wrong shapes, moving start/target).
+    """
+    t_call = time.perf_counter()
+    if scheme not in SCHEMES:
+        raise ValueError(f"`scheme` must be one of {sorted(SCHEMES)}, got {scheme!r}")
+    if solver not in SOLVERS:
+        raise ValueError(f"`solver` must be one of {list(SOLVERS)}, got {solver!r}")
+    if not isinstance(nodes, (int, np.integer)) or nodes < 4:
+        raise ValueError(f"`nodes` must be an integer >= 4, got {nodes!r}")
+    if not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise ValueError(f"`starts` must be an integer >= 1, got {starts!r}")
+    if not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"`max_iter` must be an integer >= 1, got {max_iter!r}")
+    if not (np.isfinite(energy_weight) and energy_weight >= 0):
+        raise ValueError(f"`energy_weight` must be a finite number >= 0, got {energy_weight!r}")
+    start, target = _rest_state(start, "start"), _rest_state(target, "target")
+    lower, upper = _state_box(state_lower, state_upper)
+    nodes, starts = int(nodes), int(starts)
+    lo, hi = params.control_bounds
+
+    refused = _outside_box(start, target, lower, upper)
+    if refused:
+        return _failure("infeasible_request", refused, nodes, scheme, solver, start, target, t_call, [], starts)
+
+    # base guess on the grid of the first solves
+    coarse = min(nodes, _COARSE_NODES) if (starts > 1 or nodes > _REFINE_ABOVE) else nodes
+    if guess is None:
+        T0 = default_time_guess(params, start, target)
+        x0, u0 = _straight_line_guess(params, start, target, coarse, T0)
+    else:
+        sig = _guess_signal(guess)
+        T0, x0, u0 = _guess_from_signal(params, start, sig, coarse)
+        u0 = np.clip(u0, lo, hi)
+    rng = np.random.default_rng(seed)
+    log, best = [], None
+    for i in range(starts):
+        xg, ug, Tg = (x0, u0, T0) if i == 0 else _perturbed(x0, u0, T0, rng, lo, hi)
+        r = _solve_once(params, start, target, xg, ug, Tg, coarse, scheme, solver, lower, upper,
+                        float(energy_weight), max_iter, verbose)
+        log.append(_log_entry(r, i))
+        if r["ok"] and (best is None or r["cost"] < best["cost"] - 1e-9):
+            best = r
+        elif best is None or (not best["ok"] and r["violation"] < best["violation"]):
+            best = r if best is None or not best["ok"] else best
+    if best["ok"] and coarse < nodes:
+        xg, ug = _resample(best["t"], best["x"], best["u"], nodes)
+        r = _solve_once(params, start, target, xg, ug, best["T"], nodes, scheme, solver, lower, upper,
+                        float(energy_weight), max_iter, verbose, warm=_resample_multipliers(best, nodes))
+        log.append(_log_entry(r, "refine"))
+        best = r
+    if not best["ok"]:
+        msg = (f"{solver} did not converge: status {best['status']} after {best['iterations']} iterations, "
+               f"largest constraint violation {best['violation']:.3g} (scaled units)")
+        return _failure(best["status"], msg, nodes, scheme, solver, start, target, t_call, log, starts)
+    return _finish(params, best, start, target, scheme, solver, float(energy_weight), t_call, log, starts)
+
+
+def _rest_state(v, name):
+    try:
+        a = np.asarray(v, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"`{name}` must be 12 numbers (b1 b2 b3 phi theta psi, then 6 zero velocities)") from None
+    if a.shape != (NX,):
+        raise ValueError(f"`{name}` must have 12 entries ({' '.join(STATE_NAMES)}), got {a.size}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"`{name}` contains NaN or infinite values")
+    if np.any(np.abs(a[6:]) > 1e-12):
+        raise ValueError(f"`{name}`: the NLP plans rest-to-rest motions, the velocities (entries 7..12) "
+                         f"must be zero, got {a[6:].tolist()}")
+    if abs(a[4]) >= _PITCH_BOX:
+        raise ValueError(f"`{name}`: pitch theta = {a[4]} rad is too close to the Euler-angle singularity "
+                         f"(|theta| must be < {_PITCH_BOX})")
+    return a
+
+
+def _state_box(lower, upper):
+    lo = np.full(NX, -np.inf) if lower is None else np.asarray(lower, dtype=float).ravel()
+    hi = np.full(NX, np.inf) if upper is None else np.asarray(upper, dtype=float).ravel()
+    for name, a in (("state_lower", lo), ("state_upper", hi)):
+        if a.shape != (NX,):
+            raise ValueError(f"`{name}` must have 12 entries ({' '.join(STATE_NAMES)}), got {a.size}")
+        if np.any(np.isnan(a)):
+            raise ValueError(f"`{name}` contains NaN (use +-inf for no bound)")
+    if np.any(lo > hi):
+        k = int(np.argmax(lo > hi))
+        raise ValueError(f"state box: lower bound of {STATE_NAMES[k]} ({lo[k]}) exceeds its upper bound ({hi[k]})")
+    lo, hi = lo.copy(), hi.copy()
+    lo[4], hi[4] = max(lo[4], -_PITCH_BOX), min(hi[4], _PITCH_BOX)
+    return lo, hi
+
+
+def _outside_box(start, target, lower, upper):
+    for name, v in (("start", start), ("target", target)):
+        bad = np.flatnonzero((v < lower) | (v > upper))
+        if bad.size:
+            k = int(bad[0])
+            return (f"the {name} has {STATE_NAMES[k]} = {v[k]:g}, outside the state box "
+                    f"[{lower[k]:g}, {upper[k]:g}]: no motion inside the box can reach it")
+    return ""
+
+
+def _guess_signal(guess):
+    if isinstance(guess, ControlSignal):
+        return guess
+    if hasattr(guess, "control_signal"):
+        return guess.control_signal()
+    raise ValueError(f"`guess` must be a Plan or a ControlSignal, got {type(guess).__name__}")
+
+
+def _log_entry(r, which):
+    it = max(r["iterations"], 1)
+    return {"grid": r["nodes"], "start": which, "status": r["status"], "iterations": r["iterations"],
+            "solve_s": round(r["wall_s"], 3), "build_s": round(r["build_s"], 3),
+            "s_per_iter": round(r["wall_s"] / it, 4), "T_s": r["T"], "violation": r["violation"], "ok": bool(r["ok"])}
+
+
+def _failure(status, message, nodes, scheme, solver, start, target, t_call, log, starts):
+    nan = float("nan")
+    return NLPResult(success=False, status=str(status), message=message, final_time_s=nan,
+                     t=np.zeros(0), x=np.zeros((0, NX)), u=np.zeros((0, NU)), switchings=0,
+                     switch_times=np.zeros(0), singular_components=(),
+                     iterations=int(sum(e["iterations"] for e in log)), wall_s=time.perf_counter() - t_call,
+                     scheme=scheme, nodes=nodes, solver=solver, energy=nan, start=start, target=target,
+                     details={"solves": log, "starts": starts})
+
+
+def _finish(params, r, start, target, scheme, solver, energy_weight, t_call, log, starts):
+    lo, hi = params.control_bounds
+    t, x, u = r["t"], r["x"], np.clip(r["u"], lo, hi)
+    rep = count_switchings(t, u, lo, hi)
+    W = thrust_effort_matrix(params)
+    energy = float(np.sum(np.diff(t) * np.einsum("ki,ij,kj->k", u, W, u)))
+    sim = simulate(sampled_control(t, np.vstack([u, u[-1:]])), params, x0=start, t_eval=[0.0, t[-1]])
+    err = np.abs(sim.x_final - target) if sim.success else np.full(NX, np.inf)
+    check = {"final_state_error": float(np.max(err)), "integrator": "DOP853",
+             "final_state_error_by_state": {n: float(e) for n, e in zip(STATE_NAMES, err)}}
+    msg = (f"{solver} {r['status']}: T = {r['T']:.4f} s on {r['nodes']} intervals ({scheme}), "
+           f"{rep.count} switchings, DOP853 final-state error {check['final_state_error']:.2e}")
+    return NLPResult(success=True, status=r["status"], message=msg, final_time_s=r["T"], t=t, x=x, u=u,
+                     switchings=rep.count, switch_times=rep.times, singular_components=rep.singular_components,
+                     iterations=int(sum(e["iterations"] for e in log)), wall_s=time.perf_counter() - t_call,
+                     scheme=scheme, nodes=r["nodes"], solver=solver, energy=energy, start=start, target=target,
+                     check=check, details={"solves": log, "starts": starts, "energy_weight": energy_weight,
+                                           "switching_thresholds": rep.thresholds})
