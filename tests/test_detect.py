@@ -1,11 +1,11 @@
-"""video.detect on frames these tests draw themselves: a shaded sphere with a heading mark on a textured,
-noisy pool floor with moving caustics and bright glare blobs. The disc is drawn by 4x4 supersampling at
-an exactly known sub-pixel centre, independent of the detector's code."""
+"""video.detect on frames these tests draw themselves: a shaded yellow sphere with a dark heading mark on a
+textured, noisy blue pool floor with moving caustics and white glare blobs. The disc is drawn by 4x4
+supersampling at an exactly known sub-pixel centre, independent of the detector's code."""
 import numpy as np
 import pytest
 
 from video.detect import (background_model, clean_background, find_candidates, measure_heading_marker,
-                          measure_sphere)
+                          measure_sphere, to_gray, vehicle_channel)
 
 W, H = 320, 240
 
@@ -23,17 +23,23 @@ class Scene:
         self.base = base
         self.yy, self.xx = np.mgrid[0:h, 0:w].astype(float)
 
+    FLOOR = np.array([0.9, 0.8, 0.4])                  # BGR gains of the (blue) floor
+    HULL = np.array([0.2, 0.8, 1.0])                   # yellow hull
+    MARK = np.array([0.15, 0.15, 0.9])                 # red stripe (darker than the hull in grey levels)
+
     def frame(self, t, centre=None, r=9.0, heading=0.0, glare=(), noise=3.0, occluder=None):
-        img = self.base.copy()
+        """BGR uint8 frame."""
+        floor = self.base.copy()
         xx, yy = self.xx, self.yy
-        img += 12 * np.sin(0.11 * xx + 0.07 * yy + 2.1 * t) * np.sin(0.09 * xx - 0.12 * yy + 1.3 * t)
-        for gx, gy, gs, ga in glare:
-            img += ga * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2 * gs * gs))
+        floor *= 1 + 0.15 * np.sin(0.11 * xx + 0.07 * yy + 2.1 * t) * np.sin(0.09 * xx - 0.12 * yy + 1.3 * t)
+        img = floor[..., None] * self.FLOOR + np.array([40.0, 20.0, 0.0])
+        for gx, gy, gs, ga in glare:                   # white glare: the same in every channel
+            img += (ga * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2 * gs * gs)))[..., None]
         if centre is not None:
             self._disc(img, centre, r, heading)
-        if occluder is not None:                       # a dark board (x0, y0, x1, y1)
+        if occluder is not None:                       # a grey board (x0, y0, x1, y1)
             x0, y0, x1, y1 = occluder
-            img[y0:y1, x0:x1] = 35.0
+            img[y0:y1, x0:x1] = 60.0
         img += self.rng.normal(0, noise, img.shape)
         return np.clip(img, 0, 255).astype(np.uint8)
 
@@ -48,10 +54,11 @@ class Scene:
         inside = d2 < 1
         shade = 150.0 + 80.0 * np.sqrt(np.clip(1 - d2, 0, 1))          # lit sphere, ambient at the limb
         mx, my = cx + 0.55 * r * np.cos(heading), cy + 0.55 * r * np.sin(heading)
-        shade = np.where((X - mx) ** 2 + (Y - my) ** 2 < (0.22 * r) ** 2, 40.0, shade)   # dark heading mark
-        shape = (y1 - y0, ss, x1 - x0, ss)
-        val = np.where(inside, shade, 0.0).reshape(shape).mean(axis=(1, 3))
-        cov = inside.reshape(shape).mean(axis=(1, 3))
+        mark = (X - mx) ** 2 + (Y - my) ** 2 < (0.22 * r) ** 2         # heading mark
+        col = np.where(mark[..., None], Scene.MARK, Scene.HULL) * shade[..., None]
+        shape = (y1 - y0, ss, x1 - x0, ss, 3)
+        val = np.where(inside[..., None], col, 0.0).reshape(shape).mean(axis=(1, 3))
+        cov = inside.reshape(shape[:-1]).mean(axis=(1, 3))[..., None]
         img[y0:y1, x0:x1] = img[y0:y1, x0:x1] * (1 - cov) + val
 
 
@@ -68,14 +75,19 @@ def scene():
 def bg(scene):
     frames = [scene.frame(0.3 * k, centre=(40 + 8 * k, 60 + 5 * k), heading=0.2 * k, glare=moving_glare(0.3 * k))
               for k in range(25)]
-    return background_model(frames)
+    return background_model([vehicle_channel(f) for f in frames])
+
+
+def chan(f):
+    return vehicle_channel(f)
 
 
 def test_background_is_the_floor(scene, bg):
     # the median removes the moving sphere, glare and most of the caustics
-    err = np.abs(bg.median - scene.base)
-    assert np.median(err) < 4.0
-    assert np.percentile(err, 99) < 15.0
+    floor = vehicle_channel(np.clip(scene.base[..., None] * Scene.FLOOR + [40.0, 20.0, 0.0], 0, 255).astype(np.uint8))
+    err = np.abs(bg.median - floor)
+    assert np.median(err) < 2.0
+    assert np.percentile(err, 99) < 6.0
     assert bg.spread.min() >= 2.0
 
 
@@ -86,7 +98,7 @@ def test_sphere_centre_subpixel(scene, bg):
         c = (rng.uniform(40, 280), rng.uniform(40, 200))
         f = scene.frame(10 + 0.37 * k, centre=c, heading=rng.uniform(-3, 3), glare=moving_glare(10 + 0.37 * k))
         start = (c[0] + rng.uniform(-2, 2), c[1] + rng.uniform(-2, 2))
-        d = measure_sphere(f, bg, *start, radius_px=9.0)
+        d = measure_sphere(chan(f), bg, *start, radius_px=9.0)
         assert d.success, d.message
         errs.append(np.hypot(d.u_px - c[0], d.v_px - c[1]))
         rerr.append(d.radius_px - 9.0)
@@ -100,7 +112,7 @@ def test_sphere_centre_subpixel(scene, bg):
 def test_candidates_find_the_sphere(scene, bg):
     c = (201.3, 97.8)
     f = scene.frame(7.0, centre=c, glare=moving_glare(7.0))
-    cands = find_candidates(f, bg, 9.0)
+    cands = find_candidates(chan(f), bg, 9.0)
     assert cands
     d = min(np.hypot(k.u_px - c[0], k.v_px - c[1]) for k in cands)
     assert d < 3.0
@@ -109,13 +121,19 @@ def test_candidates_find_the_sphere(scene, bg):
 def test_glare_only_is_rejected(scene, bg):
     glare = [(200, 120, 6.0, 150.0), (100, 60, 4.0, 120.0), (260, 190, 9.0, 110.0), (60, 180, 8.0, 140.0)]
     f = scene.frame(3.0, glare=glare)
-    cands = find_candidates(f, bg, 9.0)
-    assert cands, "the glare blobs should at least be candidates"
+    # white glare hardly shows in the opponent channel: no candidate there, and none accepted where it is
+    for c in find_candidates(chan(f), bg, 9.0):
+        assert not measure_sphere(chan(f), bg, c.u_px, c.v_px, 9.0).success
+    for gx, gy, _, _ in glare:
+        assert not measure_sphere(chan(f), bg, gx, gy, 9.0).success
+    # in grey levels the blobs are bright candidates; their soft edges fail the sharpness test
+    gbg = background_model([to_gray(scene.frame(0.3 * k)) for k in range(9)])
+    cands = find_candidates(to_gray(f), gbg, 9.0)
+    assert cands, "the glare blobs should at least be grey-level candidates"
     for c in cands:
-        d = measure_sphere(f, bg, c.u_px, c.v_px, 9.0)
+        d = measure_sphere(to_gray(f), gbg, c.u_px, c.v_px, 9.0)
         assert not d.success, (c, d)
-    # and a start point on bare floor finds nothing either
-    assert not measure_sphere(f, bg, 150.0, 150.0, 9.0).success
+    assert not measure_sphere(chan(f), bg, 150.0, 150.0, 9.0).success
 
 
 def test_heading_marker(scene, bg):
@@ -125,34 +143,38 @@ def test_heading_marker(scene, bg):
         a = rng.uniform(-np.pi, np.pi)
         c = (rng.uniform(50, 270), rng.uniform(50, 190))
         f = scene.frame(2 + k, centre=c, r=12.0, heading=a)
-        d = measure_sphere(f, bg, c[0] + 0.7, c[1] - 0.4, 12.0)
+        d = measure_sphere(chan(f), bg, c[0] + 0.7, c[1] - 0.4, 12.0)
         assert d.success
-        m = measure_heading_marker(f, d)
+        m = measure_heading_marker(to_gray(f), d)
         assert m.confidence > 0.3
         errs.append(np.angle(np.exp(1j * (m.angle_rad - a))))
     assert np.max(np.abs(errs)) < np.radians(6)
 
 
 def test_no_marker_no_confidence(scene, bg):
-    f = scene.frame(4.0, centre=(160.0, 120.0), r=12.0)
-    d = measure_sphere(f, bg, 160.0, 120.0, 12.0)
-    # paint over the mark: a plain disc has no heading
-    img = f.astype(float)
+    img = scene.frame(4.0).astype(float)
     Scene._disc(img, (160.0, 120.0), 12.0, 0.0)
+    # a plain hull: paint the mark over in hull colour
     yy, xx = np.mgrid[0:H, 0:W]
-    inside = (xx - 160.0) ** 2 + (yy - 120.0) ** 2 < 11.5 ** 2
-    img[inside] = 150 + 80 * np.sqrt(np.clip(1 - ((xx - 160.0) ** 2 + (yy - 120.0) ** 2)[inside] / 144.0, 0, 1))
-    m = measure_heading_marker(img.astype(np.uint8), d)
-    assert m.confidence == 0.0
+    d2 = ((xx - 160.0) ** 2 + (yy - 120.0) ** 2) / 144.0
+    inside = d2 < 0.9
+    img[inside] = (150 + 80 * np.sqrt(1 - d2[inside]))[:, None] * Scene.HULL
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    d = measure_sphere(chan(img), bg, 160.0, 120.0, 12.0)
+    assert d.success
+    assert measure_heading_marker(to_gray(img), d).confidence == 0.0
 
 
 def test_clean_background_removes_a_resting_vehicle(scene):
     # the vehicle rests at one place in 60 % of the samples: it is in the plain median
     pos = [(100.0, 100.0)] * 15 + [(40 + 15 * k, 180.0) for k in range(10)]
-    frames = [scene.frame(0.4 * k, centre=p) for k, p in enumerate(pos)]
+    frames = [chan(scene.frame(0.4 * k, centre=p)) for k, p in enumerate(pos)]
     bg0 = background_model(frames)
-    f = scene.frame(20.0, centre=(100.0, 100.0))
-    assert not measure_sphere(f, bg0, 100.5, 100.0, 9.0).success
+    f = chan(scene.frame(20.0, centre=(100.0, 100.0)))
+    # the frame-minus-background profile cannot see it; the frame profile (the default) can
+    assert not measure_sphere(f, bg0, 100.5, 100.0, 9.0, profile="difference").success
+    assert measure_sphere(f, bg0, 100.5, 100.0, 9.0).success
     bg1 = clean_background(bg0, np.array(pos), 9.0)
-    d = measure_sphere(f, bg1, 100.5, 100.0, 9.0)
+    assert np.median(np.abs(bg1.median - bg0.median)[95:106, 95:106]) > 20
+    d = measure_sphere(f, bg1, 100.5, 100.0, 9.0, profile="difference")
     assert d.success and np.hypot(d.u_px - 100.0, d.v_px - 100.0) < 0.3

@@ -29,21 +29,22 @@ How it works
   radius with a sharp edge: soft glare blobs and caustic cells fail the sharpness and agreement tests.
   Only about 2000 pixels are read per frame (``cv2.remap`` at the ray points), so a locked tracker
   never touches the rest of the frame.
-- **Heading marker** (:func:`measure_heading_marker`): the mean brightness on a ring inside the disc as
-  a function of angle, minus its four-fold symmetric part (the thruster mounts) and its first harmonic
-  (directional shading); the marker is the strongest remaining peak, refined to sub-bin accuracy.
+- **Heading marker** (:func:`measure_heading_marker`): a morphological black-hat (narrow dark things)
+  inside the outline, away from the limb where the thruster mounts are; its weighted centroid is the
+  marker's position. The pool-frame heading follows from the geometry (video.track).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+import math
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
-__all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings",
-           "background_model", "clean_background", "find_candidates", "measure_sphere",
-           "measure_heading_marker", "to_gray"]
+__all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings", "PROFILES",
+           "background_model", "clean_background", "find_resting_vehicle", "find_candidates", "measure_sphere",
+           "measure_heading_marker", "to_gray", "vehicle_channel", "CHANNELS"]
 
 
 @dataclass(frozen=True)
@@ -60,11 +61,11 @@ class DetectorSettings:
         Accepted fitted radius: expected radius times (1 -/+ this).
     max_rms_px : float, default 1.2
         Largest RMS distance [px] of the inlier limb points from the fitted circle (plus 4 % of r).
-    min_contrast_sigma : float, default 5.0
+    min_contrast_sigma : float, default 3.0
         Smallest limb step, in units of the background's flicker (1.4826 MAD) at the limb.
-    max_edge_width : float, default 0.3
-        Largest limb width (step / steepest gradient) as a fraction of the radius: a sphere has a sharp
-        limb, a glare blob a soft one.
+    max_edge_px : float, default 2.2
+        Largest limb width [px]: the step across +-1.5 px over the steepest gradient, 1.7-2.2 px for a
+        sharp limb blurred by optics and compression, 2.9-3 px for a soft glare blob of any size.
     foreground_sigma : float, default 4.0
         Candidate threshold in units of the local flicker.
     """
@@ -72,8 +73,8 @@ class DetectorSettings:
     min_inlier_fraction: float = 0.55
     radius_tolerance: float = 0.3
     max_rms_px: float = 1.2
-    min_contrast_sigma: float = 5.0
-    max_edge_width: float = 0.3
+    min_contrast_sigma: float = 3.0
+    max_edge_px: float = 2.2
     foreground_sigma: float = 4.0
 
 
@@ -101,6 +102,14 @@ class BackgroundModel:
     @property
     def shape(self):
         return self.median.shape
+
+    @property
+    def typical_spread(self):
+        """Median of the spread over the image [grey level]."""
+        cache = self.__dict__.setdefault("_cache", {})
+        if "typical" not in cache:
+            cache["typical"] = float(np.median(self.spread[::4, ::4]))
+        return cache["typical"]
 
 
 @dataclass(frozen=True)
@@ -133,7 +142,7 @@ class SphereDetection:
     inlier_fraction : float
         Fraction of rays whose limb point is an inlier.
     contrast : float
-        Median limb step [grey level] (signed: positive when the sphere is brighter than the pool).
+        Median size of the limb step [grey level].
     contrast_sigma : float
         |contrast| in units of the background flicker at the limb.
     edge_width : float
@@ -157,10 +166,42 @@ class SphereDetection:
 
 @dataclass(frozen=True)
 class MarkerDetection:
-    """The heading marker seen in the image: angle [rad] from the image +u axis towards +v, confidence 0..1."""
+    """The heading marker seen in the image.
+
+    angle_rad [rad] from the image +u axis towards +v (outline centre -> marker centroid), confidence 0..1,
+    strength_sigma (response over the hull's texture), u_px, v_px (marker centroid, NaN if none).
+    """
     angle_rad: float
     confidence: float
     strength_sigma: float
+    u_px: float = float("nan")
+    v_px: float = float("nan")
+
+
+CHANNELS = {
+    "opponent": "128 + (R - B) / 2: a yellow or orange hull against blue water; white glare and the "
+                "brightness of caustics hardly change it",
+    "luma": "grey level: for monochrome cameras or a hull the colour of the pool",
+}
+_OPPONENT = np.array([[-0.5, 0.0, 0.5, 128.0]], np.float32)
+
+
+def vehicle_channel(frame, channel="opponent"):
+    """The image the sphere is detected in (uint8, (H, W)) from a BGR (or grey) frame.
+
+    Parameters
+    ----------
+    frame : ndarray, (H, W, 3) BGR or (H, W) grey
+    channel : str, default "opponent"
+        One of CHANNELS. A grey frame is returned as it is.
+    """
+    if frame.ndim == 2:
+        return frame
+    if channel == "opponent":
+        return cv2.transform(frame, _OPPONENT)
+    if channel == "luma":
+        return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    raise ValueError(f"unknown detection channel {channel!r}; valid: {', '.join(CHANNELS)}")
 
 
 def to_gray(frame):
@@ -255,7 +296,69 @@ def clean_background(bg, vehicle_px, radius_px, margin=1.35):
     return BackgroundModel(median, spread, bg.samples, bg.sample_frames, bg.noise_floor)
 
 
-def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidates=8):
+def find_resting_vehicle(bg, radius_px, settings=None, max_candidates=40, mask=None, min_confidence=0.35,
+                         polarity=0):
+    """Find a vehicle that rested long enough to be part of the background median; inpaint it away.
+
+    A vehicle that sits still for much of the run is in the temporal median, and the foreground
+    cannot show it there. The median image is clean (no caustics, glare or noise), so the sphere is
+    looked for in it by its appearance: blob candidates of the sphere's scale (difference of Gaussians)
+    inside the water, each measured on the median image itself. The disc found (1.5 radii) is filled by
+    inpainting from the surrounding floor, in the median and the spread.
+
+    Parameters
+    ----------
+    bg : BackgroundModel
+    radius_px : float or callable (u, v) -> float
+        Expected image radius [px].
+    mask : ndarray (H, W) of bool, optional
+        Where the vehicle can be (the water).
+    polarity : int, default 0
+        +1: the vehicle is brighter than the pool in this channel (the "opponent" channel), -1 darker,
+        0 either.
+
+    Returns
+    -------
+    bg : BackgroundModel
+        Cleaned (or the input when no resting vehicle was found).
+    found : SphereDetection or None
+    """
+    settings = settings or DetectorSettings()
+    radius_at = radius_px if callable(radius_px) else (lambda u, v, r=float(radius_px): r)
+    H, W = bg.shape
+    r_mid = float(radius_at(W / 2, H / 2))
+    med = bg.median
+    dog = cv2.GaussianBlur(med, (0, 0), 0.5 * r_mid) - cv2.GaussianBlur(med, (0, 0), 1.6 * r_mid)
+    dog = np.abs(dog) if polarity == 0 else dog * float(np.sign(polarity))
+    k = max(3, int(2 * r_mid) | 1)
+    peaks = (dog >= cv2.dilate(dog, np.ones((k, k), np.uint8))) & (dog > 4.0)
+    if mask is not None:
+        peaks &= mask
+    ys, xs = np.nonzero(peaks)
+    order = np.argsort(-dog[ys, xs])[:max_candidates]
+    best, best_score = None, 0.0
+    for i in order:
+        u, v = float(xs[i]), float(ys[i])
+        r0 = float(radius_at(u, v))
+        d = measure_sphere(med, bg, u, v, r0, search_px=max(3.0, 0.45 * r0), settings=settings)
+        score = d.confidence * float(dog[ys[i], xs[i]])
+        if d.success and d.confidence >= min_confidence and (best is None or score > best_score):
+            best, best_score = d, score
+    if best is None:
+        return bg, None
+    mask = np.zeros((H, W), np.uint8)
+    cv2.circle(mask, (int(round(best.u_px)), int(round(best.v_px))), int(np.ceil(1.5 * best.radius_px)) + 1, 255, -1)
+    m8 = np.clip(med, 0, 255).astype(np.uint8)
+    median = cv2.inpaint(m8, mask, 3, cv2.INPAINT_TELEA).astype(np.float32)
+    median[mask == 0] = med[mask == 0]
+    spread = bg.spread.copy()
+    ring = cv2.dilate(mask, np.ones((5, 5), np.uint8)) > 0
+    ring &= mask == 0
+    spread[mask > 0] = float(np.median(spread[ring])) if ring.any() else bg.noise_floor
+    return BackgroundModel(median, spread, bg.samples, bg.sample_frames, bg.noise_floor), best
+
+
+def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidates=8, mask=None):
     """Foreground blobs of about the sphere's size in a whole grey frame.
 
     Parameters
@@ -267,6 +370,8 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     scale : int, optional
         Down-sampling factor for the search (default: so that the sphere is about 8 px in radius).
     max_candidates : int, default 8
+    mask : ndarray (H, W) of bool, optional
+        Where the vehicle can be (the water); candidates elsewhere are dropped.
 
     Returns
     -------
@@ -300,6 +405,9 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
         if not 0.3 <= ratio <= 2.5 or max(w, h) > 3.5 * rs or min(w, h) < 0.8 * rs:
             continue
         score = float(np.exp(-abs(np.log(ratio))))
+        cu, cv = cent[i, 0] * s + (s - 1) / 2, cent[i, 1] * s + (s - 1) / 2
+        if mask is not None and not mask[min(int(round(cv)), mask.shape[0] - 1), min(int(round(cu)), mask.shape[1] - 1)]:
+            continue
         out.append(Candidate(float(cent[i, 0] * s + (s - 1) / 2), float(cent[i, 1] * s + (s - 1) / 2),
                              float(area * s * s), score))
     out.sort(key=lambda c: -c.score)
@@ -326,20 +434,26 @@ def _sample(img, xs, ys):
     return cv2.remap(img, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5):
-    """Limb point per ray: radius of the outermost sharp step of (frame - background) near r0."""
+def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="frame", origin=(0, 0)):
+    """Limb point per ray: radius of the outermost sharp step of the frame (or frame - background) near r0.
+
+    `gray` may be a crop of the frame whose first pixel is at `origin` (full-frame coordinates)."""
     c, s = _unit_rays(n_rays)
-    radii = np.arange(max(2.0, r0 - half_width), r0 + half_width + 3 * step, step, dtype=np.float32)
-    H, W = gray.shape[:2]
+    pad = int(round(3.0 / step))                   # samples beyond the search window, for the step size
+    r_lo = max(1.0, r0 - half_width - pad * step)
+    radii = np.arange(r_lo, r0 + half_width + (pad + 1) * step, step, dtype=np.float32)
+    H, W = bg.shape
+    ox, oy = origin
     rmax = float(radii[-1]) + 2
-    x0, x1 = max(0, int(u - rmax)), min(W, int(u + rmax) + 2)
-    y0, y1 = max(0, int(v - rmax)), min(H, int(v + rmax) + 2)
+    x0, x1 = max(ox, int(u - rmax)), min(ox + gray.shape[1], int(u + rmax) + 2)
+    y0, y1 = max(oy, int(v - rmax)), min(oy + gray.shape[0], int(v + rmax) + 2)
     if x1 - x0 < 4 or y1 - y0 < 4:
         return None
-    diff = gray[y0:y1, x0:x1].astype(np.float32)
-    diff -= bg.median[y0:y1, x0:x1]
-    xs = (u - x0) + c[:, None] * radii[None, :]
-    ys = (v - y0) + s[:, None] * radii[None, :]
+    diff = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
+    if profile == "difference":
+        diff -= bg.median[y0:y1, x0:x1]
+    xs = (np.float32(u - x0) + c[:, None] * radii[None, :]).astype(np.float32, copy=False)
+    ys = (np.float32(v - y0) + s[:, None] * radii[None, :]).astype(np.float32, copy=False)
     diff = _sample(diff, xs, ys)
     # light smoothing along the ray, then the gradient between samples
     p = diff.copy()
@@ -347,10 +461,12 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5):
     g = np.abs(p[:, 1:] - p[:, :-1])                      # (n, m-1), at radii[:-1] + step/2
     rg = radii[:-1] + step / 2
     prior = _prior(rg, r0, half_width)
-    gw = g * prior
+    search = (rg >= r0 - half_width - 1e-6) & (rg <= r0 + half_width + 1e-6)
+    gw = g * prior * search[None, :]
     # the limb is the OUTERMOST strong step (shading inside a sphere can be steeper than its limb)
     inner = gw[:, 1:-1]
     peak = (inner >= gw[:, :-2]) & (inner >= gw[:, 2:]) & (inner >= 0.5 * inner.max(axis=1, keepdims=True))
+    peak &= inner > 0
     k = (inner.shape[1] - 1 - np.argmax(peak[:, ::-1], axis=1)) + 1
     rows = np.arange(n_rays)
     g0, g1, g2 = g[rows, k - 1], g[rows, k], g[rows, k + 1]
@@ -358,17 +474,14 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5):
     off = np.where(den < 0, 0.5 * (g0 - g2) / np.where(den < 0, den, -1), 0.0)
     off = np.clip(off, -0.5, 0.5)
     r_edge = rg[k] + off * step
-    # step across the limb: mean difference 1.5..4 px inside minus 1.5..4 px outside
-    ni = max(1, int(round(1.5 / step)))
-    no = max(ni + 1, int(round(4.0 / step)))
-    cs = np.concatenate([np.zeros((n_rays, 1), np.float32), np.cumsum(diff, axis=1)], axis=1)
+    # step across the limb: the profile 1.5 px inside minus 1.5 px outside the limb point
     m = diff.shape[1]
-    a_in, b_in = np.clip(k - no + 1, 0, m), np.clip(k - ni + 1, 0, m)
-    a_out, b_out = np.clip(k + 1 + ni, 0, m), np.clip(k + 1 + no, 0, m)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        m_in = (cs[rows, b_in] - cs[rows, a_in]) / (b_in - a_in)
-        m_out = (cs[rows, b_out] - cs[rows, a_out]) / (b_out - a_out)
-    stepv = m_in - m_out
+    fi = np.clip((r_edge - 1.5 - radii[0]) / step, 0, m - 1.001)
+    fo = np.clip((r_edge + 1.5 - radii[0]) / step, 0, m - 1.001)
+    i0, o0 = fi.astype(int), fo.astype(int)
+    v_in = diff[rows, i0] * (1 - (fi - i0)) + diff[rows, i0 + 1] * (fi - i0)
+    v_out = diff[rows, o0] * (1 - (fo - o0)) + diff[rows, o0 + 1] * (fo - o0)
+    stepv = v_in - v_out
     width = np.abs(stepv) / np.maximum(g1 / step, 1e-6)        # [px]
     px = u + c * r_edge
     py = v + s * r_edge
@@ -404,17 +517,18 @@ def _fit_circle(x, y):
     return mx + a, my + b, float(np.sqrt(a * a + b * b + z.mean()))
 
 
-def _robust_circle(x, y, r_hint):
+def _robust_circle(x, y, r_hint, tol_frac=0.2):
+    """Circle fit with iterated outlier rejection; returns (a, b, r, inlier mask, rms) or None."""
     keep = np.isfinite(x) & np.isfinite(y)
-    if keep.sum() < 5:
+    if keep.sum() < 6:
         return None
     a, b, r = _fit_circle(x[keep], y[keep])
     for _ in range(3):
         res = np.abs(np.hypot(x - a, y - b) - r)
-        mad = np.partition(res[keep], keep.sum() // 2)[keep.sum() // 2] * 1.4826
-        tol = max(0.75, 3.0 * mad)
-        new = (res <= min(tol, 0.25 * r_hint + 0.75))
-        if new.sum() < 5:
+        nk = int(keep.sum())
+        mad = np.partition(res[keep], nk // 2)[nk // 2] * 1.4826
+        new = res <= min(max(0.75, 3.0 * mad, tol_frac * r_hint), 0.35 * r_hint + 0.75)
+        if new.sum() < 6:
             return None
         same = np.array_equal(new, keep)
         keep = new
@@ -425,6 +539,54 @@ def _robust_circle(x, y, r_hint):
     return a, b, r, keep, float(np.sqrt(np.mean(res ** 2)))
 
 
+def _ellipse_residuals(x, y, ell):
+    (cx, cy), (w, h), ang = ell
+    a, b = max(w / 2, 1e-6), max(h / 2, 1e-6)
+    c, s = np.cos(np.radians(ang)), np.sin(np.radians(ang))
+    dx, dy = x - cx, y - cy
+    xe, ye = c * dx + s * dy, -s * dx + c * dy
+    rho = np.sqrt((xe / a) ** 2 + (ye / b) ** 2)
+    return (rho - 1.0) * np.sqrt(a * b)
+
+
+def _robust_ellipse(x, y, r_hint):
+    """The sphere's outline is an oval (perspective and refraction): an ellipse fit after a robust circle.
+
+    Returns (u, v, radius = sqrt(a b), inlier mask, rms [px], axis ratio) or None.
+    """
+    circ = _robust_circle(x, y, r_hint)
+    if circ is None:
+        return None
+    a, b, r, keep, rms = circ
+    if keep.sum() < 8:
+        return a, b, r, keep, rms, 1.0
+    ell = None
+    for _ in range(2):
+        pts = np.column_stack([x[keep], y[keep]]).astype(np.float32)
+        try:
+            ell = cv2.fitEllipseDirect(pts)
+        except cv2.error:
+            break
+        res = np.abs(_ellipse_residuals(x, y, ell))
+        if not np.all(np.isfinite(res)):
+            ell = None
+            break
+        nk = int(keep.sum())
+        mad = np.partition(res[keep], nk // 2)[nk // 2] * 1.4826
+        new = res <= max(0.6, 3.0 * mad)
+        if new.sum() < 8 or np.array_equal(new, keep):
+            break
+        keep = new
+    if ell is None:
+        return a, b, r, keep, rms, 1.0
+    (cx, cy), (w, h), _ = ell
+    if not (np.isfinite(cx) and np.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
+        return a, b, r, keep, rms, 1.0
+    res = _ellipse_residuals(x[keep], y[keep], ell)
+    return float(cx), float(cy), float(np.sqrt(w * h) / 2), keep, float(np.sqrt(np.mean(res ** 2))), \
+        float(max(w, h) / min(w, h))
+
+
 def _median(a):
     a = a[np.isfinite(a)]
     if a.size == 0:
@@ -432,7 +594,13 @@ def _median(a):
     return float(np.partition(a, a.size // 2)[a.size // 2])
 
 
-def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None):
+PROFILES = {
+    "frame": "limb steps in the frame itself: immune to a vehicle that is part of the background",
+    "difference": "limb steps in frame minus background: static pool markings cancel",
+}
+
+
+def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, profile="frame", origin=(0, 0)):
     """Measure the sphere's image (centre and radius, sub-pixel) near a start point.
 
     Parameters
@@ -447,42 +615,50 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None):
     search_px : float, optional
         Half-width of the limb search along each ray [px] (default max(4, 0.35 r)).
     settings : DetectorSettings, optional
+    profile : str, default "frame"
+        One of PROFILES: where the limb steps are looked for. The background is always used for the
+        contrast test (its flicker at the limb).
+    origin : (int, int), default (0, 0)
+        Full-frame pixel of `gray`'s first pixel when `gray` is a crop (coordinates stay full-frame).
 
     Returns
     -------
     SphereDetection
     """
     st = settings or DetectorSettings()
-    H, W = gray.shape[:2]
+    H, W = bg.shape
     r0 = float(radius_px)
+    if profile not in PROFILES:
+        raise ValueError(f"unknown limb profile {profile!r}; valid: {', '.join(PROFILES)}")
     if not (np.isfinite(u0) and np.isfinite(v0)) or not (-r0 < u0 < W + r0 and -r0 < v0 < H + r0):
         return SphereDetection(False, 6, "start point outside the frame")
     hw = float(search_px if search_px is not None else max(4.0, 0.35 * r0))
     u, v, r = float(u0), float(v0), r0
     for it in range(2):
-        pts = _limb_points(gray, bg, u, v, r if it else r0, hw, st.n_rays)
+        pts = _limb_points(gray, bg, u, v, r if it else r0, hw, st.n_rays, profile=profile, origin=origin)
         if pts is None:
             return SphereDetection(False, 6, "start point outside the frame")
         px, py, stepv, width, spread = pts
-        fit = _robust_circle(px, py, r0)
+        fit = _robust_ellipse(px, py, r0)
         if fit is None:
-            return SphereDetection(False, 1, "too few limb points agree on a circle")
-        a, b, rr, keep, rms = fit
+            return SphereDetection(False, 1, "too few limb points agree on an outline")
+        a, b, rr, keep, rms, _ = fit
         moved = np.hypot(a - u, b - v)
         u, v, r = a, b, rr
         hw = max(2.5, min(hw, 2.0 * moved + 2.5))
         if moved < 0.5:      # the limb points along rays from a start this close are already on the limb
             break
     inl = float(keep.mean())
-    contrast = _median(stepv[keep])
-    sig = _median(spread[keep])
-    csig = abs(contrast) / max(sig, 1e-6) if np.isfinite(contrast) else 0.0
+    # directional light can make the limb darker than the pool on one side and brighter on the other:
+    # the outline's contrast is the size of the step, whatever its sign
+    contrast = _median(np.abs(stepv[keep]))
+    # the pool's flicker at the limb; where the vehicle itself moved through the samples the spread is
+    # high, so it is capped at twice the typical spread of the pool
+    sig = min(_median(spread[keep]), 2.0 * bg.typical_spread)
+    csig = contrast / max(sig, 1e-6) if np.isfinite(contrast) else 0.0
     contrast = contrast if np.isfinite(contrast) else 0.0
     ew = _median(width[keep]) / max(r, 1e-6)
-    # the limb polarity of the inliers must agree (a circle pieced from bright and dark steps is not one)
-    pol = np.sign(stepv[keep])
-    agree = float(np.mean(pol == np.sign(contrast))) if keep.any() else 0.0
-    inl_eff = inl * agree
+    inl_eff = inl
     base = dict(u_px=float(u), v_px=float(v), radius_px=float(r), rms_px=float(rms), inlier_fraction=inl_eff,
                 contrast=contrast, contrast_sigma=float(csig), edge_width=ew)
     if inl_eff < st.min_inlier_fraction:
@@ -493,70 +669,72 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None):
         return SphereDetection(False, 3, f"limb points {rms:.2f} px RMS from the circle", **base)
     if csig < st.min_contrast_sigma:
         return SphereDetection(False, 4, f"limb contrast {csig:.1f} sigma", **base)
-    if not ew <= st.max_edge_width:
-        return SphereDetection(False, 5, f"soft edge ({ew:.2f} of the radius): glare-like", **base)
+    if not ew * r <= st.max_edge_px:
+        return SphereDetection(False, 5, f"soft edge ({ew * r:.1f} px): glare-like", **base)
     conf = inl_eff * float(np.exp(-(rms / (0.5 + 0.02 * r0)) ** 2 / 2)) * float(min(1.0, csig / (2 * st.min_contrast_sigma)))
     return SphereDetection(True, 0, "ok", confidence=float(np.clip(conf, 0, 1)), **base)
 
 
-def measure_heading_marker(gray, det, polarity=0, n_bins=72, ring=(0.25, 0.8)):
-    """Angle of the heading marker inside a detected disc.
+def measure_heading_marker(gray, det, polarity=-1, ring=0.75, origin=(0, 0)):
+    """The heading marker inside a detected outline: its centroid and angle in the image.
+
+    ODIN's marker is a narrow stripe (or any small mark) that contrasts with the hull. A morphological
+    top-hat the size of a third of the radius keeps narrow structures and drops the hull's smooth
+    shading; the marker is the weighted centroid of that response inside `ring` times the radius (the
+    thruster mounts sit at the limb, outside).
 
     Parameters
     ----------
     gray : ndarray, shape (H, W)
     det : SphereDetection
         A successful detection.
-    polarity : int, default 0
-        +1: the marker is brighter than the sphere, -1: darker, 0: whichever stands out more.
-    n_bins : int, default 72
-        Angular bins (a multiple of 4).
-    ring : (float, float), default (0.25, 0.8)
-        Inner and outer radius of the sampled ring, as fractions of the sphere's radius.
+    polarity : int, default -1
+        -1: the marker is darker than the hull; +1: brighter.
+    ring : float, default 0.75
+        Search radius, fraction of the sphere's radius.
+    origin : (int, int), default (0, 0)
+        Full-frame pixel of `gray`'s first pixel when `gray` is a crop.
 
     Returns
     -------
     MarkerDetection
-        angle_rad from the image +u axis towards +v (image rows go down), in (-pi, pi]; confidence 0 when
-        no marker stands out (strength below 4 sigma of the angular profile's noise).
+        angle_rad: direction from the outline centre to the marker's centroid, from the image +u axis
+        towards +v; u_px, v_px: the centroid; confidence 0 when no mark stands out (response below
+        6 sigma of the hull's texture).
     """
+    nan = float("nan")
     if not det.success:
-        return MarkerDetection(float("nan"), 0.0, 0.0)
-    c, s = _unit_rays(n_bins)
-    radii = np.linspace(ring[0], ring[1], 6, dtype=np.float32) * np.float32(det.radius_px)
-    xs = (det.u_px + c[:, None] * radii[None, :]).astype(np.float32)
-    ys = (det.v_px + s[:, None] * radii[None, :]).astype(np.float32)
-    prof = _sample(gray, xs, ys).astype(np.float32).mean(axis=1).astype(float)
-    q = prof - np.median(prof)
-    if polarity == 0:
-        sign = 1.0 if q.max() >= -q.min() else -1.0
-    else:
-        sign = float(np.sign(polarity))
-    k = int(np.argmax(sign * q))
-    # the peak region (bins above 30 % of the peak, plus two), excluded from the baseline and the noise
-    above = sign * q > 0.3 * sign * q[k]
-    region = np.zeros(n_bins, bool)
-    for direction in (1, -1):
-        j = k
-        while above[j % n_bins] and abs(j - k) < n_bins // 2:
-            region[j % n_bins] = True
-            j += direction
-    region = np.convolve(np.concatenate([region[-2:], region, region[:2]]).astype(float), np.ones(5), "valid") > 0
-    ang = np.arange(n_bins) * (2 * np.pi / n_bins)
-    basis = np.column_stack([np.ones(n_bins), np.cos(ang), np.sin(ang)])   # offset + directional shading
-    out = ~region
-    if out.sum() < 8:
-        return MarkerDetection(float("nan"), 0.0, 0.0)
-    coef, *_ = np.linalg.lstsq(basis[out], prof[out], rcond=None)
-    qs = sign * (prof - basis @ coef)
-    k = int(np.argmax(np.where(region, qs, -np.inf)))
-    q1 = qs[k]
-    # the marker's angle: circular centroid of the peak region weighted by its depth above 30 % of the peak
-    wgt = np.where(region, np.clip(qs - 0.3 * q1, 0, None), 0.0)
-    angle = float(np.angle(np.sum(wgt * np.exp(1j * ang)))) if wgt.sum() > 0 else float(ang[k])
-    rest = qs[out]
-    noise = 1.4826 * np.median(np.abs(rest - np.median(rest))) + 0.5
-    strength = float(q1 / noise)
-    # a marker is narrow: a peak region wider than a quarter turn is shading, not a marker
-    conf = float(np.clip((strength - 4.0) / 8.0, 0.0, 1.0)) if region.sum() <= n_bins // 4 + 4 else 0.0
-    return MarkerDetection(float(np.arctan2(np.sin(angle), np.cos(angle))), conf, strength)
+        return MarkerDetection(nan, 0.0, 0.0)
+    r = float(det.radius_px)
+    ox, oy = origin
+    H, W = gray.shape[:2]
+    half = int(np.ceil(r)) + 2
+    x0, y0 = int(round(det.u_px)) - half, int(round(det.v_px)) - half
+    x1, y1 = x0 + 2 * half + 1, y0 + 2 * half + 1
+    if x0 < ox or y0 < oy or x1 > ox + W or y1 > oy + H:
+        return MarkerDetection(nan, 0.0, 0.0)
+    crop = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
+    k = max(3, int(round(r * 0.45)) | 1)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    op = cv2.MORPH_BLACKHAT if polarity < 0 else cv2.MORPH_TOPHAT
+    resp = cv2.morphologyEx(crop, op, kernel)
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    rho = np.hypot(xx - det.u_px, yy - det.v_px) / r
+    inside = rho < ring
+    vals = resp[inside]
+    if vals.size < 10:
+        return MarkerDetection(nan, 0.0, 0.0)
+    med = float(np.median(vals))
+    noise = 1.4826 * float(np.median(np.abs(vals - med))) + 1.0
+    peak = float(vals.max())
+    strength = (peak - med) / noise
+    w = np.where(inside, np.clip(resp - max(med + 3 * noise, 0.5 * peak), 0, None), 0.0)
+    if strength < 6.0 or w.sum() <= 0:
+        return MarkerDetection(nan, 0.0, float(strength))
+    cu = float((w * xx).sum() / w.sum())
+    cv = float((w * yy).sum() / w.sum())
+    off = math.hypot(cu - det.u_px, cv - det.v_px)
+    if off < 0.1 * r:                       # a mark at the centre has no direction
+        return MarkerDetection(nan, 0.0, float(strength), cu, cv)
+    conf = float(np.clip((strength - 6.0) / 10.0, 0.0, 1.0) * min(1.0, off / (0.25 * r)))
+    return MarkerDetection(math.atan2(cv - det.v_px, cu - det.u_px), conf, float(strength), cu, cv)

@@ -38,12 +38,13 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from video.detect import (DetectorSettings, background_model, clean_background, find_candidates,
-                          measure_heading_marker, measure_sphere)
+from video.detect import (CHANNELS, DetectorSettings, background_model, clean_background, find_candidates,
+                          find_resting_vehicle, measure_heading_marker, measure_sphere, to_gray, vehicle_channel)
 
 __all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
            "VideoInfo", "probe_video", "read_frames", "sample_frames", "track_pixels", "track_run",
-           "write_track", "sphere_radius_px"]
+           "write_track", "sphere_radius_px", "silhouette_offset_px", "image_to_pool",
+           "pool_heading", "project_hull_points", "water_mask"]
 
 TRACK_COLUMNS = ("t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost")
 SPHERE_RADIUS_M = 0.325
@@ -74,6 +75,10 @@ class TrackerSettings:
         Consistent detections that confirm a new lock.
     background_samples : int, default 31
         Frames sampled across the video for the background.
+    marker_polarity : int, default -1
+        The heading marker is darker (-1) or brighter (+1) than the hull (in grey levels).
+    channel : str, default "opponent"
+        Image the sphere is detected in (video.detect.CHANNELS): "opponent" (R - B) or "luma".
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -82,6 +87,8 @@ class TrackerSettings:
     coast_s: float = 0.5
     confirm_frames: int = 3
     background_samples: int = 31
+    marker_polarity: int = -1
+    channel: str = "opponent"
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -98,6 +105,8 @@ class PixelTrack:
     lost : ndarray of bool
     marker_angle_rad, marker_confidence : ndarray
         Heading marker angle in the image (from +u towards +v) and its confidence (0: not seen).
+    marker_u_px, marker_v_px : ndarray
+        The marker's centroid [px] (NaN: not seen).
     pred_u_px, pred_v_px, gate_px : ndarray
         Kalman prediction and gate radius used in each frame (NaN while searching), for the overlay.
     acquisitions : int
@@ -114,6 +123,8 @@ class PixelTrack:
     pred_v_px: np.ndarray
     gate_px: np.ndarray
     acquisitions: int = 0
+    marker_u_px: np.ndarray = None
+    marker_v_px: np.ndarray = None
 
     @property
     def n_frames(self):
@@ -187,30 +198,20 @@ def probe_video(path, fps_fallback=None):
     return VideoInfo(path, fr.shape[1], fr.shape[0], fps, n if n > 0 else -1)
 
 
-def _open_gray(path):
-    """VideoCapture that yields grey frames: the decoder's luma plane when it gives one, else BGR."""
-    cap = cv2.VideoCapture(str(path))
-    cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-    ok, fr = cap.read()
-    w = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
-    h = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    if ok and fr is not None and fr.ndim == 2 and fr.shape == (h, w) and fr.dtype == np.uint8:
-        cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
-        if int(cap.get(cv2.CAP_PROP_POS_FRAMES)) == 0:
-            return cap, False
-    cap.release()
-    return cv2.VideoCapture(str(path)), True
+def _open(path):
+    cv2.setLogLevel(2) if hasattr(cv2, "setLogLevel") else None
+    return cv2.VideoCapture(str(path))
 
 
 def read_frames(path, start=0, stop=None, queue_size=48):
-    """Iterate over the grey frames (uint8, (H, W)) of a video, decoded in a background thread.
+    """Iterate over the frames (uint8 BGR, (H, W, 3)) of a video, decoded in a background thread.
 
     Yields
     ------
     ndarray
         Frames start, start + 1, ... until the end of the stream or `stop`.
     """
-    cap, convert = _open_gray(path)
+    cap = _open(path)
     if start:
         cap.set(cv2.CAP_PROP_POS_FRAMES, start)
     q = queue.Queue(maxsize=queue_size)
@@ -224,8 +225,6 @@ def read_frames(path, start=0, stop=None, queue_size=48):
                 ok, fr = cap.read()
                 if not ok or fr is None:
                     break
-                if convert:
-                    fr = cv2.cvtColor(fr, cv2.COLOR_BGR2GRAY) if fr.ndim == 3 else fr
                 q.put(fr)
                 n += 1
         finally:
@@ -249,21 +248,50 @@ def read_frames(path, start=0, stop=None, queue_size=48):
         cap.release()
 
 
-def sample_frames(path, n_frames, k):
-    """`k` grey frames spread evenly over a video (seeking), with their indices."""
-    cap, convert = _open_gray(path)
+def sample_frames(path, n_frames, k, decode_fps=None):
+    """`k` frames (BGR) spread evenly over a video, with their indices.
+
+    Seeks to each sample when seeking is cheap (keyframe codecs such as mp4v); when a seek costs more
+    than reading the frames in between (some FFV1 files), reads the video sequentially instead.
+    """
     idx = np.unique(np.linspace(0, max(n_frames - 1, 0), k).round().astype(int))
+    gap = max(1, int(np.median(np.diff(idx)))) if idx.size > 1 else 1
+    cap = _open(path)
     frames, got = [], []
+
+
     try:
-        for i in idx:
+        t0 = time.perf_counter()
+        ok, fr = cap.read()
+        t_read = time.perf_counter() - t0
+        if ok and fr is not None:
+            frames.append(fr)
+            got.append(0)
+        sequential = False
+        for j, i in enumerate(idx[1:]):
+            t0 = time.perf_counter()
             cap.set(cv2.CAP_PROP_POS_FRAMES, int(i))
             ok, fr = cap.read()
-            if not ok or fr is None:
-                continue
-            if convert and fr.ndim == 3:
-                fr = cv2.cvtColor(fr, cv2.COLOR_BGR2GRAY)
-            frames.append(fr)
-            got.append(int(i))
+            if ok and fr is not None:
+                frames.append(fr)
+                got.append(int(i))
+            if j == 1 and time.perf_counter() - t0 > 0.8 * gap * max(t_read, 1e-4):
+                sequential = True
+                break
+        if sequential:
+            pos = int(cap.get(cv2.CAP_PROP_POS_FRAMES))
+            want = set(int(i) for i in idx if i >= pos)
+            while want and pos <= idx[-1]:
+                if pos in want:
+                    ok, fr = cap.read()
+                    if ok and fr is not None:
+                        frames.append(fr)
+                        got.append(pos)
+                else:
+                    ok = cap.grab()
+                if not ok:
+                    break
+                pos += 1
     finally:
         cap.release()
     return frames, np.array(got, int)
@@ -295,7 +323,8 @@ class _CVKalman:
         return self
 
 
-def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progress=False, desc="track"):
+def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progress=False, desc="track", mask=None,
+                 hints=()):
     """Track the sphere through grey frames.
 
     Parameters
@@ -311,6 +340,10 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     settings : TrackerSettings, optional
     progress : bool, default False
         tqdm progress bar on stderr (frames per second).
+    mask : ndarray (H, W) of bool, optional
+        Where the vehicle can be (the water); acquisition looks nowhere else.
+    hints : sequence of (u, v)
+        Places tried first when acquiring (e.g. where a resting vehicle was found in the background).
 
     Returns
     -------
@@ -320,7 +353,7 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     det_st = st.detector
     radius_at = radius_px if callable(radius_px) else (lambda u, v, r=float(radius_px): r)
     coast_frames = max(1, int(round(st.coast_s * fps)))
-    keys = ("u", "v", "r", "conf", "ma", "mc", "pu", "pv", "gate")
+    keys = ("u", "v", "r", "conf", "ma", "mc", "mu", "mv", "pu", "pv", "gate")
     cols = {key: [] for key in keys}
     lost = []
     kf = None
@@ -328,16 +361,15 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     misses = 0
     tentative = []            # frame indices of an unconfirmed lock
     acquisitions = 0
-    marker_votes = []
-    marker_pol = 0
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=n_frames or None, unit="frame", desc=desc, file=sys.stderr, dynamic_ncols=True,
                    mininterval=0.5)
     nan = float("nan")
+    H, W = bg.shape
     try:
-        for k, gray in enumerate(frames):
+        for k, frame in enumerate(frames):
             for key in keys:
                 cols[key].append(nan)
             lost.append(True)
@@ -348,7 +380,15 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 r0 = r_est
                 gate = max(st.gate_sigma * sig, 0.15 * r0, 1.5)
                 cols["pu"][k], cols["pv"][k], cols["gate"][k] = pu, pv, gate
-                d = measure_sphere(gray, bg, pu, pv, r0, search_px=max(4.0, 0.35 * r0, 1.5 * gate), settings=det_st)
+                # locked: the limb is within a pixel or two of where the prediction puts it, so search only
+                # there (caustic lines a few pixels off the limb are not looked at)
+                hw = min(max(2.0, 2.0 * sig + 1.0), max(4.0, 0.35 * r0))
+                half = int(r0 + hw + 8)
+                ox = min(max(int(pu) - half, 0), max(W - 2 * half, 0))
+                oy = min(max(int(pv) - half, 0), max(H - 2 * half, 0))
+                crop = frame[oy:oy + 2 * half, ox:ox + 2 * half]
+                d = measure_sphere(vehicle_channel(crop, st.channel), bg, pu, pv, r0, search_px=hw, settings=det_st,
+                                   origin=(ox, oy))
                 if d.success:
                     innov = np.array([d.u_px - pu, d.v_px - pv])
                     m2 = float(innov @ np.linalg.solve(S, innov))
@@ -372,7 +412,7 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                         if len(tentative) >= st.confirm_frames:
                             tentative = []
             elif det is None:
-                det = _acquire(gray, bg, radius_at, det_st)
+                det = _acquire(vehicle_channel(frame, st.channel), bg, radius_at, det_st, mask, hints)
                 if det is not None:
                     kf = _CVKalman(det.u_px, det.v_px, st.accel_px, st.meas_px)
                     r_est = det.radius_px
@@ -383,12 +423,12 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 cols["u"][k], cols["v"][k], cols["r"][k], cols["conf"][k] = (det.u_px, det.v_px, det.radius_px,
                                                                              det.confidence)
                 lost[k] = False
-                mk = measure_heading_marker(gray, det, polarity=marker_pol)
-                cols["ma"][k], cols["mc"][k] = mk.angle_rad, mk.confidence
-                if marker_pol == 0 and mk.confidence > 0.5:
-                    marker_votes.append(1 if _marker_sign(gray, det, mk) > 0 else -1)
-                    if len(marker_votes) >= 15:
-                        marker_pol = 1 if sum(marker_votes) >= 0 else -1
+                half = int(det.radius_px) + 4
+                ox, oy = max(int(det.u_px) - half, 0), max(int(det.v_px) - half, 0)
+                mk = measure_heading_marker(to_gray(frame[oy:oy + 2 * half + 1, ox:ox + 2 * half + 1]), det,
+                                            polarity=st.marker_polarity, origin=(ox, oy))
+                cols["ma"][k], cols["mc"][k], cols["mu"][k], cols["mv"][k] = (mk.angle_rad, mk.confidence,
+                                                                              mk.u_px, mk.v_px)
             if bar is not None:
                 bar.update(1)
     finally:
@@ -398,37 +438,48 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
         lost[j] = True
     lost = np.array(lost, bool)
     out = {key: np.array(cols[key], float) for key in keys}
-    for key in ("u", "v", "r", "ma"):
+    for key in ("u", "v", "r", "ma", "mu", "mv"):
         out[key][lost] = np.nan
     for key in ("conf", "mc"):
         out[key][lost] = 0.0
         out[key] = np.nan_to_num(out[key])
     return PixelTrack(out["u"], out["v"], out["r"], out["conf"], lost, out["ma"], out["mc"],
-                      out["pu"], out["pv"], out["gate"], acquisitions)
+                      out["pu"], out["pv"], out["gate"], acquisitions, out["mu"], out["mv"])
 
 
-def _marker_sign(gray, det, mk):
-    """+1 when the marker is brighter than the sphere around it, -1 when darker."""
-    a = mk.angle_rad
-    r = det.radius_px * 0.52
-    x, y = det.u_px + r * math.cos(a), det.v_px + r * math.sin(a)
-    xo, yo = det.u_px + r * math.cos(a + math.pi / 2), det.v_px + r * math.sin(a + math.pi / 2)
-    val = cv2.getRectSubPix(gray, (1, 1), (x, y))[0, 0]
-    ref = cv2.getRectSubPix(gray, (1, 1), (xo, yo))[0, 0]
-    return float(val) - float(ref)
-
-
-def _acquire(gray, bg, radius_at, det_st):
-    """Whole-frame search: the most confident sphere among the foreground candidates, or None."""
+def _acquire(gray, bg, radius_at, det_st, mask=None, hints=()):
+    """Whole-frame search: the most confident sphere among the hints and foreground candidates, or None."""
     H, W = gray.shape
     r_mid = radius_at(W / 2, H / 2)
     best = None
-    for c in find_candidates(gray, bg, r_mid, det_st):
-        r0 = radius_at(c.u_px, c.v_px)
-        d = measure_sphere(gray, bg, c.u_px, c.v_px, r0, search_px=max(4.0, 0.45 * r0), settings=det_st)
+    starts = [(float(u), float(v)) for u, v in hints]
+    starts += [(c.u_px, c.v_px) for c in find_candidates(gray, bg, r_mid, det_st, mask=mask)]
+    for u, v in starts:
+        r0 = radius_at(u, v)
+        d = measure_sphere(gray, bg, u, v, r0, search_px=max(4.0, 0.45 * r0), settings=det_st)
         if d.success and (best is None or d.confidence > best.confidence):
             best = d
     return best
+
+
+def water_mask(homography, camera, pool, size, margin_m=0.3):
+    """Image pixels (bool (H, W)) whose surface point lies inside the pool, `margin_m` from the walls.
+
+    The image of an underwater sphere's centre crosses the surface inside the pool, so the vehicle can
+    only appear there.
+    """
+    L, Wd = pool.length_m, pool.width_m
+    m = margin_m
+    t = np.linspace(0.0, 1.0, 60)
+    edge = np.concatenate([np.column_stack([m + t * (L - 2 * m), np.full_like(t, m)]),
+                           np.column_stack([np.full_like(t, L - m), m + t * (Wd - 2 * m)]),
+                           np.column_stack([L - m - t * (L - 2 * m), np.full_like(t, Wd - m)]),
+                           np.column_stack([np.full_like(t, m), Wd - m - t * (Wd - 2 * m)])])
+    px = _surface_to_pixels(edge, homography, camera)
+    w, h = size
+    img = np.zeros((h, w), np.uint8)
+    cv2.fillPoly(img, [np.round(px * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+    return img.astype(bool)
 
 
 # -- geometry and the run ------------------------------------------------------------------------------
@@ -457,7 +508,8 @@ def sphere_radius_px(homography, camera_position, depth_m, matrix=None, distorti
     return radius
 
 
-def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None, progress=True, params=None):
+def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=True, settings=None, progress=True,
+              params=None):
     """Track the vehicle in a run folder's video and express the track in the pool frame.
 
     Parameters
@@ -469,6 +521,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
         is estimated from the logs (:func:`video.clock.estimate_video_start`).
     refraction : str, default "snell"
         One of REFRACTION_MODELS: "snell", "straight" (no refraction) or "surface" (no depth correction).
+    silhouette : bool, default True
+        Correct the offset of the sphere's outline centre from its centre's image
+        (:func:`silhouette_offset_px`).
     settings : TrackerSettings, optional
     progress : bool, default True
         Progress bar (frames per second) on stderr.
@@ -488,7 +543,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
         The vehicle was not found in any frame.
     """
     from odin_id.runs import read_depth, read_experiment
-    from video.calibration import fit_surface_homography, pixels_to_surface
+    from video.calibration import fit_surface_homography
     from video.clock import estimate_video_start
 
     if refraction not in REFRACTION_MODELS:
@@ -519,13 +574,20 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
     if len(frames_s) < 3:
         raise ValueError(f"video file {str(exp.video_path)!r}: could not decode frames across the video "
                          f"(corrupt or truncated)")
-    if frames_s[0].shape != (info_v.height, info_v.width):
+    if frames_s[0].shape[:2] != (info_v.height, info_v.width):
         raise ValueError(f"video file {str(exp.video_path)!r}: frame size changes inside the video")
-    bg = background_model(frames_s, idx_s)
+    if st.channel not in CHANNELS:
+        raise ValueError(f"unknown detection channel {st.channel!r}; valid: {', '.join(CHANNELS)}")
+    chans = [vehicle_channel(f, st.channel) for f in frames_s]
+    bg = background_model(chans, idx_s)
+    mask = water_mask(hom, cam, exp.pool, (info_v.width, info_v.height))
+    bg, resting = find_resting_vehicle(bg, radius_at, st.detector, mask=mask,
+                                       polarity=1 if st.channel == "opponent" else 0)
+    hints = [] if resting is None else [(resting.u_px, resting.v_px)]
     veh = np.full((len(frames_s), 2), np.nan)
     rad = np.full(len(frames_s), np.nan)
-    for i, fr in enumerate(frames_s):
-        d = _acquire(fr, bg, radius_at, st.detector)
+    for i, fr in enumerate(chans):
+        d = _acquire(fr, bg, radius_at, st.detector, mask, hints)
         if d is not None:
             veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
     if np.isfinite(rad).any():
@@ -533,7 +595,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
 
     n_hint = n_expected or 0
     px = track_pixels(read_frames(exp.video_path), n_hint, bg, radius_at, fps=fps, settings=st, progress=progress,
-                      desc=f"track {exp.run_dir.name}")
+                      desc=f"track {exp.run_dir.name}", mask=mask, hints=hints)
     t_loop = time.perf_counter() - t_wall
     n = px.n_frames
     if n_expected is not None and n < n_expected - 1:
@@ -545,8 +607,6 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
 
     uv = np.column_stack([px.u_px, px.v_px])
     ok = ~px.lost
-    surf = np.full((n, 2), np.nan)
-    surf[ok] = pixels_to_surface(uv[ok], hom, cam.matrix, cam.distortion)
     t_video = np.arange(n) / fps
 
     # clock
@@ -555,7 +615,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
     elif exp.video_start_s is not None:
         clock = {"video_start_s": float(exp.video_start_s), "method": "given", "source": "experiment.toml video.start_s"}
     else:
-        xy0 = _to_depth(surf, np.full(n, d_med), cam.position_m, refraction, n_water)
+        xy0 = image_to_pool(uv, np.full(n, d_med), hom, cam, refraction, n_water, silhouette=False)
         est = estimate_video_start(t_video, xy0, ok, exp, params=params)
         if not est.success:
             raise ValueError(f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
@@ -567,8 +627,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
     dz = depth["depth_m"].to_numpy(float)
     depth_at = np.interp(t_vehicle, dt, dz)
     outside = (t_vehicle < dt[0]) | (t_vehicle > dt[-1])
-    xy = _to_depth(surf, np.clip(depth_at, 0.0, None), cam.position_m, refraction, n_water)
-    heading = _pool_heading(uv, px.marker_angle_rad, hom, cam, ok)
+    xy = image_to_pool(uv, depth_at, hom, cam, refraction, n_water, silhouette=silhouette)
+    heading = pool_heading(xy, depth_at, np.column_stack([px.marker_u_px, px.marker_v_px]), hom, cam,
+                           n_water if refraction == "snell" else 1.0)
     hconf = np.where(np.isfinite(heading), px.marker_confidence, 0.0)
 
     df = pd.DataFrame({"t_s": t_vehicle, "frame": np.arange(n), "u_px": px.u_px, "v_px": px.v_px,
@@ -587,8 +648,11 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
                         "residuals_px": [float(r) for r in (hom.residuals_px if hom.residuals_px is not None else [])],
                         "homography": hom.H.tolist(), "undistorted": cam.distortion is not None,
                         "camera_position_m": [float(c) for c in cam.position_m], "refraction": refraction,
+                        "silhouette_correction": bool(silhouette),
                         "refractive_index": n_water},
         "clock": clock,
+        "background": {"samples": int(len(idx_s)), "resting_vehicle_px": None if resting is None else
+                       [float(resting.u_px), float(resting.v_px)]},
         "depth": {"log_frames_outside": int(np.sum(outside)), "median_m": d_med},
         "summary": {"frames": n, "tracked": int(np.sum(ok)), "tracked_fraction": tracked,
                     "acquisitions": px.acquisitions,
@@ -602,32 +666,214 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", settings=None,
     return TrackResult(True, status, msg, df, info, px)
 
 
-def _to_depth(surf, depth, camera_position, refraction, n_water):
-    from video.calibration import refract_to_depth
+def silhouette_offset_px(uv, depth_m, homography, camera_position, n_water=1.333, radius_m=SPHERE_RADIUS_M,
+                         n_azimuths=32):
+    """Offset [px] of the centre of a sphere's apparent outline from the image of its centre.
 
-    out = np.full_like(surf, np.nan)
-    ok = np.all(np.isfinite(surf), axis=1)
-    if refraction == "surface":
-        out[ok] = surf[ok]
-    else:
-        out[ok] = refract_to_depth(surf[ok], camera_position, depth[ok], n_water=n_water if refraction == "snell" else 1.0)
+    Perspective and refraction make a sphere's outline an oval whose centre lies slightly outward of
+    the image of the sphere's centre (by up to about a pixel near the pool's edges from 10 m). The
+    detector measures the outline's centre; this is the correction. For each image point the outline
+    is found exactly: along `n_azimuths` directions from the centre's image, the (undistorted) pixel
+    whose camera ray, refracted at the surface (:func:`video.calibration.refracted_directions`), is
+    tangent to the sphere (secant iterations); a circle is then fitted to the outline points the way the
+    detector fits its limb points.
+
+    Parameters
+    ----------
+    uv : ndarray, shape (n, 2)
+        Undistorted pixels of the sphere centres [px].
+    depth_m : ndarray, shape (n,)
+        Centre depths [m].
+    homography : SurfaceHomography
+        Undistorted pixels -> surface.
+    camera_position : sequence of 3 float
+    n_water : float, default 1.333 (1: no refraction)
+    radius_m : float, default 0.325
+    n_azimuths : int, default 32
+
+    Returns
+    -------
+    ndarray, shape (n, 2): outline centre minus centre image [px].
+    """
+    from video.calibration import pixels_to_surface, refract_to_depth, refracted_directions
+
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    n = uv.shape[0]
+    if n == 0:
+        return np.zeros((0, 2))
+    depth = np.broadcast_to(np.asarray(depth_m, float), (n,))
+    s0 = pixels_to_surface(uv, homography)
+    c = np.column_stack([refract_to_depth(s0, camera_position, depth, n_water=n_water), depth])
+    a = np.arange(n_azimuths) * (2 * np.pi / n_azimuths)
+    e = np.stack([np.cos(a), np.sin(a)], axis=-1)                       # (m, 2)
+
+    def miss(rho):                                                      # (n, m) distance of ray from centre - R
+        p = uv[:, None, :] + rho[..., None] * e[None]
+        S = pixels_to_surface(p.reshape(-1, 2), homography)
+        d = refracted_directions(S, camera_position, n_water)
+        S3 = np.column_stack([S, np.zeros(len(S))])
+        cc = np.repeat(c, n_azimuths, axis=0)
+        w = cc - S3
+        perp = w - np.einsum("ij,ij->i", w, d)[:, None] * d
+        return (np.linalg.norm(perp, axis=1) - radius_m).reshape(n, n_azimuths)
+
+    # secant from two guesses (scale from the surface's local metres per pixel)
+    s1 = pixels_to_surface(uv + [1.0, 0.0], homography)
+    mpp = np.linalg.norm(s1 - s0, axis=1)
+    r_a = (radius_m / np.maximum(mpp, 1e-9))[:, None] * np.ones((1, n_azimuths)) * 0.8
+    r_b = r_a * 1.25
+    f_a, f_b = miss(r_a), miss(r_b)
+    for _ in range(8):
+        den = np.where(np.abs(f_b - f_a) > 1e-15, f_b - f_a, 1e-15)
+        r_new = r_b - f_b * (r_b - r_a) / den
+        r_a, f_a = r_b, f_b
+        r_b = np.clip(r_new, 0.2 * r_a, 5 * r_a)
+        f_b = miss(r_b)
+        if np.max(np.abs(f_b)) < 1e-7:
+            break
+    pts = uv[:, None, :] + r_b[..., None] * e[None]
+    centre = _fit_circles(pts)
+    for i in range(n):                      # the detector fits an ellipse to the outline: do the same
+        try:
+            (cx, cy), (w, h), _ = cv2.fitEllipseDirect(pts[i].astype(np.float32))
+        except cv2.error:
+            continue
+        if np.isfinite(cx) and np.isfinite(cy) and min(w, h) > 0:
+            centre[i] = (cx, cy)
+    return centre - uv
+
+
+def _fit_circles(pts):
+    """Algebraic circle fit of each row of points (n, m, 2) -> centres (n, 2)."""
+    m = pts.mean(axis=1, keepdims=True)
+    q = pts - m
+    x, y = q[..., 0], q[..., 1]
+    z = x * x + y * y
+    sxx, syy, sxy = (x * x).sum(1), (y * y).sum(1), (x * y).sum(1)
+    bx, by = (x * z).sum(1) / 2, (y * z).sum(1) / 2
+    det = sxx * syy - sxy * sxy
+    a = (bx * syy - by * sxy) / det
+    b = (by * sxx - bx * sxy) / det
+    return m[:, 0, :] + np.column_stack([a, b])
+
+
+def image_to_pool(uv, depth_m, homography, camera, refraction="snell", n_water=1.333, silhouette=True):
+    """Pool (x, y) of the sphere's centre from the measured centre of its outline in raw pixels.
+
+    Parameters
+    ----------
+    uv : ndarray, shape (n, 2)
+        Measured outline centres, raw (distorted) pixels [px]; NaN rows give NaN.
+    depth_m : ndarray, shape (n,)
+        Depth of the sphere's centre at each frame [m].
+    homography : SurfaceHomography
+        From undistorted pixels to the surface (video.calibration.fit_surface_homography).
+    camera : odin_id.runs.CameraSetup
+        position_m, matrix and distortion (None: no undistortion).
+    refraction : str, default "snell"
+        One of REFRACTION_MODELS.
+    silhouette : bool, default True
+        Correct the outline-centre offset (:func:`silhouette_offset_px`).
+
+    Returns
+    -------
+    ndarray, shape (n, 2) [m]
+    """
+    from video.calibration import pixels_to_surface, refract_to_depth, undistort_pixels
+
+    if refraction not in REFRACTION_MODELS:
+        raise ValueError(f"unknown refraction model {refraction!r}; valid: {', '.join(REFRACTION_MODELS)}")
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    depth = np.clip(np.broadcast_to(np.asarray(depth_m, float), (uv.shape[0],)), 0.0, None)
+    out = np.full_like(uv, np.nan)
+    ok = np.all(np.isfinite(uv), axis=1) & np.isfinite(depth)
+    if not ok.any():
+        return out
+    und = uv[ok] if camera.matrix is None else undistort_pixels(uv[ok], camera.matrix, camera.distortion)
+    n_eff = n_water if refraction == "snell" else 1.0
+    if silhouette and refraction != "surface":
+        centre = und.copy()
+        for _ in range(2):                      # fixed point: outline centre of the corrected centre = measured
+            centre = und - silhouette_offset_px(centre, depth[ok], homography, camera.position_m, n_eff)
+        und = centre
+    surf = pixels_to_surface(und, homography)
+    out[ok] = surf if refraction == "surface" else refract_to_depth(surf, camera.position_m, depth[ok],
+                                                                      n_water=n_eff)
     return out
 
 
-def _pool_heading(uv, angle, hom, cam, ok):
-    """Pool-frame heading [rad] of image directions at image points (NaN where no marker)."""
-    from video.calibration import pixels_to_surface
+def _surface_to_pixels(sxy, homography, camera):
+    """Raw pixels of surface points through the inverse homography (and the lens distortion)."""
+    from video.calibration import distort_normalized
 
-    out = np.full(uv.shape[0], np.nan)
-    m = ok & np.isfinite(angle)
+    G = np.linalg.inv(homography.H)
+    q = np.asarray(sxy, float).reshape(-1, 2)
+    w = q @ G[:2, :2].T + G[:2, 2]
+    s = q @ G[2, :2] + G[2, 2]
+    und = w / s[:, None]
+    if camera.matrix is None or camera.distortion is None or not np.any(camera.distortion):
+        return und
+    K = np.asarray(camera.matrix, float)
+    y = (und[:, 1] - K[1, 2]) / K[1, 1]
+    x = (und[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    d = distort_normalized(np.column_stack([x, y]), camera.distortion)
+    return np.column_stack([K[0, 0] * d[:, 0] + K[0, 1] * d[:, 1] + K[0, 2], K[1, 1] * d[:, 1] + K[1, 2]])
+
+
+def project_hull_points(xyz, homography, camera, n_water=1.333):
+    """Raw pixels where underwater points appear, from the surface homography and the camera position."""
+    from video.calibration import surface_crossing
+
+    xyz = np.asarray(xyz, float).reshape(-1, 3)
+    return _surface_to_pixels(surface_crossing(xyz, camera.position_m, n_water), homography, camera)
+
+
+def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radius_m=SPHERE_RADIUS_M,
+                 polar_deg=45.0, n_grid=72):
+    """Pool-frame heading [rad] from the image of ODIN's heading stripe.
+
+    The stripe runs on the hull from the top towards the front (body +x). Seen from an oblique camera
+    through refraction, the direction from the image of the hull's top to the stripe's centroid is the
+    image of the hull point at `polar_deg` from the top in the heading direction; the heading is the
+    yaw whose image direction matches the measured one (grid of `n_grid`, then refined by a parabola).
+
+    Parameters
+    ----------
+    xy : ndarray (n, 2)
+        Pool position of the sphere centre [m].
+    depth_m : ndarray (n,)
+    marker_px : ndarray (n, 2)
+        Measured stripe centroid, raw pixels (NaN: none).
+    homography, camera : as for :func:`image_to_pool`
+
+    Returns
+    -------
+    ndarray (n,) [rad], NaN where there is no marker.
+    """
+    n = len(xy)
+    out = np.full(n, np.nan)
+    m = np.all(np.isfinite(xy), axis=1) & np.all(np.isfinite(marker_px), axis=1) & np.isfinite(depth_m)
     if not m.any():
         return out
-    step = 3.0
-    p1 = uv[m] + step * np.column_stack([np.cos(angle[m]), np.sin(angle[m])])
-    s0 = pixels_to_surface(uv[m], hom, cam.matrix, cam.distortion)
-    s1 = pixels_to_surface(p1, hom, cam.matrix, cam.distortion)
-    d = s1 - s0
-    out[m] = np.arctan2(d[:, 1], d[:, 0])
+    c = np.column_stack([xy[m], depth_m[m]])
+    top = project_hull_points(c - [0, 0, radius_m], homography, camera, n_water)
+    psi = np.arange(n_grid) * (2 * np.pi / n_grid)
+    b = np.radians(polar_deg)
+    dirs = np.stack([np.cos(psi) * np.sin(b), np.sin(psi) * np.sin(b), -np.cos(b) * np.ones_like(psi)], axis=1)
+    P = (c[:, None, :] + radius_m * dirs[None]).reshape(-1, 3)
+    P[:, 2] = np.maximum(P[:, 2], 0.0)
+    img = project_hull_points(P, homography, camera, n_water).reshape(-1, n_grid, 2)
+    a_model = np.arctan2(img[..., 1] - top[:, None, 1], img[..., 0] - top[:, None, 0])
+    meas = marker_px[m]
+    a_meas = np.arctan2(meas[:, 1] - top[:, 1], meas[:, 0] - top[:, 0])
+    err = np.angle(np.exp(1j * (a_model - a_meas[:, None])))
+    cost = err ** 2
+    k = np.argmin(cost, axis=1)
+    rows = np.arange(len(k))
+    c0, c1, c2 = cost[rows, (k - 1) % n_grid], cost[rows, k], cost[rows, (k + 1) % n_grid]
+    den = c0 - 2 * c1 + c2
+    off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0.0)
+    out[m] = np.angle(np.exp(1j * (psi[k] + off * (2 * np.pi / n_grid))))
     return out
 
 
