@@ -1,0 +1,595 @@
+"""STPP_p: time-optimal plans with p switchings of piecewise-constant six DOF controls.
+
+The standard call::
+
+    res = solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0)
+    res.success, res.final_time_s, res.plan          # plan: planning.plan.Plan (write with write_plan)
+    res.plan.check["final_state_error"]              # DOP853 re-simulation of the plan
+
+Problem (Chyba et al. 2008, section 5, "switching time parametrisation"): unknowns are the p + 1 arc
+durations T_k and the p + 1 constant controls u_k (inside the control box); minimise sum T_k (plus, if
+asked, ``energy_weight`` times the integral of the sum of squared thrusts) subject to the dynamics of
+docs/model.md and reaching `target` (all 12 states: the pose, at rest).
+
+Implementable plans: with ``ramp_s = r > 0`` the control of arc k ramps linearly from u_{k-1} (u_{-1} = 0)
+to u_k during the first r seconds of the arc, exactly as ``odin_id.controls.arcs_control`` executes it, and
+every T_k >= r. The ramp is part of the optimised dynamics, so the plan reaches the target as executed.
+
+Transcription: multiple shooting with a node at each arc start and, with ramps, at each ramp end. Each
+segment is integrated by a fixed-step RK4 over normalised time (the step sizes are fractions of the
+segment's free duration, graded so that the transient after a change of control gets small steps),
+built as a CasADi SX graph from ``odin_id.model.rhs_function()``: IPOPT gets exact first and second
+derivatives. The multi-start runs on a coarse step count (cheap solves); the best local optimum is then
+polished with finer steps until the DOP853 re-simulation of the plan reaches the target within
+``check_tol``.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from odin_id.controls import ControlSignal, arcs_control
+from odin_id.model import rhs_function
+from odin_id.simulate import simulate
+from odin_id.thrusters import thrust_effort_matrix
+from planning.constraints import check_request
+from planning.plan import Arc, Plan
+
+__all__ = ["solve_stpp", "STPPResult", "params_record", "final_state_error"]
+
+_POLISH_LEVELS = 4           # the polish doubles the RK4 steps up to this many times
+_MIN_ARC_S = 1e-2            # shortest arc without ramps [s]
+_T_SCALE = 10.0              # duration scaling [s]
+_MAX_STEP_S = 1.5            # longest RK4 step in a hold (explicit RK4 stability; bounds the holds) [s]
+_STEPS_PER_SEGMENT = 5       # RK4 steps between two shooting nodes of a hold
+_OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class STPPResult:
+    """Result of :func:`solve_stpp`.
+
+    Attributes
+    ----------
+    success : bool
+        A start converged and the DOP853 check of the plan is within ``check_tol``.
+    status : str
+        IPOPT return status of the polished solve (or of the best start on failure), or "inaccurate".
+    message : str
+    final_time_s : float
+        Duration of the plan [s] (nan without a plan).
+    plan : Plan or None
+    wall_s : float
+        Total wall time [s] (graph building, every start, polish, check).
+    starts : int
+    best_start : int
+        Index of the start that gave the plan (-1 if none converged).
+    start_times_s : tuple of float
+        Final time reached by each start (nan where IPOPT did not converge).
+    start_status : tuple of str
+    iterations : int
+        IPOPT iterations summed over starts and polish.
+    infeasibility : float
+        Constraint violation of the best start [m, rad, m/s, rad/s].
+    check : dict
+        ``final_state_error`` (max norm, DOP853), per-group errors, integrator.
+    energy : float
+        Integral of the sum of squared thrusts [N^2 s].
+    """
+    success: bool
+    status: str
+    message: str
+    final_time_s: float
+    plan: Plan = None
+    wall_s: float = 0.0
+    starts: int = 0
+    best_start: int = -1
+    start_times_s: tuple = ()
+    start_status: tuple = ()
+    iterations: int = 0
+    infeasibility: float = math.nan
+    check: dict = field(default_factory=dict)
+    energy: float = math.nan
+
+
+def params_record(params):
+    """The ``params`` entry of plan.json: source name and sha256 of the parameter set."""
+    return {"source": params.name, "sha256": params.sha256}
+
+
+def final_state_error(x_final, target):
+    """Errors of a final state against the target: max norm and per group (position, angles, velocities).
+
+    Returns
+    -------
+    dict with ``final_state_error`` (max |x - target| over the 12 states), ``position_m``, ``attitude_rad``,
+    ``velocity_mps``, ``rate_radps`` (max abs error in each group).
+    """
+    e = np.abs(np.asarray(x_final, float) - np.asarray(target, float))
+    return {"final_state_error": float(e.max()), "position_m": float(e[0:3].max()),
+            "attitude_rad": float(e[3:6].max()), "velocity_mps": float(e[6:9].max()),
+            "rate_radps": float(e[9:12].max())}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# transcription
+
+def _segment_function(pvec, n_steps):
+    """casadi.Function seg(x0, ua, ub, T) -> (x(T), states after each step): RK4, u linear ua -> ub."""
+    f = rhs_function()
+    x0 = ca.SX.sym("x0", 12)
+    ua = ca.SX.sym("ua", 6)
+    ub = ca.SX.sym("ub", 6)
+    T = ca.SX.sym("T")
+    p = ca.DM(pvec)
+    h = T / n_steps
+    x = x0
+    xs = []
+    for i in range(n_steps):
+        u0 = ua + (i / n_steps) * (ub - ua)
+        u1 = ua + ((i + 1) / n_steps) * (ub - ua)
+        um = 0.5 * (u0 + u1)
+        k1 = f(x, u0, p)
+        k2 = f(x + 0.5 * h * k1, um, p)
+        k3 = f(x + 0.5 * h * k2, um, p)
+        k4 = f(x + h * k3, u1, p)
+        x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xs.append(x)
+    return ca.Function("seg", [x0, ua, ub, T], [x, ca.horzcat(*xs)])
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Decision vector w = [hold times (K), scaled controls (K*6), node states (n_nodes*12)].
+
+    Arc k is a ramp segment (if ramp_s > 0) then `shoot` hold segments of equal length; a node sits at
+    the start of each segment, and the last node is the end state.
+    """
+    K: int
+    ramp: bool
+    shoot: int
+
+    @property
+    def seg_per_arc(self):
+        return self.shoot + (1 if self.ramp else 0)
+
+    @property
+    def n_nodes(self):
+        return self.K * self.seg_per_arc + 1
+
+    @property
+    def size(self):
+        return 7 * self.K + 12 * self.n_nodes
+
+    def node(self, j):
+        o = 7 * self.K + 12 * j
+        return slice(o, o + 12)
+
+
+class _Transcription:
+    """The STPP NLP for one (params, K, ramp, mesh, bounds, energy weight); built once, solved many times.
+
+    mesh = (RK4 steps of a ramp, shooting segments per hold, RK4 steps per shooting segment).
+    """
+
+    def __init__(self, params, K, ramp_s, mesh, state_lower, state_upper, energy_weight, ipopt_options):
+        self.K, self.ramp_s = K, float(ramp_s)
+        ramp_steps, shoot, per_seg = mesh
+        self.lay = lay = _Layout(K, ramp_s > 0, shoot)
+        self.max_hold_s = shoot * per_seg * _MAX_STEP_S
+        lo, hi = (np.asarray(b, float) for b in params.control_bounds)
+        self.u_lo, self.u_hi = lo, hi
+        self.pvec = pvec = params.to_vector()
+        seg_r = _segment_function(pvec, ramp_steps) if lay.ramp else None
+        seg_h = _segment_function(pvec, per_seg)
+        w = ca.SX.sym("w", lay.size)
+        hold = w[0:K] * _T_SCALE                         # hold time of each arc [s] (arc = ramp + hold)
+        v = ca.reshape(w[K:7 * K], 6, K)                 # scaled controls in [-1, 1]
+        U = [ca.DM(lo) + ca.DM((hi - lo) / 2) * (v[:, k] + 1) for k in range(K)]
+        g, g_inner = [], []
+        Wm = ca.DM(thrust_effort_matrix(params))
+        energy = 0
+        prev = ca.DM.zeros(6)
+        j = 0
+        for k in range(K):
+            if lay.ramp:
+                xe, inner = seg_r(w[lay.node(j)], prev, U[k], self.ramp_s)
+                g.append(w[lay.node(j + 1)] - xe)
+                g_inner.append(inner[:, :-1])
+                energy += self.ramp_s / 3 * (ca.bilin(Wm, prev, prev) + ca.bilin(Wm, prev, U[k])
+                                             + ca.bilin(Wm, U[k], U[k]))
+                j += 1
+            for _ in range(shoot):
+                xe, inner = seg_h(w[lay.node(j)], U[k], U[k], hold[k] / shoot)
+                g.append(w[lay.node(j + 1)] - xe)
+                g_inner.append(inner[:, :-1])
+                j += 1
+            energy += hold[k] * ca.bilin(Wm, U[k], U[k])
+            prev = U[k]
+        total = ca.sum1(hold) + K * self.ramp_s
+        self.state_lower = np.full(12, -np.inf) if state_lower is None else np.asarray(state_lower, float)
+        self.state_upper = np.full(12, np.inf) if state_upper is None else np.asarray(state_upper, float)
+        finite = np.flatnonzero(np.isfinite(self.state_lower) | np.isfinite(self.state_upper))
+        finite = finite[finite != 4] if not (np.isfinite(self.state_lower[4]) and
+                                             self.state_lower[4] > -1.5) else finite
+        gg = [ca.vertcat(*g)]
+        lbg, ubg = [np.zeros(gg[0].shape[0])], [np.zeros(gg[0].shape[0])]
+        inner = ca.horzcat(*[m for m in g_inner if m.shape[1] > 0]) if any(m.shape[1] for m in g_inner) else None
+        if finite.size and inner is not None:     # keep the RK states between nodes inside the box too
+            n_in = inner.shape[1]
+            gg.append(ca.vec(inner[finite.tolist(), :]))
+            lbg.append(np.tile(self.state_lower[finite], n_in))
+            ubg.append(np.tile(self.state_upper[finite], n_in))
+        self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
+        obj = total + energy_weight * energy
+        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
+                "ipopt.hessian_approximation": "limited-memory",
+                "ipopt.acceptable_tol": 1e-6, "ipopt.max_iter": 400, "ipopt.mu_strategy": "adaptive",
+                "ipopt.constr_viol_tol": 1e-9}
+        opts.update({k if "." in k else "ipopt." + k: val for k, val in (ipopt_options or {}).items()})
+        self.solver = ca.nlpsol("stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gg)}, opts)
+        self.eval_parts = ca.Function("parts", [w], [total, energy])
+
+    def bounds(self, start, target):
+        lay, K = self.lay, self.K
+        lbx = np.full(lay.size, -np.inf)
+        ubx = np.full(lay.size, np.inf)
+        lbx[0:K] = 0.0 if lay.ramp else _MIN_ARC_S / _T_SCALE
+        ubx[0:K] = self.max_hold_s / _T_SCALE
+        lbx[K:7 * K], ubx[K:7 * K] = -1.0, 1.0
+        lbx[7 * K:] = np.tile(self.state_lower, lay.n_nodes)
+        ubx[7 * K:] = np.tile(self.state_upper, lay.n_nodes)
+        lbx[lay.node(0)] = ubx[lay.node(0)] = start
+        lbx[lay.node(lay.n_nodes - 1)] = ubx[lay.node(lay.n_nodes - 1)] = target
+        return lbx, ubx
+
+    def point_times(self, durations):
+        """Time [s] of each node for arc `durations`."""
+        t, out = 0.0, [0.0]
+        for d in durations:
+            if self.lay.ramp:
+                t += self.ramp_s
+                out.append(t)
+            h = (d - self.ramp_s) / self.lay.shoot
+            for _ in range(self.lay.shoot):
+                t += h
+                out.append(t)
+        return np.array(out)
+
+    def pack(self, durations, controls, states):
+        """Decision vector from arc durations [s], controls (K, 6) and node states at :meth:`point_times`."""
+        K = self.K
+        w = np.empty(self.lay.size)
+        w[0:K] = np.maximum(np.asarray(durations, float) - self.ramp_s, 0.0) / _T_SCALE
+        c = np.clip(np.asarray(controls, float), self.u_lo, self.u_hi)
+        w[K:7 * K] = (2 * (c - self.u_lo) / (self.u_hi - self.u_lo) - 1).ravel()
+        w[7 * K:] = np.asarray(states, float).ravel()
+        return w
+
+    def unpack(self, w):
+        K = self.K
+        durations = np.asarray(w[0:K]).ravel() * _T_SCALE + self.ramp_s
+        v = np.asarray(w[K:7 * K]).reshape(K, 6)
+        # IPOPT may relax bounds by ~1e-8: keep the plan's controls inside the box exactly
+        controls = np.clip(self.u_lo + (self.u_hi - self.u_lo) / 2 * (v + 1), self.u_lo, self.u_hi)
+        return durations, controls
+
+    def solve(self, w0, start, target):
+        lbx, ubx = self.bounds(start, target)
+        w0 = np.clip(w0, lbx, ubx)
+        sol = self.solver(x0=w0, lbx=lbx, ubx=ubx, lbg=self.lbg, ubg=self.ubg)
+        st = self.solver.stats()
+        w = np.array(sol["x"]).ravel()
+        g = np.array(sol["g"]).ravel()
+        viol = float(max(np.max(self.lbg - g, initial=0.0), np.max(g - self.ubg, initial=0.0)))
+        return w, st.get("return_status", "unknown"), int(st.get("iter_count", 0)), viol
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_transcription(params, K, ramp_s, mesh, lower, upper, energy_weight, ipopt_items):
+    return _Transcription(params, K, ramp_s, mesh, None if lower is None else np.array(lower),
+                          None if upper is None else np.array(upper), energy_weight, dict(ipopt_items))
+
+
+def _transcription(params, K, ramp_s, mesh, lower=None, upper=None, energy_weight=0.0, ipopt_options=None):
+    key = lambda b: None if b is None else tuple(float(v) for v in np.asarray(b, float))
+    return _cached_transcription(params, K, float(ramp_s), tuple(mesh), key(lower), key(upper),
+                                 float(energy_weight), tuple(sorted((ipopt_options or {}).items())))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# initial guesses
+
+def _rest_time_estimate(params, distance, u_pos, u_neg, mass, d1, d3):
+    """Bang-bang time for a 1-D rest-to-rest move of `distance` with drag (crude, for guesses) [s]."""
+    distance = abs(distance)
+    if distance < 1e-9:
+        return 0.0
+    f = max(u_pos, -u_neg)
+    # terminal speed of the drag law, then cover the distance near that speed
+    vt = np.roots([-d3, 0, -d1, -f])
+    vt = float(max(r.real for r in vt if abs(r.imag) < 1e-9)) if len(vt) else 1.0
+    t_acc = mass / (-d1) * 1.5
+    return float(distance / max(vt, 1e-3) + t_acc)
+
+
+def _guess_states(tr, durations, controls, start, target):
+    """States at the transcription's point times for a guess: forward RK4 of the guessed arcs (NumPy),
+    blended towards the straight line to the target (so a poor guess still ends near the target)."""
+    from odin_id.model import rhs
+    pvec = tr.pvec
+    times = tr.point_times(durations)
+    total = times[-1]
+    sig = arcs_control(durations, controls, tr.ramp_s)
+    order = np.argsort(times, kind="stable")
+    x = np.array(start, float)
+    t = 0.0
+    states = np.empty((times.size, 12))
+    for idx in order:
+        t1 = times[idx]
+        n = int(math.ceil((t1 - t) / 0.25))
+        if n > 0:
+            h = (t1 - t) / n
+            for i in range(n):
+                ta = t + i * h
+                u0, um, u1 = sig(ta), sig(ta + 0.5 * h), sig(ta + h)
+                k1 = rhs(x, u0, pvec)
+                k2 = rhs(x + 0.5 * h * k1, um, pvec)
+                k3 = rhs(x + 0.5 * h * k2, um, pvec)
+                k4 = rhs(x + h * k3, u1, pvec)
+                x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+                x[4] = np.clip(x[4], -1.2, 1.2)
+            t = t1
+        states[idx] = x
+    s = (times / total)[:, None]
+    lin = np.asarray(start) + s * (np.asarray(target) - np.asarray(start))
+    states = (1 - s) * states + s * lin
+    states[-1] = target
+    return np.clip(states, tr.state_lower, tr.state_upper)
+
+
+def _simulated_states(tr, plan, params):
+    """States at the transcription's point times from the DOP853 simulation of `plan` (end: the target)."""
+    times = tr.point_times([a.duration_s for a in plan.arcs])
+    order = np.argsort(times, kind="stable")
+    ts = np.minimum(times[order], plan.final_time_s)
+    res = simulate(plan.control_signal(), params, x0=plan.start, t_eval=ts)
+    states = np.empty((times.size, 12))
+    states[order] = res.x
+    states[-1] = plan.target
+    return np.clip(states, tr.state_lower, tr.state_upper)
+
+
+def _line_guess(params, start, target, K, ramp_s, hold):
+    """Accelerate with full force towards the target, then brake: the arcs of a 'line' motion."""
+    lo, hi = (np.asarray(b, float) for b in params.control_bounds)
+    d = np.asarray(target[:3], float) - np.asarray(start[:3], float)
+    mi = params.m_kg + np.asarray(params.added_mass_kg)
+    times = [_rest_time_estimate(params, d[i], hi[i] - hold[i], lo[i] - hold[i], mi[i],
+                                 params.drag_lin[i], params.drag_cubic[i]) for i in range(3)]
+    T = max(max(times), 4.0 + K * ramp_s)
+    acc = hold.copy()
+    dec = hold.copy()
+    for i in range(3):
+        if abs(d[i]) > 1e-9:
+            scale = times[i] / T
+            acc[i] = hold[i] + np.sign(d[i]) * scale * ((hi[i] - hold[i]) if d[i] > 0 else (hold[i] - lo[i]))
+            dec[i] = hold[i] - np.sign(d[i]) * scale * ((hold[i] - lo[i]) if d[i] > 0 else (hi[i] - hold[i]))
+    frac_acc = 0.8
+    n_acc = max(1, int(round(K * 0.6))) if K > 1 else 1
+    if K == 1:
+        return np.array([T]), np.array([acc])
+    dur = np.concatenate([np.full(n_acc, frac_acc * T / n_acc), np.full(K - n_acc, (1 - frac_acc) * T / (K - n_acc))])
+    ctrl = np.array([acc] * n_acc + [dec] * (K - n_acc))
+    return dur, ctrl
+
+
+def _start_guesses(params, start, target, K, ramp_s, n, seed):
+    """`n` deterministic initial guesses (durations, controls): the line motion, then perturbed ones."""
+    from planning.constraints import holding_control
+    lo, hi = (np.asarray(b, float) for b in params.control_bounds)
+    hold = np.clip(holding_control(params, target), lo, hi)
+    d0, c0 = _line_guess(params, start, target, K, ramp_s, hold)
+    rng = np.random.default_rng(seed)
+    out = [(d0, c0)]
+    span = hi - lo
+    for j in range(1, n):
+        amp = 0.15 + 0.6 * (j / max(n - 1, 1))
+        c = np.clip(c0 + amp * span * rng.uniform(-0.5, 0.5, size=c0.shape), lo, hi)
+        d = d0 * rng.uniform(0.6, 1.4, size=K)
+        d = np.maximum(d, ramp_s + 0.2)
+        out.append((d, c))
+    return out
+
+
+def _arcs_from_guess(guess, K, ramp_s):
+    """(durations, controls) of K arcs from a Plan or ControlSignal: the best K-piece constant fit."""
+    sig = guess.control_signal() if isinstance(guess, Plan) else guess
+    if not isinstance(sig, ControlSignal):
+        raise TypeError("`guess` must be a Plan or a ControlSignal")
+    t = np.linspace(sig.t_start, sig.t_end, 401)
+    tm = 0.5 * (t[1:] + t[:-1])
+    u = sig(tm)
+    n = tm.size
+    scale = np.maximum(u.std(axis=0), 1e-9)
+    z = u / scale
+    c1 = np.vstack([np.zeros(6), np.cumsum(z, axis=0)])
+    c2 = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
+
+    def cost(i, j):    # within-segment squared deviation of samples i..j-1
+        m = j - i
+        s = c1[j] - c1[i]
+        return c2[j] - c2[i] - (s ** 2).sum() / m
+    # dynamic programme over contiguous segments
+    INF = np.inf
+    best = np.full((K + 1, n + 1), INF)
+    arg = np.zeros((K + 1, n + 1), dtype=int)
+    best[0, 0] = 0.0
+    for k in range(1, K + 1):
+        for j in range(k, n + 1):
+            vals = [best[k - 1, i] + cost(i, j) for i in range(k - 1, j)]
+            i = int(np.argmin(vals))
+            best[k, j], arg[k, j] = vals[i], i + k - 1
+    cuts = [n]
+    for k in range(K, 0, -1):
+        cuts.append(arg[k, cuts[-1]])
+    cuts = cuts[::-1]
+    edges = t[cuts]
+    dur = np.maximum(np.diff(edges), max(ramp_s, _MIN_ARC_S))
+    ctrl = np.array([u[cuts[k]:cuts[k + 1]].mean(axis=0) for k in range(K)])
+    return dur, ctrl
+
+
+# ---------------------------------------------------------------------------------------------------------
+
+def _plan_of(durations, controls, ramp_s, params, start, target, switches):
+    arcs = tuple(Arc(float(d), tuple(float(c) for c in ck)) for d, ck in zip(durations, controls))
+    return Plan(method="stpp", start=tuple(map(float, start)), target=tuple(map(float, target)), arcs=arcs,
+                ramp_s=float(ramp_s), switches=switches, params=params_record(params))
+
+
+def _check(plan, params):
+    res = simulate(plan.control_signal(), params, x0=plan.start, t_eval=[0.0, plan.final_time_s])
+    out = final_state_error(res.x_final, plan.target)
+    out["integrator"] = "DOP853"
+    return out
+
+
+def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, state_lower=None,
+               state_upper=None, energy_weight=0.0, guess=None, *, check_tol=1e-3, progress=False,
+               ipopt_options=None, steps=None):
+    """Time-optimal plan with `switches` switchings of piecewise-constant controls (STPP_p).
+
+    Parameters
+    ----------
+    params : VehicleParams
+    start, target : array_like, shape (12,)
+        Start state (at rest, usually) and target state (pose, velocities 0 for rest).
+    switches : int, default 4
+        Number of switchings p (p + 1 arcs), >= 0.
+    ramp_s : float, default 0.9
+        Ramp at each change of control [s] (0 for ideal jumps).
+    starts : int, default 8
+        Number of solves from deterministic initial guesses (all of them are run).
+    seed : int, default 0
+        Seed of the perturbed guesses.
+    state_lower, state_upper : array_like, shape (12,), optional
+        State bounds (planning.constraints.state_bounds), enforced at every RK step.
+    energy_weight : float, default 0
+        w in ``T + w * integral(sum g_i^2) dt`` [s / (N^2 s)].
+    guess : Plan or ControlSignal, optional
+        A plan (e.g. the NLP solution) to start from: reduced to p + 1 arcs, it replaces start 0.
+    check_tol : float, default 1e-3
+        Largest accepted DOP853 final-state error [m, rad, m/s, rad/s].
+    progress : bool, default False
+        tqdm progress bar on stderr over the starts.
+    ipopt_options : dict, optional
+        Extra IPOPT options (e.g. ``{"max_iter": 50}``).
+    steps : (int, int), optional
+        RK4 steps per ramp and per hold of the multi-start solves (the hold steps are rounded up to
+        shooting segments of 5 steps). Default: 2 per ramp and about 1.4 x (longest guessed plan) / (p + 1)
+        per hold, at least 10. Each step is at most 1.5 s long (explicit RK4 stability), which bounds each
+        arc's duration; the polish doubles the steps until the DOP853 check passes.
+
+    Returns
+    -------
+    STPPResult
+
+    Raises
+    ------
+    InfeasibleRequest
+        Before any solve, for a start/target outside the bounds or a target pose that cannot be held.
+    """
+    t0 = time.perf_counter()
+    p = int(switches)
+    if p < 0:
+        raise ValueError(f"`switches` must be >= 0, got {switches}")
+    if not (np.isfinite(ramp_s) and ramp_s >= 0):
+        raise ValueError(f"`ramp_s` must be >= 0 [s], got {ramp_s}")
+    if int(starts) < 1:
+        raise ValueError(f"`starts` must be >= 1, got {starts}")
+    if not (np.isfinite(energy_weight) and energy_weight >= 0):
+        raise ValueError(f"`energy_weight` must be >= 0, got {energy_weight}")
+    start, target = check_request(params, start, target, state_lower, state_upper)
+    K = p + 1
+    guesses = _start_guesses(params, start, target, K, ramp_s, int(starts), seed)
+    if guess is not None:
+        guesses[0] = _arcs_from_guess(guess, K, ramp_s)
+    build = functools.partial(_transcription, params, K, ramp_s, lower=state_lower, upper=state_upper,
+                              energy_weight=energy_weight, ipopt_options=ipopt_options)
+    if steps is None:
+        steps = (2, max(10, int(math.ceil(1.4 * float(np.sum(guesses[0][0])) / K))))
+    shoot = max(1, int(math.ceil(steps[1] / _STEPS_PER_SEGMENT)))
+    mesh = (int(steps[0]), shoot, _STEPS_PER_SEGMENT)
+    tr = build(mesh=mesh)
+    iterator = range(len(guesses))
+    if progress:
+        from tqdm import tqdm
+        iterator = tqdm(iterator, desc=f"STPP_{p} starts", unit="start", leave=False)
+    results = []
+    iters = 0
+    for j in iterator:
+        d, c = guesses[j]
+        states = _guess_states(tr, d, c, start, target)
+        w, status, it, viol = tr.solve(tr.pack(d, c, states), start, target)
+        iters += it
+        T = float(np.asarray(tr.eval_parts(w)[0]).item()) if status in _OK_STATUS else math.nan
+        results.append((w, status, viol, T))
+    times = tuple(r[3] for r in results)
+    stats = tuple(r[1] for r in results)
+    ok = [j for j, r in enumerate(results) if r[1] in _OK_STATUS]
+    if not ok:
+        jbest = int(np.argmin([r[2] for r in results]))
+        msg = (f"STPP_{p}: IPOPT did not converge from any of the {len(results)} starts (best: "
+               f"{results[jbest][1]}, constraint violation {results[jbest][2]:.3g})")
+        return STPPResult(False, results[jbest][1], msg, math.nan, None, time.perf_counter() - t0,
+                          len(results), -1, times, stats, iters, results[jbest][2])
+    # best start by objective (time + energy term), then polish on finer meshes until the check passes
+    jbest = min(ok, key=lambda j: _objective(tr, results[j][0], energy_weight))
+    w = results[jbest][0]
+    status, viol = results[jbest][1], results[jbest][2]
+    durations, controls = tr.unpack(w)
+    fine = mesh
+    level = 0
+    while True:
+        plan = _plan_of(durations, controls, ramp_s, params, start, target, p)
+        chk = _check(plan, params)
+        if chk["final_state_error"] <= check_tol or level == _POLISH_LEVELS:
+            break
+        level += 1
+        fine = (mesh[0] * 2 ** level, shoot, mesh[2] * 2 ** level)
+        trf = build(mesh=fine)
+        states = _simulated_states(trf, plan, params)
+        wf, st, it, vf = trf.solve(trf.pack(durations, controls, states), start, target)
+        iters += it
+        if st not in _OK_STATUS:
+            status = st
+            break
+        w, status, viol, tr = wf, st, vf, trf
+        durations, controls = tr.unpack(w)
+    wall = time.perf_counter() - t0
+    total, energy = (float(np.asarray(v).item()) for v in tr.eval_parts(w))
+    good = chk["final_state_error"] <= check_tol and status in _OK_STATUS
+    plan = plan.replace(solver={"starts": len(results), "best_start": jbest, "status": status, "seed": int(seed),
+                                "rk4_steps": {"ramp": fine[0], "hold": fine[1] * fine[2]},
+                                "iterations": iters, "wall_s": wall,
+                                "energy_weight": float(energy_weight), "energy_N2s": energy,
+                                "start_times_s": [None if math.isnan(v) else v for v in times]},
+                        check=chk)
+    msg = (f"STPP_{p}: {plan.final_time_s:.4f} s from start {jbest} of {len(results)} "
+           f"({len(ok)} converged); DOP853 final-state error {chk['final_state_error']:.2g}")
+    if not good:
+        msg += (f" exceeds check_tol = {check_tol:g}" if status in _OK_STATUS else
+                f"; the polish with {fine[1] * fine[2]} RK4 steps per hold failed: {status}")
+    return STPPResult(good, status if good else "inaccurate", msg, plan.final_time_s, plan, wall, len(results),
+                      jbest, times, stats, iters, viol, chk, energy)
+
+
+def _objective(tr, w, energy_weight):
+    total, energy = (float(np.asarray(v).item()) for v in tr.eval_parts(w))
+    return total + energy_weight * energy
