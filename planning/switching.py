@@ -14,12 +14,16 @@ time count once.
 A direct-method solution is only piecewise constant on the grid and chatters a little near the
 switchings, so the labels are made robust in three steps (thresholds in brackets, defaults):
 
-1. each interval's value is labelled ``"lower"``/``"upper"`` when it lies within `bound_tol` of
+1. the control is averaged over a sliding window of half `min_arc_s` [default: 1 % of the final
+   time, at least 3 grid intervals]: chattering between the bounds, the way a discretised
+   solution approximates a singular arc, averages to an interior value;
+2. each interval's averaged value is labelled ``"lower"``/``"upper"`` when it lies within `tol` of
    that bound, relative to the component's range [1 % of upper - lower], else ``"singular"``;
-2. arcs shorter than `min_arc_s` [default: 1 % of the final time, at least 2 grid intervals] are
-   merged into their neighbours, shortest first (a one- or two-interval passage through the
-   interior during a bang-bang jump is not a singular arc; an isolated blip is noise);
-3. component switching times within `time_tol` [default: 2 grid intervals] of each other form one
+3. arcs shorter than `min_arc_s` are merged into their neighbours, shortest first (a clean jump
+   between the bounds leaves an interior stretch of about one window, which is not a singular arc;
+   an isolated blip is noise); the entry to and exit from a singular arc are then moved to the
+   nearest change of the raw (unaveraged) label within one window, undoing the averaging's shift;
+4. component switching times within `time_tol` [default: 2 grid intervals] of each other form one
    switching, placed at their mean.
 """
 from __future__ import annotations
@@ -89,8 +93,8 @@ def count_switchings(t, u, lower, upper, tol=0.01, min_arc_s=None, time_tol=None
     tol : float, default 0.01
         Bound tolerance relative to ``upper - lower``: a value this close to a bound is on it.
     min_arc_s : float, optional
-        Arcs shorter than this are merged into their neighbours [s]. Default: 1 % of the duration,
-        but at least two grid intervals.
+        Arcs shorter than this are merged into their neighbours [s]; the averaging window is half
+        of it. Default: 1 % of the duration, but at least three grid intervals.
     time_tol : float, optional
         Component switchings closer than this are one switching [s]. Default: two grid intervals.
     names : sequence of str, default the six DOF control names
@@ -119,17 +123,17 @@ def count_switchings(t, u, lower, upper, tol=0.01, min_arc_s=None, time_tol=None
     dt_max = float(np.max(np.diff(t)))
     span = float(t[-1] - t[0])
     if min_arc_s is None:
-        min_arc_s = max(0.01 * span, 2.0 * dt_max * (1 + 1e-9))
+        min_arc_s = max(0.01 * span, 3.0 * dt_max)
     if time_tol is None:
         time_tol = 2.0 * dt_max * (1 + 1e-9)
 
+    window = 0.5 * min_arc_s
+    ua = _window_average(t, u, window)
     arcs, comp_times, all_times, singular = {}, {}, [], []
     for j, name in enumerate(names):
         rng = hi[j] - lo[j]
-        lab = np.full(u.shape[0], 2)                     # 0 lower, 1 upper, 2 singular
-        lab[u[:, j] <= lo[j] + tol * rng] = 0
-        lab[u[:, j] >= hi[j] - tol * rng] = 1
-        runs = _merge_short(_runs(lab, t), min_arc_s)
+        runs = _merge_short(_runs(_labels(ua[:, j], lo[j], hi[j], tol), t), min_arc_s * (1 + 1e-9))
+        _snap_singular_edges(runs, t, _labels(u[:, j], lo[j], hi[j], tol), window)
         arcs[name] = tuple(ComponentArc(ARC_LABELS[r[0]], r[1], r[2]) for r in runs)
         times = np.array([r[1] for r in runs[1:]])
         comp_times[name] = times
@@ -143,6 +147,40 @@ def count_switchings(t, u, lower, upper, tol=0.01, min_arc_s=None, time_tol=None
                                        "time_tol": float(time_tol)})
 
 
+def _window_average(t, u, width):
+    """Average of the piecewise-constant u over [m - width/2, m + width/2] around each interval's
+    midpoint m (clipped to the grid), from the exact cumulative integral."""
+    cum = np.vstack([np.zeros(u.shape[1]), np.cumsum(u * np.diff(t)[:, None], axis=0)])
+    mid = 0.5 * (t[:-1] + t[1:])
+    a = np.clip(mid - width / 2, t[0], t[-1])
+    b = np.clip(mid + width / 2, t[0], t[-1])
+    ia = np.column_stack([np.interp(a, t, cum[:, j]) for j in range(u.shape[1])])
+    ib = np.column_stack([np.interp(b, t, cum[:, j]) for j in range(u.shape[1])])
+    return (ib - ia) / (b - a)[:, None]
+
+
+def _labels(v, lo, hi, tol):
+    """0 on the lower bound, 1 on the upper bound, 2 inside (tolerance relative to the range)."""
+    lab = np.full(v.size, 2)
+    lab[v <= lo + tol * (hi - lo)] = 0
+    lab[v >= hi - tol * (hi - lo)] = 1
+    return lab
+
+
+def _snap_singular_edges(runs, t, raw, window):
+    """Move each boundary between a bound arc and a singular arc to the nearest raw label change."""
+    changes = t[1:-1][np.diff(raw) != 0]
+    if changes.size == 0:
+        return
+    for a, b in zip(runs[:-1], runs[1:]):
+        if (a[0] == 2) == (b[0] == 2):
+            continue
+        k = int(np.argmin(np.abs(changes - a[2])))
+        new = changes[k]
+        if abs(new - a[2]) <= window and a[1] < new < b[2]:
+            a[2] = b[1] = float(new)
+
+
 def _runs(lab, t):
     """Maximal runs of equal labels as [label, t0, t1]."""
     edges = np.flatnonzero(np.diff(lab)) + 1
@@ -152,10 +190,11 @@ def _runs(lab, t):
 
 
 def _merge_short(runs, min_arc_s):
-    """Merge arcs shorter than `min_arc_s` into a neighbour, shortest first, until none is left.
+    """Merge arcs shorter than `min_arc_s` into their neighbours, shortest first, until none is left.
 
-    A short arc between two arcs of the same label joins them (a blip); otherwise it goes to the
-    longer neighbour (a bang-bang jump through the interior keeps one switching).
+    A short arc between two arcs of the same label joins them (a blip); between two different labels
+    it is split at its midpoint (a jump through the interior: one switching, at the jump); at either
+    end of the grid it joins its only neighbour.
     """
     runs = [list(r) for r in runs]
     while len(runs) > 1:
@@ -168,7 +207,11 @@ def _merge_short(runs, min_arc_s):
         if left is not None and right is not None and left[0] == right[0]:
             left[2] = right[2]
             del runs[k:k + 2]
-        elif right is None or (left is not None and left[2] - left[1] >= right[2] - right[1]):
+        elif left is not None and right is not None:
+            mid = 0.5 * (runs[k][1] + runs[k][2])
+            left[2], right[1] = mid, mid
+            del runs[k]
+        elif right is None:
             left[2] = runs[k][2]
             del runs[k]
         else:
