@@ -1,0 +1,138 @@
+"""Implementable schedules: a plan sampled for the on-board loop (30 ms, 33 Hz).
+
+The standard calls::
+
+    sched = plan_schedule(plan, params)          # DataFrame: t_s, six DOF controls, 8 thrusts, 8 voltages
+    write_schedule(sched, "sched.csv")           # atomic CSV
+    err = schedule_roundtrip(plan, params)       # simulate the schedule, compare with the plan's end state
+
+Columns (``SCHEDULE_COLUMNS``): ``t_s``; ``phi_nu1_N, phi_nu2_N, phi_nu3_N, tau1_Nm, tau2_Nm, tau3_Nm``;
+``h1_N .. v4_N`` (thrusts from the minimum-norm TCM allocation, odin_id.thrusters.allocate); ``h1_V .. v4_V``
+(voltages through the inverse PL maps, odin_id.thrusters.volts_from_thrust). Row k holds from t_s[k] to
+t_s[k + 1] (the last row until the plan's final time). The voltage columns are exactly the
+``thrusters.csv`` format of a run folder, so a schedule can be replayed with
+``odin_id.controls.thruster_voltage_control``.
+
+Sampling: each row is the average of the plan's control over its 30 ms interval (not the value at the
+interval start), so the impulse of every interval is exact and the zero-order hold adds no lag.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from odin_id.controls import sampled_control, thruster_voltage_control
+from odin_id.params import THRUSTER_NAMES
+from odin_id.runs import write_csv
+from odin_id.simulate import simulate
+from odin_id.thrusters import AllocationError, allocate, volts_from_thrust
+
+__all__ = ["plan_schedule", "write_schedule", "schedule_signal", "schedule_roundtrip", "SCHEDULE_COLUMNS",
+           "LOOP_PERIOD_S", "CONTROL_COLUMNS", "THRUST_COLUMNS", "VOLT_COLUMNS"]
+
+LOOP_PERIOD_S = 0.030
+"""Period of ODIN's on-board control loop [s] (33 Hz)."""
+CONTROL_COLUMNS = ("phi_nu1_N", "phi_nu2_N", "phi_nu3_N", "tau1_Nm", "tau2_Nm", "tau3_Nm")
+THRUST_COLUMNS = tuple(f"{n}_N" for n in THRUSTER_NAMES)
+VOLT_COLUMNS = tuple(f"{n}_V" for n in THRUSTER_NAMES)
+SCHEDULE_COLUMNS = ("t_s",) + CONTROL_COLUMNS + THRUST_COLUMNS + VOLT_COLUMNS
+
+
+def _interval_means(sig, t, t_end):
+    """Average of the piecewise-affine signal over [t[k], t[k+1]] (t[n] = t_end), shape (n, 6)."""
+    edges = np.append(t, t_end)
+    out = np.empty((t.size, 6))
+    for k in range(t.size):
+        a, b = edges[k], edges[k + 1]
+        # exact for affine pieces: split at the signal's knots inside the interval
+        knots = sig.knots[(sig.knots > a) & (sig.knots < b)]
+        pts = np.concatenate([[a], knots, [b]])
+        acc = np.zeros(6)
+        for p0, p1 in zip(pts[:-1], pts[1:]):
+            acc += (p1 - p0) * sig(0.5 * (p0 + p1))     # an affine piece's mean is its midpoint value
+        out[k] = acc / (b - a)
+    return out
+
+
+def plan_schedule(plan, params, period_s=LOOP_PERIOD_S):
+    """The plan as an on-board schedule: six DOF controls, eight thrusts and eight voltages per loop tick.
+
+    Parameters
+    ----------
+    plan : Plan
+    params : VehicleParams
+        TCMs and thruster maps (allocation and inverse PL maps).
+    period_s : float, default 0.030
+        Loop period [s].
+
+    Returns
+    -------
+    pandas.DataFrame with ``SCHEDULE_COLUMNS``; ``df.attrs["t_end_s"]`` is the plan's final time.
+
+    Raises
+    ------
+    ValueError
+        If a scheduled control cannot be produced by the thrusters (names the time and the demand).
+    """
+    if not (np.isfinite(period_s) and period_s > 0):
+        raise ValueError(f"`period_s` must be > 0 [s], got {period_s}")
+    sig = plan.control_signal()
+    T = plan.final_time_s
+    n = int(np.ceil(T / period_s - 1e-9))
+    t = np.arange(n) * period_s
+    u = _interval_means(sig, t, T)
+    lo, hi = (np.asarray(b, float) for b in params.control_bounds)
+    u = np.clip(u, lo, hi)          # averaging cannot leave the (convex) box; this only removes round-off
+    try:
+        g = allocate(u, params)
+    except AllocationError as exc:
+        bad = next(k for k in range(n) if not _allocatable(u[k], params))
+        raise ValueError(f"schedule at t = {t[bad]:.3f} s: {exc}") from None
+    volts = volts_from_thrust(g, params)
+    df = pd.DataFrame(np.column_stack([t, u, g, volts]), columns=list(SCHEDULE_COLUMNS))
+    df.attrs["t_end_s"] = float(T)
+    return df
+
+
+def _allocatable(u, params):
+    try:
+        allocate(u, params)
+        return True
+    except AllocationError:
+        return False
+
+
+def write_schedule(schedule, path):
+    """Write a schedule DataFrame to CSV atomically (header row, SI units in the column names)."""
+    write_csv(schedule, path)
+
+
+def schedule_signal(schedule, params, kind="volts", t_end=None):
+    """ControlSignal that replays a schedule: ``kind`` "volts" (PL maps + TCMs) or "control" (six DOF)."""
+    kinds = {"volts": VOLT_COLUMNS, "control": CONTROL_COLUMNS}
+    if kind not in kinds:
+        raise ValueError(f"unknown schedule replay kind {kind!r}; choose one of {', '.join(kinds)}")
+    t_end = schedule.attrs.get("t_end_s") if t_end is None else t_end
+    t = schedule["t_s"].to_numpy()
+    vals = schedule[list(kinds[kind])].to_numpy()
+    if kind == "volts":
+        return thruster_voltage_control(t, vals, params, t_end=t_end)
+    return sampled_control(t, vals, t_end=t_end)
+
+
+def schedule_roundtrip(plan, params, period_s=LOOP_PERIOD_S, kind="volts"):
+    """Simulate the plan and its schedule (DOP853); errors of the schedule's end state against the plan's.
+
+    Returns
+    -------
+    dict: ``plan_final`` and ``schedule_final`` (12 states), and the max abs differences ``position_m``,
+    ``attitude_rad``, ``velocity_mps``, ``rate_radps``.
+    """
+    sched = plan_schedule(plan, params, period_s)
+    xs = simulate(schedule_signal(sched, params, kind), params, x0=plan.start,
+                  t_eval=[0.0, plan.final_time_s]).x_final
+    xp = simulate(plan.control_signal(), params, x0=plan.start, t_eval=[0.0, plan.final_time_s]).x_final
+    e = np.abs(xs - xp)
+    return {"plan_final": xp.tolist(), "schedule_final": xs.tolist(), "position_m": float(e[:3].max()),
+            "attitude_rad": float(e[3:6].max()), "velocity_mps": float(e[6:9].max()),
+            "rate_radps": float(e[9:].max())}
