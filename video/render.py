@@ -168,6 +168,7 @@ class Renderer:
 
     _SS = 3            # supersampling per axis for the vehicle (2 when it is large in the image)
     _BANK = 32         # frames in the caustic / ripple loops
+    _RIPPLE_BANK = 16  # ripple frames whose remap tables are cached (~5.5 MB each at 1280x720)
 
     def __init__(self, camera, scene=PoolScene(), effects=RenderEffects(), seed=0, duration_s=60.0):
         self.camera, self.scene, self.effects, self.seed = camera, scene, effects, int(seed)
@@ -269,6 +270,7 @@ class Renderer:
         self._ripple *= fx.ripple_px / max(1e-6, float(np.abs(self._ripple).max())) * wl[None, None]
         mapx, mapy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
         self._map_id = (mapx, mapy)
+        self._ripple_cache = {}
         # sensor noise bank (cropped at random offsets per frame)
         # luminance noise (the same on the three channels): realistic for a colour camera after its
         # processing, and it keeps lossless FFV1 files a third smaller than independent channel noise
@@ -351,6 +353,16 @@ class Renderer:
         frame[v0:v1, u0:u1] = ((acc + (nsub - cov)[..., None] * bg) / nsub).astype(np.float32)
         return centre
 
+    def _ripple_maps(self, j):
+        """Fixed-point remap tables of ripple loop frame j (built on first use, then reused)."""
+        if j not in self._ripple_cache:
+            w, h = self.size
+            rp = self._ripple[j * self._BANK // self._RIPPLE_BANK]
+            mx = cv2.add(self._map_id[0], cv2.resize(rp[0], (w, h), interpolation=cv2.INTER_LINEAR))
+            my = cv2.add(self._map_id[1], cv2.resize(rp[1], (w, h), interpolation=cv2.INTER_LINEAR))
+            self._ripple_cache[j] = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+        return self._ripple_cache[j]
+
     def _surface_at(self, u, v):
         """Surface points of subpixel positions: bilinear in the per-pixel ray map (exact at pixel centres).
 
@@ -395,11 +407,12 @@ class Renderer:
         pose = np.asarray(pose, dtype=float)
         poses = np.asarray(blur_poses, dtype=float) if blur_poses is not None else pose[None]
         w, h = self.size
-        frame = self.background.copy()
         phase = (t / max(fx.caustic_period_s, 1e-6)) % 1.0 * self._BANK
         kb = int(phase) % self._BANK
         if fx.caustics > 0:
-            frame *= cv2.resize(self._caustic[kb], (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
+            frame = self.background * cv2.resize(self._caustic[kb], (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
+        else:
+            frame = self.background.copy()
         centre = self._vehicle(frame, poses)
         occluded = False
         for (o0, od) in fx.occlusions:
@@ -419,10 +432,8 @@ class Renderer:
             frame += self._noise[i, oy:oy + h, ox:ox + w]
         img = cv2.convertScaleAbs(frame)          # round and saturate to 0..255 (all colours are > 0)
         if fx.ripple_px > 0:
-            rp = self._ripple[kb]
-            mx = cv2.add(self._map_id[0], cv2.resize(rp[0], (w, h), interpolation=cv2.INTER_LINEAR))
-            my = cv2.add(self._map_id[1], cv2.resize(rp[1], (w, h), interpolation=cv2.INTER_LINEAR))
-            img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            m1, m2 = self._ripple_maps(int(phase * self._RIPPLE_BANK / self._BANK) % self._RIPPLE_BANK)
+            img = cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return img, {"centre_px": centre, "occluded": occluded}
 
     def _add_glare(self, frame, t, rng):
