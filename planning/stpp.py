@@ -99,7 +99,7 @@ class STPPResult:
 
 def params_record(params):
     """The ``params`` entry of plan.json: source name and sha256 of the parameter set."""
-    return {"source": params.name, "sha256": params.sha256}
+    return {"source": str(params.source_path or params.name), "sha256": params.sha256}
 
 
 def final_state_error(x_final, target):
@@ -530,7 +530,7 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     iterator = range(len(guesses))
     if progress:
         from tqdm import tqdm
-        iterator = tqdm(iterator, desc=f"STPP_{p} starts", unit="start", leave=False)
+        iterator = tqdm(iterator, desc=f"STPP_{p} starts", unit="start", leave=False, disable=None)
     results = []
     iters = 0
     for j in iterator:
@@ -546,7 +546,7 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     if not ok:
         jbest = int(np.argmin([r[2] for r in results]))
         msg = (f"STPP_{p}: IPOPT did not converge from any of the {len(results)} starts (best: "
-               f"{results[jbest][1]}, constraint violation {results[jbest][2]:.3g})")
+               f"{results[jbest][1]}, best infeasibility {results[jbest][2]:.3g})")
         return STPPResult(False, results[jbest][1], msg, math.nan, None, time.perf_counter() - t0,
                           len(results), -1, times, stats, iters, results[jbest][2])
     # best start by objective (time + energy term), then polish on finer meshes until the check passes
