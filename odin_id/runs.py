@@ -393,8 +393,44 @@ def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=N
     for k, v in (extra or {}).items():
         d[k] = v
     path = Path(run_dir) / EXPERIMENT_FILE
-    atomic_write_text(path, tomli_w.dumps(d))
+    text = _toml_document(d)
+    if tomllib.loads(text) != d:          # the compact writer must say exactly what tomli_w would
+        text = tomli_w.dumps(d)
+    atomic_write_text(path, text)
     return path
+
+
+def _toml_inline(v):
+    """A value as inline TOML (arrays on one line, tables inline), as in docs/formats.md."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_inline(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_inline(x)}" for k, x in v.items()) + " }"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _toml_document(d):
+    lines = []
+    for section, table in d.items():
+        if not isinstance(table, dict):
+            lines.insert(0, f"{section} = {_toml_inline(table)}")
+            continue
+        lines.append(f"[{section}]")
+        for k, v in table.items():
+            if k == "points" and isinstance(v, list):
+                lines.append("points = [")
+                lines += [f"  {_toml_inline(p)}," for p in v]
+                lines.append("]")
+            else:
+                lines.append(f"{k} = {_toml_inline(v)}")
+        lines.append("")
+    return "\n".join(lines)
 
 
 # -- logs ----------------------------------------------------------------------------------------------
