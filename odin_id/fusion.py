@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes", "noise_from_config",
-           "wrap_angle", "measurement_channels", "imu_yaw_channel"]
+           "wrap_angle", "measurement_channels", "imu_yaw_channel", "fuse_run", "truth_errors"]
 
 _DEG = np.pi / 180.0
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -57,15 +57,15 @@ class FusionNoise:
     Attributes
     ----------
     video_xy_m : float, default 0.01
-        Standard deviation of the tracker's x, y [m].
+        Standard deviation of the tracker's x, y [m] (the tracker's 1-2 cm).
     video_heading_deg : float, default 3.0
         Standard deviation of the tracker's heading [deg].
-    depth_m : float, default 0.006
-        Depth sensor noise [m] (5 mm noise and 1 cm quantisation, in quadrature).
-    imu_angle_deg : float, default 0.2
-        IMU roll and pitch noise [deg].
-    imu_yaw_deg : float, default 0.5
-        IMU yaw noise after its bias is removed [deg].
+    depth_m : float, default 0.004
+        Depth sensor noise [m] (3 mm white noise and 2 mm quantisation, with margin).
+    imu_angle_deg : float, default 0.15
+        IMU roll and pitch white noise [deg] (spec 0.1 deg, with margin).
+    imu_yaw_deg : float, default 0.4
+        IMU yaw noise after its slowly varying bias is removed [deg].
     imu_yaw_rate_limit_dps : float, default 6.0
         Heading rate the IMU can follow [deg/s]; yaw samples at >= 80 % of it are not used.
     jerk_xy, jerk_z : float, default 0.02, 0.02
@@ -79,9 +79,9 @@ class FusionNoise:
     """
     video_xy_m: float = 0.01
     video_heading_deg: float = 3.0
-    depth_m: float = 0.006
-    imu_angle_deg: float = 0.2
-    imu_yaw_deg: float = 0.5
+    depth_m: float = 0.004
+    imu_angle_deg: float = 0.15
+    imu_yaw_deg: float = 0.4
     imu_yaw_rate_limit_dps: float = 6.0
     jerk_xy: float = 0.02
     jerk_z: float = 0.02
@@ -529,7 +529,11 @@ def _body_frame(t, xs, Ps):
     nud = np.einsum("nji,nj->ni", R, acc[:, 0:3] - np.einsum("nij,nj->ni", A[:, 0:3, 3:6], rate[:, 3:6]))
     omd = np.linalg.solve(E, (acc[:, 3:6] - np.einsum("nij,nj->ni", A[:, 3:6, 3:6], rate[:, 3:6]))[..., None])[..., 0]
     Einv = np.linalg.inv(E)
-    sd_nu = np.sqrt(np.einsum("nji,nj->ni", R ** 2, var[:, 0:3, 1]))
+    # nu = R^T b_dot: the rate noise, plus the attitude uncertainty times the speed (a heading
+    # error of d psi turns the horizontal velocity by d psi)
+    speed2 = np.sum(rate[:, 0:3] ** 2, axis=1)
+    sd_nu = np.sqrt(np.einsum("nji,nj->ni", R ** 2, var[:, 0:3, 1])
+                    + speed2[:, None] * np.sum(var[:, 3:6, 0], axis=1)[:, None])
     sd_om = np.sqrt(np.einsum("nij,nj->ni", Einv ** 2, var[:, 3:6, 1]))
     sd_nud = np.sqrt(np.einsum("nji,nj->ni", R ** 2, var[:, 0:3, 2]))
     sd_omd = np.sqrt(np.einsum("nij,nj->ni", Einv ** 2, var[:, 3:6, 2]))
@@ -549,3 +553,78 @@ def _body_frame(t, xs, Ps):
     for j, c in enumerate(_ACC_COLS):
         cols[c + "_sd"] = (sd_nud if j < 3 else sd_omd)[:, j % 3]
     return pd.DataFrame(cols, columns=list(STATE_COLUMNS))
+
+
+def fuse_run(run_dir, noise=None, write=True):
+    """Fuse a run folder: read its logs and derived/track.csv, write derived/state.csv and fusion.json.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        Run folder (docs/formats.md) with derived/track.csv from `odin track`.
+    noise : FusionNoise, optional
+        Default: the ``[fusion]`` table of experiment.toml over the documented sensor specs.
+    write : bool, default True
+
+    Returns
+    -------
+    FusionResult (its summary gains "truth_rmse" when the run has a truth.csv)
+
+    Raises
+    ------
+    ValueError
+        A missing or invalid experiment.toml, log or track (named); nothing is written then.
+    """
+    import json
+    from pathlib import Path
+
+    from odin_id.fileio import atomic_write_text
+    from odin_id.runs import derived_dir, read_depth, read_experiment, read_imu, read_log_csv, read_truth, write_csv
+    exp = read_experiment(run_dir)
+    if noise is None:
+        noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
+    imu, depth = read_imu(exp), read_depth(exp)
+    track_path = Path(exp.run_dir) / "derived" / "track.csv"
+    if not track_path.is_file():
+        raise ValueError(f"{track_path} not found: run `odin track {exp.run_dir}` first")
+    track = read_log_csv(track_path, ("t_s", "x_m", "y_m"), allow_nan=True)
+    res = fuse(track, depth, imu, noise)
+    tj = Path(exp.run_dir) / "derived" / "track.json"
+    if tj.is_file():
+        try:
+            info = json.loads(tj.read_text())
+            res.summary["track_clock"] = {k: v for k, v in info.items() if "clock" in k or "start" in k}
+        except json.JSONDecodeError:
+            pass
+    res.summary["run"] = str(exp.run_dir)
+    if exp.truth_path is not None:
+        res.summary["truth_rmse"] = {"smoother": truth_errors(res.state, read_truth(exp)),
+                                     "filter": truth_errors(res.filtered, read_truth(exp))}
+    if write:
+        out = derived_dir(exp)
+        write_csv(res.state, out / "state.csv")
+        atomic_write_text(out / "fusion.json", json.dumps(res.summary, indent=2, default=float))
+    return res
+
+
+def truth_errors(state, truth):
+    """RMS errors of a fused state against truth.csv (synthetic runs): position, velocity, attitude.
+
+    Returns
+    -------
+    dict: horizontal_position_m, depth_m, body_velocity_mps (3), roll_deg, pitch_deg, yaw_deg,
+    body_rate_degps (3).
+    """
+    t = state["t_s"].to_numpy(float)
+    tr = {c: np.interp(t, truth["t_s"].to_numpy(float), truth[c].to_numpy(float)) for c in truth.columns}
+    yaw_t = np.interp(t, truth["t_s"].to_numpy(float), np.unwrap(truth["yaw_rad"].to_numpy(float)))
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))
+    return {
+        "horizontal_position_m": rms(np.hypot(state["x_m"] - tr["x_m"], state["y_m"] - tr["y_m"])),
+        "depth_m": rms(state["z_m"] - tr["z_m"]),
+        "body_velocity_mps": [rms(state[c] - tr[c]) for c in ("u_mps", "v_mps", "w_mps")],
+        "roll_deg": rms(state["roll_rad"] - tr["roll_rad"]) / _DEG,
+        "pitch_deg": rms(state["pitch_rad"] - tr["pitch_rad"]) / _DEG,
+        "yaw_deg": rms(wrap_angle(state["yaw_rad"].to_numpy(float) - yaw_t)) / _DEG,
+        "body_rate_degps": [rms(state[c] - tr[c]) / _DEG for c in ("p_radps", "q_radps", "r_radps")],
+    }

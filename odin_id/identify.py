@@ -48,7 +48,7 @@ from odin_id.fusion import FusionNoise, imu_yaw_channel, measurement_channels, w
 from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
 from odin_id.thrusters import pl_basis
 
-__all__ = ["PARAM_GROUPS", "FitRun", "FitResult", "identify", "parameter_layout", "equation_error_fit",
+__all__ = ["PARAM_GROUPS", "FitRun", "FitResult", "identify", "load_fit_run", "fit_runs", "write_fit_outputs", "parameter_layout", "equation_error_fit",
            "output_error_fit", "predict_windows", "control_basis"]
 
 _STATE_COLS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad",
@@ -63,9 +63,10 @@ PARAM_GROUPS = tuple(_MODEL_GROUPS) + ("thrusters",) + tuple(f"thrusters.{n}" fo
 """Groups for ``free``/``fix``: the model groups, all thruster maps, or one thruster's map."""
 
 # prior on the IMU roll/pitch bias [rad] (documented IMU spec) and continuity noise per state
-_IMU_BIAS_PRIOR = 0.1 * np.pi / 180
+_IMU_BIAS_PRIOR = 0.2 * np.pi / 180   # IMU roll/pitch bias spec (docs/synth.md)
 _CONTINUITY_SD = np.array([2e-3] * 3 + [np.deg2rad(0.1)] * 3 + [2e-3] * 3 + [np.deg2rad(0.2)] * 3)
 _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
+_WINDOW_REJECT = 3.0      # windows with residual RMS above 3x the median (and above 3) are left out
 _MIN_EXCITATION_S = 1.0    # a thruster map point needs this much basis weight x time to be fitted
 
 
@@ -480,6 +481,24 @@ class _Problem:
             for m in s.meas:
                 self.sigma.setdefault(m["name"], float(np.median(m["sigma"])))
         self.nominal = dict(self.sigma)
+        self.window_ok = [np.ones(s.W, bool) for s in self.sh]
+
+    def window_rms(self, z, theta_full):
+        """Normalised residual RMS of every window (list per run)."""
+        _, x0s, biases = self.unpack(z, theta_full)
+        th = self.unpack(z, theta_full)[0]
+        p, nw = self.layout.split(th)
+        out = []
+        for ir, (s, x0) in enumerate(zip(self.sh, x0s)):
+            X = s.simulate(x0, p, nw)
+            ss, nn = np.zeros(s.W), np.zeros(s.W)
+            for m in s.meas:
+                e = _predict_meas(X, m, s.K, biases[ir]) / self.sigma[m["name"]]
+                w = m["step"] // s.K
+                np.add.at(ss, w, e * e)
+                np.add.at(nn, w, 1)
+            out.append(np.sqrt(ss / np.maximum(nn, 1)))
+        return out
 
     def set_free(self, free):
         self.free = free
@@ -526,9 +545,11 @@ class _Problem:
                 X = s.simulate(x0, p, nw)
             colmap = np.concatenate([xoff + np.arange(12)[None, :] + 12 * np.arange(s.W)[:, None]
                                      * np.ones((1, 12), int), np.tile(np.arange(self.nth), (s.W, 1))], axis=1)
+            ok = self.window_ok[ir]
             for m in s.meas:
                 e = _predict_meas(X, m, s.K, biases[ir])
-                sg = sigma[m["name"]]
+                keep = ok[m["step"] // s.K]
+                sg = sigma[m["name"]] / keep        # dropped windows: infinite noise, zero weight
                 res.append(e / sg)
                 row_ch.append(np.full(e.size, m["name"], dtype=object))
                 phys.setdefault(s.name, {})[m["name"]] = (m["t"], e)
@@ -536,7 +557,7 @@ class _Problem:
                     st = m["step"]
                     w, j = st // s.K, st % s.K
                     a = m["alpha"][:, None]
-                    D = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg   # (n, 12 + nth)
+                    D = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[:, None]
                     nrow = e.size
                     rr = r0 + np.arange(nrow)
                     rows.append(np.repeat(rr, D.shape[1]))
@@ -545,7 +566,7 @@ class _Problem:
                     if m["name"] in ("imu_roll", "imu_pitch"):
                         rows.append(rr)
                         cols.append(np.full(nrow, boff + 2 * ir + (m["name"] == "imu_pitch")))
-                        vals.append(np.full(nrow, 1.0 / sg))
+                        vals.append(1.0 / sg)
                 r0 += e.size
             if self.continuity and s.W > 1:
                 e = (X[:-1, -1] - x0[1:]) / _CONTINUITY_SD         # (W-1, 12)
@@ -588,21 +609,27 @@ class _Problem:
         return sp.diags(f) @ J
 
 
-def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None):
-    """Levenberg-Marquardt with Marquardt scaling on the sparse Jacobian's normal equations."""
+def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=None):
+    """Levenberg-Marquardt with Marquardt scaling on the sparse Jacobian's normal equations.
+
+    `active` (bool mask over z): only these unknowns move (the others are held).
+    """
     z = z0.copy()
+    act = np.ones(z.size, bool) if active is None else np.asarray(active, bool)
     r, J = problem.residuals(z, theta_full, jac=True)
     cost = 0.5 * r @ r
     lam = 1e-3
     it = 0
     for it in range(1, max_iter + 1):
-        N = (J.T @ J).toarray()
-        g = J.T @ r
+        Ja = J[:, np.flatnonzero(act)]
+        N = (Ja.T @ Ja).toarray()
+        g = Ja.T @ r
         dN = np.maximum(np.diag(N), 1e-12 * max(np.diag(N).max(), 1.0))
         improved = False
         for _ in range(12):
             try:
-                dz = -np.linalg.solve(N + lam * np.diag(dN), g)
+                dz = np.zeros(z.size)
+                dz[act] = -np.linalg.solve(N + lam * np.diag(dN), g)
             except np.linalg.LinAlgError:
                 lam *= 10
                 continue
@@ -632,7 +659,7 @@ def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None):
 
 
 def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0, continuity=False,
-                     max_iter=30, progress=False):
+                     max_iter=30, progress=False, covariance=True):
     """Stage 2: multiple-shooting output-error fit. Returns (theta, info dict)."""
     prob = _Problem(runs, layout, params, window_s, continuity)
     prob.set_free(free)
@@ -641,7 +668,22 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0, cont
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=2 * max_iter, desc="odin fit (output error)", unit="it", leave=False)
+    # the windows' initial states first (parameters held): puts every window in its basin
+    hold = np.zeros(z0.size, bool)
+    hold[prob.nth:] = True
+    z0, _, _, _, it0 = _lm(prob, z0, theta_start, 8, 1e-4, progress=bar, active=hold)
+    # windows the model cannot follow even with their own initial state (a lost heading during a
+    # fast spin, a glitch) are left out of the fit, counted and reported
+    rms = prob.window_rms(z0, theta_start)
+    for ir, rw in enumerate(rms):
+        lim = max(_WINDOW_REJECT * np.median(rw), 3.0)
+        prob.window_ok[ir] = rw <= lim
     z, r, J, cost, it1 = _lm(prob, z0, theta_start, max_iter, progress=bar)
+    it1 += it0
+    if not covariance:
+        if bar is not None:
+            bar.close()
+        return prob.unpack(z, theta_start)[0], {"iterations": it1, "cost": float(cost)}
     # re-estimate the channel noise (never below the documented level), refit once
     theta, _, _ = prob.unpack(z, theta_start)
     _, phys = prob.residuals(z, theta_start, physical=True)
@@ -668,8 +710,15 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0, cont
             "cand_of_col": prob.cand_of_col, "iterations": it1 + it2, "cost": float(cost),
             "sigma": {k: {"documented": prob.nominal[k], "estimated": est[k], "autocorr_inflation": infl[k],
                           "used_for_errors": used[k]} for k in prob.sigma},
-            "residuals": phys, "imu_bias_rad": biases, "x0": x0s}
+            "residuals": phys, "imu_bias_rad": biases, "x0": x0s,
+            "windows": {s.name: {"total": int(s.W), "left_out": int((~ok).sum()),
+                                 "left_out_start_s": [float(t) for t in s.t_win0[~ok]]}
+                        for s, ok in zip(prob.sh, prob.window_ok)}}
     return theta, info
+
+
+def _window_schedule(window_s):
+    return [window_s]
 
 
 def _lag1(series):
@@ -772,7 +821,14 @@ def identify(runs, params, free=None, fix=(), window_s=5.0, continuity=False, ma
             notes[i] = (f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
                         f"(need {_MIN_EXCITATION_S} s)") if lay.newton_idx[i] >= 0 else "not excited by the runs"
     if stage2:
-        theta, info2 = output_error_fit(runs, lay, params, th1, free, window_s, continuity, max_iter, progress)
+        # continuation: short windows first (nearly linear in the unknowns: a safe basin), then
+        # the full window length from there
+        theta_s = th1
+        for w in _window_schedule(window_s):
+            theta_s, info_w = output_error_fit(runs, lay, params, theta_s, free, w, continuity,
+                                               max_iter if w == window_s else 10, progress,
+                                               covariance=(w == window_s))
+        theta, info2 = theta_s, info_w
         cov, crlb = info2["cov"], info2["crlb_cov"]
         cols = info2["cand_of_col"]
     else:
@@ -855,3 +911,135 @@ def identify(runs, params, free=None, fix=(), window_s=5.0, continuity=False, ma
     sig = info2["sigma"] if info2 else {}
     return FitResult(True, 0, "ok", newp, table, pairs, res, sig,
                      info2["iterations"] if info2 else 0, info2["cost"] if info2 else float("nan"))
+
+
+# ---------------------------------------------------------------------------------------------------
+# run folders, outputs, report
+def load_fit_run(run_dir):
+    """FitRun of a fused run folder (derived/state.csv, fusion.json, track, logs).
+
+    Raises
+    ------
+    ValueError
+        Naming the missing file (run `odin fuse` first) or the invalid log.
+    """
+    import json
+    from pathlib import Path
+
+    from odin_id.fusion import noise_from_config
+    from odin_id.runs import read_depth, read_experiment, read_imu, read_log_csv, read_thrusters
+    exp = read_experiment(run_dir)
+    der = Path(exp.run_dir) / "derived"
+    for f in ("state.csv", "fusion.json", "track.csv"):
+        if not (der / f).is_file():
+            raise ValueError(f"{der / f} not found: run `odin fuse {exp.run_dir}` first")
+    state = read_log_csv(der / "state.csv", ("t_s",) + _STATE_COLS + _ACC_COLS)
+    try:
+        summary = json.loads((der / "fusion.json").read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{der / 'fusion.json'} is not valid JSON: {exc}") from None
+    noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
+    track = read_log_csv(der / "track.csv", ("t_s", "x_m", "y_m"), allow_nan=True)
+    return FitRun.from_frames(state, read_thrusters(exp), track, read_depth(exp), read_imu(exp), summary,
+                              noise, name=str(exp.run_dir))
+
+
+def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.0, progress=False):
+    """Fit from run folders; evaluate the prediction error on a held-out run.
+
+    Returns
+    -------
+    (FitResult, report dict)
+    """
+    from odin_id.params import load_params
+    params = params if params is not None and not isinstance(params, str) else load_params(params)
+    runs = [load_fit_run(d) for d in run_dirs]
+    res = identify(runs, params, free=free, fix=fix, window_s=window_s, progress=progress,
+                   source=[str(d) for d in run_dirs])
+    report = {"format": "odin-fit-report/1", "runs": [str(d) for d in run_dirs],
+              "start_params": {"name": params.name, "sha256": params.sha256},
+              "refit_params_sha256": res.params.sha256, "iterations": res.iterations,
+              "channel_noise": res.channel_sigma,
+              "parameters": json_table(res.table), "correlations_above_0.9": res.correlations,
+              "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
+              "weak": list(res.table.name[res.table.identifiability == "weak"])}
+    if holdout is not None:
+        hr = load_fit_run(holdout)
+        before = predict_windows(hr, params)
+        after = predict_windows(hr, res.params)
+        report["holdout"] = {"run": str(holdout), "horizon_s": 10.0,
+                             "position_rmse_m": {"start": before["position_rmse_m"],
+                                                 "refit": after["position_rmse_m"]},
+                             "depth_rmse_m": {"start": before["depth_rmse_m"], "refit": after["depth_rmse_m"]}}
+        report["_holdout_series"] = (before, after)
+    return res, report
+
+
+def json_table(table):
+    rows = []
+    for rec in table.to_dict("records"):
+        rows.append({k: (None if isinstance(v, float) and not np.isfinite(v) else
+                         (float(v) if isinstance(v, (np.floating, float)) else
+                          (bool(v) if isinstance(v, (np.bool_, bool)) else v))) for k, v in rec.items()})
+    return rows
+
+
+def write_fit_outputs(res, report, out_dir):
+    """Write params.toml, report.json and the PNG plots into `out_dir` (atomically, each file)."""
+    import json
+    from pathlib import Path
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir
+    from odin_id.params import save_params
+    out = ensure_writable_dir(Path(out_dir))
+    series = report.pop("_holdout_series", None)
+    figs = {}
+    # residuals of stage 2 per channel
+    chans = sorted({c for r in res.residuals.values() for c in r})
+    if chans:
+        fig, axs = plt.subplots(len(chans), 1, figsize=(10, 1.8 * len(chans)), sharex=True, squeeze=False)
+        for ax, c in zip(axs[:, 0], chans):
+            for run, d in res.residuals.items():
+                if c in d:
+                    t, e = d[c]
+                    scale = 180 / np.pi if c.startswith(("imu", "video_heading")) else 100.0
+                    ax.plot(t, e * scale, ".", ms=1)
+            ax.set_ylabel(c + (" [deg]" if c.startswith(("imu", "video_heading")) else " [cm]"), fontsize=7)
+        axs[-1, 0].set_xlabel("t [s] (vehicle clock)")
+        fig.suptitle("output-error residuals (measured - model)")
+        figs["residuals.png"] = fig
+    # parameter change with 95 % intervals
+    tab = res.table[res.table.fitted]
+    if len(tab):
+        fig, ax = plt.subplots(figsize=(10, max(3, 0.16 * len(tab))))
+        rel = (tab.value - tab.start) / np.maximum(np.abs(tab.start), 1e-3)
+        err = 1.96 * tab.se / np.maximum(np.abs(tab.start), 1e-3)
+        y = np.arange(len(tab))
+        ax.errorbar(100 * rel, y, xerr=100 * np.minimum(err, 10), fmt="o", ms=3)
+        ax.set_yticks(y, tab.name, fontsize=6)
+        ax.axvline(0, color="k", lw=0.5)
+        ax.set_xlabel("refit vs start [%] with 95 % interval")
+        figs["parameters.png"] = fig
+    if series is not None:
+        before, after = series
+        fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+        for ax, c, lab in zip(axs, ("video_x", "video_y", "depth"), ("x [m]", "y [m]", "depth [m]")):
+            ax.plot(before[c]["t"], before[c]["meas"], "k.", ms=1, label="measured")
+            ax.plot(before[c]["t"], before[c]["pred"], "-", lw=0.8, label="start params (10 s windows)")
+            ax.plot(after[c]["t"], after[c]["pred"], "-", lw=0.8, label="refit (10 s windows)")
+            ax.set_ylabel(lab)
+        axs[0].legend(fontsize=7)
+        axs[-1].set_xlabel("t [s]")
+        fig.suptitle("held-out run: measured vs predicted")
+        figs["holdout.png"] = fig
+    save_params(res.params, out / "params.toml")
+    atomic_write_text(out / "report.json", json.dumps(report, indent=2, default=float))
+    for name, fig in figs.items():
+        with atomic_path(out / name, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=110)
+        plt.close(fig)
+    return out

@@ -164,7 +164,7 @@ def write_run(run, folder, with_track=True, with_truth=True):
     folder = Path(folder)
     (folder / "derived").mkdir(parents=True, exist_ok=True)
     (folder / "experiment.toml").write_text(
-        '[run]\nname = "idsim"\n\n[logs]\nimu = "imu.csv"\ndepth = "depth.csv"\nthrusters = "thrusters.csv"\n')
+        '[run]\nname = "idsim"\n\n[pool]\nlength_m = 25.0\nwidth_m = 16.0\ndepth_m = 5.0\n\n[logs]\nimu = "imu.csv"\ndepth = "depth.csv"\nthrusters = "thrusters.csv"\n')
     write_csv(run.imu, folder / "imu.csv")
     write_csv(run.depth, folder / "depth.csv")
     write_csv(run.thrusters, folder / "thrusters.csv")
@@ -174,3 +174,45 @@ def write_run(run, folder, with_track=True, with_truth=True):
         write_csv(run.track, folder / "derived" / "track.csv")
         (folder / "derived" / "track.json").write_text(json.dumps({"clock_offset_s": 0.0}))
     return folder
+
+
+def track_from_truth(truth, seed=0, xy_sd=0.01, heading_sd_deg=2.0):
+    """A video track (derived/track.csv columns) from truth.csv + noise, for runs made without video."""
+    rng = np.random.default_rng(500 + seed)
+    t_end = float(truth["t_s"].iloc[-1])
+    tv = np.arange(0.3, t_end, VIDEO_DT)
+    tt = truth["t_s"].to_numpy(float)
+    x = np.interp(tv, tt, truth["x_m"])
+    y = np.interp(tv, tt, truth["y_m"])
+    yaw = np.interp(tv, tt, np.unwrap(truth["yaw_rad"].to_numpy(float)))
+    n = tv.size
+    lost = rng.uniform(size=n) < 0.01
+    vis = np.ones(n, bool)
+    k = 0
+    while k < n:
+        k += int(rng.uniform(4, 10) * 30)
+        vis[k:k + int(rng.uniform(0.5, 2) * 30)] = False
+        k += 60
+    hd = yaw + rng.normal(0, np.deg2rad(heading_sd_deg), n)
+    return pd.DataFrame({"t_s": tv, "frame": np.arange(n), "u_px": np.nan, "v_px": np.nan,
+                         "x_m": np.where(lost, np.nan, x + rng.normal(0, xy_sd, n)),
+                         "y_m": np.where(lost, np.nan, y + rng.normal(0, xy_sd, n)),
+                         "heading_rad": np.where(vis & ~lost, (hd + np.pi) % (2 * np.pi) - np.pi, np.nan),
+                         "confidence": np.where(lost, 0.0, 0.95), "lost": lost.astype(int)})
+
+
+def synth_run(folder, seconds=60, seed=0, tether=False):
+    """`odin synth --excite --no-video` (the project's generator) plus a track.csv from truth + noise."""
+    from odin_id.runs import read_truth
+    from odin_id.synth import SynthConfig, generate_run  # noqa: F401  (generator API)
+    import subprocess
+    import sys
+    cmd = [sys.executable, "-m", "odin_id", "synth", str(folder), "--excite", "--no-video", "--seconds",
+           str(seconds), "--seed", str(seed), "--quiet", "--force"] + ([] if tether else ["--no-tether"])
+    subprocess.run(cmd, check=True, capture_output=True)
+    tr = track_from_truth(read_truth(folder), seed)
+    (Path(folder) / "derived").mkdir(exist_ok=True)
+    write_csv(tr, Path(folder) / "derived" / "track.csv")
+    (Path(folder) / "derived" / "track.json").write_text(json.dumps({"clock_offset_s": 0.0,
+                                                                      "source": "truth + noise"}))
+    return Path(folder)

@@ -1,0 +1,54 @@
+"""`odin fit RUN_DIR [RUN_DIR ...]`: refit drag, CB and thruster maps from fused runs."""
+from __future__ import annotations
+
+
+def register(sub):
+    from odin_id.identify import PARAM_GROUPS
+    p = sub.add_parser(
+        "fit", help="refit drag, centre of buoyancy and thruster maps from fused runs",
+        description="Identify the ODIN model from one or more fused runs (run `odin fuse` first): stage 1 "
+                    "equation error (weighted linear least squares, a unique start), stage 2 multiple-shooting "
+                    "output error against the measurements (video, depth, IMU). Writes "
+                    "FIRST_RUN/derived/fit/params.toml (with a [fit] section), report.json (value, standard "
+                    "error, 95 %% interval, Cramer-Rao bound and identifiability of every parameter, correlations "
+                    "above 0.9) and PNG plots. Masses, inertias and added masses stay fixed "
+                    "(docs/identification.md).")
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="fused run folders")
+    p.add_argument("--holdout", metavar="RUN_DIR", help="fused run for the prediction check (not fitted)")
+    p.add_argument("--params", metavar="P.toml", help="starting/fixed parameters (default: packaged Table 2)")
+    p.add_argument("--fix", action="append", default=[], metavar="GROUP",
+                   help=f"keep a parameter group fixed (repeatable): {', '.join(PARAM_GROUPS)}")
+    p.add_argument("--free", action="append", default=[], metavar="GROUP",
+                   help="fit only these groups (repeatable; default: all)")
+    p.add_argument("--window", type=float, default=5.0, metavar="S",
+                   help="multiple-shooting window [s] (default 5)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from pathlib import Path
+
+    from odin_id.identify import fit_runs, write_fit_outputs
+    from odin_id.params import load_params
+
+    params = load_params(args.params)
+    res, report = fit_runs(args.runs, params, holdout=args.holdout, free=args.free or None, fix=args.fix,
+                           window_s=args.window, progress=True)
+    out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
+    write_fit_outputs(res, report, out)
+    tab = res.table
+    print(f"refit from {len(args.runs)} run(s), {res.iterations} iterations -> {out}/params.toml, report.json")
+    for r in tab.itertuples():
+        if r.identifiability == "fixed" and not r.note:
+            continue
+        se = f"+- {r.se:.3g}" if r.se == r.se else ""
+        print(f"  {r.name:18s} {r.value: .5g} {se:12s} [{r.unit}] {r.identifiability}"
+              + (f"  ({r.note})" if r.note else ""))
+    if res.correlations:
+        print(f"  {len(res.correlations)} parameter pairs correlated above 0.9 (see report.json)")
+    if "holdout" in report:
+        h = report["holdout"]["position_rmse_m"]
+        print(f"  held-out {args.holdout}: position RMSE (10 s predictions) start {100 * h['start']:.1f} cm, "
+              f"refit {100 * h['refit']:.1f} cm")
+    return 0

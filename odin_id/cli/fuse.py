@@ -1,0 +1,51 @@
+"""`odin fuse RUN_DIR`: Kalman filter + RTS smoother over the run's track, depth and IMU logs."""
+from __future__ import annotations
+
+import json
+
+
+def register(sub):
+    p = sub.add_parser(
+        "fuse", help="smooth video track + depth + IMU into states with standard deviations",
+        description="Fuse a run folder: a constant-acceleration Kalman filter and Rauch-Tung-Striebel smoother "
+                    "over derived/track.csv (x, y, heading), the depth log and the IMU angles, each at its own "
+                    "rate and noise, with gaps, Mahalanobis gating and angle wrap-around. Writes "
+                    "RUN_DIR/derived/state.csv (eta, nu, Omega, accelerations and a standard deviation for each, "
+                    "on a uniform time base) and derived/fusion.json. Noise levels: the [fusion] table of "
+                    "experiment.toml over the documented sensor specs (docs/identification.md).")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="run folder with derived/track.csv (from `odin track`)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="output rate [Hz] (default 50)")
+    p.add_argument("--json", action="store_true", help="print the fusion summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from dataclasses import replace
+
+    from odin_id.fusion import fuse_run, noise_from_config
+    from odin_id.runs import read_experiment
+
+    noise = None
+    if args.rate is not None:
+        exp = read_experiment(args.run_dir)
+        noise = replace(noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]"),
+                        rate_hz=args.rate)
+    res = fuse_run(args.run_dir, noise)
+    s = res.summary
+    if args.json:
+        print(json.dumps(s, default=float))
+        return 0
+    print(f"fused {args.run_dir}: {s['t_start_s']:.2f} .. {s['t_end_s']:.2f} s at {s['rate_hz']:g} Hz "
+          f"({s['n_out']} states) -> derived/state.csv, derived/fusion.json")
+    for name, c in s["sources"].items():
+        extra = f", {c['not_used_rate_limited']} not used (IMU rate limit)" if "not_used_rate_limited" in c else ""
+        print(f"  {name:14s} {c['used']:6d} used, {c['rejected_by_gate']:4d} rejected by the gate, "
+              f"normalised innovation RMS {c['normalised_innovation_rms']:.2f}{extra}")
+    if "truth_rmse" in s:
+        for k in ("smoother", "filter"):
+            e = s["truth_rmse"][k]
+            print(f"  vs truth ({k}): position {100 * e['horizontal_position_m']:.2f} cm, depth "
+                  f"{100 * e['depth_m']:.2f} cm, body velocity "
+                  f"{', '.join(f'{100 * v:.2f}' for v in e['body_velocity_mps'])} cm/s, roll/pitch/yaw "
+                  f"{e['roll_deg']:.2f}/{e['pitch_deg']:.2f}/{e['yaw_deg']:.2f} deg")
+    return 0
