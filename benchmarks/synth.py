@@ -3,8 +3,9 @@
     python benchmarks/synth.py              # all three, in a temporary folder
     python benchmarks/synth.py --example example_run
 
-Prints wall times of the truth simulation, the video (render + encode) and the whole run, and the
-render rate in frames per second. Timings on a loaded machine are inflated: re-run on a quiet one.
+Prints wall times of the truth simulation, the video (render + encode) and the whole run, the
+render rate in frames per second, and the process CPU time (less sensitive to other load; OpenCV may
+use a second thread). Timings on a loaded machine are inflated: re-run on a quiet one.
 """
 import argparse
 import dataclasses
@@ -16,14 +17,14 @@ from odin_id.synth import EXAMPLES, SynthConfig, example_config, generate_run
 
 
 def one(label, out, cfg):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = generate_run(out, dataclasses.replace(cfg, progress=False))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     fr = res.n_frames / res.wall_s["video_s"] if res.n_frames else float("nan")
     size = sum(p.stat().st_size for p in Path(out).iterdir()) / 1e6
     print(f"{label:16s} {res.seconds:6.1f} s run, {res.n_frames:5d} frames {cfg.size[0]}x{cfg.size[1]} {cfg.codec}: "
           f"truth {res.wall_s['truth_s']:6.1f} s, video {res.wall_s.get('video_s', 0):6.1f} s "
-          f"({fr:5.1f} frames/s), total {wall:6.1f} s, {size:6.1f} MB")
+          f"({fr:5.1f} frames/s), total {wall:6.1f} s wall / {cpu:6.1f} s CPU, {size:6.1f} MB")
 
 
 def main():

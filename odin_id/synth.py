@@ -443,13 +443,13 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
             scene = PoolScene(*pool)
             renderer = Renderer(cam, scene, effects, seed=seed, duration_s=n_frames / cfg.fps)
             video_file = "video" + CODECS[cfg.codec][1]
-            centres = write_video(tmp / video_file, renderer, poses, cfg.fps, cfg.codec, blur, cfg.progress)
+            centres, occluded = write_video(tmp / video_file, renderer, poses, cfg.fps, cfg.codec, blur, cfg.progress)
             walls["video_s"] = time.perf_counter() - t0
             px, pool_xy = measure_markers(renderer, rng(9))
             camera_setup = CameraSetup(np.asarray(c["position_m"], float), np.round(px, 2), pool_xy,
                                        cam.matrix, cam.distortion)
             pd.DataFrame({"frame": np.arange(n_frames), "t_s": np.round(tf, 6), "u_px": centres[:, 0],
-                          "v_px": centres[:, 1]}).to_csv(tmp / "truth_pixels.csv", index=False, float_format="%.6f")
+                          "v_px": centres[:, 1], "occluded": occluded.astype(int)}).to_csv(tmp / "truth_pixels.csv", index=False, float_format="%.6f")
 
         name = cfg.name or out.name
         write_experiment(tmp, name=name, pool=PoolGeometry(*pool, 1.333), camera=camera_setup, video_file=video_file,

@@ -554,7 +554,10 @@ def write_video(path, renderer, poses, fps=30.0, codec="ffv1", blur_poses=None, 
 
     Returns
     -------
-    ndarray, shape (n, 2): the image of the sphere centre in each frame [px].
+    centres : ndarray, shape (n, 2)
+        The image of the sphere centre in each frame [px].
+    occluded : ndarray of bool, shape (n,)
+        Frames in which a board covers the vehicle.
     """
     if codec not in CODECS:
         raise ValueError(f"unknown codec {codec!r}; choose one of {', '.join(CODECS)}")
@@ -564,12 +567,14 @@ def write_video(path, renderer, poses, fps=30.0, codec="ffv1", blur_poses=None, 
     if not wr.isOpened():
         raise RuntimeError(f"OpenCV cannot write {codec} video to {str(path)!r}")
     centres = np.empty((len(poses), 2))
+    occluded = np.zeros(len(poses), dtype=bool)
     try:
         for k in tqdm(range(len(poses)), desc="render", unit="frame", disable=not progress, leave=False):
             bp = None if blur_poses is None else blur_poses[k]
             frame, info = renderer.render(k, poses[k], bp, t_s=k / fps)
             wr.write(frame)
             centres[k] = info["centre_px"]
+            occluded[k] = info["occluded"]
     finally:
         wr.release()
-    return centres
+    return centres, occluded

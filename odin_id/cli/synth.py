@@ -22,6 +22,17 @@ def _pose(text):
     return tuple(v)
 
 
+def _occlusion(text):
+    import argparse
+    try:
+        t0, dur = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"occlusion must be T0:DURATION in seconds, got {text!r}") from None
+    if t0 < 0 or dur <= 0:
+        raise argparse.ArgumentTypeError(f"occlusion needs T0 >= 0 and DURATION > 0, got {text!r}")
+    return t0, dur
+
+
 def register(sub):
     p = sub.add_parser(
         "synth", help="generate a synthetic pool run with ground truth (video, IMU, depth, thruster logs)",
@@ -52,6 +63,9 @@ def register(sub):
                    "experiment.toml (by default the tracker must estimate it)")
     p.add_argument("--no-tether", action="store_true", help="switch the unmodelled tether drag off")
     p.add_argument("--no-effects", action="store_true", help="render without water/camera effects")
+    p.add_argument("--occlude", type=_occlusion, action="append", metavar="T0:DUR",
+                   help="cover the vehicle with a floating board from video time T0 (s after frame 0) for DUR s "
+                        "(repeatable)")
     p.add_argument("--start", type=_pose, metavar="X,Y,Z,YAW", help="start pose in the pool (default: a plan's "
                    "path centred in the pool at 0.6 m depth; the pool centre at 2 m for --excite)")
     p.add_argument("--preview", action="store_true", help="also write preview.png: the path on the pool outline")
@@ -61,14 +75,20 @@ def register(sub):
 
 
 def run(args):
+    import dataclasses
+
     from odin_id.synth import SynthConfig, generate_run
     from video.render import RenderEffects
+
+    effects = RenderEffects.none() if args.no_effects else RenderEffects()
+    if args.occlude:
+        effects = dataclasses.replace(effects, occlusions=tuple(args.occlude))
 
     cfg = SynthConfig(plan_path=args.plan, excite=args.excite, truth_params_path=args.truth_params, seed=args.seed,
                       seconds=args.seconds, size=args.size, fps=args.fps, codec=args.codec.lower(),
                       video=not args.no_video, known_clock=args.known_clock, preview=args.preview,
                       tether_N_s_per_m=0.0 if args.no_tether else 1.5, start_pose=args.start,
-                      effects=RenderEffects.none() if args.no_effects else None, progress=not args.quiet)
+                      effects=effects, progress=not args.quiet)
     res = generate_run(args.out_dir, cfg, force=args.force)
     print(f"run written to {res.run_dir}: {res.seconds:.2f} s of truth and logs, {res.n_frames} video frames"
           + (f", video starts at vehicle time {res.video_start_s:.4f} s (in truth.json)" if res.n_frames else ""))
