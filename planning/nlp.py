@@ -58,9 +58,10 @@ _NZ = NX + 1            # NLP stage state: scaled x and tau
 _NPAR = 27 + 2 * NU + 3 + NU * NU  # model p, control centre, half-range, dt0 = T0/N, w, 1/T0, W (6x6)
 _TAU_BOUNDS = (0.05, 20.0)
 _PITCH_BOX = 1.45        # default |theta| bound [rad], away from the Euler singularity at pi/2
-_COARSE_NODES = 200      # grid of the multi-start and warm-start solves
+_COARSE_NODES = 100      # grid of the multi-start and warm-start solves
 _REFINE_ABOVE = 250      # finer grids are warm-started from a coarse solution
-_COMPILE_ABOVE = 300     # from this grid on the stage derivatives are compiled to C (cached)
+_COARSE_TOL = 1e-5      # IPOPT tolerance of coarse solves that only warm-start a finer one
+_COMPILE_ABOVE = 150     # from this grid on the stage derivatives are compiled to C (cached)
 
 
 def _heun(f, x, u, p, h):
@@ -195,7 +196,10 @@ def _compiled(fun):
         cg = ca.CodeGenerator(f"{fun.name()}.c")
         cg.add(fun)
         cg.generate(tmp + os.sep)
-        src = Path(tmp, f"{fun.name()}.c").read_text()
+        # the shared build flags hide symbols by default: export the generated entry points
+        src = '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n' + \
+            Path(tmp, f"{fun.name()}.c").read_text()
+        Path(tmp, f"{fun.name()}.c").write_text(src)
         digest = hashlib.sha256((src + ca.__version__).encode()).hexdigest()[:16]
         lib = _cache_dir() / f"{fun.name()}_{digest}.so"
         if not lib.is_file():
@@ -255,7 +259,7 @@ def _ccs(nrow, ncol, rows, cols):
 
 
 @functools.lru_cache(maxsize=16)
-def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False):
+def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False, tol=1e-8):
     """The NLP solver for `nodes` intervals (cached per process).
 
     Variables, stage-wise: z_k = (xs_k (12), tau_k, us_k (6)) for k < N, then (xs_N, tau_N).
@@ -307,12 +311,12 @@ def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False):
     opts.update({"print_time": False, "error_on_fail": False})
     if solver.startswith("ipopt"):
         opts.update({"ipopt.print_level": 5 if verbose else 0, "ipopt.sb": "yes",
-                     "ipopt.max_iter": int(max_iter), "ipopt.tol": 1e-8, "ipopt.acceptable_tol": 1e-6,
+                     "ipopt.max_iter": int(max_iter), "ipopt.tol": tol, "ipopt.acceptable_tol": max(1e-6, 10 * tol),
                      "ipopt.acceptable_iter": 10, "ipopt.mumps_pivot_order": 5})
     else:
         opts.update({"structure_detection": "auto", "equality": [True] * ng,
                      "fatrop.print_level": 5 if verbose else 0, "fatrop.max_iter": int(max_iter),
-                     "fatrop.tol": 1e-8, "fatrop.acceptable_tol": 1e-6})
+                     "fatrop.tol": tol, "fatrop.acceptable_tol": max(1e-6, 10 * tol)})
     if warm and solver.startswith("ipopt"):
         opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
                      "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
@@ -438,7 +442,7 @@ def _resample_multipliers(r, nodes):
 
 # -- one solve ------------------------------------------------------------------------------------
 def _solve_once(params, start, target, x_guess, u_guess, T_guess, nodes, scheme, solver, lbx_state, ubx_state,
-                energy_weight, max_iter, verbose, warm=None):
+                energy_weight, max_iter, verbose, warm=None, tol=1e-8):
     lo, hi = params.control_bounds
     uc, ur = (hi + lo) / 2, (hi - lo) / 2
     W = thrust_effort_matrix(params)
@@ -447,7 +451,7 @@ def _solve_once(params, start, target, x_guess, u_guess, T_guess, nodes, scheme,
     S = STATE_SCALE
     tb = time.perf_counter()
     nlp = _build(nodes, scheme, solver, int(max_iter), bool(verbose), tuple(sorted(_OPTIONS[solver].items())),
-                 warm is not None)
+                 warm is not None, tol)
     build_s = time.perf_counter() - tb
     xs0 = np.clip(x_guess, lbx_state, ubx_state) / S
     xs0[0], xs0[-1] = start / S, target / S
@@ -503,7 +507,7 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
         or pure-motion plan). Default: a smooth straight-line motion with holding controls.
     starts : int, default 1
         Number of starts: the guess and ``starts - 1`` seeded perturbations of it (random attitude
-        bumps, time scale and control noise), each solved on a 200-interval grid; the best is
+        bumps, time scale and control noise), each solved on a 100-interval grid; the best is
         refined on the full grid.
     seed : int, default 0
         Seed of the perturbations (the result is deterministic for a given seed).
@@ -567,7 +571,7 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
     for i in range(starts):
         xg, ug, Tg = (x0, u0, T0) if i == 0 else _perturbed(x0, u0, T0, rng, lo, hi)
         r = _solve_once(params, start, target, xg, ug, Tg, coarse, scheme, solver, lower, upper,
-                        float(energy_weight), max_iter, verbose)
+                        float(energy_weight), max_iter, verbose, tol=_COARSE_TOL if coarse < nodes else 1e-8)
         log.append(_log_entry(r, i))
         if r["ok"] and (best is None or r["cost"] < best["cost"] - 1e-9):
             best = r
