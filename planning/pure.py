@@ -112,19 +112,27 @@ def _motion(params, x0, axis, distance, hold, ramp_s, settle):
     R = _rotation(x0)
     direction = R[:, axis] if axis < 3 else None
 
-    def arcs(d):
-        d = np.maximum(np.abs(d), max(ramp_s, 1e-3))
-        dur = [d[0], d[1]] + ([ramp_s] if settle else [])
-        ctl = [acc, dec] + ([hold] if settle else [])
+    def arcs(d, scaled=False):
+        """d = (accelerate, decelerate) durations, or with `scaled` (accelerate duration, braking fraction)
+        for motions whose braking is shorter than the ramp (the braking arc then lasts exactly ramp_s)."""
+        if scaled:
+            frac = float(np.clip(d[1], 0.0, 1.0))
+            dur = [max(abs(d[0]), max(ramp_s, 1e-3)), ramp_s]
+            ctl = [acc, hold + frac * (dec - hold)]
+        else:
+            d = np.maximum(np.abs(d), max(ramp_s, 1e-3))
+            dur, ctl = [d[0], d[1]], [acc, dec]
+        if settle:
+            dur, ctl = dur + [ramp_s], ctl + [hold]
         return dur, ctl
 
-    def end_state(d, prev):
-        dur, ctl = arcs(d)
+    def end_state(d, prev, scaled):
+        dur, ctl = arcs(d, scaled)
         sig = _shifted(dur, ctl, prev, ramp_s)
         return simulate(sig, params, x0=x0, t_eval=[0.0, sig.t_end]).x_final
 
-    def residual(d, prev):
-        xe = end_state(d, prev)
+    def residual(d, prev, scaled=False):
+        xe = end_state(d, prev, scaled)
         if axis < 3:
             pos = float(direction @ (xe[:3] - x0[:3]))
             return [pos - distance, xe[6 + axis] * 10.0]
@@ -196,11 +204,17 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
         hold = np.clip(holding_control(params, pose_after), lo, hi)
         arcs, residual, guess, acc, dec = _motion(params, x, axis, disp[axis], hold, ramp_s,
                                                   settle=ramp_s > 0 and not last)
-        sol, info, ier, msg = fsolve(residual, guess, args=(prev,), full_output=True, xtol=1e-12)
-        if ier != 1 and np.max(np.abs(info["fvec"])) > 1e-6:
+        scaled = False
+        sol, info, ier, msg = fsolve(residual, guess, args=(prev, False), full_output=True, xtol=1e-12)
+        if ramp_s > 0 and (np.max(np.abs(info["fvec"])) > 1e-6 or abs(sol[1]) < ramp_s):
+            # braking shorter than the ramp: brake for exactly ramp_s with a fraction of the full control
+            scaled = True
+            sol, info, ier, msg = fsolve(residual, [guess[0], 0.5], args=(prev, True), full_output=True,
+                                         xtol=1e-12)
+        if np.max(np.abs(info["fvec"])) > 1e-6:
             return PureResult(False, "no_convergence", f"pure {AXES[axis]} motion: the durations did not "
                               f"converge ({msg.strip()})", math.nan, wall_s=time.perf_counter() - t0)
-        dur, ctl = arcs(sol)
+        dur, ctl = arcs(sol, scaled)
         sig = _shifted(dur, ctl, prev, ramp_s)
         x = simulate(sig, params, x0=x, t_eval=[0.0, sig.t_end]).x_final
         durations += dur
