@@ -250,13 +250,13 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None):
 
 
 def _sorted_unique(df, what):
-    """Sort by time, drop exact duplicate lines, refuse time going backwards (after sorting: none)."""
-    df = df.drop_duplicates(subset=["t_s"], keep="first")
+    """Refuse time going backwards; drop repeated time stamps (duplicated log lines), keeping the first."""
     t = df["t_s"].to_numpy(float)
     if np.any(np.diff(t) < 0):
         k = int(np.argmax(np.diff(t) < 0))
-        raise ValueError(f"{what}: time `t_s` goes backwards at data row {k + 2}")
-    return df
+        raise ValueError(f"{what}: time `t_s` goes backwards at data row {k + 2} ({t[k + 1]} after {t[k]})")
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    return df[keep]
 
 
 def _rate_over(t, y, half_s):

@@ -742,8 +742,12 @@ def _cov(J):
 
 
 # ---------------------------------------------------------------------------------------------------
-def predict_windows(run, params, horizon_s=10.0):
-    """Open-loop predictions of `params` over windows of `horizon_s`, each from the smoothed state.
+def predict_windows(run, params, horizon_s=10.0, fit_initial=True):
+    """Open-loop predictions of `params` over windows of `horizon_s`, each from its initial state.
+
+    fit_initial : bool, default True
+        Fit each window's initial state to that window's measurements with `params` (otherwise the
+        smoothed state is used, whose velocity error alone drifts by centimetres over 10 s).
 
     Returns
     -------
@@ -751,7 +755,17 @@ def predict_windows(run, params, horizon_s=10.0):
     "position_rmse_m" (horizontal, against the video track).
     """
     sh = _Shooter(run, params, horizon_s)
-    X = sh.simulate(sh.x0_guess, params.to_vector(), np.concatenate(params.thruster_newtons))
+    x0 = sh.x0_guess
+    if fit_initial:
+        # each window's initial state fitted to its own measurements with this model (parameters
+        # held): the remaining misfit is the model's, not the smoother's initial-state error
+        lay = parameter_layout(params, free=None)
+        prob = _Problem([run], lay, params, horizon_s, False)
+        prob.set_free(np.zeros(len(lay.names), bool))
+        z0 = prob.pack(lay.theta0, [x0], np.zeros((1, 2)))
+        z, _, _, _, _ = _lm(prob, z0, lay.theta0, 6, 1e-4)
+        x0 = prob.unpack(z, lay.theta0)[1][0]
+    X = sh.simulate(x0, params.to_vector(), np.concatenate(params.thruster_newtons))
     out = {}
     for m in sh.meas:
         e = _predict_meas(X, m, sh.K, (0.0, 0.0))
