@@ -489,7 +489,7 @@ def _solve_once(params, start, target, x_guess, u_guess, T_guess, nodes, scheme,
 # -- the public entry point -----------------------------------------------------------------------
 def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, starts=1, seed=0,
               state_lower=None, state_upper=None, energy_weight=0.0, solver="ipopt", max_iter=3000,
-              verbose=False):
+              verbose=False, coarse_nodes=None):
     """Time-optimal (or time + energy) rest-to-rest motion by the direct method.
 
     Parameters
@@ -522,6 +522,10 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
         Iteration limit of each solve.
     verbose : bool, default False
         Print the solver's iteration log.
+    coarse_nodes : int, optional
+        Grid of the starts when it differs from `nodes` (their best solution, interpolated with its
+        multipliers, warm-starts the solve on `nodes`). Default: 100 when ``nodes > 250`` or
+        ``starts > 1``, else `nodes`. 0 solves every start directly on `nodes` (the plain method).
 
     Returns
     -------
@@ -558,7 +562,12 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
         return _failure("infeasible_request", refused, nodes, scheme, solver, start, target, t_call, [], starts)
 
     # base guess on the grid of the first solves
-    coarse = min(nodes, _COARSE_NODES) if (starts > 1 or nodes > _REFINE_ABOVE) else nodes
+    if coarse_nodes is None:
+        coarse = min(nodes, _COARSE_NODES) if (starts > 1 or nodes > _REFINE_ABOVE) else nodes
+    elif isinstance(coarse_nodes, (int, np.integer)) and (coarse_nodes == 0 or 4 <= coarse_nodes <= nodes):
+        coarse = int(coarse_nodes) or nodes
+    else:
+        raise ValueError(f"`coarse_nodes` must be 0 or an integer in [4, nodes = {nodes}], got {coarse_nodes!r}")
     if guess is None:
         T0 = default_time_guess(params, start, target)
         x0, u0 = _straight_line_guess(params, start, target, coarse, T0)
