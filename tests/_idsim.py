@@ -201,14 +201,15 @@ def track_from_truth(truth, seed=0, xy_sd=0.01, heading_sd_deg=2.0):
                          "confidence": np.where(lost, 0.0, 0.95), "lost": lost.astype(int)})
 
 
-def synth_run(folder, seconds=60, seed=0, tether=False):
+def synth_run(folder, seconds=60, seed=0, tether=False, truth_params=None):
     """`odin synth --excite --no-video` (the project's generator) plus a track.csv from truth + noise."""
     from odin_id.runs import read_truth
-    from odin_id.synth import SynthConfig, generate_run  # noqa: F401  (generator API)
     import subprocess
     import sys
     cmd = [sys.executable, "-m", "odin_id", "synth", str(folder), "--excite", "--no-video", "--seconds",
            str(seconds), "--seed", str(seed), "--quiet", "--force"] + ([] if tether else ["--no-tether"])
+    if truth_params:
+        cmd += ["--truth-params", str(truth_params)]
     subprocess.run(cmd, check=True, capture_output=True)
     tr = track_from_truth(read_truth(folder), seed)
     (Path(folder) / "derived").mkdir(exist_ok=True)

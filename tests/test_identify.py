@@ -1,0 +1,72 @@
+"""Identification on short synthetic runs with known truth (small, fast cases)."""
+import numpy as np
+import pytest
+
+import _idsim
+from odin_id.fusion import fuse
+from odin_id.identify import FitRun, control_basis, fit_runs, identify, parameter_layout
+from odin_id.thrusters import control_from_volts
+
+
+@pytest.fixture(scope="module")
+def run30():
+    r = _idsim.make_run(30.0, 0)
+    fr = fuse(r.track, r.depth, r.imu)
+    return r, FitRun.from_frames(fr.state, r.thrusters, r.track, r.depth, r.imu, fr.summary, name="r30")
+
+
+def test_control_basis_is_the_pl_maps_and_tcms(table2, rng):
+    V = rng.uniform(-6, 6, (50, 8))
+    M = control_basis(V, table2)
+    u = M @ np.concatenate(table2.thruster_newtons)
+    assert np.allclose(u, control_from_volts(V, table2), atol=1e-12)
+
+
+def test_parameter_groups_and_errors(table2):
+    lay = parameter_layout(table2, free=["cb"], fix=[])
+    assert [n for n, f in zip(lay.names, lay.free) if f] == ["xB", "yB", "zB"]
+    lay = parameter_layout(table2, fix=["thrusters"])
+    assert lay.free.sum() == 15
+    with pytest.raises(ValueError, match="unknown parameter group 'drag'"):
+        parameter_layout(table2, free=["drag"])
+
+
+def test_fit_recovers_cb_and_rotational_drag_with_honest_intervals(run30):
+    r, run = run30
+    truth = r.truth_params
+    start = truth.replace(cb_m=(0.0, 0.0, -0.006), rot_drag_lin=(-12.0, -12.0, -12.0))
+    res = identify([run], start, free=["cb", "rot_drag_lin"])
+    tab = res.table.set_index("name")
+    tv = dict(zip(("xB", "yB", "zB"), truth.cb_m)) | dict(zip(("rot_drag_lin_1", "rot_drag_lin_2",
+                                                               "rot_drag_lin_3"), truth.rot_drag_lin))
+    for name, t in tv.items():
+        row = tab.loc[name]
+        assert row.ci_low <= t <= row.ci_high, (name, row.value, t, row.se)
+        assert row.se >= row.crlb * (1 - 1e-9)            # never narrower than the Cramer-Rao bound
+    for name in ("xB", "yB", "zB"):
+        assert abs(tab.loc[name].value - tv[name]) < 3e-4
+    for name in ("rot_drag_lin_1", "rot_drag_lin_2"):
+        assert abs(tab.loc[name].value / tv[name] - 1) < 0.05
+    assert res.params.fit["source_runs"] == ["r30"]
+    assert "xB" in res.params.fit["standard_error"]
+
+
+def test_unexcited_axis_is_flagged_not_returned(table2):
+    r = _idsim.make_run(20.0, 1, quiet_axes=("h",))
+    fr = fuse(r.track, r.depth, r.imu)
+    run = FitRun.from_frames(fr.state, r.thrusters, r.track, r.depth, r.imu, fr.summary, name="quiet")
+    res = identify([run], r.truth_params, free=["thrusters.h1", "cb"], stage2=False)
+    tab = res.table.set_index("name")
+    for v in ("-5", "-3.5", "+5"):
+        assert tab.loc[f"h1@{v}V"].identifiability == "unidentifiable"
+        assert "not excited" in tab.loc[f"h1@{v}V"].note
+        assert tab.loc[f"h1@{v}V"].value == tab.loc[f"h1@{v}V"].start
+    assert "h1@+5V" in res.params.fit["unidentifiable"]
+
+
+def test_fit_of_an_unfused_run_fails_and_writes_nothing(tmp_path):
+    r = _idsim.make_run(10.0, 2)
+    d = _idsim.write_run(r, tmp_path / "r")
+    with pytest.raises(ValueError, match="state.csv not found: run `odin fuse"):
+        fit_runs([d])
+    assert not (d / "derived" / "fit").exists()
