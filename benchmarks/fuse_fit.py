@@ -1,0 +1,60 @@
+"""Benchmark: fuse + fit of a synthetic excitation run (default 300 s), with accuracy against truth.
+
+    python benchmarks/fuse_fit.py [SECONDS] [SEED] [--tether]
+
+Makes the run with `odin synth --excite --no-video` (the project's generator) plus a video track from
+truth + 1 cm noise (tests/_idsim.py), then times `odin fuse` and the fit, and prints the fusion errors
+and each drag/CB parameter against the truth. Timings on a shared machine are inflated.
+"""
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import _idsim  # noqa: E402
+
+from odin_id.fusion import fuse_run  # noqa: E402
+from odin_id.identify import fit_runs  # noqa: E402
+from odin_id.params import load_params  # noqa: E402
+
+
+def main():
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    seconds = float(args[0]) if args else 300.0
+    seed = int(args[1]) if len(args) > 1 else 1
+    with tempfile.TemporaryDirectory() as d:
+        run = _idsim.synth_run(Path(d) / "run", seconds, seed, tether="--tether" in sys.argv)
+        t0 = time.perf_counter()
+        fr = fuse_run(run)
+        t1 = time.perf_counter()
+        res, rep = fit_runs([run], load_params())
+        t2 = time.perf_counter()
+        truth = load_params(run / "truth_params.toml")
+    e = fr.summary["truth_rmse"]
+    print(f"run {seconds:g} s seed {seed}: fuse {t1 - t0:.1f} s, fit {t2 - t1:.1f} s, total {t2 - t0:.1f} s")
+    for k in ("smoother", "filter"):
+        print(f"  {k}: position {100 * e[k]['horizontal_position_m']:.2f} cm, depth {100 * e[k]['depth_m']:.2f} cm, "
+              f"velocity {max(e[k]['body_velocity_mps']) * 100:.2f} cm/s, roll {e[k]['roll_deg']:.2f} "
+              f"pitch {e[k]['pitch_deg']:.2f} deg")
+    tv = dict(zip(("drag_lin_1", "drag_lin_2", "drag_lin_3", "drag_cubic_1", "drag_cubic_2", "drag_cubic_3",
+                   "rot_drag_lin_1", "rot_drag_lin_2", "rot_drag_lin_3", "rot_drag_cubic_1", "rot_drag_cubic_2",
+                   "rot_drag_cubic_3", "xB", "yB", "zB"),
+                  truth.to_vector()[[15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 3, 4, 5]]))
+    newt = np.concatenate(truth.thruster_newtons)
+    cover = []
+    for r in res.table.itertuples():
+        t = tv[r.name] if r.name in tv else newt[res.table.index.get_loc(r.Index) - 15]
+        inside = r.ci_low <= t <= r.ci_high if r.se == r.se else None
+        if r.fitted:
+            cover.append(bool(inside))
+        if r.name in tv:
+            print(f"  {r.name:16s} fit {r.value: .5g} truth {t: .5g} ({100 * (r.value - t) / abs(t):+.1f} %) "
+                  f"se {r.se:.3g} crlb {r.crlb:.3g} {r.identifiability} {'in 95%' if inside else 'OUTSIDE 95%'}")
+    print(f"  95 % intervals cover the truth for {sum(cover)}/{len(cover)} fitted parameters")
+
+
+if __name__ == "__main__":
+    main()
