@@ -39,7 +39,14 @@ from scipy.spatial.transform import Rotation
 
 from odin_id.thrusters import AllocationError, allocate, thrust_from_volts, thrusts_to_control, volts_from_thrust
 
-__all__ = ["IdentificationExcitation", "PlanCommander", "PHASE_KINDS", "body_to_pool", "volts_for_control"]
+__all__ = ["IdentificationExcitation", "PlanCommander", "PHASE_KINDS", "body_to_pool", "volts_for_control",
+           "holding_control"]
+
+
+def holding_control(params):
+    """Six DOF control holding ODIN level at rest (planning.constraints.holding_control at zero attitude)."""
+    from planning.constraints import holding_control as hold
+    return hold(params, np.zeros(6))
 
 PHASE_KINDS = ("push", "spin", "heave", "tilt", "random", "rest")
 _DURATIONS = {"push": (10.0, 16.0), "spin": (6.0, 10.0), "heave": (5.0, 8.0), "tilt": (6.0, 9.0),
@@ -90,8 +97,7 @@ class IdentificationExcitation:
         self.phases = []
         self._cur = None
         self._queue = []
-        self._hold_u = np.array([0.0, 0.0, -params.net_weight_N, params.rho_g_V_N * params.cb_m[1],
-                                 -params.rho_g_V_N * params.cb_m[0], 0.0])
+        self._hold_u = holding_control(params)
         g_h = min(min(-t.gmin, t.gmax) for t in params.thrusters[:4])
         # horizontal force: 2.83 g_h along surge/sway, 2 g_h along a diagonal (allocation scales it down)
         self.f_h_max = 2.6 * g_h
@@ -272,28 +278,31 @@ def volts_for_control(u, params, hold=None):
 
 
 class PlanCommander:
-    """Runs a plan open loop as ODIN does: u(t) -> allocation -> nominal PL-map inverse -> voltages.
+    """Plays an on-board schedule open loop, as ODIN does: one row of eight voltages per 30 ms tick.
 
     Parameters
     ----------
-    signal : ControlSignal
-        The plan's six DOF control (plan.control_signal()).
-    params : VehicleParams
-        Nominal parameters the vehicle uses on board.
+    volts : ndarray, shape (n, 8)
+        The schedule's voltages (planning.schedule.plan_schedule: interval-averaged plan control,
+        allocated and converted with the NOMINAL maps); row k holds from t0 + k period.
     t0 : float, default 0
-        Vehicle time at which the plan starts [s]; zero command before, and after its end.
+        Vehicle time at which the plan starts [s].
+    period_s : float, default 0.03
+    hold_volts : array_like, shape (8,), optional
+        Command before the start and after the last row (default zeros). The synthetic runs use the
+        nominal holding control (heave against the net weight, torques against the CB offset), so the
+        vehicle waits level at rest, as ODIN does before a run.
     """
 
-    def __init__(self, signal, params, t0=0.0):
-        self.signal, self.params, self.t0 = signal, params, float(t0)
+    def __init__(self, volts, t0=0.0, period_s=0.03, hold_volts=None):
+        self.volts = np.asarray(volts, dtype=float)
+        if self.volts.ndim != 2 or self.volts.shape[1] != 8:
+            raise ValueError(f"`volts` must have shape (n, 8), got {self.volts.shape}")
+        self.t0, self.period_s = float(t0), float(period_s)
+        self.hold = np.zeros(8) if hold_volts is None else np.asarray(hold_volts, dtype=float)
 
     def __call__(self, t, x):
-        tp = t - self.t0
-        if tp < 0 or tp >= self.signal.t_end:
-            return np.zeros(8)
-        u = self.signal(tp)
-        try:
-            return volts_from_thrust(allocate(u, self.params), self.params)
-        except AllocationError as exc:
-            raise ValueError(f"the plan's control at t = {tp:.3f} s cannot be allocated to the thrusters: {exc}") \
-                from None
+        k = int(np.floor((t - self.t0) / self.period_s + 1e-6))
+        if k < 0 or k >= len(self.volts):
+            return self.hold.copy()
+        return self.volts[k].copy()

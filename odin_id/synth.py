@@ -33,7 +33,9 @@ import numpy as np
 import pandas as pd
 
 from odin_id.controls import sampled_control
-from odin_id.excitation import IdentificationExcitation, PlanCommander, body_to_pool
+from odin_id.excitation import (
+    IdentificationExcitation, PlanCommander, body_to_pool, holding_control, volts_for_control,
+)
 from odin_id.fileio import atomic_path, ensure_writable_dir
 from odin_id.params import load_params, save_params
 from odin_id.runs import (
@@ -371,7 +373,10 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         if not ok:
             raise ValueError(f"the plan {cfg.plan_path!r} leaves the pool from start pose "
                              f"{np.round(pose, 3).tolist()}: the prescribed path reaches {msg}")
-        commander = PlanCommander(sig, nominal, t0=pre)
+        from planning.schedule import VOLT_COLUMNS, plan_schedule
+        schedule = plan_schedule(plan, nominal, period_s=period)
+        hold = volts_for_control(holding_control(nominal), nominal)
+        commander = PlanCommander(schedule[list(VOLT_COLUMNS)].to_numpy(), t0=pre, period_s=period, hold_volts=hold)
         seconds = cfg.seconds if cfg.seconds is not None else pre + sig.t_end + cfg.post_roll_s
     else:
         pose = (np.asarray(cfg.start_pose, dtype=float) if cfg.start_pose is not None
