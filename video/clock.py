@@ -15,11 +15,12 @@ model's thrust error): for every trial offset tau the complex least-squares fit
 
     z_track(t) ~ c * z_model(tau + t) + b        (z = x + i y, c = scale * exp(i yaw), b = start)
 
-is solved in closed form, over the frames from `lead_s` before the first horizontal command to `window_s`
-after it (before the model's drag error has accumulated). The offset with the smallest RMS residual
-wins (grid at one frame, then refined to 1 ms). The first seconds of motion from rest are dominated by
-thrust over inertia, which the model knows well, and the start of motion is sharp on the vehicle clock,
-so the offset is found to a few milliseconds on synthetic runs.
+is solved in closed form, over the frames from `lead_s` before the first horizontal command to a few
+seconds after it (before the model's drag error has accumulated). The offset with the smallest RMS
+residual wins (grid at one frame, then refined to 1 ms); this is repeated for three window lengths and
+the median is taken, their spread being the reported uncertainty. A free scale trades off against a
+time shift while the vehicle gathers speed, so the offset is good to a few hundredths of a second, not
+milliseconds (see docs/tracking.md for measured figures).
 
 Fallback ("onset"): when the model cannot be run, the first thruster command is matched with the
 first frame where the tracked vehicle has moved 3 cm from where it rested.
@@ -99,11 +100,16 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0):
     return te + t[0], res.x[:, :2] - res.x[0, :2]
 
 
-def _fit_residual(tau, t_video, z, tm, zm, lo, hi):
-    """RMS residual [m] of the complex similarity fit at offset tau, over vehicle times [lo, hi]."""
+def _fit_residual(tau, t_video, z, tm, zm, lo, hi, min_cover=0.8):
+    """RMS residual [m] of the complex similarity fit at offset tau, over vehicle times [lo, hi].
+
+    Offsets at which the tracked frames cover less than `min_cover` of the window are refused (a short
+    overlap of two resting stretches would otherwise fit perfectly).
+    """
     tv = tau + t_video
-    m = (tv >= max(lo, tm[0])) & (tv <= min(hi, tm[-1]))
-    if m.sum() < 10:
+    lo, hi = max(lo, tm[0]), min(hi, tm[-1])
+    m = (tv >= lo) & (tv <= hi)
+    if m.sum() < 10 or (tv[m][-1] - tv[m][0]) < min_cover * (hi - lo):
         return np.inf, None
     zp = np.interp(tv[m], tm, zm.real) + 1j * np.interp(tv[m], tm, zm.imag)
     zt = z[m]
@@ -113,7 +119,7 @@ def _fit_residual(tau, t_video, z, tm, zm, lo, hi):
     return float(np.sqrt(np.mean(np.abs(r) ** 2))), coef
 
 
-def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path", window_s=8.0, lead_s=2.0):
+def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path", window_s=8.0, lead_s=1.0):
     """Estimate the vehicle-clock time of video frame 0 from a pool-frame track and the run's logs.
 
     Parameters
@@ -129,8 +135,10 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
         Default: the run's params file, else Table 2.
     method : str, default "path"
         One of CLOCK_METHODS.
-    window_s, lead_s : float, default 8, 2
-        Fit window after / before the first horizontal command [s].
+    window_s, lead_s : float, default 8, 1
+        Fit window after / before the first horizontal command [s]. The fit is made over windows of
+        0.5, 0.75 and 1 times `window_s` (those that fit in the video); the median offset is returned and
+        half their range is reported as ``details["uncertainty_s"]``.
 
     Returns
     -------
@@ -176,21 +184,34 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
                              onset, "onset", details=details)
     tz, zz = t_video[ok], z[ok]
     dt = float(np.median(np.diff(t_video))) if t_video.size > 1 else 1 / 30
-    # trial offsets: the command must fall inside the video, near where the onset says
     span = t_video[-1] - t_video[0]
+    # the fit window must fit in the video: shorter runs get shorter windows
+    windows = [w for w in (0.5 * window_s, 0.75 * window_s, window_s) if lead_s + w <= 0.9 * span]
+    if not windows:
+        windows = [max(1.0, 0.9 * span - lead_s)]
     grid = np.arange(t_cmd - span, t_cmd + dt, dt)
     near = np.abs(grid - onset) <= max(3.0, 0.25 * span)
     grid = grid[near] if near.any() else grid
-    res = np.array([_fit_residual(tau, tz, zz, tm, zm, lo, hi)[0] for tau in grid])
-    if not np.isfinite(res).any():
+    taus, fits = [], []
+    for w in windows:
+        lo, hi = t_cmd - lead_s, t_cmd + w
+        res = np.array([_fit_residual(tau, tz, zz, tm, zm, lo, hi)[0] for tau in grid])
+        if not np.isfinite(res).any():
+            continue
+        i = int(np.nanargmin(res))
+        fine = np.arange(grid[i] - 1.5 * dt, grid[i] + 1.5 * dt + 1e-9, 0.001)
+        rf = np.array([_fit_residual(tau, tz, zz, tm, zm, lo, hi)[0] for tau in fine])
+        j = int(np.argmin(rf))
+        taus.append(float(fine[j]))
+        fits.append((w, float(rf[j]), _fit_residual(fine[j], tz, zz, tm, zm, lo, hi)[1]))
+    if not taus:
         return ClockEstimate(False, 3, "the first command falls outside the video", details=details)
-    i = int(np.nanargmin(res))
-    fine = np.arange(grid[i] - 1.5 * dt, grid[i] + 1.5 * dt + 1e-9, 0.001)
-    rf = np.array([_fit_residual(tau, tz, zz, tm, zm, lo, hi)[0] for tau in fine])
-    j = int(np.argmin(rf))
-    tau = float(fine[j])
-    _, coef = _fit_residual(tau, tz, zz, tm, zm, lo, hi)
-    details.update({"fit_window_s": [lo, hi], "scale": float(np.abs(coef[0])),
-                    "start_yaw_rad": float(np.angle(coef[0])), "residual_m": float(rf[j]),
-                    "grid_min_residual_m": float(res[i])})
-    return ClockEstimate(True, 0, "model-predicted path fitted to the track", tau, "path", float(rf[j]), details)
+    k = int(np.argsort(taus)[len(taus) // 2])
+    tau = taus[k]
+    w, rms, coef = fits[k]
+    spread = 0.5 * (max(taus) - min(taus))
+    details.update({"fit_windows_s": windows, "offsets_s": taus, "uncertainty_s": spread,
+                    "scale": float(np.abs(coef[0])), "start_yaw_rad": float(np.angle(coef[0])), "residual_m": rms})
+    return ClockEstimate(True, 0, f"model-predicted path fitted to the track over {len(taus)} windows "
+                                  f"(spread +-{spread:.3f} s)", tau, "path", rms, details)
+

@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 __all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings", "PROFILES",
-           "background_model", "clean_background", "find_resting_vehicle", "find_candidates", "measure_sphere",
+           "background_model", "clean_background", "find_resting_vehicle", "inpaint_vehicle", "find_candidates", "measure_sphere",
            "measure_heading_marker", "to_gray", "vehicle_channel", "CHANNELS"]
 
 
@@ -346,8 +346,15 @@ def find_resting_vehicle(bg, radius_px, settings=None, max_candidates=40, mask=N
             best, best_score = d, score
     if best is None:
         return bg, None
+    return inpaint_vehicle(bg, best), best
+
+
+def inpaint_vehicle(bg, det, margin=1.5):
+    """The background with a disc (`margin` radii) around a detection filled from the surrounding floor."""
+    H, W = bg.shape
     mask = np.zeros((H, W), np.uint8)
-    cv2.circle(mask, (int(round(best.u_px)), int(round(best.v_px))), int(np.ceil(1.5 * best.radius_px)) + 1, 255, -1)
+    cv2.circle(mask, (int(round(det.u_px)), int(round(det.v_px))), int(np.ceil(margin * det.radius_px)) + 1, 255, -1)
+    med = bg.median
     m8 = np.clip(med, 0, 255).astype(np.uint8)
     median = cv2.inpaint(m8, mask, 3, cv2.INPAINT_TELEA).astype(np.float32)
     median[mask == 0] = med[mask == 0]
@@ -355,7 +362,7 @@ def find_resting_vehicle(bg, radius_px, settings=None, max_candidates=40, mask=N
     ring = cv2.dilate(mask, np.ones((5, 5), np.uint8)) > 0
     ring &= mask == 0
     spread[mask > 0] = float(np.median(spread[ring])) if ring.any() else bg.noise_floor
-    return BackgroundModel(median, spread, bg.samples, bg.sample_frames, bg.noise_floor), best
+    return BackgroundModel(median, spread, bg.samples, bg.sample_frames, bg.noise_floor)
 
 
 def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidates=8, mask=None):
@@ -587,6 +594,11 @@ def _robust_ellipse(x, y, r_hint):
         float(max(w, h) / min(w, h))
 
 
+@lru_cache(maxsize=32)
+def _ellipse_kernel(k):
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+
+
 def _median(a):
     a = a[np.isfinite(a)]
     if a.size == 0:
@@ -671,7 +683,8 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         return SphereDetection(False, 4, f"limb contrast {csig:.1f} sigma", **base)
     if not ew * r <= st.max_edge_px:
         return SphereDetection(False, 5, f"soft edge ({ew * r:.1f} px): glare-like", **base)
-    conf = inl_eff * float(np.exp(-(rms / (0.5 + 0.02 * r0)) ** 2 / 2)) * float(min(1.0, csig / (2 * st.min_contrast_sigma)))
+    conf = inl_eff * float(np.exp(-(rms / (0.5 + 0.02 * r0)) ** 2 / 2)) * float(
+        min(1.0, csig / (2 * max(st.min_contrast_sigma, 1.0))))
     return SphereDetection(True, 0, "ok", confidence=float(np.clip(conf, 0, 1)), **base)
 
 
@@ -715,24 +728,25 @@ def measure_heading_marker(gray, det, polarity=-1, ring=0.75, origin=(0, 0)):
         return MarkerDetection(nan, 0.0, 0.0)
     crop = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
     k = max(3, int(round(r * 0.45)) | 1)
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     op = cv2.MORPH_BLACKHAT if polarity < 0 else cv2.MORPH_TOPHAT
-    resp = cv2.morphologyEx(crop, op, kernel)
-    yy, xx = np.mgrid[y0:y1, x0:x1]
-    rho = np.hypot(xx - det.u_px, yy - det.v_px) / r
-    inside = rho < ring
+    resp = cv2.morphologyEx(crop, op, _ellipse_kernel(k))
+    xs = np.arange(x0, x1, dtype=np.float32) - np.float32(det.u_px)
+    ys = np.arange(y0, y1, dtype=np.float32) - np.float32(det.v_px)
+    inside = (xs[None, :] ** 2 + ys[:, None] ** 2) < np.float32((ring * r) ** 2)
     vals = resp[inside]
     if vals.size < 10:
         return MarkerDetection(nan, 0.0, 0.0)
-    med = float(np.median(vals))
-    noise = 1.4826 * float(np.median(np.abs(vals - med))) + 1.0
+    med = _median(vals)
+    noise = 1.4826 * _median(np.abs(vals - med)) + 1.0
     peak = float(vals.max())
     strength = (peak - med) / noise
-    w = np.where(inside, np.clip(resp - max(med + 3 * noise, 0.5 * peak), 0, None), 0.0)
-    if strength < 6.0 or w.sum() <= 0:
+    w = np.where(inside, resp - max(med + 3 * noise, 0.5 * peak), 0.0)
+    np.clip(w, 0, None, out=w)
+    ws = float(w.sum())
+    if strength < 6.0 or ws <= 0:
         return MarkerDetection(nan, 0.0, float(strength))
-    cu = float((w * xx).sum() / w.sum())
-    cv = float((w * yy).sum() / w.sum())
+    cu = float(det.u_px + (w.sum(axis=0) @ xs) / ws)
+    cv = float(det.v_px + (w.sum(axis=1) @ ys) / ws)
     off = math.hypot(cu - det.u_px, cv - det.v_px)
     if off < 0.1 * r:                       # a mark at the centre has no direction
         return MarkerDetection(nan, 0.0, float(strength), cu, cv)

@@ -39,7 +39,8 @@ import numpy as np
 import pandas as pd
 
 from video.detect import (CHANNELS, DetectorSettings, background_model, clean_background, find_candidates,
-                          find_resting_vehicle, measure_heading_marker, measure_sphere, to_gray, vehicle_channel)
+                          find_resting_vehicle, measure_heading_marker, measure_sphere, SphereDetection, to_gray,
+                          vehicle_channel)
 
 __all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
            "VideoInfo", "probe_video", "read_frames", "sample_frames", "track_pixels", "track_run",
@@ -79,6 +80,8 @@ class TrackerSettings:
         The heading marker is darker (-1) or brighter (+1) than the hull (in grey levels).
     channel : str, default "opponent"
         Image the sphere is detected in (video.detect.CHANNELS): "opponent" (R - B) or "luma".
+    refine_luma : bool, default True
+        Refine each colour detection on the grey level (full resolution in compressed video).
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -89,6 +92,7 @@ class TrackerSettings:
     background_samples: int = 31
     marker_polarity: int = -1
     channel: str = "opponent"
+    refine_luma: bool = True
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -394,6 +398,8 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                     m2 = float(innov @ np.linalg.solve(S, innov))
                     if m2 <= st.gate_sigma ** 2 or math.hypot(*innov) <= max(0.15 * r0, 1.5):
                         det = d
+                        if st.refine_luma and frame.ndim == 3:
+                            det = _refine_luma(crop, ox, oy, bg, d, det_st)
                 if det is None:
                     misses += 1
                     if tentative:               # an unconfirmed lock that fails is dropped, its frames lost
@@ -445,6 +451,23 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
         out[key] = np.nan_to_num(out[key])
     return PixelTrack(out["u"], out["v"], out["r"], out["conf"], lost, out["ma"], out["mc"],
                       out["pu"], out["pv"], out["gate"], acquisitions, out["mu"], out["mv"])
+
+
+def _refine_luma(crop, ox, oy, bg, det, det_st):
+    """Re-measure the outline in grey levels, which are not chroma-subsampled by the codec.
+
+    Colour in compressed video (4:2:0) has half the resolution of the grey level and can be offset by a
+    fraction of a pixel; the grey-level limb (hull against floor) is sharp. The grey fit starts from the
+    colour fit and searches only 1.5 px around it; it replaces it when it succeeds and agrees within 1 px.
+    """
+    g = to_gray(crop)
+    d = measure_sphere(g, bg, det.u_px, det.v_px, det.radius_px, search_px=1.5,
+                       settings=DetectorSettings(**{**det_st.__dict__, "min_contrast_sigma": 0.0}), origin=(ox, oy))
+    if d.success and math.hypot(d.u_px - det.u_px, d.v_px - det.v_px) < 1.0 and abs(d.radius_px / det.radius_px - 1) < 0.15:
+        return SphereDetection(True, 0, "ok (grey-level refinement)", d.u_px, d.v_px, d.radius_px, d.rms_px,
+                               d.inlier_fraction, det.contrast, det.contrast_sigma, d.edge_width,
+                               min(det.confidence, max(d.confidence, 0.5 * det.confidence)))
+    return det
 
 
 def _acquire(gray, bg, radius_at, det_st, mask=None, hints=()):

@@ -1,0 +1,204 @@
+"""`odin track` on a synthetic run from the generator (odin_id.synth): accuracy against truth.csv, a 1 s
+occlusion, the refraction correction, the CLI and bad input. One small run (640x360, 5 s, mp4v) is made
+once for the module; the default water effects are on, plus a floating board over the vehicle for 1 s."""
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from odin_id.runs import read_experiment
+from video.track import image_to_pool, track_run, write_track
+
+OCCLUSION = (2.5, 1.0)          # video-clock start [s] and duration [s]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from odin_id.synth import SynthConfig, generate_run
+    from video.render import RenderEffects
+
+    out = tmp_path_factory.mktemp("synth") / "run"
+    cfg = SynthConfig(plan_path="data/plans/surge_6m.json", seconds=5.0, size=(640, 360), codec="mp4v", seed=5,
+                      progress=False, pre_roll_s=0.5, effects=RenderEffects(occlusions=(OCCLUSION,)))
+    generate_run(out, cfg)
+    return out
+
+
+@pytest.fixture(scope="module")
+def truth(run):
+    info = json.loads((run / "truth.json").read_text())
+    return info, pd.read_csv(run / "truth.csv"), pd.read_csv(run / "truth_pixels.csv")
+
+
+@pytest.fixture(scope="module")
+def tracked(run, truth):
+    info, _, _ = truth
+    return track_run(run, video_start_s=info["video_start_s"], progress=False)
+
+
+def _errors(df, tr):
+    ok = df["lost"].to_numpy() == 0
+    ex = np.interp(df["t_s"], tr["t_s"], tr["x_m"])
+    ey = np.interp(df["t_s"], tr["t_s"], tr["y_m"])
+    return np.hypot(df["x_m"] - ex, df["y_m"] - ey).to_numpy()[ok]
+
+
+def test_accuracy_against_truth(tracked, truth):
+    info, tr, tp = truth
+    df = tracked.frame
+    assert len(df) == info["video_frames"]
+    t_video = df["frame"].to_numpy() / info["fps"]
+    o0, od = OCCLUSION
+    free = (t_video < o0) | (t_video >= o0 + od + 0.2)
+    assert np.mean(df["lost"].to_numpy()[free] == 0) >= 0.99
+    e = _errors(df, tr)
+    assert np.sqrt(np.mean(e ** 2)) <= 0.02
+    assert e.max() <= 0.06
+    ok = df["lost"].to_numpy() == 0
+    pe = np.hypot(df["u_px"] - tp["u_px"], df["v_px"] - tp["v_px"]).to_numpy()[ok]
+    assert np.sqrt(np.mean(pe ** 2)) < 0.6
+    assert tracked.info["calibration"]["rmse_px"] < 3.0
+    assert np.all(df["confidence"][ok] > 0) and np.all(df["confidence"][~ok] == 0)
+
+
+def test_occlusion_flagged_and_reacquired(tracked, truth):
+    info, _, _ = truth
+    df = tracked.frame
+    t_video = df["frame"].to_numpy() / info["fps"]
+    o0, od = OCCLUSION
+    inside = (t_video >= o0 + 0.05) & (t_video < o0 + od - 0.05)
+    lost = df["lost"].to_numpy() == 1
+    assert lost[inside].all(), "the covered vehicle must be flagged lost, not guessed"
+    assert df["x_m"][inside].isna().all()
+    after = (t_video >= o0 + od + 0.2)
+    assert not lost[after].any(), "re-acquired within 0.2 s after the board has gone"
+    assert tracked.pixels.acquisitions >= 2
+
+
+def test_refraction_correction_removes_error(tracked, truth, run):
+    _, tr, _ = truth
+    exp = read_experiment(run)
+    from video.calibration import fit_surface_homography
+    cam = exp.camera
+    hom = fit_surface_homography(cam.points_pixel, cam.points_pool, cam.matrix, cam.distortion)
+    df = tracked.frame
+    uv = df[["u_px", "v_px"]].to_numpy()
+    errs = {}
+    for model in ("snell", "straight", "surface"):
+        xy = image_to_pool(uv, df["depth_m"].to_numpy(), hom, cam, refraction=model, n_water=1.333)
+        d = df.assign(x_m=xy[:, 0], y_m=xy[:, 1])
+        e = _errors(d, tr)
+        errs[model] = float(np.sqrt(np.mean(e ** 2)))
+    # the vehicle is ~3 m off nadir at ~0.6 m depth: ignoring Snell costs centimetres
+    assert errs["snell"] < 0.02
+    assert errs["straight"] > 0.03 and errs["straight"] > 2.5 * errs["snell"]
+    assert errs["surface"] > errs["straight"]
+
+
+def test_write_track_and_cli(tracked, run, truth, capsys):
+    from odin_id.cli.main import main
+
+    csv_path, json_path = write_track(tracked, run)
+    df = pd.read_csv(csv_path)
+    assert list(df.columns[:9]) == ["t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost"]
+    assert df.loc[df["lost"] == 1, "x_m"].isna().all()
+    meta = json.loads(json_path.read_text())
+    assert meta["clock"]["method"] == "given"
+    assert set(meta["summary"]) >= {"frames", "tracked_fraction", "tracking_fps"}
+    # heading from the marker: where seen, within 15 degrees of the truth for most frames
+    _, tr, _ = truth
+    yaw = np.interp(df["t_s"], tr["t_s"], np.unwrap(tr["yaw_rad"]))
+    h = df["heading_rad"].to_numpy()
+    seen = np.isfinite(h)
+    assert seen.mean() > 0.6
+    err = np.degrees(np.abs(np.angle(np.exp(1j * (h[seen] - yaw[seen])))))
+    assert np.median(err) < 8 and np.mean(err < 15) > 0.9
+    # the command line: one JSON object, exit 0
+    csv_path.unlink()
+    start = truth[0]["video_start_s"]
+    code = main(["track", str(run), "--video-start", str(start), "--quiet", "--json"])
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["summary"]["frames"] == len(df) and csv_path.exists()
+
+
+def _copy_run(run, tmp_path):
+    dst = tmp_path / "run"
+    shutil.copytree(run, dst, ignore=shutil.ignore_patterns("derived"))
+    return dst
+
+
+def _no_partial_output(run):
+    assert not (run / "derived" / "track.csv").exists()
+    assert not list((run / "derived").glob(".track.csv*")) if (run / "derived").exists() else True
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage"])
+def test_damaged_video_is_refused(run, tmp_path, damage):
+    from odin_id.cli.main import main
+
+    r = _copy_run(run, tmp_path)
+    video = r / "video.mp4"
+    data = video.read_bytes()
+    video.write_bytes(data[: len(data) // 2] if damage == "truncated" else b"\x00garbage" * 5000)
+    with pytest.raises(ValueError, match="video"):
+        track_run(r, video_start_s=0.0, progress=False)
+    assert main(["track", str(r), "--video-start", "0", "--quiet"]) == 2
+    _no_partial_output(r)
+
+
+def _edit_points(r, points):
+    import tomllib
+
+    import tomli_w
+    path = r / "experiment.toml"
+    d = tomllib.loads(path.read_text())
+    d["camera"]["points"] = points(d["camera"]["points"])
+    path.write_text(tomli_w.dumps(d))
+
+
+def test_too_few_points_is_refused(run, tmp_path):
+    r = _copy_run(run, tmp_path)
+    _edit_points(r, lambda p: p[:3])
+    with pytest.raises(ValueError, match="at least 4"):
+        track_run(r, video_start_s=0.0, progress=False)
+    _no_partial_output(r)
+
+
+def test_degenerate_points_are_refused(run, tmp_path):
+    r = _copy_run(run, tmp_path)
+
+    def collinear(pts):
+        return [{"pixel": [100.0 + 50 * i, 80.0 + 10 * i], "pool": [2.0 * i, 0.5 * i]} for i in range(5)]
+
+    _edit_points(r, collinear)
+    with pytest.raises(ValueError, match="degenerate"):
+        track_run(r, video_start_s=0.0, progress=False)
+    _no_partial_output(r)
+
+
+def test_glare_only_video_gives_no_track(run, truth, tmp_path):
+    """The run's own frames with the vehicle painted out (caustics, glare, ripples, bubbles and the deck
+    passer still move): no false track, and a clear 'not found' error with nothing written."""
+    _, _, tp = truth
+    r = _copy_run(run, tmp_path)
+    src = cv2.VideoCapture(str(run / "video.mp4"))
+    w, h = int(src.get(cv2.CAP_PROP_FRAME_WIDTH)), int(src.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    out = cv2.VideoWriter(str(r / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (w, h))
+    k = 0
+    while k < 60:
+        ok, fr = src.read()
+        if not ok:
+            break
+        mask = np.zeros((h, w), np.uint8)
+        cv2.circle(mask, (int(round(tp["u_px"][k])), int(round(tp["v_px"][k]))), 14, 255, -1)
+        out.write(cv2.inpaint(fr, mask, 5, cv2.INPAINT_TELEA))
+        k += 1
+    src.release()
+    out.release()
+    with pytest.raises(RuntimeError, match="not found"):
+        track_run(r, video_start_s=0.0, progress=False)
+    _no_partial_output(r)
