@@ -169,3 +169,16 @@ def test_unwritable_location(tmp_path, capsys):
     blocker.write_text("x")
     assert main(["synth", str(blocker / "run"), "--excite", "--no-video", "--quiet"]) == 2
     assert "cannot create" in capsys.readouterr().err
+
+
+def test_missing_plan_file_and_example_recipes(tmp_path, capsys):
+    assert main(["synth", str(tmp_path / "r"), "--plan", str(tmp_path / "nope.json"), "--quiet"]) == 2
+    assert "nope.json" in capsys.readouterr().err and not (tmp_path / "r").exists()
+    from odin_id.synth import example_config
+    cfg, key = example_config("example_run")
+    assert Path(cfg.plan_path).name in ("stpp2_641.json", "plan_2arc.json") and cfg.codec == "mp4v"
+    assert example_config("example_run")[1] == key                      # deterministic cache key
+    cfg2, key2 = example_config("example_excite")
+    assert cfg2.excite and key2 != key
+    with pytest.raises(ValueError, match="unknown example 'nope'; choose one of example_run, example_excite"):
+        example_config("nope")
