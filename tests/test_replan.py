@@ -1,0 +1,59 @@
+"""odin replan: same start and target, the refit model, a new plan + schedule; nothing written on failure."""
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from odin_id.cli.main import main
+from odin_id.params import save_params
+from odin_id.replan import replan_run
+from odin_id.runs import PoolGeometry, write_experiment
+from odin_id.simulate import simulate
+from planning.plan import read_plan, write_plan
+from planning.pure import solve_pure
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, table2):
+    d = tmp_path_factory.mktemp("run")
+    target = np.r_[1.5, 0.0, 0.0, np.zeros(9)]
+    pure = solve_pure(table2, np.zeros(12), target, ramp_s=0.9)
+    assert pure.success
+    write_plan(pure.plan, d / "plan.json")
+    write_experiment(d, name="replan-test", pool=PoolGeometry(25.0, 16.0, 5.0), plan="plan.json")
+    refit = table2.replace(drag_lin=(-35.0, -35.0, -30.0), drag_cubic=(-700.0,) * 3)
+    save_params(refit, d / "refit.toml")
+    return d, refit
+
+
+def test_replan_reaches_the_target_on_the_refit_model(run_dir):
+    d, refit = run_dir
+    res = replan_run(d, params_path=d / "refit.toml", method="stpp", switches=2, starts=2)
+    assert res.success, res.message
+    new = read_plan(res.plan_path)
+    assert new.params["sha256"] == refit.sha256
+    end = simulate(new.control_signal(), refit, x0=new.start).x_final
+    np.testing.assert_allclose(end, new.target, atol=1e-3)       # independent re-simulation
+    assert res.new_end_error < 1e-3
+    # the original plan, made for Table 2, misses on the refit model
+    assert res.original_end_error > 10 * res.new_end_error
+    sched = pd.read_csv(res.schedule_path)
+    assert np.diff(sched.t_s).max() == pytest.approx(0.03)
+    summary = json.loads(res.summary_path.read_text())
+    assert summary["new_time_s"] == pytest.approx(new.final_time_s)
+
+
+def test_replan_without_fit_or_with_infeasible_target_writes_nothing(run_dir, tmp_path, capsys, table2):
+    d, _ = run_dir
+    assert main(["replan", str(d)]) == 2                            # no derived/fit/params.toml
+    assert "run `odin fit` first" in capsys.readouterr().err
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    plan = read_plan(d / "plan.json").replace(target=(1.0, 0.0, 0.0, 1.2) + (0.0,) * 8)  # 69 deg roll at rest
+    write_plan(plan, bad / "plan.json")
+    write_experiment(bad, name="bad", pool=PoolGeometry(25.0, 16.0, 5.0), plan="plan.json")
+    assert main(["replan", str(bad), "--params", str(d / "refit.toml"), "--starts", "1"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1
+    assert not (bad / "derived" / "replan" / "plan.json").exists()
