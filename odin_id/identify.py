@@ -742,40 +742,58 @@ def _cov(J):
 
 
 # ---------------------------------------------------------------------------------------------------
-def predict_windows(run, params, horizon_s=10.0, fit_initial=True):
-    """Open-loop predictions of `params` over windows of `horizon_s`, each from its initial state.
+def predict_windows(run, params, horizon_s=10.0, observe_s=2.0, truth=None):
+    """Open-loop predictions of `params` over windows of `horizon_s` of a run.
 
-    fit_initial : bool, default True
-        Fit each window's initial state to that window's measurements with `params` (otherwise the
-        smoothed state is used, whose velocity error alone drifts by centimetres over 10 s).
+    Each window's initial state is fitted, with `params`, to the measurements of its first
+    `observe_s` seconds only (parameters held); the model then predicts the rest of the window
+    open loop, and only that part is scored. So the score is the model's prediction error, not
+    the smoother's initial-state error nor a fit of the scored data.
+
+    Parameters
+    ----------
+    run : FitRun
+    params : VehicleParams
+    horizon_s, observe_s : float
+        Window length and observation segment [s].
+    truth : DataFrame, optional
+        truth.csv of a synthetic run: the errors are then also given against the true positions.
 
     Returns
     -------
-    dict with "t" (list of per-channel times), per channel "pred" and "meas" arrays, and
-    "position_rmse_m" (horizontal, against the video track).
+    dict: per channel {"t", "meas", "pred", "err"} (scored samples), "position_rmse_m" (horizontal,
+    against the track), "depth_rmse_m", and "position_rmse_truth_m" when `truth` is given.
     """
-    sh = _Shooter(run, params, horizon_s)
-    x0 = sh.x0_guess
-    if fit_initial:
-        # each window's initial state fitted to its own measurements with this model (parameters
-        # held): the remaining misfit is the model's, not the smoother's initial-state error
-        lay = parameter_layout(params, free=None)
-        prob = _Problem([run], lay, params, horizon_s, False)
-        prob.set_free(np.zeros(len(lay.names), bool))
-        z0 = prob.pack(lay.theta0, [x0], np.zeros((1, 2)))
-        z, _, _, _, _ = _lm(prob, z0, lay.theta0, 6, 1e-4)
-        x0 = prob.unpack(z, lay.theta0)[1][0]
+    lay = parameter_layout(params, free=None)
+    prob = _Problem([run], lay, params, horizon_s, False)
+    sh = prob.sh[0]
+    scored = []
+    for m in sh.meas:
+        w = m["step"] // sh.K
+        late = (m["t"] - sh.t_win0[w]) >= observe_s
+        scored.append({k: (v[late] if isinstance(v, np.ndarray) and v.shape[:1] == late.shape else v)
+                       for k, v in m.items()})
+        for k, v in list(m.items()):
+            if isinstance(v, np.ndarray) and v.shape[:1] == late.shape:
+                m[k] = v[~late]
+    prob.set_free(np.zeros(len(lay.names), bool))
+    z0 = prob.pack(lay.theta0, [sh.x0_guess], np.zeros((1, 2)))
+    z, _, _, _, _ = _lm(prob, z0, lay.theta0, 8, 1e-5)
+    x0 = prob.unpack(z, lay.theta0)[1][0]
     X = sh.simulate(x0, params.to_vector(), np.concatenate(params.thruster_newtons))
     out = {}
-    for m in sh.meas:
+    for m in scored:
         e = _predict_meas(X, m, sh.K, (0.0, 0.0))
         out[m["name"]] = {"t": m["t"], "meas": m["z"], "pred": m["z"] + e, "err": e}
     ex, ey = out["video_x"]["err"], out["video_y"]["err"]
     out["position_rmse_m"] = float(np.sqrt(np.mean(ex ** 2 + ey ** 2)))
     out["depth_rmse_m"] = float(np.sqrt(np.mean(out["depth"]["err"] ** 2)))
-    # the full-resolution simulated states (for comparisons with truth)
-    t = np.concatenate([sh.t_start.reshape(-1), [sh.t_start[-1, -1] + sh.h[-1, -1]]])
-    out["states"] = (sh.t_start, X)
+    if truth is not None:
+        t = out["video_x"]["t"]
+        tt = truth["t_s"].to_numpy(float)
+        px = out["video_x"]["pred"] - np.interp(t, tt, truth["x_m"].to_numpy(float))
+        py = out["video_y"]["pred"] - np.interp(t, tt, truth["y_m"].to_numpy(float))
+        out["position_rmse_truth_m"] = float(np.sqrt(np.mean(px ** 2 + py ** 2)))
     return out
 
 
@@ -978,13 +996,19 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.
               "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
               "weak": list(res.table.name[res.table.identifiability == "weak"])}
     if holdout is not None:
+        from odin_id.runs import read_experiment, read_truth
         hr = load_fit_run(holdout)
-        before = predict_windows(hr, params)
-        after = predict_windows(hr, res.params)
-        report["holdout"] = {"run": str(holdout), "horizon_s": 10.0,
+        exp = read_experiment(holdout)
+        truth = read_truth(exp) if exp.truth_path is not None else None
+        before = predict_windows(hr, params, truth=truth)
+        after = predict_windows(hr, res.params, truth=truth)
+        report["holdout"] = {"run": str(holdout), "horizon_s": 10.0, "observe_s": 2.0,
                              "position_rmse_m": {"start": before["position_rmse_m"],
                                                  "refit": after["position_rmse_m"]},
                              "depth_rmse_m": {"start": before["depth_rmse_m"], "refit": after["depth_rmse_m"]}}
+        if truth is not None:
+            report["holdout"]["position_rmse_vs_truth_m"] = {"start": before["position_rmse_truth_m"],
+                                                             "refit": after["position_rmse_truth_m"]}
         report["_holdout_series"] = (before, after)
     return res, report
 

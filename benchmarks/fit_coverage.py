@@ -1,0 +1,59 @@
+"""Coverage study: do the fit's 95 % intervals cover the truth in at least 9 of 10 seeded runs?
+
+    python benchmarks/fit_coverage.py [N_SEEDS] [SECONDS] [--tether]
+
+For each seed: `odin synth --excite --no-video` (the project's generator; tether drag off unless
+--tether) with a track from truth + 1 cm noise, `odin fuse`, `odin fit` (all groups). Prints, per
+parameter, in how many runs the interval covered the truth and the mean relative error, and the
+worst ratio se / CRLB (>= 1 by construction).
+"""
+import sys
+import tempfile
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import _idsim  # noqa: E402
+
+from odin_id.fusion import fuse_run  # noqa: E402
+from odin_id.identify import fit_runs  # noqa: E402
+from odin_id.params import load_params  # noqa: E402
+
+
+def truth_vector(p):
+    return np.concatenate([p.to_vector()[[15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 3, 4, 5]],
+                           np.concatenate(p.thruster_newtons)])
+
+
+def main():
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    n = int(args[0]) if args else 10
+    seconds = float(args[1]) if len(args) > 1 else 90.0
+    cover, err, n_fit, ratio = defaultdict(int), defaultdict(list), defaultdict(int), []
+    with tempfile.TemporaryDirectory() as d:
+        for seed in range(1, n + 1):
+            run = _idsim.synth_run(Path(d) / f"s{seed}", seconds, seed, tether="--tether" in sys.argv)
+            fuse_run(run)
+            res, _ = fit_runs([run], load_params())
+            tv = truth_vector(load_params(run / "truth_params.toml"))
+            tab = res.table
+            ok = tab.fitted & tab.se.notna()
+            for i in np.flatnonzero(ok):
+                name = tab.name[i]
+                n_fit[name] += 1
+                cover[name] += bool(tab.ci_low[i] <= tv[i] <= tab.ci_high[i])
+                err[name].append((tab.value[i] - tv[i]) / abs(tv[i]) if tv[i] else np.nan)
+                ratio.append(tab.se[i] / tab.crlb[i])
+            inside = np.mean([(tab.ci_low[i] <= tv[i] <= tab.ci_high[i]) for i in np.flatnonzero(ok)])
+            print(f"seed {seed}: {ok.sum()} fitted, {100 * inside:.0f} % inside their 95 % interval", flush=True)
+    print(f"\n{'parameter':18s} covered/runs  mean |rel err|")
+    for name in n_fit:
+        print(f"{name:18s} {cover[name]:3d}/{n_fit[name]:<3d}     {100 * np.nanmean(np.abs(err[name])):6.2f} %")
+    good = sum(cover[k] >= 0.9 * n_fit[k] for k in n_fit)
+    print(f"\nparameters covered in >= 90 % of runs: {good}/{len(n_fit)}; min se/CRLB = {min(ratio):.3f}")
+
+
+if __name__ == "__main__":
+    main()
