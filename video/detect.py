@@ -42,7 +42,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-__all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings", "PROFILES",
+__all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings", "PROFILES", "OUTLINES",
            "background_model", "clean_background", "find_resting_vehicle", "inpaint_vehicle", "find_candidates", "measure_sphere",
            "measure_heading_marker", "to_gray", "vehicle_channel", "CHANNELS"]
 
@@ -511,17 +511,19 @@ def _prior(rg, r0, hw):
 
 def _fit_circle(x, y):
     """Algebraic (Kasa) circle fit on centred coordinates: centre (a, b) and radius."""
-    mx, my = x.mean(), y.mean()
+    n = x.size
+    mx, my = x.sum() / n, y.sum() / n
     xc, yc = x - mx, y - my
-    z = xc * xc + yc * yc
-    sxx, syy, sxy = (xc * xc).sum(), (yc * yc).sum(), (xc * yc).sum()
+    xx, yy = xc * xc, yc * yc
+    z = xx + yy
+    sxx, syy, sxy = xx.sum(), yy.sum(), (xc * yc).sum()
     bx, by = (xc * z).sum() / 2, (yc * z).sum() / 2
     det = sxx * syy - sxy * sxy
     if not det > 1e-9:
         return mx, my, 0.0
     a = (bx * syy - by * sxy) / det
     b = (by * sxx - bx * sxy) / det
-    return mx + a, my + b, float(np.sqrt(a * a + b * b + z.mean()))
+    return mx + a, my + b, float(np.sqrt(a * a + b * b + z.sum() / n))
 
 
 def _robust_circle(x, y, r_hint, tol_frac=0.2):
@@ -612,7 +614,12 @@ PROFILES = {
 }
 
 
-def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, profile="frame", origin=(0, 0)):
+OUTLINES = {"ellipse": "ellipse fit after a robust circle (the outline is an oval off nadir)",
+            "circle": "robust circle fit only (faster; a start point or a check)"}
+
+
+def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, profile="frame", origin=(0, 0),
+                   outline="ellipse"):
     """Measure the sphere's image (centre and radius, sub-pixel) near a start point.
 
     Parameters
@@ -632,6 +639,8 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         contrast test (its flicker at the limb).
     origin : (int, int), default (0, 0)
         Full-frame pixel of `gray`'s first pixel when `gray` is a crop (coordinates stay full-frame).
+    outline : str, default "ellipse"
+        One of OUTLINES.
 
     Returns
     -------
@@ -642,6 +651,8 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
     r0 = float(radius_px)
     if profile not in PROFILES:
         raise ValueError(f"unknown limb profile {profile!r}; valid: {', '.join(PROFILES)}")
+    if outline not in OUTLINES:
+        raise ValueError(f"unknown outline model {outline!r}; valid: {', '.join(OUTLINES)}")
     if not (np.isfinite(u0) and np.isfinite(v0)) or not (-r0 < u0 < W + r0 and -r0 < v0 < H + r0):
         return SphereDetection(False, 6, "start point outside the frame")
     hw = float(search_px if search_px is not None else max(4.0, 0.35 * r0))
@@ -651,10 +662,10 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         if pts is None:
             return SphereDetection(False, 6, "start point outside the frame")
         px, py, stepv, width, spread = pts
-        fit = _robust_ellipse(px, py, r0)
+        fit = _robust_ellipse(px, py, r0) if outline == "ellipse" else _robust_circle(px, py, r0)
         if fit is None:
             return SphereDetection(False, 1, "too few limb points agree on an outline")
-        a, b, rr, keep, rms, _ = fit
+        a, b, rr, keep, rms = fit[:5]
         moved = np.hypot(a - u, b - v)
         u, v, r = a, b, rr
         hw = max(2.5, min(hw, 2.0 * moved + 2.5))

@@ -372,8 +372,13 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                    mininterval=0.5)
     nan = float("nan")
     H, W = bg.shape
+    quick_st = DetectorSettings(**{**det_st.__dict__, "n_rays": 24})
+    refine_st = DetectorSettings(**{**det_st.__dict__, "min_contrast_sigma": 0.0})
+    refine = None
     try:
         for k, frame in enumerate(frames):
+            if refine is None:
+                refine = bool(st.refine_luma and frame.ndim == 3)
             for key in keys:
                 cols[key].append(nan)
             lost.append(True)
@@ -391,15 +396,23 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 ox = min(max(int(pu) - half, 0), max(W - 2 * half, 0))
                 oy = min(max(int(pv) - half, 0), max(H - 2 * half, 0))
                 crop = frame[oy:oy + 2 * half, ox:ox + 2 * half]
-                d = measure_sphere(vehicle_channel(crop, st.channel), bg, pu, pv, r0, search_px=hw, settings=det_st,
-                                   origin=(ox, oy))
+                chan_crop = vehicle_channel(crop, st.channel)
+                if refine:                      # colour: a quick check and start point; grey: the measurement
+                    d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=quick_st, origin=(ox, oy),
+                                       outline="circle")
+                else:
+                    d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy))
                 if d.success:
                     innov = np.array([d.u_px - pu, d.v_px - pv])
                     m2 = float(innov @ np.linalg.solve(S, innov))
                     if m2 <= st.gate_sigma ** 2 or math.hypot(*innov) <= max(0.15 * r0, 1.5):
                         det = d
-                        if st.refine_luma and frame.ndim == 3:
-                            det = _refine_luma(crop, ox, oy, bg, d, det_st)
+                        if refine:
+                            det = _refine_luma(crop, ox, oy, bg, d, refine_st)
+                            if det is d:        # the grey level did not confirm: the full colour fit
+                                d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st,
+                                                   origin=(ox, oy))
+                                det = d if d.success else None
                 if det is None:
                     misses += 1
                     if tentative:               # an unconfirmed lock that fails is dropped, its frames lost
@@ -461,8 +474,7 @@ def _refine_luma(crop, ox, oy, bg, det, det_st):
     colour fit and searches only 1.5 px around it; it replaces it when it succeeds and agrees within 1 px.
     """
     g = to_gray(crop)
-    d = measure_sphere(g, bg, det.u_px, det.v_px, det.radius_px, search_px=1.5,
-                       settings=DetectorSettings(**{**det_st.__dict__, "min_contrast_sigma": 0.0}), origin=(ox, oy))
+    d = measure_sphere(g, bg, det.u_px, det.v_px, det.radius_px, search_px=1.5, settings=det_st, origin=(ox, oy))
     if d.success and math.hypot(d.u_px - det.u_px, d.v_px - det.v_px) < 1.0 and abs(d.radius_px / det.radius_px - 1) < 0.15:
         return SphereDetection(True, 0, "ok (grey-level refinement)", d.u_px, d.v_px, d.radius_px, d.rms_px,
                                d.inlier_fraction, det.contrast, det.contrast_sigma, d.edge_width,

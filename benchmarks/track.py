@@ -1,0 +1,90 @@
+"""Tracker throughput: `odin track` end to end on a 1280x720 mp4v synthetic run, beside the decode-only rate.
+
+    python benchmarks/track.py                 # makes (once) a 20 s 1280x720 mp4v run in a cache folder
+    python benchmarks/track.py --run RUN_DIR   # any run folder
+
+Prints: decode-only frames/s of the same file (cv2.VideoCapture.read, BGR, what the tracker reads),
+the tracking loop's frames/s, end-to-end frames/s (open, background, tracking, geometry, writing
+derived/track.csv), and, for synthetic runs, the position error against truth.csv. The target is
+>= 300 frames/s end to end (10x real time at 30 fps) on a 2-core machine.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+
+def make_run(folder, seconds=20.0, seed=11):
+    from odin_id.synth import SynthConfig, generate_run
+
+    cfg = SynthConfig(plan_path=str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"),
+                      seconds=seconds, size=(1280, 720), codec="mp4v", seed=seed, progress=True)
+    generate_run(folder, cfg, force=True)
+    return folder
+
+
+def decode_rate(path):
+    cap = cv2.VideoCapture(str(path))
+    n = 0
+    t = time.perf_counter()
+    while True:
+        ok, _ = cap.read()
+        if not ok:
+            break
+        n += 1
+    dt = time.perf_counter() - t
+    cap.release()
+    return n, n / dt
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--run", help="run folder (default: a cached 20 s 1280x720 mp4v synthetic run)")
+    ap.add_argument("--repeat", type=int, default=2, help="end-to-end repetitions (best is reported)")
+    args = ap.parse_args()
+    from odin_id.runs import read_experiment
+    from video.track import track_run, write_track
+
+    if args.run:
+        run = Path(args.run)
+    else:
+        run = Path(os.environ.get("ODIN_BENCH_DIR", Path(tempfile.gettempdir()) / "odin-bench-track"))
+        if not (run / "experiment.toml").exists():
+            print(f"making a 20 s 1280x720 mp4v synthetic run in {run} (once) ...")
+            make_run(run)
+    exp = read_experiment(run)
+    truth = run / "truth.json"
+    start = json.loads(truth.read_text())["video_start_s"] if truth.exists() else None
+    n, fps_dec = decode_rate(exp.video_path)
+    print(f"video {exp.video_path.name}: {n} frames; decode only (cv2 read, BGR): {fps_dec:.0f} frames/s")
+    best = None
+    for _ in range(max(1, args.repeat)):
+        t = time.perf_counter()
+        res = track_run(run, video_start_s=start, progress=False)
+        write_track(res, run)
+        wall = time.perf_counter() - t
+        if best is None or wall < best[0]:
+            best = (wall, res)
+    wall, res = best
+    s = res.info["summary"]
+    print(f"tracking loop: {s['tracking_fps']:.0f} frames/s; end to end (incl. background, geometry, "
+          f"writing): {n / wall:.0f} frames/s ({wall:.2f} s for {n} frames); tracked {s['tracked_fraction']:.1%}")
+    if (run / "truth.csv").exists():
+        tr = pd.read_csv(run / "truth.csv")
+        df = res.frame[res.frame["lost"] == 0]
+        e = np.hypot(df["x_m"] - np.interp(df["t_s"], tr["t_s"], tr["x_m"]),
+                     df["y_m"] - np.interp(df["t_s"], tr["t_s"], tr["y_m"]))
+        print(f"position error vs truth.csv: RMSE {100 * np.sqrt(np.mean(e ** 2)):.2f} cm, max {100 * e.max():.2f} cm")
+    print(f"load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (figures scale with the load)")
+
+
+if __name__ == "__main__":
+    main()
