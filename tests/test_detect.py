@@ -20,8 +20,10 @@ class Scene:
         base += cv2.GaussianBlur(self.rng.normal(0, 25, (h, w)), (0, 0), 6)
         for x in range(20, w, 60):
             base[:, x:x + 3] = 45.0                      # lane lines
-        self.base = base
-        self.yy, self.xx = np.mgrid[0:h, 0:w].astype(float)
+        self.base = base.astype(np.float32)
+        self.yy, self.xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        self.p1 = 0.11 * self.xx + 0.07 * self.yy
+        self.p2 = 0.09 * self.xx - 0.12 * self.yy
 
     FLOOR = np.array([0.9, 0.8, 0.4])                  # BGR gains of the (blue) floor
     HULL = np.array([0.2, 0.8, 1.0])                   # yellow hull
@@ -29,18 +31,22 @@ class Scene:
 
     def frame(self, t, centre=None, r=9.0, heading=0.0, glare=(), noise=3.0, occluder=None):
         """BGR uint8 frame."""
-        floor = self.base.copy()
-        xx, yy = self.xx, self.yy
-        floor *= 1 + 0.15 * np.sin(0.11 * xx + 0.07 * yy + 2.1 * t) * np.sin(0.09 * xx - 0.12 * yy + 1.3 * t)
-        img = floor[..., None] * self.FLOOR + np.array([40.0, 20.0, 0.0])
+        floor = self.base * (1 + 0.15 * np.sin(self.p1 + np.float32(2.1 * t)) * np.sin(self.p2 + np.float32(1.3 * t)))
+        img = floor[..., None] * self.FLOOR.astype(np.float32) + np.array([40.0, 20.0, 0.0], np.float32)
+        h, w = floor.shape
         for gx, gy, gs, ga in glare:                   # white glare: the same in every channel
-            img += (ga * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2 * gs * gs)))[..., None]
+            x0, x1 = max(0, int(gx - 5 * gs)), min(w, int(gx + 5 * gs) + 1)
+            y0, y1 = max(0, int(gy - 5 * gs)), min(h, int(gy + 5 * gs) + 1)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            xx, yy = self.xx[y0:y1, x0:x1], self.yy[y0:y1, x0:x1]
+            img[y0:y1, x0:x1] += (ga * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2 * gs * gs)))[..., None]
         if centre is not None:
             self._disc(img, centre, r, heading)
         if occluder is not None:                       # a grey board (x0, y0, x1, y1)
             x0, y0, x1, y1 = occluder
             img[y0:y1, x0:x1] = 60.0
-        img += self.rng.normal(0, noise, img.shape)
+        img += np.float32(noise) * self.rng.standard_normal(img.shape, dtype=np.float32)
         return np.clip(img, 0, 255).astype(np.uint8)
 
     @staticmethod

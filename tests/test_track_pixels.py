@@ -16,30 +16,39 @@ def path(k):
     return 60 + 40 * t + 3 * np.sin(1.3 * t), 70 + 20 * t + 10 * np.sin(0.8 * t)
 
 
+OCC = (30, 60)                  # frames covered by a board: 1 s at 30 fps
+
+
 @pytest.fixture(scope="module")
 def scene():
     return Scene(1)
 
 
-def frames(scene, occlude=None, vehicle=True):
-    for k in range(N):
-        t = k / FPS
-        occ = None
-        if occlude is not None and occlude[0] <= k < occlude[1]:
-            u, v = path(k)
-            occ = (int(u) - 20, int(v) - 20, int(u) + 20, int(v) + 20)    # a board over the vehicle
-        yield scene.frame(t, centre=path(k) if vehicle else None, heading=0.5 * t, glare=moving_glare(t),
-                          occluder=occ)
+def _frame(scene, k, vehicle=True, occluded=False):
+    t = k / FPS
+    occ = None
+    if occluded:
+        u, v = path(k)
+        occ = (int(u) - 20, int(v) - 20, int(u) + 20, int(v) + 20)    # a board over the vehicle
+    return scene.frame(t, centre=path(k) if vehicle else None, heading=0.5 * t, glare=moving_glare(t), occluder=occ)
 
 
-def background(scene, vehicle=True):
-    fr = list(frames(scene, vehicle=vehicle))
-    return background_model([vehicle_channel(f) for f in fr[::6]])
+@pytest.fixture(scope="module")
+def clips(scene):
+    """Frames with the vehicle, the same with the board over it in OCC, and glare only (no vehicle)."""
+    plain = [_frame(scene, k) for k in range(N)]
+    occluded = plain[:OCC[0]] + [_frame(scene, k, occluded=True) for k in range(*OCC)] + plain[OCC[1]:]
+    empty = [_frame(scene, k, vehicle=False) for k in range(N)]
+    return plain, occluded, empty
 
 
-def test_tracks_every_frame_subpixel(scene):
-    bg = background(scene)
-    px = track_pixels(frames(scene), N, bg, 9.0, fps=FPS)
+def background(frames):
+    return background_model([vehicle_channel(f) for f in frames[::6]])
+
+
+def test_tracks_every_frame_subpixel(clips):
+    plain = clips[0]
+    px = track_pixels(iter(plain), N, background(plain), 9.0, fps=FPS)
     assert px.n_frames == N
     assert px.tracked_fraction == 1.0
     assert px.acquisitions == 1
@@ -50,10 +59,10 @@ def test_tracks_every_frame_subpixel(scene):
     assert np.all(px.confidence > 0.2)
 
 
-def test_occlusion_is_flagged_then_reacquired(scene):
-    bg = background(scene)
-    occ = (30, 60)                                          # 1 s at 30 fps
-    px = track_pixels(frames(scene, occlude=occ), N, bg, 9.0, fps=FPS, settings=TrackerSettings(coast_s=0.5))
+def test_occlusion_is_flagged_then_reacquired(clips):
+    plain, occluded, _ = clips
+    occ = OCC
+    px = track_pixels(iter(occluded), N, background(plain), 9.0, fps=FPS, settings=TrackerSettings(coast_s=0.5))
     assert np.all(px.lost[occ[0]:occ[1]]), "occluded frames must be flagged lost, not guessed"
     assert np.all(np.isnan(px.u_px[occ[0]:occ[1]])) and np.all(px.confidence[occ[0]:occ[1]] == 0)
     assert not px.lost[:occ[0]].any()
@@ -66,9 +75,9 @@ def test_occlusion_is_flagged_then_reacquired(scene):
     assert err.max() < 0.6
 
 
-def test_glare_only_frames_give_no_track(scene):
-    bg = background(scene, vehicle=False)
-    px = track_pixels(frames(scene, vehicle=False), N, bg, 9.0, fps=FPS)
+def test_glare_only_frames_give_no_track(clips):
+    empty = clips[2]
+    px = track_pixels(iter(empty), N, background(empty), 9.0, fps=FPS)
     assert px.lost.all()
     assert px.tracked_fraction == 0.0
     assert np.all(px.confidence == 0)
