@@ -9,7 +9,7 @@ The standard call::
 All geometry comes from video/calibration.py (the tracker uses the same module). Every pixel's ray is
 traced: through the lens (distortion), to the flat water surface, bent by Snell's law, then to the
 pool floor or a wall, or to ODIN's 65 cm sphere (exact ray-sphere intersection at the vehicle's true
-position and attitude, 3 x 3 supersampled, 2 x 2 when the sphere spans over 40 px). So the vehicle appears exactly where refraction and
+position and attitude, 3 x 3 supersampled, 2 x 2 when its window spans 30 px or more). So the vehicle appears exactly where refraction and
 perspective put it; ``info["centre_px"]`` is the image of the sphere centre
 (:func:`video.calibration.project_underwater_points`).
 
@@ -233,6 +233,10 @@ class Renderer:
         self._surface_xy = sxy.reshape(h, w, 2)
         self.background = col.reshape(h, w, 3).astype(np.float32)
         self.water_mask = inside.reshape(h, w)
+        rows, cols = np.nonzero(self.water_mask.any(axis=1))[0], np.nonzero(self.water_mask.any(axis=0))[0]
+        m = 4       # the low-resolution effect fields spill a few pixels past the water's edge
+        self._wbox = ((max(rows[0] - m, 0), min(rows[-1] + m + 1, h), max(cols[0] - m, 0), min(cols[-1] + m + 1, w))
+                      if rows.size else (0, h, 0, w))
         self._caustic_weight = (inside.reshape(h, w).astype(np.float32))[..., None]
         self._floor_xy = np.full((h, w, 2), np.nan, np.float32)
         fxy = np.full((px.shape[0], 2), np.nan)
@@ -290,10 +294,10 @@ class Renderer:
         self._glare_path = rng.uniform(0, 2 * np.pi, 4)
 
     # -- per frame -------------------------------------------------------------------------------------
-    def _window(self, centre_px, depth):
+    def _window(self, centre_px, depth, grow=1.0):
         K = self.camera.matrix
         h = self.camera.position_m[2]
-        half = int(np.ceil(1.5 * K[0, 0] * VEHICLE_RADIUS_M / (h + depth / self.scene.n_water))) + 4
+        half = int(np.ceil(grow * 1.25 * K[0, 0] * VEHICLE_RADIUS_M / (h + depth / self.scene.n_water))) + 3
         w, hh = self.size
         u0, v0 = int(np.floor(centre_px[0])) - half, int(np.floor(centre_px[1])) - half
         u1, v1 = u0 + 2 * half + 2, v0 + 2 * half + 2
@@ -303,10 +307,34 @@ class Renderer:
         """Ray-trace the sphere for each blur pose into `frame` (float32, in place)."""
         p0 = poses[len(poses) // 2]
         centre = project_underwater_points(p0[None, :3], self.camera, self.scene.n_water)[0]
-        u0, v0, u1, v1 = self._window(centre, p0[2])
-        if u1 <= u0 or v1 <= v0:
-            return centre
-        ss = self._SS if (u1 - u0) < 40 else 2
+        for grow in (1.0, 1.6, 2.5):
+            win = self._window(centre, p0[2], grow)
+            if win[2] <= win[0] or win[3] <= win[1]:
+                return centre
+            acc, cov, ss = self._trace(win, poses)
+            # the silhouette must not touch the window's edge (unless that is the image's edge)
+            w, h = self.size
+            edge = np.zeros_like(cov, dtype=bool)
+            if win[0] > 0:
+                edge[:, 0] = True
+            if win[2] < w:
+                edge[:, -1] = True
+            if win[1] > 0:
+                edge[0, :] = True
+            if win[3] < h:
+                edge[-1, :] = True
+            if not np.any(cov[edge] > 0):
+                break
+        u0, v0, u1, v1 = win
+        nsub = ss * ss * len(poses)
+        bg = frame[v0:v1, u0:u1]
+        frame[v0:v1, u0:u1] = ((acc + (nsub - cov)[..., None] * bg) / nsub).astype(np.float32)
+        return centre
+
+    def _trace(self, win, poses):
+        """Supersampled colour sums and hit counts of the sphere over window `win` for the blur poses."""
+        u0, v0, u1, v1 = win
+        ss = self._SS if (u1 - u0) < 30 else 2
         off = (np.arange(ss) + 0.5) / ss - 0.5
         uu = (np.arange(u0, u1)[:, None] + off[None, :]).ravel()
         vv = (np.arange(v0, v1)[:, None] + off[None, :]).ravel()
@@ -349,17 +377,16 @@ class Renderer:
         hw, ww = v1 - v0, u1 - u0
         acc = acc.reshape(hw, ss, ww, ss, 3).sum(axis=(1, 3))
         cov = cov.reshape(hw, ss, ww, ss).sum(axis=(1, 3))
-        bg = frame[v0:v1, u0:u1]
-        frame[v0:v1, u0:u1] = ((acc + (nsub - cov)[..., None] * bg) / nsub).astype(np.float32)
-        return centre
+        return acc, cov, ss
 
     def _ripple_maps(self, j):
         """Fixed-point remap tables of ripple loop frame j (built on first use, then reused)."""
         if j not in self._ripple_cache:
             w, h = self.size
+            r0, r1, c0, c1 = self._wbox          # only the water (and its rim) ripples
             rp = self._ripple[j * self._BANK // self._RIPPLE_BANK]
-            mx = cv2.add(self._map_id[0], cv2.resize(rp[0], (w, h), interpolation=cv2.INTER_LINEAR))
-            my = cv2.add(self._map_id[1], cv2.resize(rp[1], (w, h), interpolation=cv2.INTER_LINEAR))
+            mx = self._map_id[0][r0:r1, c0:c1] + cv2.resize(rp[0], (w, h), interpolation=cv2.INTER_LINEAR)[r0:r1, c0:c1]
+            my = self._map_id[1][r0:r1, c0:c1] + cv2.resize(rp[1], (w, h), interpolation=cv2.INTER_LINEAR)[r0:r1, c0:c1]
             self._ripple_cache[j] = cv2.convertMaps(mx, my, cv2.CV_16SC2)
         return self._ripple_cache[j]
 
@@ -409,10 +436,11 @@ class Renderer:
         w, h = self.size
         phase = (t / max(fx.caustic_period_s, 1e-6)) % 1.0 * self._BANK
         kb = int(phase) % self._BANK
+        frame = self.background.copy()
+        r0, r1, c0, c1 = self._wbox
         if fx.caustics > 0:
-            frame = self.background * cv2.resize(self._caustic[kb], (w, h), interpolation=cv2.INTER_LINEAR)[..., None]
-        else:
-            frame = self.background.copy()
+            caus = cv2.resize(self._caustic[kb], (w, h), interpolation=cv2.INTER_LINEAR)
+            frame[r0:r1, c0:c1] *= caus[r0:r1, c0:c1, None]
         centre = self._vehicle(frame, poses)
         occluded = False
         for (o0, od) in fx.occlusions:
@@ -433,7 +461,7 @@ class Renderer:
         img = cv2.convertScaleAbs(frame)          # round and saturate to 0..255 (all colours are > 0)
         if fx.ripple_px > 0:
             m1, m2 = self._ripple_maps(int(phase * self._RIPPLE_BANK / self._BANK) % self._RIPPLE_BANK)
-            img = cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            img[r0:r1, c0:c1] = cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         return img, {"centre_px": centre, "occluded": occluded}
 
     def _add_glare(self, frame, t, rng):
