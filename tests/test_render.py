@@ -73,3 +73,12 @@ def test_effects_change_frames_but_are_reproducible():
     assert np.array_equal(f1, f2) and i1["occluded"]
     f3, i3 = r1.render(20, pose, t_s=20 / 30)
     assert not i3["occluded"] and not np.array_equal(f1, f3)
+
+
+def test_empty_pool_frames():
+    cam = overhead_camera((12.5, 8.0, 10.0), size=(320, 180), distortion=DIST)
+    r = Renderer(cam, PoolScene(), RenderEffects(), seed=2, duration_s=2.0)
+    f, info = r.render(0, None)
+    assert np.all(np.isnan(info["centre_px"])) and f.shape == (180, 320, 3)
+    clean = Renderer(cam, PoolScene(), RenderEffects.none(), seed=2, duration_s=2.0)
+    assert np.array_equal(clean.render(0, None)[0], np.clip(np.round(clean.background), 0, 255).astype(np.uint8))

@@ -416,7 +416,8 @@ class Renderer:
         ----------
         k : int
             Frame index (selects the frame's random stream and the loops' phase).
-        pose : array_like, shape (6,)
+        pose : array_like, shape (6,), or None
+            None: the empty pool (no vehicle, no bubbles; ``centre_px`` is NaN), e.g. glare-only frames.
         blur_poses : array_like, shape (m, 6), optional
             Poses over the exposure (motion blur); default just `pose`.
         t_s : float, optional
@@ -431,7 +432,8 @@ class Renderer:
         fx = self.effects
         t = k / 30.0 if t_s is None else float(t_s)
         rng = np.random.default_rng([self.seed, int(k)])
-        pose = np.asarray(pose, dtype=float)
+        empty = pose is None
+        pose = np.full(6, np.nan) if empty else np.asarray(pose, dtype=float)
         poses = np.asarray(blur_poses, dtype=float) if blur_poses is not None else pose[None]
         w, h = self.size
         phase = (t / max(fx.caustic_period_s, 1e-6)) % 1.0 * self._BANK
@@ -441,15 +443,16 @@ class Renderer:
         if fx.caustics > 0:
             caus = cv2.resize(self._caustic[kb], (w, h), interpolation=cv2.INTER_LINEAR)
             frame[r0:r1, c0:c1] *= caus[r0:r1, c0:c1, None]
-        centre = self._vehicle(frame, poses)
+        centre = np.full(2, np.nan) if empty else self._vehicle(frame, poses)
         occluded = False
         for (o0, od) in fx.occlusions:
-            if o0 <= t < o0 + od:
+            if o0 <= t < o0 + od and not empty:
                 occluded = True
                 rad = int(round(2.2 * self.camera.matrix[0, 0] * VEHICLE_RADIUS_M / self.camera.position_m[2]))
                 cv2.circle(frame, (int(round(centre[0])), int(round(centre[1]))), rad, (70.0, 80.0, 60.0), -1,
                            cv2.LINE_AA)
-        self._bubbles(frame, t, pose, rng)
+        if not empty:
+            self._bubbles(frame, t, pose, rng)
         if fx.glare > 0:
             self._add_glare(frame, t, rng)
         if self._passer is not None:
