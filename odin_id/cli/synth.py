@@ -46,8 +46,8 @@ def register(sub):
                     "(and in experiment.toml only with --known-clock). See docs/synth.md.")
     p.add_argument("out_dir", metavar="OUT_DIR", help="run folder to create (must not exist or be empty)")
     drv = p.add_mutually_exclusive_group(required=True)
-    drv.add_argument("--plan", metavar="P.json", help="run this plan open loop (as ODIN does: allocation with "
-                     "the Table 2 maps, 33 Hz voltage commands)")
+    drv.add_argument("--plan", metavar="P.json", help="run this plan open loop, as ODIN does: its 30 ms voltage "
+                     "schedule (planning.schedule, Table 2 maps), holding level before and after")
     drv.add_argument("--excite", action="store_true", help="seeded identification excitation (pushes to terminal "
                      "speed, spins, heave/tilt steps, random per-thruster voltages, rests) with pool keeping")
     p.add_argument("--truth-params", metavar="P.toml", help="the true vehicle (default: Table 2 perturbed by the "
