@@ -47,6 +47,7 @@ _MIN_ARC_S = 1e-2            # shortest arc without ramps [s]
 _T_SCALE = 10.0              # duration scaling [s]
 _MAX_STEP_S = 1.5            # longest RK4 step in a hold (explicit RK4 stability; bounds the holds) [s]
 _STEPS_PER_SEGMENT = 5       # RK4 steps between two shooting nodes of a hold
+_MAX_ITER = 150              # IPOPT iteration limit of each start and polish (converging starts need 15-60)
 _OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
@@ -177,7 +178,8 @@ class _Transcription:
     mesh = (RK4 steps of a ramp, shooting segments per hold, RK4 steps per shooting segment).
     """
 
-    def __init__(self, params, K, ramp_s, mesh, state_lower, state_upper, energy_weight, ipopt_options):
+    def __init__(self, params, K, ramp_s, mesh, state_lower, state_upper, energy_weight, ipopt_options,
+                 symbolic="SX"):
         self.K, self.ramp_s = K, float(ramp_s)
         ramp_steps, shoot, per_seg = mesh
         self.lay = lay = _Layout(K, ramp_s > 0, shoot)
@@ -187,7 +189,9 @@ class _Transcription:
         self.pvec = pvec = params.to_vector()
         seg_r = _segment_function(pvec, ramp_steps) if lay.ramp else None
         seg_h = _segment_function(pvec, per_seg)
-        w = ca.SX.sym("w", lay.size)
+        # SX: one flat expression graph, cheap to evaluate (the multi-start); MX: calls of the segment
+        # functions, cheap to build (the polish, a few iterations on a finer grid)
+        w = getattr(ca, symbolic).sym("w", lay.size)
         hold = w[0:K] * _T_SCALE                         # hold time of each arc [s] (arc = ramp + hold)
         v = ca.reshape(w[K:7 * K], 6, K)                 # scaled controls in [-1, 1]
         U = [ca.DM(lo) + ca.DM((hi - lo) / 2) * (v[:, k] + 1) for k in range(K)]
@@ -229,7 +233,7 @@ class _Transcription:
         obj = total + energy_weight * energy
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
                 "ipopt.hessian_approximation": "limited-memory",
-                "ipopt.acceptable_tol": 1e-6, "ipopt.max_iter": 400, "ipopt.mu_strategy": "adaptive",
+                "ipopt.acceptable_tol": 1e-6, "ipopt.max_iter": _MAX_ITER, "ipopt.mu_strategy": "adaptive",
                 "ipopt.constr_viol_tol": 1e-9}
         opts.update({k if "." in k else "ipopt." + k: val for k, val in (ipopt_options or {}).items()})
         self.solver = ca.nlpsol("stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gg)}, opts)
@@ -291,15 +295,16 @@ class _Transcription:
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_transcription(params, K, ramp_s, mesh, lower, upper, energy_weight, ipopt_items):
+def _cached_transcription(params, K, ramp_s, mesh, lower, upper, energy_weight, ipopt_items, symbolic):
     return _Transcription(params, K, ramp_s, mesh, None if lower is None else np.array(lower),
-                          None if upper is None else np.array(upper), energy_weight, dict(ipopt_items))
+                          None if upper is None else np.array(upper), energy_weight, dict(ipopt_items), symbolic)
 
 
-def _transcription(params, K, ramp_s, mesh, lower=None, upper=None, energy_weight=0.0, ipopt_options=None):
+def _transcription(params, K, ramp_s, mesh, lower=None, upper=None, energy_weight=0.0, ipopt_options=None,
+                   symbolic="SX"):
     key = lambda b: None if b is None else tuple(float(v) for v in np.asarray(b, float))
     return _cached_transcription(params, K, float(ramp_s), tuple(mesh), key(lower), key(upper),
-                                 float(energy_weight), tuple(sorted((ipopt_options or {}).items())))
+                                 float(energy_weight), tuple(sorted((ipopt_options or {}).items())), symbolic)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -332,7 +337,7 @@ def _guess_states(tr, durations, controls, start, target):
     states = np.empty((times.size, 12))
     for idx in order:
         t1 = times[idx]
-        n = int(math.ceil((t1 - t) / 0.25))
+        n = int(math.ceil((t1 - t) / 0.5))
         if n > 0:
             h = (t1 - t) / n
             for i in range(n):
@@ -492,7 +497,7 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
         Extra IPOPT options (e.g. ``{"max_iter": 50}``).
     steps : (int, int), optional
         RK4 steps per ramp and per hold of the multi-start solves (the hold steps are rounded up to
-        shooting segments of 5 steps). Default: 2 per ramp and about 1.4 x (longest guessed plan) / (p + 1)
+        shooting segments of 5 steps). Default: 2 per ramp and 1.25 per second of the longest guessed arc
         per hold, at least 10. Each step is at most 1.5 s long (explicit RK4 stability), which bounds each
         arc's duration; the polish doubles the steps until the DOP853 check passes.
 
@@ -523,7 +528,8 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     build = functools.partial(_transcription, params, K, ramp_s, lower=state_lower, upper=state_upper,
                               energy_weight=energy_weight, ipopt_options=ipopt_options)
     if steps is None:
-        steps = (2, max(10, int(math.ceil(1.4 * float(np.sum(guesses[0][0])) / K))))
+        longest = max(float(np.max(gs[0])) for gs in guesses)
+        steps = (2, max(10, int(math.ceil(1.25 * longest))))     # about 0.8 s per step on the longest arc
     shoot = max(1, int(math.ceil(steps[1] / _STEPS_PER_SEGMENT)))
     mesh = (int(steps[0]), shoot, _STEPS_PER_SEGMENT)
     tr = build(mesh=mesh)
@@ -563,7 +569,7 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
             break
         level += 1
         fine = (mesh[0] * 2 ** level, shoot, mesh[2] * 2 ** level)
-        trf = build(mesh=fine)
+        trf = build(mesh=fine, symbolic="MX")
         states = _simulated_states(trf, plan, params)
         wf, st, it, vf = trf.solve(trf.pack(durations, controls, states), start, target)
         iters += it
