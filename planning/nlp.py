@@ -11,20 +11,25 @@ thrusts) over the six DOF control u(t) in the box ``params.control_bounds``, sub
 equations (``odin_id.model.odin_dynamics``, the one definition), x(0) = start, x(T) = target (both
 at rest), and optionally ``state_lower <= x(t) <= state_upper``.
 
-Transcription (built directly with ``casadi.nlpsol`` on SX, not Opti):
+Transcription (built directly with ``casadi.nlpsol``, not Opti):
 
 - normalised time s in [0, 1], t = T s, N intervals with u constant on each; one scheme step per
   interval (``SCHEMES``: "heun" as in the paper, "rk4");
 - scaled unknowns: states x = S xs (S: 1 m, 1 rad, 0.1 m/s, 0.2 rad/s), controls u = c + r us
   with us in [-1, 1], final time T = T0 tau with T0 the guess's duration;
-- the stage structure is kept: the variables run x_0, u_0, x_1, u_1, ..., x_N and tau is carried
-  as a 13th state with tau_{k+1} = tau_k, so the KKT matrix is banded (IPOPT/MUMPS) and fatrop,
-  the structure-exploiting interior-point OCP solver shipped with CasADi, can run a Riccati
-  recursion (``SOLVERS``: "ipopt", the reference, and "fatrop");
+- the stage structure is kept: the variables run z_0 = (x_0, tau_0, u_0), z_1, ..., x_N and tau
+  is carried as a 13th state with tau_{k+1} = tau_k, so the KKT matrix is banded and fatrop, the
+  structure-exploiting interior-point OCP solver shipped with CasADi, can detect the stages;
+- ``SOLVERS``: "ipopt" (default) maps one stage function over the grid and hands IPOPT the
+  constraint Jacobian and the Lagrangian Hessian assembled from per-stage derivatives, compiled to
+  C once per machine (cached) from N = 150 on: symbolic work of one stage, whatever N; "ipopt-sx"
+  is the plain reference (the whole NLP on SX, differentiated by CasADi); "fatrop" uses that SX
+  form too (its structure detection needs it);
 - initial guess: a smooth straight-line motion (default), or a Plan / ControlSignal (e.g. an STPP
   solution) sampled on the grid and simulated with ``odin_id.simulate.simulate``;
-- several deterministic starts (`starts`, `seed`) are solved on a coarse grid and the best is
-  refined; fine grids (N > 250) are always warm-started from a coarse solution, interpolated.
+- coarse to fine: for N > 250, or several starts, the starts (`starts`, `seed`: deterministic
+  perturbations) are solved on N = 100 to a loose tolerance, and the best, interpolated with its
+  multipliers, warm-starts the solve on N (about 40 iterations instead of 150).
 
 After the solve the sampled controls are re-simulated with DOP853 and the final-state error is
 recorded. A failed solve returns ``success=False`` with the solver status and the constraint
@@ -44,7 +49,7 @@ import casadi as ca
 import numpy as np
 
 from odin_id.controls import ControlSignal, sampled_control
-from odin_id.model import CONTROL_NAMES, NU, NX, PITCH_LIMIT_RAD, STATE_NAMES, rhs_function
+from odin_id.model import NU, NX, STATE_NAMES, rhs_function
 from odin_id.simulate import simulate
 from odin_id.thrusters import thrust_effort_matrix
 from planning.switching import count_switchings
@@ -60,7 +65,7 @@ _TAU_BOUNDS = (0.05, 20.0)
 _PITCH_BOX = 1.45        # default |theta| bound [rad], away from the Euler singularity at pi/2
 _COARSE_NODES = 100      # grid of the multi-start and warm-start solves
 _REFINE_ABOVE = 250      # finer grids are warm-started from a coarse solution
-_COARSE_TOL = 1e-5      # IPOPT tolerance of coarse solves that only warm-start a finer one
+_COARSE_TOL = 1e-5       # IPOPT tolerance of coarse solves that only warm-start a finer one
 _COMPILE_ABOVE = 150     # from this grid on the stage derivatives are compiled to C (cached)
 
 
@@ -316,13 +321,13 @@ def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False, tol
     else:
         opts.update({"structure_detection": "auto", "equality": [True] * ng,
                      "fatrop.print_level": 5 if verbose else 0, "fatrop.max_iter": int(max_iter),
-                     "fatrop.tol": tol, "fatrop.acceptable_tol": max(1e-6, 10 * tol)})
+                     "fatrop.tol": tol})
     if warm and solver.startswith("ipopt"):
         opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
                      "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
                      "ipopt.warm_start_bound_frac": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6})
     elif warm:
-        opts.update({"fatrop.warm_start_init_point": True, "fatrop.mu_init": 1e-6})
+        opts.update({"fatrop.mu_init": 1e-5, "fatrop.bound_push": 1e-6})
     opts.update(dict(options))
     return ca.nlpsol(f"odin_nlp_{scheme}_{solver.replace('-', '_')}_{nodes}", solver.split("-")[0], nlp, opts)
 
@@ -517,7 +522,8 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
     energy_weight : float, default 0.0
         w in T + w * integral of sum g_i^2 dt [s / (N^2 s)], thrusts from the min-norm allocation.
     solver : str, default "ipopt"
-        One of ``SOLVERS``: "ipopt" (reference path, MUMPS) or "fatrop" (Riccati-based).
+        One of ``SOLVERS``: "ipopt" (stage-wise derivatives, MUMPS), "ipopt-sx" (plain reference) or
+        "fatrop" (Riccati-based; its CasADi build is slow for large N).
     max_iter : int, default 3000
         Iteration limit of each solve.
     verbose : bool, default False
