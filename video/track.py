@@ -82,6 +82,8 @@ class TrackerSettings:
         Image the sphere is detected in (video.detect.CHANNELS): "opponent" (R - B) or "luma".
     refine_luma : bool, default True
         Refine each colour detection on the grey level (full resolution in compressed video).
+    min_heading_confidence : float, default 0.1
+        Headings with a lower marker confidence are left empty.
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -93,6 +95,7 @@ class TrackerSettings:
     marker_polarity: int = -1
     channel: str = "opponent"
     refine_luma: bool = True
+    min_heading_confidence: float = 0.1
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -666,6 +669,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     heading = pool_heading(xy, depth_at, np.column_stack([px.marker_u_px, px.marker_v_px]), hom, cam,
                            n_water if refraction == "snell" else 1.0)
     hconf = np.where(np.isfinite(heading), px.marker_confidence, 0.0)
+    weak = hconf < st.min_heading_confidence          # flagged, not guessed
+    heading[weak] = np.nan
+    hconf[weak] = 0.0
 
     df = pd.DataFrame({"t_s": t_vehicle, "frame": np.arange(n), "u_px": px.u_px, "v_px": px.v_px,
                        "x_m": xy[:, 0], "y_m": xy[:, 1], "heading_rad": heading,

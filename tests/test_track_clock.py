@@ -1,0 +1,46 @@
+"""video.clock on a generated run without video (logs and truth only): the "track" is truth.csv seen by a
+camera whose frame 0 is at a known vehicle time, with 5 mm of noise; the estimate must find that time."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from odin_id.runs import read_experiment
+from video.clock import estimate_video_start
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    from odin_id.synth import SynthConfig, generate_run
+
+    out = tmp_path_factory.mktemp("clock") / "run"
+    generate_run(out, SynthConfig(plan_path="data/plans/surge_6m.json", seconds=20.0, video=False, seed=8,
+                                  progress=False, pre_roll_s=1.0))
+    return out
+
+
+def _seen_from(run, start, rng, fps=30.0, seconds=18.5):
+    tr = pd.read_csv(run / "truth.csv")
+    tv = np.arange(0.0, seconds, 1 / fps)
+    xy = np.column_stack([np.interp(tv + start, tr["t_s"], tr["x_m"]), np.interp(tv + start, tr["t_s"], tr["y_m"])])
+    return tv, xy + rng.normal(0.0, 0.005, xy.shape)
+
+
+@pytest.mark.parametrize("start", [0.37, -0.6])
+def test_offset_found_from_the_logs(run, start, rng):
+    tv, xy = _seen_from(run, start, rng)
+    ok = np.ones(len(tv), bool)
+    ok[200:230] = False                                    # a lost second does not matter
+    xy[~ok] = np.nan
+    est = estimate_video_start(tv, xy, ok, read_experiment(run))
+    assert est.success and est.method == "path"
+    assert abs(est.video_start_s - start) < 0.06
+    assert 0.0 <= est.details["uncertainty_s"] < 0.1
+    # the crude onset rule alone is much worse: the path fit is what makes the estimate
+    assert abs(est.details["onset_estimate_s"] - start) > abs(est.video_start_s - start)
+
+
+def test_no_motion_no_estimate(run, rng):
+    tv = np.arange(0.0, 10.0, 1 / 30)
+    xy = np.full((len(tv), 2), 3.0) + rng.normal(0.0, 0.002, (len(tv), 2))
+    est = estimate_video_start(tv, xy, np.ones(len(tv), bool), read_experiment(run))
+    assert not est.success and "never moves" in est.message
