@@ -202,3 +202,21 @@ def test_glare_only_video_gives_no_track(run, truth, tmp_path):
     with pytest.raises(RuntimeError, match="not found"):
         track_run(r, video_start_s=0.0, progress=False)
     _no_partial_output(r)
+
+
+def test_overlay_video(tracked, run, tmp_path):
+    from video.overlay import write_overlay
+
+    out = write_overlay(tracked, run, tmp_path / "overlay.mp4", progress=False)
+    cap = cv2.VideoCapture(str(out))
+    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    assert n == tracked.pixels.n_frames
+    k = int(np.flatnonzero(~tracked.pixels.lost)[10])
+    cap.set(cv2.CAP_PROP_POS_FRAMES, k)
+    ok, fr = cap.read()
+    assert ok
+    u, v, r = (tracked.pixels.u_px[k], tracked.pixels.v_px[k], tracked.pixels.radius_px[k])
+    a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ring = fr[np.round(v + r * np.sin(a)).astype(int), np.round(u + r * np.cos(a)).astype(int)].astype(int)
+    green = (ring[:, 1] > ring[:, 0] + 40) & (ring[:, 1] > ring[:, 2] + 40)
+    assert green.mean() > 0.5, "the fitted outline is drawn in green"
