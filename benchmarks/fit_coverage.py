@@ -7,10 +7,15 @@ For each seed: `odin synth --excite --no-video` (the project's generator; tether
 parameter, in how many runs the interval covered the truth and the mean relative error, and the
 worst ratio se / CRLB (>= 1 by construction).
 """
+import os
 import sys
 import tempfile
 from collections import defaultdict
 from pathlib import Path
+
+# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes (a 400x400 eigh took
+# 6 s instead of 0.05 s under load)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 

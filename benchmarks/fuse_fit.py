@@ -6,10 +6,15 @@ Makes the run with `odin synth --excite --no-video` (the project's generator) pl
 truth + 1 cm noise (tests/_idsim.py), then times `odin fuse` and the fit, and prints the fusion errors
 and each drag/CB parameter against the truth. Timings on a shared machine are inflated.
 """
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes (a 400x400 eigh took
+# 6 s instead of 0.05 s under load)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
 
@@ -54,6 +59,14 @@ def main():
             print(f"  {r.name:16s} fit {r.value: .5g} truth {t: .5g} ({100 * (r.value - t) / abs(t):+.1f} %) "
                   f"se {r.se:.3g} crlb {r.crlb:.3g} {r.identifiability} {'in 95%' if inside else 'OUTSIDE 95%'}")
     print(f"  95 % intervals cover the truth for {sum(cover)}/{len(cover)} fitted parameters")
+    thr = res.table[res.table.group.str.startswith("thrusters") & res.table.fitted]
+    tn = newt[thr.index - 15]
+    rel = np.abs(thr.value.to_numpy() - tn) / np.abs(tn)
+    print(f"  thruster map points fitted: {len(thr)}, max error {100 * rel.max():.1f} %, "
+          f"within 5 %: {(rel <= 0.05).sum()}/{len(thr)}; not excited (flagged): "
+          f"{(res.table.identifiability == 'unidentifiable').sum()}")
+    if "holdout" in rep:
+        print("  hold-out", rep["holdout"])
 
 
 if __name__ == "__main__":

@@ -23,9 +23,9 @@ Stage 2 (output error, multiple shooting): the run is cut into windows; each win
 state is free, the model (RK4 on the thruster-command grid, one step per command, exact
 sensitivities from the CasADi model's Jacobians of the step) is simulated and its output compared
 with the measurements themselves (video x, y, heading, depth, IMU roll, pitch and bias-corrected
-yaw); window ends are tied to the next window's start by soft continuity residuals; IMU roll/pitch
-biases are nuisance parameters with a prior. Solved by Levenberg-Marquardt on the sparse
-Jacobian (normal equations; the problem has a few hundred unknowns).
+yaw); IMU roll/pitch biases are nuisance parameters with a prior. (No continuity ties between
+windows: tight ties make the problem as non-convex as single shooting.) Solved by Levenberg-Marquardt on the sparse
+Jacobian, assembled window by window (the problem has a few hundred unknowns).
 
 Uncertainty: channel noise is re-estimated from the residuals (never below the documented sensor
 noise; inflated for residual autocorrelation); standard errors from the Gauss-Newton covariance,
@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import pandas as pd
-import scipy.sparse as sp
 
 from odin_id.fusion import FusionNoise, imu_yaw_channel, measurement_channels, wrap_angle
 from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
@@ -62,9 +61,8 @@ _MODEL_GROUPS = {"drag_lin": ("drag_lin_1", "drag_lin_2", "drag_lin_3"),
 PARAM_GROUPS = tuple(_MODEL_GROUPS) + ("thrusters",) + tuple(f"thrusters.{n}" for n in THRUSTER_NAMES)
 """Groups for ``free``/``fix``: the model groups, all thruster maps, or one thruster's map."""
 
-# prior on the IMU roll/pitch bias [rad] (documented IMU spec) and continuity noise per state
+# prior on the IMU roll/pitch bias [rad] (documented IMU spec)
 _IMU_BIAS_PRIOR = 0.2 * np.pi / 180   # IMU roll/pitch bias spec (docs/synth.md)
-_CONTINUITY_SD = np.array([2e-3] * 3 + [np.deg2rad(0.1)] * 3 + [2e-3] * 3 + [np.deg2rad(0.2)] * 3)
 _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
 _WINDOW_REJECT = 3.0      # windows with residual RMS above 3x the median (and above 3) are left out
 _MIN_EXCITATION_S = 1.0    # a thruster map point needs this much basis weight x time to be fitted
@@ -472,10 +470,9 @@ def _predict_meas(X, m, K, bias):
 
 
 class _Problem:
-    def __init__(self, runs, layout, params, window_s, continuity):
+    def __init__(self, runs, layout, params, window_s):
         self.layout = layout
         self.sh = [_Shooter(r, params, window_s) for r in runs]
-        self.continuity = continuity
         self.sigma = {}            # channel name -> used sigma (physical)
         for s in self.sh:
             for m in s.meas:
@@ -529,10 +526,11 @@ class _Problem:
                               + [np.asarray(biases).reshape(-1)])
 
     def residuals(self, z, theta_full, jac=False, sigma=None, physical=False):
+        """Normalised residuals (and with `jac` their Jacobian as a _JacBlocks)."""
         sigma = sigma or self.sigma
         th, x0s, biases = self.unpack(z, theta_full)
         p, nw = self.layout.split(th)
-        rows, cols, vals, res = [], [], [], []
+        res, blocks, prior = [], [], []
         phys = {}
         row_ch = []
         r0 = 0
@@ -543,13 +541,12 @@ class _Problem:
                 X, S = s.simulate(x0, p, nw, True, (self.mcols, self.ncols))
             else:
                 X = s.simulate(x0, p, nw)
-            colmap = np.concatenate([xoff + np.arange(12)[None, :] + 12 * np.arange(s.W)[:, None]
-                                     * np.ones((1, 12), int), np.tile(np.arange(self.nth), (s.W, 1))], axis=1)
             ok = self.window_ok[ir]
+            rows_r, win_r, D_r = [], [], []
             for m in s.meas:
                 e = _predict_meas(X, m, s.K, biases[ir])
                 keep = ok[m["step"] // s.K]
-                sg = sigma[m["name"]] / keep        # dropped windows: infinite noise, zero weight
+                sg = sigma[m["name"]] / keep        # left-out windows: infinite noise, zero weight
                 res.append(e / sg)
                 row_ch.append(np.full(e.size, m["name"], dtype=object))
                 phys.setdefault(s.name, {})[m["name"]] = (m["t"], e)
@@ -557,40 +554,23 @@ class _Problem:
                     st = m["step"]
                     w, j = st // s.K, st % s.K
                     a = m["alpha"][:, None]
-                    D = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[:, None]
-                    nrow = e.size
-                    rr = r0 + np.arange(nrow)
-                    rows.append(np.repeat(rr, D.shape[1]))
-                    cols.append(colmap[w].reshape(-1))
-                    vals.append(D.reshape(-1))
-                    if m["name"] in ("imu_roll", "imu_pitch"):
-                        rows.append(rr)
-                        cols.append(np.full(nrow, boff + 2 * ir + (m["name"] == "imu_pitch")))
-                        vals.append(1.0 / sg)
+                    D = np.zeros((e.size, 14 + self.nth))
+                    D[:, :12 + self.nth] = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[:, None]
+                    if m["name"] == "imu_roll":
+                        D[:, -2] = 1.0 / sg
+                    elif m["name"] == "imu_pitch":
+                        D[:, -1] = 1.0 / sg
+                    rows_r.append(r0 + np.arange(e.size))
+                    win_r.append(w)
+                    D_r.append(D)
                 r0 += e.size
-            if self.continuity and s.W > 1:
-                e = (X[:-1, -1] - x0[1:]) / _CONTINUITY_SD         # (W-1, 12)
-                row_ch.append(np.full(e.size, None, dtype=object))
-                # padded final window: its x0 follows the previous window only
-                res.append(e.reshape(-1))
-                if jac:
-                    for w in range(s.W - 1):
-                        rr = r0 + 12 * w + np.arange(12)
-                        D = S[w, -1] / _CONTINUITY_SD[:, None]
-                        rows.append(np.repeat(rr, D.shape[1]))
-                        cols.append(np.tile(colmap[w], 12))
-                        vals.append(D.reshape(-1))
-                        rows.append(rr)
-                        cols.append(xoff + 12 * (w + 1) + np.arange(12))
-                        vals.append(-1.0 / _CONTINUITY_SD)
-                r0 += e.size
+            if jac:
+                blocks.append((np.concatenate(rows_r), np.concatenate(win_r), np.vstack(D_r), xoff,
+                               boff + 2 * ir))
             # prior on the IMU biases
             res.append(biases[ir] / _IMU_BIAS_PRIOR)
             row_ch.append(np.full(2, None, dtype=object))
-            if jac:
-                rows.append(r0 + np.arange(2))
-                cols.append(boff + 2 * ir + np.arange(2))
-                vals.append(np.full(2, 1.0 / _IMU_BIAS_PRIOR))
+            prior += [(r0, boff + 2 * ir, 1.0 / _IMU_BIAS_PRIOR), (r0 + 1, boff + 2 * ir + 1, 1.0 / _IMU_BIAS_PRIOR)]
             r0 += 2
             xoff += 12 * s.W
         r = np.concatenate(res)
@@ -598,19 +578,56 @@ class _Problem:
             return r, phys
         if not jac:
             return r
-        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(r.size, self.nz))
         self.row_channel = np.concatenate(row_ch)
-        return r, J
+        return r, _JacBlocks(blocks, prior, r.size, self.nz, self.nth)
 
     def rescaled(self, J, sigma_from, sigma_to):
         """J of the same point with the channel noise `sigma_to` instead of `sigma_from`."""
         f = np.array([1.0 if c is None else sigma_from[c] / sigma_to[c] for c in self.row_channel])
-        return sp.diags(f) @ J
+        return J.scaled(f)
+
+
+class _JacBlocks:
+    """The shooting Jacobian by windows: each measurement row depends only on its window's initial
+    state (12), the parameters (nth) and its run's two IMU biases; normal equations are assembled
+    window by window with dense products (no general sparse product)."""
+
+    def __init__(self, blocks, prior, n_rows, nz, nth, row_scale=None):
+        self.blocks, self.prior, self.shape, self.nth = blocks, prior, (n_rows, nz), nth
+        self.row_scale = row_scale
+
+    def scaled(self, f):
+        return _JacBlocks(self.blocks, self.prior, self.shape[0], self.shape[1], self.nth,
+                          f if self.row_scale is None else f * self.row_scale)
+
+    def normal(self, r=None):
+        """(J^T J, J^T r) as dense arrays."""
+        nz, nth = self.shape[1], self.nth
+        N = np.zeros((nz, nz))
+        g = np.zeros(nz)
+        for rows, win, D, xoff, bcol in self.blocks:
+            if self.row_scale is not None:
+                D = D * self.row_scale[rows][:, None]
+            order = np.argsort(win, kind="stable")
+            ws = win[order]
+            cuts = np.flatnonzero(np.diff(ws)) + 1
+            for seg in np.split(order, cuts):
+                w = win[seg[0]]
+                cols = np.concatenate([xoff + 12 * w + np.arange(12), np.arange(nth), bcol + np.arange(2)])
+                Dw = D[seg]
+                N[np.ix_(cols, cols)] += Dw.T @ Dw
+                if r is not None:
+                    g[cols] += Dw.T @ r[rows[seg]]
+        for row, col, v in self.prior:
+            f = 1.0 if self.row_scale is None else self.row_scale[row]
+            N[col, col] += (v * f) ** 2
+            if r is not None:
+                g[col] += v * f * r[row]
+        return N, g
 
 
 def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=None):
-    """Levenberg-Marquardt with Marquardt scaling on the sparse Jacobian's normal equations.
+    """Levenberg-Marquardt with Marquardt scaling on the normal equations of the window Jacobian.
 
     `active` (bool mask over z): only these unknowns move (the others are held).
     """
@@ -621,9 +638,9 @@ def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=No
     lam = 1e-3
     it = 0
     for it in range(1, max_iter + 1):
-        Ja = J[:, np.flatnonzero(act)]
-        N = (Ja.T @ Ja).toarray()
-        g = Ja.T @ r
+        N, g = J.normal(r)
+        ia = np.flatnonzero(act)
+        N, g = N[np.ix_(ia, ia)], g[ia]
         dN = np.maximum(np.diag(N), 1e-12 * max(np.diag(N).max(), 1.0))
         improved = False
         for _ in range(12):
@@ -658,10 +675,10 @@ def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=No
     return z, r, J, cost, it
 
 
-def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0, continuity=False,
+def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
                      max_iter=30, progress=False, covariance=True):
     """Stage 2: multiple-shooting output-error fit. Returns (theta, info dict)."""
-    prob = _Problem(runs, layout, params, window_s, continuity)
+    prob = _Problem(runs, layout, params, window_s)
     prob.set_free(free)
     z0 = prob.pack(theta_start, [s.x0_guess for s in prob.sh], np.zeros((len(prob.sh), 2)))
     bar = None
@@ -734,7 +751,7 @@ def _cov(J):
     """(J^T J)^-1 by a scaled eigen-decomposition; directions without information get a huge
     variance (1e14 times the best-determined one) instead of being dropped, so parameters in a null
     space of the data show up as unidentifiable rather than falsely precise."""
-    N = (J.T @ J).toarray()
+    N, _ = J.normal()
     d = np.sqrt(np.maximum(np.diag(N), 1e-300))
     w, V = np.linalg.eigh(N / np.outer(d, d))
     w = np.maximum(w, 1e-14 * w.max())
@@ -765,7 +782,7 @@ def predict_windows(run, params, horizon_s=10.0, observe_s=2.0, truth=None):
     against the track), "depth_rmse_m", and "position_rmse_truth_m" when `truth` is given.
     """
     lay = parameter_layout(params, free=None)
-    prob = _Problem([run], lay, params, horizon_s, False)
+    prob = _Problem([run], lay, params, horizon_s)
     sh = prob.sh[0]
     scored = []
     for m in sh.meas:
@@ -813,7 +830,7 @@ def _isotonic(y, w):
     return np.concatenate([[v] * n for v, _, n in blocks])
 
 
-def identify(runs, params, free=None, fix=(), window_s=5.0, continuity=False, max_iter=30,
+def identify(runs, params, free=None, fix=(), window_s=5.0, max_iter=30,
              stage2=True, progress=False, source=None):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
 
@@ -826,9 +843,6 @@ def identify(runs, params, free=None, fix=(), window_s=5.0, continuity=False, ma
         Parameter groups (PARAM_GROUPS) to fit / to keep.
     window_s : float, default 5.0
         Multiple-shooting window length [s] (each window has its own free initial state).
-    continuity : bool, default False
-        Tie consecutive windows by soft continuity residuals (tight ties make the problem as
-        non-convex as single shooting; off by default).
     stage2 : bool, default True
         False: stop after the equation-error stage (its covariance is then reported).
     source : list of str, optional
@@ -857,7 +871,7 @@ def identify(runs, params, free=None, fix=(), window_s=5.0, continuity=False, ma
         # the full window length from there
         theta_s = th1
         for w in _window_schedule(window_s):
-            theta_s, info_w = output_error_fit(runs, lay, params, theta_s, free, w, continuity,
+            theta_s, info_w = output_error_fit(runs, lay, params, theta_s, free, w,
                                                max_iter if w == window_s else 10, progress,
                                                covariance=(w == window_s))
         theta, info2 = theta_s, info_w
