@@ -159,3 +159,30 @@ def test_bad_arguments_name_the_options(table2):
     with pytest.raises(ValueError, match="rest-to-rest"):
         solve_nlp(table2, ZERO, np.r_[SHORT[:6], 0.1, np.zeros(5)])
     assert set(SCHEMES) >= {"heun", "rk4"} and "ipopt" in SOLVERS
+
+
+def test_stagewise_derivatives_match_casadi_ad(table2):
+    # "ipopt" assembles the Jacobian and Hessian from per-stage derivatives; "ipopt-sx" lets CasADi
+    # differentiate the whole NLP: the same iterates, so the same solution
+    a = solve_nlp(table2, ZERO, SHORT, nodes=30, solver="ipopt")
+    b = solve_nlp(table2, ZERO, SHORT, nodes=30, solver="ipopt-sx")
+    assert a.success and b.success
+    assert a.final_time_s == pytest.approx(b.final_time_s, rel=1e-8)
+    assert a.iterations == b.iterations
+
+
+def test_compiled_stage_function_matches_the_sx_one(tmp_path, monkeypatch, rng):
+    import shutil
+
+    import planning.nlp as nlp
+    if not (shutil.which("gcc") or shutil.which("cc")):
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("ODIN_CACHE_DIR", str(tmp_path))
+    fun = nlp._stage_functions("heun")["jac"]
+    nlp._compiled.cache_clear()
+    comp = nlp._compiled(fun)
+    assert comp.class_name() == "External"
+    assert list((tmp_path / "nlp").glob("stage_jac_heun_*.so"))
+    z, p = rng.uniform(-1, 1, 19), rng.uniform(0.5, 1.5, fun.size1_in(1))
+    np.testing.assert_allclose(np.asarray(comp(z, p)), np.asarray(fun(z, p)), rtol=1e-12, atol=1e-12)
+    nlp._compiled.cache_clear()
