@@ -231,7 +231,8 @@ class _Transcription:
             ubg.append(np.tile(self.state_upper[finite], n_in))
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         obj = total + energy_weight * energy
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-9,
+        opts = {"ipopt.print_level": 0, "print_time": False, "show_eval_warnings": False, "ipopt.sb": "yes",
+                "ipopt.tol": 1e-9,
                 "ipopt.hessian_approximation": "limited-memory",
                 "ipopt.acceptable_tol": 1e-6, "ipopt.max_iter": _MAX_ITER, "ipopt.mu_strategy": "adaptive",
                 "ipopt.constr_viol_tol": 1e-9}
@@ -395,7 +396,13 @@ def _line_guess(params, start, target, K, ramp_s, hold):
 
 
 def _start_guesses(params, start, target, K, ramp_s, n, seed):
-    """`n` deterministic initial guesses (durations, controls): the line motion, then perturbed ones."""
+    """`n` deterministic initial guesses (durations, controls).
+
+    Start 0 is the line motion (full force towards the target, then brake). The others alternate between
+    perturbations of it and bang-bang guesses: translations at full force towards the target up to a
+    random switch arc and full braking after it, torques at random box ends or holding, durations a
+    random split of a shortened line-motion time.
+    """
     from planning.constraints import holding_control
     lo, hi = (np.asarray(b, float) for b in params.control_bounds)
     hold = np.clip(holding_control(params, target), lo, hi)
@@ -403,12 +410,22 @@ def _start_guesses(params, start, target, K, ramp_s, n, seed):
     rng = np.random.default_rng(seed)
     out = [(d0, c0)]
     span = hi - lo
+    toward = np.sign(np.asarray(target[:3], float) - np.asarray(start[:3], float))
     for j in range(1, n):
-        amp = 0.15 + 0.6 * (j / max(n - 1, 1))
-        c = np.clip(c0 + amp * span * rng.uniform(-0.5, 0.5, size=c0.shape), lo, hi)
-        d = d0 * rng.uniform(0.6, 1.4, size=K)
-        d = np.maximum(d, ramp_s + 0.2)
-        out.append((d, c))
+        if j % 2:
+            amp = 0.15 + 0.6 * (j / max(n - 1, 1))
+            c = np.clip(c0 + amp * span * rng.uniform(-0.5, 0.5, size=c0.shape), lo, hi)
+            d = d0 * rng.uniform(0.6, 1.4, size=K)
+        else:
+            brake = rng.integers(1, K) if K > 1 else 1
+            c = np.empty((K, 6))
+            for k in range(K):
+                sgn = toward if k < brake else -toward
+                c[k, :3] = np.where(sgn > 0, hi[:3], np.where(sgn < 0, lo[:3], hold[:3]))
+                c[k, :3] = np.where(rng.random(3) < 0.25, hold[:3], c[k, :3])
+                c[k, 3:] = [(lo[i], hold[i], hi[i])[rng.integers(3)] for i in range(3, 6)]
+            d = 0.7 * float(np.sum(d0)) * rng.dirichlet(np.full(K, 2.0))
+        out.append((np.maximum(d, ramp_s + 0.2), c))
     return out
 
 
