@@ -141,3 +141,15 @@ def test_fuse_run_writes_outputs_and_nothing_on_failure(tmp_path, run40):
     with pytest.raises(ValueError, match="imu"):
         fuse_run(bad)
     assert not (bad / "derived" / "state.csv").exists()
+
+
+def test_cli_fuse_missing_track_is_one_line_error(tmp_path, run40, capsys):
+    from odin_id.cli.main import main
+    d = _idsim.write_run(run40, tmp_path / "r", with_track=False)
+    assert main(["fuse", str(d)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "track.csv not found" in err[0] and "odin track" in err[0]
+    assert not (d / "derived" / "state.csv").exists()
+    _idsim.write_run(run40, d)
+    assert main(["fuse", str(d)]) == 0
+    assert "vs truth (smoother)" in capsys.readouterr().out
