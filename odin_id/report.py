@@ -130,7 +130,7 @@ def _images(sec, folder, captions):
             sec.image(f, cap)
 
 
-def build_run_report(run_dir, title=None, extra_sections=()):
+def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
     """The standard report of a run folder, from what the stages wrote into RUN/derived/.
 
     Parameters
@@ -141,6 +141,9 @@ def build_run_report(run_dir, title=None, extra_sections=()):
         Page title (default: the folder's name).
     extra_sections : sequence of Section
         Appended at the end (e.g. the demo's summary).
+    fit_dir : str or Path, optional
+        Folder of the fit to show (default RUN/derived/fit; a fit made from another run, e.g. the
+        excitation run, can be shown instead).
 
     Returns
     -------
@@ -166,12 +169,13 @@ def build_run_report(run_dir, title=None, extra_sections=()):
         sec.table(_flat_rows(fusion))
         _images(sec, d, {"fusion.png": "smoothed states", "fusion_residuals.png": "innovations"})
 
-    fit_dir = d / "fit"
+    fit_dir = Path(fit_dir) if fit_dir is not None else d / "fit"
     fit = _load_json(fit_dir / "report.json")
     sec = rep.section("Fitted parameters")
     if fit is None:
-        sec.text("No fit (no derived/fit/report.json).", "missing")
+        sec.text(f"No fit (no {fit_dir / 'report.json'}).", "missing")
     else:
+        sec.text(f"Fit written to {fit_dir}.")
         params = fit.get("parameters")
         if isinstance(params, list) and params and isinstance(params[0], dict):
             sec.table(params)

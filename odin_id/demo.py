@@ -1,0 +1,189 @@
+"""`odin demo`: one pool day on the packaged example, end to end, into one folder.
+
+The standard call::
+
+    summary = run_demo("odin-demo")          # -> odin-demo/report.html, odin-demo/summary.json
+
+Stages (each is the library call behind the matching `odin` command):
+
+1. synth-or-load  the packaged example runs (odin_id.synth.example_run), generated deterministically
+                  into OUT_DIR/runs/ on first use, reused afterwards
+2. track          video -> RUN/derived/track.csv                       (video.track)
+3. fuse           track + depth + IMU -> RUN/derived/state.csv         (odin_id.fusion)
+4. fit            the excitation run, the plan run held out -> params  (odin_id.identify)
+5. replan         the plan's target on the refit model                 (odin_id.replan)
+6. compare        plan vs measured, refit vs Table 2 predictions       (odin_id.compare)
+7. export FMU     the refit model as an FMU, checked with fmpy         (odin_id.fmu)
+8. report         one HTML page                                        (odin_id.report)
+
+Everything is written under OUT_DIR; the packaged files are never modified.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from odin_id.fileio import atomic_write_text, ensure_writable_dir
+
+__all__ = ["run_demo", "DemoSummary", "STAGES", "tracking_error"]
+
+STAGES = ("synth-or-load", "track", "fuse", "fit", "replan", "compare", "export FMU", "report")
+
+# fitted parameters shown in the summary table (name in MODEL_PARAM_NAMES or "thrust:<thruster>:<k>")
+_SHOWN = ("drag_lin_1", "drag_lin_2", "drag_lin_3", "drag_cubic_1", "xB", "yB", "zB", "rot_drag_lin_3")
+
+
+@dataclass
+class DemoSummary:
+    """What `odin demo` measured; ``rows`` is the printed summary table."""
+    out_dir: Path
+    report: Path = None
+    stage_s: dict = field(default_factory=dict)
+    rows: list = field(default_factory=list)
+    data: dict = field(default_factory=dict)
+
+
+def tracking_error(run):
+    """Horizontal RMSE and max error [m] of derived/track.csv against truth.csv (synthetic runs).
+
+    Tracked (not lost) frames only; truth interpolated to the frame times (vehicle clock).
+    Returns (rmse_m, max_m, tracked_fraction).
+    """
+    from odin_id.runs import read_log_csv, read_truth
+    track = read_log_csv(Path(run) / "derived" / "track.csv", ("t_s", "x_m", "y_m", "lost"), allow_nan=True)
+    truth = read_truth(run)
+    ok = (track["lost"].to_numpy() == 0) & np.isfinite(track["x_m"].to_numpy())
+    t = track["t_s"].to_numpy()[ok]
+    inside = (t >= truth["t_s"].iloc[0]) & (t <= truth["t_s"].iloc[-1])
+    t = t[inside]
+    ex = track["x_m"].to_numpy()[ok][inside] - np.interp(t, truth["t_s"], truth["x_m"])
+    ey = track["y_m"].to_numpy()[ok][inside] - np.interp(t, truth["t_s"], truth["y_m"])
+    e = np.hypot(ex, ey)
+    return float(np.sqrt(np.mean(e ** 2))), float(e.max()), float(ok.mean())
+
+
+def _say(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def run_demo(out_dir="odin-demo", progress=True, starts=8):
+    """Run the whole pool-day loop on the packaged example into `out_dir`.
+
+    Parameters
+    ----------
+    out_dir : str or Path, default "odin-demo"
+    progress : bool, default True
+        Stage lines and progress bars on stderr.
+    starts : int, default 8
+        Multi-starts of the replanning.
+
+    Returns
+    -------
+    DemoSummary
+    """
+    from odin_id.compare import compare_run_folder
+    from odin_id.fmu import check_fmu, export_fmu
+    from odin_id.fusion import fuse_run
+    from odin_id.identify import fit_runs, write_fit_outputs
+    from odin_id.params import MODEL_PARAM_NAMES, load_params
+    from odin_id.replan import replan_run
+    from odin_id.report import Section, build_run_report
+    from odin_id.synth import example_run
+    from video.track import track_run, write_track
+
+    out = ensure_writable_dir(out_dir).resolve()
+    summary = DemoSummary(out)
+    clock = {"t": time.perf_counter()}
+
+    def stage(k):
+        if k > 0:
+            summary.stage_s[STAGES[k - 1]] = time.perf_counter() - clock["t"]
+        clock["t"] = time.perf_counter()
+        if progress:
+            _say(f"[{k + 1}/{len(STAGES)}] {STAGES[k]}")
+
+    stage(0)
+    runs = {name: example_run(name, cache_dir=out / "runs", progress=progress)
+            for name in ("example_run", "example_excite")}
+    plan_run, excite_run = runs["example_run"], runs["example_excite"]
+
+    stage(1)
+    track = {}
+    for name, run in runs.items():
+        res = track_run(run, progress=progress)
+        write_track(res, run)
+        track[name] = tracking_error(run)
+
+    stage(2)
+    fusion = {name: fuse_run(run).summary for name, run in runs.items()}
+
+    stage(3)
+    table2 = load_params()
+    fit, report = fit_runs([excite_run], table2, holdout=plan_run, progress=progress)
+    fit_dir = excite_run / "derived" / "fit"
+    write_fit_outputs(fit, report, fit_dir)
+    fit_params = fit_dir / "params.toml"
+
+    stage(4)
+    replan = replan_run(plan_run, params_path=fit_params, starts=starts, progress=progress)
+
+    stage(5)
+    cmp, _ = compare_run_folder(plan_run, params_path=fit_params, table2=table2)
+
+    stage(6)
+    fmu_path = out / "odin_refit.fmu"
+    export_fmu(load_params(fit_params), fmu_path, fmi_version=2, kind="both", inputs="thrusters")
+    fmu = check_fmu(fmu_path)
+
+    stage(7)
+    truth_params = load_params(excite_run / "truth_params.toml")
+    rows = []
+    for name, (rmse, mx, frac) in track.items():
+        rows.append({"quantity": f"tracking RMSE / max, {name}", "value": f"{100 * rmse:.2f} / {100 * mx:.2f} cm",
+                     "note": f"{100 * frac:.1f} % of frames tracked"})
+    for name, s in fusion.items():
+        tr = s.get("truth_rmse", {}).get("smoother", {})
+        if tr:
+            rows.append({"quantity": f"fusion position RMSE, {name}",
+                         "value": ", ".join(f"{k} {v * 100:.2f} cm" for k, v in tr.items() if k.endswith("_m"))[:120],
+                         "note": "smoother vs truth"})
+    tab = fit.table.set_index("name")
+    tv = dict(zip(MODEL_PARAM_NAMES, truth_params.to_vector()))
+    t2 = dict(zip(MODEL_PARAM_NAMES, table2.to_vector()))
+    for name in _SHOWN:
+        if name in tab.index:
+            r = tab.loc[name]
+            se = f" +- {r.se:.3g}" if r.se == r.se else ""
+            rows.append({"quantity": f"fit {name} [{r.unit}]", "value": f"{r.value:.5g}{se}",
+                         "note": f"truth {tv[name]:.5g}, Table 2 {t2[name]:.5g}, {r.identifiability}"})
+    rows.append({"quantity": "plan time: original / replanned",
+                 "value": f"{replan.original_time_s:.2f} / {replan.new_time_s:.2f} s" if replan.success
+                 else f"{replan.original_time_s:.2f} s / failed",
+                 "note": f"original plan misses by {replan.original_end_error:.3f} on the refit model"})
+    pr = cmp.metrics.get("prediction_rmse", {})
+    rows.append({"quantity": "position prediction RMSE from logged commands",
+                 "value": f"refit {100 * pr.get('refit', np.nan):.1f} cm, Table 2 {100 * pr.get('table2', np.nan):.1f} cm",
+                 "note": "plan run (held out of the fit)"})
+    diff = {k: float(np.max(v)) for k, v in fmu.max_abs_diff.items()}
+    rows.append({"quantity": "FMU check (fmpy vs native)",
+                 "value": ", ".join(f"{k.upper()} {v:.1e}" for k, v in diff.items()),
+                 "note": "passed" if fmu.success else f"FAILED: {fmu.message}"})
+    summary.rows = rows
+    sec = Section("Demo summary")
+    sec.text(f"Everything below was produced by `odin demo {out}` from the packaged example runs.")
+    sec.table(rows, ["quantity", "value", "note"])
+    page = build_run_report(plan_run, title="ODIN pool day (packaged example)", fit_dir=fit_dir)
+    page.sections.insert(0, sec)
+    summary.report = page.write(out / "report.html")
+    summary.stage_s[STAGES[-1]] = time.perf_counter() - clock["t"]
+    summary.data = {"tracking": track, "prediction_rmse": pr, "fmu": {"success": fmu.success, "max_abs_diff": diff},
+                    "replan": {"success": replan.success, "original_time_s": replan.original_time_s,
+                               "new_time_s": replan.new_time_s}, "stage_s": summary.stage_s,
+                    "runs": {k: str(v) for k, v in runs.items()}, "report": str(summary.report)}
+    atomic_write_text(out / "summary.json", json.dumps(summary.data, indent=2, default=float) + "\n")
+    return summary
