@@ -65,6 +65,8 @@ _TAU_BOUNDS = (0.05, 20.0)
 _PITCH_BOX = 1.45        # default |theta| bound [rad], away from the Euler singularity at pi/2
 _COARSE_NODES = 100      # grid of the multi-start and warm-start solves
 _REFINE_ABOVE = 250      # finer grids are warm-started from a coarse solution
+_REFINE_FACTOR = 1e9      # grid growth per refinement step (intermediate grids when < nodes / coarse)
+_FINE_TOL = 1e-8         # IPOPT tolerance of the final solve
 _COARSE_TOL = 1e-5       # IPOPT tolerance of coarse solves that only warm-start a finer one
 _COMPILE_ABOVE = 150     # from this grid on the stage derivatives are compiled to C (cached)
 
@@ -586,16 +588,19 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
     for i in range(starts):
         xg, ug, Tg = (x0, u0, T0) if i == 0 else _perturbed(x0, u0, T0, rng, lo, hi)
         r = _solve_once(params, start, target, xg, ug, Tg, coarse, scheme, solver, lower, upper,
-                        float(energy_weight), max_iter, verbose, tol=_COARSE_TOL if coarse < nodes else 1e-8)
+                        float(energy_weight), max_iter, verbose, tol=_COARSE_TOL if coarse < nodes else _FINE_TOL)
         log.append(_log_entry(r, i))
         if r["ok"] and (best is None or r["cost"] < best["cost"] - 1e-9):
             best = r
         elif best is None or (not best["ok"] and r["violation"] < best["violation"]):
             best = r if best is None or not best["ok"] else best
-    if best["ok"] and coarse < nodes:
-        xg, ug = _resample(best["t"], best["x"], best["u"], nodes)
-        r = _solve_once(params, start, target, xg, ug, best["T"], nodes, scheme, solver, lower, upper,
-                        float(energy_weight), max_iter, verbose, warm=_resample_multipliers(best, nodes))
+    grid = coarse
+    while best["ok"] and grid < nodes:
+        grid = nodes if grid * _REFINE_FACTOR * 1.5 > nodes else int(grid * _REFINE_FACTOR)
+        xg, ug = _resample(best["t"], best["x"], best["u"], grid)
+        r = _solve_once(params, start, target, xg, ug, best["T"], grid, scheme, solver, lower, upper,
+                        float(energy_weight), max_iter, verbose, warm=_resample_multipliers(best, grid),
+                        tol=_FINE_TOL if grid == nodes else _COARSE_TOL)
         log.append(_log_entry(r, "refine"))
         best = r
     if not best["ok"]:
