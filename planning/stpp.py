@@ -443,18 +443,17 @@ def _arcs_from_guess(guess, K, ramp_s):
     c1 = np.vstack([np.zeros(6), np.cumsum(z, axis=0)])
     c2 = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
 
-    def cost(i, j):    # within-segment squared deviation of samples i..j-1
-        m = j - i
+    def costs(j, i0):    # within-segment squared deviation of samples i..j-1, for i = i0..j-1
+        i = np.arange(i0, j)
         s = c1[j] - c1[i]
-        return c2[j] - c2[i] - (s ** 2).sum() / m
+        return c2[j] - c2[i] - (s ** 2).sum(axis=1) / (j - i)
     # dynamic programme over contiguous segments
-    INF = np.inf
-    best = np.full((K + 1, n + 1), INF)
+    best = np.full((K + 1, n + 1), np.inf)
     arg = np.zeros((K + 1, n + 1), dtype=int)
     best[0, 0] = 0.0
     for k in range(1, K + 1):
         for j in range(k, n + 1):
-            vals = [best[k - 1, i] + cost(i, j) for i in range(k - 1, j)]
+            vals = best[k - 1, k - 1:j] + costs(j, k - 1)
             i = int(np.argmin(vals))
             best[k, j], arg[k, j] = vals[i], i + k - 1
     cuts = [n]

@@ -76,3 +76,17 @@ def test_pareto_front_csv_and_png(tmp_path, capsys):
     assert f["final_time_s"].iloc[1] > f["final_time_s"].iloc[0] + 1.0
     assert f["energy_N2s"].iloc[1] < 0.8 * f["energy_N2s"].iloc[0]
     assert (tmp_path / "front.png").stat().st_size > 1000
+
+
+def test_nlp_plan_and_stpp_started_from_it(tmp_path, capsys):
+    nlp, stpp = tmp_path / "nlp.json", tmp_path / "stpp.json"
+    assert main(["plan", "--target", "1", "0", "0.5", "0", "0", "0", "--method", "nlp", "--nodes", "60",
+                 "--out", str(nlp)]) == 0
+    p_nlp = read_plan(nlp)
+    assert p_nlp.method == "nlp" and p_nlp.samples is not None and not p_nlp.arcs
+    assert main(["plan", "--target", "1", "0", "0.5", "0", "0", "0", "--switches", "2", "--starts", "1",
+                 "--start-from-nlp", "--nodes", "60", "--ramp", "0", "--out", str(stpp)]) == 0
+    p = read_plan(stpp)
+    assert p.check["final_state_error"] < 1e-3
+    # STPP (3 constant arcs) cannot beat the time-optimal NLP on the same target by more than its grid error
+    assert p.final_time_s >= 0.98 * p_nlp.final_time_s
