@@ -61,12 +61,16 @@ class PureResult:
     check: dict = field(default_factory=dict)
 
 
-def _rotation(eta):
-    phi, th, psi = eta[3], eta[4], eta[5]
-    cf, sf, ct, st, cp, sp = math.cos(phi), math.sin(phi), math.cos(th), math.sin(th), math.cos(psi), math.sin(psi)
-    return np.array([[cp * ct, cp * st * sf - sp * cf, sp * sf + cp * cf * st],
-                     [sp * ct, cp * cf + sf * st * sp, st * sp * cf - cp * sf],
-                     [-st, ct * sf, ct * cf]])
+def _rotation(eta, params):
+    """R(phi, theta, psi): body to earth, taken from the model's kinematics (b_dot = R nu, one definition)."""
+    from odin_id.model import rhs
+    R = np.empty((3, 3))
+    for i in range(3):
+        x = np.zeros(12)
+        x[3:6] = eta[3:6]
+        x[6 + i] = 1.0
+        R[:, i] = rhs(x, np.zeros(6), params)[:3]
+    return R
 
 
 def _one_d_guess(params, axis, distance, f_acc, f_dec):
@@ -109,7 +113,7 @@ def _motion(params, x0, axis, distance, hold, ramp_s, settle):
     acc[axis], dec[axis] = (hi[axis], lo[axis]) if up else (lo[axis], hi[axis])
     ta, td = _one_d_guess(params, axis, distance, acc[axis] - hold[axis], dec[axis] - hold[axis])
     # translations move along the body axis at the start attitude; measure progress along it
-    R = _rotation(x0)
+    R = _rotation(x0, params)
     direction = R[:, axis] if axis < 3 else None
 
     def arcs(d, scaled=False):
@@ -184,7 +188,7 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
                                 "must be zero")
     if ramp_s < 0 or not np.isfinite(ramp_s):
         raise ValueError(f"`ramp_s` must be >= 0 [s], got {ramp_s}")
-    R = _rotation(start)
+    R = _rotation(start, params)
     disp = np.concatenate([R.T @ (target[:3] - start[:3]), target[3:6] - start[3:6]])
     todo = [a for a in _ORDER if abs(disp[a]) > 1e-9]
     if any(a in (4, 5) for a in todo) and (abs(start[3]) > 1e-9 or abs(start[4]) > 1e-9):
