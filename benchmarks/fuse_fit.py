@@ -31,15 +31,27 @@ def main():
     seconds = float(args[0]) if args else 300.0
     seed = int(args[1]) if len(args) > 1 else 1
     with tempfile.TemporaryDirectory() as d:
-        run = _idsim.synth_run(Path(d) / "run", seconds, seed, tether="--tether" in sys.argv)
-        t0 = time.perf_counter()
+        tether = "--tether" in sys.argv
+        run = _idsim.synth_run(Path(d) / "run", seconds, seed, tether=tether)
+        # held-out run: the same true vehicle, another seed's excitation and noise
+        hold = _idsim.synth_run(Path(d) / "hold", 60, seed + 100, tether=tether,
+                                truth_params=run / "truth_params.toml")
+        fuse_run(hold)
+        t0, c0 = time.perf_counter(), time.process_time()
         fr = fuse_run(run)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         res, rep = fit_runs([run], load_params())
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
+        from odin_id.identify import load_fit_run, predict_windows
+        from odin_id.runs import read_truth
+        hr, htr = load_fit_run(hold), read_truth(hold)
+        rep["holdout"] = {name: predict_windows(hr, p, truth=htr)["position_rmse_truth_m"]
+                          for name, p in (("table2", load_params()), ("refit", res.params),
+                                          ("truth", load_params(run / "truth_params.toml")))}
         truth = load_params(run / "truth_params.toml")
     e = fr.summary["truth_rmse"]
-    print(f"run {seconds:g} s seed {seed}: fuse {t1 - t0:.1f} s, fit {t2 - t1:.1f} s, total {t2 - t0:.1f} s")
+    print(f"run {seconds:g} s seed {seed} (tether {'on' if tether else 'off'}): fuse {t1 - t0:.1f} s, "
+          f"fit {t2 - t1:.1f} s, total {t2 - t0:.1f} s wall; CPU time of this process {c2 - c0:.1f} s")
     for k in ("smoother", "filter"):
         print(f"  {k}: position {100 * e[k]['horizontal_position_m']:.2f} cm, depth {100 * e[k]['depth_m']:.2f} cm, "
               f"velocity {max(e[k]['body_velocity_mps']) * 100:.2f} cm/s, roll {e[k]['roll_deg']:.2f} "
@@ -65,8 +77,10 @@ def main():
     print(f"  thruster map points fitted: {len(thr)}, max error {100 * rel.max():.1f} %, "
           f"within 5 %: {(rel <= 0.05).sum()}/{len(thr)}; not excited (flagged): "
           f"{(res.table.identifiability == 'unidentifiable').sum()}")
-    if "holdout" in rep:
-        print("  hold-out", rep["holdout"])
+    h = rep["holdout"]
+    print(f"  hold-out 60 s run, 10 s predictions (2 s observed), position RMSE vs truth: Table 2 "
+          f"{100 * h['table2']:.2f} cm, refit {100 * h['refit']:.2f} cm, true parameters {100 * h['truth']:.2f} cm "
+          f"(refit / Table 2 = {h['refit'] / h['table2']:.2f})")
 
 
 if __name__ == "__main__":
