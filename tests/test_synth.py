@@ -182,3 +182,14 @@ def test_missing_plan_file_and_example_recipes(tmp_path, capsys):
     assert cfg2.excite and key2 != key
     with pytest.raises(ValueError, match="unknown example 'nope'; choose one of example_run, example_excite"):
         example_config("nope")
+
+
+def test_pool_keeping_brings_the_vehicle_back(tmp_path):
+    # start inside the pool but outside the 2.5 m safe box, 0.6 m deep (above the depth band)
+    out = tmp_path / "edge"
+    assert main(["synth", str(out), "--excite", "--no-video", "--seconds", "40", "--seed", "5", "--quiet",
+                 "--start", "1.0,1.2,0.6,0.5"]) == 0
+    truth = read_truth(out)
+    assert truth["x_m"].min() > 0.4 and truth["y_m"].min() > 0.4 and truth["z_m"].min() > 0.35
+    end = truth.iloc[-1]
+    assert end["x_m"] > 2.0 and end["y_m"] > 2.0 and 0.9 < end["z_m"] < 3.6
