@@ -193,3 +193,11 @@ def test_pool_keeping_brings_the_vehicle_back(tmp_path):
     assert truth["x_m"].min() > 0.4 and truth["y_m"].min() > 0.4 and truth["z_m"].min() > 0.35
     end = truth.iloc[-1]
     assert end["x_m"] > 2.0 and end["y_m"] > 2.0 and 0.9 < end["z_m"] < 3.6
+
+
+def test_body_to_pool_matches_model_kinematics(table2, rng):
+    from odin_id.excitation import body_to_pool
+    from odin_id.model import rhs
+    for _ in range(5):
+        x = np.r_[rng.uniform(0, 10, 3), rng.uniform(-0.5, 0.5, 2), rng.uniform(-3, 3), rng.normal(0, 0.3, 3), 0, 0, 0]
+        assert np.allclose(body_to_pool(x) @ x[6:9], rhs(x, np.zeros(6), table2)[:3], atol=1e-12)
