@@ -360,7 +360,10 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
     wrong = free & drag & (theta > 0)
     theta[wrong] = layout.theta0[wrong]
     rms = float(np.sqrt(np.mean(((r + Jf @ d) / sd) ** 2)))
-    return theta, {"excitation": exc, "free": free, "rms": rms}
+    # covariance of the weighted regression (residual variance from the fit)
+    As = (Jf / sd[:, None]) / scale
+    cov = np.linalg.pinv(As.T @ As) / np.outer(scale, scale) * max(rms, 1.0) ** 2
+    return theta, {"excitation": exc, "free": free, "rms": rms, "cov": cov}
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -420,6 +423,8 @@ class _Shooter:
         flat_h = self.h.reshape(-1)
         self.meas = []
         for axis, t, z, sig, wrap, name in run.channels:
+            inside = (t >= grid[0]) & (t <= grid[-1])      # only samples the simulation covers
+            t, z, sig = t[inside], z[inside], sig[inside]
             if t.size == 0:
                 continue
             s = np.clip(np.searchsorted(flat_t0[:h.size], t, side="right") - 1, 0, h.size - 1)
@@ -880,7 +885,7 @@ def identify(runs, params, free=None, fix=(), window_s=5.0, max_iter=30,
     else:
         theta, info2 = th1, None
         cols = np.flatnonzero(free)
-        cov = crlb = np.full((cols.size, cols.size), np.nan)
+        cov = crlb = info1["cov"]
     se = np.full(len(lay.names), np.nan)
     cr = np.full(len(lay.names), np.nan)
     se[cols] = np.sqrt(np.maximum(np.diag(cov), 0))
