@@ -43,7 +43,7 @@ from video.detect import (CHANNELS, DetectorSettings, background_model, clean_ba
                           vehicle_channel)
 
 __all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
-           "VideoInfo", "probe_video", "read_frames", "sample_frames", "track_pixels", "track_run",
+           "VideoInfo", "VideoFrames", "probe_video", "read_frames", "sample_frames", "track_pixels", "track_run",
            "write_track", "sphere_radius_px", "silhouette_offset_px", "image_to_pool",
            "pool_heading", "project_hull_points", "water_mask"]
 
@@ -210,49 +210,67 @@ def _open(path):
     return cv2.VideoCapture(str(path))
 
 
-def read_frames(path, start=0, stop=None, queue_size=48):
-    """Iterate over the frames (uint8 BGR, (H, W, 3)) of a video, decoded in a background thread.
+class VideoFrames:
+    """The frames of a video (uint8 BGR, (H, W, 3)), decoded in a background thread; iterate over it.
 
-    Yields
-    ------
-    ndarray
-        Frames start, start + 1, ... until the end of the stream or `stop`.
+    Decoding runs in parallel with the tracking (OpenCV releases the GIL while it decodes).
+
+    Parameters
+    ----------
+    path : str or Path
+    queue_size : int, default 8
+        Frames decoded ahead.
     """
-    cap = _open(path)
-    if start:
-        cap.set(cv2.CAP_PROP_POS_FRAMES, start)
-    q = queue.Queue(maxsize=queue_size)
-    stop_flag = threading.Event()
-    n_max = None if stop is None else stop - start
 
-    def worker():
-        n = 0
-        try:
-            while not stop_flag.is_set() and (n_max is None or n < n_max):
-                ok, fr = cap.read()
-                if not ok or fr is None:
-                    break
-                q.put(fr)
-                n += 1
-        finally:
-            q.put(None)
+    def __init__(self, path, queue_size=8):
+        self.path = path
+        self.queue_size = int(queue_size)
+        self.frames_read = 0
 
-    th = threading.Thread(target=worker, daemon=True)
-    th.start()
-    try:
-        while True:
-            fr = q.get()
-            if fr is None:
-                break
-            yield fr
-    finally:
-        stop_flag.set()
-        while th.is_alive():
+    def __iter__(self):
+        cap = _open(self.path)
+        q = queue.Queue(maxsize=self.queue_size)
+        stop_flag = threading.Event()
+
+        error = []
+
+        def worker():
             try:
-                q.get_nowait()
-            except queue.Empty:
-                th.join(0.01)
-        cap.release()
+                while not stop_flag.is_set():
+                    ok, fr = cap.read()
+                    if not ok or fr is None:
+                        break
+                    q.put(fr)
+            except cv2.error as exc:             # handed to the reader as a clear error
+                error.append(exc)
+            finally:
+                q.put(None)
+
+        th = threading.Thread(target=worker, daemon=True)
+        th.start()
+        try:
+            while True:
+                fr = q.get()
+                if fr is None:
+                    if error:
+                        raise ValueError(f"video file {str(self.path)!r}: decoding failed after {self.frames_read} "
+                                         f"frames ({' '.join(str(error[0]).split())[:200]})")
+                    break
+                self.frames_read += 1
+                yield fr
+        finally:
+            stop_flag.set()
+            while th.is_alive():
+                try:
+                    q.get_nowait()
+                except queue.Empty:
+                    th.join(0.01)
+            cap.release()
+
+
+def read_frames(path, queue_size=8):
+    """The frames of a video (BGR), decoded in a background thread: ``for frame in read_frames(path)``."""
+    return VideoFrames(path, queue_size)
 
 
 def sample_frames(path, n_frames, k, decode_fps=None):
@@ -377,11 +395,10 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     H, W = bg.shape
     quick_st = DetectorSettings(**{**det_st.__dict__, "n_rays": 24})
     refine_st = DetectorSettings(**{**det_st.__dict__, "min_contrast_sigma": 0.0})
-    refine = None
     try:
         for k, frame in enumerate(frames):
-            if refine is None:
-                refine = bool(st.refine_luma and frame.ndim == 3)
+            colour = frame.ndim == 3
+            refine = bool(st.refine_luma and colour)
             for key in keys:
                 cols[key].append(nan)
             lost.append(True)
@@ -399,8 +416,10 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 ox = min(max(int(pu) - half, 0), max(W - 2 * half, 0))
                 oy = min(max(int(pv) - half, 0), max(H - 2 * half, 0))
                 crop = frame[oy:oy + 2 * half, ox:ox + 2 * half]
-                chan_crop = vehicle_channel(crop, st.channel)
-                if refine:                      # colour: a quick check and start point; grey: the measurement
+                chan_crop = vehicle_channel(crop, st.channel) if colour else crop
+                if not colour and st.refine_luma:   # a grey frame while locked: measure in grey levels
+                    d = measure_sphere(crop, bg, pu, pv, r0, search_px=hw, settings=refine_st, origin=(ox, oy))
+                elif refine:                    # colour: a quick check and start point; grey: the measurement
                     d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=quick_st, origin=(ox, oy),
                                        outline="circle")
                 else:
@@ -433,7 +452,7 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                         tentative.append(k)
                         if len(tentative) >= st.confirm_frames:
                             tentative = []
-            elif det is None:
+            elif det is None and (colour or st.channel == "luma"):
                 det = _acquire(vehicle_channel(frame, st.channel), bg, radius_at, det_st, mask, hints)
                 if det is not None:
                     kf = _CVKalman(det.u_px, det.v_px, st.accel_px, st.meas_px)
