@@ -1086,8 +1086,8 @@ def write_fit_outputs(res, report, out_dir):
         fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
         for ax, c, lab in zip(axs, ("video_x", "video_y", "depth"), ("x [m]", "y [m]", "depth [m]")):
             ax.plot(before[c]["t"], before[c]["meas"], "k.", ms=1, label="measured")
-            ax.plot(before[c]["t"], before[c]["pred"], "-", lw=0.8, label="start params (10 s windows)")
-            ax.plot(after[c]["t"], after[c]["pred"], "-", lw=0.8, label="refit (10 s windows)")
+            ax.plot(before[c]["t"], before[c]["pred"], "-", lw=0.8, label="start params (10 s windows, first 2 s observed)")
+            ax.plot(after[c]["t"], after[c]["pred"], "-", lw=0.8, label="refit (10 s windows, first 2 s observed)")
             ax.set_ylabel(lab)
         axs[0].legend(fontsize=7)
         axs[-1].set_xlabel("t [s]")
