@@ -41,7 +41,7 @@ from odin_id.params import load_params, save_params
 from odin_id.runs import (
     THRUSTER_COLUMNS, CameraSetup, PoolGeometry, write_csv, write_experiment, write_trajectory_csv,
 )
-from odin_id.sensors import SensorSpec, depth_log, imu_log, log_glitches, sample_times
+from odin_id.sensors import SensorSpec, depth_log, imu_log, log_glitches
 from odin_id.simulate import simulate
 from odin_id.thrusters import control_from_volts
 

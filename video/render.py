@@ -22,7 +22,7 @@ exposure, sensor noise. Frame k uses its own random stream (seed, k): frames are
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -140,7 +140,7 @@ def pose_at(t, truth_t, truth_x):
     return np.stack(cols, axis=-1)
 
 
-def _smooth_field(rng, shape, n_waves, scale, t_phase=None):
+def _smooth_field(rng, shape, n_waves, scale):
     """Sum of random plane waves on a grid (h, w), values ~ N(0, 1)."""
     h, w = shape
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
@@ -238,7 +238,6 @@ class Renderer:
         self._wbox = ((max(rows[0] - m, 0), min(rows[-1] + m + 1, h), max(cols[0] - m, 0), min(cols[-1] + m + 1, w))
                       if rows.size else (0, h, 0, w))
         self._caustic_weight = (inside.reshape(h, w).astype(np.float32))[..., None]
-        self._floor_xy = np.full((h, w, 2), np.nan, np.float32)
         fxy = np.full((px.shape[0], 2), np.nan)
         # caustic pattern coordinates: floor (x, y); walls get their depth mixed in
         fxy[inside] = P[:, :2] + np.outer(P[:, 2], [0.8, 0.6])
@@ -555,7 +554,7 @@ def measure_markers(renderer, rng, click_px=0.7):
         win = img[v - r:v + r + 1, u - r:u + r + 1]
         # darkness on the white coping: 1 inside the disc, partial at its rim, 0 on the coping
         wgt = np.clip((light - win) / (light - dark), 0, 1)
-        wgt[win > 0.5 * (light + dark)] *= 0.0 if r > 3 else 1.0
+        wgt[win > 0.5 * (light + dark)] = 0.0     # keep the disc and its darker rim pixels only
         if wgt.sum() <= 0:
             continue
         yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
