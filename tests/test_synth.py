@@ -13,7 +13,7 @@ from odin_id.controls import thruster_voltage_control
 from odin_id.runs import read_depth, read_experiment, read_imu, read_thrusters, read_truth, read_truth_info
 from odin_id.simulate import simulate
 from odin_id.synth import TetherDrag, perturb_params, simulate_truth
-from video.calibration import fit_surface_homography, project_underwater_points, overhead_camera
+from video.calibration import CameraModel, fit_surface_homography, project_underwater_points
 
 PLAN = str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json")
 
@@ -86,17 +86,18 @@ def test_drawn_centres_reproject_from_truth(small_runs):
     info = read_truth_info(run)
     truth = read_truth(run)
     cam_info = info["camera"]
-    cam = overhead_camera(cam_info["position_m"], size=cam_info["size"], focal_px=cam_info["matrix"][0][0],
-                          distortion=cam_info["distortion"])
-    cam = type(cam)(np.array(cam_info["matrix"]), np.array(cam_info["distortion"]), np.array(cam_info["position_m"]),
+    cam = CameraModel(np.array(cam_info["matrix"]), np.array(cam_info["distortion"]), np.array(cam_info["position_m"]),
                     np.array(cam_info["rotation_pool_to_camera"]), tuple(cam_info["size"]))
     import pandas as pd
     drawn = pd.read_csv(run / "truth_pixels.csv")
     k = np.array([0, 50, 100, len(drawn) - 1])
     t = info["video_start_s"] + k / info["fps"]
     xyz = np.column_stack([np.interp(t, truth["t_s"], truth[c]) for c in ("x_m", "y_m", "z_m")])
-    px = project_underwater_points(xyz, cam)
-    assert np.max(np.abs(px - drawn[["u_px", "v_px"]].to_numpy()[k])) < 0.01
+    assert np.max(np.abs(project_underwater_points(xyz, cam) - drawn[["u_px", "v_px"]].to_numpy()[k])) < 0.01
+    # and independently of video.calibration: Fermat least time + the pinhole/distortion formulas
+    from test_calibration import fermat_crossing, pinhole_pixel
+    ref = np.array([pinhole_pixel(np.r_[fermat_crossing(p, cam.position_m), 0.0], cam) for p in xyz])
+    assert np.max(np.abs(ref - drawn[["u_px", "v_px"]].to_numpy()[k])) < 0.01
 
 
 def test_same_seed_same_files(small_runs):
