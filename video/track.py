@@ -84,6 +84,10 @@ class TrackerSettings:
         Refine each colour detection on the grey level (full resolution in compressed video).
     min_heading_confidence : float, default 0.1
         Headings with a lower marker confidence are left empty.
+    colour_check_every : int, default 1
+        While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
+        from the prediction measure the others: faster, but on the 640x360 mp4v test run n = 3 raised
+        the RMSE from 1.9 to 2.1 cm, so the default checks every frame.
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -96,6 +100,7 @@ class TrackerSettings:
     channel: str = "opponent"
     refine_luma: bool = True
     min_heading_confidence: float = 0.1
+    colour_check_every: int = 1
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -416,20 +421,28 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 ox = min(max(int(pu) - half, 0), max(W - 2 * half, 0))
                 oy = min(max(int(pv) - half, 0), max(H - 2 * half, 0))
                 crop = frame[oy:oy + 2 * half, ox:ox + 2 * half]
-                chan_crop = vehicle_channel(crop, st.channel) if colour else crop
-                if not colour and st.refine_luma:   # a grey frame while locked: measure in grey levels
-                    d = measure_sphere(crop, bg, pu, pv, r0, search_px=hw, settings=refine_st, origin=(ox, oy))
+                # once the lock is established, the colour check runs every `colour_check_every` frames and
+                # the grey-level fit from the prediction does the measuring in between
+                steady = not tentative and misses == 0 and k % max(1, st.colour_check_every) != 0
+                if refine and steady:
+                    d = measure_sphere(to_gray(crop), bg, pu, pv, r0, search_px=min(hw, 1.5), settings=refine_st,
+                                       origin=(ox, oy))
+                    if d.success and abs(d.radius_px / r0 - 1) > 0.15:
+                        d = SphereDetection(False, 2, "grey-level radius disagrees with the track")
+                    chan_crop = None
                 elif refine:                    # colour: a quick check and start point; grey: the measurement
+                    chan_crop = vehicle_channel(crop, st.channel)
                     d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=quick_st, origin=(ox, oy),
                                        outline="circle")
                 else:
+                    chan_crop = vehicle_channel(crop, st.channel)
                     d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy))
                 if d.success:
                     innov = np.array([d.u_px - pu, d.v_px - pv])
                     m2 = float(innov @ np.linalg.solve(S, innov))
                     if m2 <= st.gate_sigma ** 2 or math.hypot(*innov) <= max(0.15 * r0, 1.5):
                         det = d
-                        if refine:
+                        if refine and chan_crop is not None:
                             det = _refine_luma(crop, ox, oy, bg, d, refine_st)
                             if det is d:        # the grey level did not confirm: the full colour fit
                                 d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st,
