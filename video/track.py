@@ -691,7 +691,8 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
             raise ValueError(f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
                              "or video.start_s in experiment.toml")
         clock = {"video_start_s": est.video_start_s, "method": est.method, "source": "estimated",
-                 "score": est.score, "message": est.message, "details": est.details}
+                 "uncertainty_s": est.details.get("uncertainty_s"), "score": est.score, "message": est.message,
+                 "details": est.details}
     t_vehicle = clock["video_start_s"] + t_video
     dt = depth["t_s"].to_numpy(float)
     dz = depth["depth_m"].to_numpy(float)
