@@ -42,12 +42,12 @@ def test_ramp_semantics(table2):
 def test_ramped_plan_equals_fine_samples(table2):
     # an independent rendering of the ramp semantics: fine zero-order-hold samples of the ramp
     c = np.array([[8.0, -4.0, 20.0, 1.0, 0.0, 0.5], [-8.0, 4.0, -5.0, 0.0, 1.0, -0.5]])
-    sig = arcs_control([6.0, 4.0], c, ramp_s=0.9)
-    t = np.arange(0.0, 10.0 + 1e-9, 1e-3)
+    sig = arcs_control([2.5, 1.5], c, ramp_s=0.9)
+    t = np.arange(0.0, 4.0 + 1e-9, 2e-3)
     mid = 0.5 * (t[1:] + t[:-1])
     samp = sampled_control(t, np.vstack([sig(mid), np.zeros((1, 6))]))
-    a = simulate(sig, table2, t_eval=[0, 10.0])
-    b = simulate(samp, table2, t_eval=[0, 10.0], rtol=1e-9, atol=1e-10)
+    a = simulate(sig, table2, t_eval=[0, 4.0])
+    b = simulate(samp, table2, t_eval=[0, 4.0], rtol=1e-9, atol=1e-10)
     assert np.abs(a.x_final - b.x_final).max() < 2e-6
 
 
