@@ -76,3 +76,13 @@ def test_report_renders_in_headless_chromium(tmp_path):
     assert res["images"] == 3 and res["loaded"] == 3
     assert res["tables"] >= 3
     assert res["sections"] == 5
+
+
+def test_report_cli_on_an_empty_run(tmp_path, capsys):
+    from odin_id.cli.main import main
+    from odin_id.runs import PoolGeometry, write_experiment
+    write_experiment(tmp_path, name="r", pool=PoolGeometry(25.0, 16.0, 5.0))
+    assert main(["report", str(tmp_path)]) == 0
+    page = (tmp_path / "derived" / "report.html").read_text()
+    assert page.count('class="missing"') == 5       # every stage listed as not run
+    assert main(["report", str(tmp_path / "nope")]) == 2
