@@ -23,22 +23,17 @@ import pandas as pd
 
 from odin_id.controls import thruster_voltage_control
 from odin_id.fileio import atomic_path
-from odin_id.model import CONTROL_NAMES, CONTROL_UNITS
+from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, wrap_angle
 from odin_id.runs import THRUSTER_COLUMNS
 from odin_id.simulate import simulate
 
 __all__ = ["CHANNELS", "compare_run", "Comparison", "align_to_plan", "channel_metrics", "plan_start_time",
-           "wrap_angle", "plot_comparison", "compare_run_folder"]
+           "plot_comparison", "compare_run_folder"]
 
 CHANNELS = ("b1", "b2", "b3", "phi", "theta", "psi")
 _MEASURED_COLUMNS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
 _BODY_COLUMNS = ("u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
 _UNITS = ("m", "m", "m", "rad", "rad", "rad")
-
-
-def wrap_angle(a):
-    """Angle(s) wrapped to [-pi, pi) [rad]."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def plan_start_time(thrusters, threshold_V=1e-9):

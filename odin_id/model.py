@@ -27,7 +27,7 @@ from odin_id.thrusters import pl_basis
 __all__ = [
     "STATE_NAMES", "STATE_UNITS", "CONTROL_NAMES", "CONTROL_UNITS", "PITCH_LIMIT_RAD",
     "odin_dynamics", "rhs", "rhs_batch", "rhs_function", "rhs_volts_function", "jacobian_function",
-    "jacobians", "control_from_volts_expr", "check_state", "kinetic_energy",
+    "jacobians", "control_from_volts_expr", "check_state", "kinetic_energy", "wrap_angle",
 ]
 
 STATE_NAMES = ("b1", "b2", "b3", "phi", "theta", "psi", "nu1", "nu2", "nu3", "Omega1", "Omega2", "Omega3")
@@ -220,3 +220,7 @@ def kinetic_energy(x, params):
     ji = np.array(params.inertia_kgm2) + np.array(params.added_inertia_kgm2)
     return 0.5 * (x[..., 6:9] ** 2 @ mi + x[..., 9:12] ** 2 @ ji)
 
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-pi, pi) [rad] (the one definition; fusion, sensors and compare use it)."""
+    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi

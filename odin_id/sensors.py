@@ -32,10 +32,10 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
+from odin_id.model import wrap_angle
 from odin_id.runs import DEPTH_COLUMNS, IMU_COLUMNS
 
-__all__ = ["SensorSpec", "imu_log", "depth_log", "log_glitches", "sample_times", "rate_limited_angle",
-           "wrap_angle"]
+__all__ = ["SensorSpec", "imu_log", "depth_log", "log_glitches", "sample_times", "rate_limited_angle"]
 
 _DEG = np.pi / 180.0
 
@@ -67,11 +67,6 @@ class SensorSpec:
 
     def to_dict(self):
         return asdict(self)
-
-
-def wrap_angle(a):
-    """Angle(s) wrapped to [-pi, pi) [rad]."""
-    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
 
 
 def sample_times(t_start, t_end, period_s):
