@@ -319,7 +319,7 @@ def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False, tol
     if solver.startswith("ipopt"):
         opts.update({"ipopt.print_level": 5 if verbose else 0, "ipopt.sb": "yes",
                      "ipopt.max_iter": int(max_iter), "ipopt.tol": tol, "ipopt.acceptable_tol": max(1e-6, 10 * tol),
-                     "ipopt.acceptable_iter": 10, "ipopt.mumps_pivot_order": 5})
+                     "ipopt.acceptable_iter": 10, "ipopt.mumps_pivot_order": 0})
     else:
         opts.update({"structure_detection": "auto", "equality": [True] * ng,
                      "fatrop.print_level": 5 if verbose else 0, "fatrop.max_iter": int(max_iter),
