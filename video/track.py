@@ -278,7 +278,7 @@ def read_frames(path, queue_size=8):
     return VideoFrames(path, queue_size)
 
 
-def sample_frames(path, n_frames, k, decode_fps=None):
+def sample_frames(path, n_frames, k):
     """`k` frames (BGR) spread evenly over a video, with their indices.
 
     Seeks to each sample when seeking is cheap (keyframe codecs such as mp4v); when a seek costs more
