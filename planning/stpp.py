@@ -15,12 +15,14 @@ Implementable plans: with ``ramp_s = r > 0`` the control of arc k ramps linearly
 to u_k during the first r seconds of the arc, exactly as ``odin_id.controls.arcs_control`` executes it, and
 every T_k >= r. The ramp is part of the optimised dynamics, so the plan reaches the target as executed.
 
-Transcription: multiple shooting with a node at each arc start and, with ramps, at each ramp end. Each
-segment is integrated by a fixed-step RK4 over normalised time (the step sizes are fractions of the
-segment's free duration, graded so that the transient after a change of control gets small steps),
-built as a CasADi SX graph from ``odin_id.model.rhs_function()``: IPOPT gets exact first and second
-derivatives. The multi-start runs on a coarse step count (cheap solves); the best local optimum is then
-polished with finer steps until the DOP853 re-simulation of the plan reaches the target within
+Transcription: multiple shooting with a node at each arc start, at each ramp end and every 5 RK4 steps of a
+hold. Each segment is integrated by fixed-step RK4 over normalised time (the step is the segment's free
+duration over its step count), built as one CasADi SX graph from ``odin_id.model.rhs_function()``: IPOPT
+gets exact first derivatives, and a limited-memory Hessian (measured cheaper than the exact Hessian of the
+RK4 chains, with fewer iterations). Explicit RK4 needs steps of at most ``_MAX_STEP_S``, which bounds each
+arc's duration by the step count. The multi-start runs on a coarse step count (cheap solves, each capped
+at ``_MAX_ITER`` iterations); the best local optimum is then polished with twice the steps (an MX graph:
+cheap to build, a few iterations) until the DOP853 re-simulation of the plan reaches the target within
 ``check_tol``.
 """
 from __future__ import annotations
