@@ -404,32 +404,47 @@ class _Shooter:
         h = np.diff(grid)
         volts = run.volts[_zoh_index(tc, grid[:-1])]
         M = control_basis(volts, params)
-        K = max(int(round(window_s / np.median(h))), 4)
-        W = int(np.ceil(h.size / K))
-        pad = W * K - h.size
+        hmed = np.median(h)
+        K = max(int(round(window_s / hmed)), 4)
+        # windows of K steps; a dropped thruster-log line (a step much longer than the loop period:
+        # the command during it is unknown) ends a window, so the next window's free initial state
+        # absorbs the unknown impulse instead of biasing the parameters
+        starts = [0]
+        for i in range(1, h.size):
+            if i - starts[-1] >= K or h[i - 1] > 1.5 * hmed:
+                starts.append(i)
+        starts.append(h.size)
+        W = len(starts) - 1
         self.K, self.W = K, W
-        self.h = np.concatenate([h, np.zeros(pad)]).reshape(W, K)
-        self.M = np.concatenate([M, np.zeros((pad, 6, M.shape[2]))]).reshape(W, K, 6, -1)
-        tg = np.concatenate([grid, np.full(pad, grid[-1])])
-        self.t_start = tg[:-1].reshape(W, K)                # start time of each step
+        self.h = np.zeros((W, K))
+        self.M = np.zeros((W, K, 6, M.shape[2]))
+        self.t_start = np.zeros((W, K))
+        flat = np.empty(h.size, int)
+        for w in range(W):
+            i0, i1 = starts[w], starts[w + 1]
+            n = i1 - i0
+            self.h[w, :n] = h[i0:i1]
+            self.M[w, :n] = M[i0:i1]
+            self.t_start[w, :n] = grid[i0:i1]
+            self.t_start[w, n:] = grid[i1]
+            flat[i0:i1] = w * K + np.arange(n)
         self.t_win0 = self.t_start[:, 0]
+        self.n_dropped_commands = int(np.sum(h > 1.5 * hmed))
         self.name = run.name
         st = run.state
         ts = st["t_s"].to_numpy(float)
         Xs = st[list(_STATE_COLS)].to_numpy(float)
         self.x0_guess = np.column_stack([np.interp(self.t_win0, ts, Xs[:, j]) for j in range(12)])
         # measurements: flat step index s = w * K + j; alpha in [0, 1]
-        flat_t0 = self.t_start.reshape(-1)
-        flat_h = self.h.reshape(-1)
         self.meas = []
         for axis, t, z, sig, wrap, name in run.channels:
             inside = (t >= grid[0]) & (t <= grid[-1])      # only samples the simulation covers
             t, z, sig = t[inside], z[inside], sig[inside]
             if t.size == 0:
                 continue
-            s = np.clip(np.searchsorted(flat_t0[:h.size], t, side="right") - 1, 0, h.size - 1)
-            a = np.clip((t - flat_t0[s]) / np.maximum(flat_h[s], 1e-12), 0.0, 1.0)
-            self.meas.append(dict(axis=axis, step=s, alpha=a, z=z, sigma=sig, wrap=wrap, name=name, t=t))
+            i = np.clip(np.searchsorted(grid[:-1], t, side="right") - 1, 0, h.size - 1)
+            a = np.clip((t - grid[i]) / np.maximum(h[i], 1e-12), 0.0, 1.0)
+            self.meas.append(dict(axis=axis, step=flat[i], alpha=a, z=z, sigma=sig, wrap=wrap, name=name, t=t))
 
     def simulate(self, x0, p, nw, with_sens=False, n_theta_cols=None):
         """States at every grid point (W, K+1, 12); with sensitivities (W, K+1, 12, 12 + n_cand)."""
@@ -734,6 +749,7 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
                           "used_for_errors": used[k]} for k in prob.sigma},
             "residuals": phys, "imu_bias_rad": biases, "x0": x0s,
             "windows": {s.name: {"total": int(s.W), "left_out": int((~ok).sum()),
+                                 "dropped_thruster_commands": s.n_dropped_commands,
                                  "left_out_start_s": [float(t) for t in s.t_win0[~ok]]}
                         for s, ok in zip(prob.sh, prob.window_ok)}}
     return theta, info
