@@ -70,3 +70,17 @@ def test_fit_of_an_unfused_run_fails_and_writes_nothing(tmp_path):
     with pytest.raises(ValueError, match="state.csv not found: run `odin fuse"):
         fit_runs([d])
     assert not (d / "derived" / "fit").exists()
+
+
+def test_dropped_thruster_line_ends_a_window(run30, table2):
+    from dataclasses import replace
+
+    from odin_id.identify import _Shooter
+    _, run = run30
+    base = _Shooter(run, table2, 5.0)
+    k = 400                                           # drop one command line mid-window
+    cut = replace(run, t_cmd=np.delete(run.t_cmd, k), volts=np.delete(run.volts, k, axis=0))
+    sh = _Shooter(cut, table2, 5.0)
+    assert base.n_dropped_commands == 0 and sh.n_dropped_commands == 1
+    assert sh.W == base.W + 1
+    assert np.any(np.isclose(sh.t_win0, run.t_cmd[k + 1]))
