@@ -22,7 +22,7 @@ from planning.methods import solve_plan
 
 __all__ = ["pareto_front", "write_front", "DEFAULT_WEIGHTS", "FRONT_COLUMNS"]
 
-DEFAULT_WEIGHTS = (0.0, 0.003, 0.01, 0.03, 0.1, 0.3)
+DEFAULT_WEIGHTS = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1)
 """Energy weights of the default sweep [s / (N^2 s)]."""
 FRONT_COLUMNS = ("energy_weight", "final_time_s", "energy_N2s", "objective", "success", "status", "wall_s")
 

@@ -50,7 +50,7 @@ def register(sub):
                    help="w in T + w * integral(sum of squared thrusts) [s/(N^2 s)] (default 0)")
     p.add_argument("--pareto", action="store_true", help="sweep --energy-weights and write the time/energy front")
     p.add_argument("--energy-weights", nargs="+", type=float, default=None, metavar="W",
-                   help="weights of the --pareto sweep (default 0 0.003 0.01 0.03 0.1 0.3)")
+                   help="weights of the --pareto sweep (default 0 0.001 0.003 0.01 0.03 0.1)")
     p.add_argument("--pool-box", nargs=6, type=float, default=None,
                    metavar=("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"), help="position box [m] (see above)")
     p.add_argument("--max-attitude", nargs=3, type=float, default=None, metavar=("PHI", "THETA", "PSI"),
