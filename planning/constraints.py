@@ -13,7 +13,7 @@ box around the zero start.
 
 Checks done BEFORE any solve (cheap, with a message that says why):
 
-- start and target are finite, with |theta| < pi/2 (Euler singularity);
+- start and target are finite, with |theta| < pi/2 (Euler singularity), and differ;
 - start and target inside the state bounds (pool box, attitude box);
 - a target at rest must be holdable: the control that keeps the vehicle still at the target pose
   (against the net weight G and the restoring moment of the CB offset, docs/model.md) must lie in the
@@ -181,6 +181,8 @@ def check_request(params, start, target, state_lower=None, state_upper=None):
             where = "pool box" if k < 3 else "attitude box" if k < 6 else "state bounds"
             raise InfeasibleRequest(f"the {name} is outside the {where}: {_describe(k, a[k], lo[k], hi[k])}")
     tgt = out[1]
+    if np.array_equal(out[0], tgt):
+        raise InfeasibleRequest("the target equals the start: there is nothing to plan")
     if np.all(tgt[6:] == 0.0):
         u = holding_control(params, tgt)
         clo, chi = (np.asarray(b, dtype=float) for b in params.control_bounds)

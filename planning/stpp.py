@@ -280,7 +280,9 @@ class _Transcription:
 
     def unpack(self, w):
         K = self.K
-        durations = np.asarray(w[0:K]).ravel() * _T_SCALE + self.ramp_s
+        # IPOPT may relax the bound hold >= 0 by ~1e-8: every arc stays at least as long as the ramp
+        lb = 0.0 if self.lay.ramp else _MIN_ARC_S
+        durations = np.maximum(np.asarray(w[0:K]).ravel() * _T_SCALE, lb) + self.ramp_s
         v = np.asarray(w[K:7 * K]).reshape(K, 6)
         # IPOPT may relax bounds by ~1e-8: keep the plan's controls inside the box exactly
         controls = np.clip(self.u_lo + (self.u_hi - self.u_lo) / 2 * (v + 1), self.u_lo, self.u_hi)
@@ -391,8 +393,9 @@ def _line_guess(params, start, target, K, ramp_s, hold):
     frac_acc = 0.8
     n_acc = max(1, int(round(K * 0.6))) if K > 1 else 1
     if K == 1:
-        return np.array([T]), np.array([acc])
+        return np.array([max(T, ramp_s + 0.2)]), np.array([acc])
     dur = np.concatenate([np.full(n_acc, frac_acc * T / n_acc), np.full(K - n_acc, (1 - frac_acc) * T / (K - n_acc))])
+    dur = np.maximum(dur, ramp_s + 0.2)
     ctrl = np.array([acc] * n_acc + [dec] * (K - n_acc))
     return dur, ctrl
 

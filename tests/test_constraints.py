@@ -52,3 +52,8 @@ def test_infeasible_request_refused_before_any_solve(table2, monkeypatch):
     with pytest.raises(InfeasibleRequest, match="cannot be held"):
         stpp.solve_stpp(table2, np.zeros(12), [0, 0, 0, 0.6, 0, 0] + [0] * 6, switches=2, starts=1)
     assert C.HOLD_TOL < 1e-3
+
+
+def test_target_equal_to_start_refused(table2):
+    with pytest.raises(InfeasibleRequest, match="nothing to plan"):
+        check_request(table2, np.zeros(12), np.zeros(12))
