@@ -351,21 +351,21 @@ def _unpack(w, n):
 
 # -- guesses ----------------------------------------------------------------------------------------
 def default_time_guess(params, start, target):
-    """A duration [s] for the straight-line guess: the slowest axis at a third of its terminal speed.
+    """A duration [s] for the straight-line guess: each axis's distance at its terminal speed, + 5 s.
 
-    Terminal speed per body axis: the root of -D_nu(v) = the larger force bound; attitude changes
-    at 0.2 rad/s. Only a scale for the NLP (T is free); 30 s for (6, 4, 1, 0, 0, 0).
+    Terminal speed per body axis: the root v of -D_nu(v) = the larger force bound; attitude
+    changes at 0.2 rad/s. Only a scale for the NLP (T is free): 42.5 s for (6, 4, 1, 0, 0, 0),
+    whose optimum is 27 s.
     """
     lo, hi = params.control_bounds
     d = np.abs(np.asarray(target, float)[:6] - np.asarray(start, float)[:6])
-    times = [5.0]
+    times = [float(np.max(d[3:])) / 0.2]
     for i in range(3):
         fmax = max(abs(lo[i]), abs(hi[i]))
         a3, a1 = -params.drag_cubic[i], -params.drag_lin[i]
-        v = np.real([r for r in np.roots([a3, 0.0, a1, -fmax]) if abs(r.imag) < 1e-9 and r.real > 0][0])
-        times.append(d[i] / (v / 3.0) * 0.5 + 5.0)
-    times.append(float(np.max(d[3:])) / 0.2 + 5.0)
-    return float(np.clip(max(times), 5.0, 600.0))
+        v = max(r.real for r in np.roots([a3, 0.0, a1, -fmax]) if abs(r.imag) < 1e-9)
+        times.append(d[i] / v)
+    return float(np.clip(max(times) + 5.0, 5.0, 600.0))
 
 
 def _straight_line_guess(params, start, target, nodes, T):
