@@ -49,6 +49,7 @@ _MIN_ARC_S = 1e-2            # shortest arc without ramps [s]
 _T_SCALE = 10.0              # duration scaling [s]
 _MAX_STEP_S = 1.5            # longest RK4 step in a hold (explicit RK4 stability; bounds the holds) [s]
 _STEPS_PER_SEGMENT = 5       # RK4 steps between two shooting nodes of a hold
+_FEASIBLE = 1e-6             # constraint violation of a capped start that may still be polished
 _MAX_ITER = 150              # IPOPT iteration limit of each start and polish (converging starts need 15-60)
 _OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
@@ -236,7 +237,8 @@ class _Transcription:
         opts = {"ipopt.print_level": 0, "print_time": False, "show_eval_warnings": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9,
                 "ipopt.hessian_approximation": "limited-memory",
-                "ipopt.acceptable_tol": 1e-6, "ipopt.max_iter": _MAX_ITER, "ipopt.mu_strategy": "adaptive",
+                "ipopt.acceptable_tol": 1e-6, "ipopt.acceptable_iter": 5, "ipopt.max_iter": _MAX_ITER,
+                "ipopt.mu_strategy": "adaptive",
                 "ipopt.constr_viol_tol": 1e-9}
         opts.update({k if "." in k else "ipopt." + k: val for k, val in (ipopt_options or {}).items()})
         self.solver = ca.nlpsol("stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gg)}, opts)
@@ -565,11 +567,11 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
         states = _guess_states(tr, d, c, start, target)
         w, status, it, viol = tr.solve(tr.pack(d, c, states), start, target)
         iters += it
-        T = float(np.asarray(tr.eval_parts(w)[0]).item()) if status in _OK_STATUS else math.nan
+        T = float(np.asarray(tr.eval_parts(w)[0]).item()) if _usable(status, viol) else math.nan
         results.append((w, status, viol, T))
     times = tuple(r[3] for r in results)
     stats = tuple(r[1] for r in results)
-    ok = [j for j, r in enumerate(results) if r[1] in _OK_STATUS]
+    ok = [j for j, r in enumerate(results) if _usable(r[1], r[2])]
     if not ok:
         jbest = int(np.argmin([r[2] for r in results]))
         msg = (f"STPP_{p}: IPOPT did not converge from any of the {len(results)} starts (best: "
@@ -586,11 +588,12 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     while True:
         plan = _plan_of(durations, controls, ramp_s, params, start, target, p)
         chk = _check(plan, params)
-        if chk["final_state_error"] <= check_tol or level == _POLISH_LEVELS:
+        done = chk["final_state_error"] <= check_tol and status in _OK_STATUS
+        if done or level == _POLISH_LEVELS:
             break
         level += 1
         fine = (mesh[0] * 2 ** level, shoot, mesh[2] * 2 ** level)
-        trf = build(mesh=fine, symbolic="MX")
+        trf = build(mesh=fine, symbolic="MX", ipopt_options={"max_iter": 3 * _MAX_ITER, **(ipopt_options or {})})
         states = _simulated_states(trf, plan, params)
         wf, st, it, vf = trf.solve(trf.pack(durations, controls, states), start, target)
         iters += it
@@ -609,12 +612,18 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
                                 "start_times_s": [None if math.isnan(v) else v for v in times]},
                         check=chk)
     msg = (f"STPP_{p}: {plan.final_time_s:.4f} s from start {jbest} of {len(results)} "
-           f"({len(ok)} converged); DOP853 final-state error {chk['final_state_error']:.2g}")
+           f"({len(ok)} usable); DOP853 final-state error {chk['final_state_error']:.2g}")
     if not good:
         msg += (f" exceeds check_tol = {check_tol:g}" if status in _OK_STATUS else
                 f"; the polish with {fine[1] * fine[2]} RK4 steps per hold failed: {status}")
     return STPPResult(good, status if good else "inaccurate", msg, plan.final_time_s, plan, wall, len(results),
                       jbest, times, stats, iters, viol, chk, energy)
+
+
+def _usable(status, violation):
+    """A start's result may be polished: converged, or stopped by the iteration cap on a feasible point
+    (the polish then has to converge for the plan to be accepted)."""
+    return status in _OK_STATUS or (status == "Maximum_Iterations_Exceeded" and violation <= _FEASIBLE)
 
 
 def _objective(tr, w, energy_weight):
