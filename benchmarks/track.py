@@ -75,7 +75,9 @@ def main():
             best = (wall, res)
     wall, res = best
     s = res.info["summary"]
-    print(f"tracking loop: {s['tracking_fps']:.0f} frames/s; end to end (incl. background, geometry, "
+    print(f"setup (open, {res.info['background']['samples']} background samples, median): {s['setup_s']:.2f} s; "
+          f"tracking loop (decode thread + detection): {s['tracking_fps']:.0f} frames/s")
+    print(f"end to end (incl. background, geometry, "
           f"writing): {n / wall:.0f} frames/s ({wall:.2f} s for {n} frames); tracked {s['tracked_fraction']:.1%}")
     if (run / "truth.csv").exists():
         tr = pd.read_csv(run / "truth.csv")

@@ -53,7 +53,7 @@ class DetectorSettings:
 
     Attributes
     ----------
-    n_rays : int, default 64
+    n_rays : int, default 32
         Rays cast from the start point to find the limb.
     min_inlier_fraction : float, default 0.55
         Fraction of rays that must agree on one circle.
@@ -69,7 +69,7 @@ class DetectorSettings:
     foreground_sigma : float, default 4.0
         Candidate threshold in units of the local flicker.
     """
-    n_rays: int = 64
+    n_rays: int = 32
     min_inlier_fraction: float = 0.55
     radius_tolerance: float = 0.3
     max_rms_px: float = 1.2
@@ -198,6 +198,8 @@ def vehicle_channel(frame, channel="opponent"):
     if frame.ndim == 2:
         return frame
     if channel == "opponent":
+        if frame.shape[0] * frame.shape[1] > 40000:        # whole frames: two planes are cheaper
+            return cv2.addWeighted(cv2.extractChannel(frame, 2), 0.5, cv2.extractChannel(frame, 0), -0.5, 128.0)
         return cv2.transform(frame, _OPPONENT)
     if channel == "luma":
         return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
@@ -232,14 +234,25 @@ def background_model(frames, sample_frames=None, noise_floor=2.0):
     stack = np.stack([to_gray(f) for f in frames]).astype(np.uint8)
     if stack.shape[0] < 3:
         raise ValueError(f"background model: need at least 3 frames, got {stack.shape[0]}")
-    median = np.median(stack, axis=0).astype(np.float32)
+    median = _stack_median(stack)
     spread = _spread(stack, median, noise_floor)
     idx = np.arange(stack.shape[0]) if sample_frames is None else np.asarray(sample_frames, int)
     return BackgroundModel(median, spread, stack, idx, float(noise_floor))
 
 
+def _stack_median(stack):
+    """Per-pixel median of a (K, H, W) uint8 stack (partition, no float copy of the stack) -> float32."""
+    k = stack.shape[0]
+    if k % 2:
+        return np.partition(stack, k // 2, axis=0)[k // 2].astype(np.float32)
+    part = np.partition(stack, (k // 2 - 1, k // 2), axis=0)
+    return 0.5 * (part[k // 2 - 1].astype(np.float32) + part[k // 2])
+
+
 def _spread(stack, median, noise_floor):
-    mad = np.median(np.abs(stack.astype(np.float32) - median), axis=0)
+    m8 = np.clip(np.rint(median), 0, 255).astype(np.uint8)
+    dev = np.stack([cv2.absdiff(f, m8) for f in stack])
+    mad = _stack_median(dev)
     spread = 1.4826 * mad
     # flicker is spatially smooth (caustic cells): a small blur stops single-pixel holes in the threshold
     spread = cv2.GaussianBlur(spread, (0, 0), 2.0)

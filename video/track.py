@@ -74,7 +74,7 @@ class TrackerSettings:
         How long to coast on the prediction before searching the whole frame [s].
     confirm_frames : int, default 3
         Consistent detections that confirm a new lock.
-    background_samples : int, default 31
+    background_samples : int, default 15
         Frames sampled across the video for the background.
     marker_polarity : int, default -1
         The heading marker is darker (-1) or brighter (+1) than the hull (in grey levels).
@@ -95,7 +95,7 @@ class TrackerSettings:
     gate_sigma: float = 4.0
     coast_s: float = 0.5
     confirm_frames: int = 3
-    background_samples: int = 31
+    background_samples: int = 15
     marker_polarity: int = -1
     channel: str = "opponent"
     refine_luma: bool = True
@@ -640,7 +640,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     radius_at = sphere_radius_px(hom, cam.position_m, d_med, cam.matrix, cam.distortion, n_water=n_water)
 
     # background, cleaned of the vehicle wherever it was found in the samples
+    clock_marks = {"open": time.perf_counter() - t_wall}
     frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
+    clock_marks["samples"] = time.perf_counter() - t_wall
     if len(frames_s) < 3:
         raise ValueError(f"video file {str(exp.video_path)!r}: could not decode frames across the video "
                          f"(corrupt or truncated)")
@@ -650,10 +652,12 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         raise ValueError(f"unknown detection channel {st.channel!r}; valid: {', '.join(CHANNELS)}")
     chans = [vehicle_channel(f, st.channel) for f in frames_s]
     bg = background_model(chans, idx_s)
+    clock_marks["background"] = time.perf_counter() - t_wall
     mask = water_mask(hom, cam, exp.pool, (info_v.width, info_v.height))
     bg, resting = find_resting_vehicle(bg, radius_at, st.detector, mask=mask,
                                        polarity=1 if st.channel == "opponent" else 0)
     hints = [] if resting is None else [(resting.u_px, resting.v_px)]
+    clock_marks["resting"] = time.perf_counter() - t_wall
     veh = np.full((len(frames_s), 2), np.nan)
     rad = np.full(len(frames_s), np.nan)
     for i, fr in enumerate(chans):
@@ -664,9 +668,11 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         bg = clean_background(bg, veh, np.where(np.isfinite(rad), rad, np.nanmedian(rad)))
 
     n_hint = n_expected or 0
+    t_setup = time.perf_counter() - t_wall
+    clock_marks["cleaned"] = t_setup
     px = track_pixels(read_frames(exp.video_path), n_hint, bg, radius_at, fps=fps, settings=st, progress=progress,
                       desc=f"track {exp.run_dir.name}", mask=mask, hints=hints)
-    t_loop = time.perf_counter() - t_wall
+    t_loop = time.perf_counter() - t_wall - t_setup
     n = px.n_frames
     if n_expected is not None and n < n_expected - 1:
         raise ValueError(f"video file {str(exp.video_path)!r} is truncated or corrupt: decoded {n} of the "
@@ -732,7 +738,8 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
                     "acquisitions": px.acquisitions,
                     "heading_frames": int(np.sum(hconf > 0)),
                     "mean_confidence": float(np.mean(px.confidence[ok])),
-                    "wall_s": wall, "tracking_fps": n / max(t_loop, 1e-9), "overall_fps": n / max(wall, 1e-9)},
+                    "wall_s": wall, "setup_s": t_setup, "setup_marks_s": clock_marks, "tracking_s": t_loop,
+                    "tracking_fps": n / max(t_loop, 1e-9), "overall_fps": n / max(wall, 1e-9)},
     }
     status = 0 if tracked >= 0.99 else 1
     msg = (f"tracked {tracked:.1%} of {n} frames" if status == 0 else
