@@ -209,9 +209,13 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
     k = int(np.argsort(taus)[len(taus) // 2])
     tau = taus[k]
     w, rms, coef = fits[k]
-    spread = 0.5 * (max(taus) - min(taus))
+    spread = 0.5 * (max(taus) - min(taus)) if len(taus) > 1 else float("nan")
     details.update({"fit_windows_s": windows, "offsets_s": taus, "uncertainty_s": spread,
                     "scale": float(np.abs(coef[0])), "start_yaw_rad": float(np.angle(coef[0])), "residual_m": rms})
-    return ClockEstimate(True, 0, f"model-predicted path fitted to the track over {len(taus)} windows "
-                                  f"(spread +-{spread:.3f} s)", tau, "path", rms, details)
+    if len(taus) < 2:
+        msg = ("model-predicted path fitted to the track over one short window only (a short run): the offset "
+               "is uncertain, give --video-start if it is known")
+    else:
+        msg = f"model-predicted path fitted to the track over {len(taus)} windows (spread +-{spread:.3f} s)"
+    return ClockEstimate(True, 0, msg, tau, "path", rms, details)
 

@@ -51,7 +51,12 @@ def run(args):
     print(f"calibration: {cal['inliers']}/{cal['points']} points, reprojection RMSE {cal['rmse_px']:.2f} px "
           f"(max {cal['max_px']:.2f} px), refraction {cal['refraction']}")
     unc = c.get("uncertainty_s")
-    unc = f" +- {unc:.3f} s" if isinstance(unc, (int, float)) else ""
+    if c["source"] != "estimated":
+        unc = ""
+    elif isinstance(unc, (int, float)) and unc == unc:
+        unc = f" +- {unc:.3f} s"
+    else:
+        unc = " (uncertain: too little motion in the video to check it)"
     print(f"clock: video frame 0 at vehicle time {c['video_start_s']:.3f} s{unc} ({c['source']}, {c['method']})")
     print(f"speed: {s['tracking_fps']:.0f} frames/s tracking, {s['overall_fps']:.0f} frames/s overall")
     print(f"written {csv_path} and {json_path}")
