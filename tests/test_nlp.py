@@ -186,3 +186,16 @@ def test_compiled_stage_function_matches_the_sx_one(tmp_path, monkeypatch, rng):
     z, p = rng.uniform(-1, 1, 19), rng.uniform(0.5, 1.5, fun.size1_in(1))
     np.testing.assert_allclose(np.asarray(comp(z, p)), np.asarray(fun(z, p)), rtol=1e-12, atol=1e-12)
     nlp._compiled.cache_clear()
+
+
+def test_state_box_is_respected(table2, short_heun):
+    # unconstrained, the motion dives below the target depth (it tilts the 25 N heave thrust into
+    # the travel direction); a pool floor just below the target forbids that and costs time
+    free = short_heun[40]
+    assert free.x[:, 2].max() > SHORT[2] + 0.015
+    upper = np.full(12, np.inf)
+    upper[2] = SHORT[2] + 0.005
+    res = solve_nlp(table2, ZERO, SHORT, nodes=40, state_upper=upper)
+    assert res.success, res.message
+    assert res.x[:, 2].max() <= upper[2] + 1e-8
+    assert res.final_time_s >= free.final_time_s - 1e-9
