@@ -278,6 +278,23 @@ def read_frames(path, queue_size=8):
     return VideoFrames(path, queue_size)
 
 
+def _seek_read(path, indices, out, cap=None):
+    """Append (index, frame) for each frame index, seeking (a new capture unless `cap` is given)."""
+    own = cap is None
+    cap = _open(path) if own else cap
+    try:
+        for i in indices:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, int(i))
+            ok, fr = cap.read()
+            if ok and fr is not None:
+                out.append((int(i), fr))
+    except cv2.error:
+        pass
+    finally:
+        if own:
+            cap.release()
+
+
 def sample_frames(path, n_frames, k):
     """`k` frames (BGR) spread evenly over a video, with their indices.
 
@@ -288,8 +305,6 @@ def sample_frames(path, n_frames, k):
     gap = max(1, int(np.median(np.diff(idx)))) if idx.size > 1 else 1
     cap = _open(path)
     frames, got = [], []
-
-
     try:
         t0 = time.perf_counter()
         ok, fr = cap.read()
@@ -298,7 +313,7 @@ def sample_frames(path, n_frames, k):
             frames.append(fr)
             got.append(0)
         sequential = False
-        for j, i in enumerate(idx[1:]):
+        for j, i in enumerate(idx[1:3]):
             t0 = time.perf_counter()
             cap.set(cv2.CAP_PROP_POS_FRAMES, int(i))
             ok, fr = cap.read()
@@ -307,8 +322,19 @@ def sample_frames(path, n_frames, k):
                 got.append(int(i))
             if j == 1 and time.perf_counter() - t0 > 0.8 * gap * max(t_read, 1e-4):
                 sequential = True
-                break
-        if sequential:
+        if not sequential and idx.size > 3:
+            # cheap seeks: two decoders in parallel (OpenCV releases the GIL while decoding)
+            rest = [int(i) for i in idx[3:]]
+            other = []
+            th = threading.Thread(target=_seek_read, args=(path, rest[1::2], other), daemon=True)
+            th.start()
+            mine = []
+            _seek_read(None, rest[::2], mine, cap)
+            th.join()
+            for i, fr in sorted(mine + other, key=lambda p: p[0]):
+                frames.append(fr)
+                got.append(i)
+        elif sequential:
             pos = int(cap.get(cv2.CAP_PROP_POS_FRAMES))
             want = set(int(i) for i in idx if i >= pos)
             while want and pos <= idx[-1]:
