@@ -590,10 +590,8 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
         r = _solve_once(params, start, target, xg, ug, Tg, coarse, scheme, solver, lower, upper,
                         float(energy_weight), max_iter, verbose, tol=_COARSE_TOL if coarse < nodes else _FINE_TOL)
         log.append(_log_entry(r, i))
-        if r["ok"] and (best is None or r["cost"] < best["cost"] - 1e-9):
+        if best is None or _better(r, best):
             best = r
-        elif best is None or (not best["ok"] and r["violation"] < best["violation"]):
-            best = r if best is None or not best["ok"] else best
     grid = coarse
     while best["ok"] and grid < nodes:
         grid = nodes if grid * _REFINE_FACTOR * 1.5 > nodes else int(grid * _REFINE_FACTOR)
@@ -608,6 +606,13 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
                f"largest constraint violation {best['violation']:.3g} (scaled units)")
         return _failure(best["status"], msg, nodes, scheme, solver, start, target, t_call, log, starts)
     return _finish(params, best, start, target, scheme, solver, float(energy_weight), t_call, log, starts)
+
+
+def _better(r, best):
+    """A converged solve beats a failed one; among converged ones the lower cost, else the lower violation."""
+    if r["ok"] != best["ok"]:
+        return r["ok"]
+    return r["cost"] < best["cost"] - 1e-9 if r["ok"] else r["violation"] < best["violation"]
 
 
 def _rest_state(v, name):
