@@ -440,7 +440,7 @@ def _resample_multipliers(r, nodes):
     lx_head = r["lam_x"][: n0 * (_NZ + NU)].reshape(n0, _NZ + NU)
     lx_tail = r["lam_x"][n0 * (_NZ + NU):]
     mid_old, mid_new = (np.arange(n0) + 0.5) / n0, (np.arange(nodes) + 0.5) / nodes
-    k = np.clip(np.searchsorted(mid_old, mid_new) , 0, n0 - 1)
+    k = np.clip(np.searchsorted(mid_old, mid_new), 0, n0 - 1)
     head = lx_head[k] * (n0 / nodes)
     head[0, :_NZ] = lx_head[0, :_NZ]
     head[:, NX] = 0.0
@@ -450,6 +450,7 @@ def _resample_multipliers(r, nodes):
 # -- one solve ------------------------------------------------------------------------------------
 def _solve_once(params, start, target, x_guess, u_guess, T_guess, nodes, scheme, solver, lbx_state, ubx_state,
                 energy_weight, max_iter, verbose, warm=None, tol=1e-8):
+    """One NLP solve on `nodes` intervals from a guess in physical units; a dict of the results."""
     lo, hi = params.control_bounds
     uc, ur = (hi + lo) / 2, (hi - lo) / 2
     W = thrust_effort_matrix(params)
