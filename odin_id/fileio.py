@@ -11,7 +11,7 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "ensure_writable_dir"]
+__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "ensure_writable_dir", "cache_dir"]
 
 
 @contextlib.contextmanager
@@ -62,3 +62,9 @@ def ensure_writable_dir(path):
     if not os.access(path, os.W_OK):
         raise ValueError(f"output folder {str(path)!r} is not writable")
     return path
+
+
+def cache_dir(kind):
+    """The toolkit's cache folder for `kind` (e.g. "examples", "nlp"): $ODIN_CACHE_DIR/kind, else
+    ~/.cache/odin/kind. Caches hold only what can be rebuilt (generated runs, compiled functions)."""
+    return Path(os.environ.get("ODIN_CACHE_DIR") or Path.home() / ".cache" / "odin") / kind

@@ -36,6 +36,7 @@ from odin_id.controls import sampled_control
 from odin_id.excitation import (
     IdentificationExcitation, PlanCommander, body_to_pool, holding_control, volts_for_control,
 )
+from odin_id import fileio
 from odin_id.fileio import atomic_path, ensure_writable_dir
 from odin_id.params import load_params, save_params
 from odin_id.runs import (
@@ -602,7 +603,8 @@ def example_run(name="example_run", cache_dir=None, progress=True):
     name : str, default "example_run"
         "example_run" (a plan to (6, 4, 1)) or "example_excite" (identification excitation).
     cache_dir : str or Path, optional
-        Default ``$ODIN_CACHE_DIR`` or ``~/.cache/odin/examples``.
+        Default ``odin_id.fileio.cache_dir("examples")``: ``$ODIN_CACHE_DIR/examples`` or
+        ``~/.cache/odin/examples``.
     progress : bool, default True
 
     Returns
@@ -610,7 +612,7 @@ def example_run(name="example_run", cache_dir=None, progress=True):
     Path of the run folder (``derived/`` outputs of later stages go inside it).
     """
     cfg, key = example_config(name)
-    base = Path(cache_dir or os.environ.get("ODIN_CACHE_DIR") or Path.home() / ".cache" / "odin" / "examples")
+    base = Path(cache_dir) if cache_dir else fileio.cache_dir("examples")
     out = base / f"{name}-{key[:12]}"
     if (out / "experiment.toml").is_file():
         return out

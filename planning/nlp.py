@@ -49,6 +49,7 @@ import casadi as ca
 import numpy as np
 
 from odin_id.controls import ControlSignal, sampled_control
+from odin_id.fileio import cache_dir
 from odin_id.model import NU, NX, STATE_NAMES, rhs_function
 from odin_id.simulate import simulate
 from odin_id.thrusters import thrust_effort_matrix
@@ -185,9 +186,8 @@ class NLPResult:
 
 # -- compiled stage derivatives -----------------------------------------------------------------
 def _cache_dir():
-    """Folder of the compiled stage functions: $ODIN_CACHE_DIR, else ~/.cache/odin-toolkit."""
-    root = os.environ.get("ODIN_CACHE_DIR") or str(Path.home() / ".cache" / "odin-toolkit")
-    return Path(root) / "nlp"
+    """Folder of the compiled stage functions (odin_id.fileio.cache_dir: $ODIN_CACHE_DIR/nlp or ~/.cache/odin/nlp)."""
+    return cache_dir("nlp")
 
 
 @functools.lru_cache(maxsize=None)
