@@ -34,15 +34,15 @@ def make_run(folder, seconds=20.0, seed=11):
 def decode_rate(path):
     cap = cv2.VideoCapture(str(path))
     n = 0
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     while True:
         ok, _ = cap.read()
         if not ok:
             break
         n += 1
-    dt = time.perf_counter() - t
+    dt, dc = time.perf_counter() - t, time.process_time() - c
     cap.release()
-    return n, n / dt
+    return n, n / dt, dc / max(n, 1)
 
 
 def main():
@@ -63,22 +63,25 @@ def main():
     exp = read_experiment(run)
     truth = run / "truth.json"
     start = json.loads(truth.read_text())["video_start_s"] if truth.exists() else None
-    n, fps_dec = decode_rate(exp.video_path)
-    print(f"video {exp.video_path.name}: {n} frames; decode only (cv2 read, BGR): {fps_dec:.0f} frames/s")
+    n, fps_dec, cpu_dec = decode_rate(exp.video_path)
+    print(f"video {exp.video_path.name}: {n} frames; decode only (cv2 read, BGR): {fps_dec:.0f} frames/s, "
+          f"{1e3 * cpu_dec:.2f} ms CPU per frame")
     best = None
     for _ in range(max(1, args.repeat)):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = track_run(run, video_start_s=start, progress=False)
         write_track(res, run)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         if best is None or wall < best[0]:
-            best = (wall, res)
-    wall, res = best
+            best = (wall, res, cpu)
+    wall, res, cpu = best
     s = res.info["summary"]
     print(f"setup (open, {res.info['background']['samples']} background samples, median): {s['setup_s']:.2f} s; "
           f"tracking loop (decode thread + detection): {s['tracking_fps']:.0f} frames/s")
     print(f"end to end (incl. background, geometry, "
           f"writing): {n / wall:.0f} frames/s ({wall:.2f} s for {n} frames); tracked {s['tracked_fraction']:.1%}")
+    print(f"CPU time end to end: {1e3 * cpu / n:.2f} ms per frame (all threads); a 2-core machine with nothing "
+          f"else running could reach about {2 * n / cpu:.0f} frames/s if decoding and tracking overlap fully")
     if (run / "truth.csv").exists():
         tr = pd.read_csv(run / "truth.csv")
         df = res.frame[res.frame["lost"] == 0]
