@@ -158,9 +158,15 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
     if ok.sum() < 10:
         return ClockEstimate(False, 2, "too few tracked frames")
     z = xy[:, 0] + 1j * xy[:, 1]
-    rest = z[ok][: max(5, int(ok.sum() * 0.02))]
-    moved = np.abs(z - np.median(rest.real) - 1j * np.median(rest.imag)) > 0.03
-    moved &= ok
+    zs = z[ok]
+    rest = zs[: max(10, int(ok.sum() * 0.02))]
+    c0 = np.median(rest.real) + 1j * np.median(rest.imag)
+    noise = 1.4826 * np.median(np.abs(rest - c0))
+    far = np.abs(z - c0) > max(0.03, 4.0 * noise)
+    far &= ok
+    # moved: the first frame from which the vehicle stays away for 5 frames in a row
+    run5 = np.convolve(far.astype(int), np.ones(5, int), "full")[4:] == 5
+    moved = run5 if run5.any() else far
     if not moved.any():
         return ClockEstimate(False, 2, "the tracked vehicle never moves 3 cm from where it starts")
     t_move = float(t_video[np.argmax(moved)])
