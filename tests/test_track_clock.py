@@ -1,5 +1,7 @@
 """video.clock on a generated run without video (logs and truth only): the "track" is truth.csv seen by a
 camera whose frame 0 is at a known vehicle time, with 5 mm of noise; the estimate must find that time."""
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -7,13 +9,15 @@ import pytest
 from odin_id.runs import read_experiment
 from video.clock import estimate_video_start
 
+PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
+
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     from odin_id.synth import SynthConfig, generate_run
 
     out = tmp_path_factory.mktemp("clock") / "run"
-    generate_run(out, SynthConfig(plan_path="data/plans/surge_6m.json", seconds=20.0, video=False, seed=8,
+    generate_run(out, SynthConfig(plan_path=str(PLAN), seconds=20.0, video=False, seed=8,
                                   progress=False, pre_roll_s=1.0))
     return out
 

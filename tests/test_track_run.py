@@ -3,6 +3,7 @@ occlusion, the refraction correction, the CLI and bad input. One small run (640x
 once for the module; the default water effects are on, plus a floating board over the vehicle for 1 s."""
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,6 +14,7 @@ from odin_id.runs import read_experiment
 from video.track import image_to_pool, track_run, write_track
 
 OCCLUSION = (2.5, 1.0)          # video-clock start [s] and duration [s]
+PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +23,7 @@ def run(tmp_path_factory):
     from video.render import RenderEffects
 
     out = tmp_path_factory.mktemp("synth") / "run"
-    cfg = SynthConfig(plan_path="data/plans/surge_6m.json", seconds=5.0, size=(640, 360), codec="mp4v", seed=5,
+    cfg = SynthConfig(plan_path=str(PLAN), seconds=5.0, size=(640, 360), codec="mp4v", seed=5,
                       progress=False, pre_roll_s=0.5, effects=RenderEffects(occlusions=(OCCLUSION,)))
     generate_run(out, cfg)
     return out
