@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes", "noise_from_config",
-           "wrap_angle", "measurement_channels", "imu_yaw_channel", "fuse_run", "truth_errors"]
+           "wrap_angle", "measurement_channels", "imu_yaw_channel", "imu_yaw_bias", "video_heading_channel", "fuse_run", "truth_errors"]
 
 _DEG = np.pi / 180.0
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -72,8 +72,17 @@ class FusionNoise:
         Spectral density of the translational jerk [m^2/s^5] (process noise).
     jerk_angle : float, default 2.0
         Spectral density of the angular jerk of roll, pitch and yaw [rad^2/s^5].
+    imu_yaw_bias_prior_deg : float, default 2.0
+        Prior standard deviation of the IMU yaw bias [deg] (sensor spec); a video heading that
+        disagrees with the IMU more than its own scatter explains cannot drag the bias further.
+    imu_yaw_drift_prior_dpm : float, default 1.0
+        Prior standard deviation of the IMU yaw drift rate [deg/min] (sensor spec).
     gate_sigma : float, default 5.0
-        Innovations beyond this many standard deviations are rejected (Mahalanobis gate).
+        Innovations beyond this many standard deviations are rejected (Mahalanobis gate); after
+        ``gate_reopen`` rejections in a row on one axis the filter is taken as lost and the axis
+        covariance is inflated to accept the measurement (the gate cannot lock a sensor out).
+    gate_reopen : float, default 10
+        Consecutive rejections on one axis after which the gate reopens.
     rate_hz : float, default 50.0
         Rate of the output time base [Hz].
     """
@@ -86,7 +95,10 @@ class FusionNoise:
     jerk_xy: float = 0.02
     jerk_z: float = 0.02
     jerk_angle: float = 2.0
+    imu_yaw_bias_prior_deg: float = 2.0
+    imu_yaw_drift_prior_dpm: float = 1.0
     gate_sigma: float = 5.0
+    gate_reopen: float = 10
     rate_hz: float = 50.0
 
     def __post_init__(self):
@@ -161,7 +173,7 @@ class _Channel:
     wrap: bool = False
 
 
-def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None):
+def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_reopen=None):
     """Constant-acceleration Kalman filter and RTS smoother of independent axes on a time grid.
 
     Parameters
@@ -177,11 +189,16 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None):
         Innovations with |nu| / sqrt(S) above this are rejected.
     x0, p0 : ndarray, shape (A, 3) and (A, 3, 3), optional
         Prior of the first grid point (default: zero with a vague covariance).
+    gate_reopen : int, optional
+        After this many rejections in a row on one axis (no accepted measurement in between) the
+        axis is taken as lost: its position variance is inflated by the innovation squared and the
+        measurement is accepted (counted in "reopened"). Default: never (a pure gate).
 
     Returns
     -------
     dict with "xs", "Ps" (smoothed), "xf", "Pf" (filtered), "rejected" (per channel name),
-    "used" (per channel name), "nis" (normalised innovation sum of squares per channel), "loglik".
+    "used" (per channel name), "nis" (normalised innovation sum of squares per channel), "loglik",
+    "reopened" (per axis).
     """
     t = np.asarray(t_grid, float)
     n, A = t.size, len(jerk)
@@ -202,6 +219,9 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None):
     used = dict.fromkeys(names, 0)
     nis = dict.fromkeys(names, 0.0)
     gate2 = gate_sigma ** 2
+    reopen = np.inf if gate_reopen is None else int(gate_reopen)
+    run_rej = np.zeros(A, int)
+    reopened = np.zeros(A, int)
     loglik = 0.0
     jq = jerk[:, None, None]
     cache = {}
@@ -227,8 +247,17 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None):
             d2 = inn * inn / S
             name = names[c]
             if d2 > gate2:
-                rejected[name] += 1
-                continue
+                if run_rej[a] + 1 < reopen:
+                    run_rej[a] += 1
+                    rejected[name] += 1
+                    continue
+                # the axis is lost (every measurement rejected): inflate its covariance, accept
+                P[a] = P[a] + np.diag([inn * inn, P[a][1, 1], P[a][2, 2]])
+                Pa = P[a]
+                S = Pa[0, 0] + r
+                d2 = inn * inn / S
+                reopened[a] += 1
+            run_rej[a] = 0
             used[name] += 1
             nis[name] += d2
             loglik -= 0.5 * (d2 + np.log(2 * np.pi * S))
@@ -246,7 +275,7 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None):
         xs[k] = xf[k] + np.einsum("aij,aj->ai", C, xs[k + 1] - xp[k + 1])
         Ps[k] = Pf[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.transpose(0, 2, 1)
     return {"xs": xs, "Ps": Ps, "xf": xf, "Pf": Pf, "rejected": rejected, "used": used, "nis": nis,
-            "loglik": loglik}
+            "loglik": loglik, "reopened": reopened}
 
 
 def _sorted_unique(df, what):
@@ -313,7 +342,6 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
     (_, tx, xm, _, _, _), _, (_, td, dm, _, _, _), (_, ti, roll, _, _, _), (_, _, pitch, _, _, _), \
         (_, th, hd, _, _, _) = base
     yaw_raw, limited = meta["imu_yaw_raw"], meta["imu_yaw_rate_limited"]
-    ok_yaw = ~limited
     grid = np.unique(np.concatenate([t_out, tx, td, ti, th]))
     jerk = noise.jerk
     x0 = np.zeros((6, 3))
@@ -323,32 +351,21 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
     x0[5, 0] = hd[0] if hd.size else yaw_raw[0]
     p0 = np.tile(np.diag([1.0, 1.0, 1.0]), (6, 1, 1))
 
-    # pass 1 (only when the video sees the heading): IMU yaw bias against the video heading
-    bias_ok = th.size >= 30
-    yaw_bias_info = {"estimated": bool(bias_ok)}
-    if bias_ok:
-        r1 = smooth_axes(grid, _channels_for(grid, [(0,) + base[5][1:]]), jerk[5:6], noise.gate_sigma,
-                         x0[5:6], p0[5:6])
-        psi_s = r1["xs"][:, 0, 0]
-        psi_sd = np.sqrt(r1["Ps"][:, 0, 0, 0])
-        gi = np.searchsorted(grid, ti)
-        d = wrap_angle(yaw_raw - psi_s[gi])
-        good = ok_yaw & (psi_sd[gi] < 5 * _DEG)
-        if good.sum() >= 30:
-            bias_t, bias_v = _slow_offset(ti[good], d[good], window_s=30.0)
-            yaw_bias_info.update(mean_deg=float(np.mean(bias_v) / _DEG),
-                                 drift_deg=float((bias_v.max() - bias_v.min()) / _DEG))
-        else:
-            bias_ok = False
-            yaw_bias_info["estimated"] = False
-    if not bias_ok:
-        bias_t, bias_v = np.array([t0, t1]), np.zeros(2)
+    # IMU yaw bias against the video heading (robust, with the sensor-spec prior), the video
+    # heading's own offset and its real scatter
+    yb = imu_yaw_bias(meta, th, hd, noise)
+    bias_t, bias_v, bias_ok = yb["t_s"], yb["rad"], yb["estimated"]
+    yaw_bias_info = {k: v for k, v in yb.items() if k not in ("t_s", "rad")}
 
     def yaw_bias(tt):
         return np.interp(tt, bias_t, bias_v)
 
+    base = list(base)
+    base[5], n_head_out = video_heading_channel(base[5], yb["heading_offset_rad"], yb["heading_scatter_deg"])
+    if bias_ok and not limited[0]:
+        x0[5, 0] = wrap_angle(yaw_raw[0] - bias_v[0])
     chans = base + [imu_yaw_channel(meta, noise, bias_t, bias_v, bias_ok)]
-    r = smooth_axes(grid, _channels_for(grid, chans), jerk, noise.gate_sigma, x0, p0)
+    r = smooth_axes(grid, _channels_for(grid, chans), jerk, noise.gate_sigma, x0, p0, noise.gate_reopen)
     io = np.searchsorted(grid, t_out)
     state = _body_frame(t_out, r["xs"][io], r["Ps"][io])
     filt = _body_frame(t_out, r["xf"][io], r["Pf"][io])
@@ -357,6 +374,7 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
                      "normalised_innovation_rms": float(np.sqrt(r["nis"][name] / max(r["used"][name], 1)))}
               for name in r["used"]}
     counts["imu_yaw"]["not_used_rate_limited"] = int(limited.sum())
+    counts["video_heading"]["outliers_removed"] = n_head_out
     summary = {
         "format": "odin-fusion/1", "method": "constant-acceleration Kalman filter + RTS smoother",
         "t_start_s": float(t0), "t_end_s": float(t1), "rate_hz": noise.rate_hz, "n_out": int(t_out.size),
@@ -364,7 +382,10 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
         "sources": counts, "imu_yaw_bias": yaw_bias_info,
         "imu_yaw_bias_knots": {"t_s": [float(v) for v in bias_t], "rad": [float(v) for v in bias_v],
                                "estimated": bool(bias_ok)},
+        "video_heading": {"offset_rad": float(yb["heading_offset_rad"]),
+                          "scatter_deg": float(yb["heading_scatter_deg"])},
         "rejected_total": int(sum(c["rejected_by_gate"] for c in counts.values())),
+        "gate_reopened": {a: int(v) for a, v in zip(AXES, r["reopened"])},
         "track_gaps_s": float(_longest_gap(tx)), "log_likelihood": float(r["loglik"]),
     }
     return FusionResult(True, 0, "ok", state, filt, summary, yaw_bias)
@@ -385,7 +406,8 @@ def measurement_channels(track, depth, imu, noise=None, t_range=None):
     -------
     channels : list of (axis, t (m,), z (m,), sigma (m,), is_angle, name)
         video_x, video_y, depth, imu_roll, imu_pitch, video_heading (axis 0..5 = x, y, z, roll,
-        pitch, yaw), raw values; gaps are absent samples.
+        pitch, yaw), raw values; gaps are absent samples. The heading noise is the documented one
+        divided by the tracker's ``heading_confidence`` (clipped to [0.1, 1]).
     meta : dict
         "t_range", "imu_t", "imu_yaw_raw", "imu_yaw_rate_limited" (bool mask).
 
@@ -446,6 +468,9 @@ def measurement_channels(track, depth, imu, noise=None, t_range=None):
         d2 = np.abs(ti - lim_t[np.clip(j, 0, lim_t.size - 1)])
         limited = np.minimum(d1, d2) <= 0.3
     tx, td, th = (df["t_s"].to_numpy(float) for df in (tr_xy, dep, tr_h))
+    # the tracker's heading confidence (0..1) scales the heading noise: sd / max(conf, 0.1)
+    hconf = (np.clip(np.nan_to_num(tr_h["heading_confidence"].to_numpy(float), nan=1.0), 0.1, 1.0)
+             if "heading_confidence" in tr_h.columns else np.ones(th.size))
     s_ang = noise.imu_angle_deg * _DEG
     chans = [
         (0, tx, tr_xy["x_m"].to_numpy(float), np.full(tx.size, noise.video_xy_m), False, "video_x"),
@@ -454,7 +479,7 @@ def measurement_channels(track, depth, imu, noise=None, t_range=None):
         (3, ti, im["roll_rad"].to_numpy(float), np.full(ti.size, s_ang), True, "imu_roll"),
         (4, ti, im["pitch_rad"].to_numpy(float), np.full(ti.size, s_ang), True, "imu_pitch"),
         (5, th, tr_h["heading_rad"].to_numpy(float) if th.size else np.zeros(0),
-         np.full(th.size, noise.video_heading_deg * _DEG), True, "video_heading"),
+         noise.video_heading_deg * _DEG / hconf, True, "video_heading"),
     ]
     meta = {"t_range": (float(t0), float(t1)), "imu_t": ti, "imu_yaw_raw": yaw_raw,
             "imu_yaw_rate_limited": limited}
@@ -479,24 +504,127 @@ def imu_yaw_channel(meta, noise, bias_t, bias_v, bias_estimated=True):
     return (5, ti[ok], corr[ok], np.full(int(ok.sum()), sy), True, "imu_yaw")
 
 
+def imu_yaw_bias(meta, th, heading, noise=None, block_s=5.0):
+    """IMU yaw bias (offset + drift), the video heading's offset and scatter, robustly.
+
+    The differences IMU yaw - video heading at the heading times where the IMU follows are
+    reduced to medians over `block_s` blocks (a wrong heading stretch moves one block, and the
+    heading errors are correlated in time, so blocks rather than samples are the independent
+    data). The block medians m_j are modelled as ``b0 + b1 (t_j - t_c) - h0 + e_j``: IMU bias b0
+    with the spec prior N(0, imu_yaw_bias_prior_deg), drift b1 with prior N(0,
+    imu_yaw_drift_prior_dpm), a constant heading offset h0 with a prior as wide as the blocks'
+    own robust scatter s (a heading that scatters by s cannot tell a bias below s), and
+    e_j ~ N(0, s) with Huber weights. The circular mean removes the wrap at +-pi before the medians.
+
+    Parameters
+    ----------
+    meta : dict
+        From :func:`measurement_channels`.
+    th, heading : ndarray
+        Video heading times [s] and values [rad].
+    noise : FusionNoise, optional
+
+    Returns
+    -------
+    dict: "t_s", "rad" (bias knots), "estimated", "heading_offset_rad" (h0: subtract it from the
+    heading), "heading_scatter_deg" (robust sd of the corrected heading against the corrected IMU,
+    per sample, never below the documented noise), "blocks", "mean_deg", "drift_deg".
+    """
+    noise = noise or FusionNoise()
+    ti, yaw, lim = meta["imu_t"], meta["imu_yaw_raw"], meta["imu_yaw_rate_limited"]
+    t0, t1 = meta["t_range"]
+    out = {"t_s": np.array([t0, t1]), "rad": np.zeros(2), "estimated": False, "heading_offset_rad": 0.0,
+           "heading_scatter_deg": float(noise.video_heading_deg), "blocks": 0}
+    th = np.asarray(th, float)
+    if th.size < 30 or ti.size < 2:
+        return out
+    j = np.clip(np.searchsorted(ti, th), 1, ti.size - 1)
+    near = (~lim[j]) & (~lim[j - 1]) & (ti[j] - ti[j - 1] < 0.2) & (th >= ti[0]) & (th <= ti[-1])
+    if near.sum() < 30:
+        return out
+    yu = np.unwrap(yaw)
+    y_at = np.interp(th[near], ti, yu)
+    d = wrap_angle(y_at - np.asarray(heading, float)[near])
+    tn = th[near]
+    c0 = float(np.arctan2(np.mean(np.sin(d)), np.mean(np.cos(d))))
+    dd = wrap_angle(d - c0)
+    edges = np.arange(tn[0], tn[-1] + block_s, block_s)
+    bt, bm = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        m = (tn >= a) & (tn < b)
+        if m.sum() >= 5:
+            bt.append(float(np.mean(tn[m])))
+            bm.append(float(np.median(dd[m])))
+    if len(bt) < 3:
+        return out
+    bt, bm = np.array(bt), c0 + np.array(bm)
+    bm = wrap_angle(bm)                          # the absolute IMU - heading offset per block
+    tc = 0.5 * (t0 + t1)
+    sp = noise.imu_yaw_bias_prior_deg * _DEG
+    sd = noise.imu_yaw_drift_prior_dpm * _DEG / 60.0
+    floor = 0.2 * _DEG
+    w = np.ones(bt.size)
+    s = max(1.4826 * np.median(np.abs(bm - np.median(bm))), floor)
+    for _ in range(6):
+        sh = max(s, floor)
+        # unknowns (b0, b1, h0): rows of the blocks and of the three priors
+        A = np.vstack([np.column_stack([np.ones(bt.size), bt - tc, -np.ones(bt.size)]) * (np.sqrt(w) / sh)[:, None],
+                       np.diag([1 / sp, 1 / sd, 1 / sh])])
+        y = np.concatenate([bm * np.sqrt(w) / sh, np.zeros(3)])
+        b0, b1, h0 = np.linalg.lstsq(A, y, rcond=None)[0]
+        e = bm - (b0 + b1 * (bt - tc) - h0)
+        s = max(1.4826 * np.median(np.abs(e)), floor)
+        u = np.abs(e) / (1.5 * s)
+        w = np.where(u <= 1, 1.0, 1.0 / np.maximum(u, 1e-12))
+    if abs(b0) > 4 * sp:                        # against the spec: the heading is off, not the IMU
+        b0, b1 = 0.0, 0.0
+        h0 = -float(np.median(bm))
+    bias_t = np.array([t0, t1])
+    bias_v = b0 + b1 * (bias_t - tc)
+    r = wrap_angle(np.asarray(heading, float)[near] - h0 - (y_at - (b0 + b1 * (tn - tc))))
+    scatter = max(1.4826 * float(np.median(np.abs(r - np.median(r)))) / _DEG, noise.video_heading_deg)
+    out.update(t_s=bias_t, rad=bias_v, estimated=True, heading_offset_rad=float(wrap_angle(h0)),
+               heading_scatter_deg=float(scatter), blocks=int(bt.size),
+               mean_deg=float(np.mean(bias_v) / _DEG), drift_deg=float((bias_v[1] - bias_v[0]) / _DEG))
+    return out
+
+
+def video_heading_channel(channel, offset_rad=0.0, scatter_deg=None, window_s=0.4, min_outlier_deg=30.0):
+    """The video heading channel cleaned for fusion and fitting.
+
+    The offset of :func:`imu_yaw_bias` is removed; the noise is raised to the measured scatter
+    (the per-sample confidence weighting is kept); samples that disagree with the circular median
+    of their neighbours within +-`window_s` by more than max(5 scatter, `min_outlier_deg`) are
+    dropped (a marker read as the wrong end: one such sample accepted in a heading gap can throw
+    the yaw rate into an aliased spin).
+
+    Returns
+    -------
+    (channel, n_outliers)
+    """
+    axis, t, z, sigma, wrap, name = channel
+    if t.size == 0:
+        return channel, 0
+    if scatter_deg is not None:
+        sigma = sigma * max(scatter_deg * _DEG / np.min(sigma), 1.0)
+    z = wrap_angle(np.asarray(z, float) - offset_rad)
+    lim = max(5 * (scatter_deg if scatter_deg is not None else np.min(sigma) / _DEG), min_outlier_deg) * _DEG
+    lo = np.searchsorted(t, t - window_s)
+    hi = np.searchsorted(t, t + window_s, side="right")
+    bad = np.zeros(t.size, bool)
+    for i in range(t.size):
+        nb = np.concatenate([z[lo[i]:i], z[i + 1:hi[i]]])
+        if nb.size < 3:
+            continue
+        c = np.arctan2(np.mean(np.sin(nb)), np.mean(np.cos(nb)))
+        med = c + np.median(wrap_angle(nb - c))
+        bad[i] = abs(wrap_angle(z[i] - med)) > lim
+    keep = ~bad
+    return (axis, t[keep], z[keep], sigma[keep], wrap, name), int(bad.sum())
+
+
 def _longest_gap(t):
     return float(np.max(np.diff(t))) if t.size > 1 else float("inf")
-
-
-def _slow_offset(t, d, window_s):
-    """A slowly varying offset through samples d(t): running median on a coarse grid, interpolated."""
-    d = np.unwrap(d)
-    knots = np.arange(t[0], t[-1] + window_s / 2, window_s / 3)
-    vals = []
-    kt = []
-    for c in knots:
-        m = np.abs(t - c) <= window_s / 2
-        if m.sum() >= 10:
-            kt.append(c)
-            vals.append(np.median(d[m]))
-    if not kt:
-        return np.array([t[0], t[-1]]), np.full(2, np.median(d))
-    return np.array(kt), np.array(vals)
 
 
 def _kinematic_jacobians(eta, nu_om):

@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from odin_id.fusion import FusionNoise, imu_yaw_channel, measurement_channels, wrap_angle
+from odin_id.fusion import FusionNoise, imu_yaw_channel, measurement_channels, video_heading_channel, wrap_angle
 from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
 from odin_id.thrusters import pl_basis
 
@@ -115,6 +115,13 @@ class FitRun:
             raise ValueError(f"run {name}: thrusters log time `t_s` goes backwards")
         t0, t1 = float(state["t_s"].iloc[0]), float(state["t_s"].iloc[-1])
         chans, meta = measurement_channels(track, depth, imu, noise, t_range=(t0, t1))
+        # the heading as the fusion used it: its offset against the IMU removed, its measured
+        # scatter as noise, outliers (marker read as the wrong end) dropped
+        vh = (fusion_summary or {}).get("video_heading")
+        if vh:
+            chans[5] = video_heading_channel(chans[5], vh["offset_rad"], vh["scatter_deg"])[0]
+        else:
+            chans[5] = video_heading_channel(chans[5])[0]
         if fusion_summary and "imu_yaw_bias_knots" in fusion_summary:
             k = fusion_summary["imu_yaw_bias_knots"]
             if k.get("estimated"):
