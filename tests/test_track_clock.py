@@ -36,7 +36,7 @@ def test_offset_found_from_the_logs(run, start, rng):
     ok[200:230] = False                                    # a lost second does not matter
     xy[~ok] = np.nan
     est = estimate_video_start(tv, xy, ok, read_experiment(run))
-    assert est.success and est.method == "path"
+    assert est.success and est.method == "auto"
     assert abs(est.video_start_s - start) < 0.06
     assert 0.0 <= est.details["uncertainty_s"] < 0.1
     # the crude onset rule alone is much worse: the path fit is what makes the estimate

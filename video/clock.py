@@ -31,9 +31,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ClockEstimate", "CLOCK_METHODS", "estimate_video_start", "first_command_time", "predicted_path"]
+__all__ = ["ClockEstimate", "CLOCK_METHODS", "estimate_video_start", "first_command_time", "predicted_path",
+           "speed_offset"]
 
 CLOCK_METHODS = {
+    "auto": "speed correlation over the whole run, then the path fit after the first command searched near it",
+    "speed": "cross-correlate the tracked horizontal speed with the model-predicted speed over the whole run",
     "path": "fit the model-predicted horizontal path (from thrusters.csv) to the track over trial offsets",
     "onset": "match the first thruster command with the track's motion onset",
 }
@@ -119,7 +122,91 @@ def _fit_residual(tau, t_video, z, tm, zm, lo, hi, min_cover=0.8):
     return float(np.sqrt(np.mean(np.abs(r) ** 2))), coef
 
 
-def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path", window_s=8.0, lead_s=1.0):
+def _speed(t, z, win_s=1.0):
+    """Horizontal speed [m/s] of a complex path z(t) sampled at the uniform times t (Savitzky-Golay slope)."""
+    from scipy.signal import savgol_filter
+
+    h = float(np.median(np.diff(t)))
+    w = max(5, int(round(win_s / h)) | 1)
+    if w > len(t):
+        w = len(t) if len(t) % 2 else len(t) - 1
+    vx = savgol_filter(z.real, w, 2, deriv=1, delta=h)
+    vy = savgol_filter(z.imag, w, 2, deriv=1, delta=h)
+    return np.hypot(vx, vy)
+
+
+def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap):
+    """Normalised cross-correlation of track speed with model speed at each trial offset (NaN: too little overlap)."""
+    out = np.full(len(tau_grid), np.nan)
+    for i, tau in enumerate(tau_grid):
+        x = tau + t_video
+        m = valid & (x >= tm[0]) & (x <= tm[-1])
+        if m.sum() < min_overlap:
+            continue
+        a = s_track[m] - s_track[m].mean()
+        b = np.interp(x[m], tm, sm)
+        b = b - b.mean()
+        den = np.sqrt((a @ a) * (b @ b))
+        if den > 0:
+            out[i] = float(a @ b / den)
+    return out
+
+
+def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(0.85, 1.0, 1.15), win_s=1.0):
+    """Video-clock offset from the correlation of the tracked and the model-predicted horizontal speed.
+
+    The model is driven from rest by every logged command (the whole run); speed, unlike position, does
+    not drift with the model's yaw or drag error, so the whole overlap of video and log takes part and a
+    run that starts with a heave or tilt phase is no harder than one that starts with a surge. The model's
+    drag error, though, looks like a lag (a faster or slower speed response), so the fit is repeated with
+    the drag coefficients scaled by `drag_factors` and half the range of those offsets is the reported
+    uncertainty.
+
+    Returns
+    -------
+    dict with tau_s (offset, vehicle time of frame 0 [s]), ncc (peak correlation), offsets_s (one per drag
+    factor), uncertainty_s; or None when the model predicts no horizontal motion.
+    """
+    t0, t1 = float(thrusters["t_s"].iloc[0]), float(thrusters["t_s"].iloc[-1])
+    valid = np.asarray(ok, bool).copy()
+    zi = z.copy()
+    idx = np.flatnonzero(valid)
+    zi[~valid] = np.interp(t_video[~valid], t_video[idx], z[idx].real) + 1j * np.interp(t_video[~valid], t_video[idx],
+                                                                                           z[idx].imag)
+    s_track = _speed(t_video, zi, win_s)
+    # frames within a smoothing window of a lost frame carry interpolated speed: leave them out
+    h = float(np.median(np.diff(t_video)))
+    k = max(1, int(round(0.5 * win_s / h)))
+    valid &= np.convolve((~np.asarray(ok, bool)).astype(int), np.ones(2 * k + 1, int), "same") == 0
+    dt = h
+    span = t_video[-1] - t_video[0]
+    offsets, peaks = [], []
+    for f in drag_factors:
+        p = params if f == 1.0 else params.replace(drag_lin=tuple(np.asarray(params.drag_lin) * f),
+                                                    drag_cubic=tuple(np.asarray(params.drag_cubic) * f))
+        tm, pm = predicted_path(thrusters, p, t0, t1, depth0_m, rate_hz=50.0)
+        zm = pm[:, 0] + 1j * pm[:, 1]
+        if np.max(np.abs(zm)) < 0.05:
+            return None
+        sm = _speed(tm, zm, win_s)
+        grid = np.arange(tm[0] - span, tm[-1] + dt, dt)
+        min_overlap = max(10, int(0.5 * valid.sum()))
+        c = _speed_ncc(grid, t_video, s_track, valid, tm, sm, min_overlap)
+        if not np.isfinite(c).any():
+            return None
+        i = int(np.nanargmax(c))
+        fine = np.arange(grid[i] - 1.5 * dt, grid[i] + 1.5 * dt + 1e-9, 0.002)
+        cf = _speed_ncc(fine, t_video, s_track, valid, tm, sm, min_overlap)
+        j = int(np.nanargmax(cf))
+        offsets.append(float(fine[j]))
+        peaks.append(float(cf[j]))
+    k = list(drag_factors).index(1.0) if 1.0 in drag_factors else len(offsets) // 2
+    unc = 0.5 * (max(offsets) - min(offsets)) if len(offsets) > 1 else float("nan")
+    return {"tau_s": offsets[k], "ncc": peaks[k], "offsets_s": offsets, "drag_factors": list(drag_factors),
+            "uncertainty_s": unc}
+
+
+def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto", window_s=8.0, lead_s=1.0):
     """Estimate the vehicle-clock time of video frame 0 from a pool-frame track and the run's logs.
 
     Parameters
@@ -133,8 +220,11 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
     experiment : odin_id.runs.Experiment
     params : VehicleParams, optional
         Default: the run's params file, else Table 2.
-    method : str, default "path"
-        One of CLOCK_METHODS.
+    method : str, default "auto"
+        One of CLOCK_METHODS (:func:`speed_offset` for "speed"). "auto" takes the path fit when the model
+        predicts horizontal motion after the first command, searched within +-max(0.3 s, 3 x the speed
+        estimate's uncertainty) of the speed estimate, and the speed estimate otherwise; the motion onset
+        is used only when neither can be made, and the message says so.
     window_s, lead_s : float, default 8, 1
         Fit window after / before the first horizontal command [s]. The fit is made over windows of
         0.5, 0.75 and 1 times `window_s` (those that fit in the video); the median offset is returned and
@@ -177,17 +267,67 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
                              details=details)
     params = params if params is not None else load_params(experiment.params_path)
     depth = read_depth(experiment)
+    depth0 = float(depth["depth_m"].iloc[0])
+    centre, half_width, sp = onset, max(3.0, 0.25 * (t_video[-1] - t_video[0])), None
+    if method in ("speed", "auto"):
+        try:
+            sp = speed_offset(t_video, z, ok, thr, params, depth0)
+        except (ValueError, RuntimeError) as exc:
+            details["speed_error"] = str(exc)
+        if sp is not None:
+            details.update({"speed_offset_s": sp["tau_s"], "ncc": sp["ncc"], "speed_offsets_s": sp["offsets_s"],
+                            "drag_factors": sp["drag_factors"], "speed_uncertainty_s": sp["uncertainty_s"]})
+            centre, half_width = sp["tau_s"], max(0.3, 3.0 * sp["uncertainty_s"])
+    speed_est = None
+    if sp is not None:
+        msg = (f"tracked speed correlated with the model-predicted speed over the whole run (peak {sp['ncc']:.2f}, "
+               f"+-{sp['uncertainty_s']:.3f} s for a +-15 % drag error)")
+        if sp["ncc"] < 0.5:
+            msg += "; weak correlation: check the estimate or give --video-start"
+        speed_est = ClockEstimate(True, 0, msg, sp["tau_s"], "speed", float("nan"),
+                                  {**details, "uncertainty_s": sp["uncertainty_s"]})
+        if method == "speed":
+            return speed_est
+    path = _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, centre, half_width)
+    if isinstance(path, str):
+        if speed_est is not None:
+            return ClockEstimate(True, 0, speed_est.message + f" (path refinement skipped: {path})", speed_est.video_start_s,
+                                 "speed", float("nan"), {**speed_est.details, "path_skipped": path})
+        details["path_error"] = path
+        if "outside the video" in path:
+            return ClockEstimate(False, 3, path, details=details)
+        return ClockEstimate(True, 0, f"{path}; motion onset used (uncertain by seconds: give --video-start if it "
+                             "is known)", onset, "onset", details=details)
+    taus, fits, windows = path
+    k = int(np.argsort(taus)[len(taus) // 2])
+    tau = taus[k]
+    w, rms, coef = fits[k]
+    spread = 0.5 * (max(taus) - min(taus)) if len(taus) > 1 else float("nan")
+    details.update({"fit_windows_s": windows, "offsets_s": taus, "uncertainty_s": spread,
+                    "scale": float(np.abs(coef[0])), "start_yaw_rad": float(np.angle(coef[0])), "residual_m": rms})
+    if len(taus) < 2:
+        msg = ("model-predicted path fitted to the track over one short window only (a short run): the offset "
+               "is uncertain, give --video-start if it is known")
+    else:
+        msg = f"model-predicted path fitted to the track over {len(taus)} windows (spread +-{spread:.3f} s)"
+    if sp is not None:
+        msg += f", searched within +-{half_width:.2f} s of the speed correlation's {sp['tau_s']:.3f} s"
+    return ClockEstimate(True, 0, msg, tau, "auto" if method == "auto" else "path", rms, details)
+
+
+def _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, centre, half_width):
+    """Path fits after the first command over three window lengths, offsets searched within centre +- half_width.
+
+    Returns (offsets [s], fits [(window, rms, coef)], windows) or a string saying why there is no fit.
+    """
     lo, hi = t_cmd - lead_s, t_cmd + window_s
     try:
-        tm, pm = predicted_path(thr, params, lo - 1.0, hi + 1.0, float(depth["depth_m"].iloc[0]))
+        tm, pm = predicted_path(thr, params, lo - 1.0, hi + 1.0, depth0)
     except (ValueError, RuntimeError) as exc:
-        details["path_error"] = str(exc)
-        return ClockEstimate(True, 0, f"model path unavailable ({exc}); motion onset used", onset, "onset",
-                             details=details)
+        return f"model path unavailable ({exc})"
     zm = pm[:, 0] + 1j * pm[:, 1]
     if np.max(np.abs(zm)) < 0.05:
-        return ClockEstimate(True, 0, "the model predicts no horizontal motion in the window; motion onset used",
-                             onset, "onset", details=details)
+        return "the model predicts no horizontal motion in the window after the first command"
     tz, zz = t_video[ok], z[ok]
     dt = float(np.median(np.diff(t_video))) if t_video.size > 1 else 1 / 30
     span = t_video[-1] - t_video[0]
@@ -196,7 +336,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
     if not windows:
         windows = [max(1.0, 0.9 * span - lead_s)]
     grid = np.arange(t_cmd - span, t_cmd + dt, dt)
-    near = np.abs(grid - onset) <= max(3.0, 0.25 * span)
+    near = np.abs(grid - centre) <= half_width
     grid = grid[near] if near.any() else grid
     taus, fits = [], []
     for w in windows:
@@ -211,17 +351,5 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="path"
         taus.append(float(fine[j]))
         fits.append((w, float(rf[j]), _fit_residual(fine[j], tz, zz, tm, zm, lo, hi)[1]))
     if not taus:
-        return ClockEstimate(False, 3, "the first command falls outside the video", details=details)
-    k = int(np.argsort(taus)[len(taus) // 2])
-    tau = taus[k]
-    w, rms, coef = fits[k]
-    spread = 0.5 * (max(taus) - min(taus)) if len(taus) > 1 else float("nan")
-    details.update({"fit_windows_s": windows, "offsets_s": taus, "uncertainty_s": spread,
-                    "scale": float(np.abs(coef[0])), "start_yaw_rad": float(np.angle(coef[0])), "residual_m": rms})
-    if len(taus) < 2:
-        msg = ("model-predicted path fitted to the track over one short window only (a short run): the offset "
-               "is uncertain, give --video-start if it is known")
-    else:
-        msg = f"model-predicted path fitted to the track over {len(taus)} windows (spread +-{spread:.3f} s)"
-    return ClockEstimate(True, 0, msg, tau, "path", rms, details)
-
+        return "the first command falls outside the video"
+    return taus, fits, windows

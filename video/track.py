@@ -717,8 +717,16 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     elif exp.video_start_s is not None:
         clock = {"video_start_s": float(exp.video_start_s), "method": "given", "source": "experiment.toml video.start_s"}
     else:
-        xy0 = image_to_pool(uv, np.full(n, d_med), hom, cam, refraction, n_water, silhouette=False)
-        est = estimate_video_start(t_video, xy0, ok, exp, params=params)
+        # first with the median depth, then once more with the depth log read at the first estimate (a
+        # run with heave moves the vehicle's image as much as a horizontal motion would)
+        depth_v = np.full(n, d_med)
+        for _ in range(2):
+            xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
+            est = estimate_video_start(t_video, xy0, ok, exp, params=params)
+            if not est.success or est.method == "onset":
+                break
+            depth_v = np.interp(est.video_start_s + t_video, depth["t_s"].to_numpy(float),
+                                depth["depth_m"].to_numpy(float))
         if not est.success:
             raise ValueError(f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
                              "or video.start_s in experiment.toml")
