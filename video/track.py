@@ -84,6 +84,11 @@ class TrackerSettings:
         Refine each colour detection on the grey level (full resolution in compressed video).
     min_heading_confidence : float, default 0.1
         Headings with a lower marker confidence are left empty.
+    heading_tilt_deg : (float, float), default (10, 20)
+        The heading confidence tapers linearly from 1 at the first IMU tilt (hypot of roll and pitch) to 0
+        at the second: the stripe model (:func:`pool_heading` with `tilt_rad`) removes most of the tilt's
+        effect, but on the packaged example runs frames tilted by more than 15-20 degrees still had
+        errors of 10-40 degrees, so those headings are left empty rather than passed to fusion.
     colour_check_every : int, default 1
         While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
         from the prediction measure the others: faster, but on the 640x360 mp4v test run n = 3 raised
@@ -100,6 +105,7 @@ class TrackerSettings:
     channel: str = "opponent"
     refine_luma: bool = True
     min_heading_confidence: float = 0.1
+    heading_tilt_deg: tuple = (10.0, 20.0)
     colour_check_every: int = 1
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
@@ -739,9 +745,14 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     depth_at = np.interp(t_vehicle, dt, dz)
     outside = (t_vehicle < dt[0]) | (t_vehicle > dt[-1])
     xy = image_to_pool(uv, depth_at, hom, cam, refraction, n_water, silhouette=silhouette)
+    tilt = _imu_tilt(exp, t_vehicle)
     heading = pool_heading(xy, depth_at, np.column_stack([px.marker_u_px, px.marker_v_px]), hom, cam,
-                           n_water if refraction == "snell" else 1.0)
+                           n_water if refraction == "snell" else 1.0, tilt_rad=tilt)
     hconf = np.where(np.isfinite(heading), px.marker_confidence, 0.0)
+    if tilt is not None:
+        t_full, t_zero = st.heading_tilt_deg
+        tilt_deg = np.degrees(np.hypot(tilt[:, 0], tilt[:, 1]))
+        hconf = hconf * np.clip((t_zero - tilt_deg) / max(t_zero - t_full, 1e-9), 0.0, 1.0)
     weak = hconf < st.min_heading_confidence          # flagged, not guessed
     heading[weak] = np.nan
     hconf[weak] = 0.0
@@ -935,6 +946,19 @@ def _surface_to_pixels(sxy, homography, camera):
     return np.column_stack([K[0, 0] * d[:, 0] + K[0, 1] * d[:, 1] + K[0, 2], K[1, 1] * d[:, 1] + K[1, 2]])
 
 
+def _imu_tilt(exp, t_vehicle):
+    """Roll and pitch [rad] from the run's IMU log at the given vehicle times, or None without an IMU log."""
+    from odin_id.runs import read_imu
+
+    try:
+        imu = read_imu(exp)
+    except (ValueError, OSError):
+        return None
+    t = imu["t_s"].to_numpy(float)
+    return np.column_stack([np.interp(t_vehicle, t, imu["roll_rad"].to_numpy(float)),
+                            np.interp(t_vehicle, t, imu["pitch_rad"].to_numpy(float))])
+
+
 def project_hull_points(xyz, homography, camera, n_water=1.333):
     """Raw pixels where underwater points appear, from the surface homography and the camera position."""
     from video.calibration import surface_crossing
@@ -943,8 +967,42 @@ def project_hull_points(xyz, homography, camera, n_water=1.333):
     return _surface_to_pixels(surface_crossing(xyz, camera.position_m, n_water), homography, camera)
 
 
+def _stripe_centroid(tilt_rad, ring=0.75, stripe_end_deg=81.0, n_samples=24):
+    """Unit-sphere centroid of the visible heading stripe for yaw 0, per frame, in the pool frame (z down).
+
+    The stripe runs in the body x-z plane from the top (body -z) to `stripe_end_deg` from it, towards
+    body +x. Rotated by the frame's roll and pitch, the part facing up (seen by the overhead camera) and
+    inside `ring` radii of the centre (the marker search disc) is averaged, weighted by its foreshortening.
+    A yaw only turns this centroid about the vertical.
+
+    Parameters
+    ----------
+    tilt_rad : ndarray (n, 2)
+        Roll and pitch [rad] (Z-Y-X Euler angles).
+
+    Returns
+    -------
+    ndarray (n, 3)
+    """
+    th = np.radians(np.linspace(0.0, stripe_end_deg, n_samples))
+    nb = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], axis=1)         # (K, 3) body frame
+    roll, pitch = tilt_rad[:, 0], tilt_rad[:, 1]
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    # R = Ry(pitch) Rx(roll)
+    R = np.empty((len(roll), 3, 3))
+    R[:, 0] = np.stack([cp, sp * sr, sp * cr], axis=1)
+    R[:, 1] = np.stack([np.zeros_like(cr), cr, -sr], axis=1)
+    R[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
+    q = np.einsum("nij,kj->nki", R, nb)                                             # (n, K, 3)
+    w = np.clip(-q[..., 2], 0.0, None) * (np.hypot(q[..., 0], q[..., 1]) < ring)
+    ws = w.sum(axis=1)
+    g = np.einsum("nk,nki->ni", w, q) / np.where(ws > 0, ws, 1.0)[:, None]
+    g[ws <= 0] = np.nan
+    return g
+
+
 def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radius_m=SPHERE_RADIUS_M,
-                 polar_deg=45.0, n_grid=72):
+                 polar_deg=45.0, n_grid=72, tilt_rad=None):
     """Pool-frame heading [rad] from the image of ODIN's heading stripe.
 
     The stripe runs on the hull from the top towards the front (body +x). Seen from an oblique camera
@@ -960,6 +1018,11 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
     marker_px : ndarray (n, 2)
         Measured stripe centroid, raw pixels (NaN: none).
     homography, camera : as for :func:`image_to_pool`
+    tilt_rad : ndarray (n, 2), optional
+        Roll and pitch [rad] of each frame (from the IMU). When given, the stripe point is the centroid of
+        the stripe's visible part at that attitude (:func:`_stripe_centroid`) instead of the level hull
+        point at `polar_deg`: a pitch of tens of degrees otherwise turns the measured direction by tens of
+        degrees.
 
     Returns
     -------
@@ -973,9 +1036,16 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
     c = np.column_stack([xy[m], depth_m[m]])
     top = project_hull_points(c - [0, 0, radius_m], homography, camera, n_water)
     psi = np.arange(n_grid) * (2 * np.pi / n_grid)
-    b = np.radians(polar_deg)
-    dirs = np.stack([np.cos(psi) * np.sin(b), np.sin(psi) * np.sin(b), -np.cos(b) * np.ones_like(psi)], axis=1)
-    P = (c[:, None, :] + radius_m * dirs[None]).reshape(-1, 3)
+    if tilt_rad is None:
+        b = np.radians(polar_deg)
+        g = np.tile([np.sin(b), 0.0, -np.cos(b)], (len(c), 1))
+    else:
+        g = _stripe_centroid(np.nan_to_num(np.asarray(tilt_rad, float)[m]))
+        g[~np.all(np.isfinite(g), axis=1)] = [np.sin(np.radians(polar_deg)), 0.0, -np.cos(np.radians(polar_deg))]
+    cs, sn = np.cos(psi)[None, :], np.sin(psi)[None, :]
+    dirs = np.stack([cs * g[:, :1] - sn * g[:, 1:2], sn * g[:, :1] + cs * g[:, 1:2],
+                     np.broadcast_to(g[:, 2:3], (len(g), n_grid))], axis=2)         # (n, n_grid, 3)
+    P = (c[:, None, :] + radius_m * dirs).reshape(-1, 3)
     P[:, 2] = np.maximum(P[:, 2], 0.0)
     img = project_hull_points(P, homography, camera, n_water).reshape(-1, n_grid, 2)
     a_model = np.arctan2(img[..., 1] - top[:, None, 1], img[..., 0] - top[:, None, 0])
