@@ -157,6 +157,7 @@ class FitResult:
     channel_sigma: dict
     iterations: int = 0
     cost: float = float("nan")
+    windows: dict = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -454,32 +455,53 @@ class _Shooter:
             self.meas.append(dict(axis=axis, step=flat[i], alpha=a, z=z, sigma=sig, wrap=wrap, name=name, t=t))
 
     def simulate(self, x0, p, nw, with_sens=False, n_theta_cols=None):
-        """States at every grid point (W, K+1, 12); with sensitivities (W, K+1, 12, 12 + n_cand)."""
+        """States at every grid point (W, K+1, 12); with sensitivities (W, K+1, 12, 12 + n_cand).
+
+        A window whose state leaves the physical range (non-finite, |pitch| > 1.4 rad, speed
+        > 10 m/s, rate > 20 rad/s, position > 1 km) is frozen at its last good state with zero
+        sensitivities from there on, and flagged in ``self.diverged`` (W,): no NaN or overflow
+        leaves this method, the caller decides what to do with the window.
+        """
         W, K = self.W, self.K
         X = np.empty((W, K + 1, 12))
         X[:, 0] = x0
         f = _mapped_step(W, with_sens)
+        div = ~_physical(X[:, 0])
+        X[div, 0] = np.nan_to_num(X[div, 0], nan=0.0, posinf=0.0, neginf=0.0)
         if with_sens:
             ncand = n_theta_cols
             S = np.empty((W, K + 1, 12, 12 + ncand[0].size + ncand[1].size))
             S[:, 0] = 0.0
             S[:, 0, :, :12] = np.eye(12)
-        for j in range(K):
-            U = self.M[:, j] @ nw                                     # (W, 6)
-            out = f(X[:, j].T, U.T, p, self.h[:, j][None, :])
-            if not with_sens:
-                X[:, j + 1] = np.array(out).T
-                continue
-            X[:, j + 1] = np.array(out[0]).T
-            J = np.array(out[1]).reshape(12, W, 45).transpose(1, 0, 2)
-            Jx, Ju, Jp = J[:, :, :12], J[:, :, 12:18], J[:, :, 18:]
-            mcols, ncols = ncand
-            Jth = np.concatenate([Jp[:, :, mcols], Ju @ self.M[:, j][:, :, ncols]], axis=2)
-            S[:, j + 1] = Jx @ S[:, j]
-            S[:, j + 1, :, 12:] += Jth
-        if not np.all(np.isfinite(X)):
-            raise RuntimeError(f"run {self.name}: the model simulation diverged during the fit")
+        with np.errstate(all="ignore"):
+            for j in range(K):
+                U = self.M[:, j] @ nw                                     # (W, 6)
+                out = f(X[:, j].T, U.T, p, self.h[:, j][None, :])
+                Xn = np.array(out if not with_sens else out[0]).T
+                bad = div | ~_physical(Xn)
+                Xn[bad] = X[bad, j]
+                X[:, j + 1] = Xn
+                if with_sens:
+                    J = np.array(out[1]).reshape(12, W, 45).transpose(1, 0, 2)
+                    Jx, Ju, Jp = J[:, :, :12], J[:, :, 12:18], J[:, :, 18:]
+                    mcols, ncols = ncand
+                    Jth = np.concatenate([Jp[:, :, mcols], Ju @ self.M[:, j][:, :, ncols]], axis=2)
+                    S[:, j + 1] = Jx @ S[:, j]
+                    S[:, j + 1, :, 12:] += Jth
+                    S[bad, j + 1] = 0.0
+                    bad |= ~np.all(np.isfinite(S[:, j + 1]), axis=(1, 2))
+                    S[bad, j + 1] = 0.0
+                div = bad
+        self.diverged = div
         return (X, S) if with_sens else X
+
+
+def _physical(X):
+    """Rows of states (n, 12) inside the range a simulation of ODIN can reach (bool, (n,))."""
+    fin = np.all(np.isfinite(X), axis=1)
+    Xs = np.where(fin[:, None], X, 0.0)
+    return (fin & (np.abs(Xs[:, 4]) < 1.4) & (np.max(np.abs(Xs[:, 0:3]), axis=1) < 1e3)
+            & (np.linalg.norm(Xs[:, 6:9], axis=1) < 10.0) & (np.linalg.norm(Xs[:, 9:12], axis=1) < 20.0))
 
 
 def _predict_meas(X, m, K, bias):
@@ -506,6 +528,7 @@ class _Problem:
                 self.sigma.setdefault(m["name"], float(np.median(m["sigma"])))
         self.nominal = dict(self.sigma)
         self.window_ok = [np.ones(s.W, bool) for s in self.sh]
+        self.diverged_windows = [np.zeros(s.W, bool) for s in self.sh]
 
     def window_rms(self, z, theta_full):
         """Normalised residual RMS of every window (list per run)."""
@@ -521,7 +544,9 @@ class _Problem:
                 w = m["step"] // s.K
                 np.add.at(ss, w, e * e)
                 np.add.at(nn, w, 1)
-            out.append(np.sqrt(ss / np.maximum(nn, 1)))
+            rms = np.sqrt(ss / np.maximum(nn, 1))
+            rms[s.diverged] = np.inf
+            out.append(rms)
         return out
 
     def set_free(self, free):
@@ -568,6 +593,14 @@ class _Problem:
                 X, S = s.simulate(x0, p, nw, True, (self.mcols, self.ncols))
             else:
                 X = s.simulate(x0, p, nw)
+            new_div = s.diverged & self.window_ok[ir]
+            if new_div.any():
+                if not jac:          # a trial step: the step is refused (the LM damps further)
+                    raise RuntimeError(f"run {s.name}: the model simulation diverged in "
+                                       f"{int(new_div.sum())} window(s)")
+                # at an accepted point (or the start): those windows are left out and counted
+                self.window_ok[ir] = self.window_ok[ir] & ~new_div
+                self.diverged_windows[ir] |= new_div
             ok = self.window_ok[ir]
             rows_r, win_r, D_r = [], [], []
             for m in s.meas:
@@ -633,6 +666,8 @@ class _JacBlocks:
         N = np.zeros((nz, nz))
         g = np.zeros(nz)
         for rows, win, D, xoff, bcol in self.blocks:
+            if not np.all(np.isfinite(D)):
+                raise RuntimeError("non-finite sensitivities reached the normal equations of the fit")
             if self.row_scale is not None:
                 D = D * self.row_scale[rows][:, None]
             order = np.argsort(win, kind="stable")
@@ -662,6 +697,8 @@ def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=No
     act = np.ones(z.size, bool) if active is None else np.asarray(active, bool)
     r, J = problem.residuals(z, theta_full, jac=True)
     cost = 0.5 * r @ r
+    if not np.isfinite(cost):
+        raise RuntimeError("the fit's residuals at the start are not finite (NaN in a measurement or state)")
     lam = 1e-3
     it = 0
     for it in range(1, max_iter + 1):
@@ -683,7 +720,7 @@ def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=No
                 lam *= 10
                 continue
             c_new = 0.5 * r_new @ r_new
-            if c_new < cost:
+            if np.isfinite(c_new) and c_new < cost:
                 improved = True
                 break
             lam *= 5
@@ -756,9 +793,10 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
                           "used_for_errors": used[k]} for k in prob.sigma},
             "residuals": phys, "imu_bias_rad": biases, "x0": x0s,
             "windows": {s.name: {"total": int(s.W), "left_out": int((~ok).sum()),
+                                 "diverged": int(dv.sum()),
                                  "dropped_thruster_commands": s.n_dropped_commands,
                                  "left_out_start_s": [float(t) for t in s.t_win0[~ok]]}
-                        for s, ok in zip(prob.sh, prob.window_ok)}}
+                        for s, ok, dv in zip(prob.sh, prob.window_ok, prob.diverged_windows)}}
     return theta, info
 
 
@@ -826,8 +864,14 @@ def predict_windows(run, params, horizon_s=10.0, observe_s=2.0, truth=None):
     z, _, _, _, _ = _lm(prob, z0, lay.theta0, 8, 1e-5)
     x0 = prob.unpack(z, lay.theta0)[1][0]
     X = sh.simulate(x0, params.to_vector(), np.concatenate(params.thruster_newtons))
-    out = {}
+    # a window the model cannot predict (its simulation diverges) is not scored, but counted
+    good = ~(sh.diverged | prob.diverged_windows[0])
+    if not good.any():
+        raise RuntimeError(f"run {run.name}: the model simulation diverged in every prediction window")
+    out = {"diverged_windows": int((~good).sum()), "windows": int(sh.W)}
     for m in scored:
+        keep = good[m["step"] // sh.K]
+        m = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == keep.shape else v) for k, v in m.items()}
         e = _predict_meas(X, m, sh.K, (0.0, 0.0))
         out[m["name"]] = {"t": m["t"], "meas": m["z"], "pred": m["z"] + e, "err": e}
     ex, ey = out["video_x"]["err"], out["video_y"]["err"]
@@ -984,7 +1028,8 @@ def identify(runs, params, free=None, fix=(), window_s=5.0, max_iter=30,
     res = info2["residuals"] if info2 else {}
     sig = info2["sigma"] if info2 else {}
     return FitResult(True, 0, "ok", newp, table, pairs, res, sig,
-                     info2["iterations"] if info2 else 0, info2["cost"] if info2 else float("nan"))
+                     info2["iterations"] if info2 else 0, info2["cost"] if info2 else float("nan"),
+                     info2["windows"] if info2 else {})
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -1033,6 +1078,7 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.
     report = {"format": "odin-fit-report/1", "runs": [str(d) for d in run_dirs],
               "start_params": {"name": params.name, "sha256": params.sha256},
               "refit_params_sha256": res.params.sha256, "iterations": res.iterations,
+              "windows": res.windows,
               "channel_noise": res.channel_sigma,
               "parameters": json_table(res.table), "correlations_above_0.9": res.correlations,
               "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
@@ -1047,7 +1093,10 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.
         report["holdout"] = {"run": str(holdout), "horizon_s": 10.0, "observe_s": 2.0,
                              "position_rmse_m": {"start": before["position_rmse_m"],
                                                  "refit": after["position_rmse_m"]},
-                             "depth_rmse_m": {"start": before["depth_rmse_m"], "refit": after["depth_rmse_m"]}}
+                             "depth_rmse_m": {"start": before["depth_rmse_m"], "refit": after["depth_rmse_m"]},
+                             "windows": before["windows"],
+                             "diverged_windows": {"start": before["diverged_windows"],
+                                                  "refit": after["diverged_windows"]}}
         if truth is not None:
             report["holdout"]["position_rmse_vs_truth_m"] = {"start": before["position_rmse_truth_m"],
                                                              "refit": after["position_rmse_truth_m"]}

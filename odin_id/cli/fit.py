@@ -45,10 +45,18 @@ def run(args):
         se = f"+- {r.se:.3g}" if r.se == r.se else ""
         print(f"  {r.name:18s} {r.value: .5g} {se:12s} [{r.unit}] {r.identifiability}"
               + (f"  ({r.note})" if r.note else ""))
+    for name, w in res.windows.items():
+        if w.get("left_out") or w.get("diverged"):
+            print(f"  run {name}: {w['left_out']} of {w['total']} windows left out of the fit "
+                  f"({w.get('diverged', 0)} because the simulation diverged)")
     if res.correlations:
         print(f"  {len(res.correlations)} parameter pairs correlated above 0.9 (see report.json)")
     if "holdout" in report:
         h = report["holdout"]["position_rmse_m"]
         print(f"  held-out {args.holdout}: position RMSE (10 s predictions) start {100 * h['start']:.1f} cm, "
               f"refit {100 * h['refit']:.1f} cm")
+        d = report["holdout"].get("diverged_windows", {})
+        if d.get("start") or d.get("refit"):
+            print(f"  held-out windows not scored (simulation diverged): start {d['start']}, refit {d['refit']} "
+                  f"of {report['holdout']['windows']}")
     return 0
