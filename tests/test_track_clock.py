@@ -48,3 +48,26 @@ def test_no_motion_no_estimate(run, rng):
     xy = np.full((len(tv), 2), 3.0) + rng.normal(0.0, 0.002, (len(tv), 2))
     est = estimate_video_start(tv, xy, np.ones(len(tv), bool), read_experiment(run))
     assert not est.success and "never moves" in est.message
+
+
+@pytest.fixture(scope="module")
+def excite_run(tmp_path_factory):
+    """A log-only excitation run: the first 10 s are heave and tilt with hardly any horizontal thrust."""
+    from odin_id.synth import SynthConfig, generate_run
+
+    out = tmp_path_factory.mktemp("clock_excite") / "run"
+    generate_run(out, SynthConfig(excite=True, seconds=30.0, video=False, seed=7, progress=False))
+    return out
+
+
+@pytest.mark.parametrize("start", [0.63, -0.4])
+def test_offset_found_when_the_run_starts_with_heave(excite_run, start, rng):
+    # the packaged example excitation: the first command is vertical and the model predicts < 5 cm of
+    # horizontal motion in the 9 s after it, so a fit near the first command cannot work; the onset rule
+    # then matched the first command with motion 13 s later (14 s off).
+    tv, xy = _seen_from(excite_run, start, rng, fps=15.0, seconds=27.0)
+    est = estimate_video_start(tv, xy, np.ones(len(tv), bool), read_experiment(excite_run))
+    assert est.success and est.method == "speed"
+    assert abs(est.video_start_s - start) < 0.1
+    assert 0.0 < est.details["uncertainty_s"] < 0.1
+    assert abs(est.details["onset_estimate_s"] - start) > 5.0       # what the old fallback returned
