@@ -606,7 +606,7 @@ class _Problem:
             for m in s.meas:
                 e = _predict_meas(X, m, s.K, biases[ir])
                 keep = ok[m["step"] // s.K]
-                sg = sigma[m["name"]] / keep        # left-out windows: infinite noise, zero weight
+                sg = np.where(keep, sigma[m["name"]], np.inf)   # left-out windows: zero weight
                 res.append(e / sg)
                 row_ch.append(np.full(e.size, m["name"], dtype=object))
                 phys.setdefault(s.name, {})[m["name"]] = (m["t"], e)

@@ -39,8 +39,19 @@ def run(args):
           f"({s['n_out']} states) -> derived/state.csv, derived/fusion.json")
     for name, c in s["sources"].items():
         extra = f", {c['not_used_rate_limited']} not used (IMU rate limit)" if "not_used_rate_limited" in c else ""
+        if c.get("outliers_removed"):
+            extra += f", {c['outliers_removed']} outliers removed (wrong-end reads)"
         print(f"  {name:14s} {c['used']:6d} used, {c['rejected_by_gate']:4d} rejected by the gate, "
               f"normalised innovation RMS {c['normalised_innovation_rms']:.2f}{extra}")
+    b, vh = s.get("imu_yaw_bias", {}), s.get("video_heading", {})
+    if b.get("estimated"):
+        print(f"  IMU yaw bias {b['mean_deg']:+.2f} deg (drift {b['drift_deg']:+.2f} deg over the run); video heading "
+              f"offset {vh['offset_rad'] * 57.29578:+.1f} deg, scatter {vh['scatter_deg']:.1f} deg (used as its noise)")
+    else:
+        print("  IMU yaw bias not estimated (too little overlap with the video heading): IMU yaw noise >= 3 deg")
+    if any(s.get("gate_reopened", {}).values()):
+        print(f"  gate reopened (filter was lost) on: "
+              + ", ".join(f"{a} x{n}" for a, n in s["gate_reopened"].items() if n))
     if "truth_rmse" in s:
         for k in ("smoother", "filter"):
             e = s["truth_rmse"][k]
