@@ -818,10 +818,17 @@ def _cov(J):
     variance (1e14 times the best-determined one) instead of being dropped, so parameters in a null
     space of the data show up as unidentifiable rather than falsely precise."""
     N, _ = J.normal()
-    d = np.sqrt(np.maximum(np.diag(N), 1e-300))
-    w, V = np.linalg.eigh(N / np.outer(d, d))
-    w = np.maximum(w, 1e-14 * w.max())
-    return (V / w) @ V.T / np.outer(d, d)
+    dg = np.diag(N)
+    has = dg > 1e-300 * max(dg.max(), 1.0)       # unknowns without any data (left-out windows): inf
+    cov = np.zeros_like(N)
+    cov[np.diag_indices_from(cov)] = np.inf
+    if has.any():
+        Ns = N[np.ix_(has, has)]
+        d = np.sqrt(np.diag(Ns))
+        w, V = np.linalg.eigh(Ns / np.outer(d, d))
+        w = np.maximum(w, 1e-14 * w.max())
+        cov[np.ix_(has, has)] = (V / w) @ V.T / np.outer(d, d)
+    return cov
 
 
 # ---------------------------------------------------------------------------------------------------
