@@ -726,19 +726,26 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         # first with the median depth, then once more with the depth log read at the first estimate (a
         # run with heave moves the vehicle's image as much as a horizontal motion would)
         depth_v = np.full(n, d_med)
-        for _ in range(2):
+        passes = []
+        for _ in range(4):                 # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
             est = estimate_video_start(t_video, xy0, ok, exp, params=params)
             if not est.success or est.method == "onset":
+                break
+            passes.append(est.video_start_s)
+            if len(passes) > 1 and abs(passes[-1] - passes[-2]) < 0.005:
                 break
             depth_v = np.interp(est.video_start_s + t_video, depth["t_s"].to_numpy(float),
                                 depth["depth_m"].to_numpy(float))
         if not est.success:
             raise ValueError(f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
                              "or video.start_s in experiment.toml")
+        unc = est.details.get("uncertainty_s")
+        if len(passes) > 1 and unc is not None and np.isfinite(unc):
+            unc = max(unc, abs(passes[-1] - passes[-2]))    # an unconverged last pass counts as uncertainty
         clock = {"video_start_s": est.video_start_s, "method": est.method, "source": "estimated",
-                 "uncertainty_s": est.details.get("uncertainty_s"), "score": est.score, "message": est.message,
-                 "details": est.details}
+                 "uncertainty_s": unc, "score": est.score, "message": est.message,
+                 "passes_s": passes, "details": est.details}
     t_vehicle = clock["video_start_s"] + t_video
     dt = depth["t_s"].to_numpy(float)
     dz = depth["depth_m"].to_numpy(float)
