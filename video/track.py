@@ -45,7 +45,7 @@ from video.detect import (CHANNELS, DetectorSettings, background_model, clean_ba
 __all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
            "VideoInfo", "VideoFrames", "probe_video", "read_frames", "sample_frames", "track_pixels", "track_run",
            "write_track", "sphere_radius_px", "silhouette_offset_px", "image_to_pool",
-           "pool_heading", "project_hull_points", "water_mask"]
+           "pool_heading", "heading_outliers", "project_hull_points", "water_mask"]
 
 TRACK_COLUMNS = ("t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost")
 SPHERE_RADIUS_M = 0.325
@@ -89,6 +89,9 @@ class TrackerSettings:
         at the second: the stripe model (:func:`pool_heading` with `tilt_rad`) removes most of the tilt's
         effect, but on the packaged example runs frames tilted by more than 15-20 degrees still had
         errors of 10-40 degrees, so those headings are left empty rather than passed to fusion.
+    heading_outlier_deg : float, default 15
+        A heading further than this from the circular median of the headings within +-0.33 s (an
+        outline clipped by glare, a stripe lost in blur) is left empty (:func:`heading_outliers`).
     colour_check_every : int, default 1
         While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
         from the prediction measure the others: faster, but on the 640x360 mp4v test run n = 3 raised
@@ -106,6 +109,7 @@ class TrackerSettings:
     refine_luma: bool = True
     min_heading_confidence: float = 0.1
     heading_tilt_deg: tuple = (10.0, 20.0)
+    heading_outlier_deg: float = 15.0
     colour_check_every: int = 1
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
@@ -761,6 +765,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         tilt_deg = np.degrees(np.hypot(tilt[:, 0], tilt[:, 1]))
         hconf = hconf * np.clip((t_zero - tilt_deg) / max(t_zero - t_full, 1e-9), 0.0, 1.0)
     weak = hconf < st.min_heading_confidence          # flagged, not guessed
+    weak |= heading_outliers(np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg)
     heading[weak] = np.nan
     hconf[weak] = 0.0
 
@@ -951,6 +956,31 @@ def _surface_to_pixels(sxy, homography, camera):
     x = (und[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
     d = distort_normalized(np.column_stack([x, y]), camera.distortion)
     return np.column_stack([K[0, 0] * d[:, 0] + K[0, 1] * d[:, 1] + K[0, 2], K[1, 1] * d[:, 1] + K[1, 2]])
+
+
+def heading_outliers(heading, half_window, max_dev_deg=15.0):
+    """Frames whose heading [rad] departs from its neighbours' by more than `max_dev_deg`.
+
+    For each frame the median of the wrapped differences to the finite headings within `half_window`
+    frames either side (itself excluded) is taken; frames with fewer than two neighbours are kept.
+
+    Returns
+    -------
+    ndarray of bool (n,)
+    """
+    h = np.asarray(heading, float)
+    n = len(h)
+    out = np.zeros(n, bool)
+    fin = np.flatnonzero(np.isfinite(h))
+    lim = np.radians(max_dev_deg)
+    for i in fin:
+        lo, hi = max(0, i - half_window), min(n, i + half_window + 1)
+        nb = h[lo:hi]
+        nb = np.delete(nb, i - lo)
+        nb = nb[np.isfinite(nb)]
+        if nb.size >= 2:
+            out[i] = abs(np.median(np.angle(np.exp(1j * (nb - h[i]))))) > lim
+    return out
 
 
 def _imu_tilt(exp, t_vehicle):
