@@ -49,6 +49,9 @@ def run(args):
         if w.get("left_out") or w.get("diverged"):
             print(f"  run {name}: {w['left_out']} of {w['total']} windows left out of the fit "
                   f"({w.get('diverged', 0)} because the simulation diverged)")
+            if w["left_out"] > w["total"] / 2:
+                print(f"  WARNING: most windows of run {name} were left out: the fused state is probably wrong "
+                      "(check derived/fusion.json: yaw bias, heading scatter, rejections)")
     if res.correlations:
         print(f"  {len(res.correlations)} parameter pairs correlated above 0.9 (see report.json)")
     if "holdout" in report:
