@@ -1,11 +1,13 @@
-"""pool_heading with the vehicle tilted: the stripe's image is built point by point (scipy's Z-Y-X
-rotation, the refracted projection of each visible stripe point), independently of the centroid model."""
+"""pool_heading with the vehicle tilted and seen obliquely: the stripe's image is built point by point
+(scipy's Z-Y-X rotation, each stripe point's own refracted ray for its visibility and its projection),
+independently of the centroid model."""
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from odin_id.runs import CameraSetup
-from video.calibration import CameraModel, fit_surface_homography, project_surface_points, project_underwater_points
+from video.calibration import (CameraModel, fit_surface_homography, project_surface_points, project_underwater_points,
+                               surface_crossing)
 from video.track import SPHERE_RADIUS_M, pool_heading
 
 K = np.array([[700.0, 0.0, 639.5], [0.0, 700.0, 359.5], [0.0, 0.0, 1.0]])
@@ -24,8 +26,13 @@ def _stripe_image(cam, centre, yaw, pitch, roll):
     th = np.radians(np.linspace(0.0, 81.0, 200))
     nb = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], axis=1)
     n = Rotation.from_euler("ZYX", [yaw, pitch, roll]).apply(nb)
-    w = np.clip(-n[:, 2], 0, None) * (np.hypot(n[:, 0], n[:, 1]) < 0.75)
-    px = project_underwater_points(centre + SPHERE_RADIUS_M * n[w > 0], cam)
+    pts = centre + SPHERE_RADIUS_M * n
+    s = surface_crossing(pts, cam.position_m)                       # each point's own ray to the camera
+    v = np.column_stack([s - pts[:, :2], -pts[:, 2]])
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    nv = np.einsum("ij,ij->i", n, v)
+    w = np.clip(nv, 0, None) * (np.linalg.norm(n - nv[:, None] * v, axis=1) < 0.75)
+    px = project_underwater_points(pts[w > 0], cam)
     return (w[w > 0, None] * px).sum(axis=0) / w.sum()
 
 

@@ -108,7 +108,7 @@ class TrackerSettings:
     channel: str = "opponent"
     refine_luma: bool = True
     min_heading_confidence: float = 0.1
-    heading_tilt_deg: tuple = (10.0, 20.0)
+    heading_tilt_deg: tuple = (8.0, 15.0)
     heading_outlier_deg: float = 15.0
     colour_check_every: int = 1
     detector: DetectorSettings = field(default_factory=DetectorSettings)
@@ -1004,36 +1004,45 @@ def project_hull_points(xyz, homography, camera, n_water=1.333):
     return _surface_to_pixels(surface_crossing(xyz, camera.position_m, n_water), homography, camera)
 
 
-def _stripe_centroid(tilt_rad, ring=0.75, stripe_end_deg=81.0, n_samples=24):
-    """Unit-sphere centroid of the visible heading stripe for yaw 0, per frame, in the pool frame (z down).
+def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samples=96):
+    """Unit-sphere centroid of the heading stripe's part the camera sees, per frame and trial yaw.
 
     The stripe runs in the body x-z plane from the top (body -z) to `stripe_end_deg` from it, towards
-    body +x. Rotated by the frame's roll and pitch, the part facing up (seen by the overhead camera) and
-    inside `ring` radii of the centre (the marker search disc) is averaged, weighted by its foreshortening.
-    A yaw only turns this centroid about the vertical.
+    body +x. At the frame's roll, pitch and each trial yaw, the stripe points facing the camera (unit
+    normal n with n.v > 0, v the refracted ray towards the camera) and inside `ring` radii of the centre
+    across the line of sight (the marker search disc) are averaged, weighted by their foreshortening n.v.
 
     Parameters
     ----------
     tilt_rad : ndarray (n, 2)
         Roll and pitch [rad] (Z-Y-X Euler angles).
+    view : ndarray (n, 3)
+        Unit vector from the sphere centre along the ray to the camera (pool frame, z down).
+    psi : ndarray (g,)
+        Trial yaws [rad].
 
     Returns
     -------
-    ndarray (n, 3)
+    ndarray (n, g, 3), NaN where no stripe point is seen.
     """
     th = np.radians(np.linspace(0.0, stripe_end_deg, n_samples))
     nb = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], axis=1)         # (K, 3) body frame
     roll, pitch = tilt_rad[:, 0], tilt_rad[:, 1]
     cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
-    # R = Ry(pitch) Rx(roll)
-    R = np.empty((len(roll), 3, 3))
+    R = np.empty((len(roll), 3, 3))                                               # Ry(pitch) Rx(roll)
     R[:, 0] = np.stack([cp, sp * sr, sp * cr], axis=1)
     R[:, 1] = np.stack([np.zeros_like(cr), cr, -sr], axis=1)
     R[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
     q = np.einsum("nij,kj->nki", R, nb)                                             # (n, K, 3)
-    w = np.clip(-q[..., 2], 0.0, None) * (np.hypot(q[..., 0], q[..., 1]) < ring)
-    ws = w.sum(axis=1)
-    g = np.einsum("nk,nki->ni", w, q) / np.where(ws > 0, ws, 1.0)[:, None]
+    cs, sn = np.cos(psi)[None, :, None], np.sin(psi)[None, :, None]
+    qx, qy = q[:, None, :, 0], q[:, None, :, 1]
+    Q = np.stack([cs * qx - sn * qy, sn * qx + cs * qy,
+                  np.broadcast_to(q[:, None, :, 2], (len(q), len(psi), q.shape[1]))], axis=3)   # (n, g, K, 3)
+    nv = np.einsum("ngki,ni->ngk", Q, view)
+    across = np.linalg.norm(Q - nv[..., None] * view[:, None, None, :], axis=3)
+    w = np.clip(nv, 0.0, None) * (across < ring)
+    ws = w.sum(axis=2)
+    g = np.einsum("ngk,ngki->ngi", w, Q) / np.where(ws > 0, ws, 1.0)[..., None]
     g[ws <= 0] = np.nan
     return g
 
@@ -1073,15 +1082,19 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
     c = np.column_stack([xy[m], depth_m[m]])
     top = project_hull_points(c - [0, 0, radius_m], homography, camera, n_water)
     psi = np.arange(n_grid) * (2 * np.pi / n_grid)
-    if tilt_rad is None:
-        b = np.radians(polar_deg)
-        g = np.tile([np.sin(b), 0.0, -np.cos(b)], (len(c), 1))
-    else:
-        g = _stripe_centroid(np.nan_to_num(np.asarray(tilt_rad, float)[m]))
-        g[~np.all(np.isfinite(g), axis=1)] = [np.sin(np.radians(polar_deg)), 0.0, -np.cos(np.radians(polar_deg))]
-    cs, sn = np.cos(psi)[None, :], np.sin(psi)[None, :]
-    dirs = np.stack([cs * g[:, :1] - sn * g[:, 1:2], sn * g[:, :1] + cs * g[:, 1:2],
-                     np.broadcast_to(g[:, 2:3], (len(g), n_grid))], axis=2)         # (n, n_grid, 3)
+    from video.calibration import surface_crossing
+
+    tilt = np.zeros((len(c), 2)) if tilt_rad is None else np.nan_to_num(np.asarray(tilt_rad, float)[m])
+    sxy = surface_crossing(c, camera.position_m, n_water)
+    view = np.column_stack([sxy - c[:, :2], -c[:, 2]])
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    dirs = np.empty((len(c), n_grid, 3))
+    for i0 in range(0, len(c), 200):                    # (frames, yaws, samples, 3) blocks stay small
+        dirs[i0:i0 + 200] = _stripe_centroid(tilt[i0:i0 + 200], view[i0:i0 + 200], psi)
+    bad = ~np.all(np.isfinite(dirs), axis=2)
+    b = np.radians(polar_deg)
+    dirs[bad] = np.column_stack([np.cos(psi) * np.sin(b), np.sin(psi) * np.sin(b),
+                                 -np.cos(b) * np.ones_like(psi)])[np.nonzero(bad)[1]]
     P = (c[:, None, :] + radius_m * dirs).reshape(-1, 3)
     P[:, 2] = np.maximum(P[:, 2], 0.0)
     img = project_hull_points(P, homography, camera, n_water).reshape(-1, n_grid, 2)
