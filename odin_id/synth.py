@@ -583,6 +583,12 @@ def example_config(name="example_run"):
             raise ValueError(f"{path}: none of the plan files {options} exists")
         plan = str(found[0])
         h.update(Path(plan).read_bytes())
+    truth = None
+    if "truth_params" in r:                             # the day's vehicle, shared by the examples
+        truth = _data_dir() / r["truth_params"]
+        if not truth.is_file():
+            raise ValueError(f"{path}: truth parameter file {r['truth_params']!r} not found")
+        h.update(truth.read_bytes())
     for mod in ("synth", "sensors", "excitation"):      # the generator's own code is part of the key
         h.update((Path(__file__).parent / f"{mod}.py").read_bytes())
     import video.calibration
@@ -590,6 +596,7 @@ def example_config(name="example_run"):
     for m in (video.calibration, video.render):
         h.update(Path(m.__file__).read_bytes())
     cfg = SynthConfig(plan_path=plan, excite=bool(r.get("excite", False)), seed=int(r.get("seed", 0)),
+                      truth_params_path=str(truth) if truth else None,
                       seconds=r.get("seconds"), size=tuple(r.get("size", (1280, 720))), fps=float(r.get("fps", 30.0)),
                       codec=r.get("codec", "mp4v"), name=r.get("name", name), preview=True)
     return cfg, h.hexdigest()
