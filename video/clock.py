@@ -152,6 +152,23 @@ def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap):
     return out
 
 
+_PATH_CACHE = {}
+
+
+def _cached_path(thrusters, params, t0, t1, depth0_m):
+    """predicted_path at 50 Hz, remembered for the last few (log, parameters) pairs: `track_run` asks for the
+    same whole-run simulations on every clock pass."""
+    import hashlib
+
+    key = (hashlib.sha1(np.ascontiguousarray(thrusters.to_numpy(float))).hexdigest(), params.sha256, t0, t1,
+           depth0_m)
+    if key not in _PATH_CACHE:
+        if len(_PATH_CACHE) >= 6:
+            _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
+        _PATH_CACHE[key] = predicted_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0)
+    return _PATH_CACHE[key]
+
+
 def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(0.85, 1.0, 1.15), win_s=1.0):
     """Video-clock offset from the correlation of the tracked and the model-predicted horizontal speed.
 
@@ -184,7 +201,7 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
     for f in drag_factors:
         p = params if f == 1.0 else params.replace(drag_lin=tuple(np.asarray(params.drag_lin) * f),
                                                     drag_cubic=tuple(np.asarray(params.drag_cubic) * f))
-        tm, pm = predicted_path(thrusters, p, t0, t1, depth0_m, rate_hz=50.0)
+        tm, pm = _cached_path(thrusters, p, t0, t1, depth0_m)
         zm = pm[:, 0] + 1j * pm[:, 1]
         if np.max(np.abs(zm)) < 0.05:
             return None

@@ -1051,10 +1051,12 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
                  polar_deg=45.0, n_grid=72, tilt_rad=None):
     """Pool-frame heading [rad] from the image of ODIN's heading stripe.
 
-    The stripe runs on the hull from the top towards the front (body +x). Seen from an oblique camera
-    through refraction, the direction from the image of the hull's top to the stripe's centroid is the
-    image of the hull point at `polar_deg` from the top in the heading direction; the heading is the
-    yaw whose image direction matches the measured one (grid of `n_grid`, then refined by a parabola).
+    The stripe runs on the hull from the top towards the front (body +x). For each trial yaw, the centroid
+    of its part seen along the refracted line of sight at the frame's roll and pitch
+    (:func:`_stripe_centroid`) is projected through refraction and the homography; the heading is the
+    yaw whose direction from the image of the hull's top matches the measured centroid's (grid of
+    `n_grid`, then refined by a parabola). `polar_deg` (the level hull point used by earlier versions) is
+    only the fallback where no stripe point would be visible.
 
     Parameters
     ----------
