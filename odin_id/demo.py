@@ -165,10 +165,17 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
                  "value": f"{replan.original_time_s:.2f} / {replan.new_time_s:.2f} s" if replan.success
                  else f"{replan.original_time_s:.2f} s / failed",
                  "note": f"original plan misses by {replan.original_end_error:.3f} on the refit model"})
+    ho = report.get("holdout", {})
+    if ho:
+        pos, dep = ho["position_rmse_m"], ho["depth_rmse_m"]
+        rows.append({"quantity": f"hold-out prediction RMSE, {ho['horizon_s']:.0f} s windows",
+                     "value": f"refit {100 * pos['refit']:.1f} cm, Table 2 {100 * pos['start']:.1f} cm",
+                     "note": f"position; depth refit {100 * dep['refit']:.1f} cm, Table 2 {100 * dep['start']:.1f} cm "
+                             f"(plan run, not fitted)"})
     pr = cmp.metrics.get("prediction_rmse", {})
-    rows.append({"quantity": "position prediction RMSE from logged commands",
+    rows.append({"quantity": "whole-plan prediction RMSE from logged commands",
                  "value": f"refit {100 * pr.get('refit', np.nan):.1f} cm, Table 2 {100 * pr.get('table2', np.nan):.1f} cm",
-                 "note": "plan run (held out of the fit)"})
+                 "note": f"open loop over the {cmp.t[-1]:.0f} s plan from the measured start"})
     diff = {k: float(np.max(v)) for k, v in fmu.max_abs_diff.items()}
     rows.append({"quantity": "FMU check (fmpy vs native)",
                  "value": ", ".join(f"{k.upper()} {v:.1e}" for k, v in diff.items()),
@@ -181,7 +188,7 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     page.sections.insert(0, sec)
     summary.report = page.write(out / "report.html")
     summary.stage_s[STAGES[-1]] = time.perf_counter() - clock["t"]
-    summary.data = {"tracking": track, "prediction_rmse": pr, "fmu": {"success": fmu.success, "max_abs_diff": diff},
+    summary.data = {"tracking": track, "prediction_rmse": pr, "holdout": ho, "fmu": {"success": fmu.success, "max_abs_diff": diff},
                     "replan": {"success": replan.success, "original_time_s": replan.original_time_s,
                                "new_time_s": replan.new_time_s}, "stage_s": summary.stage_s,
                     "runs": {k: str(v) for k, v in runs.items()}, "report": str(summary.report)}
