@@ -35,6 +35,8 @@ from dataclasses import dataclass, field, fields, replace
 import numpy as np
 import pandas as pd
 
+from odin_id.model import wrap_angle  # the one definition; re-exported for callers of fusion
+
 __all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes", "noise_from_config",
            "wrap_angle", "measurement_channels", "imu_yaw_channel", "imu_yaw_bias", "video_heading_channel", "fuse_run", "truth_errors"]
 
@@ -148,11 +150,6 @@ class FusionResult:
     filtered: pd.DataFrame
     summary: dict
     yaw_bias: object = field(repr=False, default=None)
-
-
-def wrap_angle(a):
-    """Angle(s) wrapped to [-pi, pi) [rad]."""
-    return (np.asarray(a, dtype=float) + np.pi) % (2 * np.pi) - np.pi
 
 
 def _transition(dt):
