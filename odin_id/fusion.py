@@ -42,6 +42,7 @@ __all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes"
 
 _DEG = np.pi / 180.0
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+_ANGLE_CHANNELS = ("imu_roll", "imu_pitch", "imu_yaw", "video_heading")
 _POS_COLS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
 _BODY_COLS = ("u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
 _ACC_COLS = ("du_mps2", "dv_mps2", "dw_mps2", "dp_radps2", "dq_radps2", "dr_radps2")
@@ -87,6 +88,9 @@ class FusionNoise:
         Consecutive rejections on one axis after which the gate reopens.
     rate_hz : float, default 50.0
         Rate of the output time base [Hz].
+    estimate_noise : bool, default False
+        Estimate the channel noises and jerk densities from the data (maximum likelihood,
+        docs/fusion.md) instead of using the values above (which then only centre the search).
     """
     video_xy_m: float = 0.01
     video_heading_deg: float = 3.0
@@ -102,10 +106,15 @@ class FusionNoise:
     gate_sigma: float = 5.0
     gate_reopen: float = 10
     rate_hz: float = 50.0
+    estimate_noise: bool = False
 
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
+            if f.name == "estimate_noise":
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(f"fusion `estimate_noise` must be true or false, got {v!r}")
+                continue
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"fusion noise `{f.name}` must be a positive number, got {v!r}")
 
@@ -123,7 +132,7 @@ def noise_from_config(table, where="[fusion]"):
     if bad:
         raise ValueError(f"{where}: unknown key `{bad[0]}` (valid keys: {', '.join(sorted(names))})")
     try:
-        return FusionNoise(**{k: float(v) for k, v in table.items()})
+        return FusionNoise(**{k: (v if k == "estimate_noise" else float(v)) for k, v in table.items()})
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{where}: {exc}") from None
 
@@ -303,7 +312,7 @@ def _channels_for(grid, sources):
     return out
 
 
-def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
+def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_noise=None):
     """Smooth a run's measurements into states with standard deviations on a uniform time base.
 
     Parameters
@@ -322,6 +331,11 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
         Output interval [s]; default: where all three sources overlap.
     progress : bool, default False
         Unused placeholder for API symmetry (the smoother takes seconds).
+    estimate_noise : bool, optional
+        Estimate every channel's noise and every axis' jerk density from the data (maximum
+        likelihood over the innovations, :mod:`odin_id.fusion_noise`) and fuse with them; the
+        estimates and the defaults they replace go to ``summary["noise_estimate"]``. Default:
+        ``noise.estimate_noise``.
 
     Returns
     -------
@@ -362,6 +376,17 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
     if bias_ok and not limited[0]:
         x0[5, 0] = wrap_angle(yaw_raw[0] - bias_v[0])
     chans = base + [imu_yaw_channel(meta, noise, bias_t, bias_v, bias_ok)]
+    if estimate_noise is None:
+        estimate_noise = noise.estimate_noise
+    est = None
+    if estimate_noise:
+        from odin_id.fusion_noise import estimate_noise as _estimate
+        est = _estimate(chans, jerk, noise.gate_sigma, noise.gate_reopen, t_range=(t0, t1))
+        if not est.success:
+            raise ValueError(f"noise estimation failed: {est.message} (fuse without estimation, or set the "
+                             "noise in the [fusion] table of experiment.toml)")
+        chans = est.apply(chans)
+        jerk = est.jerk
     r = smooth_axes(grid, _channels_for(grid, chans), jerk, noise.gate_sigma, x0, p0, noise.gate_reopen)
     io = np.searchsorted(grid, t_out)
     state = _body_frame(t_out, r["xs"][io], r["Ps"][io])
@@ -375,7 +400,7 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
     summary = {
         "format": "odin-fusion/1", "method": "constant-acceleration Kalman filter + RTS smoother",
         "t_start_s": float(t0), "t_end_s": float(t1), "rate_hz": noise.rate_hz, "n_out": int(t_out.size),
-        "noise": {f.name: getattr(noise, f.name) for f in fields(noise)},
+        "noise": {f.name: getattr(noise, f.name) for f in fields(noise) if f.name != "estimate_noise"},
         "sources": counts, "imu_yaw_bias": yaw_bias_info,
         "imu_yaw_bias_knots": {"t_s": [float(v) for v in bias_t], "rad": [float(v) for v in bias_v],
                                "estimated": bool(bias_ok)},
@@ -385,6 +410,8 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False):
         "gate_reopened": {a: int(v) for a, v in zip(AXES, r["reopened"])},
         "track_gaps_s": float(_longest_gap(tx)), "log_likelihood": float(r["loglik"]),
     }
+    if est is not None:
+        summary["noise_estimate"] = est.summary(angle_channels=_ANGLE_CHANNELS)
     return FusionResult(True, 0, "ok", state, filt, summary, yaw_bias)
 
 
