@@ -28,11 +28,12 @@ first frame where the tracked vehicle has moved 3 cm from where it rested.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ClockEstimate", "CLOCK_METHODS", "estimate_video_start", "first_command_time", "predicted_path",
-           "speed_offset"]
+__all__ = ["ClockEstimate", "CLOCK_METHODS", "PATH_METHODS", "estimate_video_start", "first_command_time",
+           "predicted_path", "speed_offset"]
 
 CLOCK_METHODS = {
     "auto": "speed correlation over the whole run, then the path fit after the first command searched near it",
@@ -75,8 +76,30 @@ def first_command_time(thrusters, threshold_V=0.05, columns=("h1_V", "h2_V", "h3
     return float(thrusters["t_s"].iloc[hit[0]]) if hit.size else None
 
 
-def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0):
+PATH_METHODS = ("rk4",)
+"""predicted_path's integrators besides odin_id.simulate.METHODS: "rk4" (the default), one fixed RK4 step per
+command period (at most `max_step_s`), the commands held over it; all steps in a few CasADi calls."""
+
+
+def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, method="rk4", max_step_s=0.05):
     """Horizontal path of the model driven by the logged commands, from rest at t0_s.
+
+    Parameters
+    ----------
+    thrusters : pandas.DataFrame
+        thrusters.csv (t_s, h1_V..v4_V).
+    params : VehicleParams
+    t0_s, t1_s : float
+        Vehicle-time span [s] (the commands from 1 s before `t0_s` are used).
+    depth0_m : float, default 0
+    rate_hz : float, default 100
+        Output rate [1/s].
+    method : str, default "rk4"
+        "rk4" (:data:`PATH_METHODS`: fixed steps of at most `max_step_s` inside each zero-order-hold command,
+        about 100x faster than DOP853 and within a millimetre of it over a minute of the example runs; see
+        tests/test_track_clock.py) or one of odin_id.simulate.METHODS (adaptive, rtol 1e-7).
+    max_step_s : float, default 0.05
+        Longest RK4 step [s].
 
     Returns
     -------
@@ -86,8 +109,10 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0):
         Model earth-frame x, y [m] relative to the start (start yaw 0).
     """
     from odin_id.controls import thruster_voltage_control
-    from odin_id.simulate import simulate
+    from odin_id.simulate import METHODS, simulate
 
+    if method not in PATH_METHODS and method not in METHODS:
+        raise ValueError(f"unknown path method {method!r}; valid: {', '.join(PATH_METHODS + tuple(METHODS))}")
     t = thrusters["t_s"].to_numpy(float)
     volts = thrusters[["h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V"]].to_numpy(float)
     keep = (t >= t0_s - 1.0) & (t <= t1_s)
@@ -99,8 +124,58 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0):
     x0 = np.zeros(12)
     x0[2] = depth0_m
     te = np.arange(0.0, sig.t_end, 1.0 / rate_hz)
-    res = simulate(sig, params, x0=x0, t_eval=te, rtol=1e-7, atol=1e-9)
-    return te + t[0], res.x[:, :2] - res.x[0, :2]
+    if method == "rk4":
+        tk, xk = _rk4_states(sig, params, x0, max_step_s)
+        xy = np.column_stack([np.interp(te, tk, xk[:, 0]), np.interp(te, tk, xk[:, 1])])
+    else:
+        xy = simulate(sig, params, x0=x0, t_eval=te, method=method, rtol=1e-7, atol=1e-9).x[:, :2]
+    return te + t[0], xy - xy[0]
+
+
+_CHAIN = 256          # RK4 steps per CasADi call
+
+
+@lru_cache(maxsize=1)
+def _rk4_chain():
+    """casadi Function chain(x0[12], U[6 x N], P[27 x N], H[1 x N]) -> states after each of N RK4 steps."""
+    import casadi as ca
+
+    from odin_id.model import NU, NX, rhs_function
+    from planning.nlp import SCHEMES
+
+    f = rhs_function()
+    x, u, p, h = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", f.size1_in(2)), ca.SX.sym("h")
+    step = ca.Function("odin_rk4_step", [x, u, p, h], [SCHEMES["rk4"](f, x, u, p, h)])
+    return step.mapaccum("odin_rk4_chain", _CHAIN)
+
+
+def _rk4_states(signal, params, x0, max_step_s):
+    """States (times (n,), states (n, 12)) of fixed RK4 steps through a zero-order-hold ControlSignal.
+
+    Each piece is cut into equal steps of at most `max_step_s`, the control held at the piece's mean (exact
+    for the hold of logged commands). Raises RuntimeError when the state leaves the finite range.
+    """
+    knots = np.asarray(signal.knots, float)
+    dur = np.diff(knots)
+    n_sub = np.maximum(1, np.ceil(dur / max_step_s - 1e-9)).astype(int)
+    u = 0.5 * (np.asarray(signal.u_start, float) + np.asarray(signal.u_end, float))
+    U = np.repeat(u, n_sub, axis=0)
+    H = np.repeat(dur / n_sub, n_sub)
+    n = H.size
+    pad = (-n) % _CHAIN
+    U = np.vstack([U, np.zeros((pad, U.shape[1]))])
+    Hp = np.concatenate([H, np.zeros(pad)])                  # h = 0 steps leave the state as it is
+    chain = _rk4_chain()
+    P = np.repeat(params.to_vector()[:, None], _CHAIN, axis=1)
+    xs, x = [], np.asarray(x0, float)
+    for i in range(0, n + pad, _CHAIN):
+        X = np.asarray(chain(x, U[i:i + _CHAIN].T, P, Hp[None, i:i + _CHAIN]))
+        xs.append(X.T)
+        x = X[:, -1]
+    X = np.vstack([np.asarray(x0, float)[None]] + xs)[: n + 1]
+    if not np.all(np.isfinite(X)):
+        raise RuntimeError("the model simulation of the logged commands diverged")
+    return knots[0] + np.concatenate([[0.0], np.cumsum(H)]), X
 
 
 def _fit_residual(tau, t_video, z, tm, zm, lo, hi, min_cover=0.8):
@@ -122,50 +197,114 @@ def _fit_residual(tau, t_video, z, tm, zm, lo, hi, min_cover=0.8):
     return float(np.sqrt(np.mean(np.abs(r) ** 2))), coef
 
 
+def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
+    """:func:`_fit_residual`'s RMS residual [m] at many offsets at once (closed-form complex least squares).
+
+    The same numbers as the one-offset version (inf where the tracked frames cover too little of the
+    window), as masked sums over `block` offsets at a time.
+    """
+    taus = np.asarray(taus, float)
+    out = np.full(len(taus), np.inf)
+    lo, hi = max(lo, tm[0]), min(hi, tm[-1])
+    z0 = z.mean() if z.size else 0.0
+    zt = z - z0                                              # centred: no cancellation in the sums
+    for i0 in range(0, len(taus), block):
+        tv = taus[i0:i0 + block, None] + t_video[None, :]
+        m = (tv >= lo) & (tv <= hi)
+        cnt = m.sum(axis=1)
+        has = cnt > 0
+        first = tv[np.arange(len(tv)), np.argmax(m, axis=1)]
+        last = tv[np.arange(len(tv)), m.shape[1] - 1 - np.argmax(m[:, ::-1], axis=1)]
+        ok = has & (cnt >= 10) & (last - first >= min_cover * (hi - lo))
+        if not ok.any():
+            continue
+        tv, m, cnt = tv[ok], m[ok].astype(float), cnt[ok].astype(float)
+        zp = (np.interp(tv, tm, zm.real) + 1j * np.interp(tv, tm, zm.imag)) * m
+        zq = zt[None, :] * m
+        sp, st = zp.sum(axis=1), zq.sum(axis=1)
+        spp = (zp.real ** 2 + zp.imag ** 2).sum(axis=1)
+        spt = (np.conj(zp) * zq).sum(axis=1)
+        det = spp * cnt - np.abs(sp) ** 2
+        good = det > 1e-12 * np.maximum(spp * cnt, 1e-300)
+        c = np.where(good, (spt * cnt - np.conj(sp) * st) / np.where(good, det, 1.0), 0.0)
+        b = (st - c * sp) / cnt
+        r = (zq - c[:, None] * zp - b[:, None]) * m
+        out[np.flatnonzero(ok) + i0] = np.sqrt((r.real ** 2 + r.imag ** 2).sum(axis=1) / cnt)
+    return out
+
+
 def _speed(t, z, win_s=1.0):
     """Horizontal speed [m/s] of a complex path z(t) sampled at the uniform times t (Savitzky-Golay slope)."""
-    from scipy.signal import savgol_filter
-
     h = float(np.median(np.diff(t)))
     w = max(5, int(round(win_s / h)) | 1)
     if w > len(t):
         w = len(t) if len(t) % 2 else len(t) - 1
-    vx = savgol_filter(z.real, w, 2, deriv=1, delta=h)
-    vy = savgol_filter(z.imag, w, 2, deriv=1, delta=h)
-    return np.hypot(vx, vy)
+    return np.abs(_savgol_slope(z, w, h))
 
 
-def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap):
-    """Normalised cross-correlation of track speed with model speed at each trial offset (NaN: too little overlap)."""
+def _savgol_slope(y, w, h):
+    """First derivative of a Savitzky-Golay quadratic over `w` (odd) samples of spacing `h`.
+
+    The same as ``scipy.signal.savgol_filter(y, w, 2, deriv=1, delta=h)`` (mode "interp": the first and
+    last half windows take the derivative of the quadratic fitted to the first and last `w` samples),
+    without importing scipy.signal (a third of a second). Works on complex `y`.
+    """
+    y = np.asarray(y)
+    n, m = len(y), w // 2
+    k = np.arange(-m, m + 1, dtype=float)
+    out = np.empty(n, dtype=np.result_type(y, float))
+    if n < w or w < 3:
+        raise ValueError(f"Savitzky-Golay window {w} must be odd, >= 3 and at most the {n} samples")
+    out[m:n - m] = np.convolve(y, k[::-1] / (k @ k * h), "valid")
+    x = np.arange(w, dtype=float)
+    V = np.column_stack([np.ones(w), x, x * x])
+    for sl, pos in ((slice(0, w), np.arange(m)), (slice(n - w, n), np.arange(w - m, w))):
+        c = np.linalg.lstsq(V, y[sl], rcond=None)[0]
+        out[sl.start + pos] = (c[1] + 2 * c[2] * pos) / h
+    return out
+
+
+def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap, block=256):
+    """Normalised cross-correlation of track speed with model speed at each trial offset (NaN: too little overlap).
+
+    At offset tau the frames that are valid and whose vehicle time tau + t lies inside the model's span
+    take part; both series lose their mean over those frames. Evaluated for `block` offsets at a time as
+    masked sums (the same numbers as one offset at a time).
+    """
+    tau_grid = np.asarray(tau_grid, float)
     out = np.full(len(tau_grid), np.nan)
-    for i, tau in enumerate(tau_grid):
-        x = tau + t_video
-        m = valid & (x >= tm[0]) & (x <= tm[-1])
-        if m.sum() < min_overlap:
-            continue
-        a = s_track[m] - s_track[m].mean()
-        b = np.interp(x[m], tm, sm)
-        b = b - b.mean()
-        den = np.sqrt((a @ a) * (b @ b))
-        if den > 0:
-            out[i] = float(a @ b / den)
+    a = np.where(valid, s_track, 0.0)
+    for i0 in range(0, len(tau_grid), block):
+        x = tau_grid[i0:i0 + block, None] + t_video[None, :]
+        m = (valid[None, :] & (x >= tm[0]) & (x <= tm[-1])).astype(float)
+        n = m.sum(axis=1)
+        b = np.interp(x, tm, sm) * m
+        am = m * a
+        sa, sb = am.sum(axis=1), b.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            saa = (am * a).sum(axis=1) - sa * sa / n
+            sbb = (b * b).sum(axis=1) - sb * sb / n
+            sab = (am * b).sum(axis=1) - sa * sb / n
+            c = sab / np.sqrt(saa * sbb)
+        c[(n < min_overlap) | ~(saa * sbb > 0)] = np.nan
+        out[i0:i0 + block] = c
     return out
 
 
 _PATH_CACHE = {}
 
 
-def _cached_path(thrusters, params, t0, t1, depth0_m):
-    """predicted_path at 50 Hz, remembered for the last few (log, parameters) pairs: `track_run` asks for the
-    same whole-run simulations on every clock pass."""
+def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0):
+    """predicted_path, remembered for the last few (log, parameters, span) cases: `track_run` asks for the
+    same simulations on every clock pass."""
     import hashlib
 
     key = (hashlib.sha1(np.ascontiguousarray(thrusters.to_numpy(float))).hexdigest(), params.sha256, t0, t1,
-           depth0_m)
+           depth0_m, rate_hz)
     if key not in _PATH_CACHE:
-        if len(_PATH_CACHE) >= 6:
+        if len(_PATH_CACHE) >= 8:
             _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
-        _PATH_CACHE[key] = predicted_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0)
+        _PATH_CACHE[key] = predicted_path(thrusters, params, t0, t1, depth0_m, rate_hz=rate_hz)
     return _PATH_CACHE[key]
 
 
@@ -339,7 +478,7 @@ def _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, 
     """
     lo, hi = t_cmd - lead_s, t_cmd + window_s
     try:
-        tm, pm = predicted_path(thr, params, lo - 1.0, hi + 1.0, depth0)
+        tm, pm = _cached_path(thr, params, lo - 1.0, hi + 1.0, depth0, rate_hz=100.0)
     except (ValueError, RuntimeError) as exc:
         return f"model path unavailable ({exc})"
     zm = pm[:, 0] + 1j * pm[:, 1]
@@ -358,12 +497,12 @@ def _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, 
     taus, fits = [], []
     for w in windows:
         lo, hi = t_cmd - lead_s, t_cmd + w
-        res = np.array([_fit_residual(tau, tz, zz, tm, zm, lo, hi)[0] for tau in grid])
+        res = _fit_residuals(grid, tz, zz, tm, zm, lo, hi)
         if not np.isfinite(res).any():
             continue
         i = int(np.nanargmin(res))
         fine = np.arange(grid[i] - 1.5 * dt, grid[i] + 1.5 * dt + 1e-9, 0.001)
-        rf = np.array([_fit_residual(tau, tz, zz, tm, zm, lo, hi)[0] for tau in fine])
+        rf = _fit_residuals(fine, tz, zz, tm, zm, lo, hi)
         j = int(np.argmin(rf))
         taus.append(float(fine[j]))
         fits.append((w, float(rf[j]), _fit_residual(fine[j], tz, zz, tm, zm, lo, hi)[1]))

@@ -241,12 +241,57 @@ def background_model(frames, sample_frames=None, noise_floor=2.0):
 
 
 def _stack_median(stack):
-    """Per-pixel median of a (K, H, W) uint8 stack (partition, no float copy of the stack) -> float32."""
+    """Per-pixel median of a (K, H, W) uint8 stack -> float32 (the mean of the two middle values for even K).
+
+    A sorting network (Batcher's odd-even merge sort of the K planes padded with 255 to a power of two,
+    pruned to the comparators the middle ranks depend on) of element-wise minima and maxima over whole
+    planes: ~10x faster than ``np.partition`` along the first axis, the same numbers.
+    """
     k = stack.shape[0]
-    if k % 2:
-        return np.partition(stack, k // 2, axis=0)[k // 2].astype(np.float32)
-    part = np.partition(stack, (k // 2 - 1, k // 2), axis=0)
-    return 0.5 * (part[k // 2 - 1].astype(np.float32) + part[k // 2])
+    mids = (k // 2,) if k % 2 else (k // 2 - 1, k // 2)
+    planes = [stack[i] for i in range(k)]
+    pairs, n = _median_network(k)
+    planes += [np.full(stack.shape[1:], 255, np.uint8)] * (n - k)
+    for i, j in pairs:
+        a, b = planes[i], planes[j]
+        planes[i], planes[j] = np.minimum(a, b), np.maximum(a, b)
+    if len(mids) == 1:
+        return planes[mids[0]].astype(np.float32)
+    return 0.5 * (planes[mids[0]].astype(np.float32) + planes[mids[1]])
+
+
+@lru_cache(maxsize=16)
+def _median_network(k):
+    """Comparators (i, j), i < j, that sort ranks k//2 (and k//2 - 1) of k inputs padded to n = 2^m; and n."""
+    n = 1
+    while n < k:
+        n *= 2
+    pairs = []
+
+    def merge(lo, hi, r):
+        step = 2 * r
+        if step < hi - lo:
+            merge(lo, hi, step)
+            merge(lo + r, hi, step)
+            pairs.extend((i, i + r) for i in range(lo + r, hi - r, step))
+        else:
+            pairs.append((lo, lo + r))
+
+    def sort(lo, hi):
+        if hi - lo >= 1:
+            mid = lo + (hi - lo) // 2
+            sort(lo, mid)
+            sort(mid + 1, hi)
+            merge(lo, hi, 1)
+
+    sort(0, n - 1)
+    need = {k // 2, k // 2 - 1} if k % 2 == 0 else {k // 2}
+    kept = []
+    for i, j in reversed(pairs):              # keep only comparators the wanted ranks depend on
+        if i in need or j in need:
+            kept.append((i, j))
+            need |= {i, j}
+    return tuple(reversed(kept)), n
 
 
 def _spread(stack, median, noise_floor):

@@ -96,6 +96,9 @@ class TrackerSettings:
         While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
         from the prediction measure the others: faster, but on the 640x360 mp4v test run n = 3 raised
         the RMSE from 1.9 to 2.1 cm, so the default checks every frame.
+    read_ahead_mb : float, default 512
+        Memory for frames decoded ahead [MB]: ``track_run`` starts decoding the video for tracking before it
+        builds the background, so the first frames (about 180 of 1280x720) are decoded during the set-up.
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -111,6 +114,7 @@ class TrackerSettings:
     heading_tilt_deg: tuple = (8.0, 15.0)
     heading_outlier_deg: float = 15.0
     colour_check_every: int = 1
+    read_ahead_mb: float = 512.0
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -228,7 +232,9 @@ def _open(path):
 class VideoFrames:
     """The frames of a video (uint8 BGR, (H, W, 3)), decoded in a background thread; iterate over it.
 
-    Decoding runs in parallel with the tracking (OpenCV releases the GIL while it decodes).
+    Decoding runs in parallel with the tracking (OpenCV releases the GIL while it decodes). Call
+    :meth:`start` to begin decoding before the iteration (``track_run`` does so before it builds the
+    background, so the first frames are decoded while the set-up runs); :meth:`close` stops the thread.
 
     Parameters
     ----------
@@ -239,15 +245,19 @@ class VideoFrames:
 
     def __init__(self, path, queue_size=8):
         self.path = path
-        self.queue_size = int(queue_size)
+        self.queue_size = max(1, int(queue_size))
         self.frames_read = 0
+        self._thread = None
 
-    def __iter__(self):
-        cap = _open(self.path)
-        q = queue.Queue(maxsize=self.queue_size)
-        stop_flag = threading.Event()
-
-        error = []
+    def start(self):
+        """Open the video and start decoding into the queue (idempotent); returns self."""
+        if self._thread is not None:
+            return self
+        self._cap = _open(self.path)
+        self._q = queue.Queue(maxsize=self.queue_size)
+        self._stop = threading.Event()
+        self._error = []
+        cap, q, stop_flag, error = self._cap, self._q, self._stop, self._error
 
         def worker():
             try:
@@ -255,32 +265,49 @@ class VideoFrames:
                     ok, fr = cap.read()
                     if not ok or fr is None:
                         break
-                    q.put(fr)
+                    while not stop_flag.is_set():
+                        try:
+                            q.put(fr, timeout=0.05)
+                            break
+                        except queue.Full:
+                            pass
             except cv2.error as exc:             # handed to the reader as a clear error
                 error.append(exc)
             finally:
                 q.put(None)
 
-        th = threading.Thread(target=worker, daemon=True)
-        th.start()
+        self._thread = threading.Thread(target=worker, daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self):
+        """Stop the decoding thread and release the video."""
+        th = self._thread
+        if th is None:
+            return
+        self._stop.set()
+        while th.is_alive():
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                th.join(0.01)
+        self._cap.release()
+
+    def __iter__(self):
+        self.start()
+        q = self._q
         try:
             while True:
                 fr = q.get()
                 if fr is None:
-                    if error:
+                    if self._error:
                         raise ValueError(f"video file {str(self.path)!r}: decoding failed after {self.frames_read} "
-                                         f"frames ({' '.join(str(error[0]).split())[:200]})")
+                                         f"frames ({' '.join(str(self._error[0]).split())[:200]})")
                     break
                 self.frames_read += 1
                 yield fr
         finally:
-            stop_flag.set()
-            while th.is_alive():
-                try:
-                    q.get_nowait()
-                except queue.Empty:
-                    th.join(0.01)
-            cap.release()
+            self.close()
 
 
 def read_frames(path, queue_size=8):
@@ -305,9 +332,10 @@ def _seek_read(path, indices, out, cap=None):
             cap.release()
 
 
-def sample_frames(path, n_frames, k):
+def sample_frames(path, n_frames, k, parallel=True):
     """`k` frames (BGR) spread evenly over a video, with their indices.
 
+    `parallel`: seek with two decoders in two threads (False: one, when another thread is decoding).
     Seeks to each sample when seeking is cheap (keyframe codecs such as mp4v); when a seek costs more
     than reading the frames in between (some FFV1 files), reads the video sequentially instead.
     """
@@ -332,7 +360,13 @@ def sample_frames(path, n_frames, k):
                 got.append(int(i))
             if j == 1 and time.perf_counter() - t0 > 0.8 * gap * max(t_read, 1e-4):
                 sequential = True
-        if not sequential and idx.size > 3:
+        if not sequential and idx.size > 3 and not parallel:
+            mine = []
+            _seek_read(None, [int(i) for i in idx[3:]], mine, cap)
+            for i, fr in mine:
+                frames.append(fr)
+                got.append(i)
+        elif not sequential and idx.size > 3:
             # cheap seeks: two decoders in parallel (OpenCV releases the GIL while decoding)
             rest = [int(i) for i in idx[3:]]
             other = []
@@ -614,6 +648,40 @@ def sphere_radius_px(homography, camera_position, depth_m, matrix=None, distorti
     return radius
 
 
+def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall):
+    """The background of a run's video, cleaned of the vehicle wherever it was found in the samples.
+
+    Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, time marks)."""
+    clock_marks = {"open": time.perf_counter() - t_wall}
+    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
+    clock_marks["samples"] = time.perf_counter() - t_wall
+    if len(frames_s) < 3:
+        raise ValueError(f"video file {str(exp.video_path)!r}: could not decode frames across the video "
+                         f"(corrupt or truncated)")
+    if frames_s[0].shape[:2] != (info_v.height, info_v.width):
+        raise ValueError(f"video file {str(exp.video_path)!r}: frame size changes inside the video")
+    if st.channel not in CHANNELS:
+        raise ValueError(f"unknown detection channel {st.channel!r}; valid: {', '.join(CHANNELS)}")
+    chans = [vehicle_channel(f, st.channel) for f in frames_s]
+    del frames_s
+    bg = background_model(chans, idx_s)
+    clock_marks["background"] = time.perf_counter() - t_wall
+    mask = water_mask(hom, cam, exp.pool, (info_v.width, info_v.height))
+    bg, resting = find_resting_vehicle(bg, radius_at, st.detector, mask=mask,
+                                       polarity=1 if st.channel == "opponent" else 0)
+    hints = [] if resting is None else [(resting.u_px, resting.v_px)]
+    clock_marks["resting"] = time.perf_counter() - t_wall
+    veh = np.full((len(chans), 2), np.nan)
+    rad = np.full(len(chans), np.nan)
+    for i, fr in enumerate(chans):
+        d = _acquire(fr, bg, radius_at, st.detector, mask, hints)
+        if d is not None:
+            veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
+    if np.isfinite(rad).any():
+        bg = clean_background(bg, veh, np.where(np.isfinite(rad), rad, np.nanmedian(rad)))
+    return bg, idx_s, resting, hints, mask, clock_marks
+
+
 def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=True, settings=None, progress=True,
               params=None):
     """Track the vehicle in a run folder's video and express the track in the pool frame.
@@ -675,39 +743,20 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     d_med = float(np.median(depth["depth_m"]))
     radius_at = sphere_radius_px(hom, cam.position_m, d_med, cam.matrix, cam.distortion, n_water=n_water)
 
-    # background, cleaned of the vehicle wherever it was found in the samples
-    clock_marks = {"open": time.perf_counter() - t_wall}
-    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
-    clock_marks["samples"] = time.perf_counter() - t_wall
-    if len(frames_s) < 3:
-        raise ValueError(f"video file {str(exp.video_path)!r}: could not decode frames across the video "
-                         f"(corrupt or truncated)")
-    if frames_s[0].shape[:2] != (info_v.height, info_v.width):
-        raise ValueError(f"video file {str(exp.video_path)!r}: frame size changes inside the video")
-    if st.channel not in CHANNELS:
-        raise ValueError(f"unknown detection channel {st.channel!r}; valid: {', '.join(CHANNELS)}")
-    chans = [vehicle_channel(f, st.channel) for f in frames_s]
-    bg = background_model(chans, idx_s)
-    clock_marks["background"] = time.perf_counter() - t_wall
-    mask = water_mask(hom, cam, exp.pool, (info_v.width, info_v.height))
-    bg, resting = find_resting_vehicle(bg, radius_at, st.detector, mask=mask,
-                                       polarity=1 if st.channel == "opponent" else 0)
-    hints = [] if resting is None else [(resting.u_px, resting.v_px)]
-    clock_marks["resting"] = time.perf_counter() - t_wall
-    veh = np.full((len(frames_s), 2), np.nan)
-    rad = np.full(len(frames_s), np.nan)
-    for i, fr in enumerate(chans):
-        d = _acquire(fr, bg, radius_at, st.detector, mask, hints)
-        if d is not None:
-            veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
-    if np.isfinite(rad).any():
-        bg = clean_background(bg, veh, np.where(np.isfinite(rad), rad, np.nanmedian(rad)))
-
-    n_hint = n_expected or 0
-    t_setup = time.perf_counter() - t_wall
-    clock_marks["cleaned"] = t_setup
-    px = track_pixels(read_frames(exp.video_path), n_hint, bg, radius_at, fps=fps, settings=st, progress=progress,
-                      desc=f"track {exp.run_dir.name}", mask=mask, hints=hints)
+    # decoding for the tracking starts now, in parallel with the set-up (bounded read-ahead)
+    frame_mb = info_v.width * info_v.height * 3 / 1e6
+    reader = VideoFrames(exp.video_path, queue_size=max(8, int(st.read_ahead_mb / max(frame_mb, 1e-3))))
+    reader.start()
+    try:
+        bg, idx_s, resting, hints, mask, clock_marks = _setup_background(exp, info_v, n_expected, hom, cam, radius_at,
+                                                                         st, t_wall)
+        n_hint = n_expected or 0
+        t_setup = time.perf_counter() - t_wall
+        clock_marks["cleaned"] = t_setup
+        px = track_pixels(reader, n_hint, bg, radius_at, fps=fps, settings=st, progress=progress,
+                          desc=f"track {exp.run_dir.name}", mask=mask, hints=hints)
+    finally:
+        reader.close()
     t_loop = time.perf_counter() - t_wall - t_setup
     n = px.n_frames
     if n_expected is not None and n < n_expected - 1:
@@ -1010,7 +1059,8 @@ def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samp
     The stripe runs in the body x-z plane from the top (body -z) to `stripe_end_deg` from it, towards
     body +x. At the frame's roll, pitch and each trial yaw, the stripe points facing the camera (unit
     normal n with n.v > 0, v the refracted ray towards the camera) and inside `ring` radii of the centre
-    across the line of sight (the marker search disc) are averaged, weighted by their foreshortening n.v.
+    across the line of sight (the marker search disc: |n - (n.v) v| < ring, i.e. n.v > sqrt(1 - ring^2)
+    for unit vectors) are averaged, weighted by their foreshortening n.v.
 
     Parameters
     ----------
@@ -1033,16 +1083,20 @@ def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samp
     R[:, 0] = np.stack([cp, sp * sr, sp * cr], axis=1)
     R[:, 1] = np.stack([np.zeros_like(cr), cr, -sr], axis=1)
     R[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
-    q = np.einsum("nij,kj->nki", R, nb)                                             # (n, K, 3)
-    cs, sn = np.cos(psi)[None, :, None], np.sin(psi)[None, :, None]
-    qx, qy = q[:, None, :, 0], q[:, None, :, 1]
-    Q = np.stack([cs * qx - sn * qy, sn * qx + cs * qy,
-                  np.broadcast_to(q[:, None, :, 2], (len(q), len(psi), q.shape[1]))], axis=3)   # (n, g, K, 3)
-    nv = np.einsum("ngki,ni->ngk", Q, view)
-    across = np.linalg.norm(Q - nv[..., None] * view[:, None, None, :], axis=3)
-    w = np.clip(nv, 0.0, None) * (across < ring)
-    ws = w.sum(axis=2)
-    g = np.einsum("ngk,ngki->ngi", w, Q) / np.where(ws > 0, ws, 1.0)[..., None]
+    q = np.einsum("nij,kj->nki", R, nb)                                             # (n, K, 3) level-yaw stripe
+    cs, sn = np.cos(psi), np.sin(psi)
+    # Rz(psi) q . v = q . Rz(-psi) v: the view turned back by each trial yaw, (n, 3, g)
+    vx, vy, vz = view[:, 0:1], view[:, 1:2], view[:, 2:3]
+    vr = np.stack([cs * vx + sn * vy, -sn * vx + cs * vy, np.broadcast_to(vz, (len(view), len(psi)))], axis=1)
+    nv = q @ vr                                                                     # (n, K, g)
+    w = np.where(nv > math.sqrt(max(1.0 - ring * ring, 0.0)), nv, 0.0)
+    ws = w.sum(axis=1)                                                              # (n, g)
+    m = np.swapaxes(w, 1, 2) @ q                                                    # (n, g, 3) in the level-yaw frame
+    g = np.empty_like(m)
+    g[..., 0] = cs * m[..., 0] - sn * m[..., 1]
+    g[..., 1] = sn * m[..., 0] + cs * m[..., 1]
+    g[..., 2] = m[..., 2]
+    g /= np.where(ws > 0, ws, 1.0)[..., None]
     g[ws <= 0] = np.nan
     return g
 
