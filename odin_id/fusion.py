@@ -179,7 +179,7 @@ class _Channel:
     wrap: bool = False
 
 
-def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_reopen=None):
+def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_reopen=None, jerk_steps=None):
     """Constant-acceleration Kalman filter and RTS smoother of independent axes on a time grid.
 
     Parameters
@@ -199,6 +199,9 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_r
         After this many rejections in a row on one axis (no accepted measurement in between) the
         axis is taken as lost: its position variance is inflated by the innovation squared and the
         measurement is accepted (counted in "reopened"). Default: never (a pure gate).
+    jerk_steps : ndarray, shape (n, A), optional
+        Jerk density of each axis over the step k-1 -> k (row 0 unused), overriding `jerk`
+        (a process whose noise level changes with a regime seen in the data).
 
     Returns
     -------
@@ -239,6 +242,8 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_r
                 cache[key] = _transition(dt)
             F, Q = cache[key]
             x = x @ F.T
+            if jerk_steps is not None:
+                jq = jerk_steps[k][:, None, None]
             P = F @ P @ F.T + jq * Q
         else:
             F = np.eye(3)
@@ -378,16 +383,26 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
     chans = base + [imu_yaw_channel(meta, noise, bias_t, bias_v, bias_ok)]
     if estimate_noise is None:
         estimate_noise = noise.estimate_noise
-    est = None
+    est, jerk_steps = None, None
     if estimate_noise:
         from odin_id.fusion_noise import estimate_noise as _estimate
-        est = _estimate(chans, jerk, noise.gate_sigma, noise.gate_reopen, t_range=(t0, t1))
+        # yaw has its own jerk while spinning (the IMU rate limited): a regime seen in the data
+        ti_lim = meta["imu_t"], limited.astype(float)
+
+        def spinning(tt):
+            return np.interp(tt, *ti_lim) > 0.5
+        est = _estimate(chans, jerk, noise.gate_sigma, noise.gate_reopen, t_range=(t0, t1),
+                        regimes={5: spinning})
         if not est.success:
             raise ValueError(f"noise estimation failed: {est.message} (fuse without estimation, or set the "
                              "noise in the [fusion] table of experiment.toml)")
         chans = est.apply(chans)
         jerk = est.jerk
-    r = smooth_axes(grid, _channels_for(grid, chans), jerk, noise.gate_sigma, x0, p0, noise.gate_reopen)
+        if "yaw" in est.jerk_fast:
+            jerk_steps = np.tile(jerk, (grid.size, 1))
+            jerk_steps[spinning(grid), 5] = est.jerk_fast["yaw"]
+    r = smooth_axes(grid, _channels_for(grid, chans), jerk, noise.gate_sigma, x0, p0, noise.gate_reopen,
+                    jerk_steps=jerk_steps)
     io = np.searchsorted(grid, t_out)
     state = _body_frame(t_out, r["xs"][io], r["Ps"][io])
     filt = _body_frame(t_out, r["xf"][io], r["Pf"][io])
@@ -707,7 +722,7 @@ def _body_frame(t, xs, Ps):
     return pd.DataFrame(cols, columns=list(STATE_COLUMNS))
 
 
-def fuse_run(run_dir, noise=None, write=True):
+def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
     """Fuse a run folder: read its logs and derived/track.csv, write derived/state.csv and fusion.json.
 
     Parameters
@@ -717,6 +732,9 @@ def fuse_run(run_dir, noise=None, write=True):
     noise : FusionNoise, optional
         Default: the ``[fusion]`` table of experiment.toml over the documented sensor specs.
     write : bool, default True
+    estimate_noise : bool, optional
+        Estimate the noise from the data (see :func:`fuse`); default ``noise.estimate_noise``
+        (experiment.toml ``[fusion] estimate_noise``, false unless set).
 
     Returns
     -------
@@ -740,7 +758,7 @@ def fuse_run(run_dir, noise=None, write=True):
     if not track_path.is_file():
         raise ValueError(f"{track_path} not found: run `odin track {exp.run_dir}` first")
     track = read_log_csv(track_path, ("t_s", "x_m", "y_m"), allow_nan=True)
-    res = fuse(track, depth, imu, noise)
+    res = fuse(track, depth, imu, noise, estimate_noise=estimate_noise)
     tj = Path(exp.run_dir) / "derived" / "track.json"
     if tj.is_file():
         try:

@@ -41,10 +41,13 @@ __all__ = ["NoiseEstimate", "estimate_noise", "profile_loglik"]
 
 _P0 = np.diag([1e6, 1e8, 1e8])      # diffuse prior, in units of the scale variance s^2
 _BURN = 3                           # innovations not scored after a diffuse start (state dimension)
-_MIN_SAMPLES = 50                   # a channel needs this many scored samples to be estimated
-_COARSE = {"lam": (5.0, 0.5), "ratio": (3.0, 0.5), "lam2": (4.0, 0.5)}   # half span, step [decades]
-_FINE = {"lam": (0.5, 0.1), "lam2": (0.5, 0.125), "ratio": (0.5, 0.125)}
+_MIN_SAMPLES = 50                   # a channel (or a regime) needs this many samples to be estimated
 _AXES = ("x", "y", "z", "roll", "pitch", "yaw")
+# the search, in decades of (lambda = q / s^2, q_fast / q, variance ratio): (half span, step)
+_COARSE_1 = ((5.0, 0.5),)                       # one channel
+_COARSE_2 = ((4.0, 0.5), None, (3.0, 0.5))      # two channels
+_COARSE_FAST = (None, (3.0, 0.5), None)         # the fast regime, at the coarse optimum
+_FINE_STEP = {1: 0.1, 2: 0.125, 3: 0.25}        # fine grid: +-0.5 decade around the optimum
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,8 @@ class NoiseEstimate:
         and at the estimate (fine pass, on the same windows).
     seconds : float
         Wall time of the estimation [s].
+    jerk_fast : dict
+        Axis name -> jerk density of its fast regime (yaw while spinning), when it has one.
     """
     success: bool
     status: int
@@ -87,6 +92,7 @@ class NoiseEstimate:
     windows_s: list = field(default_factory=list)
     loglik: dict = field(default_factory=dict)
     seconds: float = 0.0
+    jerk_fast: dict = field(default_factory=dict)
 
     def apply(self, channels):
         """The channels (fusion tuples) with their sigma scaled to the estimated noise."""
@@ -109,8 +115,10 @@ class NoiseEstimate:
         proc = {a: {"jerk": float(self.jerk[i]), "default_jerk": float(self.default_jerk[i]),
                     "unit": "m^2/s^5" if i < 3 else "rad^2/s^5", "estimated": a not in self.kept_default}
                 for i, a in enumerate(_AXES)}
+        for a, v in self.jerk_fast.items():
+            proc[a]["jerk_fast"] = float(v)
         return {"method": "maximum likelihood over the Kalman innovations (profile over the scale, "
-                          "vectorised log grid + quadratic refinement)",
+                          "vectorised log grid + quadratic refinement); yaw jerk_fast: while the IMU yaw is rate limited",
                 "success": self.success, "message": self.message, "channels": ch, "process": proc,
                 "kept_default": dict(self.kept_default), "windows_s": [list(map(float, w)) for w in self.windows_s],
                 "loglik": self.loglik, "seconds": float(self.seconds)}
@@ -124,15 +132,16 @@ def _transition(dt):
 def _events(chans, windows):
     """Merge the channels of one axis (same times for every stacked dataset) into an event list.
 
-    chans: list over channels c of (t (m_c,), Z (m_c, D), w (m_c,), wrap)
+    chans: list over channels c of (t (m_c,), Z (m_c, D), w (m_c,), wrap, regime (m_c,) int)
     """
     t = np.concatenate([c[0] for c in chans])
     ch = np.concatenate([np.full(c[0].size, i) for i, c in enumerate(chans)])
     Z = np.concatenate([c[1] for c in chans], axis=0)
     w = np.concatenate([c[2] for c in chans])
     wrap = np.concatenate([np.full(c[0].size, bool(c[3])) for c in chans])
+    reg = np.concatenate([c[4] for c in chans]).astype(int)
     o = np.lexsort((ch, t))
-    t, ch, Z, w, wrap = t[o], ch[o], Z[o], w[o], wrap[o]
+    t, ch, Z, w, wrap, reg = t[o], ch[o], Z[o], w[o], wrap[o], reg[o]
     keep = np.zeros(t.size, bool)
     reset = np.zeros(t.size, bool)
     for a, b in windows:
@@ -140,9 +149,9 @@ def _events(chans, windows):
         if m.any():
             keep |= m
             reset[np.argmax(m)] = True
-    t, ch, Z, w, wrap, reset = t[keep], ch[keep], Z[keep], w[keep], wrap[keep], reset[keep]
+    t, ch, Z, w, wrap, reg, reset = t[keep], ch[keep], Z[keep], w[keep], wrap[keep], reg[keep], reset[keep]
     dt = np.diff(t, prepend=t[0] if t.size else 0.0)
-    return {"t": t, "ch": ch, "Z": Z, "w": w, "wrap": wrap, "reset": reset, "dt": dt}
+    return {"t": t, "ch": ch, "Z": Z, "w": w, "wrap": wrap, "reset": reset, "dt": dt, "reg": reg}
 
 
 def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.inf):
@@ -151,8 +160,9 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
     Parameters
     ----------
     ev : dict from :func:`_events` (Z has D columns).
-    members : (lam (D, B), ratio (D, B, C))
-        q / s^2 of each point [1/s^5] and the variance of channel c / s^2 (column 0 is 1).
+    members : (lam (D, B, R), ratio (D, B, C))
+        q / s^2 of each point in each process regime r [1/s^5] (the regime of the step ending at
+        an event is ``ev["reg"]``) and the variance of channel c / s^2 (column 0 is 1).
     gate : float, optional
         Mahalanobis gate [sd]; decided for all points of dataset d by point ``ref[d]`` with the
         absolute scale variance ``ref_scale2[d]`` (the same samples are left out for every point).
@@ -166,14 +176,16 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
     lam, ratio = members
     Z = ev["Z"]
     m, D = Z.shape
-    B = lam.shape[1]
+    B, R = lam.shape[1], lam.shape[2]
     C = ratio.shape[2]
     M = D * B
     dm = np.repeat(np.arange(D), B)
-    lamM = lam.reshape(M)[:, None, None]
-    ratioM = ratio.reshape(M, C)
+    ZM = Z[:, dm]
+    lamR = [np.ascontiguousarray(lam.reshape(M, R)[:, r:r + 1]) for r in range(R)]
+    rcol = [np.ascontiguousarray(ratio.reshape(M, C)[:, c]) for c in range(C)]
+    p0 = _P0.reshape(9)
     x = np.zeros((M, 3))
-    P = np.tile(_P0, (M, 1, 1))
+    P = np.tile(p0, (M, 1))          # covariances flattened row-major (M, 9)
     nis, logS = np.zeros(M), np.zeros(M)
     n = np.zeros(D, int)
     nc = np.zeros((D, C), int)
@@ -183,30 +195,34 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
     refM = None if gate is None else np.asarray(ref) + np.arange(D) * B
     g2 = np.inf if gate is None else gate * gate
     cache = {}
-    t_dt, t_ch, t_w, t_wrap, t_reset = ev["dt"], ev["ch"], ev["w"], ev["wrap"], ev["reset"]
-    all_d = np.ones(D, bool)
+    t_dt, t_ch, t_w, t_wrap, t_reset, t_reg = ev["dt"], ev["ch"], ev["w"], ev["wrap"], ev["reset"], ev["reg"]
+    burning = False
     for i in range(m):
-        zM = Z[i][dm]
+        zM = ZM[i]
         if t_reset[i]:
             x[:] = 0.0
             x[:, 0] = zM
-            P[:] = _P0
+            P[:] = p0
             burn[:] = _BURN
+            burning = True
             run_rej[:] = 0
         elif t_dt[i] > 0:
             key = round(float(t_dt[i]), 9)
             FQ = cache.get(key)
             if FQ is None:
-                FQ = cache[key] = _transition(t_dt[i])
-            F, Q = FQ
-            x = x @ F.T
-            P = F @ P @ F.T + lamM * Q
+                F, Q = _transition(t_dt[i])
+                # vec(F P F^T) = (F kron F) vec(P): one matrix product for the whole batch
+                FQ = cache[key] = (np.ascontiguousarray(F.T), np.kron(F, F).T.copy(), Q.reshape(1, 9))
+            Ft, FF, Qf = FQ
+            x = x @ Ft
+            P = P @ FF
+            P += lamR[t_reg[i]] * Qf
         c = t_ch[i]
-        S = P[:, 0, 0] + ratioM[:, c] * t_w[i]
+        S = P[:, 0] + rcol[c] * t_w[i]
         nu = zM - x[:, 0]
         if t_wrap[i]:
             nu = (nu + np.pi) % (2 * np.pi) - np.pi
-        acc = all_d
+        acc = None
         if refM is not None:
             rej = nu[refM] ** 2 > g2 * S[refM] * ref_scale2
             if rej.any():
@@ -215,63 +231,72 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
                     lm = lost[dm]
                     x[lm] = 0.0
                     x[lm, 0] = zM[lm]
-                    P[lm] = _P0
+                    P[lm] = p0
                     burn[lost] = _BURN
-                    S = np.where(lm, P[:, 0, 0] + ratioM[:, c] * t_w[i], S)
+                    burning = True
+                    S = np.where(lm, P[:, 0] + rcol[c] * t_w[i], S)
                     nu = np.where(lm, 0.0, nu)
                 rej = rej & ~lost
                 run_rej = np.where(rej, run_rej + 1, 0)
                 rejected[rej, c] += 1
                 acc = ~rej
-            else:
+            elif run_rej.any():
                 run_rej[:] = 0
-        K = P[:, :, 0] / S[:, None]
-        if acc is not all_d and not acc.all():
-            K = K * acc[dm][:, None]
-        x = x + K * nu[:, None]
-        P = P - K[:, :, None] * P[:, None, 0, :]
-        score = acc & (burn == 0)
-        if score.all():
+        row = P[:, 0:3]
+        K = row / S[:, None]
+        if acc is not None:
+            K *= acc[dm][:, None]
+        x += K * nu[:, None]
+        P -= (K[:, :, None] * row[:, None, :]).reshape(M, 9)
+        if not burning and acc is None:
             nis += nu * nu / S
             logS += np.log(S)
             n += 1
             nc[:, c] += 1
-        elif score.any():
+            continue
+        score = burn == 0
+        if acc is not None:
+            score &= acc
+        if score.any():
             sM = score[dm]
             nis += np.where(sM, nu * nu / S, 0.0)
             logS += np.where(sM, np.log(S), 0.0)
             n += score
             nc[score, c] += 1
-        burn = np.where(acc & (burn > 0), burn - 1, burn)
+        if burning:
+            dec = burn > 0
+            if acc is not None:
+                dec &= acc
+            burn[dec] -= 1
+            burning = bool(burn.any())
     return nis.reshape(D, B), logS.reshape(D, B), n, rejected, nc
 
 
-def _axis_offsets(half_step):
-    half, step = half_step
-    k = int(round(half / step))
-    return step * np.arange(-k, k + 1)
+def _offsets(dims):
+    """Grid offsets (B, 3) [decades] over the active dimensions ((half, step) or None)."""
+    axes = [np.arange(-int(round(d[0] / d[1])), int(round(d[0] / d[1])) + 1) * d[1] if d else np.zeros(1)
+            for d in (tuple(dims) + (None,) * (3 - len(dims)))]
+    G = np.meshgrid(*axes, indexing="ij")
+    return np.column_stack([g.ravel() for g in G])
 
 
-def _offsets(table, two):
-    """Grid offsets [decades] of (log lambda, log variance ratio), flattened (B,) each."""
-    if not two:
-        du = _axis_offsets(table["lam"])
-        return du, np.zeros(du.size)
-    U, V = np.meshgrid(_axis_offsets(table["lam2"]), _axis_offsets(table["ratio"]), indexing="ij")
-    return U.ravel(), V.ravel()
-
-
-def _members(lam0, rho0, du, dv, two):
-    """(lam (D, B), ratio (D, B, C)) of the grid points around each dataset's centre."""
-    lam = 10.0 ** (lam0[:, None] + du[None, :])
-    if not two:
-        return lam, np.ones(lam.shape + (1,))
-    r = 10.0 ** (rho0[:, None] + dv[None, :])
-    return lam, np.stack([np.ones_like(r), r], axis=2)
+def _members(base, offs):
+    """(lam (D, B, 2), ratio (D, B, 2)) from log10 (lambda, fast factor, ratio) centres (D, 3) + offsets (B, 3)."""
+    L = base[:, None, :] + offs[None, :, :]
+    lam = 10.0 ** np.stack([L[..., 0], L[..., 0] + L[..., 1]], axis=2)
+    ratio = np.stack([np.ones(L.shape[:2]), 10.0 ** L[..., 2]], axis=2)
+    return lam, ratio
 
 
 def profile_loglik(nis, logS, n):
-    """Profile log-likelihood and the concentrated scale variance of :func:`_filter_pass` sums.
+    """Profile log-likelihood and the concentrated scale variance from unit-scale filter sums.
+
+    Parameters
+    ----------
+    nis, logS : ndarray (D, B)
+        Sums of nu^2 / S~ and log S~ over the scored innovations.
+    n : ndarray (D,)
+        Number of scored innovations.
 
     Returns
     -------
@@ -279,37 +304,43 @@ def profile_loglik(nis, logS, n):
     """
     n = np.maximum(np.asarray(n, float), 1.0)[:, None]
     s2 = nis / n
-    ll = -0.5 * (n * (np.log(2 * np.pi * s2) + 1.0) + logS)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ll = -0.5 * (n * (np.log(2 * np.pi * s2) + 1.0) + logS)
     return ll, s2
 
 
-def _refine_1d(u, ll):
-    """Argmax of ll(u) by a parabola through the best point and its neighbours (clipped)."""
-    j = int(np.argmax(ll))
-    if 0 < j < u.size - 1:
-        a, b, _ = np.polyfit(u[j - 1:j + 2], ll[j - 1:j + 2], 2)
-        if a < 0:
-            return float(np.clip(-b / (2 * a), u[j - 1], u[j + 1]))
-    return float(u[j])
+def _refine(offs, ll, ls2, step, active):
+    """Quadratic interpolation of ll (and log s2) around the best grid point of a fine grid.
 
+    Returns (offset (3,), log10 s2, ll) at the maximum of the quadratic fitted to the best point
+    and its grid neighbours (clipped to one step), or at the best point when that fit has no maximum.
+    """
+    b = int(np.argmax(ll))
+    act = np.flatnonzero(active)
+    near = np.all(np.abs(offs[:, act] - offs[b, act]) <= 1.01 * step, axis=1)
+    X = offs[near][:, act] - offs[b, act]
+    k = act.size
+    pairs = [(i, j) for i in range(k) for j in range(i, k)]
 
-def _refine_2d(U, V, ll):
-    """Argmax of ll on a 2-D grid by a quadratic surface over the 3 x 3 block around the best point."""
-    j, k = np.unravel_index(int(np.argmax(ll)), ll.shape)
-    j0, k0 = int(np.clip(j, 1, ll.shape[0] - 2)), int(np.clip(k, 1, ll.shape[1] - 2))
-    uu = U[j0 - 1:j0 + 2, k0 - 1:k0 + 2].ravel()
-    vv = V[j0 - 1:j0 + 2, k0 - 1:k0 + 2].ravel()
-    yy = ll[j0 - 1:j0 + 2, k0 - 1:k0 + 2].ravel()
-    du, dv = uu - U[j0, k0], vv - V[j0, k0]
-    A = np.column_stack([du * du, dv * dv, du * dv, du, dv, np.ones(9)])
-    c = np.linalg.lstsq(A, yy, rcond=None)[0]
-    H = np.array([[2 * c[0], c[2]], [c[2], 2 * c[1]]])
-    if np.all(np.linalg.eigvalsh(H) < 0):
-        d = np.linalg.solve(H, -c[3:5])
-        su, sv = U[1, 0] - U[0, 0], V[0, 1] - V[0, 0]
-        d = np.clip(d, [-su, -sv], [su, sv])
-        return float(U[j0, k0] + d[0]), float(V[j0, k0] + d[1])
-    return float(U[j, k]), float(V[j, k])
+    def design(x):
+        return np.column_stack([np.ones(len(x))] + [x[:, i] for i in range(k)]
+                               + [x[:, i] * x[:, j] for i, j in pairs])
+    if X.shape[0] >= 1 + k + len(pairs):
+        A = design(X)
+        c_ll = np.linalg.lstsq(A, ll[near], rcond=None)[0]
+        c_s2 = np.linalg.lstsq(A, ls2[near], rcond=None)[0]
+        g = c_ll[1:1 + k]
+        H = np.zeros((k, k))
+        for (i, j), c in zip(pairs, c_ll[1 + k:]):
+            H[i, j] += c if i != j else 2 * c
+            if i != j:
+                H[j, i] += c
+        if np.all(np.linalg.eigvalsh(H) < 0):
+            d = np.clip(np.linalg.solve(H, -g), -step, step)
+            out = offs[b].copy()
+            out[act] += d
+            return out, float(design(d[None])[0] @ c_s2), float(design(d[None])[0] @ c_ll)
+    return offs[b].copy(), float(ls2[b]), float(ll[b])
 
 
 def _windows(t0, t1, max_data_s, n_windows):
@@ -320,8 +351,17 @@ def _windows(t0, t1, max_data_s, n_windows):
     return [(float(s), float(s + w)) for s in starts]
 
 
-def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=120.0, n_windows=4,
-                   t_range=None):
+def _at_edge(offs, dims):
+    """Names of the dimensions whose best offset lies on the edge of the search."""
+    out = []
+    for j, d in enumerate(tuple(dims) + (None,) * (3 - len(dims))):
+        if d and abs(offs[j]) >= d[0] - 1e-9:
+            out.append(("jerk", "fast-regime jerk", "variance ratio")[j] + (" (lower end)" if offs[j] < 0 else " (upper end)"))
+    return out
+
+
+def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=300.0, n_windows=6,
+                   t_range=None, regimes=None):
     """Maximum-likelihood noise of every measurement channel and the jerk density of every axis.
 
     Parameters
@@ -335,11 +375,15 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=12
     gate_sigma : float, default 5.0
         The fusion's Mahalanobis gate [sd].
     gate_reopen : int, default 10
-    max_data_s : float, default 120.0
-        Longer runs are estimated on `n_windows` windows of max_data_s / n_windows [s] spread over the run.
-    n_windows : int, default 4
+    max_data_s : float, default 300.0
+        Longer runs are estimated on `n_windows` windows of max_data_s / n_windows [s] spread
+        over the run (each started diffuse), which bounds the cost.
+    n_windows : int, default 6
     t_range : (float, float), optional
         Time span of the data [s] (default: that of the channels).
+    regimes : dict, optional
+        Axis index -> callable ``fast(t) -> bool array``: the steps ending at times where it is
+        true have their own jerk density (yaw: while the IMU is rate limited, i.e. spinning).
 
     Returns
     -------
@@ -352,6 +396,7 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=12
     jerk = np.asarray(jerk, float)
     if jerk.shape != (6,) or not np.all(np.isfinite(jerk)) or np.any(jerk <= 0):
         raise ValueError(f"estimate_noise: `jerk` must be 6 positive numbers, got {jerk}")
+    regimes = dict(regimes or {})
     chans = [(int(a), np.asarray(t, float), np.asarray(z, float), np.asarray(s, float), bool(w), str(nm))
              for a, t, z, s, w, nm in channels]
     default_sd = {c[5]: float(np.min(c[3])) for c in chans if c[1].size}
@@ -363,106 +408,109 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=12
     windows = _windows(float(t_range[0]), float(t_range[1]), float(max_data_s), int(n_windows))
     sd = dict(default_sd)
     q = jerk.copy()
-    samples, rejected, kept, loglik = {}, {}, {}, {}
-    # axes with the same channel times are stacked as datasets of one pass (x with y, roll with pitch)
+    q_fast, samples, rejected, kept, loglik = {}, {}, {}, {}, {}
     per_axis = {}
     for c in chans:
         if c[1].size:
             per_axis.setdefault(c[0], []).append(c)
+    # axes with the same channel times and no regime are stacked as datasets of one pass
+    # (x with y, roll with pitch)
     groups = {}
     for a, cs in sorted(per_axis.items()):
-        key = tuple((c[1].size, c[1].tobytes().__hash__(), c[4]) for c in cs)
+        key = (a,) if a in regimes else tuple((c[1].size, hash(c[1].tobytes()), c[4]) for c in cs)
         groups.setdefault(key, []).append(a)
-    for key, axes in groups.items():
-        cs0 = per_axis[axes[0]]
-        # channels with too few samples in the windows are left out of the estimation (defaults kept)
-        inwin = [sum(int(np.sum((c[1] >= a) & (c[1] <= b))) for a, b in windows) for c in cs0]
-        use = [j for j, nwin in enumerate(inwin) if nwin >= _MIN_SAMPLES + _BURN]
-        if not use:
-            for a in axes:
-                kept[_AXES[a]] = "too few samples"
-            continue
-        if len(use) > 2:
-            raise ValueError(f"estimate_noise: axis {_AXES[axes[0]]} has {len(use)} channels (at most 2 supported)")
-        names = [[per_axis[a][j][5] for j in use] for a in axes]
-        ev_ch = []
-        for j in use:
-            Z = np.column_stack([per_axis[a][j][2] for a in axes])
-            shape2 = (cs0[j][3] / default_sd[cs0[j][5]]) ** 2
-            ev_ch.append((cs0[j][1], Z, shape2, cs0[j][4]))
-        ev = _events(ev_ch, windows)
-        s0 = np.array([default_sd[nm[0]] for nm in names])
-        lam0 = np.log10(np.array([jerk[a] for a in axes]) / s0 ** 2)
-        rho0 = (np.log10(np.array([(default_sd[nm[1]] / default_sd[nm[0]]) ** 2 for nm in names]))
-                if len(use) == 2 else np.zeros(len(axes)))
-        two = len(use) == 2
-        du, dv = _offsets(_COARSE, two)
-        centre = int(np.argmin(du ** 2 + dv ** 2))
-        # coarse pass: the gate decided at the defaults
-        res = _filter_pass(ev, _members(lam0, rho0, du, dv, two), gate_sigma, [centre] * len(axes), s0 ** 2,
-                           gate_reopen)
-        ll, s2 = profile_loglik(res[0], res[1], res[2])
-        fine_d, lam1, rho1, ref_s2, ll_def = [], [], [], [], {}
-        for d, a in enumerate(axes):
-            jb = int(np.argmax(ll[d]))
-            ll_def[d] = float(ll[d, centre])
-            ends = []
-            if abs(du[jb]) >= _COARSE["lam2" if two else "lam"][0] - 1e-9:
-                ends.append(f"jerk ({'lower' if du[jb] < 0 else 'upper'} end, "
-                            f"{10 ** (lam0[d] + du[jb]) * s0[d] ** 2:.3g})")
-            if two and abs(dv[jb]) >= _COARSE["ratio"][0] - 1e-9:
-                ends.append(f"{names[d][1]} / {names[d][0]} variance ratio")
-            if ends:
-                kept[_AXES[a]] = ("likelihood largest at the end of the search for the " + " and ".join(ends)
+    for axes in groups.values():
+        _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen,
+                        sd, q, q_fast, samples, rejected, kept, loglik)
+    ok = any(_AXES[a] not in kept for a in per_axis)
+    msg = "ok" if ok else "no axis had enough data to estimate its noise: " + "; ".join(
+        f"{a}: {why}" for a, why in kept.items())
+    return NoiseEstimate(ok, 0 if ok else 1, msg, sd, q, default_sd, jerk.copy(), samples, rejected, kept,
+                         windows, loglik, time.perf_counter() - t_start, q_fast)
+
+
+def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen,
+                    sd, q, q_fast, samples, rejected, kept, loglik):
+    """Estimate the stacked axes of one group in place (see :func:`estimate_noise`)."""
+    cs0 = per_axis[axes[0]]
+    inwin = [sum(int(np.sum((c[1] >= a) & (c[1] <= b))) for a, b in windows) for c in cs0]
+    use = [j for j, nwin in enumerate(inwin) if nwin >= _MIN_SAMPLES + _BURN]
+    if not use:
+        for a in axes:
+            kept[_AXES[a]] = "too few samples: defaults kept"
+        return
+    if len(use) > 2:
+        raise ValueError(f"estimate_noise: axis {_AXES[axes[0]]} has {len(use)} channels (at most 2 supported)")
+    two = len(use) == 2
+    names = [[per_axis[a][j][5] for j in use] for a in axes]
+    fast = regimes.get(axes[0])
+    ev_ch = []
+    for j in use:
+        t = cs0[j][1]
+        Z = np.column_stack([per_axis[a][j][2] for a in axes])
+        reg = np.asarray(fast(t), bool).astype(int) if fast is not None else np.zeros(t.size, int)
+        ev_ch.append((t, Z, (cs0[j][3] / default_sd[cs0[j][5]]) ** 2, cs0[j][4], reg))
+    ev = _events(ev_ch, windows)
+    has_fast = fast is not None and int(np.sum(ev["reg"][1:] * (ev["dt"][1:] > 0))) >= _MIN_SAMPLES
+    s0 = np.array([default_sd[nm[0]] for nm in names])
+    base = np.zeros((len(axes), 3))
+    base[:, 0] = np.log10(np.array([jerk[a] for a in axes]) / s0 ** 2)
+    if two:
+        base[:, 2] = np.log10(np.array([(default_sd[nm[1]] / default_sd[nm[0]]) ** 2 for nm in names]))
+    coarse = _COARSE_2 if two else _COARSE_1
+    stages = [coarse] + ([_COARSE_FAST] if has_fast else [])
+    ref_s2 = s0 ** 2
+    ref = None
+    live = list(range(len(axes)))
+    ll_def = {}
+    for k, dims in enumerate(stages):
+        offs = _offsets(dims)
+        centre = int(np.argmin(np.sum(offs ** 2, axis=1)))
+        evk = dict(ev, Z=ev["Z"][:, live])
+        nis, lS, n, _, _ = _filter_pass(evk, _members(base[live], offs), gate_sigma, [centre] * len(live),
+                                        ref_s2, gate_reopen)
+        ll, s2 = profile_loglik(nis, lS, n)
+        nxt, nxt_s2 = [], []
+        for i, d in enumerate(live):
+            a = axes[d]
+            if not (np.all(np.isfinite(ll[i])) and np.all(s2[i] > 0)):
+                kept[_AXES[a]] = "degenerate likelihood (constant or non-finite data): defaults kept"
+                continue
+            if k == 0:
+                ll_def[d] = float(ll[i, centre])
+            jb = int(np.argmax(ll[i]))
+            edge = _at_edge(offs[jb], dims)
+            if edge:
+                kept[_AXES[a]] = ("likelihood largest at the end of the search for the " + ", ".join(edge)
                                   + ": not determined by the data, defaults kept")
                 continue
-            fine_d.append(d)
-            lam1.append(lam0[d] + du[jb])
-            rho1.append(rho0[d] + dv[jb])
-            ref_s2.append(s2[d, jb])
-        if not fine_d:
-            continue
-        # fine pass around each coarse optimum, the gate decided at that optimum
-        ev_f = dict(ev, Z=ev["Z"][:, fine_d])
-        fu, fv = _offsets(_FINE, two)
-        cf = int(np.argmin(fu ** 2 + fv ** 2))
-        nis, lS, n, rej, nc = _filter_pass(ev_f, _members(np.array(lam1), np.array(rho1), fu, fv, two),
-                                           gate_sigma, [cf] * len(fine_d), np.array(ref_s2), gate_reopen)
-        llf, s2f = profile_loglik(nis, lS, n)
-        for i, d in enumerate(fine_d):
-            a = axes[d]
-            if two:
-                nu_, nv_ = _FINE_SHAPE
-                uf, vf = lam1[i] + _axis_offsets(_FINE["lam2"]), rho1[i] + _axis_offsets(_FINE["ratio"])
-                L = llf[i].reshape(nu_, nv_)
-                ub, vb = _refine_2d(*np.meshgrid(uf, vf, indexing="ij"), L)
-                s2b = float(10 ** _bilinear(uf, vf, np.log10(s2f[i].reshape(nu_, nv_)), ub, vb))
-                ll_est = float(_bilinear(uf, vf, L, ub, vb))
-                sd[names[d][1]] = float(np.sqrt(s2b * 10 ** vb))
-            else:
-                uf = lam1[i] + fu
-                ub = _refine_1d(uf, llf[i])
-                s2b = float(10 ** np.interp(ub, uf, np.log10(s2f[i])))
-                ll_est = float(np.interp(ub, uf, llf[i]))
-            q[a] = s2b * 10 ** ub
-            sd[names[d][0]] = float(np.sqrt(s2b))
-            for jj, nm in enumerate(names[d]):
-                samples[nm] = int(nc[i, jj])
-                rejected[nm] = int(rej[i, jj])
-            loglik[_AXES[a]] = {"default": ll_def[d], "estimate": ll_est}
-    ok = any(_AXES[a] not in kept for a in per_axis)
-    msg = "ok" if ok else "no axis had enough data to estimate its noise: defaults kept"
-    return NoiseEstimate(ok, 0 if ok else 1, msg, sd, q, default_sd, jerk.copy(), samples, rejected, kept,
-                         windows, loglik, time.perf_counter() - t_start)
-
-
-def _bilinear(u, v, G, ub, vb):
-    j = int(np.clip(np.searchsorted(u, ub) - 1, 0, u.size - 2))
-    k = int(np.clip(np.searchsorted(v, vb) - 1, 0, v.size - 2))
-    a = (ub - u[j]) / (u[j + 1] - u[j])
-    b = (vb - v[k]) / (v[k + 1] - v[k])
-    return ((1 - a) * (1 - b) * G[j, k] + a * (1 - b) * G[j + 1, k] + (1 - a) * b * G[j, k + 1]
-            + a * b * G[j + 1, k + 1])
-
-
-_FINE_SHAPE = (_axis_offsets(_FINE["lam2"]).size, _axis_offsets(_FINE["ratio"]).size)
+            base[d] += offs[jb]
+            nxt.append(d)
+            nxt_s2.append(s2[i, jb])
+        live, ref_s2 = nxt, np.array(nxt_s2)
+        if not live:
+            return
+    # fine grid around the optimum of every active dimension, the gate decided at that optimum
+    active = np.array([True, has_fast, two])
+    step = _FINE_STEP[int(active.sum())]
+    offs = _offsets([(0.5, step) if on else None for on in active])
+    centre = int(np.argmin(np.sum(offs ** 2, axis=1)))
+    evf = dict(ev, Z=ev["Z"][:, live])
+    nis, lS, n, rej, nc = _filter_pass(evf, _members(base[live], offs), gate_sigma, [centre] * len(live),
+                                       ref_s2, gate_reopen)
+    ll, s2 = profile_loglik(nis, lS, n)
+    for i, d in enumerate(live):
+        a = axes[d]
+        off, ls2, ll_est = _refine(offs, ll[i], np.log10(s2[i]), step, active)
+        p = base[d] + off
+        s2b = 10.0 ** ls2
+        q[a] = s2b * 10.0 ** p[0]
+        if has_fast:
+            q_fast[_AXES[a]] = s2b * 10.0 ** (p[0] + p[1])
+        sd[names[d][0]] = float(np.sqrt(s2b))
+        if two:
+            sd[names[d][1]] = float(np.sqrt(s2b * 10.0 ** p[2]))
+        for jj, nm in enumerate(names[d]):
+            samples[nm] = int(nc[i, jj])
+            rejected[nm] = int(rej[i, jj])
+        loglik[_AXES[a]] = {"default": ll_def[d], "estimate": ll_est}

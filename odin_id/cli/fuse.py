@@ -12,9 +12,18 @@ def register(sub):
                     "rate and noise, with gaps, Mahalanobis gating and angle wrap-around. Writes "
                     "RUN_DIR/derived/state.csv (eta, nu, Omega, accelerations and a standard deviation for each, "
                     "on a uniform time base) and derived/fusion.json. Noise levels: the [fusion] table of "
-                    "experiment.toml over the documented sensor specs (docs/identification.md).")
+                    "experiment.toml over the documented sensor specs, or, with --estimate-noise, estimated "
+                    "from the run itself by maximum likelihood over the filter's innovations (docs/fusion.md).")
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder with derived/track.csv (from `odin track`)")
     p.add_argument("--rate", type=float, metavar="HZ", help="output rate [Hz] (default 50)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--estimate-noise", dest="estimate_noise", action="store_true", default=None,
+                   help="estimate every sensor channel's noise sd and every axis' process noise from the data "
+                        "(maximum likelihood; a few seconds on a 5-minute run) and fuse with them; the estimates "
+                        "and the defaults they replace are printed and written to fusion.json "
+                        "(default: experiment.toml [fusion] estimate_noise, else off)")
+    g.add_argument("--no-estimate-noise", dest="estimate_noise", action="store_false",
+                   help="use the configured / documented noise even if experiment.toml asks for estimation")
     p.add_argument("--json", action="store_true", help="print the fusion summary as JSON")
     p.set_defaults(func=run)
 
@@ -30,13 +39,15 @@ def run(args):
         exp = read_experiment(args.run_dir)
         noise = replace(noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]"),
                         rate_hz=args.rate)
-    res = fuse_run(args.run_dir, noise)
+    res = fuse_run(args.run_dir, noise, estimate_noise=args.estimate_noise)
     s = res.summary
     if args.json:
         print(json.dumps(s, default=float))
         return 0
     print(f"fused {args.run_dir}: {s['t_start_s']:.2f} .. {s['t_end_s']:.2f} s at {s['rate_hz']:g} Hz "
           f"({s['n_out']} states) -> derived/state.csv, derived/fusion.json")
+    if "noise_estimate" in s:
+        _print_noise_estimate(s["noise_estimate"])
     for name, c in s["sources"].items():
         extra = f", {c['not_used_rate_limited']} not used (IMU rate limit)" if "not_used_rate_limited" in c else ""
         if c.get("outliers_removed"):
@@ -46,7 +57,8 @@ def run(args):
     b, vh = s.get("imu_yaw_bias", {}), s.get("video_heading", {})
     if b.get("estimated"):
         print(f"  IMU yaw bias {b['mean_deg']:+.2f} deg (drift {b['drift_deg']:+.2f} deg over the run); video heading "
-              f"offset {vh['offset_rad'] * 57.29578:+.1f} deg, scatter {vh['scatter_deg']:.1f} deg (used as its noise)")
+              f"offset {vh['offset_rad'] * 57.29578:+.1f} deg, scatter {vh['scatter_deg']:.1f} deg"
+              + ("" if "noise_estimate" in s else " (used as its noise)"))
     else:
         print("  IMU yaw bias not estimated (too little overlap with the video heading): IMU yaw noise >= 3 deg")
     if any(s.get("gate_reopened", {}).values()):
@@ -60,3 +72,19 @@ def run(args):
                   f"{', '.join(f'{100 * v:.2f}' for v in e['body_velocity_mps'])} cm/s, roll/pitch/yaw "
                   f"{e['roll_deg']:.2f}/{e['pitch_deg']:.2f}/{e['yaw_deg']:.2f} deg")
     return 0
+
+
+def _print_noise_estimate(ne):
+    win = ne["windows_s"]
+    span = sum(b - a for a, b in win)
+    print(f"  noise estimated from the data (maximum likelihood over the innovations, {ne['seconds']:.1f} s, "
+          f"{len(win)} window{'s' if len(win) > 1 else ''}, {span:.0f} s of data):")
+    for name, c in ne["channels"].items():
+        k, u = (100.0, "cm") if c["unit"] == "m" else (1.0, "deg")
+        state = f"{c['samples']:6d} samples" if c["estimated"] else "  not estimated (default kept)"
+        print(f"    {name:14s} sd {k * c['sd']:7.3f} {u:3s} (default {k * c['default_sd']:7.3f} {u}) {state}")
+    for axis, p in ne["process"].items():
+        state = "" if p["estimated"] else "   not estimated (default kept)"
+        print(f"    jerk {axis:9s} {p['jerk']:10.3g} {p['unit']:9s} (default {p['default_jerk']:.3g}){state}")
+    for axis, why in ne["kept_default"].items():
+        print(f"    {axis}: {why}")
