@@ -222,3 +222,50 @@ def test_overlay_video(tracked, run, tmp_path):
     ring = fr[np.round(v + r * np.sin(a)).astype(int), np.round(u + r * np.cos(a)).astype(int)].astype(int)
     green = (ring[:, 1] > ring[:, 0] + 40) & (ring[:, 1] > ring[:, 2] + 40)
     assert green.mean() > 0.5, "the fitted outline is drawn in green"
+
+
+def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch):
+    """Two parts decoded and tracked in parallel give the one-pass track: identical before the junction,
+    within hundredths of a pixel after the second part's own acquisition; a seek that lands on the
+    wrong frame is caught at the junction and that part is decoded sequentially instead."""
+    import video.track as vt
+    from video.track import TrackerSettings
+
+    start = truth[0]["video_start_s"]
+    st = TrackerSettings(segments=2, segment_min_s=1.0)
+    one = tracked.pixels
+    two = track_run(run, video_start_s=start, progress=False, settings=st).pixels
+    n = one.n_frames
+    assert two.n_frames == n
+    b = vt._segment_bounds(n, truth[0]["fps"], 2, 1.0)[1][0]
+    assert 0 < b < n
+    np.testing.assert_array_equal(two.u_px[:b], one.u_px[:b])
+    np.testing.assert_array_equal(two.lost[:b], one.lost[:b])
+    assert two.acquisitions == one.acquisitions + 1
+    both = ~one.lost & ~two.lost
+    late = np.arange(n) >= b + 10
+    assert np.mean(~two.lost[late]) >= np.mean(~one.lost[late]) - 0.01
+    assert np.max(np.abs(two.u_px - one.u_px)[both & late]) < 0.05
+    assert np.max(np.abs(two.v_px - one.v_px)[both & late]) < 0.05
+
+    real_open = vt._open
+
+    class OffByOne:                      # a capture whose seeks land one frame late
+        def __init__(self, path):
+            self.cap = real_open(path)
+
+        def set(self, prop, value):
+            return self.cap.set(prop, value + 1 if prop == cv2.CAP_PROP_POS_FRAMES else value)
+
+        def __getattr__(self, name):
+            return getattr(self.cap, name)
+
+    monkeypatch.setattr(vt, "_open", OffByOne)
+    again = track_run(run, video_start_s=start, progress=False, settings=st).pixels
+    assert again.n_frames == n
+    # (the background samples the second reader kept are one frame late too: a slightly different background)
+    np.testing.assert_array_equal(again.lost, two.lost)
+    ok = both & late & ~again.lost
+    step = np.nanmedian(np.abs(np.diff(one.u_px))[ok[1:]])
+    assert step > 0.1, "the vehicle moves: a frame's shift would show"
+    assert np.median(np.abs(again.u_px - two.u_px)[ok]) < 0.02

@@ -99,6 +99,13 @@ class TrackerSettings:
     read_ahead_mb : float, default 512
         Memory for frames decoded ahead [MB]: ``track_run`` starts decoding the video for tracking before it
         builds the background, so the first frames (about 180 of 1280x720) are decoded during the set-up.
+    segments : int, default 2
+        The video is cut into this many consecutive parts (each at least `segment_min_s` long), decoded by as many
+        decoders and tracked in parallel threads (each part acquires the vehicle afresh); the decoder is the
+        slowest stage, and a 2-core machine runs two at once. A part that starts by seeking is checked against
+        the frame the previous part's decoder reaches there and is decoded sequentially if they differ.
+    segment_min_s : float, default 5
+        Shortest part [s] (shorter videos are tracked in one pass).
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -115,6 +122,8 @@ class TrackerSettings:
     heading_outlier_deg: float = 15.0
     colour_check_every: int = 1
     read_ahead_mb: float = 512.0
+    segments: int = 2
+    segment_min_s: float = 5.0
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -241,13 +250,33 @@ class VideoFrames:
     path : str or Path
     queue_size : int, default 8
         Frames decoded ahead.
+    start_frame : int, default 0
+        First frame to deliver.
+    count : int, optional
+        Deliver at most this many frames.
+    seek : bool, default True
+        Reach `start_frame` by seeking (a keyframe codec); False: by decoding (grab) the frames before it.
     """
 
-    def __init__(self, path, queue_size=8):
+    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True):
         self.path = path
         self.queue_size = max(1, int(queue_size))
+        self.start_frame = max(0, int(start_frame))
+        self.count = None if count is None else int(count)
+        self.seek = bool(seek)
         self.frames_read = 0
         self._thread = None
+        self._closed = False
+        self.kept = {}
+        self._keep = set()
+        self.kept_all = threading.Event()
+
+    def keep(self, indices):
+        """Before :meth:`start`: also hand these frame indices to :attr:`kept` ({index: frame}) as they are
+        decoded (the background samples that fall in the read-ahead); :attr:`kept_all` is set when all are
+        there or the decoder stopped. Returns self."""
+        self._keep = set(int(i) for i in indices)
+        return self
 
     def start(self):
         """Open the video and start decoding into the queue (idempotent); returns self."""
@@ -258,13 +287,32 @@ class VideoFrames:
         self._stop = threading.Event()
         self._error = []
         cap, q, stop_flag, error = self._cap, self._q, self._stop, self._error
+        start, count, seek = self.start_frame, self.count, self.seek
+        keep, kept, kept_all = set(self._keep), self.kept, self.kept_all
+        if not keep:
+            kept_all.set()
 
         def worker():
             try:
-                while not stop_flag.is_set():
+                if start > 0 and seek:
+                    cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+                elif start > 0:
+                    for _ in range(start):
+                        if not cap.grab():
+                            break
+                left = -1 if count is None else count
+                k = start
+                while not stop_flag.is_set() and left != 0:
+                    left -= 1
                     ok, fr = cap.read()
                     if not ok or fr is None:
                         break
+                    if k in keep:
+                        kept[k] = fr
+                        keep.discard(k)
+                        if not keep:
+                            kept_all.set()
+                    k += 1
                     while not stop_flag.is_set():
                         try:
                             q.put(fr, timeout=0.05)
@@ -274,6 +322,7 @@ class VideoFrames:
             except cv2.error as exc:             # handed to the reader as a clear error
                 error.append(exc)
             finally:
+                kept_all.set()
                 q.put(None)
 
         self._thread = threading.Thread(target=worker, daemon=True)
@@ -283,8 +332,9 @@ class VideoFrames:
     def close(self):
         """Stop the decoding thread and release the video."""
         th = self._thread
-        if th is None:
+        if th is None or self._closed:
             return
+        self._closed = True
         self._stop.set()
         while th.is_alive():
             try:
@@ -332,61 +382,74 @@ def _seek_read(path, indices, out, cap=None):
             cap.release()
 
 
-def sample_frames(path, n_frames, k, parallel=True):
+def _sample_indices(n_frames, k):
+    """Indices of `k` frames spread evenly over `n_frames` (the background samples)."""
+    return np.unique(np.linspace(0, max(n_frames - 1, 0), k).round().astype(int))
+
+
+def sample_frames(path, n_frames, k, parallel=True, skip=()):
     """`k` frames (BGR) spread evenly over a video, with their indices.
 
-    `parallel`: seek with two decoders in two threads (False: one, when another thread is decoding).
     Seeks to each sample when seeking is cheap (keyframe codecs such as mp4v); when a seek costs more
     than reading the frames in between (some FFV1 files), reads the video sequentially instead.
+
+    Parameters
+    ----------
+    path : str or Path
+    n_frames : int
+    k : int
+    parallel : bool, default True
+        Seek with two decoders in two threads.
+    skip : collection of int, optional
+        Sample indices not to read (decoded elsewhere: by the tracking's readers).
     """
-    idx = np.unique(np.linspace(0, max(n_frames - 1, 0), k).round().astype(int))
+    idx = _sample_indices(n_frames, k)
     gap = max(1, int(np.median(np.diff(idx)))) if idx.size > 1 else 1
+    skip = set(int(i) for i in skip)
+    out = {}
+    todo = [int(i) for i in idx if int(i) not in skip]
+    if not todo:
+        got = sorted(out)
+        return [out[i] for i in got], np.array(got, int)
     cap = _open(path)
-    frames, got = [], []
     try:
         t0 = time.perf_counter()
         ok, fr = cap.read()
         t_read = time.perf_counter() - t0
-        if ok and fr is not None:
-            frames.append(fr)
-            got.append(0)
+        if ok and fr is not None and todo[0] == 0:
+            out[0] = fr
+            todo = todo[1:]
         sequential = False
-        for j, i in enumerate(idx[1:3]):
+        probe, todo = todo[:2], todo[2:]
+        for j, i in enumerate(probe):
             t0 = time.perf_counter()
-            cap.set(cv2.CAP_PROP_POS_FRAMES, int(i))
+            cap.set(cv2.CAP_PROP_POS_FRAMES, i)
             ok, fr = cap.read()
             if ok and fr is not None:
-                frames.append(fr)
-                got.append(int(i))
-            if j == 1 and time.perf_counter() - t0 > 0.8 * gap * max(t_read, 1e-4):
+                out[i] = fr
+            if j == len(probe) - 1 and time.perf_counter() - t0 > 0.8 * gap * max(t_read, 1e-4):
                 sequential = True
-        if not sequential and idx.size > 3 and not parallel:
-            mine = []
-            _seek_read(None, [int(i) for i in idx[3:]], mine, cap)
-            for i, fr in mine:
-                frames.append(fr)
-                got.append(i)
-        elif not sequential and idx.size > 3:
-            # cheap seeks: two decoders in parallel (OpenCV releases the GIL while decoding)
-            rest = [int(i) for i in idx[3:]]
-            other = []
-            th = threading.Thread(target=_seek_read, args=(path, rest[1::2], other), daemon=True)
-            th.start()
-            mine = []
-            _seek_read(None, rest[::2], mine, cap)
-            th.join()
-            for i, fr in sorted(mine + other, key=lambda p: p[0]):
-                frames.append(fr)
-                got.append(i)
-        elif sequential:
+        if todo and not sequential:
+            mine, other = [], []
+            th = None
+            if parallel and len(todo) > 1:
+                # cheap seeks: two decoders in parallel (OpenCV releases the GIL while decoding)
+                th = threading.Thread(target=_seek_read, args=(path, todo[1::2], other), daemon=True)
+                th.start()
+                todo = todo[::2]
+            _seek_read(None, todo, mine, cap)
+            if th is not None:
+                th.join()
+            out.update(dict(mine + other))
+        elif todo:
             pos = int(cap.get(cv2.CAP_PROP_POS_FRAMES))
-            want = set(int(i) for i in idx if i >= pos)
-            while want and pos <= idx[-1]:
+            want = set(i for i in todo if i >= pos)
+            last = max(todo)
+            while want and pos <= last:
                 if pos in want:
                     ok, fr = cap.read()
                     if ok and fr is not None:
-                        frames.append(fr)
-                        got.append(pos)
+                        out[pos] = fr
                 else:
                     ok = cap.grab()
                 if not ok:
@@ -394,7 +457,8 @@ def sample_frames(path, n_frames, k, parallel=True):
                 pos += 1
     finally:
         cap.release()
-    return frames, np.array(got, int)
+    got = sorted(out)
+    return [out[i] for i in got], np.array(got, int)
 
 
 # -- the pixel tracker --------------------------------------------------------------------------------
@@ -438,8 +502,9 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     fps : float, default 30
         Frame rate [1/s] (sets the coasting time in frames).
     settings : TrackerSettings, optional
-    progress : bool, default False
-        tqdm progress bar on stderr (frames per second).
+    progress : bool or tqdm-like, default False
+        tqdm progress bar on stderr (frames per second); an object with ``update(n)`` (a bar shared by
+        several segments) is updated and left open.
     mask : ndarray (H, W) of bool, optional
         Where the vehicle can be (the water); acquisition looks nowhere else.
     hints : sequence of (u, v)
@@ -461,9 +526,12 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     misses = 0
     tentative = []            # frame indices of an unconfirmed lock
     acquisitions = 0
-    bar = None
-    if progress:
+    bar, own_bar = None, False
+    if hasattr(progress, "update"):
+        bar = progress
+    elif progress:
         from tqdm import tqdm
+        own_bar = True
         bar = tqdm(total=n_frames or None, unit="frame", desc=desc, file=sys.stderr, dynamic_ncols=True,
                    mininterval=0.5)
     nan = float("nan")
@@ -556,7 +624,7 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
             if bar is not None:
                 bar.update(1)
     finally:
-        if bar is not None:
+        if own_bar:
             bar.close()
     for j in tentative:                             # a lock still unconfirmed at the end of the video
         lost[j] = True
@@ -648,12 +716,103 @@ def sphere_radius_px(homography, camera_position, depth_m, matrix=None, distorti
     return radius
 
 
-def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall):
+def _segment_bounds(n_expected, fps, segments, min_s=5.0):
+    """Frame ranges [(start, end), ..., (start, None)] tracked in parallel: `segments` equal parts of videos
+    with a known frame count of at least `min_s` per part (and 30 frames), else the whole video."""
+    k = max(1, int(segments))
+    if n_expected is None or k == 1 or n_expected < k * max(min_s * fps, 30):
+        return [(0, None)]
+    edges = [int(round(i * n_expected / k)) for i in range(k)]
+    return [(edges[i], edges[i + 1] if i + 1 < k else None) for i in range(k)]
+
+
+def _take(frames, n, tail):
+    """The first `n` frames of an iterable; the one after them (if any) goes to `tail`."""
+    for k, fr in enumerate(frames):
+        if k < n:
+            yield fr
+        else:
+            tail.append(fr)
+            return
+
+
+def _peek_first(frames, store):
+    """All frames of an iterable; the first is also put in `store`."""
+    for k, fr in enumerate(frames):
+        if k == 0:
+            store.append(fr)
+        yield fr
+
+
+def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw):
+    """Track each segment with its own reader, in threads (decoders release the GIL), and join the tracks.
+
+    A segment reached by seeking is checked at its first frame: the previous segment's reader decodes that
+    frame too and the two must be identical. Where they are not (a seek that lands on another frame), the
+    segment is tracked again from a reader that decodes its way there.
+    """
+    if len(readers) == 1:
+        return track_pixels(readers[0], 0, bg, radius_at, **kw)
+    results, errors = [None] * len(readers), [None] * len(readers)
+    tails, heads = [[] for _ in readers], [[] for _ in readers]
+
+    def run(i):
+        try:
+            b0, b1 = bounds[i]
+            frames = readers[i] if b1 is None else _take(readers[i], b1 - b0, tails[i])
+            results[i] = track_pixels(_peek_first(frames, heads[i]), 0, bg, radius_at, **kw)
+        except BaseException as exc:         # re-raised in the caller's thread
+            errors[i] = exc
+        finally:
+            readers[i].close()
+
+    threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(1, len(readers))]
+    for th in threads:
+        th.start()
+    run(0)
+    for th in threads:
+        th.join()
+    for e in errors:
+        if e is not None:
+            raise e
+    for i in range(1, len(readers)):
+        ok = bool(tails[i - 1]) and bool(heads[i]) and np.array_equal(tails[i - 1][0], heads[i][0])
+        if not ok and results[i - 1].n_frames == bounds[i][0] - bounds[i - 1][0]:
+            b0, b1 = bounds[i]
+            again = VideoFrames(path, q_size, start_frame=b0, count=None if b1 is None else b1 - b0, seek=False)
+            results[i] = track_pixels(again, 0, bg, radius_at, **{**kw, "progress": False})
+        elif not ok:                             # the previous segment ended early (a truncated video)
+            results = results[:i]
+            break
+    return _join_tracks(results)
+
+
+def _join_tracks(parts):
+    """One PixelTrack from consecutive segments."""
+    if len(parts) == 1:
+        return parts[0]
+    names = ("u_px", "v_px", "radius_px", "confidence", "lost", "marker_angle_rad", "marker_confidence",
+             "pred_u_px", "pred_v_px", "gate_px")
+    arrays = {k: np.concatenate([getattr(p, k) for p in parts]) for k in names}
+    return PixelTrack(**arrays, acquisitions=sum(p.acquisitions for p in parts),
+                      marker_u_px=np.concatenate([p.marker_u_px for p in parts]),
+                      marker_v_px=np.concatenate([p.marker_v_px for p in parts]))
+
+
+def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, readers=()):
     """The background of a run's video, cleaned of the vehicle wherever it was found in the samples.
 
+    Samples the `readers` keep (:meth:`VideoFrames.keep`) are taken from them instead of being decoded again.
     Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, time marks)."""
     clock_marks = {"open": time.perf_counter() - t_wall}
-    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
+    promised = set().union(*[r._keep for r in readers]) if readers else set()
+    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples, skip=promised)
+    have = dict(zip(idx_s.tolist(), frames_s))
+    for r in readers:
+        r.kept_all.wait(30.0)
+        have.update(r.kept)
+    idx_s = np.array(sorted(have), int)
+    frames_s = [have[i] for i in idx_s]
     clock_marks["samples"] = time.perf_counter() - t_wall
     if len(frames_s) < 3:
         raise ValueError(f"video file {str(exp.video_path)!r}: could not decode frames across the video "
@@ -743,20 +902,36 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     d_med = float(np.median(depth["depth_m"]))
     radius_at = sphere_radius_px(hom, cam.position_m, d_med, cam.matrix, cam.distortion, n_water=n_water)
 
-    # decoding for the tracking starts now, in parallel with the set-up (bounded read-ahead)
+    # decoding for the tracking starts now, in parallel with the set-up (bounded read-ahead), in segments
+    # decoded and tracked in parallel (each by its own decoder)
     frame_mb = info_v.width * info_v.height * 3 / 1e6
-    reader = VideoFrames(exp.video_path, queue_size=max(8, int(st.read_ahead_mb / max(frame_mb, 1e-3))))
-    reader.start()
+    bounds = _segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
+    q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
+    readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
+                           count=None if b1 is None else b1 - b0 + 1) for b0, b1 in bounds]
+    if n_expected is not None:                  # background samples the readers decode anyway
+        idx = _sample_indices(n_expected, st.background_samples)
+        for r, (b0, b1) in zip(readers, bounds):
+            r.keep([i for i in idx if b0 <= i < min(b0 + q_size - 1, n_expected if b1 is None else b1)])
+    for r in readers:
+        r.start()
+    bar = None
     try:
         bg, idx_s, resting, hints, mask, clock_marks = _setup_background(exp, info_v, n_expected, hom, cam, radius_at,
-                                                                         st, t_wall)
-        n_hint = n_expected or 0
+                                                                         st, t_wall, readers)
         t_setup = time.perf_counter() - t_wall
         clock_marks["cleaned"] = t_setup
-        px = track_pixels(reader, n_hint, bg, radius_at, fps=fps, settings=st, progress=progress,
-                          desc=f"track {exp.run_dir.name}", mask=mask, hints=hints)
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=n_expected or None, unit="frame", desc=f"track {exp.run_dir.name}", file=sys.stderr,
+                       dynamic_ncols=True, mininterval=0.5)
+        kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints)
+        px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw)
     finally:
-        reader.close()
+        for r in readers:
+            r.close()
+        if bar is not None:
+            bar.close()
     t_loop = time.perf_counter() - t_wall - t_setup
     n = px.n_frames
     if n_expected is not None and n < n_expected - 1:
