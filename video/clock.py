@@ -308,7 +308,8 @@ def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0):
     return _PATH_CACHE[key]
 
 
-def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(0.85, 1.0, 1.15), win_s=1.0):
+def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(0.85, 1.0, 1.15), win_s=1.0,
+                 search=None):
     """Video-clock offset from the correlation of the tracked and the model-predicted horizontal speed.
 
     The model is driven from rest by every logged command (the whole run); speed, unlike position, does
@@ -316,7 +317,8 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
     run that starts with a heave or tilt phase is no harder than one that starts with a surge. The model's
     drag error, though, looks like a lag (a faster or slower speed response), so the fit is repeated with
     the drag coefficients scaled by `drag_factors` and half the range of those offsets is the reported
-    uncertainty.
+    uncertainty. `search` = (centre, half width) [s] limits the trial offsets (default: every offset at
+    which video and log overlap).
 
     Returns
     -------
@@ -346,6 +348,9 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
             return None
         sm = _speed(tm, zm, win_s)
         grid = np.arange(tm[0] - span, tm[-1] + dt, dt)
+        if search is not None:
+            near = np.abs(grid - search[0]) <= search[1]
+            grid = grid[near] if near.sum() >= 3 else grid
         min_overlap = max(10, int(0.5 * valid.sum()))
         c = _speed_ncc(grid, t_video, s_track, valid, tm, sm, min_overlap)
         if not np.isfinite(c).any():
@@ -362,7 +367,8 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
             "uncertainty_s": unc}
 
 
-def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto", window_s=8.0, lead_s=1.0):
+def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto", window_s=8.0, lead_s=1.0,
+                         speed_search=None):
     """Estimate the vehicle-clock time of video frame 0 from a pool-frame track and the run's logs.
 
     Parameters
@@ -381,6 +387,9 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
         predicts horizontal motion after the first command, searched within +-max(0.3 s, 3 x the speed
         estimate's uncertainty) of the speed estimate, and the speed estimate otherwise; the motion onset
         is used only when neither can be made, and the message says so.
+    speed_search : (float, float), optional
+        (centre, half width) [s] of the speed correlation's trial offsets (``track_run``'s later passes
+        search within 1 s of the previous pass's speed offset); default: all.
     window_s, lead_s : float, default 8, 1
         Fit window after / before the first horizontal command [s]. The fit is made over windows of
         0.5, 0.75 and 1 times `window_s` (those that fit in the video); the median offset is returned and
@@ -427,7 +436,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
     centre, half_width, sp = onset, max(3.0, 0.25 * (t_video[-1] - t_video[0])), None
     if method in ("speed", "auto"):
         try:
-            sp = speed_offset(t_video, z, ok, thr, params, depth0)
+            sp = speed_offset(t_video, z, ok, thr, params, depth0, search=speed_search)
         except (ValueError, RuntimeError) as exc:
             details["speed_error"] = str(exc)
         if sp is not None:

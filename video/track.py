@@ -955,9 +955,12 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         # run with heave moves the vehicle's image as much as a horizontal motion would)
         depth_v = np.full(n, d_med)
         passes = []
+        near = None
         for _ in range(4):                 # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
-            est = estimate_video_start(t_video, xy0, ok, exp, params=params)
+            est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near)
+            if "speed_offset_s" in est.details:     # later passes: the speed peak is searched within 1 s of it
+                near = (est.details["speed_offset_s"], 1.0)
             if not est.success or est.method == "onset":
                 break
             passes.append(est.video_start_s)
@@ -1195,15 +1198,19 @@ def heading_outliers(heading, half_window, max_dev_deg=15.0):
     h = np.asarray(heading, float)
     n = len(h)
     out = np.zeros(n, bool)
-    fin = np.flatnonzero(np.isfinite(h))
-    lim = np.radians(max_dev_deg)
-    for i in fin:
-        lo, hi = max(0, i - half_window), min(n, i + half_window + 1)
-        nb = h[lo:hi]
-        nb = np.delete(nb, i - lo)
-        nb = nb[np.isfinite(nb)]
-        if nb.size >= 2:
-            out[i] = abs(np.median(np.angle(np.exp(1j * (nb - h[i]))))) > lim
+    w = int(half_window)
+    if n == 0 or w < 1:
+        return out
+    pad = np.concatenate([np.full(w, np.nan), h, np.full(w, np.nan)])
+    offs = np.concatenate([np.arange(-w, 0), np.arange(1, w + 1)])
+    nb = pad[np.arange(n)[:, None] + w + offs[None, :]]                  # (n, 2w) neighbours, NaN outside
+    d = np.angle(np.exp(1j * (nb - h[:, None])))
+    d[~np.isfinite(nb)] = np.nan
+    cnt = np.sum(np.isfinite(d), axis=1)
+    check = np.isfinite(h) & (cnt >= 2)
+    if check.any():
+        med = np.nanmedian(d[check], axis=1)
+        out[np.flatnonzero(check)] = np.abs(med) > np.radians(max_dev_deg)
     return out
 
 
