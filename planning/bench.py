@@ -105,21 +105,32 @@ def format_table1(df):
     return "\n".join(lines)
 
 
-def stpp_speed(target=(6.0, 4.0, 1.0, 0.0, 0.0, 0.0), switches=4, starts=8, ramp_s=0.0, repeats=2, params=None):
+def _cpu_s():
+    """CPU time [s] of this process and of its finished child processes (the multi-start workers)."""
+    import resource
+    return sum(resource.getrusage(who).ru_utime + resource.getrusage(who).ru_stime
+               for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+
+
+def stpp_speed(target=(6.0, 4.0, 1.0, 0.0, 0.0, 0.0), switches=4, starts=8, ramp_s=0.0, repeats=2, params=None,
+               workers=None):
     """Wall and CPU time of ``solve_stpp`` (the first call builds the NLP; later calls reuse it).
 
     Returns
     -------
-    list of dict (one per repeat): wall_s, cpu_s, final_time_s, converged starts, check error.
+    list of dict (one per repeat): wall_s, cpu_s (this process and its worker processes), final_time_s,
+    converged starts, check error, workers.
     """
     from planning.stpp import solve_stpp
     params = params or load_params()
     tgt = np.concatenate([np.asarray(target, float), np.zeros(6)])
     out = []
     for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        r = solve_stpp(params, np.zeros(12), tgt, switches=switches, ramp_s=ramp_s, starts=starts)
-        out.append({"wall_s": time.perf_counter() - t, "cpu_s": time.process_time() - c,
+        t, c = time.perf_counter(), _cpu_s()
+        r = solve_stpp(params, np.zeros(12), tgt, switches=switches, ramp_s=ramp_s, starts=starts,
+                       workers=workers)
+        out.append({"wall_s": time.perf_counter() - t, "cpu_s": _cpu_s() - c, "workers": r.plan.solver.get("workers")
+                    if r.plan is not None else None,
                     "final_time_s": r.final_time_s, "converged": int(np.sum(np.isfinite(r.start_times_s))),
                     "check_error": r.check.get("final_state_error", np.nan), "success": r.success})
     return out

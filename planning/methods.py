@@ -36,12 +36,12 @@ class PlanResult:
 
 
 def _stpp(params, start, target, *, switches=4, ramp_s=0.9, starts=8, seed=0, state_lower=None,
-          state_upper=None, energy_weight=0.0, guess=None, progress=False, max_iter=None, **_):
+          state_upper=None, energy_weight=0.0, guess=None, progress=False, max_iter=None, workers=None, **_):
     from planning.stpp import solve_stpp
     opts = {"max_iter": int(max_iter)} if max_iter is not None else None
     r = solve_stpp(params, start, target, switches=switches, ramp_s=ramp_s, starts=starts, seed=seed,
                    state_lower=state_lower, state_upper=state_upper, energy_weight=energy_weight, guess=guess,
-                   progress=progress, ipopt_options=opts)
+                   progress=progress, ipopt_options=opts, workers=workers)
     return PlanResult(r.success, r.status, r.message, r.plan if r.success else None, r.final_time_s, r.wall_s,
                       r.energy, r)
 
@@ -77,7 +77,8 @@ def solve_plan(method, params, start, target, **options):
     start, target : array_like, shape (12,)
     **options
         Passed to the method: switches, ramp_s, starts, seed, nodes, scheme, state_lower, state_upper,
-        energy_weight, guess, progress, max_iter (IPOPT iteration limit). Options a method does not use
+        energy_weight, guess, progress, max_iter (IPOPT iteration limit), workers (STPP: processes
+        solving the starts). Options a method does not use
         are ignored.
 
     Returns

@@ -38,21 +38,17 @@ violation in `message`; :meth:`NLPResult.to_plan` refuses to make a plan from it
 from __future__ import annotations
 
 import functools
-import hashlib
-import os
-import tempfile
 import time
-from pathlib import Path
 from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from odin_id.controls import ControlSignal, sampled_control
-from odin_id.fileio import cache_dir
 from odin_id.model import NU, NX, STATE_NAMES, rhs_function
 from odin_id.simulate import simulate
 from odin_id.thrusters import thrust_effort_matrix
+from planning.codegen import ccs_sparsity as _ccs, compiled
 from planning.switching import count_switchings
 
 __all__ = ["solve_nlp", "NLPResult", "SCHEMES", "SOLVERS", "STATE_SCALE", "default_time_guess"]
@@ -185,43 +181,9 @@ class NLPResult:
 
 
 # -- compiled stage derivatives -----------------------------------------------------------------
-def _cache_dir():
-    """Folder of the compiled stage functions (odin_id.fileio.cache_dir: $ODIN_CACHE_DIR/nlp or ~/.cache/odin/nlp)."""
-    return cache_dir("nlp")
-
-
-@functools.lru_cache(maxsize=None)
 def _compiled(fun):
-    """`fun` compiled to C (CasADi code generation, the system C compiler), or `fun` itself.
-
-    The shared library is cached by the SHA-256 of its source, so each stage function is compiled
-    once per machine (a few seconds); without a working compiler the SX virtual machine is used
-    (same numbers, about 7x slower per Hessian).
-    """
-    from odin_id.fmu.export import FmuBuildError, compile_binary
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{fun.name()}.c")
-        cg.add(fun)
-        cg.generate(tmp + os.sep)
-        # the shared build flags hide symbols by default: export the generated entry points
-        src = '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n' + \
-            Path(tmp, f"{fun.name()}.c").read_text()
-        Path(tmp, f"{fun.name()}.c").write_text(src)
-        digest = hashlib.sha256((src + ca.__version__).encode()).hexdigest()[:16]
-        lib = _cache_dir() / f"{fun.name()}_{digest}.so"
-        if not lib.is_file():
-            try:
-                lib.parent.mkdir(parents=True, exist_ok=True)
-                part = Path(tmp, lib.name)
-                compile_binary(tmp, [f"{fun.name()}.c"], part)
-                os.replace(part, lib) if lib.parent.stat().st_dev == part.stat().st_dev else \
-                    lib.write_bytes(part.read_bytes())
-            except (FmuBuildError, OSError):
-                return fun
-    try:
-        return ca.external(fun.name(), str(lib))
-    except RuntimeError:
-        return fun
+    """`fun` compiled to C once per machine (planning.codegen.compiled, cache folder "nlp"), or `fun`."""
+    return compiled(fun, "nlp")
 
 
 # -- the transcription ------------------------------------------------------------------------------
@@ -255,14 +217,6 @@ def _stage_functions(scheme):
             "jac_sp": jac.sparsity(),
             "hess": ca.Function(f"stage_hess_{scheme}", [z, lam_g, lam_f, par], [ca.vertcat(*hess.nonzeros())]),
             "hess_sp": hess.sparsity()}
-
-
-def _ccs(nrow, ncol, rows, cols):
-    """Sparsity of the triplets (rows, cols) and the permutation that puts their values in CCS order."""
-    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
-    order = np.lexsort((rows, cols))
-    colind = np.searchsorted(cols[order], np.arange(ncol + 1))
-    return ca.Sparsity(nrow, ncol, colind.tolist(), rows[order].tolist()), order
 
 
 @functools.lru_cache(maxsize=16)

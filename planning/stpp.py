@@ -15,15 +15,17 @@ Implementable plans: with ``ramp_s = r > 0`` the control of arc k ramps linearly
 to u_k during the first r seconds of the arc, exactly as ``odin_id.controls.arcs_control`` executes it, and
 every T_k >= r. The ramp is part of the optimised dynamics, so the plan reaches the target as executed.
 
-Transcription: multiple shooting with a node at each arc start, at each ramp end and every 5 RK4 steps of a
-hold. Each segment is integrated by fixed-step RK4 over normalised time (the step is the segment's free
-duration over its step count), built as one CasADi SX graph from ``odin_id.model.rhs_function()``: IPOPT
-gets exact first derivatives, and a limited-memory Hessian (measured cheaper than the exact Hessian of the
-RK4 chains, with fewer iterations). Explicit RK4 needs steps of at most ``_MAX_STEP_S``, which bounds each
-arc's duration by the step count. The multi-start runs on a coarse step count (cheap solves, each capped
-at ``_MAX_ITER`` iterations); the best local optimum is then polished with twice the steps (an MX graph:
-cheap to build, a few iterations) until the DOP853 re-simulation of the plan reaches the target within
-``check_tol``.
+Transcription: multiple shooting with a node at each arc start, at each ramp segment end and every 5 RK4
+steps of a hold. Each segment is integrated by fixed-step RK4 over normalised time (the step is the
+segment's free duration over its step count). The segment map and its Jacobian are SX functions built from
+``odin_id.model.rhs_function()`` and compiled to C once per machine (``planning.codegen``, cache "stpp");
+the NLP is a small MX graph of mapped calls of them, and IPOPT gets the constraint Jacobian assembled from
+the per-segment Jacobians (exact first derivatives) and a limited-memory Hessian. Explicit RK4 needs steps
+of at most ``_MAX_STEP_S``, which bounds each arc's duration by the step count. The starts are solved in up
+to 2 forked worker processes (each start's result depends only on its guess, so the outcome does not
+depend on the number of workers), each capped at ``_MAX_ITER`` iterations; the best local optimum is then
+polished with twice the shooting segments until the DOP853 re-simulation of the plan reaches the target
+within ``check_tol``.
 """
 from __future__ import annotations
 
@@ -39,6 +41,7 @@ from odin_id.controls import ControlSignal, arcs_control
 from odin_id.model import rhs_function
 from odin_id.simulate import simulate
 from odin_id.thrusters import thrust_effort_matrix
+from planning.codegen import ccs_sparsity as _ccs, compiled
 from planning.constraints import check_request
 from planning.plan import Arc, Plan
 
@@ -123,44 +126,86 @@ def final_state_error(x_final, target):
 # ---------------------------------------------------------------------------------------------------------
 # transcription
 
-def _segment_function(pvec, n_steps):
-    """casadi.Function seg(x0, ua, ub, T) -> (x(T), states after each step): RK4, u linear ua -> ub."""
+_RAMP_STEPS = 2              # RK4 steps of a ramp segment (a ramp has 1, 2, 4, ... segments)
+
+
+@functools.lru_cache(maxsize=None)
+def _segment_functions(kind, n_steps):
+    """RK4 over one shooting segment, and its Jacobian, as SX functions of z and the segment data q.
+
+    kind "hold": z = (x0 (12), u (6), T (1)), u held for T seconds; q = model vector (27).
+    kind "ramp": z = (x0, ua (6), ub (6)); q = (model vector, sa, sb, r): the piece s in [sa, sb] of a
+    ramp of r seconds on which u = ua + s (ub - ua).
+    Output y: the end state, then the states after steps 1 .. n - 1 (for state bounds between nodes).
+    Returns (fun, jac, jac_sparsity); jac gives the nonzeros of dy/dz.
+    """
     f = rhs_function()
     x0 = ca.SX.sym("x0", 12)
-    ua = ca.SX.sym("ua", 6)
-    ub = ca.SX.sym("ub", 6)
-    T = ca.SX.sym("T")
-    p = ca.DM(pvec)
+    if kind == "hold":
+        u = ca.SX.sym("u", 6)
+        T = ca.SX.sym("T")
+        q = ca.SX.sym("q", 27)
+        z = ca.vertcat(x0, u, T)
+        ua = ub = u
+        sa, sb = 0.0, 1.0
+    else:
+        ua, ub = ca.SX.sym("ua", 6), ca.SX.sym("ub", 6)
+        q = ca.SX.sym("q", 30)
+        z = ca.vertcat(x0, ua, ub)
+        sa, sb, T = q[27], q[28], q[29] * (q[28] - q[27])
+    p = q[:27]
     h = T / n_steps
-    x = x0
-    xs = []
+    x, inner = x0, []
     for i in range(n_steps):
-        u0 = ua + (i / n_steps) * (ub - ua)
-        u1 = ua + ((i + 1) / n_steps) * (ub - ua)
+        s0, s1 = sa + (sb - sa) * i / n_steps, sa + (sb - sa) * (i + 1) / n_steps
+        u0, u1 = ua + s0 * (ub - ua), ua + s1 * (ub - ua)
         um = 0.5 * (u0 + u1)
         k1 = f(x, u0, p)
         k2 = f(x + 0.5 * h * k1, um, p)
         k3 = f(x + 0.5 * h * k2, um, p)
         k4 = f(x + h * k3, u1, p)
         x = x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        xs.append(x)
-    return ca.Function("seg", [x0, ua, ub, T], [x, ca.horzcat(*xs)])
+        inner.append(x)
+    y = ca.vertcat(x, *inner[:-1])
+    jac = ca.jacobian(y, z)
+    name = f"stpp_{kind}{n_steps}"
+    return (ca.Function(name, [z, q], [y]), ca.Function(name + "_jac", [z, q], [ca.vertcat(*jac.nonzeros())]),
+            jac.sparsity())
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled_segments(kinds):
+    """{kind: (fun, jac)} compiled to C (planning.codegen, cache "stpp"): the first build on a machine
+    runs the compilers two at a time (about half a minute for the hold Jacobian); later ones load them."""
+    from concurrent.futures import ThreadPoolExecutor
+    funs = [(kind, i, f) for kind, steps in kinds for i, f in enumerate(_segment_functions(kind, steps)[:2])]
+    funs.sort(key=lambda t: -t[2].n_instructions())
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        built = list(pool.map(lambda t: compiled(t[2], "stpp"), funs))
+    out = {kind: [None, None] for kind, _ in kinds}
+    for (kind, i, _), f in zip(funs, built):
+        out[kind][i] = f
+    return {k: tuple(v) for k, v in out.items()}
 
 
 @dataclass(frozen=True)
 class _Layout:
     """Decision vector w = [hold times (K), scaled controls (K*6), node states (n_nodes*12)].
 
-    Arc k is a ramp segment (if ramp_s > 0) then `shoot` hold segments of equal length; a node sits at
-    the start of each segment, and the last node is the end state.
+    Arc k is `ramp_seg` ramp segments (if ramp_s > 0) then `shoot` hold segments of equal length; a node
+    sits at the start of each segment, and the last node is the end state.
     """
     K: int
-    ramp: bool
+    ramp_seg: int
     shoot: int
 
     @property
+    def ramp(self):
+        return self.ramp_seg > 0
+
+    @property
     def seg_per_arc(self):
-        return self.shoot + (1 if self.ramp else 0)
+        return self.shoot + self.ramp_seg
 
     @property
     def n_nodes(self):
@@ -178,61 +223,117 @@ class _Layout:
 class _Transcription:
     """The STPP NLP for one (params, K, ramp, mesh, bounds, energy weight); built once, solved many times.
 
-    mesh = (RK4 steps of a ramp, shooting segments per hold, RK4 steps per shooting segment).
+    mesh = (ramp segments per ramp, hold segments per arc): a ramp segment has ``_RAMP_STEPS`` RK4 steps,
+    a hold segment ``_STEPS_PER_SEGMENT``. The segment functions and their Jacobians are compiled to C
+    once per machine (planning.codegen, cache "stpp"); the NLP is an MX graph of mapped calls of them,
+    and IPOPT gets the constraint Jacobian assembled from the per-segment Jacobians (exact first
+    derivatives; limited-memory Hessian), so building it costs milliseconds whatever the mesh.
     """
 
-    def __init__(self, params, K, ramp_s, mesh, state_lower, state_upper, energy_weight, ipopt_options,
-                 symbolic="SX"):
+    def __init__(self, params, K, ramp_s, mesh, state_lower, state_upper, energy_weight, ipopt_options):
         self.K, self.ramp_s = K, float(ramp_s)
-        ramp_steps, shoot, per_seg = mesh
-        self.lay = lay = _Layout(K, ramp_s > 0, shoot)
-        self.max_hold_s = shoot * per_seg * _MAX_STEP_S
+        ramp_seg, shoot = (int(mesh[0]) if ramp_s > 0 else 0), int(mesh[1])
+        self.lay = lay = _Layout(K, ramp_seg, shoot)
+        self.max_hold_s = shoot * _STEPS_PER_SEGMENT * _MAX_STEP_S
         lo, hi = (np.asarray(b, float) for b in params.control_bounds)
         self.u_lo, self.u_hi = lo, hi
         self.pvec = pvec = params.to_vector()
-        seg_r = _segment_function(pvec, ramp_steps) if lay.ramp else None
-        seg_h = _segment_function(pvec, per_seg)
-        # SX: one flat expression graph, cheap to evaluate (the multi-start); MX: calls of the segment
-        # functions, cheap to build (the polish, a few iterations on a finer grid)
-        w = getattr(ca, symbolic).sym("w", lay.size)
-        hold = w[0:K] * _T_SCALE                         # hold time of each arc [s] (arc = ramp + hold)
-        v = ca.reshape(w[K:7 * K], 6, K)                 # scaled controls in [-1, 1]
-        U = [ca.DM(lo) + ca.DM((hi - lo) / 2) * (v[:, k] + 1) for k in range(K)]
-        g, g_inner = [], []
-        Wm = ca.DM(thrust_effort_matrix(params))
-        energy = 0
-        prev = ca.DM.zeros(6)
-        j = 0
-        for k in range(K):
-            if lay.ramp:
-                xe, inner = seg_r(w[lay.node(j)], prev, U[k], self.ramp_s)
-                g.append(w[lay.node(j + 1)] - xe)
-                g_inner.append(inner[:, :-1])
-                energy += self.ramp_s / 3 * (ca.bilin(Wm, prev, prev) + ca.bilin(Wm, prev, U[k])
-                                             + ca.bilin(Wm, U[k], U[k]))
-                j += 1
-            for _ in range(shoot):
-                xe, inner = seg_h(w[lay.node(j)], U[k], U[k], hold[k] / shoot)
-                g.append(w[lay.node(j + 1)] - xe)
-                g_inner.append(inner[:, :-1])
-                j += 1
-            energy += hold[k] * ca.bilin(Wm, U[k], U[k])
-            prev = U[k]
-        total = ca.sum1(hold) + K * self.ramp_s
         self.state_lower = np.full(12, -np.inf) if state_lower is None else np.asarray(state_lower, float)
         self.state_upper = np.full(12, np.inf) if state_upper is None else np.asarray(state_upper, float)
         finite = np.flatnonzero(np.isfinite(self.state_lower) | np.isfinite(self.state_upper))
         finite = finite[finite != 4] if not (np.isfinite(self.state_lower[4]) and
                                              self.state_lower[4] > -1.5) else finite
-        gg = [ca.vertcat(*g)]
-        lbg, ubg = [np.zeros(gg[0].shape[0])], [np.zeros(gg[0].shape[0])]
-        inner = ca.horzcat(*[m for m in g_inner if m.shape[1] > 0]) if any(m.shape[1] for m in g_inner) else None
-        if finite.size and inner is not None:     # keep the RK states between nodes inside the box too
-            n_in = inner.shape[1]
-            gg.append(ca.vec(inner[finite.tolist(), :]))
-            lbg.append(np.tile(self.state_lower[finite], n_in))
-            ubg.append(np.tile(self.state_upper[finite], n_in))
+        rows = [int(i) for i in finite]
+        w = ca.MX.sym("w", lay.size)
+        hold = w[0:K] * _T_SCALE                         # hold time of each arc [s] (arc = ramp + hold)
+        v = ca.reshape(w[K:7 * K], 6, K)                 # scaled controls in [-1, 1]
+        half = (hi - lo) / 2
+        U = [ca.DM(lo) + ca.DM(half) * (v[:, k] + 1) for k in range(K)]
+        # segments: (kind, node j, arc k); their inputs z and the columns of w each z entry depends on
+        segs = {"hold": [], "ramp": []}
+        j = 0
+        for k in range(K):
+            for i in range(lay.ramp_seg):
+                segs["ramp"].append((j, k, i))
+                j += 1
+            for _ in range(shoot):
+                segs["hold"].append((j, k, None))
+                j += 1
+        vcol = lambda k: K + 6 * k + np.arange(6)
+        node_col = lambda j: 7 * K + 12 * j + np.arange(12)
+        g_parts, gc_parts, lbg, ubg, trip_r, trip_c, vals = [], [], [], [], [], [], []
+        row0 = 0
+        kinds = [(kind, steps) for kind, steps in (("ramp", _RAMP_STEPS), ("hold", _STEPS_PER_SEGMENT))
+                 if segs[kind]]
+        fast = _compiled_segments(tuple(kinds))
+        for kind, steps in kinds:
+            items = segs[kind]
+            fun, jac, sp = _segment_functions(kind, steps)
+            # g itself on CasADi's virtual machine (differentiable: IPOPT's final multiplier computation);
+            # the compiled copies serve the IPOPT iterations (constraint values and Jacobian)
+            func, jac = fast[kind]
+            out_rows = list(range(12)) + [12 + 12 * i + r for i in range(steps - 1) for r in rows]
+            n_out = len(out_rows)
+            Z, Q, cols, scale = [], [], [], []
+            for (j, k, i) in items:
+                if kind == "hold":
+                    Z.append(ca.vertcat(w[lay.node(j)], U[k], hold[k] / shoot))
+                    cols.append(np.r_[node_col(j), vcol(k), k])
+                    scale.append(np.r_[np.ones(12), half, _T_SCALE / shoot])
+                    Q.append(pvec)
+                else:
+                    prev = U[k - 1] if k > 0 else ca.DM.zeros(6)
+                    Z.append(ca.vertcat(w[lay.node(j)], prev, U[k]))
+                    cols.append(np.r_[node_col(j), vcol(k - 1) if k > 0 else np.full(6, -1), vcol(k)])
+                    scale.append(np.r_[np.ones(12), half, half])
+                    Q.append(np.r_[pvec, i / lay.ramp_seg, (i + 1) / lay.ramp_seg, self.ramp_s])
+            n = len(items)
+            Zm = ca.horzcat(*Z)
+            Qm = ca.DM(np.column_stack(Q))
+            nxt = ca.horzcat(*[w[lay.node(j + 1)] for (j, _, _) in items])
+            for parts, f_ in ((g_parts, fun), (gc_parts, func)):
+                Y = f_.map(n)(Zm, Qm)
+                parts.append(ca.vec(ca.vertcat(nxt - Y[:12, :], Y[out_rows[12:], :])))
+            eq = np.zeros(12)
+            lbg.append(np.tile(np.r_[eq, np.tile(self.state_lower[list(rows)], steps - 1)], n))
+            ubg.append(np.tile(np.r_[eq, np.tile(self.state_upper[list(rows)], steps - 1)], n))
+            # Jacobian: -dY_end/dz and +dY_inner/dz, through the (linear) map w -> z; +I at the next node
+            jr, jc = sp.get_triplet()
+            where = np.full(12 * steps, -1)
+            where[out_rows] = np.arange(n_out)
+            jr, jc = where[np.asarray(jr)], np.asarray(jc)       # row in the segment's constraints, or -1
+            sign = np.where(jr < 12, -1.0, 1.0)
+            J = ca.vec(jac.map(n)(Zm, Qm))
+            r_all, c_all, s_all = [], [], []
+            for q, (j, k, i) in enumerate(items):
+                r_all.append(np.where(jr >= 0, row0 + q * n_out + jr, -1))
+                c_all.append(np.where(jr >= 0, cols[q][jc], -1))
+                s_all.append(sign * scale[q][jc])
+                trip_r.append(row0 + q * n_out + np.arange(12))
+                trip_c.append(node_col(j + 1))
+            r_all, c_all, s_all = np.concatenate(r_all), np.concatenate(c_all), np.concatenate(s_all)
+            keep = np.flatnonzero(c_all >= 0)     # unused inner rows; the first ramp starts from the constant 0
+            vals.append((J[keep.tolist()] * ca.DM(s_all[keep]), r_all[keep], c_all[keep]))
+            row0 += n * n_out
+        g = ca.vertcat(*g_parts)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
+        ones_r, ones_c = np.concatenate(trip_r), np.concatenate(trip_c)
+        rr = np.concatenate([r for _, r, _ in vals] + [ones_r])
+        cc = np.concatenate([c for _, _, c in vals] + [ones_c])
+        sp_j, order = _ccs(row0, lay.size, rr, cc)
+        jv = ca.vertcat(*[x for x, _, _ in vals], ca.DM.ones(ones_r.size))
+        jac_g = ca.MX(sp_j, jv[order.tolist()])
+        par = ca.MX.sym("p", 0)
+        Wm = ca.DM(thrust_effort_matrix(params))
+        energy = 0
+        prev = ca.DM.zeros(6)
+        for k in range(K):
+            if lay.ramp:
+                energy += self.ramp_s / 3 * (ca.bilin(Wm, prev, prev) + ca.bilin(Wm, prev, U[k])
+                                             + ca.bilin(Wm, U[k], U[k]))
+            energy += hold[k] * ca.bilin(Wm, U[k], U[k])
+            prev = U[k]
+        total = ca.sum1(hold) + K * self.ramp_s
         obj = total + energy_weight * energy
         opts = {"ipopt.print_level": 0, "print_time": False, "show_eval_warnings": False, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-9,
@@ -241,7 +342,13 @@ class _Transcription:
                 "ipopt.mu_strategy": "adaptive",
                 "ipopt.constr_viol_tol": 1e-9}
         opts.update({k if "." in k else "ipopt." + k: val for k, val in (ipopt_options or {}).items()})
-        self.solver = ca.nlpsol("stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gg)}, opts)
+        opts["jac_g"] = self.jac_g = ca.Function("nlp_jac_g", [w, par], [ca.vertcat(*gc_parts), jac_g],
+                                                 ["x", "p"], ["g", "jac_g_x"])
+        self.g_reference = ca.Function("g_reference", [w], [g])      # the same g on CasADi's VM (tests)
+        # no_nlp_grad: the compiled segment functions have no derivatives of their own (the final
+        # multipliers of x and p, which need them, are not used)
+        opts["no_nlp_grad"] = True
+        self.solver = ca.nlpsol("stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gc_parts), "p": par}, opts)
         self.eval_parts = ca.Function("parts", [w], [total, energy])
 
     def bounds(self, start, target):
@@ -261,8 +368,8 @@ class _Transcription:
         """Time [s] of each node for arc `durations`."""
         t, out = 0.0, [0.0]
         for d in durations:
-            if self.lay.ramp:
-                t += self.ramp_s
+            for _ in range(self.lay.ramp_seg):
+                t += self.ramp_s / self.lay.ramp_seg
                 out.append(t)
             h = (d - self.ramp_s) / self.lay.shoot
             for _ in range(self.lay.shoot):
@@ -302,16 +409,15 @@ class _Transcription:
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_transcription(params, K, ramp_s, mesh, lower, upper, energy_weight, ipopt_items, symbolic):
+def _cached_transcription(params, K, ramp_s, mesh, lower, upper, energy_weight, ipopt_items):
     return _Transcription(params, K, ramp_s, mesh, None if lower is None else np.array(lower),
-                          None if upper is None else np.array(upper), energy_weight, dict(ipopt_items), symbolic)
+                          None if upper is None else np.array(upper), energy_weight, dict(ipopt_items))
 
 
-def _transcription(params, K, ramp_s, mesh, lower=None, upper=None, energy_weight=0.0, ipopt_options=None,
-                   symbolic="SX"):
+def _transcription(params, K, ramp_s, mesh, lower=None, upper=None, energy_weight=0.0, ipopt_options=None):
     key = lambda b: None if b is None else tuple(float(v) for v in np.asarray(b, float))
     return _cached_transcription(params, K, float(ramp_s), tuple(mesh), key(lower), key(upper),
-                                 float(energy_weight), tuple(sorted((ipopt_options or {}).items())), symbolic)
+                                 float(energy_weight), tuple(sorted((ipopt_options or {}).items())))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -490,7 +596,7 @@ def _check(plan, params):
 
 def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, state_lower=None,
                state_upper=None, energy_weight=0.0, guess=None, *, check_tol=1e-3, progress=False,
-               ipopt_options=None, steps=None):
+               ipopt_options=None, steps=None, workers=None):
     """Time-optimal plan with `switches` switchings of piecewise-constant controls (STPP_p).
 
     Parameters
@@ -523,6 +629,9 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
         shooting segments of 5 steps). Default: 2 per ramp and 1.25 per second of the longest guessed arc
         per hold, at least 10. Each step is at most 1.5 s long (explicit RK4 stability), which bounds each
         arc's duration; the polish doubles the steps until the DOP853 check passes.
+    workers : int, optional
+        Processes solving the starts (forked, each solves whole starts; the results do not depend on
+        it). Default: 2 where the OS can fork and there are 2 cores, else 1 (in this process).
 
     Returns
     -------
@@ -554,21 +663,9 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
         longest = max(float(np.max(gs[0])) for gs in guesses)
         steps = (2, max(10, int(math.ceil(1.25 * longest))))     # about 0.8 s per step on the longest arc
     shoot = max(1, int(math.ceil(steps[1] / _STEPS_PER_SEGMENT)))
-    mesh = (int(steps[0]), shoot, _STEPS_PER_SEGMENT)
+    mesh = (max(1, int(math.ceil(steps[0] / _RAMP_STEPS))), shoot)
     tr = build(mesh=mesh)
-    iterator = range(len(guesses))
-    if progress:
-        from tqdm import tqdm
-        iterator = tqdm(iterator, desc=f"STPP_{p} starts", unit="start", leave=False, disable=None)
-    results = []
-    iters = 0
-    for j in iterator:
-        d, c = guesses[j]
-        states = _guess_states(tr, d, c, start, target)
-        w, status, it, viol = tr.solve(tr.pack(d, c, states), start, target)
-        iters += it
-        T = float(np.asarray(tr.eval_parts(w)[0]).item()) if _usable(status, viol) else math.nan
-        results.append((w, status, viol, T))
+    results, iters = _solve_starts(tr, guesses, start, target, workers, progress, f"STPP_{p} starts")
     times = tuple(r[3] for r in results)
     stats = tuple(r[1] for r in results)
     ok = [j for j, r in enumerate(results) if _usable(r[1], r[2])]
@@ -592,8 +689,8 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
         if done or level == _POLISH_LEVELS:
             break
         level += 1
-        fine = (mesh[0] * 2 ** level, shoot, mesh[2] * 2 ** level)
-        trf = build(mesh=fine, symbolic="MX", ipopt_options={"max_iter": 3 * _MAX_ITER, **(ipopt_options or {})})
+        fine = (mesh[0] * 2 ** level, shoot * 2 ** level)
+        trf = build(mesh=fine, ipopt_options={"max_iter": 3 * _MAX_ITER, **(ipopt_options or {})})
         states = _simulated_states(trf, plan, params)
         wf, st, it, vf = trf.solve(trf.pack(durations, controls, states), start, target)
         iters += it
@@ -606,8 +703,10 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     total, energy = (float(np.asarray(v).item()) for v in tr.eval_parts(w))
     good = chk["final_state_error"] <= check_tol and status in _OK_STATUS
     plan = plan.replace(solver={"starts": len(results), "best_start": jbest, "status": status, "seed": int(seed),
-                                "rk4_steps": {"ramp": fine[0], "hold": fine[1] * fine[2]},
+                                "rk4_steps": {"ramp": fine[0] * _RAMP_STEPS if ramp_s > 0 else 0,
+                                              "hold": fine[1] * _STEPS_PER_SEGMENT},
                                 "iterations": iters, "wall_s": wall,
+                                "workers": _worker_count(workers, len(results)),
                                 "energy_weight": float(energy_weight), "energy_N2s": energy,
                                 "start_times_s": [None if math.isnan(v) else v for v in times]},
                         check=chk)
@@ -615,9 +714,69 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
            f"({len(ok)} usable); DOP853 final-state error {chk['final_state_error']:.2g}")
     if not good:
         msg += (f" exceeds check_tol = {check_tol:g}" if status in _OK_STATUS else
-                f"; the polish with {fine[1] * fine[2]} RK4 steps per hold failed: {status}")
+                f"; the polish with {fine[1] * _STEPS_PER_SEGMENT} RK4 steps per hold failed: {status}")
     return STPPResult(good, status if good else "inaccurate", msg, plan.final_time_s, plan, wall, len(results),
                       jbest, times, stats, iters, viol, chk, energy)
+
+
+_WORK = None     # (transcription, guesses, start, target) of the running multi-start, for forked workers
+
+
+def _solve_start(j):
+    """Solve start `j` of ``_WORK``: (w, IPOPT status, constraint violation, final time or nan, iterations)."""
+    tr, guesses, start, target = _WORK
+    d, c = guesses[j]
+    states = _guess_states(tr, d, c, start, target)
+    w, status, it, viol = tr.solve(tr.pack(d, c, states), start, target)
+    T = float(np.asarray(tr.eval_parts(w)[0]).item()) if _usable(status, viol) else math.nan
+    return w, status, viol, T, it
+
+
+def _worker_count(workers, n):
+    """Worker processes of a multi-start: `workers`, or (None) up to 2 where the OS can fork; 1 = in process."""
+    import multiprocessing
+    import os
+    if workers is None:
+        workers = 2 if "fork" in multiprocessing.get_all_start_methods() else 1
+        workers = min(workers, os.cpu_count() or 1)
+    workers = int(workers)
+    if workers < 1:
+        raise ValueError(f"`workers` must be >= 1, got {workers}")
+    return min(workers, n)
+
+
+def _solve_starts(tr, guesses, start, target, workers, progress, desc):
+    """Every start solved (in `workers` forked processes, or in this one); results in start order.
+
+    Each start's result depends only on its own guess, so it does not depend on the number of workers
+    or on which worker ran it. Returns (list of (w, status, violation, T), total iterations).
+    """
+    global _WORK
+    n = len(guesses)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n, desc=desc, unit="start", leave=False, disable=None)
+    _WORK = (tr, guesses, start, target)
+    try:
+        nw = _worker_count(workers, n)
+        if nw == 1:
+            out = []
+            for j in range(n):
+                out.append(_solve_start(j))
+                bar is not None and bar.update()
+        else:
+            import multiprocessing
+            with multiprocessing.get_context("fork").Pool(nw) as pool:
+                out = []
+                for r in pool.imap(_solve_start, range(n)):
+                    out.append(r)
+                    bar is not None and bar.update()
+    finally:
+        _WORK = None
+        if bar is not None:
+            bar.close()
+    return [r[:4] for r in out], int(sum(r[4] for r in out))
 
 
 def _usable(status, violation):

@@ -175,17 +175,18 @@ def test_compiled_stage_function_matches_the_sx_one(tmp_path, monkeypatch, rng):
     import shutil
 
     import planning.nlp as nlp
+    from planning.codegen import compiled
     if not (shutil.which("gcc") or shutil.which("cc")):
         pytest.skip("no C compiler")
     monkeypatch.setenv("ODIN_CACHE_DIR", str(tmp_path))
     fun = nlp._stage_functions("heun")["jac"]
-    nlp._compiled.cache_clear()
+    compiled.cache_clear()
     comp = nlp._compiled(fun)
     assert comp.class_name() == "External"
     assert list((tmp_path / "nlp").glob("stage_jac_heun_*.so"))
     z, p = rng.uniform(-1, 1, 19), rng.uniform(0.5, 1.5, fun.size1_in(1))
     np.testing.assert_allclose(np.asarray(comp(z, p)), np.asarray(fun(z, p)), rtol=1e-12, atol=1e-12)
-    nlp._compiled.cache_clear()
+    compiled.cache_clear()
 
 
 def test_state_box_is_respected(table2, short_heun):

@@ -98,3 +98,44 @@ def test_pool_box_keeps_the_trajectory_inside(table2):
     xb = simulate(boxed.plan.control_signal(), table2, x0=boxed.plan.start).x
     assert np.all(xb[:, 2] > -0.0105) and np.all(xb[:, 2] < 0.0105)
     assert boxed.final_time_s >= free.final_time_s - 1e-6
+
+
+def test_results_do_not_depend_on_worker_processes(table2):
+    tgt = [1.0, 0.5, 0.3, 0, 0, 0] + [0] * 6
+    a = solve_stpp(table2, np.zeros(12), tgt, switches=2, ramp_s=0.9, starts=3, seed=1, workers=1)
+    b = solve_stpp(table2, np.zeros(12), tgt, switches=2, ramp_s=0.9, starts=3, seed=1, workers=2)
+    assert a.success and b.success
+    assert b.plan.solver["workers"] == 2 and a.plan.solver["workers"] == 1
+    assert np.array_equal(np.array(a.start_times_s), np.array(b.start_times_s), equal_nan=True)
+    assert [x.duration_s for x in a.plan.arcs] == [x.duration_s for x in b.plan.arcs]
+    assert [x.control for x in a.plan.arcs] == [x.control for x in b.plan.arcs]
+    with pytest.raises(ValueError, match="workers"):
+        solve_stpp(table2, np.zeros(12), tgt, switches=2, starts=2, workers=0)
+
+
+@pytest.mark.parametrize("ramp", [0.0, 0.9])
+def test_assembled_constraint_jacobian_matches_finite_differences(table2, rng, ramp):
+    # the Jacobian handed to IPOPT is assembled from compiled per-segment Jacobians through the map from the
+    # decision vector to the segment inputs; central differences of the constraints (on CasADi's VM) check it
+    from planning.constraints import PoolBox, state_bounds
+    from planning.stpp import _Transcription
+    lo, hi = state_bounds(PoolBox((-5, -5, -1), (5, 5, 3)))
+    tr = _Transcription(table2, 3, ramp, (2, 2), lo, hi, 0.0, None)
+    w = np.concatenate([rng.uniform(0.1, 0.5, 3), rng.uniform(-0.9, 0.9, 18),
+                        rng.uniform(-0.2, 0.2, tr.lay.size - 21)])
+    g, J = (np.asarray(_dense(v)) for v in tr.jac_g(w, []))
+    g_ref = np.asarray(tr.g_reference(w)).ravel()
+    np.testing.assert_allclose(g.ravel(), g_ref, rtol=1e-12, atol=1e-12)
+    assert J.shape == (g_ref.size, tr.lay.size) and g_ref.size > 12 * (tr.lay.n_nodes - 1)  # inner-state rows too
+    h = 1e-6
+    fd = np.empty_like(J)
+    for i in range(w.size):
+        e = np.zeros_like(w)
+        e[i] = h
+        fd[:, i] = (np.asarray(tr.g_reference(w + e)).ravel() - np.asarray(tr.g_reference(w - e)).ravel()) / (2 * h)
+    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(fd).max()))
+
+
+def _dense(v):
+    import casadi as ca
+    return ca.DM(v).full()

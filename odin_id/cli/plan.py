@@ -56,6 +56,8 @@ def register(sub):
     p.add_argument("--max-attitude", nargs=3, type=float, default=None, metavar=("PHI", "THETA", "PSI"),
                    help="bounds on |phi|, |theta|, |psi| [rad]; 0 leaves an angle free")
     p.add_argument("--max-iter", type=int, default=None, help="IPOPT iteration limit per solve")
+    p.add_argument("--workers", type=int, default=None,
+                   help="STPP: processes solving the starts (default 2 where possible; the result does not depend on it)")
     p.add_argument("--params", metavar="P.toml", help="vehicle parameters (default: packaged Table 2)")
     p.add_argument("--out", metavar="plan.json", default=None,
                    help="output file (default plan.json; pareto.csv with --pareto)")
@@ -95,7 +97,7 @@ def run(args):
         raise ValueError(f"--starts must be >= 1, got {starts}")
     opts = dict(switches=args.switches, ramp_s=args.ramp, starts=starts, seed=args.seed, nodes=args.nodes,
                 scheme=args.scheme, state_lower=lower, state_upper=upper, energy_weight=args.energy_weight,
-                progress=True, max_iter=args.max_iter)
+                progress=True, max_iter=args.max_iter, workers=args.workers)
     if args.pareto:
         return _pareto(args, params, start, target, opts)
     if args.start_from_nlp:
