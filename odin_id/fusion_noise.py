@@ -46,7 +46,7 @@ _AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 # the search, in decades of (lambda = q / s^2, q_fast / q, variance ratio): (half span, step)
 _COARSE_1 = ((5.0, 0.5),)                       # one channel
 _COARSE_2 = ((4.0, 0.5), None, (3.0, 0.5))      # two channels
-_COARSE_FAST = (None, (3.0, 0.5), None)         # the fast regime, at the coarse optimum
+_COARSE_FAST = ((3.0, 0.5), (3.0, 0.5), None)   # then both regimes' jerk, at the variance ratio found
 _FINE_STEP = {1: 0.1, 2: 0.125, 3: 0.25}        # fine grid: +-0.5 decade around the optimum
 
 
@@ -78,6 +78,9 @@ class NoiseEstimate:
         Wall time of the estimation [s].
     jerk_fast : dict
         Axis name -> jerk density of its fast regime (yaw while spinning), when it has one.
+    at_bound : dict
+        Axis name -> which parameter's likelihood was largest at the end of its search (the
+        estimate is taken there: poorly determined by the data).
     """
     success: bool
     status: int
@@ -93,6 +96,7 @@ class NoiseEstimate:
     loglik: dict = field(default_factory=dict)
     seconds: float = 0.0
     jerk_fast: dict = field(default_factory=dict)
+    at_bound: dict = field(default_factory=dict)
 
     def apply(self, channels):
         """The channels (fusion tuples) with their sigma scaled to the estimated noise."""
@@ -120,7 +124,7 @@ class NoiseEstimate:
         return {"method": "maximum likelihood over the Kalman innovations (profile over the scale, "
                           "vectorised log grid + quadratic refinement); yaw jerk_fast: while the IMU yaw is rate limited",
                 "success": self.success, "message": self.message, "channels": ch, "process": proc,
-                "kept_default": dict(self.kept_default), "windows_s": [list(map(float, w)) for w in self.windows_s],
+                "kept_default": dict(self.kept_default), "at_search_bound": dict(self.at_bound), "windows_s": [list(map(float, w)) for w in self.windows_s],
                 "loglik": self.loglik, "seconds": float(self.seconds)}
 
 
@@ -388,9 +392,9 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
     Returns
     -------
     NoiseEstimate
-        ``success`` False (and the defaults kept) when no axis had enough data; an axis whose
-        likelihood is maximal at the edge of the search (its jerk or variance ratio not determined
-        by the data) keeps its defaults, named in ``kept_default``.
+        ``success`` False (and the defaults kept) when no axis had enough data; an axis without
+        enough samples or with a degenerate likelihood (constant data) keeps its defaults, named in
+        ``kept_default``; a maximum at the edge of the search is taken there and named in ``at_bound``.
     """
     t_start = time.perf_counter()
     jerk = np.asarray(jerk, float)
@@ -408,7 +412,7 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
     windows = _windows(float(t_range[0]), float(t_range[1]), float(max_data_s), int(n_windows))
     sd = dict(default_sd)
     q = jerk.copy()
-    q_fast, samples, rejected, kept, loglik = {}, {}, {}, {}, {}
+    q_fast, samples, rejected, kept, loglik, at_bound = {}, {}, {}, {}, {}, {}
     per_axis = {}
     for c in chans:
         if c[1].size:
@@ -421,16 +425,16 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
         groups.setdefault(key, []).append(a)
     for axes in groups.values():
         _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen,
-                        sd, q, q_fast, samples, rejected, kept, loglik)
+                        sd, q, q_fast, samples, rejected, kept, loglik, at_bound)
     ok = any(_AXES[a] not in kept for a in per_axis)
     msg = "ok" if ok else "no axis had enough data to estimate its noise: " + "; ".join(
         f"{a}: {why}" for a, why in kept.items())
     return NoiseEstimate(ok, 0 if ok else 1, msg, sd, q, default_sd, jerk.copy(), samples, rejected, kept,
-                         windows, loglik, time.perf_counter() - t_start, q_fast)
+                         windows, loglik, time.perf_counter() - t_start, q_fast, at_bound)
 
 
 def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen,
-                    sd, q, q_fast, samples, rejected, kept, loglik):
+                    sd, q, q_fast, samples, rejected, kept, loglik, at_bound):
     """Estimate the stacked axes of one group in place (see :func:`estimate_noise`)."""
     cs0 = per_axis[axes[0]]
     inwin = [sum(int(np.sum((c[1] >= a) & (c[1] <= b))) for a, b in windows) for c in cs0]
@@ -464,12 +468,23 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
     live = list(range(len(axes)))
     ll_def = {}
     for k, dims in enumerate(stages):
-        offs = _offsets(dims)
+        grid = _offsets(dims)
+        offs = grid.copy()
+        if k == 1:                   # both regimes' jerk on their own axes: fast = slow + offs[:, 1]
+            offs[:, 1] -= offs[:, 0]
         centre = int(np.argmin(np.sum(offs ** 2, axis=1)))
         evk = dict(ev, Z=ev["Z"][:, live])
-        nis, lS, n, _, _ = _filter_pass(evk, _members(base[live], offs), gate_sigma, [centre] * len(live),
-                                        ref_s2, gate_reopen)
+        mem = _members(base[live], offs)
+        nis, lS, n, rej, _ = _filter_pass(evk, mem, gate_sigma, [centre] * len(live), ref_s2, gate_reopen)
         ll, s2 = profile_loglik(nis, lS, n)
+        if k == 0 and np.any(rej.sum(axis=1) > 0.01 * ev["t"].size):
+            # the defaults are far off (their gate cut real noise): gate at the ungated optimum instead
+            nis, lS, n, _, _ = _filter_pass(evk, mem)
+            llu, s2u = profile_loglik(nis, lS, n)
+            jb = [int(np.nanargmax(np.where(np.isfinite(r_), r_, -np.inf))) if np.isfinite(r_).any() else centre
+                  for r_ in llu]
+            nis, lS, n, rej, _ = _filter_pass(evk, mem, gate_sigma, jb, s2u[np.arange(len(live)), jb], gate_reopen)
+            ll, s2 = profile_loglik(nis, lS, n)
         nxt, nxt_s2 = [], []
         for i, d in enumerate(live):
             a = axes[d]
@@ -479,11 +494,11 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
             if k == 0:
                 ll_def[d] = float(ll[i, centre])
             jb = int(np.argmax(ll[i]))
-            edge = _at_edge(offs[jb], dims)
-            if edge:
-                kept[_AXES[a]] = ("likelihood largest at the end of the search for the " + ", ".join(edge)
-                                  + ": not determined by the data, defaults kept")
-                continue
+            edge = _at_edge(grid[jb], dims)
+            if edge:                 # a maximum on the boundary: taken there (and refined), reported
+                at_bound[_AXES[a]] = ("likelihood largest at the end of the search for the " + ", ".join(edge)
+                                      + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the previous "
+                                      "value): poorly determined by the data")
             base[d] += offs[jb]
             nxt.append(d)
             nxt_s2.append(s2[i, jb])

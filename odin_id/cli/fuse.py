@@ -85,6 +85,8 @@ def _print_noise_estimate(ne):
         print(f"    {name:14s} sd {k * c['sd']:7.3f} {u:3s} (default {k * c['default_sd']:7.3f} {u}) {state}")
     for axis, p in ne["process"].items():
         state = "" if p["estimated"] else "   not estimated (default kept)"
+        if "jerk_fast" in p:
+            state += f"; while spinning (IMU rate limited) {p['jerk_fast']:.3g}"
         print(f"    jerk {axis:9s} {p['jerk']:10.3g} {p['unit']:9s} (default {p['default_jerk']:.3g}){state}")
-    for axis, why in ne["kept_default"].items():
+    for axis, why in list(ne["kept_default"].items()) + list(ne.get("at_search_bound", {}).items()):
         print(f"    {axis}: {why}")
