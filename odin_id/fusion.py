@@ -43,6 +43,7 @@ __all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes"
 _DEG = np.pi / 180.0
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 _ANGLE_CHANNELS = ("imu_roll", "imu_pitch", "imu_yaw", "video_heading")
+_NOT_NUMBERS = ("estimate_noise", "estimate_axes")
 _POS_COLS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
 _BODY_COLS = ("u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
 _ACC_COLS = ("du_mps2", "dv_mps2", "dw_mps2", "dp_radps2", "dq_radps2", "dr_radps2")
@@ -91,6 +92,9 @@ class FusionNoise:
     estimate_noise : bool, default False
         Estimate the channel noises and jerk densities from the data (maximum likelihood,
         docs/fusion.md) instead of using the values above (which then only centre the search).
+    estimate_axes : str, default "x,y,z,roll,pitch,yaw"
+        Comma-separated axes whose channels and jerk are estimated; the others keep the values
+        above (e.g. "z,roll,pitch": the logs' white-noise sensors, the video at its documented level).
     """
     video_xy_m: float = 0.01
     video_heading_deg: float = 3.0
@@ -107,6 +111,7 @@ class FusionNoise:
     gate_reopen: float = 10
     rate_hz: float = 50.0
     estimate_noise: bool = False
+    estimate_axes: str = ",".join(AXES)
 
     def __post_init__(self):
         for f in fields(self):
@@ -114,6 +119,12 @@ class FusionNoise:
             if f.name == "estimate_noise":
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"fusion `estimate_noise` must be true or false, got {v!r}")
+                continue
+            if f.name == "estimate_axes":
+                names = [a.strip() for a in str(v).split(",") if a.strip()] if isinstance(v, str) else None
+                if not names or any(a not in AXES for a in names):
+                    raise ValueError(f"fusion `estimate_axes` must be comma-separated axis names from "
+                                     f"{', '.join(AXES)}, got {v!r}")
                 continue
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"fusion noise `{f.name}` must be a positive number, got {v!r}")
@@ -132,7 +143,7 @@ def noise_from_config(table, where="[fusion]"):
     if bad:
         raise ValueError(f"{where}: unknown key `{bad[0]}` (valid keys: {', '.join(sorted(names))})")
     try:
-        return FusionNoise(**{k: (v if k == "estimate_noise" else float(v)) for k, v in table.items()})
+        return FusionNoise(**{k: (v if k in _NOT_NUMBERS else float(v)) for k, v in table.items()})
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{where}: {exc}") from None
 
@@ -338,9 +349,9 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
         Unused placeholder for API symmetry (the smoother takes seconds).
     estimate_noise : bool, optional
         Estimate every channel's noise and every axis' jerk density from the data (maximum
-        likelihood over the innovations, :mod:`odin_id.fusion_noise`) and fuse with them; the
-        estimates and the defaults they replace go to ``summary["noise_estimate"]``. Default:
-        ``noise.estimate_noise``.
+        likelihood over the innovations, :mod:`odin_id.fusion_noise`) and fuse with them (the
+        axes of ``noise.estimate_axes``); the estimates and the defaults they replace go to
+        ``summary["noise_estimate"]``. Default: ``noise.estimate_noise``.
 
     Returns
     -------
@@ -391,8 +402,9 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
 
         def spinning(tt):
             return np.interp(tt, *ti_lim) > 0.5
-        est = _estimate(chans, jerk, noise.gate_sigma, noise.gate_reopen, t_range=(t0, t1),
-                        regimes={5: spinning})
+        which = [AXES.index(a.strip()) for a in noise.estimate_axes.split(",") if a.strip()]
+        est = _estimate([c for c in chans if c[0] in which], jerk, noise.gate_sigma, noise.gate_reopen,
+                        t_range=(t0, t1), regimes={5: spinning})
         if not est.success:
             raise ValueError(f"noise estimation failed: {est.message} (fuse without estimation, or set the "
                              "noise in the [fusion] table of experiment.toml)")
@@ -415,7 +427,7 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
     summary = {
         "format": "odin-fusion/1", "method": "constant-acceleration Kalman filter + RTS smoother",
         "t_start_s": float(t0), "t_end_s": float(t1), "rate_hz": noise.rate_hz, "n_out": int(t_out.size),
-        "noise": {f.name: getattr(noise, f.name) for f in fields(noise) if f.name != "estimate_noise"},
+        "noise": {f.name: getattr(noise, f.name) for f in fields(noise) if f.name not in _NOT_NUMBERS},
         "sources": counts, "imu_yaw_bias": yaw_bias_info,
         "imu_yaw_bias_knots": {"t_s": [float(v) for v in bias_t], "rad": [float(v) for v in bias_v],
                                "estimated": bool(bias_ok)},

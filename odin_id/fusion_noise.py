@@ -117,7 +117,7 @@ class NoiseEstimate:
                         "samples": int(self.samples.get(name, 0)), "rejected_by_gate": int(self.rejected.get(name, 0)),
                         "estimated": name in self.samples and self.samples[name] >= _MIN_SAMPLES}
         proc = {a: {"jerk": float(self.jerk[i]), "default_jerk": float(self.default_jerk[i]),
-                    "unit": "m^2/s^5" if i < 3 else "rad^2/s^5", "estimated": a not in self.kept_default}
+                    "unit": "m^2/s^5" if i < 3 else "rad^2/s^5", "estimated": a in self.loglik}
                 for i, a in enumerate(_AXES)}
         for a, v in self.jerk_fast.items():
             proc[a]["jerk_fast"] = float(v)

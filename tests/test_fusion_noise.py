@@ -206,6 +206,16 @@ def test_config_key_and_cli(tmp_path, run20, capsys):
     with pytest.raises(ValueError, match="estimate_noise.*true or false"):
         noise_from_config({"estimate_noise": "yes"})
     assert noise_from_config({"estimate_noise": False}) == FusionNoise()
+    # only some axes: the others keep their documented noise
+    assert main(["fuse", str(d), "--estimate-noise", "--estimate-axes", "z,roll", "--json"]) == 0
+    ne = json.loads(capsys.readouterr().out)["noise_estimate"]
+    assert set(ne["channels"]) == {"depth", "imu_roll"}
+    assert ne["process"]["z"]["estimated"] and not ne["process"]["x"]["estimated"]
+    assert ne["process"]["x"]["jerk"] == FusionNoise().jerk_xy
+    with pytest.raises(ValueError, match="estimate_axes.*got 'z,q'"):
+        noise_from_config({"estimate_axes": "z,q"})
+    assert main(["fuse", str(d), "--estimate-axes", "z"]) == 2
+    assert "needs --estimate-noise" in capsys.readouterr().err
 
 
 def test_estimation_failure_is_one_line_and_writes_nothing(tmp_path, run20, capsys):

@@ -24,6 +24,10 @@ def register(sub):
                         "(default: experiment.toml [fusion] estimate_noise, else off)")
     g.add_argument("--no-estimate-noise", dest="estimate_noise", action="store_false",
                    help="use the configured / documented noise even if experiment.toml asks for estimation")
+    p.add_argument("--estimate-axes", metavar="AXES",
+                   help="with --estimate-noise: only these comma-separated axes (x,y,z,roll,pitch,yaw), e.g. "
+                        "z,roll,pitch to estimate the depth and IMU noise and keep the video at its documented "
+                        "level (default: experiment.toml [fusion] estimate_axes, else all)")
     p.add_argument("--json", action="store_true", help="print the fusion summary as JSON")
     p.set_defaults(func=run)
 
@@ -35,10 +39,18 @@ def run(args):
     from odin_id.runs import read_experiment
 
     noise = None
-    if args.rate is not None:
+    if args.rate is not None or args.estimate_axes is not None:
+        if args.estimate_axes is not None and args.estimate_noise is not True:
+            raise ValueError("--estimate-axes needs --estimate-noise")
         exp = read_experiment(args.run_dir)
-        noise = replace(noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]"),
-                        rate_hz=args.rate)
+        noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
+        if args.rate is not None:
+            noise = replace(noise, rate_hz=args.rate)
+        if args.estimate_axes is not None:
+            try:
+                noise = replace(noise, estimate_axes=args.estimate_axes)
+            except ValueError as exc:
+                raise ValueError(f"--estimate-axes: {exc}") from None
     res = fuse_run(args.run_dir, noise, estimate_noise=args.estimate_noise)
     s = res.summary
     if args.json:
