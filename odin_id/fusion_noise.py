@@ -196,11 +196,25 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
     burn = np.zeros(D, int)
     run_rej = np.zeros(D, int)
     rejected = np.zeros((D, C), int)
-    refM = None if gate is None else np.asarray(ref) + np.arange(D) * B
-    g2 = np.inf if gate is None else gate * gate
-    cache = {}
-    t_dt, t_ch, t_w, t_wrap, t_reset, t_reg = ev["dt"], ev["ch"], ev["w"], ev["wrap"], ev["reset"], ev["reg"]
+    refM = None if gate is None else [int(r_) + d * B for d, r_ in enumerate(ref)]
+    thr = None if gate is None else [gate * gate * float(v) for v in np.broadcast_to(ref_scale2, (D,))]
+    # per-event data as Python scalars, transitions looked up by index (the loop is the cost)
+    dts = ev["dt"]
+    keys = np.round(dts, 9)
+    uniq, kidx = np.unique(keys, return_inverse=True)
+    table = []
+    for dt in uniq:
+        F, Q = _transition(float(dt))
+        # vec(F P F^T) = (F kron F) vec(P): one matrix product for the whole batch
+        table.append((np.ascontiguousarray(F.T), np.kron(F, F).T.copy(), Q.reshape(1, 9)))
+    step = ((dts > 0) & ~ev["reset"]).tolist()
+    t_reset, t_ch, t_w, t_wrap, t_reg = (ev[k].tolist() for k in ("reset", "ch", "w", "wrap", "reg"))
+    kidx = kidx.tolist()
+    prodS = np.ones(M)               # log S summed as the log of products of 8 (one log per 8 events)
+    n_prod = 0
+    fast_n = [0] * C                 # scored events with every dataset scored (counted at the end)
     burning = False
+    two_pi = 2 * np.pi
     for i in range(m):
         zM = ZM[i]
         if t_reset[i]:
@@ -210,26 +224,22 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
             burn[:] = _BURN
             burning = True
             run_rej[:] = 0
-        elif t_dt[i] > 0:
-            key = round(float(t_dt[i]), 9)
-            FQ = cache.get(key)
-            if FQ is None:
-                F, Q = _transition(t_dt[i])
-                # vec(F P F^T) = (F kron F) vec(P): one matrix product for the whole batch
-                FQ = cache[key] = (np.ascontiguousarray(F.T), np.kron(F, F).T.copy(), Q.reshape(1, 9))
-            Ft, FF, Qf = FQ
+        elif step[i]:
+            Ft, FF, Qf = table[kidx[i]]
             x = x @ Ft
             P = P @ FF
             P += lamR[t_reg[i]] * Qf
         c = t_ch[i]
-        S = P[:, 0] + rcol[c] * t_w[i]
+        w = t_w[i]
+        S = P[:, 0] + (rcol[c] if w == 1.0 else rcol[c] * w)
         nu = zM - x[:, 0]
         if t_wrap[i]:
-            nu = (nu + np.pi) % (2 * np.pi) - np.pi
+            nu = (nu + np.pi) % two_pi - np.pi
         acc = None
         if refM is not None:
-            rej = nu[refM] ** 2 > g2 * S[refM] * ref_scale2
-            if rej.any():
+            rej = [nu.item(refM[d]) ** 2 > thr[d] * S.item(refM[d]) for d in range(D)]
+            if any(rej):
+                rej = np.array(rej)
                 lost = rej & (run_rej + 1 >= reopen)
                 if lost.any():              # the filter lost this dataset: restart it diffuse here
                     lm = lost[dm]
@@ -238,7 +248,7 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
                     P[lm] = p0
                     burn[lost] = _BURN
                     burning = True
-                    S = np.where(lm, P[:, 0] + rcol[c] * t_w[i], S)
+                    S = np.where(lm, P[:, 0] + rcol[c] * w, S)
                     nu = np.where(lm, 0.0, nu)
                 rej = rej & ~lost
                 run_rej = np.where(rej, run_rej + 1, 0)
@@ -254,25 +264,32 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
         P -= (K[:, :, None] * row[:, None, :]).reshape(M, 9)
         if not burning and acc is None:
             nis += nu * nu / S
-            logS += np.log(S)
-            n += 1
-            nc[:, c] += 1
-            continue
-        score = burn == 0
-        if acc is not None:
-            score &= acc
-        if score.any():
-            sM = score[dm]
-            nis += np.where(sM, nu * nu / S, 0.0)
-            logS += np.where(sM, np.log(S), 0.0)
-            n += score
-            nc[score, c] += 1
-        if burning:
-            dec = burn > 0
+            prodS *= S
+            fast_n[c] += 1
+        else:
+            score = burn == 0
             if acc is not None:
-                dec &= acc
-            burn[dec] -= 1
-            burning = bool(burn.any())
+                score &= acc
+            if score.any():
+                sM = score[dm]
+                nis += np.where(sM, nu * nu / S, 0.0)
+                prodS *= np.where(sM, S, 1.0)
+                n += score
+                nc[score, c] += 1
+            if burning:
+                dec = burn > 0
+                if acc is not None:
+                    dec &= acc
+                burn[dec] -= 1
+                burning = bool(burn.any())
+        n_prod += 1
+        if n_prod == 8:
+            logS += np.log(prodS)
+            prodS[:] = 1.0
+            n_prod = 0
+    logS += np.log(prodS)
+    n += sum(fast_n)
+    nc += np.array(fast_n)[None, :]
     return nis.reshape(D, B), logS.reshape(D, B), n, rejected, nc
 
 
