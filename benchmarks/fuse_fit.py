@@ -45,7 +45,7 @@ def main():
         from odin_id.identify import load_fit_run, predict_windows
         from odin_id.runs import read_truth
         hr, htr = load_fit_run(hold), read_truth(hold)
-        rep["holdout"] = {name: predict_windows(hr, p, truth=htr)["position_rmse_truth_m"]
+        rep["holdout"] = {name: predict_windows(hr, p, truth=htr)
                           for name, p in (("table2", load_params()), ("refit", res.params),
                                           ("truth", load_params(run / "truth_params.toml")))}
         truth = load_params(run / "truth_params.toml")
@@ -78,9 +78,13 @@ def main():
           f"within 5 %: {(rel <= 0.05).sum()}/{len(thr)}; not excited (flagged): "
           f"{(res.table.identifiability == 'unidentifiable').sum()}")
     h = rep["holdout"]
-    print(f"  hold-out 60 s run, 10 s predictions (2 s observed), position RMSE vs truth: Table 2 "
-          f"{100 * h['table2']:.2f} cm, refit {100 * h['refit']:.2f} cm, true parameters {100 * h['truth']:.2f} cm "
-          f"(refit / Table 2 = {h['refit'] / h['table2']:.2f})")
+    from odin_id.identify import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S
+    print(f"  hold-out 60 s run (same vehicle), open-loop predictions over {HOLDOUT_HORIZON_S:g} s windows "
+          f"({HOLDOUT_OBSERVE_S:g} s observed, {h['refit']['scored_s']:.0f} s scored), position RMSE:")
+    for key in ("position_rmse_fused_m", "position_rmse_truth_m", "position_rmse_m"):
+        print(f"    {key:22s} Table 2 {100 * h['table2'][key]:.2f} cm, refit {100 * h['refit'][key]:.2f} cm, "
+              f"true parameters {100 * h['truth'][key]:.2f} cm (refit / Table 2 = "
+              f"{h['refit'][key] / h['table2'][key]:.2f})")
 
 
 if __name__ == "__main__":

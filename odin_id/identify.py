@@ -65,7 +65,13 @@ PARAM_GROUPS = tuple(_MODEL_GROUPS) + ("thrusters",) + tuple(f"thrusters.{n}" fo
 _IMU_BIAS_PRIOR = 0.2 * np.pi / 180   # IMU roll/pitch bias spec (docs/synth.md)
 _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
 _WINDOW_REJECT = 3.0      # windows with residual RMS above 3x the median (and above 3) are left out
-_MIN_EXCITATION_S = 1.0    # a thruster map point needs this much basis weight x time to be fitted
+# a thruster map point the runs (almost) never reach carries no information and is held; every other
+# point is fitted (and flagged by its Cramer-Rao bound). Holding a point the data do see at a wrong
+# start value biases its neighbours, the CB and the rotational drag: with a 1 s threshold, points
+# reached for 0.1-1 s stayed at Table 2 (10 % off) and pulled e.g. v3@+5V 14 standard errors off.
+HOLDOUT_HORIZON_S = 30.0   # hold-out prediction windows [s] (see predict_windows, docs/identification.md)
+HOLDOUT_OBSERVE_S = 2.0    # of which the first seconds fix the initial state and are not scored
+_MIN_EXCITATION_S = 0.02   # basis weight x time [s] (less than one 30 ms command at the breakpoint)
 
 
 @dataclass(frozen=True)
@@ -403,7 +409,7 @@ def _mapped_step(n, with_sens):
 class _Shooter:
     """Windows of one run on the thruster-command grid, and its measurements assigned to steps."""
 
-    def __init__(self, run, params, window_s):
+    def __init__(self, run, params, window_s, split_at_dropped=True):
         t0, t1 = float(run.state["t_s"].iloc[0]), float(run.state["t_s"].iloc[-1])
         tc = run.t_cmd
         grid = np.concatenate([[max(t0, tc[0])], tc[(tc > max(t0, tc[0])) & (tc < t1)], [t1]])
@@ -419,7 +425,7 @@ class _Shooter:
         # absorbs the unknown impulse instead of biasing the parameters
         starts = [0]
         for i in range(1, h.size):
-            if i - starts[-1] >= K or h[i - 1] > 1.5 * hmed:
+            if i - starts[-1] >= K or (split_at_dropped and h[i - 1] > 1.5 * hmed):
                 starts.append(i)
         starts.append(h.size)
         W = len(starts) - 1
@@ -519,9 +525,9 @@ def _predict_meas(X, m, K, bias):
 
 
 class _Problem:
-    def __init__(self, runs, layout, params, window_s):
+    def __init__(self, runs, layout, params, window_s, split_at_dropped=True):
         self.layout = layout
-        self.sh = [_Shooter(r, params, window_s) for r in runs]
+        self.sh = [_Shooter(r, params, window_s, split_at_dropped) for r in runs]
         self.sigma = {}            # channel name -> used sigma (physical)
         for s in self.sh:
             for m in s.meas:
@@ -832,13 +838,18 @@ def _cov(J):
 
 
 # ---------------------------------------------------------------------------------------------------
-def predict_windows(run, params, horizon_s=10.0, observe_s=2.0, truth=None):
+def predict_windows(run, params, horizon_s=HOLDOUT_HORIZON_S, observe_s=HOLDOUT_OBSERVE_S, truth=None):
     """Open-loop predictions of `params` over windows of `horizon_s` of a run.
 
     Each window's initial state is fitted, with `params`, to the measurements of its first
     `observe_s` seconds only (parameters held); the model then predicts the rest of the window
-    open loop, and only that part is scored. So the score is the model's prediction error, not
-    the smoother's initial-state error nor a fit of the scored data.
+    open loop from the logged commands, and only that part is scored. So the score is the model's
+    prediction error, not the smoother's initial-state error nor a fit of the scored data. (A
+    dropped thruster-log line does not end a prediction window: the previous command is held.)
+
+    The predicted positions are scored against the measured track, against the fused (smoothed)
+    position of derived/state.csv (the sound reference on a real run: the track's own frame noise
+    of ~1 cm would otherwise floor every model's score) and, given `truth`, against the truth.
 
     Parameters
     ----------
@@ -852,10 +863,14 @@ def predict_windows(run, params, horizon_s=10.0, observe_s=2.0, truth=None):
     Returns
     -------
     dict: per channel {"t", "meas", "pred", "err"} (scored samples), "position_rmse_m" (horizontal,
-    against the track), "depth_rmse_m", and "position_rmse_truth_m" when `truth` is given.
+    against the track), "position_rmse_fused_m", "depth_rmse_m" (against the depth log),
+    "depth_rmse_fused_m", "scored_s" (predicted time scored), "windows", "diverged_windows", and
+    "position_rmse_truth_m", "depth_rmse_truth_m" when `truth` is given.
     """
+    if not (0 <= observe_s < horizon_s):
+        raise ValueError(f"hold-out: need 0 <= observe_s < horizon_s, got {observe_s}, {horizon_s}")
     lay = parameter_layout(params, free=None)
-    prob = _Problem([run], lay, params, horizon_s)
+    prob = _Problem([run], lay, params, horizon_s, split_at_dropped=False)
     sh = prob.sh[0]
     scored = []
     for m in sh.meas:
@@ -881,15 +896,24 @@ def predict_windows(run, params, horizon_s=10.0, observe_s=2.0, truth=None):
         m = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == keep.shape else v) for k, v in m.items()}
         e = _predict_meas(X, m, sh.K, (0.0, 0.0))
         out[m["name"]] = {"t": m["t"], "meas": m["z"], "pred": m["z"] + e, "err": e}
+    if "video_x" not in out or out["video_x"]["t"].size == 0:
+        raise ValueError(f"run {run.name}: no track samples to score after the first {observe_s:g} s of "
+                         f"the {horizon_s:g} s hold-out windows (run too short?)")
     ex, ey = out["video_x"]["err"], out["video_y"]["err"]
     out["position_rmse_m"] = float(np.sqrt(np.mean(ex ** 2 + ey ** 2)))
     out["depth_rmse_m"] = float(np.sqrt(np.mean(out["depth"]["err"] ** 2)))
-    if truth is not None:
+    out["scored_s"] = float(sum(max(0.0, min(horizon_s, float(sh.h[w].sum())) - observe_s)
+                                for w in np.flatnonzero(good)))
+    for ref, key in ((run.state, "fused"), (truth, "truth")):
+        if ref is None:
+            continue
+        tt = ref["t_s"].to_numpy(float)
         t = out["video_x"]["t"]
-        tt = truth["t_s"].to_numpy(float)
-        px = out["video_x"]["pred"] - np.interp(t, tt, truth["x_m"].to_numpy(float))
-        py = out["video_y"]["pred"] - np.interp(t, tt, truth["y_m"].to_numpy(float))
-        out["position_rmse_truth_m"] = float(np.sqrt(np.mean(px ** 2 + py ** 2)))
+        px = out["video_x"]["pred"] - np.interp(t, tt, ref["x_m"].to_numpy(float))
+        py = out["video_y"]["pred"] - np.interp(t, tt, ref["y_m"].to_numpy(float))
+        pz = out["depth"]["pred"] - np.interp(out["depth"]["t"], tt, ref["z_m"].to_numpy(float))
+        out[f"position_rmse_{key}_m"] = float(np.sqrt(np.mean(px ** 2 + py ** 2)))
+        out[f"depth_rmse_{key}_m"] = float(np.sqrt(np.mean(pz ** 2)))
     return out
 
 
@@ -1070,8 +1094,14 @@ def load_fit_run(run_dir):
                               noise, name=str(exp.run_dir))
 
 
-def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.0, progress=False):
+def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.0, progress=False,
+             holdout_horizon_s=HOLDOUT_HORIZON_S):
     """Fit from run folders; evaluate the prediction error on a held-out run.
+
+    The hold-out score (``report["holdout"]``, see :func:`predict_windows`) runs the starting
+    and the refit model open loop over `holdout_horizon_s` windows of the held-out run and gives
+    the position/depth RMSE against the measured track, the fused position and (synthetic runs)
+    the truth, each with the ratio refit / start.
 
     Returns
     -------
@@ -1095,18 +1125,24 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.
         hr = load_fit_run(holdout)
         exp = read_experiment(holdout)
         truth = read_truth(exp) if exp.truth_path is not None else None
-        before = predict_windows(hr, params, truth=truth)
-        after = predict_windows(hr, res.params, truth=truth)
-        report["holdout"] = {"run": str(holdout), "horizon_s": 10.0, "observe_s": 2.0,
-                             "position_rmse_m": {"start": before["position_rmse_m"],
-                                                 "refit": after["position_rmse_m"]},
-                             "depth_rmse_m": {"start": before["depth_rmse_m"], "refit": after["depth_rmse_m"]},
+        before = predict_windows(hr, params, holdout_horizon_s, HOLDOUT_OBSERVE_S, truth=truth)
+        after = predict_windows(hr, res.params, holdout_horizon_s, HOLDOUT_OBSERVE_S, truth=truth)
+
+        def pair(key):
+            return {"start": before[key], "refit": after[key],
+                    "refit_over_start": after[key] / before[key] if before[key] > 0 else float("nan")}
+        report["holdout"] = {"run": str(holdout), "horizon_s": float(holdout_horizon_s),
+                             "observe_s": HOLDOUT_OBSERVE_S, "scored_s": after["scored_s"],
+                             "position_rmse_m": pair("position_rmse_m"),
+                             "position_rmse_fused_m": pair("position_rmse_fused_m"),
+                             "depth_rmse_m": pair("depth_rmse_m"),
+                             "depth_rmse_fused_m": pair("depth_rmse_fused_m"),
                              "windows": before["windows"],
                              "diverged_windows": {"start": before["diverged_windows"],
                                                   "refit": after["diverged_windows"]}}
         if truth is not None:
-            report["holdout"]["position_rmse_vs_truth_m"] = {"start": before["position_rmse_truth_m"],
-                                                             "refit": after["position_rmse_truth_m"]}
+            report["holdout"]["position_rmse_vs_truth_m"] = pair("position_rmse_truth_m")
+            report["holdout"]["depth_rmse_vs_truth_m"] = pair("depth_rmse_truth_m")
         report["_holdout_series"] = (before, after)
     return res, report
 
@@ -1133,6 +1169,8 @@ def write_fit_outputs(res, report, out_dir):
     from odin_id.params import save_params
     out = ensure_writable_dir(Path(out_dir))
     series = report.pop("_holdout_series", None)
+    ho = report.get("holdout", {})
+    win = f"{ho.get('horizon_s', HOLDOUT_HORIZON_S):g} s windows, first {ho.get('observe_s', HOLDOUT_OBSERVE_S):g} s observed"
     figs = {}
     # residuals of stage 2 per channel
     chans = sorted({c for r in res.residuals.values() for c in r})
@@ -1165,8 +1203,8 @@ def write_fit_outputs(res, report, out_dir):
         fig, axs = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
         for ax, c, lab in zip(axs, ("video_x", "video_y", "depth"), ("x [m]", "y [m]", "depth [m]")):
             ax.plot(before[c]["t"], before[c]["meas"], "k.", ms=1, label="measured")
-            ax.plot(before[c]["t"], before[c]["pred"], "-", lw=0.8, label="start params (10 s windows, first 2 s observed)")
-            ax.plot(after[c]["t"], after[c]["pred"], "-", lw=0.8, label="refit (10 s windows, first 2 s observed)")
+            ax.plot(before[c]["t"], before[c]["pred"], "-", lw=0.8, label=f"start params ({win})")
+            ax.plot(after[c]["t"], after[c]["pred"], "-", lw=0.8, label=f"refit ({win})")
             ax.set_ylabel(lab)
         axs[0].legend(fontsize=7)
         axs[-1].set_xlabel("t [s]")

@@ -22,6 +22,9 @@ def register(sub):
                    help="fit only these groups (repeatable; default: all)")
     p.add_argument("--window", type=float, default=5.0, metavar="S",
                    help="multiple-shooting window [s] (default 5)")
+    p.add_argument("--holdout-window", type=float, default=None, metavar="S",
+                   help="hold-out prediction window [s] (default 30; the first 2 s of each window fix its "
+                        "initial state and are not scored)")
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
 
@@ -29,12 +32,13 @@ def register(sub):
 def run(args):
     from pathlib import Path
 
-    from odin_id.identify import fit_runs, write_fit_outputs
+    from odin_id.identify import HOLDOUT_HORIZON_S, fit_runs, write_fit_outputs
     from odin_id.params import load_params
 
     params = load_params(args.params)
     res, report = fit_runs(args.runs, params, holdout=args.holdout, free=args.free or None, fix=args.fix,
-                           window_s=args.window, progress=True)
+                           window_s=args.window, progress=True,
+                           holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S)
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)
     tab = res.table
@@ -55,9 +59,15 @@ def run(args):
     if res.correlations:
         print(f"  {len(res.correlations)} parameter pairs correlated above 0.9 (see report.json)")
     if "holdout" in report:
-        h = report["holdout"]["position_rmse_m"]
-        print(f"  held-out {args.holdout}: position RMSE (10 s predictions) start {100 * h['start']:.1f} cm, "
-              f"refit {100 * h['refit']:.1f} cm")
+        ho = report["holdout"]
+        print(f"  held-out {args.holdout}: open-loop predictions over {ho['horizon_s']:g} s windows "
+              f"(first {ho['observe_s']:g} s observed, {ho['scored_s']:.0f} s scored), position RMSE:")
+        for key, what in (("position_rmse_fused_m", "vs fused position"), ("position_rmse_m", "vs track"),
+                          ("position_rmse_vs_truth_m", "vs truth")):
+            if key in ho:
+                h = ho[key]
+                print(f"    {what:18s} start {100 * h['start']:.2f} cm, refit {100 * h['refit']:.2f} cm "
+                      f"(refit / start {h['refit_over_start']:.2f})")
         d = report["holdout"].get("diverged_windows", {})
         if d.get("start") or d.get("refit"):
             print(f"  held-out windows not scored (simulation diverged): start {d['start']}, refit {d['refit']} "
