@@ -1,18 +1,28 @@
-"""Tracker throughput: `odin track` end to end on a 1280x720 mp4v synthetic run, beside the decode-only rate.
+"""Tracker throughput: `odin track RUN` end to end on a 1280x720 mp4v synthetic run, beside the decode-only rate.
 
-    python benchmarks/track.py                 # makes (once) a 20 s 1280x720 mp4v run in a cache folder
+    python benchmarks/track.py                 # makes (once) a 20 s 1280x720 mp4v synthetic run in a cache folder
     python benchmarks/track.py --run RUN_DIR   # any run folder
+    python benchmarks/track.py --video-start   # give the true clock (truth.json) instead of estimating it
 
-Prints: decode-only frames/s of the same file (cv2.VideoCapture.read, BGR, what the tracker reads),
-the tracking loop's frames/s, end-to-end frames/s (open, background, tracking, geometry, writing
-derived/track.csv), and, for synthetic runs, the position error against truth.csv. The target is
->= 300 frames/s end to end (10x real time at 30 fps) on a 2-core machine.
+Prints, for the run's video:
+- decode only: frames/s of cv2.VideoCapture.read (BGR, what the tracker reads), one decoder;
+- end to end: `odin track RUN --quiet --json` run as a separate process, exactly what a user runs (clock
+  estimated unless --video-start), from start to the written derived/track.csv and track.json. Two
+  figures: the whole command's wall time (Python start-up and imports included) and the command's own
+  wall time from track.json (``summary.wall_s``: from reading the run folder to the written track,
+  imports excluded); best and median of --repeat runs;
+- the stages of the best run (set-up, tracking loop, the rest: clock, geometry, heading, writing);
+- for synthetic runs, the position error against truth.csv and the clock error against truth.json.
+The target is >= 300 frames/s end to end (10x real time at 30 fps) on a 2-core machine. Timings scale
+with the load of the machine: the load average is printed before and after.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -32,6 +42,7 @@ def make_run(folder, seconds=20.0, seed=11):
 
 
 def decode_rate(path):
+    """(frames, frames/s, CPU s per frame) of reading every frame with one cv2.VideoCapture."""
     cap = cv2.VideoCapture(str(path))
     n = 0
     t, c = time.perf_counter(), time.process_time()
@@ -45,13 +56,23 @@ def decode_rate(path):
     return n, n / dt, dc / max(n, 1)
 
 
+def odin_track(run, video_start=None):
+    """Run `odin track RUN --quiet --json` in a new process: (whole wall [s], its JSON output)."""
+    cmd = [sys.executable, "-m", "odin_id.cli.main", "track", str(run), "--quiet", "--json"]
+    if video_start is not None:
+        cmd += ["--video-start", repr(float(video_start))]
+    t = time.perf_counter()
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return time.perf_counter() - t, json.loads(out.stdout)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", help="run folder (default: a cached 20 s 1280x720 mp4v synthetic run)")
-    ap.add_argument("--repeat", type=int, default=2, help="end-to-end repetitions (best is reported)")
+    ap.add_argument("--repeat", type=int, default=3, help="end-to-end repetitions (best and median reported)")
+    ap.add_argument("--video-start", action="store_true", help="give the true clock from truth.json")
     args = ap.parse_args()
     from odin_id.runs import read_experiment
-    from video.track import track_run, write_track
 
     if args.run:
         run = Path(args.run)
@@ -62,33 +83,38 @@ def main():
             make_run(run)
     exp = read_experiment(run)
     truth = run / "truth.json"
-    start = json.loads(truth.read_text())["video_start_s"] if truth.exists() else None
+    true_start = json.loads(truth.read_text())["video_start_s"] if truth.exists() else None
+    print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (figures scale with the load)")
     n, fps_dec, cpu_dec = decode_rate(exp.video_path)
-    print(f"video {exp.video_path.name}: {n} frames; decode only (cv2 read, BGR): {fps_dec:.0f} frames/s, "
-          f"{1e3 * cpu_dec:.2f} ms CPU per frame")
-    best = None
-    for _ in range(max(1, args.repeat)):
-        t, c = time.perf_counter(), time.process_time()
-        res = track_run(run, video_start_s=start, progress=False)
-        write_track(res, run)
-        wall, cpu = time.perf_counter() - t, time.process_time() - c
-        if best is None or wall < best[0]:
-            best = (wall, res, cpu)
-    wall, res, cpu = best
-    s = res.info["summary"]
-    print(f"setup (open, {res.info['background']['samples']} background samples, median): {s['setup_s']:.2f} s; "
-          f"tracking loop (decode thread + detection): {s['tracking_fps']:.0f} frames/s")
-    print(f"end to end (incl. background, geometry, "
-          f"writing): {n / wall:.0f} frames/s ({wall:.2f} s for {n} frames); tracked {s['tracked_fraction']:.1%}")
-    print(f"CPU time end to end: {1e3 * cpu / n:.2f} ms per frame (all threads); a 2-core machine with nothing "
-          f"else running could reach about {2 * n / cpu:.0f} frames/s if decoding and tracking overlap fully")
+    print(f"video {exp.video_path.name}: {n} frames {exp.video_path.stat().st_size / 1e6:.0f} MB; decode only "
+          f"(one cv2 reader, BGR): {fps_dec:.0f} frames/s, {1e3 * cpu_dec:.2f} ms CPU per frame")
+    runs = [odin_track(run, true_start if args.video_start else None) for _ in range(max(1, args.repeat))]
+    whole = np.array([w for w, _ in runs])
+    own = np.array([o["summary"]["wall_s"] for _, o in runs])
+    best = runs[int(np.argmin(own))][1]
+    s = best["summary"]
+    print(f"end to end, `odin track RUN --quiet --json` ({'clock given' if args.video_start else 'clock estimated'}), "
+          f"{len(runs)} runs:")
+    print(f"  whole command incl. Python start-up: best {n / whole.min():.0f} frames/s ({whole.min():.2f} s), "
+          f"median {n / np.median(whole):.0f} frames/s")
+    print(f"  the command's own time (track.json wall_s, imports excluded): best {n / own.min():.0f} frames/s "
+          f"({own.min():.2f} s), median {n / np.median(own):.0f} frames/s")
+    rest = s["wall_s"] - s["setup_s"] - s["tracking_s"]
+    print(f"  stages of the best: set-up {s['setup_s']:.2f} s (background samples, medians, cleaning; decoding has "
+          f"begun), tracking loop {s['tracking_s']:.2f} s, clock + geometry + heading + writing {rest:.2f} s; "
+          f"tracked {s['tracked_fraction']:.1%}, {s['acquisitions']} acquisition(s)")
     if (run / "truth.csv").exists():
         tr = pd.read_csv(run / "truth.csv")
-        df = res.frame[res.frame["lost"] == 0]
+        df = pd.read_csv(run / "derived" / "track.csv")
+        df = df[df["lost"] == 0]
         e = np.hypot(df["x_m"] - np.interp(df["t_s"], tr["t_s"], tr["x_m"]),
                      df["y_m"] - np.interp(df["t_s"], tr["t_s"], tr["y_m"]))
-        print(f"position error vs truth.csv: RMSE {100 * np.sqrt(np.mean(e ** 2)):.2f} cm, max {100 * e.max():.2f} cm")
-    print(f"load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (figures scale with the load)")
+        clock = best["clock"]
+        msg = f"position error vs truth.csv: RMSE {100 * np.sqrt(np.mean(e ** 2)):.2f} cm, max {100 * e.max():.2f} cm"
+        if true_start is not None and clock["source"] == "estimated":
+            msg += f"; clock error {1e3 * (clock['video_start_s'] - true_start):+.0f} ms ({clock['method']})"
+        print(msg)
+    print(f"load average after: {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

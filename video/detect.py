@@ -44,7 +44,7 @@ import numpy as np
 
 __all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings", "PROFILES", "OUTLINES",
            "background_model", "clean_background", "find_resting_vehicle", "inpaint_vehicle", "find_candidates", "measure_sphere",
-           "measure_heading_marker", "to_gray", "vehicle_channel", "CHANNELS"]
+           "measure_heading_marker", "marker_response", "marker_centroid", "to_gray", "vehicle_channel", "CHANNELS"]
 
 
 @dataclass(frozen=True)
@@ -784,9 +784,20 @@ def measure_heading_marker(gray, det, polarity=-1, ring=0.75, origin=(0, 0)):
         towards +v; u_px, v_px: the centroid; confidence 0 when no mark stands out (response below
         6 sigma of the hull's texture).
     """
-    nan = float("nan")
+    resp = marker_response(gray, det, polarity, origin)
+    if resp is None:
+        return MarkerDetection(float("nan"), 0.0, 0.0)
+    return marker_centroid(*resp, det, ring=ring)
+
+
+def marker_response(gray, det, polarity=-1, origin=(0, 0)):
+    """The heading-marker filter response around a detection: (response (float32, (m, m)), x0, y0).
+
+    The morphological black-hat (polarity -1; top-hat for +1) with a disc a third of the radius across,
+    over the square of half-width radius + 2 around the outline centre; (x0, y0) is the full-frame pixel
+    of its first element. None when the square leaves `gray` (a crop starting at `origin`)."""
     if not det.success:
-        return MarkerDetection(nan, 0.0, 0.0)
+        return None
     r = float(det.radius_px)
     ox, oy = origin
     H, W = gray.shape[:2]
@@ -794,14 +805,39 @@ def measure_heading_marker(gray, det, polarity=-1, ring=0.75, origin=(0, 0)):
     x0, y0 = int(round(det.u_px)) - half, int(round(det.v_px)) - half
     x1, y1 = x0 + 2 * half + 1, y0 + 2 * half + 1
     if x0 < ox or y0 < oy or x1 > ox + W or y1 > oy + H:
-        return MarkerDetection(nan, 0.0, 0.0)
+        return None
     crop = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
     k = max(3, int(round(r * 0.45)) | 1)
     op = cv2.MORPH_BLACKHAT if polarity < 0 else cv2.MORPH_TOPHAT
-    resp = cv2.morphologyEx(crop, op, _ellipse_kernel(k))
-    xs = np.arange(x0, x1, dtype=np.float32) - np.float32(det.u_px)
-    ys = np.arange(y0, y1, dtype=np.float32) - np.float32(det.v_px)
+    return cv2.morphologyEx(crop, op, _ellipse_kernel(k)), x0, y0
+
+
+def marker_centroid(resp, x0, y0, det, ring=0.75, exclude=None):
+    """The marker's centroid and angle from a :func:`marker_response` (see :func:`measure_heading_marker`).
+
+    Parameters
+    ----------
+    resp : ndarray (m, m)
+    x0, y0 : int
+        Full-frame pixel of ``resp[0, 0]``.
+    det : SphereDetection
+    ring : float, default 0.75
+    exclude : ndarray (m, m) of bool, optional
+        Pixels left out (e.g. where the thruster mounts are at the frame's tilt).
+
+    Returns
+    -------
+    MarkerDetection
+    """
+    nan = float("nan")
+    r = float(det.radius_px)
+    m = resp.shape[0]
+    resp = np.asarray(resp, np.float32)
+    xs = np.arange(x0, x0 + resp.shape[1], dtype=np.float32) - np.float32(det.u_px)
+    ys = np.arange(y0, y0 + m, dtype=np.float32) - np.float32(det.v_px)
     inside = (xs[None, :] ** 2 + ys[:, None] ** 2) < np.float32((ring * r) ** 2)
+    if exclude is not None:
+        inside &= ~exclude
     vals = resp[inside]
     if vals.size < 10:
         return MarkerDetection(nan, 0.0, 0.0)

@@ -39,13 +39,13 @@ import numpy as np
 import pandas as pd
 
 from video.detect import (CHANNELS, DetectorSettings, background_model, clean_background, find_candidates,
-                          find_resting_vehicle, measure_heading_marker, measure_sphere, SphereDetection, to_gray,
-                          vehicle_channel)
+                          find_resting_vehicle, marker_centroid, marker_response, measure_sphere, SphereDetection,
+                          to_gray, vehicle_channel)
 
 __all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
            "VideoInfo", "VideoFrames", "probe_video", "read_frames", "sample_frames", "track_pixels", "track_run",
            "write_track", "sphere_radius_px", "silhouette_offset_px", "image_to_pool",
-           "pool_heading", "heading_outliers", "project_hull_points", "water_mask"]
+           "pool_heading", "heading_outliers", "project_hull_points", "water_mask", "tilt_marker", "MOUNT_BAND_DEG"]
 
 TRACK_COLUMNS = ("t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost")
 SPHERE_RADIUS_M = 0.325
@@ -84,11 +84,18 @@ class TrackerSettings:
         Refine each colour detection on the grey level (full resolution in compressed video).
     min_heading_confidence : float, default 0.1
         Headings with a lower marker confidence are left empty.
-    heading_tilt_deg : (float, float), default (10, 20)
+    heading_tilt_deg : (float, float), default (8, 40)
         The heading confidence tapers linearly from 1 at the first IMU tilt (hypot of roll and pitch) to 0
-        at the second: the stripe model (:func:`pool_heading` with `tilt_rad`) removes most of the tilt's
-        effect, but on the packaged example runs frames tilted by more than 15-20 degrees still had
-        errors of 10-40 degrees, so those headings are left empty rather than passed to fusion.
+        at the second (below `min_heading_confidence`, about 37 deg, the heading is left empty). With the
+        stripe model (:func:`pool_heading` with `tilt_rad`) and the thruster mounts' band left out of the
+        marker (:func:`tilt_marker`), the packaged plan run's heading errors were median |e| 3.0 deg below
+        8 deg of tilt and 7.0 deg (90th percentile 18 deg, no bias) at 25-35 deg, so a tilted frame's heading
+        is kept with a confidence of ~0.3 there, close to the inverse ratio of the error variances.
+    heading_sensitivity : float, default 0.3
+        The heading confidence is also scaled by min(1, s / (this x radius)), s the predicted stripe
+        centroid's motion per radian of yaw at the frame's attitude (``pool_heading(...,
+        return_sensitivity=True)``): a level vehicle's moves ~0.35 radii per radian; at some tilts it barely
+        moves and a sub-pixel centroid error becomes tens of degrees.
     heading_outlier_deg : float, default 15
         A heading further than this from the circular median of the headings within +-0.33 s (an
         outline clipped by glare, a stripe lost in blur) is left empty (:func:`heading_outliers`).
@@ -118,8 +125,9 @@ class TrackerSettings:
     channel: str = "opponent"
     refine_luma: bool = True
     min_heading_confidence: float = 0.1
-    heading_tilt_deg: tuple = (8.0, 15.0)
+    heading_tilt_deg: tuple = (8.0, 40.0)
     heading_outlier_deg: float = 15.0
+    heading_sensitivity: float = 0.3
     colour_check_every: int = 1
     read_ahead_mb: float = 512.0
     segments: int = 2
@@ -142,6 +150,10 @@ class PixelTrack:
         Heading marker angle in the image (from +u towards +v) and its confidence (0: not seen).
     marker_u_px, marker_v_px : ndarray
         The marker's centroid [px] (NaN: not seen).
+    marker_response : list
+        Per frame: the marker filter response around the sphere and its first pixel, (float16 (m, m), x0,
+        y0) (:func:`video.detect.marker_response`), or None; ``track_run`` re-reads it once the IMU tilt
+        is known (:func:`tilt_marker`).
     pred_u_px, pred_v_px, gate_px : ndarray
         Kalman prediction and gate radius used in each frame (NaN while searching), for the overlay.
     acquisitions : int
@@ -160,6 +172,7 @@ class PixelTrack:
     acquisitions: int = 0
     marker_u_px: np.ndarray = None
     marker_v_px: np.ndarray = None
+    marker_response: list = None
 
     @property
     def n_frames(self):
@@ -521,6 +534,7 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     keys = ("u", "v", "r", "conf", "ma", "mc", "mu", "mv", "pu", "pv", "gate")
     cols = {key: [] for key in keys}
     lost = []
+    responses = {}            # frame -> marker filter response (float16), x0, y0: re-read at the IMU tilt later
     kf = None
     r_est = None
     misses = 0
@@ -617,10 +631,13 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 lost[k] = False
                 half = int(det.radius_px) + 4
                 ox, oy = max(int(det.u_px) - half, 0), max(int(det.v_px) - half, 0)
-                mk = measure_heading_marker(to_gray(frame[oy:oy + 2 * half + 1, ox:ox + 2 * half + 1]), det,
-                                            polarity=st.marker_polarity, origin=(ox, oy))
-                cols["ma"][k], cols["mc"][k], cols["mu"][k], cols["mv"][k] = (mk.angle_rad, mk.confidence,
-                                                                              mk.u_px, mk.v_px)
+                resp = marker_response(to_gray(frame[oy:oy + 2 * half + 1, ox:ox + 2 * half + 1]), det,
+                                       polarity=st.marker_polarity, origin=(ox, oy))
+                if resp is not None:
+                    mk = marker_centroid(*resp, det)
+                    cols["ma"][k], cols["mc"][k], cols["mu"][k], cols["mv"][k] = (mk.angle_rad, mk.confidence,
+                                                                                  mk.u_px, mk.v_px)
+                    responses[k] = (resp[0].astype(np.float16), resp[1], resp[2])
             if bar is not None:
                 bar.update(1)
     finally:
@@ -635,8 +652,9 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     for key in ("conf", "mc"):
         out[key][lost] = 0.0
         out[key] = np.nan_to_num(out[key])
+    responses = [None if lost[k] else responses.get(k) for k in range(len(lost))]
     return PixelTrack(out["u"], out["v"], out["r"], out["conf"], lost, out["ma"], out["mc"],
-                      out["pu"], out["pv"], out["gate"], acquisitions, out["mu"], out["mv"])
+                      out["pu"], out["pv"], out["gate"], acquisitions, out["mu"], out["mv"], responses)
 
 
 def _refine_luma(crop, ox, oy, bg, det, det_st):
@@ -796,7 +814,8 @@ def _join_tracks(parts):
     arrays = {k: np.concatenate([getattr(p, k) for p in parts]) for k in names}
     return PixelTrack(**arrays, acquisitions=sum(p.acquisitions for p in parts),
                       marker_u_px=np.concatenate([p.marker_u_px for p in parts]),
-                      marker_v_px=np.concatenate([p.marker_v_px for p in parts]))
+                      marker_v_px=np.concatenate([p.marker_v_px for p in parts]),
+                      marker_response=sum((list(p.marker_response or [None] * p.n_frames) for p in parts), []))
 
 
 def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, readers=()):
@@ -984,9 +1003,15 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     outside = (t_vehicle < dt[0]) | (t_vehicle > dt[-1])
     xy = image_to_pool(uv, depth_at, hom, cam, refraction, n_water, silhouette=silhouette)
     tilt = _imu_tilt(exp, t_vehicle)
-    heading = pool_heading(xy, depth_at, np.column_stack([px.marker_u_px, px.marker_v_px]), hom, cam,
-                           n_water if refraction == "snell" else 1.0, tilt_rad=tilt)
-    hconf = np.where(np.isfinite(heading), px.marker_confidence, 0.0)
+    n_eff = n_water if refraction == "snell" else 1.0
+    mu, mv, mconf = px.marker_u_px, px.marker_v_px, px.marker_confidence
+    if tilt is not None:                 # the thruster mounts' band left out where tilted
+        mu, mv, mconf = tilt_marker(px, np.column_stack([xy, depth_at]), tilt, hom, cam, n_eff)
+    heading, sens = pool_heading(xy, depth_at, np.column_stack([mu, mv]), hom, cam, n_eff, tilt_rad=tilt,
+                                 return_sensitivity=True)
+    # observability: a level vehicle's stripe centroid moves ~0.35 radii per radian of yaw
+    hconf = np.where(np.isfinite(heading), mconf * np.clip(np.nan_to_num(sens) / (st.heading_sensitivity *
+                                                                              px.radius_px), 0.0, 1.0), 0.0)
     if tilt is not None:
         t_full, t_zero = st.heading_tilt_deg
         tilt_deg = np.degrees(np.hypot(tilt[:, 0], tilt[:, 1]))
@@ -1227,6 +1252,76 @@ def _imu_tilt(exp, t_vehicle):
                             np.interp(t_vehicle, t, imu["pitch_rad"].to_numpy(float))])
 
 
+MOUNT_BAND_DEG = 24.0
+"""Half-width [deg] of the band around the body's equator left out of the heading-marker search at large
+tilt: ODIN's thruster mounts (dark discs of ~17 deg radius on the equator) enter the search disc there."""
+
+
+def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, band_deg=MOUNT_BAND_DEG,
+                min_tilt_deg=10.0, radius_m=SPHERE_RADIUS_M):
+    """Heading-marker centroids re-read at the IMU tilt, with the thruster mounts' band left out.
+
+    The dark thruster mounts sit on the body's equator, at the limb when ODIN is level (outside the
+    marker search disc). Tilted by more than ~20 deg, the equator on the raised side comes into the disc and
+    the mounts, darker than the stripe, pull the centroid towards them (a heading bias of ~20 deg on the
+    packaged plan run). For each frame tilted by at least `min_tilt_deg`, every pixel of the stored marker
+    response (:attr:`PixelTrack.marker_response`) is traced through the surface (refraction) to the hull;
+    where the hull normal is within `band_deg` of the body's equatorial plane (yaw does not matter: the
+    band is the same at any heading) the pixel is left out, and the centroid is taken again
+    (:func:`video.detect.marker_centroid`).
+
+    Parameters
+    ----------
+    px : PixelTrack
+    centre_xyz : ndarray (n, 3)
+        Sphere centre (pool x, y and depth) per frame [m].
+    tilt_rad : ndarray (n, 2)
+        Roll and pitch [rad].
+    homography, camera : as for :func:`image_to_pool`
+
+    Returns
+    -------
+    u, v, confidence : ndarray (n,)
+        The marker centroid [px] and its confidence (those of `px` where not re-read).
+    """
+    from video.calibration import pixels_to_surface, refracted_directions
+
+    mu, mv, mc = px.marker_u_px.copy(), px.marker_v_px.copy(), px.marker_confidence.copy()
+    resp = px.marker_response or [None] * px.n_frames
+    tilt_deg = np.degrees(np.hypot(tilt_rad[:, 0], tilt_rad[:, 1]))
+    todo = [k for k in range(px.n_frames) if resp[k] is not None and tilt_deg[k] >= min_tilt_deg
+            and np.all(np.isfinite(centre_xyz[k]))]
+    if not todo:
+        return mu, mv, mc
+    grids, owner = [], []
+    for k in todo:
+        r, x0, y0 = resp[k]
+        yy, xx = np.mgrid[y0:y0 + r.shape[0], x0:x0 + r.shape[1]]
+        grids.append(np.column_stack([xx.ravel(), yy.ravel()]).astype(float))
+        owner.append(np.full(r.size, k))
+    uv, owner = np.vstack(grids), np.concatenate(owner)
+    S = pixels_to_surface(uv, homography, camera.matrix, camera.distortion)
+    d = refracted_directions(S, camera.position_m, n_water)
+    oc = np.column_stack([S, np.zeros(len(S))]) - centre_xyz[owner]
+    b = np.einsum("ij,ij->i", d, oc)
+    disc = b * b - (np.einsum("ij,ij->i", oc, oc) - radius_m ** 2)
+    t = -b - np.sqrt(np.where(disc >= 0, disc, np.nan))
+    nrm = (oc + t[:, None] * d) / radius_m
+    roll, pitch = tilt_rad[owner, 0], tilt_rad[owner, 1]
+    # body z of the normal: n . (Ry(pitch) Rx(roll))[:, 2], the same at any yaw
+    nz = nrm[:, 0] * np.sin(pitch) * np.cos(roll) - nrm[:, 1] * np.sin(roll) + nrm[:, 2] * np.cos(pitch) * np.cos(roll)
+    band = np.abs(nz) < np.sin(np.radians(band_deg))
+    start = 0
+    for k in todo:
+        r, x0, y0 = resp[k]
+        ex = band[start:start + r.size].reshape(r.shape)
+        start += r.size
+        det = SphereDetection(True, 0, "", float(px.u_px[k]), float(px.v_px[k]), float(px.radius_px[k]))
+        mk = marker_centroid(r.astype(np.float32), x0, y0, det, exclude=ex)
+        mu[k], mv[k], mc[k] = mk.u_px, mk.v_px, mk.confidence
+    return mu, mv, mc
+
+
 def project_hull_points(xyz, homography, camera, n_water=1.333):
     """Raw pixels where underwater points appear, from the surface homography and the camera position."""
     from video.calibration import surface_crossing
@@ -1283,8 +1378,14 @@ def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samp
     return g
 
 
+HEADING_FITS = {
+    "position": "the yaw whose predicted stripe centroid lies nearest the measured one (pixels)",
+    "direction": "the yaw whose predicted centroid lies in the measured direction from the hull top's image",
+}
+
+
 def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radius_m=SPHERE_RADIUS_M,
-                 polar_deg=45.0, n_grid=72, tilt_rad=None):
+                 polar_deg=45.0, n_grid=72, tilt_rad=None, fit="position", return_sensitivity=False):
     """Pool-frame heading [rad] from the image of ODIN's heading stripe.
 
     The stripe runs on the hull from the top towards the front (body +x). For each trial yaw, the centroid
@@ -1308,10 +1409,20 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
         point at `polar_deg`: a pitch of tens of degrees otherwise turns the measured direction by tens of
         degrees.
 
+    fit : str, default "position"
+        One of HEADING_FITS.
+    return_sensitivity : bool, default False
+        Also return how far the predicted centroid moves per radian of yaw at the solution [px/rad]: the
+        heading's observability (a centroid error e [px] is a heading error of about e / sensitivity). It
+        falls to a fraction of a pixel per radian at some attitudes (pitched by ~30 deg along the line of
+        sight the visible stripe hardly moves as the vehicle turns).
+
     Returns
     -------
-    ndarray (n,) [rad], NaN where there is no marker.
+    ndarray (n,) [rad], NaN where there is no marker (and the sensitivity (n,) [px/rad] if asked).
     """
+    if fit not in HEADING_FITS:
+        raise ValueError(f"unknown heading fit {fit!r}; valid: {', '.join(HEADING_FITS)}")
     n = len(xy)
     out = np.full(n, np.nan)
     m = np.all(np.isfinite(xy), axis=1) & np.all(np.isfinite(marker_px), axis=1) & np.isfinite(depth_m)
@@ -1336,18 +1447,25 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
     P = (c[:, None, :] + radius_m * dirs).reshape(-1, 3)
     P[:, 2] = np.maximum(P[:, 2], 0.0)
     img = project_hull_points(P, homography, camera, n_water).reshape(-1, n_grid, 2)
-    a_model = np.arctan2(img[..., 1] - top[:, None, 1], img[..., 0] - top[:, None, 0])
     meas = marker_px[m]
-    a_meas = np.arctan2(meas[:, 1] - top[:, 1], meas[:, 0] - top[:, 0])
-    err = np.angle(np.exp(1j * (a_model - a_meas[:, None])))
-    cost = err ** 2
+    if fit == "position":
+        cost = np.sum((img - meas[:, None, :]) ** 2, axis=2)
+    else:
+        a_model = np.arctan2(img[..., 1] - top[:, None, 1], img[..., 0] - top[:, None, 0])
+        a_meas = np.arctan2(meas[:, 1] - top[:, 1], meas[:, 0] - top[:, 0])
+        cost = np.angle(np.exp(1j * (a_model - a_meas[:, None]))) ** 2
     k = np.argmin(cost, axis=1)
     rows = np.arange(len(k))
     c0, c1, c2 = cost[rows, (k - 1) % n_grid], cost[rows, k], cost[rows, (k + 1) % n_grid]
     den = c0 - 2 * c1 + c2
     off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0.0)
     out[m] = np.angle(np.exp(1j * (psi[k] + off * (2 * np.pi / n_grid))))
-    return out
+    if not return_sensitivity:
+        return out
+    sens = np.full(n, np.nan)
+    step = np.linalg.norm(img[rows, (k + 1) % n_grid] - img[rows, (k - 1) % n_grid], axis=1)
+    sens[m] = step / (2 * (2 * np.pi / n_grid))
+    return out, sens
 
 
 def write_track(result, run_dir):
