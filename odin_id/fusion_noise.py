@@ -23,8 +23,12 @@ not scored (the diffuse likelihood; for q -> 0 it gives the unbiased RSS / (N - 
 fit). The profile is maximised on a log grid (one vectorised filter pass evaluates the whole
 grid), refined on a finer grid around the best point and interpolated by a quadratic.
 
-Outliers: the coarse pass applies the fusion's Mahalanobis gate with the default noise; the fine
-pass applies it with the coarse estimate (so a default far too small cannot trim real noise away).
+Outliers: the coarse pass applies the fusion's Mahalanobis gate with the default noise (re-decided
+at the ungated optimum when that rejects over 1 % of the samples: defaults far too small must not
+trim real noise away); the fine pass applies it at the coarse estimate.
+
+Yaw has two process regimes: the steps where the IMU is rate limited (spinning) get their own jerk
+density, estimated jointly (``regimes``).
 
 Cost: each pass is one Python loop over the measurements of the axis; on runs longer than
 ``max_data_s`` the estimation uses ``n_windows`` windows spread over the run (each filter started
