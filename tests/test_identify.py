@@ -84,3 +84,27 @@ def test_dropped_thruster_line_ends_a_window(run30, table2):
     assert base.n_dropped_commands == 0 and sh.n_dropped_commands == 1
     assert sh.W == base.W + 1
     assert np.any(np.isclose(sh.t_win0, run.t_cmd[k + 1]))
+
+
+def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):
+    from dataclasses import replace
+
+    from odin_id.identify import predict_windows
+    r, run = run30
+    good = predict_windows(run, r.truth_params, horizon_s=10.0, truth=r.truth)
+    bad = predict_windows(run, table2, horizon_s=10.0, truth=r.truth)
+    assert good["windows"] == bad["windows"] == 3
+    assert 20.0 < good["scored_s"] <= 24.0                  # 3 x (10 - 2) s minus the last window's tail
+    # the track's 1 cm frame noise floors the score against the track; against the fused position
+    # the true vehicle scores what it scores against the truth (within the smoother's few mm)
+    assert good["position_rmse_m"] > 0.01
+    assert good["position_rmse_fused_m"] < 0.6 * good["position_rmse_m"]
+    assert abs(good["position_rmse_fused_m"] - good["position_rmse_truth_m"]) < 0.004
+    assert good["position_rmse_truth_m"] < 0.5 * bad["position_rmse_truth_m"]
+    assert good["depth_rmse_truth_m"] < 0.2 * bad["depth_rmse_truth_m"]
+    # a dropped thruster-log line does not cut a prediction window (the command is held)
+    k = 400
+    cut = replace(run, t_cmd=np.delete(run.t_cmd, k), volts=np.delete(run.volts, k, axis=0))
+    assert predict_windows(cut, r.truth_params, horizon_s=10.0)["windows"] == 3
+    with pytest.raises(ValueError, match="observe_s < horizon_s"):
+        predict_windows(run, table2, horizon_s=2.0, observe_s=2.0)
