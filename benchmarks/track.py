@@ -3,6 +3,7 @@
     python benchmarks/track.py                 # makes (once) a 20 s 1280x720 mp4v synthetic run in a cache folder
     python benchmarks/track.py --run RUN_DIR   # any run folder
     python benchmarks/track.py --video-start   # give the true clock (truth.json) instead of estimating it
+    python benchmarks/track.py --parallel 1    # odin track --parallel 1: one decoder, one pass
 
 Prints, for the run's video:
 - decode only: frames/s of cv2.VideoCapture.read (BGR, what the tracker reads), one decoder;
@@ -56,9 +57,11 @@ def decode_rate(path):
     return n, n / dt, dc / max(n, 1)
 
 
-def odin_track(run, video_start=None):
+def odin_track(run, video_start=None, parallel=None):
     """Run `odin track RUN --quiet --json` in a new process: (whole wall [s], its JSON output)."""
     cmd = [sys.executable, "-m", "odin_id.cli.main", "track", str(run), "--quiet", "--json"]
+    if parallel is not None:
+        cmd += ["--parallel", str(int(parallel))]
     if video_start is not None:
         cmd += ["--video-start", repr(float(video_start))]
     t = time.perf_counter()
@@ -71,6 +74,7 @@ def main():
     ap.add_argument("--run", help="run folder (default: a cached 20 s 1280x720 mp4v synthetic run)")
     ap.add_argument("--repeat", type=int, default=3, help="end-to-end repetitions (best and median reported)")
     ap.add_argument("--video-start", action="store_true", help="give the true clock from truth.json")
+    ap.add_argument("--parallel", type=int, default=None, help="passed to odin track --parallel (default: its own)")
     args = ap.parse_args()
     from odin_id.runs import read_experiment
 
@@ -88,7 +92,7 @@ def main():
     n, fps_dec, cpu_dec = decode_rate(exp.video_path)
     print(f"video {exp.video_path.name}: {n} frames {exp.video_path.stat().st_size / 1e6:.0f} MB; decode only "
           f"(one cv2 reader, BGR): {fps_dec:.0f} frames/s, {1e3 * cpu_dec:.2f} ms CPU per frame")
-    runs = [odin_track(run, true_start if args.video_start else None) for _ in range(max(1, args.repeat))]
+    runs = [odin_track(run, true_start if args.video_start else None, args.parallel) for _ in range(max(1, args.repeat))]
     whole = np.array([w for w, _ in runs])
     own = np.array([o["summary"]["wall_s"] for _, o in runs])
     best = runs[int(np.argmin(own))][1]

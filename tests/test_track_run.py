@@ -269,3 +269,10 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     step = np.nanmedian(np.abs(np.diff(one.u_px))[ok[1:]])
     assert step > 0.1, "the vehicle moves: a frame's shift would show"
     assert np.median(np.abs(again.u_px - two.u_px)[ok]) < 0.02
+
+
+def test_cli_parallel_must_be_positive(run, capsys):
+    from odin_id.cli.main import main
+
+    assert main(["track", str(run), "--parallel", "0", "--quiet"]) == 2
+    assert "--parallel" in capsys.readouterr().err

@@ -23,16 +23,22 @@ def register(sub):
                    help="depth correction: snell (default), straight (no refraction), surface (none)")
     p.add_argument("--no-silhouette", action="store_true",
                    help="do not correct the offset of the sphere's outline centre from its centre's image")
+    p.add_argument("--parallel", type=int, default=2, metavar="N",
+                   help="decode and track the video in N consecutive parts at once, one decoder each (default 2, "
+                        "for 2 cores; 1: one pass; parts are at least 5 s long)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print track.json's summary as one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args):
-    from video.track import track_run, write_track
+    from video.track import TrackerSettings, track_run, write_track
 
+    if args.parallel < 1:
+        raise ValueError(f"--parallel must be at least 1, got {args.parallel}")
     res = track_run(args.run_dir, video_start_s=args.video_start, refraction=args.refraction,
-                    silhouette=not args.no_silhouette, progress=not args.quiet)
+                    silhouette=not args.no_silhouette, progress=not args.quiet,
+                    settings=TrackerSettings(segments=args.parallel))
     if args.overlay:
         from video.overlay import write_overlay
         write_overlay(res, args.run_dir, args.overlay, progress=not args.quiet)
