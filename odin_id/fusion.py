@@ -27,6 +27,10 @@ taken from the model's exact Jacobian, so ``nu = R^T b_dot``, ``Omega = E^-1 eta
 The smoother is this module's own (verified against a dense least-squares solution of the same
 problem and against filterpy's ``KalmanFilter.rts_smoother``; filterpy 2.0's module-level
 ``rts_smoother`` pairs the transition matrices with the wrong step when steps vary).
+
+Noise: the documented sensor specs (:class:`FusionNoise`, the ``[fusion]`` table of experiment.toml)
+or, with ``estimate_noise=True``, every channel's noise and every axis' jerk estimated from the run
+by maximum likelihood over the innovations (:mod:`odin_id.fusion_noise`, docs/fusion.md).
 """
 from __future__ import annotations
 
@@ -38,7 +42,8 @@ import pandas as pd
 from odin_id.model import wrap_angle  # the one definition; re-exported for callers of fusion
 
 __all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes", "noise_from_config",
-           "wrap_angle", "measurement_channels", "imu_yaw_channel", "imu_yaw_bias", "video_heading_channel", "fuse_run", "truth_errors"]
+           "wrap_angle", "measurement_channels", "imu_yaw_channel", "imu_yaw_bias", "video_heading_channel",
+           "fuse_run", "truth_errors"]
 
 _DEG = np.pi / 180.0
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")

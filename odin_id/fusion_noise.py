@@ -125,10 +125,11 @@ class NoiseEstimate:
                 for i, a in enumerate(_AXES)}
         for a, v in self.jerk_fast.items():
             proc[a]["jerk_fast"] = float(v)
-        return {"method": "maximum likelihood over the Kalman innovations (profile over the scale, "
-                          "vectorised log grid + quadratic refinement); yaw jerk_fast: while the IMU yaw is rate limited",
+        return {"method": "maximum likelihood over the Kalman innovations (profile over the scale, vectorised "
+                          "log grid + quadratic refinement); yaw jerk_fast: while the IMU yaw is rate limited",
                 "success": self.success, "message": self.message, "channels": ch, "process": proc,
-                "kept_default": dict(self.kept_default), "at_search_bound": dict(self.at_bound), "windows_s": [list(map(float, w)) for w in self.windows_s],
+                "kept_default": dict(self.kept_default), "at_search_bound": dict(self.at_bound),
+                "windows_s": [list(map(float, w)) for w in self.windows_s],
                 "loglik": self.loglik, "seconds": float(self.seconds)}
 
 
@@ -381,7 +382,8 @@ def _at_edge(offs, dims):
     out = []
     for j, d in enumerate(tuple(dims) + (None,) * (3 - len(dims))):
         if d and abs(offs[j]) >= d[0] - 1e-9:
-            out.append(("jerk", "fast-regime jerk", "variance ratio")[j] + (" (lower end)" if offs[j] < 0 else " (upper end)"))
+            out.append(("jerk", "fast-regime jerk", "variance ratio")[j]
+                       + (" (lower end)" if offs[j] < 0 else " (upper end)"))
     return out
 
 
@@ -442,7 +444,9 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
     # (x with y, roll with pitch)
     groups = {}
     for a, cs in sorted(per_axis.items()):
-        key = (a,) if a in regimes else tuple((c[1].size, hash(c[1].tobytes()), c[4]) for c in cs)
+        # same times, same per-sample noise shape, same wrap
+        key = (a,) if a in regimes else tuple((c[1].size, hash(c[1].tobytes()),
+                                               hash((c[3] / np.min(c[3])).tobytes()), c[4]) for c in cs)
         groups.setdefault(key, []).append(a)
     for axes in groups.values():
         _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen,
