@@ -123,6 +123,31 @@ def test_two_regimes_of_process_noise(rng):
     assert est.channel_sd["yaw"] == pytest.approx(0.01, rel=0.08)
 
 
+def test_outliers_are_gated_and_long_runs_windowed(rng):
+    t = np.arange(0, 60, 0.03)
+    from odin_id.fusion import _transition
+    F, Q = _transition(0.03)
+    L = np.linalg.cholesky(0.05 * Q)
+    x, xs = np.zeros(3), []
+    for k in range(t.size):
+        if k:
+            x = F @ x + L @ rng.normal(size=3)
+        xs.append(x[0])
+    z = np.array(xs) + rng.normal(0, 0.01, t.size)
+    bad = rng.choice(np.arange(10, t.size), 20, replace=False)
+    z[bad] += rng.choice([-1, 1], bad.size) * rng.uniform(0.2, 0.5, bad.size)     # 20 to 50 sd
+    chan = [(0, t, z, np.full(t.size, 0.01), False, "video_x")]
+    est = estimate_noise(chan, [0.02] * 6)
+    assert est.rejected["video_x"] == bad.size
+    assert est.channel_sd["video_x"] == pytest.approx(0.01, rel=0.08)
+    # a run longer than max_data_s: n_windows windows spread over it, each started afresh
+    win = estimate_noise(chan, [0.02] * 6, max_data_s=24.0, n_windows=4)
+    assert len(win.windows_s) == 4 and win.windows_s[0][0] == 0.0 and win.windows_s[-1][1] == pytest.approx(t[-1])
+    assert all(b - a == pytest.approx(6.0) for a, b in win.windows_s)
+    assert 4 * (200 - 3) - 20 <= win.samples["video_x"] <= 4 * (201 - 3)
+    assert win.channel_sd["video_x"] == pytest.approx(0.01, rel=0.12)
+
+
 def test_constant_or_scarce_data_keeps_the_defaults():
     t = np.arange(0, 10, 0.03)
     est = estimate_noise([(2, t, np.full(t.size, 1.5), np.full(t.size, 0.004), False, "depth"),
