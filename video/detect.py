@@ -386,17 +386,21 @@ def find_resting_vehicle(bg, radius_px, settings=None, max_candidates=40, mask=N
     H, W = bg.shape
     r_mid = float(radius_at(W / 2, H / 2))
     med = bg.median
-    dog = cv2.GaussianBlur(med, (0, 0), 0.5 * r_mid) - cv2.GaussianBlur(med, (0, 0), 1.6 * r_mid)
+    # the blob filter on an image down-sampled to ~6 px per sphere radius (peaks are only start points)
+    s = max(1, min(8, int(r_mid // 6)))
+    small = cv2.resize(med, (W // s, H // s), interpolation=cv2.INTER_AREA) if s > 1 else med
+    rs = r_mid / s
+    dog = cv2.GaussianBlur(small, (0, 0), 0.5 * rs) - cv2.GaussianBlur(small, (0, 0), 1.6 * rs)
     dog = np.abs(dog) if polarity == 0 else dog * float(np.sign(polarity))
-    k = max(3, int(2 * r_mid) | 1)
+    k = max(3, int(2 * rs) | 1)
     peaks = (dog >= cv2.dilate(dog, np.ones((k, k), np.uint8))) & (dog > 4.0)
     if mask is not None:
-        peaks &= mask
+        peaks &= mask[s // 2::s, s // 2::s][:peaks.shape[0], :peaks.shape[1]]
     ys, xs = np.nonzero(peaks)
     order = np.argsort(-dog[ys, xs])[:max_candidates]
     best, best_score = None, 0.0
     for i in order:
-        u, v = float(xs[i]), float(ys[i])
+        u, v = float(xs[i] * s + (s - 1) / 2), float(ys[i] * s + (s - 1) / 2)
         r0 = float(radius_at(u, v))
         d = measure_sphere(med, bg, u, v, r0, search_px=max(3.0, 0.45 * r0), settings=settings)
         score = d.confidence * float(dog[ys[i], xs[i]])
@@ -433,7 +437,7 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     radius_px : float
         Expected image radius of the sphere [px].
     scale : int, optional
-        Down-sampling factor for the search (default: so that the sphere is about 8 px in radius).
+        Down-sampling factor for the search (default: so that the sphere is about 6 px in radius).
     max_candidates : int, default 8
     mask : ndarray (H, W) of bool, optional
         Where the vehicle can be (the water); candidates elsewhere are dropped.
@@ -446,7 +450,7 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     settings = settings or DetectorSettings()
     if gray.shape != bg.shape:
         raise ValueError(f"frame size {gray.shape[::-1]} differs from the background's {bg.shape[::-1]}")
-    s = int(scale or max(1, min(8, int(radius_px // 8))))
+    s = int(scale or max(1, min(8, int(radius_px // 6))))
     if s > 1:
         size = (gray.shape[1] // s, gray.shape[0] // s)
         g = cv2.resize(gray, size, interpolation=cv2.INTER_AREA).astype(np.float32)
