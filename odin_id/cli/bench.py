@@ -27,8 +27,8 @@ def run(args):
     from planning.bench import TABLE1_TARGETS, format_table1, stpp_speed, table1
     if args.which == "stpp":
         for k, r in enumerate(stpp_speed(starts=args.starts)):
-            print(f"STPP_4, {args.starts} starts, {'cold' if k == 0 else 'warm'}: {r['wall_s']:.2f} s wall, "
-                  f"{r['cpu_s']:.2f} s CPU, T = {r['final_time_s']:.4f} s, {r['converged']} converged, "
+            print(f"STPP_4, {args.starts} starts, {r['workers']} workers, {'cold' if k == 0 else 'warm'}: "
+                  f"{r['wall_s']:.2f} s wall, {r['cpu_s']:.2f} s CPU (workers included), T = {r['final_time_s']:.4f} s, {r['converged']} converged, "
                   f"check {r['check_error']:.1e}")
         return 0
     targets = TABLE1_TARGETS
