@@ -292,6 +292,29 @@ def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap, block=256
 
 
 _PATH_CACHE = {}
+_LOG_CACHE = {}
+
+
+def _read_log(reader, experiment):
+    """A run log read by `reader` (odin_id.runs), remembered while its files are unchanged (size and mtime):
+    `track_run` estimates the clock several times from the same logs."""
+    import os
+
+    stamp = []
+    paths = list((getattr(experiment, "log_paths", None) or {}).values()) + [getattr(experiment, "experiment_path", None)]
+    for path in paths:
+        if path is not None and os.path.exists(path):
+            st = os.stat(path)
+            stamp.append((str(path), st.st_size, st.st_mtime_ns))
+    key = (reader.__name__, tuple(stamp))
+    if not stamp or key not in _LOG_CACHE:
+        if len(_LOG_CACHE) >= 8:
+            _LOG_CACHE.pop(next(iter(_LOG_CACHE)))
+        df = reader(experiment)
+        if not stamp:
+            return df
+        _LOG_CACHE[key] = df
+    return _LOG_CACHE[key].copy()
 
 
 def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0):
@@ -404,7 +427,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
 
     if method not in CLOCK_METHODS:
         raise ValueError(f"unknown clock method {method!r}; valid: {', '.join(CLOCK_METHODS)}")
-    thr = read_thrusters(experiment)
+    thr = _read_log(read_thrusters, experiment)
     t_cmd = first_command_time(thr)
     if t_cmd is None:
         return ClockEstimate(False, 1, "thrusters.csv has no horizontal thruster command to align with")
@@ -431,7 +454,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
         return ClockEstimate(True, 0, "motion onset matched to the first thruster command", onset, "onset",
                              details=details)
     params = params if params is not None else load_params(experiment.params_path)
-    depth = read_depth(experiment)
+    depth = _read_log(read_depth, experiment)
     depth0 = float(depth["depth_m"].iloc[0])
     centre, half_width, sp = onset, max(3.0, 0.25 * (t_video[-1] - t_video[0])), None
     if method in ("speed", "auto"):
