@@ -22,7 +22,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from odin_id.fileio import cache_dir
+from odin_id.fileio import atomic_path, cache_dir
 
 __all__ = ["compiled", "ccs_sparsity"]
 
@@ -46,7 +46,7 @@ def _compile(source, output):
 
 
 @functools.lru_cache(maxsize=None)
-def compiled(fun, kind):
+def compiled(fun, kind, key=None):
     """`fun` compiled to C (CasADi code generation, the system C compiler), or `fun` itself.
 
     Parameters
@@ -55,30 +55,38 @@ def compiled(fun, kind):
         An SX function (its name names the library).
     kind : str
         Cache folder, ``odin_id.fileio.cache_dir(kind)`` (e.g. "nlp", "stpp").
+    key : str, optional
+        What identifies `fun` (e.g. the serialisation of the function it was derived from, which is
+        cheaper to produce). Default: ``fun.serialize()``. The library is found by the SHA-256 of the key,
+        the CasADi version and the compiler flags, so C code is generated only when it has to be built.
 
     Returns
     -------
     casadi.Function
         ``casadi.external`` of the cached shared library, or `fun` if compiling or loading failed.
     """
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{fun.name()}.c")
-        cg.add(fun)
-        cg.generate(tmp + os.sep)
-        # export the generated entry points whatever the compiler's default visibility
-        src = '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n' + \
-            Path(tmp, f"{fun.name()}.c").read_text()
-        Path(tmp, f"{fun.name()}.c").write_text(src)
-        digest = hashlib.sha256((src + ca.__version__).encode()).hexdigest()[:16]
-        lib = cache_dir(kind) / f"{fun.name()}_{digest}.so"
-        if not lib.is_file():
+    ident = (fun.serialize() if key is None else key) + ca.__version__ + " ".join(_CFLAGS)
+    digest = hashlib.sha256(ident.encode()).hexdigest()[:16]
+    lib = cache_dir(kind) / f"{fun.name()}_{digest}.so"
+    if not lib.is_file():
+        with tempfile.TemporaryDirectory() as tmp:
+            cg = ca.CodeGenerator(f"{fun.name()}.c")
+            cg.add(fun)
+            cg.generate(tmp + os.sep)
+            # export the generated entry points whatever the compiler's default visibility
+            src = '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n' + \
+                Path(tmp, f"{fun.name()}.c").read_text()
+            Path(tmp, f"{fun.name()}.c").write_text(src)
             try:
                 lib.parent.mkdir(parents=True, exist_ok=True)
                 part = Path(tmp, lib.name)
                 if not _compile(Path(tmp, f"{fun.name()}.c"), part):
                     return fun
-                os.replace(part, lib) if lib.parent.stat().st_dev == part.stat().st_dev else \
-                    lib.write_bytes(part.read_bytes())
+                if lib.parent.stat().st_dev == part.stat().st_dev:
+                    os.replace(part, lib)
+                else:                                   # another file system: copy, then rename
+                    with atomic_path(lib) as tmp_lib:
+                        Path(tmp_lib).write_bytes(part.read_bytes())
             except OSError:
                 return fun
     try:

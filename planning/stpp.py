@@ -178,12 +178,16 @@ def _compiled_segments(kinds):
     """{kind: (fun, jac)} compiled to C (planning.codegen, cache "stpp"): the first build on a machine
     runs the compilers two at a time (about half a minute for the hold Jacobian); later ones load them."""
     from concurrent.futures import ThreadPoolExecutor
-    funs = [(kind, i, f) for kind, steps in kinds for i, f in enumerate(_segment_functions(kind, steps)[:2])]
+    funs = []
+    for kind, steps in kinds:
+        fun, jac, _ = _segment_functions(kind, steps)
+        key = fun.serialize()          # identifies the Jacobian too, and is much cheaper to produce
+        funs += [(kind, 0, fun, key), (kind, 1, jac, "jacobian nonzeros of " + key)]
     funs.sort(key=lambda t: -t[2].n_instructions())
     with ThreadPoolExecutor(max_workers=2) as pool:
-        built = list(pool.map(lambda t: compiled(t[2], "stpp"), funs))
+        built = list(pool.map(lambda t: compiled(t[2], "stpp", t[3]), funs))
     out = {kind: [None, None] for kind, _ in kinds}
-    for (kind, i, _), f in zip(funs, built):
+    for (kind, i, _, _), f in zip(funs, built):
         out[kind][i] = f
     return {k: tuple(v) for k, v in out.items()}
 
