@@ -355,6 +355,10 @@ class VideoFrames:
             except queue.Empty:
                 th.join(0.01)
         self._cap.release()
+        try:                                  # wake a consumer still waiting in another thread
+            self._q.put_nowait(None)
+        except queue.Full:
+            pass
 
     def __iter__(self):
         self.start()
