@@ -669,7 +669,7 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     shoot = max(1, int(math.ceil(steps[1] / _STEPS_PER_SEGMENT)))
     mesh = (max(1, int(math.ceil(steps[0] / _RAMP_STEPS))), shoot)
     tr = build(mesh=mesh)
-    results, iters = _solve_starts(tr, guesses, start, target, workers, progress, f"STPP_{p} starts")
+    results, iters, used = _solve_starts(tr, guesses, start, target, workers, progress, f"STPP_{p} starts")
     times = tuple(r[3] for r in results)
     stats = tuple(r[1] for r in results)
     ok = [j for j, r in enumerate(results) if _usable(r[1], r[2])]
@@ -710,7 +710,7 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
                                 "rk4_steps": {"ramp": fine[0] * _RAMP_STEPS if ramp_s > 0 else 0,
                                               "hold": fine[1] * _STEPS_PER_SEGMENT},
                                 "iterations": iters, "wall_s": wall,
-                                "workers": _worker_count(workers, len(results)),
+                                "workers": used,
                                 "energy_weight": float(energy_weight), "energy_N2s": energy,
                                 "start_times_s": [None if math.isnan(v) else v for v in times]},
                         check=chk)
@@ -741,8 +741,8 @@ def _worker_count(workers, n):
     import multiprocessing
     import os
     if workers is None:
-        workers = 2 if "fork" in multiprocessing.get_all_start_methods() else 1
-        workers = min(workers, os.cpu_count() or 1)
+        can_fork = "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+        workers = min(2 if can_fork else 1, os.cpu_count() or 1)
     workers = int(workers)
     if workers < 1:
         raise ValueError(f"`workers` must be >= 1, got {workers}")
@@ -753,7 +753,7 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
     """Every start solved (in `workers` forked processes, or in this one); results in start order.
 
     Each start's result depends only on its own guess, so it does not depend on the number of workers
-    or on which worker ran it. Returns (list of (w, status, violation, T), total iterations).
+    or on which worker ran it. Returns (list of (w, status, violation, T), total iterations, processes used).
     """
     global _WORK
     n = len(guesses)
@@ -764,14 +764,21 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
     _WORK = (tr, guesses, start, target)
     try:
         nw = _worker_count(workers, n)
-        if nw == 1:
+        pool = None
+        if nw > 1:
+            import multiprocessing
+            try:
+                pool = multiprocessing.get_context("fork").Pool(nw)
+            except (OSError, ValueError, AssertionError) as exc:     # no fork, no semaphores, a daemon
+                if workers is not None:
+                    raise RuntimeError(f"STPP: cannot start {nw} worker processes ({exc}); use workers=1") from exc
+        if pool is None:                       # in this process (the default falls back to it)
             out = []
             for j in range(n):
                 out.append(_solve_start(j))
                 bar is not None and bar.update()
         else:
-            import multiprocessing
-            with multiprocessing.get_context("fork").Pool(nw) as pool:
+            with pool:
                 out = []
                 for r in pool.imap(_solve_start, range(n)):
                     out.append(r)
@@ -780,7 +787,7 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
         _WORK = None
         if bar is not None:
             bar.close()
-    return [r[:4] for r in out], int(sum(r[4] for r in out))
+    return [r[:4] for r in out], int(sum(r[4] for r in out)), (1 if pool is None else nw)
 
 
 def _usable(status, violation):
