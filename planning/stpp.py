@@ -272,9 +272,9 @@ class _Transcription:
         fast = _compiled_segments(tuple(kinds))
         for kind, steps in kinds:
             items = segs[kind]
-            fun, jac, sp = _segment_functions(kind, steps)
-            # g itself on CasADi's virtual machine (differentiable: IPOPT's final multiplier computation);
-            # the compiled copies serve the IPOPT iterations (constraint values and Jacobian)
+            fun, _, sp = _segment_functions(kind, steps)
+            # the compiled copies serve IPOPT (constraint values and Jacobian); g on CasADi's virtual
+            # machine is kept as a reference (g_reference, tests)
             func, jac = fast[kind]
             out_rows = list(range(12)) + [12 + 12 * i + r for i in range(steps - 1) for r in rows]
             n_out = len(out_rows)
