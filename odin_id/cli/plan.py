@@ -95,6 +95,8 @@ def run(args):
     starts = args.starts if args.starts is not None else (8 if args.method == "stpp" else 1)
     if starts < 1:
         raise ValueError(f"--starts must be >= 1, got {starts}")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
     opts = dict(switches=args.switches, ramp_s=args.ramp, starts=starts, seed=args.seed, nodes=args.nodes,
                 scheme=args.scheme, state_lower=lower, state_upper=upper, energy_weight=args.energy_weight,
                 progress=True, max_iter=args.max_iter, workers=args.workers)
