@@ -69,6 +69,8 @@ _WINDOW_REJECT = 3.0      # windows with residual RMS above 3x the median (and a
 # point is fitted (and flagged by its Cramer-Rao bound). Holding a point the data do see at a wrong
 # start value biases its neighbours, the CB and the rotational drag: with a 1 s threshold, points
 # reached for 0.1-1 s stayed at Table 2 (10 % off) and pulled e.g. v3@+5V 14 standard errors off.
+DEFAULT_WINDOW_S = 15.0    # multiple-shooting window of stage 2 [s] (reached by continuation from 5 s)
+_MIN_WINDOW_S = 5.0
 HOLDOUT_HORIZON_S = 30.0   # hold-out prediction windows [s] (see predict_windows, docs/identification.md)
 HOLDOUT_OBSERVE_S = 2.0    # of which the first seconds fix the initial state and are not scored
 _MIN_EXCITATION_S = 0.02   # basis weight x time [s] (less than one 30 ms command at the breakpoint)
@@ -807,7 +809,16 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
 
 
 def _window_schedule(window_s):
-    return [window_s]
+    """Continuation in the window length: from windows of >= 5 s up to `window_s` in steps of 3x.
+
+    Short windows are nearly linear in the unknowns (a safe basin); each longer stage starts from
+    the previous parameters. Long windows carry the information of the slow dynamics (the drag /
+    thrust balance: ODIN's surge time constant (m + M_f) / |D| is ~7 s, and a free initial state
+    every 5 s absorbs most of it)."""
+    ws = [float(window_s)]
+    while ws[0] / 3.0 >= _MIN_WINDOW_S - 1e-9:
+        ws.insert(0, ws[0] / 3.0)
+    return ws
 
 
 def _lag1(series):
@@ -933,7 +944,7 @@ def _isotonic(y, w):
     return np.concatenate([[v] * n for v, _, n in blocks])
 
 
-def identify(runs, params, free=None, fix=(), window_s=5.0, max_iter=30,
+def identify(runs, params, free=None, fix=(), window_s=DEFAULT_WINDOW_S, max_iter=30,
              stage2=True, progress=False, source=None):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
 
@@ -944,8 +955,9 @@ def identify(runs, params, free=None, fix=(), window_s=5.0, max_iter=30,
         Starting values; masses, inertias, added masses, g, rho g V and the fixed groups stay.
     free, fix : sequence of str
         Parameter groups (PARAM_GROUPS) to fit / to keep.
-    window_s : float, default 5.0
-        Multiple-shooting window length [s] (each window has its own free initial state).
+    window_s : float, default DEFAULT_WINDOW_S (15)
+        Multiple-shooting window length [s] (each window has its own free initial state), reached
+        by continuation from 5 s windows (``_window_schedule``).
     stage2 : bool, default True
         False: stop after the equation-error stage (its covariance is then reported).
     source : list of str, optional
@@ -1094,7 +1106,7 @@ def load_fit_run(run_dir):
                               noise, name=str(exp.run_dir))
 
 
-def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=5.0, progress=False,
+def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=DEFAULT_WINDOW_S, progress=False,
              holdout_horizon_s=HOLDOUT_HORIZON_S):
     """Fit from run folders; evaluate the prediction error on a held-out run.
 

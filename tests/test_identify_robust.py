@@ -44,7 +44,7 @@ def test_fit_survives_a_window_that_diverges(run20):
     broken = replace(run, state=st)
     truth = r.truth_params
     start = truth.replace(cb_m=(0.0, 0.0, -0.006))
-    res = identify([broken], start, free=["cb"])
+    res = identify([broken], start, free=["cb"], window_s=5.0)   # the 7-12 s states start windows
     w = res.windows["r20"]
     assert w["diverged"] >= 1 and w["left_out"] >= w["diverged"]
     tab = res.table.set_index("name")

@@ -20,8 +20,8 @@ def register(sub):
                    help=f"keep a parameter group fixed (repeatable): {', '.join(PARAM_GROUPS)}")
     p.add_argument("--free", action="append", default=[], metavar="GROUP",
                    help="fit only these groups (repeatable; default: all)")
-    p.add_argument("--window", type=float, default=5.0, metavar="S",
-                   help="multiple-shooting window [s] (default 5)")
+    p.add_argument("--window", type=float, default=None, metavar="S",
+                   help="multiple-shooting window [s] (default 15, reached by continuation from 5 s windows)")
     p.add_argument("--holdout-window", type=float, default=None, metavar="S",
                    help="hold-out prediction window [s] (default 30; the first 2 s of each window fix its "
                         "initial state and are not scored)")
@@ -32,12 +32,12 @@ def register(sub):
 def run(args):
     from pathlib import Path
 
-    from odin_id.identify import HOLDOUT_HORIZON_S, fit_runs, write_fit_outputs
+    from odin_id.identify import DEFAULT_WINDOW_S, HOLDOUT_HORIZON_S, fit_runs, write_fit_outputs
     from odin_id.params import load_params
 
     params = load_params(args.params)
     res, report = fit_runs(args.runs, params, holdout=args.holdout, free=args.free or None, fix=args.fix,
-                           window_s=args.window, progress=True,
+                           window_s=args.window or DEFAULT_WINDOW_S, progress=True,
                            holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S)
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)
