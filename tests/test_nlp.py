@@ -189,6 +189,33 @@ def test_compiled_stage_function_matches_the_sx_one(tmp_path, monkeypatch, rng):
     compiled.cache_clear()
 
 
+def test_compiled_library_is_found_by_its_key_without_recompiling(tmp_path, monkeypatch):
+    import shutil
+
+    import casadi as ca
+
+    import planning.codegen as cg
+    if not (shutil.which("gcc") or shutil.which("cc")):
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("ODIN_CACHE_DIR", str(tmp_path))
+    x = ca.SX.sym("x", 2)
+    fun = ca.Function("odin_test_square", [x], [x * x])
+    cg.compiled.cache_clear()
+    first = cg.compiled(fun, "test", "square v1")
+    assert first.class_name() == "External"
+    np.testing.assert_allclose(np.asarray(first([2.0, -3.0])).ravel(), [4.0, 9.0])
+    cg.compiled.cache_clear()
+    builds = []
+    monkeypatch.setattr(cg, "_compile", lambda *a: builds.append(a) and False)     # a failing compiler
+    again = cg.compiled(fun, "test", "square v1")          # same key: loaded from the cache
+    assert again.class_name() == "External" and builds == []
+    cg.compiled.cache_clear()
+    assert cg.compiled(fun, "test", "square v2") is fun      # new key, compiler failing: the SX function
+    assert len(builds) == 1
+    assert len(list((tmp_path / "test").glob("odin_test_square_*.so"))) == 1
+    cg.compiled.cache_clear()
+
+
 def test_state_box_is_respected(table2, short_heun):
     # unconstrained, the motion dives below the target depth (it tilts the 25 N heave thrust into
     # the travel direction); a pool floor just below the target forbids that and costs time
