@@ -342,6 +342,10 @@ class VideoFrames:
         self._thread.start()
         return self
 
+    def ready(self):
+        """True when a decoded frame (or the end) is waiting in the queue."""
+        return self._thread is not None and not self._q.empty()
+
     def close(self):
         """Stop the decoding thread and release the video."""
         th = self._thread
@@ -531,6 +535,18 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     -------
     PixelTrack
     """
+    steps = _track_steps(frames, n_frames, bg, radius_px, fps, settings, progress, desc, mask, hints)
+    while True:
+        try:
+            next(steps)
+        except StopIteration as done:
+            return done.value
+
+
+def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progress=False, desc="track", mask=None,
+                 hints=()):
+    """:func:`track_pixels` as a generator: yields after each frame, returns the PixelTrack (several
+    segments are tracked in one thread by stepping their generators in turn)."""
     st = settings or TrackerSettings()
     det_st = st.detector
     radius_at = radius_px if callable(radius_px) else (lambda u, v, r=float(radius_px): r)
@@ -644,6 +660,7 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                     responses[k] = (resp[0].astype(np.float16), resp[1], resp[2])
             if bar is not None:
                 bar.update(1)
+            yield k
     finally:
         if own_bar:
             bar.close()
@@ -767,7 +784,7 @@ def _peek_first(frames, store):
 
 
 def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw):
-    """Track each segment with its own reader, in threads (decoders release the GIL), and join the tracks.
+    """Track each segment with its own reader (decoders in threads release the GIL), and join the tracks.
 
     A segment reached by seeking is checked at its first frame: the previous segment's reader decodes that
     frame too and the two must be identical. Where they are not (a seek that lands on another frame), the
@@ -775,28 +792,24 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw):
     """
     if len(readers) == 1:
         return track_pixels(readers[0], 0, bg, radius_at, **kw)
-    results, errors = [None] * len(readers), [None] * len(readers)
+    results = [None] * len(readers)
     tails, heads = [[] for _ in readers], [[] for _ in readers]
-
-    def run(i):
-        try:
-            b0, b1 = bounds[i]
-            frames = readers[i] if b1 is None else _take(readers[i], b1 - b0, tails[i])
-            results[i] = track_pixels(_peek_first(frames, heads[i]), 0, bg, radius_at, **kw)
-        except BaseException as exc:         # re-raised in the caller's thread
-            errors[i] = exc
-        finally:
-            readers[i].close()
-
-    threads = [threading.Thread(target=run, args=(i,), daemon=True) for i in range(1, len(readers))]
-    for th in threads:
-        th.start()
-    run(0)
-    for th in threads:
-        th.join()
-    for e in errors:
-        if e is not None:
-            raise e
+    steps = []
+    for i, (b0, b1) in enumerate(bounds):
+        frames = readers[i] if b1 is None else _take(readers[i], b1 - b0, tails[i])
+        steps.append(_track_steps(_peek_first(frames, heads[i]), 0, bg, radius_at, **kw))
+    # one thread steps the trackers in turn, preferring one whose decoder has a frame ready (two Python
+    # threads would convoy on the GIL: every OpenCV call releases it)
+    active = list(range(len(readers)))
+    while active:
+        ready = [i for i in active if readers[i].ready()] or active[:1]
+        for i in ready:
+            try:
+                next(steps[i])
+            except StopIteration as done:
+                results[i] = done.value
+                readers[i].close()
+                active.remove(i)
     for i in range(1, len(readers)):
         ok = bool(tails[i - 1]) and bool(heads[i]) and np.array_equal(tails[i - 1][0], heads[i][0])
         if not ok and results[i - 1].n_frames == bounds[i][0] - bounds[i - 1][0]:
