@@ -90,7 +90,8 @@ class TrackerSettings:
         stripe model (:func:`pool_heading` with `tilt_rad`) and the thruster mounts' band left out of the
         marker (:func:`tilt_marker`), the packaged plan run's heading errors were median |e| 3.0 deg below
         8 deg of tilt and 7.0 deg (90th percentile 18 deg, no bias) at 25-35 deg, so a tilted frame's heading
-        is kept with a confidence of ~0.3 there, close to the inverse ratio of the error variances.
+        is kept with a confidence of ~0.3 there (fusion divides the heading noise by the confidence: 3.3x
+        the level noise, against a measured 2.3x, on the safe side).
     heading_sensitivity : float, default 0.3
         The heading confidence is also scaled by min(1, s / (this x radius)), s the predicted stripe
         centroid's motion per radian of yaw at the frame's attitude (``pool_heading(...,
