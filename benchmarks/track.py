@@ -6,7 +6,8 @@
     python benchmarks/track.py --parallel 1    # odin track --parallel 1: one decoder, one pass
 
 Prints, for the run's video:
-- decode only: frames/s of cv2.VideoCapture.read (BGR, what the tracker reads), one decoder;
+- decode only: frames/s of cv2.VideoCapture.read (BGR, what the tracker reads), one decoder, and two
+  decoders on the two halves at once (what `odin track` runs by default);
 - end to end: `odin track RUN --quiet --json` run as a separate process, exactly what a user runs (clock
   estimated unless --video-start), from start to the written derived/track.csv and track.json. Two
   figures: the whole command's wall time (Python start-up and imports included) and the command's own
@@ -57,6 +58,34 @@ def decode_rate(path):
     return n, n / dt, dc / max(n, 1)
 
 
+def decode_rate_parallel(path, n_frames, parts=2):
+    """frames/s of reading every frame with `parts` readers in threads, each over its consecutive part
+    (what `odin track --parallel 2` decodes; OpenCV releases the GIL while decoding)."""
+    import threading
+
+    edges = [int(round(i * n_frames / parts)) for i in range(parts + 1)]
+    counts = [0] * parts
+
+    def read(i):
+        cap = cv2.VideoCapture(str(path))
+        if edges[i]:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, edges[i])
+        while counts[i] < edges[i + 1] - edges[i]:
+            ok, _ = cap.read()
+            if not ok:
+                break
+            counts[i] += 1
+        cap.release()
+
+    t = time.perf_counter()
+    threads = [threading.Thread(target=read, args=(i,)) for i in range(parts)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    return sum(counts) / (time.perf_counter() - t)
+
+
 def odin_track(run, video_start=None, parallel=None):
     """Run `odin track RUN --quiet --json` in a new process: (whole wall [s], its JSON output)."""
     cmd = [sys.executable, "-m", "odin_id.cli.main", "track", str(run), "--quiet", "--json"]
@@ -91,7 +120,8 @@ def main():
     print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (figures scale with the load)")
     n, fps_dec, cpu_dec = decode_rate(exp.video_path)
     print(f"video {exp.video_path.name}: {n} frames {exp.video_path.stat().st_size / 1e6:.0f} MB; decode only "
-          f"(one cv2 reader, BGR): {fps_dec:.0f} frames/s, {1e3 * cpu_dec:.2f} ms CPU per frame")
+          f"(one cv2 reader, BGR): {fps_dec:.0f} frames/s, {1e3 * cpu_dec:.2f} ms CPU per frame; two readers on "
+          f"the two halves at once: {decode_rate_parallel(exp.video_path, n):.0f} frames/s")
     runs = [odin_track(run, true_start if args.video_start else None, args.parallel) for _ in range(max(1, args.repeat))]
     whole = np.array([w for w, _ in runs])
     own = np.array([o["summary"]["wall_s"] for _, o in runs])
