@@ -387,7 +387,7 @@ def find_resting_vehicle(bg, radius_px, settings=None, max_candidates=40, mask=N
     r_mid = float(radius_at(W / 2, H / 2))
     med = bg.median
     # the blob filter on an image down-sampled to ~6 px per sphere radius (peaks are only start points)
-    s = max(1, min(8, int(r_mid // 6)))
+    s = max(1, min(8, int(round(r_mid / 6))))
     small = cv2.resize(med, (W // s, H // s), interpolation=cv2.INTER_AREA) if s > 1 else med
     rs = r_mid / s
     dog = cv2.GaussianBlur(small, (0, 0), 0.5 * rs) - cv2.GaussianBlur(small, (0, 0), 1.6 * rs)
@@ -450,7 +450,7 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     settings = settings or DetectorSettings()
     if gray.shape != bg.shape:
         raise ValueError(f"frame size {gray.shape[::-1]} differs from the background's {bg.shape[::-1]}")
-    s = int(scale or max(1, min(8, int(radius_px // 6))))
+    s = int(scale or max(1, min(8, int(round(radius_px / 6)))))
     if s > 1:
         size = (gray.shape[1] // s, gray.shape[0] // s)
         g = cv2.resize(gray, size, interpolation=cv2.INTER_AREA).astype(np.float32)
@@ -464,7 +464,9 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, kernel)
     fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel)
-    n, _, stats, cent = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    # 16-bit labels (2-3x faster) whenever they cannot overflow: at most one 8-connected blob per 2x2 pixels
+    ltype = cv2.CV_16U if fg.size // 4 < 65535 else cv2.CV_32S
+    n, _, stats, cent = cv2.connectedComponentsWithStats(fg, connectivity=8, ltype=ltype)
     area0 = np.pi * rs * rs
     out = []
     for i in range(1, n):
