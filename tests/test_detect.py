@@ -184,3 +184,15 @@ def test_clean_background_removes_a_resting_vehicle(scene):
     assert np.median(np.abs(bg1.median - bg0.median)[95:106, 95:106]) > 20
     d = measure_sphere(f, bg1, 100.5, 100.0, 9.0, profile="difference")
     assert d.success and np.hypot(d.u_px - 100.0, d.v_px - 100.0) < 0.3
+
+
+@pytest.mark.parametrize("k", [3, 4, 9, 14, 15, 16, 17])
+def test_stack_median_is_the_median(k):
+    """The sorting-network median of uint8 planes equals numpy's median (odd and even counts, ties)."""
+    from video.detect import _stack_median
+
+    rng = np.random.default_rng(k)
+    stack = rng.integers(0, 256, size=(k, 40, 50), dtype=np.uint8)
+    stack[:, :4] = 9                                        # ties
+    stack[:, 4:8] = rng.integers(0, 3, size=(k, 4, 50))    # few distinct values
+    np.testing.assert_array_equal(_stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32))

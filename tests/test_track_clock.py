@@ -71,3 +71,32 @@ def test_offset_found_when_the_run_starts_with_heave(excite_run, start, rng):
     assert abs(est.video_start_s - start) < 0.1
     assert 0.0 < est.details["uncertainty_s"] < 0.1
     assert abs(est.details["onset_estimate_s"] - start) > 5.0       # what the old fallback returned
+
+
+def test_rk4_model_path_matches_dop853(run):
+    """The clock's fixed-step RK4 path of the logged commands against the adaptive DOP853 simulation."""
+    from odin_id.params import load_params
+    from odin_id.runs import read_thrusters
+    from video.clock import predicted_path
+
+    exp = read_experiment(run)
+    thr = read_thrusters(exp)
+    p = load_params(exp.params_path)
+    t_a, a = predicted_path(thr, p, 0.0, 15.0, 0.6)
+    t_b, b = predicted_path(thr, p, 0.0, 15.0, 0.6, method="DOP853")
+    np.testing.assert_array_equal(t_a, t_b)
+    assert np.abs(b).max() > 1.0                      # the vehicle travels metres
+    assert np.abs(a - b).max() < 1e-3
+    with pytest.raises(ValueError, match="unknown path method"):
+        predicted_path(thr, p, 0.0, 15.0, method="euler")
+
+
+def test_savgol_slope_matches_scipy(rng):
+    from scipy.signal import savgol_filter
+
+    from video.clock import _savgol_slope
+
+    z = rng.normal(size=300) + 1j * rng.normal(size=300)
+    for w in (5, 31):
+        ref = savgol_filter(z.real, w, 2, deriv=1, delta=0.04) + 1j * savgol_filter(z.imag, w, 2, deriv=1, delta=0.04)
+        np.testing.assert_allclose(_savgol_slope(z, w, 0.04), ref, atol=1e-9)

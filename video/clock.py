@@ -109,10 +109,12 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
         Model earth-frame x, y [m] relative to the start (start yaw 0).
     """
     from odin_id.controls import thruster_voltage_control
-    from odin_id.simulate import METHODS, simulate
 
-    if method not in PATH_METHODS and method not in METHODS:
-        raise ValueError(f"unknown path method {method!r}; valid: {', '.join(PATH_METHODS + tuple(METHODS))}")
+    if method not in PATH_METHODS:
+        from odin_id.simulate import METHODS, simulate          # (scipy.integrate: only when asked for)
+
+        if method not in METHODS:
+            raise ValueError(f"unknown path method {method!r}; valid: {', '.join(PATH_METHODS + tuple(METHODS))}")
     t = thrusters["t_s"].to_numpy(float)
     volts = thrusters[["h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V"]].to_numpy(float)
     keep = (t >= t0_s - 1.0) & (t <= t1_s)
