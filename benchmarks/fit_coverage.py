@@ -1,11 +1,15 @@
 """Coverage study: do the fit's 95 % intervals cover the truth in at least 9 of 10 seeded runs?
 
-    python benchmarks/fit_coverage.py [N_SEEDS] [SECONDS] [--tether]
+    python benchmarks/fit_coverage.py [N_SEEDS] [SECONDS] [--tether] [--window=S]
 
 For each seed: `odin synth --excite --no-video` (the project's generator; tether drag off unless
---tether) with a track from truth + 1 cm noise, `odin fuse`, `odin fit` (all groups). Prints, per
-parameter, in how many runs the interval covered the truth and the mean relative error, and the
-worst ratio se / CRLB (>= 1 by construction).
+--tether) with a track from truth + 1 cm noise, `odin fuse`, `odin fit` (all groups; --window: the
+multiple-shooting window, default the fit's). Prints, per parameter, in how many runs the interval
+covered the truth, the mean relative error, the rms and largest |z| = |estimate - truth| / se (rms z
+near 1: honest intervals; a large max with an rms near 1: one bad seed, a bias rather than a too
+small variance), the overall fraction of intervals covering the truth, and the worst ratio se / CRLB
+(>= 1 by construction). With exact 95 % intervals, P(a parameter is covered in <= 8 of 10 runs) is
+8.6 %: about 5 of 63 parameters land there by chance.
 """
 import os
 import sys
@@ -37,11 +41,14 @@ def main():
     n = int(args[0]) if args else 10
     seconds = float(args[1]) if len(args) > 1 else 90.0
     cover, err, n_fit, ratio = defaultdict(int), defaultdict(list), defaultdict(int), []
+    zs = defaultdict(list)
+    win = [float(a.split("=", 1)[1]) for a in sys.argv[1:] if a.startswith("--window=")]
+    kw = {"window_s": win[0]} if win else {}
     with tempfile.TemporaryDirectory() as d:
         for seed in range(1, n + 1):
             run = _idsim.synth_run(Path(d) / f"s{seed}", seconds, seed, tether="--tether" in sys.argv)
             fuse_run(run)
-            res, _ = fit_runs([run], load_params())
+            res, _ = fit_runs([run], load_params(), **kw)
             tv = truth_vector(load_params(run / "truth_params.toml"))
             tab = res.table
             ok = tab.fitted & tab.se.notna()
@@ -49,15 +56,21 @@ def main():
                 name = tab.name[i]
                 n_fit[name] += 1
                 cover[name] += bool(tab.ci_low[i] <= tv[i] <= tab.ci_high[i])
+                zs[name].append((0.5 * (tab.ci_low[i] + tab.ci_high[i]) - tv[i]) / tab.se[i])
                 err[name].append((tab.value[i] - tv[i]) / abs(tv[i]) if tv[i] else np.nan)
                 ratio.append(tab.se[i] / tab.crlb[i])
             inside = np.mean([(tab.ci_low[i] <= tv[i] <= tab.ci_high[i]) for i in np.flatnonzero(ok)])
             print(f"seed {seed}: {ok.sum()} fitted, {100 * inside:.0f} % inside their 95 % interval", flush=True)
-    print(f"\n{'parameter':18s} covered/runs  mean |rel err|")
+    print(f"\n{'parameter':18s} covered/runs  mean |rel err|  rms z  max |z|")
     for name in n_fit:
-        print(f"{name:18s} {cover[name]:3d}/{n_fit[name]:<3d}     {100 * np.nanmean(np.abs(err[name])):6.2f} %")
+        z = np.array(zs[name])
+        print(f"{name:18s} {cover[name]:3d}/{n_fit[name]:<3d}     {100 * np.nanmean(np.abs(err[name])):6.2f} %"
+              f"     {np.sqrt(np.mean(z ** 2)):5.2f}  {np.max(np.abs(z)):6.2f}")
     good = sum(cover[k] >= 0.9 * n_fit[k] for k in n_fit)
-    print(f"\nparameters covered in >= 90 % of runs: {good}/{len(n_fit)}; min se/CRLB = {min(ratio):.3f}")
+    allz = np.concatenate([np.array(v) for v in zs.values()])
+    print(f"\nparameters covered in >= 90 % of runs: {good}/{len(n_fit)}; intervals covering the truth: "
+          f"{sum(cover.values())}/{sum(n_fit.values())}; rms z {np.sqrt(np.mean(allz ** 2)):.2f}; "
+          f"min se/CRLB = {min(ratio):.3f}")
 
 
 if __name__ == "__main__":

@@ -473,7 +473,7 @@ class _Shooter:
         W, K = self.W, self.K
         X = np.empty((W, K + 1, 12))
         X[:, 0] = x0
-        f = _mapped_step(W, with_sens)
+        step = _StepBuffer(W, with_sens, p)
         div = ~_physical(X[:, 0])
         X[div, 0] = np.nan_to_num(X[div, 0], nan=0.0, posinf=0.0, neginf=0.0)
         if with_sens:
@@ -483,14 +483,11 @@ class _Shooter:
             S[:, 0, :, :12] = np.eye(12)
         with np.errstate(all="ignore"):
             for j in range(K):
-                U = self.M[:, j] @ nw                                     # (W, 6)
-                out = f(X[:, j].T, U.T, p, self.h[:, j][None, :])
-                Xn = np.array(out if not with_sens else out[0]).T
+                Xn, J = step(X[:, j], self.M[:, j] @ nw, self.h[:, j])
                 bad = div | ~_physical(Xn)
                 Xn[bad] = X[bad, j]
                 X[:, j + 1] = Xn
                 if with_sens:
-                    J = np.array(out[1]).reshape(12, W, 45).transpose(1, 0, 2)
                     Jx, Ju, Jp = J[:, :, :12], J[:, :, 12:18], J[:, :, 18:]
                     mcols, ncols = ncand
                     Jth = np.concatenate([Jp[:, :, mcols], Ju @ self.M[:, j][:, :, ncols]], axis=2)
@@ -502,6 +499,51 @@ class _Shooter:
                 div = bad
         self.diverged = div
         return (X, S) if with_sens else X
+
+
+class _StepBuffer:
+    """One RK4 step of W windows at once, evaluated by CasADi straight into NumPy buffers.
+
+    (``Function.buffer``: no DM conversion of inputs or outputs; half the time of a plain call.)
+    Call with x (W, 12), u (W, 6), h (W,); returns (x_next (W, 12), J (W, 12, 45) or None), where
+    J = d x_next / d (x, u, p) (dense copy of CasADi's sparse Jacobian).
+    """
+
+    def __init__(self, W, with_sens, p):
+        f = _mapped_step(W, with_sens)
+        self._buf, self._eval = f.buffer()
+        self.x = np.zeros((W, 12))
+        self.u = np.zeros((W, 6))
+        self.p = np.ascontiguousarray(np.tile(np.asarray(p, float), (W, 1)))
+        self.h = np.zeros(W)
+        self.xn = np.zeros((W, 12))
+        for i, a in enumerate((self.x, self.u, self.p, self.h)):
+            self._buf.set_arg(i, memoryview(a))
+        self._buf.set_res(0, memoryview(self.xn))
+        self.with_sens = with_sens
+        if with_sens:
+            rows, cols, nnz = _jac_pattern()
+            self._rc = (rows, cols)
+            self.jnz = np.zeros((W, nnz))
+            self.J = np.zeros((W, 12, 45))
+            self._buf.set_res(1, memoryview(self.jnz))
+
+    def __call__(self, x, u, h):
+        self.x[:] = x
+        self.u[:] = u
+        self.h[:] = h
+        self._eval()
+        if not self.with_sens:
+            return self.xn.copy(), None
+        self.J[:, self._rc[0], self._rc[1]] = self.jnz
+        return self.xn.copy(), self.J          # J is overwritten by the next call: use it at once
+
+
+@functools.lru_cache(maxsize=None)
+def _jac_pattern():
+    sp = _step_functions()[1].sparsity_out(1)
+    rows, cols = sp.get_triplet()
+    return np.array(rows), np.array(cols), sp.nnz()
 
 
 def _physical(X):
