@@ -104,9 +104,9 @@ class TrackerSettings:
         While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
         from the prediction measure the others: faster, but on the 640x360 mp4v test run n = 3 raised
         the RMSE from 1.9 to 2.1 cm, so the default checks every frame.
-    read_ahead_mb : float, default 768
+    read_ahead_mb : float, default 512
         Memory for frames decoded ahead [MB]: ``track_run`` starts decoding the video for tracking before it
-        builds the background, so the first frames (about 270 of 1280x720, shared by the parts) are decoded
+        builds the background, so the first frames (about 185 of 1280x720, shared by the parts) are decoded
         during the set-up; the background samples among them are not decoded again.
     segments : int, default 2
         The video is cut into this many consecutive parts (each at least `segment_min_s` long), decoded by as many
@@ -131,7 +131,7 @@ class TrackerSettings:
     heading_outlier_deg: float = 15.0
     heading_sensitivity: float = 0.3
     colour_check_every: int = 1
-    read_ahead_mb: float = 768.0
+    read_ahead_mb: float = 512.0
     segments: int = 2
     segment_min_s: float = 5.0
     detector: DetectorSettings = field(default_factory=DetectorSettings)
