@@ -251,8 +251,8 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     real_open = vt._open
 
     class OffByOne:                      # a capture whose seeks land one frame late
-        def __init__(self, path):
-            self.cap = real_open(path)
+        def __init__(self, path, *args):
+            self.cap = real_open(path, *args)
 
         def set(self, prop, value):
             return self.cap.set(prop, value + 1 if prop == cv2.CAP_PROP_POS_FRAMES else value)

@@ -115,6 +115,10 @@ class TrackerSettings:
         the frame the previous part's decoder reaches there and is decoded sequentially if they differ.
     segment_min_s : float, default 5
         Shortest part [s] (shorter videos are tracked in one pass).
+    decoder_threads : int, default 0
+        FFmpeg's own decoding threads per part's reader when there are several parts (0: OpenCV's
+        default, 2 here). 1 measured the same as 0 under load (a reader per core might not need its
+        decoder's threads).
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -134,6 +138,7 @@ class TrackerSettings:
     read_ahead_mb: float = 512.0
     segments: int = 2
     segment_min_s: float = 5.0
+    decoder_threads: int = 0
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -248,8 +253,13 @@ def probe_video(path, fps_fallback=None):
     return VideoInfo(path, fr.shape[1], fr.shape[0], fps, n if n > 0 else -1)
 
 
-def _open(path):
+def _open(path, threads=None):
+    """A cv2.VideoCapture of `path`; `threads`: the FFmpeg decoder's own threads (None: OpenCV's default)."""
     cv2.setLogLevel(2) if hasattr(cv2, "setLogLevel") else None
+    if threads:
+        cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, int(threads)])
+        if cap.isOpened():
+            return cap
     return cv2.VideoCapture(str(path))
 
 
@@ -271,10 +281,13 @@ class VideoFrames:
         Deliver at most this many frames.
     seek : bool, default True
         Reach `start_frame` by seeking (a keyframe codec); False: by decoding (grab) the frames before it.
+    threads : int, optional
+        Threads of the FFmpeg decoder itself (default OpenCV's); 1 when several readers run at once.
     """
 
-    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True):
+    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True, threads=None):
         self.path = path
+        self.threads = threads
         self.queue_size = max(1, int(queue_size))
         self.start_frame = max(0, int(start_frame))
         self.count = None if count is None else int(count)
@@ -297,7 +310,7 @@ class VideoFrames:
         """Open the video and start decoding into the queue (idempotent); returns self."""
         if self._thread is not None:
             return self
-        self._cap = _open(self.path)
+        self._cap = _open(self.path) if self.threads is None else _open(self.path, self.threads)
         self._q = queue.Queue(maxsize=self.queue_size)
         self._stop = threading.Event()
         self._error = []
@@ -945,8 +958,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     frame_mb = info_v.width * info_v.height * 3 / 1e6
     bounds = _segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
     q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
+    dec_threads = st.decoder_threads if len(bounds) > 1 else None
     readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
-                           count=None if b1 is None else b1 - b0 + 1) for b0, b1 in bounds]
+                           count=None if b1 is None else b1 - b0 + 1, threads=dec_threads) for b0, b1 in bounds]
     if n_expected is not None:                  # background samples the readers decode anyway
         idx = _sample_indices(n_expected, st.background_samples)
         for r, (b0, b1) in zip(readers, bounds):
