@@ -18,6 +18,15 @@ except PackageNotFoundError:  # running from a checkout without installing
     __version__ = "0.1.0+checkout"
 
 from odin_id.params import VehicleParams, load_params, save_params  # noqa: E402
-from odin_id.simulate import simulate  # noqa: E402
+
+
+def __getattr__(name):
+    # ``simulate`` pulls in scipy.integrate (0.4-1 s); load it on first use so that commands that
+    # never simulate (odin track, odin --help) start quickly.
+    if name == "simulate":
+        from odin_id.simulate import simulate
+        return simulate
+    raise AttributeError(f"module 'odin_id' has no attribute {name!r}")
+
 
 __all__ = ["VehicleParams", "load_params", "save_params", "simulate", "__version__"]
