@@ -2,6 +2,10 @@
 
     python benchmarks/fuse_fit.py [SECONDS] [SEED] [--tether]
 
+Hold-out: a 120 s run of the same true vehicle (another seed), predicted open loop over 30 s
+windows by Table 2, the refit and the true parameters (position RMSE against the fused position,
+the truth and the track; the ratio refit / Table 2 is the issue's figure, bar 1/3).
+
 Makes the run with `odin synth --excite --no-video` (the project's generator) plus a video track from
 truth + 1 cm noise (tests/_idsim.py), then times `odin fuse` and the fit, and prints the fusion errors
 and each drag/CB parameter against the truth. Timings on a shared machine are inflated.
@@ -26,6 +30,9 @@ from odin_id.identify import fit_runs  # noqa: E402
 from odin_id.params import load_params  # noqa: E402
 
 
+HOLDOUT_S = 120.0
+
+
 def main():
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
     seconds = float(args[0]) if args else 300.0
@@ -34,7 +41,8 @@ def main():
         tether = "--tether" in sys.argv
         run = _idsim.synth_run(Path(d) / "run", seconds, seed, tether=tether)
         # held-out run: the same true vehicle, another seed's excitation and noise
-        hold = _idsim.synth_run(Path(d) / "hold", 60, seed + 100, tether=tether,
+        # (120 s: four 30 s prediction windows; with 60 s the two windows made the ratio noisy, 0.35 vs 0.22)
+        hold = _idsim.synth_run(Path(d) / "hold", HOLDOUT_S, seed + 100, tether=tether,
                                 truth_params=run / "truth_params.toml")
         fuse_run(hold)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -79,7 +87,7 @@ def main():
           f"{(res.table.identifiability == 'unidentifiable').sum()}")
     h = rep["holdout"]
     from odin_id.identify import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S
-    print(f"  hold-out 60 s run (same vehicle), open-loop predictions over {HOLDOUT_HORIZON_S:g} s windows "
+    print(f"  hold-out {HOLDOUT_S:g} s run (same vehicle, seed {seed + 100}), open-loop predictions over {HOLDOUT_HORIZON_S:g} s windows "
           f"({HOLDOUT_OBSERVE_S:g} s observed, {h['refit']['scored_s']:.0f} s scored), position RMSE:")
     for key in ("position_rmse_fused_m", "position_rmse_truth_m", "position_rmse_m"):
         print(f"    {key:22s} Table 2 {100 * h['table2'][key]:.2f} cm, refit {100 * h['refit'][key]:.2f} cm, "
