@@ -1164,6 +1164,11 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=DE
     from odin_id.params import load_params
     params = params if params is not None and not isinstance(params, str) else load_params(params)
     runs = [load_fit_run(d) for d in run_dirs]
+    if holdout is not None:               # check the hold-out before the (long) fit, not after it
+        if not holdout_horizon_s > HOLDOUT_OBSERVE_S:
+            raise ValueError(f"the hold-out window (--holdout-window) must be longer than the "
+                             f"{HOLDOUT_OBSERVE_S:g} s observed at its start, got {holdout_horizon_s:g} s")
+        hr = load_fit_run(holdout)
     res = identify(runs, params, free=free, fix=fix, window_s=window_s, progress=progress,
                    source=[str(d) for d in run_dirs])
     report = {"format": "odin-fit-report/1", "runs": [str(d) for d in run_dirs],
@@ -1176,7 +1181,6 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=DE
               "weak": list(res.table.name[res.table.identifiability == "weak"])}
     if holdout is not None:
         from odin_id.runs import read_experiment, read_truth
-        hr = load_fit_run(holdout)
         exp = read_experiment(holdout)
         truth = read_truth(exp) if exp.truth_path is not None else None
         before = predict_windows(hr, params, holdout_horizon_s, HOLDOUT_OBSERVE_S, truth=truth)

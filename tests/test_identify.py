@@ -108,3 +108,18 @@ def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):
     assert predict_windows(cut, r.truth_params, horizon_s=10.0)["windows"] == 3
     with pytest.raises(ValueError, match="observe_s < horizon_s"):
         predict_windows(run, table2, horizon_s=2.0, observe_s=2.0)
+
+
+def test_a_bad_holdout_window_fails_before_the_fit_and_writes_nothing(tmp_path, monkeypatch):
+    import odin_id.identify as ident
+    from odin_id.fusion import fuse_run
+    r = _idsim.make_run(10.0, 2)
+    d = _idsim.write_run(r, tmp_path / "r")
+    fuse_run(d)
+
+    def no_fit(*a, **k):
+        raise AssertionError("the fit ran before the hold-out window was checked")
+    monkeypatch.setattr(ident, "identify", no_fit)
+    with pytest.raises(ValueError, match=r"hold-out window \(--holdout-window\) must be longer than the 2 s"):
+        fit_runs([d], holdout=d, holdout_horizon_s=1.0)
+    assert not (d / "derived" / "fit").exists()
