@@ -31,20 +31,24 @@ class CommandError(Exception):
     """An error a command reports as one line on stderr (exit status 2)."""
 
 
-def build_parser():
+def build_parser(only=None):
+    """The `odin` parser with every command, or with only the command module `only` (faster start-up:
+    some commands' parsers import their library module to list its options)."""
     parser = argparse.ArgumentParser(
         prog="odin", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_EPILOG,
         description="ODIN AUV pool experiments: video tracking, fusion, identification, planning, "
                     "comparison and FMU export.")
     parser.add_argument("--version", action="version", version=f"odin {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in command_modules():
+    for name in ([only] if only else command_modules()):
         importlib.import_module(f"odin_id.cli.{name}").register(sub)
     return parser
 
 
 def main(argv=None):
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = argv[0].replace("-", "_") if argv and not argv[0].startswith("-") else None
+    parser = build_parser(only=first if first in command_modules() else None)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
