@@ -71,6 +71,11 @@ _WINDOW_REJECT = 3.0      # windows with residual RMS above 3x the median (and a
 # reached for 0.1-1 s stayed at Table 2 (10 % off) and pulled e.g. v3@+5V 14 standard errors off.
 DEFAULT_WINDOW_S = 15.0    # multiple-shooting window of stage 2 [s] (reached by continuation from 5 s)
 _MIN_WINDOW_S = 5.0
+# unknowns of one window: its initial state (12) and an offset of the bias-corrected IMU yaw (1):
+# the IMU yaw error left after the fusion's bias correction (a random walk, the bias knots' own
+# error) is slow, so within a window it is a constant; taken as white, it pulled the horizontal
+# maps and drag off (seed 8 of the 90 s runs: 55 -> 62 of 63 intervals covering the truth)
+_NL = 13
 HOLDOUT_HORIZON_S = 30.0   # hold-out prediction windows [s] (see predict_windows, docs/identification.md)
 HOLDOUT_OBSERVE_S = 2.0    # of which the first seconds fix the initial state and are not scored
 _MIN_EXCITATION_S = 0.02   # basis weight x time [s] (less than one 30 ms command at the breakpoint)
@@ -554,7 +559,7 @@ def _physical(X):
             & (np.linalg.norm(Xs[:, 6:9], axis=1) < 10.0) & (np.linalg.norm(Xs[:, 9:12], axis=1) < 20.0))
 
 
-def _predict_meas(X, m, K, bias):
+def _predict_meas(X, m, K, bias, yaw_offset=None):
     s = m["step"]
     w, j = s // K, s % K
     a = m["alpha"]
@@ -564,6 +569,8 @@ def _predict_meas(X, m, K, bias):
         pred = pred + bias[0]
     elif m["name"] == "imu_pitch":
         pred = pred + bias[1]
+    elif m["name"] == "imu_yaw" and yaw_offset is not None:
+        pred = pred + yaw_offset[w]
     e = pred - m["z"]
     return wrap_angle(e) if m["wrap"] else e
 
@@ -587,10 +594,10 @@ class _Problem:
         p, nw = self.layout.split(th)
         out = []
         for ir, (s, x0) in enumerate(zip(self.sh, x0s)):
-            X = s.simulate(x0, p, nw)
+            X = s.simulate(x0[:, :12], p, nw)
             ss, nn = np.zeros(s.W), np.zeros(s.W)
             for m in s.meas:
-                e = _predict_meas(X, m, s.K, biases[ir]) / self.sigma[m["name"]]
+                e = _predict_meas(X, m, s.K, biases[ir], x0[:, 12]) / self.sigma[m["name"]]
                 w = m["step"] // s.K
                 np.add.at(ss, w, e * e)
                 np.add.at(nn, w, 1)
@@ -609,7 +616,7 @@ class _Problem:
         # order of theta columns inside S: model first then newtons; map to candidate indices
         self.cand_of_col = np.concatenate([np.flatnonzero(fm), np.flatnonzero(fn)])
         self.nth = self.cand_of_col.size
-        self.nx = 12 * sum(s.W for s in self.sh)
+        self.nx = _NL * sum(s.W for s in self.sh)
         self.nz = self.nth + self.nx + 2 * len(self.sh)
 
     def unpack(self, z, theta_full):
@@ -617,13 +624,15 @@ class _Problem:
         th[self.cand_of_col] = z[:self.nth]
         out, k = [], self.nth
         for s in self.sh:
-            x0 = z[k:k + 12 * s.W].reshape(s.W, 12)
-            k += 12 * s.W
+            x0 = z[k:k + _NL * s.W].reshape(s.W, _NL)
+            k += _NL * s.W
             out.append(x0)
         biases = z[k:].reshape(len(self.sh), 2)
         return th, out, biases
 
     def pack(self, theta_full, x0s, biases):
+        """z from candidate values, window unknowns (W, 12) states (IMU yaw offsets 0) or (W, 13)."""
+        x0s = [np.column_stack([x, np.zeros(len(x))]) if x.shape[1] == 12 else x for x in x0s]
         return np.concatenate([theta_full[self.cand_of_col]] + [x.reshape(-1) for x in x0s]
                               + [np.asarray(biases).reshape(-1)])
 
@@ -640,9 +649,9 @@ class _Problem:
         boff = self.nth + self.nx
         for ir, (s, x0) in enumerate(zip(self.sh, x0s)):
             if jac:
-                X, S = s.simulate(x0, p, nw, True, (self.mcols, self.ncols))
+                X, S = s.simulate(x0[:, :12], p, nw, True, (self.mcols, self.ncols))
             else:
-                X = s.simulate(x0, p, nw)
+                X = s.simulate(x0[:, :12], p, nw)
             new_div = s.diverged & self.window_ok[ir]
             if new_div.any():
                 if not jac:          # a trial step: the step is refused (the LM damps further)
@@ -654,7 +663,7 @@ class _Problem:
             ok = self.window_ok[ir]
             rows_r, win_r, D_r = [], [], []
             for m in s.meas:
-                e = _predict_meas(X, m, s.K, biases[ir])
+                e = _predict_meas(X, m, s.K, biases[ir], x0[:, 12])
                 keep = ok[m["step"] // s.K]
                 sg = np.where(keep, sigma[m["name"]], np.inf)   # left-out windows: zero weight
                 res.append(e / sg)
@@ -664,11 +673,14 @@ class _Problem:
                     st = m["step"]
                     w, j = st // s.K, st % s.K
                     a = m["alpha"][:, None]
-                    D = np.zeros((e.size, 14 + self.nth))
+                    # columns: window state (12), parameters (nth), run IMU biases (2), window IMU yaw offset
+                    D = np.zeros((e.size, 15 + self.nth))
                     D[:, :12 + self.nth] = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[:, None]
                     if m["name"] == "imu_roll":
-                        D[:, -2] = 1.0 / sg
+                        D[:, -3] = 1.0 / sg
                     elif m["name"] == "imu_pitch":
+                        D[:, -2] = 1.0 / sg
+                    elif m["name"] == "imu_yaw":
                         D[:, -1] = 1.0 / sg
                     rows_r.append(r0 + np.arange(e.size))
                     win_r.append(w)
@@ -682,7 +694,7 @@ class _Problem:
             row_ch.append(np.full(2, None, dtype=object))
             prior += [(r0, boff + 2 * ir, 1.0 / _IMU_BIAS_PRIOR), (r0 + 1, boff + 2 * ir + 1, 1.0 / _IMU_BIAS_PRIOR)]
             r0 += 2
-            xoff += 12 * s.W
+            xoff += _NL * s.W
         r = np.concatenate(res)
         if physical:
             return r, phys
@@ -725,7 +737,8 @@ class _JacBlocks:
             cuts = np.flatnonzero(np.diff(ws)) + 1
             for seg in np.split(order, cuts):
                 w = win[seg[0]]
-                cols = np.concatenate([xoff + 12 * w + np.arange(12), np.arange(nth), bcol + np.arange(2)])
+                cols = np.concatenate([xoff + _NL * w + np.arange(12), np.arange(nth), bcol + np.arange(2),
+                                       [xoff + _NL * w + 12]])
                 Dw = D[seg]
                 N[np.ix_(cols, cols)] += Dw.T @ Dw
                 if r is not None:
@@ -830,6 +843,8 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
     if bar is not None:
         bar.close()
     theta, x0s, biases = prob.unpack(z, theta_start)
+    yaw_off = [x[:, 12] for x in x0s]
+    x0s = [x[:, :12] for x in x0s]
     # covariance with the conservative noise; CRLB with the documented noise
     used = {k: max(est[k], prob.nominal[k]) * infl[k] for k in prob.sigma}
     Ju = prob.rescaled(J, prob.sigma, used)
@@ -841,7 +856,7 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
             "cand_of_col": prob.cand_of_col, "iterations": it1 + it2, "cost": float(cost),
             "sigma": {k: {"documented": prob.nominal[k], "estimated": est[k], "autocorr_inflation": infl[k],
                           "used_for_errors": used[k]} for k in prob.sigma},
-            "residuals": phys, "imu_bias_rad": biases, "x0": x0s,
+            "residuals": phys, "imu_bias_rad": biases, "x0": x0s, "imu_yaw_offset_rad": yaw_off,
             "windows": {s.name: {"total": int(s.W), "left_out": int((~ok).sum()),
                                  "diverged": int(dv.sum()),
                                  "dropped_thruster_commands": s.n_dropped_commands,
@@ -937,7 +952,7 @@ def predict_windows(run, params, horizon_s=HOLDOUT_HORIZON_S, observe_s=HOLDOUT_
     prob.set_free(np.zeros(len(lay.names), bool))
     z0 = prob.pack(lay.theta0, [sh.x0_guess], np.zeros((1, 2)))
     z, _, _, _, _ = _lm(prob, z0, lay.theta0, 8, 1e-5)
-    x0 = prob.unpack(z, lay.theta0)[1][0]
+    x0 = prob.unpack(z, lay.theta0)[1][0][:, :12]
     X = sh.simulate(x0, params.to_vector(), np.concatenate(params.thruster_newtons))
     # a window the model cannot predict (its simulation diverges) is not scored, but counted
     good = ~(sh.diverged | prob.diverged_windows[0])
