@@ -167,11 +167,12 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
                  "note": f"original plan misses by {replan.original_end_error:.3f} on the refit model"})
     ho = report.get("holdout", {})
     if ho:
-        pos, dep = ho["position_rmse_m"], ho["depth_rmse_m"]
+        pos, dep = ho["position_rmse_fused_m"], ho["depth_rmse_m"]
         rows.append({"quantity": f"hold-out prediction RMSE, {ho['horizon_s']:.0f} s windows",
-                     "value": f"refit {100 * pos['refit']:.1f} cm, Table 2 {100 * pos['start']:.1f} cm",
-                     "note": f"position; depth refit {100 * dep['refit']:.1f} cm, Table 2 {100 * dep['start']:.1f} cm "
-                             f"(plan run, not fitted)"})
+                     "value": f"refit {100 * pos['refit']:.1f} cm, Table 2 {100 * pos['start']:.1f} cm "
+                              f"(ratio {pos['refit_over_start']:.2f})",
+                     "note": f"position against the fused track of the plan run (not fitted); depth refit "
+                             f"{100 * dep['refit']:.1f} cm, Table 2 {100 * dep['start']:.1f} cm"})
     pr = cmp.metrics.get("prediction_rmse", {})
     rows.append({"quantity": "whole-plan prediction RMSE from logged commands",
                  "value": f"refit {100 * pr.get('refit', np.nan):.1f} cm, Table 2 {100 * pr.get('table2', np.nan):.1f} cm",
