@@ -152,3 +152,25 @@ def test_bad_geometry_arguments():
         surface_crossing([[0, 0, -1.0]], CAM_POS)
     with pytest.raises(ValueError, match="depth_m"):
         refract_to_depth([[0, 0]], CAM_POS, -1.0)
+
+
+def test_refine_marking_pixels_finds_disc_centre():
+    """Clicks up to 2 px off a dark disc snap back to its centre to about a tenth of a pixel."""
+    from video.calibration import refine_marking_pixels
+
+    rng = np.random.default_rng(3)
+    half, sup = 8, 16                                    # patch half size; supersampling of the drawing
+    centres = rng.uniform(-2.0, 2.0, (12, 2))            # true disc centre minus the (rounded) click
+    patches = []
+    yy, xx = (np.mgrid[0:(2 * half + 1) * sup, 0:(2 * half + 1) * sup] + 0.5) / sup - half - 0.5
+    for cu, cv in centres:
+        hi = np.where((xx - cu) ** 2 + (yy - cv) ** 2 <= 4.0 ** 2, 40.0, 215.0)   # disc radius 4 px
+        img = hi.reshape(2 * half + 1, sup, 2 * half + 1, sup).mean(axis=(1, 3))  # area-averaged pixels
+        patches.append(img + rng.normal(0.0, 1.5, img.shape))
+    off = refine_marking_pixels(np.array(patches), half)
+    assert np.all(np.isfinite(off))
+    err = np.hypot(*(off - centres).T)
+    assert np.max(err) < 0.15 and np.sqrt(np.mean(err ** 2)) < 0.08    # clicks: 0.7 px per coordinate
+    # a patch without a marking (plain coping) is not snapped
+    flat = np.full((1, 2 * half + 1, 2 * half + 1), 215.0) + rng.normal(0.0, 1.5, (1, 17, 17))
+    assert np.all(np.isnan(refine_marking_pixels(flat, half)))

@@ -25,6 +25,7 @@ Stages
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import queue
@@ -104,6 +105,9 @@ class TrackerSettings:
         While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
         from the prediction measure the others: faster, but on the 640x360 mp4v test run n = 3 raised
         the RMSE from 1.9 to 2.1 cm, so the default checks every frame.
+    snap_markings : bool, default True
+        Snap the clicked calibration pixels to the markings seen in the video before the homography is
+        refitted; kept only when it fits better (:func:`snap_markings`).
     read_ahead_mb : float, default 512
         Memory for frames decoded ahead [MB]: ``track_run`` starts decoding the video for tracking before it
         builds the background, so the first frames (about 185 of 1280x720, shared by the parts) are decoded
@@ -136,6 +140,7 @@ class TrackerSettings:
     heading_sensitivity: float = 0.3
     colour_check_every: int = 1
     read_ahead_mb: float = 512.0
+    snap_markings: bool = True
     segments: int = 2
     segment_min_s: float = 5.0
     decoder_threads: int = 0
@@ -873,6 +878,8 @@ def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, 
     if st.channel not in CHANNELS:
         raise ValueError(f"unknown detection channel {st.channel!r}; valid: {', '.join(CHANNELS)}")
     chans = [vehicle_channel(f, st.channel) for f in frames_s]
+    if st.snap_markings:
+        hom = snap_markings(frames_s, cam, hom)
     del frames_s
     bg = background_model(chans, idx_s)
     clock_marks["background"] = time.perf_counter() - t_wall
@@ -889,7 +896,45 @@ def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, 
             veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
     if np.isfinite(rad).any():
         bg = clean_background(bg, veh, np.where(np.isfinite(rad), rad, np.nanmedian(rad)))
-    return bg, idx_s, resting, hints, mask, clock_marks
+    return bg, idx_s, resting, hints, mask, clock_marks, hom
+
+
+def snap_markings(frames, cam, hom, accept_ratio=0.8):
+    """The surface homography refitted on the calibration markings as the video shows them.
+
+    Each clicked pixel of ``cam.points_pixel`` is snapped to the darkness-weighted centroid of the marking
+    under it (:func:`video.calibration.refine_marking_pixels`) in the median of the sampled `frames`
+    (people on the deck pass; markings stay). The snapped homography is kept only when its reprojection
+    RMSE is below `accept_ratio` times that of the clicks (markings that are not dark blobs, or clicks
+    far off, leave `hom` as it is). Returns the homography to use, with ``snapped`` points recorded on it.
+    """
+    from video.calibration import fit_surface_homography, refine_marking_pixels
+
+    H, W = frames[0].shape[:2]
+    half = max(5, int(round(8 * W / 1280)))
+    px = np.asarray(cam.points_pixel, float)
+    iu, iv = np.rint(px[:, 0]).astype(int), np.rint(px[:, 1]).astype(int)
+    inside = (iu - half >= 0) & (iv - half >= 0) & (iu + half < W) & (iv + half < H)
+    if inside.sum() < 4:
+        return hom
+    grey = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) if f.ndim == 3 else f for f in frames]
+    patches = np.stack([np.median([g[v - half:v + half + 1, u - half:u + half + 1] for g in grey], axis=0)
+                        for u, v in zip(iu[inside], iv[inside])])
+    off = np.full_like(px, np.nan)
+    off[inside] = refine_marking_pixels(patches, half)
+    ok = np.all(np.isfinite(off), axis=1)
+    if ok.sum() < max(4, 0.75 * len(px)):
+        return hom
+    snapped = px.copy()
+    snapped[ok] = np.column_stack([iu[ok], iv[ok]]) + off[ok]
+    try:
+        new = fit_surface_homography(snapped, cam.points_pool, cam.matrix, cam.distortion)
+    except ValueError:
+        return hom
+    if not new.rmse_px < accept_ratio * hom.rmse_px:
+        return hom
+    return dataclasses.replace(new, snapped={"points": int(ok.sum()), "clicked_rmse_px": hom.rmse_px,
+                                             "max_shift_px": float(np.max(np.hypot(*(snapped - px)[ok].T)))})
 
 
 def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=True, settings=None, progress=True,
@@ -969,7 +1014,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         r.start()
     bar = None
     try:
-        bg, idx_s, resting, hints, mask, clock_marks = _setup_background(exp, info_v, n_expected, hom, cam, radius_at,
+        bg, idx_s, resting, hints, mask, clock_marks, hom = _setup_background(exp, info_v, n_expected, hom, cam, radius_at,
                                                                          st, t_wall, readers)
         t_setup = time.perf_counter() - t_wall
         clock_marks["cleaned"] = t_setup
@@ -1069,6 +1114,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
                         "rmse_px": hom.rmse_px, "max_px": hom.max_px,
                         "residuals_px": [float(r) for r in (hom.residuals_px if hom.residuals_px is not None else [])],
                         "homography": hom.H.tolist(), "undistorted": cam.distortion is not None,
+                        "snapped_markings": hom.snapped,
                         "camera_position_m": [float(c) for c in cam.position_m], "refraction": refraction,
                         "silhouette_correction": bool(silhouette),
                         "refractive_index": n_water},
