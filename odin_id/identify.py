@@ -392,16 +392,13 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
 @functools.lru_cache(maxsize=None)
 def _step_functions():
     from odin_id.model import rhs_function
+    from odin_id.schemes import rk4_step
     f = rhs_function()
     x = ca.SX.sym("x", 12)
     u = ca.SX.sym("u", 6)
     p = ca.SX.sym("p", 27)
     h = ca.SX.sym("h")
-    k1 = f(x, u, p)
-    k2 = f(x + h / 2 * k1, u, p)
-    k3 = f(x + h / 2 * k2, u, p)
-    k4 = f(x + h * k3, u, p)
-    xn = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    xn = rk4_step(f, x, u, p, h)
     sim = ca.Function("odin_rk4", [x, u, p, h], [xn])
     sens = ca.Function("odin_rk4_sens", [x, u, p, h], [xn, ca.jacobian(xn, ca.vertcat(x, u, p))])
     return sim, sens

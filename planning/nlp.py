@@ -46,6 +46,7 @@ import numpy as np
 
 from odin_id.controls import ControlSignal, sampled_control
 from odin_id.model import NU, NX, STATE_NAMES, rhs_function
+from odin_id.schemes import SCHEMES  # noqa: F401  (re-exported: the schemes the NLP accepts)
 from odin_id.thrusters import thrust_effort_matrix
 from planning.codegen import ccs_sparsity as _ccs, compiled
 from planning.switching import count_switchings
@@ -66,25 +67,6 @@ _FINE_TOL = 1e-8         # IPOPT tolerance of the final solve
 _COARSE_TOL = 1e-5       # IPOPT tolerance of coarse solves that only warm-start a finer one
 _COMPILE_ABOVE = 150     # from this grid on the stage derivatives are compiled to C (cached)
 
-
-def _heun(f, x, u, p, h):
-    """Heun's scheme (explicit trapezoidal rule), the paper's discretisation."""
-    k1 = f(x, u, p)
-    k2 = f(x + h * k1, u, p)
-    return x + h / 2 * (k1 + k2)
-
-
-def _rk4(f, x, u, p, h):
-    """Classical fourth-order Runge-Kutta, u held over the step."""
-    k1 = f(x, u, p)
-    k2 = f(x + h / 2 * k1, u, p)
-    k3 = f(x + h / 2 * k2, u, p)
-    k4 = f(x + h * k3, u, p)
-    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
-SCHEMES = {"heun": _heun, "rk4": _rk4}
-"""Integration scheme of one interval: name -> step(f, x, u, p, h)."""
 
 SOLVERS = ("ipopt", "ipopt-sx", "fatrop")
 """NLP solvers: "ipopt" (MUMPS, stage-wise derivatives: the default), "ipopt-sx" (MUMPS, the whole

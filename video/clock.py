@@ -143,7 +143,7 @@ def _rk4_chain():
     import casadi as ca
 
     from odin_id.model import NU, NX, rhs_function
-    from planning.nlp import SCHEMES
+    from odin_id.schemes import SCHEMES
 
     f = rhs_function()
     x, u, p, h = ca.SX.sym("x", NX), ca.SX.sym("u", NU), ca.SX.sym("p", f.size1_in(2)), ca.SX.sym("h")
