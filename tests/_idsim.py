@@ -151,6 +151,15 @@ def make_run(seconds=60.0, seed=0, params=None, quiet_axes=(), level=1.0):
     return SynthRun(p, truth, imu, depth, thr, track)
 
 
+def fit_run(run, name):
+    """`run` (a SynthRun) fused and wrapped for the fit: an ``odin_id.identify.FitRun`` called `name`."""
+    from odin_id.fusion import fuse
+    from odin_id.identify import FitRun
+
+    fr = fuse(run.track, run.depth, run.imu)
+    return FitRun.from_frames(fr.state, run.thrusters, run.track, run.depth, run.imu, fr.summary, name=name)
+
+
 def _drop_dup(df, rng):
     keep = rng.uniform(size=len(df)) > 0.005
     keep[0] = True

@@ -3,16 +3,14 @@ import numpy as np
 import pytest
 
 import _idsim
-from odin_id.fusion import fuse
-from odin_id.identify import FitRun, control_basis, fit_runs, identify, parameter_layout
+from odin_id.identify import control_basis, fit_runs, identify, parameter_layout
 from odin_id.thrusters import control_from_volts
 
 
 @pytest.fixture(scope="module")
 def run30():
     r = _idsim.make_run(30.0, 0)
-    fr = fuse(r.track, r.depth, r.imu)
-    return r, FitRun.from_frames(fr.state, r.thrusters, r.track, r.depth, r.imu, fr.summary, name="r30")
+    return r, _idsim.fit_run(r, "r30")
 
 
 def test_control_basis_is_the_pl_maps_and_tcms(table2, rng):
@@ -53,8 +51,7 @@ def test_fit_recovers_cb_and_rotational_drag_with_honest_intervals(run30):
 
 def test_unexcited_axis_is_flagged_not_returned(table2):
     r = _idsim.make_run(20.0, 1, quiet_axes=("h",))
-    fr = fuse(r.track, r.depth, r.imu)
-    run = FitRun.from_frames(fr.state, r.thrusters, r.track, r.depth, r.imu, fr.summary, name="quiet")
+    run = _idsim.fit_run(r, "quiet")
     res = identify([run], r.truth_params, free=["thrusters.h1", "cb"], stage2=False)
     tab = res.table.set_index("name")
     for v in ("-5", "-3.5", "+5"):

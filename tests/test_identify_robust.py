@@ -5,15 +5,13 @@ import numpy as np
 import pytest
 
 import _idsim
-from odin_id.fusion import fuse
-from odin_id.identify import FitRun, _Shooter, identify
+from odin_id.identify import _Shooter, identify
 
 
 @pytest.fixture(scope="module")
 def run20():
     r = _idsim.make_run(20.0, 3)
-    fr = fuse(r.track, r.depth, r.imu)
-    return r, FitRun.from_frames(fr.state, r.thrusters, r.track, r.depth, r.imu, fr.summary, name="r20")
+    return r, _idsim.fit_run(r, "r20")
 
 
 def test_a_diverging_window_is_frozen_and_flagged_the_others_unchanged(run20, table2):
