@@ -46,7 +46,7 @@ import numpy as np
 
 from odin_id.controls import ControlSignal, sampled_control
 from odin_id.model import NU, NX, STATE_NAMES, rhs_function
-from odin_id.schemes import SCHEMES  # noqa: F401  (re-exported: the schemes the NLP accepts)
+from odin_id.schemes import SCHEMES
 from odin_id.thrusters import thrust_effort_matrix
 from planning.codegen import ccs_sparsity as _ccs, compiled
 from planning.switching import count_switchings

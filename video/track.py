@@ -917,9 +917,8 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
     inside = (iu - half >= 0) & (iv - half >= 0) & (iu + half < W) & (iv + half < H)
     if inside.sum() < 4:
         return hom
-    grey = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) if f.ndim == 3 else f for f in frames]
-    patches = np.stack([np.median([g[v - half:v + half + 1, u - half:u + half + 1] for g in grey], axis=0)
-                        for u, v in zip(iu[inside], iv[inside])])
+    patches = np.stack([np.median([to_gray(np.ascontiguousarray(f[v - half:v + half + 1, u - half:u + half + 1]))
+                                   for f in frames], axis=0) for u, v in zip(iu[inside], iv[inside])])
     off = np.full_like(px, np.nan)
     off[inside] = refine_marking_pixels(patches, half)
     ok = np.all(np.isfinite(off), axis=1)
