@@ -1,0 +1,551 @@
+"""Reading videos: the one reader of the toolkit (PyAV), handing over frames as their YUV planes.
+
+The standard calls::
+
+    info = probe_video("RUN/video.mp4")             # VideoInfo: width, height, fps, frame_count
+    for frame in read_frames("RUN/video.mp4"):      # YUVFrame (planar YUV) or an ndarray (other formats)
+        grey = frame.gray()                         # [grey level], (H, W) uint8
+        crop = frame[100:180, 200:280]              # a YUVFrame window: no pixel is converted
+        opp = crop.channel("opponent")              # 128 + (R - B) / 2 of the window only
+    frames, idx = sample_frames(path, n_frames, 15) # background samples: one seek and ~one decode each
+
+Why PyAV and not ``cv2.VideoCapture``
+--------------------------------------
+OpenCV converts every decoded frame to BGR (swscale over the whole 1280x720 frame); the tracker reads a
+window of ~80x80 pixels around the vehicle once it is locked. On the 1280x720 mp4v benchmark video
+(19:06 UTC, 2026-12-13) cv2 read 3.0 ms CPU per frame, PyAV decoding and taking the planes as they are
+1.7 ms. A :class:`YUVFrame` keeps the decoder's planes (zero-copy views) and converts only what is asked:
+the grey level of a window is its Y plane (scaled to full range), the colour-opponent channel 128 + (R - B)
+/ 2 is a linear function of the chroma planes only (R - B does not depend on Y,
+:data:`COLOUR_MATRICES`), computed at the chroma's own resolution and repeated over each chroma sample's
+pixels (what swscale's YUV -> BGR conversion does for 4:2:0, so the values are OpenCV's except where
+OpenCV clipped R or B at 0 or 255).
+
+Seeking is keyframe-based: :func:`sample_frames` takes, for each evenly spaced target, the keyframe at or
+before it when that is within a quarter of the spacing (mp4v: a keyframe every 12 frames), else decodes
+forward to the target. :class:`VideoFrames` starting at a frame seeks to the keyframe before it and
+decodes forward, numbering frames by their timestamps.
+
+Frames in another pixel format (packed RGB, 4:1:0, ...) are handed over as BGR ndarrays (grey formats as
+(H, W) arrays); every consumer accepts both (:func:`video.detect.to_gray`, :func:`video.detect.vehicle_channel`).
+Any FFmpeg error (corrupt, truncated, unknown format) becomes one ValueError naming the file.
+"""
+from __future__ import annotations
+
+import math
+import queue
+import threading
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["VideoInfo", "YUVFrame", "VideoFrames", "COLOUR_MATRICES", "probe_video", "read_frames", "sample_frames",
+           "sample_indices", "frames_equal"]
+
+COLOUR_MATRICES = {
+    "bt601": (0.299, 0.114),
+    "bt709": (0.2126, 0.0722),
+}
+"""Luma weights (Kr, Kb) of the YCbCr matrices: R = Y' + 2 (1 - Kr) Cr', B = Y' + 2 (1 - Kb) Cb', so
+R - B = 2 (1 - Kr) Cr' - 2 (1 - Kb) Cb' whatever Y'. BT.601 unless the stream says BT.709 (FFmpeg's and
+OpenCV's default for untagged video)."""
+
+_AV_BT709 = 1                       # AVColorSpace AVCOL_SPC_BT709
+_AV_JPEG_RANGE = 2                  # AVColorRange AVCOL_RANGE_JPEG (full range)
+_PLANAR_YUV = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "yuv440p", "yuvj440p",
+               "yuv411p", "yuv410p"}
+_GREY = {"gray", "gray8"}
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    """What the container says about a video: size (W, H) [px], fps [frames/s], frame count (-1 unknown)."""
+    path: Path
+    width: int
+    height: int
+    fps: float
+    frame_count: int
+
+
+@dataclass(frozen=True)
+class _Colour:
+    """Conversion constants of one stream: grey LUT (Y -> full-range grey level) and the opponent weights."""
+    lut: np.ndarray
+    w_cr: float
+    w_cb: float
+    bias: float
+
+
+def _colour(colorspace, full_range):
+    kr, kb = COLOUR_MATRICES["bt709" if colorspace == _AV_BT709 else "bt601"]
+    y = np.arange(256, dtype=np.float64)
+    if full_range:
+        lut, c = y, 1.0
+    else:                           # limited ("TV") range: Y 16..235, Cb/Cr 16..240 around 128
+        lut, c = (y - 16.0) * 255.0 / 219.0, 255.0 / 224.0
+    # 128 + (R - B) / 2 = 128 + (1 - Kr) c (Cr - 128) - (1 - Kb) c (Cb - 128)
+    w_cr, w_cb = (1.0 - kr) * c, -(1.0 - kb) * c
+    return _Colour(np.clip(np.rint(lut), 0, 255).astype(np.uint8), w_cr, w_cb, 128.0 - 128.0 * (w_cr + w_cb))
+
+
+class YUVFrame:
+    """A decoded planar-YUV frame, or a rectangular window of one; converts only what is asked.
+
+    Behaves like an (H, W, 3) image for the tracker: ``shape``, ``ndim`` (3) and slicing with two slices
+    (``frame[y0:y1, x0:x1]``, clipped to the frame like an ndarray's) give another window of the same
+    planes. Nothing is converted until :meth:`gray` or :meth:`channel` is called.
+
+    Parameters
+    ----------
+    y, u, v : ndarray (uint8)
+        The whole frame's planes: Y (H, W) and the chroma planes (H / sy, W / sx).
+    colour : _Colour
+        The stream's conversion constants.
+    window : (x0, y0, w, h), optional
+        The part of the frame this object stands for [px] (default: all of it).
+    """
+
+    __slots__ = ("_y", "_u", "_v", "_colour", "_x0", "_y0", "_w", "_h", "_sx", "_sy")
+    ndim = 3
+
+    def __init__(self, y, u, v, colour, window=None):
+        self._y, self._u, self._v, self._colour = y, u, v, colour
+        H, W = y.shape
+        self._sx = max(1, W // u.shape[1]) if u.shape[1] else 1
+        self._sy = max(1, H // u.shape[0]) if u.shape[0] else 1
+        self._x0, self._y0, self._w, self._h = window if window is not None else (0, 0, W, H)
+
+    @property
+    def shape(self):
+        return self._h, self._w, 3
+
+    @property
+    def origin(self):
+        """Full-frame pixel (x, y) of this window's first pixel."""
+        return self._x0, self._y0
+
+    def __getitem__(self, key):
+        if not (isinstance(key, tuple) and len(key) == 2 and all(isinstance(k, slice) for k in key)):
+            raise TypeError("a YUVFrame is cut with two slices: frame[y0:y1, x0:x1]")
+        ys, xs = key
+        if (ys.step or 1) != 1 or (xs.step or 1) != 1:
+            raise TypeError("a YUVFrame window cannot have a step")
+        r0, r1, _ = ys.indices(self._h)
+        c0, c1, _ = xs.indices(self._w)
+        return YUVFrame(self._y, self._u, self._v, self._colour,
+                        (self._x0 + c0, self._y0 + r0, max(c1 - c0, 0), max(r1 - r0, 0)))
+
+    def luma(self):
+        """The Y plane of the window as decoded (a view, uint8 (h, w))."""
+        return self._y[self._y0:self._y0 + self._h, self._x0:self._x0 + self._w]
+
+    def gray(self):
+        """Grey level [0..255] of the window, uint8 (h, w): Y scaled to full range (0.299 R + 0.587 G + 0.114 B
+        for BT.601 video, the grey of ``cv2.cvtColor(bgr, COLOR_BGR2GRAY)`` within the conversion's
+        rounding)."""
+        return cv2.LUT(self.luma(), self._colour.lut)
+
+    def _chroma(self):
+        """The chroma planes' samples covering the window, and the window's offset inside their pixels."""
+        sx, sy = self._sx, self._sy
+        cx0, cy0 = self._x0 // sx, self._y0 // sy
+        cx1, cy1 = -(-(self._x0 + self._w) // sx), -(-(self._y0 + self._h) // sy)
+        return (self._u[cy0:cy1, cx0:cx1], self._v[cy0:cy1, cx0:cx1], self._x0 - cx0 * sx, self._y0 - cy0 * sy)
+
+    def _full(self, half, dx, dy):
+        """A chroma-resolution image repeated over each sample's pixels and cut to the window."""
+        sx, sy = self._sx, self._sy
+        if sx > 1 or sy > 1:
+            half = cv2.resize(half, (half.shape[1] * sx, half.shape[0] * sy), interpolation=cv2.INTER_NEAREST)
+        return half[dy:dy + self._h, dx:dx + self._w]
+
+    def channel(self, name="opponent"):
+        """The detection channel of the window (video.detect.CHANNELS), uint8 (h, w).
+
+        "opponent": 128 + (R - B) / 2 from the chroma planes alone (:data:`COLOUR_MATRICES`), saturated to
+        0..255; "luma": :meth:`gray`.
+        """
+        if name == "luma":
+            return self.gray()
+        if name != "opponent":
+            from video.detect import CHANNELS
+            raise ValueError(f"unknown detection channel {name!r}; valid: {', '.join(CHANNELS)}")
+        u, v, dx, dy = self._chroma()
+        c = self._colour
+        return self._full(cv2.addWeighted(v, c.w_cr, u, c.w_cb, c.bias), dx, dy)
+
+    def planes(self):
+        """(Y, U, V) of the window (views; the chroma planes at their own resolution)."""
+        u, v, _, _ = self._chroma()
+        return self.luma(), u, v
+
+
+def frames_equal(a, b):
+    """True when two decoded frames (YUVFrame or ndarray) hold the same pixels."""
+    if isinstance(a, YUVFrame) and isinstance(b, YUVFrame):
+        return a.shape == b.shape and all(np.array_equal(p, q) for p, q in zip(a.planes(), b.planes()))
+    if isinstance(a, YUVFrame) or isinstance(b, YUVFrame):
+        return False
+    return np.array_equal(a, b)
+
+
+# -- opening and decoding --------------------------------------------------------------------------------
+
+def _av():
+    import av
+
+    return av
+
+
+def _open(path, threads=None):
+    """(container, video stream) of `path`; `threads`: FFmpeg's decoding threads (None or 0: FFmpeg's choice
+    for the machine; 1: none). Raises ValueError for a file FFmpeg cannot open or without video."""
+    av = _av()
+    try:
+        container = av.open(str(path))
+    except (av.FFmpegError, OSError) as exc:
+        raise ValueError(f"video file {str(path)!r} cannot be opened (corrupt, truncated or an unknown format: "
+                         f"{_short(exc)})") from None
+    if not container.streams.video:
+        container.close()
+        raise ValueError(f"video file {str(path)!r} has no video stream")
+    stream = container.streams.video[0]
+    if threads != 1:
+        stream.thread_type = "AUTO"
+        stream.thread_count = int(threads or 0)
+    return container, stream
+
+
+def _short(exc):
+    return " ".join(str(exc).split())[:200]
+
+
+def _stream_fps(stream):
+    for rate in (stream.average_rate, stream.guessed_rate, stream.base_rate):
+        if rate:
+            f = float(rate)
+            if f > 0 and math.isfinite(f):
+                return f
+    return 0.0
+
+
+class _Clock:
+    """Frame index <-> timestamp of a constant-frame-rate stream."""
+
+    def __init__(self, stream, fps):
+        self.tb = stream.time_base or Fraction(1, 1)
+        self.t0 = stream.start_time or 0
+        self.fps = fps
+
+    def pts(self, index):
+        return self.t0 + int(round(index / self.fps / float(self.tb)))
+
+    def index(self, frame):
+        if frame.pts is None or not self.fps:
+            return None
+        return int(round(float((frame.pts - self.t0) * self.tb) * self.fps))
+
+
+def _frame_index(frame, clock):
+    """The frame index of a decoded frame from its timestamp (None: no timestamp)."""
+    return clock.index(frame)
+
+
+def _convert(frame, colour_cache, bgr=False):
+    """A decoded av.VideoFrame as a YUVFrame (planar YUV) or an ndarray (BGR; grey formats (H, W))."""
+    name = frame.format.name
+    if bgr or (name not in _PLANAR_YUV and name not in _GREY):
+        return frame.to_ndarray(format="bgr24")
+    planes = [np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, :p.width] for p in frame.planes[:3]]
+    if name in _GREY:
+        return planes[0]
+    key = (frame.colorspace, frame.color_range == _AV_JPEG_RANGE or name.startswith("yuvj"))
+    if key not in colour_cache:
+        colour_cache[key] = _colour(*key)
+    return YUVFrame(planes[0], planes[1], planes[2], colour_cache[key])
+
+
+def probe_video(path, fps_fallback=None):
+    """Open a video and read its size, frame rate and frame count.
+
+    The frame count is the container's (or its duration times the frame rate when it gives none, as
+    OpenCV reports it); -1 when neither is known.
+
+    Raises
+    ------
+    ValueError
+        The file is missing or FFmpeg cannot decode its first frame.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"video file {str(path)!r} not found")
+    av = _av()
+    container, stream = _open(path, threads=1)
+    try:
+        try:
+            first = next(container.decode(stream), None)
+        except av.FFmpegError as exc:
+            raise ValueError(f"video file {str(path)!r}: no frame can be decoded (corrupt or empty: "
+                             f"{_short(exc)})") from None
+        if first is None:
+            raise ValueError(f"video file {str(path)!r}: no frame can be decoded (corrupt or empty)")
+        fps = _stream_fps(stream)
+        n = int(stream.frames or 0)
+        if n <= 0 and fps > 0:
+            dur = (float(stream.duration * stream.time_base) if stream.duration and stream.time_base
+                   else (container.duration or 0) / 1e6)
+            n = int(round(dur * fps)) if dur > 0 else -1
+        width, height = first.width, first.height
+    finally:
+        container.close()
+    if not (fps > 0 and math.isfinite(fps)):
+        if fps_fallback is None:
+            raise ValueError(f"video file {str(path)!r} has no frame rate; give `video.fps` in experiment.toml")
+        fps = float(fps_fallback)
+    return VideoInfo(path, width, height, fps, n if n > 0 else -1)
+
+
+class VideoFrames:
+    """The frames of a video, decoded in a background thread; iterate over it.
+
+    Frames are :class:`YUVFrame` (planar YUV video, zero-copy views of the decoder's planes) or ndarrays
+    (BGR; grey videos (H, W)); ``bgr=True`` gives BGR ndarrays always (FFmpeg's conversion, the pixels
+    ``cv2.VideoCapture`` gives). FFmpeg releases the GIL while it decodes, so decoding runs in parallel
+    with the consumer. Call :meth:`start` to begin decoding before the iteration; :meth:`close` stops
+    the thread. A decoding error ends the iteration with one ValueError naming the file.
+
+    Parameters
+    ----------
+    path : str or Path
+    queue_size : int, default 8
+        Frames decoded ahead.
+    start_frame : int, default 0
+        First frame to deliver.
+    count : int, optional
+        Deliver at most this many frames.
+    seek : bool, default True
+        Reach `start_frame` by seeking to the keyframe before it and decoding forward (frames numbered by
+        their timestamps); False: by decoding every frame before it. A seek that cannot be numbered (no
+        timestamps, or landing after the target) falls back to decoding from the start.
+    threads : int, optional
+        FFmpeg's decoding threads (None or 0: FFmpeg's choice; 1: none).
+    bgr : bool, default False
+        Hand over BGR ndarrays.
+    """
+
+    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True, threads=None, bgr=False):
+        self.path = path
+        self.threads = threads
+        self.queue_size = max(1, int(queue_size))
+        self.start_frame = max(0, int(start_frame))
+        self.count = None if count is None else int(count)
+        self.seek = bool(seek)
+        self.bgr = bool(bgr)
+        self.frames_read = 0
+        self._thread = None
+        self._closed = False
+
+    def start(self):
+        """Start decoding into the queue in a thread (idempotent); returns self."""
+        if self._thread is not None:
+            return self
+        self._q = queue.Queue(maxsize=self.queue_size)
+        self._stop = threading.Event()
+        self._error = []
+        self._thread = threading.Thread(target=self._work, daemon=True)
+        self._thread.start()
+        return self
+
+    def _put(self, item):
+        while not self._stop.is_set():
+            try:
+                self._q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                pass
+        return False
+
+    def _work(self):
+        av = _av()
+        container = None
+        try:
+            container, stream = _open(self.path, self.threads)
+            frames = container.decode(stream)
+            start = self.start_frame
+            if start > 0 and self.seek:
+                clock = _Clock(stream, _stream_fps(stream))
+                container.seek(clock.pts(start), stream=stream, backward=True)
+                first = _decode_to(frames, clock, start)
+                if first is None or first[0] != start:  # cannot tell where the seek landed: decode from 0
+                    container.close()
+                    container, stream = _open(self.path, self.threads)
+                    frames = container.decode(stream)
+                else:
+                    frames, start = _chain(first[1], frames), 0
+            self._deliver(frames, start)
+        except (av.FFmpegError, ValueError, OSError) as exc:
+            self._error.append(exc)
+        finally:
+            if container is not None:
+                container.close()
+            self._put_end()
+
+    def _deliver(self, frames, skip):
+        """Queue the frames after the first `skip`, at most `count`."""
+        left = -1 if self.count is None else self.count
+        colour = {}
+        for k, frame in enumerate(frames):
+            if left == 0 or self._stop.is_set():
+                break
+            if k < skip:
+                continue
+            if not self._put(_convert(frame, colour, self.bgr)):
+                break
+            left -= 1
+
+    def _put_end(self):
+        try:
+            self._q.put(None, timeout=1.0) if not self._stop.is_set() else self._q.put_nowait(None)
+        except queue.Full:
+            pass
+
+    def ready(self):
+        """True when a decoded frame (or the end) is waiting in the queue."""
+        return self._thread is not None and not self._q.empty()
+
+    def close(self):
+        """Stop the decoding thread (the video is closed by it)."""
+        th = self._thread
+        if th is None or self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        while th.is_alive():
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                th.join(0.01)
+        try:                                  # wake a consumer still waiting in another thread
+            self._q.put_nowait(None)
+        except queue.Full:
+            pass
+
+    def __iter__(self):
+        self.start()
+        q = self._q
+        try:
+            while True:
+                fr = q.get()
+                if fr is None:
+                    if self._error:
+                        exc = self._error[0]
+                        if isinstance(exc, ValueError):
+                            raise exc
+                        raise ValueError(f"video file {str(self.path)!r}: decoding failed after {self.frames_read} "
+                                         f"frames ({_short(exc)})")
+                    break
+                self.frames_read += 1
+                yield fr
+        finally:
+            self.close()
+
+
+def read_frames(path, queue_size=8, bgr=False):
+    """The frames of a video, decoded in a background thread: ``for frame in read_frames(path)``
+    (:class:`VideoFrames`; ``bgr=True``: BGR ndarrays)."""
+    return VideoFrames(path, queue_size, bgr=bgr)
+
+
+def sample_indices(n_frames, k):
+    """Indices of `k` frames spread evenly over `n_frames` (the background samples' targets)."""
+    return np.unique(np.linspace(0, max(n_frames - 1, 0), k).round().astype(int))
+
+
+def sample_frames(path, n_frames, k):
+    """About `k` frames spread evenly over a video, with their indices.
+
+    For each target of :func:`sample_indices` the video is sought to the keyframe at or before it; that
+    keyframe is the sample when it lies within a quarter of the targets' spacing, else the frames after it
+    are decoded up to the target (long keyframe intervals). Samples landing on the same frame count once.
+    A video whose frames cannot be numbered by their timestamps is read in one pass instead.
+
+    Parameters
+    ----------
+    path : str or Path
+    n_frames : int
+        Frames in the video (targets beyond the end give the last frames reached).
+    k : int
+
+    Returns
+    -------
+    frames : list of YUVFrame or ndarray
+    indices : ndarray of int
+    """
+    idx = sample_indices(n_frames, k)
+    slack = int(np.median(np.diff(idx))) // 4 if idx.size > 1 else 0
+    container, stream = _open(path, threads=1)
+    try:
+        out = _sample_by_seeking(container, stream, idx, slack)
+        if out is None:
+            container.close()
+            container, stream = _open(path, threads=1)
+            out = _sample_in_order(container, stream, idx)
+    finally:
+        container.close()
+    got = sorted(out)
+    return [out[i] for i in got], np.array(got, int)
+
+
+def _sample_by_seeking(container, stream, idx, slack):
+    """{index: frame} by one seek per target (see :func:`sample_frames`), or None when the frames cannot be
+    numbered or a seek fails."""
+    av = _av()
+    clock = _Clock(stream, _stream_fps(stream))
+    if not clock.fps:
+        return None
+    out, colour = {}, {}
+    try:
+        for target in idx.tolist():
+            container.seek(clock.pts(target), stream=stream, backward=True)
+            got = _decode_to(container.decode(stream), clock, target - slack)
+            if got is None:
+                return None
+            out.setdefault(got[0], _convert(got[1], colour))
+    except av.FFmpegError:
+        return None
+    return out
+
+
+def _sample_in_order(container, stream, idx):
+    """{index: frame} of the targets, decoding every frame up to the last (as far as the video decodes)."""
+    av = _av()
+    out, colour, want = {}, {}, set(idx.tolist())
+    try:
+        for i, frame in enumerate(container.decode(stream)):
+            if i in want:
+                out[i] = _convert(frame, colour)
+            if i >= idx[-1]:
+                break
+    except av.FFmpegError:
+        pass                                    # fewer samples: the caller says the video is unreadable
+    return out
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
+
+
+def _decode_to(frames, clock, first):
+    """(index, frame) of the first decoded frame with index >= `first` (by :func:`_frame_index`), or None
+    (no timestamps, or the end)."""
+    for frame in frames:
+        i = _frame_index(frame, clock)
+        if i is None:
+            return None
+        if i >= first:
+            return i, frame
+    return None
