@@ -5,16 +5,19 @@
     python benchmarks/track.py --video-start   # give the true clock (truth.json) instead of estimating it
     python benchmarks/track.py --parallel 1    # odin track --parallel 1: one decoder, one pass
 
-Prints, for the run's video:
-- decode only: frames/s of cv2.VideoCapture.read (BGR, what the tracker reads), one decoder, and two
-  decoders on the two halves at once (what `odin track` runs by default);
-- end to end: `odin track RUN --quiet --json` run as a separate process, exactly what a user runs (clock
+Each of --repeat rounds measures, one after the other (this VM's speed drifts by +-40 % from minute to
+minute, so the figures are taken alternately and their medians compared):
+- decode only, PyAV (what the tracker reads, video.frames.VideoFrames: FFmpeg's planes, no conversion):
+  one reader over the whole video, and two readers on the two halves at once (what `odin track` runs by
+  default);
+- decode only, cv2.VideoCapture.read (BGR, the previous reader), one reader, for reference;
+- end to end: `odin track RUN --quiet --json` as a separate process, exactly what a user runs (clock
   estimated unless --video-start), from start to the written derived/track.csv and track.json. Two
   figures: the whole command's wall time (Python start-up and imports included) and the command's own
   wall time from track.json (``summary.wall_s``: from reading the run folder to the written track,
-  imports excluded); best and median of --repeat runs;
-- the stages of the best run (set-up, tracking loop, the rest: clock, geometry, heading, writing);
-- for synthetic runs, the position error against truth.csv and the clock error against truth.json.
+  imports excluded).
+Then the medians (and best) with the time of day, the stages of the fastest run (set-up, tracking loop,
+the rest), and for synthetic runs the position error against truth.csv and the clock error against truth.json.
 The target is >= 300 frames/s end to end (10x real time at 30 fps) on a 2-core machine. Timings scale
 with the load of the machine: the load average is printed before and after.
 """
@@ -43,47 +46,41 @@ def make_run(folder, seconds=20.0, seed=11):
     return folder
 
 
-def decode_rate(path):
-    """(frames, frames/s, CPU s per frame) of reading every frame with one cv2.VideoCapture."""
+def decode_rate_cv2(path):
+    """frames/s of reading every frame with one cv2.VideoCapture (BGR)."""
     cap = cv2.VideoCapture(str(path))
     n = 0
-    t, c = time.perf_counter(), time.process_time()
+    t = time.perf_counter()
     while True:
         ok, _ = cap.read()
         if not ok:
             break
         n += 1
-    dt, dc = time.perf_counter() - t, time.process_time() - c
+    dt = time.perf_counter() - t
     cap.release()
-    return n, n / dt, dc / max(n, 1)
+    return n / dt
 
 
-def decode_rate_parallel(path, n_frames, parts=2):
-    """frames/s of reading every frame with `parts` readers in threads, each over its consecutive part
-    (what `odin track --parallel 2` decodes; OpenCV releases the GIL while decoding)."""
-    import threading
+def decode_rate(path, n_frames, parts=1):
+    """frames/s of decoding every frame with `parts` video.frames.VideoFrames readers at once, each over its
+    consecutive part (the tracker's reader and its default threads; parts=2 is what `odin track` decodes)."""
+    from video.frames import VideoFrames
 
     edges = [int(round(i * n_frames / parts)) for i in range(parts + 1)]
-    counts = [0] * parts
-
-    def read(i):
-        cap = cv2.VideoCapture(str(path))
-        if edges[i]:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, edges[i])
-        while counts[i] < edges[i + 1] - edges[i]:
-            ok, _ = cap.read()
-            if not ok:
-                break
-            counts[i] += 1
-        cap.release()
-
+    readers = [VideoFrames(path, queue_size=16, start_frame=edges[i], count=edges[i + 1] - edges[i]) for i in range(parts)]
     t = time.perf_counter()
-    threads = [threading.Thread(target=read, args=(i,)) for i in range(parts)]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join()
-    return sum(counts) / (time.perf_counter() - t)
+    for r in readers:
+        r.start()
+    n = 0
+    its = [iter(r) for r in readers]
+    active = list(range(parts))
+    while active:                          # whichever has a frame waiting, like the tracker's loop
+        for i in [i for i in active if readers[i].ready()] or active[:1]:
+            if next(its[i], None) is None:
+                active.remove(i)
+            else:
+                n += 1
+    return n / (time.perf_counter() - t)
 
 
 def odin_track(run, video_start=None, parallel=None):
@@ -117,26 +114,35 @@ def main():
     exp = read_experiment(run)
     truth = run / "truth.json"
     true_start = json.loads(truth.read_text())["video_start_s"] if truth.exists() else None
-    print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (figures scale with the load)")
-    n, fps_dec, cpu_dec = decode_rate(exp.video_path)
-    print(f"video {exp.video_path.name}: {n} frames {exp.video_path.stat().st_size / 1e6:.0f} MB; decode only "
-          f"(one cv2 reader, BGR): {fps_dec:.0f} frames/s, {1e3 * cpu_dec:.2f} ms CPU per frame; two readers on "
-          f"the two halves at once: {decode_rate_parallel(exp.video_path, n):.0f} frames/s")
-    runs = [odin_track(run, true_start if args.video_start else None, args.parallel) for _ in range(max(1, args.repeat))]
-    whole = np.array([w for w, _ in runs])
-    own = np.array([o["summary"]["wall_s"] for _, o in runs])
-    best = runs[int(np.argmin(own))][1]
-    s = best["summary"]
-    print(f"end to end, `odin track RUN --quiet --json` ({'clock given' if args.video_start else 'clock estimated'}), "
-          f"{len(runs)} runs:")
-    print(f"  whole command incl. Python start-up: best {n / whole.min():.0f} frames/s ({whole.min():.2f} s), "
-          f"median {n / np.median(whole):.0f} frames/s")
-    print(f"  the command's own time (track.json wall_s, imports excluded): best {n / own.min():.0f} frames/s "
-          f"({own.min():.2f} s), median {n / np.median(own):.0f} frames/s")
+    from video.frames import probe_video
+
+    n = probe_video(exp.video_path).frame_count
+    print(f"{time.strftime('%H:%M:%S', time.gmtime())} UTC; load average before: {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores (figures scale with the load)")
+    print(f"video {exp.video_path.name}: {n} frames {exp.video_path.stat().st_size / 1e6:.0f} MB")
+    rows = []
+    for k in range(max(1, args.repeat)):
+        dec1, dec2, cv = decode_rate(exp.video_path, n), decode_rate(exp.video_path, n, 2), decode_rate_cv2(exp.video_path)
+        whole, out = odin_track(run, true_start if args.video_start else None, args.parallel)
+        own = out["summary"]["wall_s"]
+        rows.append((dec1, dec2, cv, n / own, n / whole, out))
+        print(f"  round {k + 1} ({time.strftime('%H:%M:%S', time.gmtime())}): decode only PyAV {dec1:.0f} (one reader) / "
+              f"{dec2:.0f} (two on the halves), cv2 {cv:.0f} frames/s; odin track own {n / own:.0f}, whole command "
+              f"{n / whole:.0f} frames/s", flush=True)
+    a = np.array([r[:5] for r in rows])
+    med, best = np.median(a, axis=0), a.max(axis=0)
+    print(f"medians of {len(rows)} rounds ({'clock given' if args.video_start else 'clock estimated'}; best in brackets):")
+    print(f"  decode only: PyAV one reader {med[0]:.0f} ({best[0]:.0f}), two readers on the halves {med[1]:.0f} "
+          f"({best[1]:.0f}); cv2.VideoCapture BGR, one reader {med[2]:.0f} ({best[2]:.0f}) frames/s")
+    print(f"  end to end, `odin track RUN --quiet --json`: own time (track.json wall_s, imports excluded) {med[3]:.0f} "
+          f"({best[3]:.0f}) frames/s; whole command incl. Python start-up {med[4]:.0f} ({best[4]:.0f}) frames/s")
+    best_out = rows[int(np.argmax(a[:, 3]))][5]
+    s = best_out["summary"]
     rest = s["wall_s"] - s["setup_s"] - s["tracking_s"]
-    print(f"  stages of the best: set-up {s['setup_s']:.2f} s (background samples, medians, cleaning; decoding has "
+    print(f"  stages of the fastest: set-up {s['setup_s']:.2f} s (background samples, medians, cleaning; decoding has "
           f"begun), tracking loop {s['tracking_s']:.2f} s, clock + geometry + heading + writing {rest:.2f} s; "
           f"tracked {s['tracked_fraction']:.1%}, {s['acquisitions']} acquisition(s)")
+    best = best_out
     if (run / "truth.csv").exists():
         tr = pd.read_csv(run / "truth.csv")
         df = pd.read_csv(run / "derived" / "track.csv")

@@ -187,19 +187,17 @@ def test_glare_only_video_gives_no_track(run, truth, tmp_path):
     passer still move): no false track, and a clear 'not found' error with nothing written."""
     _, _, tp = truth
     r = _copy_run(run, tmp_path)
-    src = cv2.VideoCapture(str(run / "video.mp4"))
-    w, h = int(src.get(cv2.CAP_PROP_FRAME_WIDTH)), int(src.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    from video.frames import probe_video, read_frames
+
+    info = probe_video(run / "video.mp4")
+    w, h = info.width, info.height
     out = cv2.VideoWriter(str(r / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (w, h))
-    k = 0
-    while k < 60:
-        ok, fr = src.read()
-        if not ok:
+    for k, fr in enumerate(read_frames(run / "video.mp4", bgr=True)):
+        if k >= 60:
             break
         mask = np.zeros((h, w), np.uint8)
         cv2.circle(mask, (int(round(tp["u_px"][k])), int(round(tp["v_px"][k]))), 14, 255, -1)
         out.write(cv2.inpaint(fr, mask, 5, cv2.INPAINT_TELEA))
-        k += 1
-    src.release()
     out.release()
     with pytest.raises(RuntimeError, match="not found"):
         track_run(r, video_start_s=0.0, progress=False)
@@ -207,16 +205,13 @@ def test_glare_only_video_gives_no_track(run, truth, tmp_path):
 
 
 def test_overlay_video(tracked, run, tmp_path):
+    from video.frames import VideoFrames, probe_video
     from video.overlay import write_overlay
 
     out = write_overlay(tracked, run, tmp_path / "overlay.mp4", progress=False)
-    cap = cv2.VideoCapture(str(out))
-    n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-    assert n == tracked.pixels.n_frames
+    assert probe_video(out).frame_count == tracked.pixels.n_frames
     k = int(np.flatnonzero(~tracked.pixels.lost)[10])
-    cap.set(cv2.CAP_PROP_POS_FRAMES, k)
-    ok, fr = cap.read()
-    assert ok
+    fr = next(iter(VideoFrames(out, start_frame=k, count=1, bgr=True)))
     u, v, r = (tracked.pixels.u_px[k], tracked.pixels.v_px[k], tracked.pixels.radius_px[k])
     a = np.linspace(0, 2 * np.pi, 24, endpoint=False)
     ring = fr[np.round(v + r * np.sin(a)).astype(int), np.round(u + r * np.cos(a)).astype(int)].astype(int)
@@ -248,22 +243,18 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     assert np.max(np.abs(two.u_px - one.u_px)[both & late]) < 0.05
     assert np.max(np.abs(two.v_px - one.v_px)[both & late]) < 0.05
 
-    real_open = vt._open
+    import video.frames as vf
 
-    class OffByOne:                      # a capture whose seeks land one frame late
-        def __init__(self, path, *args):
-            self.cap = real_open(path, *args)
+    real_index = vf._frame_index
 
-        def set(self, prop, value):
-            return self.cap.set(prop, value + 1 if prop == cv2.CAP_PROP_POS_FRAMES else value)
+    def one_late(frame, clock):          # frames numbered one too low: seeks land one frame late
+        i = real_index(frame, clock)
+        return None if i is None else i - 1
 
-        def __getattr__(self, name):
-            return getattr(self.cap, name)
-
-    monkeypatch.setattr(vt, "_open", OffByOne)
+    monkeypatch.setattr(vf, "_frame_index", one_late)
     again = track_run(run, video_start_s=start, progress=False, settings=st).pixels
     assert again.n_frames == n
-    # (the background samples the second reader kept are one frame late too: a slightly different background)
+    # (the background samples are one frame late too: a slightly different background)
     np.testing.assert_array_equal(again.lost, two.lost)
     ok = both & late & ~again.lost
     step = np.nanmedian(np.abs(np.diff(one.u_px))[ok[1:]])

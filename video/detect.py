@@ -42,6 +42,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from video.frames import YUVFrame
+
 __all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings", "PROFILES", "OUTLINES",
            "background_model", "clean_background", "find_resting_vehicle", "inpaint_vehicle", "find_candidates", "measure_sphere",
            "measure_heading_marker", "marker_response", "marker_centroid", "to_gray", "vehicle_channel", "CHANNELS"]
@@ -187,14 +189,17 @@ _OPPONENT = np.array([[-0.5, 0.0, 0.5, 128.0]], np.float32)
 
 
 def vehicle_channel(frame, channel="opponent"):
-    """The image the sphere is detected in (uint8, (H, W)) from a BGR (or grey) frame.
+    """The image the sphere is detected in (uint8, (H, W)) from a decoded, BGR (or grey) frame.
 
     Parameters
     ----------
-    frame : ndarray, (H, W, 3) BGR or (H, W) grey
+    frame : video.frames.YUVFrame, or ndarray (H, W, 3) BGR or (H, W) grey
+        A YUVFrame computes the channel from its planes (:meth:`video.frames.YUVFrame.channel`).
     channel : str, default "opponent"
         One of CHANNELS. A grey frame is returned as it is.
     """
+    if isinstance(frame, YUVFrame):
+        return frame.channel(channel)
     if frame.ndim == 2:
         return frame
     if channel == "opponent":
@@ -207,7 +212,9 @@ def vehicle_channel(frame, channel="opponent"):
 
 
 def to_gray(frame):
-    """Grey image (uint8, shape (H, W)) from a BGR or grey frame."""
+    """Grey image (uint8, shape (H, W)) from a decoded (video.frames.YUVFrame), BGR or grey frame."""
+    if isinstance(frame, YUVFrame):
+        return frame.gray()
     if frame.ndim == 2:
         return frame
     if frame.ndim == 3 and frame.shape[2] == 1:

@@ -85,7 +85,7 @@ def write_overlay(result, run_dir, out_path, progress=True):
     progress : bool, default True
     """
     from odin_id.runs import read_experiment
-    from video.track import read_frames
+    from video.frames import read_frames
 
     exp = read_experiment(run_dir)
     fps = float(result.info["video"]["fps"])
@@ -102,7 +102,7 @@ def write_overlay(result, run_dir, out_path, progress=True):
             if not vw.isOpened():
                 raise ValueError(f"cannot write the overlay video {str(out_path)!r} (mp4v)")
             try:
-                for k, fr in enumerate(read_frames(exp.video_path)):
+                for k, fr in enumerate(read_frames(exp.video_path, bgr=True)):
                     if k >= px.n_frames:
                         break
                     if fr.ndim == 2:

@@ -6,7 +6,7 @@ The standard calls::
     write_track(result, "RUN")                      # RUN/derived/track.csv + track.json (atomic)
     result.frame[["t_s", "x_m", "y_m"]]             # the track (pool frame, vehicle clock)
 
-    px = track_pixels(read_frames(path), n_frames, bg, radius_px=12.0)   # the pixel tracker alone
+    px = track_pixels(read_frames(path), n_frames, bg, radius_px=12.0)   # the pixel tracker alone (video.frames)
 
 Stages
 ------
@@ -28,9 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import queue
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,9 +40,10 @@ import pandas as pd
 from video.detect import (CHANNELS, DetectorSettings, background_model, clean_background, find_candidates,
                           find_resting_vehicle, marker_centroid, marker_response, measure_sphere, SphereDetection,
                           to_gray, vehicle_channel)
+from video.frames import VideoFrames, frames_equal, probe_video, sample_frames
 
 __all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
-           "VideoInfo", "VideoFrames", "probe_video", "read_frames", "sample_frames", "track_pixels", "track_run",
+           "track_pixels", "track_run",
            "write_track", "sphere_radius_px", "silhouette_offset_px", "image_to_pool",
            "pool_heading", "heading_outliers", "project_hull_points", "water_mask", "tilt_marker", "MOUNT_BAND_DEG"]
 
@@ -110,19 +109,18 @@ class TrackerSettings:
         refitted; kept only when it fits better (:func:`snap_markings`).
     read_ahead_mb : float, default 512
         Memory for frames decoded ahead [MB]: ``track_run`` starts decoding the video for tracking before it
-        builds the background, so the first frames (about 185 of 1280x720, shared by the parts) are decoded
-        during the set-up; the background samples among them are not decoded again.
+        builds the background, so the first frames (about 370 of 1280x720 4:2:0, shared by the parts) are
+        decoded during the set-up.
     segments : int, default 2
         The video is cut into this many consecutive parts (each at least `segment_min_s` long), decoded by as many
-        decoders and tracked in parallel threads (each part acquires the vehicle afresh); the decoder is the
-        slowest stage, and a 2-core machine runs two at once. A part that starts by seeking is checked against
-        the frame the previous part's decoder reaches there and is decoded sequentially if they differ.
+        decoders in threads and tracked in turn by one thread (each part acquires the vehicle afresh). A part
+        that starts by seeking is checked against the frame the previous part's decoder reaches there and is
+        decoded sequentially if they differ.
     segment_min_s : float, default 5
         Shortest part [s] (shorter videos are tracked in one pass).
     decoder_threads : int, default 0
-        FFmpeg's own decoding threads per part's reader when there are several parts (0: OpenCV's
-        default, 2 here). 1 measured the same as 0 under load (a reader per core might not need its
-        decoder's threads).
+        FFmpeg's own decoding threads per part's reader (video.frames.VideoFrames; 0: FFmpeg's choice for
+        the machine, 1: none).
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -196,16 +194,6 @@ class PixelTrack:
 
 
 @dataclass(frozen=True)
-class VideoInfo:
-    """What the container says about a video: size (W, H) [px], fps [frames/s], frame count (-1 unknown)."""
-    path: Path
-    width: int
-    height: int
-    fps: float
-    frame_count: int
-
-
-@dataclass(frozen=True)
 class TrackResult:
     """A run's track.
 
@@ -225,281 +213,6 @@ class TrackResult:
     frame: pd.DataFrame
     info: dict
     pixels: PixelTrack
-
-
-# -- video input ---------------------------------------------------------------------------------------
-
-def probe_video(path, fps_fallback=None):
-    """Open a video and read its size, frame rate and frame count.
-
-    Raises
-    ------
-    ValueError
-        The file is missing or OpenCV cannot decode its first frame.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"video file {str(path)!r} not found")
-    cap = cv2.VideoCapture(str(path))
-    try:
-        if not cap.isOpened():
-            raise ValueError(f"video file {str(path)!r} cannot be opened (corrupt, truncated or an unknown format)")
-        ok, fr = cap.read()
-        if not ok or fr is None:
-            raise ValueError(f"video file {str(path)!r}: no frame can be decoded (corrupt or empty)")
-        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        n = int(round(cap.get(cv2.CAP_PROP_FRAME_COUNT) or -1))
-    finally:
-        cap.release()
-    if not (fps > 0 and math.isfinite(fps)):
-        if fps_fallback is None:
-            raise ValueError(f"video file {str(path)!r} has no frame rate; give `video.fps` in experiment.toml")
-        fps = float(fps_fallback)
-    return VideoInfo(path, fr.shape[1], fr.shape[0], fps, n if n > 0 else -1)
-
-
-def _open(path, threads=None):
-    """A cv2.VideoCapture of `path`; `threads`: the FFmpeg decoder's own threads (None: OpenCV's default)."""
-    cv2.setLogLevel(2) if hasattr(cv2, "setLogLevel") else None
-    if threads:
-        cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, int(threads)])
-        if cap.isOpened():
-            return cap
-    return cv2.VideoCapture(str(path))
-
-
-class VideoFrames:
-    """The frames of a video (uint8 BGR, (H, W, 3)), decoded in a background thread; iterate over it.
-
-    Decoding runs in parallel with the tracking (OpenCV releases the GIL while it decodes). Call
-    :meth:`start` to begin decoding before the iteration (``track_run`` does so before it builds the
-    background, so the first frames are decoded while the set-up runs); :meth:`close` stops the thread.
-
-    Parameters
-    ----------
-    path : str or Path
-    queue_size : int, default 8
-        Frames decoded ahead.
-    start_frame : int, default 0
-        First frame to deliver.
-    count : int, optional
-        Deliver at most this many frames.
-    seek : bool, default True
-        Reach `start_frame` by seeking (a keyframe codec); False: by decoding (grab) the frames before it.
-    threads : int, optional
-        Threads of the FFmpeg decoder itself (default OpenCV's); 1 when several readers run at once.
-    """
-
-    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True, threads=None):
-        self.path = path
-        self.threads = threads
-        self.queue_size = max(1, int(queue_size))
-        self.start_frame = max(0, int(start_frame))
-        self.count = None if count is None else int(count)
-        self.seek = bool(seek)
-        self.frames_read = 0
-        self._thread = None
-        self._closed = False
-        self.kept = {}
-        self._keep = set()
-        self.kept_all = threading.Event()
-
-    def keep(self, indices):
-        """Before :meth:`start`: also hand these frame indices to :attr:`kept` ({index: frame}) as they are
-        decoded (the background samples that fall in the read-ahead); :attr:`kept_all` is set when all are
-        there or the decoder stopped. Returns self."""
-        self._keep = set(int(i) for i in indices)
-        return self
-
-    def start(self):
-        """Open the video and start decoding into the queue (idempotent); returns self."""
-        if self._thread is not None:
-            return self
-        self._cap = _open(self.path) if self.threads is None else _open(self.path, self.threads)
-        self._q = queue.Queue(maxsize=self.queue_size)
-        self._stop = threading.Event()
-        self._error = []
-        cap, q, stop_flag, error = self._cap, self._q, self._stop, self._error
-        start, count, seek = self.start_frame, self.count, self.seek
-        keep, kept, kept_all = set(self._keep), self.kept, self.kept_all
-        if not keep:
-            kept_all.set()
-
-        def worker():
-            try:
-                if start > 0 and seek:
-                    cap.set(cv2.CAP_PROP_POS_FRAMES, start)
-                elif start > 0:
-                    for _ in range(start):
-                        if not cap.grab():
-                            break
-                left = -1 if count is None else count
-                k = start
-                while not stop_flag.is_set() and left != 0:
-                    left -= 1
-                    ok, fr = cap.read()
-                    if not ok or fr is None:
-                        break
-                    if k in keep:
-                        kept[k] = fr
-                        keep.discard(k)
-                        if not keep:
-                            kept_all.set()
-                    k += 1
-                    while not stop_flag.is_set():
-                        try:
-                            q.put(fr, timeout=0.05)
-                            break
-                        except queue.Full:
-                            pass
-            except cv2.error as exc:             # handed to the reader as a clear error
-                error.append(exc)
-            finally:
-                kept_all.set()
-                q.put(None)
-
-        self._thread = threading.Thread(target=worker, daemon=True)
-        self._thread.start()
-        return self
-
-    def ready(self):
-        """True when a decoded frame (or the end) is waiting in the queue."""
-        return self._thread is not None and not self._q.empty()
-
-    def close(self):
-        """Stop the decoding thread and release the video."""
-        th = self._thread
-        if th is None or self._closed:
-            return
-        self._closed = True
-        self._stop.set()
-        while th.is_alive():
-            try:
-                self._q.get_nowait()
-            except queue.Empty:
-                th.join(0.01)
-        self._cap.release()
-        try:                                  # wake a consumer still waiting in another thread
-            self._q.put_nowait(None)
-        except queue.Full:
-            pass
-
-    def __iter__(self):
-        self.start()
-        q = self._q
-        try:
-            while True:
-                fr = q.get()
-                if fr is None:
-                    if self._error:
-                        raise ValueError(f"video file {str(self.path)!r}: decoding failed after {self.frames_read} "
-                                         f"frames ({' '.join(str(self._error[0]).split())[:200]})")
-                    break
-                self.frames_read += 1
-                yield fr
-        finally:
-            self.close()
-
-
-def read_frames(path, queue_size=8):
-    """The frames of a video (BGR), decoded in a background thread: ``for frame in read_frames(path)``."""
-    return VideoFrames(path, queue_size)
-
-
-def _seek_read(path, indices, out, cap=None):
-    """Append (index, frame) for each frame index, seeking (a new capture unless `cap` is given)."""
-    own = cap is None
-    cap = _open(path) if own else cap
-    try:
-        for i in indices:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, int(i))
-            ok, fr = cap.read()
-            if ok and fr is not None:
-                out.append((int(i), fr))
-    except cv2.error:
-        pass
-    finally:
-        if own:
-            cap.release()
-
-
-def _sample_indices(n_frames, k):
-    """Indices of `k` frames spread evenly over `n_frames` (the background samples)."""
-    return np.unique(np.linspace(0, max(n_frames - 1, 0), k).round().astype(int))
-
-
-def sample_frames(path, n_frames, k, parallel=True, skip=()):
-    """`k` frames (BGR) spread evenly over a video, with their indices.
-
-    Seeks to each sample when seeking is cheap (keyframe codecs such as mp4v); when a seek costs more
-    than reading the frames in between (some FFV1 files), reads the video sequentially instead.
-
-    Parameters
-    ----------
-    path : str or Path
-    n_frames : int
-    k : int
-    parallel : bool, default True
-        Seek with two decoders in two threads.
-    skip : collection of int, optional
-        Sample indices not to read (decoded elsewhere: by the tracking's readers).
-    """
-    idx = _sample_indices(n_frames, k)
-    gap = max(1, int(np.median(np.diff(idx)))) if idx.size > 1 else 1
-    skip = set(int(i) for i in skip)
-    out = {}
-    todo = [int(i) for i in idx if int(i) not in skip]
-    if not todo:
-        got = sorted(out)
-        return [out[i] for i in got], np.array(got, int)
-    cap = _open(path)
-    try:
-        t0 = time.perf_counter()
-        ok, fr = cap.read()
-        t_read = time.perf_counter() - t0
-        if ok and fr is not None and todo[0] == 0:
-            out[0] = fr
-            todo = todo[1:]
-        sequential = False
-        probe, todo = todo[:2], todo[2:]
-        for j, i in enumerate(probe):
-            t0 = time.perf_counter()
-            cap.set(cv2.CAP_PROP_POS_FRAMES, i)
-            ok, fr = cap.read()
-            if ok and fr is not None:
-                out[i] = fr
-            if j == len(probe) - 1 and time.perf_counter() - t0 > 0.8 * gap * max(t_read, 1e-4):
-                sequential = True
-        if todo and not sequential:
-            mine, other = [], []
-            th = None
-            if parallel and len(todo) > 1:
-                # cheap seeks: two decoders in parallel (OpenCV releases the GIL while decoding)
-                th = threading.Thread(target=_seek_read, args=(path, todo[1::2], other), daemon=True)
-                th.start()
-                todo = todo[::2]
-            _seek_read(None, todo, mine, cap)
-            if th is not None:
-                th.join()
-            out.update(dict(mine + other))
-        elif todo:
-            pos = int(cap.get(cv2.CAP_PROP_POS_FRAMES))
-            want = set(i for i in todo if i >= pos)
-            last = max(todo)
-            while want and pos <= last:
-                if pos in want:
-                    ok, fr = cap.read()
-                    if ok and fr is not None:
-                        out[pos] = fr
-                else:
-                    ok = cap.grab()
-                if not ok:
-                    break
-                pos += 1
-    finally:
-        cap.release()
-    got = sorted(out)
-    return [out[i] for i in got], np.array(got, int)
 
 
 # -- the pixel tracker --------------------------------------------------------------------------------
@@ -831,7 +544,7 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw):
                 readers[i].close()
                 active.remove(i)
     for i in range(1, len(readers)):
-        ok = bool(tails[i - 1]) and bool(heads[i]) and np.array_equal(tails[i - 1][0], heads[i][0])
+        ok = bool(tails[i - 1]) and bool(heads[i]) and frames_equal(tails[i - 1][0], heads[i][0])
         if not ok and results[i - 1].n_frames == bounds[i][0] - bounds[i - 1][0]:
             b0, b1 = bounds[i]
             again = VideoFrames(path, q_size, start_frame=b0, count=None if b1 is None else b1 - b0, seek=False)
@@ -855,20 +568,14 @@ def _join_tracks(parts):
                       marker_response=sum((list(p.marker_response or [None] * p.n_frames) for p in parts), []))
 
 
-def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, readers=()):
+def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall):
     """The background of a run's video, cleaned of the vehicle wherever it was found in the samples.
 
-    Samples the `readers` keep (:meth:`VideoFrames.keep`) are taken from them instead of being decoded again.
+    The samples are keyframes spread over the video (:func:`video.frames.sample_frames`: one seek and
+    about one decode each), read while the tracking's readers have begun decoding.
     Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, time marks)."""
     clock_marks = {"open": time.perf_counter() - t_wall}
-    promised = set().union(*[r._keep for r in readers]) if readers else set()
-    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples, skip=promised)
-    have = dict(zip(idx_s.tolist(), frames_s))
-    for r in readers:
-        r.kept_all.wait(30.0)
-        have.update(r.kept)
-    idx_s = np.array(sorted(have), int)
-    frames_s = [have[i] for i in idx_s]
+    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
     clock_marks["samples"] = time.perf_counter() - t_wall
     if len(frames_s) < 3:
         raise ValueError(f"video file {str(exp.video_path)!r}: could not decode frames across the video "
@@ -917,8 +624,8 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
     inside = (iu - half >= 0) & (iv - half >= 0) & (iu + half < W) & (iv + half < H)
     if inside.sum() < 4:
         return hom
-    patches = np.stack([np.median([to_gray(np.ascontiguousarray(f[v - half:v + half + 1, u - half:u + half + 1]))
-                                   for f in frames], axis=0) for u, v in zip(iu[inside], iv[inside])])
+    patches = np.stack([np.median([to_gray(f[v - half:v + half + 1, u - half:u + half + 1]) for f in frames], axis=0)
+                        for u, v in zip(iu[inside], iv[inside])])
     off = np.full_like(px, np.nan)
     off[inside] = refine_marking_pixels(patches, half)
     ok = np.all(np.isfinite(off), axis=1)
@@ -999,22 +706,17 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
 
     # decoding for the tracking starts now, in parallel with the set-up (bounded read-ahead), in segments
     # decoded and tracked in parallel (each by its own decoder)
-    frame_mb = info_v.width * info_v.height * 3 / 1e6
+    frame_mb = info_v.width * info_v.height * 1.5 / 1e6          # decoded 4:2:0 planes
     bounds = _segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
     q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
-    dec_threads = st.decoder_threads if len(bounds) > 1 else None
     readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
-                           count=None if b1 is None else b1 - b0 + 1, threads=dec_threads) for b0, b1 in bounds]
-    if n_expected is not None:                  # background samples the readers decode anyway
-        idx = _sample_indices(n_expected, st.background_samples)
-        for r, (b0, b1) in zip(readers, bounds):
-            r.keep([i for i in idx if b0 <= i < min(b0 + q_size - 1, n_expected if b1 is None else b1)])
+                           count=None if b1 is None else b1 - b0 + 1, threads=st.decoder_threads) for b0, b1 in bounds]
     for r in readers:
         r.start()
     bar = None
     try:
         bg, idx_s, resting, hints, mask, clock_marks, hom = _setup_background(exp, info_v, n_expected, hom, cam, radius_at,
-                                                                         st, t_wall, readers)
+                                                                         st, t_wall)
         t_setup = time.perf_counter() - t_wall
         clock_marks["cleaned"] = t_setup
         if progress:
