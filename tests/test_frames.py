@@ -5,10 +5,14 @@ import numpy as np
 import pytest
 
 from video.detect import to_gray, vehicle_channel
-from video.frames import VideoFrames, YUVFrame, frames_equal, probe_video, read_frames, sample_frames
+from video.frames import VideoFrames, YUVFrame, frame_digest, probe_video, read_frames, sample_frames
 
 N = 40
 W, H = 160, 96
+
+
+def _same(a, b):
+    return frame_digest(a) == frame_digest(b)
 
 
 @pytest.fixture(scope="module")
@@ -86,9 +90,9 @@ def test_seek_start_equals_sequential(video, decoded):
         a = list(VideoFrames(video, start_frame=start, count=4))
         b = list(VideoFrames(video, start_frame=start, count=4, seek=False))
         assert len(a) == len(b) == 4
-        assert all(frames_equal(x, y) for x, y in zip(a, b))
-        assert all(frames_equal(x, yuv[start + i]) for i, x in enumerate(a))
-    assert not frames_equal(yuv[5], yuv[6])
+        assert all(_same(x, y) for x, y in zip(a, b))
+        assert all(_same(x, yuv[start + i]) for i, x in enumerate(a))
+    assert not _same(yuv[5], yuv[6])
 
 
 def test_samples_spread_over_the_video(video, decoded):
@@ -98,7 +102,7 @@ def test_samples_spread_over_the_video(video, decoded):
     assert idx[0] == 0 and idx[-1] >= N - 6
     target = np.linspace(0, N - 1, 8)
     assert np.all(np.min(np.abs(idx[:, None] - target[None, :]), axis=0) <= (N - 1) / 7 / 4 + 0.5)
-    assert all(frames_equal(f, yuv[i]) for f, i in zip(frames, idx))
+    assert all(_same(f, yuv[i]) for f, i in zip(frames, idx))
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "missing"])

@@ -267,3 +267,33 @@ def test_cli_parallel_must_be_positive(run, capsys):
 
     assert main(["track", str(run), "--parallel", "0", "--quiet"]) == 2
     assert "--parallel" in capsys.readouterr().err
+
+
+def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatch):
+    """With the video in two parts, the second tracked in a forked process: a decoding error there is the
+    same one clear ValueError, and a process that dies gives a RuntimeError; nothing is written."""
+    import os
+
+    import video.frames as vf
+    import video.track as vt
+    from video.track import TrackerSettings
+
+    if vt._fork_context() is None:
+        pytest.skip("no fork on this platform")
+    st = TrackerSettings(segments=2, segment_min_s=1.0)
+    r = _copy_run(run, tmp_path)
+    real = vf.VideoFrames._deliver
+
+    def broken_after_seek(self, frames, skip):
+        if self.start_frame > 0:
+            raise ValueError(f"video file {str(self.path)!r}: decoding failed (test)")
+        return real(self, frames, skip)
+
+    monkeypatch.setattr(vf.VideoFrames, "_deliver", broken_after_seek)
+    with pytest.raises(ValueError, match="video file .*decoding failed"):
+        track_run(r, video_start_s=0.0, progress=False, settings=st)
+    monkeypatch.setattr(vf.VideoFrames, "_deliver", real)
+    monkeypatch.setattr(vt, "track_pixels", lambda *a, **k: os._exit(3))     # only the forked part calls it
+    with pytest.raises(RuntimeError, match="tracking process ended"):
+        track_run(r, video_start_s=0.0, progress=False, settings=st)
+    _no_partial_output(r)

@@ -550,12 +550,12 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     g0, g1, g2 = g[rows, k - 1], g[rows, k], g[rows, k + 1]
     den = g0 - 2 * g1 + g2
     off = np.where(den < 0, 0.5 * (g0 - g2) / np.where(den < 0, den, -1), 0.0)
-    off = np.clip(off, -0.5, 0.5)
+    off = np.minimum(np.maximum(off, -0.5), 0.5)         # (np.clip's wrapper costs more than the work)
     r_edge = rg[k] + off * step
     # step across the limb: the profile 1.5 px inside minus 1.5 px outside the limb point
     m = diff.shape[1]
-    fi = np.clip((r_edge - 1.5 - radii[0]) / step, 0, m - 1.001)
-    fo = np.clip((r_edge + 1.5 - radii[0]) / step, 0, m - 1.001)
+    fi = np.minimum(np.maximum((r_edge - 1.5 - radii[0]) / step, 0), m - 1.001)
+    fo = np.minimum(np.maximum((r_edge + 1.5 - radii[0]) / step, 0), m - 1.001)
     i0, o0 = fi.astype(int), fo.astype(int)
     v_in = diff[rows, i0] * (1 - (fi - i0)) + diff[rows, i0 + 1] * (fi - i0)
     v_out = diff[rows, o0] * (1 - (fo - o0)) + diff[rows, o0 + 1] * (fo - o0)
@@ -563,8 +563,8 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     width = np.abs(stepv) / np.maximum(g1 / step, 1e-6)        # [px]
     px = u + c * r_edge
     py = v + s * r_edge
-    iy = np.clip(np.rint(py).astype(int), 0, H - 1)
-    ix = np.clip(np.rint(px).astype(int), 0, W - 1)
+    iy = np.minimum(np.maximum(np.rint(py).astype(int), 0), H - 1)
+    ix = np.minimum(np.maximum(np.rint(px).astype(int), 0), W - 1)
     return px, py, stepv, width, bg.spread[iy, ix]
 
 
@@ -767,7 +767,7 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         return SphereDetection(False, 5, f"soft edge ({ew * r:.1f} px): glare-like", **base)
     conf = inl_eff * float(np.exp(-(rms / (0.5 + 0.02 * r0)) ** 2 / 2)) * float(
         min(1.0, csig / (2 * max(st.min_contrast_sigma, 1.0))))
-    return SphereDetection(True, 0, "ok", confidence=float(np.clip(conf, 0, 1)), **base)
+    return SphereDetection(True, 0, "ok", confidence=min(max(conf, 0.0), 1.0), **base)
 
 
 def measure_heading_marker(gray, det, polarity=-1, ring=0.75, origin=(0, 0)):
@@ -859,7 +859,7 @@ def marker_centroid(resp, x0, y0, det, ring=0.75, exclude=None):
     peak = float(vals.max())
     strength = (peak - med) / noise
     w = np.where(inside, resp - max(med + 3 * noise, 0.5 * peak), 0.0)
-    np.clip(w, 0, None, out=w)
+    np.maximum(w, 0, out=w)
     ws = float(w.sum())
     if strength < 6.0 or ws <= 0:
         return MarkerDetection(nan, 0.0, float(strength))
@@ -868,5 +868,5 @@ def marker_centroid(resp, x0, y0, det, ring=0.75, exclude=None):
     off = math.hypot(cu - det.u_px, cv - det.v_px)
     if off < 0.1 * r:                       # a mark at the centre has no direction
         return MarkerDetection(nan, 0.0, float(strength), cu, cv)
-    conf = float(np.clip((strength - 6.0) / 10.0, 0.0, 1.0) * min(1.0, off / (0.25 * r)))
+    conf = float(min(max((strength - 6.0) / 10.0, 0.0), 1.0) * min(1.0, off / (0.25 * r)))
     return MarkerDetection(math.atan2(cv - det.v_px, cu - det.u_px), conf, float(strength), cu, cv)

@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 __all__ = ["VideoInfo", "YUVFrame", "VideoFrames", "COLOUR_MATRICES", "probe_video", "read_frames", "sample_frames",
-           "sample_indices", "frames_equal"]
+           "sample_indices", "frame_digest"]
 
 COLOUR_MATRICES = {
     "bt601": (0.299, 0.114),
@@ -183,13 +183,16 @@ class YUVFrame:
         return self.luma(), u, v
 
 
-def frames_equal(a, b):
-    """True when two decoded frames (YUVFrame or ndarray) hold the same pixels."""
-    if isinstance(a, YUVFrame) and isinstance(b, YUVFrame):
-        return a.shape == b.shape and all(np.array_equal(p, q) for p, q in zip(a.planes(), b.planes()))
-    if isinstance(a, YUVFrame) or isinstance(b, YUVFrame):
-        return False
-    return np.array_equal(a, b)
+def frame_digest(frame):
+    """A digest (bytes) of a decoded frame's pixels (YUVFrame planes or ndarray): equal digests, equal frames."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=16)
+    parts = frame.planes() if isinstance(frame, YUVFrame) else (frame,)
+    for p in parts:
+        h.update(repr(p.shape).encode())
+        h.update(np.ascontiguousarray(p).data)
+    return h.digest()
 
 
 # -- opening and decoding --------------------------------------------------------------------------------

@@ -37,10 +37,10 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from video.detect import (CHANNELS, DetectorSettings, background_model, clean_background, find_candidates,
+from video.detect import (CHANNELS, BackgroundModel, DetectorSettings, background_model, clean_background, find_candidates,
                           find_resting_vehicle, marker_centroid, marker_response, measure_sphere, SphereDetection,
                           to_gray, vehicle_channel)
-from video.frames import VideoFrames, frames_equal, probe_video, sample_frames
+from video.frames import VideoFrames, frame_digest, probe_video, sample_frames
 
 __all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
            "track_pixels", "track_run",
@@ -113,14 +113,18 @@ class TrackerSettings:
         decoded during the set-up.
     segments : int, default 2
         The video is cut into this many consecutive parts (each at least `segment_min_s` long), decoded by as many
-        decoders in threads and tracked in turn by one thread (each part acquires the vehicle afresh). A part
+        decoders and tracked in parallel (`segment_processes`; each part acquires the vehicle afresh). A part
         that starts by seeking is checked against the frame the previous part's decoder reaches there and is
         decoded sequentially if they differ.
     segment_min_s : float, default 5
         Shortest part [s] (shorter videos are tracked in one pass).
+    segment_processes : bool, default True
+        Track the parts after the first in forked processes (where the OS can fork), so that the tracker's
+        Python work, not only the decoding, runs on every core; each part's reader starts decoding at
+        the fork, during the set-up. False: one process, the parts' trackers stepped in turn by one thread.
     decoder_threads : int, default 0
-        FFmpeg's own decoding threads per part's reader (video.frames.VideoFrames; 0: FFmpeg's choice for
-        the machine, 1: none).
+        FFmpeg's own decoding threads per part's reader (video.frames.VideoFrames; 0: none when the video is
+        cut in parts, one reader per core, else FFmpeg's choice for the machine; 1: none).
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -141,6 +145,7 @@ class TrackerSettings:
     snap_markings: bool = True
     segments: int = 2
     segment_min_s: float = 5.0
+    segment_processes: bool = True
     decoder_threads: int = 0
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
@@ -516,35 +521,139 @@ def _peek_first(frames, store):
         yield fr
 
 
-def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw):
-    """Track each segment with its own reader (decoders in threads release the GIL), and join the tracks.
+class _SharedCount:
+    """Frames tracked by a forked part, counted in shared memory (the parent's progress bar adds them)."""
 
+    def __init__(self, value):
+        self.value = value
+
+    def update(self, n=1):
+        self.value.value += n
+
+
+class _SegmentWorker:
+    """A part of the video tracked in a forked process: its reader starts decoding at once, the tracking
+    when the parent sends the background (:meth:`send`); :meth:`result` gives the PixelTrack and the
+    digests of its first and extra last frame (for the junction check), or raises the part's error."""
+
+    def __init__(self, ctx, path, b0, b1, q_size, threads, radius_at, fps, settings):
+        self._conn, child = ctx.Pipe()
+        self.count = ctx.Value("q", 0, lock=False)
+        self.proc = ctx.Process(target=_segment_worker, daemon=True,
+                                args=(child, self.count, path, b0, b1, q_size, threads, radius_at, fps, settings))
+        self.proc.start()
+        child.close()
+        self._sent = False
+
+    def send(self, bg, mask, hints):
+        light = BackgroundModel(bg.median, bg.spread, bg.samples[:0], bg.sample_frames, bg.noise_floor)
+        self._conn.send((light, mask, hints))
+        self._sent = True
+
+    def result(self):
+        try:
+            msg = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"a tracking process ended without a result (exit code {self.proc.exitcode})") from None
+        if msg[0] == "error":
+            kind = ValueError if msg[1] == "ValueError" else RuntimeError
+            raise kind(msg[2])
+        return msg[1:]
+
+    def stop(self):
+        """End the process (idempotent)."""
+        if self.proc.is_alive() and not self._sent:
+            try:
+                self._conn.send(None)
+            except OSError:
+                pass
+        self.proc.join(2.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(1.0)
+        self._conn.close()
+
+
+def _segment_worker(conn, count, path, b0, b1, q_size, threads, radius_at, fps, settings):
+    """The forked process of a _SegmentWorker."""
+    reader = None
+    try:
+        reader = VideoFrames(path, queue_size=q_size, start_frame=b0, count=None if b1 is None else b1 - b0 + 1,
+                             threads=threads).start()
+        msg = conn.recv()
+        if msg is None:
+            return
+        bg, mask, hints = msg
+        tail, head = [], []
+        frames = reader if b1 is None else _take(reader, b1 - b0, tail)
+        px = track_pixels(_peek_first(frames, head), 0, bg, radius_at, fps=fps, settings=settings,
+                          progress=_SharedCount(count), mask=mask, hints=hints)
+        conn.send(("ok", px, frame_digest(head[0]) if head else None, frame_digest(tail[0]) if tail else None))
+    except BaseException as exc:                # handed to the parent, which raises it
+        conn.send(("error", type(exc).__name__, str(exc)))
+    finally:
+        if reader is not None:
+            reader.close()
+        conn.close()
+
+
+def _fork_context():
+    import multiprocessing
+
+    return multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+
+
+def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()):
+    """Track each segment with its own reader, and join the tracks.
+
+    Segments with a worker (:class:`_SegmentWorker`, one per segment after the first) are tracked in their
+    forked processes; the others (all, without workers) by generators stepped in turn by this thread,
+    preferring one whose decoder has a frame ready (two Python threads would convoy on the GIL).
     A segment reached by seeking is checked at its first frame: the previous segment's reader decodes that
     frame too and the two must be identical. Where they are not (a seek that lands on another frame), the
     segment is tracked again from a reader that decodes its way there.
     """
-    if len(readers) == 1:
+    if len(bounds) == 1:
         return track_pixels(readers[0], 0, bg, radius_at, **kw)
-    results = [None] * len(readers)
-    tails, heads = [[] for _ in readers], [[] for _ in readers]
-    steps = []
-    for i, (b0, b1) in enumerate(bounds):
+    workers = list(workers)
+    for w in workers:
+        w.send(bg, kw["mask"], kw["hints"])
+    local = list(range(len(bounds) - len(workers)))
+    results = [None] * len(bounds)
+    tails, heads = [[] for _ in bounds], [[] for _ in bounds]
+    steps = {}
+    for i in local:
+        b0, b1 = bounds[i]
         frames = readers[i] if b1 is None else _take(readers[i], b1 - b0, tails[i])
-        steps.append(_track_steps(_peek_first(frames, heads[i]), 0, bg, radius_at, **kw))
-    # one thread steps the trackers in turn, preferring one whose decoder has a frame ready (two Python
-    # threads would convoy on the GIL: every OpenCV call releases it)
-    active = list(range(len(readers)))
+        steps[i] = _track_steps(_peek_first(frames, heads[i]), 0, bg, radius_at, **kw)
+    bar = kw.get("progress")
+    bar = bar if hasattr(bar, "update") else None
+    seen = [0] * len(workers)
+    active = list(local)
     while active:
         ready = [i for i in active if readers[i].ready()] or active[:1]
         for i in ready:
             try:
-                next(steps[i])
+                k = next(steps[i])
             except StopIteration as done:
                 results[i] = done.value
                 readers[i].close()
                 active.remove(i)
-    for i in range(1, len(readers)):
-        ok = bool(tails[i - 1]) and bool(heads[i]) and frames_equal(tails[i - 1][0], heads[i][0])
+                continue
+            if bar is not None and workers and k % 16 == 0:
+                for j, w in enumerate(workers):
+                    c = w.count.value
+                    bar.update(c - seen[j])
+                    seen[j] = c
+    heads = [frame_digest(h[0]) if h else None for h in heads]
+    tails = [frame_digest(t[0]) if t else None for t in tails]
+    for j, w in enumerate(workers):
+        i = len(local) + j
+        results[i], heads[i], tails[i] = w.result()
+        if bar is not None:
+            bar.update(w.count.value - seen[j])
+    for i in range(1, len(bounds)):
+        ok = tails[i - 1] is not None and tails[i - 1] == heads[i]
         if not ok and results[i - 1].n_frames == bounds[i][0] - bounds[i - 1][0]:
             b0, b1 = bounds[i]
             again = VideoFrames(path, q_size, start_frame=b0, count=None if b1 is None else b1 - b0, seek=False)
@@ -709,12 +818,19 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     frame_mb = info_v.width * info_v.height * 1.5 / 1e6          # decoded 4:2:0 planes
     bounds = _segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
     q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
-    readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
-                           count=None if b1 is None else b1 - b0 + 1, threads=st.decoder_threads) for b0, b1 in bounds]
-    for r in readers:
-        r.start()
+    threads = st.decoder_threads or (1 if len(bounds) > 1 else 0)
+    ctx = _fork_context() if st.segment_processes and len(bounds) > 1 else None
+    workers, readers = [], []
     bar = None
     try:
+        if ctx is not None:                     # forked before any thread of this call starts
+            workers = [_SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, radius_at, fps, st)
+                       for b0, b1 in bounds[1:]]
+        readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
+                               count=None if b1 is None else b1 - b0 + 1, threads=threads)
+                   for b0, b1 in bounds[:len(bounds) - len(workers)]]
+        for r in readers:
+            r.start()
         bg, idx_s, resting, hints, mask, clock_marks, hom = _setup_background(exp, info_v, n_expected, hom, cam, radius_at,
                                                                          st, t_wall)
         t_setup = time.perf_counter() - t_wall
@@ -724,10 +840,12 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
             bar = tqdm(total=n_expected or None, unit="frame", desc=f"track {exp.run_dir.name}", file=sys.stderr,
                        dynamic_ncols=True, mininterval=0.5)
         kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints)
-        px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw)
+        px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw, workers)
     finally:
         for r in readers:
             r.close()
+        for w in workers:
+            w.stop()
         if bar is not None:
             bar.close()
     t_loop = time.perf_counter() - t_wall - t_setup
