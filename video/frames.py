@@ -72,11 +72,13 @@ class VideoInfo:
 
 @dataclass(frozen=True)
 class _Colour:
-    """Conversion constants of one stream: grey LUT (Y -> full-range grey level) and the opponent weights."""
+    """Conversion constants of one stream: grey LUT (Y -> full-range grey level), the opponent weights, and
+    whether OpenCV's YUV -> BGR conversion (BT.601, limited range) is the stream's."""
     lut: np.ndarray
     w_cr: float
     w_cb: float
     bias: float
+    opencv_bgr: bool
 
 
 def _colour(colorspace, full_range):
@@ -88,7 +90,8 @@ def _colour(colorspace, full_range):
         lut, c = (y - 16.0) * 255.0 / 219.0, 255.0 / 224.0
     # 128 + (R - B) / 2 = 128 + (1 - Kr) c (Cr - 128) - (1 - Kb) c (Cb - 128)
     w_cr, w_cb = (1.0 - kr) * c, -(1.0 - kb) * c
-    return _Colour(np.clip(np.rint(lut), 0, 255).astype(np.uint8), w_cr, w_cb, 128.0 - 128.0 * (w_cr + w_cb))
+    return _Colour(np.clip(np.rint(lut), 0, 255).astype(np.uint8), w_cr, w_cb, 128.0 - 128.0 * (w_cr + w_cb),
+                   colorspace != _AV_BT709 and not full_range)
 
 
 class YUVFrame:
@@ -143,10 +146,31 @@ class YUVFrame:
         return self._y[self._y0:self._y0 + self._h, self._x0:self._x0 + self._w]
 
     def gray(self):
-        """Grey level [0..255] of the window, uint8 (h, w): Y scaled to full range (0.299 R + 0.587 G + 0.114 B
-        for BT.601 video, the grey of ``cv2.cvtColor(bgr, COLOR_BGR2GRAY)`` within the conversion's
-        rounding)."""
-        return cv2.LUT(self.luma(), self._colour.lut)
+        """Grey level [0..255] of the window, uint8 (h, w): the grey (``COLOR_BGR2GRAY``) of the window's BGR.
+
+        4:2:0 BT.601 limited-range video (mp4v, most cameras' H.264): the window, widened to even bounds,
+        is converted by OpenCV (``COLOR_YUV2BGR_I420``), so the colours are clipped to 0..255 before the
+        grey is taken, as in the frames cv2.VideoCapture gave (a saturated yellow hull's blue is 0: its grey
+        is above its luma; on the example plan run this kept 0.5 % more frames' headings than the luma).
+        Other video: Y scaled to full range.
+        """
+        c = self._colour
+        if not (c.opencv_bgr and self._sx == 2 and self._sy == 2) or self._w == 0 or self._h == 0:
+            return cv2.LUT(self.luma(), c.lut)
+        x0, y0 = self._x0 & ~1, self._y0 & ~1
+        x1, y1 = self._x0 + self._w, self._y0 + self._h
+        x1, y1 = min(x1 + (x1 & 1), self._y.shape[1]), min(y1 + (y1 & 1), self._y.shape[0])
+        w, h = x1 - x0, y1 - y0
+        if (w | h) & 1:                         # an odd frame size: its last row or column has no chroma pair
+            return cv2.LUT(self.luma(), c.lut)
+        buf = np.empty((h * 3 // 2, w), np.uint8)
+        buf[:h] = self._y[y0:y1, x0:x1]
+        q = h * w // 4
+        flat = buf[h:].reshape(-1)
+        flat[:q] = self._u[y0 // 2:y1 // 2, x0 // 2:x1 // 2].reshape(-1)
+        flat[q:] = self._v[y0 // 2:y1 // 2, x0 // 2:x1 // 2].reshape(-1)
+        g = cv2.cvtColor(cv2.cvtColor(buf, cv2.COLOR_YUV2BGR_I420), cv2.COLOR_BGR2GRAY)
+        return g[self._y0 - y0:self._y0 - y0 + self._h, self._x0 - x0:self._x0 - x0 + self._w]
 
     def _chroma(self):
         """The chroma planes' samples covering the window, and the window's offset inside their pixels."""
