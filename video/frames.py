@@ -361,9 +361,13 @@ class VideoFrames:
         FFmpeg's decoding threads (None or 0: FFmpeg's choice; 1: none).
     bgr : bool, default False
         Hand over BGR ndarrays.
+    nice : int, default 0
+        Run the decoding thread (and FFmpeg's threads it starts) this much nicer than the caller (Linux:
+        per thread; elsewhere ignored), so that the consumer, when it is the slower stage, wins the cores it
+        shares with the decoder.
     """
 
-    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True, threads=None, bgr=False):
+    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True, threads=None, bgr=False, nice=0):
         self.path = path
         self.threads = threads
         self.queue_size = max(1, int(queue_size))
@@ -371,6 +375,7 @@ class VideoFrames:
         self.count = None if count is None else int(count)
         self.seek = bool(seek)
         self.bgr = bool(bgr)
+        self.nice = int(nice)
         self.frames_read = 0
         self._thread = None
         self._closed = False
@@ -398,6 +403,8 @@ class VideoFrames:
     def _work(self):
         av = _av()
         container = None
+        if self.nice > 0:
+            _be_nicer(self.nice)
         try:
             container, stream = _open(self.path, self.threads)
             frames = container.decode(stream)
@@ -478,6 +485,17 @@ class VideoFrames:
                 yield fr
         finally:
             self.close()
+
+
+def _be_nicer(n):
+    """Lower the calling thread's priority by `n` nice levels (Linux; silently nothing elsewhere)."""
+    import os
+
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + n))
+    except (AttributeError, OSError):
+        pass
 
 
 def read_frames(path, queue_size=8, bgr=False):

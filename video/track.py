@@ -125,6 +125,8 @@ class TrackerSettings:
     decoder_threads : int, default 0
         FFmpeg's own decoding threads per part's reader (video.frames.VideoFrames; 0: none when the video is
         cut in parts, one reader per core, else FFmpeg's choice for the machine; 1: none).
+    decoder_nice : int, default 0
+        The readers' threads run this many nice levels below the tracking (video.frames.VideoFrames).
     detector : DetectorSettings
     """
     accel_px: float = 0.05
@@ -147,6 +149,7 @@ class TrackerSettings:
     segment_min_s: float = 5.0
     segment_processes: bool = True
     decoder_threads: int = 0
+    decoder_nice: int = 0
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -579,7 +582,7 @@ def _segment_worker(conn, count, path, b0, b1, q_size, threads, radius_at, fps, 
     reader = None
     try:
         reader = VideoFrames(path, queue_size=q_size, start_frame=b0, count=None if b1 is None else b1 - b0 + 1,
-                             threads=threads).start()
+                             threads=threads, nice=settings.decoder_nice).start()
         msg = conn.recv()
         if msg is None:
             return
@@ -827,7 +830,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
             workers = [_SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, radius_at, fps, st)
                        for b0, b1 in bounds[1:]]
         readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
-                               count=None if b1 is None else b1 - b0 + 1, threads=threads)
+                               count=None if b1 is None else b1 - b0 + 1, threads=threads, nice=st.decoder_nice)
                    for b0, b1 in bounds[:len(bounds) - len(workers)]]
         for r in readers:
             r.start()
