@@ -875,6 +875,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         depth_v = np.full(n, d_med)
         passes = []
         near = None
+        if params is None:                 # once, not per pass
+            from odin_id.params import load_params
+            params = load_params(exp.params_path)
         for _ in range(4):                 # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
             est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near)
