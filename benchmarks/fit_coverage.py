@@ -1,8 +1,8 @@
 """Coverage study: do the fit's 95 % intervals cover the truth in at least 9 of 10 seeded runs?
 
-    python benchmarks/fit_coverage.py [N_SEEDS] [SECONDS] [--tether] [--window=S]
+    python benchmarks/fit_coverage.py [N_SEEDS] [SECONDS] [--tether] [--window=S] [--first=SEED]
 
-For each seed: `odin synth --excite --no-video` (the project's generator; tether drag off unless
+For each seed (1..N_SEEDS, or from --first): `odin synth --excite --no-video` (the project's generator; tether drag off unless
 --tether) with a track from truth + 1 cm noise, `odin fuse`, `odin fit` (all groups; --window: the
 multiple-shooting window, default the fit's). Prints, per parameter, in how many runs the interval
 covered the truth, the mean relative error, the rms and largest |z| = |estimate - truth| / se (rms z
@@ -44,8 +44,10 @@ def main():
     zs = defaultdict(list)
     win = [float(a.split("=", 1)[1]) for a in sys.argv[1:] if a.startswith("--window=")]
     kw = {"window_s": win[0]} if win else {}
+    first = [int(a.split("=", 1)[1]) for a in sys.argv[1:] if a.startswith("--first=")]
+    first = first[0] if first else 1
     with tempfile.TemporaryDirectory() as d:
-        for seed in range(1, n + 1):
+        for seed in range(first, first + n):
             run = _idsim.synth_run(Path(d) / f"s{seed}", seconds, seed, tether="--tether" in sys.argv)
             fuse_run(run)
             res, _ = fit_runs([run], load_params(), **kw)
@@ -60,7 +62,11 @@ def main():
                 err[name].append((tab.value[i] - tv[i]) / abs(tv[i]) if tv[i] else np.nan)
                 ratio.append(tab.se[i] / tab.crlb[i])
             inside = np.mean([(tab.ci_low[i] <= tv[i] <= tab.ci_high[i]) for i in np.flatnonzero(ok)])
-            print(f"seed {seed}: {ok.sum()} fitted, {100 * inside:.0f} % inside their 95 % interval", flush=True)
+            lin = [i for i in range(len(tab)) if tab.name[i].startswith("drag_lin")]
+            drag = "  ".join(f"{100 * (tab.value[i] - tv[i]) / abs(tv[i]):+5.1f} % (CRLB {100 * tab.rel_crlb[i]:.1f} %)"
+                             for i in lin)
+            print(f"seed {seed}: {ok.sum()} fitted, {100 * inside:.0f} % inside their 95 % interval; "
+                  f"linear drag surge/sway/heave {drag}", flush=True)
     print(f"\n{'parameter':18s} covered/runs  mean |rel err|  rms z  max |z|")
     for name in n_fit:
         z = np.array(zs[name])

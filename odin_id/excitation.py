@@ -6,23 +6,35 @@ The standard call (the truth simulator calls the commander every 30 ms with the 
     volts = cmd(t, x)           # eight commanded voltages [V] (h1..h4, v1..v4)
     cmd.phases                  # [(t_start, kind), ...] what was done when
 
-Phases (drawn from the seed, shuffled in rounds so that every kind recurs):
+Phases (drawn from the seed): every other phase is a push (a run starts with one); in between, the
+other kinds in shuffled rounds, so a 90 s run has four to five pushes (alternately along surge and sway)
+and each other kind once:
 
 =========  ============================================================================================
-push       10-16 s of 70-100 % horizontal thrust (well beyond the planning box: all four horizontal
-           thrusters) towards a point >= 6 m away: the vehicle reaches terminal speed (~0.25 m/s),
-           exciting linear AND cubic surge/sway drag; the push direction is fixed in the pool frame, so
-           the body-frame split between surge and sway varies with heading
-spin       6-10 s of yaw torque at 40-100 % of what the horizontal thrusters give, alternating sign
+push       5-9 s of 35-100 % horizontal thrust (all four horizontal thrusters; the level drawn per push,
+           so the pushes end at several distinct speeds, ~0.14-0.27 m/s) along the body SURGE axis,
+           then SWAY at the next push (alternating; + or -, whichever has more room, the direction then
+           fixed in the pool frame), then a COAST of 6-9 s: horizontal thrusters at 0 V, the speed
+           decays under drag alone. The thrust stops early when the target (<= 8 m away in the safe
+           box) is less than 0.5 m + 5 s x speed away, so the coast ends near it. Linear and cubic
+           drag separate only with several terminal speeds and the decay through the low speeds,
+           where the linear term dominates; the coast sees drag / (m + M_f) without the thruster maps.
+           All along, heave force steps (held 1-2 s, uniform between 95 % of the vertical thrusters'
+           full thrust up and down: both ends of the vertical maps) excite heave drag at the same time
+spin       5-8 s of yaw torque at 40-100 % of what the horizontal thrusters give, alternating sign
            every 2-4 s: fast rotations (up to ~50 deg/s) for the yaw drag terms
-heave      5-8 s of heave force steps between -100 % and +100 % (both directions of the vertical maps)
-tilt       6-9 s of roll/pitch torque steps of up to 2.5 N m against the CB restoring moment (CB, roll and
+tilt       5-8 s of roll/pitch torque steps of up to 2.5 N m against the CB restoring moment (CB, roll and
            pitch drag)
-random     8-14 s of independent random voltages on every thruster (uniform over the full map range,
+random     7-11 s of independent random voltages on every thruster (uniform over the full map range,
            dead band included), held 0.4-1.5 s each: separates the thrusters that the TCMs mix
            (TCM_h cannot see h1+h2+h3+h4, TCM_v cannot see v1-v2+v3-v4 at a common voltage)
-rest       3-5 s of zero voltage: decay to rest, CB equilibrium
+rest       3-4 s of zero voltage: decay to rest, CB equilibrium
 =========  ============================================================================================
+
+Why (measured with ``benchmarks/fit_coverage.py 10 90``, ten 90 s runs): the earlier schedule (one
+10-16 s push of 70-100 % thrust per ~50 s round, a separate heave phase, no coast) gave Cramer-Rao
+bounds of 1.7-7.6 % for the linear surge/sway drag and errors up to 12.3 %; see docs/synth.md for the
+figures now.
 
 Pool keeping: outside the phases' own motion, a PD law on the TRUE position (as a pool operator would
 steer) holds the depth band and the horizontal safe box (2.5 m from every wall by default); when the
@@ -48,9 +60,14 @@ def holding_control(params):
     from planning.constraints import holding_control as hold
     return hold(params, np.zeros(6))
 
-PHASE_KINDS = ("push", "spin", "heave", "tilt", "random", "rest")
-_DURATIONS = {"push": (10.0, 16.0), "spin": (6.0, 10.0), "heave": (5.0, 8.0), "tilt": (6.0, 9.0),
-              "random": (8.0, 14.0), "rest": (3.0, 5.0)}
+PHASE_KINDS = ("push", "spin", "tilt", "random", "rest")
+_OTHERS = ("spin", "tilt", "random", "rest")     # a push, then one of these (shuffled rounds), a push, ...
+_PUSH_S = (5.0, 9.0)         # thrust part of a push [s]; a coast of _COAST_S follows
+_COAST_S = (6.0, 9.0)
+_PUSH_LEVEL = (0.35, 1.0)    # of the horizontal thrust: several distinct terminal speeds
+_COAST_TAU_S = 5.0           # coast distance ~ speed x this [m]: the push stops that far before its target
+_HEAVE_LEVEL = 0.95          # heave steps during a push: up to this fraction of the vertical thrust
+_DURATIONS = {"spin": (5.0, 8.0), "tilt": (5.0, 8.0), "random": (7.0, 11.0), "rest": (3.0, 4.0)}
 
 
 def body_to_pool(x):
@@ -103,29 +120,37 @@ class IdentificationExcitation:
         self.f_h_max = 2.6 * g_h
         self.tau3_max = 0.9 * 4 * abs(params.tcm_h[2][0]) * g_h
         self.g_v_max = min(min(-t.gmin, t.gmax) for t in params.thrusters[4:])
+        # heave force down (phi_nu3 > 0: reverse vertical thrust) and up, all four vertical thrusters
+        self.heave_down = 4 * min(-t.gmin for t in params.thrusters[4:])
+        self.heave_up = 4 * min(t.gmax for t in params.thrusters[4:])
 
     # -- phase schedule ----------------------------------------------------------------------------
     def _next_kind(self):
+        if not self.phases or self.phases[-1][1] != "push":
+            return "push"                       # a run starts with a push, every other phase is one
         if not self._queue:
-            kinds = list(PHASE_KINDS)
+            kinds = list(_OTHERS)
             self.rng.shuffle(kinds)
             self._queue = kinds
         return self._queue.pop()
 
     def _start_phase(self, t, x):
         kind = self._next_kind()
-        lo, hi = _DURATIONS[kind]
-        dur = self.rng.uniform(lo, hi)
+        dur = self.rng.uniform(*_DURATIONS[kind]) if kind in _DURATIONS else 0.0
         data = {"anchor": self._safe_point(x[:2]), "z_ref": float(np.clip(x[2], self.zlo + 0.3, self.zhi - 0.3))}
         if kind == "push":
-            data["target"] = self._push_target(x[:2])
-            data["level"] = self.rng.uniform(0.7, 1.0)
+            data["target"] = self._push_target(x)
+            data["level"] = self.rng.uniform(*_PUSH_LEVEL)
+            data["push_s"] = self.rng.uniform(*_PUSH_S)
+            dur = data["push_s"] + self.rng.uniform(*_COAST_S)
+            data["coast_t"] = None
+            data["steps"] = self._steps(t, dur, 1.0, 2.0, 1)
         elif kind == "spin":
             data["level"] = self.rng.uniform(0.4, 1.0)
             data["sign"] = self.rng.choice([-1.0, 1.0])
             data["switch"] = self.rng.uniform(2.0, 4.0)
-        elif kind in ("heave", "tilt"):
-            data["steps"] = self._steps(t, dur, 1.0, 2.0, 3 if kind == "tilt" else 1)
+        elif kind == "tilt":
+            data["steps"] = self._steps(t, dur, 1.0, 2.0, 3)
         elif kind == "random":
             data["steps"] = self._random_volts(t, dur)
         self._cur = _Phase(kind, t, t + dur, data)
@@ -134,15 +159,23 @@ class IdentificationExcitation:
     def _safe_point(self, xy):
         return np.clip(xy, [self.margin, self.margin], [self.L - self.margin, self.W - self.margin])
 
-    def _push_target(self, xy):
-        best, best_d = None, -1.0
-        for _ in range(20):
-            p = self.rng.uniform([self.margin, self.margin], [self.L - self.margin, self.W - self.margin])
-            d = np.linalg.norm(p - xy)
-            if d >= 6.0:
-                return p
-            if d > best_d:
-                best, best_d = p, d
+    def _push_target(self, x):
+        """Target of the next push: along the body surge axis, then sway, alternating (the heading the
+        vehicle has now), in the direction (+ or -) with more room, at most 8 m away in the safe box."""
+        axis = sum(k == "push" for _, k in self.phases) % 2           # 0: surge, 1: sway
+        ang = x[5] + 0.5 * np.pi * axis
+        lo = np.array([self.margin, self.margin])
+        hi = np.array([self.L - self.margin, self.W - self.margin])
+        best, best_room = None, -1.0
+        for sgn in self.rng.permutation([-1.0, 1.0]):
+            d = sgn * np.array([np.cos(ang), np.sin(ang)])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                steps = np.where(d > 0, (hi - x[:2]) / d, np.where(d < 0, (lo - x[:2]) / d, np.inf))
+            room = float(max(np.min(steps), 0.0))
+            if room >= 6.0:
+                return x[:2] + min(room, 8.0) * d
+            if room > best_room:
+                best, best_room = x[:2] + room * d, room
         return best
 
     def _steps(self, t0, dur, hold_lo, hold_hi, ncomp):
@@ -198,27 +231,30 @@ class IdentificationExcitation:
         d = ph.data
         u = self._hold_u.copy()
         raw_volts = None
+        coast = False
         if ph.kind == "push":
             R = body_to_pool(x)
             e = d["target"] - x[:2]
             dist = np.linalg.norm(e)
-            if dist > 1.0:
-                f = d["level"] * self.f_h_max * e / dist
+            speed = np.linalg.norm((R @ x[6:9])[:2])
+            if d["coast_t"] is None and (t - ph.t0 >= d["push_s"] or dist < 0.5 + _COAST_TAU_S * speed):
+                d["coast_t"] = float(t)             # thrust off: coast to the target
+            coast = d["coast_t"] is not None
+            if not coast:
+                f = d["level"] * self.f_h_max * e / max(dist, 1e-9)
                 u[:2] = (R.T @ np.r_[f, 0.0])[:2]
+                u[5] = -8.0 * x[11]                 # damp yaw so the push stays a push
             else:
-                u[:2] = self._horizontal_pd(x, d["target"])
-            u[2] += self._depth_pd(x, d["z_ref"])
-            u[5] = -8.0 * x[11]                     # damp yaw so the push stays a push
+                u[:2] = 0.0
+                u[5] = 0.0
+            times, vals = d["steps"]                 # heave steps all along (both ends of the v maps)
+            s = vals[np.searchsorted(times, t, side="right") - 1][0]
+            u[2] += _HEAVE_LEVEL * s * (self.heave_down if s > 0 else self.heave_up)
         elif ph.kind == "spin":
             k = int((t - ph.t0) // d["switch"])
             u[5] = d["sign"] * (-1.0) ** k * d["level"] * self.tau3_max
             u[:2] = self._horizontal_pd(x, d["anchor"], fmax=4.0)
             u[2] += self._depth_pd(x, d["z_ref"])
-        elif ph.kind == "heave":
-            times, vals = d["steps"]
-            s = vals[np.searchsorted(times, t, side="right") - 1][0]
-            u[2] = s * 0.8 * 4 * self.g_v_max
-            u[:2] = self._horizontal_pd(x, d["anchor"], fmax=4.0)
         elif ph.kind == "tilt":
             times, vals = d["steps"]
             s = vals[np.searchsorted(times, t, side="right") - 1]
@@ -247,9 +283,14 @@ class IdentificationExcitation:
         rec = self._recovery(x)
         if out_xy:
             u[:2] = rec[:2]
+            u[5] = rec[5]
+            coast = False
         if out_z:
             u[2] = rec[2]
-        return volts_for_control(u, self.params, self._hold_u)
+        vol = volts_for_control(u, self.params, self._hold_u)
+        if coast:
+            vol[:4] = 0.0                            # horizontal thrusters off: a pure drag decay
+        return vol
 
     def _recovery(self, x):
         """Six DOF demand back into the safe box and the depth band (PD on the true state)."""

@@ -78,6 +78,8 @@ _MIN_WINDOW_S = 5.0
 _NL = 13
 HOLDOUT_HORIZON_S = 30.0   # hold-out prediction windows [s] (see predict_windows, docs/identification.md)
 HOLDOUT_OBSERVE_S = 2.0    # of which the first seconds fix the initial state and are not scored
+_GAP_HOLD_V = 0.1          # a thruster-log gap is held across when the commands on both sides agree to this [V]
+_GAP_HOLD_S = 0.5          # ... and it is no longer than this [s]; otherwise it ends the fit window
 _MIN_EXCITATION_S = 0.02   # basis weight x time [s] (less than one 30 ms command at the breakpoint)
 
 
@@ -413,7 +415,7 @@ def _mapped_step(n, with_sens):
 class _Shooter:
     """Windows of one run on the thruster-command grid, and its measurements assigned to steps."""
 
-    def __init__(self, run, params, window_s, split_at_dropped=True):
+    def __init__(self, run, params, window_s, split_at_dropped=True, hold_gaps=True):
         t0, t1 = float(run.state["t_s"].iloc[0]), float(run.state["t_s"].iloc[-1])
         tc = run.t_cmd
         grid = np.concatenate([[max(t0, tc[0])], tc[(tc > max(t0, tc[0])) & (tc < t1)], [t1]])
@@ -424,12 +426,20 @@ class _Shooter:
         M = control_basis(volts, params)
         hmed = np.median(h)
         K = max(int(round(window_s / hmed)), 4)
-        # windows of K steps; a dropped thruster-log line (a step much longer than the loop period:
-        # the command during it is unknown) ends a window, so the next window's free initial state
-        # absorbs the unknown impulse instead of biasing the parameters
+        # windows of K steps. A dropped thruster-log line (a step much longer than the loop period)
+        # hides the command sent during it. When the commands on both sides of the gap agree (within
+        # _GAP_HOLD_V on every thruster) and the gap is short (<= _GAP_HOLD_S), the vehicle held that
+        # command (ODIN's commands change smoothly or in held steps): the previous command is held
+        # across the gap (zero-order hold) and the window goes on. Otherwise (a step inside the gap: its
+        # time is unknown, an unknown impulse) the gap ends the window, so the next window's free initial
+        # state absorbs the impulse instead of biasing the parameters.
+        gap = h > 1.5 * hmed
+        jump = np.zeros(h.size, bool)
+        jump[:-1] = np.max(np.abs(volts[1:] - volts[:-1]), axis=1) > _GAP_HOLD_V
+        breaks = gap & (jump | (h > _GAP_HOLD_S) | (not hold_gaps))
         starts = [0]
         for i in range(1, h.size):
-            if i - starts[-1] >= K or (split_at_dropped and h[i - 1] > 1.5 * hmed):
+            if i - starts[-1] >= K or (split_at_dropped and breaks[i - 1]):
                 starts.append(i)
         starts.append(h.size)
         W = len(starts) - 1
@@ -447,7 +457,8 @@ class _Shooter:
             self.t_start[w, n:] = grid[i1]
             flat[i0:i1] = w * K + np.arange(n)
         self.t_win0 = self.t_start[:, 0]
-        self.n_dropped_commands = int(np.sum(h > 1.5 * hmed))
+        self.n_dropped_commands = int(np.sum(gap))
+        self.n_gap_breaks = int(np.sum(breaks)) if split_at_dropped else 0
         self.name = run.name
         st = run.state
         ts = st["t_s"].to_numpy(float)
@@ -857,6 +868,7 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
             "windows": {s.name: {"total": int(s.W), "left_out": int((~ok).sum()),
                                  "diverged": int(dv.sum()),
                                  "dropped_thruster_commands": s.n_dropped_commands,
+                                 "windows_ended_at_dropped_commands": s.n_gap_breaks,
                                  "left_out_start_s": [float(t) for t in s.t_win0[~ok]]}
                         for s, ok, dv in zip(prob.sh, prob.window_ok, prob.diverged_windows)}}
     return theta, info

@@ -69,18 +69,61 @@ def test_fit_of_an_unfused_run_fails_and_writes_nothing(tmp_path):
     assert not (d / "derived" / "fit").exists()
 
 
-def test_dropped_thruster_line_ends_a_window(run30, table2):
+def _drop_lines(run, idx):
     from dataclasses import replace
+    return replace(run, t_cmd=np.delete(run.t_cmd, idx), volts=np.delete(run.volts, idx, axis=0))
 
+
+def _held_and_step_lines(volts):
+    """Indices of command lines inside held steps (both neighbours equal) and first lines of a step."""
+    d = np.max(np.abs(np.diff(volts, axis=0)), axis=1)
+    held = np.flatnonzero((d[:-1] == 0) & (d[1:] == 0)) + 1
+    step = np.flatnonzero(d > 1.0) + 1
+    return held, step[(step > 40) & (step < len(volts) - 40)]
+
+
+def test_dropped_thruster_line_is_held_or_ends_a_window(run30, table2):
     from odin_id.identify import _Shooter
     _, run = run30
     base = _Shooter(run, table2, 5.0)
-    k = 400                                           # drop one command line mid-window
-    cut = replace(run, t_cmd=np.delete(run.t_cmd, k), volts=np.delete(run.volts, k, axis=0))
-    sh = _Shooter(cut, table2, 5.0)
-    assert base.n_dropped_commands == 0 and sh.n_dropped_commands == 1
-    assert sh.W == base.W + 1
+    held, step = _held_and_step_lines(run.volts)
+    # inside a held step (the commands on both sides agree): the command is held, the window goes on
+    k = held[held > 400][0]
+    sh = _Shooter(_drop_lines(run, k), table2, 5.0)
+    assert base.n_dropped_commands == 0 and sh.n_dropped_commands == 1 and sh.n_gap_breaks == 0
+    assert sh.W == base.W
+    # the first line of a new step (neighbours differ: when the step came is unknown): the window ends
+    k = step[0]
+    sh = _Shooter(_drop_lines(run, k), table2, 5.0)
+    assert sh.n_dropped_commands == 1 and sh.n_gap_breaks == 1 and sh.W == base.W + 1
     assert np.any(np.isclose(sh.t_win0, run.t_cmd[k + 1]))
+    # a long gap (0.6 s) ends the window even inside a held step
+    k0 = next(i for i in range(40, len(run.volts) - 22) if np.all(run.volts[i:i + 22] == run.volts[i]))
+    sh = _Shooter(_drop_lines(run, np.arange(k0 + 1, k0 + 21)), table2, 5.0)
+    assert sh.n_dropped_commands == 1 and sh.n_gap_breaks == 1 and sh.W == base.W + 1
+
+
+def test_fit_through_dropped_thruster_lines_keeps_its_windows_and_bars(run30):
+    # about 1 % of the command lines dropped where the commands are held (10x the generator's rate):
+    # the windows are those of the complete log and the fit stays within its bars
+    from odin_id.identify import DEFAULT_WINDOW_S, _Shooter
+    r, run = run30
+    truth = r.truth_params
+    held, _ = _held_and_step_lines(run.volts)
+    drop = np.random.default_rng(3).choice(held[(held > 40) & (held < len(run.volts) - 40)], 10, replace=False)
+    cut = _drop_lines(run, np.sort(drop))
+    start = truth.replace(cb_m=(0.0, 0.0, -0.006), rot_drag_lin=(-12.0, -12.0, -12.0))
+    res = identify([cut], start, free=["cb", "rot_drag_lin"])
+    win = res.windows[cut.name]
+    assert win["dropped_thruster_commands"] == 10 and win["windows_ended_at_dropped_commands"] == 0
+    assert win["total"] == _Shooter(run, start, DEFAULT_WINDOW_S).W
+    tab = res.table.set_index("name")
+    for name, t in zip(("xB", "yB", "zB"), truth.cb_m):
+        assert tab.loc[name].ci_low <= t <= tab.loc[name].ci_high
+        assert abs(tab.loc[name].value - t) < 3e-4
+    for name, t in zip(("rot_drag_lin_1", "rot_drag_lin_2", "rot_drag_lin_3"), truth.rot_drag_lin):
+        assert tab.loc[name].ci_low <= t <= tab.loc[name].ci_high
+        assert abs(tab.loc[name].value / t - 1) < 0.05
 
 
 def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):

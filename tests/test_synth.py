@@ -123,7 +123,7 @@ def test_same_seed_same_files(small_runs):
 
 def test_excitation_logs(tmp_path):
     out = tmp_path / "ex"
-    assert main(["synth", str(out), "--excite", "--no-video", "--seconds", "45", "--seed", "2", "--quiet"]) == 0
+    assert main(["synth", str(out), "--excite", "--no-video", "--seconds", "90", "--seed", "2", "--quiet"]) == 0
     exp = read_experiment(out)
     assert exp.video_path is None and exp.camera is None
     cmd = read_thrusters(exp)
@@ -132,12 +132,31 @@ def test_excitation_logs(tmp_path):
     for j in range(8):                                                      # many distinct levels
         assert len(np.unique(np.round(v[:, j], 1))) > 20
     info = read_truth_info(out)
-    kinds = {k for _, k in info["excitation_phases"]}
-    assert {"push", "spin", "random", "rest"} <= kinds
+    kinds = [k for _, k in info["excitation_phases"]]
+    assert set(kinds) == {"push", "spin", "tilt", "random", "rest"}
+    assert kinds[::2] == ["push"] * len(kinds[::2]) and "push" not in kinds[1::2]   # every other phase
+    assert kinds.count("push") >= 4
     truth = read_truth(exp)
     assert truth["x_m"].between(0.5, 24.5).all() and truth["z_m"].between(0.4, 4.6).all()
     dup = info["log_glitches"]["imu"]["duplicated_t_s"]
     assert read_imu(exp).attrs["dropped_duplicates"] == len(dup)
+    # each push ends in a coast: >= 5 s of 0 V on the horizontal thrusters, the horizontal speed
+    # decaying from its push speed; the pushes reach distinct speeds
+    t = cmd["t_s"].to_numpy()
+    off = np.all(v[:, :4] == 0.0, axis=1)
+    tt = truth["t_s"].to_numpy()
+    speed = np.hypot(truth["u_mps"], truth["v_mps"]).to_numpy()
+    starts = [ts for ts, k in info["excitation_phases"] if k == "push"]
+    peaks = []
+    for t0, t1 in zip(starts, [ts for ts, k in info["excitation_phases"][1::2]]):
+        inside = (t >= t0) & (t < t1)
+        k0 = np.flatnonzero(inside & ~off)[-1] + 1            # the coast starts after the last thrust
+        assert t1 - t[k0] > 5.0 and off[k0:np.searchsorted(t, t1)].all()
+        s0 = np.interp(t[k0], tt, speed)
+        s1 = np.interp(t1, tt, speed)
+        assert s0 > 0.1 and s1 < 0.6 * s0
+        peaks.append(s0)
+    assert np.ptp(peaks) > 0.04
 
 
 def test_existing_folder_needs_force(tmp_path, capsys):
