@@ -424,11 +424,14 @@ def _refine_luma(crop, ox, oy, bg, det, det_st):
 
     Colour in compressed video (4:2:0) has half the resolution of the grey level and can be offset by a
     fraction of a pixel; the grey-level limb (hull against floor) is sharp. The grey fit starts from the
-    colour fit and searches only 1.5 px around it; it replaces it when it succeeds and agrees within 1 px.
+    colour fit and searches only 1.5 px around it; it replaces it when it succeeds and agrees within 1 px and
+    5 % in radius (a grey fit whose radius strays further has taken part of its limb from something else:
+    with 15 % the example plan run kept a 1.2 px outlier, 3.8 cm in the pool; with 5 % RMSE/max went 1.09/3.81
+    -> 1.08/3.32 cm there, 1.81/3.98 -> 1.73/3.83 cm on the 640x360 test run, the others unchanged).
     """
     g = to_gray(crop)
     d = measure_sphere(g, bg, det.u_px, det.v_px, det.radius_px, search_px=1.5, settings=det_st, origin=(ox, oy))
-    if d.success and math.hypot(d.u_px - det.u_px, d.v_px - det.v_px) < 1.0 and abs(d.radius_px / det.radius_px - 1) < 0.15:
+    if d.success and math.hypot(d.u_px - det.u_px, d.v_px - det.v_px) < 1.0 and abs(d.radius_px / det.radius_px - 1) < 0.05:
         return SphereDetection(True, 0, "ok (grey-level refinement)", d.u_px, d.v_px, d.radius_px, d.rms_px,
                                d.inlier_fraction, det.contrast, det.contrast_sigma, d.edge_width,
                                min(det.confidence, max(d.confidence, 0.5 * det.confidence)))
