@@ -8,8 +8,8 @@
 Each of --repeat rounds measures, one after the other (this VM's speed drifts by +-40 % from minute to
 minute, so the figures are taken alternately and their medians compared):
 - decode only, PyAV (what the tracker reads, video.frames.VideoFrames: FFmpeg's planes, no conversion):
-  one reader over the whole video, and two readers on the two halves at once (what `odin track` runs by
-  default);
+  one reader over the whole video (FFmpeg's own threads), and two single-threaded readers on the two
+  halves at once (what `odin track` decodes by default, there in two processes);
 - decode only, cv2.VideoCapture.read (BGR, the previous reader), one reader, for reference;
 - end to end: `odin track RUN --quiet --json` as a separate process, exactly what a user runs (clock
   estimated unless --video-start), from start to the written derived/track.csv and track.json. Two
@@ -62,12 +62,14 @@ def decode_rate_cv2(path):
 
 
 def decode_rate(path, n_frames, parts=1):
-    """frames/s of decoding every frame with `parts` video.frames.VideoFrames readers at once, each over its
-    consecutive part (the tracker's reader and its default threads; parts=2 is what `odin track` decodes)."""
+    """frames/s of decoding every frame with `parts` video.frames.VideoFrames readers at once in this process,
+    each over its consecutive part, with the threads `odin track` gives them (one reader: FFmpeg's own
+    threads; several: none each)."""
     from video.frames import VideoFrames
 
     edges = [int(round(i * n_frames / parts)) for i in range(parts + 1)]
-    readers = [VideoFrames(path, queue_size=16, start_frame=edges[i], count=edges[i + 1] - edges[i]) for i in range(parts)]
+    readers = [VideoFrames(path, queue_size=16, start_frame=edges[i], count=edges[i + 1] - edges[i],
+                           threads=0 if parts == 1 else 1) for i in range(parts)]
     t = time.perf_counter()
     for r in readers:
         r.start()
