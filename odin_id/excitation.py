@@ -8,7 +8,7 @@ The standard call (the truth simulator calls the commander every 30 ms with the 
 
 Phases (drawn from the seed): every other phase is a push (a run starts with one); in between, the
 other kinds in shuffled rounds, so a 90 s run has four to five pushes (alternately along surge and sway)
-and each other kind once:
+and usually each other kind once:
 
 =========  ============================================================================================
 push       5-9 s of 35-100 % horizontal thrust (all four horizontal thrusters; the level drawn per push,
@@ -20,7 +20,8 @@ push       5-9 s of 35-100 % horizontal thrust (all four horizontal thrusters; t
            drag separate only with several terminal speeds and the decay through the low speeds,
            where the linear term dominates; the coast sees drag / (m + M_f) without the thruster maps.
            All along, heave force steps (held 1-2 s, uniform between 95 % of the vertical thrusters'
-           full thrust up and down: both ends of the vertical maps) excite heave drag at the same time
+           full thrust up and down: both ends of the vertical maps) excite heave drag at the same time;
+           a step that starts within 0.7 m of the depth band's edge goes back towards its middle
 spin       5-8 s of yaw torque at 40-100 % of what the horizontal thrusters give, alternating sign
            every 2-4 s: fast rotations (up to ~50 deg/s) for the yaw drag terms
 tilt       5-8 s of roll/pitch torque steps of up to 2.5 N m against the CB restoring moment (CB, roll and
@@ -33,8 +34,8 @@ rest       3-4 s of zero voltage: decay to rest, CB equilibrium
 
 Why (measured with ``benchmarks/fit_coverage.py 10 90``, ten 90 s runs): the earlier schedule (one
 10-16 s push of 70-100 % thrust per ~50 s round, a separate heave phase, no coast) gave Cramer-Rao
-bounds of 1.7-7.6 % for the linear surge/sway drag and errors up to 12.3 %; see docs/synth.md for the
-figures now.
+bounds of 1.7-7.6 % for the linear surge/sway drag and errors up to 12.3 %; the figures now are in
+docs/identification.md.
 
 Pool keeping: outside the phases' own motion, a PD law on the TRUE position (as a pool operator would
 steer) holds the depth band and the horizontal safe box (2.5 m from every wall by default); when the
@@ -66,8 +67,9 @@ _PUSH_S = (5.0, 9.0)         # thrust part of a push [s]; a coast of _COAST_S fo
 _COAST_S = (6.0, 9.0)
 _PUSH_LEVEL = (0.35, 1.0)    # of the horizontal thrust: several distinct terminal speeds
 _COAST_TAU_S = 5.0           # coast distance ~ speed x this [m]: the push stops that far before its target
+_NULL_LEVEL = 0.35           # thrust along TCM_h's null vector during pushes and spins, of the full thrust
 _HEAVE_LEVEL = 0.95          # heave steps during a push: up to this fraction of the vertical thrust
-_DURATIONS = {"spin": (5.0, 8.0), "tilt": (5.0, 8.0), "random": (7.0, 11.0), "rest": (3.0, 4.0)}
+_DURATIONS = {"spin": (5.0, 8.0), "tilt": (5.0, 8.0), "random": (8.0, 12.0), "rest": (3.0, 4.0)}
 
 
 def body_to_pool(x):
@@ -116,6 +118,7 @@ class IdentificationExcitation:
         self._queue = []
         self._hold_u = holding_control(params)
         g_h = min(min(-t.gmin, t.gmax) for t in params.thrusters[:4])
+        self.g_h = g_h
         # horizontal force: 2.83 g_h along surge/sway, 2 g_h along a diagonal (allocation scales it down)
         self.f_h_max = 2.6 * g_h
         self.tau3_max = 0.9 * 4 * abs(params.tcm_h[2][0]) * g_h
@@ -145,10 +148,13 @@ class IdentificationExcitation:
             dur = data["push_s"] + self.rng.uniform(*_COAST_S)
             data["coast_t"] = None
             data["steps"] = self._steps(t, dur, 1.0, 2.0, 1)
+            data["heave_sign"] = {}
+            data["null"] = self._steps(t, dur, 1.0, 2.0, 1)
         elif kind == "spin":
             data["level"] = self.rng.uniform(0.4, 1.0)
             data["sign"] = self.rng.choice([-1.0, 1.0])
             data["switch"] = self.rng.uniform(2.0, 4.0)
+            data["null"] = self._steps(t, dur, 1.0, 2.0, 1)
         elif kind == "tilt":
             data["steps"] = self._steps(t, dur, 1.0, 2.0, 3)
         elif kind == "random":
@@ -247,8 +253,14 @@ class IdentificationExcitation:
             else:
                 u[:2] = 0.0
                 u[5] = 0.0
-            times, vals = d["steps"]                 # heave steps all along (both ends of the v maps)
-            s = vals[np.searchsorted(times, t, side="right") - 1][0]
+            # heave steps all along (both ends of the v maps); a step that starts within 0.7 m of the
+            # depth band's edge goes back towards its middle (the video track is poorer deep down)
+            times, vals = d["steps"]
+            k = int(np.searchsorted(times, t, side="right") - 1)
+            if k not in d["heave_sign"]:
+                near = 1.0 if x[2] < self.zlo + 0.7 else (-1.0 if x[2] > self.zhi - 0.7 else 0.0)
+                d["heave_sign"][k] = near if near else np.sign(vals[k][0])
+            s = d["heave_sign"][k] * abs(vals[k][0])
             u[2] += _HEAVE_LEVEL * s * (self.heave_down if s > 0 else self.heave_up)
         elif ph.kind == "spin":
             k = int((t - ph.t0) // d["switch"])
@@ -290,7 +302,20 @@ class IdentificationExcitation:
         vol = volts_for_control(u, self.params, self._hold_u)
         if coast:
             vol[:4] = 0.0                            # horizontal thrusters off: a pure drag decay
+        elif "null" in d and not out_xy:
+            vol[:4] = self._null_shift(vol[:4], d["null"], t)
         return vol
+
+    def _null_shift(self, vh, steps, t):
+        """Horizontal voltages with a thrust n (1, 1, 1, 1) added (n in held steps, up to
+        _NULL_LEVEL of the smallest full thrust): TCM_h cannot see it (the nominal force and torque
+        stay), but it puts the four thrusters at different voltages, which separates their maps."""
+        p = self.params
+        times, vals = steps
+        n = vals[np.searchsorted(times, t, side="right") - 1][0] * _NULL_LEVEL * self.g_h
+        g = thrust_from_volts(np.r_[vh, np.zeros(4)], p)[:4] + n
+        g = np.clip(g, [tm.gmin for tm in p.thrusters[:4]], [tm.gmax for tm in p.thrusters[:4]])
+        return volts_from_thrust(np.r_[g, np.zeros(4)], p)[:4]
 
     def _recovery(self, x):
         """Six DOF demand back into the safe box and the depth band (PD on the true state)."""
