@@ -52,7 +52,7 @@ def test_no_motion_no_estimate(run, rng):
 
 @pytest.fixture(scope="module")
 def excite_run(tmp_path_factory):
-    """A log-only excitation run: the first 10 s are heave and tilt with hardly any horizontal thrust."""
+    """A log-only identification-excitation run (heave and tilt steps, pushes, spins)."""
     from odin_id.synth import SynthConfig, generate_run
 
     out = tmp_path_factory.mktemp("clock_excite") / "run"
@@ -61,16 +61,21 @@ def excite_run(tmp_path_factory):
 
 
 @pytest.mark.parametrize("start", [0.63, -0.4])
-def test_offset_found_when_the_run_starts_with_heave(excite_run, start, rng):
-    # the packaged example excitation: the first command is vertical and the model predicts < 5 cm of
-    # horizontal motion in the 9 s after it, so a fit near the first command cannot work; the onset rule
-    # then matched the first command with motion 13 s later (14 s off).
+def test_offset_found_on_an_excitation_run(excite_run, start, rng):
+    # the speed correlation over the whole run alone finds the offset (what a run that starts with heave
+    # relies on: the path fit needs horizontal motion after the first command; the excitation used to
+    # start with 10 s of heave, and the onset rule then was 14 s off); the automatic estimate refines it
     tv, xy = _seen_from(excite_run, start, rng, fps=15.0, seconds=27.0)
-    est = estimate_video_start(tv, xy, np.ones(len(tv), bool), read_experiment(excite_run))
-    assert est.success and est.method == "speed"
-    assert abs(est.video_start_s - start) < 0.1
+    exp, ok = read_experiment(excite_run), np.ones(len(tv), bool)
+    sp = estimate_video_start(tv, xy, ok, exp, method="speed")
+    assert sp.success and sp.method == "speed"
+    assert abs(sp.video_start_s - start) < 0.1
+    assert 0.0 < sp.details["uncertainty_s"] < 0.15
+    est = estimate_video_start(tv, xy, ok, exp)
+    assert est.success and est.method in ("speed", "auto")
+    assert abs(est.video_start_s - start) < 0.06
     assert 0.0 < est.details["uncertainty_s"] < 0.1
-    assert abs(est.details["onset_estimate_s"] - start) > 5.0       # what the old fallback returned
+    assert abs(est.details["onset_estimate_s"] - start) > 5 * abs(est.video_start_s - start)
 
 
 def test_rk4_model_path_matches_dop853(run):
