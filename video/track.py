@@ -119,7 +119,7 @@ class TrackerSettings:
     segment_min_s : float, default 5
         Shortest part [s] (shorter videos are tracked in one pass).
     segment_processes : bool, default True
-        Track the parts after the first in forked processes (where the OS can fork), so that the tracker's
+        Track the parts after the first in forked processes (Linux), so that the tracker's
         Python work, not only the decoding, runs on every core; each part's reader starts decoding at
         the fork, during the set-up. False: one process, the parts' trackers stepped in turn by one thread.
     decoder_threads : int, default 0
@@ -608,9 +608,13 @@ def _segment_worker(conn, count, path, b0, b1, q_size, threads, radius_at, fps, 
 
 
 def _fork_context():
+    """multiprocessing's fork context on Linux, else None (macOS's frameworks are not fork-safe, Windows
+    cannot fork): the parts are then tracked in this process."""
     import multiprocessing
 
-    return multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+    if not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    return multiprocessing.get_context("fork")
 
 
 def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()):
