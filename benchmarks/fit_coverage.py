@@ -7,7 +7,8 @@ For each seed (1..N_SEEDS, or from --first): `odin synth --excite --no-video` (t
 multiple-shooting window, default the fit's). Prints, per parameter, in how many runs the interval
 covered the truth, the mean relative error, the rms and largest |z| = |estimate - truth| / se (rms z
 near 1: honest intervals; a large max with an rms near 1: one bad seed, a bias rather than a too
-small variance), the overall fraction of intervals covering the truth, and the worst ratio se / CRLB
+small variance) and the mean z (a systematic bias shows as a mean z far from 0, ~ +-2 / sqrt(N) by
+chance), the overall fraction of intervals covering the truth, and the worst ratio se / CRLB
 (>= 1 by construction). With exact 95 % intervals, P(a parameter is covered in <= 8 of 10 runs) is
 8.6 %: about 5 of 63 parameters land there by chance.
 """
@@ -67,11 +68,11 @@ def main():
                              for i in lin)
             print(f"seed {seed}: {ok.sum()} fitted, {100 * inside:.0f} % inside their 95 % interval; "
                   f"linear drag surge/sway/heave {drag}", flush=True)
-    print(f"\n{'parameter':18s} covered/runs  mean |rel err|  rms z  max |z|")
+    print(f"\n{'parameter':18s} covered/runs  mean |rel err|  rms z  max |z|  mean z")
     for name in n_fit:
         z = np.array(zs[name])
         print(f"{name:18s} {cover[name]:3d}/{n_fit[name]:<3d}     {100 * np.nanmean(np.abs(err[name])):6.2f} %"
-              f"     {np.sqrt(np.mean(z ** 2)):5.2f}  {np.max(np.abs(z)):6.2f}")
+              f"     {np.sqrt(np.mean(z ** 2)):5.2f}  {np.max(np.abs(z)):6.2f}  {np.mean(z):+5.2f}")
     good = sum(cover[k] >= 0.9 * n_fit[k] for k in n_fit)
     allz = np.concatenate([np.array(v) for v in zs.values()])
     print(f"\nparameters covered in >= 90 % of runs: {good}/{len(n_fit)}; intervals covering the truth: "

@@ -7,7 +7,7 @@ The standard call (the truth simulator calls the commander every 30 ms with the 
     cmd.phases                  # [(t_start, kind), ...] what was done when
 
 Phases (drawn from the seed): every other phase is a push (a run starts with one); in between, the
-other kinds in shuffled rounds, so a 90 s run has four to five pushes (alternately along surge and sway)
+other kinds in shuffled rounds (the first round starts with a spin), so a 90 s run has four to five pushes (alternately along surge and sway)
 and usually each other kind once:
 
 =========  ============================================================================================
@@ -21,12 +21,17 @@ push       5-9 s of 35-100 % horizontal thrust (all four horizontal thrusters; t
            where the linear term dominates; the coast sees drag / (m + M_f) without the thruster maps.
            All along, heave force steps (held 1-2 s, uniform between 95 % of the vertical thrusters'
            full thrust up and down: both ends of the vertical maps) excite heave drag at the same time;
-           a step that starts within 0.7 m of the depth band's edge goes back towards its middle
+           a step that starts within 0.7 m of the depth band's edge goes back towards its middle;
+           and a thrust n (1, 1, 1, 1) on the horizontal thrusters (n in held 1-2 s steps, up to 35 %
+           of the smallest full thrust): TCM_h cannot see it, so the nominal force stays, but a pure
+           surge or sway push would otherwise put the four thrusters at one +-voltage, where the
+           maps' +V / -V asymmetry is invisible (it is the null combination h1+h2+h3+h4)
 spin       5-8 s of yaw torque at 40-100 % of what the horizontal thrusters give, alternating sign
-           every 2-4 s: fast rotations (up to ~50 deg/s) for the yaw drag terms
+           every 2-4 s: fast rotations (up to ~50 deg/s) for the yaw drag terms; the same null-vector
+           thrust steps as the pushes
 tilt       5-8 s of roll/pitch torque steps of up to 2.5 N m against the CB restoring moment (CB, roll and
            pitch drag)
-random     7-11 s of independent random voltages on every thruster (uniform over the full map range,
+random     8-12 s of independent random voltages on every thruster (uniform over the full map range,
            dead band included), held 0.4-1.5 s each: separates the thrusters that the TCMs mix
            (TCM_h cannot see h1+h2+h3+h4, TCM_v cannot see v1-v2+v3-v4 at a common voltage)
 rest       3-4 s of zero voltage: decay to rest, CB equilibrium
@@ -134,6 +139,9 @@ class IdentificationExcitation:
         if not self._queue:
             kinds = list(_OTHERS)
             self.rng.shuffle(kinds)
+            if len(self.phases) == 1:           # the first round starts with a spin: short runs get the
+                kinds.remove("spin")            # yaw dynamics too
+                kinds.append("spin")
             self._queue = kinds
         return self._queue.pop()
 
