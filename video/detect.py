@@ -515,13 +515,15 @@ def _sample(img, xs, ys):
 def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="frame", origin=(0, 0)):
     """Limb point per ray: radius of the outermost sharp step of the frame (or frame - background) near r0.
 
-    `gray` may be a crop of the frame whose first pixel is at `origin` (full-frame coordinates)."""
+    `gray` may be a crop of the frame whose first pixel is at `origin` (full-frame coordinates).
+    (Written for few NumPy calls on these small arrays: each costs microseconds whatever its size.)"""
     c, s = _unit_rays(n_rays)
     pad = int(round(3.0 / step))                   # samples beyond the search window, for the step size
     r_lo = max(1.0, r0 - half_width - pad * step)
     radii = np.arange(r_lo, r0 + half_width + (pad + 1) * step, step, dtype=np.float32)
     H, W = bg.shape
     ox, oy = origin
+    m = radii.size
     rmax = float(radii[-1]) + 2
     x0, x1 = max(ox, int(u - rmax)), min(ox + gray.shape[1], int(u + rmax) + 2)
     y0, y1 = max(oy, int(v - rmax)), min(oy + gray.shape[0], int(v + rmax) + 2)
@@ -530,42 +532,75 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     diff = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
     if profile == "difference":
         diff -= bg.median[y0:y1, x0:x1]
-    xs = (np.float32(u - x0) + c[:, None] * radii[None, :]).astype(np.float32, copy=False)
-    ys = (np.float32(v - y0) + s[:, None] * radii[None, :]).astype(np.float32, copy=False)
+    xs = np.float32(u - x0) + c[:, None] * radii[None, :]
+    ys = np.float32(v - y0) + s[:, None] * radii[None, :]
     diff = _sample(diff, xs, ys)
-    # light smoothing along the ray, then the gradient between samples
+    # light smoothing along the ray (0.25 a + 0.5 b + 0.25 c, as 0.25 ((2 b + a) + c): the same floats, the
+    # scalings by powers of two being exact), then the gradient between samples
     p = diff.copy()
-    p[:, 1:-1] = 0.25 * diff[:, :-2] + 0.5 * diff[:, 1:-1] + 0.25 * diff[:, 2:]
-    g = np.abs(p[:, 1:] - p[:, :-1])                      # (n, m-1), at radii[:-1] + step/2
+    pm = p[:, 1:-1]
+    np.add(diff[:, 1:-1], diff[:, 1:-1], out=pm)
+    pm += diff[:, :-2]
+    pm += diff[:, 2:]
+    pm *= np.float32(0.25)
+    g = p[:, 1:] - p[:, :-1]                               # (n, m-1), at radii[:-1] + step/2
+    np.abs(g, out=g)
     rg = radii[:-1] + step / 2
-    prior = _prior(rg, r0, half_width)
-    search = (rg >= r0 - half_width - 1e-6) & (rg <= r0 + half_width + 1e-6)
-    gw = g * prior * search[None, :]
-    # the limb is the OUTERMOST strong step (shading inside a sphere can be steeper than its limb)
+    # the prior, zero outside the search window (a range of samples: rg increases)
+    lo = np.count_nonzero(rg < np.float32(r0 - half_width - 1e-6))
+    hi = np.count_nonzero(rg <= np.float32(r0 + half_width + 1e-6))
+    weight = _prior(rg, r0, half_width)[0].copy()
+    weight[:lo] = 0
+    weight[hi:] = 0
+    gw = g * weight
+    # the limb is the OUTERMOST strong step (shading inside a sphere can be steeper than its limb): the last
+    # local maximum of at least half the ray's largest (and above zero: the threshold is at least the
+    # smallest normal float)
     inner = gw[:, 1:-1]
-    peak = (inner >= gw[:, :-2]) & (inner >= gw[:, 2:]) & (inner >= 0.5 * inner.max(axis=1, keepdims=True))
-    peak &= inner > 0
-    k = (inner.shape[1] - 1 - np.argmax(peak[:, ::-1], axis=1)) + 1
-    rows = np.arange(n_rays)
-    g0, g1, g2 = g[rows, k - 1], g[rows, k], g[rows, k + 1]
+    thr = inner.max(axis=1, keepdims=True)
+    thr *= np.float32(0.5)
+    np.maximum(thr, np.float32(np.finfo(np.float32).tiny), out=thr)
+    peak = inner >= gw[:, :-2]
+    peak &= inner >= gw[:, 2:]
+    peak &= inner >= thr
+    mi = inner.shape[1]
+    k = mi - np.argmax(peak[:, ::-1], axis=1)            # index in g (inner's last True + 1)
+    base = _row_starts(n_rays, m - 1)
+    gf = g.ravel()
+    kk = base + k
+    g0, g1, g2 = gf[kk - 1], gf[kk], gf[kk + 1]
     den = g0 - 2 * g1 + g2
-    off = np.where(den < 0, 0.5 * (g0 - g2) / np.where(den < 0, den, -1), 0.0)
+    neg = den < 0
+    off = np.where(neg, 0.5 * (g0 - g2) / np.where(neg, den, -1), 0.0)
     off = np.minimum(np.maximum(off, -0.5), 0.5)         # (np.clip's wrapper costs more than the work)
     r_edge = rg[k] + off * step
     # step across the limb: the profile 1.5 px inside minus 1.5 px outside the limb point
-    m = diff.shape[1]
-    fi = np.minimum(np.maximum((r_edge - 1.5 - radii[0]) / step, 0), m - 1.001)
-    fo = np.minimum(np.maximum((r_edge + 1.5 - radii[0]) / step, 0), m - 1.001)
-    i0, o0 = fi.astype(int), fo.astype(int)
-    v_in = diff[rows, i0] * (1 - (fi - i0)) + diff[rows, i0 + 1] * (fi - i0)
-    v_out = diff[rows, o0] * (1 - (fo - o0)) + diff[rows, o0 + 1] * (fo - o0)
-    stepv = v_in - v_out
+    fio = np.empty((2, n_rays), r_edge.dtype)
+    np.subtract(r_edge, 1.5, out=fio[0])
+    np.add(r_edge, 1.5, out=fio[1])
+    fio -= radii[0]
+    fio /= step
+    np.minimum(np.maximum(fio, 0, out=fio), m - 1.001, out=fio)
+    io = fio.astype(int)
+    fr = fio - io
+    io += _row_starts(n_rays, m)
+    df = diff.ravel()
+    v_io = df[io] * (1 - fr) + df[io + 1] * fr
+    stepv = v_io[0] - v_io[1]
     width = np.abs(stepv) / np.maximum(g1 / step, 1e-6)        # [px]
     px = u + c * r_edge
     py = v + s * r_edge
     iy = np.minimum(np.maximum(np.rint(py).astype(int), 0), H - 1)
     ix = np.minimum(np.maximum(np.rint(px).astype(int), 0), W - 1)
     return px, py, stepv, width, bg.spread[iy, ix]
+
+
+@lru_cache(maxsize=64)
+def _row_starts(n, m):
+    """Flat index of the first element of each of n rows of m (read-only)."""
+    a = np.arange(n) * m
+    a.flags.writeable = False
+    return a
 
 
 @lru_cache(maxsize=256)
@@ -576,25 +611,26 @@ def _prior_cached(key):
 
 
 def _prior(rg, r0, hw):
-    return _prior_cached((round(float(rg[0]), 3), rg.size, round(float(rg[1] - rg[0]), 3), round(r0, 3),
-                          round(hw, 3)))
+    rg0, rg1 = rg[:2].tolist()              # (their difference is exact in float32 too: Sterbenz)
+    return _prior_cached((round(rg0, 3), rg.size, round(rg1 - rg0, 3), round(r0, 3), round(hw, 3)))
 
 
 def _fit_circle(x, y):
     """Algebraic (Kasa) circle fit on centred coordinates: centre (a, b) and radius."""
     n = x.size
-    mx, my = x.sum() / n, y.sum() / n
+    total = np.add.reduce                   # = ndarray.sum without its Python wrapper (called ~10 times a frame)
+    mx, my = total(x) / n, total(y) / n
     xc, yc = x - mx, y - my
     xx, yy = xc * xc, yc * yc
     z = xx + yy
-    sxx, syy, sxy = xx.sum(), yy.sum(), (xc * yc).sum()
-    bx, by = (xc * z).sum() / 2, (yc * z).sum() / 2
+    sxx, syy, sxy = total(xx), total(yy), total(xc * yc)
+    bx, by = total(xc * z) / 2, total(yc * z) / 2
     det = sxx * syy - sxy * sxy
     if not det > 1e-9:
         return mx, my, 0.0
     a = (bx * syy - by * sxy) / det
     b = (by * sxx - bx * sxy) / det
-    return mx + a, my + b, float(np.sqrt(a * a + b * b + z.sum() / n))
+    return mx + a, my + b, float(np.sqrt(a * a + b * b + total(z) / n))
 
 
 def _robust_circle(x, y, r_hint, tol_frac=0.2):
@@ -610,13 +646,14 @@ def _robust_circle(x, y, r_hint, tol_frac=0.2):
         new = res <= min(max(0.75, 3.0 * mad, tol_frac * r_hint), 0.35 * r_hint + 0.75)
         if new.sum() < 6:
             return None
-        same = np.array_equal(new, keep)
+        if np.array_equal(new, keep):       # converged: the fit of these points is (a, b, r), their residuals res
+            break
         keep = new
         a, b, r = _fit_circle(x[keep], y[keep])
-        if same:
-            break
-    res = np.hypot(x[keep] - a, y[keep] - b) - r
-    return a, b, r, keep, float(np.sqrt(np.mean(res ** 2)))
+    else:
+        res = np.hypot(x - a, y - b) - r
+    res = res[keep]
+    return a, b, r, keep, float(np.sqrt(np.mean(res * res)))
 
 
 def _ellipse_residuals(x, y, ell):
@@ -647,7 +684,7 @@ def _robust_ellipse(x, y, r_hint):
             ell = cv2.fitEllipseDirect(pts)
         except cv2.error:
             break
-        res = np.abs(_ellipse_residuals(x, y, ell))
+        res = np.abs(_ellipse_residuals(x, y, ell))     # of every point to this ellipse, the last one fitted
         if not np.all(np.isfinite(res)):
             ell = None
             break
@@ -662,8 +699,8 @@ def _robust_ellipse(x, y, r_hint):
     (cx, cy), (w, h), _ = ell
     if not (np.isfinite(cx) and np.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
         return a, b, r, keep, rms, 1.0
-    res = _ellipse_residuals(x[keep], y[keep], ell)
-    return float(cx), float(cy), float(np.sqrt(w * h) / 2), keep, float(np.sqrt(np.mean(res ** 2))), \
+    res = res[keep]
+    return float(cx), float(cy), float(np.sqrt(w * h) / 2), keep, float(np.sqrt(np.mean(res * res))), \
         float(max(w, h) / min(w, h))
 
 
