@@ -316,6 +316,10 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     nan = float("nan")
     H, W = bg.shape
     quick_st = DetectorSettings(**{**det_st.__dict__, "n_rays": 24})
+    # a pixel's grey level does not depend on the window it is converted in (4:2:0 windows are widened to
+    # the chroma pairs, which they are on every side in a frame of even size): the locked frame's crop is
+    # converted once, for the grey-level fit and the heading marker
+    share_gray = H % 2 == 0 and W % 2 == 0
     refine_st = DetectorSettings(**{**det_st.__dict__, "min_contrast_sigma": 0.0})
     try:
         for k, frame in enumerate(frames):
@@ -325,6 +329,7 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 cols[key].append(nan)
             lost.append(True)
             det = None
+            gcrop = None              # grey of the crop (full-frame pixel (ox, oy) first), once converted
             if kf is not None:
                 (pu, pv), S = kf.predict()
                 sig = math.sqrt(max(np.linalg.eigvalsh(S)[-1], 1e-6))
@@ -341,8 +346,11 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 # once the lock is established, the colour check runs every `colour_check_every` frames and
                 # the grey-level fit from the prediction does the measuring in between
                 steady = not tentative and misses == 0 and k % max(1, st.colour_check_every) != 0
+                if refine:
+                    gcrop = to_gray(crop)
+                    g_origin = (ox, oy)
                 if refine and steady:
-                    d = measure_sphere(to_gray(crop), bg, pu, pv, r0, search_px=min(hw, 1.5), settings=refine_st,
+                    d = measure_sphere(gcrop, bg, pu, pv, r0, search_px=min(hw, 1.5), settings=refine_st,
                                        origin=(ox, oy))
                     if d.success and abs(d.radius_px / r0 - 1) > 0.15:
                         d = SphereDetection(False, 2, "grey-level radius disagrees with the track")
@@ -360,7 +368,7 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                     if m2 <= st.gate_sigma ** 2 or math.hypot(*innov) <= max(0.15 * r0, 1.5):
                         det = d
                         if refine and chan_crop is not None:
-                            det = _refine_luma(crop, ox, oy, bg, d, refine_st)
+                            det = _refine_luma(gcrop, ox, oy, bg, d, refine_st)
                             if det is d:        # the grey level did not confirm: the full colour fit
                                 d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st,
                                                    origin=(ox, oy))
@@ -394,10 +402,14 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 cols["u"][k], cols["v"][k], cols["r"][k], cols["conf"][k] = (det.u_px, det.v_px, det.radius_px,
                                                                              det.confidence)
                 lost[k] = False
-                half = int(det.radius_px) + 4
-                ox, oy = max(int(det.u_px) - half, 0), max(int(det.v_px) - half, 0)
-                resp = marker_response(to_gray(frame[oy:oy + 2 * half + 1, ox:ox + 2 * half + 1]), det,
-                                       polarity=st.marker_polarity, origin=(ox, oy))
+                resp = None
+                if gcrop is not None and share_gray:
+                    resp = marker_response(gcrop, det, polarity=st.marker_polarity, origin=g_origin)
+                if resp is None:
+                    half = int(det.radius_px) + 4
+                    ox, oy = max(int(det.u_px) - half, 0), max(int(det.v_px) - half, 0)
+                    resp = marker_response(to_gray(frame[oy:oy + 2 * half + 1, ox:ox + 2 * half + 1]), det,
+                                           polarity=st.marker_polarity, origin=(ox, oy))
                 if resp is not None:
                     mk = marker_centroid(*resp, det)
                     cols["ma"][k], cols["mc"][k], cols["mu"][k], cols["mv"][k] = (mk.angle_rad, mk.confidence,
@@ -423,7 +435,7 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                       out["pu"], out["pv"], out["gate"], acquisitions, out["mu"], out["mv"], responses)
 
 
-def _refine_luma(crop, ox, oy, bg, det, det_st):
+def _refine_luma(g, ox, oy, bg, det, det_st):
     """Re-measure the outline in grey levels, which are not chroma-subsampled by the codec.
 
     Colour in compressed video (4:2:0) has half the resolution of the grey level and can be offset by a
@@ -432,8 +444,8 @@ def _refine_luma(crop, ox, oy, bg, det, det_st):
     5 % in radius (a grey fit whose radius strays further has taken part of its limb from something else:
     with 15 % the example plan run kept a 1.2 px outlier, 3.8 cm in the pool; with 5 % RMSE/max went 1.09/3.81
     -> 1.08/3.32 cm there, 1.81/3.98 -> 1.73/3.83 cm on the 640x360 test run, the others unchanged).
+    `g` is the grey level of the frame's crop whose first pixel is the full-frame pixel (ox, oy).
     """
-    g = to_gray(crop)
     d = measure_sphere(g, bg, det.u_px, det.v_px, det.radius_px, search_px=1.5, settings=det_st, origin=(ox, oy))
     if d.success and math.hypot(d.u_px - det.u_px, d.v_px - det.v_px) < 1.0 and abs(d.radius_px / det.radius_px - 1) < 0.05:
         return SphereDetection(True, 0, "ok (grey-level refinement)", d.u_px, d.v_px, d.radius_px, d.rms_px,
