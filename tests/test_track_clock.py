@@ -105,32 +105,3 @@ def test_savgol_slope_matches_scipy(rng):
     for w in (5, 31):
         ref = savgol_filter(z.real, w, 2, deriv=1, delta=0.04) + 1j * savgol_filter(z.imag, w, 2, deriv=1, delta=0.04)
         np.testing.assert_allclose(_savgol_slope(z, w, 0.04), ref, atol=1e-9)
-
-
-def test_model_paths_made_ahead_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
-    """track_run has a forked part simulate the model paths during the set-up (video.clock.model_paths);
-    with those alone (any other simulation fails here) the estimate is the one made from scratch."""
-    import video.clock as clock
-    from odin_id.params import load_params
-
-    tv, xy = _seen_from(run, 0.37, rng)
-    ok = np.ones(len(tv), bool)
-    exp = read_experiment(run)
-    params = load_params(exp.params_path)
-    clock._PATH_CACHE.clear()
-    fresh = estimate_video_start(tv, xy, ok, exp, params=params)
-    clock._PATH_CACHE.clear()
-    entries = clock.model_paths(exp, params)
-    assert len(entries) == 4                       # three drag factors for the speed, one path window
-    clock._PATH_CACHE.clear()
-
-    def no_simulation(*a, **k):
-        raise AssertionError("a model path that model_paths did not make")
-
-    monkeypatch.setattr(clock, "predicted_path", no_simulation)
-    clock.add_model_paths(entries)
-    ahead = estimate_video_start(tv, xy, ok, exp, params=params)
-    assert ahead.success and fresh.success
-    assert ahead.video_start_s == fresh.video_start_s
-    assert ahead.details["uncertainty_s"] == fresh.details["uncertainty_s"]
-    clock._PATH_CACHE.clear()

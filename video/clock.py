@@ -32,8 +32,8 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ClockEstimate", "CLOCK_METHODS", "PATH_METHODS", "add_model_paths", "estimate_video_start",
-           "first_command_time", "model_paths", "predicted_path", "speed_offset"]
+__all__ = ["ClockEstimate", "CLOCK_METHODS", "PATH_METHODS", "estimate_video_start", "first_command_time",
+           "predicted_path", "speed_offset"]
 
 CLOCK_METHODS = {
     "auto": "speed correlation over the whole run, then the path fit after the first command searched near it",
@@ -319,74 +319,18 @@ def _read_log(reader, experiment):
     return _LOG_CACHE[key].copy()
 
 
-def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, want_key=False):
+def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0):
     """predicted_path, remembered for the last few (log, parameters, span) cases: `track_run` asks for the
-    same simulations on every clock pass. `want_key`: the cache key instead (the path made if need be, errors
-    left for the estimate to report)."""
+    same simulations on every clock pass."""
     import hashlib
 
     key = (hashlib.sha1(np.ascontiguousarray(thrusters.to_numpy(float))).hexdigest(), params.sha256, t0, t1,
            depth0_m, rate_hz)
-    if want_key:
-        try:
-            _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz)
-        except (ValueError, RuntimeError):
-            pass
-        return key
     if key not in _PATH_CACHE:
         if len(_PATH_CACHE) >= 8:
             _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
         _PATH_CACHE[key] = predicted_path(thrusters, params, t0, t1, depth0_m, rate_hz=rate_hz)
     return _PATH_CACHE[key]
-
-
-def _drag_scaled(params, f):
-    """`params` with the linear and cubic drag coefficients scaled by f (speed_offset's drag error)."""
-    return params if f == 1.0 else params.replace(drag_lin=tuple(np.asarray(params.drag_lin) * f),
-                                                  drag_cubic=tuple(np.asarray(params.drag_cubic) * f))
-
-
-def _log_span(thrusters):
-    """First and last command times of thrusters.csv [s]: the span speed_offset's model paths cover."""
-    return float(thrusters["t_s"].iloc[0]), float(thrusters["t_s"].iloc[-1])
-
-
-def _path_window(t_cmd, window_s, lead_s):
-    """Span [s] of _path_offsets' model path: from lead_s + 1 s before the first command to window_s + 1 s after."""
-    return t_cmd - lead_s - 1.0, t_cmd + window_s + 1.0
-
-
-def model_paths(experiment, params, drag_factors=(0.85, 1.0, 1.15), window_s=8.0, lead_s=1.0):
-    """Simulate ahead the model paths :func:`estimate_video_start` ("auto", its defaults) will ask for.
-
-    They depend on the logs and the vehicle model only, not on the track: ``track_run`` has them made in
-    a forked part's process while the set-up runs, and hands them to :func:`add_model_paths` before the
-    clock is estimated.
-
-    Returns
-    -------
-    list of (key, (t, xy)) cache entries (empty when the logs give no path; the estimate then says why).
-    """
-    from odin_id.runs import read_depth, read_thrusters
-
-    thr = _read_log(read_thrusters, experiment)
-    t_cmd = first_command_time(thr)
-    if t_cmd is None:
-        return []
-    depth0 = float(_read_log(read_depth, experiment)["depth_m"].iloc[0])
-    t0, t1 = _log_span(thr)
-    keys = [_cached_path(thr, _drag_scaled(params, f), t0, t1, depth0, want_key=True) for f in drag_factors]
-    keys.append(_cached_path(thr, params, *_path_window(t_cmd, window_s, lead_s), depth0, rate_hz=100.0,
-                             want_key=True))
-    return [(k, _PATH_CACHE[k]) for k in keys if k in _PATH_CACHE]
-
-
-def add_model_paths(entries):
-    """Remember model paths made by :func:`model_paths` (in this or another process)."""
-    for key, value in entries:
-        if len(_PATH_CACHE) >= 8:
-            _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
-        _PATH_CACHE[key] = value
 
 
 def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(0.85, 1.0, 1.15), win_s=1.0,
@@ -406,7 +350,7 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
     dict with tau_s (offset, vehicle time of frame 0 [s]), ncc (peak correlation), offsets_s (one per drag
     factor), uncertainty_s; or None when the model predicts no horizontal motion.
     """
-    t0, t1 = _log_span(thrusters)
+    t0, t1 = float(thrusters["t_s"].iloc[0]), float(thrusters["t_s"].iloc[-1])
     valid = np.asarray(ok, bool).copy()
     zi = z.copy()
     idx = np.flatnonzero(valid)
@@ -421,7 +365,9 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
     span = t_video[-1] - t_video[0]
     offsets, peaks = [], []
     for f in drag_factors:
-        tm, pm = _cached_path(thrusters, _drag_scaled(params, f), t0, t1, depth0_m)
+        p = params if f == 1.0 else params.replace(drag_lin=tuple(np.asarray(params.drag_lin) * f),
+                                                    drag_cubic=tuple(np.asarray(params.drag_cubic) * f))
+        tm, pm = _cached_path(thrusters, p, t0, t1, depth0_m)
         zm = pm[:, 0] + 1j * pm[:, 1]
         if np.max(np.abs(zm)) < 0.05:
             return None
@@ -564,8 +510,9 @@ def _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, 
 
     Returns (offsets [s], fits [(window, rms, coef)], windows) or a string saying why there is no fit.
     """
+    lo, hi = t_cmd - lead_s, t_cmd + window_s
     try:
-        tm, pm = _cached_path(thr, params, *_path_window(t_cmd, window_s, lead_s), depth0, rate_hz=100.0)
+        tm, pm = _cached_path(thr, params, lo - 1.0, hi + 1.0, depth0, rate_hz=100.0)
     except (ValueError, RuntimeError) as exc:
         return f"model path unavailable ({exc})"
     zm = pm[:, 0] + 1j * pm[:, 1]

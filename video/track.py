@@ -556,16 +556,13 @@ class _SharedCount:
 class _SegmentWorker:
     """A part of the video tracked in a forked process: its reader starts decoding at once, the tracking
     when the parent sends the background (:meth:`send`); :meth:`result` gives the PixelTrack and the
-    digests of its first and extra last frame (for the junction check) and the clock's model paths when it
-    was given a `clock_job` (experiment, params: :func:`video.clock.model_paths`, made while the parent
-    builds the background), or raises the part's error."""
+    digests of its first and extra last frame (for the junction check), or raises the part's error."""
 
-    def __init__(self, ctx, path, b0, b1, q_size, threads, radius_at, fps, settings, clock_job=None):
+    def __init__(self, ctx, path, b0, b1, q_size, threads, radius_at, fps, settings):
         self._conn, child = ctx.Pipe()
         self.count = ctx.Value("q", 0, lock=False)
         self.proc = ctx.Process(target=_segment_worker, daemon=True,
-                                args=(child, self.count, path, b0, b1, q_size, threads, radius_at, fps, settings,
-                                      clock_job))
+                                args=(child, self.count, path, b0, b1, q_size, threads, radius_at, fps, settings))
         self.proc.start()
         child.close()
         self._sent = False
@@ -599,20 +596,12 @@ class _SegmentWorker:
         self._conn.close()
 
 
-def _segment_worker(conn, count, path, b0, b1, q_size, threads, radius_at, fps, settings, clock_job=None):
+def _segment_worker(conn, count, path, b0, b1, q_size, threads, radius_at, fps, settings):
     """The forked process of a _SegmentWorker."""
     reader = None
     try:
         reader = VideoFrames(path, queue_size=q_size, start_frame=b0, count=None if b1 is None else b1 - b0 + 1,
                              threads=threads, nice=settings.decoder_nice).start()
-        paths = []
-        if clock_job is not None:
-            from video.clock import model_paths
-
-            try:
-                paths = model_paths(*clock_job)
-            except Exception:                   # the parent's clock estimate makes them again and says what fails
-                paths = []
         msg = conn.recv()
         if msg is None:
             return
@@ -621,8 +610,7 @@ def _segment_worker(conn, count, path, b0, b1, q_size, threads, radius_at, fps, 
         frames = reader if b1 is None else _take(reader, b1 - b0, tail)
         px = track_pixels(_peek_first(frames, head), 0, bg, radius_at, fps=fps, settings=settings,
                           progress=_SharedCount(count), mask=mask, hints=hints)
-        conn.send(("ok", px, frame_digest(head[0]) if head else None, frame_digest(tail[0]) if tail else None,
-                   paths))
+        conn.send(("ok", px, frame_digest(head[0]) if head else None, frame_digest(tail[0]) if tail else None))
     except BaseException as exc:                # handed to the parent, which raises it
         conn.send(("error", type(exc).__name__, str(exc)))
     finally:
@@ -687,11 +675,7 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
     tails = [frame_digest(t[0]) if t else None for t in tails]
     for j, w in enumerate(workers):
         i = len(local) + j
-        results[i], heads[i], tails[i], paths = w.result()
-        if paths:
-            from video.clock import add_model_paths
-
-            add_model_paths(paths)
+        results[i], heads[i], tails[i] = w.result()
         if bar is not None:
             bar.update(w.count.value - seen[j])
     for i in range(1, len(bounds)):
@@ -862,18 +846,12 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
     threads = st.decoder_threads or (1 if len(bounds) > 1 else 0)
     ctx = _fork_context() if st.segment_processes and len(bounds) > 1 else None
-    estimate_clock = video_start_s is None and exp.video_start_s is None
-    if estimate_clock and params is None:
-        from odin_id.params import load_params
-        params = load_params(exp.params_path)
     workers, readers = [], []
     bar = None
     try:
-        if ctx is not None:                     # forked before any thread of this call starts; the first
-            # forked part also simulates the clock estimate's model paths while the set-up runs
-            workers = [_SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, radius_at, fps, st,
-                                      clock_job=(exp, params) if estimate_clock and j == 0 else None)
-                       for j, (b0, b1) in enumerate(bounds[1:])]
+        if ctx is not None:                     # forked before any thread of this call starts
+            workers = [_SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, radius_at, fps, st)
+                       for b0, b1 in bounds[1:]]
         readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
                                count=None if b1 is None else b1 - b0 + 1, threads=threads, nice=st.decoder_nice)
                    for b0, b1 in bounds[:len(bounds) - len(workers)]]
@@ -920,6 +898,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         depth_v = np.full(n, d_med)
         passes = []
         near = None
+        if params is None:                 # once, not per pass
+            from odin_id.params import load_params
+            params = load_params(exp.params_path)
         for _ in range(4):                 # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
             est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near)
