@@ -15,7 +15,8 @@ minute, so the figures are taken alternately and their medians compared):
   estimated unless --video-start), from start to the written derived/track.csv and track.json. Two
   figures: the whole command's wall time (Python start-up and imports included) and the command's own
   wall time from track.json (``summary.wall_s``: from reading the run folder to the written track,
-  imports excluded).
+  imports excluded). The command runs with Python's bytecode cache (in a folder of its own where the
+  environment turns it off, as this sandbox does; --no-bytecode-cache: as the environment is).
 Then the medians (and best) with the time of day, the stages of the fastest run (set-up, tracking loop,
 the rest), and for synthetic runs the position error against truth.csv and the clock error against truth.json.
 The target is >= 300 frames/s end to end (10x real time at 30 fps) on a 2-core machine. Timings scale
@@ -85,15 +86,28 @@ def decode_rate(path, n_frames, parts=1):
     return n / (time.perf_counter() - t)
 
 
-def odin_track(run, video_start=None, parallel=None):
-    """Run `odin track RUN --quiet --json` in a new process: (whole wall [s], its JSON output)."""
+def bytecode_env():
+    """The environment for the measured command with Python's bytecode cache on, as in an installed package:
+    where PYTHONDONTWRITEBYTECODE is set (this sandbox sets it) the project's modules would be compiled
+    again at every start (~0.05 s); the cache then goes to a folder of its own (PYTHONPYCACHEPREFIX), not
+    into the checkout. None when the environment already caches bytecode."""
+    if not (sys.flags.dont_write_bytecode or os.environ.get("PYTHONDONTWRITEBYTECODE")):
+        return None
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env.setdefault("PYTHONPYCACHEPREFIX", str(Path(tempfile.gettempdir()) / "odin-bench-pycache"))
+    return env
+
+
+def odin_track(run, video_start=None, parallel=None, env=None):
+    """Run `odin track RUN --quiet --json` in a new process (environment `env`, default this one's):
+    (whole wall [s], its JSON output)."""
     cmd = [sys.executable, "-m", "odin_id.cli.main", "track", str(run), "--quiet", "--json"]
     if parallel is not None:
         cmd += ["--parallel", str(int(parallel))]
     if video_start is not None:
         cmd += ["--video-start", repr(float(video_start))]
     t = time.perf_counter()
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True)
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
     return time.perf_counter() - t, json.loads(out.stdout)
 
 
@@ -103,7 +117,11 @@ def main():
     ap.add_argument("--repeat", type=int, default=3, help="end-to-end repetitions (best and median reported)")
     ap.add_argument("--video-start", action="store_true", help="give the true clock from truth.json")
     ap.add_argument("--parallel", type=int, default=None, help="passed to odin track --parallel (default: its own)")
+    ap.add_argument("--no-bytecode-cache", action="store_true",
+                    help="run the command in this environment as it is (here PYTHONDONTWRITEBYTECODE=1: the project's "
+                         "modules compiled at every start) instead of with a bytecode cache, as an installed package has")
     args = ap.parse_args()
+    env = None if args.no_bytecode_cache else bytecode_env()
     from odin_id.runs import read_experiment
 
     if args.run:
@@ -122,10 +140,13 @@ def main():
     print(f"{time.strftime('%H:%M:%S', time.gmtime())} UTC; load average before: {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} cores (figures scale with the load)")
     print(f"video {exp.video_path.name}: {n} frames {exp.video_path.stat().st_size / 1e6:.0f} MB")
+    if env is not None:
+        print(f"bytecode cache for the command in {env['PYTHONPYCACHEPREFIX']} (PYTHONDONTWRITEBYTECODE is set here)")
+        subprocess.run([sys.executable, "-c", "import odin_id.cli.main, video.track"], check=True, env=env)
     rows = []
     for k in range(max(1, args.repeat)):
         dec1, dec2, cv = decode_rate(exp.video_path, n), decode_rate(exp.video_path, n, 2), decode_rate_cv2(exp.video_path)
-        whole, out = odin_track(run, true_start if args.video_start else None, args.parallel)
+        whole, out = odin_track(run, true_start if args.video_start else None, args.parallel, env)
         own = out["summary"]["wall_s"]
         rows.append((dec1, dec2, cv, n / own, n / whole, out))
         print(f"  round {k + 1} ({time.strftime('%H:%M:%S', time.gmtime())}): decode only PyAV {dec1:.0f} (one reader) / "

@@ -710,10 +710,12 @@ def _ellipse_kernel(k):
 
 
 def _median(a):
-    a = a[np.isfinite(a)]
+    """The upper median of the finite values (NaN when none)."""
+    a = a[np.isfinite(a)]                   # a new array: sorted in place (cheaper than np.partition's wrapper)
     if a.size == 0:
         return float("nan")
-    return float(np.partition(a, a.size // 2)[a.size // 2])
+    a.sort()
+    return float(a[a.size // 2])
 
 
 PROFILES = {
@@ -779,7 +781,7 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         hw = max(2.5, min(hw, 2.0 * moved + 2.5))
         if moved < 0.5:      # the limb points along rays from a start this close are already on the limb
             break
-    inl = float(keep.mean())
+    inl = int(np.count_nonzero(keep)) / keep.size
     # directional light can make the limb darker than the pool on one side and brighter on the other:
     # the outline's contrast is the size of the step, whatever its sign
     contrast = _median(np.abs(stepv[keep]))
