@@ -19,8 +19,9 @@ equations are affine in all unknowns; the exact parameter Jacobian d xdot / d p 
 and d xdot / d u (times the linear PL-map basis) give the regression, solved by weighted (Huber-
 reweighted) linear least squares: a unique start.
 
-Stage 2 (output error, multiple shooting): the run is cut into windows; each window's initial
-state is free, the model (RK4 on the thruster-command grid, one step per command, exact
+Stage 2 (output error, multiple shooting): the run is cut into windows (a dropped thruster-log
+line is held across when the commands on both sides agree, else it ends the window); each window's
+initial state is free, the model (RK4 on the thruster-command grid, one step per command, exact
 sensitivities from the CasADi model's Jacobians of the step) is simulated and its output compared
 with the measurements themselves (video x, y, heading, depth, IMU roll, pitch and bias-corrected
 yaw); IMU roll/pitch biases are nuisance parameters with a prior. (No continuity ties between
@@ -415,7 +416,7 @@ def _mapped_step(n, with_sens):
 class _Shooter:
     """Windows of one run on the thruster-command grid, and its measurements assigned to steps."""
 
-    def __init__(self, run, params, window_s, split_at_dropped=True, hold_gaps=True):
+    def __init__(self, run, params, window_s, split_at_dropped=True):
         t0, t1 = float(run.state["t_s"].iloc[0]), float(run.state["t_s"].iloc[-1])
         tc = run.t_cmd
         grid = np.concatenate([[max(t0, tc[0])], tc[(tc > max(t0, tc[0])) & (tc < t1)], [t1]])
@@ -436,7 +437,7 @@ class _Shooter:
         gap = h > 1.5 * hmed
         jump = np.zeros(h.size, bool)
         jump[:-1] = np.max(np.abs(volts[1:] - volts[:-1]), axis=1) > _GAP_HOLD_V
-        breaks = gap & (jump | (h > _GAP_HOLD_S) | (not hold_gaps))
+        breaks = gap & (jump | (h > _GAP_HOLD_S))
         starts = [0]
         for i in range(1, h.size):
             if i - starts[-1] >= K or (split_at_dropped and breaks[i - 1]):
