@@ -169,7 +169,7 @@ def gen_run(tmp_path_factory):
     from odin_id.runs import read_truth, write_csv
     from odin_id.synth import SynthConfig, generate_run
     d = tmp_path_factory.mktemp("gen") / "run"
-    generate_run(d, SynthConfig(excite=True, seed=1, seconds=40.0, video=False, tether_N_s_per_m=0.0,
+    generate_run(d, SynthConfig(excite=True, seed=1, seconds=45.0, video=False, tether_N_s_per_m=0.0,
                                 progress=False), force=True)
     write_csv(_idsim.track_from_truth(read_truth(d), 1), d / "derived" / "track.csv")
     return d
