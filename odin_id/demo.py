@@ -92,6 +92,7 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     from odin_id.identify import fit_runs, write_fit_outputs
     from odin_id.params import MODEL_PARAM_NAMES, load_params
     from odin_id.replan import replan_run
+    from odin_id.runs import read_truth_info
     from odin_id.report import Section, build_run_report
     from odin_id.synth import example_run
     from video.track import track_run, write_track
@@ -142,6 +143,8 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
 
     stage(7)
     truth_params = load_params(excite_run / "truth_params.toml")
+    # the unmodelled tether drag of the example runs adds to the horizontal linear drag the fit sees
+    tether = float(read_truth_info(excite_run).get("tether_N_s_per_m") or 0.0)
     rows = []
     for name, (rmse, mx, frac) in track.items():
         rows.append({"quantity": f"tracking RMSE / max, {name}", "value": f"{100 * rmse:.2f} / {100 * mx:.2f} cm",
@@ -159,8 +162,11 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
         if name in tab.index:
             r = tab.loc[name]
             se = f" +- {r.se:.3g}" if r.se == r.se else ""
+            truth = f"truth {tv[name]:.5g}"
+            if tether and name in ("drag_lin_1", "drag_lin_2"):
+                truth += f" ({tv[name] + tether:.5g} with the tether's {tether:g} N s/m)"
             rows.append({"quantity": f"fit {name} [{r.unit}]", "value": f"{r.value:.5g}{se}",
-                         "note": f"truth {tv[name]:.5g}, Table 2 {t2[name]:.5g}, {r.identifiability}"})
+                         "note": f"{truth}, Table 2 {t2[name]:.5g}, {r.identifiability}"})
     rows.append({"quantity": "plan time: original / replanned",
                  "value": f"{replan.original_time_s:.2f} / {replan.new_time_s:.2f} s" if replan.success
                  else f"{replan.original_time_s:.2f} s / failed",
