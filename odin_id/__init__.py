@@ -10,22 +10,26 @@ The standard call::
 
 See ``docs/architecture.md`` for the module map.
 """
-from importlib.metadata import PackageNotFoundError, version as _version
+from odin_id.params import VehicleParams, load_params, save_params
 
-try:
-    __version__ = _version("odin-id")
-except PackageNotFoundError:  # running from a checkout without installing
-    __version__ = "0.1.0+checkout"
 
-from odin_id.params import VehicleParams, load_params, save_params  # noqa: E402
+def _package_version():
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("odin-id")
+    except PackageNotFoundError:  # running from a checkout without installing
+        return "0.1.0+checkout"
 
 
 def __getattr__(name):
-    # ``simulate`` pulls in scipy.integrate (0.4-1 s); load it on first use so that commands that
-    # never simulate (odin track, odin --help) start quickly.
+    # ``simulate`` pulls in scipy.integrate (0.4-1 s) and ``__version__`` importlib.metadata (30-60 ms);
+    # both load on first use so that commands that need neither (odin track, odin --help) start quickly.
     if name == "simulate":
         from odin_id.simulate import simulate
         return simulate
+    if name == "__version__":
+        globals()["__version__"] = v = _package_version()
+        return v
     raise AttributeError(f"module 'odin_id' has no attribute {name!r}")
 
 

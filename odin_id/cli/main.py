@@ -2,12 +2,13 @@
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import importlib
 import pkgutil
 import sys
 
 import odin_id.cli
-from odin_id import __version__
 
 # `odin --help` lists the commands in this order (the order of a pool day); any other command module
 # of odin_id.cli (a module with register(subparsers)) follows alphabetically.
@@ -31,6 +32,19 @@ class CommandError(Exception):
     """An error a command reports as one line on stderr (exit status 2)."""
 
 
+class _VersionAction(argparse.Action):
+    """`odin --version`: the package version, looked up only when asked for (importlib.metadata is slow)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0,
+                         help=help or "show the version and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import odin_id
+        print(f"odin {odin_id.__version__}")
+        parser.exit()
+
+
 def build_parser(only=None):
     """The `odin` parser with every command, or with only the command module `only` (faster start-up:
     some commands' parsers import their library module to list its options)."""
@@ -38,7 +52,7 @@ def build_parser(only=None):
         prog="odin", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_EPILOG,
         description="ODIN AUV pool experiments: video tracking, fusion, identification, planning, "
                     "comparison and FMU export.")
-    parser.add_argument("--version", action="version", version=f"odin {__version__}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in ([only] if only else command_modules()):
         importlib.import_module(f"odin_id.cli.{name}").register(sub)
@@ -50,6 +64,10 @@ def main(argv=None):
     first = argv[0].replace("-", "_") if argv and not argv[0].startswith("-") else None
     parser = build_parser(only=first if first in command_modules() else None)
     args = parser.parse_args(argv)
+    # at exit, skip the collector's last passes over every object (pandas' many): the process ends ~0.1 s
+    # sooner; atexit handlers, flushing and refcount frees still happen
+    atexit.unregister(gc.freeze)             # (once, however often main() is called in one process)
+    atexit.register(gc.freeze)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

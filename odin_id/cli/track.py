@@ -32,15 +32,7 @@ def register(sub):
 
 
 def run(args):
-    import atexit
-    import gc
-
     from video.track import TrackerSettings, track_run, write_track
-
-    # at exit, the collector's last passes over every object (pandas' many) are skipped: the process ends
-    # ~0.1 s sooner (atexit handlers, flushing and refcount frees still happen)
-    atexit.unregister(gc.freeze)             # (once, however often run() is called in one process)
-    atexit.register(gc.freeze)
 
     if args.parallel < 1:
         raise ValueError(f"--parallel must be at least 1, got {args.parallel}")
