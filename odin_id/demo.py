@@ -164,7 +164,8 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
             se = f" +- {r.se:.3g}" if r.se == r.se else ""
             truth = f"truth {tv[name]:.5g}"
             if tether and name in ("drag_lin_1", "drag_lin_2"):
-                truth += f" ({tv[name] + tether:.5g} with the tether's {tether:g} N s/m)"
+                # the tether's -c v adds c to the drag's magnitude (drag coefficients are negative)
+                truth += f" ({tv[name] - tether:.5g} with the tether's {tether:g} N s/m)"
             rows.append({"quantity": f"fit {name} [{r.unit}]", "value": f"{r.value:.5g}{se}",
                          "note": f"{truth}, Table 2 {t2[name]:.5g}, {r.identifiability}"})
     rows.append({"quantity": "plan time: original / replanned",
