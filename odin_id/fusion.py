@@ -77,8 +77,10 @@ class FusionNoise:
         IMU yaw noise after its slowly varying bias is removed [deg].
     imu_yaw_rate_limit_dps : float, default 6.0
         Heading rate the IMU can follow [deg/s]; yaw samples at >= 80 % of it are not used.
-    jerk_xy, jerk_z : float, default 0.02, 0.02
-        Spectral density of the translational jerk [m^2/s^5] (process noise).
+    jerk_xy, jerk_z : float, default 0.002, 0.02
+        Spectral density of the translational jerk [m^2/s^5] (process noise). Horizontal: 5-7x the
+        maximum-likelihood estimate of generator runs (3-4e-4), low enough that the smoother does not
+        follow the tracker's slow (refraction, ripple) errors as motion.
     jerk_angle : float, default 2.0
         Spectral density of the angular jerk of roll, pitch and yaw [rad^2/s^5].
     imu_yaw_bias_prior_deg : float, default 2.0
@@ -107,7 +109,7 @@ class FusionNoise:
     imu_angle_deg: float = 0.15
     imu_yaw_deg: float = 0.4
     imu_yaw_rate_limit_dps: float = 6.0
-    jerk_xy: float = 0.02
+    jerk_xy: float = 0.002
     jerk_z: float = 0.02
     jerk_angle: float = 2.0
     imu_yaw_bias_prior_deg: float = 2.0
