@@ -11,6 +11,7 @@ The standard call::
 See ``docs/architecture.md`` for the module map.
 """
 from odin_id.params import VehicleParams, load_params, save_params
+from odin_id.simulate import simulate  # (its scipy and CasADi load on the first simulation)
 
 
 def _package_version():
@@ -22,11 +23,9 @@ def _package_version():
 
 
 def __getattr__(name):
-    # ``simulate`` pulls in scipy.integrate (0.4-1 s) and ``__version__`` importlib.metadata (30-60 ms);
-    # both load on first use so that commands that need neither (odin track, odin --help) start quickly.
-    if name == "simulate":
-        from odin_id.simulate import simulate
-        return simulate
+    # ``__version__`` needs importlib.metadata (30-60 ms): looked up on first use, so that commands
+    # that don't print it start quickly. (``simulate`` is bound eagerly above: a lazy binding of a
+    # name that is also a submodule is replaced by the submodule once anything imports it.)
     if name == "__version__":
         globals()["__version__"] = v = _package_version()
         return v

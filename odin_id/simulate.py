@@ -15,13 +15,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from odin_id.controls import ControlSignal
-from odin_id.model import NX, check_state, rhs, rhs_function
 from odin_id.params import load_params
+
+# scipy.integrate, CasADi and the model are imported where they are used: ``odin_id`` imports this
+# module for ``from odin_id import simulate``, and commands that never simulate (odin track, odin
+# --help) would otherwise pay 0.4-1 s for them at start-up
 
 __all__ = ["simulate", "SimulationResult", "METHODS", "output_times"]
 
@@ -72,6 +73,9 @@ def output_times(t_start, t_end, rate_hz=100.0):
 
 def _scipy(method):
     def run(signal, p, x0, t_eval, rtol, atol):
+        from scipy.integrate import solve_ivp
+
+        from odin_id.model import NX, rhs
         pv = p.to_vector()
         xs = np.empty((t_eval.size, NX))
         xs[t_eval <= signal.t_start] = x0
@@ -98,6 +102,9 @@ def _scipy(method):
 
 
 def _cvodes(signal, p, x0, t_eval, rtol, atol):
+    import casadi as ca
+
+    from odin_id.model import NX, rhs_function
     f = rhs_function()
     x = ca.SX.sym("x", NX)
     t = ca.SX.sym("t")
@@ -157,6 +164,7 @@ def simulate(signal, params=None, x0=None, t_eval=None, *, method="DOP853", rtol
     ValueError
         For a bad argument, a non-finite initial state, or a state reaching theta = +-pi/2.
     """
+    from odin_id.model import NX, check_state
     if not isinstance(signal, ControlSignal):
         raise TypeError("`signal` must be a ControlSignal (see odin_id.controls)")
     if method not in METHODS:

@@ -47,6 +47,7 @@ import numpy as np
 from odin_id.controls import ControlSignal, sampled_control
 from odin_id.model import NU, NX, STATE_NAMES, rhs_function
 from odin_id.schemes import SCHEMES
+from odin_id.simulate import simulate
 from odin_id.thrusters import thrust_effort_matrix
 from planning.codegen import ccs_sparsity as _ccs, compiled
 from planning.switching import count_switchings
@@ -324,7 +325,6 @@ def _guess_from_signal(params, start, sig, nodes):
     T = sig.t_end - sig.t_start
     t = sig.t_start + np.linspace(0.0, T, nodes + 1)
     u = sig(0.5 * (t[:-1] + t[1:]))
-    from odin_id.simulate import simulate  # (scipy.integrate: loaded only when needed)
     res = simulate(sig, params, x0=start, t_eval=t)
     x = res.x if res.success and res.x.shape == (nodes + 1, NX) else None
     if x is None or not np.all(np.isfinite(x)):
@@ -627,7 +627,6 @@ def _finish(params, r, start, target, scheme, solver, energy_weight, t_call, log
     rep = count_switchings(t, u, lo, hi)
     W = thrust_effort_matrix(params)
     energy = float(np.sum(np.diff(t) * np.einsum("ki,ij,kj->k", u, W, u)))
-    from odin_id.simulate import simulate  # (scipy.integrate: loaded only when needed)
     sim = simulate(sampled_control(t, np.vstack([u, u[-1:]])), params, x0=start, t_eval=[0.0, t[-1]])
     err = np.abs(sim.x_final - target) if sim.success else np.full(NX, np.inf)
     check = {"final_state_error": float(np.max(err)), "integrator": "DOP853",

@@ -71,3 +71,11 @@ def test_output_grid_and_errors(table2):
         simulate(sig, table2, x0=[np.nan] + [0] * 11)
     with pytest.raises(ValueError, match="strictly increasing"):
         sampled_control([0, 1, 1, 2], np.zeros((4, 6)))
+
+
+def test_package_simulate_is_the_function():
+    # README's `from odin_id import simulate`, also after the submodule of the same name was imported
+    # (planning.stpp does that): the package attribute must stay the function, not the module
+    import odin_id.simulate
+    from odin_id import simulate as from_package
+    assert from_package is simulate            # this file's `from odin_id.simulate import simulate`
