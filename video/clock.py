@@ -294,29 +294,6 @@ def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap, block=256
 
 
 _PATH_CACHE = {}
-_LOG_CACHE = {}
-
-
-def _read_log(reader, experiment):
-    """A run log read by `reader` (odin_id.runs), remembered while its files are unchanged (size and mtime):
-    `track_run` estimates the clock several times from the same logs."""
-    import os
-
-    stamp = []
-    paths = list((getattr(experiment, "log_paths", None) or {}).values()) + [getattr(experiment, "experiment_path", None)]
-    for path in paths:
-        if path is not None and os.path.exists(path):
-            st = os.stat(path)
-            stamp.append((str(path), st.st_size, st.st_mtime_ns))
-    key = (reader.__name__, tuple(stamp))
-    if not stamp or key not in _LOG_CACHE:
-        if len(_LOG_CACHE) >= 8:
-            _LOG_CACHE.pop(next(iter(_LOG_CACHE)))
-        df = reader(experiment)
-        if not stamp:
-            return df
-        _LOG_CACHE[key] = df
-    return _LOG_CACHE[key].copy()
 
 
 def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0):
@@ -393,7 +370,7 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
 
 
 def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto", window_s=8.0, lead_s=1.0,
-                         speed_search=None):
+                         speed_search=None, thrusters=None, depth=None):
     """Estimate the vehicle-clock time of video frame 0 from a pool-frame track and the run's logs.
 
     Parameters
@@ -415,6 +392,9 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
     speed_search : (float, float), optional
         (centre, half width) [s] of the speed correlation's trial offsets (``track_run``'s later passes
         search within 1 s of the previous pass's speed offset); default: all.
+    thrusters, depth : pandas.DataFrame, optional
+        The run's thruster and depth logs as ``odin_id.runs.read_thrusters`` / ``read_depth`` give them
+        (``track_run`` reads them once for its several passes); default: read from `experiment`.
     window_s, lead_s : float, default 8, 1
         Fit window after / before the first horizontal command [s]. The fit is made over windows of
         0.5, 0.75 and 1 times `window_s` (those that fit in the video); the median offset is returned and
@@ -429,7 +409,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
 
     if method not in CLOCK_METHODS:
         raise ValueError(f"unknown clock method {method!r}; valid: {', '.join(CLOCK_METHODS)}")
-    thr = _read_log(read_thrusters, experiment)
+    thr = read_thrusters(experiment) if thrusters is None else thrusters
     t_cmd = first_command_time(thr)
     if t_cmd is None:
         return ClockEstimate(False, 1, "thrusters.csv has no horizontal thruster command to align with")
@@ -456,7 +436,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
         return ClockEstimate(True, 0, "motion onset matched to the first thruster command", onset, "onset",
                              details=details)
     params = params if params is not None else load_params(experiment.params_path)
-    depth = _read_log(read_depth, experiment)
+    depth = read_depth(experiment) if depth is None else depth
     depth0 = float(depth["depth_m"].iloc[0])
     centre, half_width, sp = onset, max(3.0, 0.25 * (t_video[-1] - t_video[0])), None
     if method in ("speed", "auto"):

@@ -812,7 +812,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     RuntimeError
         The vehicle was not found in any frame.
     """
-    from odin_id.runs import read_depth, read_experiment
+    from odin_id.runs import read_depth, read_experiment, read_thrusters
     from video.calibration import fit_surface_homography
     from video.clock import estimate_video_start
 
@@ -901,9 +901,11 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         if params is None:                 # once, not per pass
             from odin_id.params import load_params
             params = load_params(exp.params_path)
+        thrusters = read_thrusters(exp)    # once, not per pass
         for _ in range(4):                 # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
-            est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near)
+            est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near,
+                                       thrusters=thrusters, depth=depth)
             if "speed_offset_s" in est.details:     # later passes: the speed peak is searched within 1 s of it
                 near = (est.details["speed_offset_s"], 1.0)
             if not est.success or est.method == "onset":
@@ -1305,21 +1307,15 @@ def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samp
     return g
 
 
-HEADING_FITS = {
-    "position": "the yaw whose predicted stripe centroid lies nearest the measured one (pixels)",
-    "direction": "the yaw whose predicted centroid lies in the measured direction from the hull top's image",
-}
-
-
 def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radius_m=SPHERE_RADIUS_M,
-                 polar_deg=45.0, n_grid=72, tilt_rad=None, fit="position", return_sensitivity=False):
+                 polar_deg=45.0, n_grid=72, tilt_rad=None, return_sensitivity=False):
     """Pool-frame heading [rad] from the image of ODIN's heading stripe.
 
     The stripe runs on the hull from the top towards the front (body +x). For each trial yaw, the centroid
     of its part seen along the refracted line of sight at the frame's roll and pitch
     (:func:`_stripe_centroid`) is projected through refraction and the homography; the heading is the
-    yaw whose direction from the image of the hull's top matches the measured centroid's (grid of
-    `n_grid`, then refined by a parabola). `polar_deg` (the level hull point used by earlier versions) is
+    yaw whose predicted centroid lies nearest the measured one in pixels (grid of `n_grid`, then refined
+    by a parabola). `polar_deg` (the level hull point used by earlier versions) is
     only the fallback where no stripe point would be visible.
 
     Parameters
@@ -1335,9 +1331,6 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
         the stripe's visible part at that attitude (:func:`_stripe_centroid`) instead of the level hull
         point at `polar_deg`: a pitch of tens of degrees otherwise turns the measured direction by tens of
         degrees.
-
-    fit : str, default "position"
-        One of HEADING_FITS.
     return_sensitivity : bool, default False
         Also return how far the predicted centroid moves per radian of yaw at the solution [px/rad]: the
         heading's observability (a centroid error e [px] is a heading error of about e / sensitivity). It
@@ -1348,15 +1341,12 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
     -------
     ndarray (n,) [rad], NaN where there is no marker (and the sensitivity (n,) [px/rad] if asked).
     """
-    if fit not in HEADING_FITS:
-        raise ValueError(f"unknown heading fit {fit!r}; valid: {', '.join(HEADING_FITS)}")
     n = len(xy)
     out = np.full(n, np.nan)
     m = np.all(np.isfinite(xy), axis=1) & np.all(np.isfinite(marker_px), axis=1) & np.isfinite(depth_m)
     if not m.any():
         return out
     c = np.column_stack([xy[m], depth_m[m]])
-    top = project_hull_points(c - [0, 0, radius_m], homography, camera, n_water)
     psi = np.arange(n_grid) * (2 * np.pi / n_grid)
     from video.calibration import surface_crossing
 
@@ -1375,12 +1365,7 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
     P[:, 2] = np.maximum(P[:, 2], 0.0)
     img = project_hull_points(P, homography, camera, n_water).reshape(-1, n_grid, 2)
     meas = marker_px[m]
-    if fit == "position":
-        cost = np.sum((img - meas[:, None, :]) ** 2, axis=2)
-    else:
-        a_model = np.arctan2(img[..., 1] - top[:, None, 1], img[..., 0] - top[:, None, 0])
-        a_meas = np.arctan2(meas[:, 1] - top[:, 1], meas[:, 0] - top[:, 0])
-        cost = np.angle(np.exp(1j * (a_model - a_meas[:, None]))) ** 2
+    cost = np.sum((img - meas[:, None, :]) ** 2, axis=2)
     k = np.argmin(cost, axis=1)
     rows = np.arange(len(k))
     c0, c1, c2 = cost[rows, (k - 1) % n_grid], cost[rows, k], cost[rows, (k + 1) % n_grid]
