@@ -120,6 +120,11 @@ class FusionNoise:
     estimate_noise: bool = False
     estimate_axes: str = ",".join(AXES)
 
+    @property
+    def estimated_axes(self):
+        """The axis names of `estimate_axes`, in its order."""
+        return [a.strip() for a in self.estimate_axes.split(",") if a.strip()]
+
     def __post_init__(self):
         for f in fields(self):
             v = getattr(self, f.name)
@@ -128,7 +133,7 @@ class FusionNoise:
                     raise ValueError(f"fusion `estimate_noise` must be true or false, got {v!r}")
                 continue
             if f.name == "estimate_axes":
-                names = [a.strip() for a in str(v).split(",") if a.strip()] if isinstance(v, str) else None
+                names = self.estimated_axes if isinstance(v, str) else None
                 if not names or any(a not in AXES for a in names):
                     raise ValueError(f"fusion `estimate_axes` must be comma-separated axis names from "
                                      f"{', '.join(AXES)}, got {v!r}")
@@ -409,7 +414,7 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
 
         def spinning(tt):
             return np.interp(tt, *ti_lim) > 0.5
-        which = [AXES.index(a.strip()) for a in noise.estimate_axes.split(",") if a.strip()]
+        which = [AXES.index(a) for a in noise.estimated_axes]
         est = _estimate([c for c in chans if c[0] in which], jerk, noise.gate_sigma, noise.gate_reopen,
                         t_range=(t0, t1), regimes={5: spinning})
         if not est.success:
