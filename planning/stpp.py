@@ -29,6 +29,7 @@ within ``check_tol``.
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import time
@@ -654,6 +655,8 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
         raise ValueError(f"`ramp_s` must be >= 0 [s], got {ramp_s}")
     if int(starts) < 1:
         raise ValueError(f"`starts` must be >= 1, got {starts}")
+    if workers is not None and int(workers) < 1:
+        raise ValueError(f"`workers` must be >= 1, got {workers}")
     if not (np.isfinite(energy_weight) and energy_weight >= 0):
         raise ValueError(f"`energy_weight` must be >= 0, got {energy_weight}")
     start, target = check_request(params, start, target, state_lower, state_upper)
@@ -743,10 +746,7 @@ def _worker_count(workers, n):
     if workers is None:
         can_fork = "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
         workers = min(2 if can_fork else 1, os.cpu_count() or 1)
-    workers = int(workers)
-    if workers < 1:
-        raise ValueError(f"`workers` must be >= 1, got {workers}")
-    return min(workers, n)
+    return min(int(workers), n)
 
 
 def _solve_starts(tr, guesses, start, target, workers, progress, desc):
@@ -772,17 +772,13 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
             except (OSError, ValueError, AssertionError) as exc:     # no fork, no semaphores, a daemon
                 if workers is not None:
                     raise RuntimeError(f"STPP: cannot start {nw} worker processes ({exc}); use workers=1") from exc
-        if pool is None:                       # in this process (the default falls back to it)
+        # in this process when there is no pool (the default falls back to it)
+        solved = map(_solve_start, range(n)) if pool is None else pool.imap(_solve_start, range(n))
+        with pool or contextlib.nullcontext():
             out = []
-            for j in range(n):
-                out.append(_solve_start(j))
+            for r in solved:
+                out.append(r)
                 bar is not None and bar.update()
-        else:
-            with pool:
-                out = []
-                for r in pool.imap(_solve_start, range(n)):
-                    out.append(r)
-                    bar is not None and bar.update()
     finally:
         _WORK = None
         if bar is not None:
