@@ -14,9 +14,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
-import shlex
-import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
@@ -33,16 +30,13 @@ STPP segment Jacobian: 1.20 vs 1.19 ms per 25 segments) and compiles several tim
 
 def _compile(source, output):
     """Compile one C file into a shared library with $CC (or gcc/cc); False if there is none or it fails."""
-    cc = shlex.split(os.environ["CC"]) if os.environ.get("CC") else \
-        [shutil.which(n) for n in ("gcc", "cc") if shutil.which(n)][:1]
-    if not cc:
-        return False
+    from odin_id.fmu.export import FmuBuildError, compile_binary   # the one compiler invocation
+
     try:
-        proc = subprocess.run([*cc, *_CFLAGS, "-o", str(output), str(source), "-lm"], capture_output=True,
-                              timeout=900)
-    except (OSError, subprocess.TimeoutExpired):
+        compile_binary(Path(source).parent, [Path(source).name], output, cflags=_CFLAGS, timeout_s=900)
+    except FmuBuildError:
         return False
-    return proc.returncode == 0 and Path(output).is_file()
+    return True
 
 
 @functools.lru_cache(maxsize=None)

@@ -101,24 +101,26 @@ def _compiler(cc):
     raise FmuBuildError("no C compiler found: install gcc, or name one with --cc or the CC environment variable")
 
 
-def compile_binary(folder, sources, output, cc=None):
+def compile_binary(folder, sources, output, cc=None, cflags=_CFLAGS, timeout_s=300):
     """Compile `sources` (in `folder`) into the shared library `output`; return the command line.
+
+    Also compiles ``planning.codegen``'s CasADi functions (its own `cflags`, a longer `timeout_s` [s]).
 
     Raises
     ------
     FmuBuildError
         If the compiler is missing or fails (``compiler_output`` has its messages).
     """
-    cmd = [*_compiler(cc), *_CFLAGS, "-I", str(folder), "-o", str(output), *[str(Path(folder) / s) for s in sources],
+    cmd = [*_compiler(cc), *cflags, "-I", str(folder), "-o", str(output), *[str(Path(folder) / s) for s in sources],
            "-lm"]
     text = shlex.join(cmd)
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     except FileNotFoundError:
         raise FmuBuildError(f"C compiler {cmd[0]!r} not found: install gcc, or name one with --cc or the CC "
                             "environment variable") from None
     except subprocess.TimeoutExpired:
-        raise FmuBuildError(f"C compiler {cmd[0]!r} did not finish within 300 s") from None
+        raise FmuBuildError(f"C compiler {cmd[0]!r} did not finish within {timeout_s:g} s") from None
     out = (proc.stderr + proc.stdout).strip()
     if proc.returncode != 0 or not Path(output).is_file():
         raise FmuBuildError(f"C compiler {cmd[0]!r} failed (exit status {proc.returncode}); no FMU was written. "
