@@ -23,6 +23,9 @@ Duplicated log lines: vehicle logs occasionally repeat a line. The log readers (
 column equal) and report how many in ``df.attrs["dropped_duplicates"]``; two rows with the same
 ``t_s`` but different values are refused (time must be strictly increasing). Missing lines (gaps)
 are left as they are. :func:`read_log_csv` itself stays strict.
+
+pandas is imported by the functions that use it, not with this module: importing it takes about 0.3 s,
+and ``odin track`` reads experiment.toml and starts decoding the video before it reads a log.
 """
 from __future__ import annotations
 
@@ -33,7 +36,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import tomli_w
 
 from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir
@@ -72,6 +74,8 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False):
         Naming the file and what is wrong: missing file, missing column, non-numeric or NaN
         values, time going backwards.
     """
+    import pandas as pd
+
     try:
         df = pd.read_csv(path)
     except FileNotFoundError:
@@ -107,6 +111,8 @@ def write_csv(df, path, float_format="%.9g"):
 
 def trajectory_frame(t, x):
     """DataFrame with the truth.csv columns from times (n,) and states (n, 12)."""
+    import pandas as pd
+
     data = np.column_stack([np.asarray(t, float), np.asarray(x, float)])
     return pd.DataFrame(data, columns=list(TRUTH_COLUMNS))
 
@@ -440,6 +446,8 @@ def _experiment(run):
 
 
 def _read_run_log(run, key, columns):
+    import pandas as pd
+
     exp = _experiment(run)
     path = exp.log_paths[key]
     if not path.is_file():

@@ -26,6 +26,7 @@ Stages
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import sys
@@ -35,7 +36,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pandas as pd
 
 from video.detect import (CHANNELS, BackgroundModel, DetectorSettings, background_model, clean_background, find_candidates,
                           find_resting_vehicle, marker_centroid, marker_response, measure_sphere, SphereDetection,
@@ -498,21 +498,21 @@ def sphere_radius_px(homography, camera_position, depth_m, matrix=None, distorti
     Returns a function (u, v) -> radius: the sphere's radius over the surface's metres per pixel in the
     direction that is not foreshortened, shrunk by L / (L + d / n) for a centre at depth d seen along a
     slant range L (paraxial apparent depth). Good to about 10 %; the tracker then follows the measured
-    radius.
+    radius. (A partial of a module function: it can be sent to a forked tracking process.)
     """
+    return functools.partial(_sphere_radius_at, homography, np.asarray(camera_position, float), float(depth_m),
+                             matrix, distortion, radius_m, n_water)
+
+
+def _sphere_radius_at(homography, cam, depth_m, matrix, distortion, radius_m, n_water, u, v):
     from video.calibration import pixels_to_surface
 
-    cam = np.asarray(camera_position, float)
-
-    def radius(u, v):
-        p = np.array([[u, v], [u + 1.0, v], [u, v + 1.0]])
-        s = pixels_to_surface(p, homography, matrix, distortion)
-        J = np.column_stack([s[1] - s[0], s[2] - s[0]])
-        m = float(np.linalg.svd(J, compute_uv=False)[-1])
-        L = float(np.hypot(np.hypot(*(s[0] - cam[:2])), cam[2]))
-        return radius_m / max(m, 1e-9) * L / (L + depth_m / n_water)
-
-    return radius
+    p = np.array([[u, v], [u + 1.0, v], [u, v + 1.0]])
+    s = pixels_to_surface(p, homography, matrix, distortion)
+    J = np.column_stack([s[1] - s[0], s[2] - s[0]])
+    m = float(np.linalg.svd(J, compute_uv=False)[-1])
+    L = float(np.hypot(np.hypot(*(s[0] - cam[:2])), cam[2]))
+    return radius_m / max(m, 1e-9) * L / (L + depth_m / n_water)
 
 
 def _segment_bounds(n_expected, fps, segments, min_s=5.0):
@@ -555,21 +555,22 @@ class _SharedCount:
 
 class _SegmentWorker:
     """A part of the video tracked in a forked process: its reader starts decoding at once, the tracking
-    when the parent sends the background (:meth:`send`); :meth:`result` gives the PixelTrack and the
-    digests of its first and extra last frame (for the junction check), or raises the part's error."""
+    when the parent sends the background and the radius prior (:meth:`send`); :meth:`result` gives the
+    PixelTrack and the digests of its first and extra last frame (for the junction check), or raises the
+    part's error."""
 
-    def __init__(self, ctx, path, b0, b1, q_size, threads, radius_at, fps, settings):
+    def __init__(self, ctx, path, b0, b1, q_size, threads, fps, settings):
         self._conn, child = ctx.Pipe()
         self.count = ctx.Value("q", 0, lock=False)
         self.proc = ctx.Process(target=_segment_worker, daemon=True,
-                                args=(child, self.count, path, b0, b1, q_size, threads, radius_at, fps, settings))
+                                args=(child, self.count, path, b0, b1, q_size, threads, fps, settings))
         self.proc.start()
         child.close()
         self._sent = False
 
-    def send(self, bg, mask, hints):
+    def send(self, bg, mask, hints, radius_at):
         light = BackgroundModel(bg.median, bg.spread, bg.samples[:0], bg.sample_frames, bg.noise_floor)
-        self._conn.send((light, mask, hints))
+        self._conn.send((light, mask, hints, radius_at))
         self._sent = True
 
     def result(self):
@@ -596,16 +597,22 @@ class _SegmentWorker:
         self._conn.close()
 
 
-def _segment_worker(conn, count, path, b0, b1, q_size, threads, radius_at, fps, settings):
+def _part_reader(path, b0, b1, q_size, threads=None, nice=0, seek=True, extra=1):
+    """The reader (not started) of the video's part [b0, b1) (b1 None: to the end), and of `extra` frames
+    after it: the first frame of the next part, decoded by both parts' readers for the junction check."""
+    return VideoFrames(path, queue_size=q_size, start_frame=b0, count=None if b1 is None else b1 - b0 + extra,
+                       seek=seek, threads=threads, nice=nice)
+
+
+def _segment_worker(conn, count, path, b0, b1, q_size, threads, fps, settings):
     """The forked process of a _SegmentWorker."""
     reader = None
     try:
-        reader = VideoFrames(path, queue_size=q_size, start_frame=b0, count=None if b1 is None else b1 - b0 + 1,
-                             threads=threads, nice=settings.decoder_nice).start()
+        reader = _part_reader(path, b0, b1, q_size, threads, settings.decoder_nice).start()
         msg = conn.recv()
         if msg is None:
             return
-        bg, mask, hints = msg
+        bg, mask, hints, radius_at = msg
         tail, head = [], []
         frames = reader if b1 is None else _take(reader, b1 - b0, tail)
         px = track_pixels(_peek_first(frames, head), 0, bg, radius_at, fps=fps, settings=settings,
@@ -643,7 +650,7 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
         return track_pixels(readers[0], 0, bg, radius_at, **kw)
     workers = list(workers)
     for w in workers:
-        w.send(bg, kw["mask"], kw["hints"])
+        w.send(bg, kw["mask"], kw["hints"], radius_at)
     local = list(range(len(bounds) - len(workers)))
     results = [None] * len(bounds)
     tails, heads = [[] for _ in bounds], [[] for _ in bounds]
@@ -682,7 +689,7 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
         ok = tails[i - 1] is not None and tails[i - 1] == heads[i]
         if not ok and results[i - 1].n_frames == bounds[i][0] - bounds[i - 1][0]:
             b0, b1 = bounds[i]
-            again = VideoFrames(path, q_size, start_frame=b0, count=None if b1 is None else b1 - b0, seek=False)
+            again = _part_reader(path, b0, b1, q_size, seek=False, extra=0)
             results[i] = track_pixels(again, 0, bg, radius_at, **{**kw, "progress": False})
         elif not ok:                             # the previous segment ended early (a truncated video)
             results = results[:i]
@@ -703,13 +710,13 @@ def _join_tracks(parts):
                       marker_response=sum((list(p.marker_response or [None] * p.n_frames) for p in parts), []))
 
 
-def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall):
+def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, clock_marks):
     """The background of a run's video, cleaned of the vehicle wherever it was found in the samples.
 
     The samples are keyframes spread over the video (:func:`video.frames.sample_frames`: one seek and
     about one decode each), read while the tracking's readers have begun decoding.
-    Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, time marks)."""
-    clock_marks = {"open": time.perf_counter() - t_wall}
+    Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, homography); the
+    stages' ends [s from `t_wall`] are added to `clock_marks`."""
     frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
     clock_marks["samples"] = time.perf_counter() - t_wall
     if len(frames_s) < 3:
@@ -738,7 +745,7 @@ def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall):
             veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
     if np.isfinite(rad).any():
         bg = clean_background(bg, veh, np.where(np.isfinite(rad), rad, np.nanmedian(rad)))
-    return bg, idx_s, resting, hints, mask, clock_marks, hom
+    return bg, idx_s, resting, hints, mask, hom
 
 
 def snap_markings(frames, cam, hom, accept_ratio=0.8):
@@ -830,17 +837,14 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         hom = fit_surface_homography(cam.points_pixel, cam.points_pool, cam.matrix, cam.distortion)
     except ValueError as exc:
         raise ValueError(f"{exp.experiment_path}: [camera] points: {exc}") from None
-    depth = read_depth(exp)
     n_water = exp.pool.refractive_index
     info_v = probe_video(exp.video_path, exp.video_fps)
     fps = info_v.fps
     n_expected = info_v.frame_count if info_v.frame_count > 0 else None
 
-    d_med = float(np.median(depth["depth_m"]))
-    radius_at = sphere_radius_px(hom, cam.position_m, d_med, cam.matrix, cam.distortion, n_water=n_water)
-
-    # decoding for the tracking starts now, in parallel with the set-up (bounded read-ahead), in segments
-    # decoded and tracked in parallel (each by its own decoder)
+    # decoding for the tracking starts now, in parallel with the rest of the set-up (reading the logs,
+    # the background; bounded read-ahead), in segments decoded and tracked in parallel (each by its own
+    # decoder; the parts after the first in forked processes, which get the background when it is ready)
     frame_mb = info_v.width * info_v.height * 1.5 / 1e6          # decoded 4:2:0 planes
     bounds = _segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
     q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
@@ -850,15 +854,19 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     bar = None
     try:
         if ctx is not None:                     # forked before any thread of this call starts
-            workers = [_SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, radius_at, fps, st)
+            workers = [_SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, fps, st)
                        for b0, b1 in bounds[1:]]
-        readers = [VideoFrames(exp.video_path, queue_size=q_size, start_frame=b0,
-                               count=None if b1 is None else b1 - b0 + 1, threads=threads, nice=st.decoder_nice)
+        readers = [_part_reader(exp.video_path, b0, b1, q_size, threads, st.decoder_nice)
                    for b0, b1 in bounds[:len(bounds) - len(workers)]]
         for r in readers:
             r.start()
-        bg, idx_s, resting, hints, mask, clock_marks, hom = _setup_background(exp, info_v, n_expected, hom, cam, radius_at,
-                                                                         st, t_wall)
+        clock_marks = {"decoding": time.perf_counter() - t_wall}
+        depth = read_depth(exp)
+        d_med = float(np.median(depth["depth_m"]))
+        radius_at = sphere_radius_px(hom, cam.position_m, d_med, cam.matrix, cam.distortion, n_water=n_water)
+        clock_marks["depth_log"] = time.perf_counter() - t_wall
+        bg, idx_s, resting, hints, mask, hom = _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st,
+                                                                 t_wall, clock_marks)
         t_setup = time.perf_counter() - t_wall
         clock_marks["cleaned"] = t_setup
         if progress:
@@ -948,6 +956,8 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     weak |= heading_outliers(np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg)
     heading[weak] = np.nan
     hconf[weak] = 0.0
+
+    import pandas as pd
 
     df = pd.DataFrame({"t_s": t_vehicle, "frame": np.arange(n), "u_px": px.u_px, "v_px": px.v_px,
                        "x_m": xy[:, 0], "y_m": xy[:, 1], "heading_rad": heading,
