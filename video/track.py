@@ -230,26 +230,42 @@ class TrackResult:
 # -- the pixel tracker --------------------------------------------------------------------------------
 
 class _CVKalman:
-    """Constant-velocity Kalman filter on the image centre (state u, v, du, dv; one step = one frame)."""
+    """Constant-velocity Kalman filter on the image centre (state u, v, du, dv; one step = one frame).
+
+    The two image axes are independent (the covariance starts diagonal and the motion model, the process
+    and the measurement noise do not couple them), so each is a two-state filter, position and velocity,
+    written out in floats (the 4x4 matrix products cost more than the arithmetic).
+    """
 
     def __init__(self, u, v, accel_px, meas_px):
-        self.x = np.array([u, v, 0.0, 0.0])
-        self.P = np.diag([meas_px ** 2, meas_px ** 2, 4.0, 4.0])
-        q = accel_px ** 2
-        self.Q = q * np.array([[0.25, 0, 0.5, 0], [0, 0.25, 0, 0.5], [0.5, 0, 1, 0], [0, 0.5, 0, 1]])
-        self.R = np.eye(2) * meas_px ** 2
-        self.F = np.array([[1.0, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]])
+        self.x = [float(u), 0.0, float(v), 0.0]              # u, du, v, dv
+        r = meas_px ** 2
+        self.P = [[r, 0.0, 4.0], [r, 0.0, 4.0]]              # per axis: var(pos), cov(pos, vel), var(vel)
+        self.q = accel_px ** 2                               # white acceleration: Q = q [[1/4, 1/2], [1/2, 1]]
+        self.r = r
 
     def predict(self):
-        self.x = self.F @ self.x
-        self.P = self.F @ self.P @ self.F.T + self.Q
-        return self.x[:2].copy(), self.P[:2, :2] + self.R
+        """One frame ahead; returns the predicted centre (u, v) and its innovation variances (s_u, s_v)."""
+        q = self.q
+        x = self.x
+        x[0] += x[1]
+        x[2] += x[3]
+        for P in self.P:
+            a, b, c = P
+            P[0] = a + 2.0 * b + c + 0.25 * q
+            P[1] = b + c + 0.5 * q
+            P[2] = c + q
+        return x[0], x[2], self.P[0][0] + self.r, self.P[1][0] + self.r
 
     def update(self, z):
-        S = self.P[:2, :2] + self.R
-        K = self.P[:, :2] @ np.linalg.inv(S)
-        self.x = self.x + K @ (np.asarray(z) - self.x[:2])
-        self.P = self.P - K @ self.P[:2, :]
+        for i, P in enumerate(self.P):
+            a, b, c = P
+            s = a + self.r
+            k1, k2 = a / s, b / s
+            e = z[i] - self.x[2 * i]
+            self.x[2 * i] += k1 * e
+            self.x[2 * i + 1] += k2 * e
+            P[0], P[1], P[2] = a - k1 * a, b - k1 * b, c - k2 * b
         return self
 
 
@@ -331,8 +347,8 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
             det = None
             gcrop = None              # grey of the crop (full-frame pixel (ox, oy) first), once converted
             if kf is not None:
-                (pu, pv), S = kf.predict()
-                sig = math.sqrt(max(np.linalg.eigvalsh(S)[-1], 1e-6))
+                pu, pv, su, sv = kf.predict()
+                sig = math.sqrt(max(su, sv, 1e-6))
                 r0 = r_est
                 gate = max(st.gate_sigma * sig, 0.15 * r0, 1.5)
                 cols["pu"][k], cols["pv"][k], cols["gate"][k] = pu, pv, gate
@@ -363,9 +379,9 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                     chan_crop = vehicle_channel(crop, st.channel)
                     d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy))
                 if d.success:
-                    innov = np.array([d.u_px - pu, d.v_px - pv])
-                    m2 = float(innov @ np.linalg.solve(S, innov))
-                    if m2 <= st.gate_sigma ** 2 or math.hypot(*innov) <= max(0.15 * r0, 1.5):
+                    du, dv = d.u_px - pu, d.v_px - pv
+                    m2 = du * du / su + dv * dv / sv          # the innovation's Mahalanobis distance squared
+                    if m2 <= st.gate_sigma ** 2 or math.hypot(du, dv) <= max(0.15 * r0, 1.5):
                         det = d
                         if refine and chan_crop is not None:
                             det = _refine_luma(gcrop, ox, oy, bg, d, refine_st)
