@@ -81,3 +81,15 @@ def test_glare_only_frames_give_no_track(clips):
     assert px.lost.all()
     assert px.tracked_fraction == 0.0
     assert np.all(px.confidence == 0)
+
+
+def test_marker_responses_only_when_asked(clips):
+    """Without the marker responses (a run without an IMU log) the track and the marker are the same."""
+    plain = clips[0]
+    bg = background(plain)
+    kept = track_pixels(iter(plain), N, bg, 9.0, fps=FPS)
+    light = track_pixels(iter(plain), N, bg, 9.0, fps=FPS, marker_responses=False)
+    assert light.marker_response is None
+    assert len(kept.marker_response) == N and all(r is not None for r in kept.marker_response)
+    for name in ("u_px", "v_px", "radius_px", "marker_u_px", "marker_v_px", "marker_confidence"):
+        np.testing.assert_array_equal(getattr(light, name), getattr(kept, name))

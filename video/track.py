@@ -270,7 +270,7 @@ class _CVKalman:
 
 
 def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progress=False, desc="track", mask=None,
-                 hints=()):
+                 hints=(), marker_responses=True):
     """Track the sphere through grey frames.
 
     Parameters
@@ -291,12 +291,16 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
         Where the vehicle can be (the water); acquisition looks nowhere else.
     hints : sequence of (u, v)
         Places tried first when acquiring (e.g. where a resting vehicle was found in the background).
+    marker_responses : bool, default True
+        Keep each frame's heading-marker response (:attr:`PixelTrack.marker_response`, ~4 KB a frame), which
+        ``track_run`` re-reads at the IMU's tilt; False: None (a run without an IMU log).
 
     Returns
     -------
     PixelTrack
     """
-    steps = _track_steps(frames, n_frames, bg, radius_px, fps, settings, progress, desc, mask, hints)
+    steps = _track_steps(frames, n_frames, bg, radius_px, fps, settings, progress, desc, mask, hints,
+                         marker_responses)
     while True:
         try:
             next(steps)
@@ -305,7 +309,7 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
 
 
 def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progress=False, desc="track", mask=None,
-                 hints=()):
+                 hints=(), marker_responses=True):
     """:func:`track_pixels` as a generator: yields after each frame, returns the PixelTrack (several
     segments are tracked in one thread by stepping their generators in turn)."""
     st = settings or TrackerSettings()
@@ -430,7 +434,8 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                     mk = marker_centroid(*resp, det)
                     cols["ma"][k], cols["mc"][k], cols["mu"][k], cols["mv"][k] = (mk.angle_rad, mk.confidence,
                                                                                   mk.u_px, mk.v_px)
-                    responses[k] = (resp[0].astype(np.float16), resp[1], resp[2])
+                    if marker_responses:
+                        responses[k] = (resp[0].astype(np.float16), resp[1], resp[2])
             if bar is not None:
                 bar.update(1)
             yield k
@@ -446,7 +451,7 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     for key in ("conf", "mc"):
         out[key][lost] = 0.0
         out[key] = np.nan_to_num(out[key])
-    responses = [None if lost[k] else responses.get(k) for k in range(len(lost))]
+    responses = [None if lost[k] else responses.get(k) for k in range(len(lost))] if marker_responses else None
     return PixelTrack(out["u"], out["v"], out["r"], out["conf"], lost, out["ma"], out["mc"],
                       out["pu"], out["pv"], out["gate"], acquisitions, out["mu"], out["mv"], responses)
 
@@ -584,9 +589,11 @@ class _SegmentWorker:
         child.close()
         self._sent = False
 
-    def send(self, bg, mask, hints, radius_at):
+    def send(self, bg, radius_at, **track_kw):
+        """Start the tracking: the background, the radius prior and track_pixels' `mask`, `hints` and
+        `marker_responses`."""
         light = BackgroundModel(bg.median, bg.spread, bg.samples[:0], bg.sample_frames, bg.noise_floor)
-        self._conn.send((light, mask, hints, radius_at))
+        self._conn.send((light, radius_at, track_kw))
         self._sent = True
 
     def result(self):
@@ -628,11 +635,11 @@ def _segment_worker(conn, count, path, b0, b1, q_size, threads, fps, settings):
         msg = conn.recv()
         if msg is None:
             return
-        bg, mask, hints, radius_at = msg
+        bg, radius_at, track_kw = msg
         tail, head = [], []
         frames = reader if b1 is None else _take(reader, b1 - b0, tail)
         px = track_pixels(_peek_first(frames, head), 0, bg, radius_at, fps=fps, settings=settings,
-                          progress=_SharedCount(count), mask=mask, hints=hints)
+                          progress=_SharedCount(count), **track_kw)
         conn.send(("ok", px, frame_digest(head[0]) if head else None, frame_digest(tail[0]) if tail else None))
     except BaseException as exc:                # handed to the parent, which raises it
         conn.send(("error", type(exc).__name__, str(exc)))
@@ -666,7 +673,7 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
         return track_pixels(readers[0], 0, bg, radius_at, **kw)
     workers = list(workers)
     for w in workers:
-        w.send(bg, kw["mask"], kw["hints"], radius_at)
+        w.send(bg, radius_at, mask=kw["mask"], hints=kw["hints"], marker_responses=kw["marker_responses"])
     local = list(range(len(bounds) - len(workers)))
     results = [None] * len(bounds)
     tails, heads = [[] for _ in bounds], [[] for _ in bounds]
@@ -723,7 +730,8 @@ def _join_tracks(parts):
     return PixelTrack(**arrays, acquisitions=sum(p.acquisitions for p in parts),
                       marker_u_px=np.concatenate([p.marker_u_px for p in parts]),
                       marker_v_px=np.concatenate([p.marker_v_px for p in parts]),
-                      marker_response=sum((list(p.marker_response or [None] * p.n_frames) for p in parts), []))
+                      marker_response=None if all(p.marker_response is None for p in parts) else
+                      [r for p in parts for r in (p.marker_response or [None] * p.n_frames)])
 
 
 def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, clock_marks):
@@ -889,7 +897,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
             from tqdm import tqdm
             bar = tqdm(total=n_expected or None, unit="frame", desc=f"track {exp.run_dir.name}", file=sys.stderr,
                        dynamic_ncols=True, mininterval=0.5)
-        kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints)
+        # the marker responses are re-read at the IMU's tilt (tilt_marker): not kept for a run without one
+        kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints,
+                  marker_responses=exp.log_paths["imu"].is_file())
         px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw, workers)
     finally:
         for r in readers:
