@@ -191,7 +191,7 @@ def _fit_residual(tau, t_video, z, tm, zm, lo, hi, min_cover=0.8):
     m = (tv >= lo) & (tv <= hi)
     if m.sum() < 10 or (tv[m][-1] - tv[m][0]) < min_cover * (hi - lo):
         return np.inf, None
-    zp = np.interp(tv[m], tm, zm.real) + 1j * np.interp(tv[m], tm, zm.imag)
+    zp = np.interp(tv[m], tm, zm)
     zt = z[m]
     A = np.column_stack([zp, np.ones_like(zp)])
     coef, *_ = np.linalg.lstsq(A, zt, rcond=None)
@@ -203,7 +203,8 @@ def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
     """:func:`_fit_residual`'s RMS residual [m] at many offsets at once (closed-form complex least squares).
 
     The same numbers as the one-offset version (inf where the tracked frames cover too little of the
-    window), as masked sums over `block` offsets at a time.
+    window), as masked sums over `block` offsets at a time, each over the frames (`t_video` ascending)
+    that one of its offsets puts in the window.
     """
     taus = np.asarray(taus, float)
     out = np.full(len(taus), np.inf)
@@ -211,7 +212,12 @@ def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
     z0 = z.mean() if z.size else 0.0
     zt = z - z0                                              # centred: no cancellation in the sums
     for i0 in range(0, len(taus), block):
-        tv = taus[i0:i0 + block, None] + t_video[None, :]
+        tb = taus[i0:i0 + block]
+        k0, k1 = np.searchsorted(t_video, lo - tb.max() - 1e-6), np.searchsorted(t_video, hi - tb.min() + 1e-6, "right")
+        if k1 - k0 < 10:
+            continue
+        near = slice(k0, k1)
+        tv = tb[:, None] + t_video[None, near]
         m = (tv >= lo) & (tv <= hi)
         cnt = m.sum(axis=1)
         has = cnt > 0
@@ -221,8 +227,8 @@ def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
         if not ok.any():
             continue
         tv, m, cnt = tv[ok], m[ok].astype(float), cnt[ok].astype(float)
-        zp = (np.interp(tv, tm, zm.real) + 1j * np.interp(tv, tm, zm.imag)) * m
-        zq = zt[None, :] * m
+        zp = np.interp(tv, tm, zm) * m
+        zq = zt[None, near] * m
         sp, st = zp.sum(axis=1), zq.sum(axis=1)
         spp = (zp.real ** 2 + zp.imag ** 2).sum(axis=1)
         spt = (np.conj(zp) * zq).sum(axis=1)
@@ -270,43 +276,94 @@ def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap, block=256
     """Normalised cross-correlation of track speed with model speed at each trial offset (NaN: too little overlap).
 
     At offset tau the frames that are valid and whose vehicle time tau + t lies inside the model's span
-    take part; both series lose their mean over those frames. Evaluated for `block` offsets at a time as
-    masked sums (the same numbers as one offset at a time).
+    take part; both series lose their mean over those frames. On a grid of the frame interval over
+    uniform frames (speed_offset's coarse search) the sums are 1-D correlations (:func:`_lattice_sums`),
+    on any other grid masked sums over `block` offsets at a time (:func:`_masked_sums`): the same numbers
+    either way.
     """
     tau_grid = np.asarray(tau_grid, float)
-    out = np.full(len(tau_grid), np.nan)
     a = np.where(valid, s_track, 0.0)
+    sums = _lattice_sums(tau_grid, t_video, a, valid, tm, sm)
+    n, sa, saa, sb, sbb, sab = _masked_sums(tau_grid, t_video, a, valid, tm, sm, block) if sums is None else sums
+    with np.errstate(invalid="ignore", divide="ignore"):
+        saa = saa - sa * sa / n
+        sbb = sbb - sb * sb / n
+        sab = sab - sa * sb / n
+        c = sab / np.sqrt(saa * sbb)
+    c[(n < min_overlap) | ~(saa * sbb > 0)] = np.nan
+    return c
+
+
+def _masked_sums(tau_grid, t_video, a, valid, tm, sm, block=256):
+    """:func:`_speed_ncc`'s sums (n, sum a, sum a^2, sum b, sum b^2, sum a b) at each trial offset, as masked
+    sums over (offsets x frames) arrays `block` offsets at a time (`a`: the track speed, 0 at invalid frames;
+    b: the model speed at the frame's vehicle time)."""
+    out = np.empty((6, len(tau_grid)))
     for i0 in range(0, len(tau_grid), block):
         x = tau_grid[i0:i0 + block, None] + t_video[None, :]
         m = (valid[None, :] & (x >= tm[0]) & (x <= tm[-1])).astype(float)
-        n = m.sum(axis=1)
         b = np.interp(x, tm, sm) * m
         am = m * a
-        sa, sb = am.sum(axis=1), b.sum(axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            saa = (am * a).sum(axis=1) - sa * sa / n
-            sbb = (b * b).sum(axis=1) - sb * sb / n
-            sab = (am * b).sum(axis=1) - sa * sb / n
-            c = sab / np.sqrt(saa * sbb)
-        c[(n < min_overlap) | ~(saa * sbb > 0)] = np.nan
-        out[i0:i0 + block] = c
+        out[:, i0:i0 + block] = (m.sum(axis=1), am.sum(axis=1), (am * a).sum(axis=1), b.sum(axis=1),
+                                 (b * b).sum(axis=1), (am * b).sum(axis=1))
+    return out
+
+
+def _lattice_sums(tau_grid, t_video, a, valid, tm, sm, rtol=1e-6):
+    """:func:`_masked_sums` as six 1-D correlations when the trial offsets and the frame times are uniform with
+    one step h (to `rtol` h; else None).
+
+    Offset l and frame k put the frame at the lattice time X_(l+k) = tau_0 + t_0 + (l + k) h: with I_j = 1
+    where X_j is inside the model's span and B_j = I_j sm(X_j), n_l = sum_k valid_k I_(l+k), sum a =
+    sum_k a_k I_(l+k), sum b = sum_k valid_k B_(l+k), and so on. A lattice time within 4 rtol h of the span's
+    ends (a frame exactly on the first model sample, common on the coarse grid) is left out of the
+    correlations and its (offset, frame) pairs are taken one by one as :func:`_masked_sums` takes them, so
+    that the same frames take part as there, to the last rounding.
+    """
+    L, n = len(tau_grid), len(t_video)
+    if L < 2 or n < 2:
+        return None
+    h = (t_video[-1] - t_video[0]) / (n - 1)
+    if not (h > 0 and np.max(np.abs(t_video - (t_video[0] + h * np.arange(n)))) <= rtol * h
+            and np.max(np.abs(tau_grid - (tau_grid[0] + h * np.arange(L)))) <= rtol * h):
+        return None
+    X = tau_grid[0] + t_video[0] + h * np.arange(L + n - 1)
+    edge = np.flatnonzero((np.abs(X - tm[0]) <= 4 * rtol * h) | (np.abs(X - tm[-1]) <= 4 * rtol * h))
+    inside = ((X >= tm[0]) & (X <= tm[-1])).astype(float)
+    inside[edge] = 0.0
+    B = np.interp(X, tm, sm) * inside
+    v = valid.astype(float)
+    out = np.array([np.correlate(inside, v, "valid"), np.correlate(inside, a, "valid"),
+                    np.correlate(inside, a * a, "valid"), np.correlate(B, v, "valid"),
+                    np.correlate(B * B, v, "valid"), np.correlate(B, a, "valid")])
+    for j in edge:
+        lag = np.arange(max(0, j - n + 1), min(L, j + 1))
+        k = j - lag
+        x = tau_grid[lag] + t_video[k]
+        m = valid[k] & (x >= tm[0]) & (x <= tm[-1])
+        lag, k, b = lag[m], k[m], np.interp(x[m], tm, sm)
+        out[:, lag] += (np.ones_like(b), a[k], a[k] * a[k], b, b * b, a[k] * b)
     return out
 
 
 _PATH_CACHE = {}
 
 
-def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0):
-    """predicted_path, remembered for the last few (log, parameters, span) cases: `track_run` asks for the
-    same simulations on every clock pass."""
+def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=1.0):
+    """predicted_path with the drag coefficients (linear and cubic) scaled by `drag_factor`, remembered for the
+    last few (log, parameters, factor, span) cases: `track_run` asks for the same simulations on every clock
+    pass (the scaled parameters are made only for a new case)."""
     import hashlib
 
-    key = (hashlib.sha1(np.ascontiguousarray(thrusters.to_numpy(float))).hexdigest(), params.sha256, t0, t1,
-           depth0_m, rate_hz)
+    key = (hashlib.sha1(np.ascontiguousarray(thrusters.to_numpy(float))).hexdigest(), params.sha256, drag_factor,
+           t0, t1, depth0_m, rate_hz)
     if key not in _PATH_CACHE:
         if len(_PATH_CACHE) >= 8:
             _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
-        _PATH_CACHE[key] = predicted_path(thrusters, params, t0, t1, depth0_m, rate_hz=rate_hz)
+        p = params if drag_factor == 1.0 else params.replace(
+            drag_lin=tuple(np.asarray(params.drag_lin) * drag_factor),
+            drag_cubic=tuple(np.asarray(params.drag_cubic) * drag_factor))
+        _PATH_CACHE[key] = predicted_path(thrusters, p, t0, t1, depth0_m, rate_hz=rate_hz)
     return _PATH_CACHE[key]
 
 
@@ -342,9 +399,7 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=(
     span = t_video[-1] - t_video[0]
     offsets, peaks = [], []
     for f in drag_factors:
-        p = params if f == 1.0 else params.replace(drag_lin=tuple(np.asarray(params.drag_lin) * f),
-                                                    drag_cubic=tuple(np.asarray(params.drag_cubic) * f))
-        tm, pm = _cached_path(thrusters, p, t0, t1, depth0_m)
+        tm, pm = _cached_path(thrusters, params, t0, t1, depth0_m, drag_factor=f)
         zm = pm[:, 0] + 1j * pm[:, 1]
         if np.max(np.abs(zm)) < 0.05:
             return None
