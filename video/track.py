@@ -734,13 +734,15 @@ def _join_tracks(parts):
                       [r for p in parts for r in (p.marker_response or [None] * p.n_frames)])
 
 
-def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, clock_marks):
+def _setup_background(exp, info_v, n_expected, hom, cam, depth_m, st, t_wall, clock_marks):
     """The background of a run's video, cleaned of the vehicle wherever it was found in the samples.
 
     The samples are keyframes spread over the video (:func:`video.frames.sample_frames`: one seek and
-    about one decode each), read while the tracking's readers have begun decoding.
-    Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, homography); the
-    stages' ends [s from `t_wall`] are added to `clock_marks`."""
+    about one decode each), read while the tracking's readers have begun decoding. The calibration
+    markings are snapped in them (:func:`snap_markings`); the sphere's radius prior
+    (:func:`sphere_radius_px` at the median depth `depth_m`) comes from the homography that is kept.
+    Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, homography,
+    radius prior); the stages' ends [s from `t_wall`] are added to `clock_marks`."""
     frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
     clock_marks["samples"] = time.perf_counter() - t_wall
     if len(frames_s) < 3:
@@ -754,6 +756,8 @@ def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, 
     if st.snap_markings:
         hom = snap_markings(frames_s, cam, hom)
     del frames_s
+    radius_at = sphere_radius_px(hom, cam.position_m, depth_m, cam.matrix, cam.distortion,
+                                 n_water=exp.pool.refractive_index)
     bg = background_model(chans, idx_s)
     clock_marks["background"] = time.perf_counter() - t_wall
     mask = water_mask(hom, cam, exp.pool, (info_v.width, info_v.height))
@@ -769,7 +773,7 @@ def _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st, t_wall, 
             veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
     if np.isfinite(rad).any():
         bg = clean_background(bg, veh, np.where(np.isfinite(rad), rad, np.nanmedian(rad)))
-    return bg, idx_s, resting, hints, mask, hom
+    return bg, idx_s, resting, hints, mask, hom, radius_at
 
 
 def snap_markings(frames, cam, hom, accept_ratio=0.8):
@@ -887,10 +891,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         clock_marks = {"decoding": time.perf_counter() - t_wall}
         depth = read_depth(exp)
         d_med = float(np.median(depth["depth_m"]))
-        radius_at = sphere_radius_px(hom, cam.position_m, d_med, cam.matrix, cam.distortion, n_water=n_water)
         clock_marks["depth_log"] = time.perf_counter() - t_wall
-        bg, idx_s, resting, hints, mask, hom = _setup_background(exp, info_v, n_expected, hom, cam, radius_at, st,
-                                                                 t_wall, clock_marks)
+        bg, idx_s, resting, hints, mask, hom, radius_at = _setup_background(exp, info_v, n_expected, hom, cam, d_med,
+                                                                            st, t_wall, clock_marks)
         t_setup = time.perf_counter() - t_wall
         clock_marks["cleaned"] = t_setup
         if progress:
