@@ -266,7 +266,8 @@ class _Transcription:
                 j += 1
         vcol = lambda k: K + 6 * k + np.arange(6)
         node_col = lambda j: 7 * K + 12 * j + np.arange(12)
-        g_parts, gc_parts, lbg, ubg, trip_r, trip_c, vals = [], [], [], [], [], [], []
+        gc_parts, lbg, ubg, trip_r, trip_c, vals = [], [], [], [], [], []
+        self._w, self._reference_parts = w, []
         row0 = 0
         kinds = [(kind, steps) for kind, steps in (("ramp", _RAMP_STEPS), ("hold", _STEPS_PER_SEGMENT))
                  if segs[kind]]
@@ -274,8 +275,8 @@ class _Transcription:
         for kind, steps in kinds:
             items = segs[kind]
             fun, _, sp = _segment_functions(kind, steps)
-            # the compiled copies serve IPOPT (constraint values and Jacobian); g on CasADi's virtual
-            # machine is kept as a reference (g_reference, tests)
+            # the compiled copies serve IPOPT (constraint values and Jacobian); the uncompiled `fun` is
+            # kept for the reference g on CasADi's virtual machine (g_reference, built when asked for)
             func, jac = fast[kind]
             out_rows = list(range(12)) + [12 + 12 * i + r for i in range(steps - 1) for r in rows]
             n_out = len(out_rows)
@@ -296,9 +297,9 @@ class _Transcription:
             Zm = ca.horzcat(*Z)
             Qm = ca.DM(np.column_stack(Q))
             nxt = ca.horzcat(*[w[lay.node(j + 1)] for (j, _, _) in items])
-            for parts, f_ in ((g_parts, fun), (gc_parts, func)):
-                Y = f_.map(n)(Zm, Qm)
-                parts.append(ca.vec(ca.vertcat(nxt - Y[:12, :], Y[out_rows[12:], :])))
+            Y = func.map(n)(Zm, Qm)
+            gc_parts.append(ca.vec(ca.vertcat(nxt - Y[:12, :], Y[out_rows[12:], :])))
+            self._reference_parts.append((fun, n, Zm, Qm, nxt, out_rows[12:]))
             eq = np.zeros(12)
             lbg.append(np.tile(np.r_[eq, np.tile(self.state_lower[list(rows)], steps - 1)], n))
             ubg.append(np.tile(np.r_[eq, np.tile(self.state_upper[list(rows)], steps - 1)], n))
@@ -320,7 +321,6 @@ class _Transcription:
             keep = np.flatnonzero(c_all >= 0)     # unused inner rows; the first ramp starts from the constant 0
             vals.append((J[keep.tolist()] * ca.DM(s_all[keep]), r_all[keep], c_all[keep]))
             row0 += n * n_out
-        g = ca.vertcat(*g_parts)
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
         ones_r, ones_c = np.concatenate(trip_r), np.concatenate(trip_c)
         rr = np.concatenate([r for _, r, _ in vals] + [ones_r])
@@ -349,12 +349,21 @@ class _Transcription:
         opts.update({k if "." in k else "ipopt." + k: val for k, val in (ipopt_options or {}).items()})
         opts["jac_g"] = self.jac_g = ca.Function("nlp_jac_g", [w, par], [ca.vertcat(*gc_parts), jac_g],
                                                  ["x", "p"], ["g", "jac_g_x"])
-        self.g_reference = ca.Function("g_reference", [w], [g])      # the same g on CasADi's VM (tests)
         # no_nlp_grad: the compiled segment functions have no derivatives of their own (the final
         # multipliers of x and p, which need them, are not used)
         opts["no_nlp_grad"] = True
         self.solver = ca.nlpsol("stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gc_parts), "p": par}, opts)
         self.eval_parts = ca.Function("parts", [w], [total, energy])
+
+    @functools.cached_property
+    def g_reference(self):
+        """The constraints g(w) from the uncompiled segment functions on CasADi's virtual machine: the
+        reference the compiled ones (``jac_g``'s g) are checked against (tests)."""
+        parts = []
+        for fun, n, Zm, Qm, nxt, inner in self._reference_parts:
+            Y = fun.map(n)(Zm, Qm)
+            parts.append(ca.vec(ca.vertcat(nxt - Y[:12, :], Y[inner, :])))
+        return ca.Function("g_reference", [self._w], [ca.vertcat(*parts)])
 
     def bounds(self, start, target):
         lay, K = self.lay, self.K
