@@ -531,8 +531,8 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
             edge = _at_edge(grid[jb], dims)
             if edge:                 # a maximum on the boundary: taken there (and refined), reported
                 out.at_bound[_AXES[a]] = ("likelihood largest at the end of the search for the " + ", ".join(edge)
-                                      + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the previous "
-                                      "value): poorly determined by the data")
+                                          + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the previous "
+                                          "value): poorly determined by the data")
             base[d] += offs[jb]
             nxt.append(d)
             nxt_s2.append(s2[i, jb])
