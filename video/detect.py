@@ -503,8 +503,20 @@ def _downscaled(bg, s):
 
 @lru_cache(maxsize=64)
 def _unit_rays(n):
+    """Directions of n rays: rows (cos, sin), shape (2, n), float32 (read-only)."""
     a = np.arange(n) * (2 * np.pi / n)
-    return np.cos(a).astype(np.float32), np.sin(a).astype(np.float32)
+    rows = np.stack([np.cos(a).astype(np.float32), np.sin(a).astype(np.float32)])
+    rows.flags.writeable = False
+    return rows
+
+
+@lru_cache(maxsize=64)
+def _neighbours(n):
+    """Flat-index offsets, shape (3, n), of ray i's samples one radius before, at and after a radius of an
+    (m, n) array of samples (radius-major: row j holds radius j of every ray) (read-only)."""
+    a = np.arange(n) + np.array([[-n], [0], [n]])
+    a.flags.writeable = False
+    return a
 
 
 def _sample(img, xs, ys):
@@ -512,11 +524,32 @@ def _sample(img, xs, ys):
     return cv2.remap(img, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
+_STEP_OFFSETS = np.array([[-1.5], [1.5]], np.float32)      # the limb step: 1.5 px inside and outside
+_STEP_OFFSETS.flags.writeable = False
+_TINY32 = np.float32(np.finfo(np.float32).tiny)
+_QUARTER32 = np.float32(0.25)
+_HALF32 = np.float32(0.5)
+
+
+@lru_cache(maxsize=16)
+def _index_bounds(H, W):
+    """Largest (column, row) index of an (H, W) image as a (2, 1) array (read-only)."""
+    a = np.array([[W - 1], [H - 1]])
+    a.flags.writeable = False
+    return a
+
+
 def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="frame", origin=(0, 0)):
     """Limb point per ray: radius of the outermost sharp step of the frame (or frame - background) near r0.
 
     `gray` may be a crop of the frame whose first pixel is at `origin` (full-frame coordinates).
-    (Written for few NumPy calls on these small arrays: each costs microseconds whatever its size.)"""
+    Returns None when the window leaves the image, else (xy, props): xy (2, n_rays) float32, the limb points'
+    columns and rows [px]; props (3, n_rays) float64, per ray the size of the step across the limb
+    |profile 1.5 px inside - 1.5 px outside| [grey level], the background's spread at the limb point [grey
+    level] and the limb width (step / steepest gradient) [px].
+    (Written for few NumPy calls on these small arrays: each costs a microsecond or two whatever its size.
+    The samples are radius-major, (m radii, n rays), so that the steps along the rays are whole-row slices:
+    contiguous blocks, cheaper than strided ones. The x and y of the limb points are the rows of one array.)"""
     c, s = _unit_rays(n_rays)
     pad = int(round(3.0 / step))                   # samples beyond the search window, for the step size
     r_lo = max(1.0, r0 - half_width - pad * step)
@@ -532,99 +565,101 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     diff = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
     if profile == "difference":
         diff -= bg.median[y0:y1, x0:x1]
-    xs = np.float32(u - x0) + c[:, None] * radii[None, :]
-    ys = np.float32(v - y0) + s[:, None] * radii[None, :]
-    diff = _sample(diff, xs, ys)
+    rc = radii[:, None]
+    xs, ys = np.float32(u - x0) + rc * c, np.float32(v - y0) + rc * s                  # (m, n)
+    # (sampled as one row: OpenCV runs a one-row remap on this thread, not its pool: the same samples)
+    diff = _sample(diff, xs.reshape(1, -1), ys.reshape(1, -1)).reshape(m, n_rays)
     # light smoothing along the ray (0.25 a + 0.5 b + 0.25 c, as 0.25 ((2 b + a) + c): the same floats, the
     # scalings by powers of two being exact), then the gradient between samples
     p = diff.copy()
-    pm = p[:, 1:-1]
-    np.add(diff[:, 1:-1], diff[:, 1:-1], out=pm)
-    pm += diff[:, :-2]
-    pm += diff[:, 2:]
-    pm *= np.float32(0.25)
-    g = p[:, 1:] - p[:, :-1]                               # (n, m-1), at radii[:-1] + step/2
+    pm = p[1:-1]
+    np.add(diff[1:-1], diff[1:-1], out=pm)
+    pm += diff[:-2]
+    pm += diff[2:]
+    pm *= _QUARTER32
+    g = p[1:] - p[:-1]                                   # (m-1, n), at radii[:-1] + step/2
     np.abs(g, out=g)
     rg = radii[:-1] + step / 2
     # the prior, zero outside the search window (a range of samples: rg increases)
-    lo = np.count_nonzero(rg < np.float32(r0 - half_width - 1e-6))
-    hi = np.count_nonzero(rg <= np.float32(r0 + half_width + 1e-6))
-    weight = _prior(rg, r0, half_width)[0].copy()
-    weight[:lo] = 0
-    weight[hi:] = 0
-    gw = g * weight
+    lo = int(rg.searchsorted(np.float32(r0 - half_width - 1e-6), "left"))       # = count of rg < ...
+    hi = int(rg.searchsorted(np.float32(r0 + half_width + 1e-6), "right"))      # = count of rg <= ...
+    gw = g * _prior(rg, r0, half_width, lo, hi)
     # the limb is the OUTERMOST strong step (shading inside a sphere can be steeper than its limb): the last
     # local maximum of at least half the ray's largest (and above zero: the threshold is at least the
-    # smallest normal float)
-    inner = gw[:, 1:-1]
-    thr = inner.max(axis=1, keepdims=True)
-    thr *= np.float32(0.5)
-    np.maximum(thr, np.float32(np.finfo(np.float32).tiny), out=thr)
-    peak = inner >= gw[:, :-2]
-    peak &= inner >= gw[:, 2:]
-    peak &= inner >= thr
-    mi = inner.shape[1]
-    k = mi - np.argmax(peak[:, ::-1], axis=1)            # index in g (inner's last True + 1)
-    base = _row_starts(n_rays, m - 1)
-    gf = g.ravel()
-    kk = base + k
-    g0, g1, g2 = gf[kk - 1], gf[kk], gf[kk + 1]
+    # smallest normal float); a >= b and a >= c and a >= t <=> a >= max(b, c, t), NaN or not
+    inner = gw[1:-1]
+    thr = inner.max(axis=0)
+    thr *= _HALF32
+    np.maximum(thr, _TINY32, out=thr)
+    nb = np.maximum(gw[:-2], gw[2:])
+    np.maximum(nb, thr, out=nb)
+    peak = inner >= nb
+    k = inner.shape[0] - np.argmax(peak[::-1], axis=0)   # index in g (inner's last True + 1; none: the last)
+    g0, g1, g2 = g.ravel()[k * n_rays + _neighbours(n_rays)]
     den = g0 - 2 * g1 + g2
     neg = den < 0
-    off = np.where(neg, 0.5 * (g0 - g2) / np.where(neg, den, -1), 0.0)
+    if neg.all():                                        # (a peak on every ray: the usual case)
+        off = 0.5 * (g0 - g2) / den
+    else:
+        off = np.where(neg, 0.5 * (g0 - g2) / np.where(neg, den, -1), 0.0)
     off = np.minimum(np.maximum(off, -0.5), 0.5)         # (np.clip's wrapper costs more than the work)
     r_edge = rg[k] + off * step
     # step across the limb: the profile 1.5 px inside minus 1.5 px outside the limb point
-    fio = np.empty((2, n_rays), r_edge.dtype)
-    np.subtract(r_edge, 1.5, out=fio[0])
-    np.add(r_edge, 1.5, out=fio[1])
+    fio = r_edge + _STEP_OFFSETS                         # (r_edge - 1.5, r_edge + 1.5)
     fio -= radii[0]
     fio /= step
     np.minimum(np.maximum(fio, 0, out=fio), m - 1.001, out=fio)
     io = fio.astype(int)
     fr = fio - io
-    io += _row_starts(n_rays, m)
+    io *= n_rays
+    io += _neighbours(n_rays)[1]
     df = diff.ravel()
-    v_io = df[io] * (1 - fr) + df[io + 1] * fr
-    stepv = v_io[0] - v_io[1]
-    width = np.abs(stepv) / np.maximum(g1 / step, 1e-6)        # [px]
-    px = u + c * r_edge
-    py = v + s * r_edge
-    iy = np.minimum(np.maximum(np.rint(py).astype(int), 0), H - 1)
-    ix = np.minimum(np.maximum(np.rint(px).astype(int), 0), W - 1)
-    return px, py, stepv, width, bg.spread[iy, ix]
-
-
-@lru_cache(maxsize=64)
-def _row_starts(n, m):
-    """Flat index of the first element of each of n rows of m (read-only)."""
-    a = np.arange(n) * m
-    a.flags.writeable = False
-    return a
+    v_io = df[io] * (1 - fr) + df[io + n_rays] * fr
+    props = np.empty((3, n_rays))
+    np.subtract(v_io[0], v_io[1], out=props[0])
+    np.abs(props[0], out=props[0])
+    np.divide(props[0], np.maximum(g1 / step, 1e-6), out=props[2])        # [px]
+    pxy = _unit_rays(n_rays) * r_edge
+    pxy += np.array([[u], [v]], np.float32)
+    ixy = np.rint(pxy).astype(int)
+    np.minimum(np.maximum(ixy, 0, out=ixy), _index_bounds(H, W), out=ixy)
+    props[1] = bg.spread[ixy[1], ixy[0]]
+    return pxy, props
 
 
 @lru_cache(maxsize=256)
-def _prior_cached(key):
+def _prior_cached(key, lo, hi):
     rg0, n, step, r0, hw = key
     rg = rg0 + step * np.arange(n)
-    return np.exp(-0.5 * ((rg - r0) / max(1.5, hw)) ** 2).astype(np.float32)[None, :]
+    w = np.exp(-0.5 * ((rg - r0) / max(1.5, hw)) ** 2).astype(np.float32)
+    w[:lo] = 0
+    w[hi:] = 0
+    w.flags.writeable = False
+    return w[:, None]
 
 
-def _prior(rg, r0, hw):
+def _prior(rg, r0, hw, lo, hi):
+    """Weight of the gradient samples at radii rg, shape (rg.size, 1): a Gaussian about r0 [px], zero outside
+    rg[lo:hi] (read-only)."""
     rg0, rg1 = rg[:2].tolist()              # (their difference is exact in float32 too: Sterbenz)
-    return _prior_cached((round(rg0, 3), rg.size, round(rg1 - rg0, 3), round(r0, 3), round(hw, 3)))
+    return _prior_cached((round(rg0, 3), rg.size, round(rg1 - rg0, 3), round(r0, 3), round(hw, 3)), lo, hi)
 
 
-def _fit_circle(x, y):
-    """Algebraic (Kasa) circle fit on centred coordinates: centre (a, b) and radius."""
-    n = x.size
-    total = np.add.reduce                   # = ndarray.sum without its Python wrapper (called ~10 times a frame)
-    mx, my = total(x) / n, total(y) / n
-    xc, yc = x - mx, y - my
-    xx, yy = xc * xc, yc * yc
-    z = xx + yy
-    sxx, syy, sxy = total(xx), total(yy), total(xc * yc)
-    bx, by = total(xc * z) / 2, total(yc * z) / 2
+def _fit_circle(xy):
+    """Algebraic (Kasa) circle fit on centred coordinates: centre (a, b) and radius.
+
+    `xy` (2, n): the points' x and y in C-contiguous rows (each row's sums are then those of the row alone)."""
+    n = xy.shape[1]
+    total = np.add.reduce                   # = ndarray.sum without its Python wrapper
+    mxy = total(xy, axis=1) / n
+    c = xy - mxy[:, None]                   # (xc, yc)
+    sq = c * c                              # (xx, yy)
+    xc, yc = c
+    z = sq[0] + sq[1]
+    mx, my = mxy
+    sxx, syy = total(sq, axis=1)
+    sxy = total(xc * yc)
+    bx, by = total(c * z, axis=1) / 2
     det = sxx * syy - sxy * sxy
     if not det > 1e-9:
         return mx, my, 0.0
@@ -633,74 +668,110 @@ def _fit_circle(x, y):
     return mx + a, my + b, float(np.sqrt(a * a + b * b + total(z) / n))
 
 
-def _robust_circle(x, y, r_hint, tol_frac=0.2):
-    """Circle fit with iterated outlier rejection; returns (a, b, r, inlier mask, rms) or None."""
-    keep = np.isfinite(x) & np.isfinite(y)
-    if keep.sum() < 6:
+@lru_cache(maxsize=64)
+def _all_points(n):
+    a = np.ones(n, bool)
+    a.flags.writeable = False
+    return a
+
+
+def _upper_median_of(a, k):
+    """a[k] of `a` sorted (a scratch copy, partitioned in place: np.partition without its wrapper's copy)."""
+    a.partition(k)
+    return a[k]
+
+
+def _rms(res, nk):
+    """sqrt(mean(res**2)) of a 1-D float array of nk values, as np.sqrt(np.mean(res * res)) computes it."""
+    q = res * res
+    return float(np.sqrt(q.dtype.type(float(np.add.reduce(q)) / nk)))
+
+
+def _robust_circle(xy, r_hint, tol_frac=0.2):
+    """Circle fit with iterated outlier rejection to points xy (2, n); returns (a, b, r, inlier mask, rms) or None."""
+    x, y = xy
+    n = xy.shape[1]
+    fin = np.isfinite(xy)
+    if fin.all():
+        keep, nk = _all_points(n), n
+    else:
+        keep = fin[0] & fin[1]
+        nk = int(np.count_nonzero(keep))
+    if nk < 6:
         return None
-    a, b, r = _fit_circle(x[keep], y[keep])
+    a, b, r = _fit_circle(xy if nk == n else xy.compress(keep, axis=1))
     for _ in range(3):
-        res = np.abs(np.hypot(x - a, y - b) - r)
-        nk = int(keep.sum())
-        mad = np.partition(res[keep], nk // 2)[nk // 2] * 1.4826
+        res = np.hypot(x - a, y - b)
+        res -= r
+        np.abs(res, out=res)
+        mad = _upper_median_of(res[keep], nk // 2) * 1.4826
         new = res <= min(max(0.75, 3.0 * mad, tol_frac * r_hint), 0.35 * r_hint + 0.75)
-        if new.sum() < 6:
+        nn = int(np.count_nonzero(new))
+        if nn < 6:
             return None
-        if np.array_equal(new, keep):       # converged: the fit of these points is (a, b, r), their residuals res
+        if nn == nk and new.tobytes() == keep.tobytes():  # converged: the fit of these points is (a, b, r)
             break
-        keep = new
-        a, b, r = _fit_circle(x[keep], y[keep])
+        keep, nk = new, nn
+        a, b, r = _fit_circle(xy.compress(keep, axis=1))
     else:
         res = np.hypot(x - a, y - b) - r
-    res = res[keep]
-    return a, b, r, keep, float(np.sqrt(np.mean(res * res)))
+    return a, b, r, keep, _rms(res[keep], nk)
 
 
-def _ellipse_residuals(x, y, ell):
+def _ellipse_residuals(xy, ell):
+    """Signed distances [px] (scaled by sqrt(a b)) of the points xy (2, n) from an ellipse of cv2.fitEllipse*."""
     (cx, cy), (w, h), ang = ell
     a, b = max(w / 2, 1e-6), max(h / 2, 1e-6)
-    c, s = np.cos(np.radians(ang)), np.sin(np.radians(ang))
-    dx, dy = x - cx, y - cy
-    xe, ye = c * dx + s * dy, -s * dx + c * dy
-    rho = np.sqrt((xe / a) ** 2 + (ye / b) ** 2)
-    return (rho - 1.0) * np.sqrt(a * b)
+    t = math.radians(ang)
+    c, s = np.float64(math.cos(t)), np.float64(math.sin(t))
+    d = xy - np.array([[cx], [cy]], np.float32)            # (dx, dy), float32
+    e = np.array([[[c], [s]], [[-s], [c]]]) * d            # (2, 2, n): (c dx, s dy), (-s dx, c dy)
+    e = e[:, 0] + e[:, 1]                                  # (xe, ye), float64
+    e /= np.array([[a], [b]])
+    np.square(e, out=e)
+    rho = e[0] + e[1]
+    np.sqrt(rho, out=rho)
+    rho -= 1.0
+    rho *= np.sqrt(a * b)
+    return rho
 
 
-def _robust_ellipse(x, y, r_hint):
+def _robust_ellipse(xy, r_hint):
     """The sphere's outline is an oval (perspective and refraction): an ellipse fit after a robust circle.
 
     Returns (u, v, radius = sqrt(a b), inlier mask, rms [px], axis ratio) or None.
     """
-    circ = _robust_circle(x, y, r_hint)
+    circ = _robust_circle(xy, r_hint)
     if circ is None:
         return None
     a, b, r, keep, rms = circ
-    if keep.sum() < 8:
+    nk = int(np.count_nonzero(keep))
+    if nk < 8:
         return a, b, r, keep, rms, 1.0
     ell = None
     for _ in range(2):
-        pts = np.column_stack([x[keep], y[keep]]).astype(np.float32)
+        pts = xy[:, keep].T                 # (nk, 2), C-contiguous (the boolean index is column-major)
         try:
             ell = cv2.fitEllipseDirect(pts)
         except cv2.error:
             break
-        res = np.abs(_ellipse_residuals(x, y, ell))     # of every point to this ellipse, the last one fitted
-        if not np.all(np.isfinite(res)):
+        res = _ellipse_residuals(xy, ell)   # of every point to this ellipse, the last one fitted
+        np.abs(res, out=res)
+        if not np.isfinite(res).all():
             ell = None
             break
-        nk = int(keep.sum())
-        mad = np.partition(res[keep], nk // 2)[nk // 2] * 1.4826
+        mad = _upper_median_of(res[keep], nk // 2) * 1.4826
         new = res <= max(0.6, 3.0 * mad)
-        if new.sum() < 8 or np.array_equal(new, keep):
+        nn = int(np.count_nonzero(new))
+        if nn < 8 or (nn == nk and new.tobytes() == keep.tobytes()):
             break
-        keep = new
+        keep, nk = new, nn
     if ell is None:
         return a, b, r, keep, rms, 1.0
     (cx, cy), (w, h), _ = ell
-    if not (np.isfinite(cx) and np.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
+    if not (math.isfinite(cx) and math.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
         return a, b, r, keep, rms, 1.0
-    res = res[keep]
-    return float(cx), float(cy), float(np.sqrt(w * h) / 2), keep, float(np.sqrt(np.mean(res * res))), \
+    return float(cx), float(cy), float(np.sqrt(w * h) / 2), keep, _rms(res[keep], nk), \
         float(max(w, h) / min(w, h))
 
 
@@ -711,11 +782,20 @@ def _ellipse_kernel(k):
 
 def _median(a):
     """The upper median of the finite values (NaN when none)."""
-    a = a[np.isfinite(a)]                   # a new array: sorted in place (cheaper than np.partition's wrapper)
+    a = a[np.isfinite(a)]                   # a new array: partitioned in place
     if a.size == 0:
         return float("nan")
-    a.sort()
-    return float(a[a.size // 2])
+    return float(_upper_median_of(a, a.size // 2))
+
+
+def _row_medians(props, keep):
+    """:func:`_median` of each row of props[:, keep] (a list of floats)."""
+    sel = props[:, keep]
+    nk = sel.shape[1]
+    if nk and np.isfinite(sel).all():
+        sel.partition(nk // 2, axis=1)
+        return sel[:, nk // 2].tolist()
+    return [_median(row) for row in sel]
 
 
 PROFILES = {
@@ -763,7 +843,7 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         raise ValueError(f"unknown limb profile {profile!r}; valid: {', '.join(PROFILES)}")
     if outline not in OUTLINES:
         raise ValueError(f"unknown outline model {outline!r}; valid: {', '.join(OUTLINES)}")
-    if not (np.isfinite(u0) and np.isfinite(v0)) or not (-r0 < u0 < W + r0 and -r0 < v0 < H + r0):
+    if not (math.isfinite(u0) and math.isfinite(v0)) or not (-r0 < u0 < W + r0 and -r0 < v0 < H + r0):
         return SphereDetection(False, 6, "start point outside the frame")
     hw = float(search_px if search_px is not None else max(4.0, 0.35 * r0))
     u, v, r = float(u0), float(v0), r0
@@ -771,8 +851,8 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         pts = _limb_points(gray, bg, u, v, r if it else r0, hw, st.n_rays, profile=profile, origin=origin)
         if pts is None:
             return SphereDetection(False, 6, "start point outside the frame")
-        px, py, stepv, width, spread = pts
-        fit = _robust_ellipse(px, py, r0) if outline == "ellipse" else _robust_circle(px, py, r0)
+        xy, props = pts
+        fit = _robust_ellipse(xy, r0) if outline == "ellipse" else _robust_circle(xy, r0)
         if fit is None:
             return SphereDetection(False, 1, "too few limb points agree on an outline")
         a, b, rr, keep, rms = fit[:5]
@@ -784,13 +864,13 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
     inl = int(np.count_nonzero(keep)) / keep.size
     # directional light can make the limb darker than the pool on one side and brighter on the other:
     # the outline's contrast is the size of the step, whatever its sign
-    contrast = _median(np.abs(stepv[keep]))
+    contrast, sig, width = _row_medians(props, keep)
     # the pool's flicker at the limb; where the vehicle itself moved through the samples the spread is
     # high, so it is capped at twice the typical spread of the pool
-    sig = min(_median(spread[keep]), 2.0 * bg.typical_spread)
-    csig = contrast / max(sig, 1e-6) if np.isfinite(contrast) else 0.0
-    contrast = contrast if np.isfinite(contrast) else 0.0
-    ew = _median(width[keep]) / max(r, 1e-6)
+    sig = min(sig, 2.0 * bg.typical_spread)
+    csig = contrast / max(sig, 1e-6) if math.isfinite(contrast) else 0.0
+    contrast = contrast if math.isfinite(contrast) else 0.0
+    ew = width / max(r, 1e-6)
     inl_eff = inl
     base = dict(u_px=float(u), v_px=float(v), radius_px=float(r), rms_px=float(rms), inlier_fraction=inl_eff,
                 contrast=contrast, contrast_sigma=float(csig), edge_width=ew)

@@ -1,0 +1,249 @@
+"""Detector CPU per tracked frame: the video.detect calls of one `odin track` pass, recorded and replayed.
+
+    python benchmarks/detect.py                       # records the benchmark run of benchmarks/track.py, replays
+    python benchmarks/detect.py --run RUN_DIR         # any run folder (its video is tracked once, in one pass)
+    python benchmarks/detect.py --against OLD.py      # also replay with another version of video/detect.py,
+                                                      # alternately, and compare every result with it
+    (e.g. git show HEAD~1:video/detect.py > /tmp/old_detect.py)
+
+Recording: ``video.track.track_run`` runs in this process with ``TrackerSettings(segments=1)`` while the
+detector functions it calls (measure_sphere, find_candidates, marker_response, marker_centroid,
+background_model, find_resting_vehicle, clean_background) are wrapped to keep their arguments (arrays
+copied) and results. The recording is cached next to the run's video (keyed on the file's size and time
+stamp, the frame count asked for and the detector source of the recording is irrelevant: only the
+inputs are kept; --rerecord makes it anew).
+
+Replay: each group of calls (the per-frame tracking calls of locked frames, the whole-frame acquisition
+calls, the set-up calls) is run again --repeat times; the CPU time (time.process_time) of each round,
+per tracked frame for the tracking group, is printed with its median and best. With --against the rounds
+alternate between the two modules (this VM's speed drifts by +-40 % from minute to minute), and every
+result of one is compared with the other's (bit-identical fields, or the largest difference).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import os
+import pickle
+import sys
+import time
+from dataclasses import fields, is_dataclass
+from pathlib import Path
+
+import numpy as np
+
+RECORDED = ("measure_sphere", "find_candidates", "marker_response", "marker_centroid", "background_model",
+            "find_resting_vehicle", "clean_background")
+GROUPS = {"tracking": ("measure_sphere", "marker_response", "marker_centroid"),
+          "acquisition": ("find_candidates", "measure_sphere"),
+          "set-up": ("background_model", "find_resting_vehicle", "clean_background")}
+
+
+def _copy(a):
+    return np.array(a, copy=True) if isinstance(a, np.ndarray) else a
+
+
+def record(run_dir, n_frames=None):
+    """The detector calls of one single-pass track of a run: list of (group, name, args, kwargs, result)."""
+    import video.track as vt
+
+    calls = []
+    state = {"group": "set-up"}
+
+    def wrap(name, fn):
+        def wrapped(*args, **kw):
+            out = fn(*args, **kw)
+            if name == "background_model":
+                args = ([_copy(f) for f in args[0]],) + tuple(args[1:])
+            else:
+                args = tuple(_copy(a) for a in args)
+            group = state["group"]
+            if name in ("find_candidates",) or (name == "measure_sphere" and group == "acquisition"):
+                group = "acquisition"
+            calls.append((group, name, args, {k: _copy(v) for k, v in kw.items()}, out))
+            return out
+        return wrapped
+
+    saved = {name: getattr(vt, name) for name in RECORDED if hasattr(vt, name)}
+    acquire = vt._acquire
+    steps = vt._track_steps
+
+    def acquire_wrapped(*a, **k):
+        prev, state["group"] = state["group"], "acquisition"
+        try:
+            return acquire(*a, **k)
+        finally:
+            state["group"] = prev
+
+    def steps_wrapped(frames, *a, **k):
+        prev, state["group"] = state["group"], "tracking"
+        if n_frames:
+            frames = (f for i, f in zip(range(n_frames), frames))
+        try:
+            return (yield from steps(frames, *a, **k))
+        finally:
+            state["group"] = prev
+
+    try:
+        for name, fn in saved.items():
+            setattr(vt, name, wrap(name, fn))
+        vt._acquire, vt._track_steps = acquire_wrapped, steps_wrapped
+        res = vt.track_run(run_dir, settings=vt.TrackerSettings(segments=1), progress=False)
+    finally:
+        for name, fn in saved.items():
+            setattr(vt, name, fn)
+        vt._acquire, vt._track_steps = acquire, steps
+    return calls, int(np.count_nonzero(~np.asarray(res.pixels.lost)))
+
+
+def load_module(path):
+    spec = importlib.util.spec_from_file_location(f"detect_alt_{abs(hash(str(path)))}", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod                 # (dataclasses look their module up there)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _rebind(obj, mod):
+    """A dataclass result/argument of video.detect re-made as the same class of `mod` (for the alternate module)."""
+    if is_dataclass(obj) and hasattr(mod, type(obj).__name__):
+        cls = getattr(mod, type(obj).__name__)
+        new = cls(**{f.name: getattr(obj, f.name) for f in fields(obj)})
+        return new
+    return obj
+
+
+def replay(calls, mod, group):
+    """CPU seconds to make the group's calls with module `mod`, and their results."""
+    bgs = {}
+    prepared = []
+    for g, name, args, kw, _ in calls:
+        if g != group or (name not in GROUPS[group]):
+            continue
+        a = []
+        for x in args:
+            if type(x).__name__ == "BackgroundModel":
+                key = id(x)
+                if key not in bgs:
+                    bgs[key] = _rebind(x, mod)
+                x = bgs[key]
+            elif is_dataclass(x):
+                x = _rebind(x, mod)
+            a.append(x)
+        kw = {k: (_rebind(v, mod) if is_dataclass(v) else v) for k, v in kw.items()}
+        prepared.append((getattr(mod, name), a, kw))
+    for b in bgs.values():                       # warm the model's caches, as the first frames of a track do
+        b.typical_spread
+    out = []
+    t = time.process_time()
+    for fn, a, kw in prepared:
+        out.append(fn(*a, **kw))
+    return time.process_time() - t, out
+
+
+def _max_diff(x, y):
+    """0.0 when identical, +inf on a structural difference, else the largest absolute difference."""
+    if is_dataclass(x) and is_dataclass(y):
+        return max((_max_diff(getattr(x, f.name), getattr(y, f.name)) for f in fields(x)), default=0.0)
+    if isinstance(x, (tuple, list)) and isinstance(y, (tuple, list)):
+        if len(x) != len(y):
+            return math.inf
+        return max((_max_diff(a, b) for a, b in zip(x, y)), default=0.0)
+    if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+        x, y = np.asarray(x), np.asarray(y)
+        if x.shape != y.shape:
+            return math.inf
+        if x.dtype.kind in "fc":
+            if not np.array_equal(np.isnan(x), np.isnan(y)):
+                return math.inf
+            ok = ~np.isnan(x)
+            return float(np.max(np.abs(x[ok].astype(float) - y[ok]), initial=0.0))
+        return 0.0 if np.array_equal(x, y) else math.inf
+    if type(x).__name__ == "BackgroundModel":
+        return max(_max_diff(x.median, y.median), _max_diff(x.spread, y.spread))
+    if isinstance(x, float) and isinstance(y, float):
+        if math.isnan(x) and math.isnan(y):
+            return 0.0
+        if x == y:
+            return 0.0
+        return abs(x - y) if math.isfinite(x - y) else math.inf
+    if x is None and y is None:
+        return 0.0
+    if isinstance(x, (int, float, str, bool)) and isinstance(y, (int, float, str, bool)):
+        return 0.0 if x == y else (abs(x - y) if not isinstance(x, str) else math.inf)
+    return 0.0 if x == y else math.inf
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", help="run folder (default: the cached benchmark run of benchmarks/track.py)")
+    ap.add_argument("--frames", type=int, default=0, help="track only the first N frames (0: all)")
+    ap.add_argument("--repeat", type=int, default=7, help="rounds per module and group")
+    ap.add_argument("--against", help="another video/detect.py to replay alternately and compare with")
+    ap.add_argument("--groups", default="tracking,acquisition,set-up", help="comma-separated: " + ", ".join(GROUPS))
+    ap.add_argument("--rerecord", action="store_true", help="record the calls again")
+    args = ap.parse_args(argv)
+    if args.run:
+        run = Path(args.run)
+    else:
+        import tempfile
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from track import make_run
+        run = Path(tempfile.gettempdir()) / "odin-bench-track"
+        if not (run / "video.mp4").exists():
+            print(f"making the benchmark run in {run} ...", flush=True)
+            make_run(run)
+    video = next(p for p in sorted(run.iterdir()) if p.stem == "video")
+    st = video.stat()
+    cache = run / f".detect-calls-{st.st_size}-{int(st.st_mtime)}-{args.frames}.pkl"
+    if cache.exists() and not args.rerecord:
+        with open(cache, "rb") as f:
+            calls, tracked = pickle.load(f)
+    else:
+        print(f"recording the detector calls of one track of {run} ...", flush=True)
+        calls, tracked = record(run, args.frames or None)
+        try:
+            with open(cache, "wb") as f:
+                pickle.dump((calls, tracked), f, protocol=pickle.HIGHEST_PROTOCOL)
+        except OSError as e:
+            print(f"(not cached: {e})")
+    counts = {}
+    for g, name, *_ in calls:
+        counts[(g, name)] = counts.get((g, name), 0) + 1
+    n_track = counts.get(("tracking", "marker_centroid"), 0)
+    print(f"run {run}: {tracked} frames tracked; recorded calls: "
+          + ", ".join(f"{g}/{n} {c}" for (g, n), c in sorted(counts.items())))
+    import video.detect as current
+    mods = [("current", current)]
+    if args.against:
+        mods.append(("against", load_module(args.against)))
+    print(f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC")
+    for group in args.groups.split(","):
+        if group not in GROUPS:
+            raise SystemExit(f"unknown group {group!r}; valid: {', '.join(GROUPS)}")
+        times = {label: [] for label, _ in mods}
+        results = {}
+        for _ in range(args.repeat):
+            for label, mod in mods:
+                dt, out = replay(calls, mod, group)
+                times[label].append(dt)
+                results[label] = out
+        n = n_track if group == "tracking" else 1
+        unit = "ms per tracked frame" if group == "tracking" else "ms per pass"
+        for label, _ in mods:
+            t = np.array(times[label]) / max(n, 1) * 1e3
+            print(f"{group:12s} {label:8s} median {np.median(t):8.4f} best {t.min():8.4f} {unit} "
+                  f"(rounds: {' '.join(f'{x:.3f}' for x in t)})")
+        if args.against:
+            a, b = results["current"], results["against"]
+            diffs = [_max_diff(x, y) for x, y in zip(a, b)]
+            n_diff = sum(d > 0 for d in diffs)
+            ratio = np.median(times["current"]) / np.median(times["against"])
+            print(f"{group:12s} current/against CPU {ratio:.3f}; results: {len(diffs)} calls, {n_diff} differ"
+                  + (f" (largest difference {max(diffs):.3g})" if n_diff else " (bit-identical)"))
+    print(f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC")
+
+
+if __name__ == "__main__":
+    main()
