@@ -191,7 +191,7 @@ def _fit_residual(tau, t_video, z, tm, zm, lo, hi, min_cover=0.8):
     m = (tv >= lo) & (tv <= hi)
     if m.sum() < 10 or (tv[m][-1] - tv[m][0]) < min_cover * (hi - lo):
         return np.inf, None
-    zp = np.interp(tv[m], tm, zm)
+    zp = np.interp(tv[m], tm, zm.real) + 1j * np.interp(tv[m], tm, zm.imag)
     zt = z[m]
     A = np.column_stack([zp, np.ones_like(zp)])
     coef, *_ = np.linalg.lstsq(A, zt, rcond=None)
