@@ -238,7 +238,7 @@ def background_model(frames, sample_frames=None, noise_floor=2.0):
     -------
     BackgroundModel
     """
-    stack = np.stack([to_gray(f) for f in frames]).astype(np.uint8)
+    stack = np.stack([to_gray(f) for f in frames]).astype(np.uint8, copy=False)
     if stack.shape[0] < 3:
         raise ValueError(f"background model: need at least 3 frames, got {stack.shape[0]}")
     median = _stack_median(stack)
@@ -256,12 +256,31 @@ def _stack_median(stack):
     """
     k = stack.shape[0]
     mids = (k // 2,) if k % 2 else (k // 2 - 1, k // 2)
-    planes = [stack[i] for i in range(k)]
     pairs, n = _median_network(k)
-    planes += [np.full(stack.shape[1:], 255, np.uint8)] * (n - k)
+    # planes[i]: an input plane (a view, never written), an array of our own (written in place: no new
+    # arrays in the loop) or None, a padding plane of 255s: min(a, 255) = a and max(a, 255) = 255, so a
+    # comparator with a padding plane moves at most a reference
+    planes = [stack[i] for i in range(k)] + [None] * (n - k)
+    own = [False] * n
+    spare = None                                # an array of our own no longer used
     for i, j in pairs:
         a, b = planes[i], planes[j]
-        planes[i], planes[j] = np.minimum(a, b), np.maximum(a, b)
+        if b is None:
+            continue
+        if a is None:
+            planes[i], planes[j], own[i], own[j] = b, None, own[j], False
+            continue
+        lo = np.minimum(a, b, out=spare)
+        spare = None
+        if own[j]:
+            hi = np.maximum(a, b, out=b)
+            if own[i]:
+                spare = a
+        elif own[i]:
+            hi = np.maximum(a, b, out=a)
+        else:
+            hi = np.maximum(a, b)
+        planes[i], planes[j], own[i], own[j] = lo, hi, True, True
     if len(mids) == 1:
         return planes[mids[0]].astype(np.float32)
     return 0.5 * (planes[mids[0]].astype(np.float32) + planes[mids[1]])
@@ -303,12 +322,14 @@ def _median_network(k):
 
 def _spread(stack, median, noise_floor):
     m8 = np.clip(np.rint(median), 0, 255).astype(np.uint8)
-    dev = np.stack([cv2.absdiff(f, m8) for f in stack])
+    dev = np.empty_like(stack)
+    for f, d in zip(stack, dev):
+        cv2.absdiff(f, m8, dst=d)
     mad = _stack_median(dev)
     spread = 1.4826 * mad
     # flicker is spatially smooth (caustic cells): a small blur stops single-pixel holes in the threshold
     spread = cv2.GaussianBlur(spread, (0, 0), 2.0)
-    return np.maximum(spread, noise_floor).astype(np.float32)
+    return np.maximum(spread, noise_floor).astype(np.float32, copy=False)
 
 
 def clean_background(bg, vehicle_px, radius_px, margin=1.35):
@@ -526,9 +547,26 @@ def _sample(img, xs, ys):
 
 _STEP_OFFSETS = np.array([[-1.5], [1.5]], np.float32)      # the limb step: 1.5 px inside and outside
 _STEP_OFFSETS.flags.writeable = False
-_TINY32 = np.float32(np.finfo(np.float32).tiny)
-_QUARTER32 = np.float32(0.25)
-_HALF32 = np.float32(0.5)
+
+
+def _const(value, dtype=np.float32):
+    """A read-only 0-d array: as an operand it costs less than a Python or NumPy scalar (whose type NumPy
+    resolves on every call) and gives the same numbers where the scalar would be cast to `dtype`."""
+    a = np.array(value, dtype)
+    a.flags.writeable = False
+    return a
+
+
+_TINY32 = _const(np.finfo(np.float32).tiny)
+_ZERO32, _QUARTER32, _HALF32, _MINUS_HALF32, _TWO32, _TINY_STEP32 = (_const(x) for x in (0.0, 0.25, 0.5, -0.5, 2.0, 1e-6))
+_ONE64 = _const(1.0, np.float64)
+_ZERO_INT = _const(0, int)
+
+
+@lru_cache(maxsize=8)
+def _step_constants(step):
+    """(step / 2, step) as float32 0-d arrays."""
+    return _const(step / 2), _const(step)
 
 
 @lru_cache(maxsize=16)
@@ -579,7 +617,8 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     pm *= _QUARTER32
     g = p[1:] - p[:-1]                                   # (m-1, n), at radii[:-1] + step/2
     np.abs(g, out=g)
-    rg = radii[:-1] + step / 2
+    half_step32, step32 = _step_constants(step)
+    rg = radii[:-1] + half_step32
     # the prior, zero outside the search window (a range of samples: rg increases)
     lo = int(rg.searchsorted(np.float32(r0 - half_width - 1e-6), "left"))       # = count of rg < ...
     hi = int(rg.searchsorted(np.float32(r0 + half_width + 1e-6), "right"))      # = count of rg <= ...
@@ -588,50 +627,63 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     # local maximum of at least half the ray's largest (and above zero: the threshold is at least the
     # smallest normal float); a >= b and a >= c and a >= t <=> a >= max(b, c, t), NaN or not
     inner = gw[1:-1]
-    thr = inner.max(axis=0)
+    thr = np.maximum.reduce(inner, 0)
     thr *= _HALF32
     np.maximum(thr, _TINY32, out=thr)
     nb = np.maximum(gw[:-2], gw[2:])
     np.maximum(nb, thr, out=nb)
     peak = inner >= nb
-    k = inner.shape[0] - np.argmax(peak[::-1], axis=0)   # index in g (inner's last True + 1; none: the last)
+    k = inner.shape[0] - peak[::-1].argmax(axis=0)       # index in g (inner's last True + 1; none: the last)
     g0, g1, g2 = g.ravel()[k * n_rays + _neighbours(n_rays)]
-    den = g0 - 2 * g1 + g2
-    neg = den < 0
+    den = g0 - _TWO32 * g1 + g2
+    neg = den < _ZERO32
     if neg.all():                                        # (a peak on every ray: the usual case)
-        off = 0.5 * (g0 - g2) / den
+        off = _HALF32 * (g0 - g2) / den
     else:
         off = np.where(neg, 0.5 * (g0 - g2) / np.where(neg, den, -1), 0.0)
-    off = np.minimum(np.maximum(off, -0.5), 0.5)         # (np.clip's wrapper costs more than the work)
-    r_edge = rg[k] + off * step
+    np.minimum(np.maximum(off, _MINUS_HALF32, out=off), _HALF32, out=off)     # (np.clip's wrapper costs more)
+    r_edge = rg[k] + off * step32
     # step across the limb: the profile 1.5 px inside minus 1.5 px outside the limb point
     fio = r_edge + _STEP_OFFSETS                         # (r_edge - 1.5, r_edge + 1.5)
     fio -= radii[0]
-    fio /= step
-    np.minimum(np.maximum(fio, 0, out=fio), m - 1.001, out=fio)
+    fio /= step32
+    np.minimum(np.maximum(fio, _ZERO32, out=fio), m - 1.001, out=fio)
     io = fio.astype(int)
     fr = fio - io
     io *= n_rays
     io += _neighbours(n_rays)[1]
     df = diff.ravel()
-    v_io = df[io] * (1 - fr) + df[io + n_rays] * fr
+    v_io = df[io] * (_ONE64 - fr) + df[io + n_rays] * fr
     props = np.empty((3, n_rays))
     np.subtract(v_io[0], v_io[1], out=props[0])
     np.abs(props[0], out=props[0])
-    np.divide(props[0], np.maximum(g1 / step, 1e-6), out=props[2])        # [px]
+    np.divide(props[0], np.maximum(g1 / step32, _TINY_STEP32), out=props[2])        # [px]
     pxy = _unit_rays(n_rays) * r_edge
     pxy += np.array([[u], [v]], np.float32)
     ixy = np.rint(pxy).astype(int)
-    np.minimum(np.maximum(ixy, 0, out=ixy), _index_bounds(H, W), out=ixy)
+    np.minimum(np.maximum(ixy, _ZERO_INT, out=ixy), _index_bounds(H, W), out=ixy)
     props[1] = bg.spread[ixy[1], ixy[0]]
     return pxy, props
+
+
+@lru_cache(maxsize=64)
+def _grid(n, step):
+    """step * arange(n), float64 (read-only)."""
+    a = step * np.arange(n)
+    a.flags.writeable = False
+    return a
 
 
 @lru_cache(maxsize=256)
 def _prior_cached(key, lo, hi):
     rg0, n, step, r0, hw = key
-    rg = rg0 + step * np.arange(n)
-    w = np.exp(-0.5 * ((rg - r0) / max(1.5, hw)) ** 2).astype(np.float32)
+    x = _grid(n, step) + rg0                 # = rg0 + step * arange(n)
+    x -= r0                                  # the Gaussian exp(-0.5 ((x - r0) / s) ** 2), in place
+    x /= max(1.5, hw)
+    np.square(x, out=x)
+    x *= -0.5
+    np.exp(x, out=x)
+    w = x.astype(np.float32)
     w[:lo] = 0
     w[hi:] = 0
     w.flags.writeable = False
