@@ -196,3 +196,101 @@ def test_stack_median_is_the_median(k):
     stack[:, :4] = 9                                        # ties
     stack[:, 4:8] = rng.integers(0, 3, size=(k, 4, 50))    # few distinct values
     np.testing.assert_array_equal(_stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32))
+
+
+def test_stack_median_leaves_its_input_alone():
+    """The median network works in arrays of its own: the caller's stack (bg.samples) is not written."""
+    from video.detect import _stack_median
+
+    rng = np.random.default_rng(1)
+    stack = rng.integers(0, 256, size=(15, 30, 40), dtype=np.uint8)
+    before = stack.copy()
+    med = _stack_median(stack)
+    np.testing.assert_array_equal(stack, before)
+    np.testing.assert_array_equal(med, np.median(before.astype(float), axis=0))
+
+
+def _plain_robust_circle(x, y, r_hint, tol_frac=0.2):
+    """The outline's robust circle as first written (separate x, y arrays; np.partition, np.mean,
+    np.array_equal): the reference the faster version must reproduce bit for bit."""
+    def fit(x, y):
+        n = x.size
+        mx, my = np.sum(x) / n, np.sum(y) / n
+        xc, yc = x - mx, y - my
+        z = xc * xc + yc * yc
+        sxx, syy, sxy = np.sum(xc * xc), np.sum(yc * yc), np.sum(xc * yc)
+        bx, by = np.sum(xc * z) / 2, np.sum(yc * z) / 2
+        det = sxx * syy - sxy * sxy
+        if not det > 1e-9:
+            return mx, my, 0.0
+        a = (bx * syy - by * sxy) / det
+        b = (by * sxx - bx * sxy) / det
+        return mx + a, my + b, float(np.sqrt(a * a + b * b + np.sum(z) / n))
+
+    keep = np.isfinite(x) & np.isfinite(y)
+    if keep.sum() < 6:
+        return None
+    a, b, r = fit(x[keep], y[keep])
+    for _ in range(3):
+        res = np.abs(np.hypot(x - a, y - b) - r)
+        nk = int(keep.sum())
+        mad = np.partition(res[keep], nk // 2)[nk // 2] * 1.4826
+        new = res <= min(max(0.75, 3.0 * mad, tol_frac * r_hint), 0.35 * r_hint + 0.75)
+        if new.sum() < 6:
+            return None
+        if np.array_equal(new, keep):
+            break
+        keep = new
+        a, b, r = fit(x[keep], y[keep])
+    else:
+        res = np.hypot(x - a, y - b) - r
+    res = res[keep]
+    return a, b, r, keep, float(np.sqrt(np.mean(res * res)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_robust_circle_reproduces_the_plain_fit(seed):
+    """Limb points (float32, as the detector makes them) on a circle with noise, outliers (thruster mounts,
+    glare) and missing rays: the same centre, radius, inliers and RMS as the plain implementation."""
+    from video.detect import _robust_circle
+
+    rng = np.random.default_rng(seed)
+    for trial in range(40):
+        n = int(rng.choice([24, 32, 40]))
+        r = rng.uniform(6, 60)
+        t = np.arange(n) * 2 * np.pi / n
+        cx, cy = rng.uniform(50, 1200), rng.uniform(50, 700)
+        rad = r + rng.normal(0, rng.uniform(0.05, 0.6), n)
+        bad = rng.random(n) < rng.uniform(0, 0.35)
+        rad[bad] += rng.uniform(-0.4, 0.4, bad.sum()) * r
+        x = (cx + np.cos(t) * rad).astype(np.float32)
+        y = (cy + np.sin(t) * rad).astype(np.float32)
+        if trial % 5 == 0:
+            x[rng.integers(0, n, 2)] = np.nan
+        want = _plain_robust_circle(x, y, r)
+        got = _robust_circle(np.stack([x, y]), r)
+        if want is None:
+            assert got is None
+            continue
+        assert got is not None
+        for w, g in zip(want[:3] + want[4:], got[:3] + got[4:]):
+            assert w == g and type(w) is type(g), (w, g)
+        np.testing.assert_array_equal(got[3], want[3])
+
+
+def test_ellipse_residuals_against_the_geometry():
+    """Points on an ellipse have zero residual; a point d px outside along an axis has (d / a) sqrt(a b)."""
+    import cv2
+    from video.detect import _ellipse_residuals
+
+    cx, cy, a, b, ang = 400.25, 300.5, 20.0, 16.0, 30.0
+    t = np.linspace(0, 2 * np.pi, 33)[:-1]
+    c, s = np.cos(np.radians(ang)), np.sin(np.radians(ang))
+    ex, ey = a * np.cos(t), b * np.sin(t)
+    xy = np.stack([cx + c * ex - s * ey, cy + s * ex + c * ey]).astype(np.float32)
+    ell = ((cx, cy), (2 * a, 2 * b), ang)
+    np.testing.assert_allclose(_ellipse_residuals(xy, ell), 0.0, atol=2e-4)
+    out = np.array([[cx + c * (a + 2.0)], [cy + s * (a + 2.0)]], np.float32)
+    np.testing.assert_allclose(_ellipse_residuals(out, ell), 2.0 / a * np.sqrt(a * b), rtol=1e-5)
+    fit = cv2.fitEllipseDirect(np.ascontiguousarray(xy.T))
+    np.testing.assert_allclose(_ellipse_residuals(xy, fit), 0.0, atol=1e-3)
