@@ -55,6 +55,11 @@ def test_speed_correlation_on_the_frame_grid_matches_direct_sums(rng, fps, n, lo
     ref = _ncc_direct(grid, t_video, s_track, valid, tm, sm, 3)
     np.testing.assert_allclose(_speed_ncc(grid, t_video, s_track, valid, tm, sm, 3), ref, rtol=1e-9, atol=1e-12)
     part = slice(len(grid) // 3, len(grid) // 3 + 40)
+    np.testing.assert_allclose(_speed_ncc(grid[:8], t_video, s_track, valid, tm, sm, 2),      # a few frames
+                               _ncc_direct(grid[:8], t_video, s_track, valid, tm, sm, 2), rtol=1e-9, atol=1e-12)
+    away = grid[:50] - 100.0                                                             # no frame inside
+    assert not _lattice_sums(away, t_video, a, valid, tm, sm).any()
+    assert np.isnan(_speed_ncc(away, t_video, s_track, valid, tm, sm, 1)).all()
     late = t_video + 0.5
     np.testing.assert_allclose(_speed_ncc(grid[part], late, s_track, valid, tm, sm, 10),
                                _ncc_direct(grid[part], late, s_track, valid, tm, sm, 10), rtol=1e-9, atol=1e-12)

@@ -310,15 +310,16 @@ def _masked_sums(tau_grid, t_video, a, valid, tm, sm, block=256):
 
 
 def _lattice_sums(tau_grid, t_video, a, valid, tm, sm, rtol=1e-6):
-    """:func:`_masked_sums` as six 1-D correlations when the trial offsets and the frame times are uniform with
-    one step h (to `rtol` h; else None).
+    """:func:`_masked_sums` as 1-D correlations when the trial offsets and the frame times are uniform with one
+    step h (to `rtol` h; else None).
 
     Offset l and frame k put the frame at the lattice time X_(l+k) = tau_0 + t_0 + (l + k) h: with I_j = 1
     where X_j is inside the model's span and B_j = I_j sm(X_j), n_l = sum_k valid_k I_(l+k), sum a =
-    sum_k a_k I_(l+k), sum b = sum_k valid_k B_(l+k), and so on. A lattice time within 4 rtol h of the span's
-    ends (a frame exactly on the first model sample, common on the coarse grid) is left out of the
-    correlations and its (offset, frame) pairs are taken one by one as :func:`_masked_sums` takes them, so
-    that the same frames take part as there, to the last rounding.
+    sum_k a_k I_(l+k), sum a^2 likewise (I is one run of ones: differences of cumulative sums), and
+    sum b = sum_k valid_k B_(l+k), sum b^2, sum a b (np.correlate). A lattice time within 4 rtol h of the
+    span's ends (a frame exactly on the first model sample, common on the coarse grid) is left out and its
+    (offset, frame) pairs are taken one by one as :func:`_masked_sums` takes them, so that the same frames
+    take part as there, to the last rounding.
     """
     L, n = len(tau_grid), len(t_video)
     if L < 2 or n < 2:
@@ -329,13 +330,18 @@ def _lattice_sums(tau_grid, t_video, a, valid, tm, sm, rtol=1e-6):
         return None
     X = tau_grid[0] + t_video[0] + h * np.arange(L + n - 1)
     edge = np.flatnonzero((np.abs(X - tm[0]) <= 4 * rtol * h) | (np.abs(X - tm[-1]) <= 4 * rtol * h))
-    inside = ((X >= tm[0]) & (X <= tm[-1])).astype(float)
-    inside[edge] = 0.0
-    B = np.interp(X, tm, sm) * inside
+    inside = (X >= tm[0]) & (X <= tm[-1])
+    inside[edge] = False
+    run = np.flatnonzero(inside)               # one run: the edge times left out lie beyond its ends
     v = valid.astype(float)
-    out = np.array([np.correlate(inside, v, "valid"), np.correlate(inside, a, "valid"),
-                    np.correlate(inside, a * a, "valid"), np.correlate(B, v, "valid"),
-                    np.correlate(B * B, v, "valid"), np.correlate(B, a, "valid")])
+    out = np.zeros((6, L))
+    if run.size:
+        lag = np.arange(L)
+        first, stop = np.clip(run[0] - lag, 0, n), np.clip(run[-1] + 1 - lag, 0, n)
+        cum = np.vstack([np.zeros(3), np.cumsum(np.column_stack([v, a, a * a]), axis=0)])
+        out[:3] = (cum[np.maximum(stop, first)] - cum[first]).T
+        B = np.interp(X, tm, sm) * inside
+        out[3:] = (np.correlate(B, v, "valid"), np.correlate(B * B, v, "valid"), np.correlate(B, a, "valid"))
     for j in edge:
         lag = np.arange(max(0, j - n + 1), min(L, j + 1))
         k = j - lag
