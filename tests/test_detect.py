@@ -294,3 +294,19 @@ def test_ellipse_residuals_against_the_geometry():
     np.testing.assert_allclose(_ellipse_residuals(out, ell), 2.0 / a * np.sqrt(a * b), rtol=1e-5)
     fit = cv2.fitEllipseDirect(np.ascontiguousarray(xy.T))
     np.testing.assert_allclose(_ellipse_residuals(xy, fit), 0.0, atol=1e-3)
+
+
+@pytest.mark.parametrize("polarity", [-1, 1])
+def test_marker_response_of_grey_levels_is_exact(scene, bg, polarity):
+    """The black-hat/top-hat of a uint8 crop (done in uint8) equals that of the same crop as float32."""
+    from video.detect import marker_response
+
+    f = scene.frame(5.0, centre=(150.3, 110.8), r=12.0, heading=0.7)
+    d = measure_sphere(chan(f), bg, 150.0, 111.0, 12.0)
+    assert d.success
+    g = to_gray(f)
+    r8, x0, y0 = marker_response(g, d, polarity=polarity)
+    r32, x1, y1 = marker_response(g.astype(np.float32), d, polarity=polarity)
+    assert (x0, y0) == (x1, y1) and r8.dtype == r32.dtype == np.float32
+    np.testing.assert_array_equal(r8, r32)
+    assert r8.max() > 20          # the mark (dark) or the highlight (bright) stands out

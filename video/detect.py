@@ -485,8 +485,9 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
         b, sp = _downscaled(bg, s)
     else:
         g, b, sp = gray.astype(np.float32), bg.median, bg.spread
-    z = cv2.absdiff(g, b) / sp
-    fg = (z > settings.foreground_sigma).astype(np.uint8)
+    z = cv2.absdiff(g, b)
+    np.divide(z, sp, out=z)
+    fg = (z > settings.foreground_sigma).view(np.uint8)       # (0/1, as astype would give, without a copy)
     rs = radius_px / s
     k = max(1, int(round(rs * 0.3)))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
@@ -497,7 +498,10 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     n, _, stats, cent = cv2.connectedComponentsWithStats(fg, connectivity=8, ltype=ltype)
     area0 = np.pi * rs * rs
     out = []
-    for i in range(1, n):
+    # (the many small blobs of noise are skipped at once: 0.29 leaves the exact test of 0.3 below to decide)
+    big = stats[:, cv2.CC_STAT_AREA] >= 0.29 * area0
+    big[0] = False
+    for i in np.flatnonzero(big).tolist():
         area = stats[i, cv2.CC_STAT_AREA]
         w, h = stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT]
         ratio = area / area0
@@ -990,10 +994,15 @@ def marker_response(gray, det, polarity=-1, origin=(0, 0)):
     x1, y1 = x0 + 2 * half + 1, y0 + 2 * half + 1
     if x0 < ox or y0 < oy or x1 > ox + W or y1 > oy + H:
         return None
-    crop = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
+    crop = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
     k = max(3, int(round(r * 0.45)) | 1)
     op = cv2.MORPH_BLACKHAT if polarity < 0 else cv2.MORPH_TOPHAT
-    return cv2.morphologyEx(crop, op, _ellipse_kernel(k)), x0, y0
+    if crop.dtype == np.uint8:
+        # closing >= the image >= opening, so the black-hat (closing - image) and top-hat (image - opening)
+        # of grey levels are exact in uint8 (min/max of the same integers; the border never wins either
+        # way), as in float32, and the morphology is several times cheaper
+        return cv2.morphologyEx(crop, op, _ellipse_kernel(k)).astype(np.float32), x0, y0
+    return cv2.morphologyEx(crop.astype(np.float32), op, _ellipse_kernel(k)), x0, y0
 
 
 def marker_centroid(resp, x0, y0, det, ring=0.75, exclude=None):
