@@ -592,7 +592,6 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     (Written for few NumPy calls on these small arrays: each costs a microsecond or two whatever its size.
     The samples are radius-major, (m radii, n rays), so that the steps along the rays are whole-row slices:
     contiguous blocks, cheaper than strided ones. The x and y of the limb points are the rows of one array.)"""
-    c, s = _unit_rays(n_rays)
     pad = int(round(3.0 / step))                   # samples beyond the search window, for the step size
     r_lo = max(1.0, r0 - half_width - pad * step)
     radii = np.arange(r_lo, r0 + half_width + (pad + 1) * step, step, dtype=np.float32)
@@ -607,10 +606,10 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     diff = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
     if profile == "difference":
         diff -= bg.median[y0:y1, x0:x1]
-    rc = radii[:, None]
-    xs, ys = np.float32(u - x0) + rc * c, np.float32(v - y0) + rc * s                  # (m, n)
+    xy = _unit_rays(n_rays)[:, None, :] * radii[:, None]                              # (2, m, n)
+    xy += np.array([u - x0, v - y0], np.float32)[:, None, None]
     # (sampled as one row: OpenCV runs a one-row remap on this thread, not its pool: the same samples)
-    diff = _sample(diff, xs.reshape(1, -1), ys.reshape(1, -1)).reshape(m, n_rays)
+    diff = _sample(diff, xy[0].reshape(1, -1), xy[1].reshape(1, -1)).reshape(m, n_rays)
     # light smoothing along the ray (0.25 a + 0.5 b + 0.25 c, as 0.25 ((2 b + a) + c): the same floats, the
     # scalings by powers of two being exact), then the gradient between samples
     p = diff.copy()
@@ -655,9 +654,9 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     io = fio.astype(int)
     fr = fio - io
     io *= n_rays
-    io += _neighbours(n_rays)[1]
-    df = diff.ravel()
-    v_io = df[io] * (_ONE64 - fr) + df[io + n_rays] * fr
+    io = io + _neighbours(n_rays)[1:, None, :]          # (2 radii: at and after, 2 sides, n)
+    d0, d1 = diff.ravel()[io]
+    v_io = d0 * (_ONE64 - fr) + d1 * fr
     props = np.empty((3, n_rays))
     np.subtract(v_io[0], v_io[1], out=props[0])
     np.abs(props[0], out=props[0])
