@@ -779,10 +779,10 @@ def _ellipse_residuals(xy, ell):
     a, b = max(w / 2, 1e-6), max(h / 2, 1e-6)
     t = math.radians(ang)
     c, s = np.float64(math.cos(t)), np.float64(math.sin(t))
-    d = xy - np.array([[cx], [cy]], np.float32)            # (dx, dy), float32
-    e = np.array([[[c], [s]], [[-s], [c]]]) * d            # (2, 2, n): (c dx, s dy), (-s dx, c dy)
+    d = xy - np.array((cx, cy), np.float32)[:, None]       # (dx, dy), float32
+    e = np.array((c, s, -s, c)).reshape(2, 2, 1) * d       # (2, 2, n): (c dx, s dy), (-s dx, c dy)
     e = e[:, 0] + e[:, 1]                                  # (xe, ye), float64
-    e /= np.array([[a], [b]])
+    e /= np.array((a, b))[:, None]
     np.square(e, out=e)
     rho = e[0] + e[1]
     np.sqrt(rho, out=rho)
