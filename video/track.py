@@ -30,6 +30,7 @@ import functools
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -536,6 +537,15 @@ def _sphere_radius_at(homography, cam, depth_m, matrix, distortion, radius_m, n_
     return radius_m / max(m, 1e-9) * L / (L + depth_m / n_water)
 
 
+def _quietly(fn, *args):
+    """fn(*args) in a helper thread whose work is only a head start: an error is left for the caller's
+    own call to meet and report."""
+    try:
+        fn(*args)
+    except Exception:
+        pass
+
+
 def _segment_bounds(n_expected, fps, segments, min_s=5.0):
     """Frame ranges [(start, end), ..., (start, None)] tracked in parallel: `segments` equal parts of videos
     with a known frame count of at least `min_s` per part (and 30 frames), else the whole video."""
@@ -849,7 +859,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     """
     from odin_id.runs import read_depth, read_experiment, read_thrusters
     from video.calibration import fit_surface_homography
-    from video.clock import estimate_video_start
+    from video.clock import estimate_video_start, model_paths
 
     if refraction not in REFRACTION_MODELS:
         raise ValueError(f"unknown refraction model {refraction!r}; valid: {', '.join(REFRACTION_MODELS)}")
@@ -891,7 +901,13 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         clock_marks = {"decoding": time.perf_counter() - t_wall}
         depth = read_depth(exp)
         d_med = float(np.median(depth["depth_m"]))
-        clock_marks["depth_log"] = time.perf_counter() - t_wall
+        estimate_clock = video_start_s is None and exp.video_start_s is None
+        if estimate_clock:
+            thrusters = read_thrusters(exp)
+            if params is None:
+                from odin_id.params import load_params
+                params = load_params(exp.params_path)
+        clock_marks["logs"] = time.perf_counter() - t_wall
         bg, idx_s, resting, hints, mask, hom, radius_at = _setup_background(exp, info_v, n_expected, hom, cam, d_med,
                                                                             st, t_wall, clock_marks)
         t_setup = time.perf_counter() - t_wall
@@ -903,6 +919,9 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         # the marker responses are re-read at the IMU's tilt (tilt_marker): not kept for a run without one
         kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints,
                   marker_responses=exp.log_paths["imu"].is_file())
+        if estimate_clock:                      # the clock's model runs need only the logs: made meanwhile
+            paths = threading.Thread(target=_quietly, args=(model_paths, thrusters, params, depth), daemon=True)
+            paths.start()
         px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw, workers)
     finally:
         for r in readers:
@@ -935,10 +954,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         depth_v = np.full(n, d_med)
         passes = []
         near = None
-        if params is None:                 # once, not per pass
-            from odin_id.params import load_params
-            params = load_params(exp.params_path)
-        thrusters = read_thrusters(exp)    # once, not per pass
+        paths.join()
         for _ in range(4):                 # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
             est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near,
