@@ -10,14 +10,14 @@ Recording: ``video.track.track_run`` runs in this process with ``TrackerSettings
 detector functions it calls (measure_sphere, find_candidates, marker_response, marker_centroid,
 background_model, find_resting_vehicle, clean_background) are wrapped to keep their arguments (arrays
 copied) and results. The recording is cached next to the run's video (keyed on the file's size and time
-stamp, the frame count asked for and the detector source of the recording is irrelevant: only the
-inputs are kept; --rerecord makes it anew).
+stamp; --rerecord makes it anew, e.g. after video/track.py changed its calls).
 
 Replay: each group of calls (the per-frame tracking calls of locked frames, the whole-frame acquisition
 calls, the set-up calls) is run again --repeat times; the CPU time (time.process_time) of each round,
-per tracked frame for the tracking group, is printed with its median and best. With --against the rounds
-alternate between the two modules (this VM's speed drifts by +-40 % from minute to minute), and every
-result of one is compared with the other's (bit-identical fields, or the largest difference).
+per tracked frame for the tracking group, is printed with its median and best. With --against the two
+modules take turns every 64 calls within each round (this VM's speed drifts by +-40 % from minute to
+minute and within seconds), and every result of one is compared with the other's (bit-identical fields,
+or the largest difference).
 """
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def _copy(a):
     return np.array(a, copy=True) if isinstance(a, np.ndarray) else a
 
 
-def record(run_dir, n_frames=None):
+def record(run_dir):
     """The detector calls of one single-pass track of a run: list of (group, name, args, kwargs, result)."""
     import video.track as vt
 
@@ -78,8 +78,6 @@ def record(run_dir, n_frames=None):
 
     def steps_wrapped(frames, *a, **k):
         prev, state["group"] = state["group"], "tracking"
-        if n_frames:
-            frames = (f for i, f in zip(range(n_frames), frames))
         try:
             return (yield from steps(frames, *a, **k))
         finally:
@@ -114,8 +112,8 @@ def _rebind(obj, mod):
     return obj
 
 
-def replay(calls, mod, group):
-    """CPU seconds to make the group's calls with module `mod`, and their results."""
+def prepare(calls, mod, group):
+    """The group's calls bound to module `mod`: list of (function, args, kwargs)."""
     bgs = {}
     prepared = []
     for g, name, args, kw, _ in calls:
@@ -135,11 +133,28 @@ def replay(calls, mod, group):
         prepared.append((getattr(mod, name), a, kw))
     for b in bgs.values():                       # warm the model's caches, as the first frames of a track do
         b.typical_spread
-    out = []
-    t = time.process_time()
-    for fn, a, kw in prepared:
-        out.append(fn(*a, **kw))
-    return time.process_time() - t, out
+    return prepared
+
+
+def replay(calls, mods, group, chunk=64):
+    """CPU seconds of each module in `mods` to make the group's calls, and their results.
+
+    The modules take turns every `chunk` calls (in alternating order), so that the machine's drift from
+    second to second falls on all of them alike."""
+    prepared = [prepare(calls, mod, group) for mod in mods]
+    times = [0.0] * len(mods)
+    outs = [[] for _ in mods]
+    clock = time.process_time
+    for c, i0 in enumerate(range(0, len(prepared[0]), chunk)):
+        order = range(len(mods)) if c % 2 == 0 else reversed(range(len(mods)))
+        for j in order:
+            part = prepared[j][i0:i0 + chunk]
+            out = outs[j]
+            t = clock()
+            for fn, a, kw in part:
+                out.append(fn(*a, **kw))
+            times[j] += clock() - t
+    return times, outs
 
 
 def _max_diff(x, y):
@@ -178,12 +193,17 @@ def _max_diff(x, y):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", help="run folder (default: the cached benchmark run of benchmarks/track.py)")
-    ap.add_argument("--frames", type=int, default=0, help="track only the first N frames (0: all)")
     ap.add_argument("--repeat", type=int, default=7, help="rounds per module and group")
     ap.add_argument("--against", help="another video/detect.py to replay alternately and compare with")
     ap.add_argument("--groups", default="tracking,acquisition,set-up", help="comma-separated: " + ", ".join(GROUPS))
     ap.add_argument("--rerecord", action="store_true", help="record the calls again")
+    ap.add_argument("--cv-threads", type=int, default=None, metavar="N",
+                    help="cv2.setNumThreads(N) before replaying (default: OpenCV's own; 1: no thread pool, whose "
+                         "wake-ups and spinning on small calls are counted in the process CPU and vary with the load)")
     args = ap.parse_args(argv)
+    if args.cv_threads is not None:
+        import cv2
+        cv2.setNumThreads(args.cv_threads)
     if args.run:
         run = Path(args.run)
     else:
@@ -194,15 +214,20 @@ def main(argv=None):
         if not (run / "video.mp4").exists():
             print(f"making the benchmark run in {run} ...", flush=True)
             make_run(run)
+    import hashlib
+    import tempfile
     video = next(p for p in sorted(run.iterdir()) if p.stem == "video")
     st = video.stat()
-    cache = run / f".detect-calls-{st.st_size}-{int(st.st_mtime)}-{args.frames}.pkl"
+    folder = Path(tempfile.gettempdir()) / "odin-detect-calls"        # (never in the run folder)
+    folder.mkdir(exist_ok=True)
+    tag = hashlib.sha1(str(run.resolve()).encode()).hexdigest()[:12]
+    cache = folder / f"{tag}-{st.st_size}-{int(st.st_mtime)}.pkl"
     if cache.exists() and not args.rerecord:
         with open(cache, "rb") as f:
             calls, tracked = pickle.load(f)
     else:
         print(f"recording the detector calls of one track of {run} ...", flush=True)
-        calls, tracked = record(run, args.frames or None)
+        calls, tracked = record(run)
         try:
             with open(cache, "wb") as f:
                 pickle.dump((calls, tracked), f, protocol=pickle.HIGHEST_PROTOCOL)
@@ -218,15 +243,17 @@ def main(argv=None):
     mods = [("current", current)]
     if args.against:
         mods.append(("against", load_module(args.against)))
-    print(f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC")
+    import cv2
+    print(f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC, "
+          f"OpenCV threads {cv2.getNumThreads()}")
     for group in args.groups.split(","):
         if group not in GROUPS:
             raise SystemExit(f"unknown group {group!r}; valid: {', '.join(GROUPS)}")
         times = {label: [] for label, _ in mods}
         results = {}
         for _ in range(args.repeat):
-            for label, mod in mods:
-                dt, out = replay(calls, mod, group)
+            dts, outs = replay(calls, [mod for _, mod in mods], group)
+            for (label, _), dt, out in zip(mods, dts, outs):
                 times[label].append(dt)
                 results[label] = out
         n = n_track if group == "tracking" else 1
@@ -239,8 +266,10 @@ def main(argv=None):
             a, b = results["current"], results["against"]
             diffs = [_max_diff(x, y) for x, y in zip(a, b)]
             n_diff = sum(d > 0 for d in diffs)
-            ratio = np.median(times["current"]) / np.median(times["against"])
-            print(f"{group:12s} current/against CPU {ratio:.3f}; results: {len(diffs)} calls, {n_diff} differ"
+            ratios = np.array(times["current"]) / np.array(times["against"])
+            print(f"{group:12s} current/against CPU, median of the rounds' ratios {np.median(ratios):.3f} "
+                  f"(rounds: {' '.join(f'{x:.3f}' for x in ratios)})")
+            print(f"{group:12s} results: {len(diffs)} calls, {n_diff} differ"
                   + (f" (largest difference {max(diffs):.3g})" if n_diff else " (bit-identical)"))
     print(f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC")
 

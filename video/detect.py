@@ -700,27 +700,30 @@ def _prior(rg, r0, hw, lo, hi):
     return _prior_cached((round(rg0, 3), rg.size, round(rg1 - rg0, 3), round(r0, 3), round(hw, 3)), lo, hi)
 
 
-def _fit_circle(xy):
+def _fit_circle(xy, sums=None):
     """Algebraic (Kasa) circle fit on centred coordinates: centre (a, b) and radius.
 
-    `xy` (2, n): the points' x and y in C-contiguous rows (each row's sums are then those of the row alone)."""
+    `xy` (2, n): the points' x and y in C-contiguous rows (each row's sums are then those of the row alone);
+    `sums`: their row sums when already known."""
     n = xy.shape[1]
     total = np.add.reduce                   # = ndarray.sum without its Python wrapper
-    mxy = total(xy, axis=1) / n
+    mxy = (total(xy, axis=1) if sums is None else sums) / n
     c = xy - mxy[:, None]                   # (xc, yc)
-    sq = c * c                              # (xx, yy)
-    xc, yc = c
-    z = sq[0] + sq[1]
+    # the six sums in one reduction over the rows of (xx, yy, xc yc, xc z, yc z, z), z = xx + yy
+    p = np.empty((6, n), c.dtype)
+    np.multiply(c, c, out=p[:2])
+    np.add(p[0], p[1], out=p[5])
+    np.multiply(c[0], c[1], out=p[2])
+    np.multiply(c, p[5], out=p[3:5])
+    sxx, syy, sxy, bx, by, sz = total(p, axis=1)
+    bx, by = bx / 2, by / 2
     mx, my = mxy
-    sxx, syy = total(sq, axis=1)
-    sxy = total(xc * yc)
-    bx, by = total(c * z, axis=1) / 2
     det = sxx * syy - sxy * sxy
     if not det > 1e-9:
         return mx, my, 0.0
     a = (bx * syy - by * sxy) / det
     b = (by * sxx - bx * sxy) / det
-    return mx + a, my + b, float(np.sqrt(a * a + b * b + total(z) / n))
+    return mx + a, my + b, float(np.sqrt(a * a + b * b + sz / n))
 
 
 @lru_cache(maxsize=64)
@@ -746,15 +749,20 @@ def _robust_circle(xy, r_hint, tol_frac=0.2):
     """Circle fit with iterated outlier rejection to points xy (2, n); returns (a, b, r, inlier mask, rms) or None."""
     x, y = xy
     n = xy.shape[1]
-    fin = np.isfinite(xy)
-    if fin.all():
+    sums = np.add.reduce(xy, axis=1)
+    sx, sy = sums.tolist()
+    if math.isfinite(sx) and math.isfinite(sy):          # (finite sums: every point finite)
         keep, nk = _all_points(n), n
+        if nk < 6:
+            return None
+        a, b, r = _fit_circle(xy, sums)
     else:
+        fin = np.isfinite(xy)
         keep = fin[0] & fin[1]
         nk = int(np.count_nonzero(keep))
-    if nk < 6:
-        return None
-    a, b, r = _fit_circle(xy if nk == n else xy.compress(keep, axis=1))
+        if nk < 6:
+            return None
+        a, b, r = _fit_circle(xy.compress(keep, axis=1))
     for _ in range(3):
         res = np.hypot(x - a, y - b)
         res -= r
@@ -786,7 +794,7 @@ def _ellipse_residuals(xy, ell):
     np.square(e, out=e)
     rho = e[0] + e[1]
     np.sqrt(rho, out=rho)
-    rho -= 1.0
+    rho -= _ONE64
     rho *= np.sqrt(a * b)
     return rho
 
@@ -812,7 +820,7 @@ def _robust_ellipse(xy, r_hint):
             break
         res = _ellipse_residuals(xy, ell)   # of every point to this ellipse, the last one fitted
         np.abs(res, out=res)
-        if not np.isfinite(res).all():
+        if not math.isfinite(np.add.reduce(res)) and not np.isfinite(res).all():     # (a finite sum: all finite)
             ell = None
             break
         mad = _upper_median_of(res[keep], nk // 2) * 1.4826
