@@ -310,3 +310,13 @@ def test_marker_response_of_grey_levels_is_exact(scene, bg, polarity):
     assert (x0, y0) == (x1, y1) and r8.dtype == r32.dtype == np.float32
     np.testing.assert_array_equal(r8, r32)
     assert r8.max() > 20          # the mark (dark) or the highlight (bright) stands out
+
+
+@pytest.mark.parametrize("k", [4, 9])
+def test_stack_median_of_wide_frames_by_bands(k):
+    """Frames wide enough to be done by bands of rows (a last band shorter): numpy's median still."""
+    from video.detect import _stack_median
+
+    rng = np.random.default_rng(10 + k)
+    stack = rng.integers(0, 256, size=(k, 47, 2000), dtype=np.uint8)
+    np.testing.assert_array_equal(_stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32))
