@@ -320,3 +320,62 @@ def test_stack_median_of_wide_frames_by_bands(k):
     rng = np.random.default_rng(10 + k)
     stack = rng.integers(0, 256, size=(k, 47, 2000), dtype=np.uint8)
     np.testing.assert_array_equal(_stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32))
+
+
+def _plain_clean_background(bg, vehicle_px, radius_px, margin=1.35):
+    """clean_background as first written, on whole frames (the reference for the boxed version)."""
+    import cv2
+    from video.detect import BackgroundModel
+
+    K, H, W = bg.samples.shape
+    r = np.broadcast_to(np.asarray(radius_px, float), (K,)) * margin
+    covered = np.zeros((K, H, W), bool)
+    for k in range(K):
+        if np.all(np.isfinite(vehicle_px[k])) and np.isfinite(r[k]):
+            m = np.zeros((H, W), np.uint8)
+            cv2.circle(m, (int(round(vehicle_px[k, 0] * 16)), int(round(vehicle_px[k, 1] * 16))),
+                       int(round(r[k] * 16)), 1, -1, lineType=cv2.LINE_8, shift=4)
+            covered[k] = m.astype(bool)
+    touched = covered.any(axis=0) & ~covered.all(axis=0)
+    if not touched.any():
+        return bg
+    ys, xs = np.nonzero(touched)
+    vals = bg.samples[:, ys, xs].astype(np.float32)
+    vals[covered[:, ys, xs]] = np.nan
+    med = np.nanmedian(vals, axis=0)
+    mad = np.nanmedian(np.abs(vals - med), axis=0)
+    median = bg.median.copy()
+    median[ys, xs] = med
+    spread_raw = np.full((H, W), np.nan, np.float32)
+    spread_raw[ys, xs] = 1.4826 * mad
+    spread = bg.spread.copy()
+    filled = np.where(np.isnan(spread_raw), bg.spread, spread_raw).astype(np.float32)
+    filled = np.maximum(cv2.GaussianBlur(filled, (0, 0), 2.0), bg.noise_floor)
+    grow = cv2.dilate(touched.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    spread[grow] = filled[grow]
+    return BackgroundModel(median, spread, bg.samples, bg.sample_frames, bg.noise_floor)
+
+
+def test_clean_background_in_its_box_is_the_whole_frame_result(scene):
+    """Discs inside, across the edges of and outside the frame, samples without a vehicle, per-sample radii:
+    the same median and spread as the whole-frame computation."""
+    from video.detect import clean_background
+
+    rng = np.random.default_rng(4)
+    pos = [(100.0, 100.0)] * 6 + [(40 + 27 * k, 180.0 + 3 * k) for k in range(7)]
+    frames = [chan(scene.frame(0.4 * k, centre=p)) for k, p in enumerate(pos)]
+    bg0 = background_model(frames)
+    K = len(frames)
+    for trial in range(4):
+        px = np.array(pos) + rng.normal(0, 0.3, (K, 2))
+        px[rng.integers(0, K)] = np.nan
+        if trial == 1:
+            px[0] = (-4.3, 50.2)                    # across the left edge
+            px[1] = (W + 30.0, H + 30.0)            # outside the frame
+        if trial == 2:
+            px[:] = np.nan
+        rad = rng.uniform(8.0, 10.0, K) if trial % 2 else 9.0
+        got, want = clean_background(bg0, px, rad), _plain_clean_background(bg0, px, rad)
+        np.testing.assert_array_equal(got.median, want.median)
+        np.testing.assert_array_equal(got.spread, want.spread)
+        assert (got is bg0) == (want is bg0)

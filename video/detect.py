@@ -368,31 +368,43 @@ def clean_background(bg, vehicle_px, radius_px, margin=1.35):
     K, H, W = bg.samples.shape
     vehicle_px = np.asarray(vehicle_px, float).reshape(K, 2)
     r = np.broadcast_to(np.asarray(radius_px, float), (K,)) * margin
-    covered = np.zeros((K, H, W), bool)
-    for k in range(K):
-        if np.all(np.isfinite(vehicle_px[k])) and np.isfinite(r[k]):
-            m = np.zeros((H, W), np.uint8)
-            cv2.circle(m, (int(round(vehicle_px[k, 0] * 16)), int(round(vehicle_px[k, 1] * 16))),
-                       int(round(r[k] * 16)), 1, -1, lineType=cv2.LINE_8, shift=4)
-            covered[k] = m.astype(bool)
+    discs = [(k, int(round(vehicle_px[k, 0] * 16)), int(round(vehicle_px[k, 1] * 16)), int(round(r[k] * 16)))
+             for k in range(K) if np.all(np.isfinite(vehicle_px[k])) and np.isfinite(r[k])]
+    if not discs:
+        return bg
+    # the work is done in the box that holds every disc (1/16 px centres and radii; a filled circle lies
+    # within its radius + 1 px), 3 px more for the dilation below: the same pixels as on whole frames
+    x0 = max(0, min((cx - rr) // 16 for _, cx, _, rr in discs) - 5)
+    x1 = min(W, max((cx + rr) // 16 for _, cx, _, rr in discs) + 6)
+    y0 = max(0, min((cy - rr) // 16 for _, _, cy, rr in discs) - 5)
+    y1 = min(H, max((cy + rr) // 16 for _, _, cy, rr in discs) + 6)
+    if x1 <= x0 or y1 <= y0:
+        return bg
+    covered = np.zeros((K, y1 - y0, x1 - x0), np.uint8)
+    for k, cx, cy, rr in discs:
+        cv2.circle(covered[k], (cx - 16 * x0, cy - 16 * y0), rr, 1, -1, lineType=cv2.LINE_8, shift=4)
+    covered = covered.view(bool)
     touched = covered.any(axis=0) & ~covered.all(axis=0)
     if not touched.any():
         return bg
     ys, xs = np.nonzero(touched)
-    vals = bg.samples[:, ys, xs].astype(np.float32)
+    vals = bg.samples[:, ys + y0, xs + x0].astype(np.float32)
     vals[covered[:, ys, xs]] = np.nan
     med = np.nanmedian(vals, axis=0)
     mad = np.nanmedian(np.abs(vals - med), axis=0)
+    ys += y0
+    xs += x0
     median = bg.median.copy()
     median[ys, xs] = med
-    spread_raw = np.full((H, W), np.nan, np.float32)
-    spread_raw[ys, xs] = 1.4826 * mad
     spread = bg.spread.copy()
     # replace the spread around the touched pixels (re-smoothed the same way as in background_model)
-    filled = np.where(np.isnan(spread_raw), bg.spread, spread_raw).astype(np.float32)
+    raw = (1.4826 * mad).astype(np.float32)
+    filled = bg.spread.copy()
+    filled[ys, xs] = np.where(np.isnan(raw), filled[ys, xs], raw)
     filled = np.maximum(cv2.GaussianBlur(filled, (0, 0), 2.0), bg.noise_floor)
-    grow = cv2.dilate(touched.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
-    spread[grow] = filled[grow]
+    grow = cv2.dilate(touched.view(np.uint8), np.ones((7, 7), np.uint8)).view(bool)
+    box = (slice(y0, y1), slice(x0, x1))
+    spread[box][grow] = filled[box][grow]
     return BackgroundModel(median, spread, bg.samples, bg.sample_frames, bg.noise_floor)
 
 
