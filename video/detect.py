@@ -588,7 +588,7 @@ def _const(value, dtype=np.float32):
 
 
 _TINY32 = _const(np.finfo(np.float32).tiny)
-_ZERO32, _QUARTER32, _HALF32, _MINUS_HALF32, _TWO32, _TINY_STEP32 = (_const(x) for x in (0.0, 0.25, 0.5, -0.5, 2.0, 1e-6))
+_ZERO32, _QUARTER32, _HALF32, _MINUS_HALF32, _TWO32, _GRAD_FLOOR32 = (_const(x) for x in (0.0, 0.25, 0.5, -0.5, 2.0, 1e-6))
 _ONE64 = _const(1.0, np.float64)
 _ZERO_INT = _const(0, int)
 
@@ -686,7 +686,7 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     props = np.empty((3, n_rays))
     np.subtract(v_io[0], v_io[1], out=props[0])
     np.abs(props[0], out=props[0])
-    np.divide(props[0], np.maximum(g1 / step32, _TINY_STEP32), out=props[2])        # [px]
+    np.divide(props[0], np.maximum(g1 / step32, _GRAD_FLOOR32), out=props[2])        # [px]
     pxy = _unit_rays(n_rays) * r_edge
     pxy += np.array([[u], [v]], np.float32)
     ixy = np.rint(pxy).astype(int)
