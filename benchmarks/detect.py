@@ -5,6 +5,7 @@
     python benchmarks/detect.py --against OLD.py      # also replay with another version of video/detect.py,
                                                       # alternately, and compare every result with it
     (e.g. git show HEAD~1:video/detect.py > /tmp/old_detect.py)
+    python benchmarks/detect.py --cv-threads 1        # replay with OpenCV's thread pool off
 
 Recording: ``video.track.track_run`` runs in this process with ``TrackerSettings(segments=1)`` while the
 detector functions it calls (measure_sphere, find_candidates, marker_response, marker_centroid,
@@ -22,11 +23,13 @@ or the largest difference).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import importlib.util
 import math
 import os
 import pickle
 import sys
+import tempfile
 import time
 from dataclasses import fields, is_dataclass
 from pathlib import Path
@@ -207,15 +210,12 @@ def main(argv=None):
     if args.run:
         run = Path(args.run)
     else:
-        import tempfile
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from track import make_run
         run = Path(tempfile.gettempdir()) / "odin-bench-track"
         if not (run / "video.mp4").exists():
             print(f"making the benchmark run in {run} ...", flush=True)
             make_run(run)
-    import hashlib
-    import tempfile
     video = next(p for p in sorted(run.iterdir()) if p.stem == "video")
     st = video.stat()
     folder = Path(tempfile.gettempdir()) / "odin-detect-calls"        # (never in the run folder)
