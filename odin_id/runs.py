@@ -29,6 +29,7 @@ and ``odin track`` reads experiment.toml and starts decoding the video before it
 """
 from __future__ import annotations
 
+import csv
 import json
 import math
 import tomllib
@@ -56,7 +57,7 @@ DEPTH_COLUMNS = ("t_s", "depth_m")
 THRUSTER_COLUMNS = ("t_s", "h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V")
 
 
-def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False):
+def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False, as_frame=True):
     """Read a CSV log and check it against its column contract.
 
     Parameters
@@ -67,6 +68,11 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False):
     strictly_increasing : bool, default True
         Require ``t_s`` strictly increasing (False: non-decreasing, duplicates allowed).
     allow_nan : bool, default False
+    as_frame : bool, default True
+        Return a pandas DataFrame; False: a dict of NumPy arrays, one per column in the file's order,
+        read without pandas when every field is a number (float64 columns; ``odin track`` reads its logs
+        so: importing pandas takes ~0.3 s); any other file is read by pandas (empty fields, text: the
+        arrays of its columns) and checked the same way.
 
     Raises
     ------
@@ -74,39 +80,98 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False):
         Naming the file and what is wrong: missing file, missing column, non-numeric or NaN
         values, time going backwards.
     """
+    cols = None if as_frame else _numeric_columns(path)
+    df = None
+    if cols is None:
+        df = _read_csv_frame(path)
+        cols = {c: df[c].to_numpy() for c in df.columns}
+    _check_log(path, cols, columns, strictly_increasing, allow_nan)
+    return df if as_frame else cols
+
+
+def _read_csv_frame(path):
     import pandas as pd
 
     try:
-        df = pd.read_csv(path)
+        return pd.read_csv(path)
     except FileNotFoundError:
         raise ValueError(f"log file {str(path)!r} not found") from None
     except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise ValueError(f"log file {str(path)!r} is not a readable CSV file: {exc}") from None
-    missing = [c for c in columns if c not in df.columns]
+
+
+def _numeric_columns(path):
+    """{name: float64 array} of a CSV file whose header names are distinct and whose every field is a
+    number (NumPy's parser), else None (a missing file, empty fields, text, ragged rows: left to pandas)."""
+    import warnings
+
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as f, warnings.catch_warnings():
+            names = next(csv.reader([f.readline().rstrip("\r\n")]), [])
+            warnings.simplefilter("ignore", UserWarning)         # "input contained no data"
+            data = np.loadtxt(f, delimiter=",", ndmin=2, dtype=float, comments=None)
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not names or len(set(names)) != len(names) or data.shape[0] == 0 or data.shape[1] != len(names):
+        return None
+    return {n: data[:, i] for i, n in enumerate(names)}
+
+
+def _check_log(path, cols, columns, strictly_increasing, allow_nan):
+    """The column contract of :func:`read_log_csv` on the file's columns `cols` (name -> array)."""
+    missing = [c for c in columns if c not in cols]
     if missing:
         raise ValueError(f"{path}: missing column `{missing[0]}` (expected columns: {', '.join(columns)})")
-    for c in columns:
-        if not pd.api.types.is_numeric_dtype(df[c]):
-            raise ValueError(f"{path}: column `{c}` must be numeric")
-        if not allow_nan and df[c].isna().any():
-            row = int(np.flatnonzero(df[c].isna().to_numpy())[0])
-            raise ValueError(f"{path}: column `{c}` has a NaN or empty value at data row {row + 1}")
-    if len(df) == 0:
+    if len(next(iter(cols.values()))) == 0:
         raise ValueError(f"{path}: the log has no data rows")
+    for c in columns:
+        a = cols[c]
+        if a.dtype.kind not in "fiub":
+            raise ValueError(f"{path}: column `{c}` must be numeric")
+        nan = np.isnan(a) if a.dtype.kind == "f" else np.zeros(a.shape, bool)
+        if not allow_nan and nan.any():
+            raise ValueError(f"{path}: column `{c}` has a NaN or empty value at data row {int(np.argmax(nan)) + 1}")
     if "t_s" in columns:
-        dt = np.diff(df["t_s"].to_numpy(dtype=float))
+        t = np.asarray(cols["t_s"], float)
+        dt = np.diff(t)
         bad = dt <= 0 if strictly_increasing else dt < 0
         if np.any(bad):
             k = int(np.argmax(bad))
             raise ValueError(f"{path}: time `t_s` goes backwards or repeats at data row {k + 2} "
-                             f"({df['t_s'].iloc[k + 1]} after {df['t_s'].iloc[k]})")
-    return df
+                             f"({cols['t_s'][k + 1]} after {cols['t_s'][k]})")
 
 
-def write_csv(df, path, float_format="%.9g"):
-    """Write a DataFrame as CSV atomically (no index)."""
+def write_csv(table, path, float_format="%.9g"):
+    """Write a table as CSV atomically (no index).
+
+    `table` is a pandas DataFrame (written by its ``to_csv``) or a dict of NumPy columns (numbers and
+    booleans), written without pandas byte for byte as ``to_csv`` writes the same columns: floats by
+    `float_format`, NaN as an empty field, integers and booleans as they print (``odin track`` writes
+    track.csv so).
+    """
     with atomic_path(path) as tmp:
-        df.to_csv(tmp, index=False, float_format=float_format)
+        if isinstance(table, dict):
+            Path(tmp).write_text(_csv_text(table, float_format), encoding="utf-8")
+        else:
+            table.to_csv(tmp, index=False, float_format=float_format)
+
+
+def _csv_text(columns, float_format):
+    import io
+
+    head = io.StringIO()
+    csv.writer(head, lineterminator="\n").writerow(list(columns))
+    fields = []
+    for name, a in columns.items():
+        a = np.asarray(a)
+        if a.dtype.kind == "f":
+            fields.append(["" if x != x else float_format % x for x in a.tolist()])
+        elif a.dtype.kind in "iub":
+            fields.append([str(x) for x in a.tolist()])
+        else:
+            raise TypeError(f"write_csv: column {name!r} is not numeric ({a.dtype})")
+    rows = "".join(",".join(r) + "\n" for r in zip(*fields))
+    return head.getvalue() + rows
 
 
 def trajectory_frame(t, x):
@@ -445,49 +510,65 @@ def _experiment(run):
     return run if isinstance(run, Experiment) else read_experiment(run)
 
 
-def _read_run_log(run, key, columns):
-    import pandas as pd
-
+def _read_run_log(run, key, columns, as_frame=True):
     exp = _experiment(run)
     path = exp.log_paths[key]
     if not path.is_file():
         raise ValueError(f"{exp.experiment_path}: key `logs.{key}` names {path.name!r}, which does not exist "
                          f"in {exp.run_dir}")
-    df = read_log_csv(path, columns, strictly_increasing=False)
+    log = read_log_csv(path, columns, strictly_increasing=False, as_frame=as_frame)
+    cols = {c: log[c].to_numpy() for c in log.columns} if as_frame else log
     # only exact repeats of the previous line count as duplicated log lines
-    prev_same = np.zeros(len(df), dtype=bool)
-    if len(df) > 1:
-        vals = df.to_numpy()
-        same = np.all((vals[1:] == vals[:-1]) | (pd.isna(vals[1:]) & pd.isna(vals[:-1])), axis=1)
-        prev_same[1:] = same
-    drop = prev_same
+    drop = np.zeros(len(cols["t_s"]), dtype=bool)
+    if drop.size > 1:
+        drop[1:] = True
+        for a in cols.values():
+            na = _isna(a)
+            drop[1:] &= (a[1:] == a[:-1]) | (na[1:] & na[:-1])
     n = int(drop.sum())
     if n:
-        df = df.loc[~drop].reset_index(drop=True)
-    t = df["t_s"].to_numpy(dtype=float)
+        if as_frame:
+            log = log.loc[~drop].reset_index(drop=True)
+        else:
+            log = cols = {c: a[~drop] for c, a in cols.items()}
+    t = np.asarray(log["t_s"], dtype=float)
     rep = np.diff(t) <= 0
     if np.any(rep):
         k = int(np.argmax(rep))
         raise ValueError(f"{path}: time `t_s` repeats at {t[k + 1]} s with different values (data rows "
                          f"{k + 1} and {k + 2} after dropping exact duplicates)")
-    df.attrs["dropped_duplicates"] = n
-    df.attrs["path"] = str(path)
-    return df
+    if as_frame:
+        log.attrs["dropped_duplicates"] = n
+        log.attrs["path"] = str(path)
+    return log
 
 
-def read_imu(run):
-    """IMU log (t_s [s, vehicle clock], roll_rad, pitch_rad, yaw_rad) of a run (Experiment or folder)."""
-    return _read_run_log(run, "imu", IMU_COLUMNS)
+def _isna(a):
+    """Missing values of a log column (NaN; None too in a text column)."""
+    if a.dtype.kind == "f":
+        return np.isnan(a)
+    if a.dtype.kind == "O":
+        import pandas as pd
+        return np.asarray(pd.isna(a), bool)
+    return np.zeros(a.shape, bool)
 
 
-def read_depth(run):
-    """Depth log (t_s [s, vehicle clock], depth_m) of a run (Experiment or folder)."""
-    return _read_run_log(run, "depth", DEPTH_COLUMNS)
+def read_imu(run, as_frame=True):
+    """IMU log (t_s [s, vehicle clock], roll_rad, pitch_rad, yaw_rad) of a run (Experiment or folder);
+    ``as_frame=False``: a dict of arrays (:func:`read_log_csv`)."""
+    return _read_run_log(run, "imu", IMU_COLUMNS, as_frame)
 
 
-def read_thrusters(run):
-    """Commanded thruster voltages (t_s [s, vehicle clock], h1_V .. v4_V) of a run (Experiment or folder)."""
-    return _read_run_log(run, "thrusters", THRUSTER_COLUMNS)
+def read_depth(run, as_frame=True):
+    """Depth log (t_s [s, vehicle clock], depth_m) of a run (Experiment or folder);
+    ``as_frame=False``: a dict of arrays (:func:`read_log_csv`)."""
+    return _read_run_log(run, "depth", DEPTH_COLUMNS, as_frame)
+
+
+def read_thrusters(run, as_frame=True):
+    """Commanded thruster voltages (t_s [s, vehicle clock], h1_V .. v4_V) of a run (Experiment or folder);
+    ``as_frame=False``: a dict of arrays (:func:`read_log_csv`)."""
+    return _read_run_log(run, "thrusters", THRUSTER_COLUMNS, as_frame)
 
 
 def read_truth(run):

@@ -4,7 +4,7 @@ import pandas as pd
 import pytest
 
 from odin_id.runs import (
-    DEPTH_COLUMNS, CameraSetup, PoolGeometry, derived_dir, read_depth, read_experiment, read_imu,
+    DEPTH_COLUMNS, CameraSetup, PoolGeometry, derived_dir, read_depth, read_experiment, read_imu, read_log_csv,
     read_thrusters, read_truth, write_csv, write_experiment,
 )
 
@@ -57,6 +57,68 @@ def test_duplicate_lines_dropped_conflicting_refused(tmp_path):
     write_csv(bad, run / "depth.csv")
     with pytest.raises(ValueError, match="repeats .* different values"):
         read_depth(run)
+
+
+def test_logs_as_arrays_are_what_pandas_reads(tmp_path):
+    """as_frame=False: the columns pandas.read_csv reads, duplicates dropped the same way."""
+    run = make_run(tmp_path)
+    df = pd.read_csv(run / "depth.csv")
+    dup = pd.concat([df.iloc[:4], df.iloc[3:4], df.iloc[4:]]).reset_index(drop=True)
+    write_csv(dup, run / "depth.csv")
+    for read in (read_depth, read_imu, read_thrusters):
+        frame, cols = read(run), read(run, as_frame=False)
+        assert list(cols) == list(frame.columns)
+        for c in cols:
+            assert cols[c].dtype == np.float64
+            np.testing.assert_array_equal(cols[c], frame[c].to_numpy(float))
+    assert len(read_depth(run, as_frame=False)["t_s"]) == 10
+    # a file with an empty field or text is read by pandas, and checked the same way
+    (run / "odd.csv").write_text("t_s,depth_m,note\n0,1.0,a\n1,,b\n2,3.0,c\n")
+    odd = read_log_csv(run / "odd.csv", DEPTH_COLUMNS, allow_nan=True, as_frame=False)
+    assert np.isnan(odd["depth_m"][1]) and list(odd["note"]) == ["a", "b", "c"]
+
+
+def test_logs_as_arrays_read_without_pandas(tmp_path):
+    import subprocess
+    import sys
+
+    run = make_run(tmp_path)
+    code = ("import sys; from odin_id.runs import read_depth, read_experiment; "
+            f"d = read_depth(read_experiment({str(run)!r}), as_frame=False); "
+            "print(len(d['t_s']), 'pandas' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["10", "False"]
+
+
+@pytest.mark.parametrize("text,match", [
+    (None, "not found"),
+    ("t_s,d\n0,1\n", "missing column `depth_m`"),
+    ("t_s,depth_m\n0,a\n1,2\n", "column `depth_m` must be numeric"),
+    ("t_s,depth_m\n0,1\n1,\n2,3\n", "column `depth_m` has a NaN or empty value at data row 2"),
+    ("t_s,depth_m\n0,1\n1,nan\n", "column `depth_m` has a NaN or empty value at data row 2"),
+    ("t_s,depth_m\n", "no data rows"),
+    ("t_s,depth_m\n0,1\n2,1\n1.5,1\n", r"goes backwards or repeats at data row 3 \(1.5 after 2.0\)"),
+    ("", "not a readable CSV"),
+])
+def test_bad_logs_same_message_either_way(tmp_path, text, match):
+    path = tmp_path / "depth.csv"
+    if text is not None:
+        path.write_text(text)
+    for as_frame in (True, False):
+        with pytest.raises(ValueError, match=match):
+            read_log_csv(path, DEPTH_COLUMNS, as_frame=as_frame)
+
+
+def test_write_csv_columns_as_pandas_writes_them(tmp_path):
+    cols = {"t_s": np.array([0.0, 1 / 3, -0.0, np.inf, np.nan, 1e-300, 123456789.123]), "frame": np.arange(7),
+            "lost": np.array([0, 1, 0, 1, 0, 0, 1]), "ok": np.array([True, False] * 3 + [True]),
+            "x_m": np.array([1.5, np.nan, -2.25e10, 3, 4, 5, 6.0])}
+    write_csv(cols, tmp_path / "a.csv")
+    write_csv(pd.DataFrame(cols), tmp_path / "b.csv")
+    assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
+    with pytest.raises(TypeError, match="not numeric"):
+        write_csv({"name": np.array(["a", "b"])}, tmp_path / "c.csv")
+    assert not (tmp_path / "c.csv").exists()
 
 
 @pytest.mark.parametrize("edit,match", [
