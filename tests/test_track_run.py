@@ -127,6 +127,26 @@ def test_write_track_and_cli(tracked, run, truth, capsys):
     assert out["summary"]["frames"] == len(df) and csv_path.exists()
 
 
+def test_track_command_does_not_import_pandas(run, tmp_path):
+    """`odin track` reads its logs and writes track.csv without pandas (~0.3 s to import), the same file as
+    the DataFrame path (write_csv of TrackResult.frame) writes."""
+    import subprocess
+    import sys
+
+    r = _copy_run(run, tmp_path)
+    code = ("import sys; from odin_id.cli.main import main; "
+            f"rc = main(['track', {str(r)!r}, '--quiet']); print(rc, 'pandas' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-2:] == ["0", "False"]
+    from odin_id.runs import write_csv
+
+    res = track_run(r, progress=False)
+    cols = list(pd.read_csv(r / "derived" / "track.csv").columns)
+    write_csv(res.frame[cols], tmp_path / "via_pandas.csv")
+    assert (r / "derived" / "track.csv").read_bytes() == (tmp_path / "via_pandas.csv").read_bytes()
+
+
 def _copy_run(run, tmp_path):
     dst = tmp_path / "run"
     shutil.copytree(run, dst, ignore=shutil.ignore_patterns("derived"))

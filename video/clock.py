@@ -70,11 +70,20 @@ class ClockEstimate:
     details: dict = field(default_factory=dict)
 
 
+def _columns(log, names):
+    """Columns of a log as a float array (n, len(names)): a DataFrame's or a dict of arrays' (the
+    odin_id.runs log readers, ``as_frame`` either way)."""
+    return np.column_stack([np.asarray(log[c], float) for c in names])
+
+
+_VOLTS = ("h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V")
+
+
 def first_command_time(thrusters, threshold_V=0.05, columns=("h1_V", "h2_V", "h3_V", "h4_V")):
     """Vehicle time [s] of the first horizontal thruster command above `threshold_V`, or None."""
-    v = np.abs(thrusters[list(columns)].to_numpy(float))
+    v = np.abs(_columns(thrusters, columns))
     hit = np.flatnonzero(np.any(v > threshold_V, axis=1))
-    return float(thrusters["t_s"].iloc[hit[0]]) if hit.size else None
+    return float(np.asarray(thrusters["t_s"], float)[hit[0]]) if hit.size else None
 
 
 PATH_METHODS = ("rk4",)
@@ -87,7 +96,7 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
 
     Parameters
     ----------
-    thrusters : pandas.DataFrame
+    thrusters : pandas.DataFrame or dict of arrays
         thrusters.csv (t_s, h1_V..v4_V).
     params : VehicleParams
     t0_s, t1_s : float
@@ -116,8 +125,8 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
 
         if method not in METHODS:
             raise ValueError(f"unknown path method {method!r}; valid: {', '.join(PATH_METHODS + tuple(METHODS))}")
-    t = thrusters["t_s"].to_numpy(float)
-    volts = thrusters[["h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V"]].to_numpy(float)
+    t = np.asarray(thrusters["t_s"], float)
+    volts = _columns(thrusters, _VOLTS)
     keep = (t >= t0_s - 1.0) & (t <= t1_s)
     t, volts = t[keep], volts[keep]
     if t.size < 2:
@@ -362,7 +371,7 @@ def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=
     pass (the scaled parameters are made only for a new case)."""
     import hashlib
 
-    key = (hashlib.sha1(np.ascontiguousarray(thrusters.to_numpy(float))).hexdigest(), params.sha256, drag_factor,
+    key = (hashlib.sha1(_columns(thrusters, ("t_s",) + _VOLTS)).hexdigest(), params.sha256, drag_factor,
            t0, t1, depth0_m, rate_hz)
     if key not in _PATH_CACHE:
         if len(_PATH_CACHE) >= 8:
@@ -390,8 +399,9 @@ def model_paths(thrusters, params, depth, window_s=8.0, lead_s=1.0):
     t_cmd = first_command_time(thrusters)
     if t_cmd is None:
         return 0
-    t0, t1 = float(thrusters["t_s"].iloc[0]), float(thrusters["t_s"].iloc[-1])
-    depth0 = float(depth["depth_m"].iloc[0])
+    t = np.asarray(thrusters["t_s"], float)
+    t0, t1 = float(t[0]), float(t[-1])
+    depth0 = float(np.asarray(depth["depth_m"], float)[0])
     lo, hi = t_cmd - lead_s, t_cmd + window_s
     cases = [dict(t0=t0, t1=t1, drag_factor=f) for f in SPEED_DRAG_FACTORS]
     cases.append(dict(t0=lo - 1.0, t1=hi + 1.0, rate_hz=100.0))          # as _path_offsets asks
@@ -422,7 +432,8 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=S
     dict with tau_s (offset, vehicle time of frame 0 [s]), ncc (peak correlation), offsets_s (one per drag
     factor), uncertainty_s; or None when the model predicts no horizontal motion.
     """
-    t0, t1 = float(thrusters["t_s"].iloc[0]), float(thrusters["t_s"].iloc[-1])
+    t = np.asarray(thrusters["t_s"], float)
+    t0, t1 = float(t[0]), float(t[-1])
     valid = np.asarray(ok, bool).copy()
     zi = z.copy()
     idx = np.flatnonzero(valid)
@@ -485,7 +496,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
     speed_search : (float, float), optional
         (centre, half width) [s] of the speed correlation's trial offsets (``track_run``'s later passes
         search within 1 s of the previous pass's speed offset); default: all.
-    thrusters, depth : pandas.DataFrame, optional
+    thrusters, depth : pandas.DataFrame or dict of arrays, optional
         The run's thruster and depth logs as ``odin_id.runs.read_thrusters`` / ``read_depth`` give them
         (``track_run`` reads them once for its several passes); default: read from `experiment`.
     window_s, lead_s : float, default 8, 1
@@ -530,7 +541,7 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
                              details=details)
     params = params if params is not None else load_params(experiment.params_path)
     depth = read_depth(experiment) if depth is None else depth
-    depth0 = float(depth["depth_m"].iloc[0])
+    depth0 = float(np.asarray(depth["depth_m"], float)[0])
     centre, half_width, sp = onset, max(3.0, 0.25 * (t_video[-1] - t_video[0])), None
     if method in ("speed", "auto"):
         try:

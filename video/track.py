@@ -214,8 +214,8 @@ class TrackResult:
     ----------
     success, status, message
         status 0: tracked; 1: tracked with less than 99 % of the frames.
-    frame : pandas.DataFrame
-        The TRACK_COLUMNS per video frame (track.csv), plus radius_px and heading_confidence.
+    columns : dict of ndarray
+        The TRACK_COLUMNS per video frame (track.csv), plus heading_confidence, radius_px and depth_m.
     info : dict
         Everything track.json holds: calibration residuals, clock, summary, settings.
     pixels : PixelTrack
@@ -223,9 +223,16 @@ class TrackResult:
     success: bool
     status: int
     message: str
-    frame: pd.DataFrame
+    columns: dict
     info: dict
     pixels: PixelTrack
+
+    @functools.cached_property
+    def frame(self):
+        """:attr:`columns` as a pandas DataFrame (made on first use: ``odin track`` does not import pandas)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns)
 
 
 # -- the pixel tracker --------------------------------------------------------------------------------
@@ -899,11 +906,11 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
         for r in readers:
             r.start()
         clock_marks = {"decoding": time.perf_counter() - t_wall}
-        depth = read_depth(exp)
+        depth = read_depth(exp, as_frame=False)
         d_med = float(np.median(depth["depth_m"]))
         estimate_clock = video_start_s is None and exp.video_start_s is None
         if estimate_clock:
-            thrusters = read_thrusters(exp)
+            thrusters = read_thrusters(exp, as_frame=False)
             if params is None:
                 from odin_id.params import load_params
                 params = load_params(exp.params_path)
@@ -966,8 +973,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
             passes.append(est.video_start_s)
             if len(passes) > 1 and abs(passes[-1] - passes[-2]) < 0.005:
                 break
-            depth_v = np.interp(est.video_start_s + t_video, depth["t_s"].to_numpy(float),
-                                depth["depth_m"].to_numpy(float))
+            depth_v = np.interp(est.video_start_s + t_video, depth["t_s"], depth["depth_m"])
         if not est.success:
             raise ValueError(f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
                              "or video.start_s in experiment.toml")
@@ -978,8 +984,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
                  "uncertainty_s": unc, "score": est.score, "message": est.message,
                  "passes_s": passes, "details": est.details}
     t_vehicle = clock["video_start_s"] + t_video
-    dt = depth["t_s"].to_numpy(float)
-    dz = depth["depth_m"].to_numpy(float)
+    dt, dz = depth["t_s"], depth["depth_m"]
     depth_at = np.interp(t_vehicle, dt, dz)
     outside = (t_vehicle < dt[0]) | (t_vehicle > dt[-1])
     xy = image_to_pool(uv, depth_at, hom, cam, refraction, n_water, silhouette=silhouette)
@@ -1002,12 +1007,10 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     heading[weak] = np.nan
     hconf[weak] = 0.0
 
-    import pandas as pd
-
-    df = pd.DataFrame({"t_s": t_vehicle, "frame": np.arange(n), "u_px": px.u_px, "v_px": px.v_px,
-                       "x_m": xy[:, 0], "y_m": xy[:, 1], "heading_rad": heading,
-                       "confidence": px.confidence, "lost": px.lost.astype(int),
-                       "heading_confidence": hconf, "radius_px": px.radius_px, "depth_m": depth_at})
+    columns = {"t_s": t_vehicle, "frame": np.arange(n), "u_px": px.u_px, "v_px": px.v_px,
+               "x_m": xy[:, 0], "y_m": xy[:, 1], "heading_rad": heading,
+               "confidence": px.confidence, "lost": px.lost.astype(int),
+               "heading_confidence": hconf, "radius_px": px.radius_px, "depth_m": depth_at}
     tracked = float(np.mean(ok))
     wall = time.perf_counter() - t_wall
     info = {
@@ -1037,7 +1040,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     status = 0 if tracked >= 0.99 else 1
     msg = (f"tracked {tracked:.1%} of {n} frames" if status == 0 else
            f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)")
-    return TrackResult(True, status, msg, df, info, px)
+    return TrackResult(True, status, msg, columns, info, px)
 
 
 def silhouette_offset_px(uv, depth_m, homography, camera_position, n_water=1.333, radius_m=SPHERE_RADIUS_M,
@@ -1228,12 +1231,11 @@ def _imu_tilt(exp, t_vehicle):
     from odin_id.runs import read_imu
 
     try:
-        imu = read_imu(exp)
+        imu = read_imu(exp, as_frame=False)
     except (ValueError, OSError):
         return None
-    t = imu["t_s"].to_numpy(float)
-    return np.column_stack([np.interp(t_vehicle, t, imu["roll_rad"].to_numpy(float)),
-                            np.interp(t_vehicle, t, imu["pitch_rad"].to_numpy(float))])
+    t = imu["t_s"]
+    return np.column_stack([np.interp(t_vehicle, t, imu["roll_rad"]), np.interp(t_vehicle, t, imu["pitch_rad"])])
 
 
 MOUNT_BAND_DEG = 24.0
@@ -1443,7 +1445,7 @@ def write_track(result, run_dir):
     out = derived_dir(run_dir)
     csv_path, json_path = out / "track.csv", out / "track.json"
     cols = list(TRACK_COLUMNS) + ["heading_confidence", "radius_px", "depth_m"]
-    write_csv(result.frame[cols], csv_path)
+    write_csv({c: result.columns[c] for c in cols}, csv_path)
     atomic_write_text(json_path, json.dumps(_jsonable(result.info), indent=2) + "\n")
     return csv_path, json_path
 
