@@ -379,3 +379,18 @@ def test_clean_background_in_its_box_is_the_whole_frame_result(scene):
         np.testing.assert_array_equal(got.median, want.median)
         np.testing.assert_array_equal(got.spread, want.spread)
         assert (got is bg0) == (want is bg0)
+
+
+def test_background_without_samples_keeps_its_figures(monkeypatch):
+    rng = np.random.default_rng(3)
+    frames = [rng.integers(0, 255, (40, 60), dtype=np.uint8) for _ in range(5)]
+    bg = background_model(frames)
+    typical = bg.typical_spread
+    light = bg.without_samples()
+    assert light.samples.shape == (0, 40, 60) and light.median is bg.median and light.spread is bg.spread
+
+    def no_median(*args, **kwargs):
+        raise AssertionError("recomputed")
+
+    monkeypatch.setattr(np, "median", no_median)
+    assert light.typical_spread == typical

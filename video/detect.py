@@ -113,6 +113,13 @@ class BackgroundModel:
             cache["typical"] = float(np.median(self.spread[::4, ::4]))
         return cache["typical"]
 
+    def without_samples(self):
+        """The model without its sample frames, what tracking needs (a forked tracking process is sent
+        this: ~7 MB at 1280x720 instead of ~21), with the figures already computed from it."""
+        light = BackgroundModel(self.median, self.spread, self.samples[:0], self.sample_frames, self.noise_floor)
+        light.__dict__["_cache"] = dict(self.__dict__.get("_cache", {}))
+        return light
+
 
 @dataclass(frozen=True)
 class Candidate:

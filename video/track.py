@@ -38,7 +38,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from video.detect import (CHANNELS, BackgroundModel, DetectorSettings, background_model, clean_background, find_candidates,
+from video.detect import (CHANNELS, DetectorSettings, background_model, clean_background, find_candidates,
                           find_resting_vehicle, marker_centroid, marker_response, measure_sphere, SphereDetection,
                           to_gray, vehicle_channel)
 from video.frames import VideoFrames, frame_digest, probe_video, sample_frames
@@ -609,8 +609,8 @@ class _SegmentWorker:
     def send(self, bg, radius_at, **track_kw):
         """Start the tracking: the background, the radius prior and track_pixels' `mask`, `hints` and
         `marker_responses`."""
-        light = BackgroundModel(bg.median, bg.spread, bg.samples[:0], bg.sample_frames, bg.noise_floor)
-        self._conn.send((light, radius_at, track_kw))
+        bg.typical_spread                       # (computed here once, not in every part: np.median imports numpy.ma)
+        self._conn.send((bg.without_samples(), radius_at, track_kw))
         self._sent = True
 
     def result(self):
