@@ -317,3 +317,20 @@ def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatc
     with pytest.raises(RuntimeError, match="tracking process ended"):
         track_run(r, video_start_s=0.0, progress=False, settings=st)
     _no_partial_output(r)
+
+
+def test_blas_on_one_thread_while_tracking(monkeypatch):
+    """track_run keeps BLAS on one thread while it runs (idle BLAS threads spin on the tracking's cores) and
+    gives the caller's setting back."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import video.track as vt
+
+    seen = []
+    monkeypatch.setattr(vt, "_track_run", lambda *a: seen.extend(i["num_threads"] for i in threadpool_info()
+                                                                 if i["user_api"] == "blas"))
+    with threadpool_limits(limits=2, user_api="blas"):
+        vt.track_run("unused")
+        after = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+    assert seen and set(seen) == {1}
+    assert set(after) == {2}

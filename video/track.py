@@ -864,6 +864,16 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
     RuntimeError
         The vehicle was not found in any frame.
     """
+    from threadpoolctl import threadpool_limits
+
+    # BLAS (NumPy's and OpenCV's OpenBLAS) on one thread, in the forked parts too: the matrices here are
+    # tiny and the parts already fill the cores, on which idle BLAS threads otherwise spin (perf: ~4 % of
+    # the command's CPU; 0.2 s less CPU on the 20 s benchmark run)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params)
+
+
+def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params):
     from odin_id.runs import read_depth, read_experiment, read_thrusters
     from video.calibration import fit_surface_homography
     from video.clock import estimate_video_start, model_paths
