@@ -43,29 +43,6 @@ def test_offset_found_from_the_logs(run, start, rng):
     assert abs(est.details["onset_estimate_s"] - start) > abs(est.video_start_s - start)
 
 
-def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
-    """model_paths (made by track_run while it tracks) leaves the estimate no simulation of its own to make,
-    and the estimate is the same as from scratch."""
-    import video.clock as clock
-    from odin_id.params import load_params
-    from odin_id.runs import read_depth, read_thrusters
-
-    exp = read_experiment(run)
-    thr, depth, params = read_thrusters(exp), read_depth(exp), load_params(exp.params_path)
-    tv, xy = _seen_from(run, 0.37, rng)
-    ok = np.ones(len(tv), bool)
-    clock._PATH_CACHE.clear()
-    fresh = estimate_video_start(tv, xy, ok, exp, params=params, thrusters=thr, depth=depth)
-    clock._PATH_CACHE.clear()
-    assert clock.model_paths(thr, params, depth) == 4
-    def no_new_path(*args, **kwargs):
-        raise AssertionError("the estimate simulated a model path that model_paths did not make")
-
-    monkeypatch.setattr(clock, "predicted_path", no_new_path)
-    again = estimate_video_start(tv, xy, ok, exp, params=params, thrusters=thr, depth=depth)
-    assert again.video_start_s == fresh.video_start_s and again.details == fresh.details
-
-
 def test_no_motion_no_estimate(run, rng):
     tv = np.arange(0.0, 10.0, 1 / 30)
     xy = np.full((len(tv), 2), 3.0) + rng.normal(0.0, 0.002, (len(tv), 2))

@@ -33,7 +33,7 @@ from functools import lru_cache
 import numpy as np
 
 __all__ = ["ClockEstimate", "CLOCK_METHODS", "PATH_METHODS", "SPEED_DRAG_FACTORS", "estimate_video_start",
-           "model_paths", "first_command_time",
+           "first_command_time",
            "predicted_path", "speed_offset"]
 
 CLOCK_METHODS = {
@@ -385,34 +385,6 @@ def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=
 
 SPEED_DRAG_FACTORS = (0.85, 1.0, 1.15)
 """Drag scalings of :func:`speed_offset`'s model runs (half the range of their offsets is its uncertainty)."""
-
-
-def model_paths(thrusters, params, depth, window_s=8.0, lead_s=1.0):
-    """Simulate, and remember, the model paths :func:`estimate_video_start` asks for with these logs.
-
-    They depend on the logs and the parameters only, not on the track: the whole-log paths of
-    :func:`speed_offset` (one per :data:`SPEED_DRAG_FACTORS`) and the path fit's window after the first
-    command (`window_s`, `lead_s` as given to estimate_video_start). ``track_run`` computes them in a
-    thread while the video is tracked, so the estimate after the tracking finds them made. A case that
-    fails is left out (the estimate meets the same error and reports it). Returns the number made.
-    """
-    t_cmd = first_command_time(thrusters)
-    if t_cmd is None:
-        return 0
-    t = np.asarray(thrusters["t_s"], float)
-    t0, t1 = float(t[0]), float(t[-1])
-    depth0 = float(np.asarray(depth["depth_m"], float)[0])
-    lo, hi = t_cmd - lead_s, t_cmd + window_s
-    cases = [dict(t0=t0, t1=t1, drag_factor=f) for f in SPEED_DRAG_FACTORS]
-    cases.append(dict(t0=lo - 1.0, t1=hi + 1.0, rate_hz=100.0))          # as _path_offsets asks
-    made = 0
-    for case in cases:
-        try:
-            _cached_path(thrusters, params, depth0_m=depth0, **case)
-            made += 1
-        except (ValueError, RuntimeError):
-            pass
-    return made
 
 
 def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=SPEED_DRAG_FACTORS, win_s=1.0,

@@ -30,7 +30,6 @@ import functools
 import json
 import math
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -544,15 +543,6 @@ def _sphere_radius_at(homography, cam, depth_m, matrix, distortion, radius_m, n_
     return radius_m / max(m, 1e-9) * L / (L + depth_m / n_water)
 
 
-def _quietly(fn, *args):
-    """fn(*args) in a helper thread whose work is only a head start: an error is left for the caller's
-    own call to meet and report."""
-    try:
-        fn(*args)
-    except Exception:
-        pass
-
-
 def _segment_bounds(n_expected, fps, segments, min_s=5.0):
     """Frame ranges [(start, end), ..., (start, None)] tracked in parallel: `segments` equal parts of videos
     with a known frame count of at least `min_s` per part (and 30 frames), else the whole video."""
@@ -876,7 +866,7 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
 def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params):
     from odin_id.runs import read_depth, read_experiment, read_thrusters
     from video.calibration import fit_surface_homography
-    from video.clock import estimate_video_start, model_paths
+    from video.clock import estimate_video_start
 
     if refraction not in REFRACTION_MODELS:
         raise ValueError(f"unknown refraction model {refraction!r}; valid: {', '.join(REFRACTION_MODELS)}")
@@ -936,9 +926,6 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
         # the marker responses are re-read at the IMU's tilt (tilt_marker): not kept for a run without one
         kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints,
                   marker_responses=exp.log_paths["imu"].is_file())
-        if estimate_clock:                      # the clock's model runs need only the logs: made meanwhile
-            paths = threading.Thread(target=_quietly, args=(model_paths, thrusters, params, depth), daemon=True)
-            paths.start()
         px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw, workers)
     finally:
         for r in readers:
@@ -971,7 +958,6 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
         depth_v = np.full(n, d_med)
         passes = []
         near = None
-        paths.join()
         for _ in range(4):                 # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
             est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near,
