@@ -10,8 +10,9 @@
 Recording: ``video.track.track_run`` runs in this process with ``TrackerSettings(segments=1)`` while the
 detector functions it calls (measure_sphere, find_candidates, marker_response, marker_centroid,
 background_model, find_resting_vehicle, clean_background) are wrapped to keep their arguments (arrays
-copied) and results. The recording is cached next to the run's video (keyed on the file's size and time
-stamp; --rerecord makes it anew, e.g. after video/track.py changed its calls).
+copied) and results. The recording is cached in ``odin_id.fileio.cache_dir("bench-detect")`` (keyed on the
+run folder and its video's size and time stamp; --rerecord makes it anew, e.g. after video/track.py changed
+its calls).
 
 Replay: each group of calls (the per-frame tracking calls of locked frames, the whole-frame acquisition
 calls, the set-up calls) is run again --repeat times; the CPU time (time.process_time) of each round,
@@ -218,8 +219,10 @@ def main(argv=None):
             make_run(run)
     video = next(p for p in sorted(run.iterdir()) if p.stem == "video")
     st = video.stat()
-    folder = Path(tempfile.gettempdir()) / "odin-detect-calls"        # (never in the run folder)
-    folder.mkdir(exist_ok=True)
+    from odin_id.fileio import cache_dir
+
+    folder = cache_dir("bench-detect")                                # (never in the run folder)
+    folder.mkdir(parents=True, exist_ok=True)
     tag = hashlib.sha1(str(run.resolve()).encode()).hexdigest()[:12]
     cache = folder / f"{tag}-{st.st_size}-{int(st.st_mtime)}.pkl"
     if cache.exists() and not args.rerecord:

@@ -389,7 +389,8 @@ def _at_edge(offs, dims):
 
 @dataclass
 class _Estimates:
-    """What :func:`estimate_noise` finds, filled in group by group (fields of NoiseEstimate)."""
+    """What :func:`estimate_noise` finds, filled in group by group: NoiseEstimate's channel_sd (sd), jerk
+    (q), jerk_fast (q_fast), samples, rejected, kept_default (kept), loglik and at_bound."""
     sd: dict
     q: np.ndarray
     q_fast: dict = field(default_factory=dict)

@@ -20,9 +20,9 @@ then unknown and the tracker estimates it).
 
 Duplicated log lines: vehicle logs occasionally repeat a line. The log readers (:func:`read_imu`,
 :func:`read_depth`, :func:`read_thrusters`) DROP rows that repeat the previous row exactly (every
-column equal) and report how many in ``df.attrs["dropped_duplicates"]``; two rows with the same
-``t_s`` but different values are refused (time must be strictly increasing). Missing lines (gaps)
-are left as they are. :func:`read_log_csv` itself stays strict.
+column equal) and report how many in ``df.attrs["dropped_duplicates"]`` (DataFrames only); two rows
+with the same ``t_s`` but different values are refused (time must be strictly increasing). Missing
+lines (gaps) are left as they are. :func:`read_log_csv` itself stays strict.
 
 pandas is imported by the functions that use it, not with this module: importing it takes about 0.3 s,
 and ``odin track`` reads experiment.toml and starts decoding the video before it reads a log.
@@ -69,10 +69,10 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False, as
         Require ``t_s`` strictly increasing (False: non-decreasing, duplicates allowed).
     allow_nan : bool, default False
     as_frame : bool, default True
-        Return a pandas DataFrame; False: a dict of NumPy arrays, one per column in the file's order,
-        read without pandas when every field is a number (float64 columns; ``odin track`` reads its logs
-        so: importing pandas takes ~0.3 s); any other file is read by pandas (empty fields, text: the
-        arrays of its columns) and checked the same way.
+        Return a pandas DataFrame; False: a dict of NumPy arrays, one per column in the file's order
+        (the required columns as float64), read without pandas when every field is a number (``odin
+        track`` reads its logs so: importing pandas takes ~0.3 s); any other file is read by pandas
+        (empty fields, text) and checked the same way.
 
     Raises
     ------
@@ -86,7 +86,9 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False, as
         df = _read_csv_frame(path)
         cols = {c: df[c].to_numpy() for c in df.columns}
     _check_log(path, cols, columns, strictly_increasing, allow_nan)
-    return df if as_frame else cols
+    if as_frame:
+        return df
+    return {c: np.asarray(a, float) if c in columns else a for c, a in cols.items()}
 
 
 def _read_csv_frame(path):
@@ -103,13 +105,14 @@ def _read_csv_frame(path):
 def _numeric_columns(path):
     """{name: float64 array} of a CSV file whose header names are distinct and whose every field is a
     number (NumPy's parser), else None (a missing file, empty fields, text, ragged rows: left to pandas)."""
-    import warnings
-
     try:
-        with open(path, encoding="utf-8-sig", newline="") as f, warnings.catch_warnings():
-            names = next(csv.reader([f.readline().rstrip("\r\n")]), [])
-            warnings.simplefilter("ignore", UserWarning)         # "input contained no data"
-            data = np.loadtxt(f, delimiter=",", ndmin=2, dtype=float, comments=None)
+        with open(path, encoding="utf-8-sig", newline="") as f:
+            lines = f.read().splitlines()
+        names = next(csv.reader(lines[:1]), [])
+        rows = [ln for ln in lines[1:] if ln.strip()]
+        if not rows:
+            return None
+        data = np.loadtxt(rows, delimiter=",", ndmin=2, dtype=float, comments=None)
     except (OSError, ValueError, UnicodeDecodeError):
         return None
     if not names or len(set(names)) != len(names) or data.shape[0] == 0 or data.shape[1] != len(names):
@@ -138,7 +141,7 @@ def _check_log(path, cols, columns, strictly_increasing, allow_nan):
         if np.any(bad):
             k = int(np.argmax(bad))
             raise ValueError(f"{path}: time `t_s` goes backwards or repeats at data row {k + 2} "
-                             f"({cols['t_s'][k + 1]} after {cols['t_s'][k]})")
+                             f"({t[k + 1]} after {t[k]})")
 
 
 def write_csv(table, path, float_format="%.9g"):
@@ -159,11 +162,17 @@ def write_csv(table, path, float_format="%.9g"):
 def _csv_text(columns, float_format):
     import io
 
+    columns = {name: np.asarray(a) for name, a in columns.items()}
+    for name, a in columns.items():
+        if a.ndim != 1:
+            raise ValueError(f"write_csv: column {name!r} must be 1-D, got shape {a.shape}")
+    if len({a.size for a in columns.values()}) > 1:
+        raise ValueError("write_csv: columns of different lengths: "
+                         + ", ".join(f"{name} {a.size}" for name, a in columns.items()))
     head = io.StringIO()
     csv.writer(head, lineterminator="\n").writerow(list(columns))
     fields = []
     for name, a in columns.items():
-        a = np.asarray(a)
         if a.dtype.kind == "f":
             fields.append(["" if x != x else float_format % x for x in a.tolist()])
         elif a.dtype.kind in "iub":

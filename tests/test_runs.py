@@ -118,6 +118,10 @@ def test_write_csv_columns_as_pandas_writes_them(tmp_path):
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
     with pytest.raises(TypeError, match="not numeric"):
         write_csv({"name": np.array(["a", "b"])}, tmp_path / "c.csv")
+    with pytest.raises(ValueError, match="different lengths: a 3, b 2"):
+        write_csv({"a": np.arange(3.0), "b": np.arange(2)}, tmp_path / "c.csv")
+    with pytest.raises(ValueError, match="1-D"):
+        write_csv({"a": np.zeros((3, 2))}, tmp_path / "c.csv")
     assert not (tmp_path / "c.csv").exists()
 
 

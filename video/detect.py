@@ -115,7 +115,9 @@ class BackgroundModel:
 
     def without_samples(self):
         """The model without its sample frames, what tracking needs (a forked tracking process is sent
-        this: ~7 MB at 1280x720 instead of ~21), with the figures already computed from it."""
+        this: ~7 MB at 1280x720 instead of ~21), with the figures computed from it (the typical spread:
+        computed once, not in every process; np.median imports numpy.ma, ~20 ms)."""
+        self.typical_spread
         light = BackgroundModel(self.median, self.spread, self.samples[:0], self.sample_frames, self.noise_floor)
         light.__dict__["_cache"] = dict(self.__dict__.get("_cache", {}))
         return light
@@ -618,7 +620,7 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     """Limb point per ray: radius of the outermost sharp step of the frame (or frame - background) near r0.
 
     `gray` may be a crop of the frame whose first pixel is at `origin` (full-frame coordinates).
-    Returns None when the window leaves the image, else (xy, props): xy (2, n_rays) float32, the limb points'
+    Returns None when less than 4 px of the search window is inside the image, else (xy, props): xy (2, n_rays) float32, the limb points'
     columns and rows [px]; props (3, n_rays) float64, per ray the size of the step across the limb
     |profile 1.5 px inside - 1.5 px outside| [grey level], the background's spread at the limb point [grey
     level] and the limb width (step / steepest gradient) [px].
@@ -853,7 +855,8 @@ def _robust_ellipse(xy, r_hint):
             break
         res = _ellipse_residuals(xy, ell)   # of every point to this ellipse, the last one fitted
         np.abs(res, out=res)
-        if not math.isfinite(np.add.reduce(res)) and not np.isfinite(res).all():     # (a finite sum: all finite)
+        # = `if not np.isfinite(res).all()`, tested first on the sum (one call: a finite sum has finite terms)
+        if not math.isfinite(np.add.reduce(res)) and not np.isfinite(res).all():
             ell = None
             break
         mad = _upper_median_of(res[keep], nk // 2) * 1.4826

@@ -172,9 +172,10 @@ class PixelTrack:
         Heading marker angle in the image (from +u towards +v) and its confidence (0: not seen).
     marker_u_px, marker_v_px : ndarray
         The marker's centroid [px] (NaN: not seen).
-    marker_response : list
+    marker_response : list or None
         Per frame: the marker filter response around the sphere and its first pixel, (float16 (m, m), x0,
-        y0) (:func:`video.detect.marker_response`), or None; ``track_run`` re-reads it once the IMU tilt
+        y0) (:func:`video.detect.marker_response`), or None; None instead of the list when not kept
+        (``track_pixels(marker_responses=False)``); ``track_run`` re-reads it once the IMU tilt
         is known (:func:`tilt_marker`).
     pred_u_px, pred_v_px, gate_px : ndarray
         Kalman prediction and gate radius used in each frame (NaN while searching), for the overlay.
@@ -237,11 +238,12 @@ class TrackResult:
 # -- the pixel tracker --------------------------------------------------------------------------------
 
 class _CVKalman:
-    """Constant-velocity Kalman filter on the image centre (state u, v, du, dv; one step = one frame).
+    """Constant-velocity Kalman filter on the image centre (per axis position and velocity, stored
+    u, du, v, dv; one step = one frame).
 
     The two image axes are independent (the covariance starts diagonal and the motion model, the process
-    and the measurement noise do not couple them), so each is a two-state filter, position and velocity,
-    written out in floats (the 4x4 matrix products cost more than the arithmetic).
+    and the measurement noise do not couple them), so each is a two-state filter, written out in floats
+    (the 4x4 matrix products cost more than the arithmetic): the 4x4 filter up to rounding (~1e-12 px).
     """
 
     def __init__(self, u, v, accel_px, meas_px):
@@ -599,7 +601,6 @@ class _SegmentWorker:
     def send(self, bg, radius_at, **track_kw):
         """Start the tracking: the background, the radius prior and track_pixels' `mask`, `hints` and
         `marker_responses`."""
-        bg.typical_spread                       # (computed here once, not in every part: np.median imports numpy.ma)
         self._conn.send((bg.without_samples(), radius_at, track_kw))
         self._sent = True
 
