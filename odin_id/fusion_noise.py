@@ -387,20 +387,6 @@ def _at_edge(offs, dims):
     return out
 
 
-@dataclass
-class _Estimates:
-    """What :func:`estimate_noise` finds, filled in group by group: NoiseEstimate's channel_sd (sd), jerk
-    (q), jerk_fast (q_fast), samples, rejected, kept_default (kept), loglik and at_bound."""
-    sd: dict
-    q: np.ndarray
-    q_fast: dict = field(default_factory=dict)
-    samples: dict = field(default_factory=dict)
-    rejected: dict = field(default_factory=dict)
-    kept: dict = field(default_factory=dict)
-    loglik: dict = field(default_factory=dict)
-    at_bound: dict = field(default_factory=dict)
-
-
 def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=300.0, n_windows=6,
                    t_range=None, regimes=None):
     """Maximum-likelihood noise of every measurement channel and the jerk density of every axis.
@@ -447,7 +433,10 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
             raise ValueError("estimate_noise: the channels hold no samples")
         t_range = (min(float(t[0]) for t in ts), max(float(t[-1]) for t in ts))
     windows = _windows(float(t_range[0]), float(t_range[1]), float(max_data_s), int(n_windows))
-    out = _Estimates(sd=dict(default_sd), q=jerk.copy())
+    # what is found, filled in group by group (NoiseEstimate's channel_sd, jerk, jerk_fast, samples, rejected,
+    # kept_default, loglik, at_bound)
+    out = {"sd": dict(default_sd), "q": jerk.copy(), "q_fast": {}, "samples": {}, "rejected": {}, "kept": {},
+           "loglik": {}, "at_bound": {}}
     per_axis = {}
     for c in chans:
         if c[1].size:
@@ -462,21 +451,22 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
         groups.setdefault(key, []).append(a)
     for axes in groups.values():
         _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen, out)
-    ok = any(_AXES[a] not in out.kept for a in per_axis)
+    ok = any(_AXES[a] not in out["kept"] for a in per_axis)
     msg = "ok" if ok else "no axis had enough data to estimate its noise: " + "; ".join(
-        f"{a}: {why}" for a, why in out.kept.items())
-    return NoiseEstimate(ok, 0 if ok else 1, msg, out.sd, out.q, default_sd, jerk.copy(), out.samples, out.rejected,
-                         out.kept, windows, out.loglik, time.perf_counter() - t_start, out.q_fast, out.at_bound)
+        f"{a}: {why}" for a, why in out["kept"].items())
+    return NoiseEstimate(ok, 0 if ok else 1, msg, out["sd"], out["q"], default_sd, jerk.copy(), out["samples"],
+                         out["rejected"], out["kept"], windows, out["loglik"], time.perf_counter() - t_start,
+                         out["q_fast"], out["at_bound"])
 
 
 def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen, out):
-    """Estimate the stacked axes of one group (see :func:`estimate_noise`) into `out` (:class:`_Estimates`)."""
+    """Estimate the stacked axes of one group (see :func:`estimate_noise`) into the dicts of `out`."""
     cs0 = per_axis[axes[0]]
     inwin = [sum(int(np.sum((c[1] >= a) & (c[1] <= b))) for a, b in windows) for c in cs0]
     use = [j for j, nwin in enumerate(inwin) if nwin >= _MIN_SAMPLES + _BURN]
     if not use:
         for a in axes:
-            out.kept[_AXES[a]] = "too few samples: defaults kept"
+            out["kept"][_AXES[a]] = "too few samples: defaults kept"
         return
     if len(use) > 2:
         raise ValueError(f"estimate_noise: axis {_AXES[axes[0]]} has {len(use)} channels (at most 2 supported)")
@@ -524,16 +514,17 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
         for i, d in enumerate(live):
             a = axes[d]
             if not (np.all(np.isfinite(ll[i])) and np.all(s2[i] > 0)):
-                out.kept[_AXES[a]] = "degenerate likelihood (constant or non-finite data): defaults kept"
+                out["kept"][_AXES[a]] = "degenerate likelihood (constant or non-finite data): defaults kept"
                 continue
             if k == 0:
                 ll_def[d] = float(ll[i, centre])
             jb = int(np.argmax(ll[i]))
             edge = _at_edge(grid[jb], dims)
             if edge:                 # a maximum on the boundary: taken there (and refined), reported
-                out.at_bound[_AXES[a]] = ("likelihood largest at the end of the search for the " + ", ".join(edge)
-                                          + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the previous "
-                                          "value): poorly determined by the data")
+                out["at_bound"][_AXES[a]] = ("likelihood largest at the end of the search for the "
+                                             + ", ".join(edge)
+                                             + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the "
+                                             "previous value): poorly determined by the data")
             base[d] += offs[jb]
             nxt.append(d)
             nxt_s2.append(s2[i, jb])
@@ -554,13 +545,13 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
         off, ls2, ll_est = _refine(offs, ll[i], np.log10(s2[i]), step, active)
         p = base[d] + off
         s2b = 10.0 ** ls2
-        out.q[a] = s2b * 10.0 ** p[0]
+        out["q"][a] = s2b * 10.0 ** p[0]
         if has_fast:
-            out.q_fast[_AXES[a]] = s2b * 10.0 ** (p[0] + p[1])
-        out.sd[names[d][0]] = float(np.sqrt(s2b))
+            out["q_fast"][_AXES[a]] = s2b * 10.0 ** (p[0] + p[1])
+        out["sd"][names[d][0]] = float(np.sqrt(s2b))
         if two:
-            out.sd[names[d][1]] = float(np.sqrt(s2b * 10.0 ** p[2]))
+            out["sd"][names[d][1]] = float(np.sqrt(s2b * 10.0 ** p[2]))
         for jj, nm in enumerate(names[d]):
-            out.samples[nm] = int(nc[i, jj])
-            out.rejected[nm] = int(rej[i, jj])
-        out.loglik[_AXES[a]] = {"default": ll_def[d], "estimate": ll_est}
+            out["samples"][nm] = int(nc[i, jj])
+            out["rejected"][nm] = int(rej[i, jj])
+        out["loglik"][_AXES[a]] = {"default": ll_def[d], "estimate": ll_est}
