@@ -1241,14 +1241,15 @@ tilt: ODIN's thruster mounts (dark discs of ~17 deg radius on the equator) enter
 
 
 def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, band_deg=MOUNT_BAND_DEG,
-                min_tilt_deg=10.0, radius_m=SPHERE_RADIUS_M):
+                min_tilt_deg=10.0, radius_m=SPHERE_RADIUS_M, ring=0.75):
     """Heading-marker centroids re-read at the IMU tilt, with the thruster mounts' band left out.
 
     The dark thruster mounts sit on the body's equator, at the limb when ODIN is level (outside the
     marker search disc). Tilted by more than ~20 deg, the equator on the raised side comes into the disc and
     the mounts, darker than the stripe, pull the centroid towards them (a heading bias of ~20 deg on the
     packaged plan run). For each frame tilted by at least `min_tilt_deg`, every pixel of the stored marker
-    response (:attr:`PixelTrack.marker_response`) is traced through the surface (refraction) to the hull;
+    response (:attr:`PixelTrack.marker_response`) inside the marker search disc (`ring` radii, one pixel
+    to spare; marker_centroid looks nowhere else) is traced through the surface (refraction) to the hull;
     where the hull normal is within `band_deg` of the body's equatorial plane (yaw does not matter: the
     band is the same at any heading) the pixel is left out, and the centroid is taken again
     (:func:`video.detect.marker_centroid`).
@@ -1276,12 +1277,14 @@ def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, ban
             and np.all(np.isfinite(centre_xyz[k]))]
     if not todo:
         return mu, mv, mc
-    grids, owner = [], []
+    grids, owner, discs = [], [], []
     for k in todo:
         r, x0, y0 = resp[k]
         yy, xx = np.mgrid[y0:y0 + r.shape[0], x0:x0 + r.shape[1]]
-        grids.append(np.column_stack([xx.ravel(), yy.ravel()]).astype(float))
-        owner.append(np.full(r.size, k))
+        disc = (xx - px.u_px[k]) ** 2 + (yy - px.v_px[k]) ** 2 < (ring * px.radius_px[k] + 1.0) ** 2
+        discs.append(disc)
+        grids.append(np.column_stack([xx[disc], yy[disc]]).astype(float))
+        owner.append(np.full(grids[-1].shape[0], k))
     uv, owner = np.vstack(grids), np.concatenate(owner)
     S = pixels_to_surface(uv, homography, camera.matrix, camera.distortion)
     d = refracted_directions(S, camera.position_m, n_water)
@@ -1295,12 +1298,13 @@ def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, ban
     nz = nrm[:, 0] * np.sin(pitch) * np.cos(roll) - nrm[:, 1] * np.sin(roll) + nrm[:, 2] * np.cos(pitch) * np.cos(roll)
     band = np.abs(nz) < np.sin(np.radians(band_deg))
     start = 0
-    for k in todo:
+    for k, disc in zip(todo, discs):
         r, x0, y0 = resp[k]
-        ex = band[start:start + r.size].reshape(r.shape)
-        start += r.size
+        ex = np.zeros(r.shape, bool)
+        ex[disc] = band[start:start + ex[disc].size]
+        start += ex[disc].size
         det = SphereDetection(True, 0, "", float(px.u_px[k]), float(px.v_px[k]), float(px.radius_px[k]))
-        mk = marker_centroid(r.astype(np.float32), x0, y0, det, exclude=ex)
+        mk = marker_centroid(r.astype(np.float32), x0, y0, det, ring=ring, exclude=ex)
         mu[k], mv[k], mc[k] = mk.u_px, mk.v_px, mk.confidence
     return mu, mv, mc
 
