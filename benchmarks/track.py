@@ -2,6 +2,7 @@
 
     python benchmarks/track.py                 # makes (once) a 20 s 1280x720 mp4v synthetic run in a cache folder
     python benchmarks/track.py --run RUN_DIR   # any run folder
+    python benchmarks/track.py --seconds 60    # a 60 s run of the same plan (made once, in a cache folder of its own)
     python benchmarks/track.py --video-start   # give the true clock (truth.json) instead of estimating it
     python benchmarks/track.py --parallel 1    # odin track --parallel 1: one decoder, one pass
 
@@ -114,6 +115,9 @@ def odin_track(run, video_start=None, parallel=None, env=None):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", help="run folder (default: a cached 20 s 1280x720 mp4v synthetic run)")
+    ap.add_argument("--seconds", type=float, default=20.0,
+                    help="length of the cached synthetic run when no --run is given (default 20; another length has "
+                         "its own cache folder)")
     ap.add_argument("--repeat", type=int, default=3, help="end-to-end repetitions (best and median reported)")
     ap.add_argument("--video-start", action="store_true", help="give the true clock from truth.json")
     ap.add_argument("--parallel", type=int, default=None, help="passed to odin track --parallel (default: its own)")
@@ -128,9 +132,11 @@ def main():
         run = Path(args.run)
     else:
         run = Path(os.environ.get("ODIN_BENCH_DIR", Path(tempfile.gettempdir()) / "odin-bench-track"))
+        if args.seconds != 20.0:
+            run = run.with_name(f"{run.name}-{args.seconds:g}s")
         if not (run / "experiment.toml").exists():
-            print(f"making a 20 s 1280x720 mp4v synthetic run in {run} (once) ...")
-            make_run(run)
+            print(f"making a {args.seconds:g} s 1280x720 mp4v synthetic run in {run} (once) ...")
+            make_run(run, seconds=args.seconds)
     exp = read_experiment(run)
     truth = run / "truth.json"
     true_start = json.loads(truth.read_text())["video_start_s"] if truth.exists() else None
