@@ -43,6 +43,34 @@ def test_offset_found_from_the_logs(run, start, rng):
     assert abs(est.details["onset_estimate_s"] - start) > abs(est.video_start_s - start)
 
 
+def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
+    """model_paths (made by track_run's last forked part after its frames) leaves the estimate no simulation
+    of its own once remember_paths has them, and the estimate is the same as from scratch."""
+    import video.clock as clock
+    from odin_id.params import load_params
+    from odin_id.runs import read_depth, read_thrusters
+
+    exp = read_experiment(run)
+    thr, depth = read_thrusters(exp, as_frame=False), read_depth(exp, as_frame=False)
+    params = load_params(exp.params_path)
+    tv, xy = _seen_from(run, 0.37, rng)
+    ok = np.ones(len(tv), bool)
+    clock._PATH_CACHE.clear()
+    fresh = estimate_video_start(tv, xy, ok, exp, params=params, thrusters=thr, depth=depth)
+    clock._PATH_CACHE.clear()
+    paths = clock.model_paths(thr, params, depth)
+    assert len(paths) == 4
+    clock._PATH_CACHE.clear()                   # as in the parent process: only what remember_paths gives
+    clock.remember_paths(paths)
+
+    def no_new_path(*args, **kwargs):
+        raise AssertionError("the estimate simulated a model path that model_paths did not make")
+
+    monkeypatch.setattr(clock, "predicted_path", no_new_path)
+    again = estimate_video_start(tv, xy, ok, exp, params=params, thrusters=thr, depth=depth)
+    assert again.video_start_s == fresh.video_start_s and again.details == fresh.details
+
+
 def test_no_motion_no_estimate(run, rng):
     tv = np.arange(0.0, 10.0, 1 / 30)
     xy = np.full((len(tv), 2), 3.0) + rng.normal(0.0, 0.002, (len(tv), 2))

@@ -363,6 +363,47 @@ def _lattice_sums(tau_grid, t_video, a, valid, tm, sm, rtol=1e-6):
 
 
 _PATH_CACHE = {}
+_PATH_LOG = None         # keys of the paths simulated, while model_paths collects them
+
+
+def model_paths(thrusters, params, depth, window_s=8.0, lead_s=1.0):
+    """The model paths :func:`estimate_video_start` asks for with these logs, simulated now.
+
+    They depend on the logs and the parameters only, not on the track: the whole-log paths of
+    :func:`speed_offset` (one per :data:`SPEED_DRAG_FACTORS`) and the path fit's window after the first
+    command (`window_s`, `lead_s` as given to estimate_video_start). ``track_run`` has the last forked
+    tracking part make them once its part is tracked (it usually finishes before the first) and hands
+    them to :func:`remember_paths`. A case that fails is left out (the estimate meets the same error and
+    reports it). Returns {cache key: path}.
+    """
+    global _PATH_LOG
+    t_cmd = first_command_time(thrusters)
+    if t_cmd is None:
+        return {}
+    t = np.asarray(thrusters["t_s"], float)
+    depth0 = float(np.asarray(depth["depth_m"], float)[0])
+    lo, hi = t_cmd - lead_s, t_cmd + window_s
+    cases = [dict(t0=float(t[0]), t1=float(t[-1]), drag_factor=f) for f in SPEED_DRAG_FACTORS]
+    cases.append(dict(t0=lo - 1.0, t1=hi + 1.0, rate_hz=100.0))          # as _path_offsets asks
+    _PATH_LOG, made = [], {}
+    try:
+        for case in cases:
+            try:
+                _cached_path(thrusters, params, depth0_m=depth0, **case)
+            except (ValueError, RuntimeError):
+                pass
+        made = {k: _PATH_CACHE[k] for k in _PATH_LOG if k in _PATH_CACHE}
+    finally:
+        _PATH_LOG = None
+    return made
+
+
+def remember_paths(paths):
+    """Put model paths made elsewhere (:func:`model_paths`, e.g. in another process) in the cache."""
+    for key, path in paths.items():
+        if len(_PATH_CACHE) >= 8:
+            _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
+        _PATH_CACHE[key] = path
 
 
 def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=1.0):
@@ -374,6 +415,8 @@ def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=
     key = (hashlib.sha1(_columns(thrusters, ("t_s",) + _VOLTS)).hexdigest(), params.sha256, drag_factor,
            t0, t1, depth0_m, rate_hz)
     if key not in _PATH_CACHE:
+        if _PATH_LOG is not None:
+            _PATH_LOG.append(key)
         if len(_PATH_CACHE) >= 8:
             _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
         p = params if drag_factor == 1.0 else params.replace(

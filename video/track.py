@@ -598,10 +598,11 @@ class _SegmentWorker:
         child.close()
         self._sent = False
 
-    def send(self, bg, radius_at, **track_kw):
+    def send(self, bg, radius_at, clock_logs=None, **track_kw):
         """Start the tracking: the background, the radius prior and track_pixels' `mask`, `hints` and
-        `marker_responses`."""
-        self._conn.send((bg.without_samples(), radius_at, track_kw))
+        `marker_responses`; with `clock_logs` (thrusters, params, depth) the part then makes the clock's
+        model paths (video.clock.model_paths)."""
+        self._conn.send((bg.without_samples(), radius_at, clock_logs, track_kw))
         self._sent = True
 
     def result(self):
@@ -643,12 +644,20 @@ def _segment_worker(conn, count, path, b0, b1, q_size, threads, fps, settings):
         msg = conn.recv()
         if msg is None:
             return
-        bg, radius_at, track_kw = msg
+        bg, radius_at, clock_logs, track_kw = msg
         tail, head = [], []
         frames = reader if b1 is None else _take(reader, b1 - b0, tail)
         px = track_pixels(_peek_first(frames, head), 0, bg, radius_at, fps=fps, settings=settings,
                           progress=_SharedCount(count), **track_kw)
-        conn.send(("ok", px, frame_digest(head[0]) if head else None, frame_digest(tail[0]) if tail else None))
+        paths = {}
+        if clock_logs is not None:              # after the part: the forked part usually ends first
+            from video.clock import model_paths
+            try:
+                paths = model_paths(*clock_logs)
+            except Exception:                   # (the estimate makes them itself and reports any error)
+                paths = {}
+        conn.send(("ok", px, frame_digest(head[0]) if head else None, frame_digest(tail[0]) if tail else None,
+                   paths))
     except BaseException as exc:                # handed to the parent, which raises it
         conn.send(("error", type(exc).__name__, str(exc)))
     finally:
@@ -667,7 +676,7 @@ def _fork_context():
     return multiprocessing.get_context("fork")
 
 
-def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()):
+def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=(), clock_logs=None):
     """Track each segment with its own reader, and join the tracks.
 
     Segments with a worker (:class:`_SegmentWorker`, one per segment after the first) are tracked in their
@@ -680,8 +689,9 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
     if len(bounds) == 1:
         return track_pixels(readers[0], 0, bg, radius_at, **kw)
     workers = list(workers)
-    for w in workers:
-        w.send(bg, radius_at, mask=kw["mask"], hints=kw["hints"], marker_responses=kw["marker_responses"])
+    for j, w in enumerate(workers):
+        w.send(bg, radius_at, clock_logs=clock_logs if j == len(workers) - 1 else None, mask=kw["mask"],
+               hints=kw["hints"], marker_responses=kw["marker_responses"])
     local = list(range(len(bounds) - len(workers)))
     results = [None] * len(bounds)
     tails, heads = [[] for _ in bounds], [[] for _ in bounds]
@@ -713,7 +723,10 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
     tails = [frame_digest(t[0]) if t else None for t in tails]
     for j, w in enumerate(workers):
         i = len(local) + j
-        results[i], heads[i], tails[i] = w.result()
+        results[i], heads[i], tails[i], paths = w.result()
+        if paths:
+            from video.clock import remember_paths
+            remember_paths(paths)
         if bar is not None:
             bar.update(w.count.value - seen[j])
     for i in range(1, len(bounds)):
@@ -927,7 +940,8 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
         # the marker responses are re-read at the IMU's tilt (tilt_marker): not kept for a run without one
         kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints,
                   marker_responses=exp.log_paths["imu"].is_file())
-        px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw, workers)
+        px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw, workers,
+                             clock_logs=(thrusters, params, depth) if estimate_clock else None)
     finally:
         for r in readers:
             r.close()
