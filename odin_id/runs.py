@@ -115,7 +115,7 @@ def _numeric_columns(path):
         data = np.loadtxt(rows, delimiter=",", ndmin=2, dtype=float, comments=None)
     except (OSError, ValueError, UnicodeDecodeError):
         return None
-    if not names or len(set(names)) != len(names) or data.shape[0] == 0 or data.shape[1] != len(names):
+    if not names or len(set(names)) != len(names) or data.shape[1] != len(names):
         return None
     return {n: data[:, i] for i, n in enumerate(names)}
 

@@ -363,7 +363,6 @@ def _lattice_sums(tau_grid, t_video, a, valid, tm, sm, rtol=1e-6):
 
 
 _PATH_CACHE = {}
-_PATH_LOG = None         # keys of the paths simulated, while model_paths collects them
 
 
 def model_paths(thrusters, params, depth, window_s=8.0, lead_s=1.0):
@@ -376,7 +375,6 @@ def model_paths(thrusters, params, depth, window_s=8.0, lead_s=1.0):
     them to :func:`remember_paths`. A case that fails is left out (the estimate meets the same error and
     reports it). Returns {cache key: path}.
     """
-    global _PATH_LOG
     t_cmd = first_command_time(thrusters)
     if t_cmd is None:
         return {}
@@ -385,44 +383,47 @@ def model_paths(thrusters, params, depth, window_s=8.0, lead_s=1.0):
     lo, hi = t_cmd - lead_s, t_cmd + window_s
     cases = [dict(t0=float(t[0]), t1=float(t[-1]), drag_factor=f) for f in SPEED_DRAG_FACTORS]
     cases.append(dict(t0=lo - 1.0, t1=hi + 1.0, rate_hz=100.0))          # as _path_offsets asks
-    _PATH_LOG, made = [], {}
-    try:
-        for case in cases:
-            try:
-                _cached_path(thrusters, params, depth0_m=depth0, **case)
-            except (ValueError, RuntimeError):
-                pass
-        made = {k: _PATH_CACHE[k] for k in _PATH_LOG if k in _PATH_CACHE}
-    finally:
-        _PATH_LOG = None
+    made = {}
+    for case in cases:
+        try:
+            path = _cached_path(thrusters, params, depth0_m=depth0, **case)
+        except (ValueError, RuntimeError):
+            continue
+        made[_path_key(thrusters, params, depth0_m=depth0, **case)] = path
     return made
 
 
 def remember_paths(paths):
     """Put model paths made elsewhere (:func:`model_paths`, e.g. in another process) in the cache."""
     for key, path in paths.items():
-        if len(_PATH_CACHE) >= 8:
-            _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
-        _PATH_CACHE[key] = path
+        _remember_path(key, path)
+
+
+def _path_key(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=1.0):
+    """What identifies a model path of :func:`_cached_path`: the logged commands, the parameters, the drag
+    factor, the span, the start depth and the rate."""
+    import hashlib
+
+    return (hashlib.sha1(_columns(thrusters, ("t_s",) + _VOLTS)).hexdigest(), params.sha256, drag_factor,
+            t0, t1, depth0_m, rate_hz)
+
+
+def _remember_path(key, path):
+    if len(_PATH_CACHE) >= 8:
+        _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
+    _PATH_CACHE[key] = path
 
 
 def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=1.0):
     """predicted_path with the drag coefficients (linear and cubic) scaled by `drag_factor`, remembered for the
     last few (log, parameters, factor, span) cases: `track_run` asks for the same simulations on every clock
     pass (the scaled parameters are made only for a new case)."""
-    import hashlib
-
-    key = (hashlib.sha1(_columns(thrusters, ("t_s",) + _VOLTS)).hexdigest(), params.sha256, drag_factor,
-           t0, t1, depth0_m, rate_hz)
+    key = _path_key(thrusters, params, t0, t1, depth0_m, rate_hz, drag_factor)
     if key not in _PATH_CACHE:
-        if _PATH_LOG is not None:
-            _PATH_LOG.append(key)
-        if len(_PATH_CACHE) >= 8:
-            _PATH_CACHE.pop(next(iter(_PATH_CACHE)))
         p = params if drag_factor == 1.0 else params.replace(
             drag_lin=tuple(np.asarray(params.drag_lin) * drag_factor),
             drag_cubic=tuple(np.asarray(params.drag_cubic) * drag_factor))
-        _PATH_CACHE[key] = predicted_path(thrusters, p, t0, t1, depth0_m, rate_hz=rate_hz)
+        _remember_path(key, predicted_path(thrusters, p, t0, t1, depth0_m, rate_hz=rate_hz))
     return _PATH_CACHE[key]
 
 

@@ -586,8 +586,8 @@ class _SharedCount:
 class _SegmentWorker:
     """A part of the video tracked in a forked process: its reader starts decoding at once, the tracking
     when the parent sends the background and the radius prior (:meth:`send`); :meth:`result` gives the
-    PixelTrack and the digests of its first and extra last frame (for the junction check), or raises the
-    part's error."""
+    PixelTrack, the digests of its first and extra last frame (for the junction check) and the clock's
+    model paths it was asked to make ({} if none), or raises the part's error."""
 
     def __init__(self, ctx, path, b0, b1, q_size, threads, fps, settings):
         self._conn, child = ctx.Pipe()
@@ -1312,11 +1312,11 @@ def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, ban
     nz = nrm[:, 0] * np.sin(pitch) * np.cos(roll) - nrm[:, 1] * np.sin(roll) + nrm[:, 2] * np.cos(pitch) * np.cos(roll)
     band = np.abs(nz) < np.sin(np.radians(band_deg))
     start = 0
-    for k, disc in zip(todo, discs):
+    for k, disc, uv_k in zip(todo, discs, grids):
         r, x0, y0 = resp[k]
         ex = np.zeros(r.shape, bool)
-        ex[disc] = band[start:start + ex[disc].size]
-        start += ex[disc].size
+        ex[disc] = band[start:start + len(uv_k)]
+        start += len(uv_k)
         det = SphereDetection(True, 0, "", float(px.u_px[k]), float(px.v_px[k]), float(px.radius_px[k]))
         mk = marker_centroid(r.astype(np.float32), x0, y0, det, ring=ring, exclude=ex)
         mu[k], mv[k], mc[k] = mk.u_px, mk.v_px, mk.confidence
