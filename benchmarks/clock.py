@@ -14,6 +14,7 @@ second (as tests/test_track_clock.py makes it), 30 frames/s. With --baseline the
 alternately (this VM's speed drifts by +-40 % from minute to minute) and their offsets compared.
 Printed: the time of day and load, the medians per pass and in total, the offset found and its error.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,8 +38,13 @@ def synthetic_case(seconds, start=0.61, seed=8, fps=30.0):
     if not (run / "experiment.toml").exists():
         print(f"making a {seconds:g} s log-only synthetic run in {run} (once) ...", flush=True)
         plan = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
-        generate_run(run, SynthConfig(plan_path=str(plan), seconds=seconds, video=False, seed=seed, progress=False,
-                                      pre_roll_s=1.0), force=True)
+        generate_run(
+            run,
+            SynthConfig(
+                plan_path=str(plan), seconds=seconds, video=False, seed=seed, progress=False, pre_roll_s=1.0
+            ),
+            force=True,
+        )
     tr = pd.read_csv(run / "truth.csv")
     t_video = np.arange(0.0, seconds - 1.5, 1 / fps)
     xy = np.column_stack([np.interp(t_video + start, tr["t_s"], tr[c]) for c in ("x_m", "y_m")])
@@ -79,8 +85,9 @@ def passes(clock, case, logs, n_passes=3):
     near, times = None, []
     for _ in range(n_passes):
         t0 = time.perf_counter()
-        est = clock.estimate_video_start(t_video, xy, ok, exp, params=params, speed_search=near, thrusters=thrusters,
-                                         depth=depth)
+        est = clock.estimate_video_start(
+            t_video, xy, ok, exp, params=params, speed_search=near, thrusters=thrusters, depth=depth
+        )
         times.append(time.perf_counter() - t0)
         if "speed_offset_s" in est.details:
             near = (est.details["speed_offset_s"], 1.0)
@@ -90,8 +97,13 @@ def passes(clock, case, logs, n_passes=3):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", action="append", help="tracked run folder(s) (default: log-only synthetic runs)")
-    ap.add_argument("--seconds", type=float, nargs="+", default=[20.0, 45.0],
-                    help="lengths of the synthetic runs [s] (default 20 45)")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        nargs="+",
+        default=[20.0, 45.0],
+        help="lengths of the synthetic runs [s] (default 20 45)",
+    )
     ap.add_argument("--baseline", help="another video/clock.py to time alternately with the checkout's")
     ap.add_argument("--repeat", type=int, default=9, help="rounds (medians reported)")
     args = ap.parse_args()
@@ -99,7 +111,7 @@ def main():
     from odin_id.runs import read_depth, read_experiment, read_thrusters
 
     t0 = time.perf_counter()
-    import video.clock as current
+    import odin_id.video.clock as current
 
     current._rk4_chain()
     print(f"CasADi import and RK4 chain build (once per process): {time.perf_counter() - t0:.3f} s")
@@ -112,8 +124,10 @@ def main():
         run, t_video = case[0], case[1]
         exp = read_experiment(run)
         logs = (exp, load_params(exp.params_path), read_thrusters(exp), read_depth(exp))
-        print(f"{time.strftime('%H:%M:%S', time.gmtime())} UTC, load average {os.getloadavg()[0]:.1f} on "
-              f"{os.cpu_count()} cores; {run}: {len(t_video)} frames, {args.repeat} rounds")
+        print(
+            f"{time.strftime('%H:%M:%S', time.gmtime())} UTC, load average {os.getloadavg()[0]:.1f} on "
+            f"{os.cpu_count()} cores; {run}: {len(t_video)} frames, {args.repeat} rounds"
+        )
         times = {k: [] for k in versions}
         found = {}
         for r in range(args.repeat):
@@ -126,9 +140,11 @@ def main():
             v = np.asarray(v)
             est = found[k]
             err = "" if case[4] is None else f", error {1e3 * (est.video_start_s - case[4]):+.1f} ms"
-            print(f"  {k:8s}: median per pass {', '.join(f'{x:.4f}' for x in np.median(v, axis=0))} s, "
-                  f"total {np.median(v.sum(axis=1)):.4f} s (best {v.sum(axis=1).min():.4f}); "
-                  f"video start {est.video_start_s:.6f} s ({est.method}){err}")
+            print(
+                f"  {k:8s}: median per pass {', '.join(f'{x:.4f}' for x in np.median(v, axis=0))} s, "
+                f"total {np.median(v.sum(axis=1)):.4f} s (best {v.sum(axis=1).min():.4f}); "
+                f"video start {est.video_start_s:.6f} s ({est.method}){err}"
+            )
         if "baseline" in found:
             d = abs(found["baseline"].video_start_s - found["current"].video_start_s)
             print(f"  offsets differ by {1e3 * d:.4f} ms")

@@ -21,6 +21,7 @@ modules take turns every 64 calls within each round (this VM's speed drifts by +
 minute and within seconds), and every result of one is compared with the other's (bit-identical fields,
 or the largest difference).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,11 +38,20 @@ from pathlib import Path
 
 import numpy as np
 
-RECORDED = ("measure_sphere", "find_candidates", "marker_response", "marker_centroid", "background_model",
-            "find_resting_vehicle", "clean_background")
-GROUPS = {"tracking": ("measure_sphere", "marker_response", "marker_centroid"),
-          "acquisition": ("find_candidates", "measure_sphere"),
-          "set-up": ("background_model", "find_resting_vehicle", "clean_background")}
+RECORDED = (
+    "measure_sphere",
+    "find_candidates",
+    "marker_response",
+    "marker_centroid",
+    "background_model",
+    "find_resting_vehicle",
+    "clean_background",
+)
+GROUPS = {
+    "tracking": ("measure_sphere", "marker_response", "marker_centroid"),
+    "acquisition": ("find_candidates", "measure_sphere"),
+    "set-up": ("background_model", "find_resting_vehicle", "clean_background"),
+}
 
 
 def _copy(a):
@@ -50,7 +60,7 @@ def _copy(a):
 
 def record(run_dir):
     """The detector calls of one single-pass track of a run: list of (group, name, args, kwargs, result)."""
-    import video.track as vt
+    import odin_id.video.track as vt
 
     calls = []
     state = {"group": "set-up"}
@@ -67,6 +77,7 @@ def record(run_dir):
                 group = "acquisition"
             calls.append((group, name, args, {k: _copy(v) for k, v in kw.items()}, out))
             return out
+
         return wrapped
 
     saved = {name: getattr(vt, name) for name in RECORDED if hasattr(vt, name)}
@@ -102,7 +113,7 @@ def record(run_dir):
 def load_module(path):
     spec = importlib.util.spec_from_file_location(f"detect_alt_{abs(hash(str(path)))}", path)
     mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod                 # (dataclasses look their module up there)
+    sys.modules[spec.name] = mod  # (dataclasses look their module up there)
     spec.loader.exec_module(mod)
     return mod
 
@@ -135,8 +146,8 @@ def prepare(calls, mod, group):
             a.append(x)
         kw = {k: (_rebind(v, mod) if is_dataclass(v) else v) for k, v in kw.items()}
         prepared.append((getattr(mod, name), a, kw))
-    for b in bgs.values():                       # warm the model's caches, as the first frames of a track do
-        b.typical_spread
+    for b in bgs.values():  # warm the model's caches, as the first frames of a track do
+        _ = b.typical_spread
     return prepared
 
 
@@ -152,7 +163,7 @@ def replay(calls, mods, group, chunk=64):
     for c, i0 in enumerate(range(0, len(prepared[0]), chunk)):
         order = range(len(mods)) if c % 2 == 0 else reversed(range(len(mods)))
         for j in order:
-            part = prepared[j][i0:i0 + chunk]
+            part = prepared[j][i0 : i0 + chunk]
             out = outs[j]
             t = clock()
             for fn, a, kw in part:
@@ -199,20 +210,29 @@ def main(argv=None):
     ap.add_argument("--run", help="run folder (default: the cached benchmark run of benchmarks/track.py)")
     ap.add_argument("--repeat", type=int, default=7, help="rounds per module and group")
     ap.add_argument("--against", help="another video/detect.py to replay alternately and compare with")
-    ap.add_argument("--groups", default="tracking,acquisition,set-up", help="comma-separated: " + ", ".join(GROUPS))
+    ap.add_argument(
+        "--groups", default="tracking,acquisition,set-up", help="comma-separated: " + ", ".join(GROUPS)
+    )
     ap.add_argument("--rerecord", action="store_true", help="record the calls again")
-    ap.add_argument("--cv-threads", type=int, default=None, metavar="N",
-                    help="cv2.setNumThreads(N) before replaying (default: OpenCV's own; 1: no thread pool, whose "
-                         "wake-ups and spinning on small calls are counted in the process CPU and vary with the load)")
+    ap.add_argument(
+        "--cv-threads",
+        type=int,
+        default=None,
+        metavar="N",
+        help="cv2.setNumThreads(N) before replaying (default: OpenCV's own; 1: no thread pool, whose "
+        "wake-ups and spinning on small calls are counted in the process CPU and vary with the load)",
+    )
     args = ap.parse_args(argv)
     if args.cv_threads is not None:
         import cv2
+
         cv2.setNumThreads(args.cv_threads)
     if args.run:
         run = Path(args.run)
     else:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from track import make_run
+
         run = Path(tempfile.gettempdir()) / "odin-bench-track"
         if not (run / "video.mp4").exists():
             print(f"making the benchmark run in {run} ...", flush=True)
@@ -221,7 +241,7 @@ def main(argv=None):
     st = video.stat()
     from odin_id.fileio import cache_dir
 
-    folder = cache_dir("bench-detect")                                # (never in the run folder)
+    folder = cache_dir("bench-detect")  # (never in the run folder)
     folder.mkdir(parents=True, exist_ok=True)
     tag = hashlib.sha1(str(run.resolve()).encode()).hexdigest()[:12]
     cache = folder / f"{tag}-{st.st_size}-{int(st.st_mtime)}.pkl"
@@ -240,15 +260,21 @@ def main(argv=None):
     for g, name, *_ in calls:
         counts[(g, name)] = counts.get((g, name), 0) + 1
     n_track = counts.get(("tracking", "marker_centroid"), 0)
-    print(f"run {run}: {tracked} frames tracked; recorded calls: "
-          + ", ".join(f"{g}/{n} {c}" for (g, n), c in sorted(counts.items())))
-    import video.detect as current
+    print(
+        f"run {run}: {tracked} frames tracked; recorded calls: "
+        + ", ".join(f"{g}/{n} {c}" for (g, n), c in sorted(counts.items()))
+    )
+    import odin_id.video.detect as current
+
     mods = [("current", current)]
     if args.against:
         mods.append(("against", load_module(args.against)))
     import cv2
-    print(f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC, "
-          f"OpenCV threads {cv2.getNumThreads()}")
+
+    print(
+        f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC, "
+        f"OpenCV threads {cv2.getNumThreads()}"
+    )
     for group in args.groups.split(","):
         if group not in GROUPS:
             raise SystemExit(f"unknown group {group!r}; valid: {', '.join(GROUPS)}")
@@ -263,17 +289,23 @@ def main(argv=None):
         unit = "ms per tracked frame" if group == "tracking" else "ms per pass"
         for label, _ in mods:
             t = np.array(times[label]) / max(n, 1) * 1e3
-            print(f"{group:12s} {label:8s} median {np.median(t):8.4f} best {t.min():8.4f} {unit} "
-                  f"(rounds: {' '.join(f'{x:.3f}' for x in t)})")
+            print(
+                f"{group:12s} {label:8s} median {np.median(t):8.4f} best {t.min():8.4f} {unit} "
+                f"(rounds: {' '.join(f'{x:.3f}' for x in t)})"
+            )
         if args.against:
             a, b = results["current"], results["against"]
             diffs = [_max_diff(x, y) for x, y in zip(a, b)]
             n_diff = sum(d > 0 for d in diffs)
             ratios = np.array(times["current"]) / np.array(times["against"])
-            print(f"{group:12s} current/against CPU, median of the rounds' ratios {np.median(ratios):.3f} "
-                  f"(rounds: {' '.join(f'{x:.3f}' for x in ratios)})")
-            print(f"{group:12s} results: {len(diffs)} calls, {n_diff} differ"
-                  + (f" (largest difference {max(diffs):.3g})" if n_diff else " (bit-identical)"))
+            print(
+                f"{group:12s} current/against CPU, median of the rounds' ratios {np.median(ratios):.3f} "
+                f"(rounds: {' '.join(f'{x:.3f}' for x in ratios)})"
+            )
+            print(
+                f"{group:12s} results: {len(diffs)} calls, {n_diff} differ"
+                + (f" (largest difference {max(diffs):.3g})" if n_diff else " (bit-identical)")
+            )
     print(f"load average {os.getloadavg()[0]:.2f}, {time.strftime('%H:%M:%S', time.gmtime())} UTC")
 
 

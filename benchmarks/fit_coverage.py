@@ -12,6 +12,7 @@ chance), the overall fraction of intervals covering the truth, and the worst rat
 (>= 1 by construction). With exact 95 % intervals, P(a parameter is covered in <= 8 of 10 runs) is
 8.6 %: about 5 of 63 parameters land there by chance.
 """
+
 import os
 import sys
 import tempfile
@@ -33,8 +34,12 @@ from odin_id.params import load_params  # noqa: E402
 
 
 def truth_vector(p):
-    return np.concatenate([p.to_vector()[[15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 3, 4, 5]],
-                           np.concatenate(p.thruster_newtons)])
+    return np.concatenate(
+        [
+            p.to_vector()[[15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 3, 4, 5]],
+            np.concatenate(p.thruster_newtons),
+        ]
+    )
 
 
 def main():
@@ -64,20 +69,29 @@ def main():
                 ratio.append(tab.se[i] / tab.crlb[i])
             inside = np.mean([(tab.ci_low[i] <= tv[i] <= tab.ci_high[i]) for i in np.flatnonzero(ok)])
             lin = [i for i in range(len(tab)) if tab.name[i].startswith("drag_lin")]
-            drag = "  ".join(f"{100 * (tab.value[i] - tv[i]) / abs(tv[i]):+5.1f} % (CRLB {100 * tab.rel_crlb[i]:.1f} %)"
-                             for i in lin)
-            print(f"seed {seed}: {ok.sum()} fitted, {100 * inside:.0f} % inside their 95 % interval; "
-                  f"linear drag surge/sway/heave {drag}", flush=True)
+            drag = "  ".join(
+                f"{100 * (tab.value[i] - tv[i]) / abs(tv[i]):+5.1f} % (CRLB {100 * tab.rel_crlb[i]:.1f} %)"
+                for i in lin
+            )
+            print(
+                f"seed {seed}: {ok.sum()} fitted, {100 * inside:.0f} % inside their 95 % interval; "
+                f"linear drag surge/sway/heave {drag}",
+                flush=True,
+            )
     print(f"\n{'parameter':18s} covered/runs  mean |rel err|  rms z  max |z|  mean z")
     for name in n_fit:
         z = np.array(zs[name])
-        print(f"{name:18s} {cover[name]:3d}/{n_fit[name]:<3d}     {100 * np.nanmean(np.abs(err[name])):6.2f} %"
-              f"     {np.sqrt(np.mean(z ** 2)):5.2f}  {np.max(np.abs(z)):6.2f}  {np.mean(z):+5.2f}")
+        print(
+            f"{name:18s} {cover[name]:3d}/{n_fit[name]:<3d}     {100 * np.nanmean(np.abs(err[name])):6.2f} %"
+            f"     {np.sqrt(np.mean(z**2)):5.2f}  {np.max(np.abs(z)):6.2f}  {np.mean(z):+5.2f}"
+        )
     good = sum(cover[k] >= 0.9 * n_fit[k] for k in n_fit)
     allz = np.concatenate([np.array(v) for v in zs.values()])
-    print(f"\nparameters covered in >= 90 % of runs: {good}/{len(n_fit)}; intervals covering the truth: "
-          f"{sum(cover.values())}/{sum(n_fit.values())}; rms z {np.sqrt(np.mean(allz ** 2)):.2f}; "
-          f"min se/CRLB = {min(ratio):.3f}")
+    print(
+        f"\nparameters covered in >= 90 % of runs: {good}/{len(n_fit)}; intervals covering the truth: "
+        f"{sum(cover.values())}/{sum(n_fit.values())}; rms z {np.sqrt(np.mean(allz**2)):.2f}; "
+        f"min se/CRLB = {min(ratio):.3f}"
+    )
 
 
 if __name__ == "__main__":

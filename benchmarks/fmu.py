@@ -4,6 +4,7 @@ Target (issue 4): 60 s of Model Exchange simulation in fmpy <= 0.2 s. Run: pytho
 The figure is the best of 5 repeats of the whole fmpy call (extract, load, instantiate, simulate); the
 extraction is reused (fmpy accepts a folder) so the timing is the simulation, not unzipping.
 """
+
 import tempfile
 import time
 from pathlib import Path
@@ -38,16 +39,26 @@ def main():
             res = export_fmu(p, Path(tmp) / f"odin{fmi}.fmu", fmi_version=fmi, kind="both")
             print(f"FMI {fmi}: export (CasADi codegen + gcc -O2 + zip): {time.perf_counter() - t:.2f} s")
             unzipped = extract(str(res.path), str(Path(tmp) / f"x{fmi}"))
-            for label, kw in (("ME CVode default tolerance (1e-5), 0.1 s output",
-                               dict(fmi_type="ModelExchange", output_interval=0.1)),
-                              ("ME CVode rtol 1e-10, 0.01 s output",
-                               dict(fmi_type="ModelExchange", relative_tolerance=1e-10, output_interval=0.01)),
-                              ("CS RK4, 10 ms communication step",
-                               dict(fmi_type="CoSimulation", output_interval=0.01))):
-                wall, r = _best(lambda kw=kw: simulate_fmu(unzipped, stop_time=t_end, input=table,
-                                                           output=list(STATE_NAMES), **kw))
-                print(f"  60 s {label}: {wall:.3f} s wall (best of 5), {r.size} output rows, "
-                      f"final b = {np.round([r['b1'][-1], r['b2'][-1], r['b3'][-1]], 4).tolist()}")
+            for label, kw in (
+                (
+                    "ME CVode default tolerance (1e-5), 0.1 s output",
+                    dict(fmi_type="ModelExchange", output_interval=0.1),
+                ),
+                (
+                    "ME CVode rtol 1e-10, 0.01 s output",
+                    dict(fmi_type="ModelExchange", relative_tolerance=1e-10, output_interval=0.01),
+                ),
+                ("CS RK4, 10 ms communication step", dict(fmi_type="CoSimulation", output_interval=0.01)),
+            ):
+                wall, r = _best(
+                    lambda kw=kw, unzipped=unzipped: simulate_fmu(
+                        unzipped, stop_time=t_end, input=table, output=list(STATE_NAMES), **kw
+                    )
+                )
+                print(
+                    f"  60 s {label}: {wall:.3f} s wall (best of 5), {r.size} output rows, "
+                    f"final b = {np.round([r['b1'][-1], r['b2'][-1], r['b3'][-1]], 4).tolist()}"
+                )
 
 
 if __name__ == "__main__":

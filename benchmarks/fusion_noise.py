@@ -8,6 +8,7 @@ from truth + 1 cm / 2 deg noise: tests/_idsim.py), fuses it both ways, and print
 every estimated noise sd beside the generator's true value and the default it replaces, and the
 RMS errors against truth. Timings on a shared machine are inflated.
 """
+
 import os
 import sys
 import tempfile
@@ -23,14 +24,23 @@ import _idsim  # noqa: E402
 
 from odin_id.fusion import FusionNoise, fuse_run  # noqa: E402
 
-_TRUE = {"video_x": 1.0, "video_y": 1.0, "depth": 100 * np.hypot(0.003, 0.002 / np.sqrt(12)), "imu_roll": 0.1,
-         "imu_pitch": 0.1, "imu_yaw": 0.2, "video_heading": 2.0}   # cm / deg (odin_id.sensors defaults)
+_TRUE = {
+    "video_x": 1.0,
+    "video_y": 1.0,
+    "depth": 100 * np.hypot(0.003, 0.002 / np.sqrt(12)),
+    "imu_roll": 0.1,
+    "imu_pitch": 0.1,
+    "imu_yaw": 0.2,
+    "video_heading": 2.0,
+}  # cm / deg (odin_id.sensors defaults)
 
 
 def _errors(e):
-    return (f"position {100 * e['horizontal_position_m']:.3f} cm, depth {100 * e['depth_m']:.3f} cm, body velocity "
-            f"{'/'.join(f'{100 * v:.3f}' for v in e['body_velocity_mps'])} cm/s, roll/pitch/yaw "
-            f"{e['roll_deg']:.3f}/{e['pitch_deg']:.3f}/{e['yaw_deg']:.3f} deg")
+    return (
+        f"position {100 * e['horizontal_position_m']:.3f} cm, depth {100 * e['depth_m']:.3f} cm, body velocity "
+        f"{'/'.join(f'{100 * v:.3f}' for v in e['body_velocity_mps'])} cm/s, roll/pitch/yaw "
+        f"{e['roll_deg']:.3f}/{e['pitch_deg']:.3f}/{e['yaw_deg']:.3f} deg"
+    )
 
 
 def compare(run, generator=True):
@@ -40,14 +50,22 @@ def compare(run, generator=True):
     b = fuse_run(run, FusionNoise(estimate_noise=True), write=False)
     t2 = time.perf_counter()
     ne = b.summary["noise_estimate"]
-    print(f"{run}: fuse {t1 - t0:.1f} s with the defaults, {t2 - t1:.1f} s with estimation "
-          f"(estimation itself {ne['seconds']:.1f} s, {len(ne['windows_s'])} window(s)) wall")
+    print(
+        f"{run}: fuse {t1 - t0:.1f} s with the defaults, {t2 - t1:.1f} s with estimation "
+        f"(estimation itself {ne['seconds']:.1f} s, {len(ne['windows_s'])} window(s)) wall"
+    )
     for name, c in ne["channels"].items():
         k = 100.0 if c["unit"] == "m" else 1.0
         u = "cm" if c["unit"] == "m" else "deg"
-        true = f", generator {_TRUE[name]:.3f} ({100 * (k * c['sd'] / _TRUE[name] - 1):+.1f} %)" if generator else ""
-        print(f"  {name:14s} estimated {k * c['sd']:.3f} {u} (default {k * c['default_sd']:.3f}){true}, "
-              f"{c['samples']} samples")
+        true = (
+            f", generator {_TRUE[name]:.3f} ({100 * (k * c['sd'] / _TRUE[name] - 1):+.1f} %)"
+            if generator
+            else ""
+        )
+        print(
+            f"  {name:14s} estimated {k * c['sd']:.3f} {u} (default {k * c['default_sd']:.3f}){true}, "
+            f"{c['samples']} samples"
+        )
     for axis, p in ne["process"].items():
         fast = f", spinning {p['jerk_fast']:.3g}" if "jerk_fast" in p else ""
         print(f"  jerk {axis:6s} {p['jerk']:.3g}{fast} {p['unit']} (default {p['default_jerk']:.3g})")
@@ -59,7 +77,7 @@ def compare(run, generator=True):
 
 def main():
     if "--run" in sys.argv:
-        for run in sys.argv[sys.argv.index("--run") + 1:]:
+        for run in sys.argv[sys.argv.index("--run") + 1 :]:
             compare(run, generator=False)
         return
     args = sys.argv[1:]

@@ -1,4 +1,5 @@
 """Simulation speed: a 30 s, 6-arc plan with 0.9 s ramps, DOP853 at rtol 1e-10 / atol 1e-12."""
+
 import time
 
 import numpy as np

@@ -8,9 +8,10 @@ includes the workers.
 
     python benchmarks/stpp.py [--workers N]
 """
+
 import argparse
 
-from planning.bench import stpp_speed
+from odin_id.planning.bench import stpp_speed
 
 
 def main():
@@ -19,10 +20,12 @@ def main():
     args = ap.parse_args()
     for sw, ramp in ((4, 0.0), (2, 0.9)):
         for k, r in enumerate(stpp_speed(switches=sw, ramp_s=ramp, starts=8, workers=args.workers)):
-            print(f"STPP_{sw} ramp {ramp} s, 8 starts, {r['workers']} workers, "
-                  f"{'cold' if k == 0 else 'warm'}: {r['wall_s']:.2f} s wall, "
-                  f"{r['cpu_s']:.2f} s CPU, T = {r['final_time_s']:.4f} s, {r['converged']}/8 starts converged, "
-                  f"DOP853 check {r['check_error']:.1e}")
+            print(
+                f"STPP_{sw} ramp {ramp} s, 8 starts, {r['workers']} workers, "
+                f"{'cold' if k == 0 else 'warm'}: {r['wall_s']:.2f} s wall, "
+                f"{r['cpu_s']:.2f} s CPU, T = {r['final_time_s']:.4f} s, {r['converged']}/8 starts converged, "
+                f"DOP853 check {r['check_error']:.1e}"
+            )
 
 
 if __name__ == "__main__":

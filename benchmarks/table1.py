@@ -4,9 +4,10 @@ the STPP excess over the NLP time, wall times and the DOP853 check of each plan.
 
     python benchmarks/table1.py [--starts 8] [--nodes 1000] [--csv table1.csv]
 """
+
 import argparse
 
-from planning.bench import format_table1, table1
+from odin_id.planning.bench import format_table1, table1
 
 
 def main():

@@ -23,6 +23,7 @@ the rest), and for synthetic runs the position error against truth.csv and the c
 The target is >= 300 frames/s end to end (10x real time at 30 fps) on a 2-core machine. Timings scale
 with the load of the machine: the load average is printed before and after.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,8 +43,14 @@ import pandas as pd
 def make_run(folder, seconds=20.0, seed=11):
     from odin_id.synth import SynthConfig, generate_run
 
-    cfg = SynthConfig(plan_path=str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"),
-                      seconds=seconds, size=(1280, 720), codec="mp4v", seed=seed, progress=True)
+    cfg = SynthConfig(
+        plan_path=str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"),
+        seconds=seconds,
+        size=(1280, 720),
+        codec="mp4v",
+        seed=seed,
+        progress=True,
+    )
     generate_run(folder, cfg, force=True)
     return folder
 
@@ -67,18 +74,26 @@ def decode_rate(path, n_frames, parts=1):
     """frames/s of decoding every frame with `parts` video.frames.VideoFrames readers at once in this process,
     each over its consecutive part, with the threads `odin track` gives them (one reader: FFmpeg's own
     threads; several: none each)."""
-    from video.frames import VideoFrames
+    from odin_id.video.frames import VideoFrames
 
     edges = [int(round(i * n_frames / parts)) for i in range(parts + 1)]
-    readers = [VideoFrames(path, queue_size=16, start_frame=edges[i], count=edges[i + 1] - edges[i],
-                           threads=0 if parts == 1 else 1) for i in range(parts)]
+    readers = [
+        VideoFrames(
+            path,
+            queue_size=16,
+            start_frame=edges[i],
+            count=edges[i + 1] - edges[i],
+            threads=0 if parts == 1 else 1,
+        )
+        for i in range(parts)
+    ]
     t = time.perf_counter()
     for r in readers:
         r.start()
     n = 0
     its = [iter(r) for r in readers]
     active = list(range(parts))
-    while active:                          # whichever has a frame waiting, like the tracker's loop
+    while active:  # whichever has a frame waiting, like the tracker's loop
         for i in [i for i in active if readers[i].ready()] or active[:1]:
             if next(its[i], None) is None:
                 active.remove(i)
@@ -115,15 +130,24 @@ def odin_track(run, video_start=None, parallel=None, env=None):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", help="run folder (default: a cached 20 s 1280x720 mp4v synthetic run)")
-    ap.add_argument("--seconds", type=float, default=20.0,
-                    help="length of the cached synthetic run when no --run is given (default 20; another length has "
-                         "its own cache folder)")
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        default=20.0,
+        help="length of the cached synthetic run when no --run is given (default 20; another length has "
+        "its own cache folder)",
+    )
     ap.add_argument("--repeat", type=int, default=3, help="end-to-end repetitions (best and median reported)")
     ap.add_argument("--video-start", action="store_true", help="give the true clock from truth.json")
-    ap.add_argument("--parallel", type=int, default=None, help="passed to odin track --parallel (default: its own)")
-    ap.add_argument("--no-bytecode-cache", action="store_true",
-                    help="run the command in this environment as it is (here PYTHONDONTWRITEBYTECODE=1: the project's "
-                         "modules compiled at every start) instead of with a bytecode cache, as an installed package has")
+    ap.add_argument(
+        "--parallel", type=int, default=None, help="passed to odin track --parallel (default: its own)"
+    )
+    ap.add_argument(
+        "--no-bytecode-cache",
+        action="store_true",
+        help="run the command in this environment as it is (here PYTHONDONTWRITEBYTECODE=1: the project's "
+        "modules compiled at every start) instead of with a bytecode cache, as an installed package has",
+    )
     args = ap.parse_args()
     env = None if args.no_bytecode_cache else bytecode_env()
     from odin_id.runs import read_experiment
@@ -140,46 +164,67 @@ def main():
     exp = read_experiment(run)
     truth = run / "truth.json"
     true_start = json.loads(truth.read_text())["video_start_s"] if truth.exists() else None
-    from video.frames import probe_video
+    from odin_id.video.frames import probe_video
 
     n = probe_video(exp.video_path).frame_count
-    print(f"{time.strftime('%H:%M:%S', time.gmtime())} UTC; load average before: {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores (figures scale with the load)")
+    print(
+        f"{time.strftime('%H:%M:%S', time.gmtime())} UTC; load average before: {os.getloadavg()[0]:.1f} on "
+        f"{os.cpu_count()} cores (figures scale with the load)"
+    )
     print(f"video {exp.video_path.name}: {n} frames {exp.video_path.stat().st_size / 1e6:.0f} MB")
     if env is not None:
-        print(f"bytecode cache for the command in {env['PYTHONPYCACHEPREFIX']} (PYTHONDONTWRITEBYTECODE is set here)")
+        print(
+            f"bytecode cache for the command in {env['PYTHONPYCACHEPREFIX']} (PYTHONDONTWRITEBYTECODE is set here)"
+        )
         subprocess.run([sys.executable, "-c", "import odin_id.cli.main, video.track"], check=True, env=env)
     rows = []
     for k in range(max(1, args.repeat)):
-        dec1, dec2, cv = decode_rate(exp.video_path, n), decode_rate(exp.video_path, n, 2), decode_rate_cv2(exp.video_path)
+        dec1, dec2, cv = (
+            decode_rate(exp.video_path, n),
+            decode_rate(exp.video_path, n, 2),
+            decode_rate_cv2(exp.video_path),
+        )
         whole, out = odin_track(run, true_start if args.video_start else None, args.parallel, env)
         own = out["summary"]["wall_s"]
         rows.append((dec1, dec2, cv, n / own, n / whole, out))
-        print(f"  round {k + 1} ({time.strftime('%H:%M:%S', time.gmtime())}): decode only PyAV {dec1:.0f} (one reader) / "
-              f"{dec2:.0f} (two on the halves), cv2 {cv:.0f} frames/s; odin track own {n / own:.0f}, whole command "
-              f"{n / whole:.0f} frames/s", flush=True)
+        print(
+            f"  round {k + 1} ({time.strftime('%H:%M:%S', time.gmtime())}): decode only PyAV {dec1:.0f} (one reader) / "
+            f"{dec2:.0f} (two on the halves), cv2 {cv:.0f} frames/s; odin track own {n / own:.0f}, whole command "
+            f"{n / whole:.0f} frames/s",
+            flush=True,
+        )
     a = np.array([r[:5] for r in rows])
     med, best = np.median(a, axis=0), a.max(axis=0)
-    print(f"medians of {len(rows)} rounds ({'clock given' if args.video_start else 'clock estimated'}; best in brackets):")
-    print(f"  decode only: PyAV one reader {med[0]:.0f} ({best[0]:.0f}), two readers on the halves {med[1]:.0f} "
-          f"({best[1]:.0f}); cv2.VideoCapture BGR, one reader {med[2]:.0f} ({best[2]:.0f}) frames/s")
-    print(f"  end to end, `odin track RUN --quiet --json`: own time (track.json wall_s, imports excluded) {med[3]:.0f} "
-          f"({best[3]:.0f}) frames/s; whole command incl. Python start-up {med[4]:.0f} ({best[4]:.0f}) frames/s")
+    print(
+        f"medians of {len(rows)} rounds ({'clock given' if args.video_start else 'clock estimated'}; best in brackets):"
+    )
+    print(
+        f"  decode only: PyAV one reader {med[0]:.0f} ({best[0]:.0f}), two readers on the halves {med[1]:.0f} "
+        f"({best[1]:.0f}); cv2.VideoCapture BGR, one reader {med[2]:.0f} ({best[2]:.0f}) frames/s"
+    )
+    print(
+        f"  end to end, `odin track RUN --quiet --json`: own time (track.json wall_s, imports excluded) {med[3]:.0f} "
+        f"({best[3]:.0f}) frames/s; whole command incl. Python start-up {med[4]:.0f} ({best[4]:.0f}) frames/s"
+    )
     best_out = rows[int(np.argmax(a[:, 3]))][5]
     s = best_out["summary"]
     rest = s["wall_s"] - s["setup_s"] - s["tracking_s"]
-    print(f"  stages of the fastest: set-up {s['setup_s']:.2f} s (background samples, medians, cleaning; decoding has "
-          f"begun), tracking loop {s['tracking_s']:.2f} s, clock + geometry + heading + writing {rest:.2f} s; "
-          f"tracked {s['tracked_fraction']:.1%}, {s['acquisitions']} acquisition(s)")
+    print(
+        f"  stages of the fastest: set-up {s['setup_s']:.2f} s (background samples, medians, cleaning; decoding has "
+        f"begun), tracking loop {s['tracking_s']:.2f} s, clock + geometry + heading + writing {rest:.2f} s; "
+        f"tracked {s['tracked_fraction']:.1%}, {s['acquisitions']} acquisition(s)"
+    )
     best = best_out
     if (run / "truth.csv").exists():
         tr = pd.read_csv(run / "truth.csv")
         df = pd.read_csv(run / "derived" / "track.csv")
         df = df[df["lost"] == 0]
-        e = np.hypot(df["x_m"] - np.interp(df["t_s"], tr["t_s"], tr["x_m"]),
-                     df["y_m"] - np.interp(df["t_s"], tr["t_s"], tr["y_m"]))
+        e = np.hypot(
+            df["x_m"] - np.interp(df["t_s"], tr["t_s"], tr["x_m"]),
+            df["y_m"] - np.interp(df["t_s"], tr["t_s"], tr["y_m"]),
+        )
         clock = best["clock"]
-        msg = f"position error vs truth.csv: RMSE {100 * np.sqrt(np.mean(e ** 2)):.2f} cm, max {100 * e.max():.2f} cm"
+        msg = f"position error vs truth.csv: RMSE {100 * np.sqrt(np.mean(e**2)):.2f} cm, max {100 * e.max():.2f} cm"
         if true_start is not None and clock["source"] == "estimated":
             msg += f"; clock error {1e3 * (clock['video_start_s'] - true_start):+.0f} ms ({clock['method']})"
         print(msg)

@@ -5,27 +5,75 @@ right-hand side itself is a few hundred floating-point operations. The translati
 Function's instruction list (the one symbolic definition) and emits straight-line code, so the
 numeric path cannot drift from the symbolic model. Tests compare both against the CasADi call.
 """
+
 from __future__ import annotations
 
 import casadi as ca
 
 __all__ = ["compile_scalar", "compile_vector"]
 
-_BINARY = {ca.OP_ADD: "({a} + {b})", ca.OP_SUB: "({a} - {b})", ca.OP_MUL: "({a} * {b})",
-           ca.OP_DIV: "({a} / {b})", ca.OP_POW: "({a} ** {b})", ca.OP_CONSTPOW: "({a} ** {b})",
-           ca.OP_LT: "({a} < {b})", ca.OP_LE: "({a} <= {b})", ca.OP_EQ: "({a} == {b})",
-           ca.OP_NE: "({a} != {b})", ca.OP_IF_ELSE_ZERO: "({a} * {b})"}
-_UNARY = {ca.OP_NEG: "(-{a})", ca.OP_SQ: "({a} * {a})", ca.OP_TWICE: "(2.0 * {a})",
-          ca.OP_INV: "(1.0 / {a})", ca.OP_ASSIGN: "{a}"}
-_FUNCS = {ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: "tan", ca.OP_SQRT: "sqrt", ca.OP_EXP: "exp",
-          ca.OP_LOG: "log", ca.OP_FABS: "fabs", ca.OP_ATAN: "atan", ca.OP_ATAN2: "atan2",
-          ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax", ca.OP_TANH: "tanh"}
-_SCALAR_LIB = {"sin": "math.sin", "cos": "math.cos", "tan": "math.tan", "sqrt": "math.sqrt",
-               "exp": "math.exp", "log": "math.log", "fabs": "abs", "atan": "math.atan",
-               "atan2": "math.atan2", "fmin": "min", "fmax": "max", "tanh": "math.tanh"}
-_VECTOR_LIB = {"sin": "np.sin", "cos": "np.cos", "tan": "np.tan", "sqrt": "np.sqrt", "exp": "np.exp",
-               "log": "np.log", "fabs": "np.abs", "atan": "np.arctan", "atan2": "np.arctan2",
-               "fmin": "np.minimum", "fmax": "np.maximum", "tanh": "np.tanh"}
+_BINARY = {
+    ca.OP_ADD: "({a} + {b})",
+    ca.OP_SUB: "({a} - {b})",
+    ca.OP_MUL: "({a} * {b})",
+    ca.OP_DIV: "({a} / {b})",
+    ca.OP_POW: "({a} ** {b})",
+    ca.OP_CONSTPOW: "({a} ** {b})",
+    ca.OP_LT: "({a} < {b})",
+    ca.OP_LE: "({a} <= {b})",
+    ca.OP_EQ: "({a} == {b})",
+    ca.OP_NE: "({a} != {b})",
+    ca.OP_IF_ELSE_ZERO: "({a} * {b})",
+}
+_UNARY = {
+    ca.OP_NEG: "(-{a})",
+    ca.OP_SQ: "({a} * {a})",
+    ca.OP_TWICE: "(2.0 * {a})",
+    ca.OP_INV: "(1.0 / {a})",
+    ca.OP_ASSIGN: "{a}",
+}
+_FUNCS = {
+    ca.OP_SIN: "sin",
+    ca.OP_COS: "cos",
+    ca.OP_TAN: "tan",
+    ca.OP_SQRT: "sqrt",
+    ca.OP_EXP: "exp",
+    ca.OP_LOG: "log",
+    ca.OP_FABS: "fabs",
+    ca.OP_ATAN: "atan",
+    ca.OP_ATAN2: "atan2",
+    ca.OP_FMIN: "fmin",
+    ca.OP_FMAX: "fmax",
+    ca.OP_TANH: "tanh",
+}
+_SCALAR_LIB = {
+    "sin": "math.sin",
+    "cos": "math.cos",
+    "tan": "math.tan",
+    "sqrt": "math.sqrt",
+    "exp": "math.exp",
+    "log": "math.log",
+    "fabs": "abs",
+    "atan": "math.atan",
+    "atan2": "math.atan2",
+    "fmin": "min",
+    "fmax": "max",
+    "tanh": "math.tanh",
+}
+_VECTOR_LIB = {
+    "sin": "np.sin",
+    "cos": "np.cos",
+    "tan": "np.tan",
+    "sqrt": "np.sqrt",
+    "exp": "np.exp",
+    "log": "np.log",
+    "fabs": "np.abs",
+    "atan": "np.arctan",
+    "atan2": "np.arctan2",
+    "fmin": "np.minimum",
+    "fmax": "np.maximum",
+    "tanh": "np.tanh",
+}
 
 
 def _source(f, lib, vector):
@@ -69,6 +117,7 @@ def _compile(f, lib, vector):
     import math
 
     import numpy as np
+
     src = _source(f, lib, vector)
     ns = {"math": math, "np": np}
     exec(compile(src, f"<sxpy {f.name()}>", "exec"), ns)

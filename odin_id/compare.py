@@ -13,6 +13,7 @@ The plan's eta is relative to the vehicle's start pose; as in the paper, the mea
 the plan by its start position and start yaw (roll and pitch are absolute). The plan's t = 0 on the
 vehicle clock is the first change of the commanded thruster voltages (or given).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -25,10 +26,18 @@ from odin_id.controls import thruster_voltage_control
 from odin_id.fileio import atomic_path
 from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, wrap_angle
 from odin_id.runs import THRUSTER_COLUMNS
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 
-__all__ = ["CHANNELS", "compare_run", "Comparison", "align_to_plan", "channel_metrics", "plan_start_time",
-           "plot_comparison", "compare_run_folder"]
+__all__ = [
+    "CHANNELS",
+    "compare_run",
+    "Comparison",
+    "align_to_plan",
+    "channel_metrics",
+    "plan_start_time",
+    "plot_comparison",
+    "compare_run_folder",
+]
 
 CHANNELS = ("b1", "b2", "b3", "phi", "theta", "psi")
 _MEASURED_COLUMNS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
@@ -54,9 +63,15 @@ def plan_start_time(thrusters, threshold_V=1e-9):
     v = thrusters[list(THRUSTER_COLUMNS[1:])].to_numpy(dtype=float)
     changed = np.flatnonzero(np.any(np.abs(v - v[0]) > threshold_V, axis=1))
     if changed.size == 0:
-        raise ValueError("thrusters.csv: the commanded voltages never change, so no plan start can be found; "
-                         "give the plan start time explicitly")
-    return float(thrusters["t_s"].iloc[max(changed[0] - 1, 0)]) if changed[0] > 0 else float(thrusters["t_s"].iloc[0])
+        raise ValueError(
+            "thrusters.csv: the commanded voltages never change, so no plan start can be found; "
+            "give the plan start time explicitly"
+        )
+    return (
+        float(thrusters["t_s"].iloc[max(changed[0] - 1, 0)])
+        if changed[0] > 0
+        else float(thrusters["t_s"].iloc[0])
+    )
 
 
 def align_to_plan(eta, start_plan):
@@ -120,8 +135,13 @@ def channel_metrics(t, actual, reference, target, tolerance):
             reach = None
         else:
             reach = float(t[outside[-1] + 1])
-        out[name] = {"rmse": float(np.sqrt(np.mean(dev ** 2))), "max_abs": float(np.max(np.abs(dev))),
-                     "end": float(dev[-1]), "time_to_target_s": reach, "unit": _UNITS[k]}
+        out[name] = {
+            "rmse": float(np.sqrt(np.mean(dev**2))),
+            "max_abs": float(np.max(np.abs(dev))),
+            "end": float(dev[-1]),
+            "time_to_target_s": reach,
+            "unit": _UNITS[k],
+        }
     return out
 
 
@@ -148,6 +168,7 @@ class Comparison:
     pool_transform : tuple
         (yaw difference [rad], measured start position (3,)) to map plan-frame poses to the pool.
     """
+
     t: np.ndarray
     prescribed: np.ndarray
     measured: np.ndarray
@@ -181,12 +202,15 @@ def _interp_eta(df, t):
     cols = list(_MEASURED_COLUMNS)
     missing = [c for c in ("t_s",) + _MEASURED_COLUMNS if c not in df.columns]
     if missing:
-        raise ValueError(f"measured state history: missing column `{missing[0]}` "
-                         f"(expected t_s, {', '.join(cols)})")
+        raise ValueError(
+            f"measured state history: missing column `{missing[0]}` (expected t_s, {', '.join(cols)})"
+        )
     ts = df["t_s"].to_numpy(dtype=float)
     if t[0] < ts[0] - 1e-9 or t[-1] > ts[-1] + 1e-9:
-        raise ValueError(f"measured state history covers {ts[0]:.3f}..{ts[-1]:.3f} s but the plan runs "
-                         f"{t[0]:.3f}..{t[-1]:.3f} s on the vehicle clock")
+        raise ValueError(
+            f"measured state history covers {ts[0]:.3f}..{ts[-1]:.3f} s but the plan runs "
+            f"{t[0]:.3f}..{t[-1]:.3f} s on the vehicle clock"
+        )
     out = np.empty((t.size, 6))
     for k, c in enumerate(cols):
         y = df[c].to_numpy(dtype=float)
@@ -201,7 +225,7 @@ def _commands_during(thrusters, t0, T):
     """Thruster commands held during [t0, t0 + T], re-timed from the plan start (first at 0)."""
     tv = thrusters["t_s"].to_numpy(dtype=float)
     volts = thrusters[list(THRUSTER_COLUMNS[1:])].to_numpy(dtype=float)
-    first = max(int(np.searchsorted(tv, t0 + 1e-9, side="right")) - 1, 0)   # command active at t0
+    first = max(int(np.searchsorted(tv, t0 + 1e-9, side="right")) - 1, 0)  # command active at t0
     last = int(np.searchsorted(tv, t0 + T - 1e-9, side="left"))
     if tv[first] > t0 + 1e-9 or last <= first:
         raise ValueError(f"thrusters.csv has no commands covering the plan ({t0:.3f}..{t0 + T:.3f} s)")
@@ -210,8 +234,17 @@ def _commands_during(thrusters, t0, T):
     return t_cmd, volts[first:last]
 
 
-def compare_run(plan, measured, params, *, thrusters=None, t0_vehicle_s=None, table2=None, rate_hz=10.0,
-                tolerance=(0.1, 0.1, 0.1, 0.05, 0.05, 0.05)):
+def compare_run(
+    plan,
+    measured,
+    params,
+    *,
+    thrusters=None,
+    t0_vehicle_s=None,
+    table2=None,
+    rate_hz=10.0,
+    tolerance=(0.1, 0.1, 0.1, 0.05, 0.05, 0.05),
+):
     """Compare a prescribed plan with a measured run, and with model predictions from the logged commands.
 
     Parameters
@@ -239,8 +272,9 @@ def compare_run(plan, measured, params, *, thrusters=None, t0_vehicle_s=None, ta
     """
     if t0_vehicle_s is None:
         if thrusters is None:
-            raise ValueError("give `thrusters` (thrusters.csv) or `t0_vehicle_s` to place the plan on the "
-                             "vehicle clock")
+            raise ValueError(
+                "give `thrusters` (thrusters.csv) or `t0_vehicle_s` to place the plan on the vehicle clock"
+            )
         t0_vehicle_s = plan_start_time(thrusters)
     T = plan.final_time_s
     t = np.linspace(0.0, T, int(np.floor(T * rate_hz)) + 1)
@@ -257,8 +291,8 @@ def compare_run(plan, measured, params, *, thrusters=None, t0_vehicle_s=None, ta
     if thrusters is not None:
         t_cmd, volts = _commands_during(thrusters, t0_vehicle_s, T)
         x0 = np.zeros(12)
-        x0[:6] = meas[0]                 # the measured start pose (plan frame) ...
-        if all(c in measured.columns for c in _BODY_COLUMNS):   # ... and body velocities (frame-invariant)
+        x0[:6] = meas[0]  # the measured start pose (plan frame) ...
+        if all(c in measured.columns for c in _BODY_COLUMNS):  # ... and body velocities (frame-invariant)
             ts = measured["t_s"].to_numpy(dtype=float)
             x0[6:] = [np.interp(t0_vehicle_s, ts, measured[c].to_numpy(dtype=float)) for c in _BODY_COLUMNS]
         models = {"refit": params}
@@ -272,10 +306,21 @@ def compare_run(plan, measured, params, *, thrusters=None, t0_vehicle_s=None, ta
             metrics[name] = channel_metrics(t, predicted[name], prescribed, target, tol)
         metrics["prediction_rmse"] = {
             name: float(np.sqrt(np.mean(np.sum((pred[:, :3] - meas[:, :3]) ** 2, axis=1))))
-            for name, pred in predicted.items()}
+            for name, pred in predicted.items()
+        }
     dpsi = plan.start[5] - eta_pool[0, 5]
-    return Comparison(t, prescribed, meas, predicted, sig(t), applied, metrics, float(t0_vehicle_s),
-                      (float(dpsi), eta_pool[0, :3].copy()), target)
+    return Comparison(
+        t,
+        prescribed,
+        meas,
+        predicted,
+        sig(t),
+        applied,
+        metrics,
+        float(t0_vehicle_s),
+        (float(dpsi), eta_pool[0, :3].copy()),
+        target,
+    )
 
 
 def plot_comparison(cmp, out_dir, pool_size_m=(25.0, 16.0), measured_pool_xy=None):
@@ -287,6 +332,7 @@ def plot_comparison(cmp, out_dir, pool_size_m=(25.0, 16.0), measured_pool_xy=Non
     - ``path.png``: top-down path on the pool outline (pool frame).
     """
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -361,8 +407,9 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def compare_run_folder(run_dir, params_path=None, plan_path=None, measured="fused", plan_start_s=None,
-                       table2=None):
+def compare_run_folder(
+    run_dir, params_path=None, plan_path=None, measured="fused", plan_start_s=None, table2=None
+):
     """`odin compare`: compare a run folder's plan with its measured run; write derived/compare/.
 
     Parameters
@@ -389,19 +436,23 @@ def compare_run_folder(run_dir, params_path=None, plan_path=None, measured="fuse
     import json
 
     from odin_id.params import load_params
+    from odin_id.planning.plan import read_plan
     from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth
-    from planning.plan import read_plan
 
     run = read_experiment(run_dir)
     plan_file = Path(plan_path) if plan_path else (run.plan_path or run.run_dir / "plan.json")
     if not Path(plan_file).exists():
-        raise ValueError(f"run {str(run.run_dir)!r} has no plan (no plan.json and none named in experiment.toml); "
-                         "give one with --plan")
+        raise ValueError(
+            f"run {str(run.run_dir)!r} has no plan (no plan.json and none named in experiment.toml); "
+            "give one with --plan"
+        )
     plan = read_plan(plan_file)
     if measured == "fused":
         state = run.run_dir / "derived" / "state.csv"
         if not state.exists():
-            raise ValueError(f"{state} not found: run `odin fuse {run.run_dir}` first (or use --measured truth)")
+            raise ValueError(
+                f"{state} not found: run `odin fuse {run.run_dir}` first (or use --measured truth)"
+            )
         meas = read_log_csv(state, ("t_s",) + _MEASURED_COLUMNS)
     elif measured == "truth":
         meas = read_truth(run)
@@ -414,17 +465,28 @@ def compare_run_folder(run_dir, params_path=None, plan_path=None, measured="fuse
     thr = read_thrusters(run)
     if plan_start_s is None:
         plan_start_s = run.plan_start_s
-    cmp = compare_run(plan, meas, params, thrusters=thr, t0_vehicle_s=plan_start_s,
-                      table2=table2 if table2 is not None else load_params())
+    cmp = compare_run(
+        plan,
+        meas,
+        params,
+        thrusters=thr,
+        t0_vehicle_s=plan_start_s,
+        table2=table2 if table2 is not None else load_params(),
+    )
     out = derived_dir(run) / "compare"
     pool = (run.pool.length_m, run.pool.width_m) if run.pool else (25.0, 16.0)
     paths = plot_comparison(cmp, out, pool_size_m=pool)
-    doc = {"run": str(run.run_dir), "plan": str(plan_file), "measured": measured,
-           "params": {"path": str(params_path) if params_path else "table2", "sha256": params.sha256},
-           "plan_start_vehicle_s": cmp.t0_vehicle_s, "final_time_s": plan.final_time_s,
-           "channels": {k: v for k, v in cmp.metrics.items() if k != "prediction_rmse"},
-           "prediction_rmse": cmp.metrics.get("prediction_rmse", {}),
-           "figures": {k: str(v) for k, v in paths.items()}}
+    doc = {
+        "run": str(run.run_dir),
+        "plan": str(plan_file),
+        "measured": measured,
+        "params": {"path": str(params_path) if params_path else "table2", "sha256": params.sha256},
+        "plan_start_vehicle_s": cmp.t0_vehicle_s,
+        "final_time_s": plan.final_time_s,
+        "channels": {k: v for k, v in cmp.metrics.items() if k != "prediction_rmse"},
+        "prediction_rmse": cmp.metrics.get("prediction_rmse", {}),
+        "figures": {k: str(v) for k, v in paths.items()},
+    }
     paths["metrics"] = out / "metrics.json"
     with atomic_path(paths["metrics"]) as tmp:
         tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")

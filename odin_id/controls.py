@@ -19,6 +19,7 @@ The standard call::
     sig(3.0)          # u at t = 3 s, shape (6,)
     sig.t_end         # 28.0
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ class ControlSignal:
     u_start, u_end : ndarray, shape (n, 6)
         Control at the start and end of each piece; u is linear in t in between.
     """
+
     knots: np.ndarray
     u_start: np.ndarray
     u_end: np.ndarray
@@ -111,8 +113,10 @@ def arcs_control(durations, controls, ramp_s=0.0):
         raise ValueError(f"every arc duration must be > 0 s, got {d.tolist()}")
     if ramp_s > 0 and np.any(d < ramp_s - 1e-12):
         k = int(np.argmax(d < ramp_s - 1e-12))
-        raise ValueError(f"arc {k + 1} lasts {d[k]:.6g} s, shorter than the ramp ({ramp_s} s): every arc "
-                         "must be at least as long as the ramp")
+        raise ValueError(
+            f"arc {k + 1} lasts {d[k]:.6g} s, shorter than the ramp ({ramp_s} s): every arc "
+            "must be at least as long as the ramp"
+        )
     knots, us, ue = [0.0], [], []
     prev = np.zeros(6)
     t = 0.0
@@ -186,4 +190,6 @@ def _check_time(t, name):
         raise ValueError(f"`{name}` contains NaN or infinite times")
     if t.size > 1 and np.any(np.diff(t) <= 0):
         k = int(np.argmax(np.diff(t) <= 0))
-        raise ValueError(f"`{name}` must be strictly increasing: t[{k + 1}] = {t[k + 1]} follows t[{k}] = {t[k]}")
+        raise ValueError(
+            f"`{name}` must be strictly increasing: t[{k + 1}] = {t[k + 1]} follows t[{k}] = {t[k]}"
+        )

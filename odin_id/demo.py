@@ -18,6 +18,7 @@ Stages (each is the library call behind the matching `odin` command):
 
 Everything is written under OUT_DIR; the packaged files are never modified.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,6 +42,7 @@ _SHOWN = ("drag_lin_1", "drag_lin_2", "drag_lin_3", "drag_cubic_1", "xB", "yB", 
 @dataclass
 class DemoSummary:
     """What `odin demo` measured; ``rows`` is the printed summary table."""
+
     out_dir: Path
     report: Path = None
     stage_s: dict = field(default_factory=dict)
@@ -55,6 +57,7 @@ def tracking_error(run):
     Returns (rmse_m, max_m, tracked_fraction).
     """
     from odin_id.runs import read_log_csv, read_truth
+
     track = read_log_csv(Path(run) / "derived" / "track.csv", ("t_s", "x_m", "y_m", "lost"), allow_nan=True)
     truth = read_truth(run)
     ok = (track["lost"].to_numpy() == 0) & np.isfinite(track["x_m"].to_numpy())
@@ -64,7 +67,7 @@ def tracking_error(run):
     ex = track["x_m"].to_numpy()[ok][inside] - np.interp(t, truth["t_s"], truth["x_m"])
     ey = track["y_m"].to_numpy()[ok][inside] - np.interp(t, truth["t_s"], truth["y_m"])
     e = np.hypot(ex, ey)
-    return float(np.sqrt(np.mean(e ** 2))), float(e.max()), float(ok.mean())
+    return float(np.sqrt(np.mean(e**2))), float(e.max()), float(ok.mean())
 
 
 def _say(msg):
@@ -92,10 +95,10 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     from odin_id.identify import fit_runs, write_fit_outputs
     from odin_id.params import MODEL_PARAM_NAMES, load_params
     from odin_id.replan import replan_run
-    from odin_id.runs import read_truth_info
     from odin_id.report import Section, build_run_report
+    from odin_id.runs import read_truth_info
     from odin_id.synth import example_run
-    from video.track import track_run, write_track
+    from odin_id.video.track import track_run, write_track
 
     out = ensure_writable_dir(out_dir).resolve()
     summary = DemoSummary(out)
@@ -109,8 +112,10 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
             _say(f"[{k + 1}/{len(STAGES)}] {STAGES[k]}")
 
     stage(0)
-    runs = {name: example_run(name, cache_dir=out / "runs", progress=progress)
-            for name in ("example_run", "example_excite")}
+    runs = {
+        name: example_run(name, cache_dir=out / "runs", progress=progress)
+        for name in ("example_run", "example_excite")
+    }
     plan_run, excite_run = runs["example_run"], runs["example_excite"]
 
     stage(1)
@@ -147,14 +152,25 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     tether = float(read_truth_info(excite_run).get("tether_N_s_per_m") or 0.0)
     rows = []
     for name, (rmse, mx, frac) in track.items():
-        rows.append({"quantity": f"tracking RMSE / max, {name}", "value": f"{100 * rmse:.2f} / {100 * mx:.2f} cm",
-                     "note": f"{100 * frac:.1f} % of frames tracked"})
+        rows.append(
+            {
+                "quantity": f"tracking RMSE / max, {name}",
+                "value": f"{100 * rmse:.2f} / {100 * mx:.2f} cm",
+                "note": f"{100 * frac:.1f} % of frames tracked",
+            }
+        )
     for name, s in fusion.items():
         tr = s.get("truth_rmse", {}).get("smoother", {})
         if tr:
-            rows.append({"quantity": f"fusion position RMSE, {name}",
-                         "value": ", ".join(f"{k} {v * 100:.2f} cm" for k, v in tr.items() if k.endswith("_m"))[:120],
-                         "note": "smoother vs truth"})
+            rows.append(
+                {
+                    "quantity": f"fusion position RMSE, {name}",
+                    "value": ", ".join(f"{k} {v * 100:.2f} cm" for k, v in tr.items() if k.endswith("_m"))[
+                        :120
+                    ],
+                    "note": "smoother vs truth",
+                }
+            )
     tab = fit.table.set_index("name")
     tv = dict(zip(MODEL_PARAM_NAMES, truth_params.to_vector()))
     t2 = dict(zip(MODEL_PARAM_NAMES, table2.to_vector()))
@@ -166,28 +182,50 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
             if tether and name in ("drag_lin_1", "drag_lin_2"):
                 # the tether's -c v adds c to the drag's magnitude (drag coefficients are negative)
                 truth += f" ({tv[name] - tether:.5g} with the tether's {tether:g} N s/m)"
-            rows.append({"quantity": f"fit {name} [{r.unit}]", "value": f"{r.value:.5g}{se}",
-                         "note": f"{truth}, Table 2 {t2[name]:.5g}, {r.identifiability}"})
-    rows.append({"quantity": "plan time: original / replanned",
-                 "value": f"{replan.original_time_s:.2f} / {replan.new_time_s:.2f} s" if replan.success
-                 else f"{replan.original_time_s:.2f} s / failed",
-                 "note": f"original plan misses by {replan.original_end_error:.3f} on the refit model"})
+            rows.append(
+                {
+                    "quantity": f"fit {name} [{r.unit}]",
+                    "value": f"{r.value:.5g}{se}",
+                    "note": f"{truth}, Table 2 {t2[name]:.5g}, {r.identifiability}",
+                }
+            )
+    rows.append(
+        {
+            "quantity": "plan time: original / replanned",
+            "value": f"{replan.original_time_s:.2f} / {replan.new_time_s:.2f} s"
+            if replan.success
+            else f"{replan.original_time_s:.2f} s / failed",
+            "note": f"original plan misses by {replan.original_end_error:.3f} on the refit model",
+        }
+    )
     ho = report.get("holdout", {})
     if ho:
         pos, dep = ho["position_rmse_fused_m"], ho["depth_rmse_m"]
-        rows.append({"quantity": f"hold-out prediction RMSE, {ho['horizon_s']:.0f} s windows",
-                     "value": f"refit {100 * pos['refit']:.1f} cm, Table 2 {100 * pos['start']:.1f} cm "
-                              f"(ratio {pos['refit_over_start']:.2f})",
-                     "note": f"position against the fused track of the plan run (not fitted); depth refit "
-                             f"{100 * dep['refit']:.1f} cm, Table 2 {100 * dep['start']:.1f} cm"})
+        rows.append(
+            {
+                "quantity": f"hold-out prediction RMSE, {ho['horizon_s']:.0f} s windows",
+                "value": f"refit {100 * pos['refit']:.1f} cm, Table 2 {100 * pos['start']:.1f} cm "
+                f"(ratio {pos['refit_over_start']:.2f})",
+                "note": f"position against the fused track of the plan run (not fitted); depth refit "
+                f"{100 * dep['refit']:.1f} cm, Table 2 {100 * dep['start']:.1f} cm",
+            }
+        )
     pr = cmp.metrics.get("prediction_rmse", {})
-    rows.append({"quantity": "whole-plan prediction RMSE from logged commands",
-                 "value": f"refit {100 * pr.get('refit', np.nan):.1f} cm, Table 2 {100 * pr.get('table2', np.nan):.1f} cm",
-                 "note": f"open loop over the {cmp.t[-1]:.0f} s plan from the measured start"})
+    rows.append(
+        {
+            "quantity": "whole-plan prediction RMSE from logged commands",
+            "value": f"refit {100 * pr.get('refit', np.nan):.1f} cm, Table 2 {100 * pr.get('table2', np.nan):.1f} cm",
+            "note": f"open loop over the {cmp.t[-1]:.0f} s plan from the measured start",
+        }
+    )
     diff = {k: float(np.max(v)) for k, v in fmu.max_abs_diff.items()}
-    rows.append({"quantity": "FMU check (fmpy vs native)",
-                 "value": ", ".join(f"{k.upper()} {v:.1e}" for k, v in diff.items()),
-                 "note": "passed" if fmu.success else f"FAILED: {fmu.message}"})
+    rows.append(
+        {
+            "quantity": "FMU check (fmpy vs native)",
+            "value": ", ".join(f"{k.upper()} {v:.1e}" for k, v in diff.items()),
+            "note": "passed" if fmu.success else f"FAILED: {fmu.message}",
+        }
+    )
     summary.rows = rows
     sec = Section("Demo summary")
     sec.text(f"Everything below was produced by `odin demo {out}` from the packaged example runs.")
@@ -196,9 +234,19 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     page.sections.insert(0, sec)
     summary.report = page.write(out / "report.html")
     summary.stage_s[STAGES[-1]] = time.perf_counter() - clock["t"]
-    summary.data = {"tracking": track, "prediction_rmse": pr, "holdout": ho, "fmu": {"success": fmu.success, "max_abs_diff": diff},
-                    "replan": {"success": replan.success, "original_time_s": replan.original_time_s,
-                               "new_time_s": replan.new_time_s}, "stage_s": summary.stage_s,
-                    "runs": {k: str(v) for k, v in runs.items()}, "report": str(summary.report)}
+    summary.data = {
+        "tracking": track,
+        "prediction_rmse": pr,
+        "holdout": ho,
+        "fmu": {"success": fmu.success, "max_abs_diff": diff},
+        "replan": {
+            "success": replan.success,
+            "original_time_s": replan.original_time_s,
+            "new_time_s": replan.new_time_s,
+        },
+        "stage_s": summary.stage_s,
+        "runs": {k: str(v) for k, v in runs.items()},
+        "report": str(summary.report),
+    }
     atomic_write_text(out / "summary.json", json.dumps(summary.data, indent=2, default=float) + "\n")
     return summary

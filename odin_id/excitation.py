@@ -48,6 +48,7 @@ vehicle leaves the safe box or the depth band it overrides the phase's horizonta
 The resulting six DOF demand is allocated to thrusts with the NOMINAL parameters (what the vehicle
 knows) and converted to voltages with the nominal PL maps; the voltages are what is logged.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,25 +56,39 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from odin_id.thrusters import AllocationError, allocate, thrust_from_volts, thrusts_to_control, volts_from_thrust
+from odin_id.thrusters import (
+    AllocationError,
+    allocate,
+    thrust_from_volts,
+    thrusts_to_control,
+    volts_from_thrust,
+)
 
-__all__ = ["IdentificationExcitation", "PlanCommander", "PHASE_KINDS", "body_to_pool", "volts_for_control",
-           "holding_control"]
+__all__ = [
+    "IdentificationExcitation",
+    "PlanCommander",
+    "PHASE_KINDS",
+    "body_to_pool",
+    "volts_for_control",
+    "holding_control",
+]
 
 
 def holding_control(params):
     """Six DOF control holding ODIN level at rest (planning.constraints.holding_control at zero attitude)."""
-    from planning.constraints import holding_control as hold
+    from odin_id.planning.constraints import holding_control as hold
+
     return hold(params, np.zeros(6))
 
+
 PHASE_KINDS = ("push", "spin", "tilt", "random", "rest")
-_OTHERS = ("spin", "tilt", "random", "rest")     # a push, then one of these (shuffled rounds), a push, ...
-_PUSH_S = (5.0, 9.0)         # thrust part of a push [s]; a coast of _COAST_S follows
+_OTHERS = ("spin", "tilt", "random", "rest")  # a push, then one of these (shuffled rounds), a push, ...
+_PUSH_S = (5.0, 9.0)  # thrust part of a push [s]; a coast of _COAST_S follows
 _COAST_S = (6.0, 9.0)
-_PUSH_LEVEL = (0.35, 1.0)    # of the horizontal thrust: several distinct terminal speeds
-_COAST_TAU_S = 5.0           # coast distance ~ speed x this [m]: the push stops that far before its target
-_NULL_LEVEL = 0.35           # thrust along TCM_h's null vector during pushes and spins, of the full thrust
-_HEAVE_LEVEL = 0.95          # heave steps during a push: up to this fraction of the vertical thrust
+_PUSH_LEVEL = (0.35, 1.0)  # of the horizontal thrust: several distinct terminal speeds
+_COAST_TAU_S = 5.0  # coast distance ~ speed x this [m]: the push stops that far before its target
+_NULL_LEVEL = 0.35  # thrust along TCM_h's null vector during pushes and spins, of the full thrust
+_HEAVE_LEVEL = 0.95  # heave steps during a push: up to this fraction of the vertical thrust
 _DURATIONS = {"spin": (5.0, 8.0), "tilt": (5.0, 8.0), "random": (8.0, 12.0), "rest": (3.0, 4.0)}
 
 
@@ -108,8 +123,9 @@ class IdentificationExcitation:
         Zero command at the start [s].
     """
 
-    def __init__(self, params, pool=(25.0, 16.0, 5.0), seed=0, margin_m=2.5, depth_band_m=(1.0, 3.5),
-                 start_rest_s=2.0):
+    def __init__(
+        self, params, pool=(25.0, 16.0, 5.0), seed=0, margin_m=2.5, depth_band_m=(1.0, 3.5), start_rest_s=2.0
+    ):
         self.params = params
         self.L, self.W, self.D = (float(v) for v in pool)
         self.margin = float(margin_m)
@@ -135,12 +151,12 @@ class IdentificationExcitation:
     # -- phase schedule ----------------------------------------------------------------------------
     def _next_kind(self):
         if not self.phases or self.phases[-1][1] != "push":
-            return "push"                       # a run starts with a push, every other phase is one
+            return "push"  # a run starts with a push, every other phase is one
         if not self._queue:
             kinds = list(_OTHERS)
             self.rng.shuffle(kinds)
-            if len(self.phases) == 1:           # the first round starts with a spin: short runs get the
-                kinds.remove("spin")            # yaw dynamics too
+            if len(self.phases) == 1:  # the first round starts with a spin: short runs get the
+                kinds.remove("spin")  # yaw dynamics too
                 kinds.append("spin")
             self._queue = kinds
         return self._queue.pop()
@@ -148,7 +164,10 @@ class IdentificationExcitation:
     def _start_phase(self, t, x):
         kind = self._next_kind()
         dur = self.rng.uniform(*_DURATIONS[kind]) if kind in _DURATIONS else 0.0
-        data = {"anchor": self._safe_point(x[:2]), "z_ref": float(np.clip(x[2], self.zlo + 0.3, self.zhi - 0.3))}
+        data = {
+            "anchor": self._safe_point(x[:2]),
+            "z_ref": float(np.clip(x[2], self.zlo + 0.3, self.zhi - 0.3)),
+        }
         if kind == "push":
             data["target"] = self._push_target(x)
             data["level"] = self.rng.uniform(*_PUSH_LEVEL)
@@ -176,7 +195,7 @@ class IdentificationExcitation:
     def _push_target(self, x):
         """Target of the next push: along the body surge axis, then sway, alternating (the heading the
         vehicle has now), in the direction (+ or -) with more room, at most 8 m away in the safe box."""
-        axis = sum(k == "push" for _, k in self.phases) % 2           # 0: surge, 1: sway
+        axis = sum(k == "push" for _, k in self.phases) % 2  # 0: surge, 1: sway
         ang = x[5] + 0.5 * np.pi * axis
         lo = np.array([self.margin, self.margin])
         hi = np.array([self.L - self.margin, self.W - self.margin])
@@ -208,8 +227,11 @@ class IdentificationExcitation:
             vmaps = p.thrusters[4:]
             for _ in range(50):
                 c = self.rng.uniform(vmaps[0].volts[0], vmaps[0].volts[-1])
-                vv = np.clip(c + self.rng.uniform(-2.0, 2.0, 4), [m.volts[0] for m in vmaps],
-                             [m.volts[-1] for m in vmaps])
+                vv = np.clip(
+                    c + self.rng.uniform(-2.0, 2.0, 4),
+                    [m.volts[0] for m in vmaps],
+                    [m.volts[-1] for m in vmaps],
+                )
                 u = thrusts_to_control(thrust_from_volts(np.r_[np.zeros(4), vv], p), p)
                 if abs(u[3] - self._hold_u[3]) < 2.5 and abs(u[4] - self._hold_u[4]) < 2.5:
                     break
@@ -252,12 +274,12 @@ class IdentificationExcitation:
             dist = np.linalg.norm(e)
             speed = np.linalg.norm((R @ x[6:9])[:2])
             if d["coast_t"] is None and (t - ph.t0 >= d["push_s"] or dist < 0.5 + _COAST_TAU_S * speed):
-                d["coast_t"] = float(t)             # thrust off: coast to the target
+                d["coast_t"] = float(t)  # thrust off: coast to the target
             coast = d["coast_t"] is not None
             if not coast:
                 f = d["level"] * self.f_h_max * e / max(dist, 1e-9)
                 u[:2] = (R.T @ np.r_[f, 0.0])[:2]
-                u[5] = -8.0 * x[11]                 # damp yaw so the push stays a push
+                u[5] = -8.0 * x[11]  # damp yaw so the push stays a push
             else:
                 u[:2] = 0.0
                 u[5] = 0.0
@@ -289,7 +311,9 @@ class IdentificationExcitation:
             raw_volts = np.zeros(8)
 
         # pool keeping: override when out of the safe box / depth band
-        out_xy = bool(np.any(x[:2] < self.margin) or x[0] > self.L - self.margin or x[1] > self.W - self.margin)
+        out_xy = bool(
+            np.any(x[:2] < self.margin) or x[0] > self.L - self.margin or x[1] > self.W - self.margin
+        )
         out_z = bool(x[2] < self.zlo or x[2] > self.zhi)
         if raw_volts is not None:
             if not (out_xy or out_z):
@@ -309,7 +333,7 @@ class IdentificationExcitation:
             u[2] = rec[2]
         vol = volts_for_control(u, self.params, self._hold_u)
         if coast:
-            vol[:4] = 0.0                            # horizontal thrusters off: a pure drag decay
+            vol[:4] = 0.0  # horizontal thrusters off: a pure drag decay
         elif "null" in d and not out_xy:
             vol[:4] = self._null_shift(vol[:4], d["null"], t)
         return vol

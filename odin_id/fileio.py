@@ -4,6 +4,7 @@ Write to a temporary file in the destination folder, then rename over the target
 (``os.replace`` is atomic on POSIX). On any exception the temporary file is removed and the
 target is left as it was.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -28,8 +29,9 @@ def atomic_path(target, suffix=None):
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix or target.suffix + ".tmp",
-                               dir=target.parent)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{target.name}.", suffix=suffix or target.suffix + ".tmp", dir=target.parent
+    )
     os.close(fd)
     tmp = Path(tmp)
     try:

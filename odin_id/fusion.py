@@ -32,18 +32,31 @@ Noise: the documented sensor specs (:class:`FusionNoise`, the ``[fusion]`` table
 or, with ``estimate_noise=True``, every channel's noise and every axis' jerk estimated from the run
 by maximum likelihood over the innovations (:mod:`odin_id.fusion_noise`, docs/fusion.md).
 """
+
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 import pandas as pd
 
 from odin_id.model import wrap_angle  # the one definition; re-exported for callers of fusion
 
-__all__ = ["FusionNoise", "FusionResult", "STATE_COLUMNS", "fuse", "smooth_axes", "noise_from_config",
-           "wrap_angle", "measurement_channels", "imu_yaw_channel", "imu_yaw_bias", "video_heading_channel",
-           "fuse_run", "truth_errors"]
+__all__ = [
+    "FusionNoise",
+    "FusionResult",
+    "STATE_COLUMNS",
+    "fuse",
+    "smooth_axes",
+    "noise_from_config",
+    "wrap_angle",
+    "measurement_channels",
+    "imu_yaw_channel",
+    "imu_yaw_bias",
+    "video_heading_channel",
+    "fuse_run",
+    "truth_errors",
+]
 
 _DEG = np.pi / 180.0
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -53,8 +66,14 @@ _POS_COLS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
 _BODY_COLS = ("u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
 _ACC_COLS = ("du_mps2", "dv_mps2", "dw_mps2", "dp_radps2", "dq_radps2", "dr_radps2")
 _RATE_COLS = ("xd_mps", "yd_mps", "zd_mps", "rolld_radps", "pitchd_radps", "yawd_radps")
-STATE_COLUMNS = (("t_s",) + _POS_COLS + _BODY_COLS + _ACC_COLS + _RATE_COLS
-                 + tuple(c + "_sd" for c in _POS_COLS + _BODY_COLS + _ACC_COLS))
+STATE_COLUMNS = (
+    ("t_s",)
+    + _POS_COLS
+    + _BODY_COLS
+    + _ACC_COLS
+    + _RATE_COLS
+    + tuple(c + "_sd" for c in _POS_COLS + _BODY_COLS + _ACC_COLS)
+)
 """Columns of derived/state.csv: time, eta (truth.csv names), nu and Omega, their derivatives,
 the earth-frame rates, and a standard deviation ``*_sd`` for eta, nu, Omega and the accelerations."""
 
@@ -103,6 +122,7 @@ class FusionNoise:
         Comma-separated axes whose channels and jerk are estimated; the others keep the values
         above (e.g. "z,roll,pitch": the logs' white-noise sensors, the video at its documented level).
     """
+
     video_xy_m: float = 0.01
     video_heading_deg: float = 3.0
     depth_m: float = 0.004
@@ -135,8 +155,10 @@ class FusionNoise:
             if f.name == "estimate_axes":
                 names = self.estimated_axes if isinstance(v, str) else None
                 if not names or any(a not in AXES for a in names):
-                    raise ValueError(f"fusion `estimate_axes` must be comma-separated axis names from "
-                                     f"{', '.join(AXES)}, got {v!r}")
+                    raise ValueError(
+                        f"fusion `estimate_axes` must be comma-separated axis names from "
+                        f"{', '.join(AXES)}, got {v!r}"
+                    )
                 continue
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
                 raise ValueError(f"fusion noise `{f.name}` must be a positive number, got {v!r}")
@@ -175,6 +197,7 @@ class FusionResult:
     yaw_bias : callable
         IMU yaw bias [rad] as a function of time (0 when it could not be estimated).
     """
+
     success: bool
     status: int
     message: str
@@ -186,9 +209,9 @@ class FusionResult:
 
 def _transition(dt):
     F = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-    Q = np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
-                  [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
-                  [dt ** 3 / 6, dt ** 2 / 2, dt]])
+    Q = np.array(
+        [[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2], [dt**3 / 6, dt**2 / 2, dt]]
+    )
     return F, Q
 
 
@@ -236,7 +259,7 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_r
     n, A = t.size, len(jerk)
     jerk = np.asarray(jerk, float)
     per_step = [[] for _ in range(n)]
-    for c, (axis, idx, z, s, wrap, name) in enumerate(channels):
+    for c, (axis, idx, z, s, wrap, _name) in enumerate(channels):
         for k, zi, si in zip(idx, z, s):
             per_step[k].append((c, axis, zi, si * si, wrap))
     x = np.zeros((A, 3)) if x0 is None else np.array(x0, float)
@@ -250,7 +273,7 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_r
     rejected = dict.fromkeys(names, 0)
     used = dict.fromkeys(names, 0)
     nis = dict.fromkeys(names, 0.0)
-    gate2 = gate_sigma ** 2
+    gate2 = gate_sigma**2
     reopen = np.inf if gate_reopen is None else int(gate_reopen)
     run_rej = np.zeros(A, int)
     reopened = np.zeros(A, int)
@@ -308,8 +331,17 @@ def smooth_axes(t_grid, channels, jerk, gate_sigma=5.0, x0=None, p0=None, gate_r
         C = np.linalg.solve(Pp[k + 1], F @ Pf[k]).transpose(0, 2, 1)
         xs[k] = xf[k] + np.einsum("aij,aj->ai", C, xs[k + 1] - xp[k + 1])
         Ps[k] = Pf[k] + C @ (Ps[k + 1] - Pp[k + 1]) @ C.transpose(0, 2, 1)
-    return {"xs": xs, "Ps": Ps, "xf": xf, "Pf": Pf, "rejected": rejected, "used": used, "nis": nis,
-            "loglik": loglik, "reopened": reopened}
+    return {
+        "xs": xs,
+        "Ps": Ps,
+        "xf": xf,
+        "Pf": Pf,
+        "rejected": rejected,
+        "used": used,
+        "nis": nis,
+        "loglik": loglik,
+        "reopened": reopened,
+    }
 
 
 def _sorted_unique(df, what):
@@ -378,8 +410,14 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
     base, meta = measurement_channels(track, depth, imu, noise, t_range=t_range)
     t0, t1 = meta["t_range"]
     t_out = np.arange(t0, t1 + 1e-9, 1.0 / noise.rate_hz)
-    (_, tx, xm, _, _, _), _, (_, td, dm, _, _, _), (_, ti, roll, _, _, _), (_, _, pitch, _, _, _), \
-        (_, th, hd, _, _, _) = base
+    (
+        (_, tx, xm, _, _, _),
+        _,
+        (_, td, dm, _, _, _),
+        (_, ti, roll, _, _, _),
+        (_, _, pitch, _, _, _),
+        (_, th, hd, _, _, _),
+    ) = base
     yaw_raw, limited = meta["imu_yaw_raw"], meta["imu_yaw_rate_limited"]
     grid = np.unique(np.concatenate([t_out, tx, td, ti, th]))
     jerk = noise.jerk
@@ -409,45 +447,79 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
     est, jerk_steps = None, None
     if estimate_noise:
         from odin_id.fusion_noise import estimate_noise as _estimate
+
         # yaw has its own jerk while spinning (the IMU rate limited): a regime seen in the data
         ti_lim = meta["imu_t"], limited.astype(float)
 
         def spinning(tt):
             return np.interp(tt, *ti_lim) > 0.5
+
         which = [AXES.index(a) for a in noise.estimated_axes]
-        est = _estimate([c for c in chans if c[0] in which], jerk, noise.gate_sigma, noise.gate_reopen,
-                        t_range=(t0, t1), regimes={5: spinning})
+        est = _estimate(
+            [c for c in chans if c[0] in which],
+            jerk,
+            noise.gate_sigma,
+            noise.gate_reopen,
+            t_range=(t0, t1),
+            regimes={5: spinning},
+        )
         if not est.success:
-            raise ValueError(f"noise estimation failed: {est.message} (fuse without estimation, or set the "
-                             "noise in the [fusion] table of experiment.toml)")
+            raise ValueError(
+                f"noise estimation failed: {est.message} (fuse without estimation, or set the "
+                "noise in the [fusion] table of experiment.toml)"
+            )
         chans = est.apply(chans)
         jerk = est.jerk
         if "yaw" in est.jerk_fast:
             jerk_steps = np.tile(jerk, (grid.size, 1))
             jerk_steps[spinning(grid), 5] = est.jerk_fast["yaw"]
-    r = smooth_axes(grid, _channels_for(grid, chans), jerk, noise.gate_sigma, x0, p0, noise.gate_reopen,
-                    jerk_steps=jerk_steps)
+    r = smooth_axes(
+        grid,
+        _channels_for(grid, chans),
+        jerk,
+        noise.gate_sigma,
+        x0,
+        p0,
+        noise.gate_reopen,
+        jerk_steps=jerk_steps,
+    )
     io = np.searchsorted(grid, t_out)
     state = _body_frame(t_out, r["xs"][io], r["Ps"][io])
     filt = _body_frame(t_out, r["xf"][io], r["Pf"][io])
-    counts = {name: {"samples": int(r["used"][name] + r["rejected"][name]), "used": int(r["used"][name]),
-                     "rejected_by_gate": int(r["rejected"][name]),
-                     "normalised_innovation_rms": float(np.sqrt(r["nis"][name] / max(r["used"][name], 1)))}
-              for name in r["used"]}
+    counts = {
+        name: {
+            "samples": int(r["used"][name] + r["rejected"][name]),
+            "used": int(r["used"][name]),
+            "rejected_by_gate": int(r["rejected"][name]),
+            "normalised_innovation_rms": float(np.sqrt(r["nis"][name] / max(r["used"][name], 1))),
+        }
+        for name in r["used"]
+    }
     counts["imu_yaw"]["not_used_rate_limited"] = int(limited.sum())
     counts["video_heading"]["outliers_removed"] = n_head_out
     summary = {
-        "format": "odin-fusion/1", "method": "constant-acceleration Kalman filter + RTS smoother",
-        "t_start_s": float(t0), "t_end_s": float(t1), "rate_hz": noise.rate_hz, "n_out": int(t_out.size),
+        "format": "odin-fusion/1",
+        "method": "constant-acceleration Kalman filter + RTS smoother",
+        "t_start_s": float(t0),
+        "t_end_s": float(t1),
+        "rate_hz": noise.rate_hz,
+        "n_out": int(t_out.size),
         "noise": {f.name: getattr(noise, f.name) for f in fields(noise) if f.name not in _NOT_NUMBERS},
-        "sources": counts, "imu_yaw_bias": yaw_bias_info,
-        "imu_yaw_bias_knots": {"t_s": [float(v) for v in bias_t], "rad": [float(v) for v in bias_v],
-                               "estimated": bool(bias_ok)},
-        "video_heading": {"offset_rad": float(yb["heading_offset_rad"]),
-                          "scatter_deg": float(yb["heading_scatter_deg"])},
+        "sources": counts,
+        "imu_yaw_bias": yaw_bias_info,
+        "imu_yaw_bias_knots": {
+            "t_s": [float(v) for v in bias_t],
+            "rad": [float(v) for v in bias_v],
+            "estimated": bool(bias_ok),
+        },
+        "video_heading": {
+            "offset_rad": float(yb["heading_offset_rad"]),
+            "scatter_deg": float(yb["heading_scatter_deg"]),
+        },
         "rejected_total": int(sum(c["rejected_by_gate"] for c in counts.values())),
         "gate_reopened": {a: int(v) for a, v in zip(AXES, r["reopened"])},
-        "track_gaps_s": float(_longest_gap(tx)), "log_likelihood": float(r["loglik"]),
+        "track_gaps_s": float(_longest_gap(tx)),
+        "log_likelihood": float(r["loglik"]),
     }
     if est is not None:
         summary["noise_estimate"] = est.summary(angle_channels=_ANGLE_CHANNELS)
@@ -483,16 +555,20 @@ def measurement_channels(track, depth, imu, noise=None, t_range=None):
     noise = noise or FusionNoise()
     if track is None:
         raise ValueError("fusion needs the video track (derived/track.csv): run `odin track RUN_DIR` first")
-    for df, cols, what in ((track, ("t_s", "x_m", "y_m"), "track"),
-                           (depth, ("t_s", "depth_m"), "depth log"),
-                           (imu, ("t_s", "roll_rad", "pitch_rad", "yaw_rad"), "IMU log")):
+    for df, cols, what in (
+        (track, ("t_s", "x_m", "y_m"), "track"),
+        (depth, ("t_s", "depth_m"), "depth log"),
+        (imu, ("t_s", "roll_rad", "pitch_rad", "yaw_rad"), "IMU log"),
+    ):
         missing = [c for c in cols if c not in df.columns]
         if missing:
             raise ValueError(f"{what}: missing column `{missing[0]}` (expected {', '.join(cols)})")
         if df["t_s"].isna().any() or not np.all(np.isfinite(df["t_s"].to_numpy(float))):
             raise ValueError(f"{what}: column `t_s` has NaN or infinite values")
-    for df, cols, what in ((depth, ("depth_m",), "depth log"),
-                           (imu, ("roll_rad", "pitch_rad", "yaw_rad"), "IMU log")):
+    for df, cols, what in (
+        (depth, ("depth_m",), "depth log"),
+        (imu, ("roll_rad", "pitch_rad", "yaw_rad"), "IMU log"),
+    ):
         for c in cols:
             if df[c].isna().any():
                 row = int(np.flatnonzero(df[c].isna().to_numpy())[0])
@@ -513,18 +589,21 @@ def measurement_channels(track, depth, imu, noise=None, t_range=None):
     else:
         t0, t1 = map(float, t_range)
     if not t1 - t0 > 1.0:
-        raise ValueError(f"the track, depth and IMU logs overlap for {max(t1 - t0, 0):.3g} s only "
-                         "(check the clocks: all t_s must be on the vehicle clock)")
+        raise ValueError(
+            f"the track, depth and IMU logs overlap for {max(t1 - t0, 0):.3g} s only "
+            "(check the clocks: all t_s must be on the vehicle clock)"
+        )
 
     def win(df):
         tt = df["t_s"].to_numpy(float)
         return df[(tt >= t0) & (tt <= t1)]
+
     tr_xy, tr_h, dep, im = win(tr_xy), win(tr_h), win(depth), win(imu)
     ti = im["t_s"].to_numpy(float)
     yaw_raw = im["yaw_rad"].to_numpy(float)
     rate = np.abs(_rate_over(ti, np.unwrap(yaw_raw), 0.25)) / _DEG
     limited = rate >= 0.8 * noise.imu_yaw_rate_limit_dps
-    if limited.any():                      # widen by 0.3 s on both sides
+    if limited.any():  # widen by 0.3 s on both sides
         lim_t = ti[limited]
         j = np.searchsorted(lim_t, ti)
         d1 = np.abs(ti - lim_t[np.clip(j - 1, 0, lim_t.size - 1)])
@@ -532,8 +611,11 @@ def measurement_channels(track, depth, imu, noise=None, t_range=None):
         limited = np.minimum(d1, d2) <= 0.3
     tx, td, th = (df["t_s"].to_numpy(float) for df in (tr_xy, dep, tr_h))
     # the tracker's heading confidence (0..1) scales the heading noise: sd / max(conf, 0.1)
-    hconf = (np.clip(np.nan_to_num(tr_h["heading_confidence"].to_numpy(float), nan=1.0), 0.1, 1.0)
-             if "heading_confidence" in tr_h.columns else np.ones(th.size))
+    hconf = (
+        np.clip(np.nan_to_num(tr_h["heading_confidence"].to_numpy(float), nan=1.0), 0.1, 1.0)
+        if "heading_confidence" in tr_h.columns
+        else np.ones(th.size)
+    )
     s_ang = noise.imu_angle_deg * _DEG
     chans = [
         (0, tx, tr_xy["x_m"].to_numpy(float), np.full(tx.size, noise.video_xy_m), False, "video_x"),
@@ -541,11 +623,21 @@ def measurement_channels(track, depth, imu, noise=None, t_range=None):
         (2, td, dep["depth_m"].to_numpy(float), np.full(td.size, noise.depth_m), False, "depth"),
         (3, ti, im["roll_rad"].to_numpy(float), np.full(ti.size, s_ang), True, "imu_roll"),
         (4, ti, im["pitch_rad"].to_numpy(float), np.full(ti.size, s_ang), True, "imu_pitch"),
-        (5, th, tr_h["heading_rad"].to_numpy(float) if th.size else np.zeros(0),
-         noise.video_heading_deg * _DEG / hconf, True, "video_heading"),
+        (
+            5,
+            th,
+            tr_h["heading_rad"].to_numpy(float) if th.size else np.zeros(0),
+            noise.video_heading_deg * _DEG / hconf,
+            True,
+            "video_heading",
+        ),
     ]
-    meta = {"t_range": (float(t0), float(t1)), "imu_t": ti, "imu_yaw_raw": yaw_raw,
-            "imu_yaw_rate_limited": limited}
+    meta = {
+        "t_range": (float(t0), float(t1)),
+        "imu_t": ti,
+        "imu_yaw_raw": yaw_raw,
+        "imu_yaw_rate_limited": limited,
+    }
     return chans, meta
 
 
@@ -596,8 +688,14 @@ def imu_yaw_bias(meta, th, heading, noise=None, block_s=5.0):
     noise = noise or FusionNoise()
     ti, yaw, lim = meta["imu_t"], meta["imu_yaw_raw"], meta["imu_yaw_rate_limited"]
     t0, t1 = meta["t_range"]
-    out = {"t_s": np.array([t0, t1]), "rad": np.zeros(2), "estimated": False, "heading_offset_rad": 0.0,
-           "heading_scatter_deg": float(noise.video_heading_deg), "blocks": 0}
+    out = {
+        "t_s": np.array([t0, t1]),
+        "rad": np.zeros(2),
+        "estimated": False,
+        "heading_offset_rad": 0.0,
+        "heading_scatter_deg": float(noise.video_heading_deg),
+        "blocks": 0,
+    }
     th = np.asarray(th, float)
     if th.size < 30 or ti.size < 2:
         return out
@@ -621,7 +719,7 @@ def imu_yaw_bias(meta, th, heading, noise=None, block_s=5.0):
     if len(bt) < 3:
         return out
     bt, bm = np.array(bt), c0 + np.array(bm)
-    bm = wrap_angle(bm)                          # the absolute IMU - heading offset per block
+    bm = wrap_angle(bm)  # the absolute IMU - heading offset per block
     tc = 0.5 * (t0 + t1)
     sp = noise.imu_yaw_bias_prior_deg * _DEG
     sd = noise.imu_yaw_drift_prior_dpm * _DEG / 60.0
@@ -631,24 +729,35 @@ def imu_yaw_bias(meta, th, heading, noise=None, block_s=5.0):
     for _ in range(6):
         sh = max(s, floor)
         # unknowns (b0, b1, h0): rows of the blocks and of the three priors
-        A = np.vstack([np.column_stack([np.ones(bt.size), bt - tc, -np.ones(bt.size)]) * (np.sqrt(w) / sh)[:, None],
-                       np.diag([1 / sp, 1 / sd, 1 / sh])])
+        A = np.vstack(
+            [
+                np.column_stack([np.ones(bt.size), bt - tc, -np.ones(bt.size)]) * (np.sqrt(w) / sh)[:, None],
+                np.diag([1 / sp, 1 / sd, 1 / sh]),
+            ]
+        )
         y = np.concatenate([bm * np.sqrt(w) / sh, np.zeros(3)])
         b0, b1, h0 = np.linalg.lstsq(A, y, rcond=None)[0]
         e = bm - (b0 + b1 * (bt - tc) - h0)
         s = max(1.4826 * np.median(np.abs(e)), floor)
         u = np.abs(e) / (1.5 * s)
         w = np.where(u <= 1, 1.0, 1.0 / np.maximum(u, 1e-12))
-    if abs(b0) > 4 * sp:                        # against the spec: the heading is off, not the IMU
+    if abs(b0) > 4 * sp:  # against the spec: the heading is off, not the IMU
         b0, b1 = 0.0, 0.0
         h0 = -float(np.median(bm))
     bias_t = np.array([t0, t1])
     bias_v = b0 + b1 * (bias_t - tc)
     r = wrap_angle(np.asarray(heading, float)[near] - h0 - (y_at - (b0 + b1 * (tn - tc))))
     scatter = max(1.4826 * float(np.median(np.abs(r - np.median(r)))) / _DEG, noise.video_heading_deg)
-    out.update(t_s=bias_t, rad=bias_v, estimated=True, heading_offset_rad=float(wrap_angle(h0)),
-               heading_scatter_deg=float(scatter), blocks=int(bt.size),
-               mean_deg=float(np.mean(bias_v) / _DEG), drift_deg=float((bias_v[1] - bias_v[0]) / _DEG))
+    out.update(
+        t_s=bias_t,
+        rad=bias_v,
+        estimated=True,
+        heading_offset_rad=float(wrap_angle(h0)),
+        heading_scatter_deg=float(scatter),
+        blocks=int(bt.size),
+        mean_deg=float(np.mean(bias_v) / _DEG),
+        drift_deg=float((bias_v[1] - bias_v[0]) / _DEG),
+    )
     return out
 
 
@@ -676,7 +785,7 @@ def video_heading_channel(channel, offset_rad=0.0, scatter_deg=None, window_s=0.
     hi = np.searchsorted(t, t + window_s, side="right")
     bad = np.zeros(t.size, bool)
     for i in range(t.size):
-        nb = np.concatenate([z[lo[i]:i], z[i + 1:hi[i]]])
+        nb = np.concatenate([z[lo[i] : i], z[i + 1 : hi[i]]])
         if nb.size < 3:
             continue
         c = np.arctan2(np.mean(np.sin(nb)), np.mean(np.cos(nb)))
@@ -694,6 +803,7 @@ def _kinematic_jacobians(eta, nu_om):
     """Model Jacobian A (n, 12, 12) at states with angles `eta` (n, 3) and velocities (n, 6)."""
     from odin_id.model import jacobian_function
     from odin_id.params import load_params
+
     n = eta.shape[0]
     X = np.zeros((12, n))
     X[3:6] = eta.T
@@ -718,16 +828,20 @@ def _body_frame(t, xs, Ps):
     om = np.linalg.solve(E, rate[:, 3:6, None])[..., 0]
     A = _kinematic_jacobians(eta, np.concatenate([nu, om], axis=1))
     nud = np.einsum("nji,nj->ni", R, acc[:, 0:3] - np.einsum("nij,nj->ni", A[:, 0:3, 3:6], rate[:, 3:6]))
-    omd = np.linalg.solve(E, (acc[:, 3:6] - np.einsum("nij,nj->ni", A[:, 3:6, 3:6], rate[:, 3:6]))[..., None])[..., 0]
+    omd = np.linalg.solve(
+        E, (acc[:, 3:6] - np.einsum("nij,nj->ni", A[:, 3:6, 3:6], rate[:, 3:6]))[..., None]
+    )[..., 0]
     Einv = np.linalg.inv(E)
     # nu = R^T b_dot: the rate noise, plus the attitude uncertainty times the speed (a heading
     # error of d psi turns the horizontal velocity by d psi)
     speed2 = np.sum(rate[:, 0:3] ** 2, axis=1)
-    sd_nu = np.sqrt(np.einsum("nji,nj->ni", R ** 2, var[:, 0:3, 1])
-                    + speed2[:, None] * np.sum(var[:, 3:6, 0], axis=1)[:, None])
-    sd_om = np.sqrt(np.einsum("nij,nj->ni", Einv ** 2, var[:, 3:6, 1]))
-    sd_nud = np.sqrt(np.einsum("nji,nj->ni", R ** 2, var[:, 0:3, 2]))
-    sd_omd = np.sqrt(np.einsum("nij,nj->ni", Einv ** 2, var[:, 3:6, 2]))
+    sd_nu = np.sqrt(
+        np.einsum("nji,nj->ni", R**2, var[:, 0:3, 1])
+        + speed2[:, None] * np.sum(var[:, 3:6, 0], axis=1)[:, None]
+    )
+    sd_om = np.sqrt(np.einsum("nij,nj->ni", Einv**2, var[:, 3:6, 1]))
+    sd_nud = np.sqrt(np.einsum("nji,nj->ni", R**2, var[:, 0:3, 2]))
+    sd_omd = np.sqrt(np.einsum("nij,nj->ni", Einv**2, var[:, 3:6, 2]))
     cols = {"t_s": t}
     for j, c in enumerate(_POS_COLS):
         cols[c] = pos[:, j]
@@ -773,7 +887,16 @@ def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
     from pathlib import Path
 
     from odin_id.fileio import atomic_write_text
-    from odin_id.runs import derived_dir, read_depth, read_experiment, read_imu, read_log_csv, read_truth, write_csv
+    from odin_id.runs import (
+        derived_dir,
+        read_depth,
+        read_experiment,
+        read_imu,
+        read_log_csv,
+        read_truth,
+        write_csv,
+    )
+
     exp = read_experiment(run_dir)
     if noise is None:
         noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
@@ -792,8 +915,10 @@ def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
             pass
     res.summary["run"] = str(exp.run_dir)
     if exp.truth_path is not None:
-        res.summary["truth_rmse"] = {"smoother": truth_errors(res.state, read_truth(exp)),
-                                     "filter": truth_errors(res.filtered, read_truth(exp))}
+        res.summary["truth_rmse"] = {
+            "smoother": truth_errors(res.state, read_truth(exp)),
+            "filter": truth_errors(res.filtered, read_truth(exp)),
+        }
     if write:
         out = derived_dir(exp)
         write_csv(res.state, out / "state.csv")

@@ -34,6 +34,7 @@ Cost: each pass is one Python loop over the measurements of the axis; on runs lo
 ``max_data_s`` the estimation uses ``n_windows`` windows spread over the run (each filter started
 diffuse), a sub-problem of fixed size whose estimates are as consistent as the whole run's.
 """
+
 from __future__ import annotations
 
 import time
@@ -43,15 +44,15 @@ import numpy as np
 
 __all__ = ["NoiseEstimate", "estimate_noise", "profile_loglik"]
 
-_P0 = np.diag([1e6, 1e8, 1e8])      # diffuse prior, in units of the scale variance s^2
-_BURN = 3                           # innovations not scored after a diffuse start (state dimension)
-_MIN_SAMPLES = 50                   # a channel (or a regime) needs this many samples to be estimated
+_P0 = np.diag([1e6, 1e8, 1e8])  # diffuse prior, in units of the scale variance s^2
+_BURN = 3  # innovations not scored after a diffuse start (state dimension)
+_MIN_SAMPLES = 50  # a channel (or a regime) needs this many samples to be estimated
 _AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 # the search, in decades of (lambda = q / s^2, q_fast / q, variance ratio): (half span, step)
-_COARSE_1 = ((5.0, 0.5),)                       # one channel
-_COARSE_2 = ((4.0, 0.5), None, (3.0, 0.5))      # two channels
-_COARSE_FAST = ((3.0, 0.5), (3.0, 0.5), None)   # then both regimes' jerk, at the variance ratio found
-_FINE_STEP = {1: 0.1, 2: 0.125, 3: 0.25}        # fine grid: +-0.5 decade around the optimum
+_COARSE_1 = ((5.0, 0.5),)  # one channel
+_COARSE_2 = ((4.0, 0.5), None, (3.0, 0.5))  # two channels
+_COARSE_FAST = ((3.0, 0.5), (3.0, 0.5), None)  # then both regimes' jerk, at the variance ratio found
+_FINE_STEP = {1: 0.1, 2: 0.125, 3: 0.25}  # fine grid: +-0.5 decade around the optimum
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,7 @@ class NoiseEstimate:
         Axis name -> which parameter's likelihood was largest at the end of its search (the
         estimate is taken there: poorly determined by the data).
     """
+
     success: bool
     status: int
     message: str
@@ -116,25 +118,43 @@ class NoiseEstimate:
         ch = {}
         for name in self.default_sd:
             k = deg if name in angle_channels else 1.0
-            ch[name] = {"sd": float(self.channel_sd[name] * k), "default_sd": float(self.default_sd[name] * k),
-                        "unit": "deg" if name in angle_channels else "m",
-                        "samples": int(self.samples.get(name, 0)), "rejected_by_gate": int(self.rejected.get(name, 0)),
-                        "estimated": name in self.samples and self.samples[name] >= _MIN_SAMPLES}
-        proc = {a: {"jerk": float(self.jerk[i]), "default_jerk": float(self.default_jerk[i]),
-                    "unit": "m^2/s^5" if i < 3 else "rad^2/s^5", "estimated": a in self.loglik}
-                for i, a in enumerate(_AXES)}
+            ch[name] = {
+                "sd": float(self.channel_sd[name] * k),
+                "default_sd": float(self.default_sd[name] * k),
+                "unit": "deg" if name in angle_channels else "m",
+                "samples": int(self.samples.get(name, 0)),
+                "rejected_by_gate": int(self.rejected.get(name, 0)),
+                "estimated": name in self.samples and self.samples[name] >= _MIN_SAMPLES,
+            }
+        proc = {
+            a: {
+                "jerk": float(self.jerk[i]),
+                "default_jerk": float(self.default_jerk[i]),
+                "unit": "m^2/s^5" if i < 3 else "rad^2/s^5",
+                "estimated": a in self.loglik,
+            }
+            for i, a in enumerate(_AXES)
+        }
         for a, v in self.jerk_fast.items():
             proc[a]["jerk_fast"] = float(v)
-        return {"method": "maximum likelihood over the Kalman innovations (profile over the scale, vectorised "
-                          "log grid + quadratic refinement); yaw jerk_fast: while the IMU yaw is rate limited",
-                "success": self.success, "message": self.message, "channels": ch, "process": proc,
-                "kept_default": dict(self.kept_default), "at_search_bound": dict(self.at_bound),
-                "windows_s": [list(map(float, w)) for w in self.windows_s],
-                "loglik": self.loglik, "seconds": float(self.seconds)}
+        return {
+            "method": "maximum likelihood over the Kalman innovations (profile over the scale, vectorised "
+            "log grid + quadratic refinement); yaw jerk_fast: while the IMU yaw is rate limited",
+            "success": self.success,
+            "message": self.message,
+            "channels": ch,
+            "process": proc,
+            "kept_default": dict(self.kept_default),
+            "at_search_bound": dict(self.at_bound),
+            "windows_s": [list(map(float, w)) for w in self.windows_s],
+            "loglik": self.loglik,
+            "seconds": float(self.seconds),
+        }
 
 
 def _transition(dt):
-    from odin_id.fusion import _transition as tr   # the one definition of the white-jerk model
+    from odin_id.fusion import _transition as tr  # the one definition of the white-jerk model
+
     return tr(dt)
 
 
@@ -190,11 +210,11 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
     M = D * B
     dm = np.repeat(np.arange(D), B)
     ZM = Z[:, dm]
-    lamR = [np.ascontiguousarray(lam.reshape(M, R)[:, r:r + 1]) for r in range(R)]
+    lamR = [np.ascontiguousarray(lam.reshape(M, R)[:, r : r + 1]) for r in range(R)]
     rcol = [np.ascontiguousarray(ratio.reshape(M, C)[:, c]) for c in range(C)]
     p0 = _P0.reshape(9)
     x = np.zeros((M, 3))
-    P = np.tile(p0, (M, 1))          # covariances flattened row-major (M, 9)
+    P = np.tile(p0, (M, 1))  # covariances flattened row-major (M, 9)
     nis, logS = np.zeros(M), np.zeros(M)
     n = np.zeros(D, int)
     nc = np.zeros((D, C), int)
@@ -215,9 +235,9 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
     step = ((dts > 0) & ~ev["reset"]).tolist()
     t_reset, t_ch, t_w, t_wrap, t_reg = (ev[k].tolist() for k in ("reset", "ch", "w", "wrap", "reg"))
     kidx = kidx.tolist()
-    prodS = np.ones(M)               # log S summed as the log of products of 8 (one log per 8 events)
+    prodS = np.ones(M)  # log S summed as the log of products of 8 (one log per 8 events)
     n_prod = 0
-    fast_n = [0] * C                 # scored events with every dataset scored (counted at the end)
+    fast_n = [0] * C  # scored events with every dataset scored (counted at the end)
     burning = False
     two_pi = 2 * np.pi
     for i in range(m):
@@ -246,7 +266,7 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
             if any(rej):
                 rej = np.array(rej)
                 lost = rej & (run_rej + 1 >= reopen)
-                if lost.any():              # the filter lost this dataset: restart it diffuse here
+                if lost.any():  # the filter lost this dataset: restart it diffuse here
                     lm = lost[dm]
                     x[lm] = 0.0
                     x[lm, 0] = zM[lm]
@@ -300,8 +320,10 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
 
 def _offsets(dims):
     """Grid offsets (B, 3) [decades] over the active dimensions ((half, step) or None)."""
-    axes = [np.arange(-int(round(d[0] / d[1])), int(round(d[0] / d[1])) + 1) * d[1] if d else np.zeros(1)
-            for d in (tuple(dims) + (None,) * (3 - len(dims)))]
+    axes = [
+        np.arange(-int(round(d[0] / d[1])), int(round(d[0] / d[1])) + 1) * d[1] if d else np.zeros(1)
+        for d in (tuple(dims) + (None,) * (3 - len(dims)))
+    ]
     G = np.meshgrid(*axes, indexing="ij")
     return np.column_stack([g.ravel() for g in G])
 
@@ -349,15 +371,17 @@ def _refine(offs, ll, ls2, step, active):
     pairs = [(i, j) for i in range(k) for j in range(i, k)]
 
     def design(x):
-        return np.column_stack([np.ones(len(x))] + [x[:, i] for i in range(k)]
-                               + [x[:, i] * x[:, j] for i, j in pairs])
+        return np.column_stack(
+            [np.ones(len(x))] + [x[:, i] for i in range(k)] + [x[:, i] * x[:, j] for i, j in pairs]
+        )
+
     if X.shape[0] >= 1 + k + len(pairs):
         A = design(X)
         c_ll = np.linalg.lstsq(A, ll[near], rcond=None)[0]
         c_s2 = np.linalg.lstsq(A, ls2[near], rcond=None)[0]
-        g = c_ll[1:1 + k]
+        g = c_ll[1 : 1 + k]
         H = np.zeros((k, k))
-        for (i, j), c in zip(pairs, c_ll[1 + k:]):
+        for (i, j), c in zip(pairs, c_ll[1 + k :]):
             H[i, j] += c if i != j else 2 * c
             if i != j:
                 H[j, i] += c
@@ -382,13 +406,16 @@ def _at_edge(offs, dims):
     out = []
     for j, d in enumerate(tuple(dims) + (None,) * (3 - len(dims))):
         if d and abs(offs[j]) >= d[0] - 1e-9:
-            out.append(("jerk", "fast-regime jerk", "variance ratio")[j]
-                       + (" (lower end)" if offs[j] < 0 else " (upper end)"))
+            out.append(
+                ("jerk", "fast-regime jerk", "variance ratio")[j]
+                + (" (lower end)" if offs[j] < 0 else " (upper end)")
+            )
     return out
 
 
-def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=300.0, n_windows=6,
-                   t_range=None, regimes=None):
+def estimate_noise(
+    channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=300.0, n_windows=6, t_range=None, regimes=None
+):
     """Maximum-likelihood noise of every measurement channel and the jerk density of every axis.
 
     Parameters
@@ -424,8 +451,10 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
     if jerk.shape != (6,) or not np.all(np.isfinite(jerk)) or np.any(jerk <= 0):
         raise ValueError(f"estimate_noise: `jerk` must be 6 positive numbers, got {jerk}")
     regimes = dict(regimes or {})
-    chans = [(int(a), np.asarray(t, float), np.asarray(z, float), np.asarray(s, float), bool(w), str(nm))
-             for a, t, z, s, w, nm in channels]
+    chans = [
+        (int(a), np.asarray(t, float), np.asarray(z, float), np.asarray(s, float), bool(w), str(nm))
+        for a, t, z, s, w, nm in channels
+    ]
     default_sd = {c[5]: float(np.min(c[3])) for c in chans if c[1].size}
     if t_range is None:
         ts = [c[1] for c in chans if c[1].size]
@@ -435,8 +464,16 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
     windows = _windows(float(t_range[0]), float(t_range[1]), float(max_data_s), int(n_windows))
     # what is found, filled in group by group (NoiseEstimate's channel_sd, jerk, jerk_fast, samples, rejected,
     # kept_default, loglik, at_bound)
-    out = {"sd": dict(default_sd), "q": jerk.copy(), "q_fast": {}, "samples": {}, "rejected": {}, "kept": {},
-           "loglik": {}, "at_bound": {}}
+    out = {
+        "sd": dict(default_sd),
+        "q": jerk.copy(),
+        "q_fast": {},
+        "samples": {},
+        "rejected": {},
+        "kept": {},
+        "loglik": {},
+        "at_bound": {},
+    }
     per_axis = {}
     for c in chans:
         if c[1].size:
@@ -446,17 +483,40 @@ def estimate_noise(channels, jerk, gate_sigma=5.0, gate_reopen=10, max_data_s=30
     groups = {}
     for a, cs in sorted(per_axis.items()):
         # same times, same per-sample noise shape, same wrap
-        key = (a,) if a in regimes else tuple((c[1].size, hash(c[1].tobytes()),
-                                               hash((c[3] / np.min(c[3])).tobytes()), c[4]) for c in cs)
+        key = (
+            (a,)
+            if a in regimes
+            else tuple(
+                (c[1].size, hash(c[1].tobytes()), hash((c[3] / np.min(c[3])).tobytes()), c[4]) for c in cs
+            )
+        )
         groups.setdefault(key, []).append(a)
     for axes in groups.values():
         _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen, out)
     ok = any(_AXES[a] not in out["kept"] for a in per_axis)
-    msg = "ok" if ok else "no axis had enough data to estimate its noise: " + "; ".join(
-        f"{a}: {why}" for a, why in out["kept"].items())
-    return NoiseEstimate(ok, 0 if ok else 1, msg, out["sd"], out["q"], default_sd, jerk.copy(), out["samples"],
-                         out["rejected"], out["kept"], windows, out["loglik"], time.perf_counter() - t_start,
-                         out["q_fast"], out["at_bound"])
+    msg = (
+        "ok"
+        if ok
+        else "no axis had enough data to estimate its noise: "
+        + "; ".join(f"{a}: {why}" for a, why in out["kept"].items())
+    )
+    return NoiseEstimate(
+        ok,
+        0 if ok else 1,
+        msg,
+        out["sd"],
+        out["q"],
+        default_sd,
+        jerk.copy(),
+        out["samples"],
+        out["rejected"],
+        out["kept"],
+        windows,
+        out["loglik"],
+        time.perf_counter() - t_start,
+        out["q_fast"],
+        out["at_bound"],
+    )
 
 
 def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen, out):
@@ -469,7 +529,9 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
             out["kept"][_AXES[a]] = "too few samples: defaults kept"
         return
     if len(use) > 2:
-        raise ValueError(f"estimate_noise: axis {_AXES[axes[0]]} has {len(use)} channels (at most 2 supported)")
+        raise ValueError(
+            f"estimate_noise: axis {_AXES[axes[0]]} has {len(use)} channels (at most 2 supported)"
+        )
     two = len(use) == 2
     names = [[per_axis[a][j][5] for j in use] for a in axes]
     fast = regimes.get(axes[0])
@@ -483,21 +545,20 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
     has_fast = fast is not None and int(np.sum(ev["reg"][1:] * (ev["dt"][1:] > 0))) >= _MIN_SAMPLES
     s0 = np.array([default_sd[nm[0]] for nm in names])
     base = np.zeros((len(axes), 3))
-    base[:, 0] = np.log10(np.array([jerk[a] for a in axes]) / s0 ** 2)
+    base[:, 0] = np.log10(np.array([jerk[a] for a in axes]) / s0**2)
     if two:
         base[:, 2] = np.log10(np.array([(default_sd[nm[1]] / default_sd[nm[0]]) ** 2 for nm in names]))
     coarse = _COARSE_2 if two else _COARSE_1
     stages = [coarse] + ([_COARSE_FAST] if has_fast else [])
-    ref_s2 = s0 ** 2
-    ref = None
+    ref_s2 = s0**2
     live = list(range(len(axes)))
     ll_def = {}
     for k, dims in enumerate(stages):
         grid = _offsets(dims)
         offs = grid.copy()
-        if k == 1:                   # both regimes' jerk on their own axes: fast = slow + offs[:, 1]
+        if k == 1:  # both regimes' jerk on their own axes: fast = slow + offs[:, 1]
             offs[:, 1] -= offs[:, 0]
-        centre = int(np.argmin(np.sum(offs ** 2, axis=1)))
+        centre = int(np.argmin(np.sum(offs**2, axis=1)))
         evk = dict(ev, Z=ev["Z"][:, live])
         mem = _members(base[live], offs)
         nis, lS, n, rej, _ = _filter_pass(evk, mem, gate_sigma, [centre] * len(live), ref_s2, gate_reopen)
@@ -506,9 +567,13 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
             # the defaults are far off (their gate cut real noise): gate at the ungated optimum instead
             nis, lS, n, _, _ = _filter_pass(evk, mem)
             llu, s2u = profile_loglik(nis, lS, n)
-            jb = [int(np.nanargmax(np.where(np.isfinite(r_), r_, -np.inf))) if np.isfinite(r_).any() else centre
-                  for r_ in llu]
-            nis, lS, n, rej, _ = _filter_pass(evk, mem, gate_sigma, jb, s2u[np.arange(len(live)), jb], gate_reopen)
+            jb = [
+                int(np.nanargmax(np.where(np.isfinite(r_), r_, -np.inf))) if np.isfinite(r_).any() else centre
+                for r_ in llu
+            ]
+            nis, lS, n, rej, _ = _filter_pass(
+                evk, mem, gate_sigma, jb, s2u[np.arange(len(live)), jb], gate_reopen
+            )
             ll, s2 = profile_loglik(nis, lS, n)
         nxt, nxt_s2 = [], []
         for i, d in enumerate(live):
@@ -520,11 +585,13 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
                 ll_def[d] = float(ll[i, centre])
             jb = int(np.argmax(ll[i]))
             edge = _at_edge(grid[jb], dims)
-            if edge:                 # a maximum on the boundary: taken there (and refined), reported
-                out["at_bound"][_AXES[a]] = ("likelihood largest at the end of the search for the "
-                                             + ", ".join(edge)
-                                             + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the "
-                                             "previous value): poorly determined by the data")
+            if edge:  # a maximum on the boundary: taken there (and refined), reported
+                out["at_bound"][_AXES[a]] = (
+                    "likelihood largest at the end of the search for the "
+                    + ", ".join(edge)
+                    + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the "
+                    "previous value): poorly determined by the data"
+                )
             base[d] += offs[jb]
             nxt.append(d)
             nxt_s2.append(s2[i, jb])
@@ -535,16 +602,17 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
     active = np.array([True, has_fast, two])
     step = _FINE_STEP[int(active.sum())]
     offs = _offsets([(0.5, step) if on else None for on in active])
-    centre = int(np.argmin(np.sum(offs ** 2, axis=1)))
+    centre = int(np.argmin(np.sum(offs**2, axis=1)))
     evf = dict(ev, Z=ev["Z"][:, live])
-    nis, lS, n, rej, nc = _filter_pass(evf, _members(base[live], offs), gate_sigma, [centre] * len(live),
-                                       ref_s2, gate_reopen)
+    nis, lS, n, rej, nc = _filter_pass(
+        evf, _members(base[live], offs), gate_sigma, [centre] * len(live), ref_s2, gate_reopen
+    )
     ll, s2 = profile_loglik(nis, lS, n)
     for i, d in enumerate(live):
         a = axes[d]
         off, ls2, ll_est = _refine(offs, ll[i], np.log10(s2[i]), step, active)
         p = base[d] + off
-        s2b = 10.0 ** ls2
+        s2b = 10.0**ls2
         out["q"][a] = s2b * 10.0 ** p[0]
         if has_fast:
             out["q_fast"][_AXES[a]] = s2b * 10.0 ** (p[0] + p[1])

@@ -34,6 +34,7 @@ the Cramer-Rao bound from the same Jacobian with the documented sensor noise. Pa
 do not excite are kept at their starting value and flagged "unidentifiable"; relative CRLB above
 1 % is "fair", above 10 % "weak", above 100 % "unidentifiable"; correlations above 0.9 are listed.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -44,44 +45,76 @@ import casadi as ca
 import numpy as np
 import pandas as pd
 
-from odin_id.fusion import FusionNoise, imu_yaw_channel, measurement_channels, video_heading_channel, wrap_angle
+from odin_id.fusion import (
+    FusionNoise,
+    imu_yaw_channel,
+    measurement_channels,
+    video_heading_channel,
+    wrap_angle,
+)
 from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
 from odin_id.thrusters import pl_basis
 
-__all__ = ["PARAM_GROUPS", "FitRun", "FitResult", "identify", "load_fit_run", "fit_runs", "write_fit_outputs", "parameter_layout", "equation_error_fit",
-           "output_error_fit", "predict_windows", "control_basis"]
+__all__ = [
+    "PARAM_GROUPS",
+    "FitRun",
+    "FitResult",
+    "identify",
+    "load_fit_run",
+    "fit_runs",
+    "write_fit_outputs",
+    "parameter_layout",
+    "equation_error_fit",
+    "output_error_fit",
+    "predict_windows",
+    "control_basis",
+]
 
-_STATE_COLS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad",
-               "u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
+_STATE_COLS = (
+    "x_m",
+    "y_m",
+    "z_m",
+    "roll_rad",
+    "pitch_rad",
+    "yaw_rad",
+    "u_mps",
+    "v_mps",
+    "w_mps",
+    "p_radps",
+    "q_radps",
+    "r_radps",
+)
 _ACC_COLS = ("du_mps2", "dv_mps2", "dw_mps2", "dp_radps2", "dq_radps2", "dr_radps2")
-_MODEL_GROUPS = {"drag_lin": ("drag_lin_1", "drag_lin_2", "drag_lin_3"),
-                 "drag_cubic": ("drag_cubic_1", "drag_cubic_2", "drag_cubic_3"),
-                 "rot_drag_lin": ("rot_drag_lin_1", "rot_drag_lin_2", "rot_drag_lin_3"),
-                 "rot_drag_cubic": ("rot_drag_cubic_1", "rot_drag_cubic_2", "rot_drag_cubic_3"),
-                 "cb": ("xB", "yB", "zB")}
+_MODEL_GROUPS = {
+    "drag_lin": ("drag_lin_1", "drag_lin_2", "drag_lin_3"),
+    "drag_cubic": ("drag_cubic_1", "drag_cubic_2", "drag_cubic_3"),
+    "rot_drag_lin": ("rot_drag_lin_1", "rot_drag_lin_2", "rot_drag_lin_3"),
+    "rot_drag_cubic": ("rot_drag_cubic_1", "rot_drag_cubic_2", "rot_drag_cubic_3"),
+    "cb": ("xB", "yB", "zB"),
+}
 PARAM_GROUPS = tuple(_MODEL_GROUPS) + ("thrusters",) + tuple(f"thrusters.{n}" for n in THRUSTER_NAMES)
 """Groups for ``free``/``fix``: the model groups, all thruster maps, or one thruster's map."""
 
 # prior on the IMU roll/pitch bias [rad] (documented IMU spec)
-_IMU_BIAS_PRIOR = 0.2 * np.pi / 180   # IMU roll/pitch bias spec (docs/synth.md)
+_IMU_BIAS_PRIOR = 0.2 * np.pi / 180  # IMU roll/pitch bias spec (docs/synth.md)
 _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
-_WINDOW_REJECT = 3.0      # windows with residual RMS above 3x the median (and above 3) are left out
+_WINDOW_REJECT = 3.0  # windows with residual RMS above 3x the median (and above 3) are left out
 # a thruster map point the runs (almost) never reach carries no information and is held; every other
 # point is fitted (and flagged by its Cramer-Rao bound). Holding a point the data do see at a wrong
 # start value biases its neighbours, the CB and the rotational drag: with a 1 s threshold, points
 # reached for 0.1-1 s stayed at Table 2 (10 % off) and pulled e.g. v3@+5V 14 standard errors off.
-DEFAULT_WINDOW_S = 15.0    # multiple-shooting window of stage 2 [s] (reached by continuation from 5 s)
+DEFAULT_WINDOW_S = 15.0  # multiple-shooting window of stage 2 [s] (reached by continuation from 5 s)
 _MIN_WINDOW_S = 5.0
 # unknowns of one window: its initial state (12) and an offset of the bias-corrected IMU yaw (1):
 # the IMU yaw error left after the fusion's bias correction (a random walk, the bias knots' own
 # error) is slow, so within a window it is a constant; taken as white, it pulled the horizontal
 # maps and drag off (seed 8 of the 90 s runs: 55 -> 62 of 63 intervals covering the truth)
 _NL = 13
-HOLDOUT_HORIZON_S = 30.0   # hold-out prediction windows [s] (see predict_windows, docs/identification.md)
-HOLDOUT_OBSERVE_S = 2.0    # of which the first seconds fix the initial state and are not scored
-_GAP_HOLD_V = 0.1          # a thruster-log gap is held across when the commands on both sides agree to this [V]
-_GAP_HOLD_S = 0.5          # ... and it is no longer than this [s]; otherwise it ends the fit window
-_MIN_EXCITATION_S = 0.02   # basis weight x time [s] (less than one 30 ms command at the breakpoint)
+HOLDOUT_HORIZON_S = 30.0  # hold-out prediction windows [s] (see predict_windows, docs/identification.md)
+HOLDOUT_OBSERVE_S = 2.0  # of which the first seconds fix the initial state and are not scored
+_GAP_HOLD_V = 0.1  # a thruster-log gap is held across when the commands on both sides agree to this [V]
+_GAP_HOLD_S = 0.5  # ... and it is no longer than this [s]; otherwise it ends the fit window
+_MIN_EXCITATION_S = 0.02  # basis weight x time [s] (less than one 30 ms command at the breakpoint)
 
 
 @dataclass(frozen=True)
@@ -100,6 +133,7 @@ class FitRun:
     channels : list
         Measurement channels (``odin_id.fusion.measurement_channels`` + IMU yaw).
     """
+
     name: str
     state: pd.DataFrame
     t_cmd: np.ndarray
@@ -116,8 +150,9 @@ class FitRun:
         noise = noise or FusionNoise()
         missing = [c for c in ("t_s",) + _STATE_COLS + _ACC_COLS if c not in state.columns]
         if missing:
-            raise ValueError(f"run {name}: state (derived/state.csv) lacks column `{missing[0]}`: "
-                             "run `odin fuse` first")
+            raise ValueError(
+                f"run {name}: state (derived/state.csv) lacks column `{missing[0]}`: run `odin fuse` first"
+            )
         cols = ["t_s"] + [f"{n}_V" for n in THRUSTER_NAMES]
         miss = [c for c in cols if c not in thrusters.columns]
         if miss:
@@ -163,6 +198,7 @@ class FitResult:
     channel_sigma : dict
         Per channel: documented, estimated and used noise.
     """
+
     success: bool
     status: int
     message: str
@@ -183,15 +219,17 @@ class _Layout:
     names: tuple
     units: tuple
     groups: tuple
-    model_idx: np.ndarray      # for each candidate: index into p (27) or -1
-    newton_idx: np.ndarray     # for each candidate: index into concatenated newtons or -1
-    free: np.ndarray           # bool per candidate
-    p0: np.ndarray             # (27,)
-    n0: np.ndarray             # (n_newtons,)
+    model_idx: np.ndarray  # for each candidate: index into p (27) or -1
+    newton_idx: np.ndarray  # for each candidate: index into concatenated newtons or -1
+    free: np.ndarray  # bool per candidate
+    p0: np.ndarray  # (27,)
+    n0: np.ndarray  # (n_newtons,)
 
     @property
     def theta0(self):
-        return np.array([self.p0[m] if m >= 0 else self.n0[k] for m, k in zip(self.model_idx, self.newton_idx)])
+        return np.array(
+            [self.p0[m] if m >= 0 else self.n0[k] for m, k in zip(self.model_idx, self.newton_idx)]
+        )
 
     def split(self, theta):
         """Full p (27) and newtons vectors from candidate values `theta` (all candidates)."""
@@ -243,8 +281,16 @@ def parameter_layout(params, free=None, fix=()):
             ni.append(k)
             fr.append(f"thrusters.{t.name}" in free_set)
             k += 1
-    return _Layout(tuple(names), tuple(units), tuple(groups), np.array(mi), np.array(ni), np.array(fr),
-                   params.to_vector(), np.concatenate(params.thruster_newtons))
+    return _Layout(
+        tuple(names),
+        tuple(units),
+        tuple(groups),
+        np.array(mi),
+        np.array(ni),
+        np.array(fr),
+        params.to_vector(),
+        np.concatenate(params.thruster_newtons),
+    )
 
 
 def control_basis(volts, params):
@@ -260,11 +306,11 @@ def control_basis(volts, params):
     rows_h, rows_v = (0, 1, 5), (2, 3, 4)
     k = 0
     for i, t in enumerate(params.thrusters):
-        basis = np.stack(pl_basis(volts[:, i], t.volts), axis=1)      # (n, n_i)
+        basis = np.stack(pl_basis(volts[:, i], t.volts), axis=1)  # (n, n_i)
         col = th[:, i] if i < 4 else tv[:, i - 4]
         rows = rows_h if i < 4 else rows_v
         for r, c in zip(rows, col):
-            M[:, r, k:k + sizes[i]] = c * basis
+            M[:, r, k : k + sizes[i]] = c * basis
         k += sizes[i]
     return M
 
@@ -275,15 +321,17 @@ def _zoh_index(t_cmd, t):
 
 # ---------------------------------------------------------------------------------------------------
 # stage 1
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _mapped_jac(n):
     from odin_id.model import jacobian_function
+
     return jacobian_function().map(n)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _mapped_rhs(n):
     from odin_id.model import rhs_function
+
     return rhs_function().map(n)
 
 
@@ -294,7 +342,6 @@ def _regression(run, layout, params, theta):
     keep = t >= run.t_cmd[0]
     t = t[keep]
     X = st.loc[keep, list(_STATE_COLS)].to_numpy(float)
-    acc = st.loc[keep, list(_ACC_COLS)].to_numpy(float)
     sd = st.loc[keep, [c + "_sd" for c in _ACC_COLS]].to_numpy(float)
     sdx = st.loc[keep, [c + "_sd" for c in _STATE_COLS]].to_numpy(float)
     V = run.volts[_zoh_index(run.t_cmd, t)]
@@ -302,13 +349,13 @@ def _regression(run, layout, params, theta):
     p, nw = layout.split(theta)
     u = M @ nw
     n = t.size
-    f = np.array(_mapped_rhs(n)(X.T, u.T, p))[6:12].T            # (n, 6)
+    f = np.array(_mapped_rhs(n)(X.T, u.T, p))[6:12].T  # (n, 6)
     A, B, P = (np.array(a) for a in _mapped_jac(n)(X.T, u.T, p))
-    A = A.reshape(12, n, 12).transpose(1, 0, 2)[:, 6:12]           # (n, 6, 12)
+    A = A.reshape(12, n, 12).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 12)
     # equation-error variance: acceleration noise plus the state uncertainty through d f / d x
-    sd = np.sqrt(sd ** 2 + np.einsum("nij,nj->ni", A ** 2, sdx ** 2))
-    B = B.reshape(12, n, 6).transpose(1, 0, 2)[:, 6:12]            # (n, 6, 6)
-    P = P.reshape(12, n, 27).transpose(1, 0, 2)[:, 6:12]           # (n, 6, 27)
+    sd = np.sqrt(sd**2 + np.einsum("nij,nj->ni", A**2, sdx**2))
+    B = B.reshape(12, n, 6).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 6)
+    P = P.reshape(12, n, 27).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 27)
     J = np.zeros((n, 6, len(layout.names)))
     mi, ni = layout.model_idx >= 0, layout.newton_idx >= 0
     J[:, :, mi] = P[:, :, layout.model_idx[mi]]
@@ -318,9 +365,10 @@ def _regression(run, layout, params, theta):
     # smears at every thrust step), so this removes most of the stage-1 bias.
     dt = np.diff(t)[:, None]
     cf = np.concatenate([np.zeros((1, 6)), np.cumsum(0.5 * (f[1:] + f[:-1]) * dt, axis=0)])
-    cJ = np.concatenate([np.zeros((1,) + J.shape[1:]),
-                         np.cumsum(0.5 * (J[1:] + J[:-1]) * dt[:, :, None], axis=0)])
-    var_int = np.concatenate([np.zeros((1, 6)), np.cumsum((sd[1:] ** 2) * dt ** 2, axis=0)])
+    cJ = np.concatenate(
+        [np.zeros((1,) + J.shape[1:]), np.cumsum(0.5 * (J[1:] + J[:-1]) * dt[:, :, None], axis=0)]
+    )
+    var_int = np.concatenate([np.zeros((1, 6)), np.cumsum((sd[1:] ** 2) * dt**2, axis=0)])
     L = max(int(round(_INTEGRAL_WINDOW_S / np.median(dt))), 1)
     a = np.arange(0, n - L, L)
     b = a + L
@@ -355,7 +403,7 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
         k = 0
         for i, tmap in enumerate(params.thrusters):
             b = np.stack(pl_basis(run.volts[:, i], tmap.volts), axis=1)
-            tot[k:k + sizes[i]] += dt @ b
+            tot[k : k + sizes[i]] += dt @ b
             k += sizes[i]
     exc[ni] = tot[layout.newton_idx[ni]]
     free = layout.free & (exc >= _MIN_EXCITATION_S)
@@ -392,10 +440,11 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
 
 # ---------------------------------------------------------------------------------------------------
 # stage 2: RK4 shooting with exact sensitivities
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _step_functions():
     from odin_id.model import rhs_function
     from odin_id.schemes import rk4_step
+
     f = rhs_function()
     x = ca.SX.sym("x", 12)
     u = ca.SX.sym("u", 6)
@@ -468,13 +517,15 @@ class _Shooter:
         # measurements: flat step index s = w * K + j; alpha in [0, 1]
         self.meas = []
         for axis, t, z, sig, wrap, name in run.channels:
-            inside = (t >= grid[0]) & (t <= grid[-1])      # only samples the simulation covers
+            inside = (t >= grid[0]) & (t <= grid[-1])  # only samples the simulation covers
             t, z, sig = t[inside], z[inside], sig[inside]
             if t.size == 0:
                 continue
             i = np.clip(np.searchsorted(grid[:-1], t, side="right") - 1, 0, h.size - 1)
             a = np.clip((t - grid[i]) / np.maximum(h[i], 1e-12), 0.0, 1.0)
-            self.meas.append(dict(axis=axis, step=flat[i], alpha=a, z=z, sigma=sig, wrap=wrap, name=name, t=t))
+            self.meas.append(
+                dict(axis=axis, step=flat[i], alpha=a, z=z, sigma=sig, wrap=wrap, name=name, t=t)
+            )
 
     def simulate(self, x0, p, nw, with_sens=False, n_theta_cols=None):
         """States at every grid point (W, K+1, 12); with sensitivities (W, K+1, 12, 12 + n_cand).
@@ -550,10 +601,10 @@ class _StepBuffer:
         if not self.with_sens:
             return self.xn.copy(), None
         self.J[:, self._rc[0], self._rc[1]] = self.jnz
-        return self.xn.copy(), self.J          # J is overwritten by the next call: use it at once
+        return self.xn.copy(), self.J  # J is overwritten by the next call: use it at once
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _jac_pattern():
     sp = _step_functions()[1].sparsity_out(1)
     rows, cols = sp.get_triplet()
@@ -564,8 +615,13 @@ def _physical(X):
     """Rows of states (n, 12) inside the range a simulation of ODIN can reach (bool, (n,))."""
     fin = np.all(np.isfinite(X), axis=1)
     Xs = np.where(fin[:, None], X, 0.0)
-    return (fin & (np.abs(Xs[:, 4]) < 1.4) & (np.max(np.abs(Xs[:, 0:3]), axis=1) < 1e3)
-            & (np.linalg.norm(Xs[:, 6:9], axis=1) < 10.0) & (np.linalg.norm(Xs[:, 9:12], axis=1) < 20.0))
+    return (
+        fin
+        & (np.abs(Xs[:, 4]) < 1.4)
+        & (np.max(np.abs(Xs[:, 0:3]), axis=1) < 1e3)
+        & (np.linalg.norm(Xs[:, 6:9], axis=1) < 10.0)
+        & (np.linalg.norm(Xs[:, 9:12], axis=1) < 20.0)
+    )
 
 
 def _predict_meas(X, m, K, bias, yaw_offset=None):
@@ -588,7 +644,7 @@ class _Problem:
     def __init__(self, runs, layout, params, window_s, split_at_dropped=True):
         self.layout = layout
         self.sh = [_Shooter(r, params, window_s, split_at_dropped) for r in runs]
-        self.sigma = {}            # channel name -> used sigma (physical)
+        self.sigma = {}  # channel name -> used sigma (physical)
         for s in self.sh:
             for m in s.meas:
                 self.sigma.setdefault(m["name"], float(np.median(m["sigma"])))
@@ -630,10 +686,10 @@ class _Problem:
 
     def unpack(self, z, theta_full):
         th = theta_full.copy()
-        th[self.cand_of_col] = z[:self.nth]
+        th[self.cand_of_col] = z[: self.nth]
         out, k = [], self.nth
         for s in self.sh:
-            x0 = z[k:k + _NL * s.W].reshape(s.W, _NL)
+            x0 = z[k : k + _NL * s.W].reshape(s.W, _NL)
             k += _NL * s.W
             out.append(x0)
         biases = z[k:].reshape(len(self.sh), 2)
@@ -642,8 +698,9 @@ class _Problem:
     def pack(self, theta_full, x0s, biases):
         """z from candidate values, window unknowns (W, 12) states (IMU yaw offsets 0) or (W, 13)."""
         x0s = [np.column_stack([x, np.zeros(len(x))]) if x.shape[1] == 12 else x for x in x0s]
-        return np.concatenate([theta_full[self.cand_of_col]] + [x.reshape(-1) for x in x0s]
-                              + [np.asarray(biases).reshape(-1)])
+        return np.concatenate(
+            [theta_full[self.cand_of_col]] + [x.reshape(-1) for x in x0s] + [np.asarray(biases).reshape(-1)]
+        )
 
     def residuals(self, z, theta_full, jac=False, sigma=None, physical=False):
         """Normalised residuals (and with `jac` their Jacobian as a _JacBlocks)."""
@@ -663,9 +720,10 @@ class _Problem:
                 X = s.simulate(x0[:, :12], p, nw)
             new_div = s.diverged & self.window_ok[ir]
             if new_div.any():
-                if not jac:          # a trial step: the step is refused (the LM damps further)
-                    raise RuntimeError(f"run {s.name}: the model simulation diverged in "
-                                       f"{int(new_div.sum())} window(s)")
+                if not jac:  # a trial step: the step is refused (the LM damps further)
+                    raise RuntimeError(
+                        f"run {s.name}: the model simulation diverged in {int(new_div.sum())} window(s)"
+                    )
                 # at an accepted point (or the start): those windows are left out and counted
                 self.window_ok[ir] = self.window_ok[ir] & ~new_div
                 self.diverged_windows[ir] |= new_div
@@ -674,7 +732,7 @@ class _Problem:
             for m in s.meas:
                 e = _predict_meas(X, m, s.K, biases[ir], x0[:, 12])
                 keep = ok[m["step"] // s.K]
-                sg = np.where(keep, sigma[m["name"]], np.inf)   # left-out windows: zero weight
+                sg = np.where(keep, sigma[m["name"]], np.inf)  # left-out windows: zero weight
                 res.append(e / sg)
                 row_ch.append(np.full(e.size, m["name"], dtype=object))
                 phys.setdefault(s.name, {})[m["name"]] = (m["t"], e)
@@ -684,7 +742,9 @@ class _Problem:
                     a = m["alpha"][:, None]
                     # columns: window state (12), parameters (nth), run IMU biases (2), window IMU yaw offset
                     D = np.zeros((e.size, 15 + self.nth))
-                    D[:, :12 + self.nth] = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[:, None]
+                    D[:, : 12 + self.nth] = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[
+                        :, None
+                    ]
                     if m["name"] == "imu_roll":
                         D[:, -3] = 1.0 / sg
                     elif m["name"] == "imu_pitch":
@@ -696,12 +756,16 @@ class _Problem:
                     D_r.append(D)
                 r0 += e.size
             if jac:
-                blocks.append((np.concatenate(rows_r), np.concatenate(win_r), np.vstack(D_r), xoff,
-                               boff + 2 * ir))
+                blocks.append(
+                    (np.concatenate(rows_r), np.concatenate(win_r), np.vstack(D_r), xoff, boff + 2 * ir)
+                )
             # prior on the IMU biases
             res.append(biases[ir] / _IMU_BIAS_PRIOR)
             row_ch.append(np.full(2, None, dtype=object))
-            prior += [(r0, boff + 2 * ir, 1.0 / _IMU_BIAS_PRIOR), (r0 + 1, boff + 2 * ir + 1, 1.0 / _IMU_BIAS_PRIOR)]
+            prior += [
+                (r0, boff + 2 * ir, 1.0 / _IMU_BIAS_PRIOR),
+                (r0 + 1, boff + 2 * ir + 1, 1.0 / _IMU_BIAS_PRIOR),
+            ]
             r0 += 2
             xoff += _NL * s.W
         r = np.concatenate(res)
@@ -728,8 +792,14 @@ class _JacBlocks:
         self.row_scale = row_scale
 
     def scaled(self, f):
-        return _JacBlocks(self.blocks, self.prior, self.shape[0], self.shape[1], self.nth,
-                          f if self.row_scale is None else f * self.row_scale)
+        return _JacBlocks(
+            self.blocks,
+            self.prior,
+            self.shape[0],
+            self.shape[1],
+            self.nth,
+            f if self.row_scale is None else f * self.row_scale,
+        )
 
     def normal(self, r=None):
         """(J^T J, J^T r) as dense arrays."""
@@ -746,8 +816,14 @@ class _JacBlocks:
             cuts = np.flatnonzero(np.diff(ws)) + 1
             for seg in np.split(order, cuts):
                 w = win[seg[0]]
-                cols = np.concatenate([xoff + _NL * w + np.arange(12), np.arange(nth), bcol + np.arange(2),
-                                       [xoff + _NL * w + 12]])
+                cols = np.concatenate(
+                    [
+                        xoff + _NL * w + np.arange(12),
+                        np.arange(nth),
+                        bcol + np.arange(2),
+                        [xoff + _NL * w + 12],
+                    ]
+                )
                 Dw = D[seg]
                 N[np.ix_(cols, cols)] += Dw.T @ Dw
                 if r is not None:
@@ -773,7 +849,7 @@ def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=No
         raise RuntimeError("the fit's residuals at the start are not finite (NaN in a measurement or state)")
     lam = 1e-3
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported after the loop)
         N, g = J.normal(r)
         ia = np.flatnonzero(act)
         N, g = N[np.ix_(ia, ia)], g[ia]
@@ -811,8 +887,9 @@ def _lm(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=No
     return z, r, J, cost, it
 
 
-def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
-                     max_iter=30, progress=False, covariance=True):
+def output_error_fit(
+    runs, layout, params, theta_start, free, window_s=5.0, max_iter=30, progress=False, covariance=True
+):
     """Stage 2: multiple-shooting output-error fit. Returns (theta, info dict)."""
     prob = _Problem(runs, layout, params, window_s)
     prob.set_free(free)
@@ -820,10 +897,11 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=2 * max_iter, desc="odin fit (output error)", unit="it", leave=False)
     # the windows' initial states first (parameters held): puts every window in its basin
     hold = np.zeros(z0.size, bool)
-    hold[prob.nth:] = True
+    hold[prob.nth :] = True
     z0, _, _, _, it0 = _lm(prob, z0, theta_start, 8, 1e-4, progress=bar, active=hold)
     # windows the model cannot follow even with their own initial state (a lost heading during a
     # fast spin, a glitch) are left out of the fit, counted and reported
@@ -843,7 +921,7 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
     est, infl = {}, {}
     for name in prob.sigma:
         e = np.concatenate([phys[run][name][1] for run in phys if name in phys[run]])
-        est[name] = float(np.sqrt(np.mean(e ** 2)))
+        est[name] = float(np.sqrt(np.mean(e**2)))
         es = [phys[run][name] for run in phys if name in phys[run]]
         rho = _lag1(es)
         infl[name] = float(np.sqrt((1 + rho) / (1 - rho))) if rho > 0 else 1.0
@@ -861,17 +939,37 @@ def output_error_fit(runs, layout, params, theta_start, free, window_s=5.0,
     cov = _cov(Ju)
     crlb_cov = _cov(Jn)
     _, phys = prob.residuals(z, theta_start, physical=True)
-    info = {"cov": cov[:prob.nth, :prob.nth], "crlb_cov": crlb_cov[:prob.nth, :prob.nth],
-            "cand_of_col": prob.cand_of_col, "iterations": it1 + it2, "cost": float(cost),
-            "sigma": {k: {"documented": prob.nominal[k], "estimated": est[k], "autocorr_inflation": infl[k],
-                          "used_for_errors": used[k]} for k in prob.sigma},
-            "residuals": phys, "imu_bias_rad": biases, "x0": x0s, "imu_yaw_offset_rad": yaw_off,
-            "windows": {s.name: {"total": int(s.W), "left_out": int((~ok).sum()),
-                                 "diverged": int(dv.sum()),
-                                 "dropped_thruster_commands": s.n_dropped_commands,
-                                 "windows_ended_at_dropped_commands": s.n_gap_breaks,
-                                 "left_out_start_s": [float(t) for t in s.t_win0[~ok]]}
-                        for s, ok, dv in zip(prob.sh, prob.window_ok, prob.diverged_windows)}}
+    info = {
+        "cov": cov[: prob.nth, : prob.nth],
+        "crlb_cov": crlb_cov[: prob.nth, : prob.nth],
+        "cand_of_col": prob.cand_of_col,
+        "iterations": it1 + it2,
+        "cost": float(cost),
+        "sigma": {
+            k: {
+                "documented": prob.nominal[k],
+                "estimated": est[k],
+                "autocorr_inflation": infl[k],
+                "used_for_errors": used[k],
+            }
+            for k in prob.sigma
+        },
+        "residuals": phys,
+        "imu_bias_rad": biases,
+        "x0": x0s,
+        "imu_yaw_offset_rad": yaw_off,
+        "windows": {
+            s.name: {
+                "total": int(s.W),
+                "left_out": int((~ok).sum()),
+                "diverged": int(dv.sum()),
+                "dropped_thruster_commands": s.n_dropped_commands,
+                "windows_ended_at_dropped_commands": s.n_gap_breaks,
+                "left_out_start_s": [float(t) for t in s.t_win0[~ok]],
+            }
+            for s, ok, dv in zip(prob.sh, prob.window_ok, prob.diverged_windows)
+        },
+    }
     return theta, info
 
 
@@ -890,7 +988,7 @@ def _window_schedule(window_s):
 
 def _lag1(series):
     num = den = 0.0
-    for t, e in series:
+    for _t, e in series:
         e = e - e.mean()
         num += float(e[1:] @ e[:-1])
         den += float(e @ e)
@@ -903,7 +1001,7 @@ def _cov(J):
     space of the data show up as unidentifiable rather than falsely precise."""
     N, _ = J.normal()
     dg = np.diag(N)
-    has = dg > 1e-300 * max(dg.max(), 1.0)       # unknowns without any data (left-out windows): inf
+    has = dg > 1e-300 * max(dg.max(), 1.0)  # unknowns without any data (left-out windows): inf
     cov = np.zeros_like(N)
     cov[np.diag_indices_from(cov)] = np.inf
     if has.any():
@@ -954,8 +1052,12 @@ def predict_windows(run, params, horizon_s=HOLDOUT_HORIZON_S, observe_s=HOLDOUT_
     for m in sh.meas:
         w = m["step"] // sh.K
         late = (m["t"] - sh.t_win0[w]) >= observe_s
-        scored.append({k: (v[late] if isinstance(v, np.ndarray) and v.shape[:1] == late.shape else v)
-                       for k, v in m.items()})
+        scored.append(
+            {
+                k: (v[late] if isinstance(v, np.ndarray) and v.shape[:1] == late.shape else v)
+                for k, v in m.items()
+            }
+        )
         for k, v in list(m.items()):
             if isinstance(v, np.ndarray) and v.shape[:1] == late.shape:
                 m[k] = v[~late]
@@ -976,17 +1078,23 @@ def predict_windows(run, params, horizon_s=HOLDOUT_HORIZON_S, observe_s=HOLDOUT_
     out = {"diverged_windows": int((~good).sum()), "windows": int(sh.W)}
     for m in scored:
         keep = good[m["step"] // sh.K]
-        m = {k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == keep.shape else v) for k, v in m.items()}
+        m = {
+            k: (v[keep] if isinstance(v, np.ndarray) and v.shape[:1] == keep.shape else v)
+            for k, v in m.items()
+        }
         e = _predict_meas(X, m, sh.K, (0.0, 0.0))
         out[m["name"]] = {"t": m["t"], "meas": m["z"], "pred": m["z"] + e, "err": e}
     if "video_x" not in out or out["video_x"]["t"].size == 0:
-        raise ValueError(f"run {run.name}: no track samples to score after the first {observe_s:g} s of "
-                         f"the {horizon_s:g} s hold-out windows (run too short?)")
+        raise ValueError(
+            f"run {run.name}: no track samples to score after the first {observe_s:g} s of "
+            f"the {horizon_s:g} s hold-out windows (run too short?)"
+        )
     ex, ey = out["video_x"]["err"], out["video_y"]["err"]
-    out["position_rmse_m"] = float(np.sqrt(np.mean(ex ** 2 + ey ** 2)))
+    out["position_rmse_m"] = float(np.sqrt(np.mean(ex**2 + ey**2)))
     out["depth_rmse_m"] = float(np.sqrt(np.mean(out["depth"]["err"] ** 2)))
-    out["scored_s"] = float(sum(max(0.0, min(horizon_s, float(sh.h[w].sum())) - observe_s)
-                                for w in np.flatnonzero(good)))
+    out["scored_s"] = float(
+        sum(max(0.0, min(horizon_s, float(sh.h[w].sum())) - observe_s) for w in np.flatnonzero(good))
+    )
     for ref, key in ((run.state, "fused"), (truth, "truth")):
         if ref is None:
             continue
@@ -995,8 +1103,8 @@ def predict_windows(run, params, horizon_s=HOLDOUT_HORIZON_S, observe_s=HOLDOUT_
         px = out["video_x"]["pred"] - np.interp(t, tt, ref["x_m"].to_numpy(float))
         py = out["video_y"]["pred"] - np.interp(t, tt, ref["y_m"].to_numpy(float))
         pz = out["depth"]["pred"] - np.interp(out["depth"]["t"], tt, ref["z_m"].to_numpy(float))
-        out[f"position_rmse_{key}_m"] = float(np.sqrt(np.mean(px ** 2 + py ** 2)))
-        out[f"depth_rmse_{key}_m"] = float(np.sqrt(np.mean(pz ** 2)))
+        out[f"position_rmse_{key}_m"] = float(np.sqrt(np.mean(px**2 + py**2)))
+        out[f"depth_rmse_{key}_m"] = float(np.sqrt(np.mean(pz**2)))
     return out
 
 
@@ -1016,8 +1124,17 @@ def _isotonic(y, w):
     return np.concatenate([[v] * n for v, _, n in blocks])
 
 
-def identify(runs, params, free=None, fix=(), window_s=DEFAULT_WINDOW_S, max_iter=30,
-             stage2=True, progress=False, source=None):
+def identify(
+    runs,
+    params,
+    free=None,
+    fix=(),
+    window_s=DEFAULT_WINDOW_S,
+    max_iter=30,
+    stage2=True,
+    progress=False,
+    source=None,
+):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
 
     Parameters
@@ -1047,20 +1164,34 @@ def identify(runs, params, free=None, fix=(), window_s=DEFAULT_WINDOW_S, max_ite
     th1, info1 = equation_error_fit(runs, lay, params)
     free = info1["free"]
     notes = {}
-    for i, n in enumerate(lay.names):
+    for i in range(len(lay.names)):
         if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and lay.theta0[i] == 0.0:
             notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)"
         elif lay.free[i] and not free[i]:
-            notes[i] = (f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
-                        f"(need {_MIN_EXCITATION_S} s)") if lay.newton_idx[i] >= 0 else "not excited by the runs"
+            notes[i] = (
+                (
+                    f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
+                    f"(need {_MIN_EXCITATION_S} s)"
+                )
+                if lay.newton_idx[i] >= 0
+                else "not excited by the runs"
+            )
     if stage2:
         # continuation: short windows first (nearly linear in the unknowns: a safe basin), then
         # the full window length from there
         theta_s = th1
         for w in _window_schedule(window_s):
-            theta_s, info_w = output_error_fit(runs, lay, params, theta_s, free, w,
-                                               max_iter if w == window_s else 10, progress,
-                                               covariance=(w == window_s))
+            theta_s, info_w = output_error_fit(
+                runs,
+                lay,
+                params,
+                theta_s,
+                free,
+                w,
+                max_iter if w == window_s else 10,
+                progress,
+                covariance=(w == window_s),
+            )
         theta, info2 = theta_s, info_w
         cov, crlb = info2["cov"], info2["crlb_cov"]
         cols = info2["cand_of_col"]
@@ -1086,7 +1217,7 @@ def identify(runs, params, free=None, fix=(), window_s=DEFAULT_WINDOW_S, max_ite
         elif not free[i]:
             ident.append("unidentifiable")
         else:
-            ref = abs(theta[i]) if lay.groups[i] != "cb" else 1e-3   # CB: relative to 1 mm
+            ref = abs(theta[i]) if lay.groups[i] != "cb" else 1e-3  # CB: relative to 1 mm
             rel = cr[i] / max(ref, 1e-12)
             if not np.isfinite(rel) or rel > 1.0:
                 ident.append("unidentifiable")
@@ -1109,29 +1240,48 @@ def identify(runs, params, free=None, fix=(), window_s=DEFAULT_WINDOW_S, max_ite
     p, nw = lay.split(final)
     sizes = [len(t.volts) for t in params.thrusters]
     maps, k = [], 0
-    for ti, n in enumerate(sizes):
-        seg = nw[k:k + n]
+    for n in sizes:
+        seg = nw[k : k + n]
         if np.any(np.diff(seg) < 0):
-            wts = 1.0 / np.maximum(np.nan_to_num(se[np.flatnonzero(lay.newton_idx >= 0)[k:k + n]], nan=1.0), 1e-6) ** 2
+            wts = (
+                1.0
+                / np.maximum(np.nan_to_num(se[np.flatnonzero(lay.newton_idx >= 0)[k : k + n]], nan=1.0), 1e-6)
+                ** 2
+            )
             seg2 = _isotonic(seg, wts)
             for j in np.flatnonzero(np.abs(seg2 - seg) > 0):
                 ci = np.flatnonzero(lay.newton_idx == k + j)[0]
-                notes[ci] = notes.get(ci, "") + f"; {seg[j]:.4g} N adjusted to {seg2[j]:.4g} N (monotonic map)"
+                notes[ci] = (
+                    notes.get(ci, "") + f"; {seg[j]:.4g} N adjusted to {seg2[j]:.4g} N (monotonic map)"
+                )
             seg = seg2
         maps.append(seg)
         k += n
     start = lay.theta0
-    table = pd.DataFrame({
-        "name": lay.names, "unit": lay.units, "group": lay.groups, "start": start, "stage1": th1,
-        "value": np.concatenate([p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps)]),
-        "se": se, "ci_low": theta - 1.96 * se, "ci_high": theta + 1.96 * se, "crlb": cr,
-        "rel_crlb": cr / np.maximum(np.abs(theta), 1e-12), "identifiability": ident,
-        "fitted": free, "note": [notes.get(i, "").lstrip("; ") for i in range(len(lay.names))]})
+    table = pd.DataFrame(
+        {
+            "name": lay.names,
+            "unit": lay.units,
+            "group": lay.groups,
+            "start": start,
+            "stage1": th1,
+            "value": np.concatenate([p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps)]),
+            "se": se,
+            "ci_low": theta - 1.96 * se,
+            "ci_high": theta + 1.96 * se,
+            "crlb": cr,
+            "rel_crlb": cr / np.maximum(np.abs(theta), 1e-12),
+            "identifiability": ident,
+            "fitted": free,
+            "note": [notes.get(i, "").lstrip("; ") for i in range(len(lay.names))],
+        }
+    )
     fit_section = {
         "source_runs": list(source or [r.name for r in runs]),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "method": "equation error (weighted LS) + multiple-shooting output error (LM)" if stage2
-                  else "equation error (weighted LS)",
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "method": "equation error (weighted LS) + multiple-shooting output error (LM)"
+        if stage2
+        else "equation error (weighted LS)",
         "fitted": [n for n, f in zip(lay.names, free) if f],
         "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
         "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
@@ -1142,9 +1292,19 @@ def identify(runs, params, free=None, fix=(), window_s=DEFAULT_WINDOW_S, max_ite
     newp = newp.replace(name=f"{params.name}-refit", description=desc, fit=fit_section)
     res = info2["residuals"] if info2 else {}
     sig = info2["sigma"] if info2 else {}
-    return FitResult(True, 0, "ok", newp, table, pairs, res, sig,
-                     info2["iterations"] if info2 else 0, info2["cost"] if info2 else float("nan"),
-                     info2["windows"] if info2 else {})
+    return FitResult(
+        True,
+        0,
+        "ok",
+        newp,
+        table,
+        pairs,
+        res,
+        sig,
+        info2["iterations"] if info2 else 0,
+        info2["cost"] if info2 else float("nan"),
+        info2["windows"] if info2 else {},
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -1162,6 +1322,7 @@ def load_fit_run(run_dir):
 
     from odin_id.fusion import noise_from_config
     from odin_id.runs import read_depth, read_experiment, read_imu, read_log_csv, read_thrusters
+
     exp = read_experiment(run_dir)
     der = Path(exp.run_dir) / "derived"
     for f in ("state.csv", "fusion.json", "track.csv"):
@@ -1174,12 +1335,28 @@ def load_fit_run(run_dir):
         raise ValueError(f"{der / 'fusion.json'} is not valid JSON: {exc}") from None
     noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
     track = read_log_csv(der / "track.csv", ("t_s", "x_m", "y_m"), allow_nan=True)
-    return FitRun.from_frames(state, read_thrusters(exp), track, read_depth(exp), read_imu(exp), summary,
-                              noise, name=str(exp.run_dir))
+    return FitRun.from_frames(
+        state,
+        read_thrusters(exp),
+        track,
+        read_depth(exp),
+        read_imu(exp),
+        summary,
+        noise,
+        name=str(exp.run_dir),
+    )
 
 
-def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=DEFAULT_WINDOW_S, progress=False,
-             holdout_horizon_s=HOLDOUT_HORIZON_S):
+def fit_runs(
+    run_dirs,
+    params=None,
+    holdout=None,
+    free=None,
+    fix=(),
+    window_s=DEFAULT_WINDOW_S,
+    progress=False,
+    holdout_horizon_s=HOLDOUT_HORIZON_S,
+):
     """Fit from run folders; evaluate the prediction error on a held-out run.
 
     The hold-out score (``report["holdout"]``, see :func:`predict_windows`) runs the starting
@@ -1192,42 +1369,65 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=DE
     (FitResult, report dict)
     """
     from odin_id.params import load_params
+
     params = params if params is not None and not isinstance(params, str) else load_params(params)
     runs = [load_fit_run(d) for d in run_dirs]
-    if holdout is not None:               # check the hold-out before the (long) fit, not after it
+    if holdout is not None:  # check the hold-out before the (long) fit, not after it
         if not holdout_horizon_s > HOLDOUT_OBSERVE_S:
-            raise ValueError(f"the hold-out window (--holdout-window) must be longer than the "
-                             f"{HOLDOUT_OBSERVE_S:g} s observed at its start, got {holdout_horizon_s:g} s")
+            raise ValueError(
+                f"the hold-out window (--holdout-window) must be longer than the "
+                f"{HOLDOUT_OBSERVE_S:g} s observed at its start, got {holdout_horizon_s:g} s"
+            )
         hr = load_fit_run(holdout)
-    res = identify(runs, params, free=free, fix=fix, window_s=window_s, progress=progress,
-                   source=[str(d) for d in run_dirs])
-    report = {"format": "odin-fit-report/1", "runs": [str(d) for d in run_dirs],
-              "start_params": {"name": params.name, "sha256": params.sha256},
-              "refit_params_sha256": res.params.sha256, "iterations": res.iterations,
-              "windows": res.windows,
-              "channel_noise": res.channel_sigma,
-              "parameters": json_table(res.table), "correlations_above_0.9": res.correlations,
-              "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
-              "weak": list(res.table.name[res.table.identifiability == "weak"])}
+    res = identify(
+        runs,
+        params,
+        free=free,
+        fix=fix,
+        window_s=window_s,
+        progress=progress,
+        source=[str(d) for d in run_dirs],
+    )
+    report = {
+        "format": "odin-fit-report/1",
+        "runs": [str(d) for d in run_dirs],
+        "start_params": {"name": params.name, "sha256": params.sha256},
+        "refit_params_sha256": res.params.sha256,
+        "iterations": res.iterations,
+        "windows": res.windows,
+        "channel_noise": res.channel_sigma,
+        "parameters": json_table(res.table),
+        "correlations_above_0.9": res.correlations,
+        "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
+        "weak": list(res.table.name[res.table.identifiability == "weak"]),
+    }
     if holdout is not None:
         from odin_id.runs import read_experiment, read_truth
+
         exp = read_experiment(holdout)
         truth = read_truth(exp) if exp.truth_path is not None else None
         before = predict_windows(hr, params, holdout_horizon_s, HOLDOUT_OBSERVE_S, truth=truth)
         after = predict_windows(hr, res.params, holdout_horizon_s, HOLDOUT_OBSERVE_S, truth=truth)
 
         def pair(key):
-            return {"start": before[key], "refit": after[key],
-                    "refit_over_start": after[key] / before[key] if before[key] > 0 else float("nan")}
-        report["holdout"] = {"run": str(holdout), "horizon_s": float(holdout_horizon_s),
-                             "observe_s": HOLDOUT_OBSERVE_S, "scored_s": after["scored_s"],
-                             "position_rmse_m": pair("position_rmse_m"),
-                             "position_rmse_fused_m": pair("position_rmse_fused_m"),
-                             "depth_rmse_m": pair("depth_rmse_m"),
-                             "depth_rmse_fused_m": pair("depth_rmse_fused_m"),
-                             "windows": before["windows"],
-                             "diverged_windows": {"start": before["diverged_windows"],
-                                                  "refit": after["diverged_windows"]}}
+            return {
+                "start": before[key],
+                "refit": after[key],
+                "refit_over_start": after[key] / before[key] if before[key] > 0 else float("nan"),
+            }
+
+        report["holdout"] = {
+            "run": str(holdout),
+            "horizon_s": float(holdout_horizon_s),
+            "observe_s": HOLDOUT_OBSERVE_S,
+            "scored_s": after["scored_s"],
+            "position_rmse_m": pair("position_rmse_m"),
+            "position_rmse_fused_m": pair("position_rmse_fused_m"),
+            "depth_rmse_m": pair("depth_rmse_m"),
+            "depth_rmse_fused_m": pair("depth_rmse_fused_m"),
+            "windows": before["windows"],
+            "diverged_windows": {"start": before["diverged_windows"], "refit": after["diverged_windows"]},
+        }
         if truth is not None:
             report["holdout"]["position_rmse_vs_truth_m"] = pair("position_rmse_truth_m")
             report["holdout"]["depth_rmse_vs_truth_m"] = pair("depth_rmse_truth_m")
@@ -1238,9 +1438,20 @@ def fit_runs(run_dirs, params=None, holdout=None, free=None, fix=(), window_s=DE
 def json_table(table):
     rows = []
     for rec in table.to_dict("records"):
-        rows.append({k: (None if isinstance(v, float) and not np.isfinite(v) else
-                         (float(v) if isinstance(v, (np.floating, float)) else
-                          (bool(v) if isinstance(v, (np.bool_, bool)) else v))) for k, v in rec.items()})
+        rows.append(
+            {
+                k: (
+                    None
+                    if isinstance(v, float) and not np.isfinite(v)
+                    else (
+                        float(v)
+                        if isinstance(v, (np.floating, float))
+                        else (bool(v) if isinstance(v, (np.bool_, bool)) else v)
+                    )
+                )
+                for k, v in rec.items()
+            }
+        )
     return rows
 
 
@@ -1250,11 +1461,13 @@ def write_fit_outputs(res, report, out_dir):
     from pathlib import Path
 
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir
     from odin_id.params import save_params
+
     out = ensure_writable_dir(Path(out_dir))
     series = report.pop("_holdout_series", None)
     ho = report.get("holdout", {})
@@ -1265,7 +1478,7 @@ def write_fit_outputs(res, report, out_dir):
     if chans:
         fig, axs = plt.subplots(len(chans), 1, figsize=(10, 1.8 * len(chans)), sharex=True, squeeze=False)
         for ax, c in zip(axs[:, 0], chans):
-            for run, d in res.residuals.items():
+            for d in res.residuals.values():
                 if c in d:
                     t, e = d[c]
                     scale = 180 / np.pi if c.startswith(("imu", "video_heading")) else 100.0

@@ -13,6 +13,7 @@ Omega1, Omega2, Omega3 [rad/s] (body). Control u (6): phi_nu1, phi_nu2, phi_nu3 
 
 Equations: Chyba, Haberkorn, Smith, Choi, Ocean Engineering 35 (2008), restated in docs/model.md.
 """
+
 from __future__ import annotations
 
 import functools
@@ -25,9 +26,22 @@ from odin_id.params import MODEL_PARAM_NAMES
 from odin_id.thrusters import pl_basis
 
 __all__ = [
-    "STATE_NAMES", "STATE_UNITS", "CONTROL_NAMES", "CONTROL_UNITS", "PITCH_LIMIT_RAD",
-    "odin_dynamics", "rhs", "rhs_batch", "rhs_function", "rhs_volts_function", "jacobian_function",
-    "jacobians", "control_from_volts_expr", "check_state", "kinetic_energy", "wrap_angle",
+    "STATE_NAMES",
+    "STATE_UNITS",
+    "CONTROL_NAMES",
+    "CONTROL_UNITS",
+    "PITCH_LIMIT_RAD",
+    "odin_dynamics",
+    "rhs",
+    "rhs_batch",
+    "rhs_function",
+    "rhs_volts_function",
+    "jacobian_function",
+    "jacobians",
+    "control_from_volts_expr",
+    "check_state",
+    "kinetic_energy",
+    "wrap_angle",
 ]
 
 STATE_NAMES = ("b1", "b2", "b3", "phi", "theta", "psi", "nu1", "nu2", "nu3", "Omega1", "Omega2", "Omega3")
@@ -54,10 +68,10 @@ def odin_dynamics(x, u, p):
     mf = [p[6], p[7], p[8]]
     ib = [p[9], p[10], p[11]]
     jf = [p[12], p[13], p[14]]
-    d1 = [p[15], p[16], p[17]]    # linear drag D_nu_i1
-    d3 = [p[18], p[19], p[20]]    # cubic drag D_nu_i2
-    r1 = [p[21], p[22], p[23]]    # rotational linear D_Om_i1
-    r3 = [p[24], p[25], p[26]]    # rotational cubic D_Om_i2
+    d1 = [p[15], p[16], p[17]]  # linear drag D_nu_i1
+    d3 = [p[18], p[19], p[20]]  # cubic drag D_nu_i2
+    r1 = [p[21], p[22], p[23]]  # rotational linear D_Om_i1
+    r3 = [p[24], p[25], p[26]]  # rotational cubic D_Om_i2
 
     cf, sf = ca.cos(b_phi), ca.sin(b_phi)
     ct, st = ca.cos(b_th), ca.sin(b_th)
@@ -81,16 +95,31 @@ def odin_dynamics(x, u, p):
     nu1d = (-mi[2] * nu[2] * om[1] + mi[1] * nu[1] * om[2] + dnu[0] - G * st + u[0]) / mi[0]
     nu2d = (mi[2] * nu[2] * om[0] - mi[0] * nu[0] * om[2] + dnu[1] + G * ct * sf + u[1]) / mi[1]
     nu3d = (-mi[1] * nu[1] * om[0] + mi[0] * nu[0] * om[1] + dnu[2] + G * ct * cf + u[2]) / mi[2]
-    om1d = ((ji[1] - ji[2]) * om[1] * om[2] + (mf[1] - mf[2]) * nu[1] * nu[2] + dom[0]
-            + rgv * (-yb * ct * cf + zb * ct * sf) + u[3]) / ji[0]
-    om2d = ((ji[2] - ji[0]) * om[0] * om[2] + (mf[2] - mf[0]) * nu[0] * nu[2] + dom[1]
-            + rgv * (zb * st + xb * ct * cf) + u[4]) / ji[1]
-    om3d = ((ji[0] - ji[1]) * om[0] * om[1] + (mf[0] - mf[1]) * nu[0] * nu[1] + dom[2]
-            + rgv * (-xb * ct * sf - yb * st) + u[5]) / ji[2]
+    om1d = (
+        (ji[1] - ji[2]) * om[1] * om[2]
+        + (mf[1] - mf[2]) * nu[1] * nu[2]
+        + dom[0]
+        + rgv * (-yb * ct * cf + zb * ct * sf)
+        + u[3]
+    ) / ji[0]
+    om2d = (
+        (ji[2] - ji[0]) * om[0] * om[2]
+        + (mf[2] - mf[0]) * nu[0] * nu[2]
+        + dom[1]
+        + rgv * (zb * st + xb * ct * cf)
+        + u[4]
+    ) / ji[1]
+    om3d = (
+        (ji[0] - ji[1]) * om[0] * om[1]
+        + (mf[0] - mf[1]) * nu[0] * nu[1]
+        + dom[2]
+        + rgv * (-xb * ct * sf - yb * st)
+        + u[5]
+    ) / ji[2]
     return ca.vertcat(b1d, b2d, b3d, phid, thd, psid, nu1d, nu2d, nu3d, om1d, om2d, om3d)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _symbols():
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
@@ -98,20 +127,25 @@ def _symbols():
     return x, u, p
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rhs_function():
     """casadi.Function ``odin_rhs(x[12], u[6], p[27]) -> xdot[12]`` (SX, for optimisers and codegen)."""
     x, u, p = _symbols()
     return ca.Function("odin_rhs", [x, u, p], [odin_dynamics(x, u, p)], ["x", "u", "p"], ["xdot"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def jacobian_function():
     """casadi.Function ``odin_jac(x, u, p) -> (A = dxdot/dx, B = dxdot/du, P = dxdot/dp)``, exact."""
     x, u, p = _symbols()
     f = odin_dynamics(x, u, p)
-    return ca.Function("odin_jac", [x, u, p], [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(f, p)],
-                       ["x", "u", "p"], ["A", "B", "P"])
+    return ca.Function(
+        "odin_jac",
+        [x, u, p],
+        [ca.jacobian(f, x), ca.jacobian(f, u), ca.jacobian(f, p)],
+        ["x", "u", "p"],
+        ["A", "B", "P"],
+    )
 
 
 def control_from_volts_expr(volts, newtons, volt_breaks, tcm_h, tcm_v):
@@ -149,14 +183,19 @@ def rhs_volts_function(params):
     nw = ca.SX.sym("newtons", sum(sizes))
     parts, k = [], 0
     for n in sizes:
-        parts.append(nw[k:k + n])
+        parts.append(nw[k : k + n])
         k += n
     u = control_from_volts_expr(volts, parts, params.thruster_volts, params.tcm_h, params.tcm_v)
-    return ca.Function("odin_rhs_volts", [x, volts, p, nw], [odin_dynamics(x, u, p)],
-                       ["x", "volts", "p", "newtons"], ["xdot"])
+    return ca.Function(
+        "odin_rhs_volts",
+        [x, volts, p, nw],
+        [odin_dynamics(x, u, p)],
+        ["x", "volts", "p", "newtons"],
+        ["xdot"],
+    )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _numeric():
     return _sxpy.compile_scalar(rhs_function()), _sxpy.compile_vector(rhs_function())
 
@@ -169,8 +208,10 @@ def check_state(x):
     if not np.all(np.isfinite(x)):
         raise ValueError("state contains NaN or infinite values")
     if np.any(np.abs(x[..., 4]) > PITCH_LIMIT_RAD):
-        raise ValueError("pitch theta = +-pi/2 is a singular state of the Euler-angle kinematics "
-                         "(the model is not defined there); keep |theta| < pi/2")
+        raise ValueError(
+            "pitch theta = +-pi/2 is a singular state of the Euler-angle kinematics "
+            "(the model is not defined there); keep |theta| < pi/2"
+        )
 
 
 def rhs(x, u, params_or_vector):

@@ -11,6 +11,7 @@ The model's symbolic parameter vector (``MODEL_PARAM_NAMES``, 27 scalars) and th
 values (``p.thruster_newtons``, 8 x n breakpoints) are views of this object; the CasADi model,
 identification and the FMU all use these two orders.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -28,8 +29,15 @@ import tomli_w
 from odin_id.fileio import atomic_write_text
 
 __all__ = [
-    "ThrusterMap", "VehicleParams", "load_params", "save_params", "params_from_dict",
-    "default_params_path", "THRUSTER_NAMES", "MODEL_PARAM_NAMES", "MODEL_PARAM_UNITS",
+    "ThrusterMap",
+    "VehicleParams",
+    "load_params",
+    "save_params",
+    "params_from_dict",
+    "default_params_path",
+    "THRUSTER_NAMES",
+    "MODEL_PARAM_NAMES",
+    "MODEL_PARAM_UNITS",
 ]
 
 THRUSTER_NAMES = ("h1", "h2", "h3", "h4", "v1", "v2", "v3", "v4")
@@ -55,11 +63,19 @@ _SCHEMA = {
 _SIGN_TEXT = {"+": "> 0", "0+": ">= 0", "0-": "<= 0 (drag opposes motion)"}
 
 # Order of the model's symbolic parameter vector p (CasADi model, identification, FMU).
-_VECTOR_FIELDS = (("m_kg", "m", "kg"), ("g_mps2", "g", "m/s2"), ("rho_g_V_N", "rho_g_V", "N"),
-                  ("cb_m", "xB yB zB", "m"), ("added_mass_kg", "Mf", "kg"), ("inertia_kgm2", "Ib", "kg.m2"),
-                  ("added_inertia_kgm2", "Jf", "kg.m2"), ("drag_lin", "drag_lin", "N.s/m"),
-                  ("drag_cubic", "drag_cubic", "N.s3/m3"), ("rot_drag_lin", "rot_drag_lin", "N.m.s/rad"),
-                  ("rot_drag_cubic", "rot_drag_cubic", "N.m.s3/rad3"))
+_VECTOR_FIELDS = (
+    ("m_kg", "m", "kg"),
+    ("g_mps2", "g", "m/s2"),
+    ("rho_g_V_N", "rho_g_V", "N"),
+    ("cb_m", "xB yB zB", "m"),
+    ("added_mass_kg", "Mf", "kg"),
+    ("inertia_kgm2", "Ib", "kg.m2"),
+    ("added_inertia_kgm2", "Jf", "kg.m2"),
+    ("drag_lin", "drag_lin", "N.s/m"),
+    ("drag_cubic", "drag_cubic", "N.s3/m3"),
+    ("rot_drag_lin", "rot_drag_lin", "N.m.s/rad"),
+    ("rot_drag_cubic", "rot_drag_cubic", "N.m.s3/rad3"),
+)
 MODEL_PARAM_NAMES = []
 MODEL_PARAM_UNITS = []
 for _key, _short, _unit in _VECTOR_FIELDS:
@@ -89,6 +105,7 @@ class ThrusterMap:
     newtons : tuple of float
         Thrust at each breakpoint [N], non-decreasing; ``newtons[0] <= 0 <= newtons[-1]``.
     """
+
     name: str
     volts: tuple
     newtons: tuple
@@ -111,6 +128,7 @@ class VehicleParams:
     Vectors are tuples of floats in body-axis order (surge, sway, heave / roll, pitch, yaw).
     See ``docs/formats.md`` for the file schema and units.
     """
+
     m_kg: float
     g_mps2: float
     rho_g_V_N: float
@@ -155,7 +173,7 @@ class VehicleParams:
                 changes[key] = float(p[i])
                 i += 1
             else:
-                changes[key] = tuple(float(x) for x in p[i:i + 3])
+                changes[key] = tuple(float(x) for x in p[i : i + 3])
                 i += 3
         return self.replace(**changes)
 
@@ -171,8 +189,10 @@ class VehicleParams:
 
     def with_thruster_newtons(self, newtons):
         """A copy with thrust values replaced (list of 8 sequences, breakpoints unchanged)."""
-        maps = tuple(ThrusterMap(t.name, t.volts, tuple(float(x) for x in n))
-                     for t, n in zip(self.thrusters, newtons, strict=True))
+        maps = tuple(
+            ThrusterMap(t.name, t.volts, tuple(float(x) for x in n))
+            for t, n in zip(self.thrusters, newtons, strict=True)
+        )
         return self.replace(thrusters=maps)
 
     @property
@@ -195,7 +215,9 @@ class VehicleParams:
     def physical_dict(self):
         """Everything that affects the physics, as plain Python types (the sha256 input)."""
         d = {k: _plain(getattr(self, k)) for k in _SCHEMA}
-        d["thrusters"] = {t.name: {"volts": list(t.volts), "newtons": list(t.newtons)} for t in self.thrusters}
+        d["thrusters"] = {
+            t.name: {"volts": list(t.volts), "newtons": list(t.newtons)} for t in self.thrusters
+        }
         return d
 
     @property
@@ -243,15 +265,19 @@ def _validate(p, where):
             raise ValueError(f"{where}: key `{key}` has a non-finite value: {v!r}")
         bad = {"+": a <= 0, "0+": a < 0, "0-": a > 0}.get(sign)
         if bad is not None and np.any(bad):
-            raise ValueError(f"{where}: key `{key}` = {_plain(v) if shape else v} has a physically wrong sign: "
-                             f"expected {_SIGN_TEXT[sign]} [{unit}]")
+            raise ValueError(
+                f"{where}: key `{key}` = {_plain(v) if shape else v} has a physically wrong sign: "
+                f"expected {_SIGN_TEXT[sign]} [{unit}]"
+            )
     lo, hi = np.array(p.control_min), np.array(p.control_max)
     if np.any(lo >= hi):
         raise ValueError(f"{where}: `control_min` must be below `control_max` in every component")
     names = tuple(t.name for t in p.thrusters)
     if names != THRUSTER_NAMES:
-        raise ValueError(f"{where}: thrusters must be [thrusters.NAME] tables for {', '.join(THRUSTER_NAMES)}; "
-                         f"got {', '.join(names) or 'none'}")
+        raise ValueError(
+            f"{where}: thrusters must be [thrusters.NAME] tables for {', '.join(THRUSTER_NAMES)}; "
+            f"got {', '.join(names) or 'none'}"
+        )
     for t in p.thrusters:
         v, n = np.asarray(t.volts, float), np.asarray(t.newtons, float)
         key = f"thrusters.{t.name}"
@@ -262,11 +288,13 @@ def _validate(p, where):
         if np.any(np.diff(v) <= 0):
             raise ValueError(f"{where}: `{key}.volts` must be strictly increasing, got {list(t.volts)}")
         if np.any(np.diff(n) < 0):
-            raise ValueError(f"{where}: `{key}.newtons` must be non-decreasing (a monotonic map), "
-                             f"got {list(t.newtons)}")
+            raise ValueError(
+                f"{where}: `{key}.newtons` must be non-decreasing (a monotonic map), got {list(t.newtons)}"
+            )
         if not (n[0] < 0 < n[-1]):
-            raise ValueError(f"{where}: `{key}.newtons` must go from negative to positive thrust, "
-                             f"got {list(t.newtons)}")
+            raise ValueError(
+                f"{where}: `{key}.newtons` must go from negative to positive thrust, got {list(t.newtons)}"
+            )
 
 
 def params_from_dict(d, where="<dict>"):
@@ -275,8 +303,10 @@ def params_from_dict(d, where="<dict>"):
         raise ValueError(f"{where}: expected a table of parameters")
     missing = [k for k in _SCHEMA if k not in d]
     if missing:
-        raise ValueError(f"{where}: missing key `{missing[0]}` "
-                         f"(expected {_SCHEMA[missing[0]][0] or 'a number'} in [{_SCHEMA[missing[0]][1]}])")
+        raise ValueError(
+            f"{where}: missing key `{missing[0]}` "
+            f"(expected {_SCHEMA[missing[0]][0] or 'a number'} in [{_SCHEMA[missing[0]][1]}])"
+        )
     th = d.get("thrusters")
     if not isinstance(th, dict):
         raise ValueError(f"{where}: missing [thrusters.NAME] tables (expected {', '.join(THRUSTER_NAMES)})")
@@ -286,8 +316,9 @@ def params_from_dict(d, where="<dict>"):
         if not isinstance(t, dict) or "volts" not in t or "newtons" not in t:
             raise ValueError(f"{where}: missing `thrusters.{name}` table with `volts` and `newtons`")
         try:
-            maps.append(ThrusterMap(name, tuple(float(x) for x in t["volts"]),
-                                    tuple(float(x) for x in t["newtons"])))
+            maps.append(
+                ThrusterMap(name, tuple(float(x) for x in t["volts"]), tuple(float(x) for x in t["newtons"]))
+            )
         except (TypeError, ValueError):
             raise ValueError(f"{where}: `thrusters.{name}` breakpoints must be lists of numbers") from None
     kw = {}
@@ -300,8 +331,13 @@ def params_from_dict(d, where="<dict>"):
             want = "a number" if shape == () else f"an array of shape {shape}"
             raise ValueError(f"{where}: key `{k}` must be {want}, got shape {a.shape}")
         kw[k] = _canon(k, a)
-    fields = dict(kw, thrusters=tuple(maps), name=str(d.get("name", "unnamed")),
-                  description=str(d.get("description", "")), fit=d.get("fit"))
+    fields = dict(
+        kw,
+        thrusters=tuple(maps),
+        name=str(d.get("name", "unnamed")),
+        description=str(d.get("description", "")),
+        fit=d.get("fit"),
+    )
     _validate(types.SimpleNamespace(**fields), where)  # errors name the file, not the class
     return VehicleParams(**fields)
 

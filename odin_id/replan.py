@@ -9,6 +9,7 @@ What users do after `odin fit`: the same start and target, the same kind of plan
 and ramp of the original unless asked otherwise), but planned on the refit model. The report also tells
 how the ORIGINAL plan would end on the refit model (the miss that replanning removes).
 """
+
 from __future__ import annotations
 
 import json
@@ -19,7 +20,7 @@ import numpy as np
 
 from odin_id.fileio import atomic_write_text
 from odin_id.params import load_params
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 
 __all__ = ["ReplanResult", "replan_run"]
 
@@ -27,6 +28,7 @@ __all__ = ["ReplanResult", "replan_run"]
 @dataclass(frozen=True)
 class ReplanResult:
     """Outcome of :func:`replan_run` (``success``, ``status``, ``message`` and the numbers)."""
+
     success: bool
     status: str
     message: str
@@ -47,8 +49,17 @@ def _end_error(plan, params):
     return float(np.max(np.abs(res.x_final - np.asarray(plan.target))))
 
 
-def replan_run(run_dir, params_path=None, method=None, switches=None, ramp_s=None, starts=8, seed=0,
-               nodes=1000, progress=False):
+def replan_run(
+    run_dir,
+    params_path=None,
+    method=None,
+    switches=None,
+    ramp_s=None,
+    starts=8,
+    seed=0,
+    nodes=1000,
+    progress=False,
+):
     """Plan the run's start -> target again with refit parameters; write RUN/derived/replan/.
 
     Parameters
@@ -70,10 +81,10 @@ def replan_run(run_dir, params_path=None, method=None, switches=None, ramp_s=Non
     -------
     ReplanResult. On a failed solve nothing is written and ``success`` is False.
     """
+    from odin_id.planning.methods import METHODS, solve_plan
+    from odin_id.planning.plan import read_plan, write_plan
+    from odin_id.planning.schedule import plan_schedule, write_schedule
     from odin_id.runs import derived_dir, read_experiment
-    from planning.methods import METHODS, solve_plan
-    from planning.plan import read_plan, write_plan
-    from planning.schedule import plan_schedule, write_schedule
 
     run = read_experiment(run_dir)
     plan_file = run.plan_path or run.run_dir / "plan.json"
@@ -86,26 +97,70 @@ def replan_run(run_dir, params_path=None, method=None, switches=None, ramp_s=Non
             raise ValueError(f"{params_path} not found: run `odin fit` first, or give --params")
     params = load_params(params_path)
     method = method or (original.method if original.method in METHODS else "stpp")
-    switches = switches if switches is not None else (original.switches if original.switches is not None else 2)
+    switches = (
+        switches if switches is not None else (original.switches if original.switches is not None else 2)
+    )
     ramp_s = original.ramp_s if ramp_s is None else ramp_s
-    res = solve_plan(method, params, original.start, original.target, switches=switches, ramp_s=ramp_s,
-                     starts=starts, seed=seed, nodes=nodes, progress=progress)
+    res = solve_plan(
+        method,
+        params,
+        original.start,
+        original.target,
+        switches=switches,
+        ramp_s=ramp_s,
+        starts=starts,
+        seed=seed,
+        nodes=nodes,
+        progress=progress,
+    )
     original_err = _end_error(original, params)
     if not res.success:
-        return ReplanResult(False, str(res.status), f"replanning failed: {res.message}", original.final_time_s,
-                            float("nan"), original_err, float("nan"), method, switches, res.wall_s)
+        return ReplanResult(
+            False,
+            str(res.status),
+            f"replanning failed: {res.message}",
+            original.final_time_s,
+            float("nan"),
+            original_err,
+            float("nan"),
+            method,
+            switches,
+            res.wall_s,
+        )
     new_plan = res.plan.replace(params={"source": str(params_path), "sha256": params.sha256})
     schedule = plan_schedule(new_plan, params)
     out = derived_dir(run) / "replan"
     plan_path, sched_path, summary_path = out / "plan.json", out / "schedule.csv", out / "replan.json"
     new_err = _end_error(new_plan, params)
-    summary = {"original_plan": str(plan_file), "params": str(params_path), "params_sha256": params.sha256,
-               "method": method, "switches": switches, "ramp_s": ramp_s,
-               "original_time_s": original.final_time_s, "new_time_s": new_plan.final_time_s,
-               "original_end_error_on_refit_model": original_err, "new_end_error_on_refit_model": new_err,
-               "solver_wall_s": res.wall_s, "schedule_rows": len(schedule)}
+    summary = {
+        "original_plan": str(plan_file),
+        "params": str(params_path),
+        "params_sha256": params.sha256,
+        "method": method,
+        "switches": switches,
+        "ramp_s": ramp_s,
+        "original_time_s": original.final_time_s,
+        "new_time_s": new_plan.final_time_s,
+        "original_end_error_on_refit_model": original_err,
+        "new_end_error_on_refit_model": new_err,
+        "solver_wall_s": res.wall_s,
+        "schedule_rows": len(schedule),
+    }
     write_plan(new_plan, plan_path)
     write_schedule(schedule, sched_path)
     atomic_write_text(summary_path, json.dumps(summary, indent=2) + "\n")
-    return ReplanResult(True, str(res.status), "replanned", original.final_time_s, new_plan.final_time_s,
-                        original_err, new_err, method, switches, res.wall_s, plan_path, sched_path, summary_path)
+    return ReplanResult(
+        True,
+        str(res.status),
+        "replanned",
+        original.final_time_s,
+        new_plan.final_time_s,
+        original_err,
+        new_err,
+        method,
+        switches,
+        res.wall_s,
+        plan_path,
+        sched_path,
+        summary_path,
+    )

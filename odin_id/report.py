@@ -12,6 +12,7 @@ The standard call::
 RUN/derived/ (calibration residuals, tracking quality, fusion diagnostics, fitted parameters with
 intervals, plan vs measured, replan); a stage that has not run is listed as such.
 """
+
 from __future__ import annotations
 
 import base64
@@ -47,6 +48,7 @@ def _fmt(v):
 @dataclass
 class Section:
     """A titled part of the page: paragraphs, tables and embedded PNG figures, in order."""
+
     title: str
     parts: list = field(default_factory=list)
 
@@ -64,8 +66,10 @@ class Section:
             return
         columns = columns or list(rows[0].keys())
         head = "".join(f"<th>{html.escape(str(c))}</th>" for c in columns)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(c)))}</td>" for c in columns) + "</tr>"
-                       for r in rows)
+        body = "".join(
+            "<tr>" + "".join(f"<td>{html.escape(_fmt(r.get(c)))}</td>" for c in columns) + "</tr>"
+            for r in rows
+        )
         self.parts.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
 
     def image(self, path, caption=""):
@@ -75,12 +79,15 @@ class Section:
             raise ValueError(f"{path}: only PNG figures can be embedded")
         uri = "data:image/png;base64," + base64.b64encode(data).decode("ascii")
         cap = f"<figcaption>{html.escape(caption)}</figcaption>" if caption else ""
-        self.parts.append(f'<figure><img src="{uri}" alt="{html.escape(caption or Path(path).name)}">{cap}</figure>')
+        self.parts.append(
+            f'<figure><img src="{uri}" alt="{html.escape(caption or Path(path).name)}">{cap}</figure>'
+        )
 
 
 @dataclass
 class Report:
     """An HTML page made of sections."""
+
     title: str
     sections: list = field(default_factory=list)
 
@@ -90,9 +97,13 @@ class Report:
         return s
 
     def to_html(self):
-        body = "".join(f"<section><h2>{html.escape(s.title)}</h2>{''.join(s.parts)}</section>" for s in self.sections)
-        return (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>{html.escape(self.title)}"
-                f"</title><style>{_CSS}</style></head><body><h1>{html.escape(self.title)}</h1>{body}</body></html>\n")
+        body = "".join(
+            f"<section><h2>{html.escape(s.title)}</h2>{''.join(s.parts)}</section>" for s in self.sections
+        )
+        return (
+            f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(self.title)}'
+            f"</title><style>{_CSS}</style></head><body><h1>{html.escape(self.title)}</h1>{body}</body></html>\n"
+        )
 
     def write(self, path):
         atomic_write_text(path, self.to_html())
@@ -180,7 +191,9 @@ def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
         if isinstance(params, list) and params and isinstance(params[0], dict):
             sec.table(params)
         elif isinstance(params, dict):
-            sec.table([{"parameter": k, **(v if isinstance(v, dict) else {"value": v})} for k, v in params.items()])
+            sec.table(
+                [{"parameter": k, **(v if isinstance(v, dict) else {"value": v})} for k, v in params.items()]
+            )
         sec.table(_flat_rows({k: v for k, v in fit.items() if k != "parameters"}))
         for png in sorted(fit_dir.glob("*.png")):
             sec.image(png, png.stem.replace("_", " "))
@@ -197,9 +210,18 @@ def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
         if rows:
             sec.table(rows, ["source", "channel", "rmse", "max_abs", "end", "time_to_target_s", "unit"])
         if "prediction_rmse" in cmp:
-            sec.table([{"model": k, "position prediction RMSE [m]": v} for k, v in cmp["prediction_rmse"].items()])
-        _images(sec, d / "compare", {"channels.png": "measured (solid), prescribed (dashed), predicted (dotted)",
-                                     "controls.png": "six DOF controls", "path.png": "top-down path"})
+            sec.table(
+                [{"model": k, "position prediction RMSE [m]": v} for k, v in cmp["prediction_rmse"].items()]
+            )
+        _images(
+            sec,
+            d / "compare",
+            {
+                "channels.png": "measured (solid), prescribed (dashed), predicted (dotted)",
+                "controls.png": "six DOF controls",
+                "path.png": "top-down path",
+            },
+        )
 
     replan = _load_json(d / "replan" / "replan.json")
     sec = rep.section("Replan with the refit model")

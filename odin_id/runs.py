@@ -27,6 +27,7 @@ lines (gaps) are left as they are. :func:`read_log_csv` itself stays strict.
 pandas is imported by the functions that use it, not with this module: importing it takes about 0.3 s,
 and ``odin track`` reads experiment.toml and starts decoding the video before it reads a log.
 """
+
 from __future__ import annotations
 
 import csv
@@ -41,17 +42,48 @@ import tomli_w
 
 from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir
 
-__all__ = ["TRUTH_COLUMNS", "IMU_COLUMNS", "DEPTH_COLUMNS", "THRUSTER_COLUMNS", "read_log_csv",
-           "write_csv", "write_trajectory_csv", "trajectory_frame",
-           "Experiment", "CameraSetup", "PoolGeometry", "read_experiment", "write_experiment",
-           "read_imu", "read_depth", "read_thrusters", "read_truth", "read_truth_info", "derived_dir",
-           "EXPERIMENT_FILE", "DEFAULT_LOGS"]
+__all__ = [
+    "TRUTH_COLUMNS",
+    "IMU_COLUMNS",
+    "DEPTH_COLUMNS",
+    "THRUSTER_COLUMNS",
+    "read_log_csv",
+    "write_csv",
+    "write_trajectory_csv",
+    "trajectory_frame",
+    "Experiment",
+    "CameraSetup",
+    "PoolGeometry",
+    "read_experiment",
+    "write_experiment",
+    "read_imu",
+    "read_depth",
+    "read_thrusters",
+    "read_truth",
+    "read_truth_info",
+    "derived_dir",
+    "EXPERIMENT_FILE",
+    "DEFAULT_LOGS",
+]
 
 EXPERIMENT_FILE = "experiment.toml"
 DEFAULT_LOGS = {"imu": "imu.csv", "depth": "depth.csv", "thrusters": "thrusters.csv"}
 
-TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad",
-                 "u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
+TRUTH_COLUMNS = (
+    "t_s",
+    "x_m",
+    "y_m",
+    "z_m",
+    "roll_rad",
+    "pitch_rad",
+    "yaw_rad",
+    "u_mps",
+    "v_mps",
+    "w_mps",
+    "p_radps",
+    "q_radps",
+    "r_radps",
+)
 IMU_COLUMNS = ("t_s", "roll_rad", "pitch_rad", "yaw_rad")
 DEPTH_COLUMNS = ("t_s", "depth_m")
 THRUSTER_COLUMNS = ("t_s", "h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V")
@@ -133,15 +165,18 @@ def _check_log(path, cols, columns, strictly_increasing, allow_nan):
             raise ValueError(f"{path}: column `{c}` must be numeric")
         nan = np.isnan(a) if a.dtype.kind == "f" else np.zeros(a.shape, bool)
         if not allow_nan and nan.any():
-            raise ValueError(f"{path}: column `{c}` has a NaN or empty value at data row {int(np.argmax(nan)) + 1}")
+            raise ValueError(
+                f"{path}: column `{c}` has a NaN or empty value at data row {int(np.argmax(nan)) + 1}"
+            )
     if "t_s" in columns:
         t = np.asarray(cols["t_s"], float)
         dt = np.diff(t)
         bad = dt <= 0 if strictly_increasing else dt < 0
         if np.any(bad):
             k = int(np.argmax(bad))
-            raise ValueError(f"{path}: time `t_s` goes backwards or repeats at data row {k + 2} "
-                             f"({t[k + 1]} after {t[k]})")
+            raise ValueError(
+                f"{path}: time `t_s` goes backwards or repeats at data row {k + 2} ({t[k + 1]} after {t[k]})"
+            )
 
 
 def write_csv(table, path, float_format="%.9g"):
@@ -167,8 +202,10 @@ def _csv_text(columns, float_format):
         if a.ndim != 1:
             raise ValueError(f"write_csv: column {name!r} must be 1-D, got shape {a.shape}")
     if len({a.size for a in columns.values()}) > 1:
-        raise ValueError("write_csv: columns of different lengths: "
-                         + ", ".join(f"{name} {a.size}" for name, a in columns.items()))
+        raise ValueError(
+            "write_csv: columns of different lengths: "
+            + ", ".join(f"{name} {a.size}" for name, a in columns.items())
+        )
     head = io.StringIO()
     csv.writer(head, lineterminator="\n").writerow(list(columns))
     fields = []
@@ -198,6 +235,7 @@ def write_trajectory_csv(t, x, path):
 
 # -- experiment.toml ---------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class CameraSetup:
     """The [camera] section of experiment.toml.
@@ -215,6 +253,7 @@ class CameraSetup:
     distortion : ndarray, shape (5,), or None
         OpenCV k1, k2, p1, p2, k3.
     """
+
     position_m: np.ndarray
     points_pixel: np.ndarray
     points_pool: np.ndarray
@@ -225,6 +264,7 @@ class CameraSetup:
 @dataclass(frozen=True)
 class PoolGeometry:
     """The [pool] section: a rectangular pool [m] and the water's refractive index."""
+
     length_m: float
     width_m: float
     depth_m: float
@@ -258,6 +298,7 @@ class Experiment:
     extra : dict
         Unknown top-level sections, kept as read.
     """
+
     run_dir: Path
     name: str
     params_path: Path = None
@@ -382,7 +423,9 @@ def read_experiment(run_dir):
         with open(path, "rb") as f:
             d = tomllib.load(f)
     except FileNotFoundError:
-        raise ValueError(f"{path} not found: a run folder needs an {EXPERIMENT_FILE} (docs/formats.md)") from None
+        raise ValueError(
+            f"{path} not found: a run folder needs an {EXPERIMENT_FILE} (docs/formats.md)"
+        ) from None
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{path} is not valid TOML: {exc}") from None
     w = _Where(path)
@@ -406,9 +449,10 @@ def read_experiment(run_dir):
     camera = _camera(cam, w) if cam is not None else None
 
     pool_sec = _section(d, "pool", w)
-    pool = PoolGeometry(*(_number(pool_sec, k, w, "pool", positive=True) for k in ("length_m", "width_m", "depth_m")),
-                        _number(pool_sec, "refractive_index", w, "pool", required=False, default=1.333,
-                                positive=True))
+    pool = PoolGeometry(
+        *(_number(pool_sec, k, w, "pool", positive=True) for k in ("length_m", "width_m", "depth_m")),
+        _number(pool_sec, "refractive_index", w, "pool", required=False, default=1.333, positive=True),
+    )
     if pool.refractive_index < 1.0:
         raise w.err("pool.refractive_index", f"must be >= 1, got {pool.refractive_index}")
 
@@ -418,12 +462,38 @@ def read_experiment(run_dir):
         log_paths[k] = _file(run_dir, logs.get(k, default), w, f"logs.{k}", must_exist=False)
     truth = run_dir / "truth.csv"
     known = {"run", "video", "camera", "pool", "logs"}
-    return Experiment(run_dir, name, params_path, plan_path, plan_start, video_path, fps, start, camera, pool, log_paths,
-                      truth if truth.is_file() else None, {k: v for k, v in d.items() if k not in known})
+    return Experiment(
+        run_dir,
+        name,
+        params_path,
+        plan_path,
+        plan_start,
+        video_path,
+        fps,
+        start,
+        camera,
+        pool,
+        log_paths,
+        truth if truth.is_file() else None,
+        {k: v for k, v in d.items() if k not in known},
+    )
 
 
-def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=None, start_s=None,
-                     params=None, plan=None, plan_start_s=None, logs=None, extra=None):
+def write_experiment(
+    run_dir,
+    *,
+    name,
+    pool,
+    camera=None,
+    video_file=None,
+    fps=None,
+    start_s=None,
+    params=None,
+    plan=None,
+    plan_start_s=None,
+    logs=None,
+    extra=None,
+):
     """Write RUN/experiment.toml atomically (the generator's writer; inverse of :func:`read_experiment`).
 
     Parameters
@@ -443,6 +513,7 @@ def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=N
     extra : dict, optional
         Further top-level tables (e.g. {"synth": {...}}).
     """
+
     def fl(a):
         return np.asarray(a, dtype=float).tolist()
 
@@ -460,21 +531,29 @@ def write_experiment(run_dir, *, name, pool, camera=None, video_file=None, fps=N
         if start_s is not None:
             d["video"]["start_s"] = float(start_s)
     if camera is not None:
-        c = {"position_m": fl(camera.position_m),
-             "points": [{"pixel": fl(p), "pool": fl(q)} for p, q in zip(camera.points_pixel, camera.points_pool)]}
+        c = {
+            "position_m": fl(camera.position_m),
+            "points": [
+                {"pixel": fl(p), "pool": fl(q)} for p, q in zip(camera.points_pixel, camera.points_pool)
+            ],
+        }
         if camera.matrix is not None:
             c["matrix"] = fl(camera.matrix)
         if camera.distortion is not None:
             c["distortion"] = fl(camera.distortion)
         d["camera"] = c
-    d["pool"] = {"length_m": float(pool.length_m), "width_m": float(pool.width_m), "depth_m": float(pool.depth_m),
-                 "refractive_index": float(pool.refractive_index)}
+    d["pool"] = {
+        "length_m": float(pool.length_m),
+        "width_m": float(pool.width_m),
+        "depth_m": float(pool.depth_m),
+        "refractive_index": float(pool.refractive_index),
+    }
     d["logs"] = dict(DEFAULT_LOGS, **(logs or {}))
     for k, v in (extra or {}).items():
         d[k] = v
     path = Path(run_dir) / EXPERIMENT_FILE
     text = _toml_document(d)
-    if tomllib.loads(text) != d:          # the compact writer must say exactly what tomli_w would
+    if tomllib.loads(text) != d:  # the compact writer must say exactly what tomli_w would
         text = tomli_w.dumps(d)
     atomic_write_text(path, text)
     return path
@@ -515,6 +594,7 @@ def _toml_document(d):
 
 # -- logs ----------------------------------------------------------------------------------------------
 
+
 def _experiment(run):
     return run if isinstance(run, Experiment) else read_experiment(run)
 
@@ -523,8 +603,10 @@ def _read_run_log(run, key, columns, as_frame=True):
     exp = _experiment(run)
     path = exp.log_paths[key]
     if not path.is_file():
-        raise ValueError(f"{exp.experiment_path}: key `logs.{key}` names {path.name!r}, which does not exist "
-                         f"in {exp.run_dir}")
+        raise ValueError(
+            f"{exp.experiment_path}: key `logs.{key}` names {path.name!r}, which does not exist "
+            f"in {exp.run_dir}"
+        )
     log = read_log_csv(path, columns, strictly_increasing=False, as_frame=as_frame)
     cols = {c: log[c].to_numpy() for c in log.columns} if as_frame else log
     # only exact repeats of the previous line count as duplicated log lines
@@ -544,8 +626,10 @@ def _read_run_log(run, key, columns, as_frame=True):
     rep = np.diff(t) <= 0
     if np.any(rep):
         k = int(np.argmax(rep))
-        raise ValueError(f"{path}: time `t_s` repeats at {t[k + 1]} s with different values (data rows "
-                         f"{k + 1} and {k + 2} after dropping exact duplicates)")
+        raise ValueError(
+            f"{path}: time `t_s` repeats at {t[k + 1]} s with different values (data rows "
+            f"{k + 1} and {k + 2} after dropping exact duplicates)"
+        )
     if as_frame:
         log.attrs["dropped_duplicates"] = n
         log.attrs["path"] = str(path)
@@ -558,6 +642,7 @@ def _isna(a):
         return np.isnan(a)
     if a.dtype.kind == "O":
         import pandas as pd
+
         return np.asarray(pd.isna(a), bool)
     return np.zeros(a.shape, bool)
 
@@ -601,8 +686,9 @@ def read_truth_info(run):
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ValueError(f"run {str(exp.run_dir)!r} has no truth.json (only synthetic runs have ground truth)") \
-            from None
+        raise ValueError(
+            f"run {str(exp.run_dir)!r} has no truth.json (only synthetic runs have ground truth)"
+        ) from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{path} is not valid JSON: {exc}") from None
 

@@ -3,8 +3,9 @@
 Shared by the NLP transcription (``planning.nlp``, Heun as in the paper or RK4 per interval), the
 tracker's clock estimate (``video.clock``: RK4 chains through the logged commands) and the output-error
 fit (``odin_id.identify``: one RK4 step per logged command). The adaptive
-integrators (DOP853, cvodes) are in ``odin_id.simulate``.
+integrators (DOP853, cvodes) are in ``odin_id.simulation``.
 """
+
 from __future__ import annotations
 
 __all__ = ["SCHEMES", "heun_step", "rk4_step"]

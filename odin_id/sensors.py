@@ -25,6 +25,7 @@ dropped log lines             each line with probability 0.3 %
 duplicated log lines          each line with probability 0.2 % (written twice, identical)
 ============================  ==========================================================
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -43,6 +44,7 @@ _DEG = np.pi / 180.0
 @dataclass(frozen=True)
 class SensorSpec:
     """Sensor imperfections (angles [deg], lengths [m], times [s], probabilities [1])."""
+
     period_s: float = 0.03
     imu_tilt_noise_deg: float = 0.1
     imu_tilt_bias_deg: float = 0.2
@@ -117,10 +119,19 @@ def imu_log(t, x, spec=SensorSpec(), rng=None):
     pitch = att[:, 1] + tilt_bias[1] + rng.normal(0.0, spec.imu_tilt_noise_deg * _DEG, n)
     yaw_follow = rate_limited_angle(tl, att[:, 2], spec.imu_yaw_rate_limit_deg_s * _DEG)
     drift_rate = rng.uniform(-1.0, 1.0) * spec.imu_yaw_drift_deg_per_min * _DEG / 60.0
-    walk = np.concatenate([[0.0], np.cumsum(rng.normal(0.0, spec.imu_yaw_random_walk_deg_per_rts * _DEG
-                                                       * np.sqrt(np.diff(tl))))])
-    yaw = (yaw_follow + rng.normal(0.0, spec.imu_yaw_bias_deg * _DEG) + drift_rate * (tl - tl[0]) + walk
-           + rng.normal(0.0, spec.imu_yaw_noise_deg * _DEG, n))
+    walk = np.concatenate(
+        [
+            [0.0],
+            np.cumsum(rng.normal(0.0, spec.imu_yaw_random_walk_deg_per_rts * _DEG * np.sqrt(np.diff(tl)))),
+        ]
+    )
+    yaw = (
+        yaw_follow
+        + rng.normal(0.0, spec.imu_yaw_bias_deg * _DEG)
+        + drift_rate * (tl - tl[0])
+        + walk
+        + rng.normal(0.0, spec.imu_yaw_noise_deg * _DEG, n)
+    )
     return pd.DataFrame(dict(zip(IMU_COLUMNS, (tl, roll, pitch, wrap_angle(yaw)))))
 
 

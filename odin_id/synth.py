@@ -11,13 +11,14 @@ What a run contains and every effect's default size: docs/synth.md. Clock conven
 ``video_start_s + k / fps``. experiment.toml omits ``video.start_s`` unless ``known_clock=True``; the true
 value is in truth.json.
 
-Truth vehicle: the foundation model (odin_id.model, through odin_id.simulate) with the "true"
+Truth vehicle: the foundation model (odin_id.model, through odin_id.simulation) with the "true"
 parameters (Table 2 perturbed by :func:`perturb_params`, or a given file). The commanded voltages are
 held for each 30 ms control period (33 Hz) and pass through the TRUE thruster maps. The unmodelled
 tether drag is an extra body-frame force added to the control of each period, evaluated from the
 state at the start of the period (zero-order hold at 33 Hz): ``F_pool = -c (vx, vy, 0)``, rotated into
 the body frame; it adds no torque.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,27 +33,49 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from odin_id import fileio
 from odin_id.controls import sampled_control
 from odin_id.excitation import (
-    IdentificationExcitation, PlanCommander, body_to_pool, holding_control, volts_for_control,
+    IdentificationExcitation,
+    PlanCommander,
+    body_to_pool,
+    holding_control,
+    volts_for_control,
 )
-from odin_id import fileio
 from odin_id.fileio import atomic_path, ensure_writable_dir
 from odin_id.params import load_params, save_params
 from odin_id.runs import (
-    THRUSTER_COLUMNS, CameraSetup, PoolGeometry, write_csv, write_experiment, write_trajectory_csv,
+    THRUSTER_COLUMNS,
+    CameraSetup,
+    PoolGeometry,
+    write_csv,
+    write_experiment,
+    write_trajectory_csv,
 )
 from odin_id.sensors import SensorSpec, depth_log, imu_log, log_glitches
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 from odin_id.thrusters import control_from_volts
 
-__all__ = ["TruthPerturbation", "perturb_params", "TetherDrag", "TruthRun", "simulate_truth", "SynthConfig",
-           "SynthResult", "generate_run", "example_run", "EXAMPLES", "plan_start_pose", "VEHICLE_RADIUS_M"]
+__all__ = [
+    "TruthPerturbation",
+    "perturb_params",
+    "TetherDrag",
+    "TruthRun",
+    "simulate_truth",
+    "SynthConfig",
+    "SynthResult",
+    "generate_run",
+    "example_run",
+    "EXAMPLES",
+    "plan_start_pose",
+    "VEHICLE_RADIUS_M",
+]
 
 VEHICLE_RADIUS_M = 0.325
 
 
 # -- the truth vehicle -----------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class TruthPerturbation:
@@ -67,6 +90,7 @@ class TruthPerturbation:
     thruster_rel : float, default 0.10
         Each non-zero thrust value of each PL map scaled by U(1 - d, 1 + d), kept monotonic.
     """
+
     drag_rel: float = 0.15
     cb_abs_m: tuple = (0.0006, 0.0006, 0.0015)
     thruster_rel: float = 0.10
@@ -77,6 +101,7 @@ class TruthPerturbation:
 
 def perturb_params(params, rng, spec=TruthPerturbation()):
     """A "true" vehicle: `params` with drag, CB and thruster maps perturbed (see TruthPerturbation)."""
+
     def scale(v):
         return tuple(float(a * rng.uniform(1 - spec.drag_rel, 1 + spec.drag_rel)) for a in v)
 
@@ -88,9 +113,13 @@ def perturb_params(params, rng, spec=TruthPerturbation()):
         # keep the map non-decreasing through zero: negative side increasing, positive side increasing
         n = np.maximum.accumulate(n)
         newtons.append(n)
-    p = params.replace(drag_lin=scale(params.drag_lin), drag_cubic=scale(params.drag_cubic),
-                       rot_drag_lin=scale(params.rot_drag_lin), rot_drag_cubic=scale(params.rot_drag_cubic),
-                       cb_m=cb)
+    p = params.replace(
+        drag_lin=scale(params.drag_lin),
+        drag_cubic=scale(params.drag_cubic),
+        rot_drag_lin=scale(params.rot_drag_lin),
+        rot_drag_cubic=scale(params.rot_drag_cubic),
+        cb_m=cb,
+    )
     p = p.with_thruster_newtons(newtons)
     return p.replace(name="synthetic-truth", description=f"{params.name} perturbed by {spec.to_dict()}")
 
@@ -98,6 +127,7 @@ def perturb_params(params, rng, spec=TruthPerturbation()):
 @dataclass(frozen=True)
 class TetherDrag:
     """Unmodelled tether drag: horizontal force -c (vx, vy) in the pool frame [N], c in [N s/m]."""
+
     coefficient_N_s_per_m: float = 1.5
 
     def body_force(self, x):
@@ -111,14 +141,16 @@ class TetherDrag:
 @dataclass(frozen=True)
 class TruthRun:
     """Truth of a run: states at 100 Hz and the commanded voltages at 33 Hz (both vehicle clock)."""
+
     t: np.ndarray
     x: np.ndarray
     command_t: np.ndarray
     volts: np.ndarray
 
 
-def simulate_truth(commander, truth_params, x0, seconds, tether=TetherDrag(), period_s=0.03, rate_hz=100,
-                   progress=None):
+def simulate_truth(
+    commander, truth_params, x0, seconds, tether=TetherDrag(), period_s=0.03, rate_hz=100, progress=None
+):
     """Closed-loop truth: every `period_s` the commander sees the true state and commands voltages.
 
     Parameters
@@ -160,19 +192,30 @@ def simulate_truth(commander, truth_params, x0, seconds, tether=TetherDrag(), pe
         volts[k] = v
         u = control_from_volts(v, truth_params)
         u[:3] += tether.body_force(x)
-        res = simulate(sampled_control([t0, t1], [u, u]), truth_params, x0=x, t_eval=t_out[i0:i1 + 1],
-                       rtol=1e-9, atol=1e-11)
-        xs[i0:i1 + 1] = res.x
+        res = simulate(
+            sampled_control([t0, t1], [u, u]),
+            truth_params,
+            x0=x,
+            t_eval=t_out[i0 : i1 + 1],
+            rtol=1e-9,
+            atol=1e-11,
+        )
+        xs[i0 : i1 + 1] = res.x
         x = res.x[-1].copy()
         if progress is not None:
             progress(k + 1)
-    return TruthRun(t_out, xs, t_out[:n_per * per:per].copy(), volts)
+    return TruthRun(t_out, xs, t_out[: n_per * per : per].copy(), volts)
 
 
 # -- a whole run -------------------------------------------------------------------------------------
 
-DEFAULT_CAMERA = {"position_m": (12.5, 8.0, 10.0), "tilt_deg": (3.0, 0.5), "yaw_deg": 0.5,
-                  "focal_rel": 0.30, "distortion": (-0.10, 0.02, 0.0005, -0.0003, 0.0)}
+DEFAULT_CAMERA = {
+    "position_m": (12.5, 8.0, 10.0),
+    "tilt_deg": (3.0, 0.5),
+    "yaw_deg": 0.5,
+    "focal_rel": 0.30,
+    "distortion": (-0.10, 0.02, 0.0005, -0.0003, 0.0),
+}
 
 
 @dataclass(frozen=True)
@@ -207,6 +250,7 @@ class SynthConfig:
         Start pose in the pool [m, rad]; default: a plan's path centred in the pool at 0.6 m depth,
         or the pool centre at 2 m depth for the excitation.
     """
+
     plan_path: str = None
     excite: bool = False
     truth_params_path: str = None
@@ -223,7 +267,7 @@ class SynthConfig:
     name: str = None
     perturbation: TruthPerturbation = field(default_factory=TruthPerturbation)
     sensors: SensorSpec = field(default_factory=SensorSpec)
-    effects: object = None            # video.render.RenderEffects; default RenderEffects()
+    effects: object = None  # video.render.RenderEffects; default RenderEffects()
     pool: tuple = (25.0, 16.0, 5.0)
     camera: dict = field(default_factory=lambda: dict(DEFAULT_CAMERA))
     pre_roll_s: float = 2.0
@@ -234,6 +278,7 @@ class SynthConfig:
 @dataclass(frozen=True)
 class SynthResult:
     """What :func:`generate_run` made."""
+
     run_dir: Path
     seconds: float
     n_frames: int
@@ -245,9 +290,12 @@ class SynthResult:
 
 
 def _validate(cfg):
-    from video.render import CODECS
+    from odin_id.video.render import CODECS
+
     if (cfg.plan_path is None) == (not cfg.excite):
-        raise ValueError("give exactly one of a plan (--plan P.json) or the identification excitation (--excite)")
+        raise ValueError(
+            "give exactly one of a plan (--plan P.json) or the identification excitation (--excite)"
+        )
     if cfg.codec not in CODECS:
         raise ValueError(f"unknown codec {cfg.codec!r}; choose one of {', '.join(CODECS)}")
     w, h = (int(v) for v in cfg.size)
@@ -293,14 +341,21 @@ def _inside_pool(xyz, pool, radius=VEHICLE_RADIUS_M):
         bad = (xyz[:, j] < lim_lo[j]) | (xyz[:, j] > lim_hi[j])
         if bad.any():
             k = int(np.argmax(bad))
-            return False, k, (f"{names[j]} = {xyz[k, j]:.3f} m, outside [{lim_lo[j]:.3f}, {lim_hi[j]:.3f}] m "
-                              f"(pool {L} x {W} x {D} m, vehicle radius {radius} m)")
+            return (
+                False,
+                k,
+                (
+                    f"{names[j]} = {xyz[k, j]:.3f} m, outside [{lim_lo[j]:.3f}, {lim_hi[j]:.3f}] m "
+                    f"(pool {L} x {W} x {D} m, vehicle radius {radius} m)"
+                ),
+            )
     return True, -1, ""
 
 
 def _plan_to_pool(xyz, plan, pose):
     """Plan-frame positions (n, 3) -> pool frame: the plan's start pose is placed at `pose` (x, y, z, yaw)."""
     from scipy.spatial.transform import Rotation
+
     Rz = Rotation.from_euler("z", pose[3] - plan.start[5]).as_matrix()
     return pose[:3] + (np.asarray(xyz, float) - np.asarray(plan.start[:3], float)) @ Rz.T
 
@@ -337,8 +392,8 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
     """
     import time
 
-    from planning.plan import read_plan
-    from video.render import CODECS, RenderEffects
+    from odin_id.planning.plan import read_plan
+    from odin_id.video.render import CODECS, RenderEffects
 
     walls = {}
     t_all = time.perf_counter()
@@ -372,16 +427,24 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         x0 = _plan_initial_state(plan, pose)
         ok, _, msg = _inside_pool(_plan_to_pool(nominal_path[:, :3], plan, pose), pool)
         if not ok:
-            raise ValueError(f"the plan {cfg.plan_path!r} leaves the pool from start pose "
-                             f"{np.round(pose, 3).tolist()}: the prescribed path reaches {msg}")
-        from planning.schedule import VOLT_COLUMNS, plan_schedule
+            raise ValueError(
+                f"the plan {cfg.plan_path!r} leaves the pool from start pose "
+                f"{np.round(pose, 3).tolist()}: the prescribed path reaches {msg}"
+            )
+        from odin_id.planning.schedule import VOLT_COLUMNS, plan_schedule
+
         schedule = plan_schedule(plan, nominal, period_s=period)
         hold = volts_for_control(holding_control(nominal), nominal)
-        commander = PlanCommander(schedule[list(VOLT_COLUMNS)].to_numpy(), t0=pre, period_s=period, hold_volts=hold)
+        commander = PlanCommander(
+            schedule[list(VOLT_COLUMNS)].to_numpy(), t0=pre, period_s=period, hold_volts=hold
+        )
         seconds = cfg.seconds if cfg.seconds is not None else pre + sig.t_end + cfg.post_roll_s
     else:
-        pose = (np.asarray(cfg.start_pose, dtype=float) if cfg.start_pose is not None
-                else np.array([pool[0] / 2, pool[1] / 2, 2.0, 0.0]))
+        pose = (
+            np.asarray(cfg.start_pose, dtype=float)
+            if cfg.start_pose is not None
+            else np.array([pool[0] / 2, pool[1] / 2, 2.0, 0.0])
+        )
         x0 = np.zeros(12)
         x0[:3], x0[5] = pose[:3], pose[3]
         commander = IdentificationExcitation(nominal, pool=pool, seed=seed, start_rest_s=pre)
@@ -393,16 +456,26 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.resolve().parent))
     try:
         from tqdm import tqdm
+
         t0 = time.perf_counter()
         n_per = int(np.floor(seconds / period + 1e-9))
         with tqdm(total=n_per, desc="truth", unit="step", disable=not cfg.progress, leave=False) as bar:
-            truth = simulate_truth(commander, truth_params, x0, seconds, TetherDrag(cfg.tether_N_s_per_m), period,
-                                   progress=lambda k: bar.update(1) if k % 1 == 0 else None)
+            truth = simulate_truth(
+                commander,
+                truth_params,
+                x0,
+                seconds,
+                TetherDrag(cfg.tether_N_s_per_m),
+                period,
+                progress=lambda k: bar.update(1) if k % 1 == 0 else None,
+            )
         walls["truth_s"] = time.perf_counter() - t0
         ok, k, msg = _inside_pool(truth.x[:, :3], pool)
         if not ok:
             what = f"the plan {cfg.plan_path!r}" if plan is not None else "the excitation"
-            raise ValueError(f"{what} drives the true vehicle out of the pool at t = {truth.t[k]:.2f} s: {msg}")
+            raise ValueError(
+                f"{what} drives the true vehicle out of the pool at t = {truth.t[k]:.2f} s: {msg}"
+            )
 
         # logs
         sens = cfg.sensors
@@ -431,12 +504,19 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         effects = cfg.effects if cfg.effects is not None else RenderEffects()
         video_file = None
         if cfg.video:
-            from video.calibration import overhead_camera
-            from video.render import PoolScene, Renderer, measure_markers, pose_at, write_video
+            from odin_id.video.calibration import overhead_camera
+            from odin_id.video.render import PoolScene, Renderer, measure_markers, pose_at, write_video
+
             c = cfg.camera
             w, h = (int(v) for v in cfg.size)
-            cam = overhead_camera(c["position_m"], size=(w, h), focal_px=c["focal_rel"] * w, tilt_deg=c["tilt_deg"],
-                                  yaw_deg=c["yaw_deg"], distortion=c["distortion"])
+            cam = overhead_camera(
+                c["position_m"],
+                size=(w, h),
+                focal_px=c["focal_rel"] * w,
+                tilt_deg=c["tilt_deg"],
+                yaw_deg=c["yaw_deg"],
+                distortion=c["distortion"],
+            )
             exposure = effects.exposure_s
             n_frames = int(np.floor((truth.t[-1] - exposure / 2 - video_start) * cfg.fps + 1e-9)) + 1
             tf = video_start + np.arange(n_frames) / cfg.fps
@@ -444,26 +524,44 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
             blur = None
             if exposure > 0:
                 offs = np.array([-0.5, 0.0, 0.5]) * exposure
-                blur = pose_at(np.clip(tf[:, None] + offs[None, :], truth.t[0], truth.t[-1]), truth.t, truth.x)
+                blur = pose_at(
+                    np.clip(tf[:, None] + offs[None, :], truth.t[0], truth.t[-1]), truth.t, truth.x
+                )
             t0 = time.perf_counter()
             scene = PoolScene(*pool)
             renderer = Renderer(cam, scene, effects, seed=seed, duration_s=n_frames / cfg.fps)
             video_file = "video" + CODECS[cfg.codec][1]
-            centres, occluded = write_video(tmp / video_file, renderer, poses, cfg.fps, cfg.codec, blur, cfg.progress)
+            centres, occluded = write_video(
+                tmp / video_file, renderer, poses, cfg.fps, cfg.codec, blur, cfg.progress
+            )
             walls["video_s"] = time.perf_counter() - t0
             px, pool_xy = measure_markers(renderer, rng(9))
-            camera_setup = CameraSetup(np.asarray(c["position_m"], float), np.round(px, 2), pool_xy,
-                                       cam.matrix, cam.distortion)
-            pd.DataFrame({"frame": np.arange(n_frames), "t_s": np.round(tf, 6), "u_px": centres[:, 0],
-                          "v_px": centres[:, 1], "occluded": occluded.astype(int)}).to_csv(tmp / "truth_pixels.csv", index=False, float_format="%.6f")
+            camera_setup = CameraSetup(
+                np.asarray(c["position_m"], float), np.round(px, 2), pool_xy, cam.matrix, cam.distortion
+            )
+            pd.DataFrame(
+                {
+                    "frame": np.arange(n_frames),
+                    "t_s": np.round(tf, 6),
+                    "u_px": centres[:, 0],
+                    "v_px": centres[:, 1],
+                    "occluded": occluded.astype(int),
+                }
+            ).to_csv(tmp / "truth_pixels.csv", index=False, float_format="%.6f")
 
         name = cfg.name or out.name
-        write_experiment(tmp, name=name, pool=PoolGeometry(*pool, 1.333), camera=camera_setup, video_file=video_file,
-                         fps=cfg.fps if video_file else None,
-                         start_s=video_start if (video_file and cfg.known_clock) else None,
-                         plan="plan.json" if plan is not None else None,
-                         plan_start_s=float(pre) if plan is not None else None,
-                         extra={"synth": {"truth": "truth.json", "seed": seed}})
+        write_experiment(
+            tmp,
+            name=name,
+            pool=PoolGeometry(*pool, 1.333),
+            camera=camera_setup,
+            video_file=video_file,
+            fps=cfg.fps if video_file else None,
+            start_s=video_start if (video_file and cfg.known_clock) else None,
+            plan="plan.json" if plan is not None else None,
+            plan_start_s=float(pre) if plan is not None else None,
+            extra={"synth": {"truth": "truth.json", "seed": seed}},
+        )
         info = {
             "format": "odin-synth-truth/1",
             "seed": seed,
@@ -477,23 +575,39 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
             "video_frames": n_frames,
             "fps": cfg.fps if video_file else None,
             "truth_params": "truth_params.toml",
-            "truth_params_source": str(cfg.truth_params_path) if cfg.truth_params_path else "table2 perturbed",
+            "truth_params_source": str(cfg.truth_params_path)
+            if cfg.truth_params_path
+            else "table2 perturbed",
             "perturbation": cfg.perturbation.to_dict() if not cfg.truth_params_path else None,
             "tether_N_s_per_m": cfg.tether_N_s_per_m,
             "sensors": sens.to_dict(),
             "log_glitches": glitches,
             "effects": effects.to_dict() if video_file else None,
-            "camera": None if cam is None else {
-                "position_m": cam.position_m.tolist(), "matrix": cam.matrix.tolist(),
-                "distortion": cam.distortion.tolist(), "rotation_pool_to_camera": cam.rotation.tolist(),
-                "size": list(cam.size), "marker_click_error_px": 0.7},
+            "camera": None
+            if cam is None
+            else {
+                "position_m": cam.position_m.tolist(),
+                "matrix": cam.matrix.tolist(),
+                "distortion": cam.distortion.tolist(),
+                "rotation_pool_to_camera": cam.rotation.tolist(),
+                "size": list(cam.size),
+                "marker_click_error_px": 0.7,
+            },
             "excitation_phases": getattr(commander, "phases", None),
             "clock": "every t_s is vehicle time; video frame k is at vehicle time video_start_s + k / fps",
         }
         (tmp / "truth.json").write_text(json.dumps(info, indent=2, default=_json_default), encoding="utf-8")
         if cfg.preview:
-            write_preview(tmp / "preview.png", truth, pool, plan=plan, pose=pose, nominal=nominal,
-                          camera=cam, markers=None if camera_setup is None else camera_setup.points_pool)
+            write_preview(
+                tmp / "preview.png",
+                truth,
+                pool,
+                plan=plan,
+                pose=pose,
+                nominal=nominal,
+                camera=cam,
+                markers=None if camera_setup is None else camera_setup.points_pool,
+            )
         # into place
         if out.exists():
             shutil.rmtree(out) if any(out.iterdir()) else out.rmdir()
@@ -516,6 +630,7 @@ def _json_default(o):
 def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=None, markers=None):
     """Top-down check image: the pool outline, lane lines, markers, the true path (and the prescribed one)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -529,7 +644,9 @@ def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=
     if camera is not None:
         ax.plot(camera.position_m[0], camera.position_m[1], "m^", ms=8, label="camera (below it)")
     x = truth.x
-    sc = ax.scatter(x[::10, 0], x[::10, 1], c=x[::10, 2], s=3, cmap="viridis", label="true path (colour: depth)")
+    sc = ax.scatter(
+        x[::10, 0], x[::10, 1], c=x[::10, 2], s=3, cmap="viridis", label="true path (colour: depth)"
+    )
     fig.colorbar(sc, ax=ax, label="depth [m]", shrink=0.8)
     if plan is not None and nominal is not None:
         res = simulate(plan.control_signal(), nominal, x0=_plan_initial_state(plan, pose))
@@ -560,6 +677,7 @@ def _data_dir():
 
 def _recipe(name):
     import tomllib
+
     if name not in EXAMPLES:
         raise ValueError(f"unknown example {name!r}; choose one of {', '.join(EXAMPLES)}")
     path = _data_dir() / name / "recipe.toml"
@@ -573,6 +691,7 @@ def example_config(name="example_run"):
     import hashlib
 
     from odin_id import __version__
+
     path, r = _recipe(name)
     h = hashlib.sha256(path.read_bytes() + __version__.encode())
     plan = None
@@ -584,21 +703,29 @@ def example_config(name="example_run"):
         plan = str(found[0])
         h.update(Path(plan).read_bytes())
     truth = None
-    if "truth_params" in r:                             # the day's vehicle, shared by the examples
+    if "truth_params" in r:  # the day's vehicle, shared by the examples
         truth = _data_dir() / r["truth_params"]
         if not truth.is_file():
             raise ValueError(f"{path}: truth parameter file {r['truth_params']!r} not found")
         h.update(truth.read_bytes())
-    for mod in ("synth", "sensors", "excitation"):      # the generator's own code is part of the key
+    for mod in ("synth", "sensors", "excitation"):  # the generator's own code is part of the key
         h.update((Path(__file__).parent / f"{mod}.py").read_bytes())
-    import video.calibration
-    import video.render
-    for m in (video.calibration, video.render):
+    from odin_id.video import calibration, render
+
+    for m in (calibration, render):
         h.update(Path(m.__file__).read_bytes())
-    cfg = SynthConfig(plan_path=plan, excite=bool(r.get("excite", False)), seed=int(r.get("seed", 0)),
-                      truth_params_path=str(truth) if truth else None,
-                      seconds=r.get("seconds"), size=tuple(r.get("size", (1280, 720))), fps=float(r.get("fps", 30.0)),
-                      codec=r.get("codec", "mp4v"), name=r.get("name", name), preview=True)
+    cfg = SynthConfig(
+        plan_path=plan,
+        excite=bool(r.get("excite", False)),
+        seed=int(r.get("seed", 0)),
+        truth_params_path=str(truth) if truth else None,
+        seconds=r.get("seconds"),
+        size=tuple(r.get("size", (1280, 720))),
+        fps=float(r.get("fps", 30.0)),
+        codec=r.get("codec", "mp4v"),
+        name=r.get("name", name),
+        preview=True,
+    )
     return cfg, h.hexdigest()
 
 
@@ -626,7 +753,7 @@ def example_run(name="example_run", cache_dir=None, progress=True):
     try:
         generate_run(out, dataclasses.replace(cfg, progress=progress))
     except ValueError:
-        if (out / "experiment.toml").is_file():       # made meanwhile by another process
+        if (out / "experiment.toml").is_file():  # made meanwhile by another process
             return out
         raise
     return out

@@ -14,18 +14,25 @@ The PL map is written as a sum of "hat" basis functions, ``g(V) = sum_j newtons_
 is linear in the thrust values (identification fits them by linear least squares) and the same
 formula serves NumPy and CasADi (model, FMU).
 """
+
 from __future__ import annotations
 
 import numpy as np
 
 __all__ = [
-    "pl_basis", "thrust_from_volts", "volts_from_thrust", "thrusts_to_control", "allocate",
-    "AllocationError", "control_from_volts", "thrust_effort_matrix",
+    "pl_basis",
+    "thrust_from_volts",
+    "volts_from_thrust",
+    "thrusts_to_control",
+    "allocate",
+    "AllocationError",
+    "control_from_volts",
+    "thrust_effort_matrix",
 ]
 
 # control components driven by each group: indices into the six DOF control
-_H_ROWS = (0, 1, 5)   # phi_nu1, phi_nu2, tau3
-_V_ROWS = (2, 3, 4)   # phi_nu3, tau1, tau2
+_H_ROWS = (0, 1, 5)  # phi_nu1, phi_nu2, tau3
+_V_ROWS = (2, 3, 4)  # phi_nu3, tau1, tau2
 
 
 class AllocationError(ValueError):
@@ -120,8 +127,10 @@ def volts_from_thrust(thrust, params):
         vb, nb = np.array(t.volts), np.array(t.newtons)
         tol = 1e-9 * max(1.0, abs(t.gmin), abs(t.gmax))
         if np.any(g < t.gmin - tol) or np.any(g > t.gmax + tol):
-            raise ValueError(f"thruster {t.name}: thrust outside its range [{t.gmin}, {t.gmax}] N "
-                             f"(asked {float(np.min(g)):.4g} .. {float(np.max(g)):.4g} N)")
+            raise ValueError(
+                f"thruster {t.name}: thrust outside its range [{t.gmin}, {t.gmax}] N "
+                f"(asked {float(np.min(g)):.4g} .. {float(np.max(g)):.4g} N)"
+            )
         zero = np.flatnonzero(nb == 0.0)
         v0 = 0.5 * (vb[zero[0]] + vb[zero[-1]]) if zero.size else float(np.interp(0.0, nb, vb))
         pos, neg = nb > 0, nb < 0
@@ -129,7 +138,7 @@ def volts_from_thrust(thrust, params):
         lo_p = np.flatnonzero(~pos)[-1]
         hi_n = np.flatnonzero(~neg)[0]
         vp = np.interp(g, nb[lo_p:], vb[lo_p:])
-        vn = np.interp(g, nb[:hi_n + 1], vb[:hi_n + 1])
+        vn = np.interp(g, nb[: hi_n + 1], vb[: hi_n + 1])
         out[..., i] = np.where(g > 0, vp, np.where(g < 0, vn, v0))
     return out
 
@@ -169,8 +178,8 @@ def _allocate_group(T, w, gmin, gmax):
     The solutions of T g = w form a line g = g0 + s n (n spans the null space); the bounds cut
     an interval of s, and the minimum-norm point is the projection of -g0 onto it.
     """
-    g0 = np.linalg.lstsq(T, w, rcond=None)[0]          # the unconstrained minimum-norm solution
-    n = np.linalg.svd(T)[2][-1]                        # null-space direction
+    g0 = np.linalg.lstsq(T, w, rcond=None)[0]  # the unconstrained minimum-norm solution
+    n = np.linalg.svd(T)[2][-1]  # null-space direction
     lo, hi = -np.inf, np.inf
     for gi, ni, a, b in zip(g0, n, gmin, gmax):
         if abs(ni) < 1e-12:
@@ -215,14 +224,17 @@ def allocate(u, params):
     flat = u.reshape(-1, 6)
     out = np.empty((flat.shape[0], 8))
     for k, uk in enumerate(flat):
-        for T, rows, sl, label in ((th, _H_ROWS, slice(0, 4), "horizontal (phi_nu1, phi_nu2, tau3)"),
-                                   (tv, _V_ROWS, slice(4, 8), "vertical (phi_nu3, tau1, tau2)")):
+        for T, rows, sl, label in (
+            (th, _H_ROWS, slice(0, 4), "horizontal (phi_nu1, phi_nu2, tau3)"),
+            (tv, _V_ROWS, slice(4, 8), "vertical (phi_nu3, tau1, tau2)"),
+        ):
             g = _allocate_group(T, uk[list(rows)], gmin[sl], gmax[sl])
             if g is None:
                 raise AllocationError(
                     f"control {np.array2string(uk, precision=4)} is outside what the thrusters can give: "
                     f"the {label} demand {np.array2string(uk[list(rows)], precision=4)} needs thrusts beyond "
-                    f"[{gmin[sl].min():g}, {gmax[sl].max():g}] N")
+                    f"[{gmin[sl].min():g}, {gmax[sl].max():g}] N"
+                )
             out[k, sl] = g
     return out.reshape(u.shape[:-1] + (8,))
 
@@ -236,6 +248,6 @@ def thrust_effort_matrix(params):
     th, tv = _tcms(params)
     W = np.zeros((6, 6))
     for T, rows in ((th, _H_ROWS), (tv, _V_ROWS)):
-        P = np.linalg.pinv(T)                      # g = P w for the group's demand w
+        P = np.linalg.pinv(T)  # g = P w for the group's demand w
         W[np.ix_(rows, rows)] = P.T @ P
     return W

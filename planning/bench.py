@@ -9,6 +9,7 @@ The standard calls::
 Published values (Chyba et al. 2008, restated in docs/model.md) are matched by target, method, switches
 and ramp; other cells show "-".
 """
+
 from __future__ import annotations
 
 import time
@@ -17,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from odin_id.params import load_params
-from planning.methods import solve_plan
+from odin_id.planning.methods import solve_plan
 
 __all__ = ["table1", "format_table1", "stpp_speed", "TABLE1_TARGETS", "PAPER_TIMES_S"]
 
@@ -46,8 +47,17 @@ def _paper(target, method, switches, ramp):
     return PAPER_TIMES_S.get(key, np.nan)
 
 
-def table1(targets=TABLE1_TARGETS, switches=(2, 3, 4), starts=8, nodes=1000, nlp=True, pool_runs=True,
-           params=None, progress=False, seed=0):
+def table1(
+    targets=TABLE1_TARGETS,
+    switches=(2, 3, 4),
+    starts=8,
+    nodes=1000,
+    nlp=True,
+    pool_runs=True,
+    params=None,
+    progress=False,
+    seed=0,
+):
     """Solve NLP and STPP_p for each target; with `pool_runs`, also the paper's 0.9 s-ramp runs to the first.
 
     Returns
@@ -66,54 +76,90 @@ def table1(targets=TABLE1_TARGETS, switches=(2, 3, 4), starts=8, nodes=1000, nlp
     it = jobs
     if progress:
         from tqdm import tqdm
+
         it = tqdm(jobs, desc="table1", unit="solve", disable=None)
     rows, nlp_time = [], {}
     for tgt, method, p, ramp in it:
         target = np.concatenate([np.asarray(tgt, float), np.zeros(6)])
         t0 = time.perf_counter()
         try:
-            r = solve_plan(method, params, np.zeros(12), target, switches=p, ramp_s=ramp, nodes=nodes,
-                           starts=starts if method == "stpp" else 1, seed=seed)
+            r = solve_plan(
+                method,
+                params,
+                np.zeros(12),
+                target,
+                switches=p,
+                ramp_s=ramp,
+                nodes=nodes,
+                starts=starts if method == "stpp" else 1,
+                seed=seed,
+            )
             ok, T, msg = r.success, r.final_time_s, r.message
             chk = r.plan.check.get("final_state_error", np.nan) if r.plan is not None else np.nan
-        except ValueError as exc:        # refused before solving
+        except ValueError as exc:  # refused before solving
             ok, T, msg, chk = False, np.nan, str(exc), np.nan
         wall = time.perf_counter() - t0
         if method == "nlp" and ok:
             nlp_time[tuple(tgt)] = T
         ref = nlp_time.get(tuple(tgt), np.nan)
-        rows.append({"target": " ".join(f"{v:g}" for v in tgt), "method": method,
-                     "switches": "" if p is None else p, "ramp_s": ramp, "final_time_s": T,
-                     "paper_s": _paper(tgt, method, p, ramp),
-                     "vs_nlp_pct": 100 * (T / ref - 1) if method == "stpp" and ramp == 0 else np.nan,
-                     "wall_s": wall, "success": ok, "check_error": chk, "message": msg})
+        rows.append(
+            {
+                "target": " ".join(f"{v:g}" for v in tgt),
+                "method": method,
+                "switches": "" if p is None else p,
+                "ramp_s": ramp,
+                "final_time_s": T,
+                "paper_s": _paper(tgt, method, p, ramp),
+                "vs_nlp_pct": 100 * (T / ref - 1) if method == "stpp" and ramp == 0 else np.nan,
+                "wall_s": wall,
+                "success": ok,
+                "check_error": chk,
+                "message": msg,
+            }
+        )
     return pd.DataFrame(rows)
 
 
 def format_table1(df):
     """The table as fixed-width text (numbers with 2-3 decimals, '-' where unknown)."""
+
     def f(v, fmt):
         return "-" if v is None or (isinstance(v, float) and np.isnan(v)) else format(v, fmt)
-    lines = [f"{'target':<20} {'method':<8} {'ramp':>5} {'T [s]':>8} {'paper':>7} {'vs NLP':>7} "
-             f"{'wall [s]':>8} {'check':>8}"]
+
+    lines = [
+        f"{'target':<20} {'method':<8} {'ramp':>5} {'T [s]':>8} {'paper':>7} {'vs NLP':>7} "
+        f"{'wall [s]':>8} {'check':>8}"
+    ]
     for _, r in df.iterrows():
         name = r["method"] if r["method"] != "stpp" else f"STPP_{r['switches']}"
-        lines.append(f"{r['target']:<20} {name:<8} {r['ramp_s']:>5.1f} {f(r['final_time_s'], '8.3f'):>8} "
-                     f"{f(r['paper_s'], '7.2f'):>7} {f(r['vs_nlp_pct'], '+6.1f') + ('%' if r['vs_nlp_pct'] == r['vs_nlp_pct'] else ''):>7} "
-                     f"{r['wall_s']:>8.2f} {f(r['check_error'], '8.1e'):>8}"
-                     + ("" if r["success"] else f"  FAILED: {r['message']}"))
+        lines.append(
+            f"{r['target']:<20} {name:<8} {r['ramp_s']:>5.1f} {f(r['final_time_s'], '8.3f'):>8} "
+            f"{f(r['paper_s'], '7.2f'):>7} {f(r['vs_nlp_pct'], '+6.1f') + ('%' if r['vs_nlp_pct'] == r['vs_nlp_pct'] else ''):>7} "
+            f"{r['wall_s']:>8.2f} {f(r['check_error'], '8.1e'):>8}"
+            + ("" if r["success"] else f"  FAILED: {r['message']}")
+        )
     return "\n".join(lines)
 
 
 def _cpu_s():
     """CPU time [s] of this process and of its finished child processes (the multi-start workers)."""
     import resource
-    return sum(resource.getrusage(who).ru_utime + resource.getrusage(who).ru_stime
-               for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+
+    return sum(
+        resource.getrusage(who).ru_utime + resource.getrusage(who).ru_stime
+        for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    )
 
 
-def stpp_speed(target=(6.0, 4.0, 1.0, 0.0, 0.0, 0.0), switches=4, starts=8, ramp_s=0.0, repeats=2, params=None,
-               workers=None):
+def stpp_speed(
+    target=(6.0, 4.0, 1.0, 0.0, 0.0, 0.0),
+    switches=4,
+    starts=8,
+    ramp_s=0.0,
+    repeats=2,
+    params=None,
+    workers=None,
+):
     """Wall and CPU time of ``solve_stpp`` (the first call builds the NLP; later calls reuse it).
 
     Returns
@@ -121,16 +167,25 @@ def stpp_speed(target=(6.0, 4.0, 1.0, 0.0, 0.0, 0.0), switches=4, starts=8, ramp
     list of dict (one per repeat): wall_s, cpu_s (this process and its worker processes), final_time_s,
     converged starts, check error, workers.
     """
-    from planning.stpp import solve_stpp
+    from odin_id.planning.stpp import solve_stpp
+
     params = params or load_params()
     tgt = np.concatenate([np.asarray(target, float), np.zeros(6)])
     out = []
     for _ in range(repeats):
         t, c = time.perf_counter(), _cpu_s()
-        r = solve_stpp(params, np.zeros(12), tgt, switches=switches, ramp_s=ramp_s, starts=starts,
-                       workers=workers)
-        out.append({"wall_s": time.perf_counter() - t, "cpu_s": _cpu_s() - c, "workers": r.plan.solver.get("workers")
-                    if r.plan is not None else None,
-                    "final_time_s": r.final_time_s, "converged": int(np.sum(np.isfinite(r.start_times_s))),
-                    "check_error": r.check.get("final_state_error", np.nan), "success": r.success})
+        r = solve_stpp(
+            params, np.zeros(12), tgt, switches=switches, ramp_s=ramp_s, starts=starts, workers=workers
+        )
+        out.append(
+            {
+                "wall_s": time.perf_counter() - t,
+                "cpu_s": _cpu_s() - c,
+                "workers": r.plan.solver.get("workers") if r.plan is not None else None,
+                "final_time_s": r.final_time_s,
+                "converged": int(np.sum(np.isfinite(r.start_times_s))),
+                "check_error": r.check.get("final_state_error", np.nan),
+                "success": r.success,
+            }
+        )
     return out

@@ -9,6 +9,7 @@ Jacobian, ``planning.stpp``). The library is cached in ``odin_id.fileio.cache_di
 of its source (and the CasADi version), so it is rebuilt only when the function changes. Without a working
 C compiler `fun` is returned: the same numbers through CasADi's virtual machine, several times slower.
 """
+
 from __future__ import annotations
 
 import functools
@@ -30,7 +31,7 @@ STPP segment Jacobian: 1.20 vs 1.19 ms per 25 segments) and compiles several tim
 
 def _compile(source, output):
     """Compile one C file into a shared library with $CC (or gcc/cc); False if there is none or it fails."""
-    from odin_id.fmu.export import FmuBuildError, compile_binary   # the one compiler invocation
+    from odin_id.fmu.export import FmuBuildError, compile_binary  # the one compiler invocation
 
     try:
         compile_binary(Path(source).parent, [Path(source).name], output, cflags=_CFLAGS, timeout_s=900)
@@ -39,7 +40,7 @@ def _compile(source, output):
     return True
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def compiled(fun, kind, key=None):
     """`fun` compiled to C (CasADi code generation, the system C compiler), or `fun` itself.
 
@@ -68,8 +69,10 @@ def compiled(fun, kind, key=None):
             cg.add(fun)
             cg.generate(tmp + os.sep)
             # export the generated entry points whatever the compiler's default visibility
-            src = '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n' + \
-                Path(tmp, f"{fun.name()}.c").read_text()
+            src = (
+                '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n'
+                + Path(tmp, f"{fun.name()}.c").read_text()
+            )
             Path(tmp, f"{fun.name()}.c").write_text(src)
             try:
                 lib.parent.mkdir(parents=True, exist_ok=True)
@@ -78,7 +81,7 @@ def compiled(fun, kind, key=None):
                     return fun
                 if lib.parent.stat().st_dev == part.stat().st_dev:
                     os.replace(part, lib)
-                else:                                   # another file system: copy, then rename
+                else:  # another file system: copy, then rename
                     with atomic_path(lib) as tmp_lib:
                         Path(tmp_lib).write_bytes(part.read_bytes())
             except OSError:
@@ -97,6 +100,7 @@ def ccs_sparsity(nrow, ncol, rows, cols):
     (casadi.Sparsity, ndarray of int): ``casadi.MX(sp, values[order])`` is the matrix of the triplets.
     """
     import numpy as np
+
     rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
     order = np.lexsort((rows, cols))
     colind = np.searchsorted(cols[order], np.arange(ncol + 1))

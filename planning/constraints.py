@@ -20,16 +20,24 @@ Checks done BEFORE any solve (cheap, with a message that says why):
   control box. E.g. with Table 2 the restoring moment rho g V |zB| sin(phi) exceeds tau1_max = 3 N m for
   |phi| > about 20 degrees, so such a roll cannot be held at rest.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from odin_id.model import PITCH_LIMIT_RAD, STATE_NAMES, jacobians, rhs, CONTROL_NAMES, CONTROL_UNITS
+from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, PITCH_LIMIT_RAD, STATE_NAMES, jacobians, rhs
 
-__all__ = ["PoolBox", "InfeasibleRequest", "state_bounds", "holding_control", "check_request",
-           "pool_box_from_args", "HOLD_TOL"]
+__all__ = [
+    "PoolBox",
+    "InfeasibleRequest",
+    "state_bounds",
+    "holding_control",
+    "check_request",
+    "pool_box_from_args",
+    "HOLD_TOL",
+]
 
 HOLD_TOL = 1e-6
 """Relative slack [-] on the control box when checking the holding control."""
@@ -49,6 +57,7 @@ class PoolBox:
         Bounds [m]; use -inf/inf for an open side. ``lower[2] >= 0`` keeps the vehicle's centre below
         the surface, ``upper[2]`` above the floor (pool depth minus the hull radius, 0.325 m for ODIN).
     """
+
     lower: tuple
     upper: tuple
 
@@ -164,13 +173,17 @@ def check_request(params, start, target, state_lower=None, state_upper=None):
     for name, v in (("start", start), ("target", target)):
         a = np.asarray(v, dtype=float).ravel()
         if a.shape != (12,):
-            raise InfeasibleRequest(f"`{name}` must have 12 values (b1 b2 b3 phi theta psi nu1 nu2 nu3 "
-                                    f"Omega1 Omega2 Omega3), got {a.size}")
+            raise InfeasibleRequest(
+                f"`{name}` must have 12 values (b1 b2 b3 phi theta psi nu1 nu2 nu3 "
+                f"Omega1 Omega2 Omega3), got {a.size}"
+            )
         if not np.all(np.isfinite(a)):
             raise InfeasibleRequest(f"`{name}` contains NaN or infinite values")
         if abs(a[4]) >= PITCH_LIMIT_RAD:
-            raise InfeasibleRequest(f"{name} pitch theta = {a[4]:.6g} rad is at the Euler-angle singularity "
-                                    "(|theta| must be < pi/2)")
+            raise InfeasibleRequest(
+                f"{name} pitch theta = {a[4]:.6g} rad is at the Euler-angle singularity "
+                "(|theta| must be < pi/2)"
+            )
         out.append(a)
     lo = np.full(12, -np.inf) if state_lower is None else np.asarray(state_lower, dtype=float)
     hi = np.full(12, np.inf) if state_upper is None else np.asarray(state_upper, dtype=float)
@@ -193,5 +206,6 @@ def check_request(params, start, target, state_lower=None, state_upper=None):
             raise InfeasibleRequest(
                 f"the target pose cannot be held at rest: at phi = {tgt[3]:.4g}, theta = {tgt[4]:.4g} rad the "
                 f"restoring moment and net weight need {CONTROL_NAMES[k]} = {u[k]:.4g} {CONTROL_UNITS[k]}, "
-                f"outside the control box [{clo[k]:g}, {chi[k]:g}]")
+                f"outside the control box [{clo[k]:g}, {chi[k]:g}]"
+            )
     return out[0], out[1]

@@ -9,6 +9,7 @@ Objective of each solve: T + w * integral of sum_i g_i(t)^2 dt, the thrusts g of
 allocation (u^T W u with W = odin_id.thrusters.thrust_effort_matrix). w = 0 is the time-optimal plan;
 larger w trades time for effort.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,8 +18,8 @@ import numpy as np
 import pandas as pd
 
 from odin_id.fileio import atomic_path
+from odin_id.planning.methods import solve_plan
 from odin_id.runs import write_csv
-from planning.methods import solve_plan
 
 __all__ = ["pareto_front", "write_front", "DEFAULT_WEIGHTS", "FRONT_COLUMNS"]
 
@@ -44,6 +45,7 @@ def pareto_front(params, start, target, weights=DEFAULT_WEIGHTS, method="stpp", 
     it = w
     if progress:
         from tqdm import tqdm
+
         it = tqdm(w, desc="pareto", unit="weight", disable=None)
     for wk in it:
         opts = dict(options, energy_weight=wk)
@@ -52,9 +54,17 @@ def pareto_front(params, start, target, weights=DEFAULT_WEIGHTS, method="stpp", 
         r = solve_plan(method, params, start, target, **opts)
         if r.success:
             guess = r.plan
-        rows.append({"energy_weight": wk, "final_time_s": r.final_time_s, "energy_N2s": r.energy,
-                     "objective": r.final_time_s + wk * r.energy, "success": bool(r.success), "status": r.status,
-                     "wall_s": r.wall_s})
+        rows.append(
+            {
+                "energy_weight": wk,
+                "final_time_s": r.final_time_s,
+                "energy_N2s": r.energy,
+                "objective": r.final_time_s + wk * r.energy,
+                "success": bool(r.success),
+                "status": r.status,
+                "wall_s": r.wall_s,
+            }
+        )
     return pd.DataFrame(rows, columns=list(FRONT_COLUMNS))
 
 
@@ -63,14 +73,21 @@ def write_front(front, path):
     path = Path(path)
     write_csv(front, path)
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     ok = front[front["success"]]
     fig, ax = plt.subplots(figsize=(5.5, 4))
     ax.plot(ok["energy_N2s"], ok["final_time_s"], "o-")
     for _, r in ok.iterrows():
-        ax.annotate(f"w={r['energy_weight']:g}", (r["energy_N2s"], r["final_time_s"]), fontsize=7,
-                    textcoords="offset points", xytext=(4, 4))
+        ax.annotate(
+            f"w={r['energy_weight']:g}",
+            (r["energy_N2s"], r["final_time_s"]),
+            fontsize=7,
+            textcoords="offset points",
+            xytext=(4, 4),
+        )
     ax.set_xlabel("thrust effort  integral sum g_i^2 dt  [N^2 s]")
     ax.set_ylabel("final time [s]")
     ax.set_title("time / energy front")

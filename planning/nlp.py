@@ -26,7 +26,7 @@ Transcription (built directly with ``casadi.nlpsol``, not Opti):
   is the plain reference (the whole NLP on SX, differentiated by CasADi); "fatrop" uses that SX
   form too (its structure detection needs it);
 - initial guess: a smooth straight-line motion (default), or a Plan / ControlSignal (e.g. an STPP
-  solution) sampled on the grid and simulated with ``odin_id.simulate.simulate``;
+  solution) sampled on the grid and simulated with ``odin_id.simulation.simulate``;
 - coarse to fine: for N > 250, or several starts, the starts (`starts`, `seed`: deterministic
   perturbations) are solved on N = 100 to a loose tolerance, and the best, interpolated with its
   multipliers, warm-starts the solve on N (about 40 iterations instead of 150).
@@ -35,6 +35,7 @@ After the solve the sampled controls are re-simulated with DOP853 and the final-
 recorded. A failed solve returns ``success=False`` with the solver status and the constraint
 violation in `message`; :meth:`NLPResult.to_plan` refuses to make a plan from it.
 """
+
 from __future__ import annotations
 
 import functools
@@ -46,27 +47,28 @@ import numpy as np
 
 from odin_id.controls import ControlSignal, sampled_control
 from odin_id.model import NU, NX, STATE_NAMES, rhs_function
+from odin_id.planning.codegen import ccs_sparsity as _ccs
+from odin_id.planning.codegen import compiled
+from odin_id.planning.switching import count_switchings
 from odin_id.schemes import SCHEMES
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 from odin_id.thrusters import thrust_effort_matrix
-from planning.codegen import ccs_sparsity as _ccs, compiled
-from planning.switching import count_switchings
 
 __all__ = ["solve_nlp", "NLPResult", "SCHEMES", "SOLVERS", "STATE_SCALE", "default_time_guess"]
 
 STATE_SCALE = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.2, 0.2, 0.2])
 """Scale S of the states in the NLP (x = S xs): [m, m, m, rad, rad, rad, m/s x3, rad/s x3]."""
 
-_NZ = NX + 1            # NLP stage state: scaled x and tau
+_NZ = NX + 1  # NLP stage state: scaled x and tau
 _NPAR = 27 + 2 * NU + 3 + NU * NU  # model p, control centre, half-range, dt0 = T0/N, w, 1/T0, W (6x6)
 _TAU_BOUNDS = (0.05, 20.0)
-_PITCH_BOX = 1.45        # default |theta| bound [rad], away from the Euler singularity at pi/2
-_COARSE_NODES = 100      # grid of the multi-start and warm-start solves
-_REFINE_ABOVE = 250      # finer grids are warm-started from a coarse solution
-_REFINE_FACTOR = 1e9      # grid growth per refinement step (intermediate grids when < nodes / coarse)
-_FINE_TOL = 1e-8         # IPOPT tolerance of the final solve
-_COARSE_TOL = 1e-5       # IPOPT tolerance of coarse solves that only warm-start a finer one
-_COMPILE_ABOVE = 150     # from this grid on the stage derivatives are compiled to C (cached)
+_PITCH_BOX = 1.45  # default |theta| bound [rad], away from the Euler singularity at pi/2
+_COARSE_NODES = 100  # grid of the multi-start and warm-start solves
+_REFINE_ABOVE = 250  # finer grids are warm-started from a coarse solution
+_REFINE_FACTOR = 1e9  # grid growth per refinement step (intermediate grids when < nodes / coarse)
+_FINE_TOL = 1e-8  # IPOPT tolerance of the final solve
+_COARSE_TOL = 1e-5  # IPOPT tolerance of coarse solves that only warm-start a finer one
+_COMPILE_ABOVE = 150  # from this grid on the stage derivatives are compiled to C (cached)
 
 
 SOLVERS = ("ipopt", "ipopt-sx", "fatrop")
@@ -74,7 +76,7 @@ SOLVERS = ("ipopt", "ipopt-sx", "fatrop")
 NLP differentiated by CasADi: the plain reference), "fatrop" (structure-exploiting, Riccati)."""
 
 _STATUS_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-_OPTIONS = {"ipopt": {}, "ipopt-sx": {}, "fatrop": {}}   # extra solver options (benchmarks try variants)
+_OPTIONS = {"ipopt": {}, "ipopt-sx": {}, "fatrop": {}}  # extra solver options (benchmarks try variants)
 
 
 @dataclass(frozen=True)
@@ -114,6 +116,7 @@ class NLPResult:
     details : dict
         Per-solve log (grid, start index, iterations, time per iteration, status, T).
     """
+
     success: bool
     status: str
     message: str
@@ -143,23 +146,36 @@ class NLPResult:
         RuntimeError
             If the solve failed: a failed solve never becomes a plan.
         """
-        from planning.plan import Plan
+        from odin_id.planning.plan import Plan
+
         if not self.success:
             raise RuntimeError(f"the NLP solve failed ({self.status}): {self.message}; no plan")
-        control = np.vstack([self.u, self.u[-1:]])     # formats.md: the last sample ends the plan
+        control = np.vstack([self.u, self.u[-1:]])  # formats.md: the last sample ends the plan
         source = params.source_path or params.name
-        return Plan(method="nlp", start=tuple(map(float, self.start)), target=tuple(map(float, self.target)),
-                    arcs=(), ramp_s=0.0, switches=int(self.switchings),
-                    samples={"t_s": self.t.tolist(), "control": control.tolist()},
-                    params={"source": str(source), "sha256": params.sha256},
-                    solver={"name": self.solver, "scheme": self.scheme, "nodes": int(self.nodes),
-                            "iterations": int(self.iterations), "wall_s": round(float(self.wall_s), 3),
-                            "status": self.status, "starts": int(self.details.get("starts", 1)),
-                            "energy_weight": float(self.details.get("energy_weight", 0.0)),
-                            "energy_N2s": float(self.energy),
-                            "switch_times_s": [float(v) for v in self.switch_times],
-                            "singular_components": list(self.singular_components)},
-                    check=dict(self.check))
+        return Plan(
+            method="nlp",
+            start=tuple(map(float, self.start)),
+            target=tuple(map(float, self.target)),
+            arcs=(),
+            ramp_s=0.0,
+            switches=int(self.switchings),
+            samples={"t_s": self.t.tolist(), "control": control.tolist()},
+            params={"source": str(source), "sha256": params.sha256},
+            solver={
+                "name": self.solver,
+                "scheme": self.scheme,
+                "nodes": int(self.nodes),
+                "iterations": int(self.iterations),
+                "wall_s": round(float(self.wall_s), 3),
+                "status": self.status,
+                "starts": int(self.details.get("starts", 1)),
+                "energy_weight": float(self.details.get("energy_weight", 0.0)),
+                "energy_N2s": float(self.energy),
+                "switch_times_s": [float(v) for v in self.switch_times],
+                "singular_components": list(self.singular_components),
+            },
+            check=dict(self.check),
+        )
 
 
 # -- compiled stage derivatives -----------------------------------------------------------------
@@ -169,7 +185,7 @@ def _compiled(fun):
 
 
 # -- the transcription ------------------------------------------------------------------------------
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _stage_functions(scheme):
     """Per-interval SX functions of z = (xs (12), tau, us (6)) and the parameter vector.
 
@@ -185,7 +201,7 @@ def _stage_functions(scheme):
     par = ca.SX.sym("par", _NPAR)
     pm, uc, ur = par[:27], par[27:33], par[33:39]
     dt0, w_e, inv_t0 = par[39], par[40], par[41]
-    W = ca.reshape(par[42:42 + NU * NU], NU, NU)
+    W = ca.reshape(par[42 : 42 + NU * NU], NU, NU)
     xs, tau, us = z[:NX], z[NX], z[_NZ:]
     x, u, h = S * xs, uc + ur * us, tau * dt0
     phi = ca.vertcat(SCHEMES[scheme](f, x, u, pm, h) / S, tau)
@@ -193,12 +209,14 @@ def _stage_functions(scheme):
     lam_g, lam_f = ca.SX.sym("lam_g", _NZ), ca.SX.sym("lam_f")
     jac = ca.jacobian(phi, z)
     hess = ca.triu(ca.hessian(lam_f * cost - ca.dot(lam_g, phi), z)[0])
-    return {"phi": ca.Function("stage_phi", [z, par], [phi]),
-            "cost": ca.Function("stage_cost", [z, par], [cost]),
-            "jac": ca.Function(f"stage_jac_{scheme}", [z, par], [ca.vertcat(*jac.nonzeros())]),
-            "jac_sp": jac.sparsity(),
-            "hess": ca.Function(f"stage_hess_{scheme}", [z, lam_g, lam_f, par], [ca.vertcat(*hess.nonzeros())]),
-            "hess_sp": hess.sparsity()}
+    return {
+        "phi": ca.Function("stage_phi", [z, par], [phi]),
+        "cost": ca.Function("stage_cost", [z, par], [cost]),
+        "jac": ca.Function(f"stage_jac_{scheme}", [z, par], [ca.vertcat(*jac.nonzeros())]),
+        "jac_sp": jac.sparsity(),
+        "hess": ca.Function(f"stage_hess_{scheme}", [z, lam_g, lam_f, par], [ca.vertcat(*hess.nonzeros())]),
+        "hess_sp": hess.sparsity(),
+    }
 
 
 @functools.lru_cache(maxsize=16)
@@ -220,7 +238,7 @@ def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False, tol
         w = ca.MX.sym("x", nw)
         par = ca.MX.sym("p", _NPAR)
         zk = ca.reshape(w[: nodes * nz], nz, nodes)
-        znext = ca.horzcat(zk[:_NZ, 1:], w[nodes * nz:])
+        znext = ca.horzcat(zk[:_NZ, 1:], w[nodes * nz :])
         g = ca.vec(znext - fs["phi"].map(nodes)(zk, par))
         cost = ca.sum2(fs["cost"].map(nodes)(zk, par)) + w[-1]
         jr, jc = fs["jac_sp"].get_triplet()
@@ -238,8 +256,13 @@ def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False, tol
         hvals = ca.vec(cc(fs["hess"]).map(nodes)(zk, ca.reshape(lam_g, _NZ, nodes), lam_f, par))
         hess = ca.MX(sp_h, hvals[order_h.tolist()])
         jac_fun = ca.Function("nlp_jac_g", [w, par], [g, jac], ["x", "p"], ["g", "jac_g_x"])
-        hess_fun = ca.Function("nlp_hess_l", [w, par, lam_f, lam_g], [hess],
-                               ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+        hess_fun = ca.Function(
+            "nlp_hess_l",
+            [w, par, lam_f, lam_g],
+            [hess],
+            ["x", "p", "lam_f", "lam_g"],
+            ["triu_hess_gamma_x_x"],
+        )
         nlp = {"x": w, "f": cost, "g": g, "p": par}
         opts = {"jac_g": jac_fun, "hess_lag": hess_fun}
     else:
@@ -253,17 +276,38 @@ def _build(nodes, scheme, solver, max_iter, verbose, options=(), warm=False, tol
         opts = {}
     opts.update({"print_time": False, "error_on_fail": False})
     if solver.startswith("ipopt"):
-        opts.update({"ipopt.print_level": 5 if verbose else 0, "ipopt.sb": "yes",
-                     "ipopt.max_iter": int(max_iter), "ipopt.tol": tol, "ipopt.acceptable_tol": max(1e-6, 10 * tol),
-                     "ipopt.acceptable_iter": 10, "ipopt.mumps_pivot_order": 0})
+        opts.update(
+            {
+                "ipopt.print_level": 5 if verbose else 0,
+                "ipopt.sb": "yes",
+                "ipopt.max_iter": int(max_iter),
+                "ipopt.tol": tol,
+                "ipopt.acceptable_tol": max(1e-6, 10 * tol),
+                "ipopt.acceptable_iter": 10,
+                "ipopt.mumps_pivot_order": 0,
+            }
+        )
     else:
-        opts.update({"structure_detection": "auto", "equality": [True] * ng,
-                     "fatrop.print_level": 5 if verbose else 0, "fatrop.max_iter": int(max_iter),
-                     "fatrop.tol": tol})
+        opts.update(
+            {
+                "structure_detection": "auto",
+                "equality": [True] * ng,
+                "fatrop.print_level": 5 if verbose else 0,
+                "fatrop.max_iter": int(max_iter),
+                "fatrop.tol": tol,
+            }
+        )
     if warm and solver.startswith("ipopt"):
-        opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
-                     "ipopt.warm_start_bound_push": 1e-6, "ipopt.warm_start_mult_bound_push": 1e-6,
-                     "ipopt.warm_start_bound_frac": 1e-6, "ipopt.warm_start_slack_bound_push": 1e-6})
+        opts.update(
+            {
+                "ipopt.warm_start_init_point": "yes",
+                "ipopt.mu_init": 1e-6,
+                "ipopt.warm_start_bound_push": 1e-6,
+                "ipopt.warm_start_mult_bound_push": 1e-6,
+                "ipopt.warm_start_bound_frac": 1e-6,
+                "ipopt.warm_start_slack_bound_push": 1e-6,
+            }
+        )
     elif warm:
         opts.update({"fatrop.mu_init": 1e-5, "fatrop.bound_push": 1e-6})
     opts.update(dict(options))
@@ -279,7 +323,7 @@ def _pack(xs, tau, us):
 
 def _unpack(w, n):
     head = np.asarray(w, dtype=float).ravel()[: n * (_NZ + NU)].reshape(n, _NZ + NU)
-    tail = np.asarray(w, dtype=float).ravel()[n * (_NZ + NU):]
+    tail = np.asarray(w, dtype=float).ravel()[n * (_NZ + NU) :]
     xs = np.vstack([head[:, :NX], tail[None, :NX]])
     tau = np.r_[head[:, NX], tail[NX]]
     return xs, tau, head[:, _NZ:]
@@ -307,7 +351,7 @@ def default_time_guess(params, start, target):
 def _straight_line_guess(params, start, target, nodes, T):
     """States moving along the straight line with a smooth (3s^2 - 2s^3) profile; holding controls."""
     s = np.linspace(0.0, 1.0, nodes + 1)
-    prof, dprof = 3 * s ** 2 - 2 * s ** 3, (6 * s - 6 * s ** 2) / T
+    prof, dprof = 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / T
     x = np.zeros((nodes + 1, NX))
     d = target[:6] - start[:6]
     x[:, :6] = start[:6] + np.outer(prof, d)
@@ -374,7 +418,7 @@ def _resample_multipliers(r, nodes):
     lg = r["lam_g"].reshape(n0, _NZ)
     lam_g = np.column_stack([np.interp(s_new, s_old, lg[:, i]) for i in range(_NZ)]).ravel() * scale
     lx_head = r["lam_x"][: n0 * (_NZ + NU)].reshape(n0, _NZ + NU)
-    lx_tail = r["lam_x"][n0 * (_NZ + NU):]
+    lx_tail = r["lam_x"][n0 * (_NZ + NU) :]
     mid_old, mid_new = (np.arange(n0) + 0.5) / n0, (np.arange(nodes) + 0.5) / nodes
     k = np.clip(np.searchsorted(mid_old, mid_new), 0, n0 - 1)
     head = lx_head[k] * (n0 / nodes)
@@ -384,18 +428,43 @@ def _resample_multipliers(r, nodes):
 
 
 # -- one solve ------------------------------------------------------------------------------------
-def _solve_once(params, start, target, x_guess, u_guess, T_guess, nodes, scheme, solver, lbx_state, ubx_state,
-                energy_weight, max_iter, verbose, warm=None, tol=1e-8):
+def _solve_once(
+    params,
+    start,
+    target,
+    x_guess,
+    u_guess,
+    T_guess,
+    nodes,
+    scheme,
+    solver,
+    lbx_state,
+    ubx_state,
+    energy_weight,
+    max_iter,
+    verbose,
+    warm=None,
+    tol=1e-8,
+):
     """One NLP solve on `nodes` intervals from a guess in physical units; a dict of the results."""
     lo, hi = params.control_bounds
     uc, ur = (hi + lo) / 2, (hi - lo) / 2
     W = thrust_effort_matrix(params)
-    par = np.concatenate([params.to_vector(), uc, ur, [T_guess / nodes, energy_weight, 1.0 / T_guess],
-                          W.ravel(order="F")])
+    par = np.concatenate(
+        [params.to_vector(), uc, ur, [T_guess / nodes, energy_weight, 1.0 / T_guess], W.ravel(order="F")]
+    )
     S = STATE_SCALE
     tb = time.perf_counter()
-    nlp = _build(nodes, scheme, solver, int(max_iter), bool(verbose), tuple(sorted(_OPTIONS[solver].items())),
-                 warm is not None, tol)
+    nlp = _build(
+        nodes,
+        scheme,
+        solver,
+        int(max_iter),
+        bool(verbose),
+        tuple(sorted(_OPTIONS[solver].items())),
+        warm is not None,
+        tol,
+    )
     build_s = time.perf_counter() - tb
     xs0 = np.clip(x_guess, lbx_state, ubx_state) / S
     xs0[0], xs0[-1] = start / S, target / S
@@ -424,16 +493,45 @@ def _solve_once(params, start, target, x_guess, u_guess, T_guess, nodes, scheme,
     iters = int(st.get("iter_count", 0) or 0)
     ok = bool(st.get("success", False)) or status in _STATUS_OK
     ok = ok and np.all(np.isfinite(x)) and np.isfinite(T) and gviol < 1e-5
-    return {"ok": ok, "status": status, "T": T, "t": np.linspace(0.0, T, nodes + 1), "x": x, "u": u,
-            "iterations": iters, "wall_s": wall, "build_s": build_s, "violation": gviol, "nodes": nodes,
-            "solver": solver, "cost": float(sol["f"]) * T_guess, "T_guess": T_guess,
-            "lam_g": np.asarray(sol["lam_g"]).ravel(), "lam_x": np.asarray(sol["lam_x"]).ravel()}
+    return {
+        "ok": ok,
+        "status": status,
+        "T": T,
+        "t": np.linspace(0.0, T, nodes + 1),
+        "x": x,
+        "u": u,
+        "iterations": iters,
+        "wall_s": wall,
+        "build_s": build_s,
+        "violation": gviol,
+        "nodes": nodes,
+        "solver": solver,
+        "cost": float(sol["f"]) * T_guess,
+        "T_guess": T_guess,
+        "lam_g": np.asarray(sol["lam_g"]).ravel(),
+        "lam_x": np.asarray(sol["lam_x"]).ravel(),
+    }
 
 
 # -- the public entry point -----------------------------------------------------------------------
-def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, starts=1, seed=0,
-              state_lower=None, state_upper=None, energy_weight=0.0, solver="ipopt", max_iter=3000,
-              verbose=False, coarse_nodes=None):
+def solve_nlp(
+    params,
+    start,
+    target,
+    *,
+    nodes=1000,
+    scheme="heun",
+    guess=None,
+    starts=1,
+    seed=0,
+    state_lower=None,
+    state_upper=None,
+    energy_weight=0.0,
+    solver="ipopt",
+    max_iter=3000,
+    verbose=False,
+    coarse_nodes=None,
+):
     """Time-optimal (or time + energy) rest-to-rest motion by the direct method.
 
     Parameters
@@ -504,7 +602,9 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
 
     refused = _outside_box(start, target, lower, upper)
     if refused:
-        return _failure("infeasible_request", refused, nodes, scheme, solver, start, target, t_call, [], starts)
+        return _failure(
+            "infeasible_request", refused, nodes, scheme, solver, start, target, t_call, [], starts
+        )
 
     # base guess on the grid of the first solves
     if coarse_nodes is None:
@@ -512,7 +612,9 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
     elif isinstance(coarse_nodes, (int, np.integer)) and (coarse_nodes == 0 or 4 <= coarse_nodes <= nodes):
         coarse = int(coarse_nodes) or nodes
     else:
-        raise ValueError(f"`coarse_nodes` must be 0 or an integer in [4, nodes = {nodes}], got {coarse_nodes!r}")
+        raise ValueError(
+            f"`coarse_nodes` must be 0 or an integer in [4, nodes = {nodes}], got {coarse_nodes!r}"
+        )
     if guess is None:
         T0 = default_time_guess(params, start, target)
         x0, u0 = _straight_line_guess(params, start, target, coarse, T0)
@@ -524,8 +626,23 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
     log, best = [], None
     for i in range(starts):
         xg, ug, Tg = (x0, u0, T0) if i == 0 else _perturbed(x0, u0, T0, rng, lo, hi)
-        r = _solve_once(params, start, target, xg, ug, Tg, coarse, scheme, solver, lower, upper,
-                        float(energy_weight), max_iter, verbose, tol=_COARSE_TOL if coarse < nodes else _FINE_TOL)
+        r = _solve_once(
+            params,
+            start,
+            target,
+            xg,
+            ug,
+            Tg,
+            coarse,
+            scheme,
+            solver,
+            lower,
+            upper,
+            float(energy_weight),
+            max_iter,
+            verbose,
+            tol=_COARSE_TOL if coarse < nodes else _FINE_TOL,
+        )
         log.append(_log_entry(r, i))
         if best is None or _better(r, best):
             best = r
@@ -533,14 +650,31 @@ def solve_nlp(params, start, target, *, nodes=1000, scheme="heun", guess=None, s
     while best["ok"] and grid < nodes:
         grid = nodes if grid * _REFINE_FACTOR * 1.5 > nodes else int(grid * _REFINE_FACTOR)
         xg, ug = _resample(best["t"], best["x"], best["u"], grid)
-        r = _solve_once(params, start, target, xg, ug, best["T"], grid, scheme, solver, lower, upper,
-                        float(energy_weight), max_iter, verbose, warm=_resample_multipliers(best, grid),
-                        tol=_FINE_TOL if grid == nodes else _COARSE_TOL)
+        r = _solve_once(
+            params,
+            start,
+            target,
+            xg,
+            ug,
+            best["T"],
+            grid,
+            scheme,
+            solver,
+            lower,
+            upper,
+            float(energy_weight),
+            max_iter,
+            verbose,
+            warm=_resample_multipliers(best, grid),
+            tol=_FINE_TOL if grid == nodes else _COARSE_TOL,
+        )
         log.append(_log_entry(r, "refine"))
         best = r
     if not best["ok"]:
-        msg = (f"{solver} did not converge: status {best['status']} after {best['iterations']} iterations, "
-               f"largest constraint violation {best['violation']:.3g} (scaled units)")
+        msg = (
+            f"{solver} did not converge: status {best['status']} after {best['iterations']} iterations, "
+            f"largest constraint violation {best['violation']:.3g} (scaled units)"
+        )
         return _failure(best["status"], msg, nodes, scheme, solver, start, target, t_call, log, starts)
     return _finish(params, best, start, target, scheme, solver, float(energy_weight), t_call, log, starts)
 
@@ -556,17 +690,23 @@ def _rest_state(v, name):
     try:
         a = np.asarray(v, dtype=float).ravel()
     except (TypeError, ValueError):
-        raise ValueError(f"`{name}` must be 12 numbers (b1 b2 b3 phi theta psi, then 6 zero velocities)") from None
+        raise ValueError(
+            f"`{name}` must be 12 numbers (b1 b2 b3 phi theta psi, then 6 zero velocities)"
+        ) from None
     if a.shape != (NX,):
         raise ValueError(f"`{name}` must have 12 entries ({' '.join(STATE_NAMES)}), got {a.size}")
     if not np.all(np.isfinite(a)):
         raise ValueError(f"`{name}` contains NaN or infinite values")
     if np.any(np.abs(a[6:]) > 1e-12):
-        raise ValueError(f"`{name}`: the NLP plans rest-to-rest motions, the velocities (entries 7..12) "
-                         f"must be zero, got {a[6:].tolist()}")
+        raise ValueError(
+            f"`{name}`: the NLP plans rest-to-rest motions, the velocities (entries 7..12) "
+            f"must be zero, got {a[6:].tolist()}"
+        )
     if abs(a[4]) >= _PITCH_BOX:
-        raise ValueError(f"`{name}`: pitch theta = {a[4]} rad is too close to the Euler-angle singularity "
-                         f"(|theta| must be < {_PITCH_BOX})")
+        raise ValueError(
+            f"`{name}`: pitch theta = {a[4]} rad is too close to the Euler-angle singularity "
+            f"(|theta| must be < {_PITCH_BOX})"
+        )
     return a
 
 
@@ -580,7 +720,9 @@ def _state_box(lower, upper):
             raise ValueError(f"`{name}` contains NaN (use +-inf for no bound)")
     if np.any(lo > hi):
         k = int(np.argmax(lo > hi))
-        raise ValueError(f"state box: lower bound of {STATE_NAMES[k]} ({lo[k]}) exceeds its upper bound ({hi[k]})")
+        raise ValueError(
+            f"state box: lower bound of {STATE_NAMES[k]} ({lo[k]}) exceeds its upper bound ({hi[k]})"
+        )
     lo, hi = lo.copy(), hi.copy()
     lo[4], hi[4] = max(lo[4], -_PITCH_BOX), min(hi[4], _PITCH_BOX)
     return lo, hi
@@ -591,8 +733,10 @@ def _outside_box(start, target, lower, upper):
         bad = np.flatnonzero((v < lower) | (v > upper))
         if bad.size:
             k = int(bad[0])
-            return (f"the {name} has {STATE_NAMES[k]} = {v[k]:g}, outside the state box "
-                    f"[{lower[k]:g}, {upper[k]:g}]: no motion inside the box can reach it")
+            return (
+                f"the {name} has {STATE_NAMES[k]} = {v[k]:g}, outside the state box "
+                f"[{lower[k]:g}, {upper[k]:g}]: no motion inside the box can reach it"
+            )
     return ""
 
 
@@ -606,19 +750,43 @@ def _guess_signal(guess):
 
 def _log_entry(r, which):
     it = max(r["iterations"], 1)
-    return {"grid": r["nodes"], "start": which, "status": r["status"], "iterations": r["iterations"],
-            "solve_s": round(r["wall_s"], 3), "build_s": round(r["build_s"], 3),
-            "s_per_iter": round(r["wall_s"] / it, 4), "T_s": r["T"], "violation": r["violation"], "ok": bool(r["ok"])}
+    return {
+        "grid": r["nodes"],
+        "start": which,
+        "status": r["status"],
+        "iterations": r["iterations"],
+        "solve_s": round(r["wall_s"], 3),
+        "build_s": round(r["build_s"], 3),
+        "s_per_iter": round(r["wall_s"] / it, 4),
+        "T_s": r["T"],
+        "violation": r["violation"],
+        "ok": bool(r["ok"]),
+    }
 
 
 def _failure(status, message, nodes, scheme, solver, start, target, t_call, log, starts):
     nan = float("nan")
-    return NLPResult(success=False, status=str(status), message=message, final_time_s=nan,
-                     t=np.zeros(0), x=np.zeros((0, NX)), u=np.zeros((0, NU)), switchings=0,
-                     switch_times=np.zeros(0), singular_components=(),
-                     iterations=int(sum(e["iterations"] for e in log)), wall_s=time.perf_counter() - t_call,
-                     scheme=scheme, nodes=nodes, solver=solver, energy=nan, start=start, target=target,
-                     details={"solves": log, "starts": starts})
+    return NLPResult(
+        success=False,
+        status=str(status),
+        message=message,
+        final_time_s=nan,
+        t=np.zeros(0),
+        x=np.zeros((0, NX)),
+        u=np.zeros((0, NU)),
+        switchings=0,
+        switch_times=np.zeros(0),
+        singular_components=(),
+        iterations=int(sum(e["iterations"] for e in log)),
+        wall_s=time.perf_counter() - t_call,
+        scheme=scheme,
+        nodes=nodes,
+        solver=solver,
+        energy=nan,
+        start=start,
+        target=target,
+        details={"solves": log, "starts": starts},
+    )
 
 
 def _finish(params, r, start, target, scheme, solver, energy_weight, t_call, log, starts):
@@ -629,13 +797,39 @@ def _finish(params, r, start, target, scheme, solver, energy_weight, t_call, log
     energy = float(np.sum(np.diff(t) * np.einsum("ki,ij,kj->k", u, W, u)))
     sim = simulate(sampled_control(t, np.vstack([u, u[-1:]])), params, x0=start, t_eval=[0.0, t[-1]])
     err = np.abs(sim.x_final - target) if sim.success else np.full(NX, np.inf)
-    check = {"final_state_error": float(np.max(err)), "integrator": "DOP853",
-             "final_state_error_by_state": {n: float(e) for n, e in zip(STATE_NAMES, err)}}
-    msg = (f"{solver} {r['status']}: T = {r['T']:.4f} s on {r['nodes']} intervals ({scheme}), "
-           f"{rep.count} switchings, DOP853 final-state error {check['final_state_error']:.2e}")
-    return NLPResult(success=True, status=r["status"], message=msg, final_time_s=r["T"], t=t, x=x, u=u,
-                     switchings=rep.count, switch_times=rep.times, singular_components=rep.singular_components,
-                     iterations=int(sum(e["iterations"] for e in log)), wall_s=time.perf_counter() - t_call,
-                     scheme=scheme, nodes=r["nodes"], solver=solver, energy=energy, start=start, target=target,
-                     check=check, details={"solves": log, "starts": starts, "energy_weight": energy_weight,
-                                           "switching_thresholds": rep.thresholds})
+    check = {
+        "final_state_error": float(np.max(err)),
+        "integrator": "DOP853",
+        "final_state_error_by_state": {n: float(e) for n, e in zip(STATE_NAMES, err)},
+    }
+    msg = (
+        f"{solver} {r['status']}: T = {r['T']:.4f} s on {r['nodes']} intervals ({scheme}), "
+        f"{rep.count} switchings, DOP853 final-state error {check['final_state_error']:.2e}"
+    )
+    return NLPResult(
+        success=True,
+        status=r["status"],
+        message=msg,
+        final_time_s=r["T"],
+        t=t,
+        x=x,
+        u=u,
+        switchings=rep.count,
+        switch_times=rep.times,
+        singular_components=rep.singular_components,
+        iterations=int(sum(e["iterations"] for e in log)),
+        wall_s=time.perf_counter() - t_call,
+        scheme=scheme,
+        nodes=r["nodes"],
+        solver=solver,
+        energy=energy,
+        start=start,
+        target=target,
+        check=check,
+        details={
+            "solves": log,
+            "starts": starts,
+            "energy_weight": energy_weight,
+            "switching_thresholds": rep.thresholds,
+        },
+    )

@@ -8,6 +8,7 @@ The standard calls::
 
 Only this module touches the plan file format.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -30,6 +31,7 @@ PLAN_FORMAT = "odin-plan/1"
 @dataclass(frozen=True)
 class Arc:
     """One arc: the six DOF control [N, N m] held for `duration_s` [s]."""
+
     duration_s: float
     control: tuple
 
@@ -53,6 +55,7 @@ class Plan:
     final_time_s : float
         Sum of the durations (or the last sample time).
     """
+
     method: str
     start: tuple
     target: tuple
@@ -63,7 +66,7 @@ class Plan:
     params: dict = field(default_factory=dict)
     solver: dict = field(default_factory=dict)
     check: dict = field(default_factory=dict)
-    extra: dict = field(default_factory=dict)   # unknown keys, kept on write
+    extra: dict = field(default_factory=dict)  # unknown keys, kept on write
 
     @property
     def final_time_s(self):
@@ -74,19 +77,29 @@ class Plan:
     def control_signal(self):
         """The plan's six DOF control as a ControlSignal (formats.md semantics)."""
         if self.arcs:
-            return arcs_control([a.duration_s for a in self.arcs], [a.control for a in self.arcs], self.ramp_s)
+            return arcs_control(
+                [a.duration_s for a in self.arcs], [a.control for a in self.arcs], self.ramp_s
+            )
         return sampled_control(self.samples["t_s"], self.samples["control"])
 
     def to_dict(self):
         d = {"format": PLAN_FORMAT, "method": self.method}
         if self.switches is not None:
             d["switches"] = int(self.switches)
-        d.update({"start": list(self.start), "target": list(self.target),
-                  "final_time_s": self.final_time_s, "ramp_s": self.ramp_s,
-                  "arcs": [{"duration_s": a.duration_s, "control": list(a.control)} for a in self.arcs]})
+        d.update(
+            {
+                "start": list(self.start),
+                "target": list(self.target),
+                "final_time_s": self.final_time_s,
+                "ramp_s": self.ramp_s,
+                "arcs": [{"duration_s": a.duration_s, "control": list(a.control)} for a in self.arcs],
+            }
+        )
         if self.samples is not None:
-            d["samples"] = {"t_s": list(map(float, self.samples["t_s"])),
-                            "control": [list(map(float, c)) for c in self.samples["control"]]}
+            d["samples"] = {
+                "t_s": list(map(float, self.samples["t_s"])),
+                "control": [list(map(float, c)) for c in self.samples["control"]],
+            }
         d.update({"params": self.params, "solver": self.solver, "check": self.check})
         for k, v in self.extra.items():
             d.setdefault(k, v)
@@ -142,8 +155,10 @@ def plan_from_dict(d, where="<plan>"):
         t = np.asarray(samples.get("t_s", []), dtype=float)
         c = np.asarray(samples.get("control", []), dtype=float)
         if t.ndim != 1 or t.size < 2 or c.shape != (t.size, 6):
-            raise ValueError(f"{where}: `samples` needs `t_s` (n >= 2) and `control` of shape (n, 6), "
-                             f"got {t.shape} and {c.shape}")
+            raise ValueError(
+                f"{where}: `samples` needs `t_s` (n >= 2) and `control` of shape (n, 6), "
+                f"got {t.shape} and {c.shape}"
+            )
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(c))):
             raise ValueError(f"{where}: `samples` contains NaN or infinite values")
         if np.any(np.diff(t) <= 0):
@@ -152,21 +167,45 @@ def plan_from_dict(d, where="<plan>"):
     if ramp > 0 and arcs:
         short = [k for k, a in enumerate(arcs) if a.duration_s < ramp - 1e-12]
         if short:
-            raise ValueError(f"{where}: arcs[{short[0]}].duration_s = {arcs[short[0]].duration_s} is shorter "
-                             f"than ramp_s = {ramp}")
+            raise ValueError(
+                f"{where}: arcs[{short[0]}].duration_s = {arcs[short[0]].duration_s} is shorter "
+                f"than ramp_s = {ramp}"
+            )
     stated = d.get("final_time_s")
     if arcs and isinstance(stated, (int, float)):
         total = sum(a.duration_s for a in arcs)
         if abs(stated - total) > 1e-6 * max(1.0, total):
-            raise ValueError(f"{where}: `final_time_s` = {stated} differs from the sum of arc durations "
-                             f"({total:.9g} s)")
-    known = {"format", "method", "switches", "start", "target", "final_time_s", "ramp_s", "arcs", "samples",
-             "params", "solver", "check"}
+            raise ValueError(
+                f"{where}: `final_time_s` = {stated} differs from the sum of arc durations ({total:.9g} s)"
+            )
+    known = {
+        "format",
+        "method",
+        "switches",
+        "start",
+        "target",
+        "final_time_s",
+        "ramp_s",
+        "arcs",
+        "samples",
+        "params",
+        "solver",
+        "check",
+    }
     sw = d.get("switches")
-    return Plan(method=str(d.get("method", "unknown")), start=start, target=target, arcs=tuple(arcs),
-                ramp_s=float(ramp), switches=None if sw is None else int(sw), samples=samples if not arcs else None,
-                params=dict(d.get("params") or {}), solver=dict(d.get("solver") or {}),
-                check=dict(d.get("check") or {}), extra={k: v for k, v in d.items() if k not in known})
+    return Plan(
+        method=str(d.get("method", "unknown")),
+        start=start,
+        target=target,
+        arcs=tuple(arcs),
+        ramp_s=float(ramp),
+        switches=None if sw is None else int(sw),
+        samples=samples if not arcs else None,
+        params=dict(d.get("params") or {}),
+        solver=dict(d.get("solver") or {}),
+        check=dict(d.get("check") or {}),
+        extra={k: v for k, v in d.items() if k not in known},
+    )
 
 
 def read_plan(path):
@@ -195,8 +234,11 @@ def read_plan(path):
 def plan_to_json(plan):
     """The plan as JSON text: indented, with each list of numbers on one line."""
     text = json.dumps(plan.to_dict(), indent=2)
-    return re.sub(r"\[\s*([-+0-9.eE,\s]*?)\s*\]",
-                  lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",") if v.strip()) + "]", text)
+    return re.sub(
+        r"\[\s*([-+0-9.eE,\s]*?)\s*\]",
+        lambda m: "[" + ", ".join(v.strip() for v in m.group(1).split(",") if v.strip()) + "]",
+        text,
+    )
 
 
 def write_plan(plan, path):

@@ -21,6 +21,7 @@ control back to the holding values; the settle is part of the solved motion.
 This is the paper's baseline (Chyba et al. 2008, section 6: 79.92 s to (6, 4, 1, 0, 0, 0)); the
 one-switch motion along the line to the target is STPP_1 (``solve_stpp(..., switches=1)``).
 """
+
 from __future__ import annotations
 
 import math
@@ -31,16 +32,16 @@ import numpy as np
 from scipy.optimize import fsolve
 
 from odin_id.controls import arcs_control
-from odin_id.simulate import simulate
-from planning.constraints import check_request, holding_control
-from planning.plan import Arc, Plan
-from planning.stpp import final_state_error, params_record
+from odin_id.planning.constraints import check_request, holding_control
+from odin_id.planning.plan import Arc, Plan
+from odin_id.planning.stpp import final_state_error, params_record
+from odin_id.simulation import simulate
 
 __all__ = ["solve_pure", "PureResult", "AXES"]
 
 AXES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 """Names of the six pure motions, by control component (0..5)."""
-_ORDER = (0, 1, 2, 5, 4, 3)     # translations, then yaw (pure at a level attitude), pitch, roll
+_ORDER = (0, 1, 2, 5, 4, 3)  # translations, then yaw (pure at a level attitude), pitch, roll
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,7 @@ class PureResult:
     "approximate" otherwise (see the module notes); ``success`` is False only if a motion's durations
     did not converge.
     """
+
     success: bool
     status: str
     message: str
@@ -64,6 +66,7 @@ class PureResult:
 def _rotation(eta, params):
     """R(phi, theta, psi): body to earth, taken from the model's kinematics (b_dot = R nu, one definition)."""
     from odin_id.model import rhs
+
     R = np.empty((3, 3))
     for i in range(3):
         x = np.zeros(12)
@@ -87,15 +90,16 @@ def _one_d_guess(params, axis, distance, f_acc, f_dec):
         v = x = 0.0
         t = 0.0
         while t < t_acc:
-            v += dt * (f_acc + d1 * v + d3 * v ** 3) / m
+            v += dt * (f_acc + d1 * v + d3 * v**3) / m
             x += dt * v
             t += dt
         t_dec = 0.0
         while v * np.sign(f_acc) > 0 and t_dec < 1e3:
-            v += dt * (f_dec + d1 * v + d3 * v ** 3) / m
+            v += dt * (f_dec + d1 * v + d3 * v**3) / m
             x += dt * v
             t_dec += dt
         return abs(x), t_dec
+
     lo, hi = 0.0, 1.0
     while run(hi)[0] < abs(distance) and hi < 1e4:
         hi *= 2
@@ -141,6 +145,7 @@ def _motion(params, x0, axis, distance, hold, ramp_s, settle):
             pos = float(direction @ (xe[:3] - x0[:3]))
             return [pos - distance, xe[6 + axis] * 10.0]
         return [xe[axis] - x0[axis] - distance, xe[9 + axis - 3] * 10.0]
+
     return arcs, residual, np.array([ta, td]), acc, dec
 
 
@@ -180,20 +185,23 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
         As planning.constraints.check_request, or for a moving start/target, or for yaw/pitch motions
         from a start that is not level (they would not be pure).
     """
-    from planning.constraints import InfeasibleRequest
+    from odin_id.planning.constraints import InfeasibleRequest
+
     t0 = time.perf_counter()
     start, target = check_request(params, start, target, state_lower, state_upper)
     if np.any(start[6:] != 0) or np.any(target[6:] != 0):
-        raise InfeasibleRequest("pure motions go from rest to rest: the velocities of `start` and `target` "
-                                "must be zero")
+        raise InfeasibleRequest(
+            "pure motions go from rest to rest: the velocities of `start` and `target` must be zero"
+        )
     if ramp_s < 0 or not np.isfinite(ramp_s):
         raise ValueError(f"`ramp_s` must be >= 0 [s], got {ramp_s}")
     R = _rotation(start, params)
     disp = np.concatenate([R.T @ (target[:3] - start[:3]), target[3:6] - start[3:6]])
     todo = [a for a in _ORDER if abs(disp[a]) > 1e-9]
     if any(a in (4, 5) for a in todo) and (abs(start[3]) > 1e-9 or abs(start[4]) > 1e-9):
-        raise InfeasibleRequest("pure yaw and pitch motions need a level start (phi = theta = 0); "
-                                "use --method stpp")
+        raise InfeasibleRequest(
+            "pure yaw and pitch motions need a level start (phi = theta = 0); use --method stpp"
+        )
     x = start.copy()
     prev = np.zeros(6)
     durations, controls, motions = [], [], []
@@ -206,18 +214,25 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
         else:
             pose_after[axis] = target[axis]
         hold = np.clip(holding_control(params, pose_after), lo, hi)
-        arcs, residual, guess, acc, dec = _motion(params, x, axis, disp[axis], hold, ramp_s,
-                                                  settle=ramp_s > 0 and not last)
+        arcs, residual, guess, acc, dec = _motion(
+            params, x, axis, disp[axis], hold, ramp_s, settle=ramp_s > 0 and not last
+        )
         scaled = False
         sol, info, ier, msg = fsolve(residual, guess, args=(prev, False), full_output=True, xtol=1e-12)
         if ramp_s > 0 and (np.max(np.abs(info["fvec"])) > 1e-6 or abs(sol[1]) < ramp_s):
             # braking shorter than the ramp: brake for exactly ramp_s with a fraction of the full control
             scaled = True
-            sol, info, ier, msg = fsolve(residual, [guess[0], 0.5], args=(prev, True), full_output=True,
-                                         xtol=1e-12)
+            sol, info, ier, msg = fsolve(
+                residual, [guess[0], 0.5], args=(prev, True), full_output=True, xtol=1e-12
+            )
         if np.max(np.abs(info["fvec"])) > 1e-6:
-            return PureResult(False, "no_convergence", f"pure {AXES[axis]} motion: the durations did not "
-                              f"converge ({msg.strip()})", math.nan, wall_s=time.perf_counter() - t0)
+            return PureResult(
+                False,
+                "no_convergence",
+                f"pure {AXES[axis]} motion: the durations did not converge ({msg.strip()})",
+                math.nan,
+                wall_s=time.perf_counter() - t0,
+            )
         dur, ctl = arcs(sol, scaled)
         sig = _shifted(dur, ctl, prev, ramp_s)
         x = simulate(sig, params, x0=x, t_eval=[0.0, sig.t_end]).x_final
@@ -228,24 +243,42 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
     if not durations:
         raise InfeasibleRequest("the target equals the start: nothing to plan")
     arcs_ = tuple(Arc(float(d), tuple(map(float, c))) for d, c in zip(durations, controls))
-    plan = Plan(method="pure", start=tuple(map(float, start)), target=tuple(map(float, target)), arcs=arcs_,
-                ramp_s=float(ramp_s), switches=len(arcs_) - 1, params=params_record(params))
+    plan = Plan(
+        method="pure",
+        start=tuple(map(float, start)),
+        target=tuple(map(float, target)),
+        arcs=arcs_,
+        ramp_s=float(ramp_s),
+        switches=len(arcs_) - 1,
+        params=params_record(params),
+    )
     res = simulate(plan.control_signal(), params, x0=plan.start, t_eval=[0.0, plan.final_time_s])
     chk = final_state_error(res.x_final, target)
     chk["integrator"] = "DOP853"
     wall = time.perf_counter() - t0
-    plan = plan.replace(solver={"wall_s": wall, "status": "solved", "motions": [list(m) for m in motions],
-                                "note": "durations by fsolve in the full model"}, check=chk)
+    plan = plan.replace(
+        solver={
+            "wall_s": wall,
+            "status": "solved",
+            "motions": [list(m) for m in motions],
+            "note": "durations by fsolve in the full model",
+        },
+        check=chk,
+    )
     exact = chk["final_state_error"] <= check_tol
-    msg = (f"pure motions ({', '.join(m[0] for m in motions)}): {plan.final_time_s:.4f} s; DOP853 final-state "
-           f"error {chk['final_state_error']:.2g}")
+    msg = (
+        f"pure motions ({', '.join(m[0] for m in motions)}): {plan.final_time_s:.4f} s; DOP853 final-state "
+        f"error {chk['final_state_error']:.2g}"
+    )
     if not exact:
         why = []
         if ramp_s > 0:
-            why.append("the first ramp starts from zero control, so the holding forces are missing for "
-                       f"{ramp_s:g} s")
+            why.append(
+                f"the first ramp starts from zero control, so the holding forces are missing for {ramp_s:g} s"
+            )
         if any(m[0] in ("roll", "pitch") for m in motions):
             why.append("pitch/roll motions are only approximately pure with constant holding controls")
         msg += f" (above {check_tol:g}: {'; '.join(why)}; --method stpp reaches the target exactly)"
-    return PureResult(True, "solved" if exact else "approximate", msg, plan.final_time_s, plan, wall,
-                      tuple(motions), chk)
+    return PureResult(
+        True, "solved" if exact else "approximate", msg, plan.final_time_s, plan, wall, tuple(motions), chk
+    )

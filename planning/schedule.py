@@ -16,6 +16,7 @@ t_s[k + 1] (the last row until the plan's final time). The voltage columns are e
 Sampling: each row is the average of the plan's control over its 30 ms interval (not the value at the
 interval start), so the impulse of every interval is exact and the zero-order hold adds no lag.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -24,11 +25,20 @@ import pandas as pd
 from odin_id.controls import sampled_control, thruster_voltage_control
 from odin_id.params import THRUSTER_NAMES
 from odin_id.runs import write_csv
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 from odin_id.thrusters import AllocationError, allocate, volts_from_thrust
 
-__all__ = ["plan_schedule", "write_schedule", "schedule_signal", "schedule_roundtrip", "SCHEDULE_COLUMNS",
-           "LOOP_PERIOD_S", "CONTROL_COLUMNS", "THRUST_COLUMNS", "VOLT_COLUMNS"]
+__all__ = [
+    "plan_schedule",
+    "write_schedule",
+    "schedule_signal",
+    "schedule_roundtrip",
+    "SCHEDULE_COLUMNS",
+    "LOOP_PERIOD_S",
+    "CONTROL_COLUMNS",
+    "THRUST_COLUMNS",
+    "VOLT_COLUMNS",
+]
 
 LOOP_PERIOD_S = 0.030
 """Period of ODIN's on-board control loop [s] (33 Hz)."""
@@ -49,7 +59,7 @@ def _interval_means(sig, t, t_end):
         pts = np.concatenate([[a], knots, [b]])
         acc = np.zeros(6)
         for p0, p1 in zip(pts[:-1], pts[1:]):
-            acc += (p1 - p0) * sig(0.5 * (p0 + p1))     # an affine piece's mean is its midpoint value
+            acc += (p1 - p0) * sig(0.5 * (p0 + p1))  # an affine piece's mean is its midpoint value
         out[k] = acc / (b - a)
     return out
 
@@ -82,7 +92,7 @@ def plan_schedule(plan, params, period_s=LOOP_PERIOD_S):
     t = np.arange(n) * period_s
     u = _interval_means(sig, t, T)
     lo, hi = (np.asarray(b, float) for b in params.control_bounds)
-    u = np.clip(u, lo, hi)          # averaging cannot leave the (convex) box; this only removes round-off
+    u = np.clip(u, lo, hi)  # averaging cannot leave the (convex) box; this only removes round-off
     try:
         g = allocate(u, params)
     except AllocationError as exc:
@@ -129,10 +139,16 @@ def schedule_roundtrip(plan, params, period_s=LOOP_PERIOD_S, kind="volts"):
     ``attitude_rad``, ``velocity_mps``, ``rate_radps``.
     """
     sched = plan_schedule(plan, params, period_s)
-    xs = simulate(schedule_signal(sched, params, kind), params, x0=plan.start,
-                  t_eval=[0.0, plan.final_time_s]).x_final
+    xs = simulate(
+        schedule_signal(sched, params, kind), params, x0=plan.start, t_eval=[0.0, plan.final_time_s]
+    ).x_final
     xp = simulate(plan.control_signal(), params, x0=plan.start, t_eval=[0.0, plan.final_time_s]).x_final
     e = np.abs(xs - xp)
-    return {"plan_final": xp.tolist(), "schedule_final": xs.tolist(), "position_m": float(e[:3].max()),
-            "attitude_rad": float(e[3:6].max()), "velocity_mps": float(e[6:9].max()),
-            "rate_radps": float(e[9:].max())}
+    return {
+        "plan_final": xp.tolist(),
+        "schedule_final": xs.tolist(),
+        "position_m": float(e[:3].max()),
+        "attitude_rad": float(e[3:6].max()),
+        "velocity_mps": float(e[6:9].max()),
+        "rate_radps": float(e[9:].max()),
+    }

@@ -27,6 +27,7 @@ depend on the number of workers), each capped at ``_MAX_ITER`` iterations; the b
 polished with twice the shooting segments until the DOP853 re-simulation of the plan reaches the target
 within ``check_tol``.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -40,21 +41,22 @@ import numpy as np
 
 from odin_id.controls import ControlSignal, arcs_control
 from odin_id.model import rhs_function
-from odin_id.simulate import simulate
+from odin_id.planning.codegen import ccs_sparsity as _ccs
+from odin_id.planning.codegen import compiled
+from odin_id.planning.constraints import check_request
+from odin_id.planning.plan import Arc, Plan
+from odin_id.simulation import simulate
 from odin_id.thrusters import thrust_effort_matrix
-from planning.codegen import ccs_sparsity as _ccs, compiled
-from planning.constraints import check_request
-from planning.plan import Arc, Plan
 
 __all__ = ["solve_stpp", "STPPResult", "params_record", "final_state_error"]
 
-_POLISH_LEVELS = 4           # the polish doubles the RK4 steps up to this many times
-_MIN_ARC_S = 1e-2            # shortest arc without ramps [s]
-_T_SCALE = 10.0              # duration scaling [s]
-_MAX_STEP_S = 1.5            # longest RK4 step in a hold (explicit RK4 stability; bounds the holds) [s]
-_STEPS_PER_SEGMENT = 5       # RK4 steps between two shooting nodes of a hold
-_FEASIBLE = 1e-6             # constraint violation of a capped start that may still be polished
-_MAX_ITER = 150              # IPOPT iteration limit of each start and polish (converging starts need 15-60)
+_POLISH_LEVELS = 4  # the polish doubles the RK4 steps up to this many times
+_MIN_ARC_S = 1e-2  # shortest arc without ramps [s]
+_T_SCALE = 10.0  # duration scaling [s]
+_MAX_STEP_S = 1.5  # longest RK4 step in a hold (explicit RK4 stability; bounds the holds) [s]
+_STEPS_PER_SEGMENT = 5  # RK4 steps between two shooting nodes of a hold
+_FEASIBLE = 1e-6  # constraint violation of a capped start that may still be polished
+_MAX_ITER = 150  # IPOPT iteration limit of each start and polish (converging starts need 15-60)
 _OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
@@ -89,6 +91,7 @@ class STPPResult:
     energy : float
         Integral of the sum of squared thrusts [N^2 s].
     """
+
     success: bool
     status: str
     message: str
@@ -119,18 +122,22 @@ def final_state_error(x_final, target):
     ``velocity_mps``, ``rate_radps`` (max abs error in each group).
     """
     e = np.abs(np.asarray(x_final, float) - np.asarray(target, float))
-    return {"final_state_error": float(e.max()), "position_m": float(e[0:3].max()),
-            "attitude_rad": float(e[3:6].max()), "velocity_mps": float(e[6:9].max()),
-            "rate_radps": float(e[9:12].max())}
+    return {
+        "final_state_error": float(e.max()),
+        "position_m": float(e[0:3].max()),
+        "attitude_rad": float(e[3:6].max()),
+        "velocity_mps": float(e[6:9].max()),
+        "rate_radps": float(e[9:12].max()),
+    }
 
 
 # ---------------------------------------------------------------------------------------------------------
 # transcription
 
-_RAMP_STEPS = 2              # RK4 steps of a ramp segment (a ramp has 1, 2, 4, ... segments)
+_RAMP_STEPS = 2  # RK4 steps of a ramp segment (a ramp has 1, 2, 4, ... segments)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _segment_functions(kind, n_steps):
     """RK4 over one shooting segment, and its Jacobian, as SX functions of z and the segment data q.
 
@@ -170,19 +177,23 @@ def _segment_functions(kind, n_steps):
     y = ca.vertcat(x, *inner[:-1])
     jac = ca.jacobian(y, z)
     name = f"stpp_{kind}{n_steps}"
-    return (ca.Function(name, [z, q], [y]), ca.Function(name + "_jac", [z, q], [ca.vertcat(*jac.nonzeros())]),
-            jac.sparsity())
+    return (
+        ca.Function(name, [z, q], [y]),
+        ca.Function(name + "_jac", [z, q], [ca.vertcat(*jac.nonzeros())]),
+        jac.sparsity(),
+    )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _compiled_segments(kinds):
     """{kind: (fun, jac)} compiled to C (planning.codegen, cache "stpp"): the first build on a machine
     runs the compilers two at a time (about half a minute for the hold Jacobian); later ones load them."""
     from concurrent.futures import ThreadPoolExecutor
+
     funs = []
     for kind, steps in kinds:
         fun, jac, _ = _segment_functions(kind, steps)
-        key = fun.serialize()          # identifies the Jacobian too, and is much cheaper to produce
+        key = fun.serialize()  # identifies the Jacobian too, and is much cheaper to produce
         funs += [(kind, 0, fun, key), (kind, 1, jac, "jacobian nonzeros of " + key)]
     funs.sort(key=lambda t: -t[2].n_instructions())
     with ThreadPoolExecutor(max_workers=2) as pool:
@@ -200,6 +211,7 @@ class _Layout:
     Arc k is `ramp_seg` ramp segments (if ramp_s > 0) then `shoot` hold segments of equal length; a node
     sits at the start of each segment, and the last node is the end state.
     """
+
     K: int
     ramp_seg: int
     shoot: int
@@ -246,12 +258,15 @@ class _Transcription:
         self.state_lower = np.full(12, -np.inf) if state_lower is None else np.asarray(state_lower, float)
         self.state_upper = np.full(12, np.inf) if state_upper is None else np.asarray(state_upper, float)
         finite = np.flatnonzero(np.isfinite(self.state_lower) | np.isfinite(self.state_upper))
-        finite = finite[finite != 4] if not (np.isfinite(self.state_lower[4]) and
-                                             self.state_lower[4] > -1.5) else finite
+        finite = (
+            finite[finite != 4]
+            if not (np.isfinite(self.state_lower[4]) and self.state_lower[4] > -1.5)
+            else finite
+        )
         rows = [int(i) for i in finite]
         w = ca.MX.sym("w", lay.size)
-        hold = w[0:K] * _T_SCALE                         # hold time of each arc [s] (arc = ramp + hold)
-        v = ca.reshape(w[K:7 * K], 6, K)                 # scaled controls in [-1, 1]
+        hold = w[0:K] * _T_SCALE  # hold time of each arc [s] (arc = ramp + hold)
+        v = ca.reshape(w[K : 7 * K], 6, K)  # scaled controls in [-1, 1]
         half = (hi - lo) / 2
         U = [ca.DM(lo) + ca.DM(half) * (v[:, k] + 1) for k in range(K)]
         # segments: (kind, node j, arc k); their inputs z and the columns of w each z entry depends on
@@ -269,8 +284,11 @@ class _Transcription:
         gc_parts, lbg, ubg, trip_r, trip_c, vals = [], [], [], [], [], []
         self._w, self._reference_parts = w, []
         row0 = 0
-        kinds = [(kind, steps) for kind, steps in (("ramp", _RAMP_STEPS), ("hold", _STEPS_PER_SEGMENT))
-                 if segs[kind]]
+        kinds = [
+            (kind, steps)
+            for kind, steps in (("ramp", _RAMP_STEPS), ("hold", _STEPS_PER_SEGMENT))
+            if segs[kind]
+        ]
         fast = _compiled_segments(tuple(kinds))
         for kind, steps in kinds:
             items = segs[kind]
@@ -281,7 +299,7 @@ class _Transcription:
             out_rows = list(range(12)) + [12 + 12 * i + r for i in range(steps - 1) for r in rows]
             n_out = len(out_rows)
             Z, Q, cols, scale = [], [], [], []
-            for (j, k, i) in items:
+            for j, k, i in items:
                 if kind == "hold":
                     Z.append(ca.vertcat(w[lay.node(j)], U[k], hold[k] / shoot))
                     cols.append(np.r_[node_col(j), vcol(k), k])
@@ -307,18 +325,18 @@ class _Transcription:
             jr, jc = sp.get_triplet()
             where = np.full(12 * steps, -1)
             where[out_rows] = np.arange(n_out)
-            jr, jc = where[np.asarray(jr)], np.asarray(jc)       # row in the segment's constraints, or -1
+            jr, jc = where[np.asarray(jr)], np.asarray(jc)  # row in the segment's constraints, or -1
             sign = np.where(jr < 12, -1.0, 1.0)
             J = ca.vec(jac.map(n)(Zm, Qm))
             r_all, c_all, s_all = [], [], []
-            for q, (j, k, i) in enumerate(items):
+            for q, (j, _k, _i) in enumerate(items):
                 r_all.append(np.where(jr >= 0, row0 + q * n_out + jr, -1))
                 c_all.append(np.where(jr >= 0, cols[q][jc], -1))
                 s_all.append(sign * scale[q][jc])
                 trip_r.append(row0 + q * n_out + np.arange(12))
                 trip_c.append(node_col(j + 1))
             r_all, c_all, s_all = np.concatenate(r_all), np.concatenate(c_all), np.concatenate(s_all)
-            keep = np.flatnonzero(c_all >= 0)     # unused inner rows; the first ramp starts from the constant 0
+            keep = np.flatnonzero(c_all >= 0)  # unused inner rows; the first ramp starts from the constant 0
             vals.append((J[keep.tolist()] * ca.DM(s_all[keep]), r_all[keep], c_all[keep]))
             row0 += n * n_out
         self.lbg, self.ubg = np.concatenate(lbg), np.concatenate(ubg)
@@ -334,25 +352,38 @@ class _Transcription:
         prev = ca.DM.zeros(6)
         for k in range(K):
             if lay.ramp:
-                energy += self.ramp_s / 3 * (ca.bilin(Wm, prev, prev) + ca.bilin(Wm, prev, U[k])
-                                             + ca.bilin(Wm, U[k], U[k]))
+                energy += (
+                    self.ramp_s
+                    / 3
+                    * (ca.bilin(Wm, prev, prev) + ca.bilin(Wm, prev, U[k]) + ca.bilin(Wm, U[k], U[k]))
+                )
             energy += hold[k] * ca.bilin(Wm, U[k], U[k])
             prev = U[k]
         total = ca.sum1(hold) + K * self.ramp_s
         obj = total + energy_weight * energy
-        opts = {"ipopt.print_level": 0, "print_time": False, "show_eval_warnings": False, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-9,
-                "ipopt.hessian_approximation": "limited-memory",
-                "ipopt.acceptable_tol": 1e-6, "ipopt.acceptable_iter": 5, "ipopt.max_iter": _MAX_ITER,
-                "ipopt.mu_strategy": "adaptive",
-                "ipopt.constr_viol_tol": 1e-9}
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "show_eval_warnings": False,
+            "ipopt.sb": "yes",
+            "ipopt.tol": 1e-9,
+            "ipopt.hessian_approximation": "limited-memory",
+            "ipopt.acceptable_tol": 1e-6,
+            "ipopt.acceptable_iter": 5,
+            "ipopt.max_iter": _MAX_ITER,
+            "ipopt.mu_strategy": "adaptive",
+            "ipopt.constr_viol_tol": 1e-9,
+        }
         opts.update({k if "." in k else "ipopt." + k: val for k, val in (ipopt_options or {}).items()})
-        opts["jac_g"] = self.jac_g = ca.Function("nlp_jac_g", [w, par], [ca.vertcat(*gc_parts), jac_g],
-                                                 ["x", "p"], ["g", "jac_g_x"])
+        opts["jac_g"] = self.jac_g = ca.Function(
+            "nlp_jac_g", [w, par], [ca.vertcat(*gc_parts), jac_g], ["x", "p"], ["g", "jac_g_x"]
+        )
         # no_nlp_grad: the compiled segment functions have no derivatives of their own (the final
         # multipliers of x and p, which need them, are not used)
         opts["no_nlp_grad"] = True
-        self.solver = ca.nlpsol("stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gc_parts), "p": par}, opts)
+        self.solver = ca.nlpsol(
+            "stpp", "ipopt", {"x": w, "f": obj, "g": ca.vertcat(*gc_parts), "p": par}, opts
+        )
         self.eval_parts = ca.Function("parts", [w], [total, energy])
 
     @functools.cached_property
@@ -371,9 +402,9 @@ class _Transcription:
         ubx = np.full(lay.size, np.inf)
         lbx[0:K] = 0.0 if lay.ramp else _MIN_ARC_S / _T_SCALE
         ubx[0:K] = self.max_hold_s / _T_SCALE
-        lbx[K:7 * K], ubx[K:7 * K] = -1.0, 1.0
-        lbx[7 * K:] = np.tile(self.state_lower, lay.n_nodes)
-        ubx[7 * K:] = np.tile(self.state_upper, lay.n_nodes)
+        lbx[K : 7 * K], ubx[K : 7 * K] = -1.0, 1.0
+        lbx[7 * K :] = np.tile(self.state_lower, lay.n_nodes)
+        ubx[7 * K :] = np.tile(self.state_upper, lay.n_nodes)
         lbx[lay.node(0)] = ubx[lay.node(0)] = start
         lbx[lay.node(lay.n_nodes - 1)] = ubx[lay.node(lay.n_nodes - 1)] = target
         return lbx, ubx
@@ -397,8 +428,8 @@ class _Transcription:
         w = np.empty(self.lay.size)
         w[0:K] = np.maximum(np.asarray(durations, float) - self.ramp_s, 0.0) / _T_SCALE
         c = np.clip(np.asarray(controls, float), self.u_lo, self.u_hi)
-        w[K:7 * K] = (2 * (c - self.u_lo) / (self.u_hi - self.u_lo) - 1).ravel()
-        w[7 * K:] = np.asarray(states, float).ravel()
+        w[K : 7 * K] = (2 * (c - self.u_lo) / (self.u_hi - self.u_lo) - 1).ravel()
+        w[7 * K :] = np.asarray(states, float).ravel()
         return w
 
     def unpack(self, w):
@@ -406,7 +437,7 @@ class _Transcription:
         # IPOPT may relax the bound hold >= 0 by ~1e-8: every arc stays at least as long as the ramp
         lb = 0.0 if self.lay.ramp else _MIN_ARC_S
         durations = np.maximum(np.asarray(w[0:K]).ravel() * _T_SCALE, lb) + self.ramp_s
-        v = np.asarray(w[K:7 * K]).reshape(K, 6)
+        v = np.asarray(w[K : 7 * K]).reshape(K, 6)
         # IPOPT may relax bounds by ~1e-8: keep the plan's controls inside the box exactly
         controls = np.clip(self.u_lo + (self.u_hi - self.u_lo) / 2 * (v + 1), self.u_lo, self.u_hi)
         return durations, controls
@@ -424,18 +455,35 @@ class _Transcription:
 
 @functools.lru_cache(maxsize=16)
 def _cached_transcription(params, K, ramp_s, mesh, lower, upper, energy_weight, ipopt_items):
-    return _Transcription(params, K, ramp_s, mesh, None if lower is None else np.array(lower),
-                          None if upper is None else np.array(upper), energy_weight, dict(ipopt_items))
+    return _Transcription(
+        params,
+        K,
+        ramp_s,
+        mesh,
+        None if lower is None else np.array(lower),
+        None if upper is None else np.array(upper),
+        energy_weight,
+        dict(ipopt_items),
+    )
 
 
 def _transcription(params, K, ramp_s, mesh, lower=None, upper=None, energy_weight=0.0, ipopt_options=None):
     key = lambda b: None if b is None else tuple(float(v) for v in np.asarray(b, float))
-    return _cached_transcription(params, K, float(ramp_s), tuple(mesh), key(lower), key(upper),
-                                 float(energy_weight), tuple(sorted((ipopt_options or {}).items())))
+    return _cached_transcription(
+        params,
+        K,
+        float(ramp_s),
+        tuple(mesh),
+        key(lower),
+        key(upper),
+        float(energy_weight),
+        tuple(sorted((ipopt_options or {}).items())),
+    )
 
 
 # ---------------------------------------------------------------------------------------------------------
 # initial guesses
+
 
 def _rest_time_estimate(params, distance, u_pos, u_neg, mass, d1, d3):
     """Bang-bang time for a 1-D rest-to-rest move of `distance` with drag (crude, for guesses) [s]."""
@@ -454,6 +502,7 @@ def _guess_states(tr, durations, controls, start, target):
     """States at the transcription's point times for a guess: forward RK4 of the guessed arcs (NumPy),
     blended towards the straight line to the target (so a poor guess still ends near the target)."""
     from odin_id.model import rhs
+
     pvec = tr.pvec
     times = tr.point_times(durations)
     total = times[-1]
@@ -502,8 +551,12 @@ def _line_guess(params, start, target, K, ramp_s, hold):
     lo, hi = (np.asarray(b, float) for b in params.control_bounds)
     d = np.asarray(target[:3], float) - np.asarray(start[:3], float)
     mi = params.m_kg + np.asarray(params.added_mass_kg)
-    times = [_rest_time_estimate(params, d[i], hi[i] - hold[i], lo[i] - hold[i], mi[i],
-                                 params.drag_lin[i], params.drag_cubic[i]) for i in range(3)]
+    times = [
+        _rest_time_estimate(
+            params, d[i], hi[i] - hold[i], lo[i] - hold[i], mi[i], params.drag_lin[i], params.drag_cubic[i]
+        )
+        for i in range(3)
+    ]
     T = max(max(times), 4.0 + K * ramp_s)
     acc = hold.copy()
     dec = hold.copy()
@@ -516,7 +569,9 @@ def _line_guess(params, start, target, K, ramp_s, hold):
     n_acc = max(1, int(round(K * 0.6))) if K > 1 else 1
     if K == 1:
         return np.array([max(T, ramp_s + 0.2)]), np.array([acc])
-    dur = np.concatenate([np.full(n_acc, frac_acc * T / n_acc), np.full(K - n_acc, (1 - frac_acc) * T / (K - n_acc))])
+    dur = np.concatenate(
+        [np.full(n_acc, frac_acc * T / n_acc), np.full(K - n_acc, (1 - frac_acc) * T / (K - n_acc))]
+    )
     dur = np.maximum(dur, ramp_s + 0.2)
     ctrl = np.array([acc] * n_acc + [dec] * (K - n_acc))
     return dur, ctrl
@@ -530,7 +585,8 @@ def _start_guesses(params, start, target, K, ramp_s, n, seed):
     random switch arc and full braking after it, torques at random box ends or holding, durations a
     random split of a shortened line-motion time.
     """
-    from planning.constraints import holding_control
+    from odin_id.planning.constraints import holding_control
+
     lo, hi = (np.asarray(b, float) for b in params.control_bounds)
     hold = np.clip(holding_control(params, target), lo, hi)
     d0, c0 = _line_guess(params, start, target, K, ramp_s, hold)
@@ -568,19 +624,20 @@ def _arcs_from_guess(guess, K, ramp_s):
     scale = np.maximum(u.std(axis=0), 1e-9)
     z = u / scale
     c1 = np.vstack([np.zeros(6), np.cumsum(z, axis=0)])
-    c2 = np.concatenate([[0.0], np.cumsum((z ** 2).sum(axis=1))])
+    c2 = np.concatenate([[0.0], np.cumsum((z**2).sum(axis=1))])
 
-    def costs(j, i0):    # within-segment squared deviation of samples i..j-1, for i = i0..j-1
+    def costs(j, i0):  # within-segment squared deviation of samples i..j-1, for i = i0..j-1
         i = np.arange(i0, j)
         s = c1[j] - c1[i]
-        return c2[j] - c2[i] - (s ** 2).sum(axis=1) / (j - i)
+        return c2[j] - c2[i] - (s**2).sum(axis=1) / (j - i)
+
     # dynamic programme over contiguous segments
     best = np.full((K + 1, n + 1), np.inf)
     arg = np.zeros((K + 1, n + 1), dtype=int)
     best[0, 0] = 0.0
     for k in range(1, K + 1):
         for j in range(k, n + 1):
-            vals = best[k - 1, k - 1:j] + costs(j, k - 1)
+            vals = best[k - 1, k - 1 : j] + costs(j, k - 1)
             i = int(np.argmin(vals))
             best[k, j], arg[k, j] = vals[i], i + k - 1
     cuts = [n]
@@ -589,16 +646,24 @@ def _arcs_from_guess(guess, K, ramp_s):
     cuts = cuts[::-1]
     edges = t[cuts]
     dur = np.maximum(np.diff(edges), max(ramp_s, _MIN_ARC_S))
-    ctrl = np.array([u[cuts[k]:cuts[k + 1]].mean(axis=0) for k in range(K)])
+    ctrl = np.array([u[cuts[k] : cuts[k + 1]].mean(axis=0) for k in range(K)])
     return dur, ctrl
 
 
 # ---------------------------------------------------------------------------------------------------------
 
+
 def _plan_of(durations, controls, ramp_s, params, start, target, switches):
     arcs = tuple(Arc(float(d), tuple(float(c) for c in ck)) for d, ck in zip(durations, controls))
-    return Plan(method="stpp", start=tuple(map(float, start)), target=tuple(map(float, target)), arcs=arcs,
-                ramp_s=float(ramp_s), switches=switches, params=params_record(params))
+    return Plan(
+        method="stpp",
+        start=tuple(map(float, start)),
+        target=tuple(map(float, target)),
+        arcs=arcs,
+        ramp_s=float(ramp_s),
+        switches=switches,
+        params=params_record(params),
+    )
 
 
 def _check(plan, params):
@@ -608,9 +673,25 @@ def _check(plan, params):
     return out
 
 
-def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, state_lower=None,
-               state_upper=None, energy_weight=0.0, guess=None, *, check_tol=1e-3, progress=False,
-               ipopt_options=None, steps=None, workers=None):
+def solve_stpp(
+    params,
+    start,
+    target,
+    switches=4,
+    ramp_s=0.9,
+    starts=8,
+    seed=0,
+    state_lower=None,
+    state_upper=None,
+    energy_weight=0.0,
+    guess=None,
+    *,
+    check_tol=1e-3,
+    progress=False,
+    ipopt_options=None,
+    steps=None,
+    workers=None,
+):
     """Time-optimal plan with `switches` switchings of piecewise-constant controls (STPP_p).
 
     Parameters
@@ -673,11 +754,19 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     guesses = _start_guesses(params, start, target, K, ramp_s, int(starts), seed)
     if guess is not None:
         guesses[0] = _arcs_from_guess(guess, K, ramp_s)
-    build = functools.partial(_transcription, params, K, ramp_s, lower=state_lower, upper=state_upper,
-                              energy_weight=energy_weight, ipopt_options=ipopt_options)
+    build = functools.partial(
+        _transcription,
+        params,
+        K,
+        ramp_s,
+        lower=state_lower,
+        upper=state_upper,
+        energy_weight=energy_weight,
+        ipopt_options=ipopt_options,
+    )
     if steps is None:
         longest = max(float(np.max(gs[0])) for gs in guesses)
-        steps = (2, max(10, int(math.ceil(1.25 * longest))))     # about 0.8 s per step on the longest arc
+        steps = (2, max(10, int(math.ceil(1.25 * longest))))  # about 0.8 s per step on the longest arc
     shoot = max(1, int(math.ceil(steps[1] / _STEPS_PER_SEGMENT)))
     mesh = (max(1, int(math.ceil(steps[0] / _RAMP_STEPS))), shoot)
     tr = build(mesh=mesh)
@@ -687,10 +776,24 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     ok = [j for j, r in enumerate(results) if _usable(r[1], r[2])]
     if not ok:
         jbest = int(np.argmin([r[2] for r in results]))
-        msg = (f"STPP_{p}: IPOPT did not converge from any of the {len(results)} starts (best: "
-               f"{results[jbest][1]}, best infeasibility {results[jbest][2]:.3g})")
-        return STPPResult(False, results[jbest][1], msg, math.nan, None, time.perf_counter() - t0,
-                          len(results), -1, times, stats, iters, results[jbest][2])
+        msg = (
+            f"STPP_{p}: IPOPT did not converge from any of the {len(results)} starts (best: "
+            f"{results[jbest][1]}, best infeasibility {results[jbest][2]:.3g})"
+        )
+        return STPPResult(
+            False,
+            results[jbest][1],
+            msg,
+            math.nan,
+            None,
+            time.perf_counter() - t0,
+            len(results),
+            -1,
+            times,
+            stats,
+            iters,
+            results[jbest][2],
+        )
     # best start by objective (time + energy term), then polish on finer meshes until the check passes
     jbest = min(ok, key=lambda j: _objective(tr, results[j][0], energy_weight))
     w = results[jbest][0]
@@ -705,7 +808,7 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
         if done or level == _POLISH_LEVELS:
             break
         level += 1
-        fine = (mesh[0] * 2 ** level, shoot * 2 ** level)
+        fine = (mesh[0] * 2**level, shoot * 2**level)
         trf = build(mesh=fine, ipopt_options={"max_iter": 3 * _MAX_ITER, **(ipopt_options or {})})
         states = _simulated_states(trf, plan, params)
         wf, st, it, vf = trf.solve(trf.pack(durations, controls, states), start, target)
@@ -718,24 +821,54 @@ def solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0, 
     wall = time.perf_counter() - t0
     total, energy = (float(np.asarray(v).item()) for v in tr.eval_parts(w))
     good = chk["final_state_error"] <= check_tol and status in _OK_STATUS
-    plan = plan.replace(solver={"starts": len(results), "best_start": jbest, "status": status, "seed": int(seed),
-                                "rk4_steps": {"ramp": fine[0] * _RAMP_STEPS if ramp_s > 0 else 0,
-                                              "hold": fine[1] * _STEPS_PER_SEGMENT},
-                                "iterations": iters, "wall_s": wall,
-                                "workers": used,
-                                "energy_weight": float(energy_weight), "energy_N2s": energy,
-                                "start_times_s": [None if math.isnan(v) else v for v in times]},
-                        check=chk)
-    msg = (f"STPP_{p}: {plan.final_time_s:.4f} s from start {jbest} of {len(results)} "
-           f"({len(ok)} usable); DOP853 final-state error {chk['final_state_error']:.2g}")
+    plan = plan.replace(
+        solver={
+            "starts": len(results),
+            "best_start": jbest,
+            "status": status,
+            "seed": int(seed),
+            "rk4_steps": {
+                "ramp": fine[0] * _RAMP_STEPS if ramp_s > 0 else 0,
+                "hold": fine[1] * _STEPS_PER_SEGMENT,
+            },
+            "iterations": iters,
+            "wall_s": wall,
+            "workers": used,
+            "energy_weight": float(energy_weight),
+            "energy_N2s": energy,
+            "start_times_s": [None if math.isnan(v) else v for v in times],
+        },
+        check=chk,
+    )
+    msg = (
+        f"STPP_{p}: {plan.final_time_s:.4f} s from start {jbest} of {len(results)} "
+        f"({len(ok)} usable); DOP853 final-state error {chk['final_state_error']:.2g}"
+    )
     if not good:
-        msg += (f" exceeds check_tol = {check_tol:g}" if status in _OK_STATUS else
-                f"; the polish with {fine[1] * _STEPS_PER_SEGMENT} RK4 steps per hold failed: {status}")
-    return STPPResult(good, status if good else "inaccurate", msg, plan.final_time_s, plan, wall, len(results),
-                      jbest, times, stats, iters, viol, chk, energy)
+        msg += (
+            f" exceeds check_tol = {check_tol:g}"
+            if status in _OK_STATUS
+            else f"; the polish with {fine[1] * _STEPS_PER_SEGMENT} RK4 steps per hold failed: {status}"
+        )
+    return STPPResult(
+        good,
+        status if good else "inaccurate",
+        msg,
+        plan.final_time_s,
+        plan,
+        wall,
+        len(results),
+        jbest,
+        times,
+        stats,
+        iters,
+        viol,
+        chk,
+        energy,
+    )
 
 
-_WORK = None     # (transcription, guesses, start, target) of the running multi-start, for forked workers
+_WORK = None  # (transcription, guesses, start, target) of the running multi-start, for forked workers
 
 
 def _solve_start(j):
@@ -752,8 +885,11 @@ def _worker_count(workers, n):
     """Worker processes of a multi-start: `workers`, or (None) up to 2 where the OS can fork; 1 = in process."""
     import multiprocessing
     import os
+
     if workers is None:
-        can_fork = "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+        can_fork = (
+            "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+        )
         workers = min(2 if can_fork else 1, os.cpu_count() or 1)
     return min(int(workers), n)
 
@@ -769,6 +905,7 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=n, desc=desc, unit="start", leave=False, disable=None)
     _WORK = (tr, guesses, start, target)
     try:
@@ -776,11 +913,14 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
         pool = None
         if nw > 1:
             import multiprocessing
+
             try:
                 pool = multiprocessing.get_context("fork").Pool(nw)
-            except (OSError, ValueError, AssertionError) as exc:     # no fork, no semaphores, a daemon
+            except (OSError, ValueError, AssertionError) as exc:  # no fork, no semaphores, a daemon
                 if workers is not None:
-                    raise RuntimeError(f"STPP: cannot start {nw} worker processes ({exc}); use workers=1") from exc
+                    raise RuntimeError(
+                        f"STPP: cannot start {nw} worker processes ({exc}); use workers=1"
+                    ) from exc
         # in this process when there is no pool (the default falls back to it)
         solved = map(_solve_start, range(n)) if pool is None else pool.imap(_solve_start, range(n))
         with pool or contextlib.nullcontext():

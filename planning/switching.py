@@ -26,6 +26,7 @@ switchings, so the labels are made robust in three steps (thresholds in brackets
 4. component switching times within `time_tol` [default: 2 grid intervals] of each other form one
    switching, placed at their mean.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ ARC_LABELS = ("lower", "upper", "singular")
 @dataclass(frozen=True)
 class ComponentArc:
     """One arc of one control component: `label` ("lower", "upper" or "singular") on [t0_s, t1_s]."""
+
     label: str
     t0_s: float
     t1_s: float
@@ -70,6 +72,7 @@ class SwitchingReport:
     thresholds : dict
         The `bound_tol`, `min_arc_s` and `time_tol` used.
     """
+
     count: int
     times: np.ndarray
     singular_components: tuple
@@ -131,7 +134,6 @@ def count_switchings(t, u, lower, upper, tol=0.01, min_arc_s=None, time_tol=None
     ua = _window_average(t, u, window)
     arcs, comp_times, all_times, singular = {}, {}, [], []
     for j, name in enumerate(names):
-        rng = hi[j] - lo[j]
         runs = _merge_short(_runs(_labels(ua[:, j], lo[j], hi[j], tol), t), min_arc_s * (1 + 1e-9))
         _snap_singular_edges(runs, t, _labels(u[:, j], lo[j], hi[j], tol), window)
         arcs[name] = tuple(ComponentArc(ARC_LABELS[r[0]], r[1], r[2]) for r in runs)
@@ -141,10 +143,14 @@ def count_switchings(t, u, lower, upper, tol=0.01, min_arc_s=None, time_tol=None
         if any(r[0] == 2 for r in runs):
             singular.append(name)
     times = _cluster(np.sort(np.array(all_times)), time_tol)
-    return SwitchingReport(count=int(times.size), times=times, singular_components=tuple(singular),
-                           arcs=arcs, component_times=comp_times,
-                           thresholds={"bound_tol": float(tol), "min_arc_s": float(min_arc_s),
-                                       "time_tol": float(time_tol)})
+    return SwitchingReport(
+        count=int(times.size),
+        times=times,
+        singular_components=tuple(singular),
+        arcs=arcs,
+        component_times=comp_times,
+        thresholds={"bound_tol": float(tol), "min_arc_s": float(min_arc_s), "time_tol": float(time_tol)},
+    )
 
 
 def _window_average(t, u, width):
@@ -206,7 +212,7 @@ def _merge_short(runs, min_arc_s):
         right = runs[k + 1] if k + 1 < len(runs) else None
         if left is not None and right is not None and left[0] == right[0]:
             left[2] = right[2]
-            del runs[k:k + 2]
+            del runs[k : k + 2]
         elif left is not None and right is not None:
             mid = 0.5 * (runs[k][1] + runs[k][2])
             left[2], right[1] = mid, mid

@@ -14,6 +14,7 @@ of the documented default sizes:
 
 The truth vehicle is Table 2 with drag, CB and thruster maps perturbed by a seeded amount.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,17 +26,17 @@ import pandas as pd
 
 from odin_id.controls import thruster_voltage_control
 from odin_id.params import load_params
-from odin_id.runs import THRUSTER_COLUMNS, IMU_COLUMNS, DEPTH_COLUMNS, trajectory_frame, write_csv
-from odin_id.simulate import simulate
+from odin_id.runs import IMU_COLUMNS, THRUSTER_COLUMNS, trajectory_frame, write_csv
+from odin_id.simulation import simulate
 
-LOOP_DT = 0.03           # on-board loop [s] (33.3 Hz)
+LOOP_DT = 0.03  # on-board loop [s] (33.3 Hz)
 VIDEO_DT = 1.0 / 30.0
 
 
 @dataclass
 class SynthRun:
     truth_params: object
-    truth: pd.DataFrame          # truth.csv columns, 100 Hz
+    truth: pd.DataFrame  # truth.csv columns, 100 Hz
     imu: pd.DataFrame
     depth: pd.DataFrame
     thrusters: pd.DataFrame
@@ -48,10 +49,14 @@ def truth_params(seed, base=None):
     p = base or load_params()
     f = lambda v, s: tuple(float(a) * (1 + s * rng.uniform(-1, 1)) for a in v)
     newt = [np.array(n) * (1 + 0.10 * rng.uniform(-1, 1, len(n))) for n in p.thruster_newtons]
-    return p.replace(drag_lin=f(p.drag_lin, 0.15), drag_cubic=f(p.drag_cubic, 0.15),
-                     rot_drag_lin=f(p.rot_drag_lin, 0.15), rot_drag_cubic=f(p.rot_drag_cubic, 0.15),
-                     cb_m=tuple(float(c) + 0.0005 * rng.uniform(-1, 1) for c in p.cb_m),
-                     name="synthetic-truth").with_thruster_newtons(newt)
+    return p.replace(
+        drag_lin=f(p.drag_lin, 0.15),
+        drag_cubic=f(p.drag_cubic, 0.15),
+        rot_drag_lin=f(p.rot_drag_lin, 0.15),
+        rot_drag_cubic=f(p.rot_drag_cubic, 0.15),
+        cb_m=tuple(float(c) + 0.0005 * rng.uniform(-1, 1) for c in p.cb_m),
+        name="synthetic-truth",
+    ).with_thruster_newtons(newt)
 
 
 def excitation_volts(seconds, seed, level=1.0, quiet_axes=()):
@@ -67,24 +72,24 @@ def excitation_volts(seconds, seed, level=1.0, quiet_axes=()):
     while k < t.size:
         hold = int(rng.uniform(0.6, 3.0) / LOOP_DT)
         phase = rng.uniform()
-        if phase < 0.12:                     # rest
+        if phase < 0.12:  # rest
             v = np.zeros(8)
-        elif phase < 0.30:                   # full-thrust push in a body direction, or a fast spin
+        elif phase < 0.30:  # full-thrust push in a body direction, or a fast spin
             sgn = rng.choice([-1.0, 1.0])
             kind = rng.integers(3)
             hold = int(rng.uniform(3.0, 6.0) / LOOP_DT)
             if kind == 0:
-                v = np.array([-sgn, sgn, sgn, -sgn, 0, 0, 0, 0]) * 5.0        # surge
+                v = np.array([-sgn, sgn, sgn, -sgn, 0, 0, 0, 0]) * 5.0  # surge
             elif kind == 1:
-                v = np.array([sgn, sgn, -sgn, -sgn, 0, 0, 0, 0]) * 5.0        # sway
+                v = np.array([sgn, sgn, -sgn, -sgn, 0, 0, 0, 0]) * 5.0  # sway
             else:
-                v = np.array([sgn, -sgn, sgn, -sgn, 0, 0, 0, 0]) * 4.0        # yaw spin
+                v = np.array([sgn, -sgn, sgn, -sgn, 0, 0, 0, 0]) * 4.0  # yaw spin
         else:
             v = rng.choice(levels, 8) * level
             v[4:] *= 0.7
-        V[k:k + hold] = v
+        V[k : k + hold] = v
         k += hold
-    V[:int(1.0 / LOOP_DT)] = 0.0
+    V[: int(1.0 / LOOP_DT)] = 0.0
     if "h" in quiet_axes:
         V[:, :4] = 0.0
     if "v" in quiet_axes:
@@ -137,17 +142,27 @@ def make_run(seconds=60.0, seed=0, params=None, quiet_axes=(), level=1.0):
     lost = rng.uniform(size=n) < 0.01
     vis = np.ones(n, bool)
     k = 0
-    while k < n:                               # marker hidden in blocks of 1-4 s
+    while k < n:  # marker hidden in blocks of 1-4 s
         k += int(rng.uniform(2, 8) * 30)
-        vis[k:k + int(rng.uniform(1, 4) * 30)] = False
+        vis[k : k + int(rng.uniform(1, 4) * 30)] = False
         k += 60
     xm = np.where(lost, np.nan, xv[:, 0] + rng.normal(0, 0.01, n))
     ym = np.where(lost, np.nan, xv[:, 1] + rng.normal(0, 0.01, n))
     hd = xv[:, 5] + rng.normal(0, 2.0 * d2r, n)
     hd = np.where(vis & ~lost, (hd + np.pi) % (2 * np.pi) - np.pi, np.nan)
-    track = pd.DataFrame({"t_s": tv, "frame": np.arange(n), "u_px": np.nan, "v_px": np.nan, "x_m": xm,
-                          "y_m": ym, "heading_rad": hd, "confidence": np.where(lost, 0.0, 0.95),
-                          "lost": lost.astype(int)})
+    track = pd.DataFrame(
+        {
+            "t_s": tv,
+            "frame": np.arange(n),
+            "u_px": np.nan,
+            "v_px": np.nan,
+            "x_m": xm,
+            "y_m": ym,
+            "heading_rad": hd,
+            "confidence": np.where(lost, 0.0, 0.95),
+            "lost": lost.astype(int),
+        }
+    )
     return SynthRun(p, truth, imu, depth, thr, track)
 
 
@@ -173,7 +188,8 @@ def write_run(run, folder, with_track=True, with_truth=True):
     folder = Path(folder)
     (folder / "derived").mkdir(parents=True, exist_ok=True)
     (folder / "experiment.toml").write_text(
-        '[run]\nname = "idsim"\n\n[pool]\nlength_m = 25.0\nwidth_m = 16.0\ndepth_m = 5.0\n\n[logs]\nimu = "imu.csv"\ndepth = "depth.csv"\nthrusters = "thrusters.csv"\n')
+        '[run]\nname = "idsim"\n\n[pool]\nlength_m = 25.0\nwidth_m = 16.0\ndepth_m = 5.0\n\n[logs]\nimu = "imu.csv"\ndepth = "depth.csv"\nthrusters = "thrusters.csv"\n'
+    )
     write_csv(run.imu, folder / "imu.csv")
     write_csv(run.depth, folder / "depth.csv")
     write_csv(run.thrusters, folder / "thrusters.csv")
@@ -200,29 +216,53 @@ def track_from_truth(truth, seed=0, xy_sd=0.01, heading_sd_deg=2.0):
     k = 0
     while k < n:
         k += int(rng.uniform(4, 10) * 30)
-        vis[k:k + int(rng.uniform(0.5, 2) * 30)] = False
+        vis[k : k + int(rng.uniform(0.5, 2) * 30)] = False
         k += 60
     hd = yaw + rng.normal(0, np.deg2rad(heading_sd_deg), n)
-    return pd.DataFrame({"t_s": tv, "frame": np.arange(n), "u_px": np.nan, "v_px": np.nan,
-                         "x_m": np.where(lost, np.nan, x + rng.normal(0, xy_sd, n)),
-                         "y_m": np.where(lost, np.nan, y + rng.normal(0, xy_sd, n)),
-                         "heading_rad": np.where(vis & ~lost, (hd + np.pi) % (2 * np.pi) - np.pi, np.nan),
-                         "confidence": np.where(lost, 0.0, 0.95), "lost": lost.astype(int)})
+    return pd.DataFrame(
+        {
+            "t_s": tv,
+            "frame": np.arange(n),
+            "u_px": np.nan,
+            "v_px": np.nan,
+            "x_m": np.where(lost, np.nan, x + rng.normal(0, xy_sd, n)),
+            "y_m": np.where(lost, np.nan, y + rng.normal(0, xy_sd, n)),
+            "heading_rad": np.where(vis & ~lost, (hd + np.pi) % (2 * np.pi) - np.pi, np.nan),
+            "confidence": np.where(lost, 0.0, 0.95),
+            "lost": lost.astype(int),
+        }
+    )
 
 
 def synth_run(folder, seconds=60, seed=0, tether=False, truth_params=None):
     """`odin synth --excite --no-video` (the project's generator) plus a track.csv from truth + noise."""
-    from odin_id.runs import read_truth
     import subprocess
     import sys
-    cmd = [sys.executable, "-m", "odin_id", "synth", str(folder), "--excite", "--no-video", "--seconds",
-           str(seconds), "--seed", str(seed), "--quiet", "--force"] + ([] if tether else ["--no-tether"])
+
+    from odin_id.runs import read_truth
+
+    cmd = [
+        sys.executable,
+        "-m",
+        "odin_id",
+        "synth",
+        str(folder),
+        "--excite",
+        "--no-video",
+        "--seconds",
+        str(seconds),
+        "--seed",
+        str(seed),
+        "--quiet",
+        "--force",
+    ] + ([] if tether else ["--no-tether"])
     if truth_params:
         cmd += ["--truth-params", str(truth_params)]
     subprocess.run(cmd, check=True, capture_output=True)
     tr = track_from_truth(read_truth(folder), seed)
     (Path(folder) / "derived").mkdir(exist_ok=True)
     write_csv(tr, Path(folder) / "derived" / "track.csv")
-    (Path(folder) / "derived" / "track.json").write_text(json.dumps({"clock_offset_s": 0.0,
-                                                                      "source": "truth + noise"}))
+    (Path(folder) / "derived" / "track.json").write_text(
+        json.dumps({"clock_offset_s": 0.0, "source": "truth + noise"})
+    )
     return Path(folder)

@@ -1,4 +1,5 @@
 """Shared fixtures: the packaged parameters and small helpers (tests make their own small data)."""
+
 import numpy as np
 import pytest
 

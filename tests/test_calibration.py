@@ -1,12 +1,21 @@
 """video/calibration.py against independent computations: Fermat least time, hand-worked Snell, pinhole maths."""
+
 import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from video.calibration import (
-    fit_surface_homography, overhead_camera, pixels_to_surface, project_points, project_surface_points,
-    project_underwater_points, refract_to_depth, refracted_directions, surface_crossing,
-    surface_points_from_pixels, undistort_pixels,
+from odin_id.video.calibration import (
+    fit_surface_homography,
+    overhead_camera,
+    pixels_to_surface,
+    project_points,
+    project_surface_points,
+    project_underwater_points,
+    refract_to_depth,
+    refracted_directions,
+    surface_crossing,
+    surface_points_from_pixels,
+    undistort_pixels,
 )
 
 CAM_POS = (12.5, 8.0, 10.0)
@@ -15,8 +24,9 @@ DIST = (-0.10, 0.02, 0.0005, -0.0003, 0.0)
 
 @pytest.fixture(scope="module")
 def cam():
-    return overhead_camera(CAM_POS, size=(1280, 720), focal_px=384.0, tilt_deg=(3.0, 0.5), yaw_deg=0.5,
-                           distortion=DIST)
+    return overhead_camera(
+        CAM_POS, size=(1280, 720), focal_px=384.0, tilt_deg=(3.0, 0.5), yaw_deg=0.5, distortion=DIST
+    )
 
 
 def fermat_crossing(p, cam_pos, n=1.333):
@@ -38,7 +48,7 @@ def pinhole_pixel(X, cam):
     x, y = Xc[0] / Xc[2], Xc[1] / Xc[2]
     k1, k2, p1, p2, k3 = cam.distortion
     r2 = x * x + y * y
-    rad = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+    rad = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
     xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     K = cam.matrix
@@ -49,7 +59,7 @@ def test_hand_worked_snell():
     # camera 10 m up, surface point 10 m away horizontally: 45 deg in air,
     # sin(a_w) = sin(45 deg) / 1.333, at 2 m depth the point lies 2 tan(a_w) further out
     sw = np.sin(np.pi / 4) / 1.333
-    expect = 10.0 + 2.0 * sw / np.sqrt(1 - sw ** 2)
+    expect = 10.0 + 2.0 * sw / np.sqrt(1 - sw**2)
     xy = refract_to_depth([[10.0, 0.0]], (0.0, 0.0, 10.0), 2.0)
     assert xy[0] == pytest.approx([expect, 0.0], abs=1e-12)
     assert expect == pytest.approx(11.25154, abs=1e-4)
@@ -100,7 +110,7 @@ def test_projection_matches_pinhole_formula(cam, rng):
 def test_surface_pixels_round_trip(cam, rng):
     xy = np.column_stack([rng.uniform(-1, 26, 300), rng.uniform(-1, 17, 300)])
     px = project_surface_points(xy, cam)
-    assert np.all((px > 0) & (px < [1280, 720]))          # the whole pool and a deck margin in view
+    assert np.all((px > 0) & (px < [1280, 720]))  # the whole pool and a deck margin in view
     back = surface_points_from_pixels(px, cam)
     assert np.max(np.abs(back - xy)) < 1e-7
     und = undistort_pixels(px, cam.matrix, cam.distortion)
@@ -133,13 +143,16 @@ def test_full_chain_pixel_to_depth(cam):
     assert np.max(np.abs(xy - true[:, :2])) < 1e-6
 
 
-@pytest.mark.parametrize("pixels,pool,match", [
-    ([[0, 0], [1, 0], [0, 1]], [[0, 0], [1, 0], [0, 1]], "at least 4"),
-    ([[0, 0], [1, 0], [0, np.nan], [1, 1]], [[0, 0], [1, 0], [0, 1], [1, 1]], "NaN"),
-    ([[0, 0], [1, 0], [2, 0], [3, 0]], [[0, 0], [1, 0], [0, 1], [1, 1]], "collinear"),
-    ([[0, 0], [1, 0], [1, 0], [5, 9]], [[0, 0], [1, 0], [0, 1], [1, 1]], "same"),
-    ([[0, 0], [10, 0], [20, 0], [5, 9]], [[0, 0], [1, 0], [2, 0.0], [1, 1]], "collinear"),
-])
+@pytest.mark.parametrize(
+    "pixels,pool,match",
+    [
+        ([[0, 0], [1, 0], [0, 1]], [[0, 0], [1, 0], [0, 1]], "at least 4"),
+        ([[0, 0], [1, 0], [0, np.nan], [1, 1]], [[0, 0], [1, 0], [0, 1], [1, 1]], "NaN"),
+        ([[0, 0], [1, 0], [2, 0], [3, 0]], [[0, 0], [1, 0], [0, 1], [1, 1]], "collinear"),
+        ([[0, 0], [1, 0], [1, 0], [5, 9]], [[0, 0], [1, 0], [0, 1], [1, 1]], "same"),
+        ([[0, 0], [10, 0], [20, 0], [5, 9]], [[0, 0], [1, 0], [2, 0.0], [1, 1]], "collinear"),
+    ],
+)
 def test_homography_refuses_bad_points(pixels, pool, match):
     with pytest.raises(ValueError, match=match):
         fit_surface_homography(pixels, pool)
@@ -156,21 +169,21 @@ def test_bad_geometry_arguments():
 
 def test_refine_marking_pixels_finds_disc_centre():
     """Clicks up to 2 px off a dark disc snap back to its centre to about a tenth of a pixel."""
-    from video.calibration import refine_marking_pixels
+    from odin_id.video.calibration import refine_marking_pixels
 
     rng = np.random.default_rng(3)
-    half, sup = 8, 16                                    # patch half size; supersampling of the drawing
-    centres = rng.uniform(-2.0, 2.0, (12, 2))            # true disc centre minus the (rounded) click
+    half, sup = 8, 16  # patch half size; supersampling of the drawing
+    centres = rng.uniform(-2.0, 2.0, (12, 2))  # true disc centre minus the (rounded) click
     patches = []
-    yy, xx = (np.mgrid[0:(2 * half + 1) * sup, 0:(2 * half + 1) * sup] + 0.5) / sup - half - 0.5
+    yy, xx = (np.mgrid[0 : (2 * half + 1) * sup, 0 : (2 * half + 1) * sup] + 0.5) / sup - half - 0.5
     for cu, cv in centres:
-        hi = np.where((xx - cu) ** 2 + (yy - cv) ** 2 <= 4.0 ** 2, 40.0, 215.0)   # disc radius 4 px
+        hi = np.where((xx - cu) ** 2 + (yy - cv) ** 2 <= 4.0**2, 40.0, 215.0)  # disc radius 4 px
         img = hi.reshape(2 * half + 1, sup, 2 * half + 1, sup).mean(axis=(1, 3))  # area-averaged pixels
         patches.append(img + rng.normal(0.0, 1.5, img.shape))
     off = refine_marking_pixels(np.array(patches), half)
     assert np.all(np.isfinite(off))
     err = np.hypot(*(off - centres).T)
-    assert np.max(err) < 0.15 and np.sqrt(np.mean(err ** 2)) < 0.08    # clicks: 0.7 px per coordinate
+    assert np.max(err) < 0.15 and np.sqrt(np.mean(err**2)) < 0.08  # clicks: 0.7 px per coordinate
     # a patch without a marking (plain coping) is not snapped
     flat = np.full((1, 2 * half + 1, 2 * half + 1), 215.0) + rng.normal(0.0, 1.5, (1, 17, 17))
     assert np.all(np.isnan(refine_marking_pixels(flat, half)))

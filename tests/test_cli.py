@@ -8,8 +8,8 @@ import pytest
 
 from odin_id.cli.main import main
 from odin_id.params import default_params_path
+from odin_id.planning.plan import read_plan
 from odin_id.runs import TRUTH_COLUMNS
-from planning.plan import read_plan
 
 EXAMPLE = str(default_params_path().parent.parent / "plans" / "surge_6m.json")
 
@@ -26,7 +26,8 @@ def test_version_and_help():
 
 
 def test_simulate_json_matches_library(capsys, table2):
-    from odin_id.simulate import simulate
+    from odin_id.simulation import simulate
+
     assert main(["simulate", EXAMPLE, "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     plan = read_plan(EXAMPLE)
@@ -74,7 +75,7 @@ def test_nan_control(tmp_path, capsys):
     f = tmp_path / "p.json"
     d = _plan_dict()
     d["arcs"][0]["control"][2] = float("nan")
-    f.write_text(json.dumps(d))        # json writes NaN, Python reads it back
+    f.write_text(json.dumps(d))  # json writes NaN, Python reads it back
     _bad(tmp_path, capsys, ["simulate", str(f)], "NaN")
 
 

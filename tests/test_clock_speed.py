@@ -1,10 +1,11 @@
 """video.clock's fast sums against direct evaluations: the speed correlation on the frame-interval grid
 (1-D correlations) and the path fit at many offsets (frames near the window only) against loops over the
 offsets written here, on random data with gaps."""
+
 import numpy as np
 import pytest
 
-from video.clock import _fit_residual, _fit_residuals, _lattice_sums, _speed_ncc
+from odin_id.video.clock import _fit_residual, _fit_residuals, _lattice_sums, _speed_ncc
 
 
 def _ncc_direct(taus, t_video, s_track, valid, tm, sm, min_overlap):
@@ -28,23 +29,28 @@ def _case(rng, fps, n, log_start, log_s, gaps=True):
     t_video = np.arange(n) / fps
     valid = rng.random(n) > 0.1
     if gaps:
-        valid[n // 3:n // 3 + n // 10] = False                   # a lost stretch
+        valid[n // 3 : n // 3 + n // 10] = False  # a lost stretch
     s_track = np.abs(np.cumsum(rng.normal(0.0, 0.05, n))) + rng.random(n) * 0.1
     tm = log_start + np.arange(int(log_s * 50)) / 50.0
     sm = np.abs(np.sin(tm / 3.0)) + 0.2 * rng.random(tm.size)
     return t_video, s_track, valid, tm, sm
 
 
-@pytest.mark.parametrize("fps, n, log_start, log_s", [(30.0, 400, 0.0, 20.0),      # frames land on the log's start
-                                                       (15.0, 250, 0.37, 12.0),     # and off it
-                                                       (30.0, 300, -2.0, 6.0)])     # a log shorter than the video
+@pytest.mark.parametrize(
+    "fps, n, log_start, log_s",
+    [
+        (30.0, 400, 0.0, 20.0),  # frames land on the log's start
+        (15.0, 250, 0.37, 12.0),  # and off it
+        (30.0, 300, -2.0, 6.0),
+    ],
+)  # a log shorter than the video
 def test_speed_correlation_on_the_frame_grid_matches_direct_sums(rng, fps, n, log_start, log_s):
     t_video, s_track, valid, tm, sm = _case(rng, fps, n, log_start, log_s)
     dt = float(np.median(np.diff(t_video)))
     span = t_video[-1] - t_video[0]
-    grid = np.arange(tm[0] - span, tm[-1] + dt, dt)               # speed_offset's coarse grid
+    grid = np.arange(tm[0] - span, tm[-1] + dt, dt)  # speed_offset's coarse grid
     a = np.where(valid, s_track, 0.0)
-    assert _lattice_sums(grid, t_video, a, valid, tm, sm) is not None       # the correlation path is taken
+    assert _lattice_sums(grid, t_video, a, valid, tm, sm) is not None  # the correlation path is taken
     min_overlap = max(10, int(0.5 * valid.sum()))
     ref = _ncc_direct(grid, t_video, s_track, valid, tm, sm, min_overlap)
     got = _speed_ncc(grid, t_video, s_track, valid, tm, sm, min_overlap)
@@ -53,16 +59,26 @@ def test_speed_correlation_on_the_frame_grid_matches_direct_sums(rng, fps, n, lo
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
     # every overlap, not only the long ones; and a window of the grid (later passes), shifted start frame
     ref = _ncc_direct(grid, t_video, s_track, valid, tm, sm, 3)
-    np.testing.assert_allclose(_speed_ncc(grid, t_video, s_track, valid, tm, sm, 3), ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        _speed_ncc(grid, t_video, s_track, valid, tm, sm, 3), ref, rtol=1e-9, atol=1e-12
+    )
     part = slice(len(grid) // 3, len(grid) // 3 + 40)
-    np.testing.assert_allclose(_speed_ncc(grid[:8], t_video, s_track, valid, tm, sm, 2),      # a few frames
-                               _ncc_direct(grid[:8], t_video, s_track, valid, tm, sm, 2), rtol=1e-9, atol=1e-12)
-    away = grid[:50] - 100.0                                                             # no frame inside
+    np.testing.assert_allclose(
+        _speed_ncc(grid[:8], t_video, s_track, valid, tm, sm, 2),  # a few frames
+        _ncc_direct(grid[:8], t_video, s_track, valid, tm, sm, 2),
+        rtol=1e-9,
+        atol=1e-12,
+    )
+    away = grid[:50] - 100.0  # no frame inside
     assert not _lattice_sums(away, t_video, a, valid, tm, sm).any()
     assert np.isnan(_speed_ncc(away, t_video, s_track, valid, tm, sm, 1)).all()
     late = t_video + 0.5
-    np.testing.assert_allclose(_speed_ncc(grid[part], late, s_track, valid, tm, sm, 10),
-                               _ncc_direct(grid[part], late, s_track, valid, tm, sm, 10), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        _speed_ncc(grid[part], late, s_track, valid, tm, sm, 10),
+        _ncc_direct(grid[part], late, s_track, valid, tm, sm, 10),
+        rtol=1e-9,
+        atol=1e-12,
+    )
 
 
 def test_speed_correlation_edge_frames_counted_as_the_direct_sums_count_them(rng):
@@ -82,15 +98,23 @@ def test_speed_correlation_edge_frames_counted_as_the_direct_sums_count_them(rng
 
 def test_speed_correlation_on_other_grids(rng):
     t_video, s_track, valid, tm, sm = _case(rng, 30.0, 300, 0.0, 15.0)
-    fine = np.arange(-0.1, 0.1 + 1e-9, 0.002) + 1.3                       # the refinement's grid
+    fine = np.arange(-0.1, 0.1 + 1e-9, 0.002) + 1.3  # the refinement's grid
     assert _lattice_sums(fine, t_video, np.where(valid, s_track, 0), valid, tm, sm) is None
-    np.testing.assert_allclose(_speed_ncc(fine, t_video, s_track, valid, tm, sm, 10),
-                               _ncc_direct(fine, t_video, s_track, valid, tm, sm, 10), rtol=1e-9, atol=1e-12)
-    uneven = t_video + rng.uniform(0, 0.004, t_video.size)                 # frames not evenly spaced
+    np.testing.assert_allclose(
+        _speed_ncc(fine, t_video, s_track, valid, tm, sm, 10),
+        _ncc_direct(fine, t_video, s_track, valid, tm, sm, 10),
+        rtol=1e-9,
+        atol=1e-12,
+    )
+    uneven = t_video + rng.uniform(0, 0.004, t_video.size)  # frames not evenly spaced
     grid = np.arange(-5.0, 5.0, 1 / 30)
     assert _lattice_sums(grid, uneven, s_track, valid, tm, sm) is None
-    np.testing.assert_allclose(_speed_ncc(grid, uneven, s_track, valid, tm, sm, 10),
-                               _ncc_direct(grid, uneven, s_track, valid, tm, sm, 10), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        _speed_ncc(grid, uneven, s_track, valid, tm, sm, 10),
+        _ncc_direct(grid, uneven, s_track, valid, tm, sm, 10),
+        rtol=1e-9,
+        atol=1e-12,
+    )
 
 
 def test_path_fit_at_many_offsets_matches_one_at_a_time(rng):
@@ -101,8 +125,12 @@ def test_path_fit_at_many_offsets_matches_one_at_a_time(rng):
     tz = t_video[keep]
     tm = 3.0 + np.arange(1500) / 100.0
     zm = np.cumsum(rng.normal(0, 0.01, tm.size)) + 1j * np.cumsum(rng.normal(0, 0.01, tm.size))
-    z = (0.9 * np.exp(0.3j) * np.interp(tz + 1.2, tm, zm) + (2 + 3j) + rng.normal(0, 0.005, tz.size)
-         + 1j * rng.normal(0, 0.005, tz.size))
+    z = (
+        0.9 * np.exp(0.3j) * np.interp(tz + 1.2, tm, zm)
+        + (2 + 3j)
+        + rng.normal(0, 0.005, tz.size)
+        + 1j * rng.normal(0, 0.005, tz.size)
+    )
     lo, hi = 6.0, 11.0
     taus = np.arange(-16.0, 14.0, 1 / 30)
     got = _fit_residuals(taus, tz, z, tm, zm, lo, hi, block=64)

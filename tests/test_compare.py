@@ -1,24 +1,25 @@
 """Compare metrics against cases with a known answer."""
+
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import holding_control
 
 from odin_id.compare import align_to_plan, compare_run, plan_start_time, plot_comparison
 from odin_id.controls import arcs_control, thruster_voltage_control
+from odin_id.planning.plan import Arc, Plan
 from odin_id.runs import THRUSTER_COLUMNS, TRUTH_COLUMNS
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 from odin_id.thrusters import allocate, volts_from_thrust
-from planning.plan import Arc, Plan
 
-from conftest import holding_control
-
-T0 = 3.0                         # plan start on the vehicle clock
-START_POOL = np.array([8.0, 5.0, 0.6, 0.0, 0.0, 0.4])   # start pose in the pool
+T0 = 3.0  # plan start on the vehicle clock
+START_POOL = np.array([8.0, 5.0, 0.6, 0.0, 0.0, 0.4])  # start pose in the pool
 
 
 @pytest.fixture(scope="module")
 def case():
     from odin_id.params import load_params
+
     p = load_params()
     h = holding_control(p)
     c1, c2 = h.copy(), h.copy()
@@ -40,7 +41,10 @@ def case():
     res = simulate(sig, p, x0=x0, t_eval=np.arange(0, t_cmd[-1], 0.01))
     eta = res.x[:, :6].copy()
     c, s = np.cos(START_POOL[5]), np.sin(START_POOL[5])
-    eta[:, 0], eta[:, 1] = START_POOL[0] + c * res.x[:, 0] - s * res.x[:, 1], START_POOL[1] + s * res.x[:, 0] + c * res.x[:, 1]
+    eta[:, 0], eta[:, 1] = (
+        START_POOL[0] + c * res.x[:, 0] - s * res.x[:, 1],
+        START_POOL[1] + s * res.x[:, 0] + c * res.x[:, 1],
+    )
     eta[:, 2] += START_POOL[2]
     eta[:, 5] += START_POOL[5]
     meas = pd.DataFrame(np.column_stack([res.t, eta, res.x[:, 6:]]), columns=list(TRUTH_COLUMNS))
@@ -52,8 +56,16 @@ def _plan_as_measurement(p, plan):
     t = np.append(np.arange(0, plan.final_time_s, 0.01), plan.final_time_s)
     x = simulate(plan.control_signal(), p, t_eval=t).x
     c, s = np.cos(START_POOL[5]), np.sin(START_POOL[5])
-    eta = np.column_stack([START_POOL[0] + c * x[:, 0] - s * x[:, 1], START_POOL[1] + s * x[:, 0] + c * x[:, 1],
-                           x[:, 2] + START_POOL[2], x[:, 3], x[:, 4], x[:, 5] + START_POOL[5]])
+    eta = np.column_stack(
+        [
+            START_POOL[0] + c * x[:, 0] - s * x[:, 1],
+            START_POOL[1] + s * x[:, 0] + c * x[:, 1],
+            x[:, 2] + START_POOL[2],
+            x[:, 3],
+            x[:, 4],
+            x[:, 5] + START_POOL[5],
+        ]
+    )
     return pd.DataFrame(np.column_stack([t + T0, eta]), columns=list(TRUTH_COLUMNS[:7]))
 
 
@@ -72,7 +84,7 @@ def test_run_that_follows_its_plan_has_zero_deviation(case):
 def test_constant_offset_is_reported_as_that_offset(case):
     p, plan, thr, meas = case
     df = _plan_as_measurement(p, plan)
-    df["pitch_rad"] += 0.03          # an absolute channel: a constant bias shows up whole
+    df["pitch_rad"] += 0.03  # an absolute channel: a constant bias shows up whole
     m = compare_run(plan, df, p, t0_vehicle_s=T0).metrics["measured"]
     for key in ("rmse", "max_abs", "end"):
         assert m["theta"][key] == pytest.approx(0.03, abs=1e-9)

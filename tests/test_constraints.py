@@ -1,11 +1,17 @@
 """planning.constraints: holding controls against the equations, boxes, refusal before solving."""
+
 import numpy as np
 import pytest
-
-from planning import constraints as C
-from planning.constraints import InfeasibleRequest, check_request, holding_control, pool_box_from_args, state_bounds
-
 from conftest import holding_control as level_hold
+
+from odin_id.planning import constraints as C
+from odin_id.planning.constraints import (
+    InfeasibleRequest,
+    check_request,
+    holding_control,
+    pool_box_from_args,
+    state_bounds,
+)
 
 
 def test_holding_control_level_matches_closed_form(table2):
@@ -27,7 +33,7 @@ def test_holding_control_rolled_matches_closed_form(table2):
 def test_roll_beyond_torque_box_is_refused_with_reason(table2):
     with pytest.raises(InfeasibleRequest, match=r"cannot be held at rest.*tau1 = 3\.6.*\[-3, 3\]"):
         check_request(table2, np.zeros(12), [1, 0, 0, 0.4, 0, 0] + [0] * 6)
-    check_request(table2, np.zeros(12), [1, 0, 0, 0.3, 0, 0] + [0] * 6)      # 0.3 rad can be held
+    check_request(table2, np.zeros(12), [1, 0, 0, 0.3, 0, 0] + [0] * 6)  # 0.3 rad can be held
 
 
 def test_box_and_singular_pitch_refused(table2):
@@ -44,10 +50,11 @@ def test_box_and_singular_pitch_refused(table2):
 
 
 def test_infeasible_request_refused_before_any_solve(table2, monkeypatch):
-    from planning import stpp
+    from odin_id.planning import stpp
 
     def boom(*a, **k):
         raise AssertionError("a solver was built for an infeasible request")
+
     monkeypatch.setattr(stpp, "_transcription", boom)
     with pytest.raises(InfeasibleRequest, match="cannot be held"):
         stpp.solve_stpp(table2, np.zeros(12), [0, 0, 0, 0.6, 0, 0] + [0] * 6, switches=2, starts=1)

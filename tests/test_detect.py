@@ -1,11 +1,19 @@
 """video.detect on frames these tests draw themselves: a shaded yellow sphere with a dark heading mark on a
 textured, noisy blue pool floor with moving caustics and white glare blobs. The disc is drawn by 4x4
 supersampling at an exactly known sub-pixel centre, independent of the detector's code."""
+
 import numpy as np
 import pytest
 
-from video.detect import (background_model, clean_background, find_candidates, measure_heading_marker,
-                          measure_sphere, to_gray, vehicle_channel)
+from odin_id.video.detect import (
+    background_model,
+    clean_background,
+    find_candidates,
+    measure_heading_marker,
+    measure_sphere,
+    to_gray,
+    vehicle_channel,
+)
 
 W, H = 320, 240
 
@@ -15,26 +23,29 @@ class Scene:
 
     def __init__(self, seed=0, w=W, h=H):
         import cv2
+
         self.rng = np.random.default_rng(seed)
         base = np.full((h, w), 90.0)
         base += cv2.GaussianBlur(self.rng.normal(0, 25, (h, w)), (0, 0), 6)
         for x in range(20, w, 60):
-            base[:, x:x + 3] = 45.0                      # lane lines
+            base[:, x : x + 3] = 45.0  # lane lines
         self.base = base.astype(np.float32)
         self.yy, self.xx = np.mgrid[0:h, 0:w].astype(np.float32)
         self.p1 = 0.11 * self.xx + 0.07 * self.yy
         self.p2 = 0.09 * self.xx - 0.12 * self.yy
 
-    FLOOR = np.array([0.9, 0.8, 0.4])                  # BGR gains of the (blue) floor
-    HULL = np.array([0.2, 0.8, 1.0])                   # yellow hull
-    MARK = np.array([0.15, 0.15, 0.9])                 # red stripe (darker than the hull in grey levels)
+    FLOOR = np.array([0.9, 0.8, 0.4])  # BGR gains of the (blue) floor
+    HULL = np.array([0.2, 0.8, 1.0])  # yellow hull
+    MARK = np.array([0.15, 0.15, 0.9])  # red stripe (darker than the hull in grey levels)
 
     def frame(self, t, centre=None, r=9.0, heading=0.0, glare=(), noise=3.0, occluder=None):
         """BGR uint8 frame."""
-        floor = self.base * (1 + 0.15 * np.sin(self.p1 + np.float32(2.1 * t)) * np.sin(self.p2 + np.float32(1.3 * t)))
+        floor = self.base * (
+            1 + 0.15 * np.sin(self.p1 + np.float32(2.1 * t)) * np.sin(self.p2 + np.float32(1.3 * t))
+        )
         img = floor[..., None] * self.FLOOR.astype(np.float32) + np.array([40.0, 20.0, 0.0], np.float32)
         h, w = floor.shape
-        for gx, gy, gs, ga in glare:                   # white glare: the same in every channel
+        for gx, gy, gs, ga in glare:  # white glare: the same in every channel
             x0, x1 = max(0, int(gx - 5 * gs)), min(w, int(gx + 5 * gs) + 1)
             y0, y1 = max(0, int(gy - 5 * gs)), min(h, int(gy + 5 * gs) + 1)
             if x1 <= x0 or y1 <= y0:
@@ -43,7 +54,7 @@ class Scene:
             img[y0:y1, x0:x1] += (ga * np.exp(-((xx - gx) ** 2 + (yy - gy) ** 2) / (2 * gs * gs)))[..., None]
         if centre is not None:
             self._disc(img, centre, r, heading)
-        if occluder is not None:                       # a grey board (x0, y0, x1, y1)
+        if occluder is not None:  # a grey board (x0, y0, x1, y1)
             x0, y0, x1, y1 = occluder
             img[y0:y1, x0:x1] = 60.0
         img += np.float32(noise) * self.rng.standard_normal(img.shape, dtype=np.float32)
@@ -54,13 +65,15 @@ class Scene:
         cx, cy = centre
         x0, x1 = int(cx - r - 3), int(cx + r + 4)
         y0, y1 = int(cy - r - 3), int(cy + r + 4)
-        X, Y = np.meshgrid((np.arange((x1 - x0) * ss) + 0.5) / ss - 0.5 + x0,
-                           (np.arange((y1 - y0) * ss) + 0.5) / ss - 0.5 + y0)
+        X, Y = np.meshgrid(
+            (np.arange((x1 - x0) * ss) + 0.5) / ss - 0.5 + x0,
+            (np.arange((y1 - y0) * ss) + 0.5) / ss - 0.5 + y0,
+        )
         d2 = ((X - cx) ** 2 + (Y - cy) ** 2) / (r * r)
         inside = d2 < 1
-        shade = 150.0 + 80.0 * np.sqrt(np.clip(1 - d2, 0, 1))          # lit sphere, ambient at the limb
+        shade = 150.0 + 80.0 * np.sqrt(np.clip(1 - d2, 0, 1))  # lit sphere, ambient at the limb
         mx, my = cx + 0.55 * r * np.cos(heading), cy + 0.55 * r * np.sin(heading)
-        mark = (X - mx) ** 2 + (Y - my) ** 2 < (0.22 * r) ** 2         # heading mark
+        mark = (X - mx) ** 2 + (Y - my) ** 2 < (0.22 * r) ** 2  # heading mark
         col = np.where(mark[..., None], Scene.MARK, Scene.HULL) * shade[..., None]
         shape = (y1 - y0, ss, x1 - x0, ss, 3)
         val = np.where(inside[..., None], col, 0.0).reshape(shape).mean(axis=(1, 3))
@@ -79,8 +92,10 @@ def scene():
 
 @pytest.fixture(scope="module")
 def bg(scene):
-    frames = [scene.frame(0.3 * k, centre=(40 + 8 * k, 60 + 5 * k), heading=0.2 * k, glare=moving_glare(0.3 * k))
-              for k in range(25)]
+    frames = [
+        scene.frame(0.3 * k, centre=(40 + 8 * k, 60 + 5 * k), heading=0.2 * k, glare=moving_glare(0.3 * k))
+        for k in range(25)
+    ]
     return background_model([vehicle_channel(f) for f in frames])
 
 
@@ -90,7 +105,9 @@ def chan(f):
 
 def test_background_is_the_floor(scene, bg):
     # the median removes the moving sphere, glare and most of the caustics
-    floor = vehicle_channel(np.clip(scene.base[..., None] * Scene.FLOOR + [40.0, 20.0, 0.0], 0, 255).astype(np.uint8))
+    floor = vehicle_channel(
+        np.clip(scene.base[..., None] * Scene.FLOOR + [40.0, 20.0, 0.0], 0, 255).astype(np.uint8)
+    )
     err = np.abs(bg.median - floor)
     assert np.median(err) < 2.0
     assert np.percentile(err, 99) < 6.0
@@ -102,7 +119,9 @@ def test_sphere_centre_subpixel(scene, bg):
     errs, rerr = [], []
     for k in range(25):
         c = (rng.uniform(40, 280), rng.uniform(40, 200))
-        f = scene.frame(10 + 0.37 * k, centre=c, heading=rng.uniform(-3, 3), glare=moving_glare(10 + 0.37 * k))
+        f = scene.frame(
+            10 + 0.37 * k, centre=c, heading=rng.uniform(-3, 3), glare=moving_glare(10 + 0.37 * k)
+        )
         start = (c[0] + rng.uniform(-2, 2), c[1] + rng.uniform(-2, 2))
         d = measure_sphere(chan(f), bg, *start, radius_px=9.0)
         assert d.success, d.message
@@ -110,7 +129,7 @@ def test_sphere_centre_subpixel(scene, bg):
         rerr.append(d.radius_px - 9.0)
         assert 0.3 < d.confidence <= 1.0
     errs = np.array(errs)
-    assert np.sqrt(np.mean(errs ** 2)) < 0.15, errs
+    assert np.sqrt(np.mean(errs**2)) < 0.15, errs
     assert errs.max() < 0.4
     assert abs(np.median(rerr)) < 0.5
 
@@ -189,18 +208,20 @@ def test_clean_background_removes_a_resting_vehicle(scene):
 @pytest.mark.parametrize("k", [3, 4, 9, 14, 15, 16, 17])
 def test_stack_median_is_the_median(k):
     """The sorting-network median of uint8 planes equals numpy's median (odd and even counts, ties)."""
-    from video.detect import _stack_median
+    from odin_id.video.detect import _stack_median
 
     rng = np.random.default_rng(k)
     stack = rng.integers(0, 256, size=(k, 40, 50), dtype=np.uint8)
-    stack[:, :4] = 9                                        # ties
-    stack[:, 4:8] = rng.integers(0, 3, size=(k, 4, 50))    # few distinct values
-    np.testing.assert_array_equal(_stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32))
+    stack[:, :4] = 9  # ties
+    stack[:, 4:8] = rng.integers(0, 3, size=(k, 4, 50))  # few distinct values
+    np.testing.assert_array_equal(
+        _stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32)
+    )
 
 
 def test_stack_median_leaves_its_input_alone():
     """The median network works in arrays of its own: the caller's stack (bg.samples) is not written."""
-    from video.detect import _stack_median
+    from odin_id.video.detect import _stack_median
 
     rng = np.random.default_rng(1)
     stack = rng.integers(0, 256, size=(15, 30, 40), dtype=np.uint8)
@@ -213,6 +234,7 @@ def test_stack_median_leaves_its_input_alone():
 def _plain_robust_circle(x, y, r_hint, tol_frac=0.2):
     """The outline's robust circle as first written (separate x, y arrays; np.partition, np.mean,
     np.array_equal): the reference the faster version must reproduce bit for bit."""
+
     def fit(x, y):
         n = x.size
         mx, my = np.sum(x) / n, np.sum(y) / n
@@ -252,7 +274,7 @@ def _plain_robust_circle(x, y, r_hint, tol_frac=0.2):
 def test_robust_circle_reproduces_the_plain_fit(seed):
     """Limb points (float32, as the detector makes them) on a circle with noise, outliers (thruster mounts,
     glare) and missing rays: the same centre, radius, inliers and RMS as the plain implementation."""
-    from video.detect import _robust_circle
+    from odin_id.video.detect import _robust_circle
 
     rng = np.random.default_rng(seed)
     for trial in range(40):
@@ -281,7 +303,8 @@ def test_robust_circle_reproduces_the_plain_fit(seed):
 def test_ellipse_residuals_against_the_geometry():
     """Points on an ellipse have zero residual; a point d px outside along an axis has (d / a) sqrt(a b)."""
     import cv2
-    from video.detect import _ellipse_residuals
+
+    from odin_id.video.detect import _ellipse_residuals
 
     cx, cy, a, b, ang = 400.25, 300.5, 20.0, 16.0, 30.0
     t = np.linspace(0, 2 * np.pi, 33)[:-1]
@@ -299,7 +322,7 @@ def test_ellipse_residuals_against_the_geometry():
 @pytest.mark.parametrize("polarity", [-1, 1])
 def test_marker_response_of_grey_levels_is_exact(scene, bg, polarity):
     """The black-hat/top-hat of a uint8 crop (done in uint8) equals that of the same crop as float32."""
-    from video.detect import marker_response
+    from odin_id.video.detect import marker_response
 
     f = scene.frame(5.0, centre=(150.3, 110.8), r=12.0, heading=0.7)
     d = measure_sphere(chan(f), bg, 150.0, 111.0, 12.0)
@@ -309,23 +332,26 @@ def test_marker_response_of_grey_levels_is_exact(scene, bg, polarity):
     r32, x1, y1 = marker_response(g.astype(np.float32), d, polarity=polarity)
     assert (x0, y0) == (x1, y1) and r8.dtype == r32.dtype == np.float32
     np.testing.assert_array_equal(r8, r32)
-    assert r8.max() > 20          # the mark (dark) or the highlight (bright) stands out
+    assert r8.max() > 20  # the mark (dark) or the highlight (bright) stands out
 
 
 @pytest.mark.parametrize("k", [4, 9])
 def test_stack_median_of_wide_frames_by_bands(k):
     """Frames wide enough to be done by bands of rows (a last band shorter): numpy's median still."""
-    from video.detect import _stack_median
+    from odin_id.video.detect import _stack_median
 
     rng = np.random.default_rng(10 + k)
     stack = rng.integers(0, 256, size=(k, 47, 2000), dtype=np.uint8)
-    np.testing.assert_array_equal(_stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32))
+    np.testing.assert_array_equal(
+        _stack_median(stack), np.median(stack.astype(float), axis=0).astype(np.float32)
+    )
 
 
 def _plain_clean_background(bg, vehicle_px, radius_px, margin=1.35):
     """clean_background as first written, on whole frames (the reference for the boxed version)."""
     import cv2
-    from video.detect import BackgroundModel
+
+    from odin_id.video.detect import BackgroundModel
 
     K, H, W = bg.samples.shape
     r = np.broadcast_to(np.asarray(radius_px, float), (K,)) * margin
@@ -333,8 +359,15 @@ def _plain_clean_background(bg, vehicle_px, radius_px, margin=1.35):
     for k in range(K):
         if np.all(np.isfinite(vehicle_px[k])) and np.isfinite(r[k]):
             m = np.zeros((H, W), np.uint8)
-            cv2.circle(m, (int(round(vehicle_px[k, 0] * 16)), int(round(vehicle_px[k, 1] * 16))),
-                       int(round(r[k] * 16)), 1, -1, lineType=cv2.LINE_8, shift=4)
+            cv2.circle(
+                m,
+                (int(round(vehicle_px[k, 0] * 16)), int(round(vehicle_px[k, 1] * 16))),
+                int(round(r[k] * 16)),
+                1,
+                -1,
+                lineType=cv2.LINE_8,
+                shift=4,
+            )
             covered[k] = m.astype(bool)
     touched = covered.any(axis=0) & ~covered.all(axis=0)
     if not touched.any():
@@ -359,7 +392,7 @@ def _plain_clean_background(bg, vehicle_px, radius_px, margin=1.35):
 def test_clean_background_in_its_box_is_the_whole_frame_result(scene):
     """Discs inside, across the edges of and outside the frame, samples without a vehicle, per-sample radii:
     the same median and spread as the whole-frame computation."""
-    from video.detect import clean_background
+    from odin_id.video.detect import clean_background
 
     rng = np.random.default_rng(4)
     pos = [(100.0, 100.0)] * 6 + [(40 + 27 * k, 180.0 + 3 * k) for k in range(7)]
@@ -370,8 +403,8 @@ def test_clean_background_in_its_box_is_the_whole_frame_result(scene):
         px = np.array(pos) + rng.normal(0, 0.3, (K, 2))
         px[rng.integers(0, K)] = np.nan
         if trial == 1:
-            px[0] = (-4.3, 50.2)                    # across the left edge
-            px[1] = (W + 30.0, H + 30.0)            # outside the frame
+            px[0] = (-4.3, 50.2)  # across the left edge
+            px[1] = (W + 30.0, H + 30.0)  # outside the frame
         if trial == 2:
             px[:] = np.nan
         rad = rng.uniform(8.0, 10.0, K) if trial % 2 else 9.0

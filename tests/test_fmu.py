@@ -2,8 +2,9 @@
 the FMI layer's defensive checks, FMU state, the binary's dependencies and rebuilding from sources/.
 
 Each needed FMU variant is compiled once per module (fixtures); the native reference is
-odin_id.simulate.simulate (DOP853, rtol 1e-10) on the same zero-order-hold inputs.
+odin_id.simulation.simulate (DOP853, rtol 1e-10) on the same zero-order-hold inputs.
 """
+
 import ctypes
 import re
 import shutil
@@ -21,7 +22,7 @@ from odin_id.fmu import FmuBuildError, export_fmu
 from odin_id.fmu.check import fmpy_input_table, reference_inputs, simulate_fmu_states
 from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
 from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 
 X0 = np.array([0.3, -0.2, 1.0, 0.05, -0.04, 0.3, 0.1, 0.0, -0.05, 0.0, 0.02, -0.01])
 
@@ -95,7 +96,7 @@ def test_model_exchange_matches_native_dop853(fmus, key, table2):
     assert t[0] == 0.0 and t[-1] == pytest.approx(30.0) and t.size == 3001
     err = np.max(np.abs(x - native.x), axis=0)
     assert np.all(err <= 1e-6), dict(zip(STATE_NAMES, err))
-    assert np.ptp(native.x[:, 0]) > 0.5 and np.ptp(native.x[:, 5]) > 0.5   # the run really moves and turns
+    assert np.ptp(native.x[:, 0]) > 0.5 and np.ptp(native.x[:, 5]) > 0.5  # the run really moves and turns
 
 
 @pytest.mark.parametrize("key", ["fmi2", "fmi3"])
@@ -111,7 +112,9 @@ def test_co_simulation_10ms_matches_native(fmus, key, table2):
 def test_co_simulation_substeps_follow_the_step_parameter(fmus, table2):
     """A 0.5 s RK4 step is visibly less accurate than 10 ms sub-steps: the parameter is used."""
     t_s, volts, table = _thruster_run()
-    native = simulate(thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, t_eval=np.arange(61) * 0.5)
+    native = simulate(
+        thruster_voltage_control(t_s, volts, table2, t_end=30.0), table2, t_eval=np.arange(61) * 0.5
+    )
     errs = []
     for h in (0.5, 0.01):
         t, x = simulate_fmu_states(fmus["fmi2"], "cs", table, 30.0, {"integrator_step_s": h}, step=0.5)
@@ -131,21 +134,31 @@ def test_force_inputs_match_native(fmus, table2):
 def test_compiled_derivatives_equal_the_native_rhs_pointwise(fmus, key, table2, rng, tmp_path):
     """fmi2GetDerivatives at random states, inputs and (tuned) parameters = odin_id.model.rhs."""
     from fmpy.fmi2 import FMU2Model
+
     from odin_id.model import rhs
     from odin_id.thrusters import control_from_volts
+
     md = read_model_description(str(fmus[key]))
-    fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(fmus[key]), str(tmp_path / "x")),
-                    modelIdentifier="odin", instanceName="d")
+    fmu = FMU2Model(
+        guid=md.guid,
+        unzipDirectory=extract(str(fmus[key]), str(tmp_path / "x")),
+        modelIdentifier="odin",
+        instanceName="d",
+    )
     thrusters = key == "fmi2"
     p = table2.with_vector(table2.to_vector() * rng.uniform(0.7, 1.3, 27))
     if thrusters:
-        p = p.with_thruster_newtons([np.sort(n * rng.uniform(0.8, 1.2, n.size)) for n in table2.thruster_newtons])
+        p = p.with_thruster_newtons(
+            [np.sort(n * rng.uniform(0.8, 1.2, n.size)) for n in table2.thruster_newtons]
+        )
     fmu.instantiate()
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     sv = {n: float(v) for n, v in zip(MODEL_PARAM_NAMES, p.to_vector())}
     if thrusters:
-        sv.update({f"thrust_{t.name}_{j + 1}": float(v) for t in p.thrusters for j, v in enumerate(t.newtons)})
+        sv.update(
+            {f"thrust_{t.name}_{j + 1}": float(v) for t in p.thrusters for j, v in enumerate(t.newtons)}
+        )
     fmu.setReal([_vr(md, n) for n in sv], list(sv.values()))
     fmu.exitInitializationMode()
     fmu.newDiscreteStates()
@@ -172,6 +185,7 @@ def _jacobians_fd(x, volts, params, h=1e-6):
     """Central finite differences of the native rhs through the PL maps: (A, B_volts)."""
     from odin_id.model import rhs
     from odin_id.thrusters import control_from_volts
+
     f = lambda x_, v_: rhs(x_, control_from_volts(v_, params), params)  # noqa: E731
     A = np.column_stack([(f(x + h * e, volts) - f(x - h * e, volts)) / (2 * h) for e in np.eye(12)])
     B = np.column_stack([(f(x, volts + h * e) - f(x, volts - h * e)) / (2 * h) for e in np.eye(8)])
@@ -181,11 +195,17 @@ def _jacobians_fd(x, volts, params, h=1e-6):
 @pytest.mark.parametrize("key", ["fmi2", "forces"])
 def test_fmi2_directional_derivatives_are_the_model_jacobians(fmus, key, table2, tmp_path):
     from fmpy.fmi2 import FMU2Model
+
     from odin_id.model import jacobians
+
     md = read_model_description(str(fmus[key]))
     assert md.modelExchange.providesDirectionalDerivative
-    fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(fmus[key]), str(tmp_path / "x")),
-                    modelIdentifier="odin", instanceName="j")
+    fmu = FMU2Model(
+        guid=md.guid,
+        unzipDirectory=extract(str(fmus[key]), str(tmp_path / "x")),
+        modelIdentifier="odin",
+        instanceName="j",
+    )
     fmu.instantiate()
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
@@ -194,8 +214,11 @@ def test_fmi2_directional_derivatives_are_the_model_jacobians(fmus, key, table2,
     fmu.enterContinuousTimeMode()
     x = np.array([0.5, -1.0, 2.0, 0.2, -0.3, 0.7, 0.4, -0.2, 0.1, 0.05, -0.08, 0.12])
     names = THRUSTER_NAMES if key == "fmi2" else CONTROL_NAMES
-    u = np.array([-4.2, -2.7, -1.3, 0.0, 1.2, 2.8, 4.1, 6.0]) if key == "fmi2" else \
-        np.array([5.0, -3.0, 12.0, 0.5, -1.0, 0.3])
+    u = (
+        np.array([-4.2, -2.7, -1.3, 0.0, 1.2, 2.8, 4.1, 6.0])
+        if key == "fmi2"
+        else np.array([5.0, -3.0, 12.0, 0.5, -1.0, 0.3])
+    )
     fmu.setContinuousStates((ctypes.c_double * 12)(*x), 12)
     fmu.setReal([_vr(md, n) for n in names], list(u))
     ders = [_vr(md, f"der({n})") for n in STATE_NAMES]
@@ -210,10 +233,12 @@ def test_fmi2_directional_derivatives_are_the_model_jacobians(fmus, key, table2,
         A_ref, B_ref = _jacobians_fd(x, u, table2)
         np.testing.assert_allclose(A, A_ref, rtol=1e-6, atol=1e-8)
         np.testing.assert_allclose(B, B_ref, rtol=1e-6, atol=1e-8)
-        assert np.all(B[:, 7] == 0.0)          # 6 V is beyond the map: saturated, no sensitivity
+        assert np.all(B[:, 7] == 0.0)  # 6 V is beyond the map: saturated, no sensitivity
     # a combined seed is the matching linear combination; outputs (the states) have the identity
     seed = np.linspace(-1, 1, 12)
-    np.testing.assert_allclose(fmu.getDirectionalDerivative(ders, vx, list(seed)), A @ seed, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        fmu.getDirectionalDerivative(ders, vx, list(seed)), A @ seed, rtol=1e-12, atol=1e-12
+    )
     assert fmu.getDirectionalDerivative(vx, vx, list(seed)) == pytest.approx(list(seed), abs=0)
     fmu.terminate()
     fmu.freeInstance()
@@ -221,12 +246,19 @@ def test_fmi2_directional_derivatives_are_the_model_jacobians(fmus, key, table2,
 
 def test_fmi3_directional_and_adjoint_derivatives_agree(fmus, table2, tmp_path):
     from fmpy.fmi3 import FMU3Model
+
     md = read_model_description(str(fmus["fmi3"]))
-    fmu = FMU3Model(guid=md.guid, unzipDirectory=extract(str(fmus["fmi3"]), str(tmp_path / "x")),
-                    modelIdentifier="odin", instanceName="j3")
+    fmu = FMU3Model(
+        guid=md.guid,
+        unzipDirectory=extract(str(fmus["fmi3"]), str(tmp_path / "x")),
+        modelIdentifier="odin",
+        instanceName="j3",
+    )
     fmu.instantiate()
     fmu.enterInitializationMode()
-    fmu.setFloat64([_vr(md, n) for n in STATE_NAMES], [0.1, 0.2, 0.3, 0.1, 0.2, -0.4, 0.3, -0.1, 0.2, 0.1, 0, 0.2])
+    fmu.setFloat64(
+        [_vr(md, n) for n in STATE_NAMES], [0.1, 0.2, 0.3, 0.1, 0.2, -0.4, 0.3, -0.1, 0.2, 0.1, 0, 0.2]
+    )
     fmu.setFloat64([_vr(md, n) for n in THRUSTER_NAMES], [1.0, -1.2, 2.6, -3.0, 0.9, -4.4, 3.0, 1.6])
     fmu.exitInitializationMode()
     ders = [_vr(md, f"der({n})") for n in STATE_NAMES]
@@ -247,16 +279,18 @@ def test_tunable_parameters_change_the_result_as_the_native_model(fmus, table2):
     t, x_changed = simulate_fmu_states(fmus["fmi3"], "me", table, 20.0, dict(changes))
     newtons = [list(n) for n in table2.thruster_newtons]
     newtons[1][6] = 8.0
-    changed = table2.replace(drag_lin=(-60.0, -27.03, -27.03), rot_drag_lin=(-13.79, -13.79, -4.0),
-                             cb_m=(0.0009, 0.0002, -0.02)).with_thruster_newtons(newtons)
+    changed = table2.replace(
+        drag_lin=(-60.0, -27.03, -27.03), rot_drag_lin=(-13.79, -13.79, -4.0), cb_m=(0.0009, 0.0002, -0.02)
+    ).with_thruster_newtons(newtons)
     native = simulate(thruster_voltage_control(t_s, volts, changed, t_end=20.0), changed, t_eval=t)
     baseline = simulate(thruster_voltage_control(t_s, volts, table2, t_end=20.0), table2, t_eval=t)
     assert np.max(np.abs(x_changed - native.x)) <= 1e-6
-    assert np.max(np.abs(x_changed - baseline.x)) > 1e-2      # the change matters
+    assert np.max(np.abs(x_changed - baseline.x)) > 1e-2  # the change matters
 
 
 def test_check_fmu_library_call_and_structure_guard(fmus, table2):
     from odin_id.fmu import check_fmu
+
     res = check_fmu(fmus["fmi2"], t_end=10.0, x0=X0)
     assert res.success and res.problems == [] and set(res.max_abs_diff) == {"me", "cs"}
     assert np.max(res.max_abs_diff["me"]) <= 1e-6 and np.max(res.max_abs_diff["cs"]) <= 1e-4
@@ -289,20 +323,38 @@ def test_every_standard_function_is_exported_and_sources_rebuild(fmus, key, vers
     d = _unzip(fmus[key], tmp_path)
     header = (d / "sources" / f"fmi{version}Functions.h").read_text()
     declared = set(re.findall(rf"FMI{version}_Export\s+\w+TYPE\s+(fmi{version}\w+);", header))
-    assert len(declared) == {2: 44, 3: 75}[version]       # the regex found the whole API
+    assert len(declared) == {2: 44, 3: 75}[version]  # the regex found the whole API
     # FMI 3: sources/buildDescription.xml (schema-validated by fmpy); FMI 2: <SourceFiles> of the description
     (config,) = read_model_description(str(d)).buildConfigurations
     files = config.sourceFileSets[0].sourceFiles
     if version == 3:
         from fmpy.model_description import read_build_description
+
         (config3,) = read_build_description(str(d), validate=True)
         assert config3.sourceFileSets[0].sourceFiles == files
     rebuilt = tmp_path / "rebuilt.so"
-    subprocess.run(["gcc", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-I", str(d / "sources"), "-o",
-                    str(rebuilt), *[str(d / "sources" / f) for f in files], "-lm"], check=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-O2",
+            "-fPIC",
+            "-shared",
+            "-fvisibility=hidden",
+            "-I",
+            str(d / "sources"),
+            "-o",
+            str(rebuilt),
+            *[str(d / "sources" / f) for f in files],
+            "-lm",
+        ],
+        check=True,
+    )
     for so in (rebuilt, next((d / "binaries").rglob("odin.so"))):
-        names = set(subprocess.run(["nm", "-D", "--defined-only", str(so)], capture_output=True, text=True,
-                                   check=True).stdout.split())
+        names = set(
+            subprocess.run(
+                ["nm", "-D", "--defined-only", str(so)], capture_output=True, text=True, check=True
+            ).stdout.split()
+        )
         assert declared <= names, declared - names
         assert not {n for n in names if n.startswith("odin_")}, "internal symbols must stay hidden"
 
@@ -312,9 +364,14 @@ class _Log2:
     """fmi2 callbacks collecting the FMU's log messages."""
 
     def __init__(self):
-        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
-            fmi2CallbackFreeMemoryTYPE
         from fmpy import calloc, free
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
+
         self.messages = []
         self.callbacks = fmi2CallbackFunctions()
         self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
@@ -327,6 +384,7 @@ class _Log2:
 
 def _slave2(path, tmp_path, kind="cs"):
     from fmpy.fmi2 import FMU2Model, FMU2Slave
+
     md = read_model_description(str(path))
     unzip = extract(str(path), str(tmp_path / f"x_{kind}"))
     cls = FMU2Slave if kind == "cs" else FMU2Model
@@ -342,12 +400,12 @@ def test_fmi2_call_sequence_value_references_and_null_pointers(fmus, tmp_path):
     md, fmu = _slave2(fmus["fmi2"], tmp_path)
     log = _Log2()
     fmu.instantiate(callbacks=log.callbacks)
-    with pytest.raises(FMICallException):           # before initialization
+    with pytest.raises(FMICallException):  # before initialization
         fmu.doStep(0.0, 0.01)
     assert any("fmi2DoStep: Illegal call sequence" in m for _, _, m in log.messages)
     with pytest.raises(FMICallException):
-        fmu.getReal([_vr(md, "b1")])                  # not allowed in Instantiated
-    fmu.setReal([_vr(md, "b3")], [2.0])               # a state start value: allowed before initialization
+        fmu.getReal([_vr(md, "b1")])  # not allowed in Instantiated
+    fmu.setReal([_vr(md, "b3")], [2.0])  # a state start value: allowed before initialization
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     fmu.exitInitializationMode()
@@ -356,7 +414,7 @@ def test_fmi2_call_sequence_value_references_and_null_pointers(fmus, tmp_path):
         log.messages.clear()
         with pytest.raises(FMICallException):
             fmu.setReal(bad, [1.0])
-        assert log.messages and log.messages[-1][0] == 3          # fmi2Error, with a message
+        assert log.messages and log.messages[-1][0] == 3  # fmi2Error, with a message
     msgs = " ".join(m for _, _, m in log.messages)
     log.messages.clear()
     with pytest.raises(FMICallException):
@@ -369,17 +427,22 @@ def test_fmi2_call_sequence_value_references_and_null_pointers(fmus, tmp_path):
     # NULL pointers are refused, not dereferenced
     status = fmu.dll.fmi2GetReal(ctypes.c_void_p(fmu.component), None, ctypes.c_size_t(1), None)
     assert status == 3 and "Invalid argument vr = NULL" in log.messages[-1][2]
-    assert fmu.dll.fmi2GetDirectionalDerivative(ctypes.c_void_p(fmu.component), None, 1, None, 1, None, None) == 3
+    assert (
+        fmu.dll.fmi2GetDirectionalDerivative(ctypes.c_void_p(fmu.component), None, 1, None, 1, None, None)
+        == 3
+    )
     assert "fmi2GetDirectionalDerivative: Invalid argument sensitivity = NULL" in log.messages[-1][2]
     with pytest.raises(FMICallException):
         fmu.getDirectionalDerivative([_vr(md, "der(nu1)")], [_vr(md, "drag_lin_1")], [1.0])
-    assert "Unexpected value reference" in log.messages[-1][2] and "knowns must be states or inputs" in \
-        log.messages[-1][2]
+    assert (
+        "Unexpected value reference" in log.messages[-1][2]
+        and "knowns must be states or inputs" in log.messages[-1][2]
+    )
     with pytest.raises(FMICallException):
         fmu.setRealInputDerivatives([_vr(md, "h1")], [1], [0.0])
     assert "Not supported" in log.messages[-1][2]
     fmu.doStep(0.0, 0.5)
-    with pytest.raises(FMICallException):          # a communication point that is not the FMU's time
+    with pytest.raises(FMICallException):  # a communication point that is not the FMU's time
         fmu.doStep(0.2, 0.1)
     assert "currentCommunicationPoint" in log.messages[-1][2]
     fmu.terminate()
@@ -388,6 +451,7 @@ def test_fmi2_call_sequence_value_references_and_null_pointers(fmus, tmp_path):
 
 def test_fmi3_call_sequence_sizes_and_unsupported_functions(fmus, tmp_path):
     from fmpy.fmi3 import FMU3Model, FMU3Slave
+
     md = read_model_description(str(fmus["fmi3"]))
     unzip = extract(str(fmus["fmi3"]), str(tmp_path / "x3"))
     messages = []
@@ -404,15 +468,15 @@ def test_fmi3_call_sequence_sizes_and_unsupported_functions(fmus, tmp_path):
     fmu.exitInitializationMode()
     vr = (ctypes.c_uint32 * 2)(_vr(md, "b1"), _vr(md, "b2"))
     vals = (ctypes.c_double * 2)()
-    assert fmu.dll.fmi3GetFloat64(ctypes.c_void_p(fmu.component), vr, 2, vals, 1) == 3   # nValues != nvr
+    assert fmu.dll.fmi3GetFloat64(ctypes.c_void_p(fmu.component), vr, 2, vals, 1) == 3  # nValues != nvr
     assert "Invalid argument nValues = 1, expected 2" in messages[-1][1]
     with pytest.raises(FMICallException):
         fmu.getInt32([_vr(md, "b1")])
     assert "fmi3GetInt32: Unexpected value reference: 1" in messages[-1][1]
     with pytest.raises(FMICallException):
-        fmu.setFloat64([_vr(md, "b1")], [1.0])      # a state cannot be set in step mode
+        fmu.setFloat64([_vr(md, "b1")], [1.0])  # a state cannot be set in step mode
     assert "fmi3SetFloat64: Variable b1" in messages[-1][1]
-    fmu.setFloat64([_vr(md, "drag_cubic_2")], [-100.0])   # a tunable parameter can
+    fmu.setFloat64([_vr(md, "drag_cubic_2")], [-100.0])  # a tunable parameter can
     with pytest.raises(FMICallException):
         fmu.enterConfigurationMode()
     assert "Not supported" in messages[-1][1]
@@ -424,7 +488,7 @@ def test_fmi3_call_sequence_sizes_and_unsupported_functions(fmus, tmp_path):
     me.instantiate(logMessage=log)
     me.enterInitializationMode()
     me.exitInitializationMode()
-    with pytest.raises(FMICallException):            # continuous states only in continuous-time mode
+    with pytest.raises(FMICallException):  # continuous states only in continuous-time mode
         me.setContinuousStates((ctypes.c_double * 12)(), 12)
     me.updateDiscreteStates()
     me.enterContinuousTimeMode()
@@ -452,24 +516,34 @@ def test_fmu_state_get_set_and_serialize_restore_exactly(fmus, key, tmp_path):
     vr_x = [_vr(md, n) for n in STATE_NAMES]
     if key == "fmi2":
         from fmpy.fmi2 import FMU2Slave
+
         fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="odin", instanceName="s")
         fmu.instantiate()
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
         get, put = fmu.getReal, fmu.setReal
-        get_state, set_state, ser, deser = fmu.getFMUstate, fmu.setFMUstate, fmu.serializeFMUstate, \
-            fmu.deSerializeFMUstate
+        get_state, set_state, ser, deser = (
+            fmu.getFMUstate,
+            fmu.setFMUstate,
+            fmu.serializeFMUstate,
+            fmu.deSerializeFMUstate,
+        )
         step = lambda t, h: fmu.doStep(t, h)  # noqa: E731
     else:
         from fmpy.fmi3 import FMU3Slave
+
         fmu = FMU3Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="odin", instanceName="s")
         fmu.instantiate()
         fmu.enterInitializationMode(startTime=0.0)
         fmu.exitInitializationMode()
         get, put = fmu.getFloat64, fmu.setFloat64
-        get_state, set_state, ser, deser = fmu.getFMUState, fmu.setFMUState, fmu.serializeFMUState, \
-            fmu.deserializeFMUState
+        get_state, set_state, ser, deser = (
+            fmu.getFMUState,
+            fmu.setFMUState,
+            fmu.serializeFMUState,
+            fmu.deserializeFMUState,
+        )
         step = lambda t, h: fmu.doStep(t, h)  # noqa: E731
 
     def run(t0, t1, volts):
@@ -491,7 +565,7 @@ def test_fmu_state_get_set_and_serialize_restore_exactly(fmus, key, tmp_path):
     x_c = run(2.0, 4.0, [4, -2, 4, -2, -1, -1, 1, 1])
     assert np.linalg.norm(x_a[:3]) > 0.1
     assert np.array_equal(x_a, x_b) and np.array_equal(x_a, x_c)
-    with pytest.raises(Exception):                        # a corrupted blob is refused
+    with pytest.raises(Exception):  # a corrupted blob is refused
         deser(b"\0" * len(blob))
     fmu.terminate()
     fmu.freeInstance()
@@ -499,8 +573,9 @@ def test_fmu_state_get_set_and_serialize_restore_exactly(fmus, key, tmp_path):
 
 def test_singular_pitch_is_an_error_with_a_message(fmus, capsys):
     with pytest.raises(Exception):
-        simulate_fmu(str(fmus["fmi3"]), fmi_type="ModelExchange", stop_time=1.0,
-                     start_values={"theta": np.pi / 2})
+        simulate_fmu(
+            str(fmus["fmi3"]), fmi_type="ModelExchange", stop_time=1.0, start_values={"theta": np.pi / 2}
+        )
     assert "Euler-angle singularity" in capsys.readouterr().out
 
 
@@ -516,10 +591,15 @@ def test_fmu_kind_me_refuses_co_simulation(tmp_path, table2, capsys):
 
 
 # -- bad input -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("kw,match", [({"inputs": "volts"}, r"unknown `inputs` 'volts'.*thrusters, forces"),
-                                      ({"kind": "hybrid"}, r"unknown `kind`.*me, cs, both"),
-                                      ({"fmi_version": 1}, r"unknown `fmi_version`"),
-                                      ({"integrator_step_s": 0.0}, r"integrator_step_s")])
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        ({"inputs": "volts"}, r"unknown `inputs` 'volts'.*thrusters, forces"),
+        ({"kind": "hybrid"}, r"unknown `kind`.*me, cs, both"),
+        ({"fmi_version": 1}, r"unknown `fmi_version`"),
+        ({"integrator_step_s": 0.0}, r"integrator_step_s"),
+    ],
+)
 def test_bad_arguments(tmp_path, table2, kw, match):
     with pytest.raises(ValueError, match=match):
         export_fmu(table2, tmp_path / "x.fmu", **kw)
@@ -535,7 +615,7 @@ def test_failed_compile_leaves_nothing_and_shows_the_compiler_message(tmp_path, 
         export_fmu(table2, out, cc=str(cc))
     assert "error: simulated compiler failure" in exc.value.compiler_output
     assert not out.exists()
-    assert not out.parent.exists() or not list(out.parent.iterdir())    # no temporary file left either
+    assert not out.parent.exists() or not list(out.parent.iterdir())  # no temporary file left either
     with pytest.raises(FmuBuildError, match="not found"):
         export_fmu(table2, out, cc=str(tmp_path / "no-such-compiler"))
     assert shutil.which("gcc")

@@ -1,11 +1,12 @@
 """video.frames: the PyAV reader and its YUV frames, against FFmpeg's own BGR conversion (the pixels
 cv2.VideoCapture gives) of the same decoded frames, on a small mp4v video written by the test."""
+
 import cv2
 import numpy as np
 import pytest
 
-from video.detect import to_gray, vehicle_channel
-from video.frames import VideoFrames, YUVFrame, frame_digest, probe_video, read_frames, sample_frames
+from odin_id.video.detect import to_gray, vehicle_channel
+from odin_id.video.frames import VideoFrames, YUVFrame, frame_digest, probe_video, read_frames, sample_frames
 
 N = 40
 W, H = 160, 96
@@ -20,8 +21,18 @@ def video(tmp_path_factory):
     """A moving yellow disc on a blue, textured floor with a white glare blob (mp4v: a keyframe every 12)."""
     path = tmp_path_factory.mktemp("frames") / "clip.mp4"
     rng = np.random.default_rng(3)
-    floor = np.clip(np.stack([150 + 30 * rng.standard_normal((H, W)), 110 + 20 * rng.standard_normal((H, W)),
-                              40 + 10 * rng.standard_normal((H, W))], axis=2), 0, 255).astype(np.uint8)
+    floor = np.clip(
+        np.stack(
+            [
+                150 + 30 * rng.standard_normal((H, W)),
+                110 + 20 * rng.standard_normal((H, W)),
+                40 + 10 * rng.standard_normal((H, W)),
+            ],
+            axis=2,
+        ),
+        0,
+        255,
+    ).astype(np.uint8)
     floor = cv2.GaussianBlur(floor, (0, 0), 2.0)
     wr = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (W, H))
     for k in range(N):
@@ -52,14 +63,15 @@ def test_frames_are_yuv_windows(decoded):
     assert len(yuv) == len(bgr) == N
     f = yuv[0]
     assert isinstance(f, YUVFrame) and f.shape == (H, W, 3) and f.ndim == 3
-    c = f[11:50, 7:90]                      # odd bounds: the chroma samples are cut around them
+    c = f[11:50, 7:90]  # odd bounds: the chroma samples are cut around them
     assert c.shape == (39, 83, 3) and c.origin == (7, 11)
-    assert f[90:200, 150:400].shape == (6, 10, 3)           # clipped to the frame like an ndarray
+    assert f[90:200, 150:400].shape == (6, 10, 3)  # clipped to the frame like an ndarray
     assert c[3:10, 5:20].origin == (12, 14)
 
 
-@pytest.mark.parametrize("window", [(slice(None), slice(None)), (slice(11, 50), slice(7, 90)),
-                                    (slice(20, 61), slice(30, 75))])
+@pytest.mark.parametrize(
+    "window", [(slice(None), slice(None)), (slice(11, 50), slice(7, 90)), (slice(20, 61), slice(30, 75))]
+)
 def test_channels_match_ffmpeg_bgr(decoded, window):
     """The opponent channel from the chroma planes and the grey from Y agree with the same channels
     computed from FFmpeg's BGR conversion of the frame (rounding, and clipping of R or B, differ)."""

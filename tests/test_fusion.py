@@ -1,12 +1,21 @@
 """Fusion: the smoother against independent references, and on a synthetic run with known truth."""
+
 import json
 
+import _idsim
 import numpy as np
 import pandas as pd
 import pytest
 
-import _idsim
-from odin_id.fusion import FusionNoise, fuse, fuse_run, noise_from_config, smooth_axes, truth_errors, _transition
+from odin_id.fusion import (
+    FusionNoise,
+    _transition,
+    fuse,
+    fuse_run,
+    noise_from_config,
+    smooth_axes,
+    truth_errors,
+)
 
 
 def _dense_map(t, idx, z, sigma, q, x0, p0):
@@ -22,8 +31,8 @@ def _dense_map(t, idx, z, sigma, q, x0, p0):
         F, Q = _transition(t[k] - t[k - 1])
         W = np.linalg.cholesky(np.linalg.inv(q * Q)).T
         A = np.zeros((3, 3 * n))
-        A[:, 3 * k:3 * k + 3] = W
-        A[:, 3 * (k - 1):3 * k] = -W @ F
+        A[:, 3 * k : 3 * k + 3] = W
+        A[:, 3 * (k - 1) : 3 * k] = -W @ F
         rows.append(A)
         rhs.append(np.zeros(3))
     for k, zk, s in zip(idx, z, sigma):
@@ -34,7 +43,7 @@ def _dense_map(t, idx, z, sigma, q, x0, p0):
     A, b = np.vstack(rows), np.concatenate(rhs)
     x = np.linalg.lstsq(A, b, rcond=None)[0].reshape(n, 3)
     cov = np.linalg.inv(A.T @ A)
-    return x, np.array([cov[3 * k:3 * k + 3, 3 * k:3 * k + 3] for k in range(n)])
+    return x, np.array([cov[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] for k in range(n)])
 
 
 def test_smoother_equals_dense_least_squares_with_variable_steps(rng):
@@ -43,7 +52,9 @@ def test_smoother_equals_dense_least_squares_with_variable_steps(rng):
     z = np.sin(t[idx]) + rng.normal(0, 0.05, idx.size)
     s = np.full(idx.size, 0.05)
     x0, p0 = np.array([0.0, 1.0, 0.0]), np.diag([1.0, 1.0, 1.0])
-    r = smooth_axes(t, [(0, idx, z, s, False, "m")], np.array([0.7]), gate_sigma=1e9, x0=x0[None], p0=p0[None])
+    r = smooth_axes(
+        t, [(0, idx, z, s, False, "m")], np.array([0.7]), gate_sigma=1e9, x0=x0[None], p0=p0[None]
+    )
     xd, Pd = _dense_map(t, idx, z, s, 0.7, x0, p0)
     assert np.allclose(r["xs"][:, 0], xd, atol=1e-8)
     assert np.allclose(r["Ps"][:, 0], Pd, rtol=0, atol=1e-5 * np.abs(Pd).max())  # dense inverse: ~1e-6
@@ -51,19 +62,30 @@ def test_smoother_equals_dense_least_squares_with_variable_steps(rng):
 
 def test_smoother_matches_filterpy_method_constant_step(rng):
     from filterpy.kalman import KalmanFilter
+
     dt, n = 0.03, 200
     t = np.arange(n) * dt
-    z = 0.3 * t ** 2 + rng.normal(0, 0.02, n)
+    z = 0.3 * t**2 + rng.normal(0, 0.02, n)
     F, Q = _transition(dt)
     kf = KalmanFilter(dim_x=3, dim_z=1)
     kf.x = np.zeros(3)
     kf.P = np.eye(3)
-    kf.F, kf.Q, kf.H, kf.R = F, 0.5 * Q, np.array([[1.0, 0, 0]]), np.array([[0.02 ** 2]])
+    kf.F, kf.Q, kf.H, kf.R = F, 0.5 * Q, np.array([[1.0, 0, 0]]), np.array([[0.02**2]])
     # ours updates at t[0] without a prediction: give filterpy an identity first step (same thing)
-    mu, cov, _, _ = kf.batch_filter(z, Fs=[np.eye(3)] + [F] * (n - 1), Qs=[np.zeros((3, 3))] + [0.5 * Q] * (n - 1))
-    xs, Ps, _, _ = kf.rts_smoother(mu, cov, Fs=[np.eye(3)] + [F] * (n - 1), Qs=[np.zeros((3, 3))] + [0.5 * Q] * (n - 1))
-    r = smooth_axes(t, [(0, np.arange(n), z, np.full(n, 0.02), False, "m")], np.array([0.5]), 1e9,
-                    np.zeros((1, 3)), np.eye(3)[None])
+    mu, cov, _, _ = kf.batch_filter(
+        z, Fs=[np.eye(3)] + [F] * (n - 1), Qs=[np.zeros((3, 3))] + [0.5 * Q] * (n - 1)
+    )
+    xs, Ps, _, _ = kf.rts_smoother(
+        mu, cov, Fs=[np.eye(3)] + [F] * (n - 1), Qs=[np.zeros((3, 3))] + [0.5 * Q] * (n - 1)
+    )
+    r = smooth_axes(
+        t,
+        [(0, np.arange(n), z, np.full(n, 0.02), False, "m")],
+        np.array([0.5]),
+        1e9,
+        np.zeros((1, 3)),
+        np.eye(3)[None],
+    )
     assert np.allclose(r["xf"][:, 0], mu, atol=1e-9)
     # filterpy's method pairs Fs[k+1] with step k -> k+1 (as ours); equal for a constant step
     assert np.allclose(r["xs"][:, 0], xs, atol=1e-8)
@@ -71,14 +93,20 @@ def test_smoother_matches_filterpy_method_constant_step(rng):
 
 def test_gate_counts_outliers_and_angle_wraps(rng):
     t = np.arange(300) * 0.03
-    yaw = np.pi - 0.2 + 0.3 * t          # crosses +-pi
+    yaw = np.pi - 0.2 + 0.3 * t  # crosses +-pi
     z = (yaw + rng.normal(0, 0.01, t.size) + np.pi) % (2 * np.pi) - np.pi
-    z[[50, 150]] += 1.0                  # two outliers
-    r = smooth_axes(t, [(0, np.arange(t.size), z, np.full(t.size, 0.01), True, "yaw")], np.array([1.0]), 5.0,
-                    np.array([[z[0], 0.3, 0.0]]), np.diag([1e-2, 1e-2, 1e-2])[None])
+    z[[50, 150]] += 1.0  # two outliers
+    r = smooth_axes(
+        t,
+        [(0, np.arange(t.size), z, np.full(t.size, 0.01), True, "yaw")],
+        np.array([1.0]),
+        5.0,
+        np.array([[z[0], 0.3, 0.0]]),
+        np.diag([1e-2, 1e-2, 1e-2])[None],
+    )
     assert r["rejected"]["yaw"] == 2
     err = (r["xs"][:, 0, 0] - yaw + np.pi) % (2 * np.pi) - np.pi
-    assert np.sqrt(np.mean(err ** 2)) < 0.01
+    assert np.sqrt(np.mean(err**2)) < 0.01
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +136,7 @@ def test_fusion_gaps_are_not_zeros(run40):
     tr.loc[gap, ["x_m", "y_m"]] = np.nan
     res = fuse(tr, run40.depth, run40.imu)
     s = res.state[(res.state.t_s > 10) & (res.state.t_s < 13)]
-    assert np.all(np.abs(s.x_m) > 1.0)          # interpolated through the gap, not pulled to 0
+    assert np.all(np.abs(s.x_m) > 1.0)  # interpolated through the gap, not pulled to 0
     assert s.x_m_sd.max() > 2 * res.state.x_m_sd.median()
 
 
@@ -145,6 +173,7 @@ def test_fuse_run_writes_outputs_and_nothing_on_failure(tmp_path, run40):
 
 def test_cli_fuse_missing_track_is_one_line_error(tmp_path, run40, capsys):
     from odin_id.cli.main import main
+
     d = _idsim.write_run(run40, tmp_path / "r", with_track=False)
     assert main(["fuse", str(d)]) == 2
     err = capsys.readouterr().err.strip().splitlines()

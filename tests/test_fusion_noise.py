@@ -1,13 +1,13 @@
 """Noise estimation of the fusion: the likelihood against dense references, the estimates against truth."""
+
 import json
 from dataclasses import replace
-from pathlib import Path
 
+import _idsim
 import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-import _idsim
 from odin_id.fusion import FusionNoise, fuse, fuse_run, noise_from_config, truth_errors
 from odin_id.fusion_noise import _events, _filter_pass, estimate_noise, profile_loglik
 
@@ -34,9 +34,14 @@ def _dense_loglik(t, z, q, r):
     a = t - t[0]
     A, Bm = np.meshgrid(a, a, indexing="ij")
     m = np.minimum(A, Bm)
-    K = np.zeros_like(A)       # int_0^m (A-u)^2 (B-u)^2 du, term by term in powers of u
-    for p, c in ((0, A * A * Bm * Bm), (1, -2 * A * Bm * (A + Bm)), (2, A * A + 4 * A * Bm + Bm * Bm),
-                 (3, -2 * (A + Bm)), (4, np.ones_like(A))):
+    K = np.zeros_like(A)  # int_0^m (A-u)^2 (B-u)^2 du, term by term in powers of u
+    for p, c in (
+        (0, A * A * Bm * Bm),
+        (1, -2 * A * Bm * (A + Bm)),
+        (2, A * A + 4 * A * Bm + Bm * Bm),
+        (3, -2 * (A + Bm)),
+        (4, np.ones_like(A)),
+    ):
         K += c * m ** (p + 1) / (p + 1)
     X = np.column_stack([np.ones(a.size), a, a * a / 2])
     C = X @ (r * np.diag([1e6, 1e8, 1e8])) @ X.T + q * K / 4 + r * np.eye(a.size)
@@ -46,15 +51,17 @@ def _dense_loglik(t, z, q, r):
         L = np.linalg.cholesky(C[np.ix_(idx, idx)])
         w = np.linalg.solve(L, e[idx])
         return -0.5 * (w @ w + 2 * np.sum(np.log(np.diag(L))) + idx.size * np.log(2 * np.pi))
+
     return ll(np.arange(a.size)) - ll(np.arange(3))
 
 
 def _white_jerk_data(rng, n, q, r, t_end=8.0):
-    t = np.sort(rng.choice(np.arange(0.0, t_end, 0.02), n, replace=False))   # irregular, steps >= 20 ms
+    t = np.sort(rng.choice(np.arange(0.0, t_end, 0.02), n, replace=False))  # irregular, steps >= 20 ms
     t -= t[0]
     x = np.array([0.3, 0.2, -0.1])
     out = []
     from odin_id.fusion import _transition
+
     for k in range(n):
         if k:
             F, Q = _transition(t[k] - t[k - 1])
@@ -66,12 +73,14 @@ def _white_jerk_data(rng, n, q, r, t_end=8.0):
 def test_no_process_noise_gives_the_unbiased_quadratic_fit_variance(rng):
     # q -> 0: the state is a quadratic in t; the diffuse ML scale is RSS / (N - 3) (irregular times, a gap)
     t = np.sort(np.concatenate([rng.uniform(0, 4, 70), rng.uniform(6, 9, 50)]))
-    z = 0.4 - 0.7 * t + 0.25 * t ** 2 + rng.normal(0, 0.3, t.size)
-    nis, lS, n, _, _ = _filter_pass(_one_channel_events(t, z), (np.full((1, 1, 2), 1e-14), np.ones((1, 1, 2))))
+    z = 0.4 - 0.7 * t + 0.25 * t**2 + rng.normal(0, 0.3, t.size)
+    nis, lS, n, _, _ = _filter_pass(
+        _one_channel_events(t, z), (np.full((1, 1, 2), 1e-14), np.ones((1, 1, 2)))
+    )
     _, s2 = profile_loglik(nis, lS, n)
     rss = np.sum((z - np.polyval(np.polyfit(t, z, 2), t)) ** 2)
     assert n[0] == t.size - 3
-    assert s2[0, 0] == pytest.approx(rss / (t.size - 3), rel=1e-5)   # the finite diffuse prior: ~1e-6
+    assert s2[0, 0] == pytest.approx(rss / (t.size - 3), rel=1e-5)  # the finite diffuse prior: ~1e-6
 
 
 def test_filter_likelihood_equals_the_dense_gaussian_likelihood(rng):
@@ -80,7 +89,7 @@ def test_filter_likelihood_equals_the_dense_gaussian_likelihood(rng):
     for q, r in [(0.5, 0.04), (0.05, 0.09), (5.0, 0.01), (0.5, 0.02)]:
         kf, n = _kf_loglik(ev, q, r)
         assert n == t.size - 3
-        assert kf == pytest.approx(_dense_loglik(t, z, q, r), abs=1e-3)   # the dense solve: ~1e-5
+        assert kf == pytest.approx(_dense_loglik(t, z, q, r), abs=1e-3)  # the dense solve: ~1e-5
 
 
 def test_estimate_is_the_maximum_of_the_dense_likelihood(rng):
@@ -89,8 +98,12 @@ def test_estimate_is_the_maximum_of_the_dense_likelihood(rng):
     nll = lambda p: -_dense_loglik(t, z, np.exp(p[0]), np.exp(p[1]))
     starts = [(a, b) for a in np.log([0.01, 0.1, 1.0, 10.0]) for b in np.log([0.01, 0.04, 0.1])]
     x0 = np.array(min(starts, key=nll))
-    ml = minimize(nll, x0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9,
-                                                          "initial_simplex": [x0, x0 + [0.5, 0], x0 + [0, 0.5]]})
+    ml = minimize(
+        nll,
+        x0,
+        method="Nelder-Mead",
+        options={"xatol": 1e-6, "fatol": 1e-9, "initial_simplex": [x0, x0 + [0.5, 0], x0 + [0, 0.5]]},
+    )
     q_ml, r_ml = np.exp(ml.x)
     # defaults 20x off (q) and 10x off (sd): the search starts there
     est = estimate_noise([(0, t, z, np.full(t.size, 0.02), False, "pos")], [10.0, 1, 1, 1, 1, 1])
@@ -109,6 +122,7 @@ def test_two_regimes_of_process_noise(rng):
     t = np.arange(0, 30, 0.03)
     fast = (t > 10) & (t < 20)
     from odin_id.fusion import _transition
+
     x, xs = np.zeros(3), []
     for k in range(t.size):
         if k:
@@ -116,8 +130,11 @@ def test_two_regimes_of_process_noise(rng):
             x = F @ x + np.linalg.cholesky((20.0 if fast[k] else 0.2) * Q) @ rng.normal(size=3)
         xs.append(x[0])
     z = np.array(xs) + rng.normal(0, 0.01, t.size)
-    est = estimate_noise([(5, t, z, np.full(t.size, 0.02), False, "yaw")], [1.0] * 6,
-                         regimes={5: lambda tt: (tt > 10) & (tt < 20)})
+    est = estimate_noise(
+        [(5, t, z, np.full(t.size, 0.02), False, "yaw")],
+        [1.0] * 6,
+        regimes={5: lambda tt: (tt > 10) & (tt < 20)},
+    )
     assert est.jerk_fast["yaw"] == pytest.approx(20.0, rel=0.5)
     assert est.jerk[5] == pytest.approx(0.2, rel=0.5)
     assert est.channel_sd["yaw"] == pytest.approx(0.01, rel=0.08)
@@ -126,6 +143,7 @@ def test_two_regimes_of_process_noise(rng):
 def test_outliers_are_gated_and_long_runs_windowed(rng):
     t = np.arange(0, 60, 0.03)
     from odin_id.fusion import _transition
+
     F, Q = _transition(0.03)
     L = np.linalg.cholesky(0.05 * Q)
     x, xs = np.zeros(3), []
@@ -135,14 +153,18 @@ def test_outliers_are_gated_and_long_runs_windowed(rng):
         xs.append(x[0])
     z = np.array(xs) + rng.normal(0, 0.01, t.size)
     bad = rng.choice(np.arange(10, t.size), 20, replace=False)
-    z[bad] += rng.choice([-1, 1], bad.size) * rng.uniform(0.2, 0.5, bad.size)     # 20 to 50 sd
+    z[bad] += rng.choice([-1, 1], bad.size) * rng.uniform(0.2, 0.5, bad.size)  # 20 to 50 sd
     chan = [(0, t, z, np.full(t.size, 0.01), False, "video_x")]
     est = estimate_noise(chan, [0.02] * 6)
     assert est.rejected["video_x"] == bad.size
     assert est.channel_sd["video_x"] == pytest.approx(0.01, rel=0.08)
     # a run longer than max_data_s: n_windows windows spread over it, each started afresh
     win = estimate_noise(chan, [0.02] * 6, max_data_s=24.0, n_windows=4)
-    assert len(win.windows_s) == 4 and win.windows_s[0][0] == 0.0 and win.windows_s[-1][1] == pytest.approx(t[-1])
+    assert (
+        len(win.windows_s) == 4
+        and win.windows_s[0][0] == 0.0
+        and win.windows_s[-1][1] == pytest.approx(t[-1])
+    )
     assert all(b - a == pytest.approx(6.0) for a, b in win.windows_s)
     assert 4 * (200 - 3) - 20 <= win.samples["video_x"] <= 4 * (201 - 3)
     assert win.channel_sd["video_x"] == pytest.approx(0.01, rel=0.12)
@@ -150,8 +172,13 @@ def test_outliers_are_gated_and_long_runs_windowed(rng):
 
 def test_constant_or_scarce_data_keeps_the_defaults():
     t = np.arange(0, 10, 0.03)
-    est = estimate_noise([(2, t, np.full(t.size, 1.5), np.full(t.size, 0.004), False, "depth"),
-                          (0, t[:30], np.zeros(30), np.full(30, 0.01), False, "video_x")], [0.02] * 6)
+    est = estimate_noise(
+        [
+            (2, t, np.full(t.size, 1.5), np.full(t.size, 0.004), False, "depth"),
+            (0, t[:30], np.zeros(30), np.full(30, 0.01), False, "video_x"),
+        ],
+        [0.02] * 6,
+    )
     assert not est.success and "too few samples" in est.kept_default["x"]
     assert "degenerate" in est.kept_default["z"]
     assert est.channel_sd == est.default_sd and np.array_equal(est.jerk, est.default_jerk)
@@ -160,17 +187,28 @@ def test_constant_or_scarce_data_keeps_the_defaults():
 # ----- on the project's generator (odin_id.synth, default sensor specs) -----
 
 # the generator's true noise (odin_id.sensors.SensorSpec, tests/_idsim.track_from_truth)
-_TRUE_SD = {"video_x": 0.01, "video_y": 0.01, "depth": np.hypot(0.003, 0.002 / np.sqrt(12)),  # + quantisation
-            "imu_roll": 0.1 * _DEG, "imu_pitch": 0.1 * _DEG, "imu_yaw": 0.2 * _DEG, "video_heading": 2.0 * _DEG}
+_TRUE_SD = {
+    "video_x": 0.01,
+    "video_y": 0.01,
+    "depth": np.hypot(0.003, 0.002 / np.sqrt(12)),  # + quantisation
+    "imu_roll": 0.1 * _DEG,
+    "imu_pitch": 0.1 * _DEG,
+    "imu_yaw": 0.2 * _DEG,
+    "video_heading": 2.0 * _DEG,
+}
 
 
 @pytest.fixture(scope="module")
 def gen_run(tmp_path_factory):
     from odin_id.runs import read_truth, write_csv
     from odin_id.synth import SynthConfig, generate_run
+
     d = tmp_path_factory.mktemp("gen") / "run"
-    generate_run(d, SynthConfig(excite=True, seed=1, seconds=45.0, video=False, tether_N_s_per_m=0.0,
-                                progress=False), force=True)
+    generate_run(
+        d,
+        SynthConfig(excite=True, seed=1, seconds=45.0, video=False, tether_N_s_per_m=0.0, progress=False),
+        force=True,
+    )
     write_csv(_idsim.track_from_truth(read_truth(d), 1), d / "derived" / "track.csv")
     return d
 
@@ -197,6 +235,7 @@ def test_estimated_noise_matches_the_generator(gen_fused):
 
 def test_estimated_noise_fuses_no_worse_than_the_defaults(gen_fused, gen_run):
     from odin_id.runs import read_truth
+
     default, est = gen_fused
     truth = read_truth(gen_run)
     e0, e1 = truth_errors(default.state, truth), truth_errors(est.state, truth)
@@ -208,6 +247,7 @@ def test_estimated_noise_fuses_no_worse_than_the_defaults(gen_fused, gen_run):
 
 # ----- run folders, configuration and the CLI -----
 
+
 @pytest.fixture(scope="module")
 def run20():
     return _idsim.make_run(20.0, 3)
@@ -215,6 +255,7 @@ def run20():
 
 def test_config_key_and_cli(tmp_path, run20, capsys):
     from odin_id.cli.main import main
+
     d = _idsim.write_run(run20, tmp_path / "r")
     assert main(["fuse", str(d), "--estimate-noise"]) == 0
     out = capsys.readouterr().out
@@ -245,8 +286,14 @@ def test_config_key_and_cli(tmp_path, run20, capsys):
 
 def test_estimation_failure_is_one_line_and_writes_nothing(tmp_path, run20, capsys):
     from odin_id.cli.main import main
-    short = replace(run20, **{k: getattr(run20, k)[getattr(run20, k).t_s < 1.4].reset_index(drop=True)
-                              for k in ("track", "imu", "depth")})
+
+    short = replace(
+        run20,
+        **{
+            k: getattr(run20, k)[getattr(run20, k).t_s < 1.4].reset_index(drop=True)
+            for k in ("track", "imu", "depth")
+        },
+    )
     with pytest.raises(ValueError, match="noise estimation failed.*too few samples"):
         fuse(short.track, short.depth, short.imu, estimate_noise=True)
     d = _idsim.write_run(short, tmp_path / "short")

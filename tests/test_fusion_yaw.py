@@ -1,8 +1,9 @@
 """Yaw channel of the fusion with a bad video heading: the IMU must not be dragged or locked out."""
+
+import _idsim
 import numpy as np
 import pytest
 
-import _idsim
 from odin_id.fusion import fuse, smooth_axes, truth_errors, video_heading_channel, wrap_angle
 
 
@@ -47,19 +48,25 @@ def test_biased_wandering_heading_does_not_drag_the_imu_yaw(slow_yaw, rng):
     assert eb["yaw_deg"] < imu_rms_deg + 0.5, (eb["yaw_deg"], imu_rms_deg)
     assert abs(bad.summary["imu_yaw_bias"]["mean_deg"]) < abs(true_bias_deg) + 1.0
     assert max(eb["body_velocity_mps"]) < 0.01
-    assert bad.summary["video_heading"]["scatter_deg"] > 10.0        # the real scatter, not 3 deg
+    assert bad.summary["video_heading"]["scatter_deg"] > 10.0  # the real scatter, not 3 deg
     assert abs(np.rad2deg(bad.summary["video_heading"]["offset_rad"]) + 18.0) < 8.0
     assert bad.summary["sources"]["video_heading"]["outliers_removed"] > 0
-    assert np.abs(bad.state.r_radps).max() < 0.5                       # no aliased spin
+    assert np.abs(bad.state.r_radps).max() < 0.5  # no aliased spin
 
 
 def test_spinning_run_with_flipped_heading_reads_keeps_the_rate_physical(rng):
-    run = _idsim.make_run(30.0, 5)           # spins: the IMU is rate limited most of the time
+    run = _idsim.make_run(30.0, 5)  # spins: the IMU is rate limited most of the time
     ref = run.track.copy()
-    ref["heading_rad"] = np.where(ref.lost == 0, 0.0, np.nan)      # the heading seen in every frame
+    ref["heading_rad"] = np.where(ref.lost == 0, 0.0, np.nan)  # the heading seen in every frame
     ref = _bad_heading(ref, run.truth, rng, offset_deg=0.0, wander_deg=0.0, flip_frac=0.0)
-    flipped = _bad_heading(ref.assign(heading_rad=np.where(ref.lost == 0, 0.0, np.nan)), run.truth, rng,
-                           offset_deg=0.0, wander_deg=0.0, flip_frac=0.05)
+    flipped = _bad_heading(
+        ref.assign(heading_rad=np.where(ref.lost == 0, 0.0, np.nan)),
+        run.truth,
+        rng,
+        offset_deg=0.0,
+        wander_deg=0.0,
+        flip_frac=0.05,
+    )
     eref = truth_errors(fuse(ref, run.depth, run.imu).state, run.truth)
     res = fuse(flipped, run.depth, run.imu)
     e = truth_errors(res.state, run.truth)
@@ -70,7 +77,7 @@ def test_spinning_run_with_flipped_heading_reads_keeps_the_rate_physical(rng):
 
 def test_heading_outlier_screen_and_wrap():
     t = np.arange(0, 10, 1 / 15)
-    z = wrap_angle(np.pi - 0.3 + 0.6 * t)          # spins through +-pi
+    z = wrap_angle(np.pi - 0.3 + 0.6 * t)  # spins through +-pi
     z[[20, 21, 22, 80]] = wrap_angle(z[[20, 21, 22, 80]] + np.pi * 0.8)
     ch, n = video_heading_channel((5, t, z, np.full(t.size, 0.05), True, "video_heading"), 0.0, 3.0)
     assert n == 4
@@ -91,4 +98,4 @@ def test_gate_reopens_instead_of_locking_a_sensor_out():
     r = smooth_axes(t, chans, np.array([2.0]), 5.0, x0, p0, gate_reopen=10)
     assert r["reopened"][0] >= 1 and r["rejected"]["yaw"] <= 20
     err = wrap_angle(r["xs"][30:, 0, 0] - z[30:])
-    assert np.sqrt(np.mean(err ** 2)) < 0.01
+    assert np.sqrt(np.mean(err**2)) < 0.01

@@ -1,8 +1,9 @@
 """Identification on short synthetic runs with known truth (small, fast cases)."""
+
+import _idsim
 import numpy as np
 import pytest
 
-import _idsim
 from odin_id.identify import control_basis, fit_runs, identify, parameter_layout
 from odin_id.thrusters import control_from_volts
 
@@ -35,12 +36,13 @@ def test_fit_recovers_cb_and_rotational_drag_with_honest_intervals(run30):
     start = truth.replace(cb_m=(0.0, 0.0, -0.006), rot_drag_lin=(-12.0, -12.0, -12.0))
     res = identify([run], start, free=["cb", "rot_drag_lin"])
     tab = res.table.set_index("name")
-    tv = dict(zip(("xB", "yB", "zB"), truth.cb_m)) | dict(zip(("rot_drag_lin_1", "rot_drag_lin_2",
-                                                               "rot_drag_lin_3"), truth.rot_drag_lin))
+    tv = dict(zip(("xB", "yB", "zB"), truth.cb_m)) | dict(
+        zip(("rot_drag_lin_1", "rot_drag_lin_2", "rot_drag_lin_3"), truth.rot_drag_lin)
+    )
     for name, t in tv.items():
         row = tab.loc[name]
         assert row.ci_low <= t <= row.ci_high, (name, row.value, t, row.se)
-        assert row.se >= row.crlb * (1 - 1e-9)            # never narrower than the Cramer-Rao bound
+        assert row.se >= row.crlb * (1 - 1e-9)  # never narrower than the Cramer-Rao bound
     for name in ("xB", "yB", "zB"):
         assert abs(tab.loc[name].value - tv[name]) < 3e-4
     for name in ("rot_drag_lin_1", "rot_drag_lin_2"):
@@ -71,6 +73,7 @@ def test_fit_of_an_unfused_run_fails_and_writes_nothing(tmp_path):
 
 def _drop_lines(run, idx):
     from dataclasses import replace
+
     return replace(run, t_cmd=np.delete(run.t_cmd, idx), volts=np.delete(run.volts, idx, axis=0))
 
 
@@ -84,6 +87,7 @@ def _held_and_step_lines(volts):
 
 def test_dropped_thruster_line_is_held_or_ends_a_window(run30, table2):
     from odin_id.identify import _Shooter
+
     _, run = run30
     base = _Shooter(run, table2, 5.0)
     held, step = _held_and_step_lines(run.volts)
@@ -98,7 +102,7 @@ def test_dropped_thruster_line_is_held_or_ends_a_window(run30, table2):
     assert sh.n_dropped_commands == 1 and sh.n_gap_breaks == 1 and sh.W == base.W + 1
     assert np.any(np.isclose(sh.t_win0, run.t_cmd[k + 1]))
     # a long gap (0.6 s) ends the window even inside a held step
-    k0 = next(i for i in range(40, len(run.volts) - 22) if np.all(run.volts[i:i + 22] == run.volts[i]))
+    k0 = next(i for i in range(40, len(run.volts) - 22) if np.all(run.volts[i : i + 22] == run.volts[i]))
     sh = _Shooter(_drop_lines(run, np.arange(k0 + 1, k0 + 21)), table2, 5.0)
     assert sh.n_dropped_commands == 1 and sh.n_gap_breaks == 1 and sh.W == base.W + 1
 
@@ -107,10 +111,13 @@ def test_fit_through_dropped_thruster_lines_keeps_its_windows_and_bars(run30):
     # about 1 % of the command lines dropped where the commands are held (10x the generator's rate):
     # the windows are those of the complete log and the fit stays within its bars
     from odin_id.identify import DEFAULT_WINDOW_S, _Shooter
+
     r, run = run30
     truth = r.truth_params
     held, _ = _held_and_step_lines(run.volts)
-    drop = np.random.default_rng(3).choice(held[(held > 40) & (held < len(run.volts) - 40)], 10, replace=False)
+    drop = np.random.default_rng(3).choice(
+        held[(held > 40) & (held < len(run.volts) - 40)], 10, replace=False
+    )
     cut = _drop_lines(run, np.sort(drop))
     start = truth.replace(cb_m=(0.0, 0.0, -0.006), rot_drag_lin=(-12.0, -12.0, -12.0))
     res = identify([cut], start, free=["cb", "rot_drag_lin"])
@@ -130,11 +137,12 @@ def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):
     from dataclasses import replace
 
     from odin_id.identify import predict_windows
+
     r, run = run30
     good = predict_windows(run, r.truth_params, horizon_s=10.0, truth=r.truth)
     bad = predict_windows(run, table2, horizon_s=10.0, truth=r.truth)
     assert good["windows"] == bad["windows"] == 3
-    assert 20.0 < good["scored_s"] <= 24.0                  # 3 x (10 - 2) s minus the last window's tail
+    assert 20.0 < good["scored_s"] <= 24.0  # 3 x (10 - 2) s minus the last window's tail
     # the track's 1 cm frame noise floors the score against the track; against the fused position
     # the true vehicle scores what it scores against the truth (within the smoother's few mm)
     assert good["position_rmse_m"] > 0.01
@@ -153,12 +161,14 @@ def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):
 def test_a_bad_holdout_window_fails_before_the_fit_and_writes_nothing(tmp_path, monkeypatch):
     import odin_id.identify as ident
     from odin_id.fusion import fuse_run
+
     r = _idsim.make_run(10.0, 2)
     d = _idsim.write_run(r, tmp_path / "r")
     fuse_run(d)
 
     def no_fit(*a, **k):
         raise AssertionError("the fit ran before the hold-out window was checked")
+
     monkeypatch.setattr(ident, "identify", no_fit)
     with pytest.raises(ValueError, match=r"hold-out window \(--holdout-window\) must be longer than the 2 s"):
         fit_runs([d], holdout=d, holdout_horizon_s=1.0)

@@ -1,10 +1,11 @@
 """The output-error fit survives windows whose simulation diverges (no NaN reaches the solver)."""
+
 from dataclasses import replace
 
+import _idsim
 import numpy as np
 import pytest
 
-import _idsim
 from odin_id.identify import _Shooter, identify
 
 
@@ -21,9 +22,9 @@ def test_a_diverging_window_is_frozen_and_flagged_the_others_unchanged(run20, ta
     X_ok = sh.simulate(sh.x0_guess, p, nw)
     assert not sh.diverged.any()
     x0 = sh.x0_guess.copy()
-    x0[1, 9:12] = 1e3                       # 1000 rad/s: RK4 overflows at once
+    x0[1, 9:12] = 1e3  # 1000 rad/s: RK4 overflows at once
     x0[2, 6] = np.nan
-    with np.errstate(all="raise"):          # no floating-point warning escapes either
+    with np.errstate(all="raise"):  # no floating-point warning escapes either
         X, S = sh.simulate(x0, p, nw, True, (np.arange(3), np.arange(0)))
     assert np.all(np.isfinite(X)) and np.all(np.isfinite(S))
     assert list(np.flatnonzero(sh.diverged)) == [1, 2]
@@ -37,12 +38,12 @@ def test_fit_survives_a_window_that_diverges(run20):
     r, run = run20
     st = run.state.copy()
     t = st.t_s.to_numpy()
-    bad = (t > 7.0) & (t < 12.0)             # an absurd smoothed state (a lost heading in a spin)
+    bad = (t > 7.0) & (t < 12.0)  # an absurd smoothed state (a lost heading in a spin)
     st.loc[bad, ["p_radps", "q_radps", "r_radps"]] = 500.0
     broken = replace(run, state=st)
     truth = r.truth_params
     start = truth.replace(cb_m=(0.0, 0.0, -0.006))
-    res = identify([broken], start, free=["cb"], window_s=5.0)   # the 7-12 s states start windows
+    res = identify([broken], start, free=["cb"], window_s=5.0)  # the 7-12 s states start windows
     w = res.windows["r20"]
     assert w["diverged"] >= 1 and w["left_out"] >= w["diverged"]
     tab = res.table.set_index("name")

@@ -4,7 +4,7 @@ import pytest
 
 from odin_id import model
 from odin_id.controls import arcs_control
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 
 
 def _random_state(rng):
@@ -36,7 +36,8 @@ def test_equations_at_rest_match_hand_computation(table2):
     x = np.zeros(12)
     x[6] = 0.2
     assert model.rhs(x, np.zeros(6), table2)[6] == pytest.approx(
-        (-27.03 * 0.2 - 897.66 * 0.008) / (126.55 + 70), rel=1e-13)
+        (-27.03 * 0.2 - 897.66 * 0.008) / (126.55 + 70), rel=1e-13
+    )
 
 
 def test_jacobians_match_finite_differences(table2, rng):
@@ -44,10 +45,15 @@ def test_jacobians_match_finite_differences(table2, rng):
         x, u = _random_state(rng), rng.normal(size=6) * 5
         A, B = model.jacobians(x, u, table2)
         h = 1e-6
-        A_fd = np.column_stack([(model.rhs(x + h * e, u, table2) - model.rhs(x - h * e, u, table2)) / (2 * h)
-                                for e in np.eye(12)])
-        B_fd = np.column_stack([(model.rhs(x, u + h * e, table2) - model.rhs(x, u - h * e, table2)) / (2 * h)
-                                for e in np.eye(6)])
+        A_fd = np.column_stack(
+            [
+                (model.rhs(x + h * e, u, table2) - model.rhs(x - h * e, u, table2)) / (2 * h)
+                for e in np.eye(12)
+            ]
+        )
+        B_fd = np.column_stack(
+            [(model.rhs(x, u + h * e, table2) - model.rhs(x, u - h * e, table2)) / (2 * h) for e in np.eye(6)]
+        )
         np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-7)
         np.testing.assert_allclose(B, B_fd, rtol=1e-6, atol=1e-9)
     # parameter Jacobian (identification uses it)
@@ -73,15 +79,21 @@ def test_pitch_singularity_is_refused(table2):
 
 def test_kinetic_energy_never_increases_without_forcing(table2, rng):
     # no control, no restoring moment (CB at CG) and no gravity offset (weight = buoyancy)
-    p = table2.replace(cb_m=(0.0, 0.0, 0.0), rho_g_V_N=table2.m_kg * table2.g_mps2,
-                       added_mass_kg=(70.0, 60.0, 90.0), added_inertia_kgm2=(0.5, 1.0, 0.2))
+    p = table2.replace(
+        cb_m=(0.0, 0.0, 0.0),
+        rho_g_V_N=table2.m_kg * table2.g_mps2,
+        added_mass_kg=(70.0, 60.0, 90.0),
+        added_inertia_kgm2=(0.5, 1.0, 0.2),
+    )
     x0 = np.r_[0, 0, 0, 0.2, -0.3, 0.5, 0.3, -0.2, 0.25, 0.4, -0.3, 0.5]
     res = simulate(arcs_control([20.0], [np.zeros(6)]), p, x0=x0)
     E = model.kinetic_energy(res.x, p)
     assert E[0] > 0 and E[-1] < 0.05 * E[0]
     assert np.all(np.diff(E) <= 1e-12 * E[0])
     # without drag it is conserved (the coupling terms do no work)
-    p0 = p.replace(drag_lin=(0.0,) * 3, drag_cubic=(0.0,) * 3, rot_drag_lin=(0.0,) * 3, rot_drag_cubic=(0.0,) * 3)
+    p0 = p.replace(
+        drag_lin=(0.0,) * 3, drag_cubic=(0.0,) * 3, rot_drag_lin=(0.0,) * 3, rot_drag_cubic=(0.0,) * 3
+    )
     E0 = model.kinetic_energy(simulate(arcs_control([10.0], [np.zeros(6)]), p0, x0=x0).x, p0)
     np.testing.assert_allclose(E0, E0[0], rtol=1e-8)
 
@@ -95,15 +107,18 @@ def test_mirror_symmetric_inputs_give_mirrored_trajectories(table2):
     a = simulate(arcs_control([8.0, 6.0], c, 0.9), p)
     b = simulate(arcs_control([8.0, 6.0], c @ Su, 0.9), p)
     np.testing.assert_allclose(b.x, a.x @ S, atol=1e-9)
-    assert np.abs(a.x[:, 1]).max() > 0.5   # the test is not trivially zero
+    assert np.abs(a.x[:, 1]).max() > 0.5  # the test is not trivially zero
 
 
 def test_volts_function_matches_numpy_thruster_path(table2, rng):
     from odin_id.thrusters import control_from_volts
+
     f = model.rhs_volts_function(table2)
     nw = np.concatenate(table2.thruster_newtons)
     for _ in range(5):
         x, v = _random_state(rng), rng.uniform(-6, 6, size=8)
         ref = model.rhs(x, control_from_volts(v, table2), table2)
-        np.testing.assert_allclose(np.array(f(x, v, table2.to_vector(), nw)).ravel(), ref, rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(
+            np.array(f(x, v, table2.to_vector(), nw)).ravel(), ref, rtol=1e-12, atol=1e-13
+        )
     assert isinstance(f, ca.Function)

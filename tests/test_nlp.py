@@ -4,18 +4,18 @@ References: the 1-D bang-bang surge time 42.09 s for 6 m (docs/model.md, an inde
 integration); feasible pure-motion plans built here by shooting with the DOP853 simulator; the
 DOP853 re-simulation of the NLP's own controls; Heun against RK4 as the grid is refined.
 """
+
 import numpy as np
 import pytest
+from conftest import holding_control
 from scipy.optimize import fsolve
 
 from odin_id.controls import arcs_control
-from odin_id.simulate import simulate
-from planning.nlp import SCHEMES, SOLVERS, solve_nlp
-from planning.plan import Plan, read_plan, write_plan
+from odin_id.planning.nlp import SCHEMES, SOLVERS, solve_nlp
+from odin_id.planning.plan import Plan, read_plan, write_plan
+from odin_id.simulation import simulate
 
-from conftest import holding_control
-
-SHORT = np.r_[1.5, 1.0, 0.5, np.zeros(9)]      # a short 3-D motion: quick to solve
+SHORT = np.r_[1.5, 1.0, 0.5, np.zeros(9)]  # a short 3-D motion: quick to solve
 ZERO = np.zeros(12)
 
 
@@ -38,9 +38,14 @@ def _surge_plan(params, distance):
     raw = fsolve(residual, [14.0, 3.0], xtol=1e-12)
     assert np.max(np.abs(residual(raw))) < 1e-8
     d = np.abs(raw) + 1e-3
-    from planning.plan import Arc
-    return Plan(method="pure", start=tuple(ZERO), target=tuple(np.r_[distance, np.zeros(11)]),
-                arcs=(Arc(float(d[0]), tuple(acc)), Arc(float(d[1]), tuple(dec))))
+    from odin_id.planning.plan import Arc
+
+    return Plan(
+        method="pure",
+        start=tuple(ZERO),
+        target=tuple(np.r_[distance, np.zeros(11)]),
+        arcs=(Arc(float(d[0]), tuple(acc)), Arc(float(d[1]), tuple(dec))),
+    )
 
 
 def test_pure_surge_matches_the_1d_bang_bang_reference(table2):
@@ -59,7 +64,7 @@ def test_pure_surge_matches_the_1d_bang_bang_reference(table2):
     assert res.final_time_s == pytest.approx(42.09, rel=0.003)
     assert abs(res.final_time_s - 42.09) < abs(coarse.final_time_s - 42.09)
     k = res.t[:-1] < 0.85 * res.final_time_s
-    assert np.all(res.u[k, 0] > 8.0 - 1e-4)          # bang-bang surge: full thrust, then reverse
+    assert np.all(res.u[k, 0] > 8.0 - 1e-4)  # bang-bang surge: full thrust, then reverse
     assert np.all(res.u[res.t[:-1] > 0.95 * res.final_time_s, 0] < -8.0 + 1e-4)
     assert res.switchings == 1
 
@@ -106,7 +111,7 @@ def test_heun_and_rk4_agree_as_the_grid_is_refined(table2, short_heun):
 
 def test_infeasible_request_is_refused(table2):
     upper = np.full(12, np.inf)
-    upper[0] = 1.0                                    # a pool wall before the target at b1 = 1.5
+    upper[0] = 1.0  # a pool wall before the target at b1 = 1.5
     res = solve_nlp(table2, ZERO, SHORT, nodes=40, state_upper=upper)
     assert not res.success
     assert res.status == "infeasible_request"
@@ -132,7 +137,7 @@ def test_multistart_is_deterministic_under_a_seed(table2):
     np.testing.assert_array_equal(a.u, b.u)
     assert [e["T_s"] for e in a.details["solves"]] == [e["T_s"] for e in b.details["solves"]]
     single = solve_nlp(table2, ZERO, SHORT, nodes=40)
-    assert a.final_time_s <= single.final_time_s + 1e-9     # the first start is the single-start guess
+    assert a.final_time_s <= single.final_time_s + 1e-9  # the first start is the single-start guess
 
 
 def test_plan_round_trip_and_energy_trade_off(table2, short_heun, tmp_path):
@@ -174,8 +179,9 @@ def test_stagewise_derivatives_match_casadi_ad(table2):
 def test_compiled_stage_function_matches_the_sx_one(tmp_path, monkeypatch, rng):
     import shutil
 
-    import planning.nlp as nlp
-    from planning.codegen import compiled
+    import odin_id.planning.nlp as nlp
+    from odin_id.planning.codegen import compiled
+
     if not (shutil.which("gcc") or shutil.which("cc")):
         pytest.skip("no C compiler")
     monkeypatch.setenv("ODIN_CACHE_DIR", str(tmp_path))
@@ -194,7 +200,8 @@ def test_compiled_library_is_found_by_its_key_without_recompiling(tmp_path, monk
 
     import casadi as ca
 
-    import planning.codegen as cg
+    import odin_id.planning.codegen as cg
+
     if not (shutil.which("gcc") or shutil.which("cc")):
         pytest.skip("no C compiler")
     monkeypatch.setenv("ODIN_CACHE_DIR", str(tmp_path))
@@ -206,11 +213,11 @@ def test_compiled_library_is_found_by_its_key_without_recompiling(tmp_path, monk
     np.testing.assert_allclose(np.asarray(first([2.0, -3.0])).ravel(), [4.0, 9.0])
     cg.compiled.cache_clear()
     builds = []
-    monkeypatch.setattr(cg, "_compile", lambda *a: builds.append(a) and False)     # a failing compiler
-    again = cg.compiled(fun, "test", "square v1")          # same key: loaded from the cache
+    monkeypatch.setattr(cg, "_compile", lambda *a: builds.append(a) and False)  # a failing compiler
+    again = cg.compiled(fun, "test", "square v1")  # same key: loaded from the cache
     assert again.class_name() == "External" and builds == []
     cg.compiled.cache_clear()
-    assert cg.compiled(fun, "test", "square v2") is fun      # new key, compiler failing: the SX function
+    assert cg.compiled(fun, "test", "square v2") is fun  # new key, compiler failing: the SX function
     assert len(builds) == 1
     assert len(list((tmp_path / "test").glob("odin_test_square_*.so"))) == 1
     cg.compiled.cache_clear()

@@ -1,16 +1,17 @@
 """Pure motions against the 1-D reference of docs/model.md (79.80 s to (6, 4, 1, 0, 0, 0) with g = 9.80)."""
+
 import numpy as np
 import pytest
 
-from odin_id.simulate import simulate
-from planning.constraints import InfeasibleRequest
-from planning.pure import solve_pure
+from odin_id.planning.constraints import InfeasibleRequest
+from odin_id.planning.pure import solve_pure
+from odin_id.simulation import simulate
 
 
 def test_pure_motions_to_641_match_reference(table2):
     res = solve_pure(table2, np.zeros(12), [6, 4, 1, 0, 0, 0] + [0] * 6, ramp_s=0.0)
     assert res.success and res.status == "solved"
-    assert res.final_time_s == pytest.approx(79.80, rel=0.002)       # paper 79.92 s
+    assert res.final_time_s == pytest.approx(79.80, rel=0.002)  # paper 79.92 s
     per_axis = {m[0]: m[2] + m[3] for m in res.motions}
     assert per_axis["surge"] == pytest.approx(42.09, rel=0.005)
     assert per_axis["sway"] == pytest.approx(29.59, rel=0.005)
@@ -29,8 +30,10 @@ def test_pure_yaw_is_exact_and_ramps_add_settle_arcs(table2):
     names = [m[0] for m in res.motions]
     assert names == ["surge", "yaw"]
     d = [a.duration_s for a in res.plan.arcs]
-    assert len(d) == 5 and d[2] == pytest.approx(0.9)     # accelerate, decelerate, settle, then the yaw
-    assert abs(simulate(res.plan.control_signal(), table2, t_eval=[0, res.final_time_s]).x_final[5] - 0.5) < 1e-3
+    assert len(d) == 5 and d[2] == pytest.approx(0.9)  # accelerate, decelerate, settle, then the yaw
+    assert (
+        abs(simulate(res.plan.control_signal(), table2, t_eval=[0, res.final_time_s]).x_final[5] - 0.5) < 1e-3
+    )
 
 
 def test_pure_refuses_moving_or_tilted_start(table2):

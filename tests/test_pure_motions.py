@@ -5,20 +5,23 @@ Reference (docs/model.md): an independent 1-D integration with g = 9.80 gives 42
 are 42.13, 29.63 and 8.16 s. Here the full 12-state model is used, with the roll/pitch torques
 (and the heave force) that hold the attitude against the CB offset and the net weight.
 """
+
 import numpy as np
 import pytest
+from conftest import holding_control
 from scipy.optimize import fsolve
 
 from odin_id.controls import arcs_control
-from odin_id.simulate import simulate
-
-from conftest import holding_control
+from odin_id.simulation import simulate
 
 
 def _pure_motion_time(params, axis, distance, u_acc, u_dec):
     hold = holding_control(params)
     ca, cd = hold.copy(), hold.copy()
-    ca[axis], cd[axis] = u_acc, u_dec   # for heave this replaces the weight-holding force: G acts as on the vehicle
+    ca[axis], cd[axis] = (
+        u_acc,
+        u_dec,
+    )  # for heave this replaces the weight-holding force: G acts as on the vehicle
 
     def residual(d):
         d = np.abs(d) + 1e-3
@@ -31,15 +34,18 @@ def _pure_motion_time(params, axis, distance, u_acc, u_dec):
     d = np.abs(d) + 1e-3
     res = simulate(arcs_control(d, [ca, cd]), params)
     others = [i for i in range(12) if i not in (axis, 6 + axis)]
-    assert np.abs(res.x[:, others]).max() < 1e-9     # the motion stays pure in the full model
+    assert np.abs(res.x[:, others]).max() < 1e-9  # the motion stays pure in the full model
     return d.sum()
 
 
-@pytest.mark.parametrize("axis, distance, u_acc, u_dec, reference", [
-    (0, 6.0, 8.0, -8.0, 42.09),
-    (1, 4.0, 8.0, -8.0, 29.59),
-    (2, 1.0, 25.0, -5.0, 8.12),
-])
+@pytest.mark.parametrize(
+    "axis, distance, u_acc, u_dec, reference",
+    [
+        (0, 6.0, 8.0, -8.0, 42.09),
+        (1, 4.0, 8.0, -8.0, 29.59),
+        (2, 1.0, 25.0, -5.0, 8.12),
+    ],
+)
 def test_pure_motion_times(table2, axis, distance, u_acc, u_dec, reference):
     T = _pure_motion_time(table2, axis, distance, u_acc, u_dec)
     print(f"pure motion axis {axis}: {T:.3f} s (reference {reference} s)")

@@ -1,4 +1,5 @@
 """odin replan: same start and target, the refit model, a new plan + schedule; nothing written on failure."""
+
 import json
 
 import numpy as np
@@ -7,11 +8,11 @@ import pytest
 
 from odin_id.cli.main import main
 from odin_id.params import save_params
+from odin_id.planning.plan import read_plan, write_plan
+from odin_id.planning.pure import solve_pure
 from odin_id.replan import replan_run
 from odin_id.runs import PoolGeometry, write_experiment
-from odin_id.simulate import simulate
-from planning.plan import read_plan, write_plan
-from planning.pure import solve_pure
+from odin_id.simulation import simulate
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +35,7 @@ def test_replan_reaches_the_target_on_the_refit_model(run_dir):
     new = read_plan(res.plan_path)
     assert new.params["sha256"] == refit.sha256
     end = simulate(new.control_signal(), refit, x0=new.start).x_final
-    np.testing.assert_allclose(end, new.target, atol=1e-3)       # independent re-simulation
+    np.testing.assert_allclose(end, new.target, atol=1e-3)  # independent re-simulation
     assert res.new_end_error < 1e-3
     # the original plan, made for Table 2, misses on the refit model
     assert res.original_end_error > 10 * res.new_end_error
@@ -46,7 +47,7 @@ def test_replan_reaches_the_target_on_the_refit_model(run_dir):
 
 def test_replan_without_fit_or_with_infeasible_target_writes_nothing(run_dir, tmp_path, capsys, table2):
     d, _ = run_dir
-    assert main(["replan", str(d)]) == 2                            # no derived/fit/params.toml
+    assert main(["replan", str(d)]) == 2  # no derived/fit/params.toml
     assert "run `odin fit` first" in capsys.readouterr().err
     bad = tmp_path / "bad"
     bad.mkdir()

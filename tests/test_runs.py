@@ -1,17 +1,32 @@
 """odin_id/runs.py: experiment.toml round trip and validation, log readers (duplicates, gaps), derived/."""
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from odin_id.runs import (
-    DEPTH_COLUMNS, CameraSetup, PoolGeometry, derived_dir, read_depth, read_experiment, read_imu, read_log_csv,
-    read_thrusters, read_truth, write_csv, write_experiment,
+    DEPTH_COLUMNS,
+    CameraSetup,
+    PoolGeometry,
+    derived_dir,
+    read_depth,
+    read_experiment,
+    read_imu,
+    read_log_csv,
+    read_thrusters,
+    read_truth,
+    write_csv,
+    write_experiment,
 )
 
 POOL = PoolGeometry(25.0, 16.0, 5.0, 1.333)
-CAM = CameraSetup(np.array([12.5, 8.0, 10.0]), np.array([[10.0, 20], [1200, 25], [1190, 700], [15, 690]]),
-                  np.array([[0.0, 0], [25, 0], [25, 16], [0, 16]]),
-                  np.array([[400.0, 0, 640], [0, 400, 360], [0, 0, 1]]), np.array([-0.1, 0.02, 0, 0, 0]))
+CAM = CameraSetup(
+    np.array([12.5, 8.0, 10.0]),
+    np.array([[10.0, 20], [1200, 25], [1190, 700], [15, 690]]),
+    np.array([[0.0, 0], [25, 0], [25, 16], [0, 16]]),
+    np.array([[400.0, 0, 640], [0, 400, 360], [0, 0, 1]]),
+    np.array([-0.1, 0.02, 0, 0, 0]),
+)
 
 
 def make_run(tmp_path, **kw):
@@ -21,8 +36,12 @@ def make_run(tmp_path, **kw):
     t = np.arange(10) / 33.0
     write_csv(pd.DataFrame({"t_s": t, "depth_m": np.linspace(0, 1, 10)}), run / "depth.csv")
     write_csv(pd.DataFrame({"t_s": t, "roll_rad": 0.0, "pitch_rad": 0.0, "yaw_rad": 0.1}), run / "imu.csv")
-    write_csv(pd.DataFrame({"t_s": t, **{c: 0.5 for c in ("h1_V", "h2_V", "h3_V", "h4_V",
-                                                           "v1_V", "v2_V", "v3_V", "v4_V")}}), run / "thrusters.csv")
+    write_csv(
+        pd.DataFrame(
+            {"t_s": t, **{c: 0.5 for c in ("h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V")}}
+        ),
+        run / "thrusters.csv",
+    )
     args = dict(name="r1", pool=POOL, camera=CAM, video_file="video.mkv", fps=30.0)
     args.update(kw)
     write_experiment(run, **args)
@@ -83,23 +102,28 @@ def test_logs_as_arrays_read_without_pandas(tmp_path):
     import sys
 
     run = make_run(tmp_path)
-    code = ("import sys; from odin_id.runs import read_depth, read_experiment; "
-            f"d = read_depth(read_experiment({str(run)!r}), as_frame=False); "
-            "print(len(d['t_s']), 'pandas' in sys.modules)")
+    code = (
+        "import sys; from odin_id.runs import read_depth, read_experiment; "
+        f"d = read_depth(read_experiment({str(run)!r}), as_frame=False); "
+        "print(len(d['t_s']), 'pandas' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["10", "False"]
 
 
-@pytest.mark.parametrize("text,match", [
-    (None, "not found"),
-    ("t_s,d\n0,1\n", "missing column `depth_m`"),
-    ("t_s,depth_m\n0,a\n1,2\n", "column `depth_m` must be numeric"),
-    ("t_s,depth_m\n0,1\n1,\n2,3\n", "column `depth_m` has a NaN or empty value at data row 2"),
-    ("t_s,depth_m\n0,1\n1,nan\n", "column `depth_m` has a NaN or empty value at data row 2"),
-    ("t_s,depth_m\n", "no data rows"),
-    ("t_s,depth_m\n0,1\n2,1\n1.5,1\n", r"goes backwards or repeats at data row 3 \(1.5 after 2.0\)"),
-    ("", "not a readable CSV"),
-])
+@pytest.mark.parametrize(
+    "text,match",
+    [
+        (None, "not found"),
+        ("t_s,d\n0,1\n", "missing column `depth_m`"),
+        ("t_s,depth_m\n0,a\n1,2\n", "column `depth_m` must be numeric"),
+        ("t_s,depth_m\n0,1\n1,\n2,3\n", "column `depth_m` has a NaN or empty value at data row 2"),
+        ("t_s,depth_m\n0,1\n1,nan\n", "column `depth_m` has a NaN or empty value at data row 2"),
+        ("t_s,depth_m\n", "no data rows"),
+        ("t_s,depth_m\n0,1\n2,1\n1.5,1\n", r"goes backwards or repeats at data row 3 \(1.5 after 2.0\)"),
+        ("", "not a readable CSV"),
+    ],
+)
 def test_bad_logs_same_message_either_way(tmp_path, text, match):
     path = tmp_path / "depth.csv"
     if text is not None:
@@ -110,9 +134,13 @@ def test_bad_logs_same_message_either_way(tmp_path, text, match):
 
 
 def test_write_csv_columns_as_pandas_writes_them(tmp_path):
-    cols = {"t_s": np.array([0.0, 1 / 3, -0.0, np.inf, np.nan, 1e-300, 123456789.123]), "frame": np.arange(7),
-            "lost": np.array([0, 1, 0, 1, 0, 0, 1]), "ok": np.array([True, False] * 3 + [True]),
-            "x_m": np.array([1.5, np.nan, -2.25e10, 3, 4, 5, 6.0])}
+    cols = {
+        "t_s": np.array([0.0, 1 / 3, -0.0, np.inf, np.nan, 1e-300, 123456789.123]),
+        "frame": np.arange(7),
+        "lost": np.array([0, 1, 0, 1, 0, 0, 1]),
+        "ok": np.array([True, False] * 3 + [True]),
+        "x_m": np.array([1.5, np.nan, -2.25e10, 3, 4, 5, 6.0]),
+    }
     write_csv(cols, tmp_path / "a.csv")
     write_csv(pd.DataFrame(cols), tmp_path / "b.csv")
     assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
@@ -125,14 +153,17 @@ def test_write_csv_columns_as_pandas_writes_them(tmp_path):
     assert not (tmp_path / "c.csv").exists()
 
 
-@pytest.mark.parametrize("edit,match", [
-    (lambda s: s.replace("[pool]", "[poolx]"), r"missing section \[pool\]"),
-    (lambda s: s.replace('file = "video.mkv"', 'file = "nope.mkv"'), "video.file.*does not exist"),
-    (lambda s: s.replace("length_m = 25.0", "length_m = -25.0"), "pool.length_m.*> 0"),
-    (lambda s: s.replace("fps = 30.0", 'fps = "fast"'), "video.fps.*number"),
-    (lambda s: s.replace("position_m = [", "position_m = [1.0, "), "camera.position_m.*shape"),
-    (lambda s: s.replace("[run]", "[run\n"), "not valid TOML"),
-])
+@pytest.mark.parametrize(
+    "edit,match",
+    [
+        (lambda s: s.replace("[pool]", "[poolx]"), r"missing section \[pool\]"),
+        (lambda s: s.replace('file = "video.mkv"', 'file = "nope.mkv"'), "video.file.*does not exist"),
+        (lambda s: s.replace("length_m = 25.0", "length_m = -25.0"), "pool.length_m.*> 0"),
+        (lambda s: s.replace("fps = 30.0", 'fps = "fast"'), "video.fps.*number"),
+        (lambda s: s.replace("position_m = [", "position_m = [1.0, "), "camera.position_m.*shape"),
+        (lambda s: s.replace("[run]", "[run\n"), "not valid TOML"),
+    ],
+)
 def test_bad_experiment(tmp_path, edit, match):
     run = make_run(tmp_path)
     p = run / "experiment.toml"

@@ -9,15 +9,24 @@ control, and a few changes (arc ends and ramp corners) give the bound of 2e-4 m 
 and the velocities follow the same argument with the rotational inertia (tau jumps <= 6 N m, J >= 5.29 kg m^2:
 1.3e-4 rad per change).
 """
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from odin_id.params import default_params_path
+from odin_id.planning.plan import read_plan
+from odin_id.planning.schedule import (
+    CONTROL_COLUMNS,
+    LOOP_PERIOD_S,
+    SCHEDULE_COLUMNS,
+    THRUST_COLUMNS,
+    VOLT_COLUMNS,
+    plan_schedule,
+    schedule_roundtrip,
+    write_schedule,
+)
 from odin_id.thrusters import thrust_from_volts, thrusts_to_control
-from planning.plan import read_plan
-from planning.schedule import (CONTROL_COLUMNS, LOOP_PERIOD_S, SCHEDULE_COLUMNS, THRUST_COLUMNS, VOLT_COLUMNS,
-                               plan_schedule, schedule_roundtrip, write_schedule)
 
 PLAN = default_params_path().parent.parent / "plans" / "stpp2_641.json"
 
@@ -37,7 +46,9 @@ def test_schedule_columns_and_consistency(table2, tmp_path):
     # interval means: a mid-arc row equals the arc's control; the first row is the mean of the first ramp piece
     k = int(5.0 / LOOP_PERIOD_S)
     np.testing.assert_allclose(u[k], plan.arcs[0].control, atol=1e-9)
-    np.testing.assert_allclose(u[0], np.array(plan.arcs[0].control) * (LOOP_PERIOD_S / 2) / plan.ramp_s, atol=1e-9)
+    np.testing.assert_allclose(
+        u[0], np.array(plan.arcs[0].control) * (LOOP_PERIOD_S / 2) / plan.ramp_s, atol=1e-9
+    )
     f = tmp_path / "sched.csv"
     write_schedule(s, f)
     back = pd.read_csv(f)
@@ -57,12 +68,17 @@ def test_schedule_roundtrip_reaches_plan_end_state(table2, kind):
 def test_schedule_of_a_naive_start_sample_is_worse(table2):
     """Sampling at the interval start (instead of the mean) is what the mean avoids: check it matters."""
     from odin_id.controls import sampled_control
-    from odin_id.simulate import simulate
+    from odin_id.simulation import simulate
+
     plan = read_plan(PLAN)
     sig = plan.control_signal()
     t = np.arange(int(np.ceil(plan.final_time_s / LOOP_PERIOD_S))) * LOOP_PERIOD_S
-    naive = simulate(sampled_control(t, sig(t), t_end=plan.final_time_s), table2, x0=plan.start,
-                     t_eval=[0, plan.final_time_s]).x_final
+    naive = simulate(
+        sampled_control(t, sig(t), t_end=plan.final_time_s),
+        table2,
+        x0=plan.start,
+        t_eval=[0, plan.final_time_s],
+    ).x_final
     good = schedule_roundtrip(plan, table2, kind="control")
     e_naive = np.abs(naive - np.array(good["plan_final"]))[:3].max()
     assert e_naive > 3 * good["position_m"]

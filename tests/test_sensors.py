@@ -1,4 +1,5 @@
 """odin_id/sensors.py: rate limit, noise sizes, quantisation, glitches (checked against their definitions)."""
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -18,20 +19,20 @@ def truth(seconds=60.0, yaw_rate=0.5):
 def test_rate_limited_angle_hand_case():
     t = np.arange(5) * 0.5
     a = np.array([0.0, 1.0, 1.0, 1.0, -0.2])
-    out = rate_limited_angle(t, a, max_rate=0.8)          # at most 0.4 rad per step
+    out = rate_limited_angle(t, a, max_rate=0.8)  # at most 0.4 rad per step
     np.testing.assert_allclose(out, [0.0, 0.4, 0.8, 1.0, 0.6])
 
 
 def test_imu_heading_limit_and_noise(rng):
-    t, x = truth(60.0, yaw_rate=np.radians(20.0))         # spinning at 20 deg/s, the IMU follows at 6
+    t, x = truth(60.0, yaw_rate=np.radians(20.0))  # spinning at 20 deg/s, the IMU follows at 6
     spec = SensorSpec()
     imu = imu_log(t, x, spec, rng)
     assert np.allclose(np.diff(imu["t_s"]), 0.03)
     yaw = np.unwrap(imu["yaw_rad"].to_numpy())
     slope = np.degrees(np.polyfit(imu["t_s"], yaw, 1)[0])
-    assert slope == pytest.approx(6.0, abs=0.05)              # drift of at most 1 deg/min on top
+    assert slope == pytest.approx(6.0, abs=0.05)  # drift of at most 1 deg/min on top
     quiet = SensorSpec(imu_yaw_bias_deg=0, imu_yaw_drift_deg_per_min=0, imu_yaw_random_walk_deg_per_rts=0)
-    t2, x2 = truth(60.0, yaw_rate=np.radians(2.0))        # slower than the limit: followed
+    t2, x2 = truth(60.0, yaw_rate=np.radians(2.0))  # slower than the limit: followed
     imu2 = imu_log(t2, x2, quiet, rng)
     err = np.degrees(np.unwrap(imu2["yaw_rad"]) - np.interp(imu2["t_s"], t2, x2[:, 5]))
     assert np.std(err) == pytest.approx(0.2, rel=0.1)
@@ -45,7 +46,7 @@ def test_depth_noise_and_quantum(rng):
     q = d["depth_m"].to_numpy() / 0.002
     assert np.allclose(q, np.round(q), atol=1e-6)
     err = d["depth_m"] - np.interp(d["t_s"], t, x[:, 2])
-    assert abs(err.mean()) < 5e-4 and np.std(err) == pytest.approx(np.sqrt(0.003 ** 2 + 0.002 ** 2 / 12), rel=0.1)
+    assert abs(err.mean()) < 5e-4 and np.std(err) == pytest.approx(np.sqrt(0.003**2 + 0.002**2 / 12), rel=0.1)
 
 
 def test_glitches(rng):

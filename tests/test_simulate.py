@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from odin_id.controls import arcs_control, sampled_control, thruster_voltage_control
-from odin_id.simulate import output_times, simulate
+from odin_id.simulation import output_times, simulate
 from odin_id.thrusters import control_from_volts
 
 
@@ -20,7 +20,7 @@ def test_two_integrators_agree_on_random_arc_plan(table2, rng):
     b = simulate(sig, table2, method="cvodes", rtol=1e-12, atol=1e-12)
     assert a.t[-1] == pytest.approx(30.0)
     assert np.abs(a.x - b.x).max() < 1e-7
-    assert np.abs(a.x).max() > 0.5   # a real trajectory
+    assert np.abs(a.x).max() > 0.5  # a real trajectory
 
 
 def test_ramp_semantics(table2):
@@ -74,8 +74,7 @@ def test_output_grid_and_errors(table2):
 
 
 def test_package_simulate_is_the_function():
-    # README's `from odin_id import simulate`, also after the submodule of the same name was imported
-    # (planning.stpp does that): the package attribute must stay the function, not the module
-    import odin_id.simulate
+    # README's `from odin_id import simulate`, also after the simulation module was imported
     from odin_id import simulate as from_package
-    assert from_package is simulate            # this file's `from odin_id.simulate import simulate`
+
+    assert from_package is simulate  # this file's `from odin_id.simulation import simulate`

@@ -1,8 +1,9 @@
 """count_switchings on constructed controls whose switchings are known by construction."""
+
 import numpy as np
 import pytest
 
-from planning.switching import count_switchings
+from odin_id.planning.switching import count_switchings
 
 LO = np.array([-8.0, -8.0, -5.0, -3.0, -3.0, -1.0])
 HI = np.array([8.0, 8.0, 25.0, 3.0, 3.0, 1.0])
@@ -22,8 +23,16 @@ def _signal(T=20.0, n=1000, pieces=None, default=None):
 def test_bang_bang_jumps_and_simultaneous_switches():
     # surge +8 -> -8 at 12 s; sway +8 -> -8 at 5 s and back at 12 s (simultaneous with surge);
     # heave +25 throughout (no switching); others at a bound throughout
-    t, u = _signal(pieces={0: [(0, 8), (12, -8)], 1: [(0, 8), (5, -8), (12, 8)], 2: [(0, 25)],
-                           3: [(0, -3)], 4: [(0, 3)], 5: [(0, 1)]})
+    t, u = _signal(
+        pieces={
+            0: [(0, 8), (12, -8)],
+            1: [(0, 8), (5, -8), (12, 8)],
+            2: [(0, 25)],
+            3: [(0, -3)],
+            4: [(0, 3)],
+            5: [(0, 1)],
+        }
+    )
     rep = count_switchings(t, u, LO, HI)
     assert rep.count == 2
     np.testing.assert_allclose(rep.times, [5.0, 12.0], atol=0.03)
@@ -52,8 +61,10 @@ def test_discretised_jump_through_the_interior_is_one_switching():
 
 def test_noise_and_blips_are_not_switchings(rng):
     t, u = _signal(pieces={0: [(0, 8), (12, -8)]}, default=HI)
-    u = np.clip(u - np.abs(rng.normal(0, 0.002, u.shape)) * (HI - LO) * np.sign(u), LO, HI)  # below the tolerance
-    u[300, 1] = -8.0                                                              # one-interval blip
+    u = np.clip(
+        u - np.abs(rng.normal(0, 0.002, u.shape)) * (HI - LO) * np.sign(u), LO, HI
+    )  # below the tolerance
+    u[300, 1] = -8.0  # one-interval blip
     rep = count_switchings(t, u, LO, HI)
     assert rep.count == 1
     assert rep.times[0] == pytest.approx(12.0, abs=0.03)

@@ -2,8 +2,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from odin_id.thrusters import (AllocationError, allocate, pl_basis, thrust_from_volts, thrusts_to_control,
-                               volts_from_thrust, thrust_effort_matrix)
+from odin_id.thrusters import (
+    AllocationError,
+    allocate,
+    pl_basis,
+    thrust_effort_matrix,
+    thrust_from_volts,
+    thrusts_to_control,
+    volts_from_thrust,
+)
 
 
 def test_tcm_matches_model_md(table2):
@@ -18,9 +25,17 @@ def test_tcm_matches_model_md(table2):
 
 def test_allocation_reproduces_feasible_controls(table2, rng):
     lo, hi = table2.control_bounds
-    corners = np.array([[s1 * 8, s2 * 8, h, s3 * 3, s4 * 3, s5 * 1]
-                        for s1 in (-1, 1) for s2 in (-1, 1) for h in (-5, 25)
-                        for s3 in (-1, 1) for s4 in (-1, 1) for s5 in (-1, 1)])
+    corners = np.array(
+        [
+            [s1 * 8, s2 * 8, h, s3 * 3, s4 * 3, s5 * 1]
+            for s1 in (-1, 1)
+            for s2 in (-1, 1)
+            for h in (-5, 25)
+            for s3 in (-1, 1)
+            for s4 in (-1, 1)
+            for s5 in (-1, 1)
+        ]
+    )
     U = np.vstack([rng.uniform(lo, hi, size=(200, 6)), corners])
     G = allocate(U, table2)
     np.testing.assert_allclose(thrusts_to_control(G, table2), U, atol=1e-10)
@@ -72,4 +87,4 @@ def test_effort_matrix_is_sum_of_squared_thrusts(table2, rng):
     W = thrust_effort_matrix(table2)
     for u in rng.uniform(-1, 1, size=(10, 6)) * [8, 8, 10, 3, 3, 1]:
         g = allocate(u, table2)
-        assert u @ W @ u == pytest.approx(np.sum(g ** 2), rel=1e-10)
+        assert u @ W @ u == pytest.approx(np.sum(g**2), rel=1e-10)

@@ -1,5 +1,6 @@
 """video.clock on a generated run without video (logs and truth only): the "track" is truth.csv seen by a
 camera whose frame 0 is at a known vehicle time, with 5 mm of noise; the estimate must find that time."""
+
 from pathlib import Path
 
 import numpy as np
@@ -7,7 +8,7 @@ import pandas as pd
 import pytest
 
 from odin_id.runs import read_experiment
-from video.clock import estimate_video_start
+from odin_id.video.clock import estimate_video_start
 
 PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
 
@@ -17,15 +18,19 @@ def run(tmp_path_factory):
     from odin_id.synth import SynthConfig, generate_run
 
     out = tmp_path_factory.mktemp("clock") / "run"
-    generate_run(out, SynthConfig(plan_path=str(PLAN), seconds=20.0, video=False, seed=8,
-                                  progress=False, pre_roll_s=1.0))
+    generate_run(
+        out,
+        SynthConfig(plan_path=str(PLAN), seconds=20.0, video=False, seed=8, progress=False, pre_roll_s=1.0),
+    )
     return out
 
 
 def _seen_from(run, start, rng, fps=30.0, seconds=18.5):
     tr = pd.read_csv(run / "truth.csv")
     tv = np.arange(0.0, seconds, 1 / fps)
-    xy = np.column_stack([np.interp(tv + start, tr["t_s"], tr["x_m"]), np.interp(tv + start, tr["t_s"], tr["y_m"])])
+    xy = np.column_stack(
+        [np.interp(tv + start, tr["t_s"], tr["x_m"]), np.interp(tv + start, tr["t_s"], tr["y_m"])]
+    )
     return tv, xy + rng.normal(0.0, 0.005, xy.shape)
 
 
@@ -33,7 +38,7 @@ def _seen_from(run, start, rng, fps=30.0, seconds=18.5):
 def test_offset_found_from_the_logs(run, start, rng):
     tv, xy = _seen_from(run, start, rng)
     ok = np.ones(len(tv), bool)
-    ok[200:230] = False                                    # a lost second does not matter
+    ok[200:230] = False  # a lost second does not matter
     xy[~ok] = np.nan
     est = estimate_video_start(tv, xy, ok, read_experiment(run))
     assert est.success and est.method == "auto"
@@ -46,7 +51,7 @@ def test_offset_found_from_the_logs(run, start, rng):
 def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
     """model_paths (made by track_run's last forked part after its frames) leaves the estimate no simulation
     of its own once remember_paths has them, and the estimate is the same as from scratch."""
-    import video.clock as clock
+    import odin_id.video.clock as clock
     from odin_id.params import load_params
     from odin_id.runs import read_depth, read_thrusters
 
@@ -60,7 +65,7 @@ def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
     clock._PATH_CACHE.clear()
     paths = clock.model_paths(thr, params, depth)
     assert len(paths) == 4
-    clock._PATH_CACHE.clear()                   # as in the parent process: only what remember_paths gives
+    clock._PATH_CACHE.clear()  # as in the parent process: only what remember_paths gives
     clock.remember_paths(paths)
 
     def no_new_path(*args, **kwargs):
@@ -110,7 +115,7 @@ def test_rk4_model_path_matches_dop853(run):
     """The clock's fixed-step RK4 path of the logged commands against the adaptive DOP853 simulation."""
     from odin_id.params import load_params
     from odin_id.runs import read_thrusters
-    from video.clock import predicted_path
+    from odin_id.video.clock import predicted_path
 
     exp = read_experiment(run)
     thr = read_thrusters(exp)
@@ -118,7 +123,7 @@ def test_rk4_model_path_matches_dop853(run):
     t_a, a = predicted_path(thr, p, 0.0, 15.0, 0.6)
     t_b, b = predicted_path(thr, p, 0.0, 15.0, 0.6, method="DOP853")
     np.testing.assert_array_equal(t_a, t_b)
-    assert np.abs(b).max() > 1.0                      # the vehicle travels metres
+    assert np.abs(b).max() > 1.0  # the vehicle travels metres
     assert np.abs(a - b).max() < 1e-3
     with pytest.raises(ValueError, match="unknown path method"):
         predicted_path(thr, p, 0.0, 15.0, method="euler")
@@ -127,9 +132,11 @@ def test_rk4_model_path_matches_dop853(run):
 def test_savgol_slope_matches_scipy(rng):
     from scipy.signal import savgol_filter
 
-    from video.clock import _savgol_slope
+    from odin_id.video.clock import _savgol_slope
 
     z = rng.normal(size=300) + 1j * rng.normal(size=300)
     for w in (5, 31):
-        ref = savgol_filter(z.real, w, 2, deriv=1, delta=0.04) + 1j * savgol_filter(z.imag, w, 2, deriv=1, delta=0.04)
+        ref = savgol_filter(z.real, w, 2, deriv=1, delta=0.04) + 1j * savgol_filter(
+            z.imag, w, 2, deriv=1, delta=0.04
+        )
         np.testing.assert_allclose(_savgol_slope(z, w, 0.04), ref, atol=1e-9)

@@ -1,11 +1,12 @@
 """video.track.track_pixels on drawn sequences (see test_detect.Scene): accuracy, a 1 s occlusion that is
 re-acquired, glare-only frames that produce no track."""
+
 import numpy as np
 import pytest
-
 from test_detect import Scene, moving_glare
-from video.detect import background_model, vehicle_channel
-from video.track import TrackerSettings, track_pixels
+
+from odin_id.video.detect import background_model, vehicle_channel
+from odin_id.video.track import TrackerSettings, track_pixels
 
 FPS = 30.0
 N = 90
@@ -16,7 +17,7 @@ def path(k):
     return 60 + 40 * t + 3 * np.sin(1.3 * t), 70 + 20 * t + 10 * np.sin(0.8 * t)
 
 
-OCC = (30, 60)                  # frames covered by a board: 1 s at 30 fps
+OCC = (30, 60)  # frames covered by a board: 1 s at 30 fps
 
 
 @pytest.fixture(scope="module")
@@ -29,15 +30,17 @@ def _frame(scene, k, vehicle=True, occluded=False):
     occ = None
     if occluded:
         u, v = path(k)
-        occ = (int(u) - 20, int(v) - 20, int(u) + 20, int(v) + 20)    # a board over the vehicle
-    return scene.frame(t, centre=path(k) if vehicle else None, heading=0.5 * t, glare=moving_glare(t), occluder=occ)
+        occ = (int(u) - 20, int(v) - 20, int(u) + 20, int(v) + 20)  # a board over the vehicle
+    return scene.frame(
+        t, centre=path(k) if vehicle else None, heading=0.5 * t, glare=moving_glare(t), occluder=occ
+    )
 
 
 @pytest.fixture(scope="module")
 def clips(scene):
     """Frames with the vehicle, the same with the board over it in OCC, and glare only (no vehicle)."""
     plain = [_frame(scene, k) for k in range(N)]
-    occluded = plain[:OCC[0]] + [_frame(scene, k, occluded=True) for k in range(*OCC)] + plain[OCC[1]:]
+    occluded = plain[: OCC[0]] + [_frame(scene, k, occluded=True) for k in range(*OCC)] + plain[OCC[1] :]
     empty = [_frame(scene, k, vehicle=False) for k in range(N)]
     return plain, occluded, empty
 
@@ -54,7 +57,7 @@ def test_tracks_every_frame_subpixel(clips):
     assert px.acquisitions == 1
     truth = np.array([path(k) for k in range(N)])
     err = np.hypot(px.u_px - truth[:, 0], px.v_px - truth[:, 1])
-    assert np.sqrt(np.mean(err ** 2)) < 0.2
+    assert np.sqrt(np.mean(err**2)) < 0.2
     assert err.max() < 0.6
     assert np.all(px.confidence > 0.2)
 
@@ -62,11 +65,13 @@ def test_tracks_every_frame_subpixel(clips):
 def test_occlusion_is_flagged_then_reacquired(clips):
     plain, occluded, _ = clips
     occ = OCC
-    px = track_pixels(iter(occluded), N, background(plain), 9.0, fps=FPS, settings=TrackerSettings(coast_s=0.5))
-    assert np.all(px.lost[occ[0]:occ[1]]), "occluded frames must be flagged lost, not guessed"
-    assert np.all(np.isnan(px.u_px[occ[0]:occ[1]])) and np.all(px.confidence[occ[0]:occ[1]] == 0)
-    assert not px.lost[:occ[0]].any()
-    after = px.lost[occ[1]:]
+    px = track_pixels(
+        iter(occluded), N, background(plain), 9.0, fps=FPS, settings=TrackerSettings(coast_s=0.5)
+    )
+    assert np.all(px.lost[occ[0] : occ[1]]), "occluded frames must be flagged lost, not guessed"
+    assert np.all(np.isnan(px.u_px[occ[0] : occ[1]])) and np.all(px.confidence[occ[0] : occ[1]] == 0)
+    assert not px.lost[: occ[0]].any()
+    after = px.lost[occ[1] :]
     assert not after[3:].any(), "re-acquired within a few frames of the end of the occlusion"
     assert px.acquisitions >= 2
     truth = np.array([path(k) for k in range(N)])

@@ -1,6 +1,7 @@
 """`odin track` on a synthetic run from the generator (odin_id.synth): accuracy against truth.csv, a 1 s
 occlusion, the refraction correction, the CLI and bad input. One small run (640x360, 5 s, mp4v) is made
 once for the module; the default water effects are on, plus a floating board over the vehicle for 1 s."""
+
 import json
 import shutil
 from pathlib import Path
@@ -11,20 +12,28 @@ import pandas as pd
 import pytest
 
 from odin_id.runs import read_experiment
-from video.track import image_to_pool, track_run, write_track
+from odin_id.video.track import image_to_pool, track_run, write_track
 
-OCCLUSION = (2.5, 1.0)          # video-clock start [s] and duration [s]
+OCCLUSION = (2.5, 1.0)  # video-clock start [s] and duration [s]
 PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     from odin_id.synth import SynthConfig, generate_run
-    from video.render import RenderEffects
+    from odin_id.video.render import RenderEffects
 
     out = tmp_path_factory.mktemp("synth") / "run"
-    cfg = SynthConfig(plan_path=str(PLAN), seconds=5.0, size=(640, 360), codec="mp4v", seed=5,
-                      progress=False, pre_roll_s=0.5, effects=RenderEffects(occlusions=(OCCLUSION,)))
+    cfg = SynthConfig(
+        plan_path=str(PLAN),
+        seconds=5.0,
+        size=(640, 360),
+        codec="mp4v",
+        seed=5,
+        progress=False,
+        pre_roll_s=0.5,
+        effects=RenderEffects(occlusions=(OCCLUSION,)),
+    )
     generate_run(out, cfg)
     return out
 
@@ -57,11 +66,11 @@ def test_accuracy_against_truth(tracked, truth):
     free = (t_video < o0) | (t_video >= o0 + od + 0.2)
     assert np.mean(df["lost"].to_numpy()[free] == 0) >= 0.99
     e = _errors(df, tr)
-    assert np.sqrt(np.mean(e ** 2)) <= 0.02
+    assert np.sqrt(np.mean(e**2)) <= 0.02
     assert e.max() <= 0.06
     ok = df["lost"].to_numpy() == 0
     pe = np.hypot(df["u_px"] - tp["u_px"], df["v_px"] - tp["v_px"]).to_numpy()[ok]
-    assert np.sqrt(np.mean(pe ** 2)) < 0.6
+    assert np.sqrt(np.mean(pe**2)) < 0.6
     assert tracked.info["calibration"]["rmse_px"] < 3.0
     assert np.all(df["confidence"][ok] > 0) and np.all(df["confidence"][~ok] == 0)
 
@@ -75,7 +84,7 @@ def test_occlusion_flagged_and_reacquired(tracked, truth):
     lost = df["lost"].to_numpy() == 1
     assert lost[inside].all(), "the covered vehicle must be flagged lost, not guessed"
     assert df["x_m"][inside].isna().all()
-    after = (t_video >= o0 + od + 0.2)
+    after = t_video >= o0 + od + 0.2
     assert not lost[after].any(), "re-acquired within 0.2 s after the board has gone"
     assert tracked.pixels.acquisitions >= 2
 
@@ -83,7 +92,8 @@ def test_occlusion_flagged_and_reacquired(tracked, truth):
 def test_refraction_correction_removes_error(tracked, truth, run):
     _, tr, _ = truth
     exp = read_experiment(run)
-    from video.calibration import fit_surface_homography
+    from odin_id.video.calibration import fit_surface_homography
+
     cam = exp.camera
     hom = fit_surface_homography(cam.points_pixel, cam.points_pool, cam.matrix, cam.distortion)
     df = tracked.frame
@@ -93,7 +103,7 @@ def test_refraction_correction_removes_error(tracked, truth, run):
         xy = image_to_pool(uv, df["depth_m"].to_numpy(), hom, cam, refraction=model, n_water=1.333)
         d = df.assign(x_m=xy[:, 0], y_m=xy[:, 1])
         e = _errors(d, tr)
-        errs[model] = float(np.sqrt(np.mean(e ** 2)))
+        errs[model] = float(np.sqrt(np.mean(e**2)))
     # the vehicle is ~3 m off nadir at ~0.6 m depth: ignoring Snell costs centimetres
     assert errs["snell"] < 0.02
     assert errs["straight"] > 0.03 and errs["straight"] > 2.5 * errs["snell"]
@@ -105,7 +115,17 @@ def test_write_track_and_cli(tracked, run, truth, capsys):
 
     csv_path, json_path = write_track(tracked, run)
     df = pd.read_csv(csv_path)
-    assert list(df.columns[:9]) == ["t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost"]
+    assert list(df.columns[:9]) == [
+        "t_s",
+        "frame",
+        "u_px",
+        "v_px",
+        "x_m",
+        "y_m",
+        "heading_rad",
+        "confidence",
+        "lost",
+    ]
     assert df.loc[df["lost"] == 1, "x_m"].isna().all()
     meta = json.loads(json_path.read_text())
     assert meta["clock"]["method"] == "given"
@@ -134,8 +154,10 @@ def test_track_command_does_not_import_pandas(run, tmp_path):
     import sys
 
     r = _copy_run(run, tmp_path)
-    code = ("import sys; from odin_id.cli.main import main; "
-            f"rc = main(['track', {str(r)!r}, '--quiet']); print(rc, 'pandas' in sys.modules)")
+    code = (
+        "import sys; from odin_id.cli.main import main; "
+        f"rc = main(['track', {str(r)!r}, '--quiet']); print(rc, 'pandas' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split()[-2:] == ["0", "False"]
@@ -176,6 +198,7 @@ def _edit_points(r, points):
     import tomllib
 
     import tomli_w
+
     path = r / "experiment.toml"
     d = tomllib.loads(path.read_text())
     d["camera"]["points"] = points(d["camera"]["points"])
@@ -207,7 +230,7 @@ def test_glare_only_video_gives_no_track(run, truth, tmp_path):
     passer still move): no false track, and a clear 'not found' error with nothing written."""
     _, _, tp = truth
     r = _copy_run(run, tmp_path)
-    from video.frames import probe_video, read_frames
+    from odin_id.video.frames import probe_video, read_frames
 
     info = probe_video(run / "video.mp4")
     w, h = info.width, info.height
@@ -225,8 +248,8 @@ def test_glare_only_video_gives_no_track(run, truth, tmp_path):
 
 
 def test_overlay_video(tracked, run, tmp_path):
-    from video.frames import VideoFrames, probe_video
-    from video.overlay import write_overlay
+    from odin_id.video.frames import VideoFrames, probe_video
+    from odin_id.video.overlay import write_overlay
 
     out = write_overlay(tracked, run, tmp_path / "overlay.mp4", progress=False)
     assert probe_video(out).frame_count == tracked.pixels.n_frames
@@ -243,8 +266,8 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     """Two parts decoded and tracked in parallel give the one-pass track: identical before the junction,
     within hundredths of a pixel after the second part's own acquisition; a seek that lands on the
     wrong frame is caught at the junction and that part is decoded sequentially instead."""
-    import video.track as vt
-    from video.track import TrackerSettings
+    import odin_id.video.track as vt
+    from odin_id.video.track import TrackerSettings
 
     start = truth[0]["video_start_s"]
     st = TrackerSettings(segments=2, segment_min_s=1.0)
@@ -263,11 +286,11 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     assert np.max(np.abs(two.u_px - one.u_px)[both & late]) < 0.05
     assert np.max(np.abs(two.v_px - one.v_px)[both & late]) < 0.05
 
-    import video.frames as vf
+    import odin_id.video.frames as vf
 
     real_index = vf._frame_index
 
-    def one_late(frame, clock):          # frames numbered one too low: seeks land one frame late
+    def one_late(frame, clock):  # frames numbered one too low: seeks land one frame late
         i = real_index(frame, clock)
         return None if i is None else i - 1
 
@@ -294,9 +317,9 @@ def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatc
     same one clear ValueError, and a process that dies gives a RuntimeError; nothing is written."""
     import os
 
-    import video.frames as vf
-    import video.track as vt
-    from video.track import TrackerSettings
+    import odin_id.video.frames as vf
+    import odin_id.video.track as vt
+    from odin_id.video.track import TrackerSettings
 
     if vt._fork_context() is None:
         pytest.skip("no fork on this platform")
@@ -313,7 +336,7 @@ def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatc
     with pytest.raises(ValueError, match="video file .*decoding failed"):
         track_run(r, video_start_s=0.0, progress=False, settings=st)
     monkeypatch.setattr(vf.VideoFrames, "_deliver", real)
-    monkeypatch.setattr(vt, "track_pixels", lambda *a, **k: os._exit(3))     # only the forked part calls it
+    monkeypatch.setattr(vt, "track_pixels", lambda *a, **k: os._exit(3))  # only the forked part calls it
     with pytest.raises(RuntimeError, match="tracking process ended"):
         track_run(r, video_start_s=0.0, progress=False, settings=st)
     _no_partial_output(r)
@@ -324,11 +347,14 @@ def test_blas_on_one_thread_while_tracking(monkeypatch):
     gives the caller's setting back."""
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    import video.track as vt
+    import odin_id.video.track as vt
 
     seen = []
-    monkeypatch.setattr(vt, "_track_run", lambda *a: seen.extend(i["num_threads"] for i in threadpool_info()
-                                                                 if i["user_api"] == "blas"))
+    monkeypatch.setattr(
+        vt,
+        "_track_run",
+        lambda *a: seen.extend(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"),
+    )
     with threadpool_limits(limits=2, user_api="blas"):
         vt.track_run("unused")
         after = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]

@@ -27,6 +27,7 @@ down; :func:`surface_crossing` solves the inverse one-dimensional equation for r
 Distortion follows OpenCV's model (k1, k2, p1, p2, k3): pixels in ``points`` / videos are raw
 (distorted); :func:`undistort_pixels` returns ideal pinhole pixels (same camera matrix).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -35,10 +36,22 @@ import cv2
 import numpy as np
 
 __all__ = [
-    "CameraModel", "SurfaceHomography", "N_WATER", "overhead_camera", "project_points",
-    "project_surface_points", "surface_points_from_pixels", "undistort_pixels", "distort_normalized",
-    "fit_surface_homography", "refine_marking_pixels", "pixels_to_surface", "refract_to_depth", "refracted_directions",
-    "surface_crossing", "project_underwater_points",
+    "CameraModel",
+    "SurfaceHomography",
+    "N_WATER",
+    "overhead_camera",
+    "project_points",
+    "project_surface_points",
+    "surface_points_from_pixels",
+    "undistort_pixels",
+    "distort_normalized",
+    "fit_surface_homography",
+    "refine_marking_pixels",
+    "pixels_to_surface",
+    "refract_to_depth",
+    "refracted_directions",
+    "surface_crossing",
+    "project_underwater_points",
 ]
 
 N_WATER = 1.333
@@ -66,6 +79,7 @@ class CameraModel:
     size : tuple of int
         Image (width, height) [px].
     """
+
     matrix: np.ndarray
     distortion: np.ndarray
     position_m: np.ndarray
@@ -75,7 +89,9 @@ class CameraModel:
     def __post_init__(self):
         K = np.array(self.matrix, dtype=float)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise ValueError(f"camera `matrix` must be a finite 3x3 intrinsic matrix with fx, fy > 0, got {K}")
+            raise ValueError(
+                f"camera `matrix` must be a finite 3x3 intrinsic matrix with fx, fy > 0, got {K}"
+            )
         D = np.array(self.distortion, dtype=float).ravel()
         if D.size != 5 or not np.all(np.isfinite(D)):
             raise ValueError(f"camera `distortion` must be 5 finite numbers (k1 k2 p1 p2 k3), got {D}")
@@ -123,6 +139,7 @@ class SurfaceHomography:
         When the points were snapped to the markings in the video (``video.track.snap_markings``): how
         many, the RMSE of the clicked points [px] and the largest shift [px].
     """
+
     H: np.ndarray
     rmse_px: float
     max_px: float
@@ -165,8 +182,15 @@ def _rot_z(a):
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-def overhead_camera(position_m, size=(1280, 720), focal_px=None, tilt_deg=(0.0, 0.0), yaw_deg=0.0,
-                    distortion=(0.0, 0.0, 0.0, 0.0, 0.0), principal_px=None):
+def overhead_camera(
+    position_m,
+    size=(1280, 720),
+    focal_px=None,
+    tilt_deg=(0.0, 0.0),
+    yaw_deg=0.0,
+    distortion=(0.0, 0.0, 0.0, 0.0, 0.0),
+    principal_px=None,
+):
     """A camera looking down at the pool, image x along pool x and image y along pool y at zero tilt.
 
     Parameters
@@ -195,7 +219,9 @@ def overhead_camera(position_m, size=(1280, 720), focal_px=None, tilt_deg=(0.0, 
     ty, tx = np.radians(tilt_deg[0]), np.radians(tilt_deg[1])
     # camera -> pool: nadir axes (identity), then yaw about the vertical, then the tilts
     R_cam_to_pool = _rot_z(np.radians(yaw_deg)) @ _rot_y(ty) @ _rot_x(tx)
-    return CameraModel(K, np.asarray(distortion, float), np.asarray(position_m, float), R_cam_to_pool.T, (w, h))
+    return CameraModel(
+        K, np.asarray(distortion, float), np.asarray(position_m, float), R_cam_to_pool.T, (w, h)
+    )
 
 
 def distort_normalized(xy, distortion):
@@ -280,7 +306,9 @@ def undistort_pixels(px, matrix, distortion):
     shape = px.shape
     K = np.asarray(matrix, dtype=float)
     src = np.ascontiguousarray(px.reshape(-1, 1, 2), dtype=np.float64)
-    out = cv2.undistortPoints(src, K, np.asarray(distortion, float).ravel(), P=K, criteria=_UNDISTORT_CRITERIA)
+    out = cv2.undistortPoints(
+        src, K, np.asarray(distortion, float).ravel(), P=K, criteria=_UNDISTORT_CRITERIA
+    )
     return out.reshape(shape)
 
 
@@ -313,7 +341,7 @@ def _pixel_rays(px, camera):
     y = (und[..., 1] - K[1, 2]) / K[1, 1]
     x = (und[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
     dc = np.stack([x, y, np.ones_like(x)], axis=-1)
-    d = dc @ camera.rotation          # R^T applied to row vectors
+    d = dc @ camera.rotation  # R^T applied to row vectors
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
@@ -329,21 +357,26 @@ def _check_correspondences(a, name):
     rep = dist[i, j] < 1e-6 * scale
     if np.any(rep):
         k = int(np.argmax(rep))
-        raise ValueError(f"degenerate correspondences: `{name}` points {i[k]} and {j[k]} are the same "
-                         f"({a[i[k]].tolist()})")
+        raise ValueError(
+            f"degenerate correspondences: `{name}` points {i[k]} and {j[k]} are the same ({a[i[k]].tolist()})"
+        )
     c = a - a.mean(axis=0)
     s = np.linalg.svd(c, compute_uv=False)
     if s[1] < 1e-3 * s[0]:
-        raise ValueError(f"degenerate correspondences: the `{name}` points are (nearly) collinear; pick "
-                         "markings that span the pool in both directions")
+        raise ValueError(
+            f"degenerate correspondences: the `{name}` points are (nearly) collinear; pick "
+            "markings that span the pool in both directions"
+        )
     if n == 4:
         for tri in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
             p = a[list(tri)]
             u, v = p[1] - p[0], p[2] - p[0]
             area = abs(u[0] * v[1] - u[1] * v[0]) / 2
             if area < 1e-4 * scale * scale:
-                raise ValueError(f"degenerate correspondences: `{name}` points {tri} are collinear; with "
-                                 "4 points no three may lie on a line")
+                raise ValueError(
+                    f"degenerate correspondences: `{name}` points {tri} are collinear; with "
+                    "4 points no three may lie on a line"
+                )
 
 
 def fit_surface_homography(pixels, pool_xy, matrix=None, distortion=None, ransac_px=3.0):
@@ -372,23 +405,34 @@ def fit_surface_homography(pixels, pool_xy, matrix=None, distortion=None, ransac
     px = np.asarray(pixels, dtype=float)
     pool = np.asarray(pool_xy, dtype=float)
     if px.ndim != 2 or px.shape[1] != 2 or pool.shape != px.shape:
-        raise ValueError(f"`pixels` and `pool_xy` must both have shape (n, 2), got {px.shape} and {pool.shape}")
+        raise ValueError(
+            f"`pixels` and `pool_xy` must both have shape (n, 2), got {px.shape} and {pool.shape}"
+        )
     _check_correspondences(px, "pixel")
     _check_correspondences(pool, "pool")
     und = px if matrix is None else undistort_pixels(px, matrix, distortion)
     # estimate pool -> pixel so the RANSAC threshold and the residuals are in pixels
-    G, mask = cv2.findHomography(pool.reshape(-1, 1, 2), und.reshape(-1, 1, 2), cv2.RANSAC, float(ransac_px),
-                                 maxIters=2000, confidence=0.999)
+    G, mask = cv2.findHomography(
+        pool.reshape(-1, 1, 2),
+        und.reshape(-1, 1, 2),
+        cv2.RANSAC,
+        float(ransac_px),
+        maxIters=2000,
+        confidence=0.999,
+    )
     if G is None or not np.all(np.isfinite(G)) or abs(np.linalg.det(G)) < 1e-12:
-        raise ValueError("no surface homography fits the correspondences (check that pixels and pool points "
-                         "are listed in the same order)")
+        raise ValueError(
+            "no surface homography fits the correspondences (check that pixels and pool points "
+            "are listed in the same order)"
+        )
     inl = mask.ravel().astype(bool)
     proj = cv2.perspectiveTransform(pool.reshape(-1, 1, 2), G).reshape(-1, 2)
     res = np.linalg.norm(proj - und, axis=1)
     H = np.linalg.inv(G)
     H = H / H[2, 2]
-    return SurfaceHomography(H, float(np.sqrt(np.mean(res[inl] ** 2))), float(res[inl].max()), inl, int(len(px)),
-                             res)
+    return SurfaceHomography(
+        H, float(np.sqrt(np.mean(res[inl] ** 2))), float(res[inl].max()), inl, int(len(px)), res
+    )
 
 
 def refine_marking_pixels(patches, half_px, min_contrast=25.0, min_radius_px=3.0):
@@ -421,7 +465,7 @@ def refine_marking_pixels(patches, half_px, min_contrast=25.0, min_radius_px=3.0
     n, size = patches.shape[0], 2 * int(half_px) + 1
     if patches.shape[1:] != (size, size):
         raise ValueError(f"`patches` must have shape (n, {size}, {size}), got {patches.shape}")
-    yy, xx = np.mgrid[-half_px:half_px + 1, -half_px:half_px + 1].astype(float)
+    yy, xx = np.mgrid[-half_px : half_px + 1, -half_px : half_px + 1].astype(float)
     out = np.full((n, 2), np.nan)
     for i, win in enumerate(patches):
         light, dark = np.percentile(win, 90), np.percentile(win, 2)
@@ -432,14 +476,14 @@ def refine_marking_pixels(patches, half_px, min_contrast=25.0, min_radius_px=3.0
         n_lab, lab = cv2.connectedComponents((win <= 0.5 * (light + dark)).astype(np.uint8), connectivity=8)
         if n_lab < 2:
             continue
-        d2 = np.where(lab > 0, xx ** 2 + yy ** 2, np.inf)
+        d2 = np.where(lab > 0, xx**2 + yy**2, np.inf)
         blob = lab == lab.flat[int(np.argmin(d2))]
         edge = np.concatenate([blob[0], blob[-1], blob[:, 0], blob[:, -1]])
         if edge.any():
             continue
         rim = cv2.dilate(blob.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         w = np.where(rim, np.clip((light - win) / (light - dark), 0.0, 1.0), 0.0)
-        if w.sum() < np.pi * min_radius_px ** 2:     # too small to centroid better than a click
+        if w.sum() < np.pi * min_radius_px**2:  # too small to centroid better than a click
             continue
         c = np.array([(w * xx).sum(), (w * yy).sum()]) / w.sum()
         if np.hypot(*c) <= 0.5 * half_px:
@@ -570,14 +614,14 @@ def surface_crossing(xyz, camera_position, n_water=N_WATER, tol_m=1e-12):
     cam, _, R, e = _horizontal(xyz[..., :2], camera_position)
     h, d = cam[2], xyz[..., 2]
     lo, hi = np.zeros_like(R), R.copy()
-    r = R * h / (h + d / n_water)                  # paraxial first guess
+    r = R * h / (h + d / n_water)  # paraxial first guess
     for _ in range(60):
         s = _sin_water(r, h, n_water)
         c = np.sqrt(1 - s * s)
         f = r + d * s / c - R
         lo = np.where(f < 0, r, lo)
         hi = np.where(f > 0, r, hi)
-        df = 1 + d * h * h / (n_water * np.hypot(r, h) ** 3 * c ** 3)
+        df = 1 + d * h * h / (n_water * np.hypot(r, h) ** 3 * c**3)
         rn = r - f / df
         bad = (rn <= lo) | (rn >= hi)
         rn = np.where(bad, 0.5 * (lo + hi), rn)

@@ -7,7 +7,7 @@ The standard call::
 
 Method ("path", the default)
 ----------------------------
-The commanded thruster voltages (thrusters.csv, vehicle clock) drive the ODIN model (odin_id.simulate,
+The commanded thruster voltages (thrusters.csv, vehicle clock) drive the ODIN model (odin_id.simulation,
 the run's parameters or Table 2) from rest, which predicts the horizontal path the vehicle should
 follow. The tracked path (pool frame, video clock) must be that path shifted in time by the unknown
 offset, up to a similarity (the unknown start position and start yaw, and a scale that absorbs the
@@ -25,6 +25,7 @@ milliseconds (see docs/tracking.md for measured figures).
 Fallback ("onset"): when the model cannot be run, the first thruster command is matched with the
 first frame where the tracked vehicle has moved 3 cm from where it rested.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -32,9 +33,16 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["ClockEstimate", "CLOCK_METHODS", "PATH_METHODS", "SPEED_DRAG_FACTORS", "estimate_video_start",
-           "first_command_time",
-           "predicted_path", "speed_offset"]
+__all__ = [
+    "ClockEstimate",
+    "CLOCK_METHODS",
+    "PATH_METHODS",
+    "SPEED_DRAG_FACTORS",
+    "estimate_video_start",
+    "first_command_time",
+    "predicted_path",
+    "speed_offset",
+]
 
 CLOCK_METHODS = {
     "auto": "speed correlation over the whole run, then the path fit after the first command searched near it",
@@ -61,6 +69,7 @@ class ClockEstimate:
         RMS residual of the path fit [m] ("path") or NaN.
     details : dict
     """
+
     success: bool
     status: int
     message: str
@@ -87,7 +96,7 @@ def first_command_time(thrusters, threshold_V=0.05, columns=("h1_V", "h2_V", "h3
 
 
 PATH_METHODS = ("rk4",)
-"""predicted_path's integrators besides odin_id.simulate.METHODS: "rk4" (the default), one fixed RK4 step per
+"""predicted_path's integrators besides odin_id.simulation.METHODS: "rk4" (the default), one fixed RK4 step per
 command period (at most `max_step_s`), the commands held over it; all steps in a few CasADi calls."""
 
 
@@ -107,7 +116,7 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
     method : str, default "rk4"
         "rk4" (:data:`PATH_METHODS`: fixed steps of at most `max_step_s` inside each zero-order-hold command,
         about 100x faster than DOP853 and within a millimetre of it over a minute of the example runs; see
-        tests/test_track_clock.py) or one of odin_id.simulate.METHODS (adaptive, rtol 1e-7).
+        tests/test_track_clock.py) or one of odin_id.simulation.METHODS (adaptive, rtol 1e-7).
     max_step_s : float, default 0.05
         Longest RK4 step [s].
 
@@ -121,10 +130,12 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
     from odin_id.controls import thruster_voltage_control
 
     if method not in PATH_METHODS:
-        from odin_id.simulate import METHODS, simulate          # (scipy.integrate: only when asked for)
+        from odin_id.simulation import METHODS, simulate  # (scipy.integrate: only when asked for)
 
         if method not in METHODS:
-            raise ValueError(f"unknown path method {method!r}; valid: {', '.join(PATH_METHODS + tuple(METHODS))}")
+            raise ValueError(
+                f"unknown path method {method!r}; valid: {', '.join(PATH_METHODS + tuple(METHODS))}"
+            )
     t = np.asarray(thrusters["t_s"], float)
     volts = _columns(thrusters, _VOLTS)
     keep = (t >= t0_s - 1.0) & (t <= t1_s)
@@ -144,7 +155,7 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
     return te + t[0], xy - xy[0]
 
 
-_CHAIN = 256          # RK4 steps per CasADi call
+_CHAIN = 256  # RK4 steps per CasADi call
 
 
 @lru_cache(maxsize=1)
@@ -176,12 +187,12 @@ def _rk4_states(signal, params, x0, max_step_s):
     n = H.size
     pad = (-n) % _CHAIN
     U = np.vstack([U, np.zeros((pad, U.shape[1]))])
-    Hp = np.concatenate([H, np.zeros(pad)])                  # h = 0 steps leave the state as it is
+    Hp = np.concatenate([H, np.zeros(pad)])  # h = 0 steps leave the state as it is
     chain = _rk4_chain()
     P = np.repeat(params.to_vector()[:, None], _CHAIN, axis=1)
     xs, x = [], np.asarray(x0, float)
     for i in range(0, n + pad, _CHAIN):
-        X = np.asarray(chain(x, U[i:i + _CHAIN].T, P, Hp[None, i:i + _CHAIN]))
+        X = np.asarray(chain(x, U[i : i + _CHAIN].T, P, Hp[None, i : i + _CHAIN]))
         xs.append(X.T)
         x = X[:, -1]
     X = np.vstack([np.asarray(x0, float)[None]] + xs)[: n + 1]
@@ -220,10 +231,13 @@ def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
     out = np.full(len(taus), np.inf)
     lo, hi = max(lo, tm[0]), min(hi, tm[-1])
     z0 = z.mean() if z.size else 0.0
-    zt = z - z0                                              # centred: no cancellation in the sums
+    zt = z - z0  # centred: no cancellation in the sums
     for i0 in range(0, len(taus), block):
-        tb = taus[i0:i0 + block]
-        k0, k1 = np.searchsorted(t_video, lo - tb.max() - 1e-6), np.searchsorted(t_video, hi - tb.min() + 1e-6, "right")
+        tb = taus[i0 : i0 + block]
+        k0, k1 = (
+            np.searchsorted(t_video, lo - tb.max() - 1e-6),
+            np.searchsorted(t_video, hi - tb.min() + 1e-6, "right"),
+        )
         if k1 - k0 < 10:
             continue
         near = slice(k0, k1)
@@ -240,14 +254,14 @@ def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
         zp = np.interp(tv, tm, zm) * m
         zq = zt[None, near] * m
         sp, st = zp.sum(axis=1), zq.sum(axis=1)
-        spp = (zp.real ** 2 + zp.imag ** 2).sum(axis=1)
+        spp = (zp.real**2 + zp.imag**2).sum(axis=1)
         spt = (np.conj(zp) * zq).sum(axis=1)
         det = spp * cnt - np.abs(sp) ** 2
         good = det > 1e-12 * np.maximum(spp * cnt, 1e-300)
         c = np.where(good, (spt * cnt - np.conj(sp) * st) / np.where(good, det, 1.0), 0.0)
         b = (st - c * sp) / cnt
         r = (zq - c[:, None] * zp - b[:, None]) * m
-        out[np.flatnonzero(ok) + i0] = np.sqrt((r.real ** 2 + r.imag ** 2).sum(axis=1) / cnt)
+        out[np.flatnonzero(ok) + i0] = np.sqrt((r.real**2 + r.imag**2).sum(axis=1) / cnt)
     return out
 
 
@@ -273,7 +287,7 @@ def _savgol_slope(y, w, h):
     out = np.empty(n, dtype=np.result_type(y, float))
     if n < w or w < 3:
         raise ValueError(f"Savitzky-Golay window {w} must be odd, >= 3 and at most the {n} samples")
-    out[m:n - m] = np.convolve(y, k[::-1] / (k @ k * h), "valid")
+    out[m : n - m] = np.convolve(y, k[::-1] / (k @ k * h), "valid")
     x = np.arange(w, dtype=float)
     V = np.column_stack([np.ones(w), x, x * x])
     for sl, pos in ((slice(0, w), np.arange(m)), (slice(n - w, n), np.arange(w - m, w))):
@@ -294,7 +308,9 @@ def _speed_ncc(tau_grid, t_video, s_track, valid, tm, sm, min_overlap, block=256
     tau_grid = np.asarray(tau_grid, float)
     a = np.where(valid, s_track, 0.0)
     sums = _lattice_sums(tau_grid, t_video, a, valid, tm, sm)
-    n, sa, saa, sb, sbb, sab = _masked_sums(tau_grid, t_video, a, valid, tm, sm, block) if sums is None else sums
+    n, sa, saa, sb, sbb, sab = (
+        _masked_sums(tau_grid, t_video, a, valid, tm, sm, block) if sums is None else sums
+    )
     with np.errstate(invalid="ignore", divide="ignore"):
         saa = saa - sa * sa / n
         sbb = sbb - sb * sb / n
@@ -310,12 +326,18 @@ def _masked_sums(tau_grid, t_video, a, valid, tm, sm, block=256):
     b: the model speed at the frame's vehicle time)."""
     out = np.empty((6, len(tau_grid)))
     for i0 in range(0, len(tau_grid), block):
-        x = tau_grid[i0:i0 + block, None] + t_video[None, :]
+        x = tau_grid[i0 : i0 + block, None] + t_video[None, :]
         m = (valid[None, :] & (x >= tm[0]) & (x <= tm[-1])).astype(float)
         b = np.interp(x, tm, sm) * m
         am = m * a
-        out[:, i0:i0 + block] = (m.sum(axis=1), am.sum(axis=1), (am * a).sum(axis=1), b.sum(axis=1),
-                                 (b * b).sum(axis=1), (am * b).sum(axis=1))
+        out[:, i0 : i0 + block] = (
+            m.sum(axis=1),
+            am.sum(axis=1),
+            (am * a).sum(axis=1),
+            b.sum(axis=1),
+            (b * b).sum(axis=1),
+            (am * b).sum(axis=1),
+        )
     return out
 
 
@@ -335,14 +357,17 @@ def _lattice_sums(tau_grid, t_video, a, valid, tm, sm, rtol=1e-6):
     if L < 2 or n < 2:
         return None
     h = (t_video[-1] - t_video[0]) / (n - 1)
-    if not (h > 0 and np.max(np.abs(t_video - (t_video[0] + h * np.arange(n)))) <= rtol * h
-            and np.max(np.abs(tau_grid - (tau_grid[0] + h * np.arange(L)))) <= rtol * h):
+    if not (
+        h > 0
+        and np.max(np.abs(t_video - (t_video[0] + h * np.arange(n)))) <= rtol * h
+        and np.max(np.abs(tau_grid - (tau_grid[0] + h * np.arange(L)))) <= rtol * h
+    ):
         return None
     X = tau_grid[0] + t_video[0] + h * np.arange(L + n - 1)
     edge = np.flatnonzero((np.abs(X - tm[0]) <= 4 * rtol * h) | (np.abs(X - tm[-1]) <= 4 * rtol * h))
     inside = (X >= tm[0]) & (X <= tm[-1])
     inside[edge] = False
-    run = np.flatnonzero(inside)               # one run: the edge times left out lie beyond its ends
+    run = np.flatnonzero(inside)  # one run: the edge times left out lie beyond its ends
     v = valid.astype(float)
     out = np.zeros((6, L))
     if run.size:
@@ -382,7 +407,7 @@ def model_paths(thrusters, params, depth, window_s=8.0, lead_s=1.0):
     depth0 = float(np.asarray(depth["depth_m"], float)[0])
     lo, hi = t_cmd - lead_s, t_cmd + window_s
     cases = [dict(t0=float(t[0]), t1=float(t[-1]), drag_factor=f) for f in SPEED_DRAG_FACTORS]
-    cases.append(dict(t0=lo - 1.0, t1=hi + 1.0, rate_hz=100.0))          # as _path_offsets asks
+    cases.append(dict(t0=lo - 1.0, t1=hi + 1.0, rate_hz=100.0))  # as _path_offsets asks
     made = {}
     for case in cases:
         try:
@@ -404,8 +429,15 @@ def _path_key(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=1.0
     factor, the span, the start depth and the rate."""
     import hashlib
 
-    return (hashlib.sha1(_columns(thrusters, ("t_s",) + _VOLTS)).hexdigest(), params.sha256, drag_factor,
-            t0, t1, depth0_m, rate_hz)
+    return (
+        hashlib.sha1(_columns(thrusters, ("t_s",) + _VOLTS)).hexdigest(),
+        params.sha256,
+        drag_factor,
+        t0,
+        t1,
+        depth0_m,
+        rate_hz,
+    )
 
 
 def _remember_path(key, path):
@@ -420,9 +452,14 @@ def _cached_path(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=
     pass (the scaled parameters are made only for a new case)."""
     key = _path_key(thrusters, params, t0, t1, depth0_m, rate_hz, drag_factor)
     if key not in _PATH_CACHE:
-        p = params if drag_factor == 1.0 else params.replace(
-            drag_lin=tuple(np.asarray(params.drag_lin) * drag_factor),
-            drag_cubic=tuple(np.asarray(params.drag_cubic) * drag_factor))
+        p = (
+            params
+            if drag_factor == 1.0
+            else params.replace(
+                drag_lin=tuple(np.asarray(params.drag_lin) * drag_factor),
+                drag_cubic=tuple(np.asarray(params.drag_cubic) * drag_factor),
+            )
+        )
         _remember_path(key, predicted_path(thrusters, p, t0, t1, depth0_m, rate_hz=rate_hz))
     return _PATH_CACHE[key]
 
@@ -431,8 +468,9 @@ SPEED_DRAG_FACTORS = (0.85, 1.0, 1.15)
 """Drag scalings of :func:`speed_offset`'s model runs (half the range of their offsets is its uncertainty)."""
 
 
-def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=SPEED_DRAG_FACTORS, win_s=1.0,
-                 search=None):
+def speed_offset(
+    t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=SPEED_DRAG_FACTORS, win_s=1.0, search=None
+):
     """Video-clock offset from the correlation of the tracked and the model-predicted horizontal speed.
 
     The model is driven from rest by every logged command (the whole run); speed, unlike position, does
@@ -453,8 +491,9 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=S
     valid = np.asarray(ok, bool).copy()
     zi = z.copy()
     idx = np.flatnonzero(valid)
-    zi[~valid] = np.interp(t_video[~valid], t_video[idx], z[idx].real) + 1j * np.interp(t_video[~valid], t_video[idx],
-                                                                                           z[idx].imag)
+    zi[~valid] = np.interp(t_video[~valid], t_video[idx], z[idx].real) + 1j * np.interp(
+        t_video[~valid], t_video[idx], z[idx].imag
+    )
     s_track = _speed(t_video, zi, win_s)
     # frames within a smoothing window of a lost frame carry interpolated speed: leave them out
     h = float(np.median(np.diff(t_video)))
@@ -485,12 +524,28 @@ def speed_offset(t_video, z, ok, thrusters, params, depth0_m=0.0, drag_factors=S
         peaks.append(float(cf[j]))
     k = list(drag_factors).index(1.0) if 1.0 in drag_factors else len(offsets) // 2
     unc = 0.5 * (max(offsets) - min(offsets)) if len(offsets) > 1 else float("nan")
-    return {"tau_s": offsets[k], "ncc": peaks[k], "offsets_s": offsets, "drag_factors": list(drag_factors),
-            "uncertainty_s": unc}
+    return {
+        "tau_s": offsets[k],
+        "ncc": peaks[k],
+        "offsets_s": offsets,
+        "drag_factors": list(drag_factors),
+        "uncertainty_s": unc,
+    }
 
 
-def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto", window_s=8.0, lead_s=1.0,
-                         speed_search=None, thrusters=None, depth=None):
+def estimate_video_start(
+    t_video,
+    xy,
+    ok,
+    experiment,
+    params=None,
+    method="auto",
+    window_s=8.0,
+    lead_s=1.0,
+    speed_search=None,
+    thrusters=None,
+    depth=None,
+):
     """Estimate the vehicle-clock time of video frame 0 from a pool-frame track and the run's logs.
 
     Parameters
@@ -550,11 +605,12 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
     if not moved.any():
         return ClockEstimate(False, 2, "the tracked vehicle never moves 3 cm from where it starts")
     t_move = float(t_video[np.argmax(moved)])
-    onset = t_cmd - t_move          # the vehicle starts moving a little after the command: a first guess
+    onset = t_cmd - t_move  # the vehicle starts moving a little after the command: a first guess
     details = {"first_command_s": t_cmd, "motion_onset_video_s": t_move, "onset_estimate_s": onset}
     if method == "onset":
-        return ClockEstimate(True, 0, "motion onset matched to the first thruster command", onset, "onset",
-                             details=details)
+        return ClockEstimate(
+            True, 0, "motion onset matched to the first thruster command", onset, "onset", details=details
+        )
     params = params if params is not None else load_params(experiment.params_path)
     depth = read_depth(experiment) if depth is None else depth
     depth0 = float(np.asarray(depth["depth_m"], float)[0])
@@ -565,39 +621,78 @@ def estimate_video_start(t_video, xy, ok, experiment, params=None, method="auto"
         except (ValueError, RuntimeError) as exc:
             details["speed_error"] = str(exc)
         if sp is not None:
-            details.update({"speed_offset_s": sp["tau_s"], "ncc": sp["ncc"], "speed_offsets_s": sp["offsets_s"],
-                            "drag_factors": sp["drag_factors"], "speed_uncertainty_s": sp["uncertainty_s"]})
+            details.update(
+                {
+                    "speed_offset_s": sp["tau_s"],
+                    "ncc": sp["ncc"],
+                    "speed_offsets_s": sp["offsets_s"],
+                    "drag_factors": sp["drag_factors"],
+                    "speed_uncertainty_s": sp["uncertainty_s"],
+                }
+            )
             centre, half_width = sp["tau_s"], max(0.3, 3.0 * sp["uncertainty_s"])
     speed_est = None
     if sp is not None:
-        msg = (f"tracked speed correlated with the model-predicted speed over the whole run (peak {sp['ncc']:.2f}, "
-               f"+-{sp['uncertainty_s']:.3f} s for a +-15 % drag error)")
+        msg = (
+            f"tracked speed correlated with the model-predicted speed over the whole run (peak {sp['ncc']:.2f}, "
+            f"+-{sp['uncertainty_s']:.3f} s for a +-15 % drag error)"
+        )
         if sp["ncc"] < 0.5:
             msg += "; weak correlation: check the estimate or give --video-start"
-        speed_est = ClockEstimate(True, 0, msg, sp["tau_s"], "speed", float("nan"),
-                                  {**details, "uncertainty_s": sp["uncertainty_s"]})
+        speed_est = ClockEstimate(
+            True,
+            0,
+            msg,
+            sp["tau_s"],
+            "speed",
+            float("nan"),
+            {**details, "uncertainty_s": sp["uncertainty_s"]},
+        )
         if method == "speed":
             return speed_est
     path = _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, centre, half_width)
     if isinstance(path, str):
         if speed_est is not None:
-            return ClockEstimate(True, 0, speed_est.message + f" (path refinement skipped: {path})", speed_est.video_start_s,
-                                 "speed", float("nan"), {**speed_est.details, "path_skipped": path})
+            return ClockEstimate(
+                True,
+                0,
+                speed_est.message + f" (path refinement skipped: {path})",
+                speed_est.video_start_s,
+                "speed",
+                float("nan"),
+                {**speed_est.details, "path_skipped": path},
+            )
         details["path_error"] = path
         if "outside the video" in path:
             return ClockEstimate(False, 3, path, details=details)
-        return ClockEstimate(True, 0, f"{path}; motion onset used (uncertain by seconds: give --video-start if it "
-                             "is known)", onset, "onset", details=details)
+        return ClockEstimate(
+            True,
+            0,
+            f"{path}; motion onset used (uncertain by seconds: give --video-start if it is known)",
+            onset,
+            "onset",
+            details=details,
+        )
     taus, fits, windows = path
     k = int(np.argsort(taus)[len(taus) // 2])
     tau = taus[k]
     w, rms, coef = fits[k]
     spread = 0.5 * (max(taus) - min(taus)) if len(taus) > 1 else float("nan")
-    details.update({"fit_windows_s": windows, "offsets_s": taus, "uncertainty_s": spread,
-                    "scale": float(np.abs(coef[0])), "start_yaw_rad": float(np.angle(coef[0])), "residual_m": rms})
+    details.update(
+        {
+            "fit_windows_s": windows,
+            "offsets_s": taus,
+            "uncertainty_s": spread,
+            "scale": float(np.abs(coef[0])),
+            "start_yaw_rad": float(np.angle(coef[0])),
+            "residual_m": rms,
+        }
+    )
     if len(taus) < 2:
-        msg = ("model-predicted path fitted to the track over one short window only (a short run): the offset "
-               "is uncertain, give --video-start if it is known")
+        msg = (
+            "model-predicted path fitted to the track over one short window only (a short run): the offset "
+            "is uncertain, give --video-start if it is known"
+        )
     else:
         msg = f"model-predicted path fitted to the track over {len(taus)} windows (spread +-{spread:.3f} s)"
     if sp is not None:

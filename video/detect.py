@@ -33,20 +33,39 @@ How it works
   inside the outline, away from the limb where the thruster mounts are; its weighted centroid is the
   marker's position. The pool-frame heading follows from the geometry (video.track).
 """
+
 from __future__ import annotations
 
-from dataclasses import dataclass
 import math
+from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
-from video.frames import YUVFrame
+from odin_id.video.frames import YUVFrame
 
-__all__ = ["BackgroundModel", "Candidate", "SphereDetection", "MarkerDetection", "DetectorSettings", "PROFILES", "OUTLINES",
-           "background_model", "clean_background", "find_resting_vehicle", "inpaint_vehicle", "find_candidates", "measure_sphere",
-           "measure_heading_marker", "marker_response", "marker_centroid", "to_gray", "vehicle_channel", "CHANNELS"]
+__all__ = [
+    "BackgroundModel",
+    "Candidate",
+    "SphereDetection",
+    "MarkerDetection",
+    "DetectorSettings",
+    "PROFILES",
+    "OUTLINES",
+    "background_model",
+    "clean_background",
+    "find_resting_vehicle",
+    "inpaint_vehicle",
+    "find_candidates",
+    "measure_sphere",
+    "measure_heading_marker",
+    "marker_response",
+    "marker_centroid",
+    "to_gray",
+    "vehicle_channel",
+    "CHANNELS",
+]
 
 
 @dataclass(frozen=True)
@@ -71,6 +90,7 @@ class DetectorSettings:
     foreground_sigma : float, default 4.0
         Candidate threshold in units of the local flicker.
     """
+
     n_rays: int = 32
     min_inlier_fraction: float = 0.55
     radius_tolerance: float = 0.3
@@ -95,6 +115,7 @@ class BackgroundModel:
     sample_frames : ndarray, shape (K,), int
         Their frame indices.
     """
+
     median: np.ndarray
     spread: np.ndarray
     samples: np.ndarray
@@ -117,8 +138,10 @@ class BackgroundModel:
         """The model without its sample frames, what tracking needs (a forked tracking process is sent
         this: ~7 MB at 1280x720 instead of ~21), with the figures computed from it (the typical spread:
         computed once, not in every process; np.median imports numpy.ma, ~20 ms)."""
-        self.typical_spread
-        light = BackgroundModel(self.median, self.spread, self.samples[:0], self.sample_frames, self.noise_floor)
+        _ = self.typical_spread
+        light = BackgroundModel(
+            self.median, self.spread, self.samples[:0], self.sample_frames, self.noise_floor
+        )
         light.__dict__["_cache"] = dict(self.__dict__.get("_cache", {}))
         return light
 
@@ -126,6 +149,7 @@ class BackgroundModel:
 @dataclass(frozen=True)
 class Candidate:
     """A foreground blob the size of the sphere: a place to look (pixel coordinates, score = area match)."""
+
     u_px: float
     v_px: float
     area_px: float
@@ -161,6 +185,7 @@ class SphereDetection:
     confidence : float
         0..1, from the inlier fraction, fit residual and contrast.
     """
+
     success: bool
     status: int
     message: str
@@ -182,6 +207,7 @@ class MarkerDetection:
     angle_rad [rad] from the image +u axis towards +v (outline centre -> marker centroid), confidence 0..1,
     strength_sigma (response over the hull's texture), u_px, v_px (marker centroid, NaN if none).
     """
+
     angle_rad: float
     confidence: float
     strength_sigma: float
@@ -191,7 +217,7 @@ class MarkerDetection:
 
 CHANNELS = {
     "opponent": "128 + (R - B) / 2: a yellow or orange hull against blue water; white glare and the "
-                "brightness of caustics hardly change it",
+    "brightness of caustics hardly change it",
     "luma": "grey level: for monochrome cameras or a hull the colour of the pool",
 }
 _OPPONENT = np.array([[-0.5, 0.0, 0.5, 128.0]], np.float32)
@@ -212,8 +238,10 @@ def vehicle_channel(frame, channel="opponent"):
     if frame.ndim == 2:
         return frame
     if channel == "opponent":
-        if frame.shape[0] * frame.shape[1] > 40000:        # whole frames: two planes are cheaper
-            return cv2.addWeighted(cv2.extractChannel(frame, 2), 0.5, cv2.extractChannel(frame, 0), -0.5, 128.0)
+        if frame.shape[0] * frame.shape[1] > 40000:  # whole frames: two planes are cheaper
+            return cv2.addWeighted(
+                cv2.extractChannel(frame, 2), 0.5, cv2.extractChannel(frame, 0), -0.5, 128.0
+            )
         return cv2.transform(frame, _OPPONENT)
     if channel == "luma":
         return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
@@ -271,7 +299,7 @@ def _stack_median(stack):
         return _network_median(stack)
     out = np.empty((H, W), np.float32)
     for y in range(0, H, rows):
-        out[y:y + rows] = _network_median(stack[:, y:y + rows])
+        out[y : y + rows] = _network_median(stack[:, y : y + rows])
     return out
 
 
@@ -285,7 +313,7 @@ def _network_median(stack):
     # comparator with a padding plane moves at most a reference
     planes = [stack[i] for i in range(k)] + [None] * (n - k)
     own = [False] * n
-    spare = None                                # an array of our own no longer used
+    spare = None  # an array of our own no longer used
     for i, j in pairs:
         a, b = planes[i], planes[j]
         if b is None:
@@ -336,7 +364,7 @@ def _median_network(k):
     sort(0, n - 1)
     need = {k // 2, k // 2 - 1} if k % 2 == 0 else {k // 2}
     kept = []
-    for i, j in reversed(pairs):              # keep only comparators the wanted ranks depend on
+    for i, j in reversed(pairs):  # keep only comparators the wanted ranks depend on
         if i in need or j in need:
             kept.append((i, j))
             need |= {i, j}
@@ -377,8 +405,11 @@ def clean_background(bg, vehicle_px, radius_px, margin=1.35):
     K, H, W = bg.samples.shape
     vehicle_px = np.asarray(vehicle_px, float).reshape(K, 2)
     r = np.broadcast_to(np.asarray(radius_px, float), (K,)) * margin
-    discs = [(k, int(round(vehicle_px[k, 0] * 16)), int(round(vehicle_px[k, 1] * 16)), int(round(r[k] * 16)))
-             for k in range(K) if np.all(np.isfinite(vehicle_px[k])) and np.isfinite(r[k])]
+    discs = [
+        (k, int(round(vehicle_px[k, 0] * 16)), int(round(vehicle_px[k, 1] * 16)), int(round(r[k] * 16)))
+        for k in range(K)
+        if np.all(np.isfinite(vehicle_px[k])) and np.isfinite(r[k])
+    ]
     if not discs:
         return bg
     # the work is done in the box that holds every disc (1/16 px centres and radii; a filled circle lies
@@ -417,8 +448,9 @@ def clean_background(bg, vehicle_px, radius_px, margin=1.35):
     return BackgroundModel(median, spread, bg.samples, bg.sample_frames, bg.noise_floor)
 
 
-def find_resting_vehicle(bg, radius_px, settings=None, max_candidates=40, mask=None, min_confidence=0.35,
-                         polarity=0):
+def find_resting_vehicle(
+    bg, radius_px, settings=None, max_candidates=40, mask=None, min_confidence=0.35, polarity=0
+):
     """Find a vehicle that rested long enough to be part of the background median; inpaint it away.
 
     A vehicle that sits still for much of the run is in the temporal median, and the foreground
@@ -458,7 +490,7 @@ def find_resting_vehicle(bg, radius_px, settings=None, max_candidates=40, mask=N
     k = max(3, int(2 * rs) | 1)
     peaks = (dog >= cv2.dilate(dog, np.ones((k, k), np.uint8))) & (dog > 4.0)
     if mask is not None:
-        peaks &= mask[s // 2::s, s // 2::s][:peaks.shape[0], :peaks.shape[1]]
+        peaks &= mask[s // 2 :: s, s // 2 :: s][: peaks.shape[0], : peaks.shape[1]]
     ys, xs = np.nonzero(peaks)
     order = np.argsort(-dog[ys, xs])[:max_candidates]
     best, best_score = None, 0.0
@@ -478,7 +510,9 @@ def inpaint_vehicle(bg, det, margin=1.5):
     """The background with a disc (`margin` radii) around a detection filled from the surrounding floor."""
     H, W = bg.shape
     mask = np.zeros((H, W), np.uint8)
-    cv2.circle(mask, (int(round(det.u_px)), int(round(det.v_px))), int(np.ceil(margin * det.radius_px)) + 1, 255, -1)
+    cv2.circle(
+        mask, (int(round(det.u_px)), int(round(det.v_px))), int(np.ceil(margin * det.radius_px)) + 1, 255, -1
+    )
     med = bg.median
     m8 = np.clip(med, 0, 255).astype(np.uint8)
     median = cv2.inpaint(m8, mask, 3, cv2.INPAINT_TELEA).astype(np.float32)
@@ -522,7 +556,7 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
         g, b, sp = gray.astype(np.float32), bg.median, bg.spread
     z = cv2.absdiff(g, b)
     np.divide(z, sp, out=z)
-    fg = (z > settings.foreground_sigma).view(np.uint8)       # (0/1, as astype would give, without a copy)
+    fg = (z > settings.foreground_sigma).view(np.uint8)  # (0/1, as astype would give, without a copy)
     rs = radius_px / s
     k = max(1, int(round(rs * 0.3)))
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
@@ -544,10 +578,19 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
             continue
         score = float(np.exp(-abs(np.log(ratio))))
         cu, cv = cent[i, 0] * s + (s - 1) / 2, cent[i, 1] * s + (s - 1) / 2
-        if mask is not None and not mask[min(int(round(cv)), mask.shape[0] - 1), min(int(round(cu)), mask.shape[1] - 1)]:
+        if (
+            mask is not None
+            and not mask[min(int(round(cv)), mask.shape[0] - 1), min(int(round(cu)), mask.shape[1] - 1)]
+        ):
             continue
-        out.append(Candidate(float(cent[i, 0] * s + (s - 1) / 2), float(cent[i, 1] * s + (s - 1) / 2),
-                             float(area * s * s), score))
+        out.append(
+            Candidate(
+                float(cent[i, 0] * s + (s - 1) / 2),
+                float(cent[i, 1] * s + (s - 1) / 2),
+                float(area * s * s),
+                score,
+            )
+        )
     out.sort(key=lambda c: -c.score)
     return out[:max_candidates]
 
@@ -556,8 +599,10 @@ def _downscaled(bg, s):
     cache = bg.__dict__.setdefault("_cache", {})
     if s not in cache:
         size = (bg.shape[1] // s, bg.shape[0] // s)
-        cache[s] = (cv2.resize(bg.median, size, interpolation=cv2.INTER_AREA),
-                    cv2.resize(bg.spread, size, interpolation=cv2.INTER_AREA))
+        cache[s] = (
+            cv2.resize(bg.median, size, interpolation=cv2.INTER_AREA),
+            cv2.resize(bg.spread, size, interpolation=cv2.INTER_AREA),
+        )
     return cache[s]
 
 
@@ -584,7 +629,7 @@ def _sample(img, xs, ys):
     return cv2.remap(img, xs, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-_STEP_OFFSETS = np.array([[-1.5], [1.5]], np.float32)      # the limb step: 1.5 px inside and outside
+_STEP_OFFSETS = np.array([[-1.5], [1.5]], np.float32)  # the limb step: 1.5 px inside and outside
 _STEP_OFFSETS.flags.writeable = False
 
 
@@ -597,7 +642,9 @@ def _const(value, dtype=np.float32):
 
 
 _TINY32 = _const(np.finfo(np.float32).tiny)
-_ZERO32, _QUARTER32, _HALF32, _MINUS_HALF32, _TWO32, _GRAD_FLOOR32 = (_const(x) for x in (0.0, 0.25, 0.5, -0.5, 2.0, 1e-6))
+_ZERO32, _QUARTER32, _HALF32, _MINUS_HALF32, _TWO32, _GRAD_FLOOR32 = (
+    _const(x) for x in (0.0, 0.25, 0.5, -0.5, 2.0, 1e-6)
+)
 _ONE64 = _const(1.0, np.float64)
 _ZERO_INT = _const(0, int)
 
@@ -627,7 +674,7 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     (Written for few NumPy calls on these small arrays: each costs a microsecond or two whatever its size.
     The samples are radius-major, (m radii, n rays), so that the steps along the rays are whole-row slices:
     contiguous blocks, cheaper than strided ones. The x and y of the limb points are the rows of one array.)"""
-    pad = int(round(3.0 / step))                   # samples beyond the search window, for the step size
+    pad = int(round(3.0 / step))  # samples beyond the search window, for the step size
     r_lo = max(1.0, r0 - half_width - pad * step)
     radii = np.arange(r_lo, r0 + half_width + (pad + 1) * step, step, dtype=np.float32)
     H, W = bg.shape
@@ -638,10 +685,10 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     y0, y1 = max(oy, int(v - rmax)), min(oy + gray.shape[0], int(v + rmax) + 2)
     if x1 - x0 < 4 or y1 - y0 < 4:
         return None
-    diff = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox].astype(np.float32)
+    diff = gray[y0 - oy : y1 - oy, x0 - ox : x1 - ox].astype(np.float32)
     if profile == "difference":
         diff -= bg.median[y0:y1, x0:x1]
-    xy = _unit_rays(n_rays)[:, None, :] * radii[:, None]                              # (2, m, n)
+    xy = _unit_rays(n_rays)[:, None, :] * radii[:, None]  # (2, m, n)
     xy += np.array([u - x0, v - y0], np.float32)[:, None, None]
     # (sampled as one row: OpenCV runs a one-row remap on this thread, not its pool: the same samples)
     diff = _sample(diff, xy[0].reshape(1, -1), xy[1].reshape(1, -1)).reshape(m, n_rays)
@@ -653,13 +700,13 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     pm += diff[:-2]
     pm += diff[2:]
     pm *= _QUARTER32
-    g = p[1:] - p[:-1]                                   # (m-1, n), at radii[:-1] + step/2
+    g = p[1:] - p[:-1]  # (m-1, n), at radii[:-1] + step/2
     np.abs(g, out=g)
     half_step32, step32 = _step_constants(step)
     rg = radii[:-1] + half_step32
     # the prior, zero outside the search window (a range of samples: rg increases)
-    lo = int(rg.searchsorted(np.float32(r0 - half_width - 1e-6), "left"))       # = count of rg < ...
-    hi = int(rg.searchsorted(np.float32(r0 + half_width + 1e-6), "right"))      # = count of rg <= ...
+    lo = int(rg.searchsorted(np.float32(r0 - half_width - 1e-6), "left"))  # = count of rg < ...
+    hi = int(rg.searchsorted(np.float32(r0 + half_width + 1e-6), "right"))  # = count of rg <= ...
     gw = g * _prior(rg, r0, half_width, lo, hi)
     # the limb is the OUTERMOST strong step (shading inside a sphere can be steeper than its limb): the last
     # local maximum of at least half the ray's largest (and above zero: the threshold is at least the
@@ -671,31 +718,31 @@ def _limb_points(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="fram
     nb = np.maximum(gw[:-2], gw[2:])
     np.maximum(nb, thr, out=nb)
     peak = inner >= nb
-    k = inner.shape[0] - peak[::-1].argmax(axis=0)       # index in g (inner's last True + 1; none: the last)
+    k = inner.shape[0] - peak[::-1].argmax(axis=0)  # index in g (inner's last True + 1; none: the last)
     g0, g1, g2 = g.ravel()[k * n_rays + _neighbours(n_rays)]
     den = g0 - _TWO32 * g1 + g2
     neg = den < _ZERO32
-    if neg.all():                                        # (a peak on every ray: the usual case)
+    if neg.all():  # (a peak on every ray: the usual case)
         off = _HALF32 * (g0 - g2) / den
     else:
         off = np.where(neg, 0.5 * (g0 - g2) / np.where(neg, den, -1), 0.0)
-    np.minimum(np.maximum(off, _MINUS_HALF32, out=off), _HALF32, out=off)     # (np.clip's wrapper costs more)
+    np.minimum(np.maximum(off, _MINUS_HALF32, out=off), _HALF32, out=off)  # (np.clip's wrapper costs more)
     r_edge = rg[k] + off * step32
     # step across the limb: the profile 1.5 px inside minus 1.5 px outside the limb point
-    fio = r_edge + _STEP_OFFSETS                         # (r_edge - 1.5, r_edge + 1.5)
+    fio = r_edge + _STEP_OFFSETS  # (r_edge - 1.5, r_edge + 1.5)
     fio -= radii[0]
     fio /= step32
     np.minimum(np.maximum(fio, _ZERO32, out=fio), m - 1.001, out=fio)
     io = fio.astype(int)
     fr = fio - io
     io *= n_rays
-    io = io + _neighbours(n_rays)[1:, None, :]          # (2 radii: at and after, 2 sides, n)
+    io = io + _neighbours(n_rays)[1:, None, :]  # (2 radii: at and after, 2 sides, n)
     d0, d1 = diff.ravel()[io]
     v_io = d0 * (_ONE64 - fr) + d1 * fr
     props = np.empty((3, n_rays))
     np.subtract(v_io[0], v_io[1], out=props[0])
     np.abs(props[0], out=props[0])
-    np.divide(props[0], np.maximum(g1 / step32, _GRAD_FLOOR32), out=props[2])        # [px]
+    np.divide(props[0], np.maximum(g1 / step32, _GRAD_FLOOR32), out=props[2])  # [px]
     pxy = _unit_rays(n_rays) * r_edge
     pxy += np.array([[u], [v]], np.float32)
     ixy = np.rint(pxy).astype(int)
@@ -715,8 +762,8 @@ def _grid(n, step):
 @lru_cache(maxsize=256)
 def _prior_cached(key, lo, hi):
     rg0, n, step, r0, hw = key
-    x = _grid(n, step) + rg0                 # = rg0 + step * arange(n)
-    x -= r0                                  # the Gaussian exp(-0.5 ((x - r0) / s) ** 2), in place
+    x = _grid(n, step) + rg0  # = rg0 + step * arange(n)
+    x -= r0  # the Gaussian exp(-0.5 ((x - r0) / s) ** 2), in place
     x /= max(1.5, hw)
     np.square(x, out=x)
     x *= -0.5
@@ -731,7 +778,7 @@ def _prior_cached(key, lo, hi):
 def _prior(rg, r0, hw, lo, hi):
     """Weight of the gradient samples at radii rg, shape (rg.size, 1): a Gaussian about r0 [px], zero outside
     rg[lo:hi] (read-only)."""
-    rg0, rg1 = rg[:2].tolist()              # (their difference is exact in float32 too: Sterbenz)
+    rg0, rg1 = rg[:2].tolist()  # (their difference is exact in float32 too: Sterbenz)
     return _prior_cached((round(rg0, 3), rg.size, round(rg1 - rg0, 3), round(r0, 3), round(hw, 3)), lo, hi)
 
 
@@ -741,9 +788,9 @@ def _fit_circle(xy, sums=None):
     `xy` (2, n): the points' x and y in C-contiguous rows (each row's sums are then those of the row alone);
     `sums`: their row sums when already known."""
     n = xy.shape[1]
-    total = np.add.reduce                   # = ndarray.sum without its Python wrapper
+    total = np.add.reduce  # = ndarray.sum without its Python wrapper
     mxy = (total(xy, axis=1) if sums is None else sums) / n
-    c = xy - mxy[:, None]                   # (xc, yc)
+    c = xy - mxy[:, None]  # (xc, yc)
     # the six sums in one reduction over the rows of (xx, yy, xc yc, xc z, yc z, z), z = xx + yy
     p = np.empty((6, n), c.dtype)
     np.multiply(c, c, out=p[:2])
@@ -786,7 +833,7 @@ def _robust_circle(xy, r_hint, tol_frac=0.2):
     n = xy.shape[1]
     sums = np.add.reduce(xy, axis=1)
     sx, sy = sums.tolist()
-    if math.isfinite(sx) and math.isfinite(sy):          # (finite sums: every point finite)
+    if math.isfinite(sx) and math.isfinite(sy):  # (finite sums: every point finite)
         keep, nk = _all_points(n), n
         if nk < 6:
             return None
@@ -822,9 +869,9 @@ def _ellipse_residuals(xy, ell):
     a, b = max(w / 2, 1e-6), max(h / 2, 1e-6)
     t = math.radians(ang)
     c, s = np.float64(math.cos(t)), np.float64(math.sin(t))
-    d = xy - np.array((cx, cy), np.float32)[:, None]       # (dx, dy), float32
-    e = np.array((c, s, -s, c)).reshape(2, 2, 1) * d       # (2, 2, n): (c dx, s dy), (-s dx, c dy)
-    e = e[:, 0] + e[:, 1]                                  # (xe, ye), float64
+    d = xy - np.array((cx, cy), np.float32)[:, None]  # (dx, dy), float32
+    e = np.array((c, s, -s, c)).reshape(2, 2, 1) * d  # (2, 2, n): (c dx, s dy), (-s dx, c dy)
+    e = e[:, 0] + e[:, 1]  # (xe, ye), float64
     e /= np.array((a, b))[:, None]
     np.square(e, out=e)
     rho = e[0] + e[1]
@@ -848,12 +895,12 @@ def _robust_ellipse(xy, r_hint):
         return a, b, r, keep, rms, 1.0
     ell = None
     for _ in range(2):
-        pts = xy[:, keep].T                 # (nk, 2), C-contiguous (the boolean index is column-major)
+        pts = xy[:, keep].T  # (nk, 2), C-contiguous (the boolean index is column-major)
         try:
             ell = cv2.fitEllipseDirect(pts)
         except cv2.error:
             break
-        res = _ellipse_residuals(xy, ell)   # of every point to this ellipse, the last one fitted
+        res = _ellipse_residuals(xy, ell)  # of every point to this ellipse, the last one fitted
         np.abs(res, out=res)
         # = `if not np.isfinite(res).all()`, tested first on the sum (one call: a finite sum has finite terms)
         if not math.isfinite(np.add.reduce(res)) and not np.isfinite(res).all():
@@ -870,8 +917,14 @@ def _robust_ellipse(xy, r_hint):
     (cx, cy), (w, h), _ = ell
     if not (math.isfinite(cx) and math.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
         return a, b, r, keep, rms, 1.0
-    return float(cx), float(cy), float(np.sqrt(w * h) / 2), keep, _rms(res[keep], nk), \
-        float(max(w, h) / min(w, h))
+    return (
+        float(cx),
+        float(cy),
+        float(np.sqrt(w * h) / 2),
+        keep,
+        _rms(res[keep], nk),
+        float(max(w, h) / min(w, h)),
+    )
 
 
 @lru_cache(maxsize=32)
@@ -881,7 +934,7 @@ def _ellipse_kernel(k):
 
 def _median(a):
     """The upper median of the finite values (NaN when none)."""
-    a = a[np.isfinite(a)]                   # a new array: partitioned in place
+    a = a[np.isfinite(a)]  # a new array: partitioned in place
     if a.size == 0:
         return float("nan")
     return float(_upper_median_of(a, a.size // 2))
@@ -903,12 +956,24 @@ PROFILES = {
 }
 
 
-OUTLINES = {"ellipse": "ellipse fit after a robust circle (the outline is an oval off nadir)",
-            "circle": "robust circle fit only (faster; a start point or a check)"}
+OUTLINES = {
+    "ellipse": "ellipse fit after a robust circle (the outline is an oval off nadir)",
+    "circle": "robust circle fit only (faster; a start point or a check)",
+}
 
 
-def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, profile="frame", origin=(0, 0),
-                   outline="ellipse"):
+def measure_sphere(
+    gray,
+    bg,
+    u0,
+    v0,
+    radius_px,
+    search_px=None,
+    settings=None,
+    profile="frame",
+    origin=(0, 0),
+    outline="ellipse",
+):
     """Measure the sphere's image (centre and radius, sub-pixel) near a start point.
 
     Parameters
@@ -958,7 +1023,7 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         moved = np.hypot(a - u, b - v)
         u, v, r = a, b, rr
         hw = max(2.5, min(hw, 2.0 * moved + 2.5))
-        if moved < 0.5:      # the limb points along rays from a start this close are already on the limb
+        if moved < 0.5:  # the limb points along rays from a start this close are already on the limb
             break
     inl = int(np.count_nonzero(keep)) / keep.size
     # directional light can make the limb darker than the pool on one side and brighter on the other:
@@ -971,8 +1036,16 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
     contrast = contrast if math.isfinite(contrast) else 0.0
     ew = width / max(r, 1e-6)
     inl_eff = inl
-    base = dict(u_px=float(u), v_px=float(v), radius_px=float(r), rms_px=float(rms), inlier_fraction=inl_eff,
-                contrast=contrast, contrast_sigma=float(csig), edge_width=ew)
+    base = dict(
+        u_px=float(u),
+        v_px=float(v),
+        radius_px=float(r),
+        rms_px=float(rms),
+        inlier_fraction=inl_eff,
+        contrast=contrast,
+        contrast_sigma=float(csig),
+        edge_width=ew,
+    )
     if inl_eff < st.min_inlier_fraction:
         return SphereDetection(False, 1, f"only {inl_eff:.0%} of the limb rays agree", **base)
     if abs(r / r0 - 1) > st.radius_tolerance:
@@ -983,8 +1056,11 @@ def measure_sphere(gray, bg, u0, v0, radius_px, search_px=None, settings=None, p
         return SphereDetection(False, 4, f"limb contrast {csig:.1f} sigma", **base)
     if not ew * r <= st.max_edge_px:
         return SphereDetection(False, 5, f"soft edge ({ew * r:.1f} px): glare-like", **base)
-    conf = inl_eff * float(np.exp(-(rms / (0.5 + 0.02 * r0)) ** 2 / 2)) * float(
-        min(1.0, csig / (2 * max(st.min_contrast_sigma, 1.0))))
+    conf = (
+        inl_eff
+        * float(np.exp(-((rms / (0.5 + 0.02 * r0)) ** 2) / 2))
+        * float(min(1.0, csig / (2 * max(st.min_contrast_sigma, 1.0))))
+    )
     return SphereDetection(True, 0, "ok", confidence=min(max(conf, 0.0), 1.0), **base)
 
 
@@ -1037,7 +1113,7 @@ def marker_response(gray, det, polarity=-1, origin=(0, 0)):
     x1, y1 = x0 + 2 * half + 1, y0 + 2 * half + 1
     if x0 < ox or y0 < oy or x1 > ox + W or y1 > oy + H:
         return None
-    crop = gray[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
+    crop = gray[y0 - oy : y1 - oy, x0 - ox : x1 - ox]
     k = max(3, int(round(r * 0.45)) | 1)
     op = cv2.MORPH_BLACKHAT if polarity < 0 else cv2.MORPH_TOPHAT
     if crop.dtype == np.uint8:
@@ -1089,7 +1165,7 @@ def marker_centroid(resp, x0, y0, det, ring=0.75, exclude=None):
     cu = float(det.u_px + (w.sum(axis=0) @ xs) / ws)
     cv = float(det.v_px + (w.sum(axis=1) @ ys) / ws)
     off = math.hypot(cu - det.u_px, cv - det.v_px)
-    if off < 0.1 * r:                       # a mark at the centre has no direction
+    if off < 0.1 * r:  # a mark at the centre has no direction
         return MarkerDetection(nan, 0.0, float(strength), cu, cv)
     conf = float(min(max((strength - 6.0) / 10.0, 0.0), 1.0) * min(1.0, off / (0.25 * r)))
     return MarkerDetection(math.atan2(cv - det.v_px, cu - det.u_px), conf, float(strength), cu, cv)

@@ -30,6 +30,7 @@ Frames in another pixel format (packed RGB, 4:1:0, ...) are handed over as BGR n
 (H, W) arrays); every consumer accepts both (:func:`video.detect.to_gray`, :func:`video.detect.vehicle_channel`).
 Any FFmpeg error (corrupt, truncated, unknown format) becomes one ValueError naming the file.
 """
+
 from __future__ import annotations
 
 import math
@@ -42,8 +43,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["VideoInfo", "YUVFrame", "VideoFrames", "COLOUR_MATRICES", "probe_video", "read_frames", "sample_frames",
-           "sample_indices", "frame_digest"]
+__all__ = [
+    "VideoInfo",
+    "YUVFrame",
+    "VideoFrames",
+    "COLOUR_MATRICES",
+    "probe_video",
+    "read_frames",
+    "sample_frames",
+    "sample_indices",
+    "frame_digest",
+]
 
 COLOUR_MATRICES = {
     "bt601": (0.299, 0.114),
@@ -53,16 +63,27 @@ COLOUR_MATRICES = {
 R - B = 2 (1 - Kr) Cr' - 2 (1 - Kb) Cb' whatever Y'. BT.601 unless the stream says BT.709 (FFmpeg's and
 OpenCV's default for untagged video)."""
 
-_AV_BT709 = 1                       # AVColorSpace AVCOL_SPC_BT709
-_AV_JPEG_RANGE = 2                  # AVColorRange AVCOL_RANGE_JPEG (full range)
-_PLANAR_YUV = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "yuv440p", "yuvj440p",
-               "yuv411p", "yuv410p"}
+_AV_BT709 = 1  # AVColorSpace AVCOL_SPC_BT709
+_AV_JPEG_RANGE = 2  # AVColorRange AVCOL_RANGE_JPEG (full range)
+_PLANAR_YUV = {
+    "yuv420p",
+    "yuvj420p",
+    "yuv422p",
+    "yuvj422p",
+    "yuv444p",
+    "yuvj444p",
+    "yuv440p",
+    "yuvj440p",
+    "yuv411p",
+    "yuv410p",
+}
 _GREY = {"gray", "gray8"}
 
 
 @dataclass(frozen=True)
 class VideoInfo:
     """What the container says about a video: size (W, H) [px], fps [frames/s], frame count (-1 unknown)."""
+
     path: Path
     width: int
     height: int
@@ -74,6 +95,7 @@ class VideoInfo:
 class _Colour:
     """Conversion constants of one stream: grey LUT (Y -> full-range grey level), the opponent weights, and
     whether OpenCV's YUV -> BGR conversion (BT.601, limited range) is the stream's."""
+
     lut: np.ndarray
     w_cr: float
     w_cb: float
@@ -86,12 +108,17 @@ def _colour(colorspace, full_range):
     y = np.arange(256, dtype=np.float64)
     if full_range:
         lut, c = y, 1.0
-    else:                           # limited ("TV") range: Y 16..235, Cb/Cr 16..240 around 128
+    else:  # limited ("TV") range: Y 16..235, Cb/Cr 16..240 around 128
         lut, c = (y - 16.0) * 255.0 / 219.0, 255.0 / 224.0
     # 128 + (R - B) / 2 = 128 + (1 - Kr) c (Cr - 128) - (1 - Kb) c (Cb - 128)
     w_cr, w_cb = (1.0 - kr) * c, -(1.0 - kb) * c
-    return _Colour(np.clip(np.rint(lut), 0, 255).astype(np.uint8), w_cr, w_cb, 128.0 - 128.0 * (w_cr + w_cb),
-                   colorspace != _AV_BT709 and not full_range)
+    return _Colour(
+        np.clip(np.rint(lut), 0, 255).astype(np.uint8),
+        w_cr,
+        w_cb,
+        128.0 - 128.0 * (w_cr + w_cb),
+        colorspace != _AV_BT709 and not full_range,
+    )
 
 
 class YUVFrame:
@@ -138,12 +165,17 @@ class YUVFrame:
             raise TypeError("a YUVFrame window cannot have a step")
         r0, r1, _ = ys.indices(self._h)
         c0, c1, _ = xs.indices(self._w)
-        return YUVFrame(self._y, self._u, self._v, self._colour,
-                        (self._x0 + c0, self._y0 + r0, max(c1 - c0, 0), max(r1 - r0, 0)))
+        return YUVFrame(
+            self._y,
+            self._u,
+            self._v,
+            self._colour,
+            (self._x0 + c0, self._y0 + r0, max(c1 - c0, 0), max(r1 - r0, 0)),
+        )
 
     def luma(self):
         """The Y plane of the window as decoded (a view, uint8 (h, w))."""
-        return self._y[self._y0:self._y0 + self._h, self._x0:self._x0 + self._w]
+        return self._y[self._y0 : self._y0 + self._h, self._x0 : self._x0 + self._w]
 
     def gray(self):
         """Grey level [0..255] of the window, uint8 (h, w): the grey (``COLOR_BGR2GRAY``) of the window's BGR.
@@ -161,30 +193,35 @@ class YUVFrame:
         x1, y1 = self._x0 + self._w, self._y0 + self._h
         x1, y1 = min(x1 + (x1 & 1), self._y.shape[1]), min(y1 + (y1 & 1), self._y.shape[0])
         w, h = x1 - x0, y1 - y0
-        if (w | h) & 1:                         # an odd frame size: its last row or column has no chroma pair
+        if (w | h) & 1:  # an odd frame size: its last row or column has no chroma pair
             return cv2.LUT(self.luma(), c.lut)
         buf = np.empty((h * 3 // 2, w), np.uint8)
         buf[:h] = self._y[y0:y1, x0:x1]
         q = h * w // 4
         flat = buf[h:].reshape(-1)
-        flat[:q] = self._u[y0 // 2:y1 // 2, x0 // 2:x1 // 2].reshape(-1)
-        flat[q:] = self._v[y0 // 2:y1 // 2, x0 // 2:x1 // 2].reshape(-1)
+        flat[:q] = self._u[y0 // 2 : y1 // 2, x0 // 2 : x1 // 2].reshape(-1)
+        flat[q:] = self._v[y0 // 2 : y1 // 2, x0 // 2 : x1 // 2].reshape(-1)
         g = cv2.cvtColor(cv2.cvtColor(buf, cv2.COLOR_YUV2BGR_I420), cv2.COLOR_BGR2GRAY)
-        return g[self._y0 - y0:self._y0 - y0 + self._h, self._x0 - x0:self._x0 - x0 + self._w]
+        return g[self._y0 - y0 : self._y0 - y0 + self._h, self._x0 - x0 : self._x0 - x0 + self._w]
 
     def _chroma(self):
         """The chroma planes' samples covering the window, and the window's offset inside their pixels."""
         sx, sy = self._sx, self._sy
         cx0, cy0 = self._x0 // sx, self._y0 // sy
         cx1, cy1 = -(-(self._x0 + self._w) // sx), -(-(self._y0 + self._h) // sy)
-        return (self._u[cy0:cy1, cx0:cx1], self._v[cy0:cy1, cx0:cx1], self._x0 - cx0 * sx, self._y0 - cy0 * sy)
+        return (
+            self._u[cy0:cy1, cx0:cx1],
+            self._v[cy0:cy1, cx0:cx1],
+            self._x0 - cx0 * sx,
+            self._y0 - cy0 * sy,
+        )
 
     def _full(self, half, dx, dy):
         """A chroma-resolution image repeated over each sample's pixels and cut to the window."""
         sx, sy = self._sx, self._sy
         if sx > 1 or sy > 1:
             half = cv2.resize(half, (half.shape[1] * sx, half.shape[0] * sy), interpolation=cv2.INTER_NEAREST)
-        return half[dy:dy + self._h, dx:dx + self._w]
+        return half[dy : dy + self._h, dx : dx + self._w]
 
     def channel(self, name="opponent"):
         """The detection channel of the window (video.detect.CHANNELS), uint8 (h, w).
@@ -195,7 +232,8 @@ class YUVFrame:
         if name == "luma":
             return self.gray()
         if name != "opponent":
-            from video.detect import CHANNELS
+            from odin_id.video.detect import CHANNELS
+
             raise ValueError(f"unknown detection channel {name!r}; valid: {', '.join(CHANNELS)}")
         u, v, dx, dy = self._chroma()
         c = self._colour
@@ -221,6 +259,7 @@ def frame_digest(frame):
 
 # -- opening and decoding --------------------------------------------------------------------------------
 
+
 def _av():
     import av
 
@@ -234,8 +273,10 @@ def _open(path, threads=None):
     try:
         container = av.open(str(path))
     except (av.FFmpegError, OSError) as exc:
-        raise ValueError(f"video file {str(path)!r} cannot be opened (corrupt, truncated or an unknown format: "
-                         f"{_short(exc)})") from None
+        raise ValueError(
+            f"video file {str(path)!r} cannot be opened (corrupt, truncated or an unknown format: "
+            f"{_short(exc)})"
+        ) from None
     if not container.streams.video:
         container.close()
         raise ValueError(f"video file {str(path)!r} has no video stream")
@@ -286,7 +327,9 @@ def _convert(frame, colour_cache, bgr=False):
     name = frame.format.name
     if bgr or (name not in _PLANAR_YUV and name not in _GREY):
         return frame.to_ndarray(format="bgr24")
-    planes = [np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, :p.width] for p in frame.planes[:3]]
+    planes = [
+        np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, : p.width] for p in frame.planes[:3]
+    ]
     if name in _GREY:
         return planes[0]
     key = (frame.colorspace, frame.color_range == _AV_JPEG_RANGE or name.startswith("yuvj"))
@@ -315,22 +358,28 @@ def probe_video(path, fps_fallback=None):
         try:
             first = next(container.decode(stream), None)
         except av.FFmpegError as exc:
-            raise ValueError(f"video file {str(path)!r}: no frame can be decoded (corrupt or empty: "
-                             f"{_short(exc)})") from None
+            raise ValueError(
+                f"video file {str(path)!r}: no frame can be decoded (corrupt or empty: {_short(exc)})"
+            ) from None
         if first is None:
             raise ValueError(f"video file {str(path)!r}: no frame can be decoded (corrupt or empty)")
         fps = _stream_fps(stream)
         n = int(stream.frames or 0)
         if n <= 0 and fps > 0:
-            dur = (float(stream.duration * stream.time_base) if stream.duration and stream.time_base
-                   else (container.duration or 0) / 1e6)
+            dur = (
+                float(stream.duration * stream.time_base)
+                if stream.duration and stream.time_base
+                else (container.duration or 0) / 1e6
+            )
             n = int(round(dur * fps)) if dur > 0 else -1
         width, height = first.width, first.height
     finally:
         container.close()
     if not (fps > 0 and math.isfinite(fps)):
         if fps_fallback is None:
-            raise ValueError(f"video file {str(path)!r} has no frame rate; give `video.fps` in experiment.toml")
+            raise ValueError(
+                f"video file {str(path)!r} has no frame rate; give `video.fps` in experiment.toml"
+            )
         fps = float(fps_fallback)
     return VideoInfo(path, width, height, fps, n if n > 0 else -1)
 
@@ -367,7 +416,9 @@ class VideoFrames:
         shares with the decoder.
     """
 
-    def __init__(self, path, queue_size=8, start_frame=0, count=None, seek=True, threads=None, bgr=False, nice=0):
+    def __init__(
+        self, path, queue_size=8, start_frame=0, count=None, seek=True, threads=None, bgr=False, nice=0
+    ):
         self.path = path
         self.threads = threads
         self.queue_size = max(1, int(queue_size))
@@ -462,7 +513,7 @@ class VideoFrames:
                 self._q.get_nowait()
             except queue.Empty:
                 th.join(0.01)
-        try:                                  # wake a consumer still waiting in another thread
+        try:  # wake a consumer still waiting in another thread
             self._q.put_nowait(None)
         except queue.Full:
             pass
@@ -478,8 +529,10 @@ class VideoFrames:
                         exc = self._error[0]
                         if isinstance(exc, ValueError):
                             raise exc
-                        raise ValueError(f"video file {str(self.path)!r}: decoding failed after {self.frames_read} "
-                                         f"frames ({_short(exc)})")
+                        raise ValueError(
+                            f"video file {str(self.path)!r}: decoding failed after {self.frames_read} "
+                            f"frames ({_short(exc)})"
+                        )
                     break
                 self.frames_read += 1
                 yield fr
@@ -575,7 +628,7 @@ def _sample_in_order(container, stream, idx):
             if i >= idx[-1]:
                 break
     except av.FFmpegError:
-        pass                                    # fewer samples: the caller says the video is unreadable
+        pass  # fewer samples: the caller says the video is unreadable
     return out
 
 

@@ -9,6 +9,7 @@ Per frame: the fitted outline (green; red dashed when the frame is lost), the pr
 of the track (cyan), and a caption with the frame, the vehicle time, the pool position and the
 confidence. People check trackers by watching them.
 """
+
 from __future__ import annotations
 
 import math
@@ -42,31 +43,47 @@ def draw_frame(frame, k, px, row, trail=60):
         return int(round(u * S)), int(round(v * S))
 
     lo = max(0, k - trail)
-    seg = np.column_stack([px.u_px[lo:k + 1], px.v_px[lo:k + 1]])
+    seg = np.column_stack([px.u_px[lo : k + 1], px.v_px[lo : k + 1]])
     ok = np.all(np.isfinite(seg), axis=1)
     for a, b, ka, kb in zip(seg[:-1], seg[1:], ok[:-1], ok[1:]):
         if ka and kb:
             cv2.line(frame, pt(*a), pt(*b), (255, 255, 0), 1, cv2.LINE_AA, sh)
     pu, pv, g = px.pred_u_px[k], px.pred_v_px[k], px.gate_px[k]
     if np.isfinite(pu) and np.isfinite(pv) and np.isfinite(g):
-        cv2.circle(frame, pt(pu, pv), int(round((px.radius_px[k] if np.isfinite(px.radius_px[k]) else 8) * S
-                                                + g * S)), (0, 220, 255), 1, cv2.LINE_AA, sh)
+        cv2.circle(
+            frame,
+            pt(pu, pv),
+            int(round((px.radius_px[k] if np.isfinite(px.radius_px[k]) else 8) * S + g * S)),
+            (0, 220, 255),
+            1,
+            cv2.LINE_AA,
+            sh,
+        )
         cv2.drawMarker(frame, (int(round(pu)), int(round(pv))), (0, 220, 255), cv2.MARKER_CROSS, 6, 1)
     if not px.lost[k]:
         u, v, r = px.u_px[k], px.v_px[k], px.radius_px[k]
         cv2.circle(frame, pt(u, v), int(round(r * S)), (0, 255, 0), 1, cv2.LINE_AA, sh)
         a = px.marker_angle_rad[k]
         if np.isfinite(a) and px.marker_confidence[k] > 0:
-            cv2.line(frame, pt(u, v), pt(u + 1.6 * r * math.cos(a), v + 1.6 * r * math.sin(a)), (0, 0, 255), 1,
-                     cv2.LINE_AA, sh)
+            cv2.line(
+                frame,
+                pt(u, v),
+                pt(u + 1.6 * r * math.cos(a), v + 1.6 * r * math.sin(a)),
+                (0, 0, 255),
+                1,
+                cv2.LINE_AA,
+                sh,
+            )
     elif np.isfinite(pu):
         cv2.circle(frame, pt(pu, pv), 10 * S, (0, 0, 255), 1, cv2.LINE_AA, sh)
     if row is not None:
         if row["lost"]:
             txt = f"frame {k}  t {row['t_s']:.2f} s  LOST"
         else:
-            txt = (f"frame {k}  t {row['t_s']:.2f} s  x {row['x_m']:.3f} y {row['y_m']:.3f} m  "
-                   f"conf {row['confidence']:.2f}")
+            txt = (
+                f"frame {k}  t {row['t_s']:.2f} s  x {row['x_m']:.3f} y {row['y_m']:.3f} m  "
+                f"conf {row['confidence']:.2f}"
+            )
         cv2.putText(frame, txt, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(frame, txt, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return frame
@@ -85,7 +102,7 @@ def write_overlay(result, run_dir, out_path, progress=True):
     progress : bool, default True
     """
     from odin_id.runs import read_experiment
-    from video.frames import read_frames
+    from odin_id.video.frames import read_frames
 
     exp = read_experiment(run_dir)
     fps = float(result.info["video"]["fps"])
@@ -95,6 +112,7 @@ def write_overlay(result, run_dir, out_path, progress=True):
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=px.n_frames, unit="frame", desc="overlay", file=sys.stderr, mininterval=0.5)
     try:
         with atomic_path(out_path, suffix=".mp4") as tmp:

@@ -19,6 +19,7 @@ glare patch, surface ripples that shift what is seen through the water by a frac
 bubble bursts, a person passing on the deck and optional vehicle occlusions, motion blur over the
 exposure, sensor noise. Frame k uses its own random stream (seed, k): frames are reproducible one by one.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -28,12 +29,24 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from video.calibration import (
-    N_WATER, project_surface_points, project_underwater_points, refracted_directions, surface_points_from_pixels,
+from odin_id.video.calibration import (
+    N_WATER,
+    project_surface_points,
+    project_underwater_points,
+    refracted_directions,
+    surface_points_from_pixels,
 )
 
-__all__ = ["PoolScene", "RenderEffects", "Renderer", "write_video", "CODECS", "VEHICLE_RADIUS_M",
-           "measure_markers", "pose_at"]
+__all__ = [
+    "PoolScene",
+    "RenderEffects",
+    "Renderer",
+    "write_video",
+    "CODECS",
+    "VEHICLE_RADIUS_M",
+    "measure_markers",
+    "pose_at",
+]
 
 VEHICLE_RADIUS_M = 0.325
 CODECS = {"ffv1": ("FFV1", ".mkv"), "mp4v": ("mp4v", ".mp4")}
@@ -66,6 +79,7 @@ class PoolScene:
         Dark discs on the coping whose pool coordinates are known (calibration markings).
     n_water : float, default 1.333
     """
+
     length_m: float = 25.0
     width_m: float = 16.0
     depth_m: float = 5.0
@@ -75,15 +89,25 @@ class PoolScene:
     n_water: float = N_WATER
 
     def lane_lines(self):
-        ys = np.arange(self.lane_spacing_m, self.width_m - 0.5 * self.lane_spacing_m + 1e-9, self.lane_spacing_m)
+        ys = np.arange(
+            self.lane_spacing_m, self.width_m - 0.5 * self.lane_spacing_m + 1e-9, self.lane_spacing_m
+        )
         return ys
 
     def markers(self):
         """Calibration markings on the coping: (n, 2) pool (x, y) [m], in the surface plane."""
         off = self.coping_m / 2
         L, W = self.length_m, self.width_m
-        pts = [(-off, -off), (L + off, -off), (L + off, W + off), (-off, W + off),
-               (L / 2, -off), (L / 2, W + off), (L / 4, -off), (3 * L / 4, W + off)]
+        pts = [
+            (-off, -off),
+            (L + off, -off),
+            (L + off, W + off),
+            (-off, W + off),
+            (L / 2, -off),
+            (L / 2, W + off),
+            (L / 4, -off),
+            (3 * L / 4, W + off),
+        ]
         pts += [(-off, y) for y in self.lane_lines()[::2]] + [(L + off, y) for y in self.lane_lines()[1::2]]
         return np.array(pts, dtype=float)
 
@@ -113,6 +137,7 @@ class RenderEffects:
     noise : float, default 1.5
         Sensor (luminance) noise, 1 sigma [grey levels].
     """
+
     caustics: float = 0.12
     caustic_period_s: float = 3.0
     glare: float = 70.0
@@ -126,8 +151,16 @@ class RenderEffects:
     @classmethod
     def none(cls):
         """All effects off (geometry checks)."""
-        return cls(caustics=0.0, glare=0.0, ripple_px=0.0, bubbles_per_min=0.0, passer=False, occlusions=(),
-                   exposure_s=0.0, noise=0.0)
+        return cls(
+            caustics=0.0,
+            glare=0.0,
+            ripple_px=0.0,
+            bubbles_per_min=0.0,
+            passer=False,
+            occlusions=(),
+            exposure_s=0.0,
+            noise=0.0,
+        )
 
     def to_dict(self):
         return dataclasses.asdict(self)
@@ -166,8 +199,8 @@ class Renderer:
         Video length [s] (places the deck passer and the bubble bursts).
     """
 
-    _SS = 3            # supersampling per axis for the vehicle (2 when it is large in the image)
-    _BANK = 32         # frames in the caustic / ripple loops
+    _SS = 3  # supersampling per axis for the vehicle (2 when it is large in the image)
+    _BANK = 32  # frames in the caustic / ripple loops
     _RIPPLE_BANK = 16  # ripple frames whose remap tables are cached (~5.5 MB each at 1280x720)
 
     def __init__(self, camera, scene=PoolScene(), effects=RenderEffects(), seed=0, duration_s=60.0):
@@ -207,26 +240,39 @@ class Renderer:
         S = sxy[inside]
         with np.errstate(divide="ignore", invalid="ignore"):
             t_floor = sc.depth_m / d[:, 2]
-            tx = np.where(d[:, 0] > 0, (sc.length_m - S[:, 0]) / d[:, 0], np.where(d[:, 0] < 0, -S[:, 0] / d[:, 0],
-                                                                                    np.inf))
-            ty = np.where(d[:, 1] > 0, (sc.width_m - S[:, 1]) / d[:, 1], np.where(d[:, 1] < 0, -S[:, 1] / d[:, 1],
-                                                                                   np.inf))
+            tx = np.where(
+                d[:, 0] > 0,
+                (sc.length_m - S[:, 0]) / d[:, 0],
+                np.where(d[:, 0] < 0, -S[:, 0] / d[:, 0], np.inf),
+            )
+            ty = np.where(
+                d[:, 1] > 0,
+                (sc.width_m - S[:, 1]) / d[:, 1],
+                np.where(d[:, 1] < 0, -S[:, 1] / d[:, 1], np.inf),
+            )
         t = np.minimum.reduce([t_floor, tx, ty])
         P = np.column_stack([S, np.zeros(len(S))]) + t[:, None] * d
         floor = t_floor <= np.minimum(tx, ty)
         c = np.where(floor[:, None], _FLOOR, _WALL)
         fx, fy = P[:, 0], P[:, 1]
         grout = (np.abs((fx % 0.25) - 0.125) > 0.115) | (np.abs((fy % 0.25) - 0.125) > 0.115)
-        wall_grout = (np.abs((P[:, 2] % 0.25) - 0.125) > 0.115)
+        wall_grout = np.abs((P[:, 2] % 0.25) - 0.125) > 0.115
         c = np.where((floor & grout)[:, None] | (~floor & wall_grout)[:, None], c * 0.9, c)
         lane = np.zeros(len(S), bool)
         for yl in sc.lane_lines():
             stripe = (np.abs(fy - yl) < 0.125) & (fx > 2.0) & (fx < sc.length_m - 2.0)
-            tee = (np.abs(fy - yl) < 0.5) & ((np.abs(fx - 2.0) < 0.125) | (np.abs(fx - (sc.length_m - 2.0)) < 0.125))
+            tee = (np.abs(fy - yl) < 0.5) & (
+                (np.abs(fx - 2.0) < 0.125) | (np.abs(fx - (sc.length_m - 2.0)) < 0.125)
+            )
             lane |= floor & (stripe | tee)
             # lane targets on the end walls
-            lane |= (~floor) & (np.abs(fy - yl) < 0.125) & (P[:, 2] > 0.3) & (P[:, 2] < 1.3) & (
-                (fx < 1e-6) | (fx > sc.length_m - 1e-6))
+            lane |= (
+                (~floor)
+                & (np.abs(fy - yl) < 0.125)
+                & (P[:, 2] > 0.3)
+                & (P[:, 2] < 1.3)
+                & ((fx < 1e-6) | (fx > sc.length_m - 1e-6))
+            )
         c[lane] = _LANE
         att = np.exp(-t / 14.0)[:, None]
         col[inside] = c * att + _WATER * (1 - att)
@@ -234,9 +280,12 @@ class Renderer:
         self.background = col.reshape(h, w, 3).astype(np.float32)
         self.water_mask = inside.reshape(h, w)
         rows, cols = np.nonzero(self.water_mask.any(axis=1))[0], np.nonzero(self.water_mask.any(axis=0))[0]
-        m = 4       # the low-resolution effect fields spill a few pixels past the water's edge
-        self._wbox = ((max(rows[0] - m, 0), min(rows[-1] + m + 1, h), max(cols[0] - m, 0), min(cols[-1] + m + 1, w))
-                      if rows.size else (0, h, 0, w))
+        m = 4  # the low-resolution effect fields spill a few pixels past the water's edge
+        self._wbox = (
+            (max(rows[0] - m, 0), min(rows[-1] + m + 1, h), max(cols[0] - m, 0), min(cols[-1] + m + 1, w))
+            if rows.size
+            else (0, h, 0, w)
+        )
         self._caustic_weight = (inside.reshape(h, w).astype(np.float32))[..., None]
         fxy = np.full((px.shape[0], 2), np.nan)
         # caustic pattern coordinates: floor (x, y); walls get their depth mixed in
@@ -249,12 +298,16 @@ class Renderer:
         lw, lh = max(8, w // 2), max(8, h // 2)
         self._low = (lw, lh)
         # caustics: evaluated at the floor points seen by a low-res grid, looping in time
-        fl = cv2.resize(np.nan_to_num(self._floor_xy.astype(np.float32)), (lw, lh), interpolation=cv2.INTER_AREA)
+        fl = cv2.resize(
+            np.nan_to_num(self._floor_xy.astype(np.float32)), (lw, lh), interpolation=cv2.INTER_AREA
+        )
         X, Y = fl[..., 0], fl[..., 1]
         wl = cv2.resize(self._caustic_weight[..., 0], (lw, lh), interpolation=cv2.INTER_AREA)
         nw = 5
-        waves = [(rng.uniform(0, 2 * np.pi), rng.uniform(2.0, 4.0), rng.uniform(0, 2 * np.pi), rng.choice([1, 2]))
-                 for _ in range(nw)]
+        waves = [
+            (rng.uniform(0, 2 * np.pi), rng.uniform(2.0, 4.0), rng.uniform(0, 2 * np.pi), rng.choice([1, 2]))
+            for _ in range(nw)
+        ]
         # the modulation factor 1 + a * (caustic - mean) at low resolution, zero on the deck
         self._caustic = np.empty((self._BANK, lh, lw), np.float32)
         for k in range(self._BANK):
@@ -277,11 +330,14 @@ class Renderer:
         # sensor noise bank (cropped at random offsets per frame)
         # luminance noise (the same on the three channels): realistic for a colour camera after its
         # processing, and it keeps lossless FFV1 files a third smaller than independent channel noise
-        self._noise = (np.repeat((fx.noise * rng.standard_normal((4, h + 16, w + 16, 1))).astype(np.float32), 3,
-                                 axis=3) if fx.noise > 0 else None)
+        self._noise = (
+            np.repeat((fx.noise * rng.standard_normal((4, h + 16, w + 16, 1))).astype(np.float32), 3, axis=3)
+            if fx.noise > 0
+            else None
+        )
         # glare sprite
         gs = max(8, int(0.07 * w))
-        gy, gx = np.mgrid[-2 * gs:2 * gs + 1, -3 * gs:3 * gs + 1].astype(np.float32)
+        gy, gx = np.mgrid[-2 * gs : 2 * gs + 1, -3 * gs : 3 * gs + 1].astype(np.float32)
         self._glare = np.exp(-0.5 * ((gx / (1.5 * gs)) ** 2 + (gy / gs) ** 2)).astype(np.float32)
 
     def _build_events(self, rng):
@@ -289,7 +345,9 @@ class Renderer:
         T = max(self.duration_s, 1e-3)
         n_b = rng.poisson(fx.bubbles_per_min * T / 60.0) if fx.bubbles_per_min > 0 else 0
         self._bursts = [(rng.uniform(0, T), rng.integers(1 << 30)) for _ in range(n_b)]
-        self._passer = (rng.uniform(0.2, 0.8) * T, rng.uniform(6.0, 10.0), rng.choice([0, 1])) if fx.passer else None
+        self._passer = (
+            (rng.uniform(0.2, 0.8) * T, rng.uniform(6.0, 10.0), rng.choice([0, 1])) if fx.passer else None
+        )
         self._glare_path = rng.uniform(0, 2 * np.pi, 4)
 
     # -- per frame -------------------------------------------------------------------------------------
@@ -358,7 +416,7 @@ class Renderer:
             P = S3[hit] + t[:, None] * d[hit]
             n = (P - c) / r
             Rb = Rotation.from_euler("ZYX", [p[5], p[4], p[3]]).as_matrix()
-            nb = n @ Rb                                   # body-frame normals (R^T n)
+            nb = n @ Rb  # body-frame normals (R^T n)
             col = np.tile(_HULL, (len(nb), 1))
             mount = (nb @ mounts.T).max(axis=1) > np.cos(np.radians(17))
             col[mount] = _MOUNT
@@ -372,7 +430,6 @@ class Renderer:
             att = np.exp(-t / 14.0)[:, None]
             acc[hit] += shade * att + _WATER * (1 - att)
             cov[hit] += 1.0
-        nsub = ss * ss * len(poses)
         hw, ww = v1 - v0, u1 - u0
         acc = acc.reshape(hw, ss, ww, ss, 3).sum(axis=(1, 3))
         cov = cov.reshape(hw, ss, ww, ss).sum(axis=(1, 3))
@@ -382,10 +439,16 @@ class Renderer:
         """Fixed-point remap tables of ripple loop frame j (built on first use, then reused)."""
         if j not in self._ripple_cache:
             w, h = self.size
-            r0, r1, c0, c1 = self._wbox          # only the water (and its rim) ripples
+            r0, r1, c0, c1 = self._wbox  # only the water (and its rim) ripples
             rp = self._ripple[j * self._BANK // self._RIPPLE_BANK]
-            mx = self._map_id[0][r0:r1, c0:c1] + cv2.resize(rp[0], (w, h), interpolation=cv2.INTER_LINEAR)[r0:r1, c0:c1]
-            my = self._map_id[1][r0:r1, c0:c1] + cv2.resize(rp[1], (w, h), interpolation=cv2.INTER_LINEAR)[r0:r1, c0:c1]
+            mx = (
+                self._map_id[0][r0:r1, c0:c1]
+                + cv2.resize(rp[0], (w, h), interpolation=cv2.INTER_LINEAR)[r0:r1, c0:c1]
+            )
+            my = (
+                self._map_id[1][r0:r1, c0:c1]
+                + cv2.resize(rp[1], (w, h), interpolation=cv2.INTER_LINEAR)[r0:r1, c0:c1]
+            )
             self._ripple_cache[j] = cv2.convertMaps(mx, my, cv2.CV_16SC2)
         return self._ripple_cache[j]
 
@@ -404,8 +467,12 @@ class Renderer:
         a, b = (u - iu)[ok, None], (v - iv)[ok, None]
         m = self._surface_xy
         i, j = iv[ok], iu[ok]
-        out[ok] = ((1 - a) * (1 - b) * m[i, j] + a * (1 - b) * m[i, j + 1] + (1 - a) * b * m[i + 1, j]
-                   + a * b * m[i + 1, j + 1])
+        out[ok] = (
+            (1 - a) * (1 - b) * m[i, j]
+            + a * (1 - b) * m[i, j + 1]
+            + (1 - a) * b * m[i + 1, j]
+            + a * b * m[i + 1, j + 1]
+        )
         return out
 
     def render(self, k, pose, blur_poses=None, t_s=None):
@@ -444,12 +511,20 @@ class Renderer:
             frame[r0:r1, c0:c1] *= caus[r0:r1, c0:c1, None]
         centre = np.full(2, np.nan) if empty else self._vehicle(frame, poses)
         occluded = False
-        for (o0, od) in fx.occlusions:
+        for o0, od in fx.occlusions:
             if o0 <= t < o0 + od and not empty:
                 occluded = True
-                rad = int(round(2.2 * self.camera.matrix[0, 0] * VEHICLE_RADIUS_M / self.camera.position_m[2]))
-                cv2.circle(frame, (int(round(centre[0])), int(round(centre[1]))), rad, (70.0, 80.0, 60.0), -1,
-                           cv2.LINE_AA)
+                rad = int(
+                    round(2.2 * self.camera.matrix[0, 0] * VEHICLE_RADIUS_M / self.camera.position_m[2])
+                )
+                cv2.circle(
+                    frame,
+                    (int(round(centre[0])), int(round(centre[1]))),
+                    rad,
+                    (70.0, 80.0, 60.0),
+                    -1,
+                    cv2.LINE_AA,
+                )
         if not empty:
             self._bubbles(frame, t, pose, rng)
         if fx.glare > 0:
@@ -459,8 +534,8 @@ class Renderer:
         if self._noise is not None:
             i = int(rng.integers(len(self._noise)))
             oy, ox = (int(v) for v in rng.integers(0, 16, 2))
-            frame += self._noise[i, oy:oy + h, ox:ox + w]
-        img = cv2.convertScaleAbs(frame)          # round and saturate to 0..255 (all colours are > 0)
+            frame += self._noise[i, oy : oy + h, ox : ox + w]
+        img = cv2.convertScaleAbs(frame)  # round and saturate to 0..255 (all colours are > 0)
         if fx.ripple_px > 0:
             m1, m2 = self._ripple_maps(int(phase * self._RIPPLE_BANK / self._BANK) % self._RIPPLE_BANK)
             img[r0:r1, c0:c1] = cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
@@ -479,14 +554,14 @@ class Renderer:
         fu1, fv1 = min(w, u0 + gw), min(h, v0 + gh)
         if fu1 <= fu0 or fv1 <= fv0:
             return
-        patch = g[sv0:sv0 + fv1 - fv0, su0:su0 + fu1 - fu0]
+        patch = g[sv0 : sv0 + fv1 - fv0, su0 : su0 + fu1 - fu0]
         flicker = 0.85 + 0.15 * rng.uniform()
         wm = self.water_mask[fv0:fv1, fu0:fu1]
         frame[fv0:fv1, fu0:fu1] += (self.effects.glare * flicker * patch * wm)[..., None]
 
     def _bubbles(self, frame, t, pose, rng):
         K = self.camera.matrix
-        for (tb, bs) in self._bursts:
+        for tb, bs in self._bursts:
             age = t - tb
             if not 0 <= age < 1.5:
                 continue
@@ -497,9 +572,13 @@ class Renderer:
             rise = brng.uniform(0.6, 1.0, n)
             start = brng.uniform(0, 0.5, n)
             a = np.clip(age - start, 0, None)
-            pts = np.column_stack([pose[0] + (0.35 + speed * a) * np.cos(ang),
-                                   pose[1] + (0.35 + speed * a) * np.sin(ang),
-                                   np.clip(pose[2] - rise * a, 0.02, None)])
+            pts = np.column_stack(
+                [
+                    pose[0] + (0.35 + speed * a) * np.cos(ang),
+                    pose[1] + (0.35 + speed * a) * np.sin(ang),
+                    np.clip(pose[2] - rise * a, 0.02, None),
+                ]
+            )
             live = (age > start) & (pts[:, 2] > 0.03)
             if not live.any():
                 continue
@@ -507,8 +586,15 @@ class Renderer:
             rad = max(1.0, 0.02 * K[0, 0] / self.camera.position_m[2] * 10)
             for q in px:
                 if np.all(np.isfinite(q)):
-                    cv2.circle(frame, (int(round(q[0] * 4)), int(round(q[1] * 4))), int(round(rad * 4)),
-                               (235.0, 235.0, 230.0), 1, cv2.LINE_AA, 2)
+                    cv2.circle(
+                        frame,
+                        (int(round(q[0] * 4)), int(round(q[1] * 4))),
+                        int(round(rad * 4)),
+                        (235.0, 235.0, 230.0),
+                        1,
+                        cv2.LINE_AA,
+                        2,
+                    )
 
     def _draw_passer(self, frame, t):
         t0, dur, side = self._passer
@@ -523,8 +609,17 @@ class Renderer:
             return
         ax = int(max(2, np.linalg.norm(body[1] - body[0])))
         ay = int(max(2, np.linalg.norm(body[2] - body[0])))
-        cv2.ellipse(frame, (int(body[0][0]), int(body[0][1])), (ax, ay), 0, 0, 360, (40.0, 45.0, 70.0), -1,
-                    cv2.LINE_AA)
+        cv2.ellipse(
+            frame,
+            (int(body[0][0]), int(body[0][1])),
+            (ax, ay),
+            0,
+            0,
+            360,
+            (40.0, 45.0, 70.0),
+            -1,
+            cv2.LINE_AA,
+        )
 
 
 def measure_markers(renderer, rng, click_px=0.7):
@@ -551,13 +646,13 @@ def measure_markers(renderer, rng, click_px=0.7):
         u, v = int(round(g[0])), int(round(g[1]))
         if u - r < 0 or v - r < 0 or u + r >= w or v + r >= h:
             continue
-        win = img[v - r:v + r + 1, u - r:u + r + 1]
+        win = img[v - r : v + r + 1, u - r : u + r + 1]
         # darkness on the white coping: 1 inside the disc, partial at its rim, 0 on the coping
         wgt = np.clip((light - win) / (light - dark), 0, 1)
-        wgt[win > 0.5 * (light + dark)] = 0.0     # keep the disc and its darker rim pixels only
+        wgt[win > 0.5 * (light + dark)] = 0.0  # keep the disc and its darker rim pixels only
         if wgt.sum() <= 0:
             continue
-        yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
         out_px.append([u + (wgt * xx).sum() / wgt.sum(), v + (wgt * yy).sum() / wgt.sum()])
         out_pool.append(p)
     px = np.array(out_px) + rng.normal(0.0, click_px, (len(out_px), 2))
@@ -592,6 +687,7 @@ def write_video(path, renderer, poses, fps=30.0, codec="ffv1", blur_poses=None, 
     if codec not in CODECS:
         raise ValueError(f"unknown codec {codec!r}; choose one of {', '.join(CODECS)}")
     from tqdm import tqdm
+
     fourcc = cv2.VideoWriter_fourcc(*CODECS[codec][0])
     wr = cv2.VideoWriter(str(path), fourcc, float(fps), renderer.size)
     if not wr.isOpened():

@@ -23,6 +23,7 @@ Stages
    vehicle time (the sphere's centre is at the logged depth).
 4. **Clock** (:mod:`video.clock`): without ``video.start_s`` the offset is estimated.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,20 +33,46 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-from video.detect import (CHANNELS, DetectorSettings, background_model, clean_background, find_candidates,
-                          find_resting_vehicle, marker_centroid, marker_response, measure_sphere, SphereDetection,
-                          to_gray, vehicle_channel)
-from video.frames import VideoFrames, frame_digest, probe_video, sample_frames
+from odin_id.video.detect import (
+    CHANNELS,
+    DetectorSettings,
+    SphereDetection,
+    background_model,
+    clean_background,
+    find_candidates,
+    find_resting_vehicle,
+    marker_centroid,
+    marker_response,
+    measure_sphere,
+    to_gray,
+    vehicle_channel,
+)
+from odin_id.video.frames import VideoFrames, frame_digest, probe_video, sample_frames
 
-__all__ = ["TRACK_COLUMNS", "SPHERE_RADIUS_M", "REFRACTION_MODELS", "TrackerSettings", "PixelTrack", "TrackResult",
-           "track_pixels", "track_run",
-           "write_track", "sphere_radius_px", "silhouette_offset_px", "image_to_pool",
-           "pool_heading", "heading_outliers", "project_hull_points", "water_mask", "tilt_marker", "MOUNT_BAND_DEG"]
+__all__ = [
+    "TRACK_COLUMNS",
+    "SPHERE_RADIUS_M",
+    "REFRACTION_MODELS",
+    "TrackerSettings",
+    "PixelTrack",
+    "TrackResult",
+    "track_pixels",
+    "track_run",
+    "write_track",
+    "sphere_radius_px",
+    "silhouette_offset_px",
+    "image_to_pool",
+    "pool_heading",
+    "heading_outliers",
+    "project_hull_points",
+    "water_mask",
+    "tilt_marker",
+    "MOUNT_BAND_DEG",
+]
 
 TRACK_COLUMNS = ("t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost")
 SPHERE_RADIUS_M = 0.325
@@ -133,6 +160,7 @@ class TrackerSettings:
         processes it made no difference to the total (the readers then also yield to those).
     detector : DetectorSettings
     """
+
     accel_px: float = 0.05
     meas_px: float = 0.3
     gate_sigma: float = 4.0
@@ -182,6 +210,7 @@ class PixelTrack:
     acquisitions : int
         Number of times a lock was (re)acquired.
     """
+
     u_px: np.ndarray
     v_px: np.ndarray
     radius_px: np.ndarray
@@ -220,6 +249,7 @@ class TrackResult:
         Everything track.json holds: calibration residuals, clock, summary, settings.
     pixels : PixelTrack
     """
+
     success: bool
     status: int
     message: str
@@ -237,6 +267,7 @@ class TrackResult:
 
 # -- the pixel tracker --------------------------------------------------------------------------------
 
+
 class _CVKalman:
     """Constant-velocity Kalman filter on the image centre (per axis position and velocity, stored
     u, du, v, dv; one step = one frame).
@@ -247,10 +278,10 @@ class _CVKalman:
     """
 
     def __init__(self, u, v, accel_px, meas_px):
-        self.x = [float(u), 0.0, float(v), 0.0]              # u, du, v, dv
-        r = meas_px ** 2
-        self.P = [[r, 0.0, 4.0], [r, 0.0, 4.0]]              # per axis: var(pos), cov(pos, vel), var(vel)
-        self.q = accel_px ** 2                               # white acceleration: Q = q [[1/4, 1/2], [1/2, 1]]
+        self.x = [float(u), 0.0, float(v), 0.0]  # u, du, v, dv
+        r = meas_px**2
+        self.P = [[r, 0.0, 4.0], [r, 0.0, 4.0]]  # per axis: var(pos), cov(pos, vel), var(vel)
+        self.q = accel_px**2  # white acceleration: Q = q [[1/4, 1/2], [1/2, 1]]
         self.r = r
 
     def predict(self):
@@ -278,8 +309,19 @@ class _CVKalman:
         return self
 
 
-def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progress=False, desc="track", mask=None,
-                 hints=(), marker_responses=True):
+def track_pixels(
+    frames,
+    n_frames,
+    bg,
+    radius_px,
+    fps=30.0,
+    settings=None,
+    progress=False,
+    desc="track",
+    mask=None,
+    hints=(),
+    marker_responses=True,
+):
     """Track the sphere through grey frames.
 
     Parameters
@@ -308,8 +350,9 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     -------
     PixelTrack
     """
-    steps = _track_steps(frames, n_frames, bg, radius_px, fps, settings, progress, desc, mask, hints,
-                         marker_responses)
+    steps = _track_steps(
+        frames, n_frames, bg, radius_px, fps, settings, progress, desc, mask, hints, marker_responses
+    )
     while True:
         try:
             next(steps)
@@ -317,8 +360,19 @@ def track_pixels(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
             return done.value
 
 
-def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progress=False, desc="track", mask=None,
-                 hints=(), marker_responses=True):
+def _track_steps(
+    frames,
+    n_frames,
+    bg,
+    radius_px,
+    fps=30.0,
+    settings=None,
+    progress=False,
+    desc="track",
+    mask=None,
+    hints=(),
+    marker_responses=True,
+):
     """:func:`track_pixels` as a generator: yields after each frame, returns the PixelTrack (several
     segments are tracked in one thread by stepping their generators in turn)."""
     st = settings or TrackerSettings()
@@ -328,20 +382,27 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     keys = ("u", "v", "r", "conf", "ma", "mc", "mu", "mv", "pu", "pv", "gate")
     cols = {key: [] for key in keys}
     lost = []
-    responses = {}            # frame -> marker filter response (float16), x0, y0: re-read at the IMU tilt later
+    responses = {}  # frame -> marker filter response (float16), x0, y0: re-read at the IMU tilt later
     kf = None
     r_est = None
     misses = 0
-    tentative = []            # frame indices of an unconfirmed lock
+    tentative = []  # frame indices of an unconfirmed lock
     acquisitions = 0
     bar, own_bar = None, False
     if hasattr(progress, "update"):
         bar = progress
     elif progress:
         from tqdm import tqdm
+
         own_bar = True
-        bar = tqdm(total=n_frames or None, unit="frame", desc=desc, file=sys.stderr, dynamic_ncols=True,
-                   mininterval=0.5)
+        bar = tqdm(
+            total=n_frames or None,
+            unit="frame",
+            desc=desc,
+            file=sys.stderr,
+            dynamic_ncols=True,
+            mininterval=0.5,
+        )
     nan = float("nan")
     H, W = bg.shape
     quick_st = DetectorSettings(**{**det_st.__dict__, "n_rays": 24})
@@ -358,7 +419,7 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 cols[key].append(nan)
             lost.append(True)
             det = None
-            gcrop = None              # grey of the crop (full-frame pixel (ox, oy) first), once converted
+            gcrop = None  # grey of the crop (full-frame pixel (ox, oy) first), once converted
             if kf is not None:
                 pu, pv, su, sv = kf.predict()
                 sig = math.sqrt(max(su, sv, 1e-6))
@@ -371,7 +432,7 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 half = int(r0 + hw + 8)
                 ox = min(max(int(pu) - half, 0), max(W - 2 * half, 0))
                 oy = min(max(int(pv) - half, 0), max(H - 2 * half, 0))
-                crop = frame[oy:oy + 2 * half, ox:ox + 2 * half]
+                crop = frame[oy : oy + 2 * half, ox : ox + 2 * half]
                 # once the lock is established, the colour check runs every `colour_check_every` frames and
                 # the grey-level fit from the prediction does the measuring in between
                 steady = not tentative and misses == 0 and k % max(1, st.colour_check_every) != 0
@@ -379,32 +440,45 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                     gcrop = to_gray(crop)
                     g_origin = (ox, oy)
                 if refine and steady:
-                    d = measure_sphere(gcrop, bg, pu, pv, r0, search_px=min(hw, 1.5), settings=refine_st,
-                                       origin=(ox, oy))
+                    d = measure_sphere(
+                        gcrop, bg, pu, pv, r0, search_px=min(hw, 1.5), settings=refine_st, origin=(ox, oy)
+                    )
                     if d.success and abs(d.radius_px / r0 - 1) > 0.15:
                         d = SphereDetection(False, 2, "grey-level radius disagrees with the track")
                     chan_crop = None
-                elif refine:                    # colour: a quick check and start point; grey: the measurement
+                elif refine:  # colour: a quick check and start point; grey: the measurement
                     chan_crop = vehicle_channel(crop, st.channel)
-                    d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=quick_st, origin=(ox, oy),
-                                       outline="circle")
+                    d = measure_sphere(
+                        chan_crop,
+                        bg,
+                        pu,
+                        pv,
+                        r0,
+                        search_px=hw,
+                        settings=quick_st,
+                        origin=(ox, oy),
+                        outline="circle",
+                    )
                 else:
                     chan_crop = vehicle_channel(crop, st.channel)
-                    d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy))
+                    d = measure_sphere(
+                        chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy)
+                    )
                 if d.success:
                     du, dv = d.u_px - pu, d.v_px - pv
-                    m2 = du * du / su + dv * dv / sv          # the innovation's Mahalanobis distance squared
-                    if m2 <= st.gate_sigma ** 2 or math.hypot(du, dv) <= max(0.15 * r0, 1.5):
+                    m2 = du * du / su + dv * dv / sv  # the innovation's Mahalanobis distance squared
+                    if m2 <= st.gate_sigma**2 or math.hypot(du, dv) <= max(0.15 * r0, 1.5):
                         det = d
                         if refine and chan_crop is not None:
                             det = _refine_luma(gcrop, ox, oy, bg, d, refine_st)
-                            if det is d:        # the grey level did not confirm: the full colour fit
-                                d = measure_sphere(chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st,
-                                                   origin=(ox, oy))
+                            if det is d:  # the grey level did not confirm: the full colour fit
+                                d = measure_sphere(
+                                    chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy)
+                                )
                                 det = d if d.success else None
                 if det is None:
                     misses += 1
-                    if tentative:               # an unconfirmed lock that fails is dropped, its frames lost
+                    if tentative:  # an unconfirmed lock that fails is dropped, its frames lost
                         for j in tentative:
                             lost[j] = True
                         tentative = []
@@ -428,8 +502,12 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                     misses = 0
                     acquisitions += 1
             if det is not None:
-                cols["u"][k], cols["v"][k], cols["r"][k], cols["conf"][k] = (det.u_px, det.v_px, det.radius_px,
-                                                                             det.confidence)
+                cols["u"][k], cols["v"][k], cols["r"][k], cols["conf"][k] = (
+                    det.u_px,
+                    det.v_px,
+                    det.radius_px,
+                    det.confidence,
+                )
                 lost[k] = False
                 resp = None
                 if gcrop is not None and share_gray:
@@ -437,12 +515,20 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
                 if resp is None:
                     half = int(det.radius_px) + 4
                     ox, oy = max(int(det.u_px) - half, 0), max(int(det.v_px) - half, 0)
-                    resp = marker_response(to_gray(frame[oy:oy + 2 * half + 1, ox:ox + 2 * half + 1]), det,
-                                           polarity=st.marker_polarity, origin=(ox, oy))
+                    resp = marker_response(
+                        to_gray(frame[oy : oy + 2 * half + 1, ox : ox + 2 * half + 1]),
+                        det,
+                        polarity=st.marker_polarity,
+                        origin=(ox, oy),
+                    )
                 if resp is not None:
                     mk = marker_centroid(*resp, det)
-                    cols["ma"][k], cols["mc"][k], cols["mu"][k], cols["mv"][k] = (mk.angle_rad, mk.confidence,
-                                                                                  mk.u_px, mk.v_px)
+                    cols["ma"][k], cols["mc"][k], cols["mu"][k], cols["mv"][k] = (
+                        mk.angle_rad,
+                        mk.confidence,
+                        mk.u_px,
+                        mk.v_px,
+                    )
                     if marker_responses:
                         responses[k] = (resp[0].astype(np.float16), resp[1], resp[2])
             if bar is not None:
@@ -451,7 +537,7 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     finally:
         if own_bar:
             bar.close()
-    for j in tentative:                             # a lock still unconfirmed at the end of the video
+    for j in tentative:  # a lock still unconfirmed at the end of the video
         lost[j] = True
     lost = np.array(lost, bool)
     out = {key: np.array(cols[key], float) for key in keys}
@@ -460,9 +546,25 @@ def _track_steps(frames, n_frames, bg, radius_px, fps=30.0, settings=None, progr
     for key in ("conf", "mc"):
         out[key][lost] = 0.0
         out[key] = np.nan_to_num(out[key])
-    responses = [None if lost[k] else responses.get(k) for k in range(len(lost))] if marker_responses else None
-    return PixelTrack(out["u"], out["v"], out["r"], out["conf"], lost, out["ma"], out["mc"],
-                      out["pu"], out["pv"], out["gate"], acquisitions, out["mu"], out["mv"], responses)
+    responses = (
+        [None if lost[k] else responses.get(k) for k in range(len(lost))] if marker_responses else None
+    )
+    return PixelTrack(
+        out["u"],
+        out["v"],
+        out["r"],
+        out["conf"],
+        lost,
+        out["ma"],
+        out["mc"],
+        out["pu"],
+        out["pv"],
+        out["gate"],
+        acquisitions,
+        out["mu"],
+        out["mv"],
+        responses,
+    )
 
 
 def _refine_luma(g, ox, oy, bg, det, det_st):
@@ -476,11 +578,28 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
     -> 1.08/3.32 cm there, 1.81/3.98 -> 1.73/3.83 cm on the 640x360 test run, the others unchanged).
     `g` is the grey level of the frame's crop whose first pixel is the full-frame pixel (ox, oy).
     """
-    d = measure_sphere(g, bg, det.u_px, det.v_px, det.radius_px, search_px=1.5, settings=det_st, origin=(ox, oy))
-    if d.success and math.hypot(d.u_px - det.u_px, d.v_px - det.v_px) < 1.0 and abs(d.radius_px / det.radius_px - 1) < 0.05:
-        return SphereDetection(True, 0, "ok (grey-level refinement)", d.u_px, d.v_px, d.radius_px, d.rms_px,
-                               d.inlier_fraction, det.contrast, det.contrast_sigma, d.edge_width,
-                               min(det.confidence, max(d.confidence, 0.5 * det.confidence)))
+    d = measure_sphere(
+        g, bg, det.u_px, det.v_px, det.radius_px, search_px=1.5, settings=det_st, origin=(ox, oy)
+    )
+    if (
+        d.success
+        and math.hypot(d.u_px - det.u_px, d.v_px - det.v_px) < 1.0
+        and abs(d.radius_px / det.radius_px - 1) < 0.05
+    ):
+        return SphereDetection(
+            True,
+            0,
+            "ok (grey-level refinement)",
+            d.u_px,
+            d.v_px,
+            d.radius_px,
+            d.rms_px,
+            d.inlier_fraction,
+            det.contrast,
+            det.contrast_sigma,
+            d.edge_width,
+            min(det.confidence, max(d.confidence, 0.5 * det.confidence)),
+        )
     return det
 
 
@@ -508,10 +627,14 @@ def water_mask(homography, camera, pool, size, margin_m=0.3):
     L, Wd = pool.length_m, pool.width_m
     m = margin_m
     t = np.linspace(0.0, 1.0, 60)
-    edge = np.concatenate([np.column_stack([m + t * (L - 2 * m), np.full_like(t, m)]),
-                           np.column_stack([np.full_like(t, L - m), m + t * (Wd - 2 * m)]),
-                           np.column_stack([L - m - t * (L - 2 * m), np.full_like(t, Wd - m)]),
-                           np.column_stack([np.full_like(t, m), Wd - m - t * (Wd - 2 * m)])])
+    edge = np.concatenate(
+        [
+            np.column_stack([m + t * (L - 2 * m), np.full_like(t, m)]),
+            np.column_stack([np.full_like(t, L - m), m + t * (Wd - 2 * m)]),
+            np.column_stack([L - m - t * (L - 2 * m), np.full_like(t, Wd - m)]),
+            np.column_stack([np.full_like(t, m), Wd - m - t * (Wd - 2 * m)]),
+        ]
+    )
     px = _surface_to_pixels(edge, homography, camera)
     w, h = size
     img = np.zeros((h, w), np.uint8)
@@ -521,8 +644,16 @@ def water_mask(homography, camera, pool, size, margin_m=0.3):
 
 # -- geometry and the run ------------------------------------------------------------------------------
 
-def sphere_radius_px(homography, camera_position, depth_m, matrix=None, distortion=None, radius_m=SPHERE_RADIUS_M,
-                     n_water=1.333):
+
+def sphere_radius_px(
+    homography,
+    camera_position,
+    depth_m,
+    matrix=None,
+    distortion=None,
+    radius_m=SPHERE_RADIUS_M,
+    n_water=1.333,
+):
     """Approximate image radius [px] of the sphere at an image point, for the detector's prior.
 
     Returns a function (u, v) -> radius: the sphere's radius over the surface's metres per pixel in the
@@ -530,12 +661,20 @@ def sphere_radius_px(homography, camera_position, depth_m, matrix=None, distorti
     slant range L (paraxial apparent depth). Good to about 10 %; the tracker then follows the measured
     radius. (A partial of a module function: it can be sent to a forked tracking process.)
     """
-    return functools.partial(_sphere_radius_at, homography, np.asarray(camera_position, float), float(depth_m),
-                             matrix, distortion, radius_m, n_water)
+    return functools.partial(
+        _sphere_radius_at,
+        homography,
+        np.asarray(camera_position, float),
+        float(depth_m),
+        matrix,
+        distortion,
+        radius_m,
+        n_water,
+    )
 
 
 def _sphere_radius_at(homography, cam, depth_m, matrix, distortion, radius_m, n_water, u, v):
-    from video.calibration import pixels_to_surface
+    from odin_id.video.calibration import pixels_to_surface
 
     p = np.array([[u, v], [u + 1.0, v], [u, v + 1.0]])
     s = pixels_to_surface(p, homography, matrix, distortion)
@@ -592,8 +731,11 @@ class _SegmentWorker:
     def __init__(self, ctx, path, b0, b1, q_size, threads, fps, settings):
         self._conn, child = ctx.Pipe()
         self.count = ctx.Value("q", 0, lock=False)
-        self.proc = ctx.Process(target=_segment_worker, daemon=True,
-                                args=(child, self.count, path, b0, b1, q_size, threads, fps, settings))
+        self.proc = ctx.Process(
+            target=_segment_worker,
+            daemon=True,
+            args=(child, self.count, path, b0, b1, q_size, threads, fps, settings),
+        )
         self.proc.start()
         child.close()
         self._sent = False
@@ -609,7 +751,9 @@ class _SegmentWorker:
         try:
             msg = self._conn.recv()
         except EOFError:
-            raise RuntimeError(f"a tracking process ended without a result (exit code {self.proc.exitcode})") from None
+            raise RuntimeError(
+                f"a tracking process ended without a result (exit code {self.proc.exitcode})"
+            ) from None
         if msg[0] == "error":
             kind = ValueError if msg[1] == "ValueError" else RuntimeError
             raise kind(msg[2])
@@ -632,8 +776,15 @@ class _SegmentWorker:
 def _part_reader(path, b0, b1, q_size, threads=None, nice=0, seek=True, extra=1):
     """The reader (not started) of the video's part [b0, b1) (b1 None: to the end), and of `extra` frames
     after it: the first frame of the next part, decoded by both parts' readers for the junction check."""
-    return VideoFrames(path, queue_size=q_size, start_frame=b0, count=None if b1 is None else b1 - b0 + extra,
-                       seek=seek, threads=threads, nice=nice)
+    return VideoFrames(
+        path,
+        queue_size=q_size,
+        start_frame=b0,
+        count=None if b1 is None else b1 - b0 + extra,
+        seek=seek,
+        threads=threads,
+        nice=nice,
+    )
 
 
 def _segment_worker(conn, count, path, b0, b1, q_size, threads, fps, settings):
@@ -647,18 +798,34 @@ def _segment_worker(conn, count, path, b0, b1, q_size, threads, fps, settings):
         bg, radius_at, clock_logs, track_kw = msg
         tail, head = [], []
         frames = reader if b1 is None else _take(reader, b1 - b0, tail)
-        px = track_pixels(_peek_first(frames, head), 0, bg, radius_at, fps=fps, settings=settings,
-                          progress=_SharedCount(count), **track_kw)
+        px = track_pixels(
+            _peek_first(frames, head),
+            0,
+            bg,
+            radius_at,
+            fps=fps,
+            settings=settings,
+            progress=_SharedCount(count),
+            **track_kw,
+        )
         paths = {}
-        if clock_logs is not None:              # after the part: the forked part usually ends first
-            from video.clock import model_paths
+        if clock_logs is not None:  # after the part: the forked part usually ends first
+            from odin_id.video.clock import model_paths
+
             try:
                 paths = model_paths(*clock_logs)
-            except Exception:                   # (the estimate makes them itself and reports any error)
+            except Exception:  # (the estimate makes them itself and reports any error)
                 paths = {}
-        conn.send(("ok", px, frame_digest(head[0]) if head else None, frame_digest(tail[0]) if tail else None,
-                   paths))
-    except BaseException as exc:                # handed to the parent, which raises it
+        conn.send(
+            (
+                "ok",
+                px,
+                frame_digest(head[0]) if head else None,
+                frame_digest(tail[0]) if tail else None,
+                paths,
+            )
+        )
+    except BaseException as exc:  # handed to the parent, which raises it
         conn.send(("error", type(exc).__name__, str(exc)))
     finally:
         if reader is not None:
@@ -690,8 +857,14 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
         return track_pixels(readers[0], 0, bg, radius_at, **kw)
     workers = list(workers)
     for j, w in enumerate(workers):
-        w.send(bg, radius_at, clock_logs=clock_logs if j == len(workers) - 1 else None, mask=kw["mask"],
-               hints=kw["hints"], marker_responses=kw["marker_responses"])
+        w.send(
+            bg,
+            radius_at,
+            clock_logs=clock_logs if j == len(workers) - 1 else None,
+            mask=kw["mask"],
+            hints=kw["hints"],
+            marker_responses=kw["marker_responses"],
+        )
     local = list(range(len(bounds) - len(workers)))
     results = [None] * len(bounds)
     tails, heads = [[] for _ in bounds], [[] for _ in bounds]
@@ -725,7 +898,8 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
         i = len(local) + j
         results[i], heads[i], tails[i], paths = w.result()
         if paths:
-            from video.clock import remember_paths
+            from odin_id.video.clock import remember_paths
+
             remember_paths(paths)
         if bar is not None:
             bar.update(w.count.value - seen[j])
@@ -735,7 +909,7 @@ def _track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=()
             b0, b1 = bounds[i]
             again = _part_reader(path, b0, b1, q_size, seek=False, extra=0)
             results[i] = track_pixels(again, 0, bg, radius_at, **{**kw, "progress": False})
-        elif not ok:                             # the previous segment ended early (a truncated video)
+        elif not ok:  # the previous segment ended early (a truncated video)
             results = results[:i]
             break
     return _join_tracks(results)
@@ -745,14 +919,28 @@ def _join_tracks(parts):
     """One PixelTrack from consecutive segments."""
     if len(parts) == 1:
         return parts[0]
-    names = ("u_px", "v_px", "radius_px", "confidence", "lost", "marker_angle_rad", "marker_confidence",
-             "pred_u_px", "pred_v_px", "gate_px")
+    names = (
+        "u_px",
+        "v_px",
+        "radius_px",
+        "confidence",
+        "lost",
+        "marker_angle_rad",
+        "marker_confidence",
+        "pred_u_px",
+        "pred_v_px",
+        "gate_px",
+    )
     arrays = {k: np.concatenate([getattr(p, k) for p in parts]) for k in names}
-    return PixelTrack(**arrays, acquisitions=sum(p.acquisitions for p in parts),
-                      marker_u_px=np.concatenate([p.marker_u_px for p in parts]),
-                      marker_v_px=np.concatenate([p.marker_v_px for p in parts]),
-                      marker_response=None if all(p.marker_response is None for p in parts) else
-                      [r for p in parts for r in (p.marker_response or [None] * p.n_frames)])
+    return PixelTrack(
+        **arrays,
+        acquisitions=sum(p.acquisitions for p in parts),
+        marker_u_px=np.concatenate([p.marker_u_px for p in parts]),
+        marker_v_px=np.concatenate([p.marker_v_px for p in parts]),
+        marker_response=None
+        if all(p.marker_response is None for p in parts)
+        else [r for p in parts for r in (p.marker_response or [None] * p.n_frames)],
+    )
 
 
 def _setup_background(exp, info_v, n_expected, hom, cam, depth_m, st, t_wall, clock_marks):
@@ -764,11 +952,13 @@ def _setup_background(exp, info_v, n_expected, hom, cam, depth_m, st, t_wall, cl
     (:func:`sphere_radius_px` at the median depth `depth_m`) comes from the homography that is kept.
     Returns (bg, sample indices, resting vehicle or None, acquisition hints, water mask, homography,
     radius prior); the stages' ends [s from `t_wall`] are added to `clock_marks`."""
-    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10 ** 6, st.background_samples)
+    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10**6, st.background_samples)
     clock_marks["samples"] = time.perf_counter() - t_wall
     if len(frames_s) < 3:
-        raise ValueError(f"video file {str(exp.video_path)!r}: could not decode frames across the video "
-                         f"(corrupt or truncated)")
+        raise ValueError(
+            f"video file {str(exp.video_path)!r}: could not decode frames across the video "
+            f"(corrupt or truncated)"
+        )
     if frames_s[0].shape[:2] != (info_v.height, info_v.width):
         raise ValueError(f"video file {str(exp.video_path)!r}: frame size changes inside the video")
     if st.channel not in CHANNELS:
@@ -777,13 +967,15 @@ def _setup_background(exp, info_v, n_expected, hom, cam, depth_m, st, t_wall, cl
     if st.snap_markings:
         hom = snap_markings(frames_s, cam, hom)
     del frames_s
-    radius_at = sphere_radius_px(hom, cam.position_m, depth_m, cam.matrix, cam.distortion,
-                                 n_water=exp.pool.refractive_index)
+    radius_at = sphere_radius_px(
+        hom, cam.position_m, depth_m, cam.matrix, cam.distortion, n_water=exp.pool.refractive_index
+    )
     bg = background_model(chans, idx_s)
     clock_marks["background"] = time.perf_counter() - t_wall
     mask = water_mask(hom, cam, exp.pool, (info_v.width, info_v.height))
-    bg, resting = find_resting_vehicle(bg, radius_at, st.detector, mask=mask,
-                                       polarity=1 if st.channel == "opponent" else 0)
+    bg, resting = find_resting_vehicle(
+        bg, radius_at, st.detector, mask=mask, polarity=1 if st.channel == "opponent" else 0
+    )
     hints = [] if resting is None else [(resting.u_px, resting.v_px)]
     clock_marks["resting"] = time.perf_counter() - t_wall
     veh = np.full((len(chans), 2), np.nan)
@@ -806,7 +998,7 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
     RMSE is below `accept_ratio` times that of the clicks (markings that are not dark blobs, or clicks
     far off, leave `hom` as it is). Returns the homography to use, with ``snapped`` points recorded on it.
     """
-    from video.calibration import fit_surface_homography, refine_marking_pixels
+    from odin_id.video.calibration import fit_surface_homography, refine_marking_pixels
 
     H, W = frames[0].shape[:2]
     half = max(5, int(round(8 * W / 1280)))
@@ -815,8 +1007,12 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
     inside = (iu - half >= 0) & (iv - half >= 0) & (iu + half < W) & (iv + half < H)
     if inside.sum() < 4:
         return hom
-    patches = np.stack([np.median([to_gray(f[v - half:v + half + 1, u - half:u + half + 1]) for f in frames], axis=0)
-                        for u, v in zip(iu[inside], iv[inside])])
+    patches = np.stack(
+        [
+            np.median([to_gray(f[v - half : v + half + 1, u - half : u + half + 1]) for f in frames], axis=0)
+            for u, v in zip(iu[inside], iv[inside])
+        ]
+    )
     off = np.full_like(px, np.nan)
     off[inside] = refine_marking_pixels(patches, half)
     ok = np.all(np.isfinite(off), axis=1)
@@ -830,12 +1026,26 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
         return hom
     if not new.rmse_px < accept_ratio * hom.rmse_px:
         return hom
-    return dataclasses.replace(new, snapped={"points": int(ok.sum()), "clicked_rmse_px": hom.rmse_px,
-                                             "max_shift_px": float(np.max(np.hypot(*(snapped - px)[ok].T)))})
+    return dataclasses.replace(
+        new,
+        snapped={
+            "points": int(ok.sum()),
+            "clicked_rmse_px": hom.rmse_px,
+            "max_shift_px": float(np.max(np.hypot(*(snapped - px)[ok].T))),
+        },
+    )
 
 
-def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=True, settings=None, progress=True,
-              params=None):
+def track_run(
+    run_dir,
+    *,
+    video_start_s=None,
+    refraction="snell",
+    silhouette=True,
+    settings=None,
+    progress=True,
+    params=None,
+):
     """Track the vehicle in a run folder's video and express the track in the pool frame.
 
     Parameters
@@ -879,8 +1089,8 @@ def track_run(run_dir, *, video_start_s=None, refraction="snell", silhouette=Tru
 
 def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params):
     from odin_id.runs import read_depth, read_experiment, read_thrusters
-    from video.calibration import fit_surface_homography
-    from video.clock import estimate_video_start
+    from odin_id.video.calibration import fit_surface_homography
+    from odin_id.video.clock import estimate_video_start
 
     if refraction not in REFRACTION_MODELS:
         raise ValueError(f"unknown refraction model {refraction!r}; valid: {', '.join(REFRACTION_MODELS)}")
@@ -904,7 +1114,7 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
     # decoding for the tracking starts now, in parallel with the rest of the set-up (reading the logs,
     # the background; bounded read-ahead), in segments decoded and tracked in parallel (each by its own
     # decoder; the parts after the first in forked processes, which get the background when it is ready)
-    frame_mb = info_v.width * info_v.height * 1.5 / 1e6          # decoded 4:2:0 planes
+    frame_mb = info_v.width * info_v.height * 1.5 / 1e6  # decoded 4:2:0 planes
     bounds = _segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
     q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
     threads = st.decoder_threads or (1 if len(bounds) > 1 else 0)
@@ -912,11 +1122,14 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
     workers, readers = [], []
     bar = None
     try:
-        if ctx is not None:                     # forked before any thread of this call starts
-            workers = [_SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, fps, st)
-                       for b0, b1 in bounds[1:]]
-        readers = [_part_reader(exp.video_path, b0, b1, q_size, threads, st.decoder_nice)
-                   for b0, b1 in bounds[:len(bounds) - len(workers)]]
+        if ctx is not None:  # forked before any thread of this call starts
+            workers = [
+                _SegmentWorker(ctx, exp.video_path, b0, b1, q_size, threads, fps, st) for b0, b1 in bounds[1:]
+            ]
+        readers = [
+            _part_reader(exp.video_path, b0, b1, q_size, threads, st.decoder_nice)
+            for b0, b1 in bounds[: len(bounds) - len(workers)]
+        ]
         for r in readers:
             r.start()
         clock_marks = {"decoding": time.perf_counter() - t_wall}
@@ -927,21 +1140,45 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
             thrusters = read_thrusters(exp, as_frame=False)
             if params is None:
                 from odin_id.params import load_params
+
                 params = load_params(exp.params_path)
         clock_marks["logs"] = time.perf_counter() - t_wall
-        bg, idx_s, resting, hints, mask, hom, radius_at = _setup_background(exp, info_v, n_expected, hom, cam, d_med,
-                                                                            st, t_wall, clock_marks)
+        bg, idx_s, resting, hints, mask, hom, radius_at = _setup_background(
+            exp, info_v, n_expected, hom, cam, d_med, st, t_wall, clock_marks
+        )
         t_setup = time.perf_counter() - t_wall
         clock_marks["cleaned"] = t_setup
         if progress:
             from tqdm import tqdm
-            bar = tqdm(total=n_expected or None, unit="frame", desc=f"track {exp.run_dir.name}", file=sys.stderr,
-                       dynamic_ncols=True, mininterval=0.5)
+
+            bar = tqdm(
+                total=n_expected or None,
+                unit="frame",
+                desc=f"track {exp.run_dir.name}",
+                file=sys.stderr,
+                dynamic_ncols=True,
+                mininterval=0.5,
+            )
         # the marker responses are re-read at the IMU's tilt (tilt_marker): not kept for a run without one
-        kw = dict(fps=fps, settings=st, progress=bar if bar is not None else False, mask=mask, hints=hints,
-                  marker_responses=exp.log_paths["imu"].is_file())
-        px = _track_segments(readers, bounds, exp.video_path, q_size, bg, radius_at, kw, workers,
-                             clock_logs=(thrusters, params, depth) if estimate_clock else None)
+        kw = dict(
+            fps=fps,
+            settings=st,
+            progress=bar if bar is not None else False,
+            mask=mask,
+            hints=hints,
+            marker_responses=exp.log_paths["imu"].is_file(),
+        )
+        px = _track_segments(
+            readers,
+            bounds,
+            exp.video_path,
+            q_size,
+            bg,
+            radius_at,
+            kw,
+            workers,
+            clock_logs=(thrusters, params, depth) if estimate_clock else None,
+        )
     finally:
         for r in readers:
             r.close()
@@ -952,11 +1189,15 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
     t_loop = time.perf_counter() - t_wall - t_setup
     n = px.n_frames
     if n_expected is not None and n < n_expected - 1:
-        raise ValueError(f"video file {str(exp.video_path)!r} is truncated or corrupt: decoded {n} of the "
-                         f"{n_expected} frames its container announces")
+        raise ValueError(
+            f"video file {str(exp.video_path)!r} is truncated or corrupt: decoded {n} of the "
+            f"{n_expected} frames its container announces"
+        )
     if not np.any(~px.lost):
-        raise RuntimeError(f"the vehicle was not found in any of the {n} frames of {str(exp.video_path)!r} "
-                           "(check the video and the [camera] section)")
+        raise RuntimeError(
+            f"the vehicle was not found in any of the {n} frames of {str(exp.video_path)!r} "
+            "(check the video and the [camera] section)"
+        )
 
     uv = np.column_stack([px.u_px, px.v_px])
     ok = ~px.lost
@@ -966,18 +1207,23 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
     if video_start_s is not None:
         clock = {"video_start_s": float(video_start_s), "method": "given", "source": "--video-start"}
     elif exp.video_start_s is not None:
-        clock = {"video_start_s": float(exp.video_start_s), "method": "given", "source": "experiment.toml video.start_s"}
+        clock = {
+            "video_start_s": float(exp.video_start_s),
+            "method": "given",
+            "source": "experiment.toml video.start_s",
+        }
     else:
         # first with the median depth, then once more with the depth log read at the first estimate (a
         # run with heave moves the vehicle's image as much as a horizontal motion would)
         depth_v = np.full(n, d_med)
         passes = []
         near = None
-        for _ in range(4):                 # converges in 2-4 passes on the example runs
+        for _ in range(4):  # converges in 2-4 passes on the example runs
             xy0 = image_to_pool(uv, depth_v, hom, cam, refraction, n_water, silhouette=False)
-            est = estimate_video_start(t_video, xy0, ok, exp, params=params, speed_search=near,
-                                       thrusters=thrusters, depth=depth)
-            if "speed_offset_s" in est.details:     # later passes: the speed peak is searched within 1 s of it
+            est = estimate_video_start(
+                t_video, xy0, ok, exp, params=params, speed_search=near, thrusters=thrusters, depth=depth
+            )
+            if "speed_offset_s" in est.details:  # later passes: the speed peak is searched within 1 s of it
                 near = (est.details["speed_offset_s"], 1.0)
             if not est.success or est.method == "onset":
                 break
@@ -986,14 +1232,23 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
                 break
             depth_v = np.interp(est.video_start_s + t_video, depth["t_s"], depth["depth_m"])
         if not est.success:
-            raise ValueError(f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
-                             "or video.start_s in experiment.toml")
+            raise ValueError(
+                f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
+                "or video.start_s in experiment.toml"
+            )
         unc = est.details.get("uncertainty_s")
         if len(passes) > 1 and unc is not None and np.isfinite(unc):
-            unc = max(unc, abs(passes[-1] - passes[-2]))    # an unconverged last pass counts as uncertainty
-        clock = {"video_start_s": est.video_start_s, "method": est.method, "source": "estimated",
-                 "uncertainty_s": unc, "score": est.score, "message": est.message,
-                 "passes_s": passes, "details": est.details}
+            unc = max(unc, abs(passes[-1] - passes[-2]))  # an unconverged last pass counts as uncertainty
+        clock = {
+            "video_start_s": est.video_start_s,
+            "method": est.method,
+            "source": "estimated",
+            "uncertainty_s": unc,
+            "score": est.score,
+            "message": est.message,
+            "passes_s": passes,
+            "details": est.details,
+        }
     t_vehicle = clock["video_start_s"] + t_video
     dt, dz = depth["t_s"], depth["depth_m"]
     depth_at = np.interp(t_vehicle, dt, dz)
@@ -1002,60 +1257,102 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
     tilt = _imu_tilt(exp, t_vehicle)
     n_eff = n_water if refraction == "snell" else 1.0
     mu, mv, mconf = px.marker_u_px, px.marker_v_px, px.marker_confidence
-    if tilt is not None:                 # the thruster mounts' band left out where tilted
+    if tilt is not None:  # the thruster mounts' band left out where tilted
         mu, mv, mconf = tilt_marker(px, np.column_stack([xy, depth_at]), tilt, hom, cam, n_eff)
-    heading, sens = pool_heading(xy, depth_at, np.column_stack([mu, mv]), hom, cam, n_eff, tilt_rad=tilt,
-                                 return_sensitivity=True)
+    heading, sens = pool_heading(
+        xy, depth_at, np.column_stack([mu, mv]), hom, cam, n_eff, tilt_rad=tilt, return_sensitivity=True
+    )
     # observability: a level vehicle's stripe centroid moves ~0.35 radii per radian of yaw
-    hconf = np.where(np.isfinite(heading), mconf * np.clip(np.nan_to_num(sens) / (st.heading_sensitivity *
-                                                                              px.radius_px), 0.0, 1.0), 0.0)
+    hconf = np.where(
+        np.isfinite(heading),
+        mconf * np.clip(np.nan_to_num(sens) / (st.heading_sensitivity * px.radius_px), 0.0, 1.0),
+        0.0,
+    )
     if tilt is not None:
         t_full, t_zero = st.heading_tilt_deg
         tilt_deg = np.degrees(np.hypot(tilt[:, 0], tilt[:, 1]))
         hconf = hconf * np.clip((t_zero - tilt_deg) / max(t_zero - t_full, 1e-9), 0.0, 1.0)
-    weak = hconf < st.min_heading_confidence          # flagged, not guessed
-    weak |= heading_outliers(np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg)
+    weak = hconf < st.min_heading_confidence  # flagged, not guessed
+    weak |= heading_outliers(
+        np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg
+    )
     heading[weak] = np.nan
     hconf[weak] = 0.0
 
-    columns = {"t_s": t_vehicle, "frame": np.arange(n), "u_px": px.u_px, "v_px": px.v_px,
-               "x_m": xy[:, 0], "y_m": xy[:, 1], "heading_rad": heading,
-               "confidence": px.confidence, "lost": px.lost.astype(int),
-               "heading_confidence": hconf, "radius_px": px.radius_px, "depth_m": depth_at}
+    columns = {
+        "t_s": t_vehicle,
+        "frame": np.arange(n),
+        "u_px": px.u_px,
+        "v_px": px.v_px,
+        "x_m": xy[:, 0],
+        "y_m": xy[:, 1],
+        "heading_rad": heading,
+        "confidence": px.confidence,
+        "lost": px.lost.astype(int),
+        "heading_confidence": hconf,
+        "radius_px": px.radius_px,
+        "depth_m": depth_at,
+    }
     tracked = float(np.mean(ok))
     wall = time.perf_counter() - t_wall
     info = {
         "format": "odin-track/1",
         "run": exp.name,
-        "video": {"file": exp.video_path.name, "width": info_v.width, "height": info_v.height, "fps": fps,
-                  "frames": n, "frames_announced": info_v.frame_count},
-        "calibration": {"points": hom.n_points, "inliers": int(np.sum(hom.inliers)),
-                        "rmse_px": hom.rmse_px, "max_px": hom.max_px,
-                        "residuals_px": [float(r) for r in (hom.residuals_px if hom.residuals_px is not None else [])],
-                        "homography": hom.H.tolist(), "undistorted": cam.distortion is not None,
-                        "snapped_markings": hom.snapped,
-                        "camera_position_m": [float(c) for c in cam.position_m], "refraction": refraction,
-                        "silhouette_correction": bool(silhouette),
-                        "refractive_index": n_water},
+        "video": {
+            "file": exp.video_path.name,
+            "width": info_v.width,
+            "height": info_v.height,
+            "fps": fps,
+            "frames": n,
+            "frames_announced": info_v.frame_count,
+        },
+        "calibration": {
+            "points": hom.n_points,
+            "inliers": int(np.sum(hom.inliers)),
+            "rmse_px": hom.rmse_px,
+            "max_px": hom.max_px,
+            "residuals_px": [float(r) for r in (hom.residuals_px if hom.residuals_px is not None else [])],
+            "homography": hom.H.tolist(),
+            "undistorted": cam.distortion is not None,
+            "snapped_markings": hom.snapped,
+            "camera_position_m": [float(c) for c in cam.position_m],
+            "refraction": refraction,
+            "silhouette_correction": bool(silhouette),
+            "refractive_index": n_water,
+        },
         "clock": clock,
-        "background": {"samples": int(len(idx_s)), "resting_vehicle_px": None if resting is None else
-                       [float(resting.u_px), float(resting.v_px)]},
+        "background": {
+            "samples": int(len(idx_s)),
+            "resting_vehicle_px": None if resting is None else [float(resting.u_px), float(resting.v_px)],
+        },
         "depth": {"log_frames_outside": int(np.sum(outside)), "median_m": d_med},
-        "summary": {"frames": n, "tracked": int(np.sum(ok)), "tracked_fraction": tracked,
-                    "acquisitions": px.acquisitions,
-                    "heading_frames": int(np.sum(hconf > 0)),
-                    "mean_confidence": float(np.mean(px.confidence[ok])),
-                    "wall_s": wall, "setup_s": t_setup, "setup_marks_s": clock_marks, "tracking_s": t_loop,
-                    "tracking_fps": n / max(t_loop, 1e-9), "overall_fps": n / max(wall, 1e-9)},
+        "summary": {
+            "frames": n,
+            "tracked": int(np.sum(ok)),
+            "tracked_fraction": tracked,
+            "acquisitions": px.acquisitions,
+            "heading_frames": int(np.sum(hconf > 0)),
+            "mean_confidence": float(np.mean(px.confidence[ok])),
+            "wall_s": wall,
+            "setup_s": t_setup,
+            "setup_marks_s": clock_marks,
+            "tracking_s": t_loop,
+            "tracking_fps": n / max(t_loop, 1e-9),
+            "overall_fps": n / max(wall, 1e-9),
+        },
     }
     status = 0 if tracked >= 0.99 else 1
-    msg = (f"tracked {tracked:.1%} of {n} frames" if status == 0 else
-           f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)")
+    msg = (
+        f"tracked {tracked:.1%} of {n} frames"
+        if status == 0
+        else f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)"
+    )
     return TrackResult(True, status, msg, columns, info, px)
 
 
-def silhouette_offset_px(uv, depth_m, homography, camera_position, n_water=1.333, radius_m=SPHERE_RADIUS_M,
-                         n_azimuths=32):
+def silhouette_offset_px(
+    uv, depth_m, homography, camera_position, n_water=1.333, radius_m=SPHERE_RADIUS_M, n_azimuths=32
+):
     """Offset [px] of the centre of a sphere's apparent outline from the image of its centre.
 
     Perspective and refraction make a sphere's outline an oval whose centre lies slightly outward of
@@ -1083,7 +1380,7 @@ def silhouette_offset_px(uv, depth_m, homography, camera_position, n_water=1.333
     -------
     ndarray, shape (n, 2): outline centre minus centre image [px].
     """
-    from video.calibration import pixels_to_surface, refract_to_depth, refracted_directions
+    from odin_id.video.calibration import pixels_to_surface, refract_to_depth, refracted_directions
 
     uv = np.asarray(uv, float).reshape(-1, 2)
     n = uv.shape[0]
@@ -1093,9 +1390,9 @@ def silhouette_offset_px(uv, depth_m, homography, camera_position, n_water=1.333
     s0 = pixels_to_surface(uv, homography)
     c = np.column_stack([refract_to_depth(s0, camera_position, depth, n_water=n_water), depth])
     a = np.arange(n_azimuths) * (2 * np.pi / n_azimuths)
-    e = np.stack([np.cos(a), np.sin(a)], axis=-1)                       # (m, 2)
+    e = np.stack([np.cos(a), np.sin(a)], axis=-1)  # (m, 2)
 
-    def miss(rho):                                                      # (n, m) distance of ray from centre - R
+    def miss(rho):  # (n, m) distance of ray from centre - R
         p = uv[:, None, :] + rho[..., None] * e[None]
         S = pixels_to_surface(p.reshape(-1, 2), homography)
         d = refracted_directions(S, camera_position, n_water)
@@ -1121,7 +1418,7 @@ def silhouette_offset_px(uv, depth_m, homography, camera_position, n_water=1.333
             break
     pts = uv[:, None, :] + r_b[..., None] * e[None]
     centre = _fit_circles(pts)
-    for i in range(n):                      # the detector fits an ellipse to the outline: do the same
+    for i in range(n):  # the detector fits an ellipse to the outline: do the same
         try:
             (cx, cy), (w, h), _ = cv2.fitEllipseDirect(pts[i].astype(np.float32))
         except cv2.error:
@@ -1167,7 +1464,7 @@ def image_to_pool(uv, depth_m, homography, camera, refraction="snell", n_water=1
     -------
     ndarray, shape (n, 2) [m]
     """
-    from video.calibration import pixels_to_surface, refract_to_depth, undistort_pixels
+    from odin_id.video.calibration import pixels_to_surface, refract_to_depth, undistort_pixels
 
     if refraction not in REFRACTION_MODELS:
         raise ValueError(f"unknown refraction model {refraction!r}; valid: {', '.join(REFRACTION_MODELS)}")
@@ -1181,18 +1478,21 @@ def image_to_pool(uv, depth_m, homography, camera, refraction="snell", n_water=1
     n_eff = n_water if refraction == "snell" else 1.0
     if silhouette and refraction != "surface":
         centre = und.copy()
-        for _ in range(2):                      # fixed point: outline centre of the corrected centre = measured
+        for _ in range(2):  # fixed point: outline centre of the corrected centre = measured
             centre = und - silhouette_offset_px(centre, depth[ok], homography, camera.position_m, n_eff)
         und = centre
     surf = pixels_to_surface(und, homography)
-    out[ok] = surf if refraction == "surface" else refract_to_depth(surf, camera.position_m, depth[ok],
-                                                                      n_water=n_eff)
+    out[ok] = (
+        surf
+        if refraction == "surface"
+        else refract_to_depth(surf, camera.position_m, depth[ok], n_water=n_eff)
+    )
     return out
 
 
 def _surface_to_pixels(sxy, homography, camera):
     """Raw pixels of surface points through the inverse homography (and the lens distortion)."""
-    from video.calibration import distort_normalized
+    from odin_id.video.calibration import distort_normalized
 
     G = np.linalg.inv(homography.H)
     q = np.asarray(sxy, float).reshape(-1, 2)
@@ -1226,7 +1526,7 @@ def heading_outliers(heading, half_window, max_dev_deg=15.0):
         return out
     pad = np.concatenate([np.full(w, np.nan), h, np.full(w, np.nan)])
     offs = np.concatenate([np.arange(-w, 0), np.arange(1, w + 1)])
-    nb = pad[np.arange(n)[:, None] + w + offs[None, :]]                  # (n, 2w) neighbours, NaN outside
+    nb = pad[np.arange(n)[:, None] + w + offs[None, :]]  # (n, 2w) neighbours, NaN outside
     d = np.angle(np.exp(1j * (nb - h[:, None])))
     d[~np.isfinite(nb)] = np.nan
     cnt = np.sum(np.isfinite(d), axis=1)
@@ -1246,7 +1546,9 @@ def _imu_tilt(exp, t_vehicle):
     except (ValueError, OSError):
         return None
     t = imu["t_s"]
-    return np.column_stack([np.interp(t_vehicle, t, imu["roll_rad"]), np.interp(t_vehicle, t, imu["pitch_rad"])])
+    return np.column_stack(
+        [np.interp(t_vehicle, t, imu["roll_rad"]), np.interp(t_vehicle, t, imu["pitch_rad"])]
+    )
 
 
 MOUNT_BAND_DEG = 24.0
@@ -1254,8 +1556,18 @@ MOUNT_BAND_DEG = 24.0
 tilt: ODIN's thruster mounts (dark discs of ~17 deg radius on the equator) enter the search disc there."""
 
 
-def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, band_deg=MOUNT_BAND_DEG,
-                min_tilt_deg=10.0, radius_m=SPHERE_RADIUS_M, ring=0.75):
+def tilt_marker(
+    px,
+    centre_xyz,
+    tilt_rad,
+    homography,
+    camera,
+    n_water=1.333,
+    band_deg=MOUNT_BAND_DEG,
+    min_tilt_deg=10.0,
+    radius_m=SPHERE_RADIUS_M,
+    ring=0.75,
+):
     """Heading-marker centroids re-read at the IMU tilt, with the thruster mounts' band left out.
 
     The dark thruster mounts sit on the body's equator, at the limb when ODIN is level (outside the
@@ -1282,19 +1594,22 @@ def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, ban
     u, v, confidence : ndarray (n,)
         The marker centroid [px] and its confidence (those of `px` where not re-read).
     """
-    from video.calibration import pixels_to_surface, refracted_directions
+    from odin_id.video.calibration import pixels_to_surface, refracted_directions
 
     mu, mv, mc = px.marker_u_px.copy(), px.marker_v_px.copy(), px.marker_confidence.copy()
     resp = px.marker_response or [None] * px.n_frames
     tilt_deg = np.degrees(np.hypot(tilt_rad[:, 0], tilt_rad[:, 1]))
-    todo = [k for k in range(px.n_frames) if resp[k] is not None and tilt_deg[k] >= min_tilt_deg
-            and np.all(np.isfinite(centre_xyz[k]))]
+    todo = [
+        k
+        for k in range(px.n_frames)
+        if resp[k] is not None and tilt_deg[k] >= min_tilt_deg and np.all(np.isfinite(centre_xyz[k]))
+    ]
     if not todo:
         return mu, mv, mc
     grids, owner, discs = [], [], []
     for k in todo:
         r, x0, y0 = resp[k]
-        yy, xx = np.mgrid[y0:y0 + r.shape[0], x0:x0 + r.shape[1]]
+        yy, xx = np.mgrid[y0 : y0 + r.shape[0], x0 : x0 + r.shape[1]]
         disc = (xx - px.u_px[k]) ** 2 + (yy - px.v_px[k]) ** 2 < (ring * px.radius_px[k] + 1.0) ** 2
         discs.append(disc)
         grids.append(np.column_stack([xx[disc], yy[disc]]).astype(float))
@@ -1304,18 +1619,22 @@ def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, ban
     d = refracted_directions(S, camera.position_m, n_water)
     oc = np.column_stack([S, np.zeros(len(S))]) - centre_xyz[owner]
     b = np.einsum("ij,ij->i", d, oc)
-    disc = b * b - (np.einsum("ij,ij->i", oc, oc) - radius_m ** 2)
+    disc = b * b - (np.einsum("ij,ij->i", oc, oc) - radius_m**2)
     t = -b - np.sqrt(np.where(disc >= 0, disc, np.nan))
     nrm = (oc + t[:, None] * d) / radius_m
     roll, pitch = tilt_rad[owner, 0], tilt_rad[owner, 1]
     # body z of the normal: n . (Ry(pitch) Rx(roll))[:, 2], the same at any yaw
-    nz = nrm[:, 0] * np.sin(pitch) * np.cos(roll) - nrm[:, 1] * np.sin(roll) + nrm[:, 2] * np.cos(pitch) * np.cos(roll)
+    nz = (
+        nrm[:, 0] * np.sin(pitch) * np.cos(roll)
+        - nrm[:, 1] * np.sin(roll)
+        + nrm[:, 2] * np.cos(pitch) * np.cos(roll)
+    )
     band = np.abs(nz) < np.sin(np.radians(band_deg))
     start = 0
     for k, disc, uv_k in zip(todo, discs, grids):
         r, x0, y0 = resp[k]
         ex = np.zeros(r.shape, bool)
-        ex[disc] = band[start:start + len(uv_k)]
+        ex[disc] = band[start : start + len(uv_k)]
         start += len(uv_k)
         det = SphereDetection(True, 0, "", float(px.u_px[k]), float(px.v_px[k]), float(px.radius_px[k]))
         mk = marker_centroid(r.astype(np.float32), x0, y0, det, ring=ring, exclude=ex)
@@ -1325,7 +1644,7 @@ def tilt_marker(px, centre_xyz, tilt_rad, homography, camera, n_water=1.333, ban
 
 def project_hull_points(xyz, homography, camera, n_water=1.333):
     """Raw pixels where underwater points appear, from the surface homography and the camera position."""
-    from video.calibration import surface_crossing
+    from odin_id.video.calibration import surface_crossing
 
     xyz = np.asarray(xyz, float).reshape(-1, 3)
     return _surface_to_pixels(surface_crossing(xyz, camera.position_m, n_water), homography, camera)
@@ -1354,22 +1673,22 @@ def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samp
     ndarray (n, g, 3), NaN where no stripe point is seen.
     """
     th = np.radians(np.linspace(0.0, stripe_end_deg, n_samples))
-    nb = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], axis=1)         # (K, 3) body frame
+    nb = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], axis=1)  # (K, 3) body frame
     roll, pitch = tilt_rad[:, 0], tilt_rad[:, 1]
     cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
-    R = np.empty((len(roll), 3, 3))                                               # Ry(pitch) Rx(roll)
+    R = np.empty((len(roll), 3, 3))  # Ry(pitch) Rx(roll)
     R[:, 0] = np.stack([cp, sp * sr, sp * cr], axis=1)
     R[:, 1] = np.stack([np.zeros_like(cr), cr, -sr], axis=1)
     R[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
-    q = np.einsum("nij,kj->nki", R, nb)                                             # (n, K, 3) level-yaw stripe
+    q = np.einsum("nij,kj->nki", R, nb)  # (n, K, 3) level-yaw stripe
     cs, sn = np.cos(psi), np.sin(psi)
     # Rz(psi) q . v = q . Rz(-psi) v: the view turned back by each trial yaw, (n, 3, g)
     vx, vy, vz = view[:, 0:1], view[:, 1:2], view[:, 2:3]
     vr = np.stack([cs * vx + sn * vy, -sn * vx + cs * vy, np.broadcast_to(vz, (len(view), len(psi)))], axis=1)
-    nv = q @ vr                                                                     # (n, K, g)
+    nv = q @ vr  # (n, K, g)
     w = np.where(nv > math.sqrt(max(1.0 - ring * ring, 0.0)), nv, 0.0)
-    ws = w.sum(axis=1)                                                              # (n, g)
-    m = np.swapaxes(w, 1, 2) @ q                                                    # (n, g, 3) in the level-yaw frame
+    ws = w.sum(axis=1)  # (n, g)
+    m = np.swapaxes(w, 1, 2) @ q  # (n, g, 3) in the level-yaw frame
     g = np.empty_like(m)
     g[..., 0] = cs * m[..., 0] - sn * m[..., 1]
     g[..., 1] = sn * m[..., 0] + cs * m[..., 1]
@@ -1379,8 +1698,19 @@ def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samp
     return g
 
 
-def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radius_m=SPHERE_RADIUS_M,
-                 polar_deg=45.0, n_grid=72, tilt_rad=None, return_sensitivity=False):
+def pool_heading(
+    xy,
+    depth_m,
+    marker_px,
+    homography,
+    camera,
+    n_water=1.333,
+    radius_m=SPHERE_RADIUS_M,
+    polar_deg=45.0,
+    n_grid=72,
+    tilt_rad=None,
+    return_sensitivity=False,
+):
     """Pool-frame heading [rad] from the image of ODIN's heading stripe.
 
     The stripe runs on the hull from the top towards the front (body +x). For each trial yaw, the centroid
@@ -1420,19 +1750,20 @@ def pool_heading(xy, depth_m, marker_px, homography, camera, n_water=1.333, radi
         return out
     c = np.column_stack([xy[m], depth_m[m]])
     psi = np.arange(n_grid) * (2 * np.pi / n_grid)
-    from video.calibration import surface_crossing
+    from odin_id.video.calibration import surface_crossing
 
     tilt = np.zeros((len(c), 2)) if tilt_rad is None else np.nan_to_num(np.asarray(tilt_rad, float)[m])
     sxy = surface_crossing(c, camera.position_m, n_water)
     view = np.column_stack([sxy - c[:, :2], -c[:, 2]])
     view /= np.linalg.norm(view, axis=1, keepdims=True)
     dirs = np.empty((len(c), n_grid, 3))
-    for i0 in range(0, len(c), 200):                    # (frames, yaws, samples, 3) blocks stay small
-        dirs[i0:i0 + 200] = _stripe_centroid(tilt[i0:i0 + 200], view[i0:i0 + 200], psi)
+    for i0 in range(0, len(c), 200):  # (frames, yaws, samples, 3) blocks stay small
+        dirs[i0 : i0 + 200] = _stripe_centroid(tilt[i0 : i0 + 200], view[i0 : i0 + 200], psi)
     bad = ~np.all(np.isfinite(dirs), axis=2)
     b = np.radians(polar_deg)
-    dirs[bad] = np.column_stack([np.cos(psi) * np.sin(b), np.sin(psi) * np.sin(b),
-                                 -np.cos(b) * np.ones_like(psi)])[np.nonzero(bad)[1]]
+    dirs[bad] = np.column_stack(
+        [np.cos(psi) * np.sin(b), np.sin(psi) * np.sin(b), -np.cos(b) * np.ones_like(psi)]
+    )[np.nonzero(bad)[1]]
     P = (c[:, None, :] + radius_m * dirs).reshape(-1, 3)
     P[:, 2] = np.maximum(P[:, 2], 0.0)
     img = project_hull_points(P, homography, camera, n_water).reshape(-1, n_grid, 2)

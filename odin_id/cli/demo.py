@@ -1,19 +1,27 @@
 """`odin demo [OUT_DIR]`: the whole pool-day loop on the packaged example."""
+
 from __future__ import annotations
 
 
 def register(sub):
     p = sub.add_parser(
-        "demo", help="run the whole loop on the packaged example (synth, track, fuse, fit, replan, compare, "
-                     "FMU, report)",
+        "demo",
+        help="run the whole loop on the packaged example (synth, track, fuse, fit, replan, compare, "
+        "FMU, report)",
         description="On the packaged example (no network, no arguments needed): generate or reuse the example "
-                    "plan run and excitation run, track the vehicle in their videos, fuse video + depth + IMU, "
-                    "refit the model on the excitation run (the plan run held out), replan the plan's target "
-                    "with the refit model, compare prescribed vs measured vs predicted, export and check the "
-                    "refit model as an FMU, and write one HTML report. Everything goes under OUT_DIR; the "
-                    "packaged files are never modified. Prints a summary table and the report's path.")
-    p.add_argument("out_dir", nargs="?", default="odin-demo", metavar="OUT_DIR",
-                   help="output folder (default ./odin-demo); the example runs are cached in OUT_DIR/runs")
+        "plan run and excitation run, track the vehicle in their videos, fuse video + depth + IMU, "
+        "refit the model on the excitation run (the plan run held out), replan the plan's target "
+        "with the refit model, compare prescribed vs measured vs predicted, export and check the "
+        "refit model as an FMU, and write one HTML report. Everything goes under OUT_DIR; the "
+        "packaged files are never modified. Prints a summary table and the report's path.",
+    )
+    p.add_argument(
+        "out_dir",
+        nargs="?",
+        default="odin-demo",
+        metavar="OUT_DIR",
+        help="output folder (default ./odin-demo); the example runs are cached in OUT_DIR/runs",
+    )
     p.add_argument("--starts", type=int, default=8, help="multi-starts of the replanning (default 8)")
     p.add_argument("--quiet", action="store_true", help="no stage lines or progress bars")
     p.set_defaults(func=run)
@@ -28,7 +36,10 @@ def run(args):
     print(f"{'quantity':{w}s}  {'value':{v}s}  note")
     for r in s.rows:
         print(f"{r['quantity']:{w}s}  {r['value']:{v}s}  {r['note']}")
-    print("stage times: " + ", ".join(f"{k} {t:.0f} s" for k, t in s.stage_s.items())
-          + f" (total {sum(s.stage_s.values()):.0f} s)")
+    print(
+        "stage times: "
+        + ", ".join(f"{k} {t:.0f} s" for k, t in s.stage_s.items())
+        + f" (total {sum(s.stage_s.values()):.0f} s)"
+    )
     print(f"report: {s.report}")
     return 0

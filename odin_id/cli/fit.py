@@ -1,30 +1,54 @@
 """`odin fit RUN_DIR [RUN_DIR ...]`: refit drag, CB and thruster maps from fused runs."""
+
 from __future__ import annotations
 
 
 def register(sub):
     from odin_id.identify import PARAM_GROUPS
+
     p = sub.add_parser(
-        "fit", help="refit drag, centre of buoyancy and thruster maps from fused runs",
+        "fit",
+        help="refit drag, centre of buoyancy and thruster maps from fused runs",
         description="Identify the ODIN model from one or more fused runs (run `odin fuse` first): stage 1 "
-                    "equation error (weighted linear least squares, a unique start), stage 2 multiple-shooting "
-                    "output error against the measurements (video, depth, IMU). Writes "
-                    "FIRST_RUN/derived/fit/params.toml (with a [fit] section), report.json (value, standard "
-                    "error, 95 %% interval, Cramer-Rao bound and identifiability of every parameter, correlations "
-                    "above 0.9) and PNG plots. Masses, inertias and added masses stay fixed "
-                    "(docs/identification.md).")
+        "equation error (weighted linear least squares, a unique start), stage 2 multiple-shooting "
+        "output error against the measurements (video, depth, IMU). Writes "
+        "FIRST_RUN/derived/fit/params.toml (with a [fit] section), report.json (value, standard "
+        "error, 95 %% interval, Cramer-Rao bound and identifiability of every parameter, correlations "
+        "above 0.9) and PNG plots. Masses, inertias and added masses stay fixed "
+        "(docs/identification.md).",
+    )
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="fused run folders")
     p.add_argument("--holdout", metavar="RUN_DIR", help="fused run for the prediction check (not fitted)")
     p.add_argument("--params", metavar="P.toml", help="starting/fixed parameters (default: packaged Table 2)")
-    p.add_argument("--fix", action="append", default=[], metavar="GROUP",
-                   help=f"keep a parameter group fixed (repeatable): {', '.join(PARAM_GROUPS)}")
-    p.add_argument("--free", action="append", default=[], metavar="GROUP",
-                   help="fit only these groups (repeatable; default: all)")
-    p.add_argument("--window", type=float, default=None, metavar="S",
-                   help="multiple-shooting window [s] (default 15, reached by continuation from 5 s windows)")
-    p.add_argument("--holdout-window", type=float, default=None, metavar="S",
-                   help="hold-out prediction window [s] (default 30; the first 2 s of each window fix its "
-                        "initial state and are not scored)")
+    p.add_argument(
+        "--fix",
+        action="append",
+        default=[],
+        metavar="GROUP",
+        help=f"keep a parameter group fixed (repeatable): {', '.join(PARAM_GROUPS)}",
+    )
+    p.add_argument(
+        "--free",
+        action="append",
+        default=[],
+        metavar="GROUP",
+        help="fit only these groups (repeatable; default: all)",
+    )
+    p.add_argument(
+        "--window",
+        type=float,
+        default=None,
+        metavar="S",
+        help="multiple-shooting window [s] (default 15, reached by continuation from 5 s windows)",
+    )
+    p.add_argument(
+        "--holdout-window",
+        type=float,
+        default=None,
+        metavar="S",
+        help="hold-out prediction window [s] (default 30; the first 2 s of each window fix its "
+        "initial state and are not scored)",
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
 
@@ -36,40 +60,64 @@ def run(args):
     from odin_id.params import load_params
 
     params = load_params(args.params)
-    res, report = fit_runs(args.runs, params, holdout=args.holdout, free=args.free or None, fix=args.fix,
-                           window_s=args.window or DEFAULT_WINDOW_S, progress=True,
-                           holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S)
+    res, report = fit_runs(
+        args.runs,
+        params,
+        holdout=args.holdout,
+        free=args.free or None,
+        fix=args.fix,
+        window_s=args.window or DEFAULT_WINDOW_S,
+        progress=True,
+        holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S,
+    )
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)
     tab = res.table
-    print(f"refit from {len(args.runs)} run(s), {res.iterations} iterations -> {out}/params.toml, report.json")
+    print(
+        f"refit from {len(args.runs)} run(s), {res.iterations} iterations -> {out}/params.toml, report.json"
+    )
     for r in tab.itertuples():
         if r.identifiability == "fixed" and not r.note:
             continue
         se = f"+- {r.se:.3g}" if r.se == r.se else ""
-        print(f"  {r.name:18s} {r.value: .5g} {se:12s} [{r.unit}] {r.identifiability}"
-              + (f"  ({r.note})" if r.note else ""))
+        print(
+            f"  {r.name:18s} {r.value: .5g} {se:12s} [{r.unit}] {r.identifiability}"
+            + (f"  ({r.note})" if r.note else "")
+        )
     for name, w in res.windows.items():
         if w.get("left_out") or w.get("diverged"):
-            print(f"  run {name}: {w['left_out']} of {w['total']} windows left out of the fit "
-                  f"({w.get('diverged', 0)} because the simulation diverged)")
+            print(
+                f"  run {name}: {w['left_out']} of {w['total']} windows left out of the fit "
+                f"({w.get('diverged', 0)} because the simulation diverged)"
+            )
             if w["left_out"] > w["total"] / 2:
-                print(f"  WARNING: most windows of run {name} were left out: the fused state is probably wrong "
-                      "(check derived/fusion.json: yaw bias, heading scatter, rejections)")
+                print(
+                    f"  WARNING: most windows of run {name} were left out: the fused state is probably wrong "
+                    "(check derived/fusion.json: yaw bias, heading scatter, rejections)"
+                )
     if res.correlations:
         print(f"  {len(res.correlations)} parameter pairs correlated above 0.9 (see report.json)")
     if "holdout" in report:
         ho = report["holdout"]
-        print(f"  held-out {args.holdout}: open-loop predictions over {ho['horizon_s']:g} s windows "
-              f"(first {ho['observe_s']:g} s observed, {ho['scored_s']:.0f} s scored), position RMSE:")
-        for key, what in (("position_rmse_fused_m", "vs fused position"), ("position_rmse_m", "vs track"),
-                          ("position_rmse_vs_truth_m", "vs truth")):
+        print(
+            f"  held-out {args.holdout}: open-loop predictions over {ho['horizon_s']:g} s windows "
+            f"(first {ho['observe_s']:g} s observed, {ho['scored_s']:.0f} s scored), position RMSE:"
+        )
+        for key, what in (
+            ("position_rmse_fused_m", "vs fused position"),
+            ("position_rmse_m", "vs track"),
+            ("position_rmse_vs_truth_m", "vs truth"),
+        ):
             if key in ho:
                 h = ho[key]
-                print(f"    {what:18s} start {100 * h['start']:.2f} cm, refit {100 * h['refit']:.2f} cm "
-                      f"(refit / start {h['refit_over_start']:.2f})")
+                print(
+                    f"    {what:18s} start {100 * h['start']:.2f} cm, refit {100 * h['refit']:.2f} cm "
+                    f"(refit / start {h['refit_over_start']:.2f})"
+                )
         d = report["holdout"].get("diverged_windows", {})
         if d.get("start") or d.get("refit"):
-            print(f"  held-out windows not scored (simulation diverged): start {d['start']}, refit {d['refit']} "
-                  f"of {report['holdout']['windows']}")
+            print(
+                f"  held-out windows not scored (simulation diverged): start {d['start']}, refit {d['refit']} "
+                f"of {report['holdout']['windows']}"
+            )
     return 0

@@ -1,4 +1,5 @@
 """Entry point of the `odin` console script."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,15 +13,33 @@ import odin_id.cli
 
 # `odin --help` lists the commands in this order (the order of a pool day); any other command module
 # of odin_id.cli (a module with register(subparsers)) follows alphabetically.
-ORDER = ["demo", "synth", "track", "fuse", "fit", "plan", "replan", "simulate", "schedule", "compare", "report",
-         "export_fmu", "check_fmu", "bench"]
+ORDER = [
+    "demo",
+    "synth",
+    "track",
+    "fuse",
+    "fit",
+    "plan",
+    "replan",
+    "simulate",
+    "schedule",
+    "compare",
+    "report",
+    "export_fmu",
+    "check_fmu",
+    "bench",
+]
 
 
 def command_modules():
     """Names of the command modules in odin_id.cli, in help order."""
-    found = {m.name for m in pkgutil.iter_modules(odin_id.cli.__path__) if m.name != "main"
-             and not m.name.startswith("_")}
+    found = {
+        m.name
+        for m in pkgutil.iter_modules(odin_id.cli.__path__)
+        if m.name != "main" and not m.name.startswith("_")
+    }
     return [n for n in ORDER if n in found] + sorted(found - set(ORDER))
+
 
 _EPILOG = """\
 A pool day: film a run, `odin track RUN`, `odin fuse RUN`, `odin fit RUN`, `odin replan RUN`,
@@ -36,11 +55,13 @@ class _VersionAction(argparse.Action):
     """`odin --version`: the package version, looked up only when asked for (importlib.metadata is slow)."""
 
     def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
-        super().__init__(option_strings, dest=dest, default=default, nargs=0,
-                         help=help or "show the version and exit")
+        super().__init__(
+            option_strings, dest=dest, default=default, nargs=0, help=help or "show the version and exit"
+        )
 
     def __call__(self, parser, namespace, values, option_string=None):
         import odin_id
+
         print(f"odin {odin_id.__version__}")
         parser.exit()
 
@@ -49,12 +70,15 @@ def build_parser(only=None):
     """The `odin` parser with every command, or with only the command module `only` (faster start-up:
     some commands' parsers import their library module to list its options)."""
     parser = argparse.ArgumentParser(
-        prog="odin", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=_EPILOG,
+        prog="odin",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_EPILOG,
         description="ODIN AUV pool experiments: video tracking, fusion, identification, planning, "
-                    "comparison and FMU export.")
+        "comparison and FMU export.",
+    )
     parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in ([only] if only else command_modules()):
+    for name in [only] if only else command_modules():
         importlib.import_module(f"odin_id.cli.{name}").register(sub)
     return parser
 
@@ -66,7 +90,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     # at exit, skip the collector's last passes over every object (pandas' many, in the commands that
     # import it): the process ends ~0.1 s sooner; atexit handlers, flushing and refcount frees still happen
-    atexit.unregister(gc.freeze)             # (once, however often main() is called in one process)
+    atexit.unregister(gc.freeze)  # (once, however often main() is called in one process)
     atexit.register(gc.freeze)
     if not getattr(args, "func", None):
         parser.print_help()

@@ -1,4 +1,5 @@
 """`odin plan --target ...`: time-optimal plans (NLP, STPP_p, pure motions), schedules, time/energy front."""
+
 from __future__ import annotations
 
 import argparse
@@ -33,41 +34,90 @@ plan. --schedule writes the 33 Hz on-board schedule (six DOF controls, eight thr
 
 
 def register(sub):
-    p = sub.add_parser("plan", help="time-optimal plans: STPP_p, NLP, pure motions; schedules; time/energy front",
-                       description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--target", nargs=6, type=float, required=True, metavar=("B1", "B2", "B3", "PHI", "THETA", "PSI"),
-                   help="target pose at rest: position [m] (z down) and Z-Y-X Euler angles [rad]")
-    p.add_argument("--start", nargs=12, type=float, metavar="X", help="start state (12 values; default rest at 0)")
-    p.add_argument("--method", default="stpp", choices=("stpp", "nlp", "pure"), help="planning method (default stpp)")
+    p = sub.add_parser(
+        "plan",
+        help="time-optimal plans: STPP_p, NLP, pure motions; schedules; time/energy front",
+        description=_DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--target",
+        nargs=6,
+        type=float,
+        required=True,
+        metavar=("B1", "B2", "B3", "PHI", "THETA", "PSI"),
+        help="target pose at rest: position [m] (z down) and Z-Y-X Euler angles [rad]",
+    )
+    p.add_argument(
+        "--start", nargs=12, type=float, metavar="X", help="start state (12 values; default rest at 0)"
+    )
+    p.add_argument(
+        "--method", default="stpp", choices=("stpp", "nlp", "pure"), help="planning method (default stpp)"
+    )
     p.add_argument("--switches", type=int, default=4, help="STPP: number of switchings p (default 4)")
     p.add_argument("--ramp", type=float, default=0.9, help="ramp at each change of control [s] (default 0.9)")
     p.add_argument("--nodes", type=int, default=1000, help="NLP: grid intervals N (default 1000)")
     p.add_argument("--scheme", default="heun", help="NLP: integration scheme, heun (default) or rk4")
-    p.add_argument("--starts", type=int, default=None, help="number of starts (default: 8 for stpp, 1 for nlp)")
+    p.add_argument(
+        "--starts", type=int, default=None, help="number of starts (default: 8 for stpp, 1 for nlp)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the perturbed starts (default 0)")
     p.add_argument("--start-from-nlp", action="store_true", help="STPP: start from the NLP solution")
-    p.add_argument("--energy-weight", type=float, default=0.0,
-                   help="w in T + w * integral(sum of squared thrusts) [s/(N^2 s)] (default 0)")
-    p.add_argument("--pareto", action="store_true", help="sweep --energy-weights and write the time/energy front")
-    p.add_argument("--energy-weights", nargs="+", type=float, default=None, metavar="W",
-                   help="weights of the --pareto sweep (default 0 0.001 0.003 0.01 0.03 0.1)")
-    p.add_argument("--pool-box", nargs=6, type=float, default=None,
-                   metavar=("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"), help="position box [m] (see above)")
-    p.add_argument("--max-attitude", nargs=3, type=float, default=None, metavar=("PHI", "THETA", "PSI"),
-                   help="bounds on |phi|, |theta|, |psi| [rad]; 0 leaves an angle free")
+    p.add_argument(
+        "--energy-weight",
+        type=float,
+        default=0.0,
+        help="w in T + w * integral(sum of squared thrusts) [s/(N^2 s)] (default 0)",
+    )
+    p.add_argument(
+        "--pareto", action="store_true", help="sweep --energy-weights and write the time/energy front"
+    )
+    p.add_argument(
+        "--energy-weights",
+        nargs="+",
+        type=float,
+        default=None,
+        metavar="W",
+        help="weights of the --pareto sweep (default 0 0.001 0.003 0.01 0.03 0.1)",
+    )
+    p.add_argument(
+        "--pool-box",
+        nargs=6,
+        type=float,
+        default=None,
+        metavar=("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"),
+        help="position box [m] (see above)",
+    )
+    p.add_argument(
+        "--max-attitude",
+        nargs=3,
+        type=float,
+        default=None,
+        metavar=("PHI", "THETA", "PSI"),
+        help="bounds on |phi|, |theta|, |psi| [rad]; 0 leaves an angle free",
+    )
     p.add_argument("--max-iter", type=int, default=None, help="IPOPT iteration limit per solve")
-    p.add_argument("--workers", type=int, default=None,
-                   help="STPP: processes solving the starts (default 2 where possible; the result does not depend on it)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="STPP: processes solving the starts (default 2 where possible; the result does not depend on it)",
+    )
     p.add_argument("--params", metavar="P.toml", help="vehicle parameters (default: packaged Table 2)")
-    p.add_argument("--out", metavar="plan.json", default=None,
-                   help="output file (default plan.json; pareto.csv with --pareto)")
+    p.add_argument(
+        "--out",
+        metavar="plan.json",
+        default=None,
+        help="output file (default plan.json; pareto.csv with --pareto)",
+    )
     p.add_argument("--schedule", metavar="sched.csv", help="also write the 33 Hz on-board schedule")
     p.add_argument("--json", action="store_true", help="print the plan (or the front) as JSON on stdout")
     p.set_defaults(func=run)
 
 
 def _bounds(args):
-    from planning.constraints import pool_box_from_args, state_bounds
+    from odin_id.planning.constraints import pool_box_from_args, state_bounds
+
     box = pool_box_from_args(args.pool_box)
     att = None
     if args.max_attitude is not None:
@@ -81,8 +131,8 @@ def run(args):
     import numpy as np
 
     from odin_id.params import load_params
-    from planning.methods import solve_plan
-    from planning.plan import plan_to_json, write_plan
+    from odin_id.planning.methods import solve_plan
+    from odin_id.planning.plan import plan_to_json, write_plan
 
     params = load_params(args.params)
     start = np.zeros(12) if args.start is None else np.array(args.start, float)
@@ -97,9 +147,20 @@ def run(args):
         raise ValueError(f"--starts must be >= 1, got {starts}")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    opts = dict(switches=args.switches, ramp_s=args.ramp, starts=starts, seed=args.seed, nodes=args.nodes,
-                scheme=args.scheme, state_lower=lower, state_upper=upper, energy_weight=args.energy_weight,
-                progress=True, max_iter=args.max_iter, workers=args.workers)
+    opts = dict(
+        switches=args.switches,
+        ramp_s=args.ramp,
+        starts=starts,
+        seed=args.seed,
+        nodes=args.nodes,
+        scheme=args.scheme,
+        state_lower=lower,
+        state_upper=upper,
+        energy_weight=args.energy_weight,
+        progress=True,
+        max_iter=args.max_iter,
+        workers=args.workers,
+    )
     if args.pareto:
         return _pareto(args, params, start, target, opts)
     if args.start_from_nlp:
@@ -115,17 +176,22 @@ def run(args):
     out = args.out or "plan.json"
     write_plan(res.plan, out)
     if args.schedule:
-        from planning.schedule import plan_schedule, write_schedule
+        from odin_id.planning.schedule import plan_schedule, write_schedule
+
         write_schedule(plan_schedule(res.plan, params), args.schedule)
     if args.json:
         print(plan_to_json(res.plan))
         return 0
     plan = res.plan
     print(f"{res.message}")
-    print(f"final time {plan.final_time_s:.4f} s, {len(plan.arcs) or len(plan.samples['t_s'])} "
-          f"{'arcs' if plan.arcs else 'samples'}, ramp {plan.ramp_s} s, wall {res.wall_s:.2f} s")
+    print(
+        f"final time {plan.final_time_s:.4f} s, {len(plan.arcs) or len(plan.samples['t_s'])} "
+        f"{'arcs' if plan.arcs else 'samples'}, ramp {plan.ramp_s} s, wall {res.wall_s:.2f} s"
+    )
     for k, a in enumerate(plan.arcs):
-        print(f"  arc {k + 1}: {a.duration_s:8.4f} s  u = [" + ", ".join(f"{v: .3f}" for v in a.control) + "]")
+        print(
+            f"  arc {k + 1}: {a.duration_s:8.4f} s  u = [" + ", ".join(f"{v: .3f}" for v in a.control) + "]"
+        )
     chk = plan.check
     if chk:
         print(f"DOP853 check: final-state error {chk.get('final_state_error', float('nan')):.3g}")
@@ -134,13 +200,15 @@ def run(args):
 
 
 def _pareto(args, params, start, target, opts):
-    from planning.energy import DEFAULT_WEIGHTS, pareto_front, write_front
+    from odin_id.planning.energy import DEFAULT_WEIGHTS, pareto_front, write_front
+
     weights = args.energy_weights or DEFAULT_WEIGHTS
     opts = {k: v for k, v in opts.items() if k not in ("energy_weight", "progress")}
     front = pareto_front(params, start, target, weights=weights, method=args.method, progress=True, **opts)
     if not front["success"].any():
-        raise RuntimeError(f"no solve of the sweep succeeded ({', '.join(sorted(set(front['status'])))}); "
-                           "nothing written")
+        raise RuntimeError(
+            f"no solve of the sweep succeeded ({', '.join(sorted(set(front['status'])))}); nothing written"
+        )
     out = args.out or "pareto.csv"
     png = write_front(front, out)
     if args.json:

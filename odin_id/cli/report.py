@@ -1,17 +1,23 @@
 """`odin report RUN_DIR`: one self-contained HTML page of everything the stages wrote for a run."""
+
 from __future__ import annotations
 
 
 def register(sub):
     p = sub.add_parser(
-        "report", help="write one self-contained HTML report of a run (figures embedded)",
+        "report",
+        help="write one self-contained HTML report of a run (figures embedded)",
         description="Collect what the stages wrote into RUN/derived/ (calibration residuals and tracking quality "
-                    "from track.json, fusion diagnostics, fitted parameters with intervals, plan vs measured, "
-                    "replan) into one HTML page with embedded figures; stages that have not run are listed as "
-                    "such. Writes RUN/derived/report.html (or --out).")
+        "from track.json, fusion diagnostics, fitted parameters with intervals, plan vs measured, "
+        "replan) into one HTML page with embedded figures; stages that have not run are listed as "
+        "such. Writes RUN/derived/report.html (or --out).",
+    )
     p.add_argument("run", metavar="RUN_DIR", help="run folder")
-    p.add_argument("--fit", metavar="FIT_DIR", help="show this fit folder (default RUN/derived/fit), e.g. the "
-                                                     "fit made from an excitation run")
+    p.add_argument(
+        "--fit",
+        metavar="FIT_DIR",
+        help="show this fit folder (default RUN/derived/fit), e.g. the fit made from an excitation run",
+    )
     p.add_argument("--out", metavar="report.html", help="output file (default RUN/derived/report.html)")
     p.set_defaults(func=run)
 

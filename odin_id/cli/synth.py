@@ -1,9 +1,11 @@
 """`odin synth OUT_DIR`: generate a synthetic pool run (truth, logs, rendered video) in a run folder."""
+
 from __future__ import annotations
 
 
 def _size(text):
     import argparse
+
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
@@ -13,6 +15,7 @@ def _size(text):
 
 def _pose(text):
     import argparse
+
     try:
         v = [float(s) for s in text.split(",")]
     except ValueError:
@@ -24,6 +27,7 @@ def _pose(text):
 
 def _occlusion(text):
     import argparse
+
     try:
         t0, dur = (float(v) for v in text.split(":"))
     except ValueError:
@@ -35,40 +39,73 @@ def _occlusion(text):
 
 def register(sub):
     p = sub.add_parser(
-        "synth", help="generate a synthetic pool run with ground truth (video, IMU, depth, thruster logs)",
+        "synth",
+        help="generate a synthetic pool run with ground truth (video, IMU, depth, thruster logs)",
         description="Simulate a 'true' ODIN (Table 2 with perturbed drag, CB and thruster maps, plus a small "
-                    "unmodelled tether drag) driven by a plan or by a seeded identification excitation; write "
-                    "its IMU and depth logs (33 Hz, noise, bias, drift, the IMU's 6 deg/s heading limit, "
-                    "dropped/duplicated lines), the commanded thruster voltages, truth.csv (100 Hz) and an "
-                    "overhead video rendered through the water (refraction, lens distortion, caustics, glare, "
-                    "ripples, bubbles, motion blur, noise) into OUT_DIR in the run-folder format. "
-                    "Every CSV time is on the vehicle clock; the video start on that clock is in truth.json "
-                    "(and in experiment.toml only with --known-clock). See docs/synth.md.")
+        "unmodelled tether drag) driven by a plan or by a seeded identification excitation; write "
+        "its IMU and depth logs (33 Hz, noise, bias, drift, the IMU's 6 deg/s heading limit, "
+        "dropped/duplicated lines), the commanded thruster voltages, truth.csv (100 Hz) and an "
+        "overhead video rendered through the water (refraction, lens distortion, caustics, glare, "
+        "ripples, bubbles, motion blur, noise) into OUT_DIR in the run-folder format. "
+        "Every CSV time is on the vehicle clock; the video start on that clock is in truth.json "
+        "(and in experiment.toml only with --known-clock). See docs/synth.md.",
+    )
     p.add_argument("out_dir", metavar="OUT_DIR", help="run folder to create (must not exist or be empty)")
     drv = p.add_mutually_exclusive_group(required=True)
-    drv.add_argument("--plan", metavar="P.json", help="run this plan open loop, as ODIN does: its 30 ms voltage "
-                     "schedule (planning.schedule, Table 2 maps), holding level before and after")
-    drv.add_argument("--excite", action="store_true", help="seeded identification excitation (pushes to terminal "
-                     "speed, spins, heave/tilt steps, random per-thruster voltages, rests) with pool keeping")
-    p.add_argument("--truth-params", metavar="P.toml", help="the true vehicle (default: Table 2 perturbed by the "
-                   "seed, written to truth_params.toml)")
+    drv.add_argument(
+        "--plan",
+        metavar="P.json",
+        help="run this plan open loop, as ODIN does: its 30 ms voltage "
+        "schedule (planning.schedule, Table 2 maps), holding level before and after",
+    )
+    drv.add_argument(
+        "--excite",
+        action="store_true",
+        help="seeded identification excitation (pushes to terminal "
+        "speed, spins, heave/tilt steps, random per-thruster voltages, rests) with pool keeping",
+    )
+    p.add_argument(
+        "--truth-params",
+        metavar="P.toml",
+        help="the true vehicle (default: Table 2 perturbed by the seed, written to truth_params.toml)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed of every effect (default 0)")
-    p.add_argument("--seconds", type=float, help="run length [s] (default: the plan + 2 s before and after; "
-                   "90 s of excitation)")
-    p.add_argument("--size", type=_size, default=(1280, 720), metavar="WxH", help="video size (default 1280x720)")
+    p.add_argument(
+        "--seconds",
+        type=float,
+        help="run length [s] (default: the plan + 2 s before and after; 90 s of excitation)",
+    )
+    p.add_argument(
+        "--size", type=_size, default=(1280, 720), metavar="WxH", help="video size (default 1280x720)"
+    )
     p.add_argument("--fps", type=float, default=30.0, help="video frame rate (default 30)")
     p.add_argument("--codec", default="ffv1", help="ffv1 (lossless .mkv, default) or mp4v (.mp4, compressed)")
     p.add_argument("--no-video", action="store_true", help="logs and truth only (fast)")
-    p.add_argument("--known-clock", action="store_true", help="write the true video start time into "
-                   "experiment.toml (by default the tracker must estimate it)")
+    p.add_argument(
+        "--known-clock",
+        action="store_true",
+        help="write the true video start time into experiment.toml (by default the tracker must estimate it)",
+    )
     p.add_argument("--no-tether", action="store_true", help="switch the unmodelled tether drag off")
     p.add_argument("--no-effects", action="store_true", help="render without water/camera effects")
-    p.add_argument("--occlude", type=_occlusion, action="append", metavar="T0:DUR",
-                   help="cover the vehicle with a floating board from video time T0 (s after frame 0) for DUR s "
-                        "(repeatable)")
-    p.add_argument("--start", type=_pose, metavar="X,Y,Z,YAW", help="start pose in the pool (default: a plan's "
-                   "path centred in the pool at 0.6 m depth; the pool centre at 2 m for --excite)")
-    p.add_argument("--preview", action="store_true", help="also write preview.png: the path on the pool outline")
+    p.add_argument(
+        "--occlude",
+        type=_occlusion,
+        action="append",
+        metavar="T0:DUR",
+        help="cover the vehicle with a floating board from video time T0 (s after frame 0) for DUR s "
+        "(repeatable)",
+    )
+    p.add_argument(
+        "--start",
+        type=_pose,
+        metavar="X,Y,Z,YAW",
+        help="start pose in the pool (default: a plan's "
+        "path centred in the pool at 0.6 m depth; the pool centre at 2 m for --excite)",
+    )
+    p.add_argument(
+        "--preview", action="store_true", help="also write preview.png: the path on the pool outline"
+    )
     p.add_argument("--force", action="store_true", help="replace an existing non-empty OUT_DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -78,19 +115,37 @@ def run(args):
     import dataclasses
 
     from odin_id.synth import SynthConfig, generate_run
-    from video.render import RenderEffects
+    from odin_id.video.render import RenderEffects
 
     effects = RenderEffects.none() if args.no_effects else RenderEffects()
     if args.occlude:
         effects = dataclasses.replace(effects, occlusions=tuple(args.occlude))
 
-    cfg = SynthConfig(plan_path=args.plan, excite=args.excite, truth_params_path=args.truth_params, seed=args.seed,
-                      seconds=args.seconds, size=args.size, fps=args.fps, codec=args.codec.lower(),
-                      video=not args.no_video, known_clock=args.known_clock, preview=args.preview,
-                      tether_N_s_per_m=0.0 if args.no_tether else 1.5, start_pose=args.start,
-                      effects=effects, progress=not args.quiet)
+    cfg = SynthConfig(
+        plan_path=args.plan,
+        excite=args.excite,
+        truth_params_path=args.truth_params,
+        seed=args.seed,
+        seconds=args.seconds,
+        size=args.size,
+        fps=args.fps,
+        codec=args.codec.lower(),
+        video=not args.no_video,
+        known_clock=args.known_clock,
+        preview=args.preview,
+        tether_N_s_per_m=0.0 if args.no_tether else 1.5,
+        start_pose=args.start,
+        effects=effects,
+        progress=not args.quiet,
+    )
     res = generate_run(args.out_dir, cfg, force=args.force)
-    print(f"run written to {res.run_dir}: {res.seconds:.2f} s of truth and logs, {res.n_frames} video frames"
-          + (f", video starts at vehicle time {res.video_start_s:.4f} s (in truth.json)" if res.n_frames else ""))
+    print(
+        f"run written to {res.run_dir}: {res.seconds:.2f} s of truth and logs, {res.n_frames} video frames"
+        + (
+            f", video starts at vehicle time {res.video_start_s:.4f} s (in truth.json)"
+            if res.n_frames
+            else ""
+        )
+    )
     print("timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in res.wall_s.items()))
     return 0

@@ -1,4 +1,5 @@
 """`odin track RUN_DIR`: track ODIN in a run's overhead video -> RUN/derived/track.csv + track.json."""
+
 from __future__ import annotations
 
 import json
@@ -6,56 +7,96 @@ import json
 
 def register(sub):
     p = sub.add_parser(
-        "track", help="track the vehicle in a run's overhead video (-> derived/track.csv)",
+        "track",
+        help="track the vehicle in a run's overhead video (-> derived/track.csv)",
         description="Find ODIN in every frame of the run's video (background model, sub-pixel outline fit, "
-                    "Kalman gate, re-acquisition; lost frames are flagged, not guessed), undistort, map to the "
-                    "water surface with the homography of the [camera] points (RANSAC), correct for refraction "
-                    "down to the depth logged at each frame's time, and write RUN/derived/track.csv (t_s on the "
-                    "vehicle clock, frame, u_px, v_px, x_m, y_m, heading_rad, confidence, lost) and "
-                    "track.json (calibration residuals, clock offset, summary). Without video.start_s in "
-                    "experiment.toml the video clock offset is estimated from the thruster and depth logs.")
+        "Kalman gate, re-acquisition; lost frames are flagged, not guessed), undistort, map to the "
+        "water surface with the homography of the [camera] points (RANSAC), correct for refraction "
+        "down to the depth logged at each frame's time, and write RUN/derived/track.csv (t_s on the "
+        "vehicle clock, frame, u_px, v_px, x_m, y_m, heading_rad, confidence, lost) and "
+        "track.json (calibration residuals, clock offset, summary). Without video.start_s in "
+        "experiment.toml the video clock offset is estimated from the thruster and depth logs.",
+    )
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder (experiment.toml, video, depth.csv, ...)")
-    p.add_argument("--video-start", type=float, metavar="S", default=None,
-                   help="vehicle-clock time of video frame 0 [s] (overrides video.start_s and the estimate)")
-    p.add_argument("--overlay", metavar="out.mp4", default=None,
-                   help="also write the video with the detection, the gate and the track drawn on it")
-    p.add_argument("--refraction", default="snell", choices=["snell", "straight", "surface"],
-                   help="depth correction: snell (default), straight (no refraction), surface (none)")
-    p.add_argument("--no-silhouette", action="store_true",
-                   help="do not correct the offset of the sphere's outline centre from its centre's image")
-    p.add_argument("--parallel", type=int, default=2, metavar="N",
-                   help="decode and track the video in N consecutive parts at once, one decoder each (default 2, "
-                        "for 2 cores; 1: one pass; parts are at least 5 s long)")
+    p.add_argument(
+        "--video-start",
+        type=float,
+        metavar="S",
+        default=None,
+        help="vehicle-clock time of video frame 0 [s] (overrides video.start_s and the estimate)",
+    )
+    p.add_argument(
+        "--overlay",
+        metavar="out.mp4",
+        default=None,
+        help="also write the video with the detection, the gate and the track drawn on it",
+    )
+    p.add_argument(
+        "--refraction",
+        default="snell",
+        choices=["snell", "straight", "surface"],
+        help="depth correction: snell (default), straight (no refraction), surface (none)",
+    )
+    p.add_argument(
+        "--no-silhouette",
+        action="store_true",
+        help="do not correct the offset of the sphere's outline centre from its centre's image",
+    )
+    p.add_argument(
+        "--parallel",
+        type=int,
+        default=2,
+        metavar="N",
+        help="decode and track the video in N consecutive parts at once, one decoder each (default 2, "
+        "for 2 cores; 1: one pass; parts are at least 5 s long)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print track.json's summary as one JSON object")
     p.set_defaults(func=run)
 
 
 def run(args):
-    from video.track import TrackerSettings, track_run, write_track
+    from odin_id.video.track import TrackerSettings, track_run, write_track
 
     if args.parallel < 1:
         raise ValueError(f"--parallel must be at least 1, got {args.parallel}")
-    res = track_run(args.run_dir, video_start_s=args.video_start, refraction=args.refraction,
-                    silhouette=not args.no_silhouette, progress=not args.quiet,
-                    settings=TrackerSettings(segments=args.parallel))
+    res = track_run(
+        args.run_dir,
+        video_start_s=args.video_start,
+        refraction=args.refraction,
+        silhouette=not args.no_silhouette,
+        progress=not args.quiet,
+        settings=TrackerSettings(segments=args.parallel),
+    )
     if args.overlay:
-        from video.overlay import write_overlay
+        from odin_id.video.overlay import write_overlay
+
         write_overlay(res, args.run_dir, args.overlay, progress=not args.quiet)
     csv_path, json_path = write_track(res, args.run_dir)
     info = res.info
     if args.json:
-        print(json.dumps({"summary": info["summary"], "clock": {k: v for k, v in info["clock"].items()
-                                                                 if k != "details"},
-                          "calibration": {k: info["calibration"][k] for k in ("points", "inliers", "rmse_px",
-                                                                               "max_px")},
-                          "track_csv": str(csv_path)}))
+        print(
+            json.dumps(
+                {
+                    "summary": info["summary"],
+                    "clock": {k: v for k, v in info["clock"].items() if k != "details"},
+                    "calibration": {
+                        k: info["calibration"][k] for k in ("points", "inliers", "rmse_px", "max_px")
+                    },
+                    "track_csv": str(csv_path),
+                }
+            )
+        )
         return 0
     s, c, cal = info["summary"], info["clock"], info["calibration"]
-    print(f"run {info['run']}: {res.message}; {s['acquisitions']} acquisition(s), heading in "
-          f"{s['heading_frames']} frames")
-    print(f"calibration: {cal['inliers']}/{cal['points']} points, reprojection RMSE {cal['rmse_px']:.2f} px "
-          f"(max {cal['max_px']:.2f} px), refraction {cal['refraction']}")
+    print(
+        f"run {info['run']}: {res.message}; {s['acquisitions']} acquisition(s), heading in "
+        f"{s['heading_frames']} frames"
+    )
+    print(
+        f"calibration: {cal['inliers']}/{cal['points']} points, reprojection RMSE {cal['rmse_px']:.2f} px "
+        f"(max {cal['max_px']:.2f} px), refraction {cal['refraction']}"
+    )
     unc = c.get("uncertainty_s")
     if c["source"] != "estimated":
         unc = ""
@@ -63,7 +104,9 @@ def run(args):
         unc = f" +- {unc:.3f} s"
     else:
         unc = " (uncertain: too little motion in the video to check it)"
-    print(f"clock: video frame 0 at vehicle time {c['video_start_s']:.3f} s{unc} ({c['source']}, {c['method']})")
+    print(
+        f"clock: video frame 0 at vehicle time {c['video_start_s']:.3f} s{unc} ({c['source']}, {c['method']})"
+    )
     print(f"speed: {s['tracking_fps']:.0f} frames/s tracking, {s['overall_fps']:.0f} frames/s overall")
     print(f"written {csv_path} and {json_path}")
     if args.overlay:

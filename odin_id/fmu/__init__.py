@@ -10,6 +10,7 @@ Modules: ``variables`` (the variable table), ``sources`` (CasADi code generation
 the shared FMI layer is in ``c/``), ``description`` (modelDescription.xml, buildDescription.xml),
 ``export`` (compile, zip), ``check`` (validation and comparison with the native simulator).
 """
+
 from odin_id.fmu.check import CheckResult, check_fmu
 from odin_id.fmu.export import ExportResult, FmuBuildError, export_fmu
 

@@ -8,10 +8,11 @@ The standard call::
 Both sides get the same input signal: a piecewise-constant (zero-order-hold) sequence, given to
 fmpy as a table with repeated time stamps at the switches (fmpy's ``Input`` treats them as
 discontinuities, so the values between are constant and Model Exchange restarts CVode there),
-and to ``odin_id.simulate.simulate`` through ``thruster_voltage_control`` or ``sampled_control``.
+and to ``odin_id.simulation.simulate`` through ``thruster_voltage_control`` or ``sampled_control``.
 The native reference is DOP853 at rtol 1e-10, atol 1e-12, with the parameters stored in the FMU
 (``resources/params.toml``) or the ones given.
 """
+
 from __future__ import annotations
 
 import tempfile
@@ -24,16 +25,42 @@ import numpy as np
 from odin_id.controls import sampled_control, thruster_voltage_control
 from odin_id.model import CONTROL_NAMES, STATE_NAMES
 from odin_id.params import THRUSTER_NAMES, load_params
-from odin_id.simulate import simulate
+from odin_id.simulation import simulate
 
-__all__ = ["check_fmu", "CheckResult", "reference_inputs", "fmpy_input_table", "fmu_start_values",
-           "fmu_params", "fmu_info", "simulate_fmu_states"]
+__all__ = [
+    "check_fmu",
+    "CheckResult",
+    "reference_inputs",
+    "fmpy_input_table",
+    "fmu_start_values",
+    "fmu_params",
+    "fmu_info",
+    "simulate_fmu_states",
+]
 
 # Piecewise-constant test sequences: six arcs that move, turn and pitch the vehicle in every axis.
-_VOLTS = np.array([[3, 3, -3, -3, -4, -4, -4, -4], [4, -2, 4, -2, -1, -1, 1, 1], [-3, 2, 2, -3, 2, 1, -2, 1],
-                   [2, 2, 2, 2, 1, 1, 1, 1], [-4, 4, -4, 4, -2, -2, -3, -3], [0, 0, 0, 0, 0, 0, 0, 0]], float)
-_FORCES = np.array([[8, 4, 20, 0.5, -0.5, 0.3], [-6, 8, -5, -1, 1, -1], [4, -8, 10, 2, 0, 0.5],
-                    [0, 0, 1, 0, 2, 0], [-8, -4, 25, -2, -1, 1], [0, 0, 0, 0, 0, 0]], float)
+_VOLTS = np.array(
+    [
+        [3, 3, -3, -3, -4, -4, -4, -4],
+        [4, -2, 4, -2, -1, -1, 1, 1],
+        [-3, 2, 2, -3, 2, 1, -2, 1],
+        [2, 2, 2, 2, 1, 1, 1, 1],
+        [-4, 4, -4, 4, -2, -2, -3, -3],
+        [0, 0, 0, 0, 0, 0, 0, 0],
+    ],
+    float,
+)
+_FORCES = np.array(
+    [
+        [8, 4, 20, 0.5, -0.5, 0.3],
+        [-6, 8, -5, -1, 1, -1],
+        [4, -8, 10, 2, 0, 0.5],
+        [0, 0, 1, 0, 2, 0],
+        [-8, -4, 25, -2, -1, 1],
+        [0, 0, 0, 0, 0, 0],
+    ],
+    float,
+)
 
 
 @dataclass(frozen=True)
@@ -59,6 +86,7 @@ class CheckResult:
     n_samples : dict
         Kind -> number of compared output times.
     """
+
     success: bool
     status: int
     message: str
@@ -109,6 +137,7 @@ def fmpy_input_table(t_s, values, names, t_end):
 def fmu_info(path):
     """(fmi version, kinds present, input kind) of an FMU, from its modelDescription.xml."""
     from fmpy import read_model_description
+
     md = read_model_description(str(path), validate=False)
     kinds = tuple(k for k, el in (("me", md.modelExchange), ("cs", md.coSimulation)) if el is not None)
     names = [v.name for v in md.modelVariables if v.causality == "input"]
@@ -136,6 +165,7 @@ def fmu_params(path):
 def fmu_start_values(params, inputs):
     """fmpy ``start_values`` that set every FMU parameter from `params` (names as in the FMU)."""
     from odin_id.params import MODEL_PARAM_NAMES
+
     out = dict(zip(MODEL_PARAM_NAMES, map(float, params.to_vector())))
     if inputs == "thrusters":
         for t in params.thrusters:
@@ -144,12 +174,26 @@ def fmu_start_values(params, inputs):
 
 
 def _same_structure(a, b):
-    return all(np.array_equal(x, y) for x, y in zip(a.thruster_volts, b.thruster_volts)) and \
-        np.array_equal(a.tcm_h, b.tcm_h) and np.array_equal(a.tcm_v, b.tcm_v)
+    return (
+        all(np.array_equal(x, y) for x, y in zip(a.thruster_volts, b.thruster_volts))
+        and np.array_equal(a.tcm_h, b.tcm_h)
+        and np.array_equal(a.tcm_v, b.tcm_v)
+    )
 
 
-def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-4, cs_step=0.01, rtol=1e-10,
-              kinds=None, start_values=None):
+def check_fmu(
+    path,
+    params=None,
+    *,
+    t_end=30.0,
+    x0=None,
+    me_tol=1e-6,
+    cs_tol=1e-4,
+    cs_step=0.01,
+    rtol=1e-10,
+    kinds=None,
+    start_values=None,
+):
     """Validate an ODIN FMU and compare its simulations with the native simulator.
 
     Parameters
@@ -192,8 +236,10 @@ def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-
     if params is None:
         params = stored
     elif inputs == "thrusters" and not _same_structure(params, stored):
-        raise ValueError("`params`: the thruster maps' voltage breakpoints or the TCMs differ from the FMU's "
-                         "(they are fixed structure): re-export the FMU with these parameters")
+        raise ValueError(
+            "`params`: the thruster maps' voltage breakpoints or the TCMs differ from the FMU's "
+            "(they are fixed structure): re-export the FMU with these parameters"
+        )
     kinds = tuple(present if kinds is None else kinds)
     missing = [k for k in kinds if k not in present]
     if missing:
@@ -213,20 +259,31 @@ def check_fmu(path, params=None, *, t_end=30.0, x0=None, me_tol=1e-6, cs_tol=1e-
     diffs, tols, counts = {}, {}, {}
     for kind in kinds:
         t, xf = simulate_fmu_states(path, kind, table, t_end, sv, rtol=rtol, step=cs_step)
-        native = simulate(signal, _native_params(params, sv, inputs), x0=x0, t_eval=t, method="DOP853",
-                          rtol=1e-10, atol=1e-12)
+        native = simulate(
+            signal,
+            _native_params(params, sv, inputs),
+            x0=x0,
+            t_eval=t,
+            method="DOP853",
+            rtol=1e-10,
+            atol=1e-12,
+        )
         diffs[kind] = np.max(np.abs(xf - native.x), axis=0)
         tols[kind] = me_tol if kind == "me" else cs_tol
         counts[kind] = t.size
     over = [k for k in kinds if np.max(diffs[k]) > tols[k]]
     ok = not problems and not over
     if ok:
-        msg = "FMU valid; " + ", ".join(f"{k.upper()} within {tols[k]:g} (max {np.max(diffs[k]):.2e})" for k in kinds)
+        msg = "FMU valid; " + ", ".join(
+            f"{k.upper()} within {tols[k]:g} (max {np.max(diffs[k]):.2e})" for k in kinds
+        )
     else:
         parts = [f"{len(problems)} validation problem(s)"] if problems else []
         parts += [f"{k.upper()} max difference {np.max(diffs[k]):.3g} > {tols[k]:g}" for k in over]
         msg = "; ".join(parts)
-    return CheckResult(ok, 0 if ok else 1, msg, problems, diffs, tols, fmi_version, inputs, float(t_end), counts)
+    return CheckResult(
+        ok, 0 if ok else 1, msg, problems, diffs, tols, fmi_version, inputs, float(t_end), counts
+    )
 
 
 def simulate_fmu_states(path, kind, table, t_end, start_values=None, *, rtol=1e-10, step=0.01):
@@ -250,11 +307,24 @@ def simulate_fmu_states(path, kind, table, t_end, start_values=None, *, rtol=1e-
         Output interval and co-simulation communication step [s].
     """
     from fmpy import simulate_fmu
-    common = dict(start_time=0.0, stop_time=t_end, input=table, start_values=dict(start_values or {}),
-                  output=list(STATE_NAMES), output_interval=step)
+
+    common = dict(
+        start_time=0.0,
+        stop_time=t_end,
+        input=table,
+        start_values=dict(start_values or {}),
+        output=list(STATE_NAMES),
+        output_interval=step,
+    )
     if kind == "me":
-        res = simulate_fmu(str(path), fmi_type="ModelExchange", solver="CVode", relative_tolerance=rtol,
-                           record_events=False, **common)
+        res = simulate_fmu(
+            str(path),
+            fmi_type="ModelExchange",
+            solver="CVode",
+            relative_tolerance=rtol,
+            record_events=False,
+            **common,
+        )
     elif kind == "cs":
         res = simulate_fmu(str(path), fmi_type="CoSimulation", **common)
     else:
@@ -265,12 +335,15 @@ def simulate_fmu_states(path, kind, table, t_end, start_values=None, *, rtol=1e-
 def _native_params(params, start_values, inputs):
     """`params` with any model/thrust parameter overridden in `start_values` (what the FMU simulates)."""
     from odin_id.params import MODEL_PARAM_NAMES
+
     vec = params.to_vector()
     for i, n in enumerate(MODEL_PARAM_NAMES):
         vec[i] = start_values.get(n, vec[i])
     p = params.with_vector(vec)
     if inputs == "thrusters":
-        newtons = [[start_values.get(f"thrust_{t.name}_{j + 1}", v) for j, v in enumerate(t.newtons)]
-                   for t in params.thrusters]
+        newtons = [
+            [start_values.get(f"thrust_{t.name}_{j + 1}", v) for j, v in enumerate(t.newtons)]
+            for t in params.thrusters
+        ]
         p = p.with_thruster_newtons(newtons)
     return p

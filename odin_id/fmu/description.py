@@ -8,6 +8,7 @@ The standard call::
 Both are written from the variable table of :mod:`odin_id.fmu.variables`, the same table the C
 model file is generated from, so value references, names and start values agree by construction.
 """
+
 from __future__ import annotations
 
 import datetime
@@ -18,9 +19,11 @@ from odin_id.fmu.variables import base_units
 
 __all__ = ["model_description", "build_description", "LOG_CATEGORIES"]
 
-LOG_CATEGORIES = (("logEvents", "instantiation and mode changes"),
-                  ("logStatusError", "errors: illegal call sequences, bad arguments, singular states"),
-                  ("logFmiCalls", "every FMI function call with the instance state and time"))
+LOG_CATEGORIES = (
+    ("logEvents", "instantiation and mode changes"),
+    ("logStatusError", "errors: illegal call sequences, bad arguments, singular states"),
+    ("logFmiCalls", "every FMI function call with the instance state and time"),
+)
 
 
 def _fmt(x):
@@ -41,14 +44,25 @@ def _common_elements(root, variables, stop_time, step):
     cats = ET.SubElement(root, "LogCategories")
     for name, text in LOG_CATEGORIES:
         ET.SubElement(cats, "Category", name=name, description=text)
-    ET.SubElement(root, "DefaultExperiment", startTime="0.0", stopTime=_fmt(stop_time), tolerance="1e-06",
-                  stepSize=_fmt(step))
+    ET.SubElement(
+        root,
+        "DefaultExperiment",
+        startTime="0.0",
+        stopTime=_fmt(stop_time),
+        tolerance="1e-06",
+        stepSize=_fmt(step),
+    )
 
 
 def _variable_attributes(v):
     """(variable attributes, value attributes) of one variable; FMI 3 merges them into one element."""
-    attrs = {"name": v.name, "valueReference": str(v.vr), "description": v.description,
-             "causality": v.causality, "variability": v.variability}
+    attrs = {
+        "name": v.name,
+        "valueReference": str(v.vr),
+        "description": v.description,
+        "causality": v.causality,
+        "variability": v.variability,
+    }
     if v.initial and v.causality != "parameter":
         attrs["initial"] = v.initial
     values = {}
@@ -65,8 +79,10 @@ def _header(root, fmi_version, token, model_name, description, generation_tool):
     root.set("guid" if fmi_version == 2 else "instantiationToken", token)
     root.set("description", description)
     root.set("generationTool", generation_tool)
-    root.set("generationDateAndTime",
-             datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z"))
+    root.set(
+        "generationDateAndTime",
+        datetime.datetime.now(datetime.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
+    )
     root.set("variableNamingConvention", "flat")
 
 
@@ -74,12 +90,25 @@ def _fmi2(variables, kinds, token, model_name, description, generation_tool, sou
     root = ET.Element("fmiModelDescription")
     _header(root, 2, token, model_name, description, generation_tool)
     root.set("numberOfEventIndicators", "0")
-    common = {"modelIdentifier": MODEL_IDENTIFIER, "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
-              "canNotUseMemoryManagementFunctions": "true", "providesDirectionalDerivative": "true"}
-    for kind, tag, extra in (("me", "ModelExchange", {"completedIntegratorStepNotNeeded": "true"}),
-                             ("cs", "CoSimulation", {"canHandleVariableCommunicationStepSize": "true",
-                                                     "canInterpolateInputs": "false",
-                                                     "maxOutputDerivativeOrder": "0"})):
+    common = {
+        "modelIdentifier": MODEL_IDENTIFIER,
+        "canGetAndSetFMUstate": "true",
+        "canSerializeFMUstate": "true",
+        "canNotUseMemoryManagementFunctions": "true",
+        "providesDirectionalDerivative": "true",
+    }
+    for kind, tag, extra in (
+        ("me", "ModelExchange", {"completedIntegratorStepNotNeeded": "true"}),
+        (
+            "cs",
+            "CoSimulation",
+            {
+                "canHandleVariableCommunicationStepSize": "true",
+                "canInterpolateInputs": "false",
+                "maxOutputDerivativeOrder": "0",
+            },
+        ),
+    ):
         if kind in kinds:
             el = ET.SubElement(root, tag, {**common, **extra})
             files = ET.SubElement(el, "SourceFiles")
@@ -93,7 +122,7 @@ def _fmi2(variables, kinds, token, model_name, description, generation_tool, sou
     for v in listed:
         attrs, values = _variable_attributes(v)
         if v.derivative_of is not None:
-            values["derivative"] = str(index[state_vr[v.derivative_of]])   # FMI 2: index of the state
+            values["derivative"] = str(index[state_vr[v.derivative_of]])  # FMI 2: index of the state
         ET.SubElement(ET.SubElement(mv, "ScalarVariable", attrs), "Real", values)
     ms = ET.SubElement(root, "ModelStructure")
     outs = ET.SubElement(ms, "Outputs")
@@ -112,21 +141,34 @@ def _fmi2(variables, kinds, token, model_name, description, generation_tool, sou
 def _fmi3(variables, kinds, token, model_name, description, generation_tool, stop_time, step):
     root = ET.Element("fmiModelDescription")
     _header(root, 3, token, model_name, description, generation_tool)
-    common = {"modelIdentifier": MODEL_IDENTIFIER, "canGetAndSetFMUState": "true", "canSerializeFMUState": "true",
-              "providesDirectionalDerivatives": "true", "providesAdjointDerivatives": "true"}
+    common = {
+        "modelIdentifier": MODEL_IDENTIFIER,
+        "canGetAndSetFMUState": "true",
+        "canSerializeFMUState": "true",
+        "providesDirectionalDerivatives": "true",
+        "providesAdjointDerivatives": "true",
+    }
     if "me" in kinds:
         ET.SubElement(root, "ModelExchange", {**common, "needsCompletedIntegratorStep": "false"})
     if "cs" in kinds:
-        ET.SubElement(root, "CoSimulation", {**common, "canHandleVariableCommunicationStepSize": "true",
-                                             "hasEventMode": "false", "providesIntermediateUpdate": "false",
-                                             "maxOutputDerivativeOrder": "0"})
+        ET.SubElement(
+            root,
+            "CoSimulation",
+            {
+                **common,
+                "canHandleVariableCommunicationStepSize": "true",
+                "hasEventMode": "false",
+                "providesIntermediateUpdate": "false",
+                "maxOutputDerivativeOrder": "0",
+            },
+        )
     _common_elements(root, variables, stop_time, step)
     mv = ET.SubElement(root, "ModelVariables")
     state_vr = [v.vr for v in variables if v.causality == "output"]
     for v in variables:
         attrs, values = _variable_attributes(v)
         if v.derivative_of is not None:
-            values["derivative"] = str(state_vr[v.derivative_of])            # FMI 3: value reference
+            values["derivative"] = str(state_vr[v.derivative_of])  # FMI 3: value reference
         ET.SubElement(mv, "Float64", {**attrs, **values})
     ms = ET.SubElement(root, "ModelStructure")
     for v in variables:
@@ -146,8 +188,19 @@ def _to_text(root):
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
-def model_description(variables, *, fmi_version, kinds, token, model_name, description, generation_tool,
-                      sources, stop_time=30.0, step=0.01):
+def model_description(
+    variables,
+    *,
+    fmi_version,
+    kinds,
+    token,
+    model_name,
+    description,
+    generation_tool,
+    sources,
+    stop_time=30.0,
+    step=0.01,
+):
     """Text of modelDescription.xml.
 
     Parameters
@@ -166,7 +219,9 @@ def model_description(variables, *, fmi_version, kinds, token, model_name, descr
         DefaultExperiment step size [s] (communication step for co-simulation).
     """
     if fmi_version == 2:
-        root = _fmi2(variables, kinds, token, model_name, description, generation_tool, sources, stop_time, step)
+        root = _fmi2(
+            variables, kinds, token, model_name, description, generation_tool, sources, stop_time, step
+        )
     else:
         root = _fmi3(variables, kinds, token, model_name, description, generation_tool, stop_time, step)
     return _to_text(root)
@@ -175,10 +230,16 @@ def model_description(variables, *, fmi_version, kinds, token, model_name, descr
 def build_description(sources):
     """Text of sources/buildDescription.xml (FMI 3.0): one C99 build configuration of `sources`."""
     root = ET.Element("fmiBuildDescription", fmiVersion="3.0")
-    bc = ET.SubElement(root, "BuildConfiguration", modelIdentifier=MODEL_IDENTIFIER,
-                       description="shared library of the ODIN model (link with the C maths library, -lm)")
+    bc = ET.SubElement(
+        root,
+        "BuildConfiguration",
+        modelIdentifier=MODEL_IDENTIFIER,
+        description="shared library of the ODIN model (link with the C maths library, -lm)",
+    )
     sfs = ET.SubElement(bc, "SourceFileSet", language="C99")
     for name in sources:
         ET.SubElement(sfs, "SourceFile", name=name)
-    ET.SubElement(bc, "Library", name="m", external="true", description="C maths library (sin, cos, fmin, fmax)")
+    ET.SubElement(
+        bc, "Library", name="m", external="true", description="C maths library (sin, cos, fmin, fmax)"
+    )
     return _to_text(root)

@@ -14,6 +14,7 @@ compiler's message, and nothing is written.
 
 The compiler is the `cc` argument, else the ``CC`` environment variable, else ``gcc`` (or ``cc``).
 """
+
 from __future__ import annotations
 
 import os
@@ -36,7 +37,15 @@ from odin_id.fmu.sources import MODEL_IDENTIFIER, write_sources
 from odin_id.fmu.variables import INPUT_KINDS, fmu_variables
 from odin_id.params import save_params
 
-__all__ = ["export_fmu", "ExportResult", "FmuBuildError", "KINDS", "FMI_VERSIONS", "PLATFORM", "compile_binary"]
+__all__ = [
+    "export_fmu",
+    "ExportResult",
+    "FmuBuildError",
+    "KINDS",
+    "FMI_VERSIONS",
+    "PLATFORM",
+    "compile_binary",
+]
 
 KINDS = {"me": ("me",), "cs": ("cs",), "both": ("me", "cs")}
 """`kind` choices: Model Exchange, Co-Simulation, or both in one FMU."""
@@ -77,6 +86,7 @@ class ExportResult:
     status : int
     message : str
     """
+
     path: Path
     fmi_version: int
     kinds: tuple
@@ -98,7 +108,9 @@ def _compiler(cc):
     for name in ("gcc", "cc"):
         if shutil.which(name):
             return [name]
-    raise FmuBuildError("no C compiler found: install gcc, or name one with --cc or the CC environment variable")
+    raise FmuBuildError(
+        "no C compiler found: install gcc, or name one with --cc or the CC environment variable"
+    )
 
 
 def compile_binary(folder, sources, output, cc=None, cflags=_CFLAGS, timeout_s=300):
@@ -111,20 +123,33 @@ def compile_binary(folder, sources, output, cc=None, cflags=_CFLAGS, timeout_s=3
     FmuBuildError
         If the compiler is missing or fails (``compiler_output`` has its messages).
     """
-    cmd = [*_compiler(cc), *cflags, "-I", str(folder), "-o", str(output), *[str(Path(folder) / s) for s in sources],
-           "-lm"]
+    cmd = [
+        *_compiler(cc),
+        *cflags,
+        "-I",
+        str(folder),
+        "-o",
+        str(output),
+        *[str(Path(folder) / s) for s in sources],
+        "-lm",
+    ]
     text = shlex.join(cmd)
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     except FileNotFoundError:
-        raise FmuBuildError(f"C compiler {cmd[0]!r} not found: install gcc, or name one with --cc or the CC "
-                            "environment variable") from None
+        raise FmuBuildError(
+            f"C compiler {cmd[0]!r} not found: install gcc, or name one with --cc or the CC "
+            "environment variable"
+        ) from None
     except subprocess.TimeoutExpired:
         raise FmuBuildError(f"C compiler {cmd[0]!r} did not finish within {timeout_s:g} s") from None
     out = (proc.stderr + proc.stdout).strip()
     if proc.returncode != 0 or not Path(output).is_file():
-        raise FmuBuildError(f"C compiler {cmd[0]!r} failed (exit status {proc.returncode}); no FMU was written. "
-                            f"Compiler output: {out or '(none)'}", compiler_output=out)
+        raise FmuBuildError(
+            f"C compiler {cmd[0]!r} failed (exit status {proc.returncode}); no FMU was written. "
+            f"Compiler output: {out or '(none)'}",
+            compiler_output=out,
+        )
     return text
 
 
@@ -143,12 +168,23 @@ def _check_args(fmi_version, kind, inputs, integrator_step_s):
     if not (integrator_step_s > 0 and integrator_step_s < float("inf")):
         raise ValueError(f"`integrator_step_s` must be > 0 s, got {integrator_step_s}")
     if platform.system() != "Linux" or platform.machine() not in ("x86_64", "AMD64"):
-        raise RuntimeError(f"binaries are built for Linux x86-64 only (this is {platform.system()} "
-                           f"{platform.machine()}); build from the FMU's sources/ elsewhere")
+        raise RuntimeError(
+            f"binaries are built for Linux x86-64 only (this is {platform.system()} "
+            f"{platform.machine()}); build from the FMU's sources/ elsewhere"
+        )
 
 
-def export_fmu(params, out, *, fmi_version=2, kind="both", inputs="thrusters", integrator_step_s=0.01, cc=None,
-               stop_time=30.0):
+def export_fmu(
+    params,
+    out,
+    *,
+    fmi_version=2,
+    kind="both",
+    inputs="thrusters",
+    integrator_step_s=0.01,
+    cc=None,
+    stop_time=30.0,
+):
     """Write the ODIN model as an FMU.
 
     Parameters
@@ -192,35 +228,75 @@ def export_fmu(params, out, *, fmi_version=2, kind="both", inputs="thrusters", i
         root = Path(tmp) / "fmu"
         src = root / "sources"
         src.mkdir(parents=True)
-        sources = write_sources(src, params, fmi_version=fmi_version, kinds=kinds, inputs=inputs, token=token,
-                                integrator_step_s=integrator_step_s)
+        sources = write_sources(
+            src,
+            params,
+            fmi_version=fmi_version,
+            kinds=kinds,
+            inputs=inputs,
+            token=token,
+            integrator_step_s=integrator_step_s,
+        )
         bindir = root / "binaries" / PLATFORM[fmi_version]
         bindir.mkdir(parents=True)
         binary = bindir / f"{MODEL_IDENTIFIER}.so"
         command = compile_binary(src, sources, binary, cc=cc)
         model_name = f"ODIN AUV ({params.name})"
-        text = (f"ODIN spherical AUV (Chyba et al., Ocean Engineering 35, 2008): 12 states, {inputs} inputs; "
-                f"parameters {params.name!r} sha256 {params.sha256[:16]}")
+        text = (
+            f"ODIN spherical AUV (Chyba et al., Ocean Engineering 35, 2008): 12 states, {inputs} inputs; "
+            f"parameters {params.name!r} sha256 {params.sha256[:16]}"
+        )
         tool = f"odin-id {__version__} (odin export-fmu; right-hand side by CasADi {ca.__version__})"
-        (root / "modelDescription.xml").write_text(model_description(
-            variables, fmi_version=fmi_version, kinds=kinds, token=token, model_name=model_name, description=text,
-            generation_tool=tool, sources=sources, stop_time=stop_time, step=integrator_step_s), encoding="utf-8")
+        (root / "modelDescription.xml").write_text(
+            model_description(
+                variables,
+                fmi_version=fmi_version,
+                kinds=kinds,
+                token=token,
+                model_name=model_name,
+                description=text,
+                generation_tool=tool,
+                sources=sources,
+                stop_time=stop_time,
+                step=integrator_step_s,
+            ),
+            encoding="utf-8",
+        )
         if fmi_version == 3:
             (src / "buildDescription.xml").write_text(build_description(sources), encoding="utf-8")
         (root / "resources").mkdir()
         save_params(params, root / "resources" / "params.toml")  # the exact set behind the start values
         (root / "documentation").mkdir()
-        portable = shlex.join(["cc", *_CFLAGS, "-I", "sources", "-o", f"binaries/{PLATFORM[fmi_version]}/"
-                               f"{MODEL_IDENTIFIER}.so", *[f"sources/{s}" for s in sources], "-lm"])
-        (root / "documentation" / "index.html").write_text(_documentation(params, fmi_version, kinds, inputs,
-                                                                          portable), encoding="utf-8")
+        portable = shlex.join(
+            [
+                "cc",
+                *_CFLAGS,
+                "-I",
+                "sources",
+                "-o",
+                f"binaries/{PLATFORM[fmi_version]}/{MODEL_IDENTIFIER}.so",
+                *[f"sources/{s}" for s in sources],
+                "-lm",
+            ]
+        )
+        (root / "documentation" / "index.html").write_text(
+            _documentation(params, fmi_version, kinds, inputs, portable), encoding="utf-8"
+        )
         with atomic_path(out) as tmp_fmu:
             with zipfile.ZipFile(tmp_fmu, "w", zipfile.ZIP_DEFLATED) as zf:
                 for f in sorted(root.rglob("*")):
                     if f.is_file():
                         zf.write(f, f.relative_to(root).as_posix())
-    return ExportResult(out, fmi_version, kinds, inputs, token,
-                        f"binaries/{PLATFORM[fmi_version]}/{MODEL_IDENTIFIER}.so", len(variables), command)
+    return ExportResult(
+        out,
+        fmi_version,
+        kinds,
+        inputs,
+        token,
+        f"binaries/{PLATFORM[fmi_version]}/{MODEL_IDENTIFIER}.so",
+        len(variables),
+        command,
+    )
 
 
 def _documentation(params, fmi_version, kinds, inputs, command):

@@ -11,6 +11,7 @@ equations), ``config.h`` (identifier, token, value references, data struct) and 
 values, derivatives, get/set). The FMI 2 / FMI 3 function layer and the instance code are fixed files
 in ``odin_id/fmu/c`` written once for every model, in the structure of the Modelica Reference-FMUs.
 """
+
 from __future__ import annotations
 
 import os
@@ -20,15 +21,17 @@ from pathlib import Path
 
 import casadi as ca
 
-from odin_id.model import PITCH_LIMIT_RAD, rhs_function, rhs_volts_function
 from odin_id.fmu.variables import fmu_variables
+from odin_id.model import PITCH_LIMIT_RAD, rhs_function, rhs_volts_function
 
 __all__ = ["write_sources", "MODEL_IDENTIFIER", "SHARED_C_FILES", "FMI_HEADERS"]
 
 MODEL_IDENTIFIER = "odin"
 SHARED_C_FILES = ("instance.c",)
-FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
-               3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
+FMI_HEADERS = {
+    2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+    3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h"),
+}
 _RHS_FILE = "odin_rhs"
 
 
@@ -50,12 +53,17 @@ def _casadi_rhs(folder, params, inputs):
     f = rhs_volts_function(params) if inputs == "thrusters" else rhs_function()
     args = f.sx_in()
     xdot = f.call(args)[0]
-    jac = ca.Function(f"{f.name()}_jac", args, [ca.densify(ca.jacobian(xdot, args[0])),
-                                                 ca.densify(ca.jacobian(xdot, args[1]))], f.name_in(), ["A", "B"])
+    jac = ca.Function(
+        f"{f.name()}_jac",
+        args,
+        [ca.densify(ca.jacobian(xdot, args[0])), ca.densify(ca.jacobian(xdot, args[1]))],
+        f.name_in(),
+        ["A", "B"],
+    )
     cg = ca.CodeGenerator(f"{_RHS_FILE}.c", {"with_header": True, "prefix": "odin_cg_", "with_export": False})
     cg.add(f)
     cg.add(jac)
-    cg.generate(str(folder) + os.sep)   # the argument is the output folder prefix
+    cg.generate(str(folder) + os.sep)  # the argument is the output folder prefix
     return f.name()
 
 
@@ -123,19 +131,25 @@ def _model_c(variables, params, inputs):
     for v in variables:
         if v.set_mask is None:
             what = "the independent variable" if v.causality == "independent" else "calculated"
-            set_cases.append(f"        case {v.c_name}:\n"
-                             f"            logError(comp, \"%s: Variable {v.name} is {what} and cannot be set.\", "
-                             "function);\n            return Error;")
+            set_cases.append(
+                f"        case {v.c_name}:\n"
+                f'            logError(comp, "%s: Variable {v.name} is {what} and cannot be set.", '
+                "function);\n            return Error;"
+            )
             continue
         check = ""
         if v.minimum is not None:
-            check = (f"\n            if (!(value > {_c_double(v.minimum)})) {{\n"
-                     f"                logError(comp, \"%s: Variable {v.name} = %g must be > {v.minimum:g}.\",\n"
-                     "                         function, value);\n"
-                     "                return Error;\n            }")
-        set_cases.append(f"        case {v.c_name}:\n"
-                         f"            if (!settable(comp, function, vr, {v.set_mask})) return Error;{check}\n"
-                         f"            {v.storage} = value;\n            return OK;")
+            check = (
+                f"\n            if (!(value > {_c_double(v.minimum)})) {{\n"
+                f'                logError(comp, "%s: Variable {v.name} = %g must be > {v.minimum:g}.",\n'
+                "                         function, value);\n"
+                "                return Error;\n            }"
+            )
+        set_cases.append(
+            f"        case {v.c_name}:\n"
+            f"            if (!settable(comp, function, vr, {v.set_mask})) return Error;{check}\n"
+            f"            {v.storage} = value;\n            return OK;"
+        )
     set_cases = "\n".join(set_cases)
     name_rows = "\n".join(f"    {{{v.c_name}, {_c_string(v.name)}}}," for v in variables)
     states = ", ".join(v.c_name for v in variables if v.causality == "output")
@@ -291,12 +305,16 @@ def write_sources(folder, params, *, fmi_version, kinds, inputs, token, integrat
     folder = Path(folder)
     variables = fmu_variables(params, inputs, integrator_step_s)
     rhs_name = _casadi_rhs(folder, params, inputs)
-    (folder / "config.h").write_text(_config_h(variables, params, fmi_version, kinds, inputs, token, rhs_name))
+    (folder / "config.h").write_text(
+        _config_h(variables, params, fmi_version, kinds, inputs, token, rhs_name)
+    )
     (folder / "model.c").write_text(_model_c(variables, params, inputs))
     src = _c_dir()
     layer = f"fmi{fmi_version}Functions.c"
     for name in ("model.h", *SHARED_C_FILES, layer):
         shutil.copyfile(src / name, folder / name)
     for name in (*FMI_HEADERS[fmi_version], "LICENSE.txt"):
-        shutil.copyfile(src / "fmi" / name, folder / (name if name != "LICENSE.txt" else "LICENSE-FMI-headers.txt"))
+        shutil.copyfile(
+            src / "fmi" / name, folder / (name if name != "LICENSE.txt" else "LICENSE-FMI-headers.txt")
+        )
     return ["model.c", *SHARED_C_FILES, layer, f"{_RHS_FILE}.c"]

@@ -10,6 +10,7 @@ Value references are grouped by role (stable across exports, so tools can keep c
 integrator step, 101..127 the model parameters (``MODEL_PARAM_NAMES`` order), 201.. the thrust
 values of the PL maps (h1..v4, each from its lowest breakpoint up).
 """
+
 from __future__ import annotations
 
 import re
@@ -30,22 +31,38 @@ _STATE_DESCRIPTIONS = (
     "position b1 of the centre of gravity, earth frame x (horizontal)",
     "position b2 of the centre of gravity, earth frame y (horizontal)",
     "position b3 of the centre of gravity, earth frame z (depth, down)",
-    "roll angle phi (Z-Y-X Euler)", "pitch angle theta (Z-Y-X Euler; singular at +-pi/2)",
+    "roll angle phi (Z-Y-X Euler)",
+    "pitch angle theta (Z-Y-X Euler; singular at +-pi/2)",
     "yaw angle psi (Z-Y-X Euler)",
-    "surge velocity nu1 (body frame)", "sway velocity nu2 (body frame)", "heave velocity nu3 (body frame)",
-    "roll rate Omega1 (body frame)", "pitch rate Omega2 (body frame)", "yaw rate Omega3 (body frame)",
+    "surge velocity nu1 (body frame)",
+    "sway velocity nu2 (body frame)",
+    "heave velocity nu3 (body frame)",
+    "roll rate Omega1 (body frame)",
+    "pitch rate Omega2 (body frame)",
+    "yaw rate Omega3 (body frame)",
 )
 _CONTROL_DESCRIPTIONS = (
-    "body-axis force phi_nu1 (surge) at the centre of gravity", "body-axis force phi_nu2 (sway)",
-    "body-axis force phi_nu3 (heave, down)", "body-axis torque tau1 (roll)", "body-axis torque tau2 (pitch)",
+    "body-axis force phi_nu1 (surge) at the centre of gravity",
+    "body-axis force phi_nu2 (sway)",
+    "body-axis force phi_nu3 (heave, down)",
+    "body-axis torque tau1 (roll)",
+    "body-axis torque tau2 (pitch)",
     "body-axis torque tau3 (yaw)",
 )
 _PARAM_DESCRIPTIONS = {
-    "m": "mass m", "g": "gravity g", "rho_g_V": "buoyancy rho g V",
-    "xB": "CG to CB vector, x", "yB": "CG to CB vector, y", "zB": "CG to CB vector, z (negative: CB above CG)",
-    "Mf": "added mass Mf", "Ib": "inertia Ib", "Jf": "added inertia Jf",
-    "drag_lin": "linear drag D_nu_i1", "drag_cubic": "cubic drag D_nu_i2",
-    "rot_drag_lin": "rotational linear drag D_Om_i1", "rot_drag_cubic": "rotational cubic drag D_Om_i2",
+    "m": "mass m",
+    "g": "gravity g",
+    "rho_g_V": "buoyancy rho g V",
+    "xB": "CG to CB vector, x",
+    "yB": "CG to CB vector, y",
+    "zB": "CG to CB vector, z (negative: CB above CG)",
+    "Mf": "added mass Mf",
+    "Ib": "inertia Ib",
+    "Jf": "added inertia Jf",
+    "drag_lin": "linear drag D_nu_i1",
+    "drag_cubic": "cubic drag D_nu_i2",
+    "rot_drag_lin": "rotational linear drag D_Om_i1",
+    "rot_drag_cubic": "rotational cubic drag D_Om_i2",
 }
 _AXES = {"1": "axis 1 (surge/roll)", "2": "axis 2 (sway/pitch)", "3": "axis 3 (heave/yaw)"}
 
@@ -80,6 +97,7 @@ class FmuVariable:
     minimum : float or None
         Smallest allowed value (checked by the set functions), e.g. the integrator step > 0.
     """
+
     name: str
     vr: int
     causality: str
@@ -128,48 +146,139 @@ def fmu_variables(params, inputs="thrusters", integrator_step_s=0.01):
     """
     if inputs not in INPUT_KINDS:
         raise ValueError(f"unknown `inputs` {inputs!r}: choose one of {', '.join(INPUT_KINDS)}")
-    out = [FmuVariable("time", VR_TIME, "independent", "continuous", None, None, "s", "simulation time",
-                       "comp->time")]
+    out = [
+        FmuVariable(
+            "time", VR_TIME, "independent", "continuous", None, None, "s", "simulation time", "comp->time"
+        )
+    ]
     for i, (name, unit, text) in enumerate(zip(STATE_NAMES, STATE_UNITS, _STATE_DESCRIPTIONS)):
-        out.append(FmuVariable(name, VR_STATES + i, "output", "continuous", "exact", 0.0, unit, text,
-                               f"M(x)[{i}]", set_mask="SETTABLE_START"))
+        out.append(
+            FmuVariable(
+                name,
+                VR_STATES + i,
+                "output",
+                "continuous",
+                "exact",
+                0.0,
+                unit,
+                text,
+                f"M(x)[{i}]",
+                set_mask="SETTABLE_START",
+            )
+        )
     for i, (name, unit) in enumerate(zip(STATE_NAMES, STATE_UNITS)):
-        out.append(FmuVariable(f"der({name})", VR_DERIVATIVES + i, "local", "continuous", "calculated", None,
-                               _derivative_unit(unit), f"time derivative of {name}", f"M(dx)[{i}]",
-                               derivative_of=i))
+        out.append(
+            FmuVariable(
+                f"der({name})",
+                VR_DERIVATIVES + i,
+                "local",
+                "continuous",
+                "calculated",
+                None,
+                _derivative_unit(unit),
+                f"time derivative of {name}",
+                f"M(dx)[{i}]",
+                derivative_of=i,
+            )
+        )
     if inputs == "forces":
         for i, (name, unit, text) in enumerate(zip(CONTROL_NAMES, CONTROL_UNITS, _CONTROL_DESCRIPTIONS)):
-            out.append(FmuVariable(name, VR_INPUTS + i, "input", "continuous", None, 0.0, unit, text,
-                                   f"M(u)[{i}]", set_mask="SETTABLE_INPUT"))
+            out.append(
+                FmuVariable(
+                    name,
+                    VR_INPUTS + i,
+                    "input",
+                    "continuous",
+                    None,
+                    0.0,
+                    unit,
+                    text,
+                    f"M(u)[{i}]",
+                    set_mask="SETTABLE_INPUT",
+                )
+            )
     else:
         for i, (name, tmap) in enumerate(zip(THRUSTER_NAMES, params.thrusters)):
-            text = (f"voltage command of thruster {name} (PL map over {tmap.volts[0]:g}..{tmap.volts[-1]:g} V, "
-                    "saturating outside)")
-            out.append(FmuVariable(name, VR_INPUTS + i, "input", "continuous", None, 0.0, "V", text,
-                                   f"M(u)[{i}]", set_mask="SETTABLE_INPUT"))
-    out.append(FmuVariable("integrator_step_s", VR_INTEGRATOR_STEP, "parameter", "fixed", "exact",
-                           float(integrator_step_s), "s",
-                           "co-simulation: largest step of the internal fixed-step RK4 integrator (a "
-                           "communication step is split into equal sub-steps no longer than this)",
-                           "M(integrator_step)", set_mask="SETTABLE_START", minimum=0.0))
+            text = (
+                f"voltage command of thruster {name} (PL map over {tmap.volts[0]:g}..{tmap.volts[-1]:g} V, "
+                "saturating outside)"
+            )
+            out.append(
+                FmuVariable(
+                    name,
+                    VR_INPUTS + i,
+                    "input",
+                    "continuous",
+                    None,
+                    0.0,
+                    "V",
+                    text,
+                    f"M(u)[{i}]",
+                    set_mask="SETTABLE_INPUT",
+                )
+            )
+    out.append(
+        FmuVariable(
+            "integrator_step_s",
+            VR_INTEGRATOR_STEP,
+            "parameter",
+            "fixed",
+            "exact",
+            float(integrator_step_s),
+            "s",
+            "co-simulation: largest step of the internal fixed-step RK4 integrator (a "
+            "communication step is split into equal sub-steps no longer than this)",
+            "M(integrator_step)",
+            set_mask="SETTABLE_START",
+            minimum=0.0,
+        )
+    )
     for i, (name, unit, value) in enumerate(zip(MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, params.to_vector())):
-        out.append(FmuVariable(name, VR_PARAMS + i, "parameter", "tunable", "exact", float(value), unit,
-                               _param_description(name), f"M(p)[{i}]", set_mask="SETTABLE_TUNABLE"))
+        out.append(
+            FmuVariable(
+                name,
+                VR_PARAMS + i,
+                "parameter",
+                "tunable",
+                "exact",
+                float(value),
+                unit,
+                _param_description(name),
+                f"M(p)[{i}]",
+                set_mask="SETTABLE_TUNABLE",
+            )
+        )
     if inputs == "thrusters":
         k = 0
         for tmap in params.thrusters:
             for j, (volt, newton) in enumerate(zip(tmap.volts, tmap.newtons)):
-                out.append(FmuVariable(f"thrust_{tmap.name}_{j + 1}", VR_THRUSTS + k, "parameter", "tunable",
-                                       "exact", float(newton), "N",
-                                       f"thrust of {tmap.name} at its breakpoint {j + 1} ({volt:g} V)",
-                                       f"M(thrust)[{k}]", set_mask="SETTABLE_TUNABLE"))
+                out.append(
+                    FmuVariable(
+                        f"thrust_{tmap.name}_{j + 1}",
+                        VR_THRUSTS + k,
+                        "parameter",
+                        "tunable",
+                        "exact",
+                        float(newton),
+                        "N",
+                        f"thrust of {tmap.name} at its breakpoint {j + 1} ({volt:g} V)",
+                        f"M(thrust)[{k}]",
+                        set_mask="SETTABLE_TUNABLE",
+                    )
+                )
                 k += 1
     return out
 
 
 # SI base-unit exponents (kg, m, s, A, rad) of the unit symbols used by the model
-_SYMBOLS = {"kg": {"kg": 1}, "m": {"m": 1}, "s": {"s": 1}, "rad": {"rad": 1}, "N": {"kg": 1, "m": 1, "s": -2},
-            "V": {"kg": 1, "m": 2, "s": -3, "A": -1}}
+_SYMBOLS = {
+    "kg": {"kg": 1},
+    "m": {"m": 1},
+    "s": {"s": 1},
+    "rad": {"rad": 1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+}
 
 
 def base_units(unit):

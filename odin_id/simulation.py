@@ -11,6 +11,7 @@ Methods (``METHODS``): ``"DOP853"`` (SciPy, the default), ``"RK45"``/``"Radau"``
 to cross-check). Each affine piece of the control is integrated separately, so no step straddles
 a kink of u(t).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -45,6 +46,7 @@ class SimulationResult:
     nfev : int
         Right-hand-side evaluations (SciPy methods; 0 for cvodes).
     """
+
     t: np.ndarray
     x: np.ndarray
     success: bool
@@ -76,6 +78,7 @@ def _scipy(method):
         from scipy.integrate import solve_ivp
 
         from odin_id.model import NX, rhs
+
         pv = p.to_vector()
         xs = np.empty((t_eval.size, NX))
         xs[t_eval <= signal.t_start] = x0
@@ -98,6 +101,7 @@ def _scipy(method):
                 xs[sel & (np.abs(t_eval - t1) < 1e-12)] = sol.y[:, -1]
             x = sol.y[:, -1]
         return xs, True, "integration successful", nfev
+
     return run
 
 
@@ -105,10 +109,11 @@ def _cvodes(signal, p, x0, t_eval, rtol, atol):
     import casadi as ca
 
     from odin_id.model import NX, rhs_function
+
     f = rhs_function()
     x = ca.SX.sym("x", NX)
     t = ca.SX.sym("t")
-    q = ca.SX.sym("q", 6 + 6 + 1 + p.to_vector().size)   # u0, slope, t0, model params
+    q = ca.SX.sym("q", 6 + 6 + 1 + p.to_vector().size)  # u0, slope, t0, model params
     u = q[0:6] + q[6:12] * (t - q[12])
     ode = f(x, u, q[13:])
     pv = p.to_vector()
@@ -118,8 +123,14 @@ def _cvodes(signal, p, x0, t_eval, rtol, atol):
     for t0, t1, u0, u1 in signal.pieces():
         sel = (t_eval > t0) & (t_eval <= t1)
         grid = list(t_eval[sel]) + ([] if (sel.any() and abs(t_eval[sel][-1] - t1) < 1e-12) else [t1])
-        F = ca.integrator("F", "cvodes", {"x": x, "t": t, "p": q, "ode": ode}, float(t0), grid,
-                          {"abstol": atol, "reltol": rtol, "max_num_steps": 200000})
+        F = ca.integrator(
+            "F",
+            "cvodes",
+            {"x": x, "t": t, "p": q, "ode": ode},
+            float(t0),
+            grid,
+            {"abstol": atol, "reltol": rtol, "max_num_steps": 200000},
+        )
         qv = np.concatenate([u0, (u1 - u0) / (t1 - t0), [t0], pv])
         try:
             out = np.array(F(x0=xk, p=qv)["xf"]).T
@@ -134,8 +145,17 @@ def _cvodes(signal, p, x0, t_eval, rtol, atol):
 METHODS = {"DOP853": _scipy("DOP853"), "RK45": _scipy("RK45"), "Radau": _scipy("Radau"), "cvodes": _cvodes}
 
 
-def simulate(signal, params=None, x0=None, t_eval=None, *, method="DOP853", rtol=1e-10, atol=1e-12,
-             raise_on_failure=True):
+def simulate(
+    signal,
+    params=None,
+    x0=None,
+    t_eval=None,
+    *,
+    method="DOP853",
+    rtol=1e-10,
+    atol=1e-12,
+    raise_on_failure=True,
+):
     """Integrate the ODIN model driven by `signal`.
 
     Parameters
@@ -165,6 +185,7 @@ def simulate(signal, params=None, x0=None, t_eval=None, *, method="DOP853", rtol
         For a bad argument, a non-finite initial state, or a state reaching theta = +-pi/2.
     """
     from odin_id.model import NX, check_state
+
     if not isinstance(signal, ControlSignal):
         raise TypeError("`signal` must be a ControlSignal (see odin_id.controls)")
     if method not in METHODS:
