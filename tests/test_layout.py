@@ -1,0 +1,38 @@
+"""The repository's shape: one installed namespace, and a module map that matches the tree.
+
+These check the source tree itself (not a behaviour): every import goes through ``odin_id`` (the folders
+planning/ and video/ install as odin_id.planning and odin_id.video, so a bare ``import video`` would only
+work from a checkout, as a second copy of the modules), and docs/architecture.md names every module file.
+"""
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCE_DIRS = ("odin_id", "planning", "video", "data", "tests", "benchmarks")
+_BARE_IMPORT = re.compile(r"^\s*(from|import)\s+(planning|video)(\.|\s|$)", re.M)
+
+
+def _python_files(*dirs):
+    return sorted(p for d in dirs for p in (ROOT / d).rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def test_no_import_bypasses_the_odin_id_namespace():
+    bad = [
+        f"{p.relative_to(ROOT)}: {m.group(0).strip()}"
+        for p in _python_files(*SOURCE_DIRS)
+        for m in _BARE_IMPORT.finditer(p.read_text(encoding="utf-8"))
+    ]
+    assert not bad, "imports outside the odin_id namespace:\n" + "\n".join(bad)
+
+
+def test_architecture_map_names_every_module_file():
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    named = set(re.findall(r"\b((?:odin_id|planning|video|data)/[\w/]*\w\.py)\b", text))
+    files = {
+        str(p.relative_to(ROOT))
+        for p in _python_files("odin_id", "planning", "video", "data")
+        if p.name != "__init__.py" and p.name != "__main__.py"
+    }
+    assert not files - named, f"module files missing from docs/architecture.md: {sorted(files - named)}"
+    assert not named - files, f"docs/architecture.md names files that do not exist: {sorted(named - files)}"
