@@ -1,18 +1,30 @@
-"""Atomic file output: every file the toolkit writes appears whole or not at all.
+"""Atomic file output (every file the toolkit writes appears whole or not at all) and TOML input.
 
 Write to a temporary file in the destination folder, then rename over the target
 (``os.replace`` is atomic on POSIX). On any exception the temporary file is removed and the
-target is left as it was.
+target is left as it was. Outputs get the permissions of any new file (0666 less the umask: 0644
+under the usual 022), not ``tempfile.mkstemp``'s private 0600.
+
+:func:`read_toml` is the one TOML reader of the format modules (params.toml, experiment.toml): its
+errors are ``ValueError`` naming the file.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import secrets
+import tomllib
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text", "atomic_write_bytes", "ensure_writable_dir", "cache_dir"]
+__all__ = [
+    "read_toml",
+    "atomic_path",
+    "atomic_write_text",
+    "atomic_write_bytes",
+    "ensure_writable_dir",
+    "cache_dir",
+]
 
 
 @contextlib.contextmanager
@@ -29,17 +41,25 @@ def atomic_path(target, suffix=None):
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{target.name}.", suffix=suffix or target.suffix + ".tmp", dir=target.parent
-    )
-    os.close(fd)
-    tmp = Path(tmp)
+    tmp = _new_file(target.parent, f".{target.name}.", suffix or target.suffix + ".tmp")
     try:
         yield tmp
         os.replace(tmp, target)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _new_file(folder, prefix, suffix):
+    """Create an empty file with a fresh name in `folder`; mode 0666 less the umask (as open() would)."""
+    while True:
+        path = Path(folder) / f"{prefix}{secrets.token_hex(4)}{suffix}"
+        try:
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+        os.close(fd)
+        return path
 
 
 def atomic_write_text(target, text):
@@ -70,3 +90,28 @@ def cache_dir(kind):
     """The toolkit's cache folder for `kind` (e.g. "examples", "nlp"): $ODIN_CACHE_DIR/kind, else
     ~/.cache/odin/kind. Caches hold only what can be rebuilt (generated runs, compiled functions)."""
     return Path(os.environ.get("ODIN_CACHE_DIR") or Path.home() / ".cache" / "odin") / kind
+
+
+def read_toml(path, what, missing_hint=""):
+    """The TOML file `path` as a dict.
+
+    Parameters
+    ----------
+    path : str or Path
+    what : str
+        How the messages name the file, e.g. ``"parameter file 'P.toml'"``.
+    missing_hint : str
+        Appended to the "not found" message (e.g. what the file is for).
+
+    Raises
+    ------
+    ValueError
+        ``"{what} not found{missing_hint}"`` or ``"{what} is not valid TOML: {reason}"``.
+    """
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ValueError(f"{what} not found{missing_hint}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{what} is not valid TOML: {exc}") from None

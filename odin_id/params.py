@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import tomllib
 import types
 from dataclasses import dataclass, field
 from importlib import resources
@@ -26,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from odin_id.fileio import atomic_write_text
+from odin_id.fileio import atomic_write_text, read_toml
 
 __all__ = [
     "ThrusterMap",
@@ -366,13 +365,7 @@ def load_params(path=None):
         the message names the file and the key.
     """
     path = Path(path) if path is not None else default_params_path()
-    try:
-        with open(path, "rb") as f:
-            d = tomllib.load(f)
-    except FileNotFoundError:
-        raise ValueError(f"parameter file {str(path)!r} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"parameter file {str(path)!r} is not valid TOML: {exc}") from None
+    d = read_toml(path, f"parameter file {str(path)!r}")
     return dataclasses.replace(params_from_dict(d, where=str(path)), source_path=str(path))
 
 

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
-from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir
+from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir, read_toml
 
 __all__ = [
     "TRUTH_COLUMNS",
@@ -419,15 +419,7 @@ def read_experiment(run_dir):
     if not run_dir.is_dir():
         raise ValueError(f"run folder {str(run_dir)!r} not found")
     path = run_dir / EXPERIMENT_FILE
-    try:
-        with open(path, "rb") as f:
-            d = tomllib.load(f)
-    except FileNotFoundError:
-        raise ValueError(
-            f"{path} not found: a run folder needs an {EXPERIMENT_FILE} (docs/formats.md)"
-        ) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"{path} is not valid TOML: {exc}") from None
+    d = read_toml(path, str(path), f": a run folder needs an {EXPERIMENT_FILE} (docs/formats.md)")
     w = _Where(path)
     run = _section(d, "run", w, required=False) or {}
     name = run.get("name", run_dir.name)

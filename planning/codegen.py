@@ -13,31 +13,20 @@ C compiler `fun` is returned: the same numbers through CasADi's virtual machine,
 from __future__ import annotations
 
 import functools
-import hashlib
-import os
-import tempfile
-from pathlib import Path
 
 import casadi as ca
+import numpy as np
 
-from odin_id.fileio import atomic_path, cache_dir
+from odin_id._cc import cached_library
 
 __all__ = ["compiled", "ccs_sparsity"]
 
 _CFLAGS = ("-O1", "-fPIC", "-shared", "-std=c99")
-"""Flags of the generated code: -O1 runs as fast as -O2 on these straight-line functions (measured for the
-STPP segment Jacobian: 1.20 vs 1.19 ms per 25 segments) and compiles several times faster."""
+"""Flags of the generated code: -O1 runs as fast as -O2 on these straight-line functions and compiles
+several times faster (benchmarks/RESULTS.planning.md)."""
 
-
-def _compile(source, output):
-    """Compile one C file into a shared library with $CC (or gcc/cc); False if there is none or it fails."""
-    from odin_id.fmu.export import FmuBuildError, compile_binary  # the one compiler invocation
-
-    try:
-        compile_binary(Path(source).parent, [Path(source).name], output, cflags=_CFLAGS, timeout_s=900)
-    except FmuBuildError:
-        return False
-    return True
+# export the generated entry points whatever the compiler's default visibility
+_EXPORT = '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n'
 
 
 @functools.cache
@@ -60,36 +49,21 @@ def compiled(fun, kind, key=None):
     casadi.Function
         ``casadi.external`` of the cached shared library, or `fun` if compiling or loading failed.
     """
-    ident = (fun.serialize() if key is None else key) + ca.__version__ + " ".join(_CFLAGS)
-    digest = hashlib.sha256(ident.encode()).hexdigest()[:16]
-    lib = cache_dir(kind) / f"{fun.name()}_{digest}.so"
-    if not lib.is_file():
-        with tempfile.TemporaryDirectory() as tmp:
-            cg = ca.CodeGenerator(f"{fun.name()}.c")
-            cg.add(fun)
-            cg.generate(tmp + os.sep)
-            # export the generated entry points whatever the compiler's default visibility
-            src = (
-                '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n'
-                + Path(tmp, f"{fun.name()}.c").read_text()
-            )
-            Path(tmp, f"{fun.name()}.c").write_text(src)
-            try:
-                lib.parent.mkdir(parents=True, exist_ok=True)
-                part = Path(tmp, lib.name)
-                if not _compile(Path(tmp, f"{fun.name()}.c"), part):
-                    return fun
-                if lib.parent.stat().st_dev == part.stat().st_dev:
-                    os.replace(part, lib)
-                else:  # another file system: copy, then rename
-                    with atomic_path(lib) as tmp_lib:
-                        Path(tmp_lib).write_bytes(part.read_bytes())
-            except OSError:
-                return fun
+    ident = (fun.serialize() if key is None else key) + ca.__version__
+    lib = cached_library(fun.name(), lambda: _c_code(fun), ident, kind, cflags=_CFLAGS)
+    if lib is None:
+        return fun
     try:
         return ca.external(fun.name(), str(lib))
     except RuntimeError:
         return fun
+
+
+def _c_code(fun):
+    """The C code of `fun` (CasADi's code generator), its entry points exported."""
+    cg = ca.CodeGenerator(f"{fun.name()}.c")
+    cg.add(fun)
+    return _EXPORT + cg.dump()
 
 
 def ccs_sparsity(nrow, ncol, rows, cols):
@@ -99,8 +73,6 @@ def ccs_sparsity(nrow, ncol, rows, cols):
     -------
     (casadi.Sparsity, ndarray of int): ``casadi.MX(sp, values[order])`` is the matrix of the triplets.
     """
-    import numpy as np
-
     rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
     order = np.lexsort((rows, cols))
     colind = np.searchsorted(cols[order], np.arange(ncol + 1))

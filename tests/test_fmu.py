@@ -6,8 +6,10 @@ odin_id.simulation.simulate (DOP853, rtol 1e-10) on the same zero-order-hold inp
 """
 
 import ctypes
+import os
 import re
 import shutil
+import stat
 import subprocess
 import zipfile
 
@@ -619,3 +621,12 @@ def test_failed_compile_leaves_nothing_and_shows_the_compiler_message(tmp_path, 
     with pytest.raises(FmuBuildError, match="not found"):
         export_fmu(table2, out, cc=str(tmp_path / "no-such-compiler"))
     assert shutil.which("gcc")
+
+
+def test_fmu_file_gets_the_users_umask(tmp_path, table2):
+    old = os.umask(0o022)
+    try:
+        path = export_fmu(table2, tmp_path / "odin.fmu", fmi_version=2, kind="me", inputs="forces").path
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644

@@ -86,3 +86,15 @@ def test_missing_and_broken_files(tmp_path):
     (tmp_path / "b.toml").write_text("m_kg = [")
     with pytest.raises(ValueError, match="not valid TOML"):
         load_params(tmp_path / "b.toml")
+
+
+def test_read_toml_names_the_file(tmp_path):
+    from odin_id.fileio import read_toml
+
+    (tmp_path / "a.toml").write_text("x = 1\n")
+    assert read_toml(tmp_path / "a.toml", "the file") == {"x": 1}
+    with pytest.raises(ValueError, match=r"^the file not found; see docs$"):
+        read_toml(tmp_path / "nope.toml", "the file", "; see docs")
+    (tmp_path / "b.toml").write_text("x = [")
+    with pytest.raises(ValueError, match=r"^the file is not valid TOML: "):
+        read_toml(tmp_path / "b.toml", "the file")

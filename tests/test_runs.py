@@ -1,9 +1,13 @@
 """odin_id/runs.py: experiment.toml round trip and validation, log readers (duplicates, gaps), derived/."""
 
+import os
+import stat
+
 import numpy as np
 import pandas as pd
 import pytest
 
+from odin_id.fileio import atomic_write_text
 from odin_id.runs import (
     DEPTH_COLUMNS,
     CameraSetup,
@@ -192,3 +196,14 @@ def test_derived_dir(tmp_path):
     d = derived_dir(read_experiment(run))
     assert d == run / "derived" and d.is_dir()
     assert DEPTH_COLUMNS == ("t_s", "depth_m")
+
+
+def test_outputs_get_the_users_umask(tmp_path):
+    for umask, mode in ((0o022, 0o644), (0o077, 0o600), (0o002, 0o664)):
+        old = os.umask(umask)
+        try:
+            atomic_write_text(tmp_path / f"{umask:o}.txt", "x")
+        finally:
+            os.umask(old)
+        assert stat.S_IMODE((tmp_path / f"{umask:o}.txt").stat().st_mode) == mode
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["2.txt", "22.txt", "77.txt"]  # no temporary left

@@ -9,19 +9,17 @@ The standard call::
 Steps: write the C sources (CasADi-generated right-hand side, config.h, model.c, shared FMI layer;
 :mod:`odin_id.fmu.sources`) and modelDescription.xml in a temporary folder, compile them with the
 system C compiler into ``binaries/x86_64-linux/odin.so`` (FMI 3; ``binaries/linux64`` for FMI 2;
-``-O2 -fPIC -shared``, no CasADi, no Python), zip, and move the .fmu into place atomically. A failed compile raises :class:`FmuBuildError` with the
-compiler's message, and nothing is written.
+``-O2 -fPIC -shared``, no CasADi, no Python), zip, and move the .fmu into place atomically. A failed
+compile raises :class:`FmuBuildError` with the compiler's message, and nothing is written.
 
-The compiler is the `cc` argument, else the ``CC`` environment variable, else ``gcc`` (or ``cc``).
+The compiler (``odin_id._cc.compile_shared``) is the `cc` argument, else the ``CC`` environment variable,
+else ``gcc`` (or ``cc``).
 """
 
 from __future__ import annotations
 
-import os
 import platform
 import shlex
-import shutil
-import subprocess
 import tempfile
 import uuid
 import zipfile
@@ -31,6 +29,7 @@ from pathlib import Path
 import casadi as ca
 
 from odin_id import __version__
+from odin_id._cc import CompileError, compile_shared
 from odin_id.fileio import atomic_path
 from odin_id.fmu.description import build_description, model_description
 from odin_id.fmu.sources import MODEL_IDENTIFIER, write_sources
@@ -44,7 +43,6 @@ __all__ = [
     "KINDS",
     "FMI_VERSIONS",
     "PLATFORM",
-    "compile_binary",
 ]
 
 KINDS = {"me": ("me",), "cs": ("cs",), "both": ("me", "cs")}
@@ -55,12 +53,8 @@ PLATFORM = {2: "linux64", 3: "x86_64-linux"}
 _CFLAGS = ("-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-std=c99", "-Wall")
 
 
-class FmuBuildError(RuntimeError):
-    """The C compiler failed; ``compiler_output`` holds its messages."""
-
-    def __init__(self, message, compiler_output=""):
-        super().__init__(message)
-        self.compiler_output = compiler_output
+class FmuBuildError(CompileError):
+    """The FMU's C sources did not compile; ``compiler_output`` holds the compiler's messages."""
 
 
 @dataclass(frozen=True)
@@ -98,59 +92,6 @@ class ExportResult:
     success: bool = True
     status: int = 0
     message: str = "FMU written"
-
-
-def _compiler(cc):
-    if cc:
-        return shlex.split(cc)
-    if os.environ.get("CC"):
-        return shlex.split(os.environ["CC"])
-    for name in ("gcc", "cc"):
-        if shutil.which(name):
-            return [name]
-    raise FmuBuildError(
-        "no C compiler found: install gcc, or name one with --cc or the CC environment variable"
-    )
-
-
-def compile_binary(folder, sources, output, cc=None, cflags=_CFLAGS, timeout_s=300):
-    """Compile `sources` (in `folder`) into the shared library `output`; return the command line.
-
-    Also compiles ``planning.codegen``'s CasADi functions (its own `cflags`, a longer `timeout_s` [s]).
-
-    Raises
-    ------
-    FmuBuildError
-        If the compiler is missing or fails (``compiler_output`` has its messages).
-    """
-    cmd = [
-        *_compiler(cc),
-        *cflags,
-        "-I",
-        str(folder),
-        "-o",
-        str(output),
-        *[str(Path(folder) / s) for s in sources],
-        "-lm",
-    ]
-    text = shlex.join(cmd)
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
-    except FileNotFoundError:
-        raise FmuBuildError(
-            f"C compiler {cmd[0]!r} not found: install gcc, or name one with --cc or the CC "
-            "environment variable"
-        ) from None
-    except subprocess.TimeoutExpired:
-        raise FmuBuildError(f"C compiler {cmd[0]!r} did not finish within {timeout_s:g} s") from None
-    out = (proc.stderr + proc.stdout).strip()
-    if proc.returncode != 0 or not Path(output).is_file():
-        raise FmuBuildError(
-            f"C compiler {cmd[0]!r} failed (exit status {proc.returncode}); no FMU was written. "
-            f"Compiler output: {out or '(none)'}",
-            compiler_output=out,
-        )
-    return text
 
 
 def _token(params, fmi_version, kinds, inputs, step):
@@ -240,7 +181,12 @@ def export_fmu(
         bindir = root / "binaries" / PLATFORM[fmi_version]
         bindir.mkdir(parents=True)
         binary = bindir / f"{MODEL_IDENTIFIER}.so"
-        command = compile_binary(src, sources, binary, cc=cc)
+        try:
+            command = compile_shared(
+                src, sources, binary, cc=cc, cflags=_CFLAGS, not_written="no FMU was written"
+            )
+        except CompileError as exc:
+            raise FmuBuildError(str(exc), exc.compiler_output) from None
         model_name = f"ODIN AUV ({params.name})"
         text = (
             f"ODIN spherical AUV (Chyba et al., Ocean Engineering 35, 2008): 12 states, {inputs} inputs; "
