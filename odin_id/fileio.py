@@ -22,6 +22,7 @@ __all__ = [
     "atomic_path",
     "atomic_write_text",
     "atomic_write_bytes",
+    "save_figure",
     "ensure_writable_dir",
     "cache_dir",
 ]
@@ -72,6 +73,13 @@ def atomic_write_bytes(target, data):
     """Write `data` to `target` atomically."""
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)
+
+
+def save_figure(fig, target, **savefig_options):
+    """Save matplotlib figure `fig` at `target` atomically (format by the suffix, e.g. .png)."""
+    target = Path(target)
+    with atomic_path(target, suffix=target.suffix) as tmp:
+        fig.savefig(tmp, **savefig_options)
 
 
 def ensure_writable_dir(path):

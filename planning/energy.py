@@ -3,7 +3,7 @@
 The standard call::
 
     front = pareto_front(params, start, target, weights=DEFAULT_WEIGHTS, method="stpp", switches=2)
-    write_front(front, "pareto.csv")      # and pareto.png next to it
+    fig = front_figure(front)             # final time against energy (matplotlib Figure)
 
 Objective of each solve: T + w * integral of sum_i g_i(t)^2 dt, the thrusts g of the minimum-norm TCM
 allocation (u^T W u with W = odin_id.thrusters.thrust_effort_matrix). w = 0 is the time-optimal plan;
@@ -12,16 +12,12 @@ larger w trades time for effort.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 
-from odin_id.fileio import atomic_path
 from odin_id.planning.methods import solve_plan
-from odin_id.runs import write_csv
 
-__all__ = ["pareto_front", "write_front", "DEFAULT_WEIGHTS", "FRONT_COLUMNS"]
+__all__ = ["pareto_front", "front_figure", "DEFAULT_WEIGHTS", "FRONT_COLUMNS"]
 
 DEFAULT_WEIGHTS = (0.0, 0.001, 0.003, 0.01, 0.03, 0.1)
 """Energy weights of the default sweep [s / (N^2 s)]."""
@@ -68,17 +64,18 @@ def pareto_front(params, start, target, weights=DEFAULT_WEIGHTS, method="stpp", 
     return pd.DataFrame(rows, columns=list(FRONT_COLUMNS))
 
 
-def write_front(front, path):
-    """Write the front as CSV at `path` and a plot (final time against energy) next to it (.png)."""
-    path = Path(path)
-    write_csv(front, path)
-    import matplotlib
+def front_figure(front):
+    """The front's successful solves as a figure: final time against energy, each point labelled by its weight.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Returns
+    -------
+    matplotlib.figure.Figure (not registered with pyplot; save it with ``fig.savefig``).
+    """
+    from matplotlib.figure import Figure  # deferred: matplotlib takes a while to import
 
     ok = front[front["success"]]
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig = Figure(figsize=(5.5, 4))
+    ax = fig.add_subplot()
     ax.plot(ok["energy_N2s"], ok["final_time_s"], "o-")
     for _, r in ok.iterrows():
         ax.annotate(
@@ -93,8 +90,4 @@ def write_front(front, path):
     ax.set_title("time / energy front")
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    png = path.with_suffix(".png")
-    with atomic_path(png, suffix=".png") as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return png
+    return fig

@@ -13,28 +13,14 @@ planning.constraints.check_request, so infeasible requests are refused before an
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import dataclasses
+import inspect
 
 import numpy as np
 
 from odin_id.planning.constraints import check_request
 
-__all__ = ["solve_plan", "PlanResult", "METHODS"]
-
-
-@dataclass(frozen=True)
-class PlanResult:
-    """Outcome of :func:`solve_plan`: ``success``, ``status``, ``message``, ``plan`` (None on failure),
-    ``final_time_s``, ``wall_s``, ``energy`` [N^2 s], and ``raw`` (the method's own result object)."""
-
-    success: bool
-    status: str
-    message: str
-    plan: object = None
-    final_time_s: float = float("nan")
-    wall_s: float = 0.0
-    energy: float = float("nan")
-    raw: object = field(default=None, repr=False)
+__all__ = ["solve_plan", "METHODS", "METHOD_OPTIONS"]
 
 
 def _stpp(
@@ -53,7 +39,6 @@ def _stpp(
     progress=False,
     max_iter=None,
     workers=None,
-    **_,
 ):
     from odin_id.planning.stpp import solve_stpp
 
@@ -74,25 +59,13 @@ def _stpp(
         ipopt_options=opts,
         workers=workers,
     )
-    return PlanResult(
-        r.success, r.status, r.message, r.plan if r.success else None, r.final_time_s, r.wall_s, r.energy, r
-    )
+    return r
 
 
-def _pure(params, start, target, *, ramp_s=0.9, state_lower=None, state_upper=None, **_):
+def _pure(params, start, target, *, ramp_s=0.9, state_lower=None, state_upper=None):
     from odin_id.planning.pure import solve_pure
 
-    r = solve_pure(params, start, target, ramp_s=ramp_s, state_lower=state_lower, state_upper=state_upper)
-    return PlanResult(
-        r.success,
-        r.status,
-        r.message,
-        r.plan if r.success else None,
-        r.final_time_s,
-        r.wall_s,
-        float("nan"),
-        r,
-    )
+    return solve_pure(params, start, target, ramp_s=ramp_s, state_lower=state_lower, state_upper=state_upper)
 
 
 def _nlp(
@@ -109,12 +82,11 @@ def _nlp(
     energy_weight=0.0,
     guess=None,
     max_iter=None,
-    **_,
 ):
     from odin_id.planning.nlp import solve_nlp
 
     kw = {"max_iter": int(max_iter)} if max_iter is not None else {}
-    r = solve_nlp(
+    return solve_nlp(
         params,
         start,
         target,
@@ -128,11 +100,14 @@ def _nlp(
         energy_weight=energy_weight,
         **kw,
     )
-    plan = r.to_plan(params) if r.success else None
-    return PlanResult(r.success, r.status, r.message, plan, r.final_time_s, r.wall_s, r.energy, r)
 
 
 METHODS = {"stpp": _stpp, "pure": _pure, "nlp": _nlp}
+METHOD_OPTIONS = {
+    name: tuple(p for p in inspect.signature(f).parameters if p not in ("params", "start", "target"))
+    for name, f in METHODS.items()
+}
+"""The options each method takes (keyword arguments of :func:`solve_plan`)."""
 
 
 def solve_plan(method, params, start, target, **options):
@@ -145,14 +120,17 @@ def solve_plan(method, params, start, target, **options):
     params : VehicleParams
     start, target : array_like, shape (12,)
     **options
-        Passed to the method: switches, ramp_s, starts, seed, nodes, scheme, state_lower, state_upper,
-        energy_weight, guess, progress, max_iter (IPOPT iteration limit), workers (STPP: processes
-        solving the starts). Options a method does not use
-        are ignored.
+        Passed to the method; each is taken by the methods in brackets, and ignored by the others (so
+        one set of options serves every method): switches [stpp], ramp_s [stpp, pure], starts [stpp,
+        nlp], seed [stpp, nlp], nodes [nlp], scheme [nlp], state_lower, state_upper [all],
+        energy_weight [stpp, nlp], guess [stpp, nlp], progress [stpp], max_iter (IPOPT iteration
+        limit) [stpp, nlp], workers (processes solving the starts) [stpp]. ``METHOD_OPTIONS`` lists
+        them by method.
 
     Returns
     -------
     PlanResult
+        ``plan`` is None unless ``success``.
 
     Raises
     ------
@@ -160,10 +138,21 @@ def solve_plan(method, params, start, target, **options):
         Before any solve (planning.constraints.check_request).
     ValueError
         For an unknown method (the message lists the valid ones).
+    TypeError
+        For an option no method takes (a misspelt name: the message names it and lists the options).
     """
     if method not in METHODS:
         raise ValueError(f"unknown planning method {method!r}; choose one of {', '.join(METHODS)}")
+    known = {o for opts in METHOD_OPTIONS.values() for o in opts}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise TypeError(
+            f"solve_plan() got an unknown option {unknown[0]!r}: no planning method takes it "
+            f"(options: {', '.join(sorted(known))})"
+        )
+    options = {k: v for k, v in options.items() if k in METHOD_OPTIONS[method]}
     start, target = check_request(
         params, start, target, options.get("state_lower"), options.get("state_upper")
     )
-    return METHODS[method](params, np.asarray(start, float), np.asarray(target, float), **options)
+    res = METHODS[method](params, np.asarray(start, float), np.asarray(target, float), **options)
+    return res if res.success or res.plan is None else dataclasses.replace(res, plan=None)

@@ -4,7 +4,7 @@ The standard call::
 
     res = solve_nlp(params, start, target)                 # Heun, N = 1000, IPOPT
     res.final_time_s, res.switchings, res.singular_components
-    plan = res.to_plan(params)                             # planning.plan.Plan, method "nlp"
+    res.plan                                               # planning.plan.Plan, method "nlp"
 
 The problem (Chyba et al. 2008, direct method): minimise T (+ w * integral of the sum of squared
 thrusts) over the six DOF control u(t) in the box ``params.control_bounds``, subject to the ODIN
@@ -33,14 +33,14 @@ Transcription (built directly with ``casadi.nlpsol``, not Opti):
 
 After the solve the sampled controls are re-simulated with DOP853 and the final-state error is
 recorded. A failed solve returns ``success=False`` with the solver status and the constraint
-violation in `message`; :meth:`NLPResult.to_plan` refuses to make a plan from it.
+violation in `message`; it has no plan (:func:`to_plan` refuses to make one from it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import time
-from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -49,12 +49,14 @@ from odin_id.controls import ControlSignal, sampled_control
 from odin_id.model import NU, NX, STATE_NAMES, rhs_function
 from odin_id.planning.codegen import ccs_sparsity as _ccs
 from odin_id.planning.codegen import compiled
+from odin_id.planning.plan import Plan
+from odin_id.planning.result import PlanResult
 from odin_id.planning.switching import count_switchings
 from odin_id.schemes import SCHEMES
 from odin_id.simulation import simulate
 from odin_id.thrusters import thrust_effort_matrix
 
-__all__ = ["solve_nlp", "NLPResult", "SCHEMES", "SOLVERS", "STATE_SCALE", "default_time_guess"]
+__all__ = ["solve_nlp", "to_plan", "SCHEMES", "SOLVERS", "STATE_SCALE", "default_time_guess"]
 
 STATE_SCALE = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.2, 0.2, 0.2])
 """Scale S of the states in the NLP (x = S xs): [m, m, m, rad, rad, rad, m/s x3, rad/s x3]."""
@@ -79,103 +81,43 @@ _STATUS_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _OPTIONS = {"ipopt": {}, "ipopt-sx": {}, "fatrop": {}}  # extra solver options (benchmarks try variants)
 
 
-@dataclass(frozen=True)
-class NLPResult:
-    """Result of :func:`solve_nlp`.
+def to_plan(result, params):
+    """The solution `result` of :func:`solve_nlp` as a :class:`planning.plan.Plan` (method "nlp",
+    sampled controls); :func:`solve_nlp` puts it in ``result.plan``.
 
-    Attributes
-    ----------
-    success : bool
-    status : str
-        Solver return status ("Solve_Succeeded", "Maximum_Iterations_Exceeded", ...) or
-        "infeasible_request" when the request was refused before solving.
-    message : str
-    final_time_s : float
-        T [s] (NaN when refused before solving).
-    t : ndarray, shape (N + 1,)
-        Grid times [s].
-    x : ndarray, shape (N + 1, 12)
-        States at the grid times.
-    u : ndarray, shape (N, 6)
-        Control on each interval [t[k], t[k+1]) [N, N m].
-    switchings : int
-    switch_times : ndarray
-        [s], see :func:`planning.switching.count_switchings`.
-    singular_components : tuple of str
-    iterations : int
-        Solver iterations, all starts and the coarse solves included.
-    wall_s : float
-        Wall time of the whole call [s] (building the NLP included).
-    scheme, nodes, solver : str, int, str
-    energy : float
-        Integral of the sum of squared thrusts [N^2 s] (min-norm allocation, u^T W u).
-    start, target : ndarray, shape (12,)
-    check : dict
-        DOP853 re-simulation of the sampled controls: final-state error (max abs over the 12
-        states) and its components.
-    details : dict
-        Per-solve log (grid, start index, iterations, time per iteration, status, T).
+    Raises
+    ------
+    RuntimeError
+        If the solve failed: a failed solve never becomes a plan.
     """
-
-    success: bool
-    status: str
-    message: str
-    final_time_s: float
-    t: np.ndarray
-    x: np.ndarray
-    u: np.ndarray
-    switchings: int
-    switch_times: np.ndarray
-    singular_components: tuple
-    iterations: int
-    wall_s: float
-    scheme: str
-    nodes: int
-    solver: str
-    energy: float
-    start: np.ndarray = None
-    target: np.ndarray = None
-    check: dict = field(default_factory=dict)
-    details: dict = field(default_factory=dict)
-
-    def to_plan(self, params):
-        """The solution as a :class:`planning.plan.Plan` (method "nlp", sampled controls).
-
-        Raises
-        ------
-        RuntimeError
-            If the solve failed: a failed solve never becomes a plan.
-        """
-        from odin_id.planning.plan import Plan
-
-        if not self.success:
-            raise RuntimeError(f"the NLP solve failed ({self.status}): {self.message}; no plan")
-        control = np.vstack([self.u, self.u[-1:]])  # formats.md: the last sample ends the plan
-        source = params.source_path or params.name
-        return Plan(
-            method="nlp",
-            start=tuple(map(float, self.start)),
-            target=tuple(map(float, self.target)),
-            arcs=(),
-            ramp_s=0.0,
-            switches=int(self.switchings),
-            samples={"t_s": self.t.tolist(), "control": control.tolist()},
-            params={"source": str(source), "sha256": params.sha256},
-            solver={
-                "name": self.solver,
-                "scheme": self.scheme,
-                "nodes": int(self.nodes),
-                "iterations": int(self.iterations),
-                "wall_s": round(float(self.wall_s), 3),
-                "status": self.status,
-                "starts": int(self.details.get("starts", 1)),
-                "energy_weight": float(self.details.get("energy_weight", 0.0)),
-                "energy_N2s": float(self.energy),
-                "switch_times_s": [float(v) for v in self.switch_times],
-                "singular_components": list(self.singular_components),
-            },
-            check=dict(self.check),
-        )
+    if not result.success:
+        raise RuntimeError(f"the NLP solve failed ({result.status}): {result.message}; no plan")
+    control = np.vstack([result.u, result.u[-1:]])  # formats.md: the last sample ends the plan
+    source = params.source_path or params.name
+    return Plan(
+        method="nlp",
+        start=tuple(map(float, result.start)),
+        target=tuple(map(float, result.target)),
+        arcs=(),
+        ramp_s=0.0,
+        switches=int(result.switchings),
+        samples={"t_s": result.t.tolist(), "control": control.tolist()},
+        params={"source": str(source), "sha256": params.sha256},
+        solver={
+            "name": result.solver,
+            "scheme": result.scheme,
+            "nodes": int(result.nodes),
+            "iterations": int(result.iterations),
+            "wall_s": round(float(result.wall_s), 3),
+            "status": result.status,
+            "starts": int(result.details.get("starts", 1)),
+            "energy_weight": float(result.details.get("energy_weight", 0.0)),
+            "energy_N2s": float(result.energy),
+            "switch_times_s": [float(v) for v in result.switch_times],
+            "singular_components": list(result.singular_components),
+        },
+        check=dict(result.check),
+    )
 
 
 # -- compiled stage derivatives -----------------------------------------------------------------
@@ -572,7 +514,9 @@ def solve_nlp(
 
     Returns
     -------
-    NLPResult
+    PlanResult
+        With the grid (``t``, ``x``, ``u``), ``switchings``, ``switch_times``, ``singular_components``,
+        ``scheme``, ``nodes``, ``solver``, ``start``, ``target``, ``details``; ``plan`` on success.
         ``success=False`` with the solver status and the constraint violation in `message` when
         the solve fails, or with status "infeasible_request" when the request is refused before
         solving (start or target outside the state box).
@@ -766,7 +710,7 @@ def _log_entry(r, which):
 
 def _failure(status, message, nodes, scheme, solver, start, target, t_call, log, starts):
     nan = float("nan")
-    return NLPResult(
+    return PlanResult(
         success=False,
         status=str(status),
         message=message,
@@ -806,7 +750,7 @@ def _finish(params, r, start, target, scheme, solver, energy_weight, t_call, log
         f"{solver} {r['status']}: T = {r['T']:.4f} s on {r['nodes']} intervals ({scheme}), "
         f"{rep.count} switchings, DOP853 final-state error {check['final_state_error']:.2e}"
     )
-    return NLPResult(
+    res = PlanResult(
         success=True,
         status=r["status"],
         message=msg,
@@ -833,3 +777,4 @@ def _finish(params, r, start, target, scheme, solver, energy_weight, t_call, log
             "switching_thresholds": rep.thresholds,
         },
     )
+    return dataclasses.replace(res, plan=to_plan(res, params))

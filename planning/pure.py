@@ -24,49 +24,28 @@ one-switch motion along the line to the target is STPP_1 (``solve_stpp(..., swit
 
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import fsolve
 
 from odin_id.controls import arcs_control
-from odin_id.planning.constraints import check_request, holding_control
+from odin_id.model import rhs
+from odin_id.planning.constraints import InfeasibleRequest, check_request, holding_control
 from odin_id.planning.plan import Arc, Plan
+from odin_id.planning.result import PlanResult
 from odin_id.planning.stpp import final_state_error, params_record
 from odin_id.simulation import simulate
 
-__all__ = ["solve_pure", "PureResult", "AXES"]
+__all__ = ["solve_pure", "AXES"]
 
 AXES = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 """Names of the six pure motions, by control component (0..5)."""
 _ORDER = (0, 1, 2, 5, 4, 3)  # translations, then yaw (pure at a level attitude), pitch, roll
 
 
-@dataclass(frozen=True)
-class PureResult:
-    """Result of :func:`solve_pure` (``success``, ``status``, ``message``, the plan and its DOP853 check).
-
-    ``status`` is "solved" when the DOP853 re-simulation ends within ``check_tol`` of the target and
-    "approximate" otherwise (see the module notes); ``success`` is False only if a motion's durations
-    did not converge.
-    """
-
-    success: bool
-    status: str
-    message: str
-    final_time_s: float
-    plan: Plan = None
-    wall_s: float = 0.0
-    motions: tuple = ()
-    check: dict = field(default_factory=dict)
-
-
 def _rotation(eta, params):
     """R(phi, theta, psi): body to earth, taken from the model's kinematics (b_dot = R nu, one definition)."""
-    from odin_id.model import rhs
-
     R = np.empty((3, 3))
     for i in range(3):
         x = np.zeros(12)
@@ -177,7 +156,8 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
 
     Returns
     -------
-    PureResult
+    PlanResult
+        With ``motions``: (axis, displacement, accelerate s, decelerate s) per motion.
 
     Raises
     ------
@@ -185,8 +165,6 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
         As planning.constraints.check_request, or for a moving start/target, or for yaw/pitch motions
         from a start that is not level (they would not be pure).
     """
-    from odin_id.planning.constraints import InfeasibleRequest
-
     t0 = time.perf_counter()
     start, target = check_request(params, start, target, state_lower, state_upper)
     if np.any(start[6:] != 0) or np.any(target[6:] != 0):
@@ -226,11 +204,10 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
                 residual, [guess[0], 0.5], args=(prev, True), full_output=True, xtol=1e-12
             )
         if np.max(np.abs(info["fvec"])) > 1e-6:
-            return PureResult(
+            return PlanResult(
                 False,
                 "no_convergence",
                 f"pure {AXES[axis]} motion: the durations did not converge ({msg.strip()})",
-                math.nan,
                 wall_s=time.perf_counter() - t0,
             )
         dur, ctl = arcs(sol, scaled)
@@ -279,6 +256,13 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
         if any(m[0] in ("roll", "pitch") for m in motions):
             why.append("pitch/roll motions are only approximately pure with constant holding controls")
         msg += f" (above {check_tol:g}: {'; '.join(why)}; --method stpp reaches the target exactly)"
-    return PureResult(
-        True, "solved" if exact else "approximate", msg, plan.final_time_s, plan, wall, tuple(motions), chk
+    return PlanResult(
+        True,
+        "solved" if exact else "approximate",
+        msg,
+        final_time_s=plan.final_time_s,
+        plan=plan,
+        wall_s=wall,
+        check=chk,
+        motions=tuple(motions),
     )

@@ -34,7 +34,7 @@ import contextlib
 import functools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -45,10 +45,11 @@ from odin_id.planning.codegen import ccs_sparsity as _ccs
 from odin_id.planning.codegen import compiled
 from odin_id.planning.constraints import check_request
 from odin_id.planning.plan import Arc, Plan
+from odin_id.planning.result import PlanResult
 from odin_id.simulation import simulate
 from odin_id.thrusters import thrust_effort_matrix
 
-__all__ = ["solve_stpp", "STPPResult", "params_record", "final_state_error"]
+__all__ = ["solve_stpp", "params_record", "final_state_error"]
 
 _POLISH_LEVELS = 4  # the polish doubles the RK4 steps up to this many times
 _MIN_ARC_S = 1e-2  # shortest arc without ramps [s]
@@ -58,54 +59,6 @@ _STEPS_PER_SEGMENT = 5  # RK4 steps between two shooting nodes of a hold
 _FEASIBLE = 1e-6  # constraint violation of a capped start that may still be polished
 _MAX_ITER = 150  # IPOPT iteration limit of each start and polish (converging starts need 15-60)
 _OK_STATUS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-
-
-@dataclass(frozen=True)
-class STPPResult:
-    """Result of :func:`solve_stpp`.
-
-    Attributes
-    ----------
-    success : bool
-        A start converged and the DOP853 check of the plan is within ``check_tol``.
-    status : str
-        IPOPT return status of the polished solve (or of the best start on failure), or "inaccurate".
-    message : str
-    final_time_s : float
-        Duration of the plan [s] (nan without a plan).
-    plan : Plan or None
-    wall_s : float
-        Total wall time [s] (graph building, every start, polish, check).
-    starts : int
-    best_start : int
-        Index of the start that gave the plan (-1 if none converged).
-    start_times_s : tuple of float
-        Final time reached by each start (nan where IPOPT did not converge).
-    start_status : tuple of str
-    iterations : int
-        IPOPT iterations summed over starts and polish.
-    infeasibility : float
-        Constraint violation of the best start [m, rad, m/s, rad/s].
-    check : dict
-        ``final_state_error`` (max norm, DOP853), per-group errors, integrator.
-    energy : float
-        Integral of the sum of squared thrusts [N^2 s].
-    """
-
-    success: bool
-    status: str
-    message: str
-    final_time_s: float
-    plan: Plan = None
-    wall_s: float = 0.0
-    starts: int = 0
-    best_start: int = -1
-    start_times_s: tuple = ()
-    start_status: tuple = ()
-    iterations: int = 0
-    infeasibility: float = math.nan
-    check: dict = field(default_factory=dict)
-    energy: float = math.nan
 
 
 def params_record(params):
@@ -730,7 +683,9 @@ def solve_stpp(
 
     Returns
     -------
-    STPPResult
+    PlanResult
+        With the multi-start record (``starts``, ``best_start``, ``start_times_s``, ``start_status``,
+        ``iterations``, ``infeasibility``).
 
     Raises
     ------
@@ -780,19 +735,17 @@ def solve_stpp(
             f"STPP_{p}: IPOPT did not converge from any of the {len(results)} starts (best: "
             f"{results[jbest][1]}, best infeasibility {results[jbest][2]:.3g})"
         )
-        return STPPResult(
+        return PlanResult(
             False,
             results[jbest][1],
             msg,
-            math.nan,
-            None,
-            time.perf_counter() - t0,
-            len(results),
-            -1,
-            times,
-            stats,
-            iters,
-            results[jbest][2],
+            wall_s=time.perf_counter() - t0,
+            iterations=iters,
+            starts=len(results),
+            best_start=-1,
+            start_times_s=times,
+            start_status=stats,
+            infeasibility=results[jbest][2],
         )
     # best start by objective (time + energy term), then polish on finer meshes until the check passes
     jbest = min(ok, key=lambda j: _objective(tr, results[j][0], energy_weight))
@@ -850,21 +803,21 @@ def solve_stpp(
             if status in _OK_STATUS
             else f"; the polish with {fine[1] * _STEPS_PER_SEGMENT} RK4 steps per hold failed: {status}"
         )
-    return STPPResult(
+    return PlanResult(
         good,
         status if good else "inaccurate",
         msg,
-        plan.final_time_s,
-        plan,
-        wall,
-        len(results),
-        jbest,
-        times,
-        stats,
-        iters,
-        viol,
-        chk,
-        energy,
+        final_time_s=plan.final_time_s,
+        plan=plan,
+        wall_s=wall,
+        energy=energy,
+        check=chk,
+        iterations=iters,
+        starts=len(results),
+        best_start=jbest,
+        start_times_s=times,
+        start_status=stats,
+        infeasibility=viol,
     )
 
 

@@ -11,7 +11,7 @@ from conftest import holding_control
 from scipy.optimize import fsolve
 
 from odin_id.controls import arcs_control
-from odin_id.planning.nlp import SCHEMES, SOLVERS, solve_nlp
+from odin_id.planning.nlp import SCHEMES, SOLVERS, solve_nlp, to_plan
 from odin_id.planning.plan import Plan, read_plan, write_plan
 from odin_id.simulation import simulate
 
@@ -116,8 +116,9 @@ def test_infeasible_request_is_refused(table2):
     assert not res.success
     assert res.status == "infeasible_request"
     assert "b1" in res.message and "outside the state box" in res.message
+    assert res.plan is None
     with pytest.raises(RuntimeError, match="no plan"):
-        res.to_plan(table2)
+        to_plan(res, table2)
 
 
 def test_solver_failure_is_reported(table2):
@@ -125,8 +126,9 @@ def test_solver_failure_is_reported(table2):
     assert not res.success
     assert res.status == "Maximum_Iterations_Exceeded"
     assert "constraint violation" in res.message
+    assert res.plan is None
     with pytest.raises(RuntimeError, match="failed"):
-        res.to_plan(table2)
+        to_plan(res, table2)
 
 
 def test_multistart_is_deterministic_under_a_seed(table2):
@@ -142,7 +144,8 @@ def test_multistart_is_deterministic_under_a_seed(table2):
 
 def test_plan_round_trip_and_energy_trade_off(table2, short_heun, tmp_path):
     res = short_heun[40]
-    plan = res.to_plan(table2)
+    plan = to_plan(res, table2)
+    assert plan == res.plan
     assert plan.method == "nlp" and plan.arcs == () and plan.switches == res.switchings
     assert plan.final_time_s == pytest.approx(res.final_time_s)
     assert plan.params["sha256"] == table2.sha256
@@ -200,6 +203,7 @@ def test_compiled_library_is_found_by_its_key_without_recompiling(tmp_path, monk
 
     import casadi as ca
 
+    import odin_id._cc as _cc
     import odin_id.planning.codegen as cg
 
     if not (shutil.which("gcc") or shutil.which("cc")):
@@ -213,7 +217,12 @@ def test_compiled_library_is_found_by_its_key_without_recompiling(tmp_path, monk
     np.testing.assert_allclose(np.asarray(first([2.0, -3.0])).ravel(), [4.0, 9.0])
     cg.compiled.cache_clear()
     builds = []
-    monkeypatch.setattr(cg, "_compile", lambda *a: builds.append(a) and False)  # a failing compiler
+
+    def failing_compiler(*a, **k):
+        builds.append(a)
+        raise _cc.CompileError("simulated failure")
+
+    monkeypatch.setattr(_cc, "compile_shared", failing_compiler)
     again = cg.compiled(fun, "test", "square v1")  # same key: loaded from the cache
     assert again.class_name() == "External" and builds == []
     cg.compiled.cache_clear()

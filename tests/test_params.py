@@ -98,3 +98,19 @@ def test_read_toml_names_the_file(tmp_path):
     (tmp_path / "b.toml").write_text("x = [")
     with pytest.raises(ValueError, match=r"^the file is not valid TOML: "):
         read_toml(tmp_path / "b.toml", "the file")
+
+
+def test_packaged_examples_are_found_from_any_folder(tmp_path, monkeypatch):
+    from odin_id.data import example, examples
+    from odin_id.planning.plan import read_plan
+
+    monkeypatch.chdir(tmp_path)  # outside the repository: relative paths to data/ would fail here
+    assert {"plans/surge_6m.json", "plans/stpp2_641.json", "params/table2.toml"} <= set(examples())
+    path = example("plans/surge_6m.json")
+    assert path.is_absolute() and path.is_file()
+    assert read_plan(path).final_time_s == pytest.approx(42.55, abs=0.01)
+    assert load_params(example("params/table2.toml")).sha256 == load_params().sha256
+    with pytest.raises(
+        ValueError, match=r"no packaged example 'plans/nope\.json'; available: .*plans/surge_6m\.json"
+    ):
+        example("plans/nope.json")

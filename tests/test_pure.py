@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 from odin_id.planning.constraints import InfeasibleRequest
+from odin_id.planning.methods import METHOD_OPTIONS, solve_plan
 from odin_id.planning.pure import solve_pure
+from odin_id.planning.result import PlanResult
 from odin_id.simulation import simulate
 
 
@@ -41,3 +43,19 @@ def test_pure_refuses_moving_or_tilted_start(table2):
         solve_pure(table2, [0] * 6 + [0.1] + [0] * 5, [1, 0, 0, 0, 0, 0] + [0] * 6)
     with pytest.raises(InfeasibleRequest, match="level start"):
         solve_pure(table2, [0, 0, 0, 0.1, 0, 0] + [0] * 6, [0, 0, 0, 0.1, 0, 0.4] + [0] * 6)
+
+
+def test_solve_plan_refuses_an_option_no_method_takes(table2):
+    target = [1, 0, 0, 0, 0, 0] + [0] * 6
+    with pytest.raises(TypeError, match=r"unknown option 'swiches': no planning method takes it"):
+        solve_plan("pure", table2, np.zeros(12), target, swiches=2)
+    with pytest.raises(TypeError, match=r"'nodez'.*options: .*nodes"):
+        solve_plan("nlp", table2, np.zeros(12), target, nodez=50)
+    # an option of another method is left to that method: one set of options serves them all
+    assert "switches" in METHOD_OPTIONS["stpp"] and "switches" not in METHOD_OPTIONS["pure"]
+    assert "nodes" in METHOD_OPTIONS["nlp"] and "nodes" not in METHOD_OPTIONS["stpp"]
+    res = solve_plan("pure", table2, np.zeros(12), target, ramp_s=0.0, switches=2, nodes=50, workers=1)
+    direct = solve_pure(table2, np.zeros(12), target, ramp_s=0.0)
+    assert isinstance(res, PlanResult) and isinstance(direct, PlanResult)
+    assert res.final_time_s == direct.final_time_s and res.motions == direct.motions
+    assert np.isnan(res.energy)

@@ -10,9 +10,9 @@ from odin_id.cli.main import main
 from odin_id.params import save_params
 from odin_id.planning.plan import read_plan, write_plan
 from odin_id.planning.pure import solve_pure
-from odin_id.replan import replan_run
 from odin_id.runs import PoolGeometry, write_experiment
 from odin_id.simulation import simulate
+from odin_id.stages.replan import replan_run
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 _DESCRIPTION = """\
 Plan a rest-to-rest motion of ODIN from --start (default: rest at the origin) to --target and write
@@ -200,7 +201,9 @@ def run(args):
 
 
 def _pareto(args, params, start, target, opts):
-    from odin_id.planning.energy import DEFAULT_WEIGHTS, pareto_front, write_front
+    from odin_id.fileio import save_figure
+    from odin_id.planning.energy import DEFAULT_WEIGHTS, front_figure, pareto_front
+    from odin_id.runs import write_csv
 
     weights = args.energy_weights or DEFAULT_WEIGHTS
     opts = {k: v for k, v in opts.items() if k not in ("energy_weight", "progress")}
@@ -210,7 +213,9 @@ def _pareto(args, params, start, target, opts):
             f"no solve of the sweep succeeded ({', '.join(sorted(set(front['status'])))}); nothing written"
         )
     out = args.out or "pareto.csv"
-    png = write_front(front, out)
+    write_csv(front, out)
+    png = Path(out).with_suffix(".png")
+    save_figure(front_figure(front), png, dpi=120)
     if args.json:
         print(json.dumps(front.to_dict(orient="records")))
         return 0

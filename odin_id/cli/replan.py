@@ -32,7 +32,7 @@ def register(sub):
 
 
 def run(args):
-    from odin_id.replan import replan_run
+    from odin_id.stages.replan import replan_run
 
     res = replan_run(
         args.run,

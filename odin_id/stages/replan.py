@@ -20,6 +20,10 @@ import numpy as np
 
 from odin_id.fileio import atomic_write_text
 from odin_id.params import load_params
+from odin_id.planning.methods import METHODS, solve_plan
+from odin_id.planning.plan import read_plan, write_plan
+from odin_id.planning.schedule import plan_schedule, write_schedule
+from odin_id.runs import derived_dir, read_experiment
 from odin_id.simulation import simulate
 
 __all__ = ["ReplanResult", "replan_run"]
@@ -81,11 +85,6 @@ def replan_run(
     -------
     ReplanResult. On a failed solve nothing is written and ``success`` is False.
     """
-    from odin_id.planning.methods import METHODS, solve_plan
-    from odin_id.planning.plan import read_plan, write_plan
-    from odin_id.planning.schedule import plan_schedule, write_schedule
-    from odin_id.runs import derived_dir, read_experiment
-
     run = read_experiment(run_dir)
     plan_file = run.plan_path or run.run_dir / "plan.json"
     if not Path(plan_file).exists():
