@@ -24,13 +24,15 @@ column equal) and report how many in ``df.attrs["dropped_duplicates"]`` (DataFra
 with the same ``t_s`` but different values are refused (time must be strictly increasing). Missing
 lines (gaps) are left as they are. :func:`read_log_csv` itself stays strict.
 
-pandas is imported by the functions that use it, not with this module: importing it takes about 0.3 s,
-and ``odin track`` reads experiment.toml and starts decoding the video before it reads a log.
+pandas is imported by the functions that use it, not with this module: importing it is slow, and
+``odin track`` reads experiment.toml and starts decoding the video before it reads a log. For the same
+command the logs can be read, and numeric tables written, without pandas (``as_frame=False``, a dict of
+columns to :func:`write_csv`): ``odin_id._fastcsv``, checked against pandas by the tests; both paths go
+through the same column contract (benchmarks/RESULTS.planning.md has the measured gain).
 """
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import tomllib
@@ -40,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from odin_id import _fastcsv
 from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir, read_toml
 
 __all__ = [
@@ -102,9 +105,9 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False, as
     allow_nan : bool, default False
     as_frame : bool, default True
         Return a pandas DataFrame; False: a dict of NumPy arrays, one per column in the file's order
-        (the required columns as float64), read without pandas when every field is a number (``odin
-        track`` reads its logs so: importing pandas takes ~0.3 s); any other file is read by pandas
-        (empty fields, text) and checked the same way.
+        (the required columns as float64), read without pandas (``odin_id._fastcsv``) when every field
+        is a number (``odin track`` reads its logs so, sparing pandas' import); any other file is read
+        by pandas (empty fields, text). Both are checked by the same column contract.
 
     Raises
     ------
@@ -112,7 +115,7 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False, as
         Naming the file and what is wrong: missing file, missing column, non-numeric or NaN
         values, time going backwards.
     """
-    cols = None if as_frame else _numeric_columns(path)
+    cols = None if as_frame else _fastcsv.read_numeric(path)
     df = None
     if cols is None:
         df = _read_csv_frame(path)
@@ -132,24 +135,6 @@ def _read_csv_frame(path):
         raise ValueError(f"log file {str(path)!r} not found") from None
     except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError) as exc:
         raise ValueError(f"log file {str(path)!r} is not a readable CSV file: {exc}") from None
-
-
-def _numeric_columns(path):
-    """{name: float64 array} of a CSV file whose header names are distinct and whose every field is a
-    number (NumPy's parser), else None (a missing file, empty fields, text, ragged rows: left to pandas)."""
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as f:
-            lines = f.read().splitlines()
-        names = next(csv.reader(lines[:1]), [])
-        rows = [ln for ln in lines[1:] if ln.strip()]
-        if not rows:
-            return None
-        data = np.loadtxt(rows, delimiter=",", ndmin=2, dtype=float, comments=None)
-    except (OSError, ValueError, UnicodeDecodeError):
-        return None
-    if not names or len(set(names)) != len(names) or data.shape[1] != len(names):
-        return None
-    return {n: data[:, i] for i, n in enumerate(names)}
 
 
 def _check_log(path, cols, columns, strictly_increasing, allow_nan):
@@ -189,35 +174,9 @@ def write_csv(table, path, float_format="%.9g"):
     """
     with atomic_path(path) as tmp:
         if isinstance(table, dict):
-            Path(tmp).write_text(_csv_text(table, float_format), encoding="utf-8")
+            Path(tmp).write_text(_fastcsv.csv_text(table, float_format), encoding="utf-8")
         else:
             table.to_csv(tmp, index=False, float_format=float_format)
-
-
-def _csv_text(columns, float_format):
-    import io
-
-    columns = {name: np.asarray(a) for name, a in columns.items()}
-    for name, a in columns.items():
-        if a.ndim != 1:
-            raise ValueError(f"write_csv: column {name!r} must be 1-D, got shape {a.shape}")
-    if len({a.size for a in columns.values()}) > 1:
-        raise ValueError(
-            "write_csv: columns of different lengths: "
-            + ", ".join(f"{name} {a.size}" for name, a in columns.items())
-        )
-    head = io.StringIO()
-    csv.writer(head, lineterminator="\n").writerow(list(columns))
-    fields = []
-    for name, a in columns.items():
-        if a.dtype.kind == "f":
-            fields.append(["" if x != x else float_format % x for x in a.tolist()])
-        elif a.dtype.kind in "iub":
-            fields.append([str(x) for x in a.tolist()])
-        else:
-            raise TypeError(f"write_csv: column {name!r} is not numeric ({a.dtype})")
-    rows = "".join(",".join(r) + "\n" for r in zip(*fields))
-    return head.getvalue() + rows
 
 
 def trajectory_frame(t, x):

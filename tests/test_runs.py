@@ -207,3 +207,55 @@ def test_outputs_get_the_users_umask(tmp_path):
             os.umask(old)
         assert stat.S_IMODE((tmp_path / f"{umask:o}.txt").stat().st_mode) == mode
     assert sorted(p.name for p in tmp_path.iterdir()) == ["2.txt", "22.txt", "77.txt"]  # no temporary left
+
+
+def test_fast_reader_agrees_with_pandas(tmp_path, rng):
+    """odin_id._fastcsv.read_numeric (odin track's pandas-free path) against pandas.read_csv."""
+    from odin_id._fastcsv import read_numeric
+
+    n = 500
+    cols = {
+        "t_s": np.cumsum(rng.uniform(1e-3, 1.0, n)),
+        "small": rng.normal(size=n) * 10.0 ** rng.integers(-300, -3, n),
+        "large": rng.normal(size=n) * 10.0 ** rng.integers(3, 300, n),
+        "unit": rng.uniform(-1, 1, n),
+        "count": rng.integers(-1000, 1000, n).astype(float),
+    }
+    for fmt in ("%.17g", "%.6e", "%.9g", "%+.3f"):
+        path = tmp_path / "t.csv"
+        lines = [",".join(cols)] + [",".join(fmt % cols[c][k] for c in cols) for k in range(n)]
+        path.write_text("\n".join(lines) + "\n")
+        fast, ref = read_numeric(path), pd.read_csv(path)
+        assert list(fast) == list(ref.columns)
+        for c in fast:
+            assert fast[c].dtype == np.float64
+            np.testing.assert_allclose(fast[c], ref[c].to_numpy(float), rtol=1e-15, atol=0)
+    # what it leaves to pandas
+    for text in ("t_s,d\n0,1\n1,\n", "t_s,d\n0,a\n", "t_s,t_s\n0,1\n", "t_s,d\n0,1,2\n", "t_s,d\n"):
+        path.write_text(text)
+        assert read_numeric(path) is None
+    assert read_numeric(tmp_path / "missing.csv") is None
+
+
+def test_fast_writer_agrees_with_pandas(tmp_path, rng):
+    """odin_id._fastcsv.csv_text (write_csv of a dict) read back by pandas, against the columns written."""
+    n = 300
+    cols = {
+        "t_s": np.cumsum(rng.uniform(1e-3, 1.0, n)),
+        "x_m": rng.normal(size=n) * 10.0 ** rng.integers(-200, 200, n),
+        "frame": np.arange(n),
+        "lost": rng.integers(0, 2, n).astype(bool),
+    }
+    cols["x_m"][::7] = np.nan
+    for fmt, rtol in (("%.9g", 5e-9), ("%.12g", 5e-12), ("%.17g", 0)):
+        write_csv(cols, tmp_path / "fast.csv", float_format=fmt)
+        back = pd.read_csv(tmp_path / "fast.csv")
+        assert list(back.columns) == list(cols)
+        for c in ("t_s", "x_m"):
+            np.testing.assert_allclose(back[c].to_numpy(float), cols[c], rtol=rtol, atol=0)
+        np.testing.assert_array_equal(back["frame"], cols["frame"])
+        np.testing.assert_array_equal(back["lost"], cols["lost"])
+        write_csv(pd.DataFrame(cols), tmp_path / "ref.csv", float_format=fmt)
+        np.testing.assert_allclose(
+            pd.read_csv(tmp_path / "ref.csv")["x_m"].to_numpy(float), back["x_m"].to_numpy(float), rtol=0
+        )
