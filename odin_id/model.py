@@ -215,7 +215,7 @@ def check_state(x):
 
 
 def rhs(x, u, params_or_vector):
-    """xdot = f(x, u, p) for one state, NumPy floats (about 10x faster than calling the CasADi Function).
+    """xdot = f(x, u, p) for one state, NumPy floats (much faster than calling the CasADi Function).
 
     Parameters
     ----------

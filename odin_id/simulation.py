@@ -23,7 +23,7 @@ from odin_id.params import load_params
 
 # scipy.integrate, CasADi and the model are imported where they are used: ``odin_id`` imports this
 # module for ``from odin_id import simulate``, and commands that never simulate (odin track, odin
-# --help) would otherwise pay 0.4-1 s for them at start-up
+# --help) would otherwise pay for their import at start-up
 
 __all__ = ["simulate", "SimulationResult", "METHODS", "output_times"]
 
