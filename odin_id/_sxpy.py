@@ -8,7 +8,10 @@ numeric path cannot drift from the symbolic model. Tests compare both against th
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
+import numpy as np
 
 __all__ = ["compile_scalar", "compile_vector"]
 
@@ -114,10 +117,6 @@ def _source(f, lib, vector):
 
 
 def _compile(f, lib, vector):
-    import math
-
-    import numpy as np
-
     src = _source(f, lib, vector)
     ns = {"math": math, "np": np}
     exec(compile(src, f"<sxpy {f.name()}>", "exec"), ns)

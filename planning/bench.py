@@ -16,9 +16,11 @@ import time
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from odin_id.params import load_params
 from odin_id.planning.methods import solve_plan
+from odin_id.planning.stpp import solve_stpp
 
 __all__ = ["table1", "format_table1", "stpp_speed", "TABLE1_TARGETS", "PAPER_TIMES_S"]
 
@@ -75,8 +77,6 @@ def table1(
         jobs += [(targets[0], "stpp", 1, 0.9), (targets[0], "stpp", 2, 0.9)]
     it = jobs
     if progress:
-        from tqdm import tqdm
-
         it = tqdm(jobs, desc="table1", unit="solve", disable=None)
     rows, nlp_time = [], {}
     for tgt, method, p, ramp in it:
@@ -167,8 +167,6 @@ def stpp_speed(
     list of dict (one per repeat): wall_s, cpu_s (this process and its worker processes), final_time_s,
     converged starts, check error, workers.
     """
-    from odin_id.planning.stpp import solve_stpp
-
     params = params or load_params()
     tgt = np.concatenate([np.asarray(target, float), np.zeros(6)])
     out = []

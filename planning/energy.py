@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from odin_id.planning.methods import solve_plan
 
@@ -40,8 +41,6 @@ def pareto_front(params, start, target, weights=DEFAULT_WEIGHTS, method="stpp", 
     rows, guess = [], None
     it = w
     if progress:
-        from tqdm import tqdm
-
         it = tqdm(w, desc="pareto", unit="weight", disable=None)
     for wk in it:
         opts = dict(options, energy_weight=wk)

@@ -19,6 +19,9 @@ import inspect
 import numpy as np
 
 from odin_id.planning.constraints import check_request
+from odin_id.planning.nlp import solve_nlp
+from odin_id.planning.pure import solve_pure
+from odin_id.planning.stpp import solve_stpp
 
 __all__ = ["solve_plan", "METHODS", "METHOD_OPTIONS"]
 
@@ -40,8 +43,6 @@ def _stpp(
     max_iter=None,
     workers=None,
 ):
-    from odin_id.planning.stpp import solve_stpp
-
     opts = {"max_iter": int(max_iter)} if max_iter is not None else None
     r = solve_stpp(
         params,
@@ -63,8 +64,6 @@ def _stpp(
 
 
 def _pure(params, start, target, *, ramp_s=0.9, state_lower=None, state_upper=None):
-    from odin_id.planning.pure import solve_pure
-
     return solve_pure(params, start, target, ramp_s=ramp_s, state_lower=state_lower, state_upper=state_upper)
 
 
@@ -83,8 +82,6 @@ def _nlp(
     guess=None,
     max_iter=None,
 ):
-    from odin_id.planning.nlp import solve_nlp
-
     kw = {"max_iter": int(max_iter)} if max_iter is not None else {}
     return solve_nlp(
         params,

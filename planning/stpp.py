@@ -34,16 +34,17 @@ import contextlib
 import functools
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from odin_id.controls import ControlSignal, arcs_control
-from odin_id.model import rhs_function
+from odin_id.model import rhs, rhs_function
 from odin_id.planning.codegen import ccs_sparsity as _ccs
 from odin_id.planning.codegen import compiled
-from odin_id.planning.constraints import check_request
+from odin_id.planning.constraints import check_request, holding_control
 from odin_id.planning.plan import Arc, Plan
 from odin_id.planning.result import PlanResult
 from odin_id.simulation import simulate
@@ -140,9 +141,7 @@ def _segment_functions(kind, n_steps):
 @functools.cache
 def _compiled_segments(kinds):
     """{kind: (fun, jac)} compiled to C (planning.codegen, cache "stpp"): the first build on a machine
-    runs the compilers two at a time (about half a minute for the hold Jacobian); later ones load them."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    runs the compilers two at a time; later ones load them."""
     funs = []
     for kind, steps in kinds:
         fun, jac, _ = _segment_functions(kind, steps)
@@ -454,8 +453,6 @@ def _rest_time_estimate(params, distance, u_pos, u_neg, mass, d1, d3):
 def _guess_states(tr, durations, controls, start, target):
     """States at the transcription's point times for a guess: forward RK4 of the guessed arcs (NumPy),
     blended towards the straight line to the target (so a poor guess still ends near the target)."""
-    from odin_id.model import rhs
-
     pvec = tr.pvec
     times = tr.point_times(durations)
     total = times[-1]
@@ -538,8 +535,6 @@ def _start_guesses(params, start, target, K, ramp_s, n, seed):
     random switch arc and full braking after it, torques at random box ends or holding, durations a
     random split of a shortened line-motion time.
     """
-    from odin_id.planning.constraints import holding_control
-
     lo, hi = (np.asarray(b, float) for b in params.control_bounds)
     hold = np.clip(holding_control(params, target), lo, hi)
     d0, c0 = _line_guess(params, start, target, K, ramp_s, hold)

@@ -24,7 +24,7 @@ import numpy as np
 
 from odin_id.controls import sampled_control, thruster_voltage_control
 from odin_id.model import CONTROL_NAMES, STATE_NAMES
-from odin_id.params import THRUSTER_NAMES, load_params
+from odin_id.params import MODEL_PARAM_NAMES, THRUSTER_NAMES, load_params
 from odin_id.simulation import simulate
 
 __all__ = [
@@ -164,8 +164,6 @@ def fmu_params(path):
 
 def fmu_start_values(params, inputs):
     """fmpy ``start_values`` that set every FMU parameter from `params` (names as in the FMU)."""
-    from odin_id.params import MODEL_PARAM_NAMES
-
     out = dict(zip(MODEL_PARAM_NAMES, map(float, params.to_vector())))
     if inputs == "thrusters":
         for t in params.thrusters:
@@ -334,8 +332,6 @@ def simulate_fmu_states(path, kind, table, t_end, start_values=None, *, rtol=1e-
 
 def _native_params(params, start_values, inputs):
     """`params` with any model/thrust parameter overridden in `start_values` (what the FMU simulates)."""
-    from odin_id.params import MODEL_PARAM_NAMES
-
     vec = params.to_vector()
     for i, n in enumerate(MODEL_PARAM_NAMES):
         vec[i] = start_values.get(n, vec[i])
