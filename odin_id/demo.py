@@ -89,7 +89,7 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     -------
     DemoSummary
     """
-    from odin_id.compare import compare_run_folder
+    from odin_id.stages.compare import compare_run_folder
     from odin_id.fmu import check_fmu, export_fmu
     from odin_id.fusion import fuse_run
     from odin_id.identify import fit_runs, write_fit_outputs

@@ -1,15 +1,20 @@
 """Compare metrics against cases with a known answer."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pandas as pd
 import pytest
 from conftest import holding_control
 
-from odin_id.compare import align_to_plan, compare_run, plan_start_time, plot_comparison
+from odin_id.comparison import align_to_plan, compare_run, plan_start_time
 from odin_id.controls import arcs_control, thruster_voltage_control
 from odin_id.planning.plan import Arc, Plan
 from odin_id.runs import THRUSTER_COLUMNS, TRUTH_COLUMNS
 from odin_id.simulation import simulate
+from odin_id.stages.compare import write_comparison_figures
 from odin_id.thrusters import allocate, volts_from_thrust
 
 T0 = 3.0  # plan start on the vehicle clock
@@ -125,7 +130,31 @@ def test_alignment_is_a_rigid_motion():
 def test_figures_are_written(case, tmp_path):
     p, plan, thr, meas = case
     cmp = compare_run(plan, meas, p, thrusters=thr, t0_vehicle_s=T0)
-    paths = plot_comparison(cmp, tmp_path)
+    paths = write_comparison_figures(cmp, tmp_path)
     assert set(paths) == {"channels", "controls", "path"}
     for f in paths.values():
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_figures_leave_the_backend_alone(tmp_path):
+    # the figures are Figure objects saved without pyplot: the user's backend stays unselected
+    code = f"""
+import sys, matplotlib, numpy as np
+from matplotlib.figure import Figure
+from odin_id.comparison import Comparison, comparison_figures
+import odin_id.stages.compare
+t = np.linspace(0, 1, 5)
+poses = np.column_stack([t, t, 0 * t, 0 * t, 0 * t, t])
+cmp = Comparison(t, poses, poses + 0.01, {{"refit": poses}}, np.zeros((5, 6)), None, {{}}, 0.0,
+                 (0.0, np.zeros(3)))
+figs = comparison_figures(cmp)
+assert set(figs) == {{"channels", "controls", "path"}}
+assert all(isinstance(f, Figure) for f in figs.values())
+assert [len(f.axes) for f in figs.values()] == [6, 6, 1]
+odin_id.stages.compare.write_comparison_figures(cmp, {str(tmp_path)!r})
+assert "matplotlib.pyplot" not in sys.modules
+get = getattr(matplotlib.rcParams, "_get_backend_or_none", None)
+assert get is None or get() is None
+"""
+    subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, "MPLBACKEND": ""})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["channels.png", "controls.png", "path.png"]

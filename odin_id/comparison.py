@@ -5,6 +5,10 @@ The standard call::
     cmp = compare_run(plan, measured, params, thrusters=thr_df, table2=load_params())
     cmp.metrics["measured"]["b1"]["rmse"]        # [m]
     cmp.metrics_table()                          # DataFrame, one row per channel and source
+    figs = comparison_figures(cmp)               # {"channels", "controls", "path"}: Figure objects
+
+Everything here works on arrays, DataFrames and a Plan; reading a run folder and writing
+RUN/derived/compare/ is the stage's (odin_id.stages.compare).
 
 `measured` is a state history on the vehicle clock (the fused ``derived/state.csv``, or truth.csv of a
 synthetic run) with columns t_s, x_m, y_m, z_m, roll_rad, pitch_rad, yaw_rad; with the body velocities
@@ -17,30 +21,29 @@ vehicle clock is the first change of the commanded thruster voltages (or given).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
 
 from odin_id.controls import thruster_voltage_control
-from odin_id.fileio import atomic_path
 from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, wrap_angle
 from odin_id.runs import THRUSTER_COLUMNS
 from odin_id.simulation import simulate
 
 __all__ = [
     "CHANNELS",
+    "MEASURED_COLUMNS",
     "compare_run",
     "Comparison",
     "align_to_plan",
     "channel_metrics",
     "plan_start_time",
-    "plot_comparison",
-    "compare_run_folder",
+    "comparison_figures",
 ]
 
 CHANNELS = ("b1", "b2", "b3", "phi", "theta", "psi")
-_MEASURED_COLUMNS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
+MEASURED_COLUMNS = ("x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")
 _BODY_COLUMNS = ("u_mps", "v_mps", "w_mps", "p_radps", "q_radps", "r_radps")
 _UNITS = ("m", "m", "m", "rad", "rad", "rad")
 
@@ -199,8 +202,8 @@ class Comparison:
 
 
 def _interp_eta(df, t):
-    cols = list(_MEASURED_COLUMNS)
-    missing = [c for c in ("t_s",) + _MEASURED_COLUMNS if c not in df.columns]
+    cols = list(MEASURED_COLUMNS)
+    missing = [c for c in ("t_s",) + MEASURED_COLUMNS if c not in df.columns]
     if missing:
         raise ValueError(
             f"measured state history: missing column `{missing[0]}` (expected t_s, {', '.join(cols)})"
@@ -323,23 +326,21 @@ def compare_run(
     )
 
 
-def plot_comparison(cmp, out_dir, pool_size_m=(25.0, 16.0), measured_pool_xy=None):
-    """Write the comparison figures (PNG) into `out_dir`; returns {name: path}.
+def comparison_figures(cmp, pool_size_m=(25.0, 16.0)):
+    """The comparison figures as matplotlib Figures (no pyplot: the user's backend is left alone).
 
-    - ``channels.png``: six panels like the paper's: measured (solid) vs prescribed (dashed) vs
+    Returns
+    -------
+    dict name -> matplotlib.figure.Figure:
+
+    - ``channels``: six panels like the paper's: measured (solid) vs prescribed (dashed) vs
       refit-predicted (dotted) for b1, b2, b3, phi, theta, psi;
-    - ``controls.png``: the plan's six DOF control vs the one the logged commands produced;
-    - ``path.png``: top-down path on the pool outline (pool frame).
+    - ``controls``: the plan's six DOF control vs the one the logged commands produced;
+    - ``path``: top-down path on the pool outline (pool frame).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {}
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    figs = {}
+    fig = Figure(figsize=(11, 8))
+    axes = fig.subplots(3, 2, sharex=True)
     for k, (ax, name) in enumerate(zip(axes.T.ravel(), CHANNELS)):
         scale, unit = (1.0, "m") if k < 3 else (180 / np.pi, "deg")
         ax.plot(cmp.t, cmp.measured[:, k] * scale, "-", color="C0", label="measured")
@@ -353,10 +354,10 @@ def plot_comparison(cmp, out_dir, pool_size_m=(25.0, 16.0), measured_pool_xy=Non
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Prescribed vs measured vs predicted (plan frame)")
     fig.tight_layout()
-    paths["channels"] = _save(fig, out_dir / "channels.png")
-    plt.close(fig)
+    figs["channels"] = fig
 
-    fig, axes = plt.subplots(3, 2, figsize=(11, 7), sharex=True)
+    fig = Figure(figsize=(11, 7))
+    axes = fig.subplots(3, 2, sharex=True)
     for k, (ax, name) in enumerate(zip(axes.T.ravel(), CONTROL_NAMES)):
         ax.plot(cmp.t, cmp.controls_plan[:, k], "--", color="k", label="plan")
         if cmp.controls_applied is not None:
@@ -368,10 +369,10 @@ def plot_comparison(cmp, out_dir, pool_size_m=(25.0, 16.0), measured_pool_xy=Non
     axes[0, 0].legend(fontsize=8)
     fig.suptitle("Six DOF controls")
     fig.tight_layout()
-    paths["controls"] = _save(fig, out_dir / "controls.png")
-    plt.close(fig)
+    figs["controls"] = fig
 
-    fig, ax = plt.subplots(figsize=(8, 8 * pool_size_m[1] / pool_size_m[0] + 0.6))
+    fig = Figure(figsize=(8, 8 * pool_size_m[1] / pool_size_m[0] + 0.6))
+    ax = fig.subplots()
     L, W = pool_size_m
     ax.plot([0, L, L, 0, 0], [0, 0, W, W, 0], "-", color="0.3", lw=2)
     xy = cmp.to_pool(cmp.measured)
@@ -390,104 +391,5 @@ def plot_comparison(cmp, out_dir, pool_size_m=(25.0, 16.0), measured_pool_xy=Non
     ax.legend(fontsize=8)
     ax.set_title("Top-down path")
     fig.tight_layout()
-    paths["path"] = _save(fig, out_dir / "path.png")
-    plt.close(fig)
-    return paths
-
-
-def _save(fig, path):
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=90)
-    return path
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
-def compare_run_folder(
-    run_dir, params_path=None, plan_path=None, measured="fused", plan_start_s=None, table2=None
-):
-    """`odin compare`: compare a run folder's plan with its measured run; write derived/compare/.
-
-    Parameters
-    ----------
-    run_dir : str or Path
-        The run folder (docs/formats.md).
-    params_path : str or Path, optional
-        Parameters for the prediction; default RUN/derived/fit/params.toml when it exists, else the
-        run's own parameter file, else Table 2.
-    plan_path : str or Path, optional
-        Default: the plan named in experiment.toml, else RUN/plan.json.
-    measured : {"fused", "truth"}, default "fused"
-        The measured state: RUN/derived/state.csv (from `odin fuse`) or truth.csv (synthetic runs).
-    plan_start_s : float, optional
-        Vehicle-clock time of the plan start; default ``[run] plan_start_s`` of experiment.toml, else
-        the first change of the commanded voltages.
-    table2 : VehicleParams, optional
-        Reference model for the second prediction (default: packaged Table 2).
-
-    Returns
-    -------
-    (Comparison, dict of output paths)
-    """
-    import json
-
-    from odin_id.params import load_params
-    from odin_id.planning.plan import read_plan
-    from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth
-
-    run = read_experiment(run_dir)
-    plan_file = Path(plan_path) if plan_path else (run.plan_path or run.run_dir / "plan.json")
-    if not Path(plan_file).exists():
-        raise ValueError(
-            f"run {str(run.run_dir)!r} has no plan (no plan.json and none named in experiment.toml); "
-            "give one with --plan"
-        )
-    plan = read_plan(plan_file)
-    if measured == "fused":
-        state = run.run_dir / "derived" / "state.csv"
-        if not state.exists():
-            raise ValueError(
-                f"{state} not found: run `odin fuse {run.run_dir}` first (or use --measured truth)"
-            )
-        meas = read_log_csv(state, ("t_s",) + _MEASURED_COLUMNS)
-    elif measured == "truth":
-        meas = read_truth(run)
-    else:
-        raise ValueError(f"unknown measured source {measured!r}; choose 'fused' or 'truth'")
-    if params_path is None:
-        fit = run.run_dir / "derived" / "fit" / "params.toml"
-        params_path = fit if fit.exists() else run.params_path
-    params = load_params(params_path)
-    thr = read_thrusters(run)
-    if plan_start_s is None:
-        plan_start_s = run.plan_start_s
-    cmp = compare_run(
-        plan,
-        meas,
-        params,
-        thrusters=thr,
-        t0_vehicle_s=plan_start_s,
-        table2=table2 if table2 is not None else load_params(),
-    )
-    out = derived_dir(run) / "compare"
-    pool = (run.pool.length_m, run.pool.width_m) if run.pool else (25.0, 16.0)
-    paths = plot_comparison(cmp, out, pool_size_m=pool)
-    doc = {
-        "run": str(run.run_dir),
-        "plan": str(plan_file),
-        "measured": measured,
-        "params": {"path": str(params_path) if params_path else "table2", "sha256": params.sha256},
-        "plan_start_vehicle_s": cmp.t0_vehicle_s,
-        "final_time_s": plan.final_time_s,
-        "channels": {k: v for k, v in cmp.metrics.items() if k != "prediction_rmse"},
-        "prediction_rmse": cmp.metrics.get("prediction_rmse", {}),
-        "figures": {k: str(v) for k, v in paths.items()},
-    }
-    paths["metrics"] = out / "metrics.json"
-    with atomic_path(paths["metrics"]) as tmp:
-        tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
-    return cmp, paths
+    figs["path"] = fig
+    return figs
