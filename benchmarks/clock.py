@@ -32,7 +32,7 @@ import pandas as pd
 def synthetic_case(seconds, start=0.61, seed=8, fps=30.0):
     """(run, t_video, xy, ok, true start) of a log-only synthetic run of the plan surge_6m (made once)."""
     from odin_id.fileio import cache_dir
-    from odin_id.synth import SynthConfig, generate_run
+    from odin_id.stages.synth import SynthConfig, generate_run
 
     run = cache_dir("bench-clock") / f"surge_{seconds:g}s"
     if not (run / "experiment.toml").exists():

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from odin_id.synth import EXAMPLES, SynthConfig, example_config, generate_run
+from odin_id.stages.synth import EXAMPLES, SynthConfig, example_config, generate_run
 
 
 def one(label, out, cfg):

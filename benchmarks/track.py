@@ -41,7 +41,7 @@ import pandas as pd
 
 
 def make_run(folder, seconds=20.0, seed=11):
-    from odin_id.synth import SynthConfig, generate_run
+    from odin_id.stages.synth import SynthConfig, generate_run
 
     cfg = SynthConfig(
         plan_path=str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"),

@@ -201,7 +201,7 @@ _TRUE_SD = {
 @pytest.fixture(scope="module")
 def gen_run(tmp_path_factory):
     from odin_id.runs import read_truth, write_csv
-    from odin_id.synth import SynthConfig, generate_run
+    from odin_id.stages.synth import SynthConfig, generate_run
 
     d = tmp_path_factory.mktemp("gen") / "run"
     generate_run(

@@ -1,10 +1,17 @@
-"""odin_id/sensors.py: rate limit, noise sizes, quantisation, glitches (checked against their definitions)."""
+"""odin_id/synthesis/sensors.py: rate limit, noise sizes, quantisation, glitches (checked against their definitions)."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from odin_id.sensors import SensorSpec, depth_log, imu_log, log_glitches, rate_limited_angle, sample_times
+from odin_id.synthesis.sensors import (
+    SensorSpec,
+    depth_log,
+    imu_log,
+    log_glitches,
+    rate_limited_angle,
+    sample_times,
+)
 
 
 def truth(seconds=60.0, yaw_rate=0.5):

@@ -12,7 +12,7 @@ from odin_id.cli.main import main
 from odin_id.controls import thruster_voltage_control
 from odin_id.runs import read_depth, read_experiment, read_imu, read_thrusters, read_truth, read_truth_info
 from odin_id.simulation import simulate
-from odin_id.synth import TetherDrag, perturb_params, simulate_truth
+from odin_id.synthesis.truth import TetherDrag, perturb_params, simulate_truth
 from odin_id.video.calibration import CameraModel, fit_surface_homography, project_underwater_points
 
 PLAN = str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json")
@@ -230,7 +230,7 @@ def test_unwritable_location(tmp_path, capsys):
 def test_missing_plan_file_and_example_recipes(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "r"), "--plan", str(tmp_path / "nope.json"), "--quiet"]) == 2
     assert "nope.json" in capsys.readouterr().err and not (tmp_path / "r").exists()
-    from odin_id.synth import example_config
+    from odin_id.stages.synth import example_config
 
     cfg, key = example_config("example_run")
     assert Path(cfg.plan_path).name in ("stpp2_641.json", "plan_2arc.json") and cfg.codec == "mp4v"

@@ -15,7 +15,7 @@ PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from odin_id.synth import SynthConfig, generate_run
+    from odin_id.stages.synth import SynthConfig, generate_run
 
     out = tmp_path_factory.mktemp("clock") / "run"
     generate_run(
@@ -86,7 +86,7 @@ def test_no_motion_no_estimate(run, rng):
 @pytest.fixture(scope="module")
 def excite_run(tmp_path_factory):
     """A log-only identification-excitation run (heave and tilt steps, pushes, spins)."""
-    from odin_id.synth import SynthConfig, generate_run
+    from odin_id.stages.synth import SynthConfig, generate_run
 
     out = tmp_path_factory.mktemp("clock_excite") / "run"
     generate_run(out, SynthConfig(excite=True, seconds=30.0, video=False, seed=7, progress=False))

@@ -20,7 +20,7 @@ PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from odin_id.synth import SynthConfig, generate_run
+    from odin_id.stages.synth import SynthConfig, generate_run
     from odin_id.video.render import RenderEffects
 
     out = tmp_path_factory.mktemp("synth") / "run"

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
+
 
 def _size(text):
-    import argparse
-
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
@@ -14,8 +15,6 @@ def _size(text):
 
 
 def _pose(text):
-    import argparse
-
     try:
         v = [float(s) for s in text.split(",")]
     except ValueError:
@@ -26,8 +25,6 @@ def _pose(text):
 
 
 def _occlusion(text):
-    import argparse
-
     try:
         t0, dur = (float(v) for v in text.split(":"))
     except ValueError:
@@ -112,9 +109,9 @@ def register(sub):
 
 
 def run(args):
-    import dataclasses
-
-    from odin_id.synth import SynthConfig, generate_run
+    # deferred: `odin --help` imports every command module, and importing a stage module imports the
+    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
+    from odin_id.stages.synth import SynthConfig, generate_run
     from odin_id.video.render import RenderEffects
 
     effects = RenderEffects.none() if args.no_effects else RenderEffects()

@@ -1,4 +1,4 @@
-"""Synthetic pool runs with ground truth: truth vehicle + sensors + rendered video -> a run folder.
+"""`odin synth`: a synthetic pool run with ground truth (truth vehicle + sensors + rendered video) -> a run folder.
 
 The standard calls::
 
@@ -11,39 +11,46 @@ What a run contains and every effect's default size: docs/synth.md. Clock conven
 ``video_start_s + k / fps``. experiment.toml omits ``video.start_s`` unless ``known_clock=True``; the true
 value is in truth.json.
 
-Truth vehicle: the foundation model (odin_id.model, through odin_id.simulation) with the "true"
-parameters (Table 2 perturbed by :func:`perturb_params`, or a given file). The commanded voltages are
-held for each 30 ms control period (33 Hz) and pass through the TRUE thruster maps. The unmodelled
-tether drag is an extra body-frame force added to the control of each period, evaluated from the
-state at the start of the period (zero-order hold at 33 Hz): ``F_pool = -c (vx, vy, 0)``, rotated into
-the body frame; it adds no torque.
+The algorithms are in odin_id.synthesis (the truth vehicle: ``truth``; its start pose and the pool
+check: ``placement``; IMU, depth and log models: ``sensors``), the identification excitation and the
+plan commander in odin_id.excitation, the camera and the renderer in odin_id.video; this module
+assembles them into a run folder, and caches the packaged examples.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
+import sys
 import tempfile
+import time
+import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from tqdm import tqdm
 
+import odin_id
+import odin_id.excitation
+import odin_id.synthesis.placement
+import odin_id.synthesis.sensors
+import odin_id.synthesis.truth
+import odin_id.video.calibration
+import odin_id.video.render
 from odin_id import fileio
-from odin_id.controls import sampled_control
-from odin_id.excitation import (
-    IdentificationExcitation,
-    PlanCommander,
-    body_to_pool,
-    holding_control,
-    volts_for_control,
-)
+from odin_id.excitation import IdentificationExcitation, PlanCommander, holding_control, volts_for_control
 from odin_id.fileio import atomic_path, ensure_writable_dir
 from odin_id.params import load_params, save_params
+from odin_id.planning.plan import read_plan
+from odin_id.planning.schedule import VOLT_COLUMNS, plan_schedule
 from odin_id.runs import (
     THRUSTER_COLUMNS,
     CameraSetup,
@@ -52,162 +59,30 @@ from odin_id.runs import (
     write_experiment,
     write_trajectory_csv,
 )
-from odin_id.sensors import SensorSpec, depth_log, imu_log, log_glitches
 from odin_id.simulation import simulate
-from odin_id.thrusters import control_from_volts
+from odin_id.synthesis.placement import inside_pool, plan_initial_state, plan_start_pose, plan_to_pool
+from odin_id.synthesis.sensors import SensorSpec, depth_log, imu_log, log_glitches
+from odin_id.synthesis.truth import TetherDrag, TruthPerturbation, perturb_params, simulate_truth
+from odin_id.video.calibration import overhead_camera
+from odin_id.video.render import (
+    CODECS,
+    PoolScene,
+    RenderEffects,
+    Renderer,
+    measure_markers,
+    pose_at,
+    write_video,
+)
 
 __all__ = [
-    "TruthPerturbation",
-    "perturb_params",
-    "TetherDrag",
-    "TruthRun",
-    "simulate_truth",
     "SynthConfig",
     "SynthResult",
     "generate_run",
+    "write_preview",
+    "example_config",
     "example_run",
     "EXAMPLES",
-    "plan_start_pose",
-    "VEHICLE_RADIUS_M",
 ]
-
-VEHICLE_RADIUS_M = 0.325
-
-
-# -- the truth vehicle -----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TruthPerturbation:
-    """Relative/absolute sizes of the default truth perturbation of Table 2 (all uniform, seeded).
-
-    Attributes
-    ----------
-    drag_rel : float, default 0.15
-        Each of the 12 drag coefficients scaled by U(1 - d, 1 + d).
-    cb_abs_m : (float, float, float), default (0.0006, 0.0006, 0.0015)
-        xB, yB, zB shifted by U(-a, a) [m].
-    thruster_rel : float, default 0.10
-        Each non-zero thrust value of each PL map scaled by U(1 - d, 1 + d), kept monotonic.
-    """
-
-    drag_rel: float = 0.15
-    cb_abs_m: tuple = (0.0006, 0.0006, 0.0015)
-    thruster_rel: float = 0.10
-
-    def to_dict(self):
-        return dataclasses.asdict(self)
-
-
-def perturb_params(params, rng, spec=TruthPerturbation()):
-    """A "true" vehicle: `params` with drag, CB and thruster maps perturbed (see TruthPerturbation)."""
-
-    def scale(v):
-        return tuple(float(a * rng.uniform(1 - spec.drag_rel, 1 + spec.drag_rel)) for a in v)
-
-    cb = tuple(float(c + rng.uniform(-a, a)) for c, a in zip(params.cb_m, spec.cb_abs_m))
-    newtons = []
-    for tm in params.thrusters:
-        n = np.array(tm.newtons, dtype=float)
-        n = n * rng.uniform(1 - spec.thruster_rel, 1 + spec.thruster_rel, n.size)
-        # keep the map non-decreasing through zero: negative side increasing, positive side increasing
-        n = np.maximum.accumulate(n)
-        newtons.append(n)
-    p = params.replace(
-        drag_lin=scale(params.drag_lin),
-        drag_cubic=scale(params.drag_cubic),
-        rot_drag_lin=scale(params.rot_drag_lin),
-        rot_drag_cubic=scale(params.rot_drag_cubic),
-        cb_m=cb,
-    )
-    p = p.with_thruster_newtons(newtons)
-    return p.replace(name="synthetic-truth", description=f"{params.name} perturbed by {spec.to_dict()}")
-
-
-@dataclass(frozen=True)
-class TetherDrag:
-    """Unmodelled tether drag: horizontal force -c (vx, vy) in the pool frame [N], c in [N s/m]."""
-
-    coefficient_N_s_per_m: float = 1.5
-
-    def body_force(self, x):
-        if self.coefficient_N_s_per_m == 0:
-            return np.zeros(3)
-        R = body_to_pool(x)
-        v = R @ x[6:9]
-        return R.T @ np.array([-self.coefficient_N_s_per_m * v[0], -self.coefficient_N_s_per_m * v[1], 0.0])
-
-
-@dataclass(frozen=True)
-class TruthRun:
-    """Truth of a run: states at 100 Hz and the commanded voltages at 33 Hz (both vehicle clock)."""
-
-    t: np.ndarray
-    x: np.ndarray
-    command_t: np.ndarray
-    volts: np.ndarray
-
-
-def simulate_truth(
-    commander, truth_params, x0, seconds, tether=TetherDrag(), period_s=0.03, rate_hz=100, progress=None
-):
-    """Closed-loop truth: every `period_s` the commander sees the true state and commands voltages.
-
-    Parameters
-    ----------
-    commander : callable (t, x) -> volts (8,)
-    truth_params : VehicleParams
-        The true vehicle (its thruster maps turn the commanded voltages into thrust).
-    x0 : array_like, shape (12,)
-        Initial state (pool frame).
-    seconds : float
-        Duration [s].
-    tether : TetherDrag
-    period_s : float, default 0.03
-        Control period [s]; must be a whole number of output samples.
-    rate_hz : float, default 100
-        Output rate of the truth states [Hz].
-    progress : callable(int), optional
-        Called with the number of periods done.
-
-    Returns
-    -------
-    TruthRun
-    """
-    per = int(round(period_s * rate_hz))
-    if per < 1 or abs(per / rate_hz - period_s) > 1e-12:
-        raise ValueError(f"`period_s` ({period_s}) must be a whole number of truth samples at {rate_hz} Hz")
-    n_per = int(np.floor(seconds / period_s + 1e-9))
-    if n_per < 1:
-        raise ValueError(f"`seconds` must cover at least one control period, got {seconds}")
-    t_out = np.arange(n_per * per + 1) / rate_hz
-    xs = np.empty((t_out.size, 12))
-    x = np.asarray(x0, dtype=float).copy()
-    xs[0] = x
-    volts = np.empty((n_per, 8))
-    for k in range(n_per):
-        i0, i1 = k * per, (k + 1) * per
-        t0, t1 = t_out[i0], t_out[i1]
-        v = np.round(np.asarray(commander(t0, x), dtype=float), 3)
-        volts[k] = v
-        u = control_from_volts(v, truth_params)
-        u[:3] += tether.body_force(x)
-        res = simulate(
-            sampled_control([t0, t1], [u, u]),
-            truth_params,
-            x0=x,
-            t_eval=t_out[i0 : i1 + 1],
-            rtol=1e-9,
-            atol=1e-11,
-        )
-        xs[i0 : i1 + 1] = res.x
-        x = res.x[-1].copy()
-        if progress is not None:
-            progress(k + 1)
-    return TruthRun(t_out, xs, t_out[: n_per * per : per].copy(), volts)
-
-
-# -- a whole run -------------------------------------------------------------------------------------
 
 DEFAULT_CAMERA = {
     "position_m": (12.5, 8.0, 10.0),
@@ -290,8 +165,6 @@ class SynthResult:
 
 
 def _validate(cfg):
-    from odin_id.video.render import CODECS
-
     if (cfg.plan_path is None) == (not cfg.excite):
         raise ValueError(
             "give exactly one of a plan (--plan P.json) or the identification excitation (--excite)"
@@ -321,52 +194,6 @@ def _prepare_out_dir(out_dir, force):
     return out
 
 
-def plan_start_pose(path_xyz, pool, radius=VEHICLE_RADIUS_M):
-    """Start position that centres a relative path (n, 3) horizontally in the pool, 0.6 m deep at least."""
-    L, W, D = pool
-    lo, hi = path_xyz.min(axis=0), path_xyz.max(axis=0)
-    x0 = L / 2 - (lo[0] + hi[0]) / 2
-    y0 = W / 2 - (lo[1] + hi[1]) / 2
-    z0 = max(0.6, radius + 0.25 - lo[2])
-    return np.array([x0, y0, z0])
-
-
-def _inside_pool(xyz, pool, radius=VEHICLE_RADIUS_M):
-    """(ok, message) for a path of centre positions (n, 3) against the pool walls, floor and surface."""
-    L, W, D = pool
-    lim_lo = np.array([radius, radius, radius])
-    lim_hi = np.array([L - radius, W - radius, D - radius])
-    names = ("x", "y", "depth")
-    for j in range(3):
-        bad = (xyz[:, j] < lim_lo[j]) | (xyz[:, j] > lim_hi[j])
-        if bad.any():
-            k = int(np.argmax(bad))
-            return (
-                False,
-                k,
-                (
-                    f"{names[j]} = {xyz[k, j]:.3f} m, outside [{lim_lo[j]:.3f}, {lim_hi[j]:.3f}] m "
-                    f"(pool {L} x {W} x {D} m, vehicle radius {radius} m)"
-                ),
-            )
-    return True, -1, ""
-
-
-def _plan_to_pool(xyz, plan, pose):
-    """Plan-frame positions (n, 3) -> pool frame: the plan's start pose is placed at `pose` (x, y, z, yaw)."""
-    from scipy.spatial.transform import Rotation
-
-    Rz = Rotation.from_euler("z", pose[3] - plan.start[5]).as_matrix()
-    return pose[:3] + (np.asarray(xyz, float) - np.asarray(plan.start[:3], float)) @ Rz.T
-
-
-def _plan_initial_state(plan, pose):
-    x = np.array(plan.start, dtype=float)
-    x[:3] = pose[:3]
-    x[5] = pose[3]
-    return x
-
-
 def generate_run(out_dir, cfg=SynthConfig(), force=False):
     """Generate a complete synthetic run folder (see docs/synth.md).
 
@@ -390,11 +217,6 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         Bad configuration, an existing non-empty `out_dir` without `force`, an unwritable location,
         a plan whose path leaves the pool.
     """
-    import time
-
-    from odin_id.planning.plan import read_plan
-    from odin_id.video.render import CODECS, RenderEffects
-
     walls = {}
     t_all = time.perf_counter()
     _validate(cfg)
@@ -424,15 +246,13 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
                 raise ValueError(f"`start_pose` must be x, y, z, yaw, got {cfg.start_pose}")
         else:
             pose = np.r_[plan_start_pose(nominal_path[:, :3] - np.asarray(plan.start[:3]), pool), 0.0]
-        x0 = _plan_initial_state(plan, pose)
-        ok, _, msg = _inside_pool(_plan_to_pool(nominal_path[:, :3], plan, pose), pool)
+        x0 = plan_initial_state(plan, pose)
+        ok, _, msg = inside_pool(plan_to_pool(nominal_path[:, :3], plan, pose), pool)
         if not ok:
             raise ValueError(
                 f"the plan {cfg.plan_path!r} leaves the pool from start pose "
                 f"{np.round(pose, 3).tolist()}: the prescribed path reaches {msg}"
             )
-        from odin_id.planning.schedule import VOLT_COLUMNS, plan_schedule
-
         schedule = plan_schedule(plan, nominal, period_s=period)
         hold = volts_for_control(holding_control(nominal), nominal)
         commander = PlanCommander(
@@ -449,14 +269,12 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         x0[:3], x0[5] = pose[:3], pose[3]
         commander = IdentificationExcitation(nominal, pool=pool, seed=seed, start_rest_s=pre)
         seconds = cfg.seconds if cfg.seconds is not None else 90.0
-    ok, _, msg = _inside_pool(x0[None, :3], pool)
+    ok, _, msg = inside_pool(x0[None, :3], pool)
     if not ok:
         raise ValueError(f"the start pose {np.round(pose, 3).tolist()} is not inside the pool: {msg}")
 
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.resolve().parent))
     try:
-        from tqdm import tqdm
-
         t0 = time.perf_counter()
         n_per = int(np.floor(seconds / period + 1e-9))
         with tqdm(total=n_per, desc="truth", unit="step", disable=not cfg.progress, leave=False) as bar:
@@ -467,10 +285,10 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
                 seconds,
                 TetherDrag(cfg.tether_N_s_per_m),
                 period,
-                progress=lambda k: bar.update(1) if k % 1 == 0 else None,
+                progress=lambda k: bar.update(1),
             )
         walls["truth_s"] = time.perf_counter() - t0
-        ok, k, msg = _inside_pool(truth.x[:, :3], pool)
+        ok, k, msg = inside_pool(truth.x[:, :3], pool)
         if not ok:
             what = f"the plan {cfg.plan_path!r}" if plan is not None else "the excitation"
             raise ValueError(
@@ -504,9 +322,6 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         effects = cfg.effects if cfg.effects is not None else RenderEffects()
         video_file = None
         if cfg.video:
-            from odin_id.video.calibration import overhead_camera
-            from odin_id.video.render import PoolScene, Renderer, measure_markers, pose_at, write_video
-
             c = cfg.camera
             w, h = (int(v) for v in cfg.size)
             cam = overhead_camera(
@@ -629,14 +444,10 @@ def _json_default(o):
 
 def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=None, markers=None):
     """Top-down check image: the pool outline, lane lines, markers, the true path (and the prescribed one)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     L, W, D = pool
-    fig, ax = plt.subplots(figsize=(9, 6.4), dpi=110)
-    ax.add_patch(plt.Rectangle((0, 0), L, W, fill=True, fc="#d8eef8", ec="k", lw=1.5))
+    fig = Figure(figsize=(9, 6.4), dpi=110)
+    ax = fig.subplots()
+    ax.add_patch(Rectangle((0, 0), L, W, fill=True, fc="#d8eef8", ec="k", lw=1.5))
     for y in np.arange(2.0, W - 1.0 + 1e-9, 2.0):
         ax.plot([2, L - 2], [y, y], color="#1f3a80", lw=1, alpha=0.5)
     if markers is not None:
@@ -649,7 +460,7 @@ def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=
     )
     fig.colorbar(sc, ax=ax, label="depth [m]", shrink=0.8)
     if plan is not None and nominal is not None:
-        res = simulate(plan.control_signal(), nominal, x0=_plan_initial_state(plan, pose))
+        res = simulate(plan.control_signal(), nominal, x0=plan_initial_state(plan, pose))
         ax.plot(res.x[:, 0], res.x[:, 1], "r--", lw=1.2, label="prescribed (Table 2 model)")
     ax.plot(x[0, 0], x[0, 1], "go", ms=8, label="start")
     ax.plot(x[-1, 0], x[-1, 1], "rx", ms=9, mew=2, label="end")
@@ -663,12 +474,23 @@ def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 # -- packaged examples ---------------------------------------------------------------------------------
 
 EXAMPLES = ("example_run", "example_excite")
+
+# The modules the generator consists of: their source is part of the examples' cache key. Named by
+# their module objects, so that a module moved or renamed cannot silently drop out of the key.
+_GENERATOR_MODULES = (
+    sys.modules[__name__],
+    odin_id.synthesis.truth,
+    odin_id.synthesis.placement,
+    odin_id.synthesis.sensors,
+    odin_id.excitation,
+    odin_id.video.calibration,
+    odin_id.video.render,
+)
 
 
 def _data_dir():
@@ -676,8 +498,6 @@ def _data_dir():
 
 
 def _recipe(name):
-    import tomllib
-
     if name not in EXAMPLES:
         raise ValueError(f"unknown example {name!r}; choose one of {', '.join(EXAMPLES)}")
     path = _data_dir() / name / "recipe.toml"
@@ -687,13 +507,13 @@ def _recipe(name):
 
 
 def example_config(name="example_run"):
-    """(SynthConfig, cache key) of a packaged example recipe (data/<name>/recipe.toml)."""
-    import hashlib
+    """(SynthConfig, cache key) of a packaged example recipe (data/<name>/recipe.toml).
 
-    from odin_id import __version__
-
+    The key hashes the recipe, the package version, the plan and truth parameter files, and the source
+    of every module of the generator (_GENERATOR_MODULES).
+    """
     path, r = _recipe(name)
-    h = hashlib.sha256(path.read_bytes() + __version__.encode())
+    h = hashlib.sha256(path.read_bytes() + odin_id.__version__.encode())
     plan = None
     if "plan" in r:
         options = r["plan"] if isinstance(r["plan"], list) else [r["plan"]]
@@ -708,11 +528,7 @@ def example_config(name="example_run"):
         if not truth.is_file():
             raise ValueError(f"{path}: truth parameter file {r['truth_params']!r} not found")
         h.update(truth.read_bytes())
-    for mod in ("synth", "sensors", "excitation"):  # the generator's own code is part of the key
-        h.update((Path(__file__).parent / f"{mod}.py").read_bytes())
-    from odin_id.video import calibration, render
-
-    for m in (calibration, render):
+    for m in _GENERATOR_MODULES:
         h.update(Path(m.__file__).read_bytes())
     cfg = SynthConfig(
         plan_path=plan,
