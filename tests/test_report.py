@@ -7,8 +7,9 @@ import subprocess
 
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
 
-from odin_id.report import Report, build_run_report
+from odin_id.stages.report import Report, build_run_report
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
@@ -25,15 +26,9 @@ window.addEventListener('load', function () {
 
 
 def _png(path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(3, 2))
-    ax.plot(np.arange(5), np.arange(5) ** 2)
+    fig = Figure(figsize=(3, 2))
+    fig.subplots().plot(np.arange(5), np.arange(5) ** 2)
     fig.savefig(path)
-    plt.close(fig)
 
 
 def _render(html_path, tmp_path):

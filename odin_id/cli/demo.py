@@ -28,7 +28,9 @@ def register(sub):
 
 
 def run(args):
-    from odin_id.demo import run_demo
+    # deferred: `odin --help` imports every command module, and importing a stage module imports the
+    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
+    from odin_id.stages.demo import run_demo
 
     s = run_demo(args.out_dir, progress=not args.quiet, starts=args.starts)
     w = max(len(r["quantity"]) for r in s.rows)

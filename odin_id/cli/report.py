@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 def register(sub):
     p = sub.add_parser(
@@ -23,10 +25,10 @@ def register(sub):
 
 
 def run(args):
-    from pathlib import Path
-
-    from odin_id.report import build_run_report
+    # deferred: `odin --help` imports every command module, and importing a stage module imports the
+    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
     from odin_id.runs import derived_dir, read_experiment
+    from odin_id.stages.report import build_run_report
 
     exp = read_experiment(args.run)
     out = Path(args.out) if args.out else derived_dir(exp) / "report.html"

@@ -6,15 +6,15 @@ The standard call::
 
 Stages (each is the library call behind the matching `odin` command):
 
-1. synth-or-load  the packaged example runs (odin_id.synth.example_run), generated deterministically
+1. synth-or-load  the packaged example runs (odin_id.stages.synth.example_run), generated deterministically
                   into OUT_DIR/runs/ on first use, reused afterwards
 2. track          video -> RUN/derived/track.csv                       (video.track)
 3. fuse           track + depth + IMU -> RUN/derived/state.csv         (odin_id.fusion)
 4. fit            the excitation run, the plan run held out -> params  (odin_id.identify)
 5. replan         the plan's target on the refit model                 (odin_id.replan)
-6. compare        plan vs measured, refit vs Table 2 predictions       (odin_id.compare)
+6. compare        plan vs measured, refit vs Table 2 predictions       (odin_id.stages.compare)
 7. export FMU     the refit model as an FMU, checked with fmpy         (odin_id.fmu)
-8. report         one HTML page                                        (odin_id.report)
+8. report         one HTML page                                        (odin_id.stages.report)
 
 Everything is written under OUT_DIR; the packaged files are never modified.
 """
@@ -30,6 +30,16 @@ from pathlib import Path
 import numpy as np
 
 from odin_id.fileio import atomic_write_text, ensure_writable_dir
+from odin_id.fmu import check_fmu, export_fmu
+from odin_id.fusion import fuse_run
+from odin_id.identify import fit_runs, write_fit_outputs
+from odin_id.params import MODEL_PARAM_NAMES, load_params
+from odin_id.replan import replan_run
+from odin_id.runs import read_log_csv, read_truth, read_truth_info
+from odin_id.stages.compare import compare_run_folder
+from odin_id.stages.report import Section, build_run_report
+from odin_id.stages.synth import example_run
+from odin_id.video.track import track_run, write_track
 
 __all__ = ["run_demo", "DemoSummary", "STAGES", "tracking_error"]
 
@@ -56,8 +66,6 @@ def tracking_error(run):
     Tracked (not lost) frames only; truth interpolated to the frame times (vehicle clock).
     Returns (rmse_m, max_m, tracked_fraction).
     """
-    from odin_id.runs import read_log_csv, read_truth
-
     track = read_log_csv(Path(run) / "derived" / "track.csv", ("t_s", "x_m", "y_m", "lost"), allow_nan=True)
     truth = read_truth(run)
     ok = (track["lost"].to_numpy() == 0) & np.isfinite(track["x_m"].to_numpy())
@@ -89,17 +97,6 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     -------
     DemoSummary
     """
-    from odin_id.stages.compare import compare_run_folder
-    from odin_id.fmu import check_fmu, export_fmu
-    from odin_id.fusion import fuse_run
-    from odin_id.identify import fit_runs, write_fit_outputs
-    from odin_id.params import MODEL_PARAM_NAMES, load_params
-    from odin_id.replan import replan_run
-    from odin_id.report import Section, build_run_report
-    from odin_id.runs import read_truth_info
-    from odin_id.stages.synth import example_run
-    from odin_id.video.track import track_run, write_track
-
     out = ensure_writable_dir(out_dir).resolve()
     summary = DemoSummary(out)
     clock = {"t": time.perf_counter()}
