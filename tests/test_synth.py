@@ -283,3 +283,16 @@ def test_body_to_pool_matches_model_kinematics(table2, rng):
             0,
         ]
         assert np.allclose(body_to_pool(x) @ x[6:9], rhs(x, np.zeros(6), table2)[:3], atol=1e-12)
+
+
+def test_example_cache_key_covers_the_generator_modules():
+    # the examples are regenerated when the generator's code changes: every synthesis module and
+    # the stage itself are part of the key
+    import odin_id.synthesis
+    from odin_id.stages import synth
+
+    keyed = {Path(m.__file__).resolve() for m in synth._GENERATOR_MODULES}
+    package = Path(odin_id.synthesis.__file__).resolve().parent
+    assert {p for p in package.glob("*.py") if p.name != "__init__.py"} <= keyed
+    assert Path(synth.__file__).resolve() in keyed
+    assert all(p.is_file() for p in keyed)

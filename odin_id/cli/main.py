@@ -60,8 +60,6 @@ class _VersionAction(argparse.Action):
         )
 
     def __call__(self, parser, namespace, values, option_string=None):
-        import odin_id
-
         print(f"odin {odin_id.__version__}")
         parser.exit()
 
@@ -88,8 +86,8 @@ def main(argv=None):
     first = argv[0].replace("-", "_") if argv and not argv[0].startswith("-") else None
     parser = build_parser(only=first if first in command_modules() else None)
     args = parser.parse_args(argv)
-    # at exit, skip the collector's last passes over every object (pandas' many, in the commands that
-    # import it): the process ends ~0.1 s sooner; atexit handlers, flushing and refcount frees still happen
+    # at exit, skip the collector's last passes over every object (pandas makes many, in the commands
+    # that import it); atexit handlers, flushing and refcount frees still happen
     atexit.unregister(gc.freeze)  # (once, however often main() is called in one process)
     atexit.register(gc.freeze)
     if not getattr(args, "func", None):
