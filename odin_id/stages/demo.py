@@ -11,7 +11,7 @@ Stages (each is the library call behind the matching `odin` command):
 2. track          video -> RUN/derived/track.csv                       (video.track)
 3. fuse           track + depth + IMU -> RUN/derived/state.csv         (odin_id.fusion)
 4. fit            the excitation run, the plan run held out -> params  (odin_id.identify)
-5. replan         the plan's target on the refit model                 (odin_id.replan)
+5. replan         the plan's target on the refit model                 (odin_id.stages.replan)
 6. compare        plan vs measured, refit vs Table 2 predictions       (odin_id.stages.compare)
 7. export FMU     the refit model as an FMU, checked with fmpy         (odin_id.fmu)
 8. report         one HTML page                                        (odin_id.stages.report)
@@ -34,9 +34,9 @@ from odin_id.fmu import check_fmu, export_fmu
 from odin_id.fusion import fuse_run
 from odin_id.identify import fit_runs, write_fit_outputs
 from odin_id.params import MODEL_PARAM_NAMES, load_params
-from odin_id.stages.replan import replan_run
 from odin_id.runs import read_log_csv, read_truth, read_truth_info
 from odin_id.stages.compare import compare_run_folder
+from odin_id.stages.replan import replan_run
 from odin_id.stages.report import Section, build_run_report
 from odin_id.stages.synth import example_run
 from odin_id.video.track import track_run, write_track
