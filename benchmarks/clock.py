@@ -85,9 +85,7 @@ def passes(clock, case, logs, n_passes=3):
     near, times = None, []
     for _ in range(n_passes):
         t0 = time.perf_counter()
-        est = clock.estimate_video_start(
-            t_video, xy, ok, exp, params=params, speed_search=near, thrusters=thrusters, depth=depth
-        )
+        est = clock.estimate_video_start(t_video, xy, ok, thrusters, depth, params, speed_search=near)
         times.append(time.perf_counter() - t0)
         if "speed_offset_s" in est.details:
             near = (est.details["speed_offset_s"], 1.0)

@@ -7,7 +7,7 @@
     (e.g. git show HEAD~1:video/detect.py > /tmp/old_detect.py)
     python benchmarks/detect.py --cv-threads 1        # replay with OpenCV's thread pool off
 
-Recording: ``video.track.track_run`` runs in this process with ``TrackerSettings(segments=1)`` while the
+Recording: ``odin_id.stages.track.track_run`` runs in this process with ``TrackerSettings(segments=1)`` while the
 detector functions it calls (measure_sphere, find_candidates, marker_response, marker_centroid,
 background_model, find_resting_vehicle, clean_background) are wrapped to keep their arguments (arrays
 copied) and results. The recording is cached in ``odin_id.fileio.cache_dir("bench-detect")`` (keyed on the
@@ -60,6 +60,7 @@ def _copy(a):
 
 def record(run_dir):
     """The detector calls of one single-pass track of a run: list of (group, name, args, kwargs, result)."""
+    import odin_id.stages.track as stage
     import odin_id.video.track as vt
 
     calls = []
@@ -102,7 +103,7 @@ def record(run_dir):
         for name, fn in saved.items():
             setattr(vt, name, wrap(name, fn))
         vt._acquire, vt._track_steps = acquire_wrapped, steps_wrapped
-        res = vt.track_run(run_dir, settings=vt.TrackerSettings(segments=1), progress=False)
+        res = stage.track_run(run_dir, settings=vt.TrackerSettings(segments=1), progress=False)
     finally:
         for name, fn in saved.items():
             setattr(vt, name, fn)
@@ -264,7 +265,14 @@ def main(argv=None):
         f"run {run}: {tracked} frames tracked; recorded calls: "
         + ", ".join(f"{g}/{n} {c}" for (g, n), c in sorted(counts.items()))
     )
-    import odin_id.video.detect as current
+    import types
+
+    import odin_id.video.background as background
+    import odin_id.video.detect as detect
+
+    # the detector and the background model (the set-up group's calls) as one module, as an alternate
+    # detect.py written before video.background was split off holds them
+    current = types.SimpleNamespace(**{**vars(detect), **vars(background)})
 
     mods = [("current", current)]
     if args.against:

@@ -97,8 +97,8 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     from odin_id.replan import replan_run
     from odin_id.report import Section, build_run_report
     from odin_id.runs import read_truth_info
+    from odin_id.stages.track import track_run, write_track
     from odin_id.synth import example_run
-    from odin_id.video.track import track_run, write_track
 
     out = ensure_writable_dir(out_dir).resolve()
     summary = DemoSummary(out)

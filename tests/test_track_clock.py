@@ -7,7 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from odin_id.runs import read_experiment
+from odin_id.params import load_params
+from odin_id.runs import read_depth, read_experiment, read_thrusters
 from odin_id.video.clock import estimate_video_start
 
 PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
@@ -25,6 +26,12 @@ def run(tmp_path_factory):
     return out
 
 
+def _logs(run):
+    """The run's thruster and depth logs and its vehicle model, as track_run reads them for the estimate."""
+    exp = read_experiment(run)
+    return read_thrusters(exp), read_depth(exp), load_params(exp.params_path)
+
+
 def _seen_from(run, start, rng, fps=30.0, seconds=18.5):
     tr = pd.read_csv(run / "truth.csv")
     tv = np.arange(0.0, seconds, 1 / fps)
@@ -40,7 +47,7 @@ def test_offset_found_from_the_logs(run, start, rng):
     ok = np.ones(len(tv), bool)
     ok[200:230] = False  # a lost second does not matter
     xy[~ok] = np.nan
-    est = estimate_video_start(tv, xy, ok, read_experiment(run))
+    est = estimate_video_start(tv, xy, ok, *_logs(run))
     assert est.success and est.method == "auto"
     assert abs(est.video_start_s - start) < 0.06
     assert 0.0 <= est.details["uncertainty_s"] < 0.1
@@ -52,8 +59,6 @@ def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
     """model_paths (made by track_run's last forked part after its frames) leaves the estimate no simulation
     of its own once remember_paths has them, and the estimate is the same as from scratch."""
     import odin_id.video.clock as clock
-    from odin_id.params import load_params
-    from odin_id.runs import read_depth, read_thrusters
 
     exp = read_experiment(run)
     thr, depth = read_thrusters(exp, as_frame=False), read_depth(exp, as_frame=False)
@@ -61,7 +66,7 @@ def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
     tv, xy = _seen_from(run, 0.37, rng)
     ok = np.ones(len(tv), bool)
     clock._PATH_CACHE.clear()
-    fresh = estimate_video_start(tv, xy, ok, exp, params=params, thrusters=thr, depth=depth)
+    fresh = estimate_video_start(tv, xy, ok, thr, depth, params)
     clock._PATH_CACHE.clear()
     paths = clock.model_paths(thr, params, depth)
     assert len(paths) == 4
@@ -72,14 +77,14 @@ def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
         raise AssertionError("the estimate simulated a model path that model_paths did not make")
 
     monkeypatch.setattr(clock, "predicted_path", no_new_path)
-    again = estimate_video_start(tv, xy, ok, exp, params=params, thrusters=thr, depth=depth)
+    again = estimate_video_start(tv, xy, ok, thr, depth, params)
     assert again.video_start_s == fresh.video_start_s and again.details == fresh.details
 
 
 def test_no_motion_no_estimate(run, rng):
     tv = np.arange(0.0, 10.0, 1 / 30)
     xy = np.full((len(tv), 2), 3.0) + rng.normal(0.0, 0.002, (len(tv), 2))
-    est = estimate_video_start(tv, xy, np.ones(len(tv), bool), read_experiment(run))
+    est = estimate_video_start(tv, xy, np.ones(len(tv), bool), *_logs(run))
     assert not est.success and "never moves" in est.message
 
 
@@ -99,12 +104,12 @@ def test_offset_found_on_an_excitation_run(excite_run, start, rng):
     # relies on: the path fit needs horizontal motion after the first command; the excitation used to
     # start with 10 s of heave, and the onset rule then was 14 s off); the automatic estimate refines it
     tv, xy = _seen_from(excite_run, start, rng, fps=15.0, seconds=27.0)
-    exp, ok = read_experiment(excite_run), np.ones(len(tv), bool)
-    sp = estimate_video_start(tv, xy, ok, exp, method="speed")
+    logs, ok = _logs(excite_run), np.ones(len(tv), bool)
+    sp = estimate_video_start(tv, xy, ok, *logs, method="speed")
     assert sp.success and sp.method == "speed"
     assert abs(sp.video_start_s - start) < 0.1
     assert 0.0 < sp.details["uncertainty_s"] < 0.15
-    est = estimate_video_start(tv, xy, ok, exp)
+    est = estimate_video_start(tv, xy, ok, *logs)
     assert est.success and est.method in ("speed", "auto")
     assert abs(est.video_start_s - start) < 0.06
     assert 0.0 < est.details["uncertainty_s"] < 0.1

@@ -14,7 +14,8 @@ from odin_id.video.calibration import (
     project_underwater_points,
     surface_crossing,
 )
-from odin_id.video.track import SPHERE_RADIUS_M, pool_heading
+from odin_id.video.geometry import SPHERE_RADIUS_M
+from odin_id.video.heading import pool_heading
 
 K = np.array([[700.0, 0.0, 639.5], [0.0, 700.0, 359.5], [0.0, 0.0, 1.0]])
 
@@ -59,8 +60,9 @@ def test_tilt_is_taken_into_account(camera, yaw_deg, pitch_deg, roll_deg):
 @pytest.fixture(scope="module")
 def rendered():
     """A clean 1280x720 render of the pool (no water effects) with its calibration, as the tracker sees it."""
+    from odin_id.video.background import background_model
     from odin_id.video.calibration import overhead_camera
-    from odin_id.video.detect import background_model, to_gray
+    from odin_id.video.detect import to_gray
     from odin_id.video.render import PoolScene, RenderEffects, Renderer, measure_markers
 
     cam = overhead_camera(
@@ -77,7 +79,8 @@ def rendered():
 def _render_marker(rendered, roll_deg, pitch_deg, yaw_deg):
     """Render ODIN at an attitude; detect it and its marker as the tracker does. Returns what pool_heading needs."""
     from odin_id.video.detect import marker_centroid, marker_response, measure_sphere, to_gray
-    from odin_id.video.track import PixelTrack, image_to_pool, sphere_radius_px
+    from odin_id.video.geometry import image_to_pool, sphere_radius_px
+    from odin_id.video.track import PixelTrack
 
     r, setup, hom, bg = rendered
     roll, pitch, yaw = np.radians([roll_deg, pitch_deg, yaw_deg])
@@ -116,7 +119,7 @@ def test_mounts_left_out_of_the_marker_at_large_tilt(rendered, yaw_deg):
     """Rolled by 30 deg, the dark thruster mounts on the raised side of the equator enter the marker search
     disc and pull the centroid (errors of 45-155 deg at two of these yaws); tilt_marker leaves their band out:
     within 15 deg at every yaw, and never worse."""
-    from odin_id.video.track import tilt_marker
+    from odin_id.video.heading import tilt_marker
 
     _, setup, hom, _ = rendered
     px, xy, tilt, yaw = _render_marker(rendered, 30.0, 0.0, yaw_deg)

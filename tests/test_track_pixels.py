@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from test_detect import Scene, moving_glare
 
-from odin_id.video.detect import background_model, vehicle_channel
+from odin_id.video.background import background_model
+from odin_id.video.detect import vehicle_channel
 from odin_id.video.track import TrackerSettings, track_pixels
 
 FPS = 30.0

@@ -12,7 +12,8 @@ import pandas as pd
 import pytest
 
 from odin_id.runs import read_experiment
-from odin_id.video.track import image_to_pool, track_run, write_track
+from odin_id.stages.track import track_run, write_track
+from odin_id.video.geometry import image_to_pool
 
 OCCLUSION = (2.5, 1.0)  # video-clock start [s] and duration [s]
 PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
@@ -248,8 +249,8 @@ def test_glare_only_video_gives_no_track(run, truth, tmp_path):
 
 
 def test_overlay_video(tracked, run, tmp_path):
+    from odin_id.stages.track import write_overlay
     from odin_id.video.frames import VideoFrames, probe_video
-    from odin_id.video.overlay import write_overlay
 
     out = write_overlay(tracked, run, tmp_path / "overlay.mp4", progress=False)
     assert probe_video(out).frame_count == tracked.pixels.n_frames
@@ -275,7 +276,7 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     two = track_run(run, video_start_s=start, progress=False, settings=st).pixels
     n = one.n_frames
     assert two.n_frames == n
-    b = vt._segment_bounds(n, truth[0]["fps"], 2, 1.0)[1][0]
+    b = vt.segment_bounds(n, truth[0]["fps"], 2, 1.0)[1][0]
     assert 0 < b < n
     np.testing.assert_array_equal(two.u_px[:b], one.u_px[:b])
     np.testing.assert_array_equal(two.lost[:b], one.lost[:b])
@@ -319,9 +320,10 @@ def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatc
 
     import odin_id.video.frames as vf
     import odin_id.video.track as vt
+    from odin_id.parallel import fork_context
     from odin_id.video.track import TrackerSettings
 
-    if vt._fork_context() is None:
+    if fork_context() is None:
         pytest.skip("no fork on this platform")
     st = TrackerSettings(segments=2, segment_min_s=1.0)
     r = _copy_run(run, tmp_path)
@@ -347,16 +349,16 @@ def test_blas_on_one_thread_while_tracking(monkeypatch):
     gives the caller's setting back."""
     from threadpoolctl import threadpool_info, threadpool_limits
 
-    import odin_id.video.track as vt
+    import odin_id.stages.track as stage
 
     seen = []
     monkeypatch.setattr(
-        vt,
+        stage,
         "_track_run",
         lambda *a: seen.extend(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"),
     )
     with threadpool_limits(limits=2, user_api="blas"):
-        vt.track_run("unused")
+        stage.track_run("unused")
         after = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     assert seen and set(seen) == {1}
     assert set(after) == {2}

@@ -2,7 +2,7 @@
 
 The standard call::
 
-    est = estimate_video_start(t_video, xy, ok, experiment)     # from a pool-frame track
+    est = estimate_video_start(t_video, xy, ok, thrusters, depth, params)   # from a pool-frame track
     est.video_start_s, est.method, est.score
 
 Method ("path", the default)
@@ -537,14 +537,13 @@ def estimate_video_start(
     t_video,
     xy,
     ok,
-    experiment,
-    params=None,
+    thrusters,
+    depth,
+    params,
     method="auto",
     window_s=8.0,
     lead_s=1.0,
     speed_search=None,
-    thrusters=None,
-    depth=None,
 ):
     """Estimate the vehicle-clock time of video frame 0 from a pool-frame track and the run's logs.
 
@@ -556,9 +555,10 @@ def estimate_video_start(
         Tracked pool position [m] (NaN where lost).
     ok : ndarray of bool (n,)
         Frames with a position.
-    experiment : odin_id.runs.Experiment
-    params : VehicleParams, optional
-        Default: the run's params file, else Table 2.
+    thrusters, depth : pandas.DataFrame or dict of arrays
+        The run's thruster and depth logs as ``odin_id.runs.read_thrusters`` / ``read_depth`` give them.
+    params : VehicleParams
+        The vehicle model the paths are predicted with.
     method : str, default "auto"
         One of CLOCK_METHODS (:func:`speed_offset` for "speed"). "auto" takes the path fit when the model
         predicts horizontal motion after the first command, searched within +-max(0.3 s, 3 x the speed
@@ -567,9 +567,6 @@ def estimate_video_start(
     speed_search : (float, float), optional
         (centre, half width) [s] of the speed correlation's trial offsets (``track_run``'s later passes
         search within 1 s of the previous pass's speed offset); default: all.
-    thrusters, depth : pandas.DataFrame or dict of arrays, optional
-        The run's thruster and depth logs as ``odin_id.runs.read_thrusters`` / ``read_depth`` give them
-        (``track_run`` reads them once for its several passes); default: read from `experiment`.
     window_s, lead_s : float, default 8, 1
         Fit window after / before the first horizontal command [s]. The fit is made over windows of
         0.5, 0.75 and 1 times `window_s` (those that fit in the video); the median offset is returned and
@@ -579,12 +576,9 @@ def estimate_video_start(
     -------
     ClockEstimate
     """
-    from odin_id.params import load_params
-    from odin_id.runs import read_depth, read_thrusters
-
     if method not in CLOCK_METHODS:
         raise ValueError(f"unknown clock method {method!r}; valid: {', '.join(CLOCK_METHODS)}")
-    thr = read_thrusters(experiment) if thrusters is None else thrusters
+    thr = thrusters
     t_cmd = first_command_time(thr)
     if t_cmd is None:
         return ClockEstimate(False, 1, "thrusters.csv has no horizontal thruster command to align with")
@@ -611,8 +605,6 @@ def estimate_video_start(
         return ClockEstimate(
             True, 0, "motion onset matched to the first thruster command", onset, "onset", details=details
         )
-    params = params if params is not None else load_params(experiment.params_path)
-    depth = read_depth(experiment) if depth is None else depth
     depth0 = float(np.asarray(depth["depth_m"], float)[0])
     centre, half_width, sp = onset, max(3.0, 0.25 * (t_video[-1] - t_video[0])), None
     if method in ("speed", "auto"):

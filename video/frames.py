@@ -53,7 +53,17 @@ __all__ = [
     "sample_frames",
     "sample_indices",
     "frame_digest",
+    "CHANNELS",
+    "video_writer",
 ]
+
+CHANNELS = {
+    "opponent": "128 + (R - B) / 2: a yellow or orange hull against blue water; white glare and the "
+    "brightness of caustics hardly change it",
+    "luma": "grey level: for monochrome cameras or a hull the colour of the pool",
+}
+"""The images the vehicle is detected in (:meth:`YUVFrame.channel`; :func:`video.detect.vehicle_channel`
+for BGR and grey frames)."""
 
 COLOUR_MATRICES = {
     "bt601": (0.299, 0.114),
@@ -224,7 +234,7 @@ class YUVFrame:
         return half[dy : dy + self._h, dx : dx + self._w]
 
     def channel(self, name="opponent"):
-        """The detection channel of the window (video.detect.CHANNELS), uint8 (h, w).
+        """The detection channel of the window (:data:`CHANNELS`), uint8 (h, w).
 
         "opponent": 128 + (R - B) / 2 from the chroma planes alone (:data:`COLOUR_MATRICES`), saturated to
         0..255; "luma": :meth:`gray`.
@@ -232,8 +242,6 @@ class YUVFrame:
         if name == "luma":
             return self.gray()
         if name != "opponent":
-            from odin_id.video.detect import CHANNELS
-
             raise ValueError(f"unknown detection channel {name!r}; valid: {', '.join(CHANNELS)}")
         u, v, dx, dy = self._chroma()
         c = self._colour
@@ -647,3 +655,13 @@ def _decode_to(frames, clock, first):
         if i >= first:
             return i, frame
     return None
+
+
+def video_writer(path, fps, size, fourcc="mp4v", name=None, what="video"):
+    """An OpenCV VideoWriter of BGR frames of `size` (width, height) to `path` (``write``, ``release``).
+
+    Raises ValueError naming `name` (default: `path`) as the `what` when it cannot be opened."""
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, tuple(size))
+    if not vw.isOpened():
+        raise ValueError(f"cannot write the {what} {str(name if name is not None else path)!r} ({fourcc})")
+    return vw

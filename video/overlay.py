@@ -2,7 +2,9 @@
 
 The standard call::
 
-    write_overlay(result, "RUN", "RUN/derived/overlay.mp4")     # result from video.track.track_run
+    frame = draw_frame(bgr, k, px, row)      # frame k of the video, px: PixelTrack, row: track.csv's row k
+
+(:func:`odin_id.stages.track.write_overlay` writes a run's whole video with it.)
 
 Per frame: the fitted outline (green; red dashed when the frame is lost), the prediction and its gate
 (yellow circle), the heading (a line from the centre, when the marker was seen), the last two seconds
@@ -13,14 +15,11 @@ confidence. People check trackers by watching them.
 from __future__ import annotations
 
 import math
-import sys
 
 import cv2
 import numpy as np
 
-from odin_id.fileio import atomic_path
-
-__all__ = ["write_overlay", "draw_frame"]
+__all__ = ["draw_frame"]
 
 
 def draw_frame(frame, k, px, row, trail=60):
@@ -87,50 +86,3 @@ def draw_frame(frame, k, px, row, trail=60):
         cv2.putText(frame, txt, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(frame, txt, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return frame
-
-
-def write_overlay(result, run_dir, out_path, progress=True):
-    """Write the tracked video with the overlay (mp4v), atomically.
-
-    Parameters
-    ----------
-    result : video.track.TrackResult
-    run_dir : str or Path
-        The run folder (its video is read again).
-    out_path : str or Path
-        Output video file (.mp4 recommended).
-    progress : bool, default True
-    """
-    from odin_id.runs import read_experiment
-    from odin_id.video.frames import read_frames
-
-    exp = read_experiment(run_dir)
-    fps = float(result.info["video"]["fps"])
-    w, h = result.info["video"]["width"], result.info["video"]["height"]
-    px = result.pixels
-    rows = result.frame
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=px.n_frames, unit="frame", desc="overlay", file=sys.stderr, mininterval=0.5)
-    try:
-        with atomic_path(out_path, suffix=".mp4") as tmp:
-            vw = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-            if not vw.isOpened():
-                raise ValueError(f"cannot write the overlay video {str(out_path)!r} (mp4v)")
-            try:
-                for k, fr in enumerate(read_frames(exp.video_path, bgr=True)):
-                    if k >= px.n_frames:
-                        break
-                    if fr.ndim == 2:
-                        fr = cv2.cvtColor(fr, cv2.COLOR_GRAY2BGR)
-                    vw.write(draw_frame(fr.copy(), k, px, rows.iloc[k]))
-                    if bar is not None:
-                        bar.update(1)
-            finally:
-                vw.release()
-    finally:
-        if bar is not None:
-            bar.close()
-    return out_path

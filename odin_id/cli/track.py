@@ -56,7 +56,8 @@ def register(sub):
 
 
 def run(args):
-    from odin_id.video.track import TrackerSettings, track_run, write_track
+    from odin_id.stages.track import track_run, write_track
+    from odin_id.video.track import TrackerSettings
 
     if args.parallel < 1:
         raise ValueError(f"--parallel must be at least 1, got {args.parallel}")
@@ -69,7 +70,7 @@ def run(args):
         settings=TrackerSettings(segments=args.parallel),
     )
     if args.overlay:
-        from odin_id.video.overlay import write_overlay
+        from odin_id.stages.track import write_overlay
 
         write_overlay(res, args.run_dir, args.overlay, progress=not args.quiet)
     csv_path, json_path = write_track(res, args.run_dir)

@@ -1,0 +1,525 @@
+"""The track stage: a run folder's video -> RUN/derived/track.csv and track.json.
+
+The standard calls::
+
+    result = track_run("RUN")                       # read the run, track, geometry, clock
+    write_track(result, "RUN")                      # RUN/derived/track.csv + track.json (atomic)
+    write_overlay(result, "RUN", "check.mp4")       # the video with the track drawn on it
+    result.frame[["t_s", "x_m", "y_m"]]             # the track (pool frame, vehicle clock)
+
+Steps of :func:`track_run`
+--------------------------
+1. **Run** (:func:`odin_id.runs.read_experiment`): the video, the camera and the surface homography
+   (RANSAC) of the correspondences in experiment.toml.
+2. **Decoding** starts at once, in consecutive parts (:func:`video.track.start_parts`), while the logs are
+   read and the background is built from frames sampled across the video
+   (:func:`video.track.setup_background`).
+3. **Pixel tracking** (:func:`video.track.track_segments`): the sphere's image in every frame.
+4. **Clock** (:mod:`video.clock`): without ``video.start_s`` (or ``--video-start``) the offset of the video
+   clock is estimated from the thruster and depth logs.
+5. **Geometry** (:mod:`video.geometry`): undistort, the homography, then Snell refraction down to the depth
+   logged at the frame's vehicle time (the sphere's centre is at the logged depth); the heading from the
+   hull's stripe at the IMU's tilt (:mod:`video.heading`).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+from odin_id.fileio import atomic_path, atomic_write_text
+from odin_id.parallel import fork_context
+from odin_id.params import load_params
+from odin_id.runs import derived_dir, read_depth, read_experiment, read_imu, read_thrusters, write_csv
+from odin_id.video.calibration import fit_surface_homography
+from odin_id.video.clock import estimate_video_start
+from odin_id.video.frames import probe_video, read_frames, sample_frames, video_writer
+from odin_id.video.geometry import REFRACTION_MODELS, image_to_pool
+from odin_id.video.heading import imu_tilt, track_heading
+from odin_id.video.overlay import draw_frame
+from odin_id.video.track import (
+    PixelTrack,
+    TrackerSettings,
+    segment_bounds,
+    setup_background,
+    start_parts,
+    track_segments,
+)
+
+__all__ = ["TRACK_COLUMNS", "TrackResult", "track_run", "write_overlay", "write_track"]
+
+TRACK_COLUMNS = ("t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost")
+"""The columns of RUN/derived/track.csv (docs/formats.md), before heading_confidence, radius_px, depth_m."""
+
+
+@dataclass(frozen=True)
+class TrackResult:
+    """A run's track.
+
+    Attributes
+    ----------
+    success, status, message
+        status 0: tracked; 1: tracked with less than 99 % of the frames.
+    columns : dict of ndarray
+        The TRACK_COLUMNS per video frame (track.csv), plus heading_confidence, radius_px and depth_m.
+    info : dict
+        Everything track.json holds: calibration residuals, clock, summary, settings.
+    pixels : PixelTrack
+    """
+
+    success: bool
+    status: int
+    message: str
+    columns: dict
+    info: dict
+    pixels: PixelTrack
+
+    @functools.cached_property
+    def frame(self):
+        """:attr:`columns` as a pandas DataFrame (made on first use: ``odin track`` does not import pandas,
+        whose import takes longer than a short run's tracking)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.columns)
+
+
+def track_run(
+    run_dir,
+    *,
+    video_start_s=None,
+    refraction="snell",
+    silhouette=True,
+    settings=None,
+    progress=True,
+    params=None,
+):
+    """Track the vehicle in a run folder's video and express the track in the pool frame.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        Run folder (docs/formats.md) with a [video] and a [camera] section and a depth log.
+    video_start_s : float, optional
+        Vehicle-clock time of frame 0 [s]; overrides ``video.start_s``; when both are absent the offset
+        is estimated from the logs (:func:`video.clock.estimate_video_start`).
+    refraction : str, default "snell"
+        One of REFRACTION_MODELS: "snell", "straight" (no refraction) or "surface" (no depth correction).
+    silhouette : bool, default True
+        Correct the offset of the sphere's outline centre from its centre's image
+        (:func:`video.geometry.silhouette_offset_px`).
+    settings : TrackerSettings, optional
+    progress : bool, default True
+        Progress bar (frames per second) on stderr.
+    params : VehicleParams, optional
+        Vehicle model for the clock estimate (default: the run's params file or Table 2).
+
+    Returns
+    -------
+    TrackResult
+
+    Raises
+    ------
+    ValueError
+        Missing video/camera/depth log, a degenerate calibration, an unreadable, truncated or corrupt
+        video, an unknown `refraction`.
+    RuntimeError
+        The vehicle was not found in any frame.
+    """
+    # BLAS (NumPy's and OpenCV's OpenBLAS) on one thread, in the forked parts too: the matrices here are
+    # tiny and the parts already fill the cores, on which idle BLAS threads otherwise spin
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params)
+
+
+class _Marks:
+    """Times [s] since the start of the command at the end of the set-up's steps (track.json's summary)."""
+
+    def __init__(self):
+        self.t0 = time.perf_counter()
+        self.marks = {}
+
+    def __call__(self, name):
+        self.marks[name] = time.perf_counter() - self.t0
+        return self.marks[name]
+
+    def since(self):
+        return time.perf_counter() - self.t0
+
+
+def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params):
+    if refraction not in REFRACTION_MODELS:
+        raise ValueError(f"unknown refraction model {refraction!r}; valid: {', '.join(REFRACTION_MODELS)}")
+    st = settings or TrackerSettings()
+    marks = _Marks()
+    exp, hom = _read_run(run_dir)
+    info_v = probe_video(exp.video_path, exp.video_fps)
+    n_expected = info_v.frame_count if info_v.frame_count > 0 else None
+    estimate_clock = video_start_s is None and exp.video_start_s is None
+    px, logs, setup, t_setup = _track_pixels(
+        exp, info_v, n_expected, hom, st, estimate_clock, params, progress, marks
+    )
+    t_loop = marks.since() - t_setup
+    _check_frames(exp, px, n_expected)
+    depth, thrusters, params = logs
+    bg_info, hom = setup
+    fps = info_v.fps
+    n = px.n_frames
+    uv = np.column_stack([px.u_px, px.v_px])
+    t_video = np.arange(n) / fps
+    d_med = float(np.median(depth["depth_m"]))
+    clock = _clock(
+        exp, video_start_s, uv, ~px.lost, t_video, hom, refraction, d_med, depth, thrusters, params
+    )
+    columns, outside = _pool_track(
+        exp, px, clock["video_start_s"] + t_video, depth, hom, refraction, silhouette, fps, st
+    )
+    info = _track_info(exp, info_v, px, hom, refraction, silhouette, clock, bg_info, outside, d_med, columns)
+    wall = marks.since()
+    info["summary"].update(
+        {
+            "wall_s": wall,
+            "setup_s": t_setup,
+            "setup_marks_s": marks.marks,
+            "tracking_s": t_loop,
+            "tracking_fps": n / max(t_loop, 1e-9),
+            "overall_fps": n / max(wall, 1e-9),
+        }
+    )
+    tracked = info["summary"]["tracked_fraction"]
+    status = 0 if tracked >= 0.99 else 1
+    msg = (
+        f"tracked {tracked:.1%} of {n} frames"
+        if status == 0
+        else f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)"
+    )
+    return TrackResult(True, status, msg, columns, info, px)
+
+
+def _read_run(run_dir):
+    """The run's Experiment and the surface homography of its [camera] points."""
+    exp = read_experiment(run_dir)
+    if exp.video_path is None:
+        raise ValueError(f"{exp.experiment_path}: no [video] section, nothing to track")
+    if exp.camera is None:
+        raise ValueError(f"{exp.experiment_path}: no [camera] section (camera position and surface points)")
+    cam = exp.camera
+    try:
+        hom = fit_surface_homography(cam.points_pixel, cam.points_pool, cam.matrix, cam.distortion)
+    except ValueError as exc:
+        raise ValueError(f"{exp.experiment_path}: [camera] points: {exc}") from None
+    return exp, hom
+
+
+def _read_logs(exp, estimate_clock, params):
+    """(depth, thrusters, params): the depth log; the thruster log and the vehicle model only when the
+    clock is to be estimated (else None and `params`)."""
+    depth = read_depth(exp, as_frame=False)
+    thrusters = None
+    if estimate_clock:
+        thrusters = read_thrusters(exp, as_frame=False)
+        if params is None:
+            params = load_params(exp.params_path)
+    return depth, thrusters, params
+
+
+def _track_pixels(exp, info_v, n_expected, hom, st, estimate_clock, params, progress, marks):
+    """The pixel track of the run's video, and what was read and built on the way.
+
+    Decoding for the tracking starts first, in parallel with the rest of the set-up (reading the logs,
+    the background; bounded read-ahead), in parts decoded and tracked in parallel (each by its own
+    decoder; the parts after the first in forked processes, which get the background when it is ready).
+    Returns (PixelTrack, (depth, thrusters, params), (background info, homography), set-up time [s])."""
+    fps = info_v.fps
+    frame_mb = info_v.width * info_v.height * 1.5 / 1e6  # decoded 4:2:0 planes
+    bounds = segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
+    q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
+    threads = st.decoder_threads or (1 if len(bounds) > 1 else 0)
+    ctx = fork_context() if st.segment_processes and len(bounds) > 1 else None
+    readers, workers, bar = [], [], None
+    try:
+        readers, workers = start_parts(exp.video_path, bounds, q_size, threads, fps, st, ctx)
+        marks("decoding")
+        depth, thrusters, params = _read_logs(exp, estimate_clock, params)
+        marks("logs")
+        bg, bg_info, mask, hints, hom, radius_at = _background(exp, info_v, n_expected, hom, depth, st, marks)
+        t_setup = marks("cleaned")
+        if progress:
+            bar = tqdm(
+                total=n_expected or None,
+                unit="frame",
+                desc=f"track {exp.run_dir.name}",
+                file=sys.stderr,
+                dynamic_ncols=True,
+                mininterval=0.5,
+            )
+        # the marker responses are re-read at the IMU's tilt (tilt_marker): not kept for a run without one
+        kw = dict(
+            fps=fps,
+            settings=st,
+            progress=bar if bar is not None else False,
+            mask=mask,
+            hints=hints,
+            marker_responses=exp.log_paths["imu"].is_file(),
+        )
+        px = track_segments(
+            readers,
+            bounds,
+            exp.video_path,
+            q_size,
+            bg,
+            radius_at,
+            kw,
+            workers,
+            clock_logs=(thrusters, params, depth) if estimate_clock else None,
+        )
+    finally:
+        for r in readers:
+            r.close()
+        for w in workers:
+            w.stop()
+        if bar is not None:
+            bar.close()
+    return px, (depth, thrusters, params), (bg_info, hom), t_setup
+
+
+def _background(exp, info_v, n_expected, hom, depth, st, marks):
+    """The background from keyframes spread over the video (:func:`video.frames.sample_frames`: one seek
+    and about one decode each), read while the tracking's readers have begun decoding.
+    Returns (bg, background info, water mask, acquisition hints, homography, radius prior)."""
+    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10**6, st.background_samples)
+    marks("samples")
+    if len(frames_s) < 3:
+        raise ValueError(
+            f"video file {str(exp.video_path)!r}: could not decode frames across the video "
+            f"(corrupt or truncated)"
+        )
+    if frames_s[0].shape[:2] != (info_v.height, info_v.width):
+        raise ValueError(f"video file {str(exp.video_path)!r}: frame size changes inside the video")
+    d_med = float(np.median(depth["depth_m"]))
+    bg, resting, hints, mask, hom, radius_at = setup_background(
+        frames_s, idx_s, exp.camera, hom, exp.pool, (info_v.width, info_v.height), d_med, st, marks
+    )
+    bg_info = {
+        "samples": int(len(idx_s)),
+        "resting_vehicle_px": None if resting is None else [float(resting.u_px), float(resting.v_px)],
+    }
+    return bg, bg_info, mask, hints, hom, radius_at
+
+
+def _check_frames(exp, px, n_expected):
+    """The errors of a truncated video and of a vehicle found nowhere."""
+    n = px.n_frames
+    if n_expected is not None and n < n_expected - 1:
+        raise ValueError(
+            f"video file {str(exp.video_path)!r} is truncated or corrupt: decoded {n} of the "
+            f"{n_expected} frames its container announces"
+        )
+    if not np.any(~px.lost):
+        raise RuntimeError(
+            f"the vehicle was not found in any of the {n} frames of {str(exp.video_path)!r} "
+            "(check the video and the [camera] section)"
+        )
+
+
+def _clock(exp, video_start_s, uv, ok, t_video, hom, refraction, d_med, depth, thrusters, params):
+    """track.json's clock: the given video start, or the estimate (several passes, see below)."""
+    if video_start_s is not None:
+        return {"video_start_s": float(video_start_s), "method": "given", "source": "--video-start"}
+    if exp.video_start_s is not None:
+        return {
+            "video_start_s": float(exp.video_start_s),
+            "method": "given",
+            "source": "experiment.toml video.start_s",
+        }
+    # first with the median depth, then once more with the depth log read at the first estimate (a run
+    # with heave moves the vehicle's image as much as a horizontal motion would)
+    n_water = exp.pool.refractive_index
+    depth_v = np.full(len(t_video), d_med)
+    passes = []
+    near = None
+    for _ in range(4):  # converges in 2-4 passes on the example runs
+        xy0 = image_to_pool(uv, depth_v, hom, exp.camera, refraction, n_water, silhouette=False)
+        est = estimate_video_start(t_video, xy0, ok, thrusters, depth, params, speed_search=near)
+        if "speed_offset_s" in est.details:  # later passes: the speed peak is searched within 1 s of it
+            near = (est.details["speed_offset_s"], 1.0)
+        if not est.success or est.method == "onset":
+            break
+        passes.append(est.video_start_s)
+        if len(passes) > 1 and abs(passes[-1] - passes[-2]) < 0.005:
+            break
+        depth_v = np.interp(est.video_start_s + t_video, depth["t_s"], depth["depth_m"])
+    if not est.success:
+        raise ValueError(
+            f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
+            "or video.start_s in experiment.toml"
+        )
+    unc = est.details.get("uncertainty_s")
+    if len(passes) > 1 and unc is not None and np.isfinite(unc):
+        unc = max(unc, abs(passes[-1] - passes[-2]))  # an unconverged last pass counts as uncertainty
+    return {
+        "video_start_s": est.video_start_s,
+        "method": est.method,
+        "source": "estimated",
+        "uncertainty_s": unc,
+        "score": est.score,
+        "message": est.message,
+        "passes_s": passes,
+        "details": est.details,
+    }
+
+
+def _read_tilt(exp, t_vehicle):
+    """Roll and pitch [rad] from the run's IMU log at the given vehicle times, or None without an IMU log."""
+    try:
+        imu = read_imu(exp, as_frame=False)
+    except (ValueError, OSError):
+        return None
+    return imu_tilt(imu, t_vehicle)
+
+
+def _pool_track(exp, px, t_vehicle, depth, hom, refraction, silhouette, fps, st):
+    """track.csv's columns (pool position at the logged depth, heading), and the number of frames outside
+    the depth log."""
+    n_water = exp.pool.refractive_index
+    cam = exp.camera
+    dt, dz = depth["t_s"], depth["depth_m"]
+    depth_at = np.interp(t_vehicle, dt, dz)
+    outside = int(np.sum((t_vehicle < dt[0]) | (t_vehicle > dt[-1])))
+    uv = np.column_stack([px.u_px, px.v_px])
+    xy = image_to_pool(uv, depth_at, hom, cam, refraction, n_water, silhouette=silhouette)
+    tilt = _read_tilt(exp, t_vehicle)
+    n_eff = n_water if refraction == "snell" else 1.0
+    heading, hconf = track_heading(px, xy, depth_at, tilt, hom, cam, n_eff, fps, st)
+    columns = {
+        "t_s": t_vehicle,
+        "frame": np.arange(px.n_frames),
+        "u_px": px.u_px,
+        "v_px": px.v_px,
+        "x_m": xy[:, 0],
+        "y_m": xy[:, 1],
+        "heading_rad": heading,
+        "confidence": px.confidence,
+        "lost": px.lost.astype(int),
+        "heading_confidence": hconf,
+        "radius_px": px.radius_px,
+        "depth_m": depth_at,
+    }
+    return columns, outside
+
+
+def _track_info(exp, info_v, px, hom, refraction, silhouette, clock, bg_info, outside, d_med, columns):
+    """track.json (the summary's times are added by the caller)."""
+    cam = exp.camera
+    n = px.n_frames
+    ok = ~px.lost
+    return {
+        "format": "odin-track/1",
+        "run": exp.name,
+        "video": {
+            "file": exp.video_path.name,
+            "width": info_v.width,
+            "height": info_v.height,
+            "fps": info_v.fps,
+            "frames": n,
+            "frames_announced": info_v.frame_count,
+        },
+        "calibration": {
+            "points": hom.n_points,
+            "inliers": int(np.sum(hom.inliers)),
+            "rmse_px": hom.rmse_px,
+            "max_px": hom.max_px,
+            "residuals_px": [float(r) for r in (hom.residuals_px if hom.residuals_px is not None else [])],
+            "homography": hom.H.tolist(),
+            "undistorted": cam.distortion is not None,
+            "snapped_markings": hom.snapped,
+            "camera_position_m": [float(c) for c in cam.position_m],
+            "refraction": refraction,
+            "silhouette_correction": bool(silhouette),
+            "refractive_index": exp.pool.refractive_index,
+        },
+        "clock": clock,
+        "background": bg_info,
+        "depth": {"log_frames_outside": outside, "median_m": d_med},
+        "summary": {
+            "frames": n,
+            "tracked": int(np.sum(ok)),
+            "tracked_fraction": float(np.mean(ok)),
+            "acquisitions": px.acquisitions,
+            "heading_frames": int(np.sum(columns["heading_confidence"] > 0)),
+            "mean_confidence": float(np.mean(px.confidence[ok])),
+        },
+    }
+
+
+def write_track(result, run_dir):
+    """Write RUN/derived/track.csv and track.json atomically; returns their paths."""
+    out = derived_dir(run_dir)
+    csv_path, json_path = out / "track.csv", out / "track.json"
+    cols = list(TRACK_COLUMNS) + ["heading_confidence", "radius_px", "depth_m"]
+    write_csv({c: result.columns[c] for c in cols}, csv_path)
+    atomic_write_text(json_path, json.dumps(_jsonable(result.info), indent=2) + "\n")
+    return csv_path, json_path
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    return v
+
+
+def write_overlay(result, run_dir, out_path, progress=True):
+    """Write the run's video with the track drawn on it (:func:`video.overlay.draw_frame`; mp4v),
+    atomically.
+
+    Parameters
+    ----------
+    result : TrackResult
+    run_dir : str or Path
+        The run folder (its video is read again).
+    out_path : str or Path
+        Output video file (.mp4 recommended).
+    progress : bool, default True
+    """
+    exp = read_experiment(run_dir)
+    fps = float(result.info["video"]["fps"])
+    size = (result.info["video"]["width"], result.info["video"]["height"])
+    px = result.pixels
+    rows = result.frame
+    bar = None
+    if progress:
+        bar = tqdm(total=px.n_frames, unit="frame", desc="overlay", file=sys.stderr, mininterval=0.5)
+    try:
+        with atomic_path(out_path, suffix=".mp4") as tmp:
+            vw = video_writer(tmp, fps, size, name=out_path, what="overlay video")
+            try:
+                for k, fr in enumerate(read_frames(exp.video_path, bgr=True)):
+                    if k >= px.n_frames:
+                        break
+                    if fr.ndim == 2:
+                        fr = cv2.cvtColor(fr, cv2.COLOR_GRAY2BGR)
+                    vw.write(draw_frame(fr.copy(), k, px, rows.iloc[k]))
+                    if bar is not None:
+                        bar.update(1)
+            finally:
+                vw.release()
+    finally:
+        if bar is not None:
+            bar.close()
+    return out_path

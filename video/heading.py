@@ -1,0 +1,350 @@
+"""ODIN's heading from the image of the stripe on its hull.
+
+The standard calls::
+
+    tilt = imu_tilt(imu, t_vehicle)                                  # roll, pitch at the frames [rad]
+    heading, confidence = track_heading(px, xy, depth, tilt, hom, camera, n_water, fps, settings)
+
+The stripe runs on the hull from the top towards the front (body +x). The detector measures the centroid
+of its dark image inside the outline (:func:`video.detect.marker_centroid`); :func:`tilt_marker` re-reads
+it at the IMU's tilt with the thruster mounts' band left out; :func:`pool_heading` finds the yaw whose
+predicted stripe centroid lies nearest the measured one; :func:`heading_outliers` flags headings that
+depart from their neighbours'. A heading is left empty (NaN, confidence 0) where it cannot be trusted:
+flagged, not guessed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from odin_id.video.calibration import pixels_to_surface, refracted_directions, surface_crossing
+from odin_id.video.detect import SphereDetection, marker_centroid
+from odin_id.video.geometry import SPHERE_RADIUS_M, project_hull_points
+
+__all__ = [
+    "MOUNT_BAND_DEG",
+    "heading_outliers",
+    "imu_tilt",
+    "pool_heading",
+    "tilt_marker",
+    "track_heading",
+]
+
+
+def imu_tilt(imu, t_vehicle):
+    """Roll and pitch [rad], shape (n, 2), of an IMU log (dict of arrays or DataFrame with t_s, roll_rad,
+    pitch_rad) interpolated at the given vehicle times."""
+    t = imu["t_s"]
+    return np.column_stack(
+        [np.interp(t_vehicle, t, imu["roll_rad"]), np.interp(t_vehicle, t, imu["pitch_rad"])]
+    )
+
+
+def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, settings):
+    """Pool-frame heading [rad] and its confidence (0..1) per frame of a pixel track.
+
+    Parameters
+    ----------
+    px : video.track.PixelTrack
+    xy : ndarray (n, 2)
+        Pool position of the sphere's centre [m].
+    depth_m : ndarray (n,)
+    tilt_rad : ndarray (n, 2) or None
+        Roll and pitch [rad] (:func:`imu_tilt`); None without an IMU log (the vehicle taken as level).
+    homography, camera : as for :func:`video.geometry.image_to_pool`
+    n_water : float
+        Refractive index the rays are bent with (1: no refraction).
+    fps : float
+        Frame rate [1/s] (the outlier window is +-1/3 s).
+    settings : video.track.TrackerSettings
+        ``heading_sensitivity``, ``heading_tilt_deg``, ``min_heading_confidence``, ``heading_outlier_deg``.
+
+    Returns
+    -------
+    heading, confidence : ndarray (n,)
+        NaN and 0 where the heading is not trusted.
+    """
+    st = settings
+    mu, mv, mconf = px.marker_u_px, px.marker_v_px, px.marker_confidence
+    if tilt_rad is not None:  # the thruster mounts' band left out where tilted
+        mu, mv, mconf = tilt_marker(px, np.column_stack([xy, depth_m]), tilt_rad, homography, camera, n_water)
+    heading, sens = pool_heading(
+        xy,
+        depth_m,
+        np.column_stack([mu, mv]),
+        homography,
+        camera,
+        n_water,
+        tilt_rad=tilt_rad,
+        return_sensitivity=True,
+    )
+    # observability: a level vehicle's stripe centroid moves ~0.35 radii per radian of yaw
+    hconf = np.where(
+        np.isfinite(heading),
+        mconf * np.clip(np.nan_to_num(sens) / (st.heading_sensitivity * px.radius_px), 0.0, 1.0),
+        0.0,
+    )
+    if tilt_rad is not None:
+        t_full, t_zero = st.heading_tilt_deg
+        tilt_deg = np.degrees(np.hypot(tilt_rad[:, 0], tilt_rad[:, 1]))
+        hconf = hconf * np.clip((t_zero - tilt_deg) / max(t_zero - t_full, 1e-9), 0.0, 1.0)
+    weak = hconf < st.min_heading_confidence  # flagged, not guessed
+    weak |= heading_outliers(
+        np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg
+    )
+    heading[weak] = np.nan
+    hconf[weak] = 0.0
+    return heading, hconf
+
+
+def heading_outliers(heading, half_window, max_dev_deg=15.0):
+    """Frames whose heading [rad] departs from its neighbours' by more than `max_dev_deg`.
+
+    For each frame the median of the wrapped differences to the finite headings within `half_window`
+    frames either side (itself excluded) is taken; frames with fewer than two neighbours are kept.
+
+    Returns
+    -------
+    ndarray of bool (n,)
+    """
+    h = np.asarray(heading, float)
+    n = len(h)
+    out = np.zeros(n, bool)
+    w = int(half_window)
+    if n == 0 or w < 1:
+        return out
+    pad = np.concatenate([np.full(w, np.nan), h, np.full(w, np.nan)])
+    offs = np.concatenate([np.arange(-w, 0), np.arange(1, w + 1)])
+    nb = pad[np.arange(n)[:, None] + w + offs[None, :]]  # (n, 2w) neighbours, NaN outside
+    d = np.angle(np.exp(1j * (nb - h[:, None])))
+    d[~np.isfinite(nb)] = np.nan
+    cnt = np.sum(np.isfinite(d), axis=1)
+    check = np.isfinite(h) & (cnt >= 2)
+    if check.any():
+        med = np.nanmedian(d[check], axis=1)
+        out[np.flatnonzero(check)] = np.abs(med) > np.radians(max_dev_deg)
+    return out
+
+
+MOUNT_BAND_DEG = 24.0
+"""Half-width [deg] of the band around the body's equator left out of the heading-marker search at large
+tilt: ODIN's thruster mounts (dark discs of ~17 deg radius on the equator) enter the search disc there."""
+
+
+def tilt_marker(
+    px,
+    centre_xyz,
+    tilt_rad,
+    homography,
+    camera,
+    n_water=1.333,
+    band_deg=MOUNT_BAND_DEG,
+    min_tilt_deg=10.0,
+    radius_m=SPHERE_RADIUS_M,
+    ring=0.75,
+):
+    """Heading-marker centroids re-read at the IMU tilt, with the thruster mounts' band left out.
+
+    The dark thruster mounts sit on the body's equator, at the limb when ODIN is level (outside the
+    marker search disc). Tilted by more than ~20 deg, the equator on the raised side comes into the disc and
+    the mounts, darker than the stripe, pull the centroid towards them (a heading bias of ~20 deg on the
+    packaged plan run). For each frame tilted by at least `min_tilt_deg`, every pixel of the stored marker
+    response (:attr:`PixelTrack.marker_response`) inside the marker search disc (`ring` radii, one pixel
+    to spare; marker_centroid looks nowhere else) is traced through the surface (refraction) to the hull;
+    where the hull normal is within `band_deg` of the body's equatorial plane (yaw does not matter: the
+    band is the same at any heading) the pixel is left out, and the centroid is taken again
+    (:func:`video.detect.marker_centroid`).
+
+    Parameters
+    ----------
+    px : PixelTrack
+    centre_xyz : ndarray (n, 3)
+        Sphere centre (pool x, y and depth) per frame [m].
+    tilt_rad : ndarray (n, 2)
+        Roll and pitch [rad].
+    homography, camera : as for :func:`image_to_pool`
+
+    Returns
+    -------
+    u, v, confidence : ndarray (n,)
+        The marker centroid [px] and its confidence (those of `px` where not re-read).
+    """
+
+    mu, mv, mc = px.marker_u_px.copy(), px.marker_v_px.copy(), px.marker_confidence.copy()
+    resp = px.marker_response or [None] * px.n_frames
+    tilt_deg = np.degrees(np.hypot(tilt_rad[:, 0], tilt_rad[:, 1]))
+    todo = [
+        k
+        for k in range(px.n_frames)
+        if resp[k] is not None and tilt_deg[k] >= min_tilt_deg and np.all(np.isfinite(centre_xyz[k]))
+    ]
+    if not todo:
+        return mu, mv, mc
+    grids, owner, discs = [], [], []
+    for k in todo:
+        r, x0, y0 = resp[k]
+        yy, xx = np.mgrid[y0 : y0 + r.shape[0], x0 : x0 + r.shape[1]]
+        disc = (xx - px.u_px[k]) ** 2 + (yy - px.v_px[k]) ** 2 < (ring * px.radius_px[k] + 1.0) ** 2
+        discs.append(disc)
+        grids.append(np.column_stack([xx[disc], yy[disc]]).astype(float))
+        owner.append(np.full(grids[-1].shape[0], k))
+    uv, owner = np.vstack(grids), np.concatenate(owner)
+    S = pixels_to_surface(uv, homography, camera.matrix, camera.distortion)
+    d = refracted_directions(S, camera.position_m, n_water)
+    oc = np.column_stack([S, np.zeros(len(S))]) - centre_xyz[owner]
+    b = np.einsum("ij,ij->i", d, oc)
+    disc = b * b - (np.einsum("ij,ij->i", oc, oc) - radius_m**2)
+    t = -b - np.sqrt(np.where(disc >= 0, disc, np.nan))
+    nrm = (oc + t[:, None] * d) / radius_m
+    roll, pitch = tilt_rad[owner, 0], tilt_rad[owner, 1]
+    # body z of the normal: n . (Ry(pitch) Rx(roll))[:, 2], the same at any yaw
+    nz = (
+        nrm[:, 0] * np.sin(pitch) * np.cos(roll)
+        - nrm[:, 1] * np.sin(roll)
+        + nrm[:, 2] * np.cos(pitch) * np.cos(roll)
+    )
+    band = np.abs(nz) < np.sin(np.radians(band_deg))
+    start = 0
+    for k, disc, uv_k in zip(todo, discs, grids):
+        r, x0, y0 = resp[k]
+        ex = np.zeros(r.shape, bool)
+        ex[disc] = band[start : start + len(uv_k)]
+        start += len(uv_k)
+        det = SphereDetection(True, 0, "", float(px.u_px[k]), float(px.v_px[k]), float(px.radius_px[k]))
+        mk = marker_centroid(r.astype(np.float32), x0, y0, det, ring=ring, exclude=ex)
+        mu[k], mv[k], mc[k] = mk.u_px, mk.v_px, mk.confidence
+    return mu, mv, mc
+
+
+def _stripe_centroid(tilt_rad, view, psi, ring=0.75, stripe_end_deg=81.0, n_samples=96):
+    """Unit-sphere centroid of the heading stripe's part the camera sees, per frame and trial yaw.
+
+    The stripe runs in the body x-z plane from the top (body -z) to `stripe_end_deg` from it, towards
+    body +x. At the frame's roll, pitch and each trial yaw, the stripe points facing the camera (unit
+    normal n with n.v > 0, v the refracted ray towards the camera) and inside `ring` radii of the centre
+    across the line of sight (the marker search disc: |n - (n.v) v| < ring, i.e. n.v > sqrt(1 - ring^2)
+    for unit vectors) are averaged, weighted by their foreshortening n.v.
+
+    Parameters
+    ----------
+    tilt_rad : ndarray (n, 2)
+        Roll and pitch [rad] (Z-Y-X Euler angles).
+    view : ndarray (n, 3)
+        Unit vector from the sphere centre along the ray to the camera (pool frame, z down).
+    psi : ndarray (g,)
+        Trial yaws [rad].
+
+    Returns
+    -------
+    ndarray (n, g, 3), NaN where no stripe point is seen.
+    """
+    th = np.radians(np.linspace(0.0, stripe_end_deg, n_samples))
+    nb = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], axis=1)  # (K, 3) body frame
+    roll, pitch = tilt_rad[:, 0], tilt_rad[:, 1]
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    R = np.empty((len(roll), 3, 3))  # Ry(pitch) Rx(roll)
+    R[:, 0] = np.stack([cp, sp * sr, sp * cr], axis=1)
+    R[:, 1] = np.stack([np.zeros_like(cr), cr, -sr], axis=1)
+    R[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
+    q = np.einsum("nij,kj->nki", R, nb)  # (n, K, 3) level-yaw stripe
+    cs, sn = np.cos(psi), np.sin(psi)
+    # Rz(psi) q . v = q . Rz(-psi) v: the view turned back by each trial yaw, (n, 3, g)
+    vx, vy, vz = view[:, 0:1], view[:, 1:2], view[:, 2:3]
+    vr = np.stack([cs * vx + sn * vy, -sn * vx + cs * vy, np.broadcast_to(vz, (len(view), len(psi)))], axis=1)
+    nv = q @ vr  # (n, K, g)
+    w = np.where(nv > math.sqrt(max(1.0 - ring * ring, 0.0)), nv, 0.0)
+    ws = w.sum(axis=1)  # (n, g)
+    m = np.swapaxes(w, 1, 2) @ q  # (n, g, 3) in the level-yaw frame
+    g = np.empty_like(m)
+    g[..., 0] = cs * m[..., 0] - sn * m[..., 1]
+    g[..., 1] = sn * m[..., 0] + cs * m[..., 1]
+    g[..., 2] = m[..., 2]
+    g /= np.where(ws > 0, ws, 1.0)[..., None]
+    g[ws <= 0] = np.nan
+    return g
+
+
+def pool_heading(
+    xy,
+    depth_m,
+    marker_px,
+    homography,
+    camera,
+    n_water=1.333,
+    radius_m=SPHERE_RADIUS_M,
+    polar_deg=45.0,
+    n_grid=72,
+    tilt_rad=None,
+    return_sensitivity=False,
+):
+    """Pool-frame heading [rad] from the image of ODIN's heading stripe.
+
+    The stripe runs on the hull from the top towards the front (body +x). For each trial yaw, the centroid
+    of its part seen along the refracted line of sight at the frame's roll and pitch
+    (:func:`_stripe_centroid`) is projected through refraction and the homography; the heading is the
+    yaw whose predicted centroid lies nearest the measured one in pixels (grid of `n_grid`, then refined
+    by a parabola). `polar_deg` (the level hull point used by earlier versions) is
+    only the fallback where no stripe point would be visible.
+
+    Parameters
+    ----------
+    xy : ndarray (n, 2)
+        Pool position of the sphere centre [m].
+    depth_m : ndarray (n,)
+    marker_px : ndarray (n, 2)
+        Measured stripe centroid, raw pixels (NaN: none).
+    homography, camera : as for :func:`image_to_pool`
+    tilt_rad : ndarray (n, 2), optional
+        Roll and pitch [rad] of each frame (from the IMU). When given, the stripe point is the centroid of
+        the stripe's visible part at that attitude (:func:`_stripe_centroid`) instead of the level hull
+        point at `polar_deg`: a pitch of tens of degrees otherwise turns the measured direction by tens of
+        degrees.
+    return_sensitivity : bool, default False
+        Also return how far the predicted centroid moves per radian of yaw at the solution [px/rad]: the
+        heading's observability (a centroid error e [px] is a heading error of about e / sensitivity). It
+        falls to a fraction of a pixel per radian at some attitudes (pitched by ~30 deg along the line of
+        sight the visible stripe hardly moves as the vehicle turns).
+
+    Returns
+    -------
+    ndarray (n,) [rad], NaN where there is no marker (and the sensitivity (n,) [px/rad] if asked).
+    """
+    n = len(xy)
+    out = np.full(n, np.nan)
+    m = np.all(np.isfinite(xy), axis=1) & np.all(np.isfinite(marker_px), axis=1) & np.isfinite(depth_m)
+    if not m.any():
+        return out
+    c = np.column_stack([xy[m], depth_m[m]])
+    psi = np.arange(n_grid) * (2 * np.pi / n_grid)
+
+    tilt = np.zeros((len(c), 2)) if tilt_rad is None else np.nan_to_num(np.asarray(tilt_rad, float)[m])
+    sxy = surface_crossing(c, camera.position_m, n_water)
+    view = np.column_stack([sxy - c[:, :2], -c[:, 2]])
+    view /= np.linalg.norm(view, axis=1, keepdims=True)
+    dirs = np.empty((len(c), n_grid, 3))
+    for i0 in range(0, len(c), 200):  # (frames, yaws, samples, 3) blocks stay small
+        dirs[i0 : i0 + 200] = _stripe_centroid(tilt[i0 : i0 + 200], view[i0 : i0 + 200], psi)
+    bad = ~np.all(np.isfinite(dirs), axis=2)
+    b = np.radians(polar_deg)
+    dirs[bad] = np.column_stack(
+        [np.cos(psi) * np.sin(b), np.sin(psi) * np.sin(b), -np.cos(b) * np.ones_like(psi)]
+    )[np.nonzero(bad)[1]]
+    P = (c[:, None, :] + radius_m * dirs).reshape(-1, 3)
+    P[:, 2] = np.maximum(P[:, 2], 0.0)
+    img = project_hull_points(P, homography, camera, n_water).reshape(-1, n_grid, 2)
+    meas = marker_px[m]
+    cost = np.sum((img - meas[:, None, :]) ** 2, axis=2)
+    k = np.argmin(cost, axis=1)
+    rows = np.arange(len(k))
+    c0, c1, c2 = cost[rows, (k - 1) % n_grid], cost[rows, k], cost[rows, (k + 1) % n_grid]
+    den = c0 - 2 * c1 + c2
+    off = np.where(den > 0, np.clip(0.5 * (c0 - c2) / np.where(den > 0, den, 1), -0.5, 0.5), 0.0)
+    out[m] = np.angle(np.exp(1j * (psi[k] + off * (2 * np.pi / n_grid))))
+    if not return_sensitivity:
+        return out
+    sens = np.full(n, np.nan)
+    step = np.linalg.norm(img[rows, (k + 1) % n_grid] - img[rows, (k - 1) % n_grid], axis=1)
+    sens[m] = step / (2 * (2 * np.pi / n_grid))
+    return out, sens
