@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -41,6 +42,7 @@ import numpy as np
 
 from odin_id.controls import ControlSignal, arcs_control
 from odin_id.model import rhs_function
+from odin_id.parallel import fork_context
 from odin_id.planning.codegen import ccs_sparsity as _ccs
 from odin_id.planning.codegen import compiled
 from odin_id.planning.constraints import check_request
@@ -882,14 +884,10 @@ def _solve_start(j):
 
 
 def _worker_count(workers, n):
-    """Worker processes of a multi-start: `workers`, or (None) up to 2 where the OS can fork; 1 = in process."""
-    import multiprocessing
-    import os
-
+    """Worker processes of a multi-start: `workers`, or (None) up to 2 where this process may fork
+    (:func:`odin_id.parallel.fork_context`); 1 = in process."""
     if workers is None:
-        can_fork = (
-            "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
-        )
+        can_fork = fork_context() is not None
         workers = min(2 if can_fork else 1, os.cpu_count() or 1)
     return min(int(workers), n)
 
@@ -912,10 +910,11 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
         nw = _worker_count(workers, n)
         pool = None
         if nw > 1:
-            import multiprocessing
-
             try:
-                pool = multiprocessing.get_context("fork").Pool(nw)
+                ctx = fork_context()
+                if ctx is None:
+                    raise ValueError("this process does not fork (odin_id.parallel.fork_context)")
+                pool = ctx.Pool(nw)
             except (OSError, ValueError, AssertionError) as exc:  # no fork, no semaphores, a daemon
                 if workers is not None:
                     raise RuntimeError(
