@@ -176,7 +176,9 @@ def main():
         print(
             f"bytecode cache for the command in {env['PYTHONPYCACHEPREFIX']} (PYTHONDONTWRITEBYTECODE is set here)"
         )
-        subprocess.run([sys.executable, "-c", "import odin_id.cli.main, video.track"], check=True, env=env)
+        subprocess.run(
+            [sys.executable, "-c", "import odin_id.cli.main, odin_id.stages.track"], check=True, env=env
+        )
     rows = []
     for k in range(max(1, args.repeat)):
         dec1, dec2, cv = (

@@ -31,9 +31,8 @@ def stack_median(stack):
 
     A sorting network (Batcher's odd-even merge sort of the K planes padded with 255 to a power of two,
     pruned to the comparators the middle ranks depend on) of element-wise minima and maxima over whole
-    planes: ~10x faster than ``np.partition`` along the first axis, the same numbers. Whole frames go by
-    bands of rows (~40 KB a plane) so that the planes stay in the processor's cache: 1.7x faster at
-    1280x720 than whole planes.
+    planes: several times faster than ``np.partition`` along the first axis, the same numbers. Whole frames
+    go by bands of rows (~40 KB a plane) so that the planes stay in the processor's cache.
     """
     K, H, W = stack.shape
     rows = max(1, 40000 // max(W, 1))

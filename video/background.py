@@ -69,7 +69,7 @@ class BackgroundModel:
     def without_samples(self):
         """The model without its sample frames, what tracking needs (a forked tracking process is sent
         this: ~7 MB at 1280x720 instead of ~21), with the figures computed from it (the typical spread:
-        computed once, not in every process; np.median imports numpy.ma, ~20 ms)."""
+        computed once, not in every process: np.median's first call imports numpy.ma)."""
         _ = self.typical_spread
         light = BackgroundModel(
             self.median, self.spread, self.samples[:0], self.sample_frames, self.noise_floor

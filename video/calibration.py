@@ -451,10 +451,9 @@ def refine_marking_pixels(patches, half_px, min_contrast=25.0, min_radius_px=3.0
     min_contrast : float, default 25
         Smallest light - dark difference [grey levels] of a patch that holds a marking.
     min_radius_px : float, default 3
-        Smallest marking radius [px] (from its dark area) worth snapping to: at 640x360 the 12 cm discs of
-        the synthetic pool are 2 px across their radius and their centroid, pulled by the water edge next
-        to them, did worse than the clicks (track RMSE 1.91 -> 2.05 cm); at 1280x720 (4 px) snapping took
-        the example plan run from 2.14 to 1.25 cm.
+        Smallest marking radius [px] (from its dark area) worth snapping to: a marking of 2 px radius (the
+        synthetic pool's 12 cm discs at 640x360) has its centroid pulled by the water edge next to it and
+        does worse than the clicks; at 4 px (1280x720) snapping helps (benchmarks/RESULTS.tracking.md).
 
     Returns
     -------

@@ -20,7 +20,7 @@ seconds after it (before the model's drag error has accumulated). The offset wit
 residual wins (grid at one frame, then refined to 1 ms); this is repeated for three window lengths and
 the median is taken, their spread being the reported uncertainty. A free scale trades off against a
 time shift while the vehicle gathers speed, so the offset is good to a few hundredths of a second, not
-milliseconds (see docs/tracking.md for measured figures).
+milliseconds (benchmarks/RESULTS.tracking.md has measured figures).
 
 Fallback ("onset"): when the model cannot be run, the first thruster command is matched with the
 first frame where the tracked vehicle has moved 3 cm from where it rested.
@@ -115,7 +115,7 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
         Output rate [1/s].
     method : str, default "rk4"
         "rk4" (:data:`PATH_METHODS`: fixed steps of at most `max_step_s` inside each zero-order-hold command,
-        about 100x faster than DOP853 and within a millimetre of it over a minute of the example runs; see
+        much faster than DOP853 and within a millimetre of it over a minute of the example runs; see
         tests/test_track_clock.py) or one of odin_id.simulation.METHODS (adaptive, rtol 1e-7).
     max_step_s : float, default 0.05
         Longest RK4 step [s].

@@ -237,7 +237,7 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
     fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, kernel)
     fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel)
-    # 16-bit labels (2-3x faster) whenever they cannot overflow: at most one 8-connected blob per 2x2 pixels
+    # 16-bit labels (faster) whenever they cannot overflow: at most one 8-connected blob per 2x2 pixels
     ltype = cv2.CV_16U if fg.size // 4 < 65535 else cv2.CV_32S
     n, _, stats, cent = cv2.connectedComponentsWithStats(fg, connectivity=8, ltype=ltype)
     area0 = np.pi * rs * rs

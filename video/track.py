@@ -82,19 +82,18 @@ class TrackerSettings:
     marker_polarity : int, default -1
         The heading marker is darker (-1) or brighter (+1) than the hull (in grey levels).
     channel : str, default "opponent"
-        Image the sphere is detected in (video.detect.CHANNELS): "opponent" (R - B) or "luma".
+        Image the sphere is detected in (video.frames.CHANNELS): "opponent" (R - B) or "luma".
     refine_luma : bool, default True
         Refine each colour detection on the grey level (full resolution in compressed video).
     min_heading_confidence : float, default 0.1
         Headings with a lower marker confidence are left empty.
     heading_tilt_deg : (float, float), default (8, 40)
         The heading confidence tapers linearly from 1 at the first IMU tilt (hypot of roll and pitch) to 0
-        at the second (below `min_heading_confidence`, about 37 deg, the heading is left empty). With the
-        stripe model (:func:`pool_heading` with `tilt_rad`) and the thruster mounts' band left out of the
-        marker (:func:`tilt_marker`), the packaged plan run's heading errors were median |e| 3.0 deg below
-        8 deg of tilt and 7.0 deg (90th percentile 18 deg, no bias) at 25-35 deg, so a tilted frame's heading
-        is kept with a confidence of ~0.3 there (fusion divides the heading noise by the confidence: 3.3x
-        the level noise, against a measured 2.3x, on the safe side).
+        at the second (below `min_heading_confidence`, about 37 deg, the heading is left empty). A tilted
+        frame's heading (the stripe model of :func:`video.heading.pool_heading` with the thruster mounts'
+        band left out, :func:`video.heading.tilt_marker`) is a few times noisier than a level one's, so it
+        is kept with a lower confidence (fusion divides the heading noise by the confidence); the figures
+        behind the default are in benchmarks/RESULTS.tracking.md.
     heading_sensitivity : float, default 0.3
         The heading confidence is also scaled by min(1, s / (this x radius)), s the predicted stripe
         centroid's motion per radian of yaw at the frame's attitude (``pool_heading(...,
@@ -105,8 +104,8 @@ class TrackerSettings:
         outline clipped by glare, a stripe lost in blur) is left empty (:func:`heading_outliers`).
     colour_check_every : int, default 1
         While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
-        from the prediction measure the others: faster, but on the 640x360 mp4v test run n = 3 raised
-        the RMSE from 1.9 to 2.1 cm, so the default checks every frame.
+        from the prediction measure the others: faster, but less accurate (benchmarks/RESULTS.tracking.md),
+        so the default checks every frame.
     snap_markings : bool, default True
         Snap the clicked calibration pixels to the markings seen in the video before the homography is
         refitted; kept only when it fits better (:func:`snap_markings`).
@@ -130,10 +129,8 @@ class TrackerSettings:
         cut in parts, one reader per core, else FFmpeg's choice for the machine; 1: none).
     decoder_nice : int, default 4
         The readers' threads run this many nice levels below the tracking (video.frames.VideoFrames): the
-        set-up on the main thread then gets a core of its own while the readers decode ahead on the other.
-        On the 20 s benchmark run (in-process, alternating, 19:54 UTC, a fast minute) the set-up took
-        0.35 s instead of 0.48 s and the whole 411 instead of 394 frames/s; under load from other
-        processes it made no difference to the total (the readers then also yield to those).
+        set-up on the main thread then gets a core of its own while the readers decode ahead on the other
+        (under load from other processes the readers yield to those too).
     detector : DetectorSettings
     """
 
@@ -517,9 +514,8 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
     Colour in compressed video (4:2:0) has half the resolution of the grey level and can be offset by a
     fraction of a pixel; the grey-level limb (hull against floor) is sharp. The grey fit starts from the
     colour fit and searches only 1.5 px around it; it replaces it when it succeeds and agrees within 1 px and
-    5 % in radius (a grey fit whose radius strays further has taken part of its limb from something else:
-    with 15 % the example plan run kept a 1.2 px outlier, 3.8 cm in the pool; with 5 % RMSE/max went 1.09/3.81
-    -> 1.08/3.32 cm there, 1.81/3.98 -> 1.73/3.83 cm on the 640x360 test run, the others unchanged).
+    5 % in radius (a grey fit whose radius strays further has taken part of its limb from something else;
+    a looser 15 % kept outliers of over a pixel, benchmarks/RESULTS.tracking.md).
     `g` is the grey level of the frame's crop whose first pixel is the full-frame pixel (ox, oy).
     """
     d = measure_sphere(
