@@ -267,7 +267,7 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     """Two parts decoded and tracked in parallel give the one-pass track: identical before the junction,
     within hundredths of a pixel after the second part's own acquisition; a seek that lands on the
     wrong frame is caught at the junction and that part is decoded sequentially instead."""
-    import odin_id.video.track as vt
+    import odin_id.video.parts as vparts
     from odin_id.video.track import TrackerSettings
 
     start = truth[0]["video_start_s"]
@@ -276,7 +276,7 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     two = track_run(run, video_start_s=start, progress=False, settings=st).pixels
     n = one.n_frames
     assert two.n_frames == n
-    b = vt.segment_bounds(n, truth[0]["fps"], 2, 1.0)[1][0]
+    b = vparts.segment_bounds(n, truth[0]["fps"], 2, 1.0)[1][0]
     assert 0 < b < n
     np.testing.assert_array_equal(two.u_px[:b], one.u_px[:b])
     np.testing.assert_array_equal(two.lost[:b], one.lost[:b])
@@ -319,7 +319,7 @@ def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatc
     import os
 
     import odin_id.video.frames as vf
-    import odin_id.video.track as vt
+    import odin_id.video.parts as vparts
     from odin_id.parallel import fork_context
     from odin_id.video.track import TrackerSettings
 
@@ -338,7 +338,7 @@ def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatc
     with pytest.raises(ValueError, match="video file .*decoding failed"):
         track_run(r, video_start_s=0.0, progress=False, settings=st)
     monkeypatch.setattr(vf.VideoFrames, "_deliver", real)
-    monkeypatch.setattr(vt, "track_pixels", lambda *a, **k: os._exit(3))  # only the forked part calls it
+    monkeypatch.setattr(vparts, "track_pixels", lambda *a, **k: os._exit(3))  # only the forked part calls it
     with pytest.raises(RuntimeError, match="tracking process ended"):
         track_run(r, video_start_s=0.0, progress=False, settings=st)
     _no_partial_output(r)

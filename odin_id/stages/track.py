@@ -11,10 +11,10 @@ Steps of :func:`track_run`
 --------------------------
 1. **Run** (:func:`odin_id.runs.read_experiment`): the video, the camera and the surface homography
    (RANSAC) of the correspondences in experiment.toml.
-2. **Decoding** starts at once, in consecutive parts (:func:`video.track.start_parts`), while the logs are
+2. **Decoding** starts at once, in consecutive parts (:func:`video.parts.start_parts`), while the logs are
    read and the background is built from frames sampled across the video
    (:func:`video.track.setup_background`).
-3. **Pixel tracking** (:func:`video.track.track_segments`): the sphere's image in every frame.
+3. **Pixel tracking** (:func:`video.parts.track_segments`): the sphere's image in every frame.
 4. **Clock** (:mod:`video.clock`): without ``video.start_s`` (or ``--video-start``) the offset of the video
    clock is estimated from the thruster and depth logs.
 5. **Geometry** (:mod:`video.geometry`): undistort, the homography, then Snell refraction down to the depth
@@ -46,14 +46,8 @@ from odin_id.video.frames import probe_video, read_frames, sample_frames, video_
 from odin_id.video.geometry import REFRACTION_MODELS, image_to_pool
 from odin_id.video.heading import imu_tilt, track_heading
 from odin_id.video.overlay import draw_frame
-from odin_id.video.track import (
-    PixelTrack,
-    TrackerSettings,
-    segment_bounds,
-    setup_background,
-    start_parts,
-    track_segments,
-)
+from odin_id.video.parts import segment_bounds, start_parts, track_segments
+from odin_id.video.track import PixelTrack, TrackerSettings, setup_background
 
 __all__ = ["TRACK_COLUMNS", "TrackResult", "track_run", "write_overlay", "write_track"]
 
