@@ -12,9 +12,8 @@ The standard calls::
 Why PyAV and not ``cv2.VideoCapture``
 --------------------------------------
 OpenCV converts every decoded frame to BGR (swscale over the whole 1280x720 frame); the tracker reads a
-window of ~45x45 pixels around the vehicle once it is locked. On the 1280x720 mp4v benchmark video
-(19:06 UTC, 2026-12-13) cv2 read 3.0 ms CPU per frame, PyAV decoding and taking the planes as they are
-1.7 ms. A :class:`YUVFrame` keeps the decoder's planes (zero-copy views) and converts only what is asked:
+window of ~45x45 pixels around the vehicle once it is locked, so reading the decoder's planes as they are
+costs about half the CPU per frame of cv2's read (benchmarks/RESULTS.tracking.md). A :class:`YUVFrame` keeps the decoder's planes (zero-copy views) and converts only what is asked:
 the grey level of a window is OpenCV's BGR conversion's grey of that window alone (4:2:0 BT.601 video;
 else Y scaled to full range), the colour-opponent channel 128 + (R - B) / 2 a linear function of the
 chroma planes only (R - B does not depend on Y, :data:`COLOUR_MATRICES`), computed at the chroma's own
@@ -53,7 +52,17 @@ __all__ = [
     "sample_frames",
     "sample_indices",
     "frame_digest",
+    "CHANNELS",
+    "video_writer",
 ]
+
+CHANNELS = {
+    "opponent": "128 + (R - B) / 2: a yellow or orange hull against blue water; white glare and the "
+    "brightness of caustics hardly change it",
+    "luma": "grey level: for monochrome cameras or a hull the colour of the pool",
+}
+"""The images the vehicle is detected in (:meth:`YUVFrame.channel`; :func:`video.detect.vehicle_channel`
+for BGR and grey frames)."""
 
 COLOUR_MATRICES = {
     "bt601": (0.299, 0.114),
@@ -224,7 +233,7 @@ class YUVFrame:
         return half[dy : dy + self._h, dx : dx + self._w]
 
     def channel(self, name="opponent"):
-        """The detection channel of the window (video.detect.CHANNELS), uint8 (h, w).
+        """The detection channel of the window (:data:`CHANNELS`), uint8 (h, w).
 
         "opponent": 128 + (R - B) / 2 from the chroma planes alone (:data:`COLOUR_MATRICES`), saturated to
         0..255; "luma": :meth:`gray`.
@@ -232,8 +241,6 @@ class YUVFrame:
         if name == "luma":
             return self.gray()
         if name != "opponent":
-            from odin_id.video.detect import CHANNELS
-
             raise ValueError(f"unknown detection channel {name!r}; valid: {', '.join(CHANNELS)}")
         u, v, dx, dy = self._chroma()
         c = self._colour
@@ -647,3 +654,13 @@ def _decode_to(frames, clock, first):
         if i >= first:
             return i, frame
     return None
+
+
+def video_writer(path, fps, size, fourcc="mp4v", name=None, what="video"):
+    """An OpenCV VideoWriter of BGR frames of `size` (width, height) to `path` (``write``, ``release``).
+
+    Raises ValueError naming `name` (default: `path`) as the `what` when it cannot be opened."""
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), fps, tuple(size))
+    if not vw.isOpened():
+        raise ValueError(f"cannot write the {what} {str(name if name is not None else path)!r} ({fourcc})")
+    return vw

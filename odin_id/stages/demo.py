@@ -39,7 +39,7 @@ from odin_id.stages.compare import compare_run_folder
 from odin_id.stages.replan import replan_run
 from odin_id.stages.report import Section, build_run_report
 from odin_id.stages.synth import example_run
-from odin_id.video.track import track_run, write_track
+from odin_id.stages.track import track_run, write_track
 
 __all__ = ["run_demo", "DemoSummary", "STAGES", "tracking_error"]
 
