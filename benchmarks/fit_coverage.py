@@ -28,9 +28,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _idsim  # noqa: E402
 
-from odin_id.fusion import fuse_run  # noqa: E402
-from odin_id.identify import fit_runs  # noqa: E402
 from odin_id.params import load_params  # noqa: E402
+from odin_id.stages.fit import fit_runs  # noqa: E402
+from odin_id.stages.fuse import fuse_run  # noqa: E402
 
 
 def truth_vector(p):

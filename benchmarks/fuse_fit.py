@@ -26,9 +26,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _idsim  # noqa: E402
 
-from odin_id.fusion import fuse_run  # noqa: E402
-from odin_id.identify import fit_runs  # noqa: E402
 from odin_id.params import load_params  # noqa: E402
+from odin_id.stages.fit import fit_runs, load_fit_run  # noqa: E402
+from odin_id.stages.fuse import fuse_run  # noqa: E402
 
 HOLDOUT_S = 120.0
 
@@ -51,7 +51,7 @@ def main():
         t1, _ = time.perf_counter(), time.process_time()
         res, rep = fit_runs([run], load_params())
         t2, c2 = time.perf_counter(), time.process_time()
-        from odin_id.identify import load_fit_run, predict_windows
+        from odin_id.identification import predict_windows
         from odin_id.runs import read_truth
 
         hr, htr = load_fit_run(hold), read_truth(hold)
@@ -119,7 +119,7 @@ def main():
         f"{(res.table.identifiability == 'unidentifiable').sum()}"
     )
     h = rep["holdout"]
-    from odin_id.identify import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S
+    from odin_id.identification import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S
 
     print(
         f"  hold-out {HOLDOUT_S:g} s run (same vehicle, seed {seed + 100}), open-loop predictions over {HOLDOUT_HORIZON_S:g} s windows "

@@ -22,7 +22,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _idsim  # noqa: E402
 
-from odin_id.fusion import FusionNoise, fuse_run  # noqa: E402
+from odin_id.fusion import FusionNoise  # noqa: E402
+from odin_id.stages.fuse import fuse_run  # noqa: E402
 
 _TRUE = {
     "video_x": 1.0,

@@ -91,12 +91,12 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     """
     from odin_id.compare import compare_run_folder
     from odin_id.fmu import check_fmu, export_fmu
-    from odin_id.fusion import fuse_run
-    from odin_id.identify import fit_runs, write_fit_outputs
     from odin_id.params import MODEL_PARAM_NAMES, load_params
     from odin_id.replan import replan_run
     from odin_id.report import Section, build_run_report
     from odin_id.runs import read_truth_info
+    from odin_id.stages.fit import fit_runs, write_fit_outputs
+    from odin_id.stages.fuse import fuse_run
     from odin_id.synth import example_run
     from odin_id.video.track import track_run, write_track
 

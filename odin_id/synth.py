@@ -35,14 +35,14 @@ import pandas as pd
 
 from odin_id import fileio
 from odin_id.controls import sampled_control
-from odin_id.excitation import (
+from odin_id.fileio import atomic_path, ensure_writable_dir
+from odin_id.identification.excitation import (
     IdentificationExcitation,
     PlanCommander,
     body_to_pool,
     holding_control,
     volts_for_control,
 )
-from odin_id.fileio import atomic_path, ensure_writable_dir
 from odin_id.params import load_params, save_params
 from odin_id.runs import (
     THRUSTER_COLUMNS,
@@ -708,11 +708,12 @@ def example_config(name="example_run"):
         if not truth.is_file():
             raise ValueError(f"{path}: truth parameter file {r['truth_params']!r} not found")
         h.update(truth.read_bytes())
-    for mod in ("synth", "sensors", "excitation"):  # the generator's own code is part of the key
+    for mod in ("synth", "sensors"):  # the generator's own code is part of the key
         h.update((Path(__file__).parent / f"{mod}.py").read_bytes())
+    from odin_id.identification import excitation
     from odin_id.video import calibration, render
 
-    for m in (calibration, render):
+    for m in (excitation, calibration, render):
         h.update(Path(m.__file__).read_bytes())
     cfg = SynthConfig(
         plan_path=plan,

@@ -167,9 +167,9 @@ def make_run(seconds=60.0, seed=0, params=None, quiet_axes=(), level=1.0):
 
 
 def fit_run(run, name):
-    """`run` (a SynthRun) fused and wrapped for the fit: an ``odin_id.identify.FitRun`` called `name`."""
+    """`run` (a SynthRun) fused and wrapped for the fit: an ``odin_id.identification.FitRun`` called `name`."""
     from odin_id.fusion import fuse
-    from odin_id.identify import FitRun
+    from odin_id.identification import FitRun
 
     fr = fuse(run.track, run.depth, run.imu)
     return FitRun.from_frames(fr.state, run.thrusters, run.track, run.depth, run.imu, fr.summary, name=name)

@@ -1,8 +1,8 @@
-"""The identification excitation's commands (odin_id.excitation), checked against the nominal model."""
+"""The identification excitation's commands (odin_id.identification.excitation), checked against the nominal model."""
 
 import numpy as np
 
-from odin_id.excitation import IdentificationExcitation, volts_for_control
+from odin_id.identification.excitation import IdentificationExcitation, volts_for_control
 from odin_id.thrusters import control_from_volts
 
 

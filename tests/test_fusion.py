@@ -7,15 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from odin_id.fusion import (
-    FusionNoise,
-    _transition,
-    fuse,
-    fuse_run,
-    noise_from_config,
-    smooth_axes,
-    truth_errors,
-)
+from odin_id.fusion import FusionNoise, fuse, noise_from_config, smooth_axes, transition
+from odin_id.stages.fuse import fuse_run, truth_errors
 
 
 def _dense_map(t, idx, z, sigma, q, x0, p0):
@@ -28,7 +21,7 @@ def _dense_map(t, idx, z, sigma, q, x0, p0):
     rows.append(A)
     rhs.append(L0.T @ x0)
     for k in range(1, n):
-        F, Q = _transition(t[k] - t[k - 1])
+        F, Q = transition(t[k] - t[k - 1])
         W = np.linalg.cholesky(np.linalg.inv(q * Q)).T
         A = np.zeros((3, 3 * n))
         A[:, 3 * k : 3 * k + 3] = W
@@ -66,7 +59,7 @@ def test_smoother_matches_filterpy_method_constant_step(rng):
     dt, n = 0.03, 200
     t = np.arange(n) * dt
     z = 0.3 * t**2 + rng.normal(0, 0.02, n)
-    F, Q = _transition(dt)
+    F, Q = transition(dt)
     kf = KalmanFilter(dim_x=3, dim_z=1)
     kf.x = np.zeros(3)
     kf.P = np.eye(3)

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from odin_id.fusion import FusionNoise, fuse, fuse_run, noise_from_config, truth_errors
-from odin_id.fusion_noise import _events, _filter_pass, estimate_noise, profile_loglik
+from odin_id.fusion import FusionNoise, fuse, noise_from_config, transition
+from odin_id.fusion.noise import _events, _filter_pass, estimate_noise, profile_loglik
+from odin_id.stages.fuse import fuse_run, truth_errors
 
 _DEG = np.pi / 180
 
@@ -60,11 +61,10 @@ def _white_jerk_data(rng, n, q, r, t_end=8.0):
     t -= t[0]
     x = np.array([0.3, 0.2, -0.1])
     out = []
-    from odin_id.fusion import _transition
 
     for k in range(n):
         if k:
-            F, Q = _transition(t[k] - t[k - 1])
+            F, Q = transition(t[k] - t[k - 1])
             x = F @ x + np.linalg.cholesky(q * Q) @ rng.normal(size=3)
         out.append(x[0])
     return t, np.array(out) + rng.normal(0, np.sqrt(r), n)
@@ -121,12 +121,11 @@ def test_two_regimes_of_process_noise(rng):
     # jerk 100x larger in the middle third: the fast regime gets its own estimate
     t = np.arange(0, 30, 0.03)
     fast = (t > 10) & (t < 20)
-    from odin_id.fusion import _transition
 
     x, xs = np.zeros(3), []
     for k in range(t.size):
         if k:
-            F, Q = _transition(0.03)
+            F, Q = transition(0.03)
             x = F @ x + np.linalg.cholesky((20.0 if fast[k] else 0.2) * Q) @ rng.normal(size=3)
         xs.append(x[0])
     z = np.array(xs) + rng.normal(0, 0.01, t.size)
@@ -142,9 +141,8 @@ def test_two_regimes_of_process_noise(rng):
 
 def test_outliers_are_gated_and_long_runs_windowed(rng):
     t = np.arange(0, 60, 0.03)
-    from odin_id.fusion import _transition
 
-    F, Q = _transition(0.03)
+    F, Q = transition(0.03)
     L = np.linalg.cholesky(0.05 * Q)
     x, xs = np.zeros(3), []
     for k in range(t.size):

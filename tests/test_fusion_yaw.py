@@ -4,7 +4,10 @@ import _idsim
 import numpy as np
 import pytest
 
-from odin_id.fusion import fuse, smooth_axes, truth_errors, video_heading_channel, wrap_angle
+from odin_id.fusion import fuse, smooth_axes
+from odin_id.measurements import video_heading_channel
+from odin_id.model import wrap_angle
+from odin_id.stages.fuse import truth_errors
 
 
 @pytest.fixture(scope="module")

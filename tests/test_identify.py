@@ -4,7 +4,15 @@ import _idsim
 import numpy as np
 import pytest
 
-from odin_id.identify import control_basis, fit_runs, identify, parameter_layout
+from odin_id.identification import (
+    DEFAULT_WINDOW_S,
+    control_basis,
+    identify,
+    parameter_layout,
+    predict_windows,
+)
+from odin_id.identification.shooting import Shooter
+from odin_id.stages.fit import fit_runs
 from odin_id.thrusters import control_from_volts
 
 
@@ -86,32 +94,28 @@ def _held_and_step_lines(volts):
 
 
 def test_dropped_thruster_line_is_held_or_ends_a_window(run30, table2):
-    from odin_id.identify import _Shooter
-
     _, run = run30
-    base = _Shooter(run, table2, 5.0)
+    base = Shooter(run, table2, 5.0)
     held, step = _held_and_step_lines(run.volts)
     # inside a held step (the commands on both sides agree): the command is held, the window goes on
     k = held[held > 400][0]
-    sh = _Shooter(_drop_lines(run, k), table2, 5.0)
+    sh = Shooter(_drop_lines(run, k), table2, 5.0)
     assert base.n_dropped_commands == 0 and sh.n_dropped_commands == 1 and sh.n_gap_breaks == 0
     assert sh.W == base.W
     # the first line of a new step (neighbours differ: when the step came is unknown): the window ends
     k = step[0]
-    sh = _Shooter(_drop_lines(run, k), table2, 5.0)
+    sh = Shooter(_drop_lines(run, k), table2, 5.0)
     assert sh.n_dropped_commands == 1 and sh.n_gap_breaks == 1 and sh.W == base.W + 1
     assert np.any(np.isclose(sh.t_win0, run.t_cmd[k + 1]))
     # a long gap (0.6 s) ends the window even inside a held step
     k0 = next(i for i in range(40, len(run.volts) - 22) if np.all(run.volts[i : i + 22] == run.volts[i]))
-    sh = _Shooter(_drop_lines(run, np.arange(k0 + 1, k0 + 21)), table2, 5.0)
+    sh = Shooter(_drop_lines(run, np.arange(k0 + 1, k0 + 21)), table2, 5.0)
     assert sh.n_dropped_commands == 1 and sh.n_gap_breaks == 1 and sh.W == base.W + 1
 
 
 def test_fit_through_dropped_thruster_lines_keeps_its_windows_and_bars(run30):
     # about 1 % of the command lines dropped where the commands are held (10x the generator's rate):
     # the windows are those of the complete log and the fit stays within its bars
-    from odin_id.identify import DEFAULT_WINDOW_S, _Shooter
-
     r, run = run30
     truth = r.truth_params
     held, _ = _held_and_step_lines(run.volts)
@@ -123,7 +127,7 @@ def test_fit_through_dropped_thruster_lines_keeps_its_windows_and_bars(run30):
     res = identify([cut], start, free=["cb", "rot_drag_lin"])
     win = res.windows[cut.name]
     assert win["dropped_thruster_commands"] == 10 and win["windows_ended_at_dropped_commands"] == 0
-    assert win["total"] == _Shooter(run, start, DEFAULT_WINDOW_S).W
+    assert win["total"] == Shooter(run, start, DEFAULT_WINDOW_S).W
     tab = res.table.set_index("name")
     for name, t in zip(("xB", "yB", "zB"), truth.cb_m):
         assert tab.loc[name].ci_low <= t <= tab.loc[name].ci_high
@@ -135,8 +139,6 @@ def test_fit_through_dropped_thruster_lines_keeps_its_windows_and_bars(run30):
 
 def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):
     from dataclasses import replace
-
-    from odin_id.identify import predict_windows
 
     r, run = run30
     good = predict_windows(run, r.truth_params, horizon_s=10.0, truth=r.truth)
@@ -159,8 +161,8 @@ def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):
 
 
 def test_a_bad_holdout_window_fails_before_the_fit_and_writes_nothing(tmp_path, monkeypatch):
-    import odin_id.identify as ident
-    from odin_id.fusion import fuse_run
+    import odin_id.stages.fit as fit_stage
+    from odin_id.stages.fuse import fuse_run
 
     r = _idsim.make_run(10.0, 2)
     d = _idsim.write_run(r, tmp_path / "r")
@@ -169,7 +171,7 @@ def test_a_bad_holdout_window_fails_before_the_fit_and_writes_nothing(tmp_path, 
     def no_fit(*a, **k):
         raise AssertionError("the fit ran before the hold-out window was checked")
 
-    monkeypatch.setattr(ident, "identify", no_fit)
+    monkeypatch.setattr(fit_stage, "identify", no_fit)
     with pytest.raises(ValueError, match=r"hold-out window \(--holdout-window\) must be longer than the 2 s"):
         fit_runs([d], holdout=d, holdout_horizon_s=1.0)
     assert not (d / "derived" / "fit").exists()

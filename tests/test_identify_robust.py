@@ -6,7 +6,8 @@ import _idsim
 import numpy as np
 import pytest
 
-from odin_id.identify import _Shooter, identify
+from odin_id.identification import identify
+from odin_id.identification.shooting import Shooter
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +18,7 @@ def run20():
 
 def test_a_diverging_window_is_frozen_and_flagged_the_others_unchanged(run20, table2):
     _, run = run20
-    sh = _Shooter(run, table2, 5.0)
+    sh = Shooter(run, table2, 5.0)
     p, nw = table2.to_vector(), np.concatenate(table2.thruster_newtons)
     X_ok = sh.simulate(sh.x0_guess, p, nw)
     assert not sh.diverged.any()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def register(sub):
-    from odin_id.identify import PARAM_GROUPS
+    from odin_id.identification import PARAM_GROUPS
 
     p = sub.add_parser(
         "fit",
@@ -56,8 +56,9 @@ def register(sub):
 def run(args):
     from pathlib import Path
 
-    from odin_id.identify import DEFAULT_WINDOW_S, HOLDOUT_HORIZON_S, fit_runs, write_fit_outputs
+    from odin_id.identification import DEFAULT_WINDOW_S, HOLDOUT_HORIZON_S
     from odin_id.params import load_params
+    from odin_id.stages.fit import fit_runs, write_fit_outputs
 
     params = load_params(args.params)
     res, report = fit_runs(

@@ -50,8 +50,9 @@ def register(sub):
 def run(args):
     from dataclasses import replace
 
-    from odin_id.fusion import fuse_run, noise_from_config
+    from odin_id.fusion import noise_from_config
     from odin_id.runs import read_experiment
+    from odin_id.stages.fuse import fuse_run
 
     noise = None
     if args.rate is not None or args.estimate_axes is not None:

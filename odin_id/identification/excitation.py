@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from odin_id.planning.constraints import holding_control as _holding_control
 from odin_id.thrusters import (
     AllocationError,
     allocate,
@@ -76,9 +77,7 @@ __all__ = [
 
 def holding_control(params):
     """Six DOF control holding ODIN level at rest (planning.constraints.holding_control at zero attitude)."""
-    from odin_id.planning.constraints import holding_control as hold
-
-    return hold(params, np.zeros(6))
+    return _holding_control(params, np.zeros(6))
 
 
 PHASE_KINDS = ("push", "spin", "tilt", "random", "rest")

@@ -42,12 +42,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from odin_id.fusion.smoother import transition
+from odin_id.measurements import AXES
+
 __all__ = ["NoiseEstimate", "estimate_noise", "profile_loglik"]
 
 _P0 = np.diag([1e6, 1e8, 1e8])  # diffuse prior, in units of the scale variance s^2
 _BURN = 3  # innovations not scored after a diffuse start (state dimension)
 _MIN_SAMPLES = 50  # a channel (or a regime) needs this many samples to be estimated
-_AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 # the search, in decades of (lambda = q / s^2, q_fast / q, variance ratio): (half span, step)
 _COARSE_1 = ((5.0, 0.5),)  # one channel
 _COARSE_2 = ((4.0, 0.5), None, (3.0, 0.5))  # two channels
@@ -133,7 +135,7 @@ class NoiseEstimate:
                 "unit": "m^2/s^5" if i < 3 else "rad^2/s^5",
                 "estimated": a in self.loglik,
             }
-            for i, a in enumerate(_AXES)
+            for i, a in enumerate(AXES)
         }
         for a, v in self.jerk_fast.items():
             proc[a]["jerk_fast"] = float(v)
@@ -150,12 +152,6 @@ class NoiseEstimate:
             "loglik": self.loglik,
             "seconds": float(self.seconds),
         }
-
-
-def _transition(dt):
-    from odin_id.fusion import _transition as tr  # the one definition of the white-jerk model
-
-    return tr(dt)
 
 
 def _events(chans, windows):
@@ -229,7 +225,7 @@ def _filter_pass(ev, members, gate=None, ref=None, ref_scale2=None, reopen=np.in
     uniq, kidx = np.unique(keys, return_inverse=True)
     table = []
     for dt in uniq:
-        F, Q = _transition(float(dt))
+        F, Q = transition(float(dt))
         # vec(F P F^T) = (F kron F) vec(P): one matrix product for the whole batch
         table.append((np.ascontiguousarray(F.T), np.kron(F, F).T.copy(), Q.reshape(1, 9)))
     step = ((dts > 0) & ~ev["reset"]).tolist()
@@ -421,7 +417,7 @@ def estimate_noise(
     Parameters
     ----------
     channels : list of (axis, t (m,), z (m,), sigma (m,), is_angle, name)
-        The fusion's measurement channels (:func:`odin_id.fusion.measurement_channels` order; the
+        The fusion's measurement channels (:func:`odin_id.measurements.measurement_channels` order; the
         sigma arrays hold the defaults). The smallest sigma of a channel is its nominal sd; the
         per-sample shape sigma / nominal (heading confidence) is kept.
     jerk : array_like, shape (6,)
@@ -493,7 +489,7 @@ def estimate_noise(
         groups.setdefault(key, []).append(a)
     for axes in groups.values():
         _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sigma, gate_reopen, out)
-    ok = any(_AXES[a] not in out["kept"] for a in per_axis)
+    ok = any(AXES[a] not in out["kept"] for a in per_axis)
     msg = (
         "ok"
         if ok
@@ -526,11 +522,11 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
     use = [j for j, nwin in enumerate(inwin) if nwin >= _MIN_SAMPLES + _BURN]
     if not use:
         for a in axes:
-            out["kept"][_AXES[a]] = "too few samples: defaults kept"
+            out["kept"][AXES[a]] = "too few samples: defaults kept"
         return
     if len(use) > 2:
         raise ValueError(
-            f"estimate_noise: axis {_AXES[axes[0]]} has {len(use)} channels (at most 2 supported)"
+            f"estimate_noise: axis {AXES[axes[0]]} has {len(use)} channels (at most 2 supported)"
         )
     two = len(use) == 2
     names = [[per_axis[a][j][5] for j in use] for a in axes]
@@ -579,14 +575,14 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
         for i, d in enumerate(live):
             a = axes[d]
             if not (np.all(np.isfinite(ll[i])) and np.all(s2[i] > 0)):
-                out["kept"][_AXES[a]] = "degenerate likelihood (constant or non-finite data): defaults kept"
+                out["kept"][AXES[a]] = "degenerate likelihood (constant or non-finite data): defaults kept"
                 continue
             if k == 0:
                 ll_def[d] = float(ll[i, centre])
             jb = int(np.argmax(ll[i]))
             edge = _at_edge(grid[jb], dims)
             if edge:  # a maximum on the boundary: taken there (and refined), reported
-                out["at_bound"][_AXES[a]] = (
+                out["at_bound"][AXES[a]] = (
                     "likelihood largest at the end of the search for the "
                     + ", ".join(edge)
                     + f" (+-{max(d_[0] for d_ in dims if d_):g} decades from the "
@@ -615,11 +611,11 @@ def _estimate_group(axes, per_axis, regimes, windows, default_sd, jerk, gate_sig
         s2b = 10.0**ls2
         out["q"][a] = s2b * 10.0 ** p[0]
         if has_fast:
-            out["q_fast"][_AXES[a]] = s2b * 10.0 ** (p[0] + p[1])
+            out["q_fast"][AXES[a]] = s2b * 10.0 ** (p[0] + p[1])
         out["sd"][names[d][0]] = float(np.sqrt(s2b))
         if two:
             out["sd"][names[d][1]] = float(np.sqrt(s2b * 10.0 ** p[2]))
         for jj, nm in enumerate(names[d]):
             out["samples"][nm] = int(nc[i, jj])
             out["rejected"][nm] = int(rej[i, jj])
-        out["loglik"][_AXES[a]] = {"default": ll_def[d], "estimate": ll_est}
+        out["loglik"][AXES[a]] = {"default": ll_def[d], "estimate": ll_est}

@@ -1,0 +1,143 @@
+"""Stage 1 of the fit: the integrated equation error, a weighted (Huber-reweighted) linear least squares.
+
+The standard call::
+
+    theta, info = equation_error_fit(runs, layout, params)   # runs: FitRun, layout: parameter_layout()
+
+With the smoothed states and accelerations of the fusion, the dynamic equations are affine in all
+unknowns; the exact parameter Jacobian d xdot / d p of the CasADi model and d xdot / d u (times the
+linear PL-map basis) give the regression: a unique start for the output-error stage.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from odin_id.fusion import ACCELERATION_COLUMNS
+from odin_id.identification.data import MODEL_STATE_COLUMNS
+from odin_id.identification.layout import control_basis, zoh_index
+from odin_id.model import jacobian_function, rhs_function
+from odin_id.thrusters import pl_basis
+
+__all__ = ["equation_error_fit", "MIN_EXCITATION_S"]
+
+_INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
+# A thruster map point the runs (almost) never reach carries no information and is held; every other
+# point is fitted (and flagged by its Cramer-Rao bound): holding a point the data do see at a wrong
+# start value biases its neighbours, the CB and the rotational drag (benchmarks/RESULTS.identification.md).
+MIN_EXCITATION_S = 0.02  # basis weight x time [s] (less than one 30 ms command at the breakpoint)
+
+
+@functools.cache
+def _mapped_jac(n):
+    return jacobian_function().map(n)
+
+
+@functools.cache
+def _mapped_rhs(n):
+    return rhs_function().map(n)
+
+
+def _regression(run, layout, params, theta):
+    """Integrated equation-error regression of one run: J (6m, n_cand), residual r (6m,), sd (6m,)."""
+    st = run.state
+    t = st["t_s"].to_numpy(float)
+    keep = t >= run.t_cmd[0]
+    t = t[keep]
+    X = st.loc[keep, list(MODEL_STATE_COLUMNS)].to_numpy(float)
+    sd = st.loc[keep, [c + "_sd" for c in ACCELERATION_COLUMNS]].to_numpy(float)
+    sdx = st.loc[keep, [c + "_sd" for c in MODEL_STATE_COLUMNS]].to_numpy(float)
+    V = run.volts[zoh_index(run.t_cmd, t)]
+    M = control_basis(V, params)
+    p, nw = layout.split(theta)
+    u = M @ nw
+    n = t.size
+    f = np.array(_mapped_rhs(n)(X.T, u.T, p))[6:12].T  # (n, 6)
+    A, B, P = (np.array(a) for a in _mapped_jac(n)(X.T, u.T, p))
+    A = A.reshape(12, n, 12).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 12)
+    # equation-error variance: acceleration noise plus the state uncertainty through d f / d x
+    sd = np.sqrt(sd**2 + np.einsum("nij,nj->ni", A**2, sdx**2))
+    B = B.reshape(12, n, 6).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 6)
+    P = P.reshape(12, n, 27).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 27)
+    J = np.zeros((n, 6, len(layout.names)))
+    mi, ni = layout.model_idx >= 0, layout.newton_idx >= 0
+    J[:, :, mi] = P[:, :, layout.model_idx[mi]]
+    J[:, :, ni] = np.einsum("nij,njk->nik", B, M[:, :, layout.newton_idx[ni]])
+    # integrated equation error over windows of about 0.5 s: (nu, Omega)(b) - (nu, Omega)(a) =
+    # integral of f dt. Velocities are smoothed far better than accelerations (which the smoother
+    # smears at every thrust step), so this removes most of the stage-1 bias.
+    dt = np.diff(t)[:, None]
+    cf = np.concatenate([np.zeros((1, 6)), np.cumsum(0.5 * (f[1:] + f[:-1]) * dt, axis=0)])
+    cJ = np.concatenate(
+        [np.zeros((1,) + J.shape[1:]), np.cumsum(0.5 * (J[1:] + J[:-1]) * dt[:, :, None], axis=0)]
+    )
+    var_int = np.concatenate([np.zeros((1, 6)), np.cumsum((sd[1:] ** 2) * dt**2, axis=0)])
+    L = max(int(round(_INTEGRAL_WINDOW_S / np.median(dt))), 1)
+    a = np.arange(0, n - L, L)
+    b = a + L
+    vel = X[:, 6:12]
+    sdv = sdx[:, 6:12]
+    r = ((cf[b] - cf[a]) - (vel[b] - vel[a])).reshape(-1)
+    Jw = (cJ[b] - cJ[a]).reshape(a.size * 6, -1)
+    sdw = np.sqrt(sdv[a] ** 2 + sdv[b] ** 2 + (var_int[b] - var_int[a])).reshape(-1)
+    return Jw, r, sdw, M
+
+
+def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
+    """Stage 1: Huber-reweighted weighted linear least squares of the equation error.
+
+    Returns
+    -------
+    theta : ndarray (n_cand,)
+        Candidate values (non-free ones unchanged).
+    info : dict
+        "excitation": per candidate, the time-integrated basis weight for thruster points [s]
+        (inf for model parameters), "rms": weighted residual RMS.
+    """
+    theta = layout.theta0.copy()
+    Js, rs, sds, Ms = zip(*(_regression(r, layout, params, theta) for r in runs))
+    J, r, sd = np.vstack(Js), np.concatenate(rs), np.concatenate(sds)
+    exc = np.full(len(layout.names), np.inf)
+    ni = layout.newton_idx >= 0
+    tot = np.zeros(layout.n0.size)
+    for run in runs:
+        dt = np.diff(np.append(run.t_cmd, run.t_cmd[-1]))
+        sizes = [len(t.volts) for t in params.thrusters]
+        k = 0
+        for i, tmap in enumerate(params.thrusters):
+            b = np.stack(pl_basis(run.volts[:, i], tmap.volts), axis=1)
+            tot[k : k + sizes[i]] += dt @ b
+            k += sizes[i]
+    exc[ni] = tot[layout.newton_idx[ni]]
+    free = layout.free & (exc >= MIN_EXCITATION_S)
+    # dead band: the zero-thrust breakpoints stay at 0 N (a thrust offset along the null vector of a
+    # TCM, e.g. the same offset on h1..h4, moves no force or torque and cannot be seen in motion)
+    free &= ~((layout.newton_idx >= 0) & (layout.theta0 == 0.0))
+    colnorm = np.linalg.norm(J, axis=0)
+    free &= colnorm > 1e-12 * max(colnorm.max(), 1.0)
+    sd = np.maximum(sd, 1e-6)
+    w = 1.0 / sd
+    Jf = J[:, free]
+    for _ in range(iterations):
+        A = Jf * w[:, None]
+        b = -r * w
+        scale = np.linalg.norm(A, axis=0)
+        scale[scale == 0] = 1.0
+        As = A / scale
+        d = np.linalg.solve(As.T @ As + 1e-12 * np.eye(As.shape[1]), As.T @ b) / scale
+        e = (r + Jf @ d) / sd
+        s = 1.4826 * np.median(np.abs(e))
+        hub = np.where(np.abs(e) <= huber * s, 1.0, huber * s / np.maximum(np.abs(e), 1e-300))
+        w = np.sqrt(hub) / sd
+    theta[free] += d
+    # a drag with the wrong sign is no start for stage 2: use the starting value
+    drag = np.array([g.startswith(("drag", "rot_drag")) for g in layout.groups])
+    wrong = free & drag & (theta > 0)
+    theta[wrong] = layout.theta0[wrong]
+    rms = float(np.sqrt(np.mean(((r + Jf @ d) / sd) ** 2)))
+    # covariance of the weighted regression (residual variance from the fit)
+    As = (Jf / sd[:, None]) / scale
+    cov = np.linalg.pinv(As.T @ As) / np.outer(scale, scale) * max(rms, 1.0) ** 2
+    return theta, {"excitation": exc, "free": free, "rms": rms, "cov": cov}

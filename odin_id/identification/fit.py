@@ -1,0 +1,463 @@
+"""The fit: refit drag, centre of buoyancy and thruster maps from fused pool runs.
+
+The standard call::
+
+    data = [FitRun.from_frames(state, thrusters, track, depth, imu, fusion_summary, name="run1")]
+    res = identify(data, params)               # params: the starting VehicleParams (Table 2)
+    res.params                                  # refit VehicleParams (with a [fit] section)
+    res.table                                   # DataFrame: value, se, ci95, crlb, flags per parameter
+
+Unknowns (groups, see ``PARAM_GROUPS``): per-axis linear and cubic drag, translational and
+rotational (12), the CB (xB, yB, zB), and each thruster's thrust value at each of its voltage
+breakpoints. Masses, inertias, added masses, g and rho g V stay at the given parameter file: the
+equations contain them only as m_i nu_dot_i and J_i Omega_dot_i against thrust and drag, so a common
+scale of mass, drag and thrust is not identifiable from motion data (and the buoyancy comes from
+the vehicle's trim).
+
+Stage 1 (equation error, :mod:`odin_id.identification.equation_error`): with the smoothed states
+and accelerations of the fusion, the dynamic equations are affine in all unknowns; weighted (Huber-
+reweighted) linear least squares give a unique start.
+
+Stage 2 (output error, multiple shooting, :mod:`odin_id.identification.shooting`): each window of
+the run has its own free initial state; the model is simulated from the logged commands and its
+output compared with the measurements themselves. (No continuity ties between windows: tight ties
+make the problem as non-convex as single shooting.) Solved here by Levenberg-Marquardt on the
+sparse Jacobian, assembled window by window (the problem has a few hundred unknowns).
+
+Uncertainty: channel noise is re-estimated from the residuals (never below the documented sensor
+noise; inflated for residual autocorrelation); standard errors from the Gauss-Newton covariance,
+the Cramer-Rao bound from the same Jacobian with the documented sensor noise. Parameters the runs
+do not excite are kept at their starting value and flagged "unidentifiable"; relative CRLB above
+1 % is "fair", above 10 % "weak", above 100 % "unidentifiable"; correlations above 0.9 are listed.
+"""
+
+from __future__ import annotations
+
+import datetime
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from odin_id.identification.equation_error import MIN_EXCITATION_S, equation_error_fit
+from odin_id.identification.layout import parameter_layout
+from odin_id.identification.shooting import ShootingProblem
+
+__all__ = [
+    "FitResult",
+    "identify",
+    "output_error_fit",
+    "levenberg_marquardt",
+    "DEFAULT_WINDOW_S",
+]
+
+_WINDOW_REJECT = 3.0  # windows with residual RMS above 3x the median (and above 3) are left out
+DEFAULT_WINDOW_S = 15.0  # multiple-shooting window of stage 2 [s] (reached by continuation from 5 s)
+_MIN_WINDOW_S = 5.0
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of :func:`identify`.
+
+    Attributes
+    ----------
+    params : VehicleParams
+        The refit parameters (fixed and unidentifiable ones at their starting values), with ``fit``.
+    table : DataFrame
+        One row per candidate parameter: name, unit, group, start, stage1, value, se, ci_low,
+        ci_high, crlb, rel_crlb, identifiability, fitted (bool), note.
+    correlations : list of (name_a, name_b, r)
+        Pairs with |r| > 0.9.
+    residuals : dict
+        Per run and channel: t, residual (physical units) of stage 2.
+    channel_sigma : dict
+        Per channel: documented, estimated and used noise.
+    """
+
+    success: bool
+    status: int
+    message: str
+    params: object
+    table: pd.DataFrame
+    correlations: list
+    residuals: dict = field(repr=False)
+    channel_sigma: dict
+    iterations: int = 0
+    cost: float = float("nan")
+    windows: dict = field(default_factory=dict)
+
+
+def levenberg_marquardt(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=None):
+    """Levenberg-Marquardt with Marquardt scaling on the normal equations of the window Jacobian.
+
+    `active` (bool mask over z): only these unknowns move (the others are held).
+    """
+    z = z0.copy()
+    act = np.ones(z.size, bool) if active is None else np.asarray(active, bool)
+    r, J = problem.residuals(z, theta_full, jac=True)
+    cost = 0.5 * r @ r
+    if not np.isfinite(cost):
+        raise RuntimeError("the fit's residuals at the start are not finite (NaN in a measurement or state)")
+    lam = 1e-3
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported after the loop)
+        N, g = J.normal(r)
+        ia = np.flatnonzero(act)
+        N, g = N[np.ix_(ia, ia)], g[ia]
+        dN = np.maximum(np.diag(N), 1e-12 * max(np.diag(N).max(), 1.0))
+        improved = False
+        for _ in range(12):
+            try:
+                dz = np.zeros(z.size)
+                dz[act] = -np.linalg.solve(N + lam * np.diag(dN), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            try:
+                r_new = problem.residuals(z + dz, theta_full)
+            except RuntimeError:
+                lam *= 10
+                continue
+            c_new = 0.5 * r_new @ r_new
+            if np.isfinite(c_new) and c_new < cost:
+                improved = True
+                break
+            lam *= 5
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix(cost=f"{cost:.6g}", lam=f"{lam:.1e}")
+        if not improved:
+            break
+        rel = (cost - c_new) / max(cost, 1e-300)
+        z = z + dz
+        lam = max(lam / 3, 1e-9)
+        r, J = problem.residuals(z, theta_full, jac=True)
+        cost = 0.5 * r @ r
+        if rel < tol:
+            break
+    return z, r, J, cost, it
+
+
+def output_error_fit(
+    runs, layout, params, theta_start, free, window_s=5.0, max_iter=30, progress=False, covariance=True
+):
+    """Stage 2: multiple-shooting output-error fit. Returns (theta, info dict)."""
+    prob = ShootingProblem(runs, layout, params, window_s)
+    prob.set_free(free)
+    z0 = prob.pack(theta_start, [s.x0_guess for s in prob.sh], np.zeros((len(prob.sh), 2)))
+    bar = None
+    if progress:
+        bar = tqdm(total=2 * max_iter, desc="odin fit (output error)", unit="it", leave=False)
+    # the windows' initial states first (parameters held): puts every window in its basin
+    hold = np.zeros(z0.size, bool)
+    hold[prob.nth :] = True
+    z0, _, _, _, it0 = levenberg_marquardt(prob, z0, theta_start, 8, 1e-4, progress=bar, active=hold)
+    # windows the model cannot follow even with their own initial state (a lost heading during a
+    # fast spin, a glitch) are left out of the fit, counted and reported
+    rms = prob.window_rms(z0, theta_start)
+    for ir, rw in enumerate(rms):
+        lim = max(_WINDOW_REJECT * np.median(rw), 3.0)
+        prob.window_ok[ir] = rw <= lim
+    z, r, J, cost, it1 = levenberg_marquardt(prob, z0, theta_start, max_iter, progress=bar)
+    it1 += it0
+    if not covariance:
+        if bar is not None:
+            bar.close()
+        return prob.unpack(z, theta_start)[0], {"iterations": it1, "cost": float(cost)}
+    # re-estimate the channel noise (never below the documented level), refit once
+    theta, _, _ = prob.unpack(z, theta_start)
+    _, phys = prob.residuals(z, theta_start, physical=True)
+    est, infl = {}, {}
+    for name in prob.sigma:
+        e = np.concatenate([phys[run][name][1] for run in phys if name in phys[run]])
+        est[name] = float(np.sqrt(np.mean(e**2)))
+        es = [phys[run][name] for run in phys if name in phys[run]]
+        rho = _lag1(es)
+        infl[name] = float(np.sqrt((1 + rho) / (1 - rho))) if rho > 0 else 1.0
+    prob.sigma = {k: est[k] for k in prob.sigma}
+    z, r, J, cost, it2 = levenberg_marquardt(prob, z, theta_start, max_iter, progress=bar)
+    if bar is not None:
+        bar.close()
+    theta, x0s, biases = prob.unpack(z, theta_start)
+    yaw_off = [x[:, 12] for x in x0s]
+    x0s = [x[:, :12] for x in x0s]
+    # covariance with the conservative noise; CRLB with the documented noise
+    used = {k: max(est[k], prob.nominal[k]) * infl[k] for k in prob.sigma}
+    Ju = prob.rescaled(J, prob.sigma, used)
+    Jn = prob.rescaled(J, prob.sigma, prob.nominal)
+    cov = _cov(Ju)
+    crlb_cov = _cov(Jn)
+    _, phys = prob.residuals(z, theta_start, physical=True)
+    info = {
+        "cov": cov[: prob.nth, : prob.nth],
+        "crlb_cov": crlb_cov[: prob.nth, : prob.nth],
+        "cand_of_col": prob.cand_of_col,
+        "iterations": it1 + it2,
+        "cost": float(cost),
+        "sigma": {
+            k: {
+                "documented": prob.nominal[k],
+                "estimated": est[k],
+                "autocorr_inflation": infl[k],
+                "used_for_errors": used[k],
+            }
+            for k in prob.sigma
+        },
+        "residuals": phys,
+        "imu_bias_rad": biases,
+        "x0": x0s,
+        "imu_yaw_offset_rad": yaw_off,
+        "windows": {
+            s.name: {
+                "total": int(s.W),
+                "left_out": int((~ok).sum()),
+                "diverged": int(dv.sum()),
+                "dropped_thruster_commands": s.n_dropped_commands,
+                "windows_ended_at_dropped_commands": s.n_gap_breaks,
+                "left_out_start_s": [float(t) for t in s.t_win0[~ok]],
+            }
+            for s, ok, dv in zip(prob.sh, prob.window_ok, prob.diverged_windows)
+        },
+    }
+    return theta, info
+
+
+def _window_schedule(window_s):
+    """Continuation in the window length: from windows of >= 5 s up to `window_s` in steps of 3x.
+
+    Short windows are nearly linear in the unknowns (a safe basin); each longer stage starts from
+    the previous parameters. Long windows carry the information of the slow dynamics (the drag /
+    thrust balance: ODIN's surge time constant (m + M_f) / |D| is ~7 s, and a free initial state
+    every 5 s absorbs most of it)."""
+    ws = [float(window_s)]
+    while ws[0] / 3.0 >= _MIN_WINDOW_S - 1e-9:
+        ws.insert(0, ws[0] / 3.0)
+    return ws
+
+
+def _lag1(series):
+    num = den = 0.0
+    for _t, e in series:
+        e = e - e.mean()
+        num += float(e[1:] @ e[:-1])
+        den += float(e @ e)
+    return min(max(num / den, 0.0), 0.95) if den > 0 else 0.0
+
+
+def _cov(J):
+    """(J^T J)^-1 by a scaled eigen-decomposition; directions without information get a huge
+    variance (1e14 times the best-determined one) instead of being dropped, so parameters in a null
+    space of the data show up as unidentifiable rather than falsely precise."""
+    N, _ = J.normal()
+    dg = np.diag(N)
+    has = dg > 1e-300 * max(dg.max(), 1.0)  # unknowns without any data (left-out windows): inf
+    cov = np.zeros_like(N)
+    cov[np.diag_indices_from(cov)] = np.inf
+    if has.any():
+        Ns = N[np.ix_(has, has)]
+        d = np.sqrt(np.diag(Ns))
+        w, V = np.linalg.eigh(Ns / np.outer(d, d))
+        w = np.maximum(w, 1e-14 * w.max())
+        cov[np.ix_(has, has)] = (V / w) @ V.T / np.outer(d, d)
+    return cov
+
+
+def _isotonic(y, w):
+    """Pool-adjacent-violators: the non-decreasing sequence closest to y in weighted least squares."""
+    blocks = [[float(y[i]), float(w[i]), 1] for i in range(len(y))]
+    i = 0
+    while i < len(blocks) - 1:
+        if blocks[i][0] > blocks[i + 1][0]:
+            a, b = blocks[i], blocks[i + 1]
+            wt = a[1] + b[1]
+            blocks[i] = [(a[0] * a[1] + b[0] * b[1]) / wt, wt, a[2] + b[2]]
+            del blocks[i + 1]
+            i = max(i - 1, 0)
+        else:
+            i += 1
+    return np.concatenate([[v] * n for v, _, n in blocks])
+
+
+def identify(
+    runs,
+    params,
+    free=None,
+    fix=(),
+    window_s=DEFAULT_WINDOW_S,
+    max_iter=30,
+    stage2=True,
+    progress=False,
+    source=None,
+):
+    """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
+
+    Parameters
+    ----------
+    runs : list of FitRun
+    params : VehicleParams
+        Starting values; masses, inertias, added masses, g, rho g V and the fixed groups stay.
+    free, fix : sequence of str
+        Parameter groups (PARAM_GROUPS) to fit / to keep.
+    window_s : float, default DEFAULT_WINDOW_S (15)
+        Multiple-shooting window length [s] (each window has its own free initial state), reached
+        by continuation from 5 s windows (``_window_schedule``).
+    stage2 : bool, default True
+        False: stop after the equation-error stage (its covariance is then reported).
+    source : list of str, optional
+        Run names/paths recorded in the [fit] section.
+
+    Returns
+    -------
+    FitResult
+    """
+    if not runs:
+        raise ValueError("identify: give at least one run")
+    lay = parameter_layout(params, free, fix)
+    if not lay.free.any():
+        raise ValueError("identify: every parameter group is fixed; nothing to fit")
+    th1, info1 = equation_error_fit(runs, lay, params)
+    free = info1["free"]
+    notes = {}
+    for i in range(len(lay.names)):
+        if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and lay.theta0[i] == 0.0:
+            notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)"
+        elif lay.free[i] and not free[i]:
+            notes[i] = (
+                (
+                    f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
+                    f"(need {MIN_EXCITATION_S} s)"
+                )
+                if lay.newton_idx[i] >= 0
+                else "not excited by the runs"
+            )
+    if stage2:
+        # continuation: short windows first (nearly linear in the unknowns: a safe basin), then
+        # the full window length from there
+        theta_s = th1
+        for w in _window_schedule(window_s):
+            theta_s, info_w = output_error_fit(
+                runs,
+                lay,
+                params,
+                theta_s,
+                free,
+                w,
+                max_iter if w == window_s else 10,
+                progress,
+                covariance=(w == window_s),
+            )
+        theta, info2 = theta_s, info_w
+        cov, crlb = info2["cov"], info2["crlb_cov"]
+        cols = info2["cand_of_col"]
+    else:
+        theta, info2 = th1, None
+        cols = np.flatnonzero(free)
+        cov = crlb = info1["cov"]
+    se = np.full(len(lay.names), np.nan)
+    cr = np.full(len(lay.names), np.nan)
+    se[cols] = np.sqrt(np.maximum(np.diag(cov), 0))
+    cr[cols] = np.sqrt(np.maximum(np.diag(crlb), 0))
+    corr = cov / np.outer(se[cols], se[cols])
+    pairs = []
+    for a in range(cols.size):
+        for b in range(a + 1, cols.size):
+            if abs(corr[a, b]) > 0.9:
+                pairs.append((lay.names[cols[a]], lay.names[cols[b]], float(corr[a, b])))
+    # identifiability from the relative Cramer-Rao bound
+    ident = []
+    for i in range(len(lay.names)):
+        if not lay.free[i] or notes.get(i, "").startswith("dead band"):
+            ident.append("fixed")
+        elif not free[i]:
+            ident.append("unidentifiable")
+        else:
+            ref = abs(theta[i]) if lay.groups[i] != "cb" else 1e-3  # CB: relative to 1 mm
+            rel = cr[i] / max(ref, 1e-12)
+            if not np.isfinite(rel) or rel > 1.0:
+                ident.append("unidentifiable")
+                notes.setdefault(i, "Cramer-Rao bound above 100 % of the value")
+            elif rel > 0.10:
+                ident.append("weak")
+            elif rel > 0.01:
+                ident.append("fair")
+            else:
+                ident.append("good")
+    # a valid parameter file: drag <= 0, monotonic thruster maps
+    final = theta.copy()
+    for i in range(len(lay.names)):
+        if ident[i] == "unidentifiable" and free[i]:
+            notes[i] = notes.get(i, "") + "; kept at the starting value"
+            final[i] = lay.theta0[i]
+        if lay.groups[i].startswith(("drag", "rot_drag")) and final[i] > 0:
+            notes[i] = notes.get(i, "") + f"; fitted {final[i]:.4g} > 0 (wrong sign) clipped to 0"
+            final[i] = 0.0
+    p, nw = lay.split(final)
+    sizes = [len(t.volts) for t in params.thrusters]
+    maps, k = [], 0
+    for n in sizes:
+        seg = nw[k : k + n]
+        if np.any(np.diff(seg) < 0):
+            wts = (
+                1.0
+                / np.maximum(np.nan_to_num(se[np.flatnonzero(lay.newton_idx >= 0)[k : k + n]], nan=1.0), 1e-6)
+                ** 2
+            )
+            seg2 = _isotonic(seg, wts)
+            for j in np.flatnonzero(np.abs(seg2 - seg) > 0):
+                ci = np.flatnonzero(lay.newton_idx == k + j)[0]
+                notes[ci] = (
+                    notes.get(ci, "") + f"; {seg[j]:.4g} N adjusted to {seg2[j]:.4g} N (monotonic map)"
+                )
+            seg = seg2
+        maps.append(seg)
+        k += n
+    start = lay.theta0
+    table = pd.DataFrame(
+        {
+            "name": lay.names,
+            "unit": lay.units,
+            "group": lay.groups,
+            "start": start,
+            "stage1": th1,
+            "value": np.concatenate([p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps)]),
+            "se": se,
+            "ci_low": theta - 1.96 * se,
+            "ci_high": theta + 1.96 * se,
+            "crlb": cr,
+            "rel_crlb": cr / np.maximum(np.abs(theta), 1e-12),
+            "identifiability": ident,
+            "fitted": free,
+            "note": [notes.get(i, "").lstrip("; ") for i in range(len(lay.names))],
+        }
+    )
+    fit_section = {
+        "source_runs": list(source or [r.name for r in runs]),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "method": "equation error (weighted LS) + multiple-shooting output error (LM)"
+        if stage2
+        else "equation error (weighted LS)",
+        "fitted": [n for n, f in zip(lay.names, free) if f],
+        "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
+        "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
+        "weak": [n for n, s in zip(lay.names, ident) if s == "weak"],
+    }
+    desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
+    newp = params.with_vector(p).with_thruster_newtons(maps)
+    newp = newp.replace(name=f"{params.name}-refit", description=desc, fit=fit_section)
+    res = info2["residuals"] if info2 else {}
+    sig = info2["sigma"] if info2 else {}
+    return FitResult(
+        True,
+        0,
+        "ok",
+        newp,
+        table,
+        pairs,
+        res,
+        sig,
+        info2["iterations"] if info2 else 0,
+        info2["cost"] if info2 else float("nan"),
+        info2["windows"] if info2 else {},
+    )

@@ -1,0 +1,107 @@
+"""The fusion stage: a run folder's logs and derived/track.csv -> derived/state.csv and fusion.json.
+
+The standard call (what `odin fuse RUN` does)::
+
+    res = fuse_run("RUN")         # FusionResult of odin_id.fusion.fuse; files written atomically
+    res.summary["truth_rmse"]     # synthetic runs: the smoother and the filter against truth.csv
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from odin_id.fileio import atomic_write_text
+from odin_id.fusion import fuse, noise_from_config
+from odin_id.measurements import TRACK_COLUMNS
+from odin_id.model import wrap_angle
+from odin_id.runs import (
+    derived_dir,
+    read_depth,
+    read_experiment,
+    read_imu,
+    read_log_csv,
+    read_truth,
+    write_csv,
+)
+
+__all__ = ["fuse_run", "truth_errors"]
+
+_DEG = np.pi / 180.0
+
+
+def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
+    """Fuse a run folder: read its logs and derived/track.csv, write derived/state.csv and fusion.json.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        Run folder (docs/formats.md) with derived/track.csv from `odin track`.
+    noise : FusionNoise, optional
+        Default: the ``[fusion]`` table of experiment.toml over the documented sensor specs.
+    write : bool, default True
+    estimate_noise : bool, optional
+        Estimate the noise from the data (see :func:`odin_id.fusion.fuse`); default ``noise.estimate_noise``
+        (experiment.toml ``[fusion] estimate_noise``, false unless set).
+
+    Returns
+    -------
+    odin_id.fusion.FusionResult (its summary gains "truth_rmse" when the run has a truth.csv)
+
+    Raises
+    ------
+    ValueError
+        A missing or invalid experiment.toml, log or track (named); nothing is written then.
+    """
+    exp = read_experiment(run_dir)
+    if noise is None:
+        noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
+    imu, depth = read_imu(exp), read_depth(exp)
+    track_path = Path(exp.run_dir) / "derived" / "track.csv"
+    if not track_path.is_file():
+        raise ValueError(f"{track_path} not found: run `odin track {exp.run_dir}` first")
+    track = read_log_csv(track_path, TRACK_COLUMNS, allow_nan=True)
+    res = fuse(track, depth, imu, noise, estimate_noise=estimate_noise)
+    tj = Path(exp.run_dir) / "derived" / "track.json"
+    if tj.is_file():
+        try:
+            info = json.loads(tj.read_text())
+            res.summary["track_clock"] = {k: v for k, v in info.items() if "clock" in k or "start" in k}
+        except json.JSONDecodeError:
+            pass
+    res.summary["run"] = str(exp.run_dir)
+    if exp.truth_path is not None:
+        res.summary["truth_rmse"] = {
+            "smoother": truth_errors(res.state, read_truth(exp)),
+            "filter": truth_errors(res.filtered, read_truth(exp)),
+        }
+    if write:
+        out = derived_dir(exp)
+        write_csv(res.state, out / "state.csv")
+        atomic_write_text(out / "fusion.json", json.dumps(res.summary, indent=2, default=float))
+    return res
+
+
+def truth_errors(state, truth):
+    """RMS errors of a fused state against truth.csv (synthetic runs): position, velocity, attitude.
+
+    Returns
+    -------
+    dict: horizontal_position_m, depth_m, body_velocity_mps (3), roll_deg, pitch_deg, yaw_deg,
+    body_rate_degps (3).
+    """
+    t = state["t_s"].to_numpy(float)
+    tr = {c: np.interp(t, truth["t_s"].to_numpy(float), truth[c].to_numpy(float)) for c in truth.columns}
+    yaw_t = np.interp(t, truth["t_s"].to_numpy(float), np.unwrap(truth["yaw_rad"].to_numpy(float)))
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))
+    return {
+        "horizontal_position_m": rms(np.hypot(state["x_m"] - tr["x_m"], state["y_m"] - tr["y_m"])),
+        "depth_m": rms(state["z_m"] - tr["z_m"]),
+        "body_velocity_mps": [rms(state[c] - tr[c]) for c in ("u_mps", "v_mps", "w_mps")],
+        "roll_deg": rms(state["roll_rad"] - tr["roll_rad"]) / _DEG,
+        "pitch_deg": rms(state["pitch_rad"] - tr["pitch_rad"]) / _DEG,
+        "yaw_deg": rms(wrap_angle(state["yaw_rad"].to_numpy(float) - yaw_t)) / _DEG,
+        "body_rate_degps": [rms(state[c] - tr[c]) / _DEG for c in ("p_radps", "q_radps", "r_radps")],
+    }
