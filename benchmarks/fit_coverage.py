@@ -19,8 +19,7 @@ import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes (a 400x400 eigh took
-# 6 s instead of 0.05 s under load)
+# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes under load
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np

@@ -17,8 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes (a 400x400 eigh took
-# 6 s instead of 0.05 s under load)
+# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes under load
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
@@ -41,7 +40,7 @@ def main():
         tether = "--tether" in sys.argv
         run = _idsim.synth_run(Path(d) / "run", seconds, seed, tether=tether)
         # held-out run: the same true vehicle, another seed's excitation and noise
-        # (120 s: four 30 s prediction windows; with 60 s the two windows made the ratio noisy, 0.35 vs 0.22)
+        # (120 s: four 30 s prediction windows; two windows make the ratio noisy)
         hold = _idsim.synth_run(
             Path(d) / "hold", HOLDOUT_S, seed + 100, tether=tether, truth_params=run / "truth_params.toml"
         )

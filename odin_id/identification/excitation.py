@@ -37,10 +37,9 @@ random     8-12 s of independent random voltages on every thruster (uniform over
 rest       3-4 s of zero voltage: decay to rest, CB equilibrium
 =========  ============================================================================================
 
-Why (measured with ``benchmarks/fit_coverage.py 10 90``, ten 90 s runs): the earlier schedule (one
-10-16 s push of 70-100 % thrust per ~50 s round, a separate heave phase, no coast) gave Cramer-Rao
-bounds of 1.7-7.6 % for the linear surge/sway drag and errors up to 12.3 %; the figures now are in
-docs/identification.md.
+Why pushes at several levels with coasts rather than one long full-thrust push per round: the
+linear surge/sway drag is then identified several times better (``benchmarks/fit_coverage.py``;
+the figures are in benchmarks/RESULTS.identification.md).
 
 Pool keeping: outside the phases' own motion, a PD law on the TRUE position (as a pool operator would
 steer) holds the depth band and the horizontal safe box (2.5 m from every wall by default); when the

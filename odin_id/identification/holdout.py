@@ -70,8 +70,7 @@ def predict_windows(run, params, horizon_s=HOLDOUT_HORIZON_S, observe_s=HOLDOUT_
     prob.set_free(np.zeros(len(lay.names), bool))
     z0 = prob.pack(lay.theta0, [sh.x0_guess], np.zeros((1, 2)))
     # the IMU yaw offsets stay 0 here: over a 2 s observation the bias-corrected IMU yaw is the best
-    # absolute heading there is (freeing them leaves the yaw to the video heading: true parameters
-    # 2.6 cm instead of 1.9 cm on the 120 s hold-out of benchmarks/fuse_fit.py)
+    # absolute heading there is (freeing them leaves the yaw to the video heading, which predicts worse)
     act = np.ones(z0.size, bool)
     act[prob.nth + WINDOW_UNKNOWNS * np.arange(sh.W) + 12] = False
     z, _, _, _, _ = levenberg_marquardt(prob, z0, lay.theta0, 8, 1e-5, active=act)
