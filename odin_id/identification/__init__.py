@@ -11,12 +11,13 @@ Modules: ``data`` (:class:`FitRun`), ``layout`` (the unknowns, :data:`PARAM_GROU
 basis), ``equation_error`` (stage 1), ``shooting`` (the multiple-shooting machinery of stage 2),
 ``fit`` (:func:`identify`, the output-error fit, covariance and Cramer-Rao bound, :class:`FitResult`),
 ``holdout`` (:func:`predict_windows`), ``excitation`` (the seeded excitation that the synthetic
-runs play). The run-folder stage is :func:`odin_id.stages.fit.fit_runs`.
+runs play; imported from its module, ``odin_id.identification.excitation``, so that the package does
+not load scipy.spatial for every ``odin`` command). The run-folder stage is
+:func:`odin_id.stages.fit.fit_runs`.
 """
 
 from odin_id.identification.data import FitRun
 from odin_id.identification.equation_error import equation_error_fit
-from odin_id.identification.excitation import PHASE_KINDS, IdentificationExcitation
 from odin_id.identification.fit import DEFAULT_WINDOW_S, FitResult, identify, output_error_fit
 from odin_id.identification.holdout import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S, predict_windows
 from odin_id.identification.layout import PARAM_GROUPS, control_basis, parameter_layout
@@ -34,6 +35,4 @@ __all__ = [
     "DEFAULT_WINDOW_S",
     "HOLDOUT_HORIZON_S",
     "HOLDOUT_OBSERVE_S",
-    "IdentificationExcitation",
-    "PHASE_KINDS",
 ]
