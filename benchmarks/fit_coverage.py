@@ -19,8 +19,7 @@ import tempfile
 from collections import defaultdict
 from pathlib import Path
 
-# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes (a 400x400 eigh took
-# 6 s instead of 0.05 s under load)
+# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes under load
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
@@ -28,9 +27,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _idsim  # noqa: E402
 
-from odin_id.fusion import fuse_run  # noqa: E402
-from odin_id.identify import fit_runs  # noqa: E402
 from odin_id.params import load_params  # noqa: E402
+from odin_id.stages.fit import fit_runs  # noqa: E402
+from odin_id.stages.fuse import fuse_run  # noqa: E402
 
 
 def truth_vector(p):

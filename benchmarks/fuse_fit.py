@@ -17,8 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes (a 400x400 eigh took
-# 6 s instead of 0.05 s under load)
+# one BLAS thread: on a shared 2-core machine multi-threaded OpenBLAS thrashes under load
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np
@@ -26,9 +25,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _idsim  # noqa: E402
 
-from odin_id.fusion import fuse_run  # noqa: E402
-from odin_id.identify import fit_runs  # noqa: E402
 from odin_id.params import load_params  # noqa: E402
+from odin_id.stages.fit import fit_runs, load_fit_run  # noqa: E402
+from odin_id.stages.fuse import fuse_run  # noqa: E402
 
 HOLDOUT_S = 120.0
 
@@ -41,7 +40,7 @@ def main():
         tether = "--tether" in sys.argv
         run = _idsim.synth_run(Path(d) / "run", seconds, seed, tether=tether)
         # held-out run: the same true vehicle, another seed's excitation and noise
-        # (120 s: four 30 s prediction windows; with 60 s the two windows made the ratio noisy, 0.35 vs 0.22)
+        # (120 s: four 30 s prediction windows; two windows make the ratio noisy)
         hold = _idsim.synth_run(
             Path(d) / "hold", HOLDOUT_S, seed + 100, tether=tether, truth_params=run / "truth_params.toml"
         )
@@ -51,7 +50,7 @@ def main():
         t1, _ = time.perf_counter(), time.process_time()
         res, rep = fit_runs([run], load_params())
         t2, c2 = time.perf_counter(), time.process_time()
-        from odin_id.identify import load_fit_run, predict_windows
+        from odin_id.identification import predict_windows
         from odin_id.runs import read_truth
 
         hr, htr = load_fit_run(hold), read_truth(hold)
@@ -119,7 +118,7 @@ def main():
         f"{(res.table.identifiability == 'unidentifiable').sum()}"
     )
     h = rep["holdout"]
-    from odin_id.identify import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S
+    from odin_id.identification import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S
 
     print(
         f"  hold-out {HOLDOUT_S:g} s run (same vehicle, seed {seed + 100}), open-loop predictions over {HOLDOUT_HORIZON_S:g} s windows "

@@ -22,7 +22,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _idsim  # noqa: E402
 
-from odin_id.fusion import FusionNoise, fuse_run  # noqa: E402
+from odin_id.fusion import FusionNoise  # noqa: E402
+from odin_id.stages.fuse import fuse_run  # noqa: E402
 
 _TRUE = {
     "video_x": 1.0,
@@ -32,7 +33,7 @@ _TRUE = {
     "imu_pitch": 0.1,
     "imu_yaw": 0.2,
     "video_heading": 2.0,
-}  # cm / deg (odin_id.sensors defaults)
+}  # cm / deg (odin_id.synthesis.sensors defaults)
 
 
 def _errors(e):

@@ -1,4 +1,4 @@
-"""`odin track` on a synthetic run from the generator (odin_id.synth): accuracy against truth.csv, a 1 s
+"""`odin track` on a synthetic run from the generator (odin_id.stages.synth): accuracy against truth.csv, a 1 s
 occlusion, the refraction correction, the CLI and bad input. One small run (640x360, 5 s, mp4v) is made
 once for the module; the default water effects are on, plus a floating board over the vehicle for 1 s."""
 

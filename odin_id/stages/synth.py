@@ -13,7 +13,7 @@ value is in truth.json.
 
 The algorithms are in odin_id.synthesis (the truth vehicle: ``truth``; its start pose and the pool
 check: ``placement``; IMU, depth and log models: ``sensors``), the identification excitation and the
-plan commander in odin_id.excitation, the camera and the renderer in odin_id.video; this module
+plan commander in odin_id.identification.excitation, the camera and the renderer in odin_id.video; this module
 assembles them into a run folder, and caches the packaged examples.
 """
 
@@ -39,15 +39,20 @@ from matplotlib.patches import Rectangle
 from tqdm import tqdm
 
 import odin_id
-import odin_id.excitation
+import odin_id.identification.excitation
 import odin_id.synthesis.placement
 import odin_id.synthesis.sensors
 import odin_id.synthesis.truth
 import odin_id.video.calibration
 import odin_id.video.render
 from odin_id import fileio
-from odin_id.excitation import IdentificationExcitation, PlanCommander, holding_control, volts_for_control
 from odin_id.fileio import atomic_path, ensure_writable_dir
+from odin_id.identification.excitation import (
+    IdentificationExcitation,
+    PlanCommander,
+    holding_control,
+    volts_for_control,
+)
 from odin_id.params import load_params, save_params
 from odin_id.planning.plan import read_plan
 from odin_id.planning.schedule import VOLT_COLUMNS, plan_schedule
@@ -102,7 +107,7 @@ class SynthConfig:
     plan_path : str or None
         Drive the vehicle open loop with this plan (plan.json), or
     excite : bool
-        drive it with the seeded identification excitation (odin_id.excitation).
+        drive it with the seeded identification excitation (odin_id.identification.excitation).
     truth_params_path : str or None
         The true vehicle; default Table 2 perturbed (TruthPerturbation) with the seed.
     seed : int
@@ -487,7 +492,7 @@ _GENERATOR_MODULES = (
     odin_id.synthesis.truth,
     odin_id.synthesis.placement,
     odin_id.synthesis.sensors,
-    odin_id.excitation,
+    odin_id.identification.excitation,
     odin_id.video.calibration,
     odin_id.video.render,
 )

@@ -37,10 +37,9 @@ random     8-12 s of independent random voltages on every thruster (uniform over
 rest       3-4 s of zero voltage: decay to rest, CB equilibrium
 =========  ============================================================================================
 
-Why (measured with ``benchmarks/fit_coverage.py 10 90``, ten 90 s runs): the earlier schedule (one
-10-16 s push of 70-100 % thrust per ~50 s round, a separate heave phase, no coast) gave Cramer-Rao
-bounds of 1.7-7.6 % for the linear surge/sway drag and errors up to 12.3 %; the figures now are in
-docs/identification.md.
+Why pushes at several levels with coasts rather than one long full-thrust push per round: the
+linear surge/sway drag is then identified several times better (``benchmarks/fit_coverage.py``;
+the figures are in benchmarks/RESULTS.identification.md).
 
 Pool keeping: outside the phases' own motion, a PD law on the TRUE position (as a pool operator would
 steer) holds the depth band and the horizontal safe box (2.5 m from every wall by default); when the
@@ -56,6 +55,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from odin_id.planning.constraints import holding_control as _holding_control
 from odin_id.thrusters import (
     AllocationError,
     allocate,
@@ -76,9 +76,7 @@ __all__ = [
 
 def holding_control(params):
     """Six DOF control holding ODIN level at rest (planning.constraints.holding_control at zero attitude)."""
-    from odin_id.planning.constraints import holding_control as hold
-
-    return hold(params, np.zeros(6))
+    return _holding_control(params, np.zeros(6))
 
 
 PHASE_KINDS = ("push", "spin", "tilt", "random", "rest")
