@@ -6,6 +6,7 @@ work from a checkout, as a second copy of the modules), and docs/architecture.md
 """
 
 import re
+import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,3 +37,20 @@ def test_architecture_map_names_every_module_file():
     }
     assert not files - named, f"module files missing from docs/architecture.md: {sorted(files - named)}"
     assert not named - files, f"docs/architecture.md names files that do not exist: {sorted(named - files)}"
+
+
+def test_every_package_is_installed():
+    # the wheel's package list is explicit (pyproject.toml): a new subpackage must be added there
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]
+    folder = {pkg: Path(path) for pkg, path in project["package-dir"].items()}
+    expected = set()
+    for init in _python_files("odin_id", "planning", "video", "data"):
+        if init.name != "__init__.py":
+            continue
+        rel = init.parent.relative_to(ROOT)
+        mapped = [pkg for pkg, path in folder.items() if rel == path or path in rel.parents]
+        if mapped:
+            expected.add(".".join([mapped[0], *rel.relative_to(folder[mapped[0]]).parts]))
+        else:
+            expected.add(".".join(rel.parts))
+    assert expected == set(project["packages"])

@@ -1,6 +1,7 @@
 """The synthetic-run generator's algorithms: what a pool run would have recorded, with its truth.
 
-Modules (import the one you need; writing a run folder is odin_id.stages.synth's):
+The public names are importable from the package (``from odin_id.synthesis import simulate_truth``),
+each imported from its module on first use; writing a run folder is odin_id.stages.synth's. Modules:
 
 - ``synthesis.truth``      the truth vehicle: TruthPerturbation, perturb_params, TetherDrag,
                            simulate_truth (the 33 Hz closed loop) -> TruthRun
@@ -9,3 +10,20 @@ Modules (import the one you need; writing a run folder is odin_id.stages.synth's
 
 See docs/synth.md.
 """
+
+from odin_id._exports import lazy_exports
+
+_NAMES = {
+    "TruthPerturbation": "truth",
+    "perturb_params": "truth",
+    "TetherDrag": "truth",
+    "TruthRun": "truth",
+    "simulate_truth": "truth",
+    "plan_start_pose": "placement",
+    "inside_pool": "placement",
+    "SensorSpec": "sensors",
+    "imu_log": "sensors",
+    "depth_log": "sensors",
+    "log_glitches": "sensors",
+}
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _NAMES)
