@@ -1,7 +1,7 @@
 """Pandas-free CSV reading and writing of all-numeric tables, for ``odin track``'s start-up.
 
 ``odin track`` never imports pandas (a measurable part of the command's time, see
-benchmarks/RESULTS.planning.md): it reads its logs and writes track.csv through these two functions.
+benchmarks/RESULTS.md): it reads its logs and writes track.csv through these two functions.
 The reference is pandas (``read_csv`` / ``DataFrame.to_csv``), which ``odin_id.runs`` uses for every
 other file; the tests compare the two. The column contract (required columns, NaN, time order) is
 checked by ``odin_id.runs`` on the result of either path.

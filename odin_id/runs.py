@@ -28,7 +28,7 @@ pandas is imported by the functions that use it, not with this module: importing
 ``odin track`` reads experiment.toml and starts decoding the video before it reads a log. For the same
 command the logs can be read, and numeric tables written, without pandas (``as_frame=False``, a dict of
 columns to :func:`write_csv`): ``odin_id._fastcsv``, checked against pandas by the tests; both paths go
-through the same column contract (benchmarks/RESULTS.planning.md has the measured gain).
+through the same column contract (benchmarks/RESULTS.md has the measured gain).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ __all__ = ["compiled", "ccs_sparsity"]
 
 _CFLAGS = ("-O1", "-fPIC", "-shared", "-std=c99")
 """Flags of the generated code: -O1 runs as fast as -O2 on these straight-line functions and compiles
-several times faster (benchmarks/RESULTS.planning.md)."""
+several times faster (benchmarks/RESULTS.md)."""
 
 # export the generated entry points whatever the compiler's default visibility
 _EXPORT = '#define CASADI_SYMBOL_EXPORT __attribute__ ((visibility ("default")))\n'

@@ -223,7 +223,7 @@ def test_estimated_noise_matches_the_generator(gen_fused):
         c = ne["channels"][name]
         k = _DEG if c["unit"] == "deg" else 1.0
         # 10 %: an ML sd from N ~ 1000-1200 white samples scatters by 1/sqrt(2N) ~ 2 %; the generator's
-        # motion is not a white-jerk process (a few % more; benchmarks/RESULTS.identification.md)
+        # motion is not a white-jerk process (a few % more; benchmarks/RESULTS.md)
         assert c["sd"] * k == pytest.approx(true, rel=0.10), name
         assert c["samples"] > 900
     # the defaults they replace are reported beside them

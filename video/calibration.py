@@ -453,7 +453,7 @@ def refine_marking_pixels(patches, half_px, min_contrast=25.0, min_radius_px=3.0
     min_radius_px : float, default 3
         Smallest marking radius [px] (from its dark area) worth snapping to: a marking of 2 px radius (the
         synthetic pool's 12 cm discs at 640x360) has its centroid pulled by the water edge next to it and
-        does worse than the clicks; at 4 px (1280x720) snapping helps (benchmarks/RESULTS.tracking.md).
+        does worse than the clicks; at 4 px (1280x720) snapping helps (benchmarks/RESULTS.md).
 
     Returns
     -------

@@ -20,7 +20,7 @@ seconds after it (before the model's drag error has accumulated). The offset wit
 residual wins (grid at one frame, then refined to 1 ms); this is repeated for three window lengths and
 the median is taken, their spread being the reported uncertainty. A free scale trades off against a
 time shift while the vehicle gathers speed, so the offset is good to a few hundredths of a second, not
-milliseconds (benchmarks/RESULTS.tracking.md has measured figures).
+milliseconds (benchmarks/RESULTS.md has measured figures).
 
 Fallback ("onset"): when the model cannot be run, the first thruster command is matched with the
 first frame where the tracked vehicle has moved 3 cm from where it rested.

@@ -13,7 +13,7 @@ Why PyAV and not ``cv2.VideoCapture``
 --------------------------------------
 OpenCV converts every decoded frame to BGR (swscale over the whole 1280x720 frame); the tracker reads a
 window of ~45x45 pixels around the vehicle once it is locked, so reading the decoder's planes as they are
-costs about half the CPU per frame of cv2's read (benchmarks/RESULTS.tracking.md). A :class:`YUVFrame` keeps the decoder's planes (zero-copy views) and converts only what is asked:
+costs about half the CPU per frame of cv2's read (benchmarks/RESULTS.md). A :class:`YUVFrame` keeps the decoder's planes (zero-copy views) and converts only what is asked:
 the grey level of a window is OpenCV's BGR conversion's grey of that window alone (4:2:0 BT.601 video;
 else Y scaled to full range), the colour-opponent channel 128 + (R - B) / 2 a linear function of the
 chroma planes only (R - B does not depend on Y, :data:`COLOUR_MATRICES`), computed at the chroma's own

@@ -87,7 +87,7 @@ class TrackerSettings:
         frame's heading (the stripe model of :func:`video.heading.pool_heading` with the thruster mounts'
         band left out, :func:`video.heading.tilt_marker`) is a few times noisier than a level one's, so it
         is kept with a lower confidence (fusion divides the heading noise by the confidence); the figures
-        behind the default are in benchmarks/RESULTS.tracking.md.
+        behind the default are in benchmarks/RESULTS.md.
     heading_sensitivity : float, default 0.3
         The heading confidence is also scaled by min(1, s / (this x radius)), s the predicted stripe
         centroid's motion per radian of yaw at the frame's attitude (``pool_heading(...,
@@ -98,7 +98,7 @@ class TrackerSettings:
         outline clipped by glare, a stripe lost in blur) is left empty (:func:`heading_outliers`).
     colour_check_every : int, default 1
         While the lock is steady, run the colour check on every n-th frame only and let a grey-level fit
-        from the prediction measure the others: faster, but less accurate (benchmarks/RESULTS.tracking.md),
+        from the prediction measure the others: faster, but less accurate (benchmarks/RESULTS.md),
         so the default checks every frame.
     snap_markings : bool, default True
         Snap the clicked calibration pixels to the markings seen in the video before the homography is
@@ -509,7 +509,7 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
     fraction of a pixel; the grey-level limb (hull against floor) is sharp. The grey fit starts from the
     colour fit and searches only 1.5 px around it; it replaces it when it succeeds and agrees within 1 px and
     5 % in radius (a grey fit whose radius strays further has taken part of its limb from something else;
-    a looser 15 % kept outliers of over a pixel, benchmarks/RESULTS.tracking.md).
+    a looser 15 % kept outliers of over a pixel, benchmarks/RESULTS.md).
     `g` is the grey level of the frame's crop whose first pixel is the full-frame pixel (ox, oy).
     """
     d = measure_sphere(

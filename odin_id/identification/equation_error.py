@@ -26,7 +26,7 @@ __all__ = ["equation_error_fit", "MIN_EXCITATION_S"]
 _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
 # A thruster map point the runs (almost) never reach carries no information and is held; every other
 # point is fitted (and flagged by its Cramer-Rao bound): holding a point the data do see at a wrong
-# start value biases its neighbours, the CB and the rotational drag (benchmarks/RESULTS.identification.md).
+# start value biases its neighbours, the CB and the rotational drag (benchmarks/RESULTS.md).
 MIN_EXCITATION_S = 0.02  # basis weight x time [s] (less than one 30 ms command at the breakpoint)
 
 

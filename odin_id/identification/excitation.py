@@ -39,7 +39,7 @@ rest       3-4 s of zero voltage: decay to rest, CB equilibrium
 
 Why pushes at several levels with coasts rather than one long full-thrust push per round: the
 linear surge/sway drag is then identified several times better (``benchmarks/fit_coverage.py``;
-the figures are in benchmarks/RESULTS.identification.md).
+the figures are in benchmarks/RESULTS.md).
 
 Pool keeping: outside the phases' own motion, a PD law on the TRUE position (as a pool operator would
 steer) holds the depth band and the horizontal safe box (2.5 m from every wall by default); when the

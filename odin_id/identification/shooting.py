@@ -33,7 +33,7 @@ _IMU_BIAS_PRIOR = 0.2 * np.pi / 180  # prior on the IMU roll/pitch bias [rad] (I
 # unknowns of one window: its initial state (12) and an offset of the bias-corrected IMU yaw (1):
 # the IMU yaw error left after the fusion's bias correction (a random walk, the bias knots' own
 # error) is slow, so within a window it is a constant; taken as white, it pulls the horizontal
-# maps and drag off (benchmarks/RESULTS.identification.md)
+# maps and drag off (benchmarks/RESULTS.md)
 WINDOW_UNKNOWNS = 13
 _GAP_HOLD_V = 0.1  # a thruster-log gap is held across when the commands on both sides agree to this [V]
 _GAP_HOLD_S = 0.5  # ... and it is no longer than this [s]; otherwise it ends the fit window
