@@ -30,13 +30,10 @@ def test_no_import_bypasses_the_odin_id_namespace():
 def test_architecture_map_names_every_module_file():
     text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
     named = set(re.findall(r"\b((?:odin_id|planning|video|data)/[\w/]*\w\.py)\b", text))
-    files = {
-        str(p.relative_to(ROOT))
-        for p in _python_files("odin_id", "planning", "video", "data")
-        if p.name != "__init__.py" and p.name != "__main__.py"
-    }
-    assert not files - named, f"module files missing from docs/architecture.md: {sorted(files - named)}"
-    assert not named - files, f"docs/architecture.md names files that do not exist: {sorted(named - files)}"
+    every = {str(p.relative_to(ROOT)) for p in _python_files("odin_id", "planning", "video", "data")}
+    modules = {f for f in every if not f.endswith(("/__init__.py", "/__main__.py"))}
+    assert not modules - named, f"module files missing from docs/architecture.md: {sorted(modules - named)}"
+    assert not named - every, f"docs/architecture.md names files that do not exist: {sorted(named - every)}"
 
 
 def test_every_package_is_installed():
