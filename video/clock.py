@@ -28,10 +28,13 @@ first frame where the tracked vehicle has moved 3 cm from where it rested.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+
+from odin_id.controls import thruster_voltage_control
 
 __all__ = [
     "ClockEstimate",
@@ -127,8 +130,6 @@ def predicted_path(thrusters, params, t0_s, t1_s, depth0_m=0.0, rate_hz=100.0, m
     xy : ndarray (n, 2)
         Model earth-frame x, y [m] relative to the start (start yaw 0).
     """
-    from odin_id.controls import thruster_voltage_control
-
     if method not in PATH_METHODS:
         from odin_id.simulation import METHODS, simulate  # (scipy.integrate: only when asked for)
 
@@ -161,7 +162,7 @@ _CHAIN = 256  # RK4 steps per CasADi call
 @lru_cache(maxsize=1)
 def _rk4_chain():
     """casadi Function chain(x0[12], U[6 x N], P[27 x N], H[1 x N]) -> states after each of N RK4 steps."""
-    import casadi as ca
+    import casadi as ca  # deferred with the model: odin track loads CasADi only when the clock needs it
 
     from odin_id.model import NU, NX, rhs_function
     from odin_id.schemes import SCHEMES
@@ -427,8 +428,6 @@ def remember_paths(paths):
 def _path_key(thrusters, params, t0, t1, depth0_m, rate_hz=50.0, drag_factor=1.0):
     """What identifies a model path of :func:`_cached_path`: the logged commands, the parameters, the drag
     factor, the span, the start depth and the rate."""
-    import hashlib
-
     return (
         hashlib.sha1(_columns(thrusters, ("t_s",) + _VOLTS)).hexdigest(),
         params.sha256,

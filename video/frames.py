@@ -32,7 +32,9 @@ Any FFmpeg error (corrupt, truncated, unknown format) becomes one ValueError nam
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import queue
 import threading
 from dataclasses import dataclass
@@ -254,8 +256,6 @@ class YUVFrame:
 
 def frame_digest(frame):
     """A digest (bytes) of a decoded frame's pixels (YUVFrame planes or ndarray): equal digests, equal frames."""
-    import hashlib
-
     h = hashlib.blake2b(digest_size=16)
     parts = frame.planes() if isinstance(frame, YUVFrame) else (frame,)
     for p in parts:
@@ -268,7 +268,7 @@ def frame_digest(frame):
 
 
 def _av():
-    import av
+    import av  # deferred: `odin --help` and the commands that read no video do not load FFmpeg
 
     return av
 
@@ -549,8 +549,6 @@ class VideoFrames:
 
 def _be_nicer(n):
     """Lower the calling thread's priority by `n` nice levels (Linux; silently nothing elsewhere)."""
-    import os
-
     try:
         tid = threading.get_native_id()
         os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + n))
