@@ -18,6 +18,7 @@ def _plan_dict():
     return json.loads(open(EXAMPLE).read())
 
 
+@pytest.mark.slow
 def test_version_and_help():
     out = subprocess.run([sys.executable, "-m", "odin_id", "--version"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.startswith("odin ")

@@ -74,6 +74,7 @@ def _plan_as_measurement(p, plan):
     return pd.DataFrame(np.column_stack([t + T0, eta]), columns=list(TRUTH_COLUMNS[:7]))
 
 
+@pytest.mark.slow
 def test_run_that_follows_its_plan_has_zero_deviation(case):
     p, plan, thr, meas = case
     cmp = compare_run(plan, _plan_as_measurement(p, plan), p, t0_vehicle_s=T0)
@@ -86,6 +87,7 @@ def test_run_that_follows_its_plan_has_zero_deviation(case):
     assert cmp.metrics["measured"]["b1"]["time_to_target_s"] == pytest.approx(t_ref, abs=0.1 + 1e-3)
 
 
+@pytest.mark.slow
 def test_constant_offset_is_reported_as_that_offset(case):
     p, plan, thr, meas = case
     df = _plan_as_measurement(p, plan)
@@ -103,6 +105,7 @@ def test_constant_offset_is_reported_as_that_offset(case):
         assert m[ch]["rmse"] < 1e-9
 
 
+@pytest.mark.slow
 def test_prediction_with_true_parameters_explains_the_run(case, table2):
     p, plan, thr, meas = case
     other = p.replace(drag_lin=(-40.0, -40.0, -40.0), drag_cubic=(-600.0,) * 3)
@@ -127,6 +130,7 @@ def test_alignment_is_a_rigid_motion():
     np.testing.assert_allclose(a[1, :3], [np.cos(-1.0), np.sin(-1.0), 0.2], atol=1e-12)
 
 
+@pytest.mark.slow
 def test_figures_are_written(case, tmp_path):
     p, plan, thr, meas = case
     cmp = compare_run(plan, meas, p, thrusters=thr, t0_vehicle_s=T0)
@@ -136,6 +140,7 @@ def test_figures_are_written(case, tmp_path):
         assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_figures_leave_the_backend_alone(tmp_path):
     # the figures are Figure objects saved without pyplot: the user's backend stays unselected
     code = f"""

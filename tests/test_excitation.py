@@ -1,6 +1,7 @@
 """The identification excitation's commands (odin_id.identification.excitation), checked against the nominal model."""
 
 import numpy as np
+import pytest
 
 from odin_id.identification.excitation import IdentificationExcitation, volts_for_control
 from odin_id.thrusters import control_from_volts
@@ -24,6 +25,7 @@ def test_null_shift_keeps_the_nominal_force_and_spreads_the_voltages(table2, rng
         assert np.ptp(np.abs(vh)) > 0.3  # no longer +-one voltage
 
 
+@pytest.mark.slow
 def test_first_phase_is_a_push_and_pushes_alternate_with_the_others(table2):
     ex = IdentificationExcitation(table2, seed=11)
     x = np.zeros(12)

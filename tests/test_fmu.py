@@ -45,6 +45,7 @@ def _thruster_run(t_end=30.0):
 
 
 # -- modelDescription.xml ---------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("key", ["fmi2", "fmi3", "forces"])
 def test_validator_reports_no_problems(fmus, key):
     assert validate_fmu(str(fmus[key])) == []
@@ -53,6 +54,7 @@ def test_validator_reports_no_problems(fmus, key):
     assert md.fmiVersion == ("3.0" if key == "fmi3" else "2.0")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", ["fmi2", "fmi3"])
 def test_variables_names_units_order_and_start_values(fmus, key, table2):
     md = read_model_description(str(fmus[key]))
@@ -319,6 +321,7 @@ def test_binary_needs_only_the_c_runtime(fmus, key, folder, tmp_path):
     assert all(re.match(r"(linux-vdso|libc\.so|libm\.so|/lib64/ld-linux)", lib) for lib in libs), libs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key,version", [("fmi2", 2), ("fmi3", 3)])
 def test_every_standard_function_is_exported_and_sources_rebuild(fmus, key, version, tmp_path):
     """Every function the FMI header declares is in the binary; sources/ alone compiles to the same set."""
@@ -581,6 +584,7 @@ def test_singular_pitch_is_an_error_with_a_message(fmus, capsys):
     assert "Euler-angle singularity" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_fmu_kind_me_refuses_co_simulation(tmp_path, table2, capsys):
     path = export_fmu(table2, tmp_path / "me.fmu", fmi_version=3, kind="me", inputs="forces").path
     assert validate_fmu(str(path)) == []
@@ -623,6 +627,7 @@ def test_failed_compile_leaves_nothing_and_shows_the_compiler_message(tmp_path, 
     assert shutil.which("gcc")
 
 
+@pytest.mark.slow
 def test_fmu_file_gets_the_users_umask(tmp_path, table2):
     old = os.umask(0o022)
     try:

@@ -36,6 +36,7 @@ def exported(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_export_reports_what_it_wrote(exported, capsys):
     assert exported.is_file()
     from fmpy import read_model_description
@@ -46,6 +47,7 @@ def test_export_reports_what_it_wrote(exported, capsys):
     assert float(step.start) == 0.005
 
 
+@pytest.mark.slow
 def test_check_fmu_passes_and_prints_every_state(exported, capsys):
     assert main(["check-fmu", str(exported)]) == 0
     out = capsys.readouterr().out

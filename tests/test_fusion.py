@@ -53,6 +53,7 @@ def test_smoother_equals_dense_least_squares_with_variable_steps(rng):
     assert np.allclose(r["Ps"][:, 0], Pd, rtol=0, atol=1e-5 * np.abs(Pd).max())  # dense inverse: ~1e-6
 
 
+@pytest.mark.slow
 def test_smoother_matches_filterpy_method_constant_step(rng):
     from filterpy.kalman import KalmanFilter
 
@@ -107,6 +108,7 @@ def run40():
     return _idsim.make_run(40.0, 5)
 
 
+@pytest.mark.slow
 def test_fusion_accuracy_on_synthetic_run(run40):
     res = fuse(run40.track, run40.depth, run40.imu)
     e, ef = truth_errors(res.state, run40.truth), truth_errors(res.filtered, run40.truth)
@@ -123,6 +125,7 @@ def test_fusion_accuracy_on_synthetic_run(run40):
     assert set(res.summary["sources"]) >= {"video_x", "depth", "imu_roll", "imu_yaw"}
 
 
+@pytest.mark.slow
 def test_fusion_gaps_are_not_zeros(run40):
     tr = run40.track.copy()
     gap = (tr.t_s > 10) & (tr.t_s < 13)
@@ -133,6 +136,7 @@ def test_fusion_gaps_are_not_zeros(run40):
     assert s.x_m_sd.max() > 2 * res.state.x_m_sd.median()
 
 
+@pytest.mark.slow
 def test_bad_logs_give_clear_errors(run40):
     imu = run40.imu.copy()
     imu.loc[5, "roll_rad"] = np.nan
@@ -150,6 +154,7 @@ def test_bad_logs_give_clear_errors(run40):
         FusionNoise(depth_m=-1.0)
 
 
+@pytest.mark.slow
 def test_fuse_run_writes_outputs_and_nothing_on_failure(tmp_path, run40):
     d = _idsim.write_run(run40, tmp_path / "r")
     res = fuse_run(d)
@@ -164,6 +169,7 @@ def test_fuse_run_writes_outputs_and_nothing_on_failure(tmp_path, run40):
     assert not (bad / "derived" / "state.csv").exists()
 
 
+@pytest.mark.slow
 def test_cli_fuse_missing_track_is_one_line_error(tmp_path, run40, capsys):
     from odin_id.cli.main import main
 

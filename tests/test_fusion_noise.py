@@ -92,6 +92,7 @@ def test_filter_likelihood_equals_the_dense_gaussian_likelihood(rng):
         assert kf == pytest.approx(_dense_loglik(t, z, q, r), abs=1e-3)  # the dense solve: ~1e-5
 
 
+@pytest.mark.slow
 def test_estimate_is_the_maximum_of_the_dense_likelihood(rng):
     q_true, r_true = 0.5, 0.04
     t, z = _white_jerk_data(rng, 240, q_true, r_true, t_end=6.0)
@@ -216,6 +217,7 @@ def gen_fused(gen_run):
     return fuse_run(gen_run, write=False), fuse_run(gen_run, FusionNoise(estimate_noise=True), write=False)
 
 
+@pytest.mark.slow
 def test_estimated_noise_matches_the_generator(gen_fused):
     ne = gen_fused[1].summary["noise_estimate"]
     assert ne["success"] and not ne["kept_default"]
@@ -231,6 +233,7 @@ def test_estimated_noise_matches_the_generator(gen_fused):
     assert ne["process"]["yaw"]["jerk_fast"] > ne["process"]["yaw"]["jerk"]
 
 
+@pytest.mark.slow
 def test_estimated_noise_fuses_no_worse_than_the_defaults(gen_fused, gen_run):
     from odin_id.runs import read_truth
 
@@ -251,6 +254,7 @@ def run20():
     return _idsim.make_run(20.0, 3)
 
 
+@pytest.mark.slow
 def test_config_key_and_cli(tmp_path, run20, capsys):
     from odin_id.cli.main import main
 

@@ -35,6 +35,7 @@ def _bad_heading(track, truth, rng, offset_deg, wander_deg, flip_frac):
     return tr
 
 
+@pytest.mark.slow
 def test_biased_wandering_heading_does_not_drag_the_imu_yaw(slow_yaw, rng):
     run = slow_yaw
     true_bias_deg = np.rad2deg(np.mean(_imu_yaw_error(run)))
@@ -57,6 +58,7 @@ def test_biased_wandering_heading_does_not_drag_the_imu_yaw(slow_yaw, rng):
     assert np.abs(bad.state.r_radps).max() < 0.5  # no aliased spin
 
 
+@pytest.mark.slow
 def test_spinning_run_with_flipped_heading_reads_keeps_the_rate_physical(rng):
     run = _idsim.make_run(30.0, 5)  # spins: the IMU is rate limited most of the time
     ref = run.track.copy()

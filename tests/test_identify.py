@@ -38,6 +38,7 @@ def test_parameter_groups_and_errors(table2):
         parameter_layout(table2, free=["drag"])
 
 
+@pytest.mark.slow
 def test_fit_recovers_cb_and_rotational_drag_with_honest_intervals(run30):
     r, run = run30
     truth = r.truth_params
@@ -59,6 +60,7 @@ def test_fit_recovers_cb_and_rotational_drag_with_honest_intervals(run30):
     assert "xB" in res.params.fit["standard_error"]
 
 
+@pytest.mark.slow
 def test_unexcited_axis_is_flagged_not_returned(table2):
     r = _idsim.make_run(20.0, 1, quiet_axes=("h",))
     run = _idsim.fit_run(r, "quiet")
@@ -93,6 +95,7 @@ def _held_and_step_lines(volts):
     return held, step[(step > 40) & (step < len(volts) - 40)]
 
 
+@pytest.mark.slow
 def test_dropped_thruster_line_is_held_or_ends_a_window(run30, table2):
     _, run = run30
     base = Shooter(run, table2, 5.0)
@@ -113,6 +116,7 @@ def test_dropped_thruster_line_is_held_or_ends_a_window(run30, table2):
     assert sh.n_dropped_commands == 1 and sh.n_gap_breaks == 1 and sh.W == base.W + 1
 
 
+@pytest.mark.slow
 def test_fit_through_dropped_thruster_lines_keeps_its_windows_and_bars(run30):
     # about 1 % of the command lines dropped where the commands are held (10x the generator's rate):
     # the windows are those of the complete log and the fit stays within its bars
@@ -137,6 +141,7 @@ def test_fit_through_dropped_thruster_lines_keeps_its_windows_and_bars(run30):
         assert abs(tab.loc[name].value / t - 1) < 0.05
 
 
+@pytest.mark.slow
 def test_holdout_prediction_scores_the_model_not_the_track_noise(run30, table2):
     from dataclasses import replace
 

@@ -16,6 +16,7 @@ def run20():
     return r, _idsim.fit_run(r, "r20")
 
 
+@pytest.mark.slow
 def test_a_diverging_window_is_frozen_and_flagged_the_others_unchanged(run20, table2):
     _, run = run20
     sh = Shooter(run, table2, 5.0)
@@ -35,6 +36,7 @@ def test_a_diverging_window_is_frozen_and_flagged_the_others_unchanged(run20, ta
     assert np.all(S[1, 1:] == 0)
 
 
+@pytest.mark.slow
 def test_fit_survives_a_window_that_diverges(run20):
     r, run = run20
     st = run.state.copy()

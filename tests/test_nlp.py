@@ -69,6 +69,7 @@ def test_pure_surge_matches_the_1d_bang_bang_reference(table2):
     assert res.switchings == 1
 
 
+@pytest.mark.slow
 def test_never_worse_than_a_feasible_guess(table2):
     plan = _surge_plan(table2, 2.0)
     res = solve_nlp(table2, ZERO, np.asarray(plan.target), nodes=60, guess=plan)
@@ -80,6 +81,7 @@ def test_never_worse_than_a_feasible_guess(table2):
     assert res_sig.final_time_s == pytest.approx(res.final_time_s, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_bounds_and_resimulation(table2, short_heun):
     lo, hi = table2.control_bounds
     errors = {}
@@ -97,6 +99,7 @@ def test_bounds_and_resimulation(table2, short_heun):
     assert errors[80] < errors[40] / 2.5
 
 
+@pytest.mark.slow
 def test_heun_and_rk4_agree_as_the_grid_is_refined(table2, short_heun):
     gaps = []
     for n in (40, 80):
@@ -131,6 +134,7 @@ def test_solver_failure_is_reported(table2):
         to_plan(res, table2)
 
 
+@pytest.mark.slow
 def test_multistart_is_deterministic_under_a_seed(table2):
     a = solve_nlp(table2, ZERO, SHORT, nodes=40, starts=3, seed=7)
     b = solve_nlp(table2, ZERO, SHORT, nodes=40, starts=3, seed=7)
@@ -142,6 +146,7 @@ def test_multistart_is_deterministic_under_a_seed(table2):
     assert a.final_time_s <= single.final_time_s + 1e-9  # the first start is the single-start guess
 
 
+@pytest.mark.slow
 def test_plan_round_trip_and_energy_trade_off(table2, short_heun, tmp_path):
     res = short_heun[40]
     plan = to_plan(res, table2)
@@ -169,6 +174,7 @@ def test_bad_arguments_name_the_options(table2):
     assert set(SCHEMES) >= {"heun", "rk4"} and "ipopt" in SOLVERS
 
 
+@pytest.mark.slow
 def test_stagewise_derivatives_match_casadi_ad(table2):
     # "ipopt" assembles the Jacobian and Hessian from per-stage derivatives; "ipopt-sx" lets CasADi
     # differentiate the whole NLP: the same iterates, so the same solution

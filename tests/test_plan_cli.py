@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from odin_id.cli.main import main
 from odin_id.planning.plan import plan_from_dict, read_plan
@@ -199,6 +200,7 @@ def test_pareto_front_csv_and_png(tmp_path, capsys):
     assert (tmp_path / "front.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_nlp_plan_and_stpp_started_from_it(tmp_path, capsys):
     nlp, stpp = tmp_path / "nlp.json", tmp_path / "stpp.json"
     assert (

@@ -10,6 +10,7 @@ from odin_id.planning.result import PlanResult
 from odin_id.simulation import simulate
 
 
+@pytest.mark.slow
 def test_pure_motions_to_641_match_reference(table2):
     res = solve_pure(table2, np.zeros(12), [6, 4, 1, 0, 0, 0] + [0] * 6, ramp_s=0.0)
     assert res.success and res.status == "solved"
@@ -26,6 +27,7 @@ def test_pure_motions_to_641_match_reference(table2):
     assert np.abs(x[:, others]).max() < 1e-9
 
 
+@pytest.mark.slow
 def test_pure_yaw_is_exact_and_ramps_add_settle_arcs(table2):
     res = solve_pure(table2, np.zeros(12), [1, 0, 0, 0, 0, 0.5] + [0] * 6, ramp_s=0.9)
     assert res.success

@@ -37,6 +37,7 @@ POSES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pose", POSES)
 def test_vehicle_drawn_where_independent_projection_says(clean, pose):
     pose = np.array(pose)
@@ -54,6 +55,7 @@ def test_vehicle_drawn_where_independent_projection_says(clean, pose):
     assert np.linalg.norm(centroid - expect) < 0.5
 
 
+@pytest.mark.slow
 def test_refraction_visible_in_render(clean):
     # the same horizontal position at two depths appears at different pixels (off nadir), as predicted
     a = clean.render(0, np.array([20.0, 12.0, 0.6, 0, 0, 0]))[1]["centre_px"]

@@ -28,6 +28,7 @@ def run_dir(tmp_path_factory, table2):
     return d, refit
 
 
+@pytest.mark.slow
 def test_replan_reaches_the_target_on_the_refit_model(run_dir):
     d, refit = run_dir
     res = replan_run(d, params_path=d / "refit.toml", method="stpp", switches=2, starts=2)

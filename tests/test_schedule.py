@@ -55,6 +55,7 @@ def test_schedule_columns_and_consistency(table2, tmp_path):
     assert list(back.columns) == list(SCHEDULE_COLUMNS) and len(back) == len(s)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["volts", "control"])
 def test_schedule_roundtrip_reaches_plan_end_state(table2, kind):
     plan = read_plan(PLAN)
@@ -65,6 +66,7 @@ def test_schedule_roundtrip_reaches_plan_end_state(table2, kind):
     assert np.abs(np.array(e["plan_final"]) - np.array(plan.target)).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_schedule_of_a_naive_start_sample_is_worse(table2):
     """Sampling at the interval start (instead of the mean) is what the mean avoids: check it matters."""
     from odin_id.controls import sampled_control

@@ -39,6 +39,7 @@ def test_ramp_semantics(table2):
         arcs_control([1.0, 3.0], [[np.nan] * 6, [0] * 6])
 
 
+@pytest.mark.slow
 def test_ramped_plan_equals_fine_samples(table2):
     # an independent rendering of the ramp semantics: fine zero-order-hold samples of the ramp
     c = np.array([[8.0, -4.0, 20.0, 1.0, 0.0, 0.5], [-8.0, 4.0, -5.0, 0.0, 1.0, -0.5]])

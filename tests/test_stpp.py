@@ -84,6 +84,7 @@ def test_guess_reduced_to_arcs_recovers_piecewise_constant_plan():
     np.testing.assert_allclose(c, controls, atol=0.5)
 
 
+@pytest.mark.slow
 def test_energy_weight_trades_time_for_effort(table2):
     tgt = [1.0, 0.0, 0.0, 0, 0, 0] + [0] * 6
     fast = solve_stpp(table2, np.zeros(12), tgt, switches=1, ramp_s=0.0, starts=1)

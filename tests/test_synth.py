@@ -37,6 +37,7 @@ def test_truth_follows_true_maps(table2):
     assert np.all(tr.volts[:50] == volts) and np.all(tr.volts[50:] == -volts)
 
 
+@pytest.mark.slow
 def test_tether_drag_terminal_speed(table2):
     p = table2
     f = 6.0
@@ -76,6 +77,7 @@ def small_runs(tmp_path_factory):
     return base / "a", base / "b"
 
 
+@pytest.mark.slow
 def test_small_run_is_a_valid_run_folder(small_runs):
     run = small_runs[0]
     exp = read_experiment(run)
@@ -97,6 +99,7 @@ def test_small_run_is_a_valid_run_folder(small_runs):
     assert (run / "preview.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_drawn_centres_reproject_from_truth(small_runs):
     # truth.csv (vehicle clock) + camera + video start -> the pixels the renderer reports drawing
     run = small_runs[0]
@@ -124,6 +127,7 @@ def test_drawn_centres_reproject_from_truth(small_runs):
     assert np.max(np.abs(ref - drawn[["u_px", "v_px"]].to_numpy()[k])) < 0.01
 
 
+@pytest.mark.slow
 def test_same_seed_same_files(small_runs):
     a, b = small_runs
     for name in (
@@ -152,6 +156,7 @@ def test_same_seed_same_files(small_runs):
     assert frames > 100
 
 
+@pytest.mark.slow
 def test_excitation_logs(tmp_path):
     out = tmp_path / "ex"
     assert (
@@ -241,6 +246,7 @@ def test_missing_plan_file_and_example_recipes(tmp_path, capsys):
         example_config("nope")
 
 
+@pytest.mark.slow
 def test_pool_keeping_brings_the_vehicle_back(tmp_path):
     # start inside the pool but outside the 2.5 m safe box, 0.6 m deep (above the depth band)
     out = tmp_path / "edge"

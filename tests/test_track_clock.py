@@ -41,6 +41,7 @@ def _seen_from(run, start, rng, fps=30.0, seconds=18.5):
     return tv, xy + rng.normal(0.0, 0.005, xy.shape)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("start", [0.37, -0.6])
 def test_offset_found_from_the_logs(run, start, rng):
     tv, xy = _seen_from(run, start, rng)
@@ -55,6 +56,7 @@ def test_offset_found_from_the_logs(run, start, rng):
     assert abs(est.details["onset_estimate_s"] - start) > abs(est.video_start_s - start)
 
 
+@pytest.mark.slow
 def test_model_paths_are_the_ones_the_estimate_uses(run, rng, monkeypatch):
     """model_paths (made by track_run's last forked part after its frames) leaves the estimate no simulation
     of its own once remember_paths has them, and the estimate is the same as from scratch."""
@@ -98,6 +100,7 @@ def excite_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("start", [0.63, -0.4])
 def test_offset_found_on_an_excitation_run(excite_run, start, rng):
     # the speed correlation over the whole run alone finds the offset (what a run that starts with heave

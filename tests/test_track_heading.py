@@ -114,6 +114,7 @@ def _render_marker(rendered, roll_deg, pitch_deg, yaw_deg):
     return px, xy, np.array([[roll, pitch]]), yaw
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("yaw_deg", [20.0, 110.0, -100.0])
 def test_mounts_left_out_of_the_marker_at_large_tilt(rendered, yaw_deg):
     """Rolled by 30 deg, the dark thruster mounts on the raised side of the equator enter the marker search
@@ -135,6 +136,7 @@ def test_mounts_left_out_of_the_marker_at_large_tilt(rendered, yaw_deg):
     assert masked < 15.0 and masked <= plain + 1.0
 
 
+@pytest.mark.slow
 def test_heading_sensitivity_flags_unobservable_attitudes(rendered):
     """Pitched 30 deg, at some yaws the visible stripe's centroid hardly moves as the vehicle turns: the
     sensitivity pool_heading reports falls far below a level vehicle's (and so does the confidence)."""

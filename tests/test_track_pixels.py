@@ -50,6 +50,7 @@ def background(frames):
     return background_model([vehicle_channel(f) for f in frames[::6]])
 
 
+@pytest.mark.slow
 def test_tracks_every_frame_subpixel(clips):
     plain = clips[0]
     px = track_pixels(iter(plain), N, background(plain), 9.0, fps=FPS)
@@ -63,6 +64,7 @@ def test_tracks_every_frame_subpixel(clips):
     assert np.all(px.confidence > 0.2)
 
 
+@pytest.mark.slow
 def test_occlusion_is_flagged_then_reacquired(clips):
     plain, occluded, _ = clips
     occ = OCC

@@ -58,6 +58,7 @@ def _errors(df, tr):
     return np.hypot(df["x_m"] - ex, df["y_m"] - ey).to_numpy()[ok]
 
 
+@pytest.mark.slow
 def test_accuracy_against_truth(tracked, truth):
     info, tr, tp = truth
     df = tracked.frame
@@ -76,6 +77,7 @@ def test_accuracy_against_truth(tracked, truth):
     assert np.all(df["confidence"][ok] > 0) and np.all(df["confidence"][~ok] == 0)
 
 
+@pytest.mark.slow
 def test_occlusion_flagged_and_reacquired(tracked, truth):
     info, _, _ = truth
     df = tracked.frame
@@ -148,6 +150,7 @@ def test_write_track_and_cli(tracked, run, truth, capsys):
     assert out["summary"]["frames"] == len(df) and csv_path.exists()
 
 
+@pytest.mark.slow
 def test_track_command_does_not_import_pandas(run, tmp_path):
     """`odin track` reads its logs and writes track.csv without pandas (~0.3 s to import), the same file as
     the DataFrame path (write_csv of TrackResult.frame) writes."""
@@ -263,6 +266,7 @@ def test_overlay_video(tracked, run, tmp_path):
     assert green.mean() > 0.5, "the fitted outline is drawn in green"
 
 
+@pytest.mark.slow
 def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch):
     """Two parts decoded and tracked in parallel give the one-pass track: identical before the junction,
     within hundredths of a pixel after the second part's own acquisition; a seek that lands on the
@@ -313,6 +317,7 @@ def test_cli_parallel_must_be_positive(run, capsys):
     assert "--parallel" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_part_tracked_in_another_process_fails_cleanly(run, tmp_path, monkeypatch):
     """With the video in two parts, the second tracked in a forked process: a decoding error there is the
     same one clear ValueError, and a process that dies gives a RuntimeError; nothing is written."""
