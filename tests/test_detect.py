@@ -383,3 +383,153 @@ def test_background_without_samples_keeps_its_figures(monkeypatch):
 
     monkeypatch.setattr(np, "median", no_median)
     assert light.typical_spread == typical
+
+
+def _limb_cases(scene, rng, n_frames):
+    """Arguments (gray, u, v, r0, half_width, n_rays, step, profile, origin) of limb_points on drawn frames:
+    spheres inside the frame, spheres whose searches cross its edges, and crops of the frame as the tracker
+    cuts them (a box of half-width r0 + half_width + 8 px about the start point, shifted into the frame); in
+    the opponent channel and in grey levels, both profiles, start points up to 2 px off, r0 up to 10 % off."""
+    cases = []
+    for k in range(n_frames):
+        r = float(rng.choice([6.0, 9.0, 12.0, 20.0]))
+        where = k % 3
+        c = (rng.uniform(r + 3, W - r - 5), rng.uniform(r + 3, H - r - 5))
+        if where == 1:  # 3 to 5 px from an edge (the disc itself whole): the search crosses the edge
+            a = rng.uniform(r + 3, r + 5)
+            c = [(a, c[1]), (W - 1 - a, c[1]), (c[0], a), (c[0], H - 1 - a)][k // 3 % 4]
+        t = 5 + 0.37 * k
+        f = scene.frame(t, centre=c, r=r, heading=rng.uniform(-3, 3), glare=moving_glare(t))
+        for img in (chan(f), to_gray(f)):
+            for profile in ("frame", "difference"):
+                u, v = c[0] + rng.uniform(-2, 2), c[1] + rng.uniform(-2, 2)
+                r0 = r * rng.uniform(0.9, 1.1)
+                hw = float(rng.choice([1.5, 2.5, max(4.0, 0.35 * r0)]))
+                n = int(rng.choice([24, 32, 40]))
+                step = float(rng.choice([0.5, 0.5, 1.0]))  # (see test_limb_points_agree_with_the_reference)
+                gray, origin = img, (0, 0)
+                if where == 2 or rng.random() < 0.25:
+                    half = int(r0 + hw + 8)
+                    ox = min(max(int(u) - half, 0), max(W - 2 * half, 0))
+                    oy = min(max(int(v) - half, 0), max(H - 2 * half, 0))
+                    gray, origin = img[oy : oy + 2 * half, ox : ox + 2 * half], (ox, oy)
+                cases.append((gray, u, v, r0, hw, n, step, profile, origin))
+    return cases
+
+
+def _limb_rays_agree(got, want, bg):
+    """Per ray, whether the kernel's limb point and properties are the reference's to float32 rounding.
+
+    The kernel works in float32: its limb points are float32 (an ulp is 3e-5 px at 300 px) and so are its
+    profile samples (an ulp is 1.5e-5 at 255 grey levels), whose rounding the parabola's sub-sample offset
+    (a ratio of differences of samples) and the step size and width read at the limb point carry on.
+    Measured on 92,000 rays (60 seeds of _limb_cases): points within 1.0e-4 px, step sizes and widths
+    within 1/12 of the tolerances below (7.7e-4 grey levels, 7.4e-4 px at most). So: points within 1e-3 px,
+    step sizes [grey level] and widths [px] within 1e-3 + 1e-3 of their size. The background's spread is
+    looked up at the limb point's nearest pixel: the same number, except where the point is within rounding
+    of the boundary between two pixels (float32 and float64 round it to different ones; seen once in 77,000
+    rays of cases like these): there it must be the spread at the kernel's own point."""
+    (gxy, gp), (wxy, wp) = got, want
+    ok = np.all(np.abs(gxy - wxy) <= 1e-3, axis=0)
+    for q in (0, 2):
+        ok &= np.abs(gp[q] - wp[q]) <= 1e-3 + 1e-3 * np.abs(wp[q])
+    on_boundary = np.any(np.abs(wxy - np.floor(wxy) - 0.5) <= 1e-3, axis=0)
+    col = np.clip(np.rint(gxy[0]).astype(int), 0, bg.shape[1] - 1)
+    row = np.clip(np.rint(gxy[1]).astype(int), 0, bg.shape[0] - 1)
+    ok &= (gp[1] == wp[1]) | (on_boundary & (gp[1] == bg.spread[row, col]))
+    return ok
+
+
+def _opencv_major():
+    import cv2
+
+    return int(cv2.__version__.split(".")[0])
+
+
+@pytest.mark.skipif(
+    _opencv_major() < 5,
+    reason="OpenCV 4's remap rounds sample coordinates to 1/32 px (limb points ~0.005 px off the reference's)",
+)
+@pytest.mark.parametrize("seed", range(3))
+def test_limb_points_agree_with_the_reference(scene, bg, seed):
+    """limb_points (float32, few NumPy calls) against limb_points_reference (per ray, float64) on drawn
+    frames: the same limb points and properties to float32 rounding, ray by ray.
+
+    Where two neighbouring weighted gradient samples tie to within the kernel's rounding (its float32
+    samples, and its cached prior, a Gaussian about r0 and the first radius rounded to 0.001 px: weights up
+    to 4e-4 off), which of them is the outermost peak is decided by that rounding, and the two choices'
+    limb points differ by up to half a sample (the parabola's offset is clipped at half a sample from the
+    one, not from the other): seen in 2 of 57,000 rays of cases like these, 0.014 and 0.088 px off, and in
+    none of 92,000 rays of 60 seeds of _limb_cases. Such a ray must agree with the reference for an r0 1e-3
+    px off instead (the samples 1e-3 px along the ray: the gradients ~1e-3 relative), and be rare; a ray
+    that agrees with none of the three is an error.
+
+    Steps of 0.5 px (the detector's) and 1 px: at 0.25 px the six samples a parabola's three gradients are
+    made from can lie in one pixel's bilinear patch, where the gradient is linear along the ray, the
+    parabola is a line (its curvature 0 to rounding) and its offset 0 or half a sample by rounding."""
+    from odin_id.video._kernels import limb_points, limb_points_reference
+
+    rng = np.random.default_rng(100 + seed)
+    rays = ties = 0
+    for gray, u, v, r0, hw, n, step, profile, origin in _limb_cases(scene, rng, 12):
+        kw = dict(step=step, profile=profile, origin=origin)
+        got = limb_points(gray, bg, u, v, r0, hw, n, **kw)
+        want = limb_points_reference(gray, bg, u, v, r0, hw, n, **kw)
+        assert got is not None and want is not None
+        assert got[0].shape == want[0].shape == (2, n) and got[1].shape == want[1].shape == (3, n)
+        ok = _limb_rays_agree(got, want, bg)
+        rays += n
+        if not ok.all():
+            near = np.zeros(n, bool)
+            for dr in (-1e-3, 1e-3):
+                near |= _limb_rays_agree(got, limb_points_reference(gray, bg, u, v, r0 + dr, hw, n, **kw), bg)
+            ties += int(np.count_nonzero(~ok & near))
+            bad = np.flatnonzero(~(ok | near))
+            case = (u, v, r0, hw, n, step, profile, origin)
+            assert bad.size == 0, f"rays {bad} of {case}: {got[0][:, bad]} vs {want[0][:, bad]}"
+    assert ties <= rays // 1000, (ties, rays)
+
+
+def test_limb_points_without_a_step_agree_with_the_reference(bg):
+    """A profile without any step (a flat frame; the background itself, profile "difference"): no peak on any
+    ray, so the limb point is at the last gradient sample with two neighbours, the step size 0, in both."""
+    from odin_id.video._kernels import limb_points, limb_points_reference
+
+    for gray, profile in ((np.full((H, W), 97, np.uint8), "frame"), (bg.median.copy(), "difference")):
+        for u, v, r0, hw, origin in ((160.3, 120.6, 9.0, 4.0, (0, 0)), (40.2, 30.7, 12.5, 2.5, (0, 0))):
+            got = limb_points(gray, bg, u, v, r0, hw, 32, profile=profile, origin=origin)
+            want = limb_points_reference(gray, bg, u, v, r0, hw, 32, profile=profile, origin=origin)
+            assert _limb_rays_agree(got, want, bg).all()
+            assert np.all(got[1][0] == 0) and np.all(want[1][0] == 0)
+            # the samples are at r0 - hw - 3 to r0 + hw + 3 px by 0.5 px, the gradients half-way between them:
+            # the last gradient with two neighbours is at r0 + hw + 3 - 0.5 - 0.25 px (its parabola flat: no offset)
+            np.testing.assert_allclose(np.hypot(want[0][0] - u, want[0][1] - v), r0 + hw + 2.25, rtol=1e-12)
+
+
+def test_limb_points_are_none_where_the_reference_is(scene, bg):
+    """Start points across the frame's edges and beside a crop: None (fewer than 4 columns or rows of the
+    rays' box in the image) exactly where the reference says None. (Only None is compared here: where the
+    search lies beyond the image, the profiles are the replicated edge, straight lines whose gradient ties
+    everywhere, and the limb points on them are rounding noise, in float32 and float64 alike.)"""
+    from odin_id.video._kernels import limb_points, limb_points_reference
+
+    img = chan(scene.frame(2.0, centre=(30.0, 40.0), r=9.0))
+    crop = img[70:130, 60:120]  # full-frame pixels (60, 70) to (119, 129)
+    seen = set()
+    for r0, hw in ((9.0, 4.0), (6.3, 1.5), (20.0, 7.0)):
+        reach = r0 + hw + 5.5  # about the rays' box's half-width, last radius + 2 px
+        for d in np.arange(-3.0, 8.0, 0.23):  # the box from 0 to about 8 columns (rows) in the frame
+            for u, v, gray, origin in (
+                (d - reach, 100.0, img, (0, 0)),
+                (150.0, d - reach, img, (0, 0)),
+                (W - 1 - d + reach, H - 1 - d + reach, img, (0, 0)),
+                (d - reach + 60, 100.0, crop, (60, 70)),  # left of the crop
+                (90.0, 130 + reach - d, crop, (60, 70)),  # below it
+            ):
+                for profile in ("frame", "difference"):
+                    args = (gray, bg, u, v, r0, hw, 32)
+                    got = limb_points(*args, profile=profile, origin=origin)
+                    want = limb_points_reference(*args, profile=profile, origin=origin)
+                    assert (got is None) == (want is None), (u, v, r0, hw, origin)
+                    seen.add(got is None)
+    assert seen == {True, False}

@@ -5,14 +5,14 @@ fixed cost (a microsecond or two) outweighs its arithmetic; they are written for
 operations and cached constants. Each has a plain reference implementation here, written for reading, that
 the tests compare it with (tests/test_detect.py):
 
-======================  ============================  ==============================================
-kernel                  reference                     what
-======================  ============================  ==============================================
-:func:`stack_median`    :func:`stack_median_reference`  per-pixel median of a uint8 stack (a sorting
-                                                      network of element-wise minima and maxima)
-:func:`robust_circle`   :func:`robust_circle_reference` circle fit with iterated outlier rejection
-:func:`limb_points`     (the detector's tests)        limb point per ray around a start point
-======================  ============================  ==============================================
+======================  ================================  ==============================================
+kernel                  reference                         what
+======================  ================================  ==============================================
+:func:`stack_median`    :func:`stack_median_reference`    per-pixel median of a uint8 stack (a sorting
+                                                          network of element-wise minima and maxima)
+:func:`robust_circle`   :func:`robust_circle_reference`   circle fit with iterated outlier rejection
+:func:`limb_points`     :func:`limb_points_reference`     limb point per ray around a start point
+======================  ================================  ==============================================
 """
 
 from __future__ import annotations
@@ -300,6 +300,121 @@ def _prior(rg, r0, hw, lo, hi):
     rg[lo:hi] (read-only)."""
     rg0, rg1 = rg[:2].tolist()  # (their difference is exact in float32 too: Sterbenz)
     return _prior_cached((round(rg0, 3), rg.size, round(rg1 - rg0, 3), round(r0, 3), round(hw, 3)), lo, hi)
+
+
+def limb_points_reference(gray, bg, u, v, r0, half_width, n_rays, step=0.5, profile="frame", origin=(0, 0)):
+    """:func:`limb_points` written plainly: one ray at a time, in float64; xy and props both float64.
+
+    The samples are bilinear interpolations written out here (:func:`_bilinear_reference`), not
+    :func:`_sample`: a comparison with the kernel then checks its sampling too (the box of pixels it cuts,
+    the crop's origin, the replicated border, the direction of the rays), not only what follows it. Since
+    OpenCV 5, cv2.remap of a float32 image at float32 coordinates is this interpolation to float32 rounding;
+    OpenCV 4 rounds the coordinates to 1/32 px first (up to 1/64 px off), which this reference does not do.
+    The prior is the Gaussian about r0 itself; the kernel's cached one is that for r0, half_width and the
+    first gradient radius rounded to 0.001 px (weights up to 4e-4 off), which can decide a near-tie between
+    two peaks the other way (see tests/test_detect.py).
+    """
+    # the radii of the samples along every ray: the search window r0 +- half_width, and `pad` samples (3 px)
+    # beyond it on either side, where the step across the limb is read 1.5 px inside and outside a limb
+    # point; the rays start 1 px from (u, v) at the least. (np.arange counts its values in float64 whatever
+    # its dtype: these are as many as the kernel's float32 radii.)
+    pad = int(round(3.0 / step))
+    r_lo = max(1.0, r0 - half_width - pad * step)
+    radii = np.arange(r_lo, r0 + half_width + (pad + 1) * step, step)
+    m = radii.size
+
+    # the box of pixels about (u, v) that the rays reach (their last radius + 2 px), within `gray`, whose
+    # first pixel is the full-frame pixel `origin`: with fewer than 4 of its columns or rows in `gray` there
+    # is too little of the search to measure
+    H, W = bg.shape
+    ox, oy = origin
+    h, w = gray.shape
+    reach = radii[-1] + 2.0
+    x0, x1 = max(ox, int(u - reach)), min(ox + w, int(u + reach) + 2)
+    y0, y1 = max(oy, int(v - reach)), min(oy + h, int(v + reach) + 2)
+    if x1 - x0 < 4 or y1 - y0 < 4:
+        return None
+
+    # the image the profiles are read in: the frame itself, or the frame minus the background (where static
+    # pool markings cancel); the background is full-frame, `gray` may be a crop of it
+    img = np.asarray(gray, np.float64)
+    if profile == "difference":
+        img = img - bg.median[oy : oy + h, ox : ox + w]
+
+    xy = np.empty((2, n_rays))
+    props = np.empty((3, n_rays))
+    for i in range(n_rays):
+        # the profile along ray i, at angle 2 pi i / n from the column axis towards the row axis, sampled
+        # at the radii (crop coordinates: full-frame ones less the origin)
+        angle = 2.0 * math.pi * i / n_rays
+        c, s = math.cos(angle), math.sin(angle)
+        f = _bilinear_reference(img, u + radii * c - ox, v + radii * s - oy)
+
+        # light smoothing along the ray, [0.25, 0.5, 0.25] (the two end samples kept as they are), then the
+        # size of the gradient between neighbouring samples, at the radii half-way between them
+        p = f.copy()
+        p[1:-1] = 0.25 * f[:-2] + 0.5 * f[1:-1] + 0.25 * f[2:]
+        g = np.abs(p[1:] - p[:-1])
+        rg = radii[:-1] + step / 2
+
+        # the prior: a Gaussian about r0 (at least 1.5 px wide), zero outside the search window r0 +-
+        # half_width (its edges included, to 1e-6 px against rounding); the samples beyond it are only for
+        # the step size
+        in_window = (rg >= r0 - half_width - 1e-6) & (rg <= r0 + half_width + 1e-6)
+        prior = np.exp(-0.5 * ((rg - r0) / max(1.5, half_width)) ** 2)
+        gw = np.where(in_window, g * prior, 0.0)
+
+        # the limb is the OUTERMOST strong step, since shading inside a sphere can be steeper than its limb:
+        # the last local maximum (>= both neighbours) of the weighted gradient that is at least half the
+        # largest on the ray and above zero; only the samples with two neighbours, 1 .. m - 3, are looked
+        # at, and without such a peak (a flat or NaN profile) the last of them is taken
+        largest = np.max(gw[1:-1])
+        k = m - 3
+        for j in range(m - 3, 0, -1):
+            if gw[j] > 0 and gw[j] >= 0.5 * largest and gw[j] >= gw[j - 1] and gw[j] >= gw[j + 1]:
+                k = j
+                break
+
+        # sub-sample position of the peak: the vertex of the parabola through the (unweighted) gradient at
+        # samples k - 1, k, k + 1, if it opens downwards, and at most half a sample from sample k
+        g0, g1, g2 = g[k - 1], g[k], g[k + 1]
+        den = g0 - 2.0 * g1 + g2
+        off = 0.5 * (g0 - g2) / den if den < 0 else 0.0
+        off = min(max(off, -0.5), 0.5)
+        r_edge = rg[k] + off * step
+
+        # the step across the limb: the (unsmoothed) profile 1.5 px inside minus 1.5 px outside the limb
+        # point, interpolated linearly between the samples (beyond the ends of the ray: its end samples; the
+        # kernel stops 0.001 sample short of the last one, which only a ray without a peak reaches); its
+        # size, and the limb's width, the step over the steepest gradient [grey level / px] (floored)
+        inside = np.interp(r_edge - 1.5, radii, f)
+        outside = np.interp(r_edge + 1.5, radii, f)
+        size = abs(inside - outside)
+        width = size / max(g1 / step, 1e-6)
+
+        # the limb point (full-frame), and the background's spread at the pixel it is in (rounded to the
+        # nearest pixel, half to even as np.rint does; clipped to the frame)
+        px, py = u + r_edge * c, v + r_edge * s
+        col = min(max(int(np.rint(px)), 0), W - 1)
+        row = min(max(int(np.rint(py)), 0), H - 1)
+        xy[:, i] = px, py
+        props[:, i] = size, float(bg.spread[row, col]), width
+    return xy, props
+
+
+def _bilinear_reference(img, x, y):
+    """Bilinear interpolation of the 2-D array img at the points (x, y) [px; pixel centres at integers]:
+    float64, the edge pixels replicated beyond the edges (as cv2.BORDER_REPLICATE)."""
+    h, w = img.shape
+    col, row = np.floor(x), np.floor(y)  # the upper left of the four pixels about each point
+    fx, fy = x - col, y - row  # the weights of the right and of the lower two
+    left = np.clip(col, 0, w - 1).astype(int)
+    right = np.clip(col + 1, 0, w - 1).astype(int)
+    upper = np.clip(row, 0, h - 1).astype(int)
+    lower = np.clip(row + 1, 0, h - 1).astype(int)
+    top = (1 - fx) * img[upper, left] + fx * img[upper, right]
+    bottom = (1 - fx) * img[lower, left] + fx * img[lower, right]
+    return (1 - fy) * top + fy * bottom
 
 
 def fit_circle(xy, sums=None):
