@@ -506,6 +506,7 @@ def test_limb_points_without_a_step_agree_with_the_reference(bg):
             np.testing.assert_allclose(np.hypot(want[0][0] - u, want[0][1] - v), r0 + hw + 2.25, rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_limb_points_are_none_where_the_reference_is(scene, bg):
     """Start points across the frame's edges and beside a crop: None (fewer than 4 columns or rows of the
     rays' box in the image) exactly where the reference says None. (Only None is compared here: where the
