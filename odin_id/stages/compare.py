@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from odin_id.comparison import MEASURED_COLUMNS, compare_run, comparison_figures
-from odin_id.fileio import atomic_path
+from odin_id.fileio import atomic_write_text, save_figure
 from odin_id.params import load_params
 from odin_id.planning.plan import read_plan
 from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth
@@ -32,12 +32,10 @@ def write_comparison_figures(cmp, out_dir, pool_size_m=(25.0, 16.0)):
     channels.png, controls.png and path.png: see :func:`odin_id.comparison.comparison_figures`.
     """
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     paths = {}
     for name, fig in comparison_figures(cmp, pool_size_m=pool_size_m).items():
         paths[name] = out_dir / f"{name}.png"
-        with atomic_path(paths[name]) as tmp:
-            fig.savefig(tmp, format="png", dpi=90)
+        save_figure(fig, paths[name], format="png", dpi=90)
     return paths
 
 
@@ -122,6 +120,5 @@ def compare_run_folder(
         "figures": {k: str(v) for k, v in paths.items()},
     }
     paths["metrics"] = out / "metrics.json"
-    with atomic_path(paths["metrics"]) as tmp:
-        tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n")
+    atomic_write_text(paths["metrics"], json.dumps(doc, indent=2, default=_json_default) + "\n")
     return cmp, paths

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir
+from odin_id.fileio import atomic_write_text, ensure_writable_dir, save_figure
 from odin_id.fusion import ACCELERATION_COLUMNS, noise_from_config
 from odin_id.identification import (
     DEFAULT_WINDOW_S,
@@ -219,6 +219,5 @@ def write_fit_outputs(res, report, out_dir):
     save_params(res.params, out / "params.toml")
     atomic_write_text(out / "report.json", json.dumps(report, indent=2, default=float))
     for name, fig in figs.items():
-        with atomic_path(out / name, suffix=".png") as tmp:
-            fig.savefig(tmp, dpi=110)
+        save_figure(fig, out / name, dpi=110)
     return out

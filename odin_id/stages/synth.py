@@ -46,7 +46,7 @@ import odin_id.synthesis.truth
 import odin_id.video.calibration
 import odin_id.video.render
 from odin_id import fileio
-from odin_id.fileio import atomic_path, ensure_writable_dir
+from odin_id.fileio import ensure_writable_dir
 from odin_id.identification.excitation import (
     IdentificationExcitation,
     PlanCommander,
@@ -477,8 +477,7 @@ def write_preview(path, truth, pool, plan=None, pose=None, nominal=None, camera=
     ax.set_title(f"synthetic run: {truth.t[-1]:.1f} s, top view (y down as in the video)")
     ax.legend(loc="lower right", fontsize=7)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+    fileio.save_figure(fig, path, format="png")
 
 
 # -- packaged examples ---------------------------------------------------------------------------------
