@@ -28,14 +28,20 @@ DEFAULT_CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 
 
 class CompileError(RuntimeError):
-    """The C compiler is missing or failed; ``compiler_output`` holds its messages."""
+    """The C compiler is missing or failed; ``compiler_output`` holds its messages.
+
+    A caller's subclass, passed to :func:`compile_shared` as `error`, is what it raises; the subclass's
+    ``not_written`` says in the failure message what was not written (e.g. "no FMU was written").
+    """
+
+    not_written = "no file was written"
 
     def __init__(self, message, compiler_output=""):
         super().__init__(message)
         self.compiler_output = compiler_output
 
 
-def _compiler(cc):
+def _compiler(cc, error):
     if cc:
         return shlex.split(cc)
     if os.environ.get("CC"):
@@ -43,9 +49,7 @@ def _compiler(cc):
     for name in ("gcc", "cc"):
         if shutil.which(name):
             return [name]
-    raise CompileError(
-        "no C compiler found: install gcc, or name one with --cc or the CC environment variable"
-    )
+    raise error("no C compiler found: install gcc, or name one with --cc or the CC environment variable")
 
 
 def compile_shared(
@@ -56,7 +60,7 @@ def compile_shared(
     cc=None,
     cflags=DEFAULT_CFLAGS,
     timeout_s=300,
-    not_written="no file was written",
+    error=CompileError,
 ):
     """Compile `sources` (file names in `folder`) into the shared library `output`; return the command line.
 
@@ -71,16 +75,16 @@ def compile_shared(
     cflags : sequence of str
     timeout_s : float
         Longest compile [s].
-    not_written : str
-        What the failure message says was not written (e.g. "no FMU was written").
+    error : type, default CompileError
+        The CompileError subclass to raise; its ``not_written`` completes the failure message.
 
     Raises
     ------
     CompileError
-        If the compiler is missing, times out or fails (``compiler_output`` has its messages).
+        (`error`) If the compiler is missing, times out or fails (``compiler_output`` has its messages).
     """
     cmd = [
-        *_compiler(cc),
+        *_compiler(cc, error),
         *cflags,
         "-I",
         str(folder),
@@ -93,16 +97,16 @@ def compile_shared(
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
     except FileNotFoundError:
-        raise CompileError(
+        raise error(
             f"C compiler {cmd[0]!r} not found: install gcc, or name one with --cc or the CC "
             "environment variable"
         ) from None
     except subprocess.TimeoutExpired:
-        raise CompileError(f"C compiler {cmd[0]!r} did not finish within {timeout_s:g} s") from None
+        raise error(f"C compiler {cmd[0]!r} did not finish within {timeout_s:g} s") from None
     out = (proc.stderr + proc.stdout).strip()
     if proc.returncode != 0 or not Path(output).is_file():
-        raise CompileError(
-            f"C compiler {cmd[0]!r} failed (exit status {proc.returncode}); {not_written}. "
+        raise error(
+            f"C compiler {cmd[0]!r} failed (exit status {proc.returncode}); {error.not_written}. "
             f"Compiler output: {out or '(none)'}",
             compiler_output=out,
         )
@@ -141,17 +145,11 @@ def cached_library(name, source, key, kind, *, cflags=DEFAULT_CFLAGS, timeout_s=
         src = Path(tmp, f"{name}.c")
         try:
             src.write_text(source() if callable(source) else source)
-            lib.parent.mkdir(parents=True, exist_ok=True)
-            part = Path(tmp, lib.name)
-            try:
+            # built in the cache folder itself, then renamed onto `lib` (no process loads a half-written
+            # library); a failed build leaves nothing
+            with atomic_path(lib, suffix=".so") as part:
+                part.unlink()  # compile_shared checks that the compiler wrote its output
                 compile_shared(tmp, [src.name], part, cflags=cflags, timeout_s=timeout_s)
-            except CompileError:
-                return None
-            if lib.parent.stat().st_dev == part.stat().st_dev:
-                os.replace(part, lib)
-            else:  # another file system: copy, then rename
-                with atomic_path(lib) as tmp_lib:
-                    Path(tmp_lib).write_bytes(part.read_bytes())
-        except OSError:
+        except (CompileError, OSError):
             return None
     return lib

@@ -27,10 +27,14 @@ def test_compile_errors_carry_the_compiler_output(tmp_path):
     cc.write_text("#!/bin/sh\necho 'f.c:1:1: error: simulated' >&2\nexit 3\n")
     cc.chmod(0o755)
     (tmp_path / "f.c").write_text(SOURCE)
+
+    class NothingBuilt(CompileError):
+        not_written = "nothing built"
+
     with pytest.raises(
-        CompileError, match=r"failed \(exit status 3\); nothing built\. Compiler output"
+        NothingBuilt, match=r"failed \(exit status 3\); nothing built\. Compiler output"
     ) as exc:
-        compile_shared(tmp_path, ["f.c"], tmp_path / "f.so", cc=str(cc), not_written="nothing built")
+        compile_shared(tmp_path, ["f.c"], tmp_path / "f.so", cc=str(cc), error=NothingBuilt)
     assert "error: simulated" in exc.value.compiler_output
     with pytest.raises(CompileError, match="not found"):
         compile_shared(tmp_path, ["f.c"], tmp_path / "f.so", cc=str(tmp_path / "no-such-cc"))

@@ -56,6 +56,8 @@ _CFLAGS = ("-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-std=c99", "-Wall"
 class FmuBuildError(CompileError):
     """The FMU's C sources did not compile; ``compiler_output`` holds the compiler's messages."""
 
+    not_written = "no FMU was written"
+
 
 @dataclass(frozen=True)
 class ExportResult:
@@ -181,12 +183,7 @@ def export_fmu(
         bindir = root / "binaries" / PLATFORM[fmi_version]
         bindir.mkdir(parents=True)
         binary = bindir / f"{MODEL_IDENTIFIER}.so"
-        try:
-            command = compile_shared(
-                src, sources, binary, cc=cc, cflags=_CFLAGS, not_written="no FMU was written"
-            )
-        except CompileError as exc:
-            raise FmuBuildError(str(exc), exc.compiler_output) from None
+        command = compile_shared(src, sources, binary, cc=cc, cflags=_CFLAGS, error=FmuBuildError)
         model_name = f"ODIN AUV ({params.name})"
         text = (
             f"ODIN spherical AUV (Chyba et al., Ocean Engineering 35, 2008): 12 states, {inputs} inputs; "
