@@ -19,12 +19,12 @@ import hashlib
 import json
 import types
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 import tomli_w
 
+from odin_id.data import example
 from odin_id.fileio import atomic_write_text, read_toml
 
 __all__ = [
@@ -343,7 +343,7 @@ def params_from_dict(d, where="<dict>"):
 
 def default_params_path():
     """Path of the packaged Table 2 parameter file."""
-    return Path(str(resources.files("odin_id.data") / "params" / "table2.toml"))
+    return example("params/table2.toml")
 
 
 def load_params(path=None):

@@ -27,9 +27,7 @@ import shutil
 import sys
 import tempfile
 import time
-import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +44,8 @@ import odin_id.synthesis.truth
 import odin_id.video.calibration
 import odin_id.video.render
 from odin_id import fileio
-from odin_id.fileio import ensure_writable_dir
+from odin_id.data import example
+from odin_id.fileio import ensure_writable_dir, read_toml
 from odin_id.identification.excitation import (
     IdentificationExcitation,
     PlanCommander,
@@ -497,17 +496,19 @@ _GENERATOR_MODULES = (
 )
 
 
-def _data_dir():
-    return Path(str(resources.files("odin_id.data")))
+def _packaged(name):
+    """Path of the packaged file `name` (odin_id.data.example), or None if there is none."""
+    try:
+        return example(name)
+    except ValueError:
+        return None
 
 
 def _recipe(name):
     if name not in EXAMPLES:
         raise ValueError(f"unknown example {name!r}; choose one of {', '.join(EXAMPLES)}")
-    path = _data_dir() / name / "recipe.toml"
-    with open(path, "rb") as f:
-        r = tomllib.load(f)
-    return path, r
+    path = example(f"{name}/recipe.toml")
+    return path, read_toml(path, f"example recipe {str(path)!r}")
 
 
 def example_config(name="example_run"):
@@ -521,15 +522,15 @@ def example_config(name="example_run"):
     plan = None
     if "plan" in r:
         options = r["plan"] if isinstance(r["plan"], list) else [r["plan"]]
-        found = [_data_dir() / p for p in options if (_data_dir() / p).is_file()]
+        found = [f for f in map(_packaged, options) if f is not None]
         if not found:
             raise ValueError(f"{path}: none of the plan files {options} exists")
         plan = str(found[0])
         h.update(Path(plan).read_bytes())
     truth = None
     if "truth_params" in r:  # the day's vehicle, shared by the examples
-        truth = _data_dir() / r["truth_params"]
-        if not truth.is_file():
+        truth = _packaged(r["truth_params"])
+        if truth is None:
             raise ValueError(f"{path}: truth parameter file {r['truth_params']!r} not found")
         h.update(truth.read_bytes())
     for m in _GENERATOR_MODULES:
