@@ -73,9 +73,10 @@ def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
             pass
     res.summary["run"] = str(exp.run_dir)
     if exp.truth_path is not None:
+        truth = read_truth(exp)
         res.summary["truth_rmse"] = {
-            "smoother": truth_errors(res.state, read_truth(exp)),
-            "filter": truth_errors(res.filtered, read_truth(exp)),
+            "smoother": truth_errors(res.state, truth),
+            "filter": truth_errors(res.filtered, truth),
         }
     if write:
         out = derived_dir(exp)
