@@ -15,7 +15,7 @@ The native reference is DOP853 at rtol 1e-10, atol 1e-12, with the parameters st
 
 from __future__ import annotations
 
-import tempfile
+import tomllib
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +24,7 @@ import numpy as np
 
 from odin_id.controls import sampled_control, thruster_voltage_control
 from odin_id.model import CONTROL_NAMES, STATE_NAMES
-from odin_id.params import MODEL_PARAM_NAMES, THRUSTER_NAMES, load_params
+from odin_id.params import MODEL_PARAM_NAMES, THRUSTER_NAMES, params_from_dict
 from odin_id.simulation import simulate
 
 __all__ = [
@@ -155,11 +155,13 @@ def fmu_params(path):
     with zipfile.ZipFile(path) as zf:
         if "resources/params.toml" not in zf.namelist():
             raise ValueError(f"{path}: no resources/params.toml: not exported by `odin export-fmu`")
-        text = zf.read("resources/params.toml")
-    with tempfile.TemporaryDirectory() as tmp:
-        f = Path(tmp) / "params.toml"
-        f.write_bytes(text)
-        return load_params(f)
+        data = zf.read("resources/params.toml")
+    where = f"{path}:resources/params.toml"
+    try:  # the errors of load_params (odin_id.fileio.read_toml), naming the file in the FMU
+        d = tomllib.loads(data.decode())
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"parameter file {where!r} is not valid TOML: {exc}") from None
+    return params_from_dict(d, where=where)
 
 
 def fmu_start_values(params, inputs):
