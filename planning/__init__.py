@@ -30,7 +30,6 @@ _NAMES = {
     "PLAN_FORMAT": "plan",
     "solve_stpp": "stpp",
     "solve_nlp": "nlp",
-    "to_plan": "nlp",
     "solve_pure": "pure",
     "PoolBox": "constraints",
     "InfeasibleRequest": "constraints",

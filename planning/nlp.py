@@ -33,7 +33,7 @@ Transcription (built directly with ``casadi.nlpsol``, not Opti):
 
 After the solve the sampled controls are re-simulated with DOP853 and the final-state error is
 recorded. A failed solve returns ``success=False`` with the solver status and the constraint
-violation in `message`; it has no plan (:func:`to_plan` refuses to make one from it).
+violation in `message`; it has no plan (:func:`_to_plan` refuses to make one from it).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ from odin_id.schemes import SCHEMES
 from odin_id.simulation import simulate
 from odin_id.thrusters import thrust_effort_matrix
 
-__all__ = ["solve_nlp", "to_plan", "SCHEMES", "SOLVERS", "STATE_SCALE", "default_time_guess"]
+__all__ = ["solve_nlp", "SCHEMES", "SOLVERS", "STATE_SCALE", "default_time_guess"]
 
 STATE_SCALE = np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.2, 0.2, 0.2])
 """Scale S of the states in the NLP (x = S xs): [m, m, m, rad, rad, rad, m/s x3, rad/s x3]."""
@@ -81,8 +81,8 @@ _STATUS_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _OPTIONS = {"ipopt": {}, "ipopt-sx": {}, "fatrop": {}}  # extra solver options (benchmarks try variants)
 
 
-def to_plan(result, params):
-    """The solution `result` of :func:`solve_nlp` as a :class:`planning.plan.Plan` (method "nlp",
+def _to_plan(result, params):
+    """The solution `result` of :func:`solve_nlp` as a :class:`odin_id.planning.plan.Plan` (method "nlp",
     sampled controls); :func:`solve_nlp` puts it in ``result.plan``.
 
     Raises
@@ -777,4 +777,4 @@ def _finish(params, r, start, target, scheme, solver, energy_weight, t_call, log
             "switching_thresholds": rep.thresholds,
         },
     )
-    return dataclasses.replace(res, plan=to_plan(res, params))
+    return dataclasses.replace(res, plan=_to_plan(res, params))

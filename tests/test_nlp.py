@@ -11,7 +11,7 @@ from conftest import holding_control
 from scipy.optimize import fsolve
 
 from odin_id.controls import arcs_control
-from odin_id.planning.nlp import SCHEMES, SOLVERS, solve_nlp, to_plan
+from odin_id.planning.nlp import SCHEMES, SOLVERS, _to_plan, solve_nlp
 from odin_id.planning.plan import Plan, read_plan, write_plan
 from odin_id.simulation import simulate
 
@@ -121,7 +121,7 @@ def test_infeasible_request_is_refused(table2):
     assert "b1" in res.message and "outside the state box" in res.message
     assert res.plan is None
     with pytest.raises(RuntimeError, match="no plan"):
-        to_plan(res, table2)
+        _to_plan(res, table2)
 
 
 def test_solver_failure_is_reported(table2):
@@ -131,7 +131,7 @@ def test_solver_failure_is_reported(table2):
     assert "constraint violation" in res.message
     assert res.plan is None
     with pytest.raises(RuntimeError, match="failed"):
-        to_plan(res, table2)
+        _to_plan(res, table2)
 
 
 @pytest.mark.slow
@@ -149,8 +149,8 @@ def test_multistart_is_deterministic_under_a_seed(table2):
 @pytest.mark.slow
 def test_plan_round_trip_and_energy_trade_off(table2, short_heun, tmp_path):
     res = short_heun[40]
-    plan = to_plan(res, table2)
-    assert plan == res.plan
+    plan = res.plan
+    assert plan == _to_plan(res, table2)
     assert plan.method == "nlp" and plan.arcs == () and plan.switches == res.switchings
     assert plan.final_time_s == pytest.approx(res.final_time_s)
     assert plan.params["sha256"] == table2.sha256
