@@ -840,6 +840,10 @@ def _worker_count(workers, n):
     return min(int(workers), n)
 
 
+def _no_workers(nw, reason):
+    return RuntimeError(f"STPP: cannot start {nw} worker processes ({reason}); use workers=1")
+
+
 def _solve_starts(tr, guesses, start, target, workers, progress, desc):
     """Every start solved (in `workers` forked processes, or in this one); results in start order.
 
@@ -858,16 +862,16 @@ def _solve_starts(tr, guesses, start, target, workers, progress, desc):
         nw = _worker_count(workers, n)
         pool = None
         if nw > 1:
-            try:
-                ctx = fork_context()
-                if ctx is None:
-                    raise ValueError("this process does not fork (odin_id.parallel.fork_context)")
-                pool = ctx.Pool(nw)
-            except (OSError, ValueError, AssertionError) as exc:  # no fork, no semaphores, a daemon
+            ctx = fork_context()
+            if ctx is None:
                 if workers is not None:
-                    raise RuntimeError(
-                        f"STPP: cannot start {nw} worker processes ({exc}); use workers=1"
-                    ) from exc
+                    raise _no_workers(nw, "this process does not fork (odin_id.parallel.fork_context)")
+            else:
+                try:
+                    pool = ctx.Pool(nw)
+                except (OSError, ValueError, AssertionError) as exc:  # no semaphores, a daemon
+                    if workers is not None:
+                        raise _no_workers(nw, exc) from exc
         # in this process when there is no pool (the default falls back to it)
         solved = map(_solve_start, range(n)) if pool is None else pool.imap(_solve_start, range(n))
         with pool or contextlib.nullcontext():
