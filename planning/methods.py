@@ -19,9 +19,6 @@ import inspect
 import numpy as np
 
 from odin_id.planning.constraints import check_request
-from odin_id.planning.nlp import solve_nlp
-from odin_id.planning.pure import solve_pure
-from odin_id.planning.stpp import solve_stpp
 
 __all__ = ["solve_plan", "METHODS", "METHOD_OPTIONS"]
 
@@ -43,8 +40,10 @@ def _stpp(
     max_iter=None,
     workers=None,
 ):
+    from odin_id.planning.stpp import solve_stpp  # deferred (CasADi): METHOD_OPTIONS reads only signatures
+
     opts = {"max_iter": int(max_iter)} if max_iter is not None else None
-    r = solve_stpp(
+    return solve_stpp(
         params,
         start,
         target,
@@ -60,10 +59,11 @@ def _stpp(
         ipopt_options=opts,
         workers=workers,
     )
-    return r
 
 
 def _pure(params, start, target, *, ramp_s=0.9, state_lower=None, state_upper=None):
+    from odin_id.planning.pure import solve_pure  # deferred: see _stpp
+
     return solve_pure(params, start, target, ramp_s=ramp_s, state_lower=state_lower, state_upper=state_upper)
 
 
@@ -82,6 +82,8 @@ def _nlp(
     guess=None,
     max_iter=None,
 ):
+    from odin_id.planning.nlp import solve_nlp  # deferred: see _stpp
+
     kw = {"max_iter": int(max_iter)} if max_iter is not None else {}
     return solve_nlp(
         params,
