@@ -37,7 +37,6 @@ _NAMES = {
     "holding_control": "constraints",
     "state_bounds": "constraints",
     "plan_schedule": "schedule",
-    "write_schedule": "schedule",
     "schedule_signal": "schedule",
     "schedule_roundtrip": "schedule",
     "LOOP_PERIOD_S": "schedule",

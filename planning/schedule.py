@@ -3,7 +3,7 @@
 The standard calls::
 
     sched = plan_schedule(plan, params)          # DataFrame: t_s, six DOF controls, 8 thrusts, 8 voltages
-    write_schedule(sched, "sched.csv")           # atomic CSV
+    odin_id.runs.write_csv(sched, "sched.csv")   # atomic CSV (written by the callers, not here)
     err = schedule_roundtrip(plan, params)       # simulate the schedule, compare with the plan's end state
 
 Columns (``SCHEDULE_COLUMNS``): ``t_s``; ``phi_nu1_N, phi_nu2_N, phi_nu3_N, tau1_Nm, tau2_Nm, tau3_Nm``;
@@ -24,13 +24,11 @@ import pandas as pd
 
 from odin_id.controls import sampled_control, thruster_voltage_control
 from odin_id.params import THRUSTER_NAMES
-from odin_id.runs import write_csv
 from odin_id.simulation import simulate
 from odin_id.thrusters import AllocationError, allocate, volts_from_thrust
 
 __all__ = [
     "plan_schedule",
-    "write_schedule",
     "schedule_signal",
     "schedule_roundtrip",
     "SCHEDULE_COLUMNS",
@@ -110,11 +108,6 @@ def _allocatable(u, params):
         return True
     except AllocationError:
         return False
-
-
-def write_schedule(schedule, path):
-    """Write a schedule DataFrame to CSV atomically (header row, SI units in the column names)."""
-    write_csv(schedule, path)
 
 
 def schedule_signal(schedule, params, kind="volts", t_end=None):

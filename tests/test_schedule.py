@@ -24,8 +24,8 @@ from odin_id.planning.schedule import (
     VOLT_COLUMNS,
     plan_schedule,
     schedule_roundtrip,
-    write_schedule,
 )
+from odin_id.runs import write_csv
 from odin_id.thrusters import thrust_from_volts, thrusts_to_control
 
 PLAN = default_params_path().parent.parent / "plans" / "stpp2_641.json"
@@ -50,7 +50,7 @@ def test_schedule_columns_and_consistency(table2, tmp_path):
         u[0], np.array(plan.arcs[0].control) * (LOOP_PERIOD_S / 2) / plan.ramp_s, atol=1e-9
     )
     f = tmp_path / "sched.csv"
-    write_schedule(s, f)
+    write_csv(s, f)
     back = pd.read_csv(f)
     assert list(back.columns) == list(SCHEDULE_COLUMNS) and len(back) == len(s)
 

@@ -177,9 +177,10 @@ def run(args):
     out = args.out or "plan.json"
     write_plan(res.plan, out)
     if args.schedule:
-        from odin_id.planning.schedule import plan_schedule, write_schedule
+        from odin_id.planning.schedule import plan_schedule
+        from odin_id.runs import write_csv
 
-        write_schedule(plan_schedule(res.plan, params), args.schedule)
+        write_csv(plan_schedule(res.plan, params), args.schedule)
     if args.json:
         print(plan_to_json(res.plan))
         return 0

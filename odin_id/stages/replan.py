@@ -22,8 +22,8 @@ from odin_id.fileio import atomic_write_text
 from odin_id.params import load_params
 from odin_id.planning.methods import METHODS, solve_plan
 from odin_id.planning.plan import read_plan, write_plan
-from odin_id.planning.schedule import plan_schedule, write_schedule
-from odin_id.runs import derived_dir, read_experiment
+from odin_id.planning.schedule import plan_schedule
+from odin_id.runs import derived_dir, read_experiment, write_csv
 from odin_id.simulation import simulate
 
 __all__ = ["ReplanResult", "replan_run"]
@@ -146,7 +146,7 @@ def replan_run(
         "schedule_rows": len(schedule),
     }
     write_plan(new_plan, plan_path)
-    write_schedule(schedule, sched_path)
+    write_csv(schedule, sched_path)
     atomic_write_text(summary_path, json.dumps(summary, indent=2) + "\n")
     return ReplanResult(
         True,
