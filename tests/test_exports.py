@@ -41,8 +41,25 @@ def test_importing_a_package_loads_none_of_its_heavy_modules():
     # a fresh interpreter: the packages alone, and plan.json's reader, load neither CasADi nor pandas
     code = (
         "import sys, odin_id.planning, odin_id.video, odin_id.stages, odin_id.synthesis\n"
+        "import odin_id.fusion, odin_id.identification, odin_id.fmu\n"
         "from odin_id.planning.plan import read_plan\n"
         "print(sorted(m for m in ('casadi', 'pandas', 'matplotlib') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_odin_help_loads_neither_pandas_nor_casadi():
+    # `odin --help` imports every command module (their parsers); none may load the heavy packages
+    code = (
+        "import runpy, sys\n"
+        "sys.argv = ['odin', '--help']\n"
+        "try:\n"
+        "    runpy.run_module('odin_id', run_name='__main__')\n"
+        "except SystemExit as exc:\n"
+        "    assert exc.code in (0, None), exc.code\n"
+        "print(sorted(m for m in ('casadi', 'pandas') if m in sys.modules), file=sys.stderr)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "usage: odin" in out.stdout
+    assert out.stderr.strip() == "[]"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def register(sub):
-    from odin_id.identification import PARAM_GROUPS
+    from odin_id.identification.layout import PARAM_GROUPS
 
     p = sub.add_parser(
         "fit",

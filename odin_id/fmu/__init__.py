@@ -9,9 +9,17 @@ The standard calls::
 Modules: ``variables`` (the variable table), ``sources`` (CasADi code generation, config.h, model.c;
 the shared FMI layer is in ``c/``), ``description`` (modelDescription.xml, buildDescription.xml),
 ``export`` (compile, zip), ``check`` (validation and comparison with the native simulator).
+
+Each public name is imported from its module on first use (importing the package loads nothing heavy).
 """
 
-from odin_id.fmu.check import CheckResult, check_fmu
-from odin_id.fmu.export import ExportResult, FmuBuildError, export_fmu
+from odin_id._exports import lazy_exports
 
-__all__ = ["export_fmu", "ExportResult", "FmuBuildError", "check_fmu", "CheckResult"]
+_NAMES = {
+    "export_fmu": "export",
+    "ExportResult": "export",
+    "FmuBuildError": "export",
+    "check_fmu": "check",
+    "CheckResult": "check",
+}
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _NAMES)

@@ -10,35 +10,26 @@ Modules: ``estimator`` (:func:`fuse`, :class:`FusionNoise`, :class:`FusionResult
 columns), ``smoother`` (the Kalman filter + RTS smoother and its white-jerk transition), ``noise``
 (maximum-likelihood estimation of the noise levels). The measurement channels are
 :mod:`odin_id.measurements`; the run-folder stage is :func:`odin_id.stages.fuse.fuse_run`.
+
+Each public name is imported from its module on first use (importing the package loads nothing heavy).
 """
 
-from odin_id.fusion.estimator import (
-    ACCELERATION_COLUMNS,
-    EARTH_RATE_COLUMNS,
-    POSE_COLUMNS,
-    STATE_COLUMNS,
-    VELOCITY_COLUMNS,
-    FusionNoise,
-    FusionResult,
-    fuse,
-    noise_from_config,
-)
-from odin_id.fusion.noise import NoiseEstimate, estimate_noise, profile_loglik
-from odin_id.fusion.smoother import smooth_axes, transition
+from odin_id._exports import lazy_exports
 
-__all__ = [
-    "FusionNoise",
-    "FusionResult",
-    "STATE_COLUMNS",
-    "POSE_COLUMNS",
-    "VELOCITY_COLUMNS",
-    "ACCELERATION_COLUMNS",
-    "EARTH_RATE_COLUMNS",
-    "fuse",
-    "noise_from_config",
-    "smooth_axes",
-    "transition",
-    "NoiseEstimate",
-    "estimate_noise",
-    "profile_loglik",
-]
+_NAMES = {
+    "FusionNoise": "estimator",
+    "FusionResult": "estimator",
+    "STATE_COLUMNS": "estimator",
+    "POSE_COLUMNS": "estimator",
+    "VELOCITY_COLUMNS": "estimator",
+    "ACCELERATION_COLUMNS": "estimator",
+    "EARTH_RATE_COLUMNS": "estimator",
+    "fuse": "estimator",
+    "noise_from_config": "estimator",
+    "smooth_axes": "smoother",
+    "transition": "smoother",
+    "NoiseEstimate": "noise",
+    "estimate_noise": "noise",
+    "profile_loglik": "noise",
+}
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _NAMES)

@@ -11,28 +11,26 @@ Modules: ``data`` (:class:`FitRun`), ``layout`` (the unknowns, :data:`PARAM_GROU
 basis), ``equation_error`` (stage 1), ``shooting`` (the multiple-shooting machinery of stage 2),
 ``fit`` (:func:`identify`, the output-error fit, covariance and Cramer-Rao bound, :class:`FitResult`),
 ``holdout`` (:func:`predict_windows`), ``excitation`` (the seeded excitation that the synthetic
-runs play; imported from its module, ``odin_id.identification.excitation``, so that the package does
-not load scipy.spatial for every ``odin`` command). The run-folder stage is
+runs play; imported from its module, ``odin_id.identification.excitation``). The run-folder stage is
 :func:`odin_id.stages.fit.fit_runs`.
+
+Each public name is imported from its module on first use (importing the package loads nothing heavy).
 """
 
-from odin_id.identification.data import FitRun
-from odin_id.identification.equation_error import equation_error_fit
-from odin_id.identification.fit import DEFAULT_WINDOW_S, FitResult, identify, output_error_fit
-from odin_id.identification.holdout import HOLDOUT_HORIZON_S, HOLDOUT_OBSERVE_S, predict_windows
-from odin_id.identification.layout import PARAM_GROUPS, control_basis, parameter_layout
+from odin_id._exports import lazy_exports
 
-__all__ = [
-    "PARAM_GROUPS",
-    "FitRun",
-    "FitResult",
-    "identify",
-    "parameter_layout",
-    "control_basis",
-    "equation_error_fit",
-    "output_error_fit",
-    "predict_windows",
-    "DEFAULT_WINDOW_S",
-    "HOLDOUT_HORIZON_S",
-    "HOLDOUT_OBSERVE_S",
-]
+_NAMES = {
+    "PARAM_GROUPS": "layout",
+    "FitRun": "data",
+    "FitResult": "fit",
+    "identify": "fit",
+    "parameter_layout": "layout",
+    "control_basis": "layout",
+    "equation_error_fit": "equation_error",
+    "output_error_fit": "fit",
+    "predict_windows": "holdout",
+    "DEFAULT_WINDOW_S": "fit",
+    "HOLDOUT_HORIZON_S": "holdout",
+    "HOLDOUT_OBSERVE_S": "holdout",
+}
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _NAMES)
