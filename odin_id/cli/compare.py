@@ -38,8 +38,6 @@ def register(sub):
 
 
 def run(args):
-    # deferred: `odin --help` imports every command module, and importing a stage module imports the
-    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
     from odin_id.stages.compare import compare_run_folder
 
     cmp, paths = compare_run_folder(

@@ -28,8 +28,6 @@ def register(sub):
 
 
 def run(args):
-    # deferred: `odin --help` imports every command module, and importing a stage module imports the
-    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
     from odin_id.stages.demo import run_demo
 
     s = run_demo(args.out_dir, progress=not args.quiet, starts=args.starts)

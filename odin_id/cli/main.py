@@ -22,7 +22,6 @@ ORDER = [
     "plan",
     "replan",
     "simulate",
-    "schedule",
     "compare",
     "report",
     "export_fmu",

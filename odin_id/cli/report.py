@@ -25,8 +25,6 @@ def register(sub):
 
 
 def run(args):
-    # deferred: `odin --help` imports every command module, and importing a stage module imports the
-    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
     from odin_id.runs import derived_dir, read_experiment
     from odin_id.stages.report import build_run_report
 

@@ -109,8 +109,6 @@ def register(sub):
 
 
 def run(args):
-    # deferred: `odin --help` imports every command module, and importing a stage module imports the
-    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
     from odin_id.stages.synth import SynthConfig, generate_run
     from odin_id.video.render import RenderEffects
 
