@@ -252,7 +252,7 @@ def compare_run(
 
     Parameters
     ----------
-    plan : planning.plan.Plan
+    plan : odin_id.planning.plan.Plan
         The prescribed plan.
     measured : DataFrame
         State history on the vehicle clock (t_s, x_m, y_m, z_m, roll_rad, pitch_rad, yaw_rad).

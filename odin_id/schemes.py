@@ -1,8 +1,8 @@
 """Fixed-step one-step integration schemes of the model, for symbolic (CasADi) or NumPy states.
 
-Shared by the NLP transcription (``planning.nlp``, Heun as in the paper or RK4 per interval), the
-tracker's clock estimate (``video.clock``: RK4 chains through the logged commands) and the output-error
-fit (``odin_id.identification``: one RK4 step per logged command). The adaptive
+Shared by the NLP transcription (``odin_id.planning.nlp``, Heun as in the paper or RK4 per interval), the
+tracker's clock estimate (``odin_id.video.clock``: RK4 chains through the logged commands) and the
+output-error fit (``odin_id.identification``: one RK4 step per logged command). The adaptive
 integrators (DOP853, cvodes) are in ``odin_id.simulation``.
 """
 

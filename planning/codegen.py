@@ -4,10 +4,10 @@ The standard call::
 
     fast = compiled(fun, "nlp")      # casadi.Function: the cached shared library, or `fun` itself
 
-Used by the direct method (per-stage derivatives, ``planning.nlp``) and STPP (per-segment RK4 and its
-Jacobian, ``planning.stpp``). The library is cached in ``odin_id.fileio.cache_dir(kind)`` by the SHA-256
-of its source (and the CasADi version), so it is rebuilt only when the function changes. Without a working
-C compiler `fun` is returned: the same numbers through CasADi's virtual machine, several times slower.
+Used by the direct method (per-stage derivatives, ``odin_id.planning.nlp``) and STPP (per-segment RK4 and its
+Jacobian, ``odin_id.planning.stpp``). The library is cached in ``odin_id.fileio.cache_dir(kind)`` by the
+SHA-256 of its source (and the CasADi version), so it is rebuilt only when the function changes. Without a
+working C compiler `fun` is returned: the same numbers through CasADi's virtual machine, several times slower.
 """
 
 from __future__ import annotations

@@ -6,9 +6,10 @@ The standard call::
     if res.success:
         write_plan(res.plan, "plan.json")
 
-Methods (``METHODS``): "stpp" (planning.stpp.solve_stpp), "pure" (planning.pure.solve_pure), "nlp"
-(planning.nlp.solve_nlp, the time-optimal direct method). Every request is checked first by
-planning.constraints.check_request, so infeasible requests are refused before any solve, with the reason.
+Methods (``METHODS``): "stpp" (odin_id.planning.stpp.solve_stpp), "pure" (odin_id.planning.pure.solve_pure),
+"nlp" (odin_id.planning.nlp.solve_nlp, the time-optimal direct method). Every request is checked first by
+odin_id.planning.constraints.check_request, so infeasible requests are refused before any solve, with the
+reason.
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ def solve_plan(method, params, start, target, **options):
     Raises
     ------
     InfeasibleRequest
-        Before any solve (planning.constraints.check_request).
+        Before any solve (odin_id.planning.constraints.check_request).
     ValueError
         For an unknown method (the message lists the valid ones).
     TypeError

@@ -4,7 +4,7 @@ The standard call::
 
     res = solve_nlp(params, start, target)                 # Heun, N = 1000, IPOPT
     res.final_time_s, res.switchings, res.singular_components
-    res.plan                                               # planning.plan.Plan, method "nlp"
+    res.plan                                               # odin_id.planning.plan.Plan, method "nlp"
 
 The problem (Chyba et al. 2008, direct method): minimise T (+ w * integral of the sum of squared
 thrusts) over the six DOF control u(t) in the box ``params.control_bounds``, subject to the ODIN
@@ -122,7 +122,8 @@ def _to_plan(result, params):
 
 # -- compiled stage derivatives -----------------------------------------------------------------
 def _compiled(fun):
-    """`fun` compiled to C once per machine (planning.codegen.compiled, cache folder "nlp"), or `fun`."""
+    """`fun` compiled to C once per machine (odin_id.planning.codegen.compiled, cache folder "nlp"), or
+    `fun`."""
     return compiled(fun, "nlp")
 
 

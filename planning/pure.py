@@ -8,7 +8,7 @@ The standard call::
 Each pure motion drives one body axis (surge, sway, heave, then yaw, pitch, roll) with the full control
 to accelerate and the full opposite control to decelerate, while the other five components hold the
 values that keep the vehicle still against the net weight and the CB offset
-(planning.constraints.holding_control). The two durations of each motion are solved in the full
+(odin_id.planning.constraints.holding_control). The two durations of each motion are solved in the full
 12-state model (DOP853) so the axis arrives at rest. Translations are exact in the full model (at
 rest at a fixed attitude nothing couples into the other states); the yaw at a level attitude too. Pitch
 and roll change the restoring moment and the weight components along the motion, which constant
@@ -162,7 +162,7 @@ def solve_pure(params, start, target, ramp_s=0.9, *, state_lower=None, state_upp
     Raises
     ------
     InfeasibleRequest
-        As planning.constraints.check_request, or for a moving start/target, or for yaw/pitch motions
+        As odin_id.planning.constraints.check_request, or for a moving start/target, or for yaw/pitch motions
         from a start that is not level (they would not be pure).
     """
     t0 = time.perf_counter()

@@ -65,7 +65,7 @@ class PlanResult:
     u : ndarray, shape (N, 6), or None
         NLP: control on each interval [t[k], t[k+1]) [N, N m].
     switchings : int
-        NLP: switchings of the sampled control (``planning.switching.count_switchings``).
+        NLP: switchings of the sampled control (``odin_id.planning.switching.count_switchings``).
     switch_times : ndarray or None
         NLP: [s].
     singular_components : tuple of str

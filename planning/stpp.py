@@ -3,7 +3,7 @@
 The standard call::
 
     res = solve_stpp(params, start, target, switches=4, ramp_s=0.9, starts=8, seed=0)
-    res.success, res.final_time_s, res.plan          # plan: planning.plan.Plan (write with write_plan)
+    res.success, res.final_time_s, res.plan          # plan: odin_id.planning.plan.Plan (see write_plan)
     res.plan.check["final_state_error"]              # DOP853 re-simulation of the plan
 
 Problem (Chyba et al. 2008, section 5, "switching time parametrisation"): unknowns are the p + 1 arc
@@ -18,14 +18,14 @@ every T_k >= r. The ramp is part of the optimised dynamics, so the plan reaches 
 Transcription: multiple shooting with a node at each arc start, at each ramp segment end and every 5 RK4
 steps of a hold. Each segment is integrated by fixed-step RK4 over normalised time (the step is the
 segment's free duration over its step count). The segment map and its Jacobian are SX functions built from
-``odin_id.model.rhs_function()`` and compiled to C once per machine (``planning.codegen``, cache "stpp");
-the NLP is a small MX graph of mapped calls of them, and IPOPT gets the constraint Jacobian assembled from
-the per-segment Jacobians (exact first derivatives) and a limited-memory Hessian. Explicit RK4 needs steps
-of at most ``_MAX_STEP_S``, which bounds each arc's duration by the step count. The starts are solved in up
-to 2 forked worker processes (each start's result depends only on its guess, so the outcome does not
-depend on the number of workers), each capped at ``_MAX_ITER`` iterations; the best local optimum is then
-polished with twice the shooting segments until the DOP853 re-simulation of the plan reaches the target
-within ``check_tol``.
+``odin_id.model.rhs_function()`` and compiled to C once per machine (``odin_id.planning.codegen``, cache
+"stpp"); the NLP is a small MX graph of mapped calls of them, and IPOPT gets the constraint Jacobian assembled
+from the per-segment Jacobians (exact first derivatives) and a limited-memory Hessian. Explicit RK4 needs
+steps of at most ``_MAX_STEP_S``, which bounds each arc's duration by the step count. The starts are solved in
+up to 2 forked worker processes (each start's result depends only on its guess, so the outcome does not depend
+on the number of workers), each capped at ``_MAX_ITER`` iterations; the best local optimum is then polished
+with twice the shooting segments until the DOP853 re-simulation of the plan reaches the target within
+``check_tol``.
 """
 
 from __future__ import annotations
@@ -142,7 +142,7 @@ def _segment_functions(kind, n_steps):
 
 @functools.cache
 def _compiled_segments(kinds):
-    """{kind: (fun, jac)} compiled to C (planning.codegen, cache "stpp"): the first build on a machine
+    """{kind: (fun, jac)} compiled to C (odin_id.planning.codegen, cache "stpp"): the first build on a machine
     runs the compilers two at a time; later ones load them."""
     funs = []
     for kind, steps in kinds:
@@ -196,7 +196,7 @@ class _Transcription:
 
     mesh = (ramp segments per ramp, hold segments per arc): a ramp segment has ``_RAMP_STEPS`` RK4 steps,
     a hold segment ``_STEPS_PER_SEGMENT``. The segment functions and their Jacobians are compiled to C
-    once per machine (planning.codegen, cache "stpp"); the NLP is an MX graph of mapped calls of them,
+    once per machine (odin_id.planning.codegen, cache "stpp"); the NLP is an MX graph of mapped calls of them,
     and IPOPT gets the constraint Jacobian assembled from the per-segment Jacobians (exact first
     derivatives; limited-memory Hessian), so building it costs milliseconds whatever the mesh.
     """
@@ -658,7 +658,7 @@ def solve_stpp(
     seed : int, default 0
         Seed of the perturbed guesses.
     state_lower, state_upper : array_like, shape (12,), optional
-        State bounds (planning.constraints.state_bounds), enforced at every RK step.
+        State bounds (odin_id.planning.constraints.state_bounds), enforced at every RK step.
     energy_weight : float, default 0
         w in ``T + w * integral(sum g_i^2) dt`` [s / (N^2 s)].
     guess : Plan or ControlSignal, optional

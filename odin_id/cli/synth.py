@@ -53,7 +53,7 @@ def register(sub):
         "--plan",
         metavar="P.json",
         help="run this plan open loop, as ODIN does: its 30 ms voltage "
-        "schedule (planning.schedule, Table 2 maps), holding level before and after",
+        "schedule (odin_id.planning.schedule, Table 2 maps), holding level before and after",
     )
     drv.add_argument(
         "--excite",

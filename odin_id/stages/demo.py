@@ -8,9 +8,9 @@ Stages (each is the library call behind the matching `odin` command):
 
 1. synth-or-load  the packaged example runs (odin_id.stages.synth.example_run), generated deterministically
                   into OUT_DIR/runs/ on first use, reused afterwards
-2. track          video -> RUN/derived/track.csv                       (video.track)
-3. fuse           track + depth + IMU -> RUN/derived/state.csv         (odin_id.fusion)
-4. fit            the excitation run, the plan run held out -> params  (odin_id.identification)
+2. track          video -> RUN/derived/track.csv                       (odin_id.stages.track)
+3. fuse           track + depth + IMU -> RUN/derived/state.csv         (odin_id.stages.fuse)
+4. fit            the excitation run, the plan run held out -> params  (odin_id.stages.fit)
 5. replan         the plan's target on the refit model                 (odin_id.stages.replan)
 6. compare        plan vs measured, refit vs Table 2 predictions       (odin_id.stages.compare)
 7. export FMU     the refit model as an FMU, checked with fmpy         (odin_id.fmu)

@@ -73,7 +73,7 @@ def replan_run(
     params_path : str or Path, optional
         Refit parameters; default RUN/derived/fit/params.toml (an error if it does not exist).
     method : str, optional
-        Planning method (planning.methods.METHODS); default: the original plan's, "stpp" if unknown.
+        Planning method (odin_id.planning.methods.METHODS); default: the original plan's, "stpp" if unknown.
     switches : int, optional
         STPP switchings; default: the original plan's (2 if unknown).
     ramp_s : float, optional

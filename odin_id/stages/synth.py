@@ -146,7 +146,7 @@ class SynthConfig:
     name: str = None
     perturbation: TruthPerturbation = field(default_factory=TruthPerturbation)
     sensors: SensorSpec = field(default_factory=SensorSpec)
-    effects: object = None  # video.render.RenderEffects; default RenderEffects()
+    effects: object = None  # odin_id.video.render.RenderEffects; default RenderEffects()
     pool: tuple = (25.0, 16.0, 5.0)
     camera: dict = field(default_factory=lambda: dict(DEFAULT_CAMERA))
     pre_roll_s: float = 2.0
