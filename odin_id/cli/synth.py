@@ -53,7 +53,7 @@ def register(sub):
         "--plan",
         metavar="P.json",
         help="run this plan open loop, as ODIN does: its 30 ms voltage "
-        "schedule (planning.schedule, Table 2 maps), holding level before and after",
+        "schedule (odin_id.planning.schedule, Table 2 maps), holding level before and after",
     )
     drv.add_argument(
         "--excite",
@@ -109,8 +109,6 @@ def register(sub):
 
 
 def run(args):
-    # deferred: `odin --help` imports every command module, and importing a stage module imports the
-    # odin_id.stages package (every stage: casadi, scipy, pandas, matplotlib)
     from odin_id.stages.synth import SynthConfig, generate_run
     from odin_id.video.render import RenderEffects
 
