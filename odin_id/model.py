@@ -32,6 +32,7 @@ __all__ = [
     "CONTROL_UNITS",
     "PITCH_LIMIT_RAD",
     "odin_dynamics",
+    "body_to_pool",
     "rhs",
     "rhs_batch",
     "rhs_function",
@@ -117,6 +118,21 @@ def odin_dynamics(x, u, p):
         + u[5]
     ) / ji[2]
     return ca.vertcat(b1d, b2d, b3d, phid, thd, psid, nu1d, nu2d, nu3d, om1d, om2d, om3d)
+
+
+def body_to_pool(x):
+    """Rotation matrix body -> pool frame (3, 3) of state `x` (Euler Z-Y-X: yaw, pitch, roll): the R of the
+    kinematics ``b_dot = R nu`` in :func:`odin_dynamics`."""
+    cf, sf = np.cos(x[3]), np.sin(x[3])
+    ct, st = np.cos(x[4]), np.sin(x[4])
+    cp, sp = np.cos(x[5]), np.sin(x[5])
+    return np.array(
+        [
+            [cp * ct, cp * st * sf - sp * cf, sp * sf + cp * cf * st],
+            [sp * ct, cp * cf + sf * st * sp, st * sp * cf - cp * sf],
+            [-st, ct * sf, ct * cf],
+        ]
+    )
 
 
 @functools.cache

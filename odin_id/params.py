@@ -37,9 +37,12 @@ __all__ = [
     "THRUSTER_NAMES",
     "MODEL_PARAM_NAMES",
     "MODEL_PARAM_UNITS",
+    "HULL_RADIUS_M",
 ]
 
 THRUSTER_NAMES = ("h1", "h2", "h3", "h4", "v1", "v2", "v3", "v4")
+HULL_RADIUS_M = 0.325
+"""ODIN's hull radius [m] (a 65 cm sphere): the rendered and the tracked sphere, the clearance in the pool."""
 
 # key -> (shape, unit, sign rule); sign: "+" > 0, "0+" >= 0, "0-" <= 0, None any finite value
 _SCHEMA = {

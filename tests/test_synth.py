@@ -275,8 +275,7 @@ def test_pool_keeping_brings_the_vehicle_back(tmp_path):
 
 
 def test_body_to_pool_matches_model_kinematics(table2, rng):
-    from odin_id.identification.excitation import body_to_pool
-    from odin_id.model import rhs
+    from odin_id.model import body_to_pool, rhs
 
     for _ in range(5):
         x = np.r_[

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from odin_id.params import HULL_RADIUS_M
 from odin_id.runs import CameraSetup
 from odin_id.video.calibration import (
     CameraModel,
@@ -14,7 +15,6 @@ from odin_id.video.calibration import (
     project_underwater_points,
     surface_crossing,
 )
-from odin_id.video.geometry import SPHERE_RADIUS_M
 from odin_id.video.heading import pool_heading
 
 K = np.array([[700.0, 0.0, 639.5], [0.0, 700.0, 359.5], [0.0, 0.0, 1.0]])
@@ -33,7 +33,7 @@ def _stripe_image(cam, centre, yaw, pitch, roll):
     th = np.radians(np.linspace(0.0, 81.0, 200))
     nb = np.stack([np.sin(th), np.zeros_like(th), -np.cos(th)], axis=1)
     n = Rotation.from_euler("ZYX", [yaw, pitch, roll]).apply(nb)
-    pts = centre + SPHERE_RADIUS_M * n
+    pts = centre + HULL_RADIUS_M * n
     s = surface_crossing(pts, cam.position_m)  # each point's own ray to the camera
     v = np.column_stack([s - pts[:, :2], -pts[:, 2]])
     v /= np.linalg.norm(v, axis=1, keepdims=True)

@@ -21,6 +21,7 @@ import functools
 import cv2
 import numpy as np
 
+from odin_id.params import HULL_RADIUS_M
 from odin_id.video.calibration import (
     distort_normalized,
     fit_surface_homography,
@@ -34,7 +35,6 @@ from odin_id.video.calibration import (
 from odin_id.video.detect import to_gray
 
 __all__ = [
-    "SPHERE_RADIUS_M",
     "REFRACTION_MODELS",
     "image_to_pool",
     "project_hull_points",
@@ -43,10 +43,6 @@ __all__ = [
     "sphere_radius_px",
     "water_mask",
 ]
-
-SPHERE_RADIUS_M = 0.325
-"""ODIN's hull radius [m] (65 cm sphere)."""
-
 
 REFRACTION_MODELS = {
     "snell": "the ray through the surface point is bent by Snell's law (n from [pool]) and followed to the depth",
@@ -85,7 +81,7 @@ def sphere_radius_px(
     depth_m,
     matrix=None,
     distortion=None,
-    radius_m=SPHERE_RADIUS_M,
+    radius_m=HULL_RADIUS_M,
     n_water=1.333,
 ):
     """Approximate image radius [px] of the sphere at an image point, for the detector's prior.
@@ -118,7 +114,7 @@ def _sphere_radius_at(homography, cam, depth_m, matrix, distortion, radius_m, n_
 
 
 def silhouette_offset_px(
-    uv, depth_m, homography, camera_position, n_water=1.333, radius_m=SPHERE_RADIUS_M, n_azimuths=32
+    uv, depth_m, homography, camera_position, n_water=1.333, radius_m=HULL_RADIUS_M, n_azimuths=32
 ):
     """Offset [px] of the centre of a sphere's apparent outline from the image of its centre.
 

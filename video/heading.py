@@ -19,9 +19,10 @@ import math
 
 import numpy as np
 
+from odin_id.params import HULL_RADIUS_M
 from odin_id.video.calibration import pixels_to_surface, refracted_directions, surface_crossing
 from odin_id.video.detect import SphereDetection, marker_centroid
-from odin_id.video.geometry import SPHERE_RADIUS_M, project_hull_points
+from odin_id.video.geometry import project_hull_points
 
 __all__ = [
     "MOUNT_BAND_DEG",
@@ -142,7 +143,7 @@ def tilt_marker(
     n_water=1.333,
     band_deg=MOUNT_BAND_DEG,
     min_tilt_deg=10.0,
-    radius_m=SPHERE_RADIUS_M,
+    radius_m=HULL_RADIUS_M,
     ring=0.75,
 ):
     """Heading-marker centroids re-read at the IMU tilt, with the thruster mounts' band left out.
@@ -273,7 +274,7 @@ def pool_heading(
     homography,
     camera,
     n_water=1.333,
-    radius_m=SPHERE_RADIUS_M,
+    radius_m=HULL_RADIUS_M,
     polar_deg=45.0,
     n_grid=72,
     tilt_rad=None,

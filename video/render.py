@@ -27,8 +27,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from odin_id.model import body_to_pool
+from odin_id.params import HULL_RADIUS_M
 from odin_id.video.calibration import (
     N_WATER,
     project_surface_points,
@@ -43,12 +44,10 @@ __all__ = [
     "Renderer",
     "write_video",
     "CODECS",
-    "VEHICLE_RADIUS_M",
     "measure_markers",
     "pose_at",
 ]
 
-VEHICLE_RADIUS_M = 0.325
 CODECS = {"ffv1": ("FFV1", ".mkv"), "mp4v": ("mp4v", ".mp4")}
 
 # colours (BGR, 0..255)
@@ -354,7 +353,7 @@ class Renderer:
     def _window(self, centre_px, depth, grow=1.0):
         K = self.camera.matrix
         h = self.camera.position_m[2]
-        half = int(np.ceil(grow * 1.25 * K[0, 0] * VEHICLE_RADIUS_M / (h + depth / self.scene.n_water))) + 3
+        half = int(np.ceil(grow * 1.25 * K[0, 0] * HULL_RADIUS_M / (h + depth / self.scene.n_water))) + 3
         w, hh = self.size
         u0, v0 = int(np.floor(centre_px[0])) - half, int(np.floor(centre_px[1])) - half
         u1, v1 = u0 + 2 * half + 2, v0 + 2 * half + 2
@@ -403,7 +402,7 @@ class Renderer:
         cov = np.zeros(len(S))
         light = np.array([0.3, -0.2, -1.0]) / np.linalg.norm([0.3, -0.2, -1.0])
         mounts = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.radians([45, 135, 225, 315])])
-        r = VEHICLE_RADIUS_M
+        r = HULL_RADIUS_M
         for p in poses:
             c = p[:3]
             oc = S3 - c
@@ -415,7 +414,7 @@ class Renderer:
             t = -b[hit] - np.sqrt(disc[hit])
             P = S3[hit] + t[:, None] * d[hit]
             n = (P - c) / r
-            Rb = Rotation.from_euler("ZYX", [p[5], p[4], p[3]]).as_matrix()
+            Rb = body_to_pool(p)
             nb = n @ Rb  # body-frame normals (R^T n)
             col = np.tile(_HULL, (len(nb), 1))
             mount = (nb @ mounts.T).max(axis=1) > np.cos(np.radians(17))
@@ -514,9 +513,7 @@ class Renderer:
         for o0, od in fx.occlusions:
             if o0 <= t < o0 + od and not empty:
                 occluded = True
-                rad = int(
-                    round(2.2 * self.camera.matrix[0, 0] * VEHICLE_RADIUS_M / self.camera.position_m[2])
-                )
+                rad = int(round(2.2 * self.camera.matrix[0, 0] * HULL_RADIUS_M / self.camera.position_m[2]))
                 cv2.circle(
                     frame,
                     (int(round(centre[0])), int(round(centre[1]))),

@@ -53,8 +53,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from odin_id.model import body_to_pool
 from odin_id.planning.constraints import holding_control as _holding_control
 from odin_id.thrusters import (
     AllocationError,
@@ -68,7 +68,6 @@ __all__ = [
     "IdentificationExcitation",
     "PlanCommander",
     "PHASE_KINDS",
-    "body_to_pool",
     "volts_for_control",
     "holding_control",
 ]
@@ -88,11 +87,6 @@ _COAST_TAU_S = 5.0  # coast distance ~ speed x this [m]: the push stops that far
 _NULL_LEVEL = 0.35  # thrust along TCM_h's null vector during pushes and spins, of the full thrust
 _HEAVE_LEVEL = 0.95  # heave steps during a push: up to this fraction of the vertical thrust
 _DURATIONS = {"spin": (5.0, 8.0), "tilt": (5.0, 8.0), "random": (8.0, 12.0), "rest": (3.0, 4.0)}
-
-
-def body_to_pool(x):
-    """Rotation matrix body -> pool frame of state `x` (Euler Z-Y-X: yaw, pitch, roll)."""
-    return Rotation.from_euler("ZYX", [x[5], x[4], x[3]]).as_matrix()
 
 
 @dataclass

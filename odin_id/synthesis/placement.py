@@ -1,7 +1,7 @@
 """Where a synthetic run's vehicle starts and whether its path stays in the pool.
 
 The pool is the box [0, L] x [0, W] x [0, D] (x, y along the pool, z the depth below the surface); the
-vehicle's centre must stay a hull radius (video.render.VEHICLE_RADIUS_M) from every wall, the floor and
+vehicle's centre must stay a hull radius (odin_id.params.HULL_RADIUS_M) from every wall, the floor and
 the surface. A plan's path is relative to its start pose; these functions place it in the pool.
 """
 
@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from odin_id.video.render import VEHICLE_RADIUS_M
+from odin_id.params import HULL_RADIUS_M
 
 __all__ = ["plan_start_pose", "inside_pool", "plan_to_pool", "plan_initial_state"]
 
 
-def plan_start_pose(path_xyz, pool, radius=VEHICLE_RADIUS_M):
+def plan_start_pose(path_xyz, pool, radius=HULL_RADIUS_M):
     """Start position that centres a relative path (n, 3) horizontally in the pool, 0.6 m deep at least."""
     L, W, D = pool
     lo, hi = path_xyz.min(axis=0), path_xyz.max(axis=0)
@@ -25,7 +25,7 @@ def plan_start_pose(path_xyz, pool, radius=VEHICLE_RADIUS_M):
     return np.array([x0, y0, z0])
 
 
-def inside_pool(xyz, pool, radius=VEHICLE_RADIUS_M):
+def inside_pool(xyz, pool, radius=HULL_RADIUS_M):
     """(ok, index, message) for a path of centre positions (n, 3) against the pool walls, floor and surface.
 
     `index` is the first sample outside (-1 when the path stays inside), `message` says where it is.

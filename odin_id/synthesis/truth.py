@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from odin_id.controls import sampled_control
-from odin_id.identification.excitation import body_to_pool
+from odin_id.model import body_to_pool
 from odin_id.simulation import simulate
 from odin_id.thrusters import control_from_volts
 
