@@ -37,6 +37,7 @@ from odin_id.video.calibration import (
     refracted_directions,
     surface_points_from_pixels,
 )
+from odin_id.video.frames import video_writer
 
 __all__ = [
     "PoolScene",
@@ -680,15 +681,17 @@ def write_video(path, renderer, poses, fps=30.0, codec="ffv1", blur_poses=None, 
         The image of the sphere centre in each frame [px].
     occluded : ndarray of bool, shape (n,)
         Frames in which a board covers the vehicle.
+
+    Raises
+    ------
+    ValueError
+        An unknown codec, or a file OpenCV cannot write (:func:`video.frames.video_writer`).
     """
     if codec not in CODECS:
         raise ValueError(f"unknown codec {codec!r}; choose one of {', '.join(CODECS)}")
     from tqdm import tqdm
 
-    fourcc = cv2.VideoWriter_fourcc(*CODECS[codec][0])
-    wr = cv2.VideoWriter(str(path), fourcc, float(fps), renderer.size)
-    if not wr.isOpened():
-        raise RuntimeError(f"OpenCV cannot write {codec} video to {str(path)!r}")
+    wr = video_writer(path, float(fps), renderer.size, CODECS[codec][0])
     centres = np.empty((len(poses), 2))
     occluded = np.zeros(len(poses), dtype=bool)
     try:
