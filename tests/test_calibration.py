@@ -5,6 +5,7 @@ import pytest
 from scipy.optimize import minimize
 
 from odin_id.video.calibration import (
+    distort_pixels,
     fit_surface_homography,
     overhead_camera,
     pixels_to_surface,
@@ -115,6 +116,8 @@ def test_surface_pixels_round_trip(cam, rng):
     assert np.max(np.abs(back - xy)) < 1e-7
     und = undistort_pixels(px, cam.matrix, cam.distortion)
     assert not np.allclose(und, px)
+    assert np.max(np.abs(distort_pixels(und, cam.matrix, cam.distortion) - px)) < 1e-6
+    assert np.array_equal(distort_pixels(und, cam.matrix, None), und)
 
 
 def test_homography_recovers_surface_points(cam, rng):

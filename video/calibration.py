@@ -44,6 +44,7 @@ __all__ = [
     "project_surface_points",
     "surface_points_from_pixels",
     "undistort_pixels",
+    "distort_pixels",
     "distort_normalized",
     "fit_surface_homography",
     "refine_marking_pixels",
@@ -263,11 +264,14 @@ def project_points(xyz, camera):
     z = Xc[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         n = Xc[:, :2] / z[:, None]
-    d = distort_normalized(n, camera.distortion)
-    K = camera.matrix
-    uv = np.column_stack([K[0, 0] * d[:, 0] + K[0, 1] * d[:, 1] + K[0, 2], K[1, 1] * d[:, 1] + K[1, 2]])
+    uv = _normalized_to_pixels(distort_normalized(n, camera.distortion), camera.matrix)
     uv[z <= 0] = np.nan
     return uv.reshape(shape + (2,))
+
+
+def _normalized_to_pixels(d, K):
+    """Pixels of normalized coordinates (n, 2) through the camera matrix K (skew included)."""
+    return np.column_stack([K[0, 0] * d[:, 0] + K[0, 1] * d[:, 1] + K[0, 2], K[1, 1] * d[:, 1] + K[1, 2]])
 
 
 def project_surface_points(xy, camera):
@@ -310,6 +314,26 @@ def undistort_pixels(px, matrix, distortion):
         src, K, np.asarray(distortion, float).ravel(), P=K, criteria=_UNDISTORT_CRITERIA
     )
     return out.reshape(shape)
+
+
+def distort_pixels(px, matrix, distortion):
+    """Raw (distorted) pixels of ideal (undistorted) ones, same camera matrix: :func:`undistort_pixels`
+    inverted (back to normalized coordinates, OpenCV's lens distortion, the matrix again).
+
+    Parameters
+    ----------
+    px : array_like, shape (n, 2)
+        Undistorted pixels [px].
+    matrix : array_like, shape (3, 3)
+    distortion : sequence of 5 float, or None (no distortion)
+    """
+    px = _points(px, 2, "px").reshape(-1, 2)
+    if distortion is None or not np.any(np.asarray(distortion, float)):
+        return px.astype(float).copy()
+    K = np.asarray(matrix, dtype=float)
+    y = (px[:, 1] - K[1, 2]) / K[1, 1]
+    x = (px[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return _normalized_to_pixels(distort_normalized(np.column_stack([x, y]), distortion), K)
 
 
 def surface_points_from_pixels(px, camera):

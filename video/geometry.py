@@ -23,7 +23,7 @@ import numpy as np
 
 from odin_id.params import HULL_RADIUS_M
 from odin_id.video.calibration import (
-    distort_normalized,
+    distort_pixels,
     fit_surface_homography,
     pixels_to_surface,
     refine_marking_pixels,
@@ -259,13 +259,9 @@ def _surface_to_pixels(sxy, homography, camera):
     w = q @ G[:2, :2].T + G[:2, 2]
     s = q @ G[2, :2] + G[2, 2]
     und = w / s[:, None]
-    if camera.matrix is None or camera.distortion is None or not np.any(camera.distortion):
+    if camera.matrix is None:
         return und
-    K = np.asarray(camera.matrix, float)
-    y = (und[:, 1] - K[1, 2]) / K[1, 1]
-    x = (und[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    d = distort_normalized(np.column_stack([x, y]), camera.distortion)
-    return np.column_stack([K[0, 0] * d[:, 0] + K[0, 1] * d[:, 1] + K[0, 2], K[1, 1] * d[:, 1] + K[1, 2]])
+    return distort_pixels(und, camera.matrix, camera.distortion)
 
 
 def project_hull_points(xyz, homography, camera, n_water=1.333):
