@@ -83,7 +83,7 @@ def record(run_dir):
 
     saved = {name: getattr(vt, name) for name in RECORDED if hasattr(vt, name)}
     acquire = vt._acquire
-    steps = vt._track_steps
+    steps = vt.track_steps
 
     def acquire_wrapped(*a, **k):
         prev, state["group"] = state["group"], "acquisition"
@@ -102,12 +102,12 @@ def record(run_dir):
     try:
         for name, fn in saved.items():
             setattr(vt, name, wrap(name, fn))
-        vt._acquire, vt._track_steps = acquire_wrapped, steps_wrapped
+        vt._acquire, vt.track_steps = acquire_wrapped, steps_wrapped
         res = stage.track_run(run_dir, settings=vt.TrackerSettings(segments=1), progress=False)
     finally:
         for name, fn in saved.items():
             setattr(vt, name, fn)
-        vt._acquire, vt._track_steps = acquire, steps
+        vt._acquire, vt.track_steps = acquire, steps
     return calls, int(np.count_nonzero(~np.asarray(res.pixels.lost)))
 
 

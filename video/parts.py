@@ -20,7 +20,7 @@ import numpy as np
 from odin_id.parallel import ForkedPart
 from odin_id.video.clock import model_paths, remember_paths
 from odin_id.video.frames import VideoFrames, frame_digest
-from odin_id.video.track import PixelTrack, _track_steps, track_pixels
+from odin_id.video.track import PixelTrack, track_pixels, track_steps
 
 __all__ = ["segment_bounds", "start_parts", "track_part", "track_segments"]
 
@@ -178,7 +178,7 @@ def track_segments(readers, bounds, path, q_size, bg, radius_at, kw, workers=(),
     for i in local:
         b0, b1 = bounds[i]
         frames = readers[i] if b1 is None else _take(readers[i], b1 - b0, tails[i])
-        steps[i] = _track_steps(_peek_first(frames, heads[i]), 0, bg, radius_at, **kw)
+        steps[i] = track_steps(_peek_first(frames, heads[i]), 0, bg, radius_at, **kw)
     bar = kw.get("progress")
     bar = bar if hasattr(bar, "update") else None
     seen = [0] * len(workers)

@@ -31,7 +31,6 @@ import sys
 from dataclasses import dataclass, field
 
 import numpy as np
-from tqdm import tqdm
 
 from odin_id.video.background import background_model, clean_background, find_resting_vehicle
 from odin_id.video.detect import (
@@ -52,6 +51,7 @@ __all__ = [
     "PixelTrack",
     "setup_background",
     "track_pixels",
+    "track_steps",
 ]
 
 
@@ -287,7 +287,7 @@ def track_pixels(
     -------
     PixelTrack
     """
-    steps = _track_steps(
+    steps = track_steps(
         frames, n_frames, bg, radius_px, fps, settings, progress, desc, mask, hints, marker_responses
     )
     while True:
@@ -297,7 +297,7 @@ def track_pixels(
             return done.value
 
 
-def _track_steps(
+def track_steps(
     frames,
     n_frames,
     bg,
@@ -329,6 +329,8 @@ def _track_steps(
     if hasattr(progress, "update"):
         bar = progress
     elif progress:
+        from tqdm import tqdm  # only for a bar of its own (its import: ~25 ms of `odin track --quiet`)
+
         own_bar = True
         bar = tqdm(
             total=n_frames or None,
@@ -565,7 +567,9 @@ def setup_background(frames, sample_frames, cam, hom, pool, size, depth_m, setti
     Parameters
     ----------
     frames : list of frames
-        Frames sampled across the video (:func:`video.frames.sample_frames`); the list is emptied.
+        Frames sampled across the video (:func:`video.frames.sample_frames`); not needed once the markings
+        are snapped: this function drops its reference then, and a caller that passes its only one (as
+        ``track_run`` does) frees them for the rest of the set-up.
     sample_frames : sequence of int
         Their frame indices.
     cam : odin_id.runs.CameraSetup
@@ -591,7 +595,7 @@ def setup_background(frames, sample_frames, cam, hom, pool, size, depth_m, setti
     chans = [vehicle_channel(f, st.channel) for f in frames]
     if st.snap_markings:
         hom = snap_markings(frames, cam, hom)
-    frames.clear()
+    del frames
     radius_at = sphere_radius_px(
         hom, cam.position_m, depth_m, cam.matrix, cam.distortion, n_water=pool.refractive_index
     )
