@@ -30,7 +30,7 @@ from odin_id.runs import DEPTH_COLUMNS, IMU_COLUMNS
 __all__ = [
     "AXES",
     "ANGLE_CHANNELS",
-    "TRACK_COLUMNS",
+    "TRACK_REQUIRED_COLUMNS",
     "measurement_channels",
     "imu_yaw_channel",
     "imu_yaw_bias",
@@ -42,8 +42,9 @@ AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 """Earth-frame axes of the channels, in the order of their axis index."""
 ANGLE_CHANNELS = ("imu_roll", "imu_pitch", "imu_yaw", "video_heading")
 """Names of the channels that measure an angle [rad] (wrapped innovations)."""
-TRACK_COLUMNS = ("t_s", "x_m", "y_m")
-"""Columns the channels need from derived/track.csv (heading_rad, heading_confidence, lost: optional)."""
+TRACK_REQUIRED_COLUMNS = ("t_s", "x_m", "y_m")
+"""The columns of derived/track.csv (runs.TRACK_COLUMNS) the channels need (heading_rad,
+heading_confidence, lost: optional)."""
 
 
 def measurement_channels(track, depth, imu, noise, t_range=None):
@@ -75,7 +76,7 @@ def measurement_channels(track, depth, imu, noise, t_range=None):
     if track is None:
         raise ValueError("fusion needs the video track (derived/track.csv): run `odin track RUN_DIR` first")
     for df, cols, what in (
-        (track, TRACK_COLUMNS, "track"),
+        (track, TRACK_REQUIRED_COLUMNS, "track"),
         (depth, DEPTH_COLUMNS, "depth log"),
         (imu, IMU_COLUMNS, "IMU log"),
     ):

@@ -50,6 +50,7 @@ __all__ = [
     "IMU_COLUMNS",
     "DEPTH_COLUMNS",
     "THRUSTER_COLUMNS",
+    "TRACK_COLUMNS",
     "read_log_csv",
     "write_csv",
     "write_trajectory_csv",
@@ -90,6 +91,21 @@ TRUTH_COLUMNS = (
 IMU_COLUMNS = ("t_s", "roll_rad", "pitch_rad", "yaw_rad")
 DEPTH_COLUMNS = ("t_s", "depth_m")
 THRUSTER_COLUMNS = ("t_s", "h1_V", "h2_V", "h3_V", "h4_V", "v1_V", "v2_V", "v3_V", "v4_V")
+TRACK_COLUMNS = (
+    "t_s",
+    "frame",
+    "u_px",
+    "v_px",
+    "x_m",
+    "y_m",
+    "heading_rad",
+    "confidence",
+    "lost",
+    "heading_confidence",
+    "radius_px",
+    "depth_m",
+)
+"""The columns of RUN/derived/track.csv, in the order `odin track` writes them (docs/formats.md)."""
 
 
 def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False, as_frame=True):

@@ -198,6 +198,18 @@ def test_derived_dir(tmp_path):
     assert DEPTH_COLUMNS == ("t_s", "depth_m")
 
 
+def test_column_contracts_agree():
+    """The derived column tuples are the contracts' subsets: the channels' track columns are track.csv's,
+    the fit's twelve model states are truth.csv's (and fusion's pose and velocity columns)."""
+    from odin_id.fusion import POSE_COLUMNS, VELOCITY_COLUMNS
+    from odin_id.identification.data import MODEL_STATE_COLUMNS
+    from odin_id.measurements import TRACK_REQUIRED_COLUMNS
+    from odin_id.runs import TRACK_COLUMNS, TRUTH_COLUMNS
+
+    assert set(TRACK_REQUIRED_COLUMNS) <= set(TRACK_COLUMNS) and TRACK_COLUMNS[0] == "t_s"
+    assert MODEL_STATE_COLUMNS == TRUTH_COLUMNS[1:] == POSE_COLUMNS + VELOCITY_COLUMNS
+
+
 def test_outputs_get_the_users_umask(tmp_path):
     for umask, mode in ((0o022, 0o644), (0o077, 0o600), (0o002, 0o664)):
         old = os.umask(umask)

@@ -12,14 +12,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from odin_id.fusion import ACCELERATION_COLUMNS, POSE_COLUMNS, VELOCITY_COLUMNS, FusionNoise
+from odin_id.fusion import ACCELERATION_COLUMNS, FusionNoise
 from odin_id.measurements import imu_yaw_channel, measurement_channels, video_heading_channel
 from odin_id.params import THRUSTER_NAMES
+from odin_id.runs import TRUTH_COLUMNS
 
 __all__ = ["FitRun", "MODEL_STATE_COLUMNS"]
 
-MODEL_STATE_COLUMNS = POSE_COLUMNS + VELOCITY_COLUMNS
-"""The twelve model states (eta, nu, Omega) in derived/state.csv, in the model's order."""
+MODEL_STATE_COLUMNS = TRUTH_COLUMNS[1:]
+"""The twelve model states (eta, nu, Omega) in derived/state.csv, in the model's order: truth.csv's names
+(fusion's POSE_COLUMNS + VELOCITY_COLUMNS)."""
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,7 @@ import numpy as np
 from odin_id.fileio import atomic_write_text, ensure_writable_dir
 from odin_id.fmu import check_fmu, export_fmu
 from odin_id.params import MODEL_PARAM_NAMES, load_params
-from odin_id.runs import read_log_csv, read_truth, read_truth_info
+from odin_id.runs import TRACK_COLUMNS, read_log_csv, read_truth, read_truth_info
 from odin_id.stages.compare import compare_run_folder
 from odin_id.stages.fit import fit_runs, write_fit_outputs
 from odin_id.stages.fuse import fuse_run
@@ -66,7 +66,7 @@ def tracking_error(run):
     Tracked (not lost) frames only; truth interpolated to the frame times (vehicle clock).
     Returns (rmse_m, max_m, tracked_fraction).
     """
-    track = read_log_csv(Path(run) / "derived" / "track.csv", ("t_s", "x_m", "y_m", "lost"), allow_nan=True)
+    track = read_log_csv(Path(run) / "derived" / "track.csv", TRACK_COLUMNS, allow_nan=True)
     truth = read_truth(run)
     ok = (track["lost"].to_numpy() == 0) & np.isfinite(track["x_m"].to_numpy())
     t = track["t_s"].to_numpy()[ok]

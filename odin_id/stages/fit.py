@@ -25,7 +25,7 @@ from odin_id.identification import (
     predict_windows,
 )
 from odin_id.identification.data import MODEL_STATE_COLUMNS
-from odin_id.measurements import TRACK_COLUMNS
+from odin_id.measurements import TRACK_REQUIRED_COLUMNS
 from odin_id.params import load_params, save_params
 from odin_id.runs import read_depth, read_experiment, read_imu, read_log_csv, read_thrusters, read_truth
 
@@ -51,7 +51,7 @@ def load_fit_run(run_dir):
     except json.JSONDecodeError as exc:
         raise ValueError(f"{der / 'fusion.json'} is not valid JSON: {exc}") from None
     noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
-    track = read_log_csv(der / "track.csv", TRACK_COLUMNS, allow_nan=True)
+    track = read_log_csv(der / "track.csv", TRACK_REQUIRED_COLUMNS, allow_nan=True)
     return FitRun.from_frames(
         state,
         read_thrusters(exp),

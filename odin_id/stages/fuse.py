@@ -15,7 +15,7 @@ import numpy as np
 
 from odin_id.fileio import atomic_write_text
 from odin_id.fusion import fuse, noise_from_config
-from odin_id.measurements import TRACK_COLUMNS
+from odin_id.measurements import TRACK_REQUIRED_COLUMNS
 from odin_id.model import wrap_angle
 from odin_id.runs import (
     derived_dir,
@@ -62,7 +62,7 @@ def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
     track_path = Path(exp.run_dir) / "derived" / "track.csv"
     if not track_path.is_file():
         raise ValueError(f"{track_path} not found: run `odin track {exp.run_dir}` first")
-    track = read_log_csv(track_path, TRACK_COLUMNS, allow_nan=True)
+    track = read_log_csv(track_path, TRACK_REQUIRED_COLUMNS, allow_nan=True)
     res = fuse(track, depth, imu, noise, estimate_noise=estimate_noise)
     tj = Path(exp.run_dir) / "derived" / "track.json"
     if tj.is_file():

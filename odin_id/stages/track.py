@@ -34,12 +34,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
-from tqdm import tqdm
 
 from odin_id.fileio import atomic_path, atomic_write_text
 from odin_id.parallel import fork_context
 from odin_id.params import load_params
-from odin_id.runs import derived_dir, read_depth, read_experiment, read_imu, read_thrusters, write_csv
+from odin_id.runs import (
+    TRACK_COLUMNS,
+    derived_dir,
+    read_depth,
+    read_experiment,
+    read_imu,
+    read_thrusters,
+    write_csv,
+)
 from odin_id.video.calibration import fit_surface_homography
 from odin_id.video.clock import estimate_video_start
 from odin_id.video.frames import probe_video, read_frames, sample_frames, video_writer
@@ -49,10 +56,7 @@ from odin_id.video.overlay import draw_frame
 from odin_id.video.parts import segment_bounds, start_parts, track_segments
 from odin_id.video.track import PixelTrack, TrackerSettings, setup_background
 
-__all__ = ["TRACK_COLUMNS", "TrackResult", "track_run", "write_overlay", "write_track"]
-
-TRACK_COLUMNS = ("t_s", "frame", "u_px", "v_px", "x_m", "y_m", "heading_rad", "confidence", "lost")
-"""The columns of RUN/derived/track.csv (docs/formats.md), before heading_confidence, radius_px, depth_m."""
+__all__ = ["TrackResult", "track_run", "write_overlay", "write_track"]
 
 
 @dataclass(frozen=True)
@@ -64,7 +68,7 @@ class TrackResult:
     success, status, message
         status 0: tracked; 1: tracked with less than 99 % of the frames.
     columns : dict of ndarray
-        The TRACK_COLUMNS per video frame (track.csv), plus heading_confidence, radius_px and depth_m.
+        The columns of track.csv (:data:`odin_id.runs.TRACK_COLUMNS`) per video frame.
     info : dict
         Everything track.json holds: calibration residuals, clock, summary, settings.
     pixels : PixelTrack
@@ -131,7 +135,53 @@ def track_run(
     # BLAS (NumPy's and OpenCV's OpenBLAS) on one thread, in the forked parts too: the matrices here are
     # tiny and the parts already fill the cores, on which idle BLAS threads otherwise spin
     with threadpool_limits(limits=1, user_api="blas"):
-        return _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params)
+        opts = _Options(
+            video_start_s, refraction, silhouette, settings or TrackerSettings(), progress, params
+        )
+        return _track_run(run_dir, opts)
+
+
+@dataclass(frozen=True)
+class _Options:
+    """The options of :func:`track_run` (`settings` filled in)."""
+
+    video_start_s: float
+    refraction: str
+    silhouette: bool
+    settings: TrackerSettings
+    progress: bool
+    params: object
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """What the set-up read and built besides the pixel track.
+
+    Attributes
+    ----------
+    depth : dict of ndarray
+        The depth log.
+    thrusters : dict of ndarray or None
+        The thruster log, read only when the clock is to be estimated.
+    params : VehicleParams or None
+        The vehicle model of the clock estimate (None when it is not estimated and none was given).
+    depth_median_m : float
+        The depth log's median: the depth of the radius prior and of the clock's first pass.
+    homography : SurfaceHomography
+        The one kept after the markings were snapped.
+    background : dict
+        track.json's "background".
+    seconds : float
+        The set-up's time since the start of the command [s].
+    """
+
+    depth: dict
+    thrusters: dict
+    params: object
+    depth_median_m: float
+    homography: object
+    background: dict
+    seconds: float
 
 
 class _Marks:
@@ -149,39 +199,29 @@ class _Marks:
         return time.perf_counter() - self.t0
 
 
-def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progress, params):
-    if refraction not in REFRACTION_MODELS:
-        raise ValueError(f"unknown refraction model {refraction!r}; valid: {', '.join(REFRACTION_MODELS)}")
-    st = settings or TrackerSettings()
+def _track_run(run_dir, opts):
+    if opts.refraction not in REFRACTION_MODELS:
+        raise ValueError(
+            f"unknown refraction model {opts.refraction!r}; valid: {', '.join(REFRACTION_MODELS)}"
+        )
     marks = _Marks()
     exp, hom = _read_run(run_dir)
     info_v = probe_video(exp.video_path, exp.video_fps)
-    n_expected = info_v.frame_count if info_v.frame_count > 0 else None
-    estimate_clock = video_start_s is None and exp.video_start_s is None
-    px, logs, setup, t_setup = _track_pixels(
-        exp, info_v, n_expected, hom, st, estimate_clock, params, progress, marks
-    )
-    t_loop = marks.since() - t_setup
-    _check_frames(exp, px, n_expected)
-    depth, thrusters, params = logs
-    bg_info, hom = setup
+    px, setup = _track_pixels(exp, info_v, hom, opts, marks)
+    t_loop = marks.since() - setup.seconds
+    _check_frames(exp, px, _announced_frames(info_v))
     fps = info_v.fps
     n = px.n_frames
     uv = np.column_stack([px.u_px, px.v_px])
     t_video = np.arange(n) / fps
-    d_med = float(np.median(depth["depth_m"]))
-    clock = _clock(
-        exp, video_start_s, uv, ~px.lost, t_video, hom, refraction, d_med, depth, thrusters, params
-    )
-    columns, outside = _pool_track(
-        exp, px, clock["video_start_s"] + t_video, depth, hom, refraction, silhouette, fps, st
-    )
-    info = _track_info(exp, info_v, px, hom, refraction, silhouette, clock, bg_info, outside, d_med, columns)
+    clock = _clock(exp, opts, uv, ~px.lost, t_video, setup)
+    columns, outside = _pool_track(exp, px, uv, clock["video_start_s"] + t_video, setup, opts, fps)
+    info = _track_info(exp, info_v, px, opts, clock, setup, outside, columns)
     wall = marks.since()
     info["summary"].update(
         {
             "wall_s": wall,
-            "setup_s": t_setup,
+            "setup_s": setup.seconds,
             "setup_marks_s": marks.marks,
             "tracking_s": t_loop,
             "tracking_fps": n / max(t_loop, 1e-9),
@@ -196,6 +236,11 @@ def _track_run(run_dir, video_start_s, refraction, silhouette, settings, progres
         else f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)"
     )
     return TrackResult(True, status, msg, columns, info, px)
+
+
+def _announced_frames(info_v):
+    """The frame count the video's container announces, or None when it gives none."""
+    return info_v.frame_count if info_v.frame_count > 0 else None
 
 
 def _read_run(run_dir):
@@ -225,14 +270,16 @@ def _read_logs(exp, estimate_clock, params):
     return depth, thrusters, params
 
 
-def _track_pixels(exp, info_v, n_expected, hom, st, estimate_clock, params, progress, marks):
-    """The pixel track of the run's video, and what was read and built on the way.
+def _track_pixels(exp, info_v, hom, opts, marks):
+    """The pixel track of the run's video, and the :class:`_Setup` made on the way.
 
     Decoding for the tracking starts first, in parallel with the rest of the set-up (reading the logs,
     the background; bounded read-ahead), in parts decoded and tracked in parallel (each by its own
-    decoder; the parts after the first in forked processes, which get the background when it is ready).
-    Returns (PixelTrack, (depth, thrusters, params), (background info, homography), set-up time [s])."""
+    decoder; the parts after the first in forked processes, which get the background when it is ready)."""
+    st = opts.settings
     fps = info_v.fps
+    n_expected = _announced_frames(info_v)
+    estimate_clock = opts.video_start_s is None and exp.video_start_s is None
     frame_mb = info_v.width * info_v.height * 1.5 / 1e6  # decoded 4:2:0 planes
     bounds = segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
     q_size = max(8, int(st.read_ahead_mb / len(bounds) / max(frame_mb, 1e-3)))
@@ -242,11 +289,14 @@ def _track_pixels(exp, info_v, n_expected, hom, st, estimate_clock, params, prog
     try:
         readers, workers = start_parts(exp.video_path, bounds, q_size, threads, fps, st, ctx)
         marks("decoding")
-        depth, thrusters, params = _read_logs(exp, estimate_clock, params)
+        depth, thrusters, params = _read_logs(exp, estimate_clock, opts.params)
         marks("logs")
-        bg, bg_info, mask, hints, hom, radius_at = _background(exp, info_v, n_expected, hom, depth, st, marks)
-        t_setup = marks("cleaned")
-        if progress:
+        d_med = float(np.median(depth["depth_m"]))
+        bg, bg_info, mask, hints, hom, radius_at = _background(exp, info_v, hom, d_med, st, marks)
+        setup = _Setup(depth, thrusters, params, d_med, hom, bg_info, marks("cleaned"))
+        if opts.progress:
+            from tqdm import tqdm  # only for the bar (its import: ~25 ms of `odin track --quiet`)
+
             bar = tqdm(
                 total=n_expected or None,
                 unit="frame",
@@ -282,14 +332,15 @@ def _track_pixels(exp, info_v, n_expected, hom, st, estimate_clock, params, prog
             w.stop()
         if bar is not None:
             bar.close()
-    return px, (depth, thrusters, params), (bg_info, hom), t_setup
+    return px, setup
 
 
-def _background(exp, info_v, n_expected, hom, depth, st, marks):
+def _background(exp, info_v, hom, depth_m, st, marks):
     """The background from keyframes spread over the video (:func:`video.frames.sample_frames`: one seek
-    and about one decode each), read while the tracking's readers have begun decoding.
-    Returns (bg, background info, water mask, acquisition hints, homography, radius prior)."""
-    frames_s, idx_s = sample_frames(exp.video_path, n_expected or 10**6, st.background_samples)
+    and about one decode each), read while the tracking's readers have begun decoding; the radius prior
+    at depth `depth_m`. Returns (bg, background info, water mask, acquisition hints, homography, radius
+    prior)."""
+    frames_s, idx_s = sample_frames(exp.video_path, _announced_frames(info_v) or 10**6, st.background_samples)
     marks("samples")
     if len(frames_s) < 3:
         raise ValueError(
@@ -298,9 +349,8 @@ def _background(exp, info_v, n_expected, hom, depth, st, marks):
         )
     if frames_s[0].shape[:2] != (info_v.height, info_v.width):
         raise ValueError(f"video file {str(exp.video_path)!r}: frame size changes inside the video")
-    d_med = float(np.median(depth["depth_m"]))
     bg, resting, hints, mask, hom, radius_at = setup_background(
-        frames_s, idx_s, exp.camera, hom, exp.pool, (info_v.width, info_v.height), d_med, st, marks
+        frames_s, idx_s, exp.camera, hom, exp.pool, (info_v.width, info_v.height), depth_m, st, marks
     )
     bg_info = {
         "samples": int(len(idx_s)),
@@ -324,10 +374,10 @@ def _check_frames(exp, px, n_expected):
         )
 
 
-def _clock(exp, video_start_s, uv, ok, t_video, hom, refraction, d_med, depth, thrusters, params):
+def _clock(exp, opts, uv, ok, t_video, setup):
     """track.json's clock: the given video start, or the estimate (several passes, see below)."""
-    if video_start_s is not None:
-        return {"video_start_s": float(video_start_s), "method": "given", "source": "--video-start"}
+    if opts.video_start_s is not None:
+        return {"video_start_s": float(opts.video_start_s), "method": "given", "source": "--video-start"}
     if exp.video_start_s is not None:
         return {
             "video_start_s": float(exp.video_start_s),
@@ -337,12 +387,13 @@ def _clock(exp, video_start_s, uv, ok, t_video, hom, refraction, d_med, depth, t
     # first with the median depth, then once more with the depth log read at the first estimate (a run
     # with heave moves the vehicle's image as much as a horizontal motion would)
     n_water = exp.pool.refractive_index
-    depth_v = np.full(len(t_video), d_med)
+    depth, hom = setup.depth, setup.homography
+    depth_v = np.full(len(t_video), setup.depth_median_m)
     passes = []
     near = None
     for _ in range(4):  # converges in 2-4 passes on the example runs
-        xy0 = image_to_pool(uv, depth_v, hom, exp.camera, refraction, n_water, silhouette=False)
-        est = estimate_video_start(t_video, xy0, ok, thrusters, depth, params, speed_search=near)
+        xy0 = image_to_pool(uv, depth_v, hom, exp.camera, opts.refraction, n_water, silhouette=False)
+        est = estimate_video_start(t_video, xy0, ok, setup.thrusters, depth, setup.params, speed_search=near)
         if "speed_offset_s" in est.details:  # later passes: the speed peak is searched within 1 s of it
             near = (est.details["speed_offset_s"], 1.0)
         if not est.success or est.method == "onset":
@@ -380,19 +431,18 @@ def _read_tilt(exp, t_vehicle):
     return imu_tilt(imu, t_vehicle)
 
 
-def _pool_track(exp, px, t_vehicle, depth, hom, refraction, silhouette, fps, st):
-    """track.csv's columns (pool position at the logged depth, heading), and the number of frames outside
-    the depth log."""
+def _pool_track(exp, px, uv, t_vehicle, setup, opts, fps):
+    """track.csv's columns (pool position at the logged depth, heading) from the pixel track `px` (its
+    centres `uv`), and the number of frames outside the depth log."""
     n_water = exp.pool.refractive_index
-    cam = exp.camera
-    dt, dz = depth["t_s"], depth["depth_m"]
+    cam, hom = exp.camera, setup.homography
+    dt, dz = setup.depth["t_s"], setup.depth["depth_m"]
     depth_at = np.interp(t_vehicle, dt, dz)
     outside = int(np.sum((t_vehicle < dt[0]) | (t_vehicle > dt[-1])))
-    uv = np.column_stack([px.u_px, px.v_px])
-    xy = image_to_pool(uv, depth_at, hom, cam, refraction, n_water, silhouette=silhouette)
+    xy = image_to_pool(uv, depth_at, hom, cam, opts.refraction, n_water, silhouette=opts.silhouette)
     tilt = _read_tilt(exp, t_vehicle)
-    n_eff = n_water if refraction == "snell" else 1.0
-    heading, hconf = track_heading(px, xy, depth_at, tilt, hom, cam, n_eff, fps, st)
+    n_eff = n_water if opts.refraction == "snell" else 1.0
+    heading, hconf = track_heading(px, xy, depth_at, tilt, hom, cam, n_eff, fps, opts.settings)
     columns = {
         "t_s": t_vehicle,
         "frame": np.arange(px.n_frames),
@@ -410,9 +460,9 @@ def _pool_track(exp, px, t_vehicle, depth, hom, refraction, silhouette, fps, st)
     return columns, outside
 
 
-def _track_info(exp, info_v, px, hom, refraction, silhouette, clock, bg_info, outside, d_med, columns):
+def _track_info(exp, info_v, px, opts, clock, setup, outside, columns):
     """track.json (the summary's times are added by the caller)."""
-    cam = exp.camera
+    cam, hom = exp.camera, setup.homography
     n = px.n_frames
     ok = ~px.lost
     return {
@@ -436,13 +486,13 @@ def _track_info(exp, info_v, px, hom, refraction, silhouette, clock, bg_info, ou
             "undistorted": cam.distortion is not None,
             "snapped_markings": hom.snapped,
             "camera_position_m": [float(c) for c in cam.position_m],
-            "refraction": refraction,
-            "silhouette_correction": bool(silhouette),
+            "refraction": opts.refraction,
+            "silhouette_correction": bool(opts.silhouette),
             "refractive_index": exp.pool.refractive_index,
         },
         "clock": clock,
-        "background": bg_info,
-        "depth": {"log_frames_outside": outside, "median_m": d_med},
+        "background": setup.background,
+        "depth": {"log_frames_outside": outside, "median_m": setup.depth_median_m},
         "summary": {
             "frames": n,
             "tracked": int(np.sum(ok)),
@@ -458,8 +508,7 @@ def write_track(result, run_dir):
     """Write RUN/derived/track.csv and track.json atomically; returns their paths."""
     out = derived_dir(run_dir)
     csv_path, json_path = out / "track.csv", out / "track.json"
-    cols = list(TRACK_COLUMNS) + ["heading_confidence", "radius_px", "depth_m"]
-    write_csv({c: result.columns[c] for c in cols}, csv_path)
+    write_csv({c: result.columns[c] for c in TRACK_COLUMNS}, csv_path)
     atomic_write_text(json_path, json.dumps(_jsonable(result.info), indent=2) + "\n")
     return csv_path, json_path
 
@@ -498,6 +547,8 @@ def write_overlay(result, run_dir, out_path, progress=True):
     rows = result.frame
     bar = None
     if progress:
+        from tqdm import tqdm  # only for the bar (its import: ~25 ms of `odin track --quiet`)
+
         bar = tqdm(total=px.n_frames, unit="frame", desc="overlay", file=sys.stderr, mininterval=0.5)
     try:
         with atomic_path(out_path, suffix=".mp4") as tmp:
