@@ -258,6 +258,55 @@ def test_robust_circle_agrees_with_the_reference(seed):
         np.testing.assert_array_equal(got[3], want[3])
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_robust_ellipse_agrees_with_the_reference(seed):
+    """Limb points on ovals (axis ratios up to 1.5, as off nadir) with noise, outliers and missing rays: the
+    same inliers, centre, radius, RMS and axis ratio as the reference implementation, to rounding (the
+    robust circle it starts from agrees with its reference so)."""
+    from odin_id.video._kernels import robust_ellipse, robust_ellipse_reference
+
+    rng = np.random.default_rng(seed)
+    for trial in range(40):
+        n = int(rng.choice([24, 32, 40]))
+        r = rng.uniform(6, 60)
+        q = rng.uniform(1.0, 1.5)
+        t = np.arange(n) * 2 * np.pi / n
+        ang = rng.uniform(0, np.pi)
+        cx, cy = rng.uniform(50, 1200), rng.uniform(50, 700)
+        rad = 1 + rng.normal(0, rng.uniform(0.002, 0.02), n)
+        bad = rng.random(n) < rng.uniform(0, 0.3)
+        rad[bad] += rng.uniform(-0.4, 0.4, bad.sum())
+        ex, ey = r * q * np.cos(t) * rad, r / q * np.sin(t) * rad
+        x = (cx + np.cos(ang) * ex - np.sin(ang) * ey).astype(np.float32)
+        y = (cy + np.sin(ang) * ex + np.cos(ang) * ey).astype(np.float32)
+        if trial % 5 == 0:
+            x[rng.integers(0, n, 2)] = np.nan
+        want = robust_ellipse_reference(np.stack([x, y]), r)
+        got = robust_ellipse(np.stack([x, y]), r)
+        if want is None:
+            assert got is None
+            continue
+        assert got is not None
+        np.testing.assert_allclose(got[:3] + got[4:], want[:3] + want[4:], rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(got[3], want[3])
+
+
+def test_row_medians_are_the_reference():
+    """The upper median of each row's finite values: one partition when all are finite, per row otherwise."""
+    from odin_id.video._kernels import row_medians, row_medians_reference
+
+    rng = np.random.default_rng(2)
+    for trial in range(30):
+        n = int(rng.integers(1, 41))
+        props = rng.normal(10, 3, (3, n))
+        keep = rng.random(n) < 0.8
+        if trial % 3 == 1:
+            props[rng.integers(0, 3), rng.integers(0, n)] = np.nan
+        if trial % 7 == 2:
+            keep[:] = False
+        np.testing.assert_array_equal(row_medians(props.copy(), keep), row_medians_reference(props, keep))
+
+
 def test_ellipse_residuals_against_the_geometry():
     """Points on an ellipse have zero residual; a point d px outside along an axis has (d / a) sqrt(a b)."""
     import cv2
@@ -365,8 +414,8 @@ def test_clean_background_in_its_box_is_the_whole_frame_result(scene):
             px[:] = np.nan
         rad = rng.uniform(8.0, 10.0, K) if trial % 2 else 9.0
         got, want = clean_background(bg0, px, rad), _whole_frame_clean_background(bg0, px, rad)
-        np.testing.assert_allclose(got.median, want.median, rtol=1e-6, atol=1e-4)
-        np.testing.assert_allclose(got.spread, want.spread, rtol=1e-6, atol=1e-4)
+        np.testing.assert_array_equal(got.median, want.median)
+        np.testing.assert_array_equal(got.spread, want.spread)
         assert (got is bg0) == (want is bg0)
 
 

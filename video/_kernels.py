@@ -5,14 +5,23 @@ fixed cost (a microsecond or two) outweighs its arithmetic; they are written for
 operations and cached constants. Each has a plain reference implementation here, written for reading, that
 the tests compare it with (tests/test_detect.py):
 
-======================  ================================  ==============================================
-kernel                  reference                         what
-======================  ================================  ==============================================
-:func:`stack_median`    :func:`stack_median_reference`    per-pixel median of a uint8 stack (a sorting
-                                                          network of element-wise minima and maxima)
-:func:`robust_circle`   :func:`robust_circle_reference`   circle fit with iterated outlier rejection
-:func:`limb_points`     :func:`limb_points_reference`     limb point per ray around a start point
-======================  ================================  ==============================================
+==========================  ==================================  ============================================
+kernel                      reference                           what
+==========================  ==================================  ============================================
+:func:`stack_median`        :func:`stack_median_reference`      per-pixel median of a uint8 stack (a sorting
+                                                                network of element-wise minima and maxima)
+:func:`limb_points`         :func:`limb_points_reference`       limb point per ray around a start point
+:func:`fit_circle`          (inside robust_circle_reference)    algebraic (Kasa) circle fit, one reduction
+:func:`upper_median_of`     ``np.partition(a, k)[k]``           k-th smallest, partitioned in place
+:func:`rms_of`              ``np.sqrt(np.mean(res * res))``     root mean square
+:func:`robust_circle`       :func:`robust_circle_reference`     circle fit with iterated outlier rejection
+:func:`ellipse_residuals`   none (the ellipse's geometry:       scaled distances of points from an ellipse
+                            tests/test_detect.py)
+:func:`robust_ellipse`      :func:`robust_ellipse_reference`    ellipse fit after a robust circle, iterated
+                                                                outlier rejection
+:func:`row_medians`         :func:`row_medians_reference`       upper median of each row's finite values
+                                                                (:func:`finite_upper_median`)
+==========================  ==================================  ============================================
 """
 
 from __future__ import annotations
@@ -553,3 +562,121 @@ def robust_circle_reference(xy, r_hint, tol_frac=0.2):
         res = np.hypot(x - a, y - b) - r
     res = res[keep]
     return a, b, r, keep, float(np.sqrt(np.mean(res * res)))
+
+
+def robust_ellipse(xy, r_hint):
+    """The sphere's outline is an oval (perspective and refraction): an ellipse fit after a robust circle.
+
+    Returns (u, v, radius = sqrt(a b), inlier mask, rms [px], axis ratio) or None.
+    """
+    circ = robust_circle(xy, r_hint)
+    if circ is None:
+        return None
+    a, b, r, keep, rms = circ
+    nk = int(np.count_nonzero(keep))
+    if nk < 8:
+        return a, b, r, keep, rms, 1.0
+    ell = None
+    for _ in range(2):
+        pts = xy[:, keep].T  # (nk, 2), C-contiguous (the boolean index is column-major)
+        try:
+            ell = cv2.fitEllipseDirect(pts)
+        except cv2.error:
+            break
+        res = ellipse_residuals(xy, ell)  # of every point to this ellipse, the last one fitted
+        np.abs(res, out=res)
+        # = `if not np.isfinite(res).all()`, tested first on the sum (one call: a finite sum has finite terms)
+        if not math.isfinite(np.add.reduce(res)) and not np.isfinite(res).all():
+            ell = None
+            break
+        mad = upper_median_of(res[keep], nk // 2) * 1.4826
+        new = res <= max(0.6, 3.0 * mad)
+        nn = int(np.count_nonzero(new))
+        if nn < 8 or (nn == nk and new.tobytes() == keep.tobytes()):
+            break
+        keep, nk = new, nn
+    if ell is None:
+        return a, b, r, keep, rms, 1.0
+    (cx, cy), (w, h), _ = ell
+    if not (math.isfinite(cx) and math.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
+        return a, b, r, keep, rms, 1.0
+    return (
+        float(cx),
+        float(cy),
+        float(np.sqrt(w * h) / 2),
+        keep,
+        rms_of(res[keep], nk),
+        float(max(w, h) / min(w, h)),
+    )
+
+
+def robust_ellipse_reference(xy, r_hint):
+    """:func:`robust_ellipse` written plainly (robust_circle_reference, np.isfinite(...).all(), np.partition,
+    np.array_equal, np.mean)."""
+    circ = robust_circle_reference(xy, r_hint)
+    if circ is None:
+        return None
+    a, b, r, keep, rms = circ
+    if keep.sum() < 8:
+        return a, b, r, keep, rms, 1.0
+    ell = None
+    for _ in range(2):
+        try:
+            ell = cv2.fitEllipseDirect(np.ascontiguousarray(xy[:, keep].T))
+        except cv2.error:
+            break
+        res = np.abs(ellipse_residuals(xy, ell))
+        if not np.isfinite(res).all():
+            ell = None
+            break
+        nk = int(keep.sum())
+        mad = np.partition(res[keep], nk // 2)[nk // 2] * 1.4826
+        new = res <= max(0.6, 3.0 * mad)
+        if new.sum() < 8 or np.array_equal(new, keep):
+            break
+        keep = new
+    if ell is None:
+        return a, b, r, keep, rms, 1.0
+    (cx, cy), (w, h), _ = ell
+    if not (np.isfinite(cx) and np.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
+        return a, b, r, keep, rms, 1.0
+    res = res[keep]
+    return (
+        float(cx),
+        float(cy),
+        float(np.sqrt(w * h) / 2),
+        keep,
+        float(np.sqrt(np.mean(res * res))),
+        float(max(w, h) / min(w, h)),
+    )
+
+
+# -- medians of the limb rays' properties ---------------------------------------------------------------
+
+
+def finite_upper_median(a):
+    """The upper median of the finite values of a 1-D array (NaN when none)."""
+    a = a[np.isfinite(a)]  # a new array: partitioned in place
+    if a.size == 0:
+        return float("nan")
+    return float(upper_median_of(a, a.size // 2))
+
+
+def row_medians(props, keep):
+    """:func:`finite_upper_median` of each row of props[:, keep] (a list of floats): when every value is
+    finite, one partition of the whole selection along its rows."""
+    sel = props[:, keep]
+    nk = sel.shape[1]
+    if nk and np.isfinite(sel).all():
+        sel.partition(nk // 2, axis=1)
+        return sel[:, nk // 2].tolist()
+    return [finite_upper_median(row) for row in sel]
+
+
+def row_medians_reference(props, keep):
+    """:func:`row_medians` written plainly: np.partition of each row's finite values."""
+    out = []
+    for row in props[:, keep]:
+        f = row[np.isfinite(row)]
+        out.append(float(np.partition(f, f.size // 2)[f.size // 2]) if f.size else float("nan"))
+    return out

@@ -39,7 +39,13 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from odin_id.video._kernels import ellipse_residuals, limb_points, rms_of, robust_circle, upper_median_of
+from odin_id.video._kernels import (
+    finite_upper_median,
+    limb_points,
+    robust_circle,
+    robust_ellipse,
+    row_medians,
+)
 from odin_id.video.frames import CHANNELS, YUVFrame
 
 __all__ = [
@@ -281,73 +287,9 @@ def _downscaled(bg, s):
     return cache[s]
 
 
-def _robust_ellipse(xy, r_hint):
-    """The sphere's outline is an oval (perspective and refraction): an ellipse fit after a robust circle.
-
-    Returns (u, v, radius = sqrt(a b), inlier mask, rms [px], axis ratio) or None.
-    """
-    circ = robust_circle(xy, r_hint)
-    if circ is None:
-        return None
-    a, b, r, keep, rms = circ
-    nk = int(np.count_nonzero(keep))
-    if nk < 8:
-        return a, b, r, keep, rms, 1.0
-    ell = None
-    for _ in range(2):
-        pts = xy[:, keep].T  # (nk, 2), C-contiguous (the boolean index is column-major)
-        try:
-            ell = cv2.fitEllipseDirect(pts)
-        except cv2.error:
-            break
-        res = ellipse_residuals(xy, ell)  # of every point to this ellipse, the last one fitted
-        np.abs(res, out=res)
-        # = `if not np.isfinite(res).all()`, tested first on the sum (one call: a finite sum has finite terms)
-        if not math.isfinite(np.add.reduce(res)) and not np.isfinite(res).all():
-            ell = None
-            break
-        mad = upper_median_of(res[keep], nk // 2) * 1.4826
-        new = res <= max(0.6, 3.0 * mad)
-        nn = int(np.count_nonzero(new))
-        if nn < 8 or (nn == nk and new.tobytes() == keep.tobytes()):
-            break
-        keep, nk = new, nn
-    if ell is None:
-        return a, b, r, keep, rms, 1.0
-    (cx, cy), (w, h), _ = ell
-    if not (math.isfinite(cx) and math.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
-        return a, b, r, keep, rms, 1.0
-    return (
-        float(cx),
-        float(cy),
-        float(np.sqrt(w * h) / 2),
-        keep,
-        rms_of(res[keep], nk),
-        float(max(w, h) / min(w, h)),
-    )
-
-
 @lru_cache(maxsize=32)
 def _ellipse_kernel(k):
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-
-
-def _median(a):
-    """The upper median of the finite values (NaN when none)."""
-    a = a[np.isfinite(a)]  # a new array: partitioned in place
-    if a.size == 0:
-        return float("nan")
-    return float(upper_median_of(a, a.size // 2))
-
-
-def _row_medians(props, keep):
-    """:func:`_median` of each row of props[:, keep] (a list of floats)."""
-    sel = props[:, keep]
-    nk = sel.shape[1]
-    if nk and np.isfinite(sel).all():
-        sel.partition(nk // 2, axis=1)
-        return sel[:, nk // 2].tolist()
-    return [_median(row) for row in sel]
 
 
 PROFILES = {
@@ -416,7 +358,7 @@ def measure_sphere(
         if pts is None:
             return SphereDetection(False, 6, "start point outside the frame")
         xy, props = pts
-        fit = _robust_ellipse(xy, r0) if outline == "ellipse" else robust_circle(xy, r0)
+        fit = robust_ellipse(xy, r0) if outline == "ellipse" else robust_circle(xy, r0)
         if fit is None:
             return SphereDetection(False, 1, "too few limb points agree on an outline")
         a, b, rr, keep, rms = fit[:5]
@@ -428,7 +370,7 @@ def measure_sphere(
     inl = int(np.count_nonzero(keep)) / keep.size
     # directional light can make the limb darker than the pool on one side and brighter on the other:
     # the outline's contrast is the size of the step, whatever its sign
-    contrast, sig, width = _row_medians(props, keep)
+    contrast, sig, width = row_medians(props, keep)
     # the pool's flicker at the limb; where the vehicle itself moved through the samples the spread is
     # high, so it is capped at twice the typical spread of the pool
     sig = min(sig, 2.0 * bg.typical_spread)
@@ -553,8 +495,8 @@ def marker_centroid(resp, x0, y0, det, ring=0.75, exclude=None):
     vals = resp[inside]
     if vals.size < 10:
         return MarkerDetection(nan, 0.0, 0.0)
-    med = _median(vals)
-    noise = 1.4826 * _median(np.abs(vals - med)) + 1.0
+    med = finite_upper_median(vals)
+    noise = 1.4826 * finite_upper_median(np.abs(vals - med)) + 1.0
     peak = float(vals.max())
     strength = (peak - med) / noise
     w = np.where(inside, resp - max(med + 3 * noise, 0.5 * peak), 0.0)
