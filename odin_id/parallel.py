@@ -8,9 +8,11 @@ The standard calls::
     out = part.result()                            # its return value (or its error, raised here)
     part.stop()
 
-The tracker cuts a video into consecutive parts (``video.track``) and STPP's multi-start solves its starts
-(``planning.stpp``) this way. A part's functions are plain module-level functions of their inputs (picklable),
-so that the same part can later run as a task of another scheduler.
+The tracker's parts after the first (``odin_id.video.parts``: a video cut into consecutive parts) run
+this way. STPP's multi-start (``odin_id.planning.stpp``) takes only the policy: it solves its starts in a
+``fork_context()`` pool (``ctx.Pool``), or in this process when that is None. A part's functions are plain
+module-level functions of their inputs (picklable), so that the same part can later run as a task of
+another scheduler.
 """
 
 from __future__ import annotations

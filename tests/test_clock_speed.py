@@ -1,5 +1,5 @@
-"""video.clock's fast sums against direct evaluations: the speed correlation on the frame-interval grid
-(1-D correlations) and the path fit at many offsets (frames near the window only) against loops over the
+"""odin_id.video.clock's fast sums against direct evaluations: the speed correlation on the frame-interval
+grid (1-D correlations) and the path fit at many offsets (frames near the window only) against loops over the
 offsets written here, on random data with gaps."""
 
 import numpy as np

@@ -1,5 +1,5 @@
-"""video.detect on frames these tests draw themselves: a shaded yellow sphere with a dark heading mark on a
-textured, noisy blue pool floor with moving caustics and white glare blobs. The disc is drawn by 4x4
+"""odin_id.video.detect on frames these tests draw themselves: a shaded yellow sphere with a dark heading mark
+on a textured, noisy blue pool floor with moving caustics and white glare blobs. The disc is drawn by 4x4
 supersampling at an exactly known sub-pixel centre, independent of the detector's code."""
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""video.frames: the PyAV reader and its YUV frames, against FFmpeg's own BGR conversion (the pixels
+"""odin_id.video.frames: the PyAV reader and its YUV frames, against FFmpeg's own BGR conversion (the pixels
 cv2.VideoCapture gives) of the same decoded frames, on a small mp4v video written by the test."""
 
 import cv2

@@ -1,5 +1,5 @@
-"""video.clock on a generated run without video (logs and truth only): the "track" is truth.csv seen by a
-camera whose frame 0 is at a known vehicle time, with 5 mm of noise; the estimate must find that time."""
+"""odin_id.video.clock on a generated run without video (logs and truth only): the "track" is truth.csv seen
+by a camera whose frame 0 is at a known vehicle time, with 5 mm of noise; the estimate must find that time."""
 
 from pathlib import Path
 

@@ -1,5 +1,5 @@
-"""video.track.track_pixels on drawn sequences (see test_detect.Scene): accuracy, a 1 s occlusion that is
-re-acquired, glare-only frames that produce no track."""
+"""odin_id.video.track.track_pixels on drawn sequences (see test_detect.Scene): accuracy, a 1 s occlusion that
+is re-acquired, glare-only frames that produce no track."""
 
 import numpy as np
 import pytest

@@ -137,8 +137,9 @@ class SurfaceHomography:
     residuals_px : ndarray, shape (n,)
         Reprojection error of every correspondence [px] (outliers included).
     snapped : dict or None
-        When the points were snapped to the markings in the video (``video.track.snap_markings``): how
-        many, the RMSE of the clicked points [px] and the largest shift [px].
+        When the points were snapped to the markings in the video
+        (:func:`odin_id.video.geometry.snap_markings`): how many, the RMSE of the clicked points [px] and the
+        largest shift [px].
     """
 
     H: np.ndarray
@@ -464,7 +465,8 @@ def refine_marking_pixels(patches, half_px, min_contrast=25.0, min_radius_px=3.0
 
     People click a marking to within a pixel or so; the marking itself (a dark disc or cross on the
     light coping) is measured to a tenth of that by the centroid of its darkness. The caller keeps the
-    snapped points only when they fit the homography better than the clicks (see ``video.track``).
+    snapped points only when they fit the homography better than the clicks (see
+    :func:`odin_id.video.geometry.snap_markings`).
 
     Parameters
     ----------

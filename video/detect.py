@@ -2,7 +2,7 @@
 
 The standard calls::
 
-    bg = background_model(gray_frames)                       # video.background
+    bg = background_model(gray_frames)                       # odin_id.video.background
     cands = find_candidates(gray, bg, radius_px=30.0)        # whole-frame search (acquisition)
     det = measure_sphere(gray, bg, cands[0].u_px, cands[0].v_px, radius_px=30.0)
     if det.success: print(det.u_px, det.v_px, det.radius_px, det.confidence)
@@ -10,8 +10,8 @@ The standard calls::
 
 How it works
 ------------
-- **Background** (:mod:`video.background`): the per-pixel temporal median of sampled frames and how much
-  each pixel flickers.
+- **Background** (:mod:`odin_id.video.background`): the per-pixel temporal median of sampled frames and
+  how much each pixel flickers.
 - **Candidates** (:func:`find_candidates`): the frame minus the background, divided by the local
   flicker, is thresholded on a 4x smaller image; connected blobs whose area is that of a sphere of the
   expected image radius are kept. Glare and caustics make blobs too, so a candidate is only a place to
@@ -24,10 +24,10 @@ How it works
   as outlying rays. A detection is accepted only when enough rays agree on one circle of a plausible
   radius with a sharp edge: soft glare blobs and caustic cells fail the sharpness and agreement tests.
   Only about 2000 pixels are read per frame (``cv2.remap`` at the ray points), so a locked tracker
-  never touches the rest of the frame. The per-ray and fitting kernels are in :mod:`video._kernels`.
+  never touches the rest of the frame. The per-ray and fitting kernels are in :mod:`odin_id.video._kernels`.
 - **Heading marker** (:func:`measure_heading_marker`): a morphological black-hat (narrow dark things)
   inside the outline, away from the limb where the thruster mounts are; its weighted centroid is the
-  marker's position. The pool-frame heading follows from the geometry (video.heading).
+  marker's position. The pool-frame heading follows from the geometry (odin_id.video.heading).
 """
 
 from __future__ import annotations
@@ -174,8 +174,8 @@ def vehicle_channel(frame, channel="opponent"):
 
     Parameters
     ----------
-    frame : video.frames.YUVFrame, or ndarray (H, W, 3) BGR or (H, W) grey
-        A YUVFrame computes the channel from its planes (:meth:`video.frames.YUVFrame.channel`).
+    frame : odin_id.video.frames.YUVFrame, or ndarray (H, W, 3) BGR or (H, W) grey
+        A YUVFrame computes the channel from its planes (:meth:`odin_id.video.frames.YUVFrame.channel`).
     channel : str, default "opponent"
         One of CHANNELS. A grey frame is returned as it is.
     """
@@ -195,7 +195,7 @@ def vehicle_channel(frame, channel="opponent"):
 
 
 def to_gray(frame):
-    """Grey image (uint8, shape (H, W)) from a decoded (video.frames.YUVFrame), BGR or grey frame."""
+    """Grey image (uint8, shape (H, W)) from a decoded (odin_id.video.frames.YUVFrame), BGR or grey frame."""
     if isinstance(frame, YUVFrame):
         return frame.gray()
     if frame.ndim == 2:

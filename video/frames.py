@@ -26,8 +26,9 @@ forward to the target. :class:`VideoFrames` starting at a frame seeks to the key
 decodes forward, numbering frames by their timestamps.
 
 Frames in another pixel format (packed RGB, 4:1:0, ...) are handed over as BGR ndarrays (grey formats as
-(H, W) arrays); every consumer accepts both (:func:`video.detect.to_gray`, :func:`video.detect.vehicle_channel`).
-Any FFmpeg error (corrupt, truncated, unknown format) becomes one ValueError naming the file.
+(H, W) arrays); every consumer accepts both (:func:`odin_id.video.detect.to_gray`,
+:func:`odin_id.video.detect.vehicle_channel`). Any FFmpeg error (corrupt, truncated, unknown format) becomes
+one ValueError naming the file.
 """
 
 from __future__ import annotations
@@ -63,8 +64,8 @@ CHANNELS = {
     "brightness of caustics hardly change it",
     "luma": "grey level: for monochrome cameras or a hull the colour of the pool",
 }
-"""The images the vehicle is detected in (:meth:`YUVFrame.channel`; :func:`video.detect.vehicle_channel`
-for BGR and grey frames)."""
+"""The images the vehicle is detected in (:meth:`YUVFrame.channel`;
+:func:`odin_id.video.detect.vehicle_channel` for BGR and grey frames)."""
 
 COLOUR_MATRICES = {
     "bt601": (0.299, 0.114),

@@ -1,4 +1,4 @@
-"""Pool and sphere geometry of the tracker, on top of the camera geometry of :mod:`video.calibration`.
+"""Pool and sphere geometry of the tracker, on top of the camera geometry of :mod:`odin_id.video.calibration`.
 
 The standard calls::
 
@@ -7,7 +7,7 @@ The standard calls::
     mask = water_mask(hom, camera, pool, (W, H))           # where in the image the vehicle can be
     px = project_hull_points(xyz, hom, camera)             # underwater points -> raw pixels
 
-Everything here goes through :mod:`video.calibration` (distortion, the surface homography, Snell
+Everything here goes through :mod:`odin_id.video.calibration` (distortion, the surface homography, Snell
 refraction); this module adds what is particular to a sphere in a pool: its image radius, the offset of
 its outline's centre from its centre's image, the water's outline in the image, and the snapping of the
 calibration clicks to the markings the video shows.
@@ -122,7 +122,7 @@ def silhouette_offset_px(
     the image of the sphere's centre (by up to about a pixel near the pool's edges from 10 m). The
     detector measures the outline's centre; this is the correction. For each image point the outline
     is found exactly: along `n_azimuths` directions from the centre's image, the (undistorted) pixel
-    whose camera ray, refracted at the surface (:func:`video.calibration.refracted_directions`), is
+    whose camera ray, refracted at the surface (:func:`odin_id.video.calibration.refracted_directions`), is
     tangent to the sphere (secant iterations); a circle is then fitted to the outline points the way the
     detector fits its limb points.
 
@@ -214,7 +214,7 @@ def image_to_pool(uv, depth_m, homography, camera, refraction="snell", n_water=1
     depth_m : ndarray, shape (n,)
         Depth of the sphere's centre at each frame [m].
     homography : SurfaceHomography
-        From undistorted pixels to the surface (video.calibration.fit_surface_homography).
+        From undistorted pixels to the surface (odin_id.video.calibration.fit_surface_homography).
     camera : odin_id.runs.CameraSetup
         position_m, matrix and distortion (None: no undistortion).
     refraction : str, default "snell"
@@ -275,7 +275,7 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
     """The surface homography refitted on the calibration markings as the video shows them.
 
     Each clicked pixel of ``cam.points_pixel`` is snapped to the darkness-weighted centroid of the marking
-    under it (:func:`video.calibration.refine_marking_pixels`) in the median of the sampled `frames`
+    under it (:func:`odin_id.video.calibration.refine_marking_pixels`) in the median of the sampled `frames`
     (people on the deck pass; markings stay). The snapped homography is kept only when its reprojection
     RMSE is below `accept_ratio` times that of the clicks (markings that are not dark blobs, or clicks
     far off, leave `hom` as it is). Returns the homography to use, with ``snapped`` points recorded on it.

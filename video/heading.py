@@ -6,9 +6,9 @@ The standard calls::
     heading, confidence = track_heading(px, xy, depth, tilt, hom, camera, n_water, fps, settings)
 
 The stripe runs on the hull from the top towards the front (body +x). The detector measures the centroid
-of its dark image inside the outline (:func:`video.detect.marker_centroid`); :func:`tilt_marker` re-reads
-it at the IMU's tilt with the thruster mounts' band left out; :func:`pool_heading` finds the yaw whose
-predicted stripe centroid lies nearest the measured one; :func:`heading_outliers` flags headings that
+of its dark image inside the outline (:func:`odin_id.video.detect.marker_centroid`); :func:`tilt_marker`
+re-reads it at the IMU's tilt with the thruster mounts' band left out; :func:`pool_heading` finds the yaw
+whose predicted stripe centroid lies nearest the measured one; :func:`heading_outliers` flags headings that
 depart from their neighbours'. A heading is left empty (NaN, confidence 0) where it cannot be trusted:
 flagged, not guessed.
 """
@@ -48,18 +48,18 @@ def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, s
 
     Parameters
     ----------
-    px : video.track.PixelTrack
+    px : odin_id.video.track.PixelTrack
     xy : ndarray (n, 2)
         Pool position of the sphere's centre [m].
     depth_m : ndarray (n,)
     tilt_rad : ndarray (n, 2) or None
         Roll and pitch [rad] (:func:`imu_tilt`); None without an IMU log (the vehicle taken as level).
-    homography, camera : as for :func:`video.geometry.image_to_pool`
+    homography, camera : as for :func:`odin_id.video.geometry.image_to_pool`
     n_water : float
         Refractive index the rays are bent with (1: no refraction).
     fps : float
         Frame rate [1/s] (the outlier window is +-1/3 s).
-    settings : video.track.TrackerSettings
+    settings : odin_id.video.track.TrackerSettings
         ``heading_sensitivity``, ``heading_tilt_deg``, ``min_heading_confidence``, ``heading_outlier_deg``.
 
     Returns
@@ -156,7 +156,7 @@ def tilt_marker(
     to spare; marker_centroid looks nowhere else) is traced through the surface (refraction) to the hull;
     where the hull normal is within `band_deg` of the body's equatorial plane (yaw does not matter: the
     band is the same at any heading) the pixel is left out, and the centroid is taken again
-    (:func:`video.detect.marker_centroid`).
+    (:func:`odin_id.video.detect.marker_centroid`).
 
     Parameters
     ----------

@@ -29,7 +29,7 @@ def draw_frame(frame, k, px, row, trail=60):
     ----------
     frame : ndarray (H, W, 3) uint8
     k : int
-    px : video.track.PixelTrack
+    px : odin_id.video.track.PixelTrack
     row : pandas.Series or None
         The frame's track.csv row (t_s, x_m, y_m, heading_rad, confidence, lost).
     trail : int, default 60

@@ -110,7 +110,7 @@ def track_part(reader, progress, bounds, fps, settings, bg, radius_at, clock_log
     fps, settings, bg, radius_at
         As for :func:`track_pixels`.
     clock_logs : (thrusters, params, depth), optional
-        After the part, make the clock's model paths for these logs (:func:`video.clock.model_paths`).
+        After the part, make the clock's model paths for these logs (:func:`odin_id.video.clock.model_paths`).
     track_kw : dict
         track_pixels' `mask`, `hints` and `marker_responses`.
 

@@ -11,7 +11,7 @@ traced: through the lens (distortion), to the flat water surface, bent by Snell'
 pool floor or a wall, or to ODIN's 65 cm sphere (exact ray-sphere intersection at the vehicle's true
 position and attitude, 3 x 3 supersampled, 2 x 2 when its window spans 30 px or more). So the vehicle appears exactly where refraction and
 perspective put it; ``info["centre_px"]`` is the image of the sphere centre
-(:func:`video.calibration.project_underwater_points`).
+(:func:`odin_id.video.calibration.project_underwater_points`).
 
 The water is at deck level (the deck, coping and markings lie in the surface plane z = 0).
 Effects (RenderEffects; default sizes in docs/synth.md): caustics on the floor and walls, a moving
@@ -191,7 +191,7 @@ class Renderer:
 
     Parameters
     ----------
-    camera : video.calibration.CameraModel
+    camera : odin_id.video.calibration.CameraModel
     scene : PoolScene
     effects : RenderEffects
     seed : int
@@ -685,7 +685,7 @@ def write_video(path, renderer, poses, fps=30.0, codec="ffv1", blur_poses=None, 
     Raises
     ------
     ValueError
-        An unknown codec, or a file OpenCV cannot write (:func:`video.frames.video_writer`).
+        An unknown codec, or a file OpenCV cannot write (:func:`odin_id.video.frames.video_writer`).
     """
     if codec not in CODECS:
         raise ValueError(f"unknown codec {codec!r}; choose one of {', '.join(CODECS)}")

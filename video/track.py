@@ -7,11 +7,12 @@ The standard calls::
     px.u_px, px.v_px, px.lost                           # the sphere's image per frame (NaN / True: lost)
 
 A run folder is tracked by :func:`odin_id.stages.track.track_run`, which adds the pool geometry
-(:mod:`video.geometry`), the heading (:mod:`video.heading`) and the clock (:mod:`video.clock`).
+(:mod:`odin_id.video.geometry`), the heading (:mod:`odin_id.video.heading`) and the clock
+(:mod:`odin_id.video.clock`).
 
 How it works
 ------------
-1. **Background** (:func:`setup_background`; :mod:`video.background`) from frames sampled across the
+1. **Background** (:func:`setup_background`; :mod:`odin_id.video.background`) from frames sampled across the
    video, then cleaned of the vehicle where it was found in them.
 2. **Pixel tracking** (:func:`track_pixels`): a constant-velocity Kalman filter in the image predicts
    the sphere; the sphere is measured near the prediction (only ~2000 pixels read); the measurement is
@@ -19,7 +20,7 @@ How it works
    innovation). When it fails, the frame is flagged lost (not guessed) and the filter coasts; after
    `coast_s` the whole frame is searched again (re-acquisition). A new lock is confirmed by
    `confirm_frames` consistent detections, so a glare blob that looks round for a frame is not a track.
-3. **Parts** (:mod:`video.parts`): a long video is cut into consecutive parts,
+3. **Parts** (:mod:`odin_id.video.parts`): a long video is cut into consecutive parts,
    each decoded by its own reader and tracked at once (the parts after the first in forked processes,
    :mod:`odin_id.parallel`), and the parts' tracks are joined.
 """
@@ -76,7 +77,7 @@ class TrackerSettings:
     marker_polarity : int, default -1
         The heading marker is darker (-1) or brighter (+1) than the hull (in grey levels).
     channel : str, default "opponent"
-        Image the sphere is detected in (video.frames.CHANNELS): "opponent" (R - B) or "luma".
+        Image the sphere is detected in (odin_id.video.frames.CHANNELS): "opponent" (R - B) or "luma".
     refine_luma : bool, default True
         Refine each colour detection on the grey level (full resolution in compressed video).
     min_heading_confidence : float, default 0.1
@@ -84,10 +85,10 @@ class TrackerSettings:
     heading_tilt_deg : (float, float), default (8, 40)
         The heading confidence tapers linearly from 1 at the first IMU tilt (hypot of roll and pitch) to 0
         at the second (below `min_heading_confidence`, about 37 deg, the heading is left empty). A tilted
-        frame's heading (the stripe model of :func:`video.heading.pool_heading` with the thruster mounts'
-        band left out, :func:`video.heading.tilt_marker`) is a few times noisier than a level one's, so it
-        is kept with a lower confidence (fusion divides the heading noise by the confidence); the figures
-        behind the default are in benchmarks/RESULTS.md.
+        frame's heading (the stripe model of :func:`odin_id.video.heading.pool_heading` with the thruster
+        mounts' band left out, :func:`odin_id.video.heading.tilt_marker`) is a few times noisier than a level
+        one's, so it is kept with a lower confidence (fusion divides the heading noise by the confidence); the
+        figures behind the default are in benchmarks/RESULTS.md.
     heading_sensitivity : float, default 0.3
         The heading confidence is also scaled by min(1, s / (this x radius)), s the predicted stripe
         centroid's motion per radian of yaw at the frame's attitude (``pool_heading(...,
@@ -119,11 +120,11 @@ class TrackerSettings:
         Python work, not only the decoding, runs on every core; each part's reader starts decoding at
         the fork, during the set-up. False: one process, the parts' trackers stepped in turn by one thread.
     decoder_threads : int, default 0
-        FFmpeg's own decoding threads per part's reader (video.frames.VideoFrames; 0: none when the video is
-        cut in parts, one reader per core, else FFmpeg's choice for the machine; 1: none).
+        FFmpeg's own decoding threads per part's reader (odin_id.video.frames.VideoFrames; 0: none when the
+        video is cut in parts, one reader per core, else FFmpeg's choice for the machine; 1: none).
     decoder_nice : int, default 4
-        The readers' threads run this many nice levels below the tracking (video.frames.VideoFrames): the
-        set-up on the main thread then gets a core of its own while the readers decode ahead on the other
+        The readers' threads run this many nice levels below the tracking (odin_id.video.frames.VideoFrames):
+        the set-up on the main thread then gets a core of its own while the readers decode ahead on the other
         (under load from other processes the readers yield to those too).
     detector : DetectorSettings
     """
@@ -169,7 +170,7 @@ class PixelTrack:
         The marker's centroid [px] (NaN: not seen).
     marker_response : list or None
         Per frame: the marker filter response around the sphere and its first pixel, (float16 (m, m), x0,
-        y0) (:func:`video.detect.marker_response`), or None; None instead of the list when not kept
+        y0) (:func:`odin_id.video.detect.marker_response`), or None; None instead of the list when not kept
         (``track_pixels(marker_responses=False)``); ``track_run`` re-reads it once the IMU tilt
         is known (:func:`tilt_marker`).
     pred_u_px, pred_v_px, gate_px : ndarray
@@ -560,16 +561,15 @@ def _acquire(gray, bg, radius_at, det_st, mask=None, hints=()):
 def setup_background(frames, sample_frames, cam, hom, pool, size, depth_m, settings=None, marks=None):
     """The background of a video from its sampled frames, cleaned of the vehicle wherever it was found.
 
-    The calibration markings are snapped in the samples (:func:`video.geometry.snap_markings`); the
-    sphere's radius prior (:func:`video.geometry.sphere_radius_px` at the median depth `depth_m`) comes
-    from the homography that is kept.
+    The calibration markings are snapped in the samples (:func:`odin_id.video.geometry.snap_markings`); the
+    sphere's radius prior (:func:`odin_id.video.geometry.sphere_radius_px` at the median depth `depth_m`)
+    comes from the homography that is kept.
 
     Parameters
     ----------
     frames : list of frames
-        Frames sampled across the video (:func:`video.frames.sample_frames`); not needed once the markings
-        are snapped: this function drops its reference then, and a caller that passes its only one (as
-        ``track_run`` does) frees them for the rest of the set-up.
+        Frames sampled across the video (:func:`odin_id.video.frames.sample_frames`), left as they are
+        (only their vehicle channels are kept once the markings are snapped).
     sample_frames : sequence of int
         Their frame indices.
     cam : odin_id.runs.CameraSetup

@@ -11,15 +11,15 @@ Steps of :func:`track_run`
 --------------------------
 1. **Run** (:func:`odin_id.runs.read_experiment`): the video, the camera and the surface homography
    (RANSAC) of the correspondences in experiment.toml.
-2. **Decoding** starts at once, in consecutive parts (:func:`video.parts.start_parts`), while the logs are
-   read and the background is built from frames sampled across the video
-   (:func:`video.track.setup_background`).
-3. **Pixel tracking** (:func:`video.parts.track_segments`): the sphere's image in every frame.
-4. **Clock** (:mod:`video.clock`): without ``video.start_s`` (or ``--video-start``) the offset of the video
-   clock is estimated from the thruster and depth logs.
-5. **Geometry** (:mod:`video.geometry`): undistort, the homography, then Snell refraction down to the depth
-   logged at the frame's vehicle time (the sphere's centre is at the logged depth); the heading from the
-   hull's stripe at the IMU's tilt (:mod:`video.heading`).
+2. **Decoding** starts at once, in consecutive parts (:func:`odin_id.video.parts.start_parts`), while the
+   logs are read and the background is built from frames sampled across the video
+   (:func:`odin_id.video.track.setup_background`).
+3. **Pixel tracking** (:func:`odin_id.video.parts.track_segments`): the sphere's image in every frame.
+4. **Clock** (:mod:`odin_id.video.clock`): without ``video.start_s`` (or ``--video-start``) the offset of
+   the video clock is estimated from the thruster and depth logs.
+5. **Geometry** (:mod:`odin_id.video.geometry`): undistort, the homography, then Snell refraction down to
+   the depth logged at the frame's vehicle time (the sphere's centre is at the logged depth); the heading
+   from the hull's stripe at the IMU's tilt (:mod:`odin_id.video.heading`).
 """
 
 from __future__ import annotations
@@ -108,12 +108,12 @@ def track_run(
         Run folder (docs/formats.md) with a [video] and a [camera] section and a depth log.
     video_start_s : float, optional
         Vehicle-clock time of frame 0 [s]; overrides ``video.start_s``; when both are absent the offset
-        is estimated from the logs (:func:`video.clock.estimate_video_start`).
+        is estimated from the logs (:func:`odin_id.video.clock.estimate_video_start`).
     refraction : str, default "snell"
         One of REFRACTION_MODELS: "snell", "straight" (no refraction) or "surface" (no depth correction).
     silhouette : bool, default True
         Correct the offset of the sphere's outline centre from its centre's image
-        (:func:`video.geometry.silhouette_offset_px`).
+        (:func:`odin_id.video.geometry.silhouette_offset_px`).
     settings : TrackerSettings, optional
     progress : bool, default True
         Progress bar (frames per second) on stderr.
@@ -336,8 +336,8 @@ def _track_pixels(exp, info_v, hom, opts, marks):
 
 
 def _background(exp, info_v, hom, depth_m, st, marks):
-    """The background from keyframes spread over the video (:func:`video.frames.sample_frames`: one seek
-    and about one decode each), read while the tracking's readers have begun decoding; the radius prior
+    """The background from keyframes spread over the video (:func:`odin_id.video.frames.sample_frames`: one
+    seek and about one decode each), read while the tracking's readers have begun decoding; the radius prior
     at depth `depth_m`. Returns (bg, background info, water mask, acquisition hints, homography, radius
     prior)."""
     frames_s, idx_s = sample_frames(exp.video_path, _announced_frames(info_v) or 10**6, st.background_samples)
@@ -528,7 +528,7 @@ def _jsonable(v):
 
 
 def write_overlay(result, run_dir, out_path, progress=True):
-    """Write the run's video with the track drawn on it (:func:`video.overlay.draw_frame`; mp4v),
+    """Write the run's video with the track drawn on it (:func:`odin_id.video.overlay.draw_frame`; mp4v),
     atomically.
 
     Parameters
