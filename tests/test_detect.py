@@ -471,13 +471,12 @@ def _limb_rays_agree(got, want, bg):
 
     The kernel works in float32: its limb points are float32 (an ulp is 3e-5 px at 300 px) and so are its
     profile samples (an ulp is 1.5e-5 at 255 grey levels), whose rounding the parabola's sub-sample offset
-    (a ratio of differences of samples) and the step size and width read at the limb point carry on.
-    Measured on 92,000 rays (60 seeds of _limb_cases): points within 1.0e-4 px, step sizes and widths
-    within 1/12 of the tolerances below (7.7e-4 grey levels, 7.4e-4 px at most). So: points within 1e-3 px,
-    step sizes [grey level] and widths [px] within 1e-3 + 1e-3 of their size. The background's spread is
-    looked up at the limb point's nearest pixel: the same number, except where the point is within rounding
-    of the boundary between two pixels (float32 and float64 round it to different ones; seen once in 77,000
-    rays of cases like these): there it must be the spread at the kernel's own point."""
+    (a ratio of differences of samples) and the step size and width read at the limb point carry on. So:
+    points within 1e-3 px, step sizes [grey level] and widths [px] within 1e-3 + 1e-3 of their size (the
+    differences measured are an order of magnitude smaller: benchmarks/RESULTS.md). The background's spread
+    is looked up at the limb point's nearest pixel: the same number, except where the point is within
+    rounding of the boundary between two pixels (float32 and float64 round it to different ones, rarely):
+    there it must be the spread at the kernel's own point."""
     (gxy, gp), (wxy, wp) = got, want
     ok = np.all(np.abs(gxy - wxy) <= 1e-3, axis=0)
     for q in (0, 2):
@@ -508,10 +507,9 @@ def test_limb_points_agree_with_the_reference(scene, bg, seed):
     samples, and its cached prior, a Gaussian about r0 and the first radius rounded to 0.001 px: weights up
     to 4e-4 off), which of them is the outermost peak is decided by that rounding, and the two choices'
     limb points differ by up to half a sample (the parabola's offset is clipped at half a sample from the
-    one, not from the other): seen in 2 of 57,000 rays of cases like these, 0.014 and 0.088 px off, and in
-    none of 92,000 rays of 60 seeds of _limb_cases. Such a ray must agree with the reference for an r0 1e-3
-    px off instead (the samples 1e-3 px along the ray: the gradients ~1e-3 relative), and be rare; a ray
-    that agrees with none of the three is an error.
+    one, not from the other; how rarely: benchmarks/RESULTS.md). Such a ray must agree with the reference
+    for an r0 1e-3 px off instead (the samples 1e-3 px along the ray: the gradients ~1e-3 relative), and be
+    rare; a ray that agrees with none of the three is an error.
 
     Steps of 0.5 px (the detector's) and 1 px: at 0.25 px the six samples a parabola's three gradients are
     made from can lie in one pixel's bilinear patch, where the gradient is linear along the ray, the

@@ -150,8 +150,8 @@ def tilt_marker(
 
     The dark thruster mounts sit on the body's equator, at the limb when ODIN is level (outside the
     marker search disc). Tilted by more than ~20 deg, the equator on the raised side comes into the disc and
-    the mounts, darker than the stripe, pull the centroid towards them (a heading bias of ~20 deg on the
-    packaged plan run). For each frame tilted by at least `min_tilt_deg`, every pixel of the stored marker
+    the mounts, darker than the stripe, pull the centroid towards them (a heading bias; the size measured
+    is in benchmarks/RESULTS.md). For each frame tilted by at least `min_tilt_deg`, every pixel of the stored marker
     response (:attr:`PixelTrack.marker_response`) inside the marker search disc (`ring` radii, one pixel
     to spare; marker_centroid looks nowhere else) is traced through the surface (refraction) to the hull;
     where the hull normal is within `band_deg` of the body's equatorial plane (yaw does not matter: the
@@ -286,8 +286,8 @@ def pool_heading(
     of its part seen along the refracted line of sight at the frame's roll and pitch
     (:func:`_stripe_centroid`) is projected through refraction and the homography; the heading is the
     yaw whose predicted centroid lies nearest the measured one in pixels (grid of `n_grid`, then refined
-    by a parabola). `polar_deg` (the level hull point used by earlier versions) is
-    only the fallback where no stripe point would be visible.
+    by a parabola). `polar_deg` (a fixed point of the level hull, that far from its top towards the
+    front) is only the fallback where no stripe point would be visible.
 
     Parameters
     ----------
