@@ -1,5 +1,5 @@
-"""video.detect on frames these tests draw themselves: a shaded yellow sphere with a dark heading mark on a
-textured, noisy blue pool floor with moving caustics and white glare blobs. The disc is drawn by 4x4
+"""odin_id.video.detect on frames these tests draw themselves: a shaded yellow sphere with a dark heading mark
+on a textured, noisy blue pool floor with moving caustics and white glare blobs. The disc is drawn by 4x4
 supersampling at an exactly known sub-pixel centre, independent of the detector's code."""
 
 import numpy as np
@@ -258,6 +258,55 @@ def test_robust_circle_agrees_with_the_reference(seed):
         np.testing.assert_array_equal(got[3], want[3])
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_robust_ellipse_agrees_with_the_reference(seed):
+    """Limb points on ovals (axis ratios up to 1.5, as off nadir) with noise, outliers and missing rays: the
+    same inliers, centre, radius, RMS and axis ratio as the reference implementation, to rounding (the
+    robust circle it starts from agrees with its reference so)."""
+    from odin_id.video._kernels import robust_ellipse, robust_ellipse_reference
+
+    rng = np.random.default_rng(seed)
+    for trial in range(40):
+        n = int(rng.choice([24, 32, 40]))
+        r = rng.uniform(6, 60)
+        q = rng.uniform(1.0, 1.5)
+        t = np.arange(n) * 2 * np.pi / n
+        ang = rng.uniform(0, np.pi)
+        cx, cy = rng.uniform(50, 1200), rng.uniform(50, 700)
+        rad = 1 + rng.normal(0, rng.uniform(0.002, 0.02), n)
+        bad = rng.random(n) < rng.uniform(0, 0.3)
+        rad[bad] += rng.uniform(-0.4, 0.4, bad.sum())
+        ex, ey = r * q * np.cos(t) * rad, r / q * np.sin(t) * rad
+        x = (cx + np.cos(ang) * ex - np.sin(ang) * ey).astype(np.float32)
+        y = (cy + np.sin(ang) * ex + np.cos(ang) * ey).astype(np.float32)
+        if trial % 5 == 0:
+            x[rng.integers(0, n, 2)] = np.nan
+        want = robust_ellipse_reference(np.stack([x, y]), r)
+        got = robust_ellipse(np.stack([x, y]), r)
+        if want is None:
+            assert got is None
+            continue
+        assert got is not None
+        np.testing.assert_allclose(got[:3] + got[4:], want[:3] + want[4:], rtol=1e-9, atol=1e-9)
+        np.testing.assert_array_equal(got[3], want[3])
+
+
+def test_row_medians_are_the_reference():
+    """The upper median of each row's finite values: one partition when all are finite, per row otherwise."""
+    from odin_id.video._kernels import row_medians, row_medians_reference
+
+    rng = np.random.default_rng(2)
+    for trial in range(30):
+        n = int(rng.integers(1, 41))
+        props = rng.normal(10, 3, (3, n))
+        keep = rng.random(n) < 0.8
+        if trial % 3 == 1:
+            props[rng.integers(0, 3), rng.integers(0, n)] = np.nan
+        if trial % 7 == 2:
+            keep[:] = False
+        np.testing.assert_array_equal(row_medians(props.copy(), keep), row_medians_reference(props, keep))
+
+
 def test_ellipse_residuals_against_the_geometry():
     """Points on an ellipse have zero residual; a point d px outside along an axis has (d / a) sqrt(a b)."""
     import cv2
@@ -365,8 +414,8 @@ def test_clean_background_in_its_box_is_the_whole_frame_result(scene):
             px[:] = np.nan
         rad = rng.uniform(8.0, 10.0, K) if trial % 2 else 9.0
         got, want = clean_background(bg0, px, rad), _whole_frame_clean_background(bg0, px, rad)
-        np.testing.assert_allclose(got.median, want.median, rtol=1e-6, atol=1e-4)
-        np.testing.assert_allclose(got.spread, want.spread, rtol=1e-6, atol=1e-4)
+        np.testing.assert_array_equal(got.median, want.median)
+        np.testing.assert_array_equal(got.spread, want.spread)
         assert (got is bg0) == (want is bg0)
 
 
@@ -422,13 +471,12 @@ def _limb_rays_agree(got, want, bg):
 
     The kernel works in float32: its limb points are float32 (an ulp is 3e-5 px at 300 px) and so are its
     profile samples (an ulp is 1.5e-5 at 255 grey levels), whose rounding the parabola's sub-sample offset
-    (a ratio of differences of samples) and the step size and width read at the limb point carry on.
-    Measured on 92,000 rays (60 seeds of _limb_cases): points within 1.0e-4 px, step sizes and widths
-    within 1/12 of the tolerances below (7.7e-4 grey levels, 7.4e-4 px at most). So: points within 1e-3 px,
-    step sizes [grey level] and widths [px] within 1e-3 + 1e-3 of their size. The background's spread is
-    looked up at the limb point's nearest pixel: the same number, except where the point is within rounding
-    of the boundary between two pixels (float32 and float64 round it to different ones; seen once in 77,000
-    rays of cases like these): there it must be the spread at the kernel's own point."""
+    (a ratio of differences of samples) and the step size and width read at the limb point carry on. So:
+    points within 1e-3 px, step sizes [grey level] and widths [px] within 1e-3 + 1e-3 of their size (the
+    differences measured are an order of magnitude smaller: benchmarks/RESULTS.md). The background's spread
+    is looked up at the limb point's nearest pixel: the same number, except where the point is within
+    rounding of the boundary between two pixels (float32 and float64 round it to different ones, rarely):
+    there it must be the spread at the kernel's own point."""
     (gxy, gp), (wxy, wp) = got, want
     ok = np.all(np.abs(gxy - wxy) <= 1e-3, axis=0)
     for q in (0, 2):
@@ -459,10 +507,9 @@ def test_limb_points_agree_with_the_reference(scene, bg, seed):
     samples, and its cached prior, a Gaussian about r0 and the first radius rounded to 0.001 px: weights up
     to 4e-4 off), which of them is the outermost peak is decided by that rounding, and the two choices'
     limb points differ by up to half a sample (the parabola's offset is clipped at half a sample from the
-    one, not from the other): seen in 2 of 57,000 rays of cases like these, 0.014 and 0.088 px off, and in
-    none of 92,000 rays of 60 seeds of _limb_cases. Such a ray must agree with the reference for an r0 1e-3
-    px off instead (the samples 1e-3 px along the ray: the gradients ~1e-3 relative), and be rare; a ray
-    that agrees with none of the three is an error.
+    one, not from the other; how rarely: benchmarks/RESULTS.md). Such a ray must agree with the reference
+    for an r0 1e-3 px off instead (the samples 1e-3 px along the ray: the gradients ~1e-3 relative), and be
+    rare; a ray that agrees with none of the three is an error.
 
     Steps of 0.5 px (the detector's) and 1 px: at 0.25 px the six samples a parabola's three gradients are
     made from can lie in one pixel's bilinear patch, where the gradient is linear along the ray, the

@@ -2,7 +2,7 @@
 
 The standard calls::
 
-    bg = background_model(gray_frames)                       # video.background
+    bg = background_model(gray_frames)                       # odin_id.video.background
     cands = find_candidates(gray, bg, radius_px=30.0)        # whole-frame search (acquisition)
     det = measure_sphere(gray, bg, cands[0].u_px, cands[0].v_px, radius_px=30.0)
     if det.success: print(det.u_px, det.v_px, det.radius_px, det.confidence)
@@ -10,8 +10,8 @@ The standard calls::
 
 How it works
 ------------
-- **Background** (:mod:`video.background`): the per-pixel temporal median of sampled frames and how much
-  each pixel flickers.
+- **Background** (:mod:`odin_id.video.background`): the per-pixel temporal median of sampled frames and
+  how much each pixel flickers.
 - **Candidates** (:func:`find_candidates`): the frame minus the background, divided by the local
   flicker, is thresholded on a 4x smaller image; connected blobs whose area is that of a sphere of the
   expected image radius are kept. Glare and caustics make blobs too, so a candidate is only a place to
@@ -24,10 +24,10 @@ How it works
   as outlying rays. A detection is accepted only when enough rays agree on one circle of a plausible
   radius with a sharp edge: soft glare blobs and caustic cells fail the sharpness and agreement tests.
   Only about 2000 pixels are read per frame (``cv2.remap`` at the ray points), so a locked tracker
-  never touches the rest of the frame. The per-ray and fitting kernels are in :mod:`video._kernels`.
+  never touches the rest of the frame. The per-ray and fitting kernels are in :mod:`odin_id.video._kernels`.
 - **Heading marker** (:func:`measure_heading_marker`): a morphological black-hat (narrow dark things)
   inside the outline, away from the limb where the thruster mounts are; its weighted centroid is the
-  marker's position. The pool-frame heading follows from the geometry (video.heading).
+  marker's position. The pool-frame heading follows from the geometry (odin_id.video.heading).
 """
 
 from __future__ import annotations
@@ -39,7 +39,13 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from odin_id.video._kernels import ellipse_residuals, limb_points, rms_of, robust_circle, upper_median_of
+from odin_id.video._kernels import (
+    finite_upper_median,
+    limb_points,
+    robust_circle,
+    robust_ellipse,
+    row_medians,
+)
 from odin_id.video.frames import CHANNELS, YUVFrame
 
 __all__ = [
@@ -168,8 +174,8 @@ def vehicle_channel(frame, channel="opponent"):
 
     Parameters
     ----------
-    frame : video.frames.YUVFrame, or ndarray (H, W, 3) BGR or (H, W) grey
-        A YUVFrame computes the channel from its planes (:meth:`video.frames.YUVFrame.channel`).
+    frame : odin_id.video.frames.YUVFrame, or ndarray (H, W, 3) BGR or (H, W) grey
+        A YUVFrame computes the channel from its planes (:meth:`odin_id.video.frames.YUVFrame.channel`).
     channel : str, default "opponent"
         One of CHANNELS. A grey frame is returned as it is.
     """
@@ -189,7 +195,7 @@ def vehicle_channel(frame, channel="opponent"):
 
 
 def to_gray(frame):
-    """Grey image (uint8, shape (H, W)) from a decoded (video.frames.YUVFrame), BGR or grey frame."""
+    """Grey image (uint8, shape (H, W)) from a decoded (odin_id.video.frames.YUVFrame), BGR or grey frame."""
     if isinstance(frame, YUVFrame):
         return frame.gray()
     if frame.ndim == 2:
@@ -281,73 +287,9 @@ def _downscaled(bg, s):
     return cache[s]
 
 
-def _robust_ellipse(xy, r_hint):
-    """The sphere's outline is an oval (perspective and refraction): an ellipse fit after a robust circle.
-
-    Returns (u, v, radius = sqrt(a b), inlier mask, rms [px], axis ratio) or None.
-    """
-    circ = robust_circle(xy, r_hint)
-    if circ is None:
-        return None
-    a, b, r, keep, rms = circ
-    nk = int(np.count_nonzero(keep))
-    if nk < 8:
-        return a, b, r, keep, rms, 1.0
-    ell = None
-    for _ in range(2):
-        pts = xy[:, keep].T  # (nk, 2), C-contiguous (the boolean index is column-major)
-        try:
-            ell = cv2.fitEllipseDirect(pts)
-        except cv2.error:
-            break
-        res = ellipse_residuals(xy, ell)  # of every point to this ellipse, the last one fitted
-        np.abs(res, out=res)
-        # = `if not np.isfinite(res).all()`, tested first on the sum (one call: a finite sum has finite terms)
-        if not math.isfinite(np.add.reduce(res)) and not np.isfinite(res).all():
-            ell = None
-            break
-        mad = upper_median_of(res[keep], nk // 2) * 1.4826
-        new = res <= max(0.6, 3.0 * mad)
-        nn = int(np.count_nonzero(new))
-        if nn < 8 or (nn == nk and new.tobytes() == keep.tobytes()):
-            break
-        keep, nk = new, nn
-    if ell is None:
-        return a, b, r, keep, rms, 1.0
-    (cx, cy), (w, h), _ = ell
-    if not (math.isfinite(cx) and math.isfinite(cy)) or min(w, h) <= 0 or max(w, h) / min(w, h) > 2.0:
-        return a, b, r, keep, rms, 1.0
-    return (
-        float(cx),
-        float(cy),
-        float(np.sqrt(w * h) / 2),
-        keep,
-        rms_of(res[keep], nk),
-        float(max(w, h) / min(w, h)),
-    )
-
-
 @lru_cache(maxsize=32)
 def _ellipse_kernel(k):
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-
-
-def _median(a):
-    """The upper median of the finite values (NaN when none)."""
-    a = a[np.isfinite(a)]  # a new array: partitioned in place
-    if a.size == 0:
-        return float("nan")
-    return float(upper_median_of(a, a.size // 2))
-
-
-def _row_medians(props, keep):
-    """:func:`_median` of each row of props[:, keep] (a list of floats)."""
-    sel = props[:, keep]
-    nk = sel.shape[1]
-    if nk and np.isfinite(sel).all():
-        sel.partition(nk // 2, axis=1)
-        return sel[:, nk // 2].tolist()
-    return [_median(row) for row in sel]
 
 
 PROFILES = {
@@ -416,7 +358,7 @@ def measure_sphere(
         if pts is None:
             return SphereDetection(False, 6, "start point outside the frame")
         xy, props = pts
-        fit = _robust_ellipse(xy, r0) if outline == "ellipse" else robust_circle(xy, r0)
+        fit = robust_ellipse(xy, r0) if outline == "ellipse" else robust_circle(xy, r0)
         if fit is None:
             return SphereDetection(False, 1, "too few limb points agree on an outline")
         a, b, rr, keep, rms = fit[:5]
@@ -428,7 +370,7 @@ def measure_sphere(
     inl = int(np.count_nonzero(keep)) / keep.size
     # directional light can make the limb darker than the pool on one side and brighter on the other:
     # the outline's contrast is the size of the step, whatever its sign
-    contrast, sig, width = _row_medians(props, keep)
+    contrast, sig, width = row_medians(props, keep)
     # the pool's flicker at the limb; where the vehicle itself moved through the samples the spread is
     # high, so it is capped at twice the typical spread of the pool
     sig = min(sig, 2.0 * bg.typical_spread)
@@ -553,8 +495,8 @@ def marker_centroid(resp, x0, y0, det, ring=0.75, exclude=None):
     vals = resp[inside]
     if vals.size < 10:
         return MarkerDetection(nan, 0.0, 0.0)
-    med = _median(vals)
-    noise = 1.4826 * _median(np.abs(vals - med)) + 1.0
+    med = finite_upper_median(vals)
+    noise = 1.4826 * finite_upper_median(np.abs(vals - med)) + 1.0
     peak = float(vals.max())
     strength = (peak - med) / noise
     w = np.where(inside, resp - max(med + 3 * noise, 0.5 * peak), 0.0)

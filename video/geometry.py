@@ -1,4 +1,4 @@
-"""Pool and sphere geometry of the tracker, on top of the camera geometry of :mod:`video.calibration`.
+"""Pool and sphere geometry of the tracker, on top of the camera geometry of :mod:`odin_id.video.calibration`.
 
 The standard calls::
 
@@ -7,7 +7,7 @@ The standard calls::
     mask = water_mask(hom, camera, pool, (W, H))           # where in the image the vehicle can be
     px = project_hull_points(xyz, hom, camera)             # underwater points -> raw pixels
 
-Everything here goes through :mod:`video.calibration` (distortion, the surface homography, Snell
+Everything here goes through :mod:`odin_id.video.calibration` (distortion, the surface homography, Snell
 refraction); this module adds what is particular to a sphere in a pool: its image radius, the offset of
 its outline's centre from its centre's image, the water's outline in the image, and the snapping of the
 calibration clicks to the markings the video shows.
@@ -21,8 +21,9 @@ import functools
 import cv2
 import numpy as np
 
+from odin_id.params import HULL_RADIUS_M
 from odin_id.video.calibration import (
-    distort_normalized,
+    distort_pixels,
     fit_surface_homography,
     pixels_to_surface,
     refine_marking_pixels,
@@ -34,7 +35,6 @@ from odin_id.video.calibration import (
 from odin_id.video.detect import to_gray
 
 __all__ = [
-    "SPHERE_RADIUS_M",
     "REFRACTION_MODELS",
     "image_to_pool",
     "project_hull_points",
@@ -43,10 +43,6 @@ __all__ = [
     "sphere_radius_px",
     "water_mask",
 ]
-
-SPHERE_RADIUS_M = 0.325
-"""ODIN's hull radius [m] (65 cm sphere)."""
-
 
 REFRACTION_MODELS = {
     "snell": "the ray through the surface point is bent by Snell's law (n from [pool]) and followed to the depth",
@@ -85,7 +81,7 @@ def sphere_radius_px(
     depth_m,
     matrix=None,
     distortion=None,
-    radius_m=SPHERE_RADIUS_M,
+    radius_m=HULL_RADIUS_M,
     n_water=1.333,
 ):
     """Approximate image radius [px] of the sphere at an image point, for the detector's prior.
@@ -118,7 +114,7 @@ def _sphere_radius_at(homography, cam, depth_m, matrix, distortion, radius_m, n_
 
 
 def silhouette_offset_px(
-    uv, depth_m, homography, camera_position, n_water=1.333, radius_m=SPHERE_RADIUS_M, n_azimuths=32
+    uv, depth_m, homography, camera_position, n_water=1.333, radius_m=HULL_RADIUS_M, n_azimuths=32
 ):
     """Offset [px] of the centre of a sphere's apparent outline from the image of its centre.
 
@@ -126,7 +122,7 @@ def silhouette_offset_px(
     the image of the sphere's centre (by up to about a pixel near the pool's edges from 10 m). The
     detector measures the outline's centre; this is the correction. For each image point the outline
     is found exactly: along `n_azimuths` directions from the centre's image, the (undistorted) pixel
-    whose camera ray, refracted at the surface (:func:`video.calibration.refracted_directions`), is
+    whose camera ray, refracted at the surface (:func:`odin_id.video.calibration.refracted_directions`), is
     tangent to the sphere (secant iterations); a circle is then fitted to the outline points the way the
     detector fits its limb points.
 
@@ -218,7 +214,7 @@ def image_to_pool(uv, depth_m, homography, camera, refraction="snell", n_water=1
     depth_m : ndarray, shape (n,)
         Depth of the sphere's centre at each frame [m].
     homography : SurfaceHomography
-        From undistorted pixels to the surface (video.calibration.fit_surface_homography).
+        From undistorted pixels to the surface (odin_id.video.calibration.fit_surface_homography).
     camera : odin_id.runs.CameraSetup
         position_m, matrix and distortion (None: no undistortion).
     refraction : str, default "snell"
@@ -263,13 +259,9 @@ def _surface_to_pixels(sxy, homography, camera):
     w = q @ G[:2, :2].T + G[:2, 2]
     s = q @ G[2, :2] + G[2, 2]
     und = w / s[:, None]
-    if camera.matrix is None or camera.distortion is None or not np.any(camera.distortion):
+    if camera.matrix is None:
         return und
-    K = np.asarray(camera.matrix, float)
-    y = (und[:, 1] - K[1, 2]) / K[1, 1]
-    x = (und[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    d = distort_normalized(np.column_stack([x, y]), camera.distortion)
-    return np.column_stack([K[0, 0] * d[:, 0] + K[0, 1] * d[:, 1] + K[0, 2], K[1, 1] * d[:, 1] + K[1, 2]])
+    return distort_pixels(und, camera.matrix, camera.distortion)
 
 
 def project_hull_points(xyz, homography, camera, n_water=1.333):
@@ -283,7 +275,7 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
     """The surface homography refitted on the calibration markings as the video shows them.
 
     Each clicked pixel of ``cam.points_pixel`` is snapped to the darkness-weighted centroid of the marking
-    under it (:func:`video.calibration.refine_marking_pixels`) in the median of the sampled `frames`
+    under it (:func:`odin_id.video.calibration.refine_marking_pixels`) in the median of the sampled `frames`
     (people on the deck pass; markings stay). The snapped homography is kept only when its reprojection
     RMSE is below `accept_ratio` times that of the clicks (markings that are not dark blobs, or clicks
     far off, leave `hom` as it is). Returns the homography to use, with ``snapped`` points recorded on it.

@@ -6,9 +6,9 @@ The standard calls::
     heading, confidence = track_heading(px, xy, depth, tilt, hom, camera, n_water, fps, settings)
 
 The stripe runs on the hull from the top towards the front (body +x). The detector measures the centroid
-of its dark image inside the outline (:func:`video.detect.marker_centroid`); :func:`tilt_marker` re-reads
-it at the IMU's tilt with the thruster mounts' band left out; :func:`pool_heading` finds the yaw whose
-predicted stripe centroid lies nearest the measured one; :func:`heading_outliers` flags headings that
+of its dark image inside the outline (:func:`odin_id.video.detect.marker_centroid`); :func:`tilt_marker`
+re-reads it at the IMU's tilt with the thruster mounts' band left out; :func:`pool_heading` finds the yaw
+whose predicted stripe centroid lies nearest the measured one; :func:`heading_outliers` flags headings that
 depart from their neighbours'. A heading is left empty (NaN, confidence 0) where it cannot be trusted:
 flagged, not guessed.
 """
@@ -19,9 +19,10 @@ import math
 
 import numpy as np
 
+from odin_id.params import HULL_RADIUS_M
 from odin_id.video.calibration import pixels_to_surface, refracted_directions, surface_crossing
 from odin_id.video.detect import SphereDetection, marker_centroid
-from odin_id.video.geometry import SPHERE_RADIUS_M, project_hull_points
+from odin_id.video.geometry import project_hull_points
 
 __all__ = [
     "MOUNT_BAND_DEG",
@@ -47,18 +48,18 @@ def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, s
 
     Parameters
     ----------
-    px : video.track.PixelTrack
+    px : odin_id.video.track.PixelTrack
     xy : ndarray (n, 2)
         Pool position of the sphere's centre [m].
     depth_m : ndarray (n,)
     tilt_rad : ndarray (n, 2) or None
         Roll and pitch [rad] (:func:`imu_tilt`); None without an IMU log (the vehicle taken as level).
-    homography, camera : as for :func:`video.geometry.image_to_pool`
+    homography, camera : as for :func:`odin_id.video.geometry.image_to_pool`
     n_water : float
         Refractive index the rays are bent with (1: no refraction).
     fps : float
         Frame rate [1/s] (the outlier window is +-1/3 s).
-    settings : video.track.TrackerSettings
+    settings : odin_id.video.track.TrackerSettings
         ``heading_sensitivity``, ``heading_tilt_deg``, ``min_heading_confidence``, ``heading_outlier_deg``.
 
     Returns
@@ -142,20 +143,20 @@ def tilt_marker(
     n_water=1.333,
     band_deg=MOUNT_BAND_DEG,
     min_tilt_deg=10.0,
-    radius_m=SPHERE_RADIUS_M,
+    radius_m=HULL_RADIUS_M,
     ring=0.75,
 ):
     """Heading-marker centroids re-read at the IMU tilt, with the thruster mounts' band left out.
 
     The dark thruster mounts sit on the body's equator, at the limb when ODIN is level (outside the
     marker search disc). Tilted by more than ~20 deg, the equator on the raised side comes into the disc and
-    the mounts, darker than the stripe, pull the centroid towards them (a heading bias of ~20 deg on the
-    packaged plan run). For each frame tilted by at least `min_tilt_deg`, every pixel of the stored marker
+    the mounts, darker than the stripe, pull the centroid towards them (a heading bias; the size measured
+    is in benchmarks/RESULTS.md). For each frame tilted by at least `min_tilt_deg`, every pixel of the stored marker
     response (:attr:`PixelTrack.marker_response`) inside the marker search disc (`ring` radii, one pixel
     to spare; marker_centroid looks nowhere else) is traced through the surface (refraction) to the hull;
     where the hull normal is within `band_deg` of the body's equatorial plane (yaw does not matter: the
     band is the same at any heading) the pixel is left out, and the centroid is taken again
-    (:func:`video.detect.marker_centroid`).
+    (:func:`odin_id.video.detect.marker_centroid`).
 
     Parameters
     ----------
@@ -273,7 +274,7 @@ def pool_heading(
     homography,
     camera,
     n_water=1.333,
-    radius_m=SPHERE_RADIUS_M,
+    radius_m=HULL_RADIUS_M,
     polar_deg=45.0,
     n_grid=72,
     tilt_rad=None,
@@ -285,8 +286,8 @@ def pool_heading(
     of its part seen along the refracted line of sight at the frame's roll and pitch
     (:func:`_stripe_centroid`) is projected through refraction and the homography; the heading is the
     yaw whose predicted centroid lies nearest the measured one in pixels (grid of `n_grid`, then refined
-    by a parabola). `polar_deg` (the level hull point used by earlier versions) is
-    only the fallback where no stripe point would be visible.
+    by a parabola). `polar_deg` (a fixed point of the level hull, that far from its top towards the
+    front) is only the fallback where no stripe point would be visible.
 
     Parameters
     ----------
