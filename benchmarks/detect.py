@@ -61,6 +61,7 @@ def _copy(a):
 def record(run_dir):
     """The detector calls of one single-pass track of a run: list of (group, name, args, kwargs, result)."""
     import odin_id.stages.track as stage
+    import odin_id.video.parts as vparts
     import odin_id.video.track as vt
 
     calls = []
@@ -102,12 +103,13 @@ def record(run_dir):
     try:
         for name, fn in saved.items():
             setattr(vt, name, wrap(name, fn))
-        vt._acquire, vt.track_steps = acquire_wrapped, steps_wrapped
+        # the parts call track_steps through their own import of it: patched in both modules
+        vt._acquire, vt.track_steps, vparts.track_steps = acquire_wrapped, steps_wrapped, steps_wrapped
         res = stage.track_run(run_dir, settings=vt.TrackerSettings(segments=1), progress=False)
     finally:
         for name, fn in saved.items():
             setattr(vt, name, fn)
-        vt._acquire, vt.track_steps = acquire, steps
+        vt._acquire, vt.track_steps, vparts.track_steps = acquire, steps, steps
     return calls, int(np.count_nonzero(~np.asarray(res.pixels.lost)))
 
 
