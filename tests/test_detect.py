@@ -228,6 +228,18 @@ def test_stack_median_leaves_its_input_alone():
     np.testing.assert_array_equal(med, stack_median_reference(before))
 
 
+def _assert_same_fit(kernel, reference, xy, r_hint):
+    """A robust fit kernel against its plain reference: both None, or the same inliers (exactly) and the
+    same centre, radius, RMS and shape figures to rounding."""
+    want, got = reference(xy, r_hint), kernel(xy, r_hint)
+    if want is None:
+        assert got is None
+        return
+    assert got is not None
+    np.testing.assert_allclose(got[:3] + got[4:], want[:3] + want[4:], rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(got[3], want[3])
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_robust_circle_agrees_with_the_reference(seed):
     """Limb points (float32, as the detector makes them) on a circle with noise, outliers (thruster mounts,
@@ -248,14 +260,7 @@ def test_robust_circle_agrees_with_the_reference(seed):
         y = (cy + np.sin(t) * rad).astype(np.float32)
         if trial % 5 == 0:
             x[rng.integers(0, n, 2)] = np.nan
-        want = robust_circle_reference(np.stack([x, y]), r)
-        got = robust_circle(np.stack([x, y]), r)
-        if want is None:
-            assert got is None
-            continue
-        assert got is not None
-        np.testing.assert_allclose(got[:3] + got[4:], want[:3] + want[4:], rtol=1e-9, atol=1e-9)
-        np.testing.assert_array_equal(got[3], want[3])
+        _assert_same_fit(robust_circle, robust_circle_reference, np.stack([x, y]), r)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -281,14 +286,7 @@ def test_robust_ellipse_agrees_with_the_reference(seed):
         y = (cy + np.sin(ang) * ex + np.cos(ang) * ey).astype(np.float32)
         if trial % 5 == 0:
             x[rng.integers(0, n, 2)] = np.nan
-        want = robust_ellipse_reference(np.stack([x, y]), r)
-        got = robust_ellipse(np.stack([x, y]), r)
-        if want is None:
-            assert got is None
-            continue
-        assert got is not None
-        np.testing.assert_allclose(got[:3] + got[4:], want[:3] + want[4:], rtol=1e-9, atol=1e-9)
-        np.testing.assert_array_equal(got[3], want[3])
+        _assert_same_fit(robust_ellipse, robust_ellipse_reference, np.stack([x, y]), r)
 
 
 def test_row_medians_are_the_reference():
