@@ -12,16 +12,22 @@ errors are ``ValueError`` naming the file.
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import secrets
 import tomllib
 from pathlib import Path
+
+import numpy as np
 
 __all__ = [
     "read_toml",
     "atomic_path",
     "atomic_write_text",
     "atomic_write_bytes",
+    "jsonable",
+    "write_json",
     "save_figure",
     "ensure_writable_dir",
     "cache_dir",
@@ -73,6 +79,29 @@ def atomic_write_bytes(target, data):
     """Write `data` to `target` atomically."""
     with atomic_path(target) as tmp:
         tmp.write_bytes(data)
+
+
+def jsonable(value):
+    """`value` with NumPy scalars and arrays as Python numbers and lists, and non-finite floats as None
+    (JSON has no NaN: a missing number is ``null``)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def write_json(target, document):
+    """Write `document` as indented JSON (UTF-8, strict: no NaN, see :func:`jsonable`) atomically."""
+    atomic_write_text(target, json.dumps(jsonable(document), indent=2, allow_nan=False) + "\n")
 
 
 def save_figure(fig, target, **savefig_options):

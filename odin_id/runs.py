@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,7 @@ import tomli_w
 
 from odin_id import _fastcsv
 from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir, read_toml
+from odin_id.lensfile import DISTORTION_MODELS, distortion_model, read_lens
 
 __all__ = [
     "TRUTH_COLUMNS",
@@ -217,16 +219,21 @@ class CameraSetup:
 
     Attributes
     ----------
-    position_m : ndarray, shape (3,)
-        Camera centre: pool x, y [m] and height above the water [m].
+    position_m : ndarray, shape (3,), or None
+        Camera centre: pool x, y [m] and height above the water [m]; None when not given (then the
+        intrinsics are, and the tracker estimates the pose from the points).
     points_pixel : ndarray, shape (n, 2)
         Pixels of the surface markings [px] (raw, distorted pixels when `distortion` is given).
     points_pool : ndarray, shape (n, 2)
         Their pool (x, y) on the water surface [m].
     matrix : ndarray, shape (3, 3), or None
         Intrinsic matrix [px].
-    distortion : ndarray, shape (5,), or None
-        OpenCV k1, k2, p1, p2, k3.
+    distortion : ndarray, shape (5,) or (4,), or None
+        OpenCV standard k1, k2, p1, p2, k3, or fisheye k1..k4 (:data:`odin_id.lensfile.DISTORTION_MODELS`).
+    lens_path : Path or None
+        The lens file the intrinsics were read from (``camera.lens``), when they were.
+    image_size : tuple of int or None
+        (width, height) [px] the intrinsics were measured at (the lens file's); the video must match.
     """
 
     position_m: np.ndarray
@@ -234,6 +241,13 @@ class CameraSetup:
     points_pool: np.ndarray
     matrix: np.ndarray = None
     distortion: np.ndarray = None
+    lens_path: Path = None
+    image_size: tuple = None
+
+    @property
+    def distortion_model(self):
+        """ "standard", "fisheye" or None (no distortion given)."""
+        return distortion_model(self.distortion)
 
 
 @dataclass(frozen=True)
@@ -347,12 +361,7 @@ def _file(run_dir, value, where, key, must_exist=True):
     return p
 
 
-def _camera(sec, where):
-    pos = _array(sec.get("position_m"), (3,), where, "camera.position_m") if "position_m" in sec else None
-    if pos is None:
-        raise where.err("camera.position_m", "is missing (camera x, y and height above the water [m])")
-    if pos[2] <= 0:
-        raise where.err("camera.position_m", f"height above the water must be > 0 m, got {pos[2]}")
+def _camera(sec, where, run_dir):
     pts = sec.get("points")
     if not isinstance(pts, list) or len(pts) < 4:
         n = len(pts) if isinstance(pts, list) else 0
@@ -363,13 +372,44 @@ def _camera(sec, where):
             raise where.err(f"camera.points[{i}]", "must be a table { pixel = [u, v], pool = [x, y] }")
         px.append(_array(p["pixel"], (2,), where, f"camera.points[{i}].pixel"))
         pool.append(_array(p["pool"], (2,), where, f"camera.points[{i}].pool"))
+    K, D, lens_path, size = _intrinsics(sec, where, run_dir)
+    pos = _array(sec.get("position_m"), (3,), where, "camera.position_m") if "position_m" in sec else None
+    if pos is None and K is None:
+        raise where.err(
+            "camera.position_m",
+            "is missing: give the camera's x, y and height above the water [m], or the lens "
+            '(`lens = "../lens.toml"` from `odin lens`, or `matrix`), from which the pose is estimated',
+        )
+    if pos is not None and pos[2] <= 0:
+        raise where.err("camera.position_m", f"height above the water must be > 0 m, got {pos[2]}")
+    return CameraSetup(pos, np.array(px), np.array(pool), K, D, lens_path, size)
+
+
+def _intrinsics(sec, where, run_dir):
+    """(matrix, distortion, lens file, image size) of [camera]: from `lens` or `matrix`/`distortion`."""
+    if "lens" in sec:
+        clash = [k for k in ("matrix", "distortion", "distortion_model") if k in sec]
+        if clash:
+            raise where.err(
+                "camera.lens", f"and `camera.{clash[0]}` are both given: the lens file holds the intrinsics"
+            )
+        path = Path(os.path.normpath(_file(run_dir, sec["lens"], where, "camera.lens")))
+        lens = read_lens(path)
+        return lens.matrix, lens.distortion, path, lens.image_size
     K = _array(sec["matrix"], (3, 3), where, "camera.matrix") if "matrix" in sec else None
     if K is not None and (K[0, 0] <= 0 or K[1, 1] <= 0):
         raise where.err("camera.matrix", "must have positive focal lengths fx, fy")
-    D = _array(sec["distortion"], (5,), where, "camera.distortion") if "distortion" in sec else None
+    model = sec.get("distortion_model", "standard")
+    if model not in DISTORTION_MODELS:
+        raise where.err(
+            "camera.distortion_model",
+            f"must be one of {', '.join(map(repr, DISTORTION_MODELS))}, got {model!r}",
+        )
+    n = DISTORTION_MODELS[model]
+    D = _array(sec["distortion"], (n,), where, "camera.distortion") if "distortion" in sec else None
     if D is not None and K is None:
         raise where.err("camera.distortion", "needs `camera.matrix` too")
-    return CameraSetup(pos, np.array(px), np.array(pool), K, D)
+    return K, D, None, None
 
 
 def read_experiment(run_dir):
@@ -413,7 +453,7 @@ def read_experiment(run_dir):
         fps = _number(video, "fps", w, "video", required=False, positive=True)
         start = _number(video, "start_s", w, "video", required=False)
     cam = _section(d, "camera", w, required=video is not None)
-    camera = _camera(cam, w) if cam is not None else None
+    camera = _camera(cam, w, run_dir) if cam is not None else None
 
     pool_sec = _section(d, "pool", w)
     pool = PoolGeometry(
@@ -498,16 +538,21 @@ def write_experiment(
         if start_s is not None:
             d["video"]["start_s"] = float(start_s)
     if camera is not None:
-        c = {
-            "position_m": fl(camera.position_m),
-            "points": [
-                {"pixel": fl(p), "pool": fl(q)} for p, q in zip(camera.points_pixel, camera.points_pool)
-            ],
-        }
-        if camera.matrix is not None:
-            c["matrix"] = fl(camera.matrix)
-        if camera.distortion is not None:
-            c["distortion"] = fl(camera.distortion)
+        c = {}
+        if camera.position_m is not None:
+            c["position_m"] = fl(camera.position_m)
+        c["points"] = [
+            {"pixel": fl(p), "pool": fl(q)} for p, q in zip(camera.points_pixel, camera.points_pool)
+        ]
+        if camera.lens_path is not None:
+            c["lens"] = os.path.relpath(camera.lens_path, run_dir)
+        else:
+            if camera.matrix is not None:
+                c["matrix"] = fl(camera.matrix)
+            if camera.distortion is not None:
+                if camera.distortion_model != "standard":
+                    c["distortion_model"] = camera.distortion_model
+                c["distortion"] = fl(camera.distortion)
         d["camera"] = c
     d["pool"] = {
         "length_m": float(pool.length_m),

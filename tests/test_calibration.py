@@ -190,3 +190,28 @@ def test_refine_marking_pixels_finds_disc_centre():
     # a patch without a marking (plain coping) is not snapped
     flat = np.full((1, 2 * half + 1, 2 * half + 1), 215.0) + rng.normal(0.0, 1.5, (1, 17, 17))
     assert np.all(np.isnan(refine_marking_pixels(flat, half)))
+
+
+def test_fisheye_model_matches_opencv_and_inverts():
+    """Fisheye (4 coefficients): our forward model against cv2.fisheye.distortPoints (OpenCV's own code),
+    and undistort_pixels(distort_pixels(.)) is the identity out to the image corners."""
+    import cv2
+
+    from odin_id.video.calibration import distortion_model
+
+    K = np.array([[600.0, 0.0, 640.0], [0.0, 600.0, 360.0], [0.0, 0.0, 1.0]])
+    D = np.array([0.05, -0.02, 0.004, -0.001])
+    assert distortion_model(D) == "fisheye" and distortion_model(np.zeros(5)) == "standard"
+    uu, vv = np.meshgrid(np.linspace(0, 1279, 9), np.linspace(0, 719, 7))
+    und = np.column_stack([uu.ravel(), vv.ravel()])
+    got = distort_pixels(und, K, D)
+    n = (und - K[:2, 2]) / 600.0
+    ref = cv2.fisheye.distortPoints(n.reshape(-1, 1, 2), K, D).reshape(-1, 2)
+    assert np.max(np.abs(got - ref)) < 1e-6
+    assert np.max(np.abs(undistort_pixels(got, K, D) - und)) < 1e-6
+    cam = overhead_camera(CAM_POS, size=(1280, 720), focal_px=600.0, distortion=D)
+    marks = np.array([[2.0, 3.0], [20.0, 1.5], [13.0, 14.0], [5.0, 12.0]])
+    back = surface_points_from_pixels(project_surface_points(marks, cam), cam)
+    assert np.max(np.abs(back - marks)) < 1e-9
+    with pytest.raises(ValueError, match="5 numbers"):
+        distortion_model([0.1, 0.0, 0.0])

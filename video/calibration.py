@@ -24,8 +24,10 @@ at depth d whose image ray crosses the surface at horizontal distance r from the
 camera lies at horizontal distance ``r + d tan(a_water)``. :func:`refract_to_depth` follows that ray
 down; :func:`surface_crossing` solves the inverse one-dimensional equation for r.
 
-Distortion follows OpenCV's model (k1, k2, p1, p2, k3): pixels in ``points`` / videos are raw
-(distorted); :func:`undistort_pixels` returns ideal pinhole pixels (same camera matrix).
+Distortion follows one of OpenCV's two lens models (:data:`DISTORTION_MODELS`), told apart by the number
+of coefficients: ``standard`` has five (k1, k2, p1, p2, k3: ``cv2.calibrateCamera``), ``fisheye`` four
+(k1..k4 of ``cv2.fisheye``, an equidistant lens). Pixels in ``points`` / videos are raw (distorted);
+:func:`undistort_pixels` returns ideal pinhole pixels (same camera matrix).
 """
 
 from __future__ import annotations
@@ -35,7 +37,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from odin_id.lensfile import DISTORTION_MODELS, distortion_model
+
 __all__ = [
+    "DISTORTION_MODELS",
+    "distortion_model",
     "CameraModel",
     "SurfaceHomography",
     "N_WATER",
@@ -70,8 +76,8 @@ class CameraModel:
     ----------
     matrix : ndarray, shape (3, 3)
         Intrinsic matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] [px].
-    distortion : ndarray, shape (5,)
-        OpenCV distortion coefficients k1, k2, p1, p2, k3.
+    distortion : ndarray, shape (5,) or (4,)
+        OpenCV distortion coefficients: standard k1, k2, p1, p2, k3, or fisheye k1..k4.
     position_m : ndarray, shape (3,)
         Camera centre: pool x, y [m] and height above the water surface [m] (> 0).
     rotation : ndarray, shape (3, 3)
@@ -94,8 +100,7 @@ class CameraModel:
                 f"camera `matrix` must be a finite 3x3 intrinsic matrix with fx, fy > 0, got {K}"
             )
         D = np.array(self.distortion, dtype=float).ravel()
-        if D.size != 5 or not np.all(np.isfinite(D)):
-            raise ValueError(f"camera `distortion` must be 5 finite numbers (k1 k2 p1 p2 k3), got {D}")
+        distortion_model(D)
         P = _position(self.position_m).copy()
         R = np.array(self.rotation, dtype=float)
         if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
@@ -209,8 +214,8 @@ def overhead_camera(
         along pool x) and then about its x axis (along pool y) [deg].
     yaw_deg : float, default 0
         Rotation of the image about the vertical [deg].
-    distortion : sequence of 5 float, default zeros
-        OpenCV k1, k2, p1, p2, k3.
+    distortion : sequence of 5 or 4 float, default zeros
+        OpenCV standard k1, k2, p1, p2, k3, or fisheye k1..k4 (:data:`DISTORTION_MODELS`).
     principal_px : (float, float), optional
         Principal point [px]; default the image centre.
     """
@@ -232,13 +237,23 @@ def distort_normalized(xy, distortion):
     Parameters
     ----------
     xy : array_like, shape (n, 2)
-    distortion : sequence of 5 float
-        k1, k2, p1, p2, k3.
+    distortion : sequence of 5 float (standard: k1, k2, p1, p2, k3) or 4 (fisheye: k1..k4)
+        Fisheye: the image radius is ``theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``
+        for a ray at angle ``theta = atan(r)`` from the optical axis (OpenCV's fisheye model).
     """
     xy = _points(xy, 2, "xy")
-    k1, k2, p1, p2, k3 = np.asarray(distortion, float).ravel()
+    D = np.asarray(distortion, float).ravel()
     x, y = xy[..., 0], xy[..., 1]
     r2 = x * x + y * y
+    if distortion_model(D) == "fisheye":
+        r = np.sqrt(r2)
+        th = np.arctan(r)
+        t2 = th * th
+        th_d = th * (1 + t2 * (D[0] + t2 * (D[1] + t2 * (D[2] + t2 * D[3]))))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale = np.where(r > 1e-12, th_d / np.where(r > 1e-12, r, 1.0), 1.0)
+        return np.stack([x * scale, y * scale], axis=-1)
+    k1, k2, p1, p2, k3 = D
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
@@ -303,17 +318,19 @@ def undistort_pixels(px, matrix, distortion):
     px : array_like, shape (n, 2)
         Raw (distorted) pixels [px].
     matrix : array_like, shape (3, 3)
-    distortion : sequence of 5 float, or None (no distortion)
+    distortion : sequence of 5 or 4 float (:data:`DISTORTION_MODELS`), or None (no distortion)
     """
     px = _points(px, 2, "px")
     if distortion is None or not np.any(np.asarray(distortion, float)):
         return px.astype(float).copy()
     shape = px.shape
     K = np.asarray(matrix, dtype=float)
+    D = np.asarray(distortion, float).ravel()
     src = np.ascontiguousarray(px.reshape(-1, 1, 2), dtype=np.float64)
-    out = cv2.undistortPoints(
-        src, K, np.asarray(distortion, float).ravel(), P=K, criteria=_UNDISTORT_CRITERIA
-    )
+    if distortion_model(D) == "fisheye":
+        out = cv2.fisheye.undistortPoints(src, K, D, P=K, criteria=_UNDISTORT_CRITERIA)
+    else:
+        out = cv2.undistortPoints(src, K, D, P=K, criteria=_UNDISTORT_CRITERIA)
     return out.reshape(shape)
 
 
@@ -326,7 +343,7 @@ def distort_pixels(px, matrix, distortion):
     px : array_like, shape (n, 2)
         Undistorted pixels [px].
     matrix : array_like, shape (3, 3)
-    distortion : sequence of 5 float, or None (no distortion)
+    distortion : sequence of 5 or 4 float (:data:`DISTORTION_MODELS`), or None (no distortion)
     """
     px = _points(px, 2, "px").reshape(-1, 2)
     if distortion is None or not np.any(np.asarray(distortion, float)):

@@ -25,8 +25,6 @@ Steps of :func:`track_run`
 from __future__ import annotations
 
 import functools
-import json
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -35,7 +33,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from odin_id.fileio import atomic_path, atomic_write_text
+from odin_id.fileio import atomic_path, write_json
 from odin_id.parallel import fork_context
 from odin_id.params import load_params
 from odin_id.runs import (
@@ -509,22 +507,8 @@ def write_track(result, run_dir):
     out = derived_dir(run_dir)
     csv_path, json_path = out / "track.csv", out / "track.json"
     write_csv({c: result.columns[c] for c in TRACK_COLUMNS}, csv_path)
-    atomic_write_text(json_path, json.dumps(_jsonable(result.info), indent=2) + "\n")
+    write_json(json_path, result.info)
     return csv_path, json_path
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {k: _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, (np.floating, float)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    return v
 
 
 def write_overlay(result, run_dir, out_path, progress=True):
