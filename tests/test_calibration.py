@@ -215,3 +215,21 @@ def test_fisheye_model_matches_opencv_and_inverts():
     assert np.max(np.abs(back - marks)) < 1e-9
     with pytest.raises(ValueError, match="5 numbers"):
         distortion_model([0.1, 0.0, 0.0])
+
+
+def test_leave_one_out_finds_the_wrong_point(cam):
+    """Leave-one-out errors on the surface: ~0 for exact correspondences through the true lens; one pool
+    point typed 0.2 m off shows up at that point (its error is the typo, to a few cm), while the in-fit
+    residual of 4 points could not show it at all."""
+    from odin_id.video.calibration import leave_one_out_surface_errors
+
+    marks = np.array([[0.0, 0], [25, 0], [25, 16], [0, 16], [12.5, 0], [12.5, 16], [0, 8], [25, 8.0]])
+    px = project_surface_points(marks, cam)
+    e = leave_one_out_surface_errors(px, marks, cam.matrix, cam.distortion)
+    assert np.nanmax(np.hypot(*e.T)) < 1e-5
+    bad = marks.copy()
+    bad[5] += [0.2, 0.0]
+    e = np.hypot(*leave_one_out_surface_errors(px, bad, cam.matrix, cam.distortion).T)
+    assert int(np.argmax(e)) == 5 and abs(e[5] - 0.2) < 0.05
+    with pytest.raises(ValueError, match="at least 5"):
+        leave_one_out_surface_errors(px[:4], marks[:4])

@@ -54,6 +54,7 @@ __all__ = [
     "distort_normalized",
     "fit_surface_homography",
     "refine_marking_pixels",
+    "leave_one_out_surface_errors",
     "pixels_to_surface",
     "refract_to_depth",
     "refracted_directions",
@@ -475,6 +476,54 @@ def fit_surface_homography(pixels, pool_xy, matrix=None, distortion=None, ransac
     return SurfaceHomography(
         H, float(np.sqrt(np.mean(res[inl] ** 2))), float(res[inl].max()), inl, int(len(px)), res
     )
+
+
+def leave_one_out_surface_errors(pixels, pool_xy, matrix=None, distortion=None):
+    """How far each correspondence's pixel lands from its pool point when the homography is fitted
+    without it: the check of a calibration that its own residuals cannot give (n points always fit
+    better than they predict; 4 fit exactly).
+
+    Parameters
+    ----------
+    pixels : array_like, shape (n, 2)
+        Raw pixels [px] (distorted when `distortion` is given), n >= 5.
+    pool_xy : array_like, shape (n, 2)
+        Their pool (x, y) on the surface [m].
+    matrix, distortion : optional
+        Intrinsics; when given the pixels are undistorted first.
+
+    Returns
+    -------
+    errors : ndarray, shape (n, 2)
+        Pool (x, y) predicted from the other n - 1 points minus the given one [m] (least-squares
+        homographies, no RANSAC); NaN rows where the others are degenerate (collinear).
+
+    Raises
+    ------
+    ValueError
+        Fewer than 5 points or non-matching shapes.
+    """
+    px = _points(pixels, 2, "pixels").reshape(-1, 2)
+    pool = _points(pool_xy, 2, "pool_xy").reshape(-1, 2)
+    if px.shape != pool.shape:
+        raise ValueError(f"`pixels` and `pool_xy` must have the same shape, got {px.shape} and {pool.shape}")
+    n = len(px)
+    if n < 5:
+        raise ValueError(f"a leave-one-out check needs at least 5 correspondences, got {n}")
+    und = px if matrix is None else undistort_pixels(px, matrix, distortion)
+    out = np.full((n, 2), np.nan)
+    for i in range(n):
+        keep = np.arange(n) != i
+        try:
+            _check_correspondences(und[keep], "pixel")
+            _check_correspondences(pool[keep], "pool")
+        except ValueError:
+            continue
+        G, _ = cv2.findHomography(und[keep].reshape(-1, 1, 2), pool[keep].reshape(-1, 1, 2), 0)
+        if G is None or not np.all(np.isfinite(G)):
+            continue
+        out[i] = pixels_to_surface(und[i], G)[0] - pool[i]
+    return out
 
 
 def refine_marking_pixels(patches, half_px, min_contrast=25.0, min_radius_px=3.0):

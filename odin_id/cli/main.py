@@ -16,6 +16,8 @@ import odin_id.cli
 ORDER = [
     "demo",
     "synth",
+    "lens",
+    "calibrate",
     "track",
     "fuse",
     "fit",
@@ -41,7 +43,8 @@ def command_modules():
 
 
 _EPILOG = """\
-A pool day: film a run, `odin track RUN`, `odin fuse RUN`, `odin fit RUN`, `odin replan RUN`,
+A pool day: film a board once per camera, `odin lens board.mp4 --board ...`; film a run,
+`odin calibrate RUN`, `odin track RUN`, `odin fuse RUN`, `odin fit RUN`, `odin replan RUN`,
 run again, `odin compare RUN`. `odin demo` does all of it on the packaged example.
 Run `odin COMMAND --help` for the options of each command."""
 
