@@ -483,19 +483,27 @@ def calibration_layer(size, homography, camera, pool, points_pixel, points_pool)
         inl = getattr(homography, "inliers", None)
         inl = np.asarray(inl, bool) if inl is not None and len(inl) == len(pix) else np.ones(len(pix), bool)
         r = max(3.0, 0.45 * fp)
+        arm = 0.7 * r
+        labels = []
         for i, (c, q) in enumerate(zip(pix, proj)):
-            miss_px = float(np.hypot(*(q - c))) if np.all(np.isfinite(q)) else float("nan")
+            seen = np.all(np.isfinite(q))
+            miss_px = float(np.hypot(*(q - c))) if seen else float("nan")
             miss_cm = 100.0 * float(np.hypot(*(surf[i] - pts[i])))
-            if np.all(np.isfinite(q)):
-                p.line(c, q, MISS_BGR, lw)
-                for dv in ((r, 0), (0, r)):
-                    p.line(q - dv, q + dv, REPROJECTED_BGR, lw)
+            if seen and miss_px > r + lw:  # the miss, from the circle's edge to the cross
+                p.line(c + (q - c) * (r + lw) / miss_px, q, MISS_BGR, lw)
             p.circle(c, r, CLICKED_BGR, lw)
+            if seen:
+                for dv in ((arm, 0), (0, arm)):
+                    p.line(q - dv, q + dv, REPROJECTED_BGR, lw)
+            ends = np.vstack([c - r, c + r] + ([q - arm, q + arm] if seen else []))
+            p.reserved.append(tuple(ends.min(axis=0) - lw - 1) + tuple(ends.max(axis=0) + lw + 1))
             label = f"{i + 1}: {miss_px:.1f} px {miss_cm:.1f} cm" + ("" if inl[i] else " outlier")
             g = 1.5 * r
             sides = [((c[0] + g, c[1] + g), "tl"), ((c[0] - g, c[1] + g), "tr")]
             sides += [((c[0] + g, c[1] - g), "bl"), ((c[0] - g, c[1] - g), "br")]
-            p.place(label, sides if c[0] < 0.7 * w else sides[1::-1] + sides[:1:-1], fp)
+            labels.append((label, sides if c[0] < 0.7 * w else sides[1::-1] + sides[:1:-1]))
+        for label, sides in labels:  # after every marker, so no label hides one when there is room
+            p.place(label, sides, fp)
 
     p.caption(legend, legend_org, anchor="bl", font_px=fp)
     return p.layer()
