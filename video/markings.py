@@ -134,16 +134,18 @@ def marking_candidates(
     scale = w / 1280.0
     r_max = max(5.0, 12.0 * scale) if max_blob_radius_px is None else float(max_blob_radius_px)
     l_min = max(10.0, 20.0 * scale) if min_line_length_px is None else float(min_line_length_px)
-    pts, kinds = [], []
-    for p in _blobs(g, r_max, min_contrast):
+    blobs = _blobs(g, r_max, min_contrast)
+    centres = np.array([c for c, _ in blobs], float).reshape(-1, 2)
+    reach = np.array([r + 1.5 for _, r in blobs], float)
+    pts, kinds = list(centres), ["blob"] * len(centres)
+    others = [(p, "corner") for p in _corners(g, max_corners, max(3, int(round(6 * scale))))]
+    others += [(p, "line_end") for p in _line_ends(g, r_max, l_min, min_contrast)]
+    for p, kind in others:
+        # a corner or stripe end on a disc's rim is not a marking of its own: the disc's centre is
+        if len(centres) and np.any(np.hypot(*(centres - p).T) <= reach):
+            continue
         pts.append(p)
-        kinds.append("blob")
-    for p in _corners(g, max_corners, max(3, int(round(6 * scale)))):
-        pts.append(p)
-        kinds.append("corner")
-    for p in _line_ends(g, r_max, l_min, min_contrast):
-        pts.append(p)
-        kinds.append("line_end")
+        kinds.append(kind)
     return MarkingCandidates(np.array(pts, float).reshape(-1, 2), tuple(kinds))
 
 
@@ -153,9 +155,10 @@ def _kernel(radius_px):
 
 
 def _blobs(g, r_max, min_contrast):
-    """Centres of dark, roundish blobs no larger than `r_max` [px]: the tracker's marking centroid
-    (:func:`odin_id.video.calibration.refine_marking_pixels`) where it finds one, else the darkness-weighted
-    centroid of the blob in the black-hat image (small discs that function leaves alone)."""
+    """(centre, radius) [px] of dark, roundish blobs no larger than `r_max` [px]: the tracker's marking
+    centroid (:func:`odin_id.video.calibration.refine_marking_pixels`) where it finds one, else the
+    darkness-weighted centroid of the blob in the black-hat image (small discs that function leaves alone);
+    the radius of a disc of the blob's area."""
     h, w = g.shape
     dark = cv2.morphologyEx(g, cv2.MORPH_BLACKHAT, _kernel(r_max)).astype(np.float32)
     n, lab, stats, _ = cv2.connectedComponentsWithStats(
@@ -178,7 +181,9 @@ def _blobs(g, r_max, min_contrast):
         iu, iv = int(round(c[0])), int(round(c[1]))
         patch = padded[iv : iv + 2 * half + 1, iu : iu + 2 * half + 1]
         off = refine_marking_pixels(patch[None], half, min_contrast=min_contrast)[0]
-        out.append(np.array([iu, iv]) + off if np.all(np.isfinite(off)) else c)
+        out.append(
+            (np.array([iu, iv]) + off if np.all(np.isfinite(off)) else c, float(np.sqrt(area / np.pi)))
+        )
     return out
 
 
