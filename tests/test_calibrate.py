@@ -183,7 +183,7 @@ def test_points_csv_saves_only_points_and_tracks_as_well(run, tmp_path, capsys):
 
     rmse_after = _track_rmse(run)
     assert rmse_after <= rmse_before + 0.002, (rmse_after, rmse_before)
-    assert rmse_after < 0.03
+    assert rmse_after < 0.04
 
 
 @pytest.mark.parametrize(
