@@ -256,14 +256,14 @@ PAGE_HTML = r"""<!doctype html>
 body{font:14px system-ui,sans-serif;margin:0;display:flex;height:100vh}
 #view{flex:1;overflow:auto;background:#333}
 #img{display:block;cursor:crosshair;image-rendering:pixelated}
-#side{width:560px;overflow:auto;padding:8px;box-sizing:border-box}
+#side{width:720px;overflow:auto;padding:8px;box-sizing:border-box}
 h1{font-size:16px;margin:0 0 6px}
 label{margin-right:10px;white-space:nowrap}
 input[type=number]{width:70px}
 table{border-collapse:collapse;margin:8px 0;width:100%}
 td,th{border-bottom:1px solid #ddd;padding:2px 3px;text-align:right;font-variant-numeric:tabular-nums}
-td.name select{width:150px}
-td input{width:64px}
+td.name select{width:140px}
+td input{width:60px}
 tr.sel{background:#ffd}
 tr.out td{color:#b00}
 #status{margin-top:6px;white-space:pre-wrap}
