@@ -138,10 +138,16 @@ def _digest(paths):
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in paths}
 
 
-def _track_rmse(run_dir):
+def _track_rmse(run_dir, cli=False):
+    """RMS distance of the track from truth.csv [m]; `cli`: the track of `odin track`'s track.csv."""
     info = json.loads((run_dir / "truth.json").read_text())
     tr = pd.read_csv(run_dir / "truth.csv")
-    df = track_run(run_dir, video_start_s=info["video_start_s"], progress=False).frame
+    if cli:
+        argv = ["track", str(run_dir), "--video-start", repr(info["video_start_s"]), "--quiet"]
+        assert main(argv) == 0
+        df = pd.read_csv(run_dir / "derived" / "track.csv")
+    else:
+        df = track_run(run_dir, video_start_s=info["video_start_s"], progress=False).frame
     ok = df["lost"].to_numpy() == 0
     ex = np.interp(df["t_s"], tr["t_s"], tr["x_m"])
     ey = np.interp(df["t_s"], tr["t_s"], tr["y_m"])
@@ -181,7 +187,7 @@ def test_points_csv_saves_only_points_and_tracks_as_well(run, tmp_path, capsys):
     assert (run / "derived" / BACKUP_FILE).read_text() == old_text
     assert _digest(rec) == before
 
-    rmse_after = _track_rmse(run)
+    rmse_after = _track_rmse(run, cli=True)
     assert rmse_after <= rmse_before + 0.002, (rmse_after, rmse_before)
     assert rmse_after < 0.04
 
