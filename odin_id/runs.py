@@ -361,9 +361,11 @@ def _file(run_dir, value, where, key, must_exist=True):
     return p
 
 
-def _camera(sec, where, run_dir):
-    pts = sec.get("points")
-    if not isinstance(pts, list) or len(pts) < 4:
+def _camera(sec, where, run_dir, complete=True):
+    """The [camera] section; `complete` False accepts fewer than 4 points and no position (a camera that
+    `odin calibrate` is still to calibrate)."""
+    pts = sec.get("points", [] if not complete else None)
+    if not isinstance(pts, list) or (complete and len(pts) < 4):
         n = len(pts) if isinstance(pts, list) else 0
         raise where.err("camera.points", f"needs at least 4 pixel <-> pool correspondences, got {n}")
     px, pool = [], []
@@ -374,7 +376,7 @@ def _camera(sec, where, run_dir):
         pool.append(_array(p["pool"], (2,), where, f"camera.points[{i}].pool"))
     K, D, lens_path, size = _intrinsics(sec, where, run_dir)
     pos = _array(sec.get("position_m"), (3,), where, "camera.position_m") if "position_m" in sec else None
-    if pos is None and K is None:
+    if pos is None and K is None and complete:
         raise where.err(
             "camera.position_m",
             "is missing: give the camera's x, y and height above the water [m], or the lens "
@@ -382,7 +384,9 @@ def _camera(sec, where, run_dir):
         )
     if pos is not None and pos[2] <= 0:
         raise where.err("camera.position_m", f"height above the water must be > 0 m, got {pos[2]}")
-    return CameraSetup(pos, np.array(px), np.array(pool), K, D, lens_path, size)
+    return CameraSetup(
+        pos, np.array(px, float).reshape(-1, 2), np.array(pool, float).reshape(-1, 2), K, D, lens_path, size
+    )
 
 
 def _intrinsics(sec, where, run_dir):
@@ -412,13 +416,17 @@ def _intrinsics(sec, where, run_dir):
     return K, D, None, None
 
 
-def read_experiment(run_dir):
+def read_experiment(run_dir, *, calibrated=True):
     """Read and validate RUN/experiment.toml (docs/formats.md).
 
     Parameters
     ----------
     run_dir : str or Path
         The run folder.
+    calibrated : bool, default True
+        Require a complete [camera] section for a run with a video (at least 4 points; a position or
+        intrinsics). False accepts a camera still to be calibrated (``odin calibrate``): [camera] may be
+        missing (an empty CameraSetup then) or have fewer points and no position.
 
     Returns
     -------
@@ -452,8 +460,10 @@ def read_experiment(run_dir):
         video_path = _file(run_dir, video["file"], w, "video.file")
         fps = _number(video, "fps", w, "video", required=False, positive=True)
         start = _number(video, "start_s", w, "video", required=False)
-    cam = _section(d, "camera", w, required=video is not None)
-    camera = _camera(cam, w, run_dir) if cam is not None else None
+    cam = _section(d, "camera", w, required=video is not None and calibrated)
+    if cam is None and not calibrated:
+        cam = {}
+    camera = _camera(cam, w, run_dir, complete=calibrated) if cam is not None else None
 
     pool_sec = _section(d, "pool", w)
     pool = PoolGeometry(

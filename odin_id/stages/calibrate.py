@@ -25,8 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from odin_id import runs
-from odin_id.fileio import atomic_path, atomic_write_text, read_toml
+from odin_id.fileio import atomic_path, atomic_write_text
 from odin_id.runs import EXPERIMENT_FILE, PoolGeometry, derived_dir, read_experiment
 from odin_id.video.calibration import (
     fit_surface_homography,
@@ -89,61 +88,19 @@ def read_calibration_run(run_dir):
     ValueError
         Naming the file and key (no [video] section, missing [pool], a bad lens, ...).
     """
-    run_dir = Path(run_dir)
-    try:
-        exp = read_experiment(run_dir)
-    except ValueError as exc:
-        if not any(k in str(exc) for k in ("`camera.points", "`camera.position_m`", "section [camera]")):
-            raise
-        return _read_without_points(run_dir)
+    exp = read_experiment(run_dir, calibrated=False)
     if exp.video_path is None:
         raise ValueError(f"{exp.experiment_path}: no [video] section: there is nothing to calibrate on")
     cam = exp.camera
     return CalibrationRun(
-        run_dir,
+        exp.run_dir,
         exp.experiment_path,
         exp.video_path,
         exp.pool,
         cam.matrix,
         cam.distortion,
-        np.asarray(cam.points_pixel, float),
-        np.asarray(cam.points_pool, float),
-    )
-
-
-def _read_without_points(run_dir):
-    """:func:`read_calibration_run` of an experiment.toml whose [camera] points are missing or too few:
-    the sections it needs, validated by odin_id.runs' own checks."""
-    path = run_dir / EXPERIMENT_FILE
-    d = read_toml(path, str(path))
-    w = runs._Where(path)
-    video = runs._section(d, "video", w, required=False)
-    if video is None:
-        raise ValueError(f"{path}: no [video] section: there is nothing to calibrate on")
-    if "file" not in video:
-        raise w.err("video.file", "is missing")
-    video_path = runs._file(run_dir, video["file"], w, "video.file")
-    pool_sec = runs._section(d, "pool", w)
-    pool = PoolGeometry(
-        *(runs._number(pool_sec, k, w, "pool", positive=True) for k in ("length_m", "width_m", "depth_m")),
-        runs._number(pool_sec, "refractive_index", w, "pool", required=False, default=1.333, positive=True),
-    )
-    cam = runs._section(d, "camera", w, required=False) or {}
-    K, D, _, _ = runs._intrinsics(cam, w, run_dir)
-    px, pool_xy = [], []
-    for i, p in enumerate(cam.get("points") or []):
-        if isinstance(p, dict) and "pixel" in p and "pool" in p:
-            px.append(runs._array(p["pixel"], (2,), w, f"camera.points[{i}].pixel"))
-            pool_xy.append(runs._array(p["pool"], (2,), w, f"camera.points[{i}].pool"))
-    return CalibrationRun(
-        run_dir,
-        path,
-        video_path,
-        pool,
-        K,
-        D,
-        np.array(px, float).reshape(-1, 2),
-        np.array(pool_xy, float).reshape(-1, 2),
+        np.asarray(cam.points_pixel, float).reshape(-1, 2),
+        np.asarray(cam.points_pool, float).reshape(-1, 2),
     )
 
 
