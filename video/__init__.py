@@ -44,5 +44,13 @@ _NAMES = {
     "RenderEffects": "render",
     "Renderer": "render",
     "write_video": "render",
+    "Board": "lens",
+    "LensFit": "lens",
+    "parse_board": "lens",
+    "detect_corners": "lens",
+    "select_views": "lens",
+    "calibrate": "lens",
+    "holdout_rms": "lens",
+    "coverage_grid": "lens",
 }
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _NAMES)

@@ -29,5 +29,8 @@ _NAMES = {
     "example_config": "synth",
     "run_demo": "demo",
     "DemoSummary": "demo",
+    "calibrate_lens": "lens",
+    "write_lens_outputs": "lens",
+    "LensResult": "lens",
 }
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _NAMES)

@@ -7,6 +7,8 @@ each imported from its module on first use; writing a run folder is odin_id.stag
                            simulate_truth (the 33 Hz closed loop) -> TruthRun
 - ``synthesis.placement``  a plan's start pose in the pool, the pool-wall check
 - ``synthesis.sensors``    IMU, depth and log-glitch models (SensorSpec, imu_log, depth_log, log_glitches)
+- ``synthesis.board``      a checkerboard seen through a known lens (BoardLens, render_board,
+                           render_board_video): the truth for ``odin lens``
 
 See docs/synth.md.
 """
@@ -25,5 +27,10 @@ _NAMES = {
     "imu_log": "sensors",
     "depth_log": "sensors",
     "log_glitches": "sensors",
+    "BoardLens": "board",
+    "render_board": "board",
+    "board_poses": "board",
+    "board_sweep": "board",
+    "render_board_video": "board",
 }
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _NAMES)
