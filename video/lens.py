@@ -10,8 +10,8 @@ The standard calls::
     holdout = holdout_rms(views, board, (w, h), "standard")   # reprojection error on views not fitted
     counts, covered = coverage_grid(views, (w, h))       # where on the sensor corners were seen
 
-Corners come from ``cv2.findChessboardCorners`` (on a copy at most ``detect_width`` pixels wide, for
-speed) refined by ``cv2.cornerSubPix`` on the full image; the fit is OpenCV's own: ``cv2.calibrateCamera``
+Corners come from ``cv2.findChessboardCorners`` (else ``cv2.findChessboardCornersSB``, on a copy at most
+``detect_width`` pixels wide, for speed) refined by ``cv2.cornerSubPix`` on the full image; the fit is OpenCV's own: ``cv2.calibrateCamera``
 (standard model, k1 k2 p1 p2 k3) or ``cv2.fisheye.calibrate`` (k1..k4). The RMS reprojection error is
 ``sqrt(mean |reprojected - detected|^2)`` over every corner, OpenCV's convention for both models. The
 held-out error refits without a fold of the views, finds each held-out view's board pose with the
@@ -106,6 +106,9 @@ def parse_board(text):
 def detect_corners(grey, board, detect_width=1000):
     """The board's inner corners in a grey image, sub-pixel, or None when the whole board is not found.
 
+    The classic detector (with its fast check) first; when it finds nothing, the sector-based one
+    (slower, ~0.05-0.5 s a frame, but it finds boards tilted or distorted too much for the classic one).
+
     Parameters
     ----------
     grey : ndarray, shape (H, W), uint8
@@ -126,7 +129,10 @@ def detect_corners(grey, board, detect_width=1000):
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
     found, c = cv2.findChessboardCorners(small, (board.cols, board.rows), flags=flags)
     if not found or c is None or len(c) != board.cols * board.rows:
-        return None
+        # the sector-based detector finds strongly tilted and distorted boards the classic one misses
+        found, c = cv2.findChessboardCornersSB(small, (board.cols, board.rows))
+        if not found or c is None or len(c) != board.cols * board.rows:
+            return None
     c = c.reshape(-1, 2).astype(np.float32)
     if f != 1.0:
         c = (c + 0.5) / f - 0.5
@@ -152,7 +158,8 @@ def view_descriptor(corners, board, image_size):
     w, h = image_size
     g = np.asarray(corners, float).reshape(board.rows, board.cols, 2)
     q = np.array([g[0, 0], g[0, -1], g[-1, -1], g[-1, 0]])
-    area = 0.5 * abs(np.cross(q[2] - q[0], q[3] - q[1]))
+    d1, d2 = q[2] - q[0], q[3] - q[1]
+    area = 0.5 * abs(d1[0] * d2[1] - d1[1] * d2[0])
     top, right = np.linalg.norm(q[1] - q[0]), np.linalg.norm(q[2] - q[1])
     bottom, left = np.linalg.norm(q[2] - q[3]), np.linalg.norm(q[3] - q[0])
     return np.array(

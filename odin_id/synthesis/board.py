@@ -187,9 +187,28 @@ def render_board(lens, board, rvec, tvec, supersample=4, blur_px=0.5, noise=1.0,
     -------
     ndarray, shape (H, W), uint8
     """
-    rays = _rays(lens, supersample)
+    w, h = lens.size
+    s = int(supersample)
     R, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))
     t = np.asarray(tvec, float).ravel()
+    img = np.full((h, w), _BACKGROUND)
+    (u0, u1), (v0, v1) = _sheet_window(lens, board, rvec, tvec)
+    if u1 > u0 and v1 > v0:
+        rays = _rays(lens, s)[v0 * s : v1 * s, u0 * s : u1 * s]
+        img[v0:v1, u0:u1] = (
+            _board_samples(rays, board, R, t).reshape(v1 - v0, s, u1 - u0, s).mean(axis=(1, 3))
+        )
+    if blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    if noise > 0:
+        if rng is None:
+            rng = np.random.default_rng(abs(hash((tuple(np.round(t, 6)), tuple(np.round(R.ravel(), 6))))))
+        img = img + rng.normal(0.0, noise, img.shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def _board_samples(rays, board, R, t):
+    """Grey level of each ray's board point: black or white squares, the white margin, the background."""
     n = R[:, 2]  # board normal in the camera frame; the board plane is n . X = n . t
     denom = rays[..., 0] * n[0] + rays[..., 1] * n[1] + n[2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -199,22 +218,39 @@ def render_board(lens, board, rvec, tvec, supersample=4, blur_px=0.5, noise=1.0,
     bu = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz  # board coordinates R^T (X - t) [mm]
     bv = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
     S = float(board.square_mm)
-    iu, iv = np.floor(bu / S), np.floor(bv / S)
+    with np.errstate(invalid="ignore"):
+        iu, iv = np.floor(bu / S), np.floor(bv / S)
     squares = (iu >= -1) & (iu <= board.cols - 1) & (iv >= -1) & (iv <= board.rows - 1)
     paper = (iu >= -2) & (iu <= board.cols) & (iv >= -2) & (iv <= board.rows)
     black = squares & ((iu + iv) % 2 == 0)
-    img = np.where(black, _BLACK, np.where(paper, _WHITE, _BACKGROUND))
-    img[~(depth > 0)] = _BACKGROUND
+    out = np.where(black, _BLACK, np.where(paper, _WHITE, _BACKGROUND))
+    out[~(depth > 0)] = _BACKGROUND
+    return out
+
+
+def _sheet_outline(board, per_side=4):
+    """Points along the edge of the board's sheet (squares and one-square margin), board frame [mm]."""
+    S = board.square_mm
+    u = np.linspace(-2 * S, (board.cols + 1) * S, per_side * (board.cols + 3))
+    v = np.linspace(-2 * S, (board.rows + 1) * S, per_side * (board.rows + 3))
+    edge = np.concatenate(
+        [np.column_stack([u, np.full_like(u, v[0])]), np.column_stack([u, np.full_like(u, v[-1])]),
+         np.column_stack([np.full_like(v, u[0]), v]), np.column_stack([np.full_like(v, u[-1]), v])]
+    )  # fmt: skip
+    return np.column_stack([edge, np.zeros(len(edge))])
+
+
+def _sheet_window(lens, board, rvec, tvec, pad_px=3):
+    """((u0, u1), (v0, v1)): the pixel window holding the board's sheet (the whole image when its outline
+    does not project, e.g. beyond a fisheye's field of view). The sheet is convex and the lens maps its
+    straight edges to curves bulging by less than the outline's sampling allows for in `pad_px`."""
     w, h = lens.size
-    s = int(supersample)
-    img = img.reshape(h, s, w, s).mean(axis=(1, 3))
-    if blur_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_px)
-    if noise > 0:
-        if rng is None:
-            rng = np.random.default_rng(abs(hash((tuple(np.round(t, 6)), tuple(np.round(R.ravel(), 6))))))
-        img = img + rng.normal(0.0, noise, img.shape)
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+    px = lens.project(_sheet_outline(board, per_side=8), rvec, tvec)
+    if not np.all(np.isfinite(px)):
+        return (0, w), (0, h)
+    u0, v0 = np.floor(px.min(axis=0)).astype(int) - pad_px
+    u1, v1 = np.ceil(px.max(axis=0)).astype(int) + pad_px + 1
+    return (max(0, u0), min(w, u1)), (max(0, v0), min(h, v1))
 
 
 def _pose_at(lens, board, u, v, distance_mm, tilt_x_deg, tilt_y_deg, roll_deg):
@@ -235,14 +271,7 @@ def _pose_at(lens, board, u, v, distance_mm, tilt_x_deg, tilt_y_deg, roll_deg):
 
 def _fits(lens, board, rvec, tvec, margin_px):
     """True when the whole board sheet (squares and white margin) is inside the image by `margin_px`."""
-    S = board.square_mm
-    u = np.linspace(-S, board.cols * S, 4 * (board.cols + 2))
-    v = np.linspace(-S, board.rows * S, 4 * (board.rows + 2))
-    edge = np.concatenate(
-        [np.column_stack([u, np.full_like(u, v[0])]), np.column_stack([u, np.full_like(u, v[-1])]),
-         np.column_stack([np.full_like(v, u[0]), v]), np.column_stack([np.full_like(v, u[-1]), v])]
-    )  # fmt: skip
-    px = lens.project(np.column_stack([edge, np.zeros(len(edge))]), rvec, tvec)
+    px = lens.project(_sheet_outline(board), rvec, tvec)
     w, h = lens.size
     return bool(
         np.all(np.isfinite(px))
@@ -296,7 +325,7 @@ def board_poses(lens, board, n, seed=0, max_tilt_deg=40.0, scale=(0.35, 0.7), ma
 def board_sweep(lens, board, n, max_tilt_deg=35.0, scale=0.45, margin_px=4.0):
     """`n` board poses of a smooth sweep: the centre follows a Lissajous path over the sensor while the
     board tilts back and forth, as a hand-held board in front of a fixed camera would. A pose that would
-    leave the image is pulled towards the image centre until the sheet fits.
+    leave the image is pulled towards the image centre (and away from the camera) until the sheet fits.
 
     Returns
     -------
@@ -316,7 +345,7 @@ def board_sweep(lens, board, n, max_tilt_deg=35.0, scale=0.45, margin_px=4.0):
                 board,
                 (0.5 + pull * (cu - 0.5)) * (w - 1),
                 (0.5 + pull * (cv - 0.5)) * (h - 1),
-                dist,
+                dist * (1.0 + 0.5 * (1.0 - pull)),
                 tx,
                 ty,
                 10.0 * np.sin(2 * np.pi * sk),
