@@ -38,6 +38,7 @@ from tqdm import tqdm
 
 import odin_id
 import odin_id.identification.excitation
+import odin_id.synthesis.board
 import odin_id.synthesis.placement
 import odin_id.synthesis.sensors
 import odin_id.synthesis.truth
@@ -490,6 +491,7 @@ _GENERATOR_MODULES = (
     odin_id.synthesis.truth,
     odin_id.synthesis.placement,
     odin_id.synthesis.sensors,
+    odin_id.synthesis.board,  # not used by the runs; keyed as every synthesis module is (test_synth)
     odin_id.identification.excitation,
     odin_id.video.calibration,
     odin_id.video.render,
