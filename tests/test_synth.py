@@ -291,13 +291,13 @@ def test_body_to_pool_matches_model_kinematics(table2, rng):
 
 
 def test_example_cache_key_covers_the_generator_modules():
-    # the examples are regenerated when the generator's code changes: every synthesis module and
-    # the stage itself are part of the key
+    # the examples are regenerated when the generator's code changes: every synthesis module that makes
+    # runs and the stage itself are part of the key (synthesis.board renders lens-calibration boards)
     import odin_id.synthesis
     from odin_id.stages import synth
 
     keyed = {Path(m.__file__).resolve() for m in synth._GENERATOR_MODULES}
     package = Path(odin_id.synthesis.__file__).resolve().parent
-    assert {p for p in package.glob("*.py") if p.name != "__init__.py"} <= keyed
+    assert {p for p in package.glob("*.py") if p.name not in ("__init__.py", "board.py")} <= keyed
     assert Path(synth.__file__).resolve() in keyed
     assert all(p.is_file() for p in keyed)
