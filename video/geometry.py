@@ -278,7 +278,8 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
     under it (:func:`odin_id.video.calibration.refine_marking_pixels`) in the median of the sampled `frames`
     (people on the deck pass; markings stay). The snapped homography is kept only when its reprojection
     RMSE is below `accept_ratio` times that of the clicks (markings that are not dark blobs, or clicks
-    far off, leave `hom` as it is). Returns the homography to use, with ``snapped`` points recorded on it.
+    far off, leave `hom` as it is). Returns the homography to use, with ``snapped`` points recorded on it
+    (``snapped["pixels"]``: every marking's pixel the fit used, snapped or, where not found, clicked).
     """
 
     H, W = frames[0].shape[:2]
@@ -313,5 +314,6 @@ def snap_markings(frames, cam, hom, accept_ratio=0.8):
             "points": int(ok.sum()),
             "clicked_rmse_px": hom.rmse_px,
             "max_shift_px": float(np.max(np.hypot(*(snapped - px)[ok].T))),
+            "pixels": [[float(u), float(v)] for u, v in snapped],
         },
     )

@@ -14,8 +14,10 @@ def register(sub):
         "water surface with the homography of the [camera] points (RANSAC), correct for refraction "
         "down to the depth logged at each frame's time, and write RUN/derived/track.csv (t_s on the "
         "vehicle clock, frame, u_px, v_px, x_m, y_m, heading_rad, confidence, lost) and "
-        "track.json (calibration residuals, clock offset, summary). Without video.start_s in "
-        "experiment.toml the video clock offset is estimated from the thruster and depth logs.",
+        "track.json (calibration residuals and checks, warnings, clock offset, summary). Without "
+        "video.start_s in experiment.toml the video clock offset is estimated from the thruster and depth "
+        "logs; with the lens known and no camera.position_m, the camera pose is estimated from the "
+        "markings. Calibration warnings (docs/tracking.md) are printed on stderr.",
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder (experiment.toml, video, depth.csv, ...)")
     p.add_argument(
@@ -75,6 +77,9 @@ def run(args):
         write_overlay(res, args.run_dir, args.overlay, progress=not args.quiet)
     csv_path, json_path = write_track(res, args.run_dir)
     info = res.info
+    from odin_id.stage_warnings import print_warnings
+
+    print_warnings(info["warnings"], "odin track")
     if args.json:
         print(
             json.dumps(
@@ -84,6 +89,7 @@ def run(args):
                     "calibration": {
                         k: info["calibration"][k] for k in ("points", "inliers", "rmse_px", "max_px")
                     },
+                    "warnings": info["warnings"],
                     "track_csv": str(csv_path),
                 }
             )
@@ -98,6 +104,23 @@ def run(args):
         f"calibration: {cal['inliers']}/{cal['points']} points, reprojection RMSE {cal['rmse_px']:.2f} px "
         f"(max {cal['max_px']:.2f} px), refraction {cal['refraction']}"
     )
+    loo = cal["leave_one_out"]
+    if loo.get("loo_rmse_cm") is not None:
+        print(
+            f"calibration check: leave-one-out miss RMSE {loo['loo_rmse_cm']:.1f} cm, max "
+            f"{loo['loo_max_cm']:.1f} cm over {loo['points']} points"
+        )
+    else:
+        print(f"calibration check: none possible with {loo['points']} points")
+    pose = cal["pose"]
+    if pose is not None:
+        p, sd = pose["position_m"], pose["sd_m"]
+        extra = f", {pose['distance_m']:.2f} m from the given one" if pose["distance_m"] is not None else ""
+        print(
+            f"camera from the markings: ({p[0]:.2f}, {p[1]:.2f}) m, {p[2]:.2f} m above the water "
+            f"(1 sd {sd[0]:.2f}, {sd[1]:.2f}, {sd[2]:.2f} m){extra}; refraction uses the "
+            f"{cal['camera_position_source']} position"
+        )
     unc = c.get("uncertainty_s")
     if c["source"] != "estimated":
         unc = ""

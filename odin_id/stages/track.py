@@ -13,7 +13,10 @@ Steps of :func:`track_run`
    (RANSAC) of the correspondences in experiment.toml.
 2. **Decoding** starts at once, in consecutive parts (:func:`odin_id.video.parts.start_parts`), while the
    logs are read and the background is built from frames sampled across the video
-   (:func:`odin_id.video.track.setup_background`).
+   (:func:`odin_id.video.track.setup_background`). The calibration is checked
+   (:mod:`odin_id.video.calibration_check`): how many markings, their leave-one-out misses, whether the
+   pool's straight edges image straight; with the lens known the camera pose is estimated from the markings
+   (:mod:`odin_id.video.pose`) and used for the refraction when ``camera.position_m`` is not given.
 3. **Pixel tracking** (:func:`odin_id.video.parts.track_segments`): the sphere's image in every frame.
 4. **Clock** (:mod:`odin_id.video.clock`): without ``video.start_s`` (or ``--video-start``) the offset of
    the video clock is estimated from the thruster and depth logs.
@@ -24,6 +27,7 @@ Steps of :func:`track_run`
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import sys
 import time
@@ -46,12 +50,15 @@ from odin_id.runs import (
     write_csv,
 )
 from odin_id.video.calibration import fit_surface_homography
+from odin_id.video.calibration_check import check_lens, check_points, check_pose
 from odin_id.video.clock import estimate_video_start
+from odin_id.video.detect import to_gray
 from odin_id.video.frames import probe_video, read_frames, sample_frames, video_writer
 from odin_id.video.geometry import REFRACTION_MODELS, image_to_pool
 from odin_id.video.heading import imu_tilt, track_heading
 from odin_id.video.overlay import draw_frame
 from odin_id.video.parts import segment_bounds, start_parts, track_segments
+from odin_id.video.pose import estimate_pose
 from odin_id.video.track import PixelTrack, TrackerSettings, setup_background
 
 __all__ = ["TrackResult", "track_run", "write_overlay", "write_track"]
@@ -169,6 +176,8 @@ class _Setup:
         The one kept after the markings were snapped.
     background : dict
         track.json's "background".
+    lens_check : dict
+        :func:`odin_id.video.calibration_check.check_lens` on the sampled frames' median.
     seconds : float
         The set-up's time since the start of the command [s].
     """
@@ -179,6 +188,7 @@ class _Setup:
     depth_median_m: float
     homography: object
     background: dict
+    lens_check: dict
     seconds: float
 
 
@@ -205,7 +215,11 @@ def _track_run(run_dir, opts):
     marks = _Marks()
     exp, hom = _read_run(run_dir)
     info_v = probe_video(exp.video_path, exp.video_fps)
+    _check_image_size(exp, info_v)
+    given = exp.camera.position_m is not None
+    exp, pose = _camera_pose(exp, exp.camera.points_pixel, (info_v.width, info_v.height))
     px, setup = _track_pixels(exp, info_v, hom, opts, marks)
+    exp, calib = _check_calibration(exp, setup, pose, given, (info_v.width, info_v.height))
     t_loop = marks.since() - setup.seconds
     _check_frames(exp, px, _announced_frames(info_v))
     fps = info_v.fps
@@ -214,7 +228,7 @@ def _track_run(run_dir, opts):
     t_video = np.arange(n) / fps
     clock = _clock(exp, opts, uv, ~px.lost, t_video, setup)
     columns, outside = _pool_track(exp, px, uv, clock["video_start_s"] + t_video, setup, opts, fps)
-    info = _track_info(exp, info_v, px, opts, clock, setup, outside, columns)
+    info = _track_info(exp, info_v, px, opts, clock, setup, outside, columns, calib)
     wall = marks.since()
     info["summary"].update(
         {
@@ -256,6 +270,62 @@ def _read_run(run_dir):
     return exp, hom
 
 
+def _check_image_size(exp, info_v):
+    """The video must have the size the lens was measured at (intrinsics scale with the image)."""
+    cam = exp.camera
+    if cam.image_size is None:
+        return
+    w, h = (int(v) for v in cam.image_size)
+    if (w, h) != (info_v.width, info_v.height):
+        where = cam.lens_path if cam.lens_path is not None else exp.experiment_path
+        raise ValueError(
+            f"{where}: the lens was measured at {w}x{h} px but the video {exp.video_path.name} is "
+            f"{info_v.width}x{info_v.height} px; measure the lens at the video's size (`odin lens`)"
+        )
+
+
+def _camera_pose(exp, pixels, size):
+    """(exp, pose): the camera pose from the markings when the lens is known (None otherwise); without
+    ``camera.position_m`` the run's camera gets the estimated position."""
+    cam = exp.camera
+    if cam.matrix is None:
+        return exp, None
+    try:
+        pose = estimate_pose(pixels, cam.points_pool, cam.matrix, cam.distortion, size=size)
+    except ValueError as exc:
+        if cam.position_m is None:
+            raise ValueError(f"{exp.experiment_path}: [camera] points: {exc}") from None
+        return exp, None
+    if cam.position_m is None:
+        exp = dataclasses.replace(exp, camera=dataclasses.replace(cam, position_m=pose.position_m.copy()))
+    return exp, pose
+
+
+def _check_calibration(exp, setup, pose, given, size):
+    """(exp, calibration checks): the markings (as the homography used them: snapped where they were),
+    the lens (from the set-up) and the pose, re-estimated from snapped markings; the estimated position
+    replaces the set-up's one when the position was not `given`."""
+    cam, hom = exp.camera, setup.homography
+    used = np.asarray(hom.snapped["pixels"], float) if hom.snapped else cam.points_pixel
+    points = check_points(used, cam.points_pool, cam.matrix, cam.distortion, hom)
+    pose_info = None
+    if pose is not None:
+        if hom.snapped:
+            exp0 = (
+                exp if given else dataclasses.replace(exp, camera=dataclasses.replace(cam, position_m=None))
+            )
+            exp1, pose1 = _camera_pose(exp0, used, size)
+            if pose1 is not None:
+                exp, pose = exp1, pose1
+        pose_info = check_pose(pose, cam.position_m if given else None)
+        pose_info["source"] = "given" if given else "estimated"
+    warnings = points.pop("warnings") + setup.lens_check["warnings"]
+    if pose_info is not None:
+        warnings += pose_info.pop("warnings")
+    lens = {k: v for k, v in setup.lens_check.items() if k != "warnings"}
+    return exp, {"points": points, "lens": lens, "pose": pose_info, "warnings": warnings}
+
+
 def _read_logs(exp, estimate_clock, params):
     """(depth, thrusters, params): the depth log; the thruster log and the vehicle model only when the
     clock is to be estimated (else None and `params`)."""
@@ -290,8 +360,8 @@ def _track_pixels(exp, info_v, hom, opts, marks):
         depth, thrusters, params = _read_logs(exp, estimate_clock, opts.params)
         marks("logs")
         d_med = float(np.median(depth["depth_m"]))
-        bg, bg_info, mask, hints, hom, radius_at = _background(exp, info_v, hom, d_med, st, marks)
-        setup = _Setup(depth, thrusters, params, d_med, hom, bg_info, marks("cleaned"))
+        bg, bg_info, mask, hints, hom, radius_at, lens = _background(exp, info_v, hom, d_med, st, marks)
+        setup = _Setup(depth, thrusters, params, d_med, hom, bg_info, lens, marks("cleaned"))
         if opts.progress:
             from tqdm import tqdm  # only for the bar (its import: ~25 ms of `odin track --quiet`)
 
@@ -336,8 +406,8 @@ def _track_pixels(exp, info_v, hom, opts, marks):
 def _background(exp, info_v, hom, depth_m, st, marks):
     """The background from keyframes spread over the video (:func:`odin_id.video.frames.sample_frames`: one
     seek and about one decode each), read while the tracking's readers have begun decoding; the radius prior
-    at depth `depth_m`. Returns (bg, background info, water mask, acquisition hints, homography, radius
-    prior)."""
+    at depth `depth_m`; the lens check on the samples' median grey frame. Returns (bg, background info, water
+    mask, acquisition hints, homography, radius prior, lens check)."""
     frames_s, idx_s = sample_frames(exp.video_path, _announced_frames(info_v) or 10**6, st.background_samples)
     marks("samples")
     if len(frames_s) < 3:
@@ -347,6 +417,7 @@ def _background(exp, info_v, hom, depth_m, st, marks):
         )
     if frames_s[0].shape[:2] != (info_v.height, info_v.width):
         raise ValueError(f"video file {str(exp.video_path)!r}: frame size changes inside the video")
+    gray = np.median(np.stack([to_gray(f) for f in frames_s[:: max(1, len(frames_s) // 7)]]), axis=0)
     bg, resting, hints, mask, hom, radius_at = setup_background(
         frames_s, idx_s, exp.camera, hom, exp.pool, (info_v.width, info_v.height), depth_m, st, marks
     )
@@ -354,7 +425,12 @@ def _background(exp, info_v, hom, depth_m, st, marks):
         "samples": int(len(idx_s)),
         "resting_vehicle_px": None if resting is None else [float(resting.u_px), float(resting.v_px)],
     }
-    return bg, bg_info, mask, hints, hom, radius_at
+    cam = exp.camera
+    lens = check_lens(
+        gray, hom.H, (exp.pool.length_m, exp.pool.width_m), cam.matrix, cam.distortion, cam.points_pool
+    )
+    marks("lens")
+    return bg, bg_info, mask, hints, hom, radius_at, lens
 
 
 def _check_frames(exp, px, n_expected):
@@ -458,7 +534,7 @@ def _pool_track(exp, px, uv, t_vehicle, setup, opts, fps):
     return columns, outside
 
 
-def _track_info(exp, info_v, px, opts, clock, setup, outside, columns):
+def _track_info(exp, info_v, px, opts, clock, setup, outside, columns, calib):
     """track.json (the summary's times are added by the caller)."""
     cam, hom = exp.camera, setup.homography
     n = px.n_frames
@@ -466,6 +542,7 @@ def _track_info(exp, info_v, px, opts, clock, setup, outside, columns):
     return {
         "format": "odin-track/1",
         "run": exp.name,
+        "warnings": calib["warnings"],
         "video": {
             "file": exp.video_path.name,
             "width": info_v.width,
@@ -484,6 +561,12 @@ def _track_info(exp, info_v, px, opts, clock, setup, outside, columns):
             "undistorted": cam.distortion is not None,
             "snapped_markings": hom.snapped,
             "camera_position_m": [float(c) for c in cam.position_m],
+            "camera_position_source": "estimated"
+            if calib["pose"] and calib["pose"]["source"] == "estimated"
+            else "given",
+            "leave_one_out": calib["points"],
+            "lens_check": calib["lens"],
+            "pose": calib["pose"],
             "refraction": opts.refraction,
             "silhouette_correction": bool(opts.silhouette),
             "refractive_index": exp.pool.refractive_index,
