@@ -81,16 +81,20 @@ def marking_noise_px(residuals_px, n_params=8, min_px=MIN_NOISE_PX, max_px=MAX_N
     return float(np.clip(np.sqrt(np.sum(r**2) / dof), min_px, max_px))
 
 
-def _loo_covariance(und, pool, noise_px, step_px=0.05):
-    """Covariance [m^2] of each leave-one-out error due to `noise_px` of pixel noise on every marking,
-    shape (n, 2, 2): ``noise^2 J J^T`` with J the finite-difference Jacobian of the errors by the pixels."""
-    n = len(und)
+def _loo_covariance(px, pool, matrix, distortion, noise_px, step_px=0.05):
+    """Covariance [m^2] of each leave-one-out error due to `noise_px` of noise on every marking's raw
+    pixel, shape (n, 2, 2): ``noise^2 J J^T`` with J the finite-difference Jacobian of the errors by the
+    raw pixels (through the undistortion, which stretches a raw pixel near the border of a wide lens)."""
+    n = len(px)
+    und = px if matrix is None else undistort_pixels(px, matrix, distortion)
     base = leave_one_out_surface_errors(und, pool)
     J = np.zeros((n, 2, 2 * n))
     for j in range(n):
         for a in range(2):
+            raw = px[j].copy()
+            raw[a] += step_px
             u = und.copy()
-            u[j, a] += step_px
+            u[j] = raw if matrix is None else undistort_pixels(raw, matrix, distortion)[0]
             J[:, :, 2 * j + a] = (leave_one_out_surface_errors(u, pool) - base) / step_px
     return noise_px**2 * np.einsum("ikl,iml->ikm", J, J)
 
@@ -174,7 +178,7 @@ def check_points(pixels, pool_xy, matrix=None, distortion=None, homography=None)
 
         res = fit_surface_homography(und, pool).residuals_px
     noise = marking_noise_px(res)
-    cov = _loo_covariance(und, pool, noise)
+    cov = _loo_covariance(px, pool, matrix, distortion, noise)
     explained = np.sqrt(np.trace(cov, axis1=1, axis2=2))
     miss = np.hypot(err[:, 0], err[:, 1])
     flagged, miss_at, sig_at = _flag(und, pool, cov)
