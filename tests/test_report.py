@@ -18,7 +18,8 @@ window.addEventListener('load', function () {
   var imgs = Array.from(document.images);
   var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
   var out = {images: imgs.length, loaded: ok, tables: document.querySelectorAll('table').length,
-             sections: document.querySelectorAll('section h2').length};
+             sections: document.querySelectorAll('section h2').length,
+             first: document.querySelector('section h2').textContent};
   var pre = document.createElement('pre'); pre.id = 'odin-check'; pre.textContent = JSON.stringify(out);
   document.body.appendChild(pre);
 });
@@ -79,7 +80,13 @@ def test_report_renders_in_headless_chromium(tmp_path):
     run = tmp_path / "run"
     (run / "derived" / "compare").mkdir(parents=True)
     (run / "derived" / "track.json").write_text(
-        json.dumps({"homography": {"rmse_px": 0.8}, "tracked_fraction": 0.995})
+        json.dumps(
+            {
+                "homography": {"rmse_px": 0.8},
+                "tracked_fraction": 0.995,
+                "warnings": [{"code": "calibration-unverified", "message": "only 4 calibration points"}],
+            }
+        )
     )
     (run / "derived" / "compare" / "metrics.json").write_text(
         json.dumps(
@@ -105,7 +112,8 @@ def test_report_renders_in_headless_chromium(tmp_path):
     res = _render(page, tmp_path)
     assert res["images"] == 3 and res["loaded"] == 3
     assert res["tables"] >= 3
-    assert res["sections"] == 5
+    assert res["sections"] == 6
+    assert res["first"] == "Warnings (1)"  # the stages' warnings come before anything else
 
 
 def test_report_cli_on_an_empty_run(tmp_path, capsys):

@@ -146,7 +146,7 @@ def check_points(pixels, pool_xy, matrix=None, distortion=None, homography=None)
     Returns
     -------
     dict
-        ``points``; with >= 5 points also ``loo_cm`` (n,) leave-one-out miss [cm], ``loo_dx_cm``,
+        ``points``, ``pool_m`` (the points' pool x, y); with >= 5 points also ``loo_cm`` (n,) leave-one-out miss [cm], ``loo_dx_cm``,
         ``loo_dy_cm``, ``loo_explained_cm`` (n,) the miss the pixel noise explains, ``noise_px``,
         ``loo_rmse_cm``, ``loo_max_cm``, ``flagged`` (indices), ``outliers`` (RANSAC-dropped indices);
         and ``warnings``: ``calibration-unverified`` below 6 points, ``calibration-residual`` for
@@ -155,7 +155,7 @@ def check_points(pixels, pool_xy, matrix=None, distortion=None, homography=None)
     px = np.asarray(pixels, float).reshape(-1, 2)
     pool = np.asarray(pool_xy, float).reshape(-1, 2)
     n = len(px)
-    out = {"points": n, "warnings": []}
+    out = {"points": n, "pool_m": [[float(x), float(y)] for x, y in pool], "warnings": []}
     if n < MIN_VERIFIED_POINTS:
         out["warnings"].append(
             stage_warning(

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from odin_id.fileio import atomic_write_text
+from odin_id.stage_warnings import collect_warnings
 
 __all__ = ["Report", "Section", "build_run_report"]
 
@@ -34,6 +35,9 @@ th { background: #eef; } td:first-child, th:first-child { text-align: left; }
 figure { margin: 0.8em 0; } figcaption { font-size: 0.85em; color: #555; }
 img { max-width: 100%; border: 1px solid #ddd; }
 .missing { color: #a40; font-style: italic; } .flag { color: #a40; font-weight: bold; }
+.warnings { border: 2px solid #c60; background: #fff4e5; padding: 0.2em 1em; margin: 1em 0; }
+.warnings h2 { color: #a40; margin-top: 0.4em; } .warnings li { margin: 0.3em 0; }
+.warnings.none { border-color: #6a6; background: #f2fbf2; } .warnings.none h2 { color: #363; }
 """
 
 
@@ -51,6 +55,11 @@ class Section:
 
     title: str
     parts: list = field(default_factory=list)
+    css_class: str = None
+
+    def items(self, lines):
+        """Add a bulleted list of plain-text lines."""
+        self.parts.append("<ul>" + "".join(f"<li>{html.escape(t)}</li>" for t in lines) + "</ul>")
 
     def text(self, text, css_class=None):
         cls = f' class="{css_class}"' if css_class else ""
@@ -98,7 +107,9 @@ class Report:
 
     def to_html(self):
         body = "".join(
-            f"<section><h2>{html.escape(s.title)}</h2>{''.join(s.parts)}</section>" for s in self.sections
+            (f'<section class="{s.css_class}">' if s.css_class else "<section>")
+            + f"<h2>{html.escape(s.title)}</h2>{''.join(s.parts)}</section>"
+            for s in self.sections
         )
         return (
             f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8"><title>{html.escape(self.title)}'
@@ -141,6 +152,61 @@ def _images(sec, folder, captions):
             sec.image(f, cap)
 
 
+def _warnings_box(rep, documents):
+    """The first section: every stage's warnings (:func:`odin_id.stage_warnings.collect_warnings`)."""
+    found = collect_warnings(documents)
+    if found:
+        sec = rep.section(f"Warnings ({len(found)})")
+        sec.css_class = "warnings"
+        sec.items(f"{w['stage']}: [{w['code']}] {w['message']}" for w in found)
+    else:
+        sec = rep.section("Warnings")
+        sec.css_class = "warnings none"
+        sec.text("No stage reported a warning.")
+
+
+def _calibration_points(sec, cal):
+    """track.json's calibration checks: the pose and the leave-one-out miss of each point."""
+    if not isinstance(cal, dict):
+        return
+    pose = cal.get("pose")
+    if isinstance(pose, dict) and pose.get("position_m"):
+        p, sd = pose["position_m"], pose.get("sd_m") or [None] * 3
+        sec.text(
+            f"Camera from the markings ({pose.get('source')} position used for refraction): x {p[0]:.3f} m, "
+            f"y {p[1]:.3f} m, height {p[2]:.3f} m; 1 sd {', '.join(_fmt(v) for v in sd)} m"
+            + (
+                f"; {pose['distance_m']:.3f} m from the given position"
+                if pose.get("distance_m") is not None
+                else ""
+            )
+        )
+    loo = cal.get("leave_one_out")
+    if not isinstance(loo, dict) or not loo.get("loo_cm"):
+        return
+    pool = loo.get("pool_m") or []
+    flagged = set(loo.get("flagged") or [])
+    outliers = set(loo.get("outliers") or [])
+    rows = []
+    for i, miss in enumerate(loo["loo_cm"]):
+        xy = pool[i] if i < len(pool) else (None, None)
+        rows.append(
+            {
+                "point": i,
+                "pool x [m]": xy[0],
+                "pool y [m]": xy[1],
+                "leave-one-out miss [cm]": miss,
+                "noise explains [cm]": (loo.get("loo_explained_cm") or [None] * (i + 1))[i],
+                "flag": ("flagged" if i in flagged else "") + (" outlier" if i in outliers else ""),
+            }
+        )
+    sec.text(
+        f"Leave-one-out check of the {loo.get('points')} calibration points (each predicted by the "
+        f"others' homography): RMSE {_fmt(loo.get('loo_rmse_cm'))} cm, max {_fmt(loo.get('loo_max_cm'))} cm."
+    )
+    sec.table(rows)
+
+
 def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
     """The standard report of a run folder, from what the stages wrote into RUN/derived/.
 
@@ -165,14 +231,21 @@ def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
     rep = Report(title or f"ODIN run report: {run.name}")
 
     track = _load_json(d / "track.json")
+    fusion = _load_json(d / "fusion.json")
+    fit_dir = Path(fit_dir) if fit_dir is not None else d / "fit"
+    fit = _load_json(fit_dir / "report.json")
+    cmp = _load_json(d / "compare" / "metrics.json")
+    replan = _load_json(d / "replan" / "replan.json")
+    _warnings_box(rep, {"track": track, "fusion": fusion, "fit": fit, "compare": cmp, "replan": replan})
+
     sec = rep.section("Calibration and tracking")
     if track is None:
         sec.text("The tracker has not run (no derived/track.json).", "missing")
     else:
+        _calibration_points(sec, track.get("calibration"))
         sec.table(_flat_rows(track))
         _images(sec, d, {"track.png": "tracked path", "track_quality.png": "tracking quality"})
 
-    fusion = _load_json(d / "fusion.json")
     sec = rep.section("Fusion diagnostics")
     if fusion is None:
         sec.text("Fusion has not run (no derived/fusion.json).", "missing")
@@ -180,8 +253,6 @@ def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
         sec.table(_flat_rows(fusion))
         _images(sec, d, {"fusion.png": "smoothed states", "fusion_residuals.png": "innovations"})
 
-    fit_dir = Path(fit_dir) if fit_dir is not None else d / "fit"
-    fit = _load_json(fit_dir / "report.json")
     sec = rep.section("Fitted parameters")
     if fit is None:
         sec.text(f"No fit (no {fit_dir / 'report.json'}).", "missing")
@@ -198,7 +269,6 @@ def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
         for png in sorted(fit_dir.glob("*.png")):
             sec.image(png, png.stem.replace("_", " "))
 
-    cmp = _load_json(d / "compare" / "metrics.json")
     sec = rep.section("Plan vs measured")
     if cmp is None:
         sec.text("No comparison (no derived/compare/metrics.json).", "missing")
@@ -223,7 +293,6 @@ def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
             },
         )
 
-    replan = _load_json(d / "replan" / "replan.json")
     sec = rep.section("Replan with the refit model")
     if replan is None:
         sec.text("No replan (no derived/replan/replan.json).", "missing")
