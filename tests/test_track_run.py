@@ -264,6 +264,20 @@ def test_overlay_video(tracked, run, tmp_path):
     ring = fr[np.round(v + r * np.sin(a)).astype(int), np.round(u + r * np.cos(a)).astype(int)].astype(int)
     green = (ring[:, 1] > ring[:, 0] + 40) & (ring[:, 1] > ring[:, 2] + 40)
     assert green.mean() > 0.5, "the fitted outline is drawn in green"
+    # the calibration layer: the pool outline (magenta) through the homography the track used
+    from odin_id.runs import read_experiment
+    from odin_id.video.overlay import surface_to_pixels
+
+    exp = read_experiment(run)
+    cam = exp.camera
+    L, W = exp.pool.length_m, exp.pool.width_m
+    edge = np.array([[L / 2, 0.0], [L, W / 3], [0.75 * L, W], [0.0, W / 2]])  # clear of the captions
+    uv = np.round(surface_to_pixels(edge, tracked.homography, cam.matrix, cam.distortion)).astype(int)
+    src = next(iter(VideoFrames(exp.video_path, start_frame=k, count=1, bgr=True))).astype(int)
+    near = [fr[v - 1 : v + 2, u - 1 : u + 2].astype(int) for u, v in uv]
+    magenta = [((p[..., 0] > p[..., 1] + 40) & (p[..., 2] > p[..., 1] + 40)).any() for p in near]
+    assert all(magenta), "the pool outline is drawn through the track's homography"
+    assert not any(((src[v, u, 0] > src[v, u, 1] + 40) & (src[v, u, 2] > src[v, u, 1] + 40)) for u, v in uv)
 
 
 @pytest.mark.slow

@@ -56,7 +56,7 @@ from odin_id.video.detect import to_gray
 from odin_id.video.frames import probe_video, read_frames, sample_frames, video_writer
 from odin_id.video.geometry import REFRACTION_MODELS, image_to_pool
 from odin_id.video.heading import imu_tilt, track_heading
-from odin_id.video.overlay import draw_frame
+from odin_id.video.overlay import calibration_layer, draw_frame
 from odin_id.video.parts import segment_bounds, start_parts, track_segments
 from odin_id.video.pose import estimate_pose
 from odin_id.video.track import PixelTrack, TrackerSettings, setup_background
@@ -77,6 +77,8 @@ class TrackResult:
     info : dict
         Everything track.json holds: calibration residuals, clock, summary, settings.
     pixels : PixelTrack
+    homography : SurfaceHomography
+        The surface homography the track used (after the markings were snapped).
     """
 
     success: bool
@@ -85,6 +87,7 @@ class TrackResult:
     columns: dict
     info: dict
     pixels: PixelTrack
+    homography: object = None
 
     @functools.cached_property
     def frame(self):
@@ -247,7 +250,7 @@ def _track_run(run_dir, opts):
         if status == 0
         else f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)"
     )
-    return TrackResult(True, status, msg, columns, info, px)
+    return TrackResult(True, status, msg, columns, info, px, setup.homography)
 
 
 def _announced_frames(info_v):
@@ -595,8 +598,10 @@ def write_track(result, run_dir):
 
 
 def write_overlay(result, run_dir, out_path, progress=True):
-    """Write the run's video with the track drawn on it (:func:`odin_id.video.overlay.draw_frame`; mp4v),
-    atomically.
+    """Write the run's video with the calibration and the track drawn on it, atomically (mp4v): the pool
+    outline, a 1 m grid and every calibration point with its reprojection
+    (:func:`odin_id.video.overlay.calibration_layer`, through the homography the track used), then the
+    detection, the gate and the track (:func:`odin_id.video.overlay.draw_frame`).
 
     Parameters
     ----------
@@ -612,6 +617,13 @@ def write_overlay(result, run_dir, out_path, progress=True):
     size = (result.info["video"]["width"], result.info["video"]["height"])
     px = result.pixels
     rows = result.frame
+    hom = result.homography
+    if hom is None:
+        hom = fit_surface_homography(
+            exp.camera.points_pixel, exp.camera.points_pool, exp.camera.matrix, exp.camera.distortion
+        )
+    points = np.asarray(hom.snapped["pixels"], float) if hom.snapped else exp.camera.points_pixel
+    layer = calibration_layer(size, hom, exp.camera, exp.pool, points, exp.camera.points_pool)
     bar = None
     if progress:
         from tqdm import tqdm  # only for the bar (its import: ~25 ms of `odin track --quiet`)
@@ -626,7 +638,7 @@ def write_overlay(result, run_dir, out_path, progress=True):
                         break
                     if fr.ndim == 2:
                         fr = cv2.cvtColor(fr, cv2.COLOR_GRAY2BGR)
-                    vw.write(draw_frame(fr.copy(), k, px, rows.iloc[k]))
+                    vw.write(draw_frame(fr.copy(), k, px, rows.iloc[k], layer=layer))
                     if bar is not None:
                         bar.update(1)
             finally:
