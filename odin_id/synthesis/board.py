@@ -345,7 +345,7 @@ def board_sweep(lens, board, n, max_tilt_deg=35.0, scale=0.45, margin_px=4.0):
                 board,
                 (0.5 + pull * (cu - 0.5)) * (w - 1),
                 (0.5 + pull * (cv - 0.5)) * (h - 1),
-                dist * (1.0 + 0.5 * (1.0 - pull)),
+                dist * (1.0 + 1.5 * (1.0 - pull)),
                 tx,
                 ty,
                 10.0 * np.sin(2 * np.pi * sk),
