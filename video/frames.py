@@ -3,6 +3,8 @@
 The standard calls::
 
     info = probe_video("RUN/video.mp4")             # VideoInfo: width, height, fps, frame_count
+    ft = frame_times("RUN/video.mp4")               # FrameTimes: times_s[k] of frame k [s], from the PTS
+    ft.summary()                                    # dropped / duplicated frames, vfr (track.json)
     for frame in read_frames("RUN/video.mp4"):      # YUVFrame (planar YUV) or an ndarray (other formats)
         grey = frame.gray()                         # [grey level], (H, W) uint8
         crop = frame[100:180, 200:280]              # a YUVFrame window: no pixel is converted
@@ -20,10 +22,20 @@ chroma planes only (R - B does not depend on Y, :data:`COLOUR_MATRICES`), comput
 resolution and repeated over each chroma sample's pixels (what swscale's YUV -> BGR conversion does for
 4:2:0, so the values are OpenCV's within rounding, except where OpenCV clipped R or B at 0 or 255).
 
-Seeking is keyframe-based: :func:`sample_frames` takes, for each evenly spaced target, the keyframe at or
+Frame times
+-----------
+Frame k is the k-th frame the decoder outputs; its time is its presentation timestamp, video time 0 the
+first frame's (:func:`frame_times`: one demux pass over the packets, no decoding). The frame rate is not
+assumed constant anywhere: phones and action cameras record a variable frame rate and drop frames. Only
+raw elementary streams (.h264, .hevc: :data:`RAW_FORMATS`), which store no timestamps, get k / fps, and
+are flagged "nominal-fps" (:data:`FRAME_TIME_SOURCES`, :func:`frame_time_warnings`).
+
+Seeking is keyframe-based and by timestamp: frame k is sought at its own timestamp (the k-th of the
+video's sorted packet timestamps) and the frames decoded after the seek are numbered by their timestamps'
+places in that table. :func:`sample_frames` takes, for each evenly spaced target, the keyframe at or
 before it when that is within a quarter of the spacing (mp4v: a keyframe every 12 frames), else decodes
 forward to the target. :class:`VideoFrames` starting at a frame seeks to the keyframe before it and
-decodes forward, numbering frames by their timestamps.
+decodes forward. A video without timestamps is decoded from its start instead.
 
 Frames in another pixel format (packed RGB, 4:1:0, ...) are handed over as BGR ndarrays (grey formats as
 (H, W) arrays); every consumer accepts both (:func:`odin_id.video.detect.to_gray`,
@@ -33,6 +45,7 @@ one ValueError naming the file.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -45,8 +58,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from odin_id.stage_warnings import stage_warning
+
 __all__ = [
     "VideoInfo",
+    "FrameTimes",
+    "FRAME_TIME_SOURCES",
+    "RAW_FORMATS",
+    "frame_times",
+    "frame_time_warnings",
     "YUVFrame",
     "VideoFrames",
     "COLOUR_MATRICES",
@@ -308,26 +328,75 @@ def _stream_fps(stream):
     return 0.0
 
 
-class _Clock:
-    """Frame index <-> timestamp of a constant-frame-rate stream."""
+class _Table:
+    """Frame index <-> timestamp of a video, from its packets' presentation timestamps (demux only).
 
-    def __init__(self, stream, fps):
-        self.tb = stream.time_base or Fraction(1, 1)
-        self.t0 = stream.start_time or 0
-        self.fps = fps
+    Attributes
+    ----------
+    pts : ndarray of int64 or None
+        The timestamps [time_base ticks] of the frames in presentation order (the video packets' PTS,
+        sorted), None when they are invented or missing (:data:`RAW_FORMATS`, or a packet without PTS).
+    frames : int
+        Video packets that hold a frame (the decoder outputs one frame per packet).
+    time_base : Fraction
+    stream_fps : float
+        The stream's frame rate (0.0: none).
+    format_name : str
+        FFmpeg's container format.
+    """
 
-    def pts(self, index):
-        return self.t0 + int(round(index / self.fps / float(self.tb)))
+    __slots__ = ("pts", "frames", "time_base", "stream_fps", "format_name")
 
-    def index(self, frame):
-        if frame.pts is None or not self.fps:
+    def __init__(self, pts, frames, time_base, stream_fps, format_name):
+        self.pts, self.frames, self.time_base = pts, frames, time_base
+        self.stream_fps, self.format_name = stream_fps, format_name
+
+    def index(self, pts):
+        """The index of the first frame with timestamp `pts`, or None (no table, or not a frame's)."""
+        if self.pts is None or pts is None:
             return None
-        return int(round(float((frame.pts - self.t0) * self.tb) * self.fps))
+        i = int(np.searchsorted(self.pts, pts))
+        return i if i < self.pts.size and self.pts[i] == pts else None
 
 
-def _frame_index(frame, clock):
-    """The frame index of a decoded frame from its timestamp (None: no timestamp)."""
-    return clock.index(frame)
+def _table(path):
+    """The :class:`_Table` of a video file (cached while the file is unchanged)."""
+    st = os.stat(path)
+    return _read_table(str(path), st.st_size, st.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_table(path, size, mtime_ns):
+    av = _av()
+    container, stream = _open(path, threads=1)
+    try:
+        tb = stream.time_base
+        pts, missing = [], 0
+        try:
+            for packet in container.demux(stream):
+                if packet.size == 0 or packet.is_discard:  # the demuxer's end marker; edit-list cuts
+                    continue
+                if packet.pts is None:
+                    missing += 1
+                else:
+                    pts.append(packet.pts)
+        except av.FFmpegError:
+            pass  # a damaged tail: the frames before it (the decoder stops there too)
+        fmt = container.format.name
+        fps = _stream_fps(stream)
+    finally:
+        container.close()
+    n = len(pts) + missing
+    table = None
+    if fmt not in RAW_FORMATS and not missing and tb and pts:
+        table = np.sort(np.array(pts, dtype=np.int64))
+        table.flags.writeable = False
+    return _Table(table, n, Fraction(tb) if tb else Fraction(1, 1), fps, fmt)
+
+
+def _frame_index(frame, table):
+    """The frame index of a decoded frame from its timestamp (None: no timestamp, or not in the table)."""
+    return table.index(frame.pts)
 
 
 def _convert(frame, colour_cache, bgr=False):
@@ -392,6 +461,195 @@ def probe_video(path, fps_fallback=None):
     return VideoInfo(path, width, height, fps, n if n > 0 else -1)
 
 
+RAW_FORMATS = {"h264": "H.264", "hevc": "HEVC"}
+"""FFmpeg's demuxers of raw elementary streams (.h264, .264, .hevc, .265): no timestamps are stored, FFmpeg
+numbers the frames at a nominal rate (its own default 25 fps unless told)."""
+
+FRAME_TIME_SOURCES = {
+    "container": "each frame's presentation timestamp in the container",
+    "nominal-fps": "k / fps: the video has no timestamps (a raw stream, or packets without one)",
+}
+"""Where :func:`frame_times` takes the frame times from (track.json's ``frame_times``)."""
+
+
+@dataclass(frozen=True)
+class FrameTimes:
+    """The time of every frame of a video, in the order the decoder outputs them (presentation order).
+
+    Video time 0 is the first frame's presentation timestamp: frame k was taken ``times_s[k]`` after
+    frame 0, whatever the frame rate did in between (phones and action cameras record a variable frame
+    rate and drop frames).
+
+    Attributes
+    ----------
+    path : Path
+    times_s : ndarray (n,)
+        Video time of each frame [s]: (PTS_k - PTS_0) * time_base; k / fps when ``source`` is
+        "nominal-fps".
+    source : str
+        A key of :data:`FRAME_TIME_SOURCES`.
+    fps : float
+        The nominal frame rate [frames/s]: 1 / the median frame interval of the timestamps, or the rate the
+        times were made with.
+    pts : ndarray of int64 (n,) or None
+        The frames' timestamps [time_base ticks], sorted; None for invented times.
+    time_base : Fraction
+        [s] per timestamp tick.
+    """
+
+    path: Path
+    times_s: np.ndarray
+    source: str
+    fps: float
+    pts: np.ndarray | None
+    time_base: Fraction
+
+    @property
+    def n_frames(self):
+        return int(self.times_s.size)
+
+    def of_frames(self, n):
+        """The times [s] of the first `n` decoded frames.
+
+        Raises
+        ------
+        ValueError
+            More frames were decoded than the video's packets hold.
+        """
+        if n > self.n_frames:
+            raise ValueError(
+                f"video file {str(self.path)!r}: {n} frames decoded but its packets hold {self.n_frames}; "
+                "the frame times cannot be matched to the frames"
+            )
+        return self.times_s[:n]
+
+    def summary(self):
+        """Dropped and duplicated frames, from the timestamps (track.json's video timing).
+
+        The nominal frame interval is the median of the positive timestamp differences; a difference over
+        1.5 intervals is a gap of round(difference / interval) - 1 dropped frames; a difference of zero (two
+        frames with one timestamp) a duplicated frame. ``vfr``: some interval differs from the nominal one
+        by more than 1 % (and more than a tick): a change of rate, a drop or a duplicate. For invented times
+        (``frame_times`` "nominal-fps") nothing can be told: dropped, duplicated and vfr are None.
+
+        Returns
+        -------
+        dict: frames, dropped, duplicated, median_interval_s, max_gap_s, vfr, frame_times (the source).
+        """
+        n = self.n_frames
+        out = {
+            "frames": n,
+            "dropped": None,
+            "duplicated": None,
+            "median_interval_s": 1.0 / self.fps if self.fps > 0 else None,
+            "max_gap_s": 1.0 / self.fps if self.fps > 0 and n > 1 else None,
+            "vfr": None,
+            "frame_times": self.source,
+        }
+        if self.pts is None:
+            return out
+        d = np.diff(self.pts)
+        step = d[d > 0]
+        out.update(dropped=0, duplicated=int(np.sum(d <= 0)), vfr=bool(np.any(d <= 0)))
+        if step.size == 0:
+            out.update(median_interval_s=None, max_gap_s=None)
+            return out
+        tb = float(self.time_base)
+        med = float(np.median(step))
+        gaps = step[step > 1.5 * med]
+        off = np.abs(step - med) > max(1.0, 0.01 * med)
+        out.update(
+            dropped=int(np.sum(np.rint(gaps / med) - 1)),
+            median_interval_s=med * tb,
+            max_gap_s=float(step.max()) * tb,
+            vfr=bool(out["vfr"] or np.any(off)),
+        )
+        return out
+
+
+def frame_times(path, fps=None):
+    """The time of every frame of a video (:class:`FrameTimes`), from one demux pass (no decoding).
+
+    The video packets' presentation timestamps, sorted, are the frames' in the order the decoder outputs
+    them (B-frames are stored out of order, decoded frames come out in presentation order); packets the
+    demuxer marks as discarded (cut by an MP4 edit list) hold no frame that is output and are left out.
+    Raw elementary streams (:data:`RAW_FORMATS`) and videos with a packet without timestamp get the times
+    k / fps instead, and say so (``source`` "nominal-fps").
+
+    Parameters
+    ----------
+    path : str or Path
+    fps : float, optional
+        The frame rate of a video without timestamps (experiment.toml ``video.fps``); default: the
+        stream's (for a raw stream FFmpeg's guess, 25 unless the stream says otherwise).
+
+    Raises
+    ------
+    ValueError
+        The file is missing or cannot be opened, has no frame, or has no timestamps and no frame rate.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"video file {str(path)!r} not found")
+    table = _table(path)
+    if table.frames == 0:
+        raise ValueError(f"video file {str(path)!r}: no video packet (corrupt or empty)")
+    if table.pts is not None:
+        times = (table.pts - table.pts[0]).astype(np.float64) * float(table.time_base)
+        step = np.diff(table.pts)
+        step = step[step > 0]
+        rate = 1.0 / (float(np.median(step)) * float(table.time_base)) if step.size else table.stream_fps
+        return FrameTimes(path, _frozen(times), "container", rate, table.pts, table.time_base)
+    rate = float(fps) if fps else table.stream_fps
+    if not (rate > 0 and math.isfinite(rate)):
+        raise ValueError(f"video file {str(path)!r} has no timestamps and no frame rate; give `video.fps`")
+    times = np.arange(table.frames) / rate
+    return FrameTimes(path, _frozen(times), "nominal-fps", rate, None, table.time_base)
+
+
+def _frozen(a):
+    a.flags.writeable = False
+    return a
+
+
+def frame_time_warnings(summary, path):
+    """The track stage's warnings about a video's frame times (:meth:`FrameTimes.summary`).
+
+    ``frame-times-invented``: no timestamps, the times are k / fps; ``frames-dropped``: the timestamps
+    show dropped or duplicated frames.
+    """
+    name = Path(path).name
+    out = []
+    if summary["frame_times"] == "nominal-fps":
+        fps = 1.0 / summary["median_interval_s"] if summary["median_interval_s"] else float("nan")
+        out.append(
+            stage_warning(
+                "frame-times-invented",
+                f"video file {name!r} has no timestamps (a raw stream): frame k is taken at k / {fps:g} s, "
+                "so a dropped frame shifts every later one; record into a container (MP4, MOV, MKV), or "
+                "check `video.fps` in experiment.toml",
+            )
+        )
+    dropped, dup = summary["dropped"] or 0, summary["duplicated"] or 0
+    if dropped or dup:
+        parts = []
+        if dropped:
+            parts.append(f"{dropped} frames dropped (gaps up to {1e3 * summary['max_gap_s']:.0f} ms)")
+        if dup:
+            parts.append(f"{dup} frames with a repeated timestamp")
+        med = summary["median_interval_s"]
+        interval = f" of nominal interval {1e3 * med:.1f} ms" if med else ""
+        out.append(
+            stage_warning(
+                "frames-dropped",
+                f"video file {name!r}: {' and '.join(parts)} in {summary['frames']} frames{interval}; "
+                "the track keeps the frames' own times, but the vehicle is not seen in the gaps (set the "
+                "camera to a fixed frame rate)",
+            )
+        )
+    return out
+
+
 class VideoFrames:
     """The frames of a video, decoded in a background thread; iterate over it.
 
@@ -411,9 +669,10 @@ class VideoFrames:
     count : int, optional
         Deliver at most this many frames.
     seek : bool, default True
-        Reach `start_frame` by seeking to the keyframe before it and decoding forward (frames numbered by
-        their timestamps); False: by decoding every frame before it. A seek that cannot be numbered (no
-        timestamps, or landing after the target) falls back to decoding from the start.
+        Reach `start_frame` by seeking to the keyframe before its timestamp and decoding forward (frames
+        numbered by their timestamps' places among the video's, :func:`frame_times`: right at any frame
+        rate); False: by decoding every frame before it. A video without timestamps (a raw stream) is
+        decoded from the start, and so is one whose seek cannot be numbered (landing after the target).
     threads : int, optional
         FFmpeg's decoding threads (None or 0: FFmpeg's choice; 1: none).
     bgr : bool, default False
@@ -468,10 +727,10 @@ class VideoFrames:
             container, stream = _open(self.path, self.threads)
             frames = container.decode(stream)
             start = self.start_frame
-            if start > 0 and self.seek:
-                clock = _Clock(stream, _stream_fps(stream))
-                container.seek(clock.pts(start), stream=stream, backward=True)
-                first = _decode_to(frames, clock, start)
+            table = _table(self.path) if start > 0 and self.seek else None
+            if table is not None and table.pts is not None and start < table.pts.size:
+                container.seek(int(table.pts[start]), stream=stream, backward=True)
+                first = _decode_to(frames, table, start)
                 if first is None or first[0] != start:  # cannot tell where the seek landed: decode from 0
                     container.close()
                     container, stream = _open(self.path, self.threads)
@@ -592,7 +851,7 @@ def sample_frames(path, n_frames, k):
     slack = int(np.median(np.diff(idx))) // 4 if idx.size > 1 else 0
     container, stream = _open(path, threads=1)
     try:
-        out = _sample_by_seeking(container, stream, idx, slack)
+        out = _sample_by_seeking(container, stream, idx, slack, _table(path))
         if out is None:
             container.close()
             container, stream = _open(path, threads=1)
@@ -603,18 +862,18 @@ def sample_frames(path, n_frames, k):
     return [out[i] for i in got], np.array(got, int)
 
 
-def _sample_by_seeking(container, stream, idx, slack):
+def _sample_by_seeking(container, stream, idx, slack, table):
     """{index: frame} by one seek per target (see :func:`sample_frames`), or None when the frames cannot be
-    numbered or a seek fails."""
+    numbered (no timestamps) or a seek fails."""
     av = _av()
-    clock = _Clock(stream, _stream_fps(stream))
-    if not clock.fps:
+    if table.pts is None:
         return None
     out, colour = {}, {}
     try:
         for target in idx.tolist():
-            container.seek(clock.pts(target), stream=stream, backward=True)
-            got = _decode_to(container.decode(stream), clock, target - slack)
+            at = min(target, table.pts.size - 1)
+            container.seek(int(table.pts[at]), stream=stream, backward=True)
+            got = _decode_to(container.decode(stream), table, target - slack)
             if got is None:
                 return None
             out.setdefault(got[0], _convert(got[1], colour))
@@ -643,13 +902,21 @@ def _chain(first, rest):
     yield from rest
 
 
-def _decode_to(frames, clock, first):
-    """(index, frame) of the first decoded frame with index >= `first` (by :func:`_frame_index`), or None
-    (no timestamps, or the end)."""
+def _decode_to(frames, table, first):
+    """(index, frame) of the first decoded frame with index >= `first`, or None (no timestamps, or the end).
+
+    A frame is numbered by its timestamp's place in the video's frame table (:func:`_frame_index`), so
+    the numbers hold at any frame rate; a frame with the timestamp of the one before it (a duplicated
+    timestamp) is the next frame."""
+    i, last = None, None
     for frame in frames:
-        i = _frame_index(frame, clock)
+        if i is not None and frame.pts is not None and frame.pts == last:
+            i += 1
+        else:
+            i = _frame_index(frame, table)
         if i is None:
             return None
+        last = frame.pts
         if i >= first:
             return i, frame
     return None
