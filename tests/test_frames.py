@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 
 from odin_id.video.detect import to_gray, vehicle_channel
-from odin_id.video.frames import VideoFrames, YUVFrame, frame_digest, probe_video, read_frames, sample_frames
+from odin_id.video.frames import (
+    VideoFrames,
+    YUVFrame,
+    frame_digest,
+    frame_time_warnings,
+    frame_times,
+    probe_video,
+    read_frames,
+    sample_frames,
+)
 
 N = 40
 W, H = 160, 96
@@ -56,6 +65,17 @@ def test_probe(video):
     info = probe_video(video)
     assert (info.width, info.height, info.frame_count) == (W, H, N)
     assert info.fps == pytest.approx(30.0)
+
+
+def test_constant_rate_times(video):
+    """OpenCV's mp4v writer at 30 fps: the timestamps are k / 30, nothing dropped, no warning."""
+    ft = frame_times(video)
+    assert ft.source == "container" and ft.n_frames == N
+    np.testing.assert_allclose(ft.times_s, np.arange(N) / 30.0, rtol=0, atol=1e-6)
+    s = ft.summary()
+    assert (s["dropped"], s["duplicated"], s["vfr"]) == (0, 0, False)
+    assert s["median_interval_s"] == pytest.approx(1 / 30) and s["max_gap_s"] == pytest.approx(1 / 30)
+    assert frame_time_warnings(s, video) == []
 
 
 def test_frames_are_yuv_windows(decoded):
@@ -126,6 +146,8 @@ def test_bad_files_give_one_clear_error(video, tmp_path, damage):
         bad.write_bytes(b"\x00garbage" * 3000)
     with pytest.raises(ValueError, match="bad.mp4"):
         probe_video(bad)
+    with pytest.raises(ValueError, match="bad.mp4"):
+        frame_times(bad)
     if damage != "missing":
         with pytest.raises(ValueError, match="bad.mp4"):
             list(read_frames(bad))

@@ -11,6 +11,11 @@ The parts after the first run in forked processes (:class:`odin_id.parallel.Fork
 decoding, runs on every core; without fork the parts' trackers are stepped in turn by this thread. Each part
 acquires the vehicle afresh; a part reached by seeking is checked at its first frame against the frame the
 previous part's reader decodes there.
+
+Parts are cut by frame index. A part's reader seeks to the timestamp of the part's first frame (the video's
+frame table, :func:`odin_id.video.frames.frame_times`, read once before the fork) and numbers the frames
+it decodes by their timestamps, so a part starts at its frame at any frame rate; a raw stream without
+timestamps is decoded from its start.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import numpy as np
 
 from odin_id.parallel import ForkedPart
 from odin_id.video.clock import model_paths, remember_paths
-from odin_id.video.frames import VideoFrames, frame_digest
+from odin_id.video.frames import VideoFrames, frame_digest, frame_times
 from odin_id.video.track import PixelTrack, track_pixels, track_steps
 
 __all__ = ["segment_bounds", "start_parts", "track_part", "track_segments"]
@@ -72,6 +77,8 @@ def start_parts(path, bounds, q_size, threads, fps, settings, ctx=None):
     :func:`odin_id.parallel.fork_context`; None: every part in this process), where each reader starts
     decoding at the fork. Returns (readers of the parts in this process, forked parts); call it before any
     thread of the caller starts."""
+    if len(bounds) > 1:
+        frame_times(path, fps)  # the frame table the parts' readers seek by: one demux pass, before the fork
     workers = []
     if ctx is not None:
         workers = [
