@@ -156,9 +156,10 @@ def test_parts_reader_seeks_to_its_part(vfr):
 
 def test_samples_are_the_frames_they_say(vfr):
     path, pts = vfr
-    frames, idx = sample_frames(path, pts.size, 6)
-    assert len(idx) >= 5 and idx[0] == 0
-    assert _numbers(frames) == idx.tolist()
+    for announced in (pts.size, 10**6):  # a frame count from the container, or none
+        frames, idx = sample_frames(path, announced, 6)
+        assert len(idx) >= 5 and idx[0] == 0 and idx[-1] >= pts.size - 12
+        assert _numbers(frames) == idx.tolist()
 
 
 def test_repeated_timestamp(tmp_path, opens):

@@ -361,7 +361,10 @@ class _Table:
 
 def _table(path):
     """The :class:`_Table` of a video file (cached while the file is unchanged)."""
-    st = os.stat(path)
+    try:
+        st = os.stat(path)
+    except OSError:
+        raise ValueError(f"video file {str(path)!r} not found") from None
     return _read_table(str(path), st.st_size, st.st_mtime_ns)
 
 
@@ -839,7 +842,8 @@ def sample_frames(path, n_frames, k):
     ----------
     path : str or Path
     n_frames : int
-        Frames in the video (targets beyond the end give the last frames reached).
+        Frames in the video; at most the frames its packets hold (:func:`frame_times`). Without timestamps,
+        targets beyond the end give the last frames reached.
     k : int
 
     Returns
@@ -847,11 +851,12 @@ def sample_frames(path, n_frames, k):
     frames : list of YUVFrame or ndarray
     indices : ndarray of int
     """
-    idx = sample_indices(n_frames, k)
+    table = _table(path)
+    idx = sample_indices(min(n_frames, table.frames) if table.frames else n_frames, k)
     slack = int(np.median(np.diff(idx))) // 4 if idx.size > 1 else 0
     container, stream = _open(path, threads=1)
     try:
-        out = _sample_by_seeking(container, stream, idx, slack, _table(path))
+        out = _sample_by_seeking(container, stream, idx, slack, table)
         if out is None:
             container.close()
             container, stream = _open(path, threads=1)
