@@ -95,10 +95,13 @@ def test_times_are_the_written_timestamps(vfr):
     assert _numbers(vf.read_frames(path, bgr=True)) == list(range(pts.size))
     c = av.open(str(path))
     try:
+        stored = [p.pts for p in c.demux(video=0) if p.size]
+        c.seek(0)
         decoded_pts = [f.pts for f in c.decode(video=0)]
     finally:
         c.close()
-    assert decoded_pts == ft.pts.tolist()  # the packets' sorted PTS are the decoder's, B-frames included
+    assert stored != sorted(stored), "B-frames: the packets are stored out of presentation order"
+    assert decoded_pts == ft.pts.tolist()  # the packets' sorted PTS are the decoder's
 
 
 def test_summary_counts_the_missing_frames(vfr):
