@@ -53,7 +53,14 @@ from odin_id.video.calibration import fit_surface_homography
 from odin_id.video.calibration_check import check_lens, check_points, check_pose
 from odin_id.video.clock import estimate_video_start
 from odin_id.video.detect import to_gray
-from odin_id.video.frames import probe_video, read_frames, sample_frames, video_writer
+from odin_id.video.frames import (
+    frame_time_warnings,
+    frame_times,
+    probe_video,
+    read_frames,
+    sample_frames,
+    video_writer,
+)
 from odin_id.video.geometry import REFRACTION_MODELS, image_to_pool
 from odin_id.video.heading import imu_tilt, track_heading
 from odin_id.video.overlay import calibration_layer, draw_frame
@@ -219,19 +226,20 @@ def _track_run(run_dir, opts):
     exp, hom = _read_run(run_dir)
     info_v = probe_video(exp.video_path, exp.video_fps)
     _check_image_size(exp, info_v)
+    ft = frame_times(exp.video_path, exp.video_fps)  # before the parts fork: they reuse its table
     given = exp.camera.position_m is not None
     exp, pose = _camera_pose(exp, exp.camera.points_pixel, (info_v.width, info_v.height))
-    px, setup = _track_pixels(exp, info_v, hom, opts, marks)
+    px, setup = _track_pixels(exp, info_v, ft, hom, opts, marks)
     exp, calib = _check_calibration(exp, setup, pose, given, (info_v.width, info_v.height))
     t_loop = marks.since() - setup.seconds
-    _check_frames(exp, px, _announced_frames(info_v))
-    fps = info_v.fps
+    _check_frames(exp, px, ft.n_frames)
+    fps = ft.fps
     n = px.n_frames
     uv = np.column_stack([px.u_px, px.v_px])
-    t_video = np.arange(n) / fps
+    t_video = ft.of_frames(n)  # each frame's presentation time [s] after frame 0's
     clock = _clock(exp, opts, uv, ~px.lost, t_video, setup)
     columns, outside = _pool_track(exp, px, uv, clock["video_start_s"] + t_video, setup, opts, fps)
-    info = _track_info(exp, info_v, px, opts, clock, setup, outside, columns, calib)
+    info = _track_info(exp, info_v, ft, px, opts, clock, setup, outside, columns, calib)
     wall = marks.since()
     info["summary"].update(
         {
@@ -251,11 +259,6 @@ def _track_run(run_dir, opts):
         else f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)"
     )
     return TrackResult(True, status, msg, columns, info, px, setup.homography)
-
-
-def _announced_frames(info_v):
-    """The frame count the video's container announces, or None when it gives none."""
-    return info_v.frame_count if info_v.frame_count > 0 else None
 
 
 def _read_run(run_dir):
@@ -341,15 +344,15 @@ def _read_logs(exp, estimate_clock, params):
     return depth, thrusters, params
 
 
-def _track_pixels(exp, info_v, hom, opts, marks):
+def _track_pixels(exp, info_v, ft, hom, opts, marks):
     """The pixel track of the run's video, and the :class:`_Setup` made on the way.
 
     Decoding for the tracking starts first, in parallel with the rest of the set-up (reading the logs,
     the background; bounded read-ahead), in parts decoded and tracked in parallel (each by its own
     decoder; the parts after the first in forked processes, which get the background when it is ready)."""
     st = opts.settings
-    fps = info_v.fps
-    n_expected = _announced_frames(info_v)
+    fps = ft.fps
+    n_expected = ft.n_frames
     estimate_clock = opts.video_start_s is None and exp.video_start_s is None
     frame_mb = info_v.width * info_v.height * 1.5 / 1e6  # decoded 4:2:0 planes
     bounds = segment_bounds(n_expected, fps, st.segments, st.segment_min_s)
@@ -363,7 +366,7 @@ def _track_pixels(exp, info_v, hom, opts, marks):
         depth, thrusters, params = _read_logs(exp, estimate_clock, opts.params)
         marks("logs")
         d_med = float(np.median(depth["depth_m"]))
-        bg, bg_info, mask, hints, hom, radius_at, lens = _background(exp, info_v, hom, d_med, st, marks)
+        bg, bg_info, mask, hints, hom, radius_at, lens = _background(exp, info_v, ft, hom, d_med, st, marks)
         setup = _Setup(depth, thrusters, params, d_med, hom, bg_info, lens, marks("cleaned"))
         if opts.progress:
             from tqdm import tqdm  # only for the bar (its import: ~25 ms of `odin track --quiet`)
@@ -406,12 +409,12 @@ def _track_pixels(exp, info_v, hom, opts, marks):
     return px, setup
 
 
-def _background(exp, info_v, hom, depth_m, st, marks):
+def _background(exp, info_v, ft, hom, depth_m, st, marks):
     """The background from keyframes spread over the video (:func:`odin_id.video.frames.sample_frames`: one
     seek and about one decode each), read while the tracking's readers have begun decoding; the radius prior
     at depth `depth_m`; the lens check on the samples' median grey frame. Returns (bg, background info, water
     mask, acquisition hints, homography, radius prior, lens check)."""
-    frames_s, idx_s = sample_frames(exp.video_path, _announced_frames(info_v) or 10**6, st.background_samples)
+    frames_s, idx_s = sample_frames(exp.video_path, ft.n_frames, st.background_samples)
     marks("samples")
     if len(frames_s) < 3:
         raise ValueError(
@@ -442,7 +445,7 @@ def _check_frames(exp, px, n_expected):
     if n_expected is not None and n < n_expected - 1:
         raise ValueError(
             f"video file {str(exp.video_path)!r} is truncated or corrupt: decoded {n} of the "
-            f"{n_expected} frames its container announces"
+            f"{n_expected} frames its packets hold"
         )
     if not np.any(~px.lost):
         raise RuntimeError(
@@ -537,22 +540,25 @@ def _pool_track(exp, px, uv, t_vehicle, setup, opts, fps):
     return columns, outside
 
 
-def _track_info(exp, info_v, px, opts, clock, setup, outside, columns, calib):
+def _track_info(exp, info_v, ft, px, opts, clock, setup, outside, columns, calib):
     """track.json (the summary's times are added by the caller)."""
     cam, hom = exp.camera, setup.homography
     n = px.n_frames
     ok = ~px.lost
+    timing = ft.summary()
     return {
         "format": "odin-track/1",
         "run": exp.name,
-        "warnings": calib["warnings"],
+        "warnings": calib["warnings"] + frame_time_warnings(timing, exp.video_path),
         "video": {
             "file": exp.video_path.name,
             "width": info_v.width,
             "height": info_v.height,
-            "fps": info_v.fps,
+            "fps": ft.fps,
             "frames": n,
             "frames_announced": info_v.frame_count,
+            "frame_times": ft.source,
+            "timing": timing,
         },
         "calibration": {
             "points": hom.n_points,
