@@ -174,3 +174,34 @@ def test_lens_measured_at_another_size_is_refused(run, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1
     assert "lens.toml" in err[0] and "1280x720" in err[0] and "640x360" in err[0]
+
+
+@pytest.mark.slow
+def test_fisheye_lens_run(tmp_path):
+    """A run rendered through a fisheye lens (cv2.fisheye's model, 4 coefficients), the lens given in
+    experiment.toml as `distortion_model = "fisheye"`: the tracker undistorts, snaps and refracts through
+    that model. Truth is the generator's truth.csv; the bar is that of a standard-lens run of the same
+    size and focal length (about 4 cm at 640x360 with the generator's 0.7 px clicks)."""
+    from odin_id.stages.synth import DEFAULT_CAMERA, SynthConfig, generate_run
+    from odin_id.stages.track import track_run, write_track
+
+    out = tmp_path / "run"
+    cam = dict(DEFAULT_CAMERA, distortion=(0.05, -0.02, 0.004, -0.001), focal_rel=0.28)
+    cfg = SynthConfig(
+        plan_path=str(PLAN),
+        seconds=4.0,
+        size=(640, 360),
+        codec="mp4v",
+        seed=4,
+        progress=False,
+        pre_roll_s=0.5,
+        known_clock=True,
+        camera=cam,
+    )
+    generate_run(out, cfg)
+    assert 'distortion_model = "fisheye"' in (out / "experiment.toml").read_text()
+    res = track_run(out, progress=False)
+    write_track(res, out)
+    assert res.info["warnings"] == []
+    assert res.info["summary"]["tracked_fraction"] > 0.99
+    assert _rmse(out) < 0.06
