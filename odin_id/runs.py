@@ -15,7 +15,7 @@ The standard calls::
 Raw files of a run are only ever read; everything the toolkit writes goes to RUN/derived/.
 
 Clock convention: every CSV's ``t_s`` is on the VEHICLE clock (truth.csv included); video frame k was
-taken at vehicle time ``video_start_s + k / fps``. ``[video] start_s`` may be absent (the offset is
+taken at vehicle time ``video_start_s + t_k``, t_k its presentation time after frame 0's (docs/formats.md). ``[video] start_s`` may be absent (the offset is
 then unknown and the tracker estimates it).
 
 Duplicated log lines: vehicle logs occasionally repeat a line. The log readers (:func:`read_imu`,

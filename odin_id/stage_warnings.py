@@ -33,6 +33,18 @@ CODES = {
     "clock-uncertain": "the video clock offset is uncertain by more than 0.1 s, or its evidence disagrees",
     "frame-times-invented": "the video has no timestamps: frame times come from a nominal frame rate",
     "frames-dropped": "the video's timestamps show dropped or duplicated frames",
+    "frames-lost": "the vehicle was not tracked in more than 1 % of the frames",
+    # inputs (every stage that reads them)
+    "unknown-key": "a key of experiment.toml or plan.json is not one the toolkit knows (likely a typo)",
+    "voltage-outside-map": "thruster commands outside the voltage range of the thruster maps",
+    # fusion and fit
+    "fusion-samples-rejected": "the fusion's gate rejected more than 5 % of a sensor's samples",
+    "fit-windows-diverged": "fit windows whose integration diverged were left out of the fit",
+    "parameters-weak": "parameters the data identify only weakly (wide intervals) or not at all",
+    "fit-worse-than-start": "the refit predicts the hold-out run worse than the starting parameters",
+    # plan and comparison
+    "plan-constraints-unmet": "the plan does not meet its constraints (target, pool box, control limits)",
+    "recording-shorter-than-plan": "the recording ends before the plan does: compared over the overlap only",
 }
 """Every warning code, with its one-line meaning (docs/formats.md lists the same)."""
 
