@@ -120,6 +120,68 @@ typedef struct {{
 """
 
 
+# sign rules of the model parameters (odin_id.params): C condition of an allowed value, and its text
+_SIGN_RULES = {"+": ("value > 0.0", "> 0"), "0+": ("value >= 0.0", ">= 0"), "0-": ("value <= 0.0", "<= 0")}
+
+# Sane bounds of the co-simulation states, by unit: a state beyond them (a 0.65 m vehicle a thousand km
+# away, or faster than 1 km/s or 1000 rad/s) means the integration has left the model's domain. Angles
+# are only required to be finite (theta is limited by PITCH_LIMIT).
+STATE_BOUNDS = {"m": 1e6, "rad": float("inf"), "m/s": 1e3, "rad/s": 1e3}
+
+
+def _sign_check(v, indent="            "):
+    """C statements of model.c's setFloat64 that refuse a value breaking the parameter's sign rule."""
+    if v.sign is None:
+        return ""
+    cond, text = _SIGN_RULES[v.sign]
+    return (
+        f"\n{indent}if (!({cond})) {{\n"
+        f'{indent}    logError(comp, "%s: Parameter {v.name} = %g must be {text} [{v.unit}] (params.toml key '
+        f'{v.key}, as VehicleParams requires).",\n'
+        f"{indent}             function, value);\n"
+        f"{indent}    return Error;\n{indent}}}"
+    )
+
+
+def _validate_c(variables, params, inputs):
+    """C body of validateParameters: every sign rule, and for thruster inputs the PL maps' thrust values
+    (non-decreasing, from negative to positive thrust), as VehicleParams checks them."""
+    rows = []
+    for v in variables:
+        if v.sign is None:
+            continue
+        cond, text = _SIGN_RULES[v.sign]
+        cond = cond.replace("value", v.storage)
+        rows.append(
+            f"    if (!({cond})) {{\n"
+            f'        logError(comp, "%s: Parameter {v.name} = %g must be {text} [{v.unit}] (params.toml key '
+            f'{v.key}, as VehicleParams requires).", function, {v.storage});\n'
+            "        return Error;\n    }"
+        )
+    if inputs == "thrusters":
+        k = 0
+        for t in params.thrusters:
+            n = len(t.newtons)
+            first, last = f"thrust_{t.name}_1", f"thrust_{t.name}_{n}"
+            rows.append(
+                f"    for (i = {k + 1}; i < {k + n}; i++) {{\n"
+                "        if (!(M(thrust)[i] >= M(thrust)[i - 1])) {\n"
+                f'            logError(comp, "%s: Parameters {first}..{last} (the PL map of thruster {t.name}) '
+                f"must be non-decreasing, but thrust_{t.name}_%d = %g < thrust_{t.name}_%d = %g (params.toml key "
+                f'thrusters.{t.name}.newtons, as VehicleParams requires).", function, i - {k} + 1, M(thrust)[i], '
+                f"i - {k}, M(thrust)[i - 1]);\n"
+                "            return Error;\n        }\n    }\n"
+                f"    if (!(M(thrust)[{k}] < 0.0 && M(thrust)[{k + n - 1}] > 0.0)) {{\n"
+                f'        logError(comp, "%s: Parameters {first}..{last} (the PL map of thruster {t.name}) '
+                f"must go from negative to positive thrust, but {first} = %g and {last} = %g (params.toml key "
+                f'thrusters.{t.name}.newtons, as VehicleParams requires).", function, M(thrust)[{k}], '
+                f"M(thrust)[{k + n - 1}]);\n"
+                "        return Error;\n    }"
+            )
+            k += n
+    return "\n".join(rows)
+
+
 def _model_c(variables, params, inputs):
     starts = []
     for v in variables:
@@ -137,7 +199,7 @@ def _model_c(variables, params, inputs):
                 "function);\n            return Error;"
             )
             continue
-        check = ""
+        check = _sign_check(v)
         if v.minimum is not None:
             check = (
                 f"\n            if (!(value > {_c_double(v.minimum)})) {{\n"
@@ -152,6 +214,12 @@ def _model_c(variables, params, inputs):
         )
     set_cases = "\n".join(set_cases)
     name_rows = "\n".join(f"    {{{v.c_name}, {_c_string(v.name)}}}," for v in variables)
+    bounds = ", ".join(
+        "INFINITY" if STATE_BOUNDS[v.unit] == float("inf") else _c_double(STATE_BOUNDS[v.unit])
+        for v in variables
+        if v.causality == "output"
+    )
+    validate = _validate_c(variables, params, inputs)
     states = ", ".join(v.c_name for v in variables if v.causality == "output")
     derivatives = ", ".join(v.c_name for v in variables if v.derivative_of is not None)
     input_vrs = ", ".join(v.c_name for v in variables if v.causality == "input")
@@ -174,12 +242,13 @@ def _model_c(variables, params, inputs):
 const ValueReference vr_states[NX] = {{{states}}};
 const ValueReference vr_derivatives[NX] = {{{derivatives}}};
 const ValueReference vr_inputs[NU] = {{{input_vrs}}};
+const double stateBounds[NX] = {{{bounds}}};   /* largest |x_i| of a co-simulation state */
 
 void setStartValues(ModelInstance *comp) {{
 {starts}
 }}
 
-Status evaluateDerivatives(ModelInstance *comp, const double x[], double dx[]) {{
+Status evaluateDerivatives(ModelInstance *comp, const double x[], double dx[], bool report) {{
     const casadi_real *arg[4];
     casadi_real *res[1];
     casadi_int iw[RHS_SZ_IW + 1];
@@ -187,22 +256,23 @@ Status evaluateDerivatives(ModelInstance *comp, const double x[], double dx[]) {
     const double *inputs[4] = {{{args}}};
     int i;
 
-    if (fabs(x[4]) > PITCH_LIMIT) {{
-        logError(comp, "At time %.17g the pitch theta = %.17g rad reached the Euler-angle singularity "
-                 "|theta| = pi/2: the model is not defined there.", comp->time, x[4]);
+    if (!(fabs(x[4]) <= PITCH_LIMIT)) {{
+        if (report)
+            logError(comp, "At time %.17g the pitch theta = %.17g rad reached the Euler-angle singularity "
+                     "|theta| = pi/2: the model is not defined there.", comp->time, x[4]);
         return Error;
     }}
     for (i = 0; i < 4; i++) arg[i] = inputs[i];
     res[0] = dx;
     if (RHS_FUNCTION(arg, res, iw, w, 0) != 0) {{
-        logError(comp, "The right-hand side failed at time %.17g.", comp->time);
+        if (report) logError(comp, "The right-hand side failed at time %.17g.", comp->time);
         return Error;
     }}
     for (i = 0; i < NX; i++) {{
         if (!isfinite(dx[i])) {{
-            logError(comp, "der(%s) = %g at time %.17g is not finite: check the parameters "
-                     "(m + Mf_i and Ib_i + Jf_i must be > 0) and the inputs.", variableName(vr_states[i]), dx[i],
-                     comp->time);
+            if (report)
+                logError(comp, "der(%s) = %g at time %.17g is not finite: check the states and the inputs.",
+                         variableName(vr_states[i]), dx[i], comp->time);
             return Error;
         }}
     }}
@@ -232,8 +302,15 @@ Status evaluateJacobians(ModelInstance *comp, double A[], double B[]) {{
     return OK;
 }}
 
+Status validateParameters(ModelInstance *comp, const char *function) {{
+    int i = 0;
+{validate}
+    (void)i;
+    return OK;
+}}
+
 Status calculateValues(ModelInstance *comp) {{
-    return evaluateDerivatives(comp, M(x), M(dx));
+    return evaluateDerivatives(comp, M(x), M(dx), true);
 }}
 
 void getContinuousStates(ModelInstance *comp, double x[]) {{

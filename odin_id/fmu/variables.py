@@ -17,7 +17,7 @@ import re
 from dataclasses import dataclass
 
 from odin_id.model import CONTROL_NAMES, CONTROL_UNITS, STATE_NAMES, STATE_UNITS
-from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
+from odin_id.params import _SCHEMA, _VECTOR_FIELDS, MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
 
 __all__ = ["FmuVariable", "fmu_variables", "INPUT_KINDS", "base_units", "VR_STATES", "VR_INTEGRATOR_STEP"]
 
@@ -96,6 +96,11 @@ class FmuVariable:
         States in which it may be set (model.h mask name); None: it cannot be set.
     minimum : float or None
         Smallest allowed value (checked by the set functions), e.g. the integrator step > 0.
+    sign : {"+", "0+", "0-"} or None
+        Sign rule of a model parameter, the one ``VehicleParams`` applies to its params.toml key
+        (``"+"`` > 0, ``"0+"`` >= 0, ``"0-"`` <= 0); checked by the set functions.
+    key : str or None
+        The params.toml key of a model parameter (named in the messages of refused values).
     """
 
     name: str
@@ -110,6 +115,8 @@ class FmuVariable:
     derivative_of: int | None = None
     set_mask: str | None = None
     minimum: float | None = None
+    sign: str | None = None
+    key: str | None = None
 
     @property
     def c_name(self):
@@ -119,6 +126,17 @@ class FmuVariable:
 
 def _derivative_unit(unit):
     return {"m": "m/s", "rad": "rad/s", "m/s": "m/s2", "rad/s": "rad/s2"}[unit]
+
+
+def _param_keys():
+    """params.toml key and sign rule of each model parameter, in ``MODEL_PARAM_NAMES`` order (the FMU
+    refuses the values that ``VehicleParams`` refuses)."""
+    out = []
+    for key, _, _ in _VECTOR_FIELDS:
+        shape, _, sign = _SCHEMA[key]
+        out += [(key, sign)] * (1 if shape == () else shape[0])
+    assert len(out) == len(MODEL_PARAM_NAMES)
+    return out
 
 
 def _param_description(name):
@@ -233,6 +251,7 @@ def fmu_variables(params, inputs="thrusters", integrator_step_s=0.01):
             minimum=0.0,
         )
     )
+    rules = _param_keys()
     for i, (name, unit, value) in enumerate(zip(MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, params.to_vector())):
         out.append(
             FmuVariable(
@@ -246,6 +265,8 @@ def fmu_variables(params, inputs="thrusters", integrator_step_s=0.01):
                 _param_description(name),
                 f"M(p)[{i}]",
                 set_mask="SETTABLE_TUNABLE",
+                key=rules[i][0],
+                sign=rules[i][1],
             )
         )
     if inputs == "thrusters":

@@ -160,6 +160,7 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Status status;
     ENTER(fmi2ExitInitializationMode)
+    if (validateParameters(S, "fmi2ExitInitializationMode") > Warning) return fmi2Error;
     status = calculateValues(S);
     if (status > Warning) return afterError(S, status);
     S->isDirtyValues = false;
@@ -206,18 +207,11 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    size_t i;
     ENTER(fmi2SetReal)
     if (nvr == 0) return fmi2OK;
     NOT_NULL(fmi2SetReal, vr)
     NOT_NULL(fmi2SetReal, value)
-    for (i = 0; i < nvr; i++) {
-        Status s = setFloat64(S, "fmi2SetReal", vr[i], value[i]);
-        if (s > Warning) return (fmi2Status)s;
-        logVariable(S, "fmi2SetReal", vr[i], value[i]);
-    }
-    S->isDirtyValues = true;
-    return fmi2OK;
+    return (fmi2Status)setValues(S, "fmi2SetReal", vr, nvr, value);
 }
 
 /* The model has only Real variables: any Integer, Boolean or String reference is unexpected. */
@@ -402,7 +396,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
                  currentCommunicationPoint, S->time);
         return fmi2Error;
     }
-    status = doFixedStep(S, communicationStepSize);
+    status = doStep(S, "fmi2DoStep", communicationStepSize);
     if (status > Warning) {
         S->state = StepFailed;
         return (fmi2Status)status;

@@ -179,6 +179,7 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
     Status status;
     ENTER(fmi3ExitInitializationMode)
+    if (validateParameters(S, "fmi3ExitInitializationMode") > Warning) return fmi3Error;
     status = calculateValues(S);
     if (status > Warning) return afterError(S, status);
     S->isDirtyValues = false;
@@ -235,19 +236,12 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference valueR
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference valueReferences[],
                           size_t nValueReferences, const fmi3Float64 values[], size_t nValues) {
-    size_t i;
     ENTER(fmi3SetFloat64)
     if (nValueReferences == 0) return fmi3OK;
     NOT_NULL(fmi3SetFloat64, valueReferences)
     NOT_NULL(fmi3SetFloat64, values)
     if (invalidNumber(S, "fmi3SetFloat64", "nValues", nValues, nValueReferences)) return fmi3Error;
-    for (i = 0; i < nValueReferences; i++) {
-        Status s = setFloat64(S, "fmi3SetFloat64", valueReferences[i], values[i]);
-        if (s > Warning) return (fmi3Status)s;
-        logVariable(S, "fmi3SetFloat64", valueReferences[i], values[i]);
-    }
-    S->isDirtyValues = true;
-    return fmi3OK;
+    return (fmi3Status)setValues(S, "fmi3SetFloat64", valueReferences, nValueReferences, values);
 }
 
 /* The model has only Float64 variables: a reference to any other type is unexpected. */
@@ -596,7 +590,7 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     *eventHandlingNeeded = false;
     *terminateSimulation = false;
     *earlyReturn = false;
-    status = doFixedStep(S, communicationStepSize);
+    status = doStep(S, "fmi3DoStep", communicationStepSize);
     *lastSuccessfulTime = S->time;
     if (status > Warning) {
         S->state = StepFailed;

@@ -271,44 +271,163 @@ Status getPartialDerivatives(ModelInstance *comp, const char *function, const Va
     return OK;
 }
 
-/* Co-simulation: classical fixed-step Runge-Kutta 4 with the inputs held over the communication step.
- * The step h is split into n = ceil(h / integrator_step) equal sub-steps. */
-Status doFixedStep(ModelInstance *comp, double h) {
-    double x[NX], k1[NX], k2[NX], k3[NX], k4[NX], xs[NX];
-    double hs;
-    long n, s;
-    int i;
-    Status status;
-
-    n = (long)ceil(h / M(integrator_step) - 1e-9);
-    if (n < 1) n = 1;
-    hs = h / (double)n;
-    getContinuousStates(comp, x);
-    for (s = 0; s < n; s++) {
-        if ((status = evaluateDerivatives(comp, x, k1)) > Warning) return status;
-        for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k1[i];
-        if ((status = evaluateDerivatives(comp, xs, k2)) > Warning) return status;
-        for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k2[i];
-        if ((status = evaluateDerivatives(comp, xs, k3)) > Warning) return status;
-        for (i = 0; i < NX; i++) xs[i] = x[i] + hs * k3[i];
-        if ((status = evaluateDerivatives(comp, xs, k4)) > Warning) return status;
-        for (i = 0; i < NX; i++) x[i] += hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+/* Set values all or nothing: if one value is refused, or if after the call the parameters break a rule of
+ * validateParameters, every value of the call is restored. The rules that join several parameters (a
+ * thruster's PL map) are checked after the whole call, so that a map can be changed in one call; before
+ * the end of initialization they are checked by ExitInitializationMode. */
+Status setValues(ModelInstance *comp, const char *function, const ValueReference vr[], size_t nvr,
+                 const double value[]) {
+    ModelData saved = comp->data;
+    size_t i;
+    for (i = 0; i < nvr; i++) {
+        Status s = setFloat64(comp, function, vr[i], value[i]);
+        if (s > Warning) {
+            comp->data = saved;
+            return s;
+        }
+        logVariable(comp, function, vr[i], value[i]);
     }
-    setContinuousStates(comp, x);
-    comp->time += h;
+    if (!(comp->state & (Instantiated | InitializationMode)) && validateParameters(comp, function) > Warning) {
+        comp->data = saved;
+        return Error;
+    }
     comp->isDirtyValues = true;
     return OK;
 }
 
+/* One RK4 step of length hs from x (k1 = f(x) given): the new state xn, k5 = f(xn) (the next step's k1)
+ * and the local error estimate relative to STEP_TOLERANCE (1 or less: accept). The estimate is the
+ * difference to the embedded third-order solution with weights (1/6, 1/3, 1/3, 0, 1/6) on k1..k5,
+ * hs/6 |k4 - k5|. Returns false, without logging, if a stage could not be evaluated (non-finite or
+ * singular trial state): the step is then rejected like a too large error. */
+static bool rk4Step(ModelInstance *comp, const double x[], const double k1[], double hs, double xn[], double k5[],
+                    double *err) {
+    double k2[NX], k3[NX], k4[NX], xs[NX];
+    int i;
+    for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k1[i];
+    if (evaluateDerivatives(comp, xs, k2, false) > Warning) return false;
+    for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k2[i];
+    if (evaluateDerivatives(comp, xs, k3, false) > Warning) return false;
+    for (i = 0; i < NX; i++) xs[i] = x[i] + hs * k3[i];
+    if (evaluateDerivatives(comp, xs, k4, false) > Warning) return false;
+    for (i = 0; i < NX; i++) xn[i] = x[i] + hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    if (evaluateDerivatives(comp, xn, k5, false) > Warning) return false;
+    *err = 0.0;
+    for (i = 0; i < NX; i++) {
+        double scale = STEP_TOLERANCE * (1.0 + fmax(fabs(x[i]), fabs(xn[i])));
+        double e = hs / 6.0 * fabs(k4[i] - k5[i]) / scale;
+        if (!(e <= *err)) *err = e;  /* a NaN estimate becomes the error */
+    }
+    return isfinite(*err);
+}
+
+/* Co-simulation: classical Runge-Kutta 4 with the inputs held over the communication step h.
+ * h is split into n = ceil(h / integrator_step) equal sub-steps (at most MAX_SUBSTEPS). Each is one RK4
+ * step when its local error estimate is within STEP_TOLERANCE, the usual case (the result is then that of
+ * fixed-step RK4), and else is covered by smaller RK4 steps chosen by the estimate (a fast transient, or
+ * the stiff cubic drag at a huge input). After every accepted sub-step the state must be finite and within
+ * stateBounds. On an error nothing changes: the FMU keeps the state and time of the step's start. */
+Status doStep(ModelInstance *comp, const char *function, double h) {
+    double x[NX], k1[NX], k5[NX], xn[NX], xFailed[NX];
+    double nominal, H, hs, err = 0.0;
+    long n, s, trials = 0;
+    int i;
+    bool failed = false;
+
+    nominal = ceil(h / M(integrator_step) - 1e-9);
+    if (!(nominal <= (double)MAX_SUBSTEPS)) {
+        logError(comp, "%s: communicationStepSize = %g s would need %.3g RK4 sub-steps of at most "
+                 "integrator_step_s = %g s, more than the limit of %ld per communication step: use smaller "
+                 "communication steps.", function, h, nominal, M(integrator_step), MAX_SUBSTEPS);
+        return Error;
+    }
+    n = nominal < 1.0 ? 1 : (long)nominal;
+    H = h / (double)n;
+    hs = H;
+    getContinuousStates(comp, x);
+    if (evaluateDerivatives(comp, x, k1, true) > Warning) return Error;
+    for (s = 0; s < n; s++) {
+        double left = H;   /* of this sub-step */
+        while (left > 0.0) {
+            bool last = hs >= left;
+            double step = last ? left : hs;
+            bool ok;
+            if (++trials > MAX_SUBSTEPS) {
+                logError(comp, "%s: at time %.17g the step needs more than %ld RK4 sub-steps: the model is too "
+                         "stiff here (is an input or a parameter far outside its range?).", function,
+                         comp->time + s * H + (H - left), MAX_SUBSTEPS);
+                return Error;
+            }
+            ok = rk4Step(comp, x, k1, step, xn, k5, &err);
+            if (ok && err <= 1.0) {
+                double t;
+                for (i = 0; i < NX; i++) {
+                    x[i] = xn[i];
+                    k1[i] = k5[i];
+                }
+                left = last ? 0.0 : left - step;
+                t = comp->time + s * H + (H - left);
+                for (i = 0; i < NX; i++) {
+                    if (!(fabs(x[i]) <= stateBounds[i])) {
+                        logError(comp, "%s: at time %.17g the state %s = %g is beyond the model's range "
+                                 "(|%s| <= %g): the inputs or parameters drive the vehicle out of it, so the "
+                                 "step is refused.", function, t, variableName(vr_states[i]), x[i],
+                                 variableName(vr_states[i]), stateBounds[i]);
+                        return Error;
+                    }
+                }
+                hs = fmin(H, step * (err > 0.0 ? fmin(5.0, 0.9 * pow(err, -0.25)) : 5.0));
+            } else {
+                failed = !ok;
+                if (failed)
+                    for (i = 0; i < NX; i++) xFailed[i] = xn[i];
+                hs = step * (ok ? fmax(0.1, 0.9 * pow(err, -0.25)) : 0.1);
+                if (hs < MIN_SUBSTEP) {
+                    if (failed) evaluateDerivatives(comp, xFailed, k5, true);  /* log why the trial state failed */
+                    logError(comp, "%s: at time %.17g the RK4 sub-step fell below %g s: the state or its "
+                             "derivatives diverge here, the model cannot be integrated further.", function,
+                             comp->time + s * H + (H - left), MIN_SUBSTEP);
+                    return Error;
+                }
+            }
+        }
+    }
+    setContinuousStates(comp, x);
+    for (i = 0; i < NX; i++) M(dx)[i] = k1[i];   /* f at the new state, as calculateValues would give */
+    comp->time += h;
+    comp->isDirtyValues = false;
+    return OK;
+}
+
 /* ---- FMU state (Get/Set/Free and serialization; the FMI 2 and FMI 3 functions are thin wrappers) ---- */
+/* True (with a logged error) if `snapshot` is not a state of this FMU: only its first two fields are read
+ * unless they match. */
+static bool foreignState(ModelInstance *comp, const char *function, const Snapshot *snapshot) {
+    if (snapshot->magic != SNAPSHOT_MAGIC || snapshot->size != sizeof(Snapshot)) {
+        logError(comp, "%s: The FMU state was not made by this FMU (it is not an ODIN FMU state of this "
+                 "model).", function);
+        return true;
+    }
+    if (memcmp(snapshot->token, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN)) != 0) {
+        logError(comp, "%s: The FMU state was made by another ODIN FMU (instantiation token %.*s, this FMU "
+                 "is %s).", function, (int)sizeof(INSTANTIATION_TOKEN) - 1, snapshot->token, INSTANTIATION_TOKEN);
+        return true;
+    }
+    return false;
+}
+
 Status getFMUState(ModelInstance *comp, const char *function, void **state) {
     Snapshot *snapshot;
     if (nullPointer(comp, function, "FMUState", state)) return Error;
-    snapshot = (Snapshot *)(*state ? *state : calloc(1, sizeof(Snapshot)));  /* reuse a given state */
+    if (*state && foreignState(comp, function, (const Snapshot *)*state)) return Error;  /* reuse a given state */
+    snapshot = (Snapshot *)(*state ? *state : calloc(1, sizeof(Snapshot)));
     if (!snapshot) {
         logError(comp, "%s: Out of memory.", function);
         return Error;
     }
+    snapshot->magic = SNAPSHOT_MAGIC;
+    snapshot->size = sizeof(Snapshot);
+    memcpy(snapshot->token, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN));
     snapshot->time = comp->time;
     snapshot->data = comp->data;
     *state = snapshot;
@@ -317,7 +436,7 @@ Status getFMUState(ModelInstance *comp, const char *function, void **state) {
 
 Status setFMUState(ModelInstance *comp, const char *function, const void *state) {
     const Snapshot *snapshot = (const Snapshot *)state;
-    if (nullPointer(comp, function, "FMUState", state)) return Error;
+    if (nullPointer(comp, function, "FMUState", state) || foreignState(comp, function, snapshot)) return Error;
     comp->time = snapshot->time;
     comp->data = snapshot->data;
     comp->isDirtyValues = true;
@@ -326,18 +445,20 @@ Status setFMUState(ModelInstance *comp, const char *function, const void *state)
 
 Status freeFMUState(ModelInstance *comp, const char *function, void **state) {
     if (nullPointer(comp, function, "FMUState", state)) return Error;
+    if (*state == NULL) return OK;  /* freeing nothing is allowed */
+    if (foreignState(comp, function, (const Snapshot *)*state)) return Error;
+    ((Snapshot *)*state)->magic = 0;  /* a freed state that comes back is refused (if its memory is intact) */
     free(*state);
     *state = NULL;
     return OK;
 }
 
-/* Serialized FMU state: the instantiation token (so a state from another FMU is refused), then the
- * snapshot's bytes. Valid on the same platform and build only, as the FMI standard allows. */
-#define SERIALIZED_SIZE (sizeof(INSTANTIATION_TOKEN) + sizeof(Snapshot))
-
+/* Serialized FMU state: the bytes of the tagged snapshot. Valid on the same platform and build only, as
+ * the FMI standard allows. */
 Status serializedFMUStateSize(ModelInstance *comp, const char *function, const void *state, size_t *size) {
     if (nullPointer(comp, function, "FMUState", state) || nullPointer(comp, function, "size", size)) return Error;
-    *size = SERIALIZED_SIZE;
+    if (foreignState(comp, function, (const Snapshot *)state)) return Error;
+    *size = sizeof(Snapshot);
     return OK;
 }
 
@@ -345,29 +466,27 @@ Status serializeFMUState(ModelInstance *comp, const char *function, const void *
                          size_t size) {
     if (nullPointer(comp, function, "FMUState", state) || nullPointer(comp, function, "serializedState", buffer))
         return Error;
-    if (invalidNumber(comp, function, "size", size, SERIALIZED_SIZE)) return Error;
-    memcpy(buffer, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN));
-    memcpy(buffer + sizeof(INSTANTIATION_TOKEN), state, sizeof(Snapshot));
+    if (foreignState(comp, function, (const Snapshot *)state)) return Error;
+    if (invalidNumber(comp, function, "size", size, sizeof(Snapshot))) return Error;
+    memcpy(buffer, state, sizeof(Snapshot));
     return OK;
 }
 
 Status deserializeFMUState(ModelInstance *comp, const char *function, const unsigned char buffer[], size_t size,
                            void **state) {
-    Snapshot *snapshot;
+    Snapshot copy, *snapshot;
     if (nullPointer(comp, function, "serializedState", buffer) || nullPointer(comp, function, "FMUState", state))
         return Error;
-    if (invalidNumber(comp, function, "size", size, SERIALIZED_SIZE)) return Error;
-    if (memcmp(buffer, INSTANTIATION_TOKEN, sizeof(INSTANTIATION_TOKEN)) != 0) {
-        logError(comp, "%s: The serialized state was not made by this FMU (instantiation token differs).",
-                 function);
-        return Error;
-    }
+    if (invalidNumber(comp, function, "size", size, sizeof(Snapshot))) return Error;
+    memcpy(&copy, buffer, sizeof(Snapshot));
+    if (foreignState(comp, function, &copy)) return Error;
+    if (*state && foreignState(comp, function, (const Snapshot *)*state)) return Error;
     snapshot = (Snapshot *)(*state ? *state : malloc(sizeof(Snapshot)));
     if (!snapshot) {
         logError(comp, "%s: Out of memory.", function);
         return Error;
     }
-    memcpy(snapshot, buffer + sizeof(INSTANTIATION_TOKEN), sizeof(Snapshot));
+    *snapshot = copy;
     *state = snapshot;
     return OK;
 }

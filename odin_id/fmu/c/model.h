@@ -58,11 +58,23 @@ typedef void (*GenericFunction)(void);
 typedef void (*MessageForwarder)(struct ModelInstance *comp, Status status, const char *category,
                                  const char *message);
 
-/* Everything that Get/SetFMUstate saves and restores. */
+/* Everything that Get/SetFMUstate saves and restores, tagged so that a state of another FMU (or not a
+ * state at all) is refused before more than its first two fields are read: the tag is SNAPSHOT_MAGIC,
+ * the size of this struct and the instantiation token (which identifies the parameters, the FMI version,
+ * the interfaces, the inputs and the exporting version). A serialized state is these same bytes. */
+#define SNAPSHOT_MAGIC 0x4F44494EU   /* "ODIN" */
 typedef struct {
+    unsigned int magic;
+    unsigned int size;
+    char token[sizeof(INSTANTIATION_TOKEN)];
     double time;
     ModelData data;
 } Snapshot;
+
+/* Co-simulation limits (instance.c, doStep). */
+#define MAX_SUBSTEPS 1000000L      /* RK4 sub-steps (accepted and rejected) in one communication step */
+#define STEP_TOLERANCE 1e-6        /* local error of a sub-step, relative to 1 + |x_i| */
+#define MIN_SUBSTEP 1e-10          /* [s]: a smaller sub-step means the model cannot be integrated here */
 
 typedef struct ModelInstance {
     char *instanceName;
@@ -86,7 +98,9 @@ typedef struct ModelInstance {
 /* ---- implemented by the generated model.c ------------------------------------------------- */
 void setStartValues(ModelInstance *comp);
 Status calculateValues(ModelInstance *comp);
-Status evaluateDerivatives(ModelInstance *comp, const double x[], double dx[]);
+Status evaluateDerivatives(ModelInstance *comp, const double x[], double dx[], bool report);
+Status validateParameters(ModelInstance *comp, const char *function);  /* the rules of VehicleParams */
+extern const double stateBounds[NX];   /* largest |x_i| of a co-simulation state (INFINITY: finite only) */
 Status getFloat64(ModelInstance *comp, const char *function, ValueReference vr, double *value);
 Status setFloat64(ModelInstance *comp, const char *function, ValueReference vr, double value);
 const char *variableName(ValueReference vr);
@@ -120,7 +134,9 @@ Status getDerivatives(ModelInstance *comp, double dx[]);
 Status getPartialDerivatives(ModelInstance *comp, const char *function, const ValueReference unknowns[],
                              size_t nUnknowns, const ValueReference knowns[], size_t nKnowns, const double seed[],
                              double sensitivity[], bool adjoint);
-Status doFixedStep(ModelInstance *comp, double communicationStepSize);
+Status doStep(ModelInstance *comp, const char *function, double communicationStepSize);
+Status setValues(ModelInstance *comp, const char *function, const ValueReference vr[], size_t nvr,
+                 const double value[]);
 Status getFMUState(ModelInstance *comp, const char *function, void **state);
 Status setFMUState(ModelInstance *comp, const char *function, const void *state);
 Status freeFMUState(ModelInstance *comp, const char *function, void **state);
