@@ -134,11 +134,45 @@ def fmpy_input_table(t_s, values, names, t_end):
     return np.array(rows, dtype=[("time", float)] + [(n, float) for n in names])
 
 
+_NOT_AN_FMU = "expected an FMU: a zip archive with modelDescription.xml, as written by `odin export-fmu`"
+
+
+def _check_is_fmu(path):
+    """Raise ValueError, one line naming `path`, unless it is a zip archive with a modelDescription.xml."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"FMU {str(path)!r} not found")
+    if not path.is_file():
+        raise ValueError(f"{str(path)!r} is not a file: {_NOT_AN_FMU}")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"{str(path)!r} is not a zip archive: {_NOT_AN_FMU}")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ValueError(f"{str(path)!r} cannot be read as a zip archive ({exc}): {_NOT_AN_FMU}") from None
+    if "modelDescription.xml" not in names:
+        raise ValueError(f"{str(path)!r} has no modelDescription.xml: {_NOT_AN_FMU}")
+
+
 def fmu_info(path):
-    """(fmi version, kinds present, input kind) of an FMU, from its modelDescription.xml."""
+    """(fmi version, kinds present, input kind) of an FMU, from its modelDescription.xml.
+
+    Raises
+    ------
+    ValueError
+        If `path` is not an FMU, its modelDescription.xml cannot be read, or it is not an ODIN FMU.
+    """
     from fmpy import read_model_description
 
-    md = read_model_description(str(path), validate=False)
+    _check_is_fmu(path)
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises lxml, zipfile and its own errors for a broken description
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(
+            f"{str(path)!r}: modelDescription.xml cannot be read ({first}): {_NOT_AN_FMU}"
+        ) from None
     kinds = tuple(k for k, el in (("me", md.modelExchange), ("cs", md.coSimulation)) if el is not None)
     names = [v.name for v in md.modelVariables if v.causality == "input"]
     if names == list(THRUSTER_NAMES):
@@ -226,12 +260,10 @@ def check_fmu(
     from fmpy.validation import validate_fmu
 
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"FMU {str(path)!r} not found")
     if not (t_end > 0):
         raise ValueError(f"`t_end` must be > 0 s, got {t_end}")
+    fmi_version, present, inputs = fmu_info(path)  # refuses a file that is not an (ODIN) FMU, in one line
     problems = list(validate_fmu(str(path)))
-    fmi_version, present, inputs = fmu_info(path)
     stored = fmu_params(path)
     if params is None:
         params = stored
