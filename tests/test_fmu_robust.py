@@ -20,6 +20,7 @@ from odin_id.cli.main import main
 from odin_id.controls import sampled_control
 from odin_id.fmu import export_fmu
 from odin_id.fmu.check import fmpy_input_table
+from odin_id.fmu.sources import MAX_SUBSTEPS, STATE_BOUNDS
 from odin_id.model import CONTROL_NAMES, STATE_NAMES
 from odin_id.params import MODEL_PARAM_NAMES
 from odin_id.simulation import simulate
@@ -180,7 +181,7 @@ def test_force_driving_the_state_out_of_range_is_refused_and_changes_nothing(fmu
     u = np.zeros(6)
     u[0] = 1e13
     native = _native(u, 0.01, [0.0, 0.01])
-    assert native.x[-1, 6] > 1e3
+    assert native.x[-1, 6] > STATE_BOUNDS["m/s"]
     inst = _Instance(fmus[key], tmp_path, start=dict(zip(CONTROL_NAMES, u)))
     with pytest.raises(FMICallException):
         inst.step(0.0, 0.01)
@@ -188,6 +189,19 @@ def test_force_driving_the_state_out_of_range_is_refused_and_changes_nothing(fmu
     assert inst.log.messages[-1][0] == 3  # Error
     assert np.array_equal(inst.get(STATE_NAMES), np.zeros(12))
     inst.free()
+
+
+def test_co_simulation_into_the_pitch_singularity_is_refused_like_the_native_model(fmus, capsys):
+    """theta = 1.5 rad pitching up at 30 rad/s: the native simulator refuses the run (theta reaches pi/2);
+    the FMU's sub-steps shrink at the singularity and doStep returns Error naming it."""
+    x0 = {"theta": 1.5, "Omega2": 30.0}
+    start = np.array([x0.get(n, 0.0) for n in STATE_NAMES])
+    with pytest.raises(ValueError, match="pi/2"):
+        simulate(sampled_control([0.0], np.zeros((1, 6)), t_end=0.1), x0=start)
+    with pytest.raises(FMICallException, match="fmi2DoStep"):
+        simulate_fmu(str(fmus["forces2"]), fmi_type="CoSimulation", stop_time=0.1, start_values=x0)
+    out = capsys.readouterr().out
+    assert "Euler-angle singularity" in out and "RK4 sub-step fell below" in out
 
 
 # -- 2. parameters: the rules of VehicleParams --------------------------------------------------------
@@ -308,14 +322,15 @@ def test_thruster_map_broken_during_initialization_is_refused_at_its_end(fmus, t
 # -- 3. communication steps too long for the sub-step limit --------------------------------------------
 @pytest.mark.parametrize("key", ["forces2", "forces3"])
 def test_huge_communication_step_is_refused_and_long_ones_are_integrated(fmus, key, tmp_path):
-    """1e21 s (1e23 sub-steps: an overflow before) and 2e4 s (2e6 sub-steps) are over the limit of 1e6
-    sub-steps and refused with a message; one 100 s step (1e4 sub-steps) matches DOP853 on the native
+    """1e21 s (1e23 sub-steps: an overflow before) and 2e4 s (2e6 sub-steps of 10 ms) are over the limit of
+    MAX_SUBSTEPS and refused with a message; one 100 s step (1e4 sub-steps) matches DOP853 on the native
     model."""
+    assert 1e4 < MAX_SUBSTEPS < 2e6
     for h in (1e21, 2e4):
         inst = _Instance(fmus[key], tmp_path, name=f"h{h:g}")
         with pytest.raises(FMICallException):
             inst.step(0.0, h)
-        assert "more than the limit of 1000000 per communication step" in inst.log.last
+        assert f"more than the limit of {MAX_SUBSTEPS} per communication step" in inst.log.last
         assert np.array_equal(inst.get(STATE_NAMES), np.zeros(12))
         inst.free()
     x0 = {"phi": 0.1, "theta": -0.05, "nu1": 0.2}

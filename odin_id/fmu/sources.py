@@ -24,7 +24,16 @@ import casadi as ca
 from odin_id.fmu.variables import fmu_variables
 from odin_id.model import PITCH_LIMIT_RAD, rhs_function, rhs_volts_function
 
-__all__ = ["write_sources", "MODEL_IDENTIFIER", "SHARED_C_FILES", "FMI_HEADERS"]
+__all__ = [
+    "write_sources",
+    "MODEL_IDENTIFIER",
+    "SHARED_C_FILES",
+    "FMI_HEADERS",
+    "MAX_SUBSTEPS",
+    "STEP_TOLERANCE",
+    "MIN_SUBSTEP_S",
+    "STATE_BOUNDS",
+]
 
 MODEL_IDENTIFIER = "odin"
 SHARED_C_FILES = ("instance.c",)
@@ -93,6 +102,11 @@ def _config_h(variables, params, fmi_version, kinds, inputs, token, rhs_name):
 #define DEFAULT_INTEGRATOR_STEP {_c_double(step)}
 #define PITCH_LIMIT {_c_double(PITCH_LIMIT_RAD)}   /* |theta| beyond this: Euler-angle singularity */
 
+/* co-simulation limits (instance.c, doStep) */
+#define MAX_SUBSTEPS {MAX_SUBSTEPS}L   /* RK4 sub-steps (accepted and rejected) in one communication step */
+#define STEP_TOLERANCE {_c_double(STEP_TOLERANCE)}   /* local error of a sub-step, relative to 1 + |x_i| */
+#define MIN_SUBSTEP {_c_double(MIN_SUBSTEP_S)}   /* [s]: a shorter sub-step: the model cannot be integrated here */
+
 /* the CasADi-generated right-hand side (odin_rhs.c) */
 #define RHS_FUNCTION {rhs_name}
 #define RHS_SZ_IW {rhs_name}_SZ_IW
@@ -113,7 +127,7 @@ typedef struct {{
     double u[NU];                   /* inputs */
     double p[NP];                   /* model parameters */
     double thrust[NTHRUST > 0 ? NTHRUST : 1];
-    double integrator_step;         /* co-simulation RK4 step [s] */
+    double integrator_step;         /* largest co-simulation RK4 sub-step [s] */
 }} ModelData;
 
 #endif /* config_h */
@@ -122,6 +136,14 @@ typedef struct {{
 
 # sign rules of the model parameters (odin_id.params): C condition of an allowed value, and its text
 _SIGN_RULES = {"+": ("value > 0.0", "> 0"), "0+": ("value >= 0.0", ">= 0"), "0-": ("value <= 0.0", "<= 0")}
+
+MAX_SUBSTEPS = 1_000_000
+"""Most RK4 sub-steps (accepted and rejected) of one co-simulation communication step; a longer step is
+refused (fmi2Error / fmi3Error with a message)."""
+STEP_TOLERANCE = 1e-6
+"""Local error allowed in one co-simulation RK4 sub-step, relative to 1 + |x_i|."""
+MIN_SUBSTEP_S = 1e-10
+"""Shortest co-simulation RK4 sub-step [s]; needing a shorter one is an error (the state diverges)."""
 
 # Sane bounds of the co-simulation states, by unit: a state beyond them (a 0.65 m vehicle a thousand km
 # away, or faster than 1 km/s or 1000 rad/s) means the integration has left the model's domain. Angles
@@ -372,7 +394,7 @@ def write_sources(folder, params, *, fmi_version, kinds, inputs, token, integrat
     token : str
         GUID (FMI 2) / instantiationToken (FMI 3), also checked by the C code at instantiation.
     integrator_step_s : float, default 0.01
-        Default co-simulation RK4 step [s].
+        Default largest co-simulation RK4 sub-step [s].
 
     Returns
     -------

@@ -244,8 +244,9 @@ def fmu_variables(params, inputs="thrusters", integrator_step_s=0.01):
             "exact",
             float(integrator_step_s),
             "s",
-            "co-simulation: largest step of the internal fixed-step RK4 integrator (a "
-            "communication step is split into equal sub-steps no longer than this)",
+            "co-simulation: largest step of the internal RK4 integrator (a communication step is "
+            "split into equal sub-steps no longer than this, shortened where the local error estimate "
+            "asks for it)",
             "M(integrator_step)",
             set_mask="SETTABLE_START",
             minimum=0.0,

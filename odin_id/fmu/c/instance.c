@@ -299,19 +299,25 @@ Status setValues(ModelInstance *comp, const char *function, const ValueReference
  * and the local error estimate relative to STEP_TOLERANCE (1 or less: accept). The estimate is the
  * difference to the embedded third-order solution with weights (1/6, 1/3, 1/3, 0, 1/6) on k1..k5,
  * hs/6 |k4 - k5|. Returns false, without logging, if a stage could not be evaluated (non-finite or
- * singular trial state): the step is then rejected like a too large error. */
+ * singular trial state, copied to xBad): the step is then rejected like a too large error. */
 static bool rk4Step(ModelInstance *comp, const double x[], const double k1[], double hs, double xn[], double k5[],
-                    double *err) {
+                    double *err, double xBad[]) {
     double k2[NX], k3[NX], k4[NX], xs[NX];
     int i;
+#define STAGE(STATE, K)                                                   \
+    if (evaluateDerivatives(comp, STATE, K, false) > Warning) {           \
+        for (i = 0; i < NX; i++) xBad[i] = STATE[i];                      \
+        return false;                                                     \
+    }
     for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k1[i];
-    if (evaluateDerivatives(comp, xs, k2, false) > Warning) return false;
+    STAGE(xs, k2)
     for (i = 0; i < NX; i++) xs[i] = x[i] + 0.5 * hs * k2[i];
-    if (evaluateDerivatives(comp, xs, k3, false) > Warning) return false;
+    STAGE(xs, k3)
     for (i = 0; i < NX; i++) xs[i] = x[i] + hs * k3[i];
-    if (evaluateDerivatives(comp, xs, k4, false) > Warning) return false;
+    STAGE(xs, k4)
     for (i = 0; i < NX; i++) xn[i] = x[i] + hs / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    if (evaluateDerivatives(comp, xn, k5, false) > Warning) return false;
+    STAGE(xn, k5)
+#undef STAGE
     *err = 0.0;
     for (i = 0; i < NX; i++) {
         double scale = STEP_TOLERANCE * (1.0 + fmax(fabs(x[i]), fabs(xn[i])));
@@ -358,7 +364,7 @@ Status doStep(ModelInstance *comp, const char *function, double h) {
                          comp->time + s * H + (H - left), MAX_SUBSTEPS);
                 return Error;
             }
-            ok = rk4Step(comp, x, k1, step, xn, k5, &err);
+            ok = rk4Step(comp, x, k1, step, xn, k5, &err, xFailed);
             if (ok && err <= 1.0) {
                 double t;
                 for (i = 0; i < NX; i++) {
@@ -377,16 +383,20 @@ Status doStep(ModelInstance *comp, const char *function, double h) {
                     }
                 }
                 hs = fmin(H, step * (err > 0.0 ? fmin(5.0, 0.9 * pow(err, -0.25)) : 5.0));
+                failed = false;
             } else {
-                failed = !ok;
-                if (failed)
-                    for (i = 0; i < NX; i++) xFailed[i] = xn[i];
+                if (!ok) failed = true;   /* xFailed: the trial state whose derivatives failed */
                 hs = step * (ok ? fmax(0.1, 0.9 * pow(err, -0.25)) : 0.1);
                 if (hs < MIN_SUBSTEP) {
-                    if (failed) evaluateDerivatives(comp, xFailed, k5, true);  /* log why the trial state failed */
+                    double start = comp->time, t = comp->time + s * H + (H - left);
+                    if (failed) {  /* log why the trial state failed, at the time reached */
+                        comp->time = t;
+                        evaluateDerivatives(comp, xFailed, k5, true);
+                        comp->time = start;
+                    }
                     logError(comp, "%s: at time %.17g the RK4 sub-step fell below %g s: the state or its "
-                             "derivatives diverge here, the model cannot be integrated further.", function,
-                             comp->time + s * H + (H - left), MIN_SUBSTEP);
+                             "derivatives diverge here, the model cannot be integrated further.", function, t,
+                             MIN_SUBSTEP);
                     return Error;
                 }
             }

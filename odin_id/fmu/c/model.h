@@ -71,10 +71,6 @@ typedef struct {
     ModelData data;
 } Snapshot;
 
-/* Co-simulation limits (instance.c, doStep). */
-#define MAX_SUBSTEPS 1000000L      /* RK4 sub-steps (accepted and rejected) in one communication step */
-#define STEP_TOLERANCE 1e-6        /* local error of a sub-step, relative to 1 + |x_i| */
-#define MIN_SUBSTEP 1e-10          /* [s]: a smaller sub-step means the model cannot be integrated here */
 
 typedef struct ModelInstance {
     char *instanceName;
