@@ -90,6 +90,12 @@ def test_occlusion_flagged_and_reacquired(tracked, truth):
     after = t_video >= o0 + od + 0.2
     assert not lost[after].any(), "re-acquired within 0.2 s after the board has gone"
     assert tracked.pixels.acquisitions >= 2
+    # more than 1 % lost: a frames-lost warning naming the longest gap, which is the occlusion
+    found = [w for w in tracked.info["warnings"] if w["code"] == "frames-lost"]
+    assert bool(found) == (tracked.info["summary"]["tracked_fraction"] < 0.99)
+    if found:
+        t0, t1 = (float(x) for x in found[0]["message"].split("video time ")[1].split(" s")[0].split(".."))
+        assert t0 < o0 + od and t1 > o0
 
 
 def test_refraction_correction_removes_error(tracked, truth, run):
@@ -322,6 +328,16 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
     step = np.nanmedian(np.abs(np.diff(one.u_px))[ok[1:]])
     assert step > 0.1, "the vehicle moves: a frame's shift would show"
     assert np.median(np.abs(again.u_px - two.u_px)[ok]) < 0.02
+
+
+def test_video_start_outside_the_logs_is_refused(run, capsys):
+    """A given video start that puts no frame inside the logs is refused before any decoding."""
+    from odin_id.cli.main import main
+
+    assert main(["track", str(run), "--video-start", "1000", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--video-start = 1000 s" in err and "outside the depth log" in err and err.count("\n") == 1
+    assert not (run / "derived" / "track.csv.tmp").exists()
 
 
 def test_cli_parallel_must_be_positive(run, capsys):

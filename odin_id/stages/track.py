@@ -49,6 +49,7 @@ from odin_id.runs import (
     read_thrusters,
     write_csv,
 )
+from odin_id.stage_warnings import stage_warning
 from odin_id.video.calibration import fit_surface_homography
 from odin_id.video.calibration_check import check_lens, check_points, check_pose
 from odin_id.video.clock import estimate_video_start
@@ -227,6 +228,7 @@ def _track_run(run_dir, opts):
     info_v = probe_video(exp.video_path, exp.video_fps)
     _check_image_size(exp, info_v)
     ft = frame_times(exp.video_path, exp.video_fps)  # before the parts fork: they reuse its table
+    _check_overlap(exp, opts, ft)
     given = exp.camera.position_m is not None
     exp, pose = _camera_pose(exp, exp.camera.points_pixel, (info_v.width, info_v.height))
     px, setup = _track_pixels(exp, info_v, ft, hom, opts, marks)
@@ -253,12 +255,47 @@ def _track_run(run_dir, opts):
     )
     tracked = info["summary"]["tracked_fraction"]
     status = 0 if tracked >= 0.99 else 1
+    if status:
+        info["warnings"].append(_lost_warning(px, t_video))
     msg = (
         f"tracked {tracked:.1%} of {n} frames"
         if status == 0
         else f"tracked only {tracked:.1%} of {n} frames (lost frames are flagged, not guessed)"
     )
     return TrackResult(True, status, msg, columns, info, px, setup.homography)
+
+
+def _check_overlap(exp, opts, ft):
+    """A given video start must put the video inside the logs' time span (else nothing can be placed)."""
+    start = opts.video_start_s if opts.video_start_s is not None else exp.video_start_s
+    if start is None or ft.n_frames == 0:
+        return
+    source = "--video-start" if opts.video_start_s is not None else f"video.start_s in {exp.experiment_path}"
+    t = read_depth(exp, as_frame=False)["t_s"]
+    v0, v1 = start + ft.times_s[0], start + ft.times_s[-1]
+    if v1 < t[0] or v0 > t[-1]:
+        raise ValueError(
+            f"{source} = {start:g} s puts the video at vehicle time {v0:.3f}..{v1:.3f} s, outside the "
+            f"depth log's {t[0]:.3f}..{t[-1]:.3f} s: no frame can be placed; give the vehicle-clock time "
+            "of frame 0, or leave it out to have it estimated"
+        )
+
+
+def _lost_warning(px, t_video):
+    """The frames-lost warning: how many frames, and the longest stretch without the vehicle."""
+    lost = np.asarray(px.lost, bool)
+    n = lost.size
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], lost.astype(int), [0]])))
+    starts, ends = edges[::2], edges[1::2]
+    k = int(np.argmax(ends - starts))
+    t0, t1 = t_video[starts[k]], t_video[ends[k] - 1]
+    return stage_warning(
+        "frames-lost",
+        f"the vehicle was found in only {np.mean(~lost):.1%} of the {n} frames; the longest gap is "
+        f"{ends[k] - starts[k]} frames, video time {t0:.2f}..{t1:.2f} s. Lost frames have empty positions "
+        "(the fusion bridges them with the IMU and depth logs). Watch `odin track --overlay` to see what "
+        "hid the vehicle there (glare, an occlusion, the pool edge).",
+    )
 
 
 def _read_run(run_dir):
