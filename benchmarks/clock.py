@@ -4,6 +4,12 @@
     python benchmarks/clock.py --run RUN_DIR            # a tracked run: RUN/derived/track.csv is the track
     python benchmarks/clock.py --baseline OLD_CLOCK.py  # alternate with another version of video/clock.py,
                                                         # e.g. `git show REV:video/clock.py > /tmp/clock_old.py`
+    python benchmarks/clock.py --battery 12 --per-truth 5   # accuracy: synthetic runs of tests/_clocksim.py
+
+--battery N: N truths (a different vehicle, Table 2, a different vehicle without heave, in turn), each seen
+from --per-truth video starts drawn in +-30 s; printed per run: the error, the uncertainty, the
+disagreeing evidence, the ambiguity; then, per warning threshold, the fraction within 30 ms, the misses
+without a warning, the false alarms among the good estimates and the fraction warned.
 
 Each round makes the three passes `track_run` makes with one run's logs (the first over every offset at
 which video and log overlap, the next two with the speed peak searched within 1 s of the previous one),
@@ -92,6 +98,32 @@ def passes(clock, case, logs, n_passes=3):
     return times, est
 
 
+def run_battery(n_truths, per_truth, seed):
+    """Print the clock battery's runs and figures (tests/_clocksim.py)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import _clocksim
+
+    def show(r):
+        e, d = r["est"], r["est"].details
+        err = 1e3 * (e.video_start_s - r["start"]) if e.success else float("nan")
+        print(
+            f"  {r['vehicle']:9s} heave={int(r['heave'])} vfr={int(r['vfr'])} start {r['start']:+7.2f} s: "
+            f"error {err:+9.1f} ms, +-{1e3 * d.get('uncertainty_s', float('nan')):6.1f} ms, "
+            f"disagreeing {d.get('disagreeing')}, ambiguous {d.get('ambiguous')}",
+            flush=True,
+        )
+
+    t0 = time.perf_counter()
+    rows = _clocksim.battery(n_truths, per_truth, seed=seed, progress=show)
+    print(f"{len(rows)} runs in {time.perf_counter() - t0:.1f} s")
+    for th in (0.1, 0.05, 0.03):
+        good, silent, fa, warned = _clocksim.battery_figures(rows, th)
+        print(
+            f"  warning above +-{th:.2f} s: within 30 ms {good:.0%}, misses without a warning {silent}, "
+            f"false alarms among the good {fa:.0%}, warned {warned:.0%}"
+        )
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--run", action="append", help="tracked run folder(s) (default: log-only synthetic runs)")
@@ -104,7 +136,12 @@ def main():
     )
     ap.add_argument("--baseline", help="another video/clock.py to time alternately with the checkout's")
     ap.add_argument("--repeat", type=int, default=9, help="rounds (medians reported)")
+    ap.add_argument("--battery", type=int, help="accuracy battery over this many synthetic truths")
+    ap.add_argument("--per-truth", type=int, default=4, help="video starts per truth (--battery)")
+    ap.add_argument("--seed", type=int, default=0, help="battery seed")
     args = ap.parse_args()
+    if args.battery:
+        return run_battery(args.battery, args.per_truth, args.seed)
     from odin_id.params import load_params
     from odin_id.runs import read_depth, read_experiment, read_thrusters
 

@@ -39,6 +39,8 @@ from odin_id.controls import thruster_voltage_control
 __all__ = [
     "ClockEstimate",
     "CLOCK_METHODS",
+    "EVIDENCE",
+    "clock_warnings",
     "PATH_METHODS",
     "SPEED_DRAG_FACTORS",
     "estimate_video_start",
@@ -221,15 +223,17 @@ def _fit_residual(tau, t_video, z, tm, zm, lo, hi, min_cover=0.8):
     return float(np.sqrt(np.mean(np.abs(r) ** 2))), coef
 
 
-def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
+def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128, return_var=False):
     """:func:`_fit_residual`'s RMS residual [m] at many offsets at once (closed-form complex least squares).
 
     The same numbers as the one-offset version (inf where the tracked frames cover too little of the
     window), as masked sums over `block` offsets at a time, each over the frames (`t_video` ascending)
-    that one of its offsets puts in the window.
+    that one of its offsets puts in the window. `return_var`: also the variance [m^2] of the tracked
+    positions in the window at each offset (NaN where the residual is inf).
     """
     taus = np.asarray(taus, float)
     out = np.full(len(taus), np.inf)
+    var = np.full(len(taus), np.nan)
     lo, hi = max(lo, tm[0]), min(hi, tm[-1])
     z0 = z.mean() if z.size else 0.0
     zt = z - z0  # centred: no cancellation in the sums
@@ -263,7 +267,8 @@ def _fit_residuals(taus, t_video, z, tm, zm, lo, hi, min_cover=0.8, block=128):
         b = (st - c * sp) / cnt
         r = (zq - c[:, None] * zp - b[:, None]) * m
         out[np.flatnonzero(ok) + i0] = np.sqrt((r.real**2 + r.imag**2).sum(axis=1) / cnt)
-    return out
+        var[np.flatnonzero(ok) + i0] = (zq.real**2 + zq.imag**2).sum(axis=1) / cnt - np.abs(st / cnt) ** 2
+    return (out, var) if return_var else out
 
 
 def _speed(t, z, win_s=1.0):
@@ -532,6 +537,311 @@ def speed_offset(
     }
 
 
+YAW_RATE_LIMIT_RAD_S = np.deg2rad(6.0)
+"""Fastest yaw change [rad/s] ODIN's IMU follows (docs/synth.md): IMU samples turning at (nearly) this rate
+lag the true heading and are left out of the heading evidence."""
+
+EVIDENCE = {
+    "onset": "the first thruster command against the track's motion onset (the model's delay to move added)",
+    "speed": "the tracked horizontal speed against the model-predicted speed, over the whole overlap",
+    "path": "the model-predicted path after the first command fitted to the track (similarity fit)",
+    "depth": "the depth log against the tracked apparent radius (1 / radius grows with depth)",
+    "heading": "the IMU yaw against the tracked heading (a constant offset absorbed)",
+}
+"""The pieces of evidence :func:`estimate_video_start` combines (details["evidence"] keys)."""
+
+MIN_PEAK = {"speed": 0.4, "path": 0.8, "depth": 0.5, "heading": 0.5}
+"""Lowest peak correlation (the path fit: sqrt of the share of the track's variance it explains) for a
+correlation curve to count as evidence."""
+
+MODEL_ERROR_S = 0.05
+"""Allowance [s, 1 sd] added in quadrature to the model-based pieces (speed, path, onset): a vehicle whose
+drag and thrust differ from the model's by up to 20 % shifts their offsets by this much (tests/_clocksim.py
+runs measure it), which their residuals do not show."""
+
+REPORT_ONLY = ("depth",)
+"""Pieces reported in details["evidence"] but neither combined nor voting: the apparent radius also
+changes off the camera axis, which follows the horizontal motion, so the depth piece's offset can be
+biased by tenths of a second with a small fitted uncertainty (tests/_clocksim.py runs); it needs the
+radius corrected for the horizontal position first."""
+
+MAX_PIECE_SD_S = 0.5
+"""A piece of evidence whose own uncertainty exceeds this [s] says too little to combine or to disagree."""
+
+AMBIGUOUS_RATIO = 0.7
+"""The best peak of the combined score is not clearly better than the second when the second reaches this
+fraction of it."""
+
+
+def _to_grid(t, y, valid, h, max_gap):
+    """Frames (times `t`, values `y`, usable where `valid`) on the uniform grid t[0] + k h.
+
+    Linear interpolation between the two valid frames around each grid time, masked where they are
+    more than `max_gap` apart (a lost stretch) or the grid time lies outside the valid frames. Returns
+    (grid times, values, mask)."""
+    n = int(np.floor((t[-1] - t[0]) / h + 1e-9)) + 1
+    g = t[0] + h * np.arange(n)
+    tv, yv = t[valid], y[valid]
+    if tv.size < 2:
+        return g, np.zeros(n, dtype=np.asarray(y).dtype), np.zeros(n, bool)
+    j = np.clip(np.searchsorted(tv, g), 1, tv.size - 1)
+    t0, t1 = tv[j - 1], tv[j]
+    w = np.clip((g - t0) / (t1 - t0), 0.0, 1.0)
+    out = yv[j - 1] + w * (yv[j] - yv[j - 1])
+    m = (t1 - t0 <= max_gap) & (g >= tv[0] - 1e-9) & (g <= tv[-1] + 1e-9)
+    return g, np.where(m, out, 0), m
+
+
+def _xcorr(x, y, n_lags):
+    """c[l] = sum_k x[l + k] conj(y[k]) for l = 0 .. n_lags - 1 (FFT; len(x) = n_lags + len(y) - 1)."""
+    n = len(x)
+    size = 1 << int(np.ceil(np.log2(max(2, n))))
+    cplx = np.iscomplexobj(x) or np.iscomplexobj(y)
+    if cplx:
+        c = np.fft.ifft(np.fft.fft(x, size) * np.conj(np.fft.fft(y, size)))
+    else:
+        c = np.fft.irfft(np.fft.rfft(x, size) * np.conj(np.fft.rfft(y, size)), size)
+    return c[:n_lags]
+
+
+def _lattice_ncc(a, ma, B, mb, min_n, return_n=False):
+    """Normalised cross-correlation of a track series `a` (uniform grid, usable where `ma`) with a log series
+    `B` sampled on the offset lattice (usable where `mb`; len(B) = n_lags + len(a) - 1), at every lag.
+
+    At lag l frame k meets log sample l + k; both lose their mean over the pairs usable on both sides.
+    Complex series give the modulus (a constant phase between them is absorbed). NaN where fewer than
+    `min_n` pairs take part or a side is constant. `return_n`: also the number of pairs at each lag."""
+    L = len(B) - len(a) + 1
+    maf, mbf = ma.astype(float), mb.astype(float)
+    A, Bm = np.where(ma, a, 0), np.where(mb, B, 0)
+    n = np.rint(_xcorr(mbf, maf, L).real)
+    sa = np.conj(_xcorr(mbf, A, L))  # sum a over the pairs
+    saa = _xcorr(mbf, np.abs(A) ** 2, L).real
+    sb = _xcorr(Bm, maf, L)
+    sbb = _xcorr(np.abs(Bm) ** 2, maf, L).real
+    sab = _xcorr(Bm, A, L)  # sum conj(a) b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        va = saa - np.abs(sa) ** 2 / n
+        vb = sbb - np.abs(sb) ** 2 / n
+        c = (sab - np.conj(sa) * sb / n) / np.sqrt(va * vb)
+    c = np.abs(c) if np.iscomplexobj(c) and (np.iscomplexobj(a) or np.iscomplexobj(B)) else c.real
+    c[(n < min_n) | ~(va > 1e-12 * np.maximum(saa, 1e-300)) | ~(vb > 1e-12 * np.maximum(sbb, 1e-300))] = (
+        np.nan
+    )
+    return (c, n) if return_n else c
+
+
+def _shift_fit(tau, g, a, ma, b_at, h, sigma=True):
+    """The affine fit a ~ alpha + beta b(tau + g) at one offset, and the 1-sd uncertainty of tau it gives.
+
+    `b_at(t)` returns (values, usable) of the log series. The offset's variance is the residual variance
+    over beta^2 sum |b'|^2, times the residuals' correlation length in samples (1 + 2 sum of their
+    autocorrelation up to its first zero: model errors are smooth, not white). Returns (ncc, sigma [s],
+    pairs) or None."""
+    b, mb = b_at(tau + g)
+    m = ma & mb
+    if m.sum() < 20:
+        return None
+    x, y = b[m], a[m]
+    xc, yc = x - x.mean(), y - y.mean()
+    sxx = float(np.sum(np.abs(xc) ** 2))
+    syy = float(np.sum(np.abs(yc) ** 2))
+    if sxx <= 0 or syy <= 0:
+        return None
+    beta = np.sum(np.conj(xc) * yc) / sxx
+    ncc = float(np.abs(np.sum(np.conj(yc) * xc)) / np.sqrt(sxx * syy))
+    if not np.iscomplexobj(beta):
+        ncc = float(np.sum(yc * xc) / np.sqrt(sxx * syy))
+    if not sigma:
+        return ncc, np.nan, int(m.sum())
+    r = np.zeros(len(g), dtype=np.result_type(a, b, complex) if np.iscomplexobj(a) else float)
+    r[m] = yc - beta * xc
+    b1, m1 = b_at(tau + g + 0.5 * h)
+    b0, m0 = b_at(tau + g - 0.5 * h)
+    md = m & m0 & m1
+    slope2 = float(np.sum(np.abs((b1 - b0)[md] / h) ** 2)) * m.sum() / max(md.sum(), 1)
+    if slope2 <= 0 or beta == 0:
+        return None
+    var_r = float(np.sum(np.abs(r[m]) ** 2) / max(m.sum() - 2, 1))
+    kappa = _correlation_length(r, m)
+    sigma = np.sqrt(var_r * kappa / (np.abs(beta) ** 2 * slope2))
+    return ncc, float(sigma), int(m.sum())
+
+
+def _correlation_length(r, m, max_lag=300):
+    """1 + 2 sum_k rho_k of a masked residual series up to the first non-positive rho (at least 1)."""
+    rr = np.where(m, r, 0)
+    n = len(rr)
+    size = 1 << int(np.ceil(np.log2(2 * n)))
+    f = np.fft.fft(rr, size)
+    ac = np.fft.ifft(f * np.conj(f))[: min(max_lag, n)].real
+    fm = np.fft.rfft(m.astype(float), size)
+    cnt = np.rint(np.fft.irfft(fm * np.conj(fm), size)[: min(max_lag, n)])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = (ac / np.maximum(cnt, 1)) / (ac[0] / max(cnt[0], 1))
+    kappa = 1.0
+    for k in range(1, len(rho)):
+        if not (rho[k] > 0) or cnt[k] < 10:
+            break
+        kappa += 2 * rho[k]
+    return kappa
+
+
+def _peaks(curve, sep):
+    """Indices of the local maxima of `curve` (NaN: none), best first, at least `sep` samples apart."""
+    c = np.where(np.isfinite(curve), curve, -np.inf)
+    out = []
+    order = np.argsort(-c)
+    taken = np.zeros(len(c), bool)
+    for i in order:
+        if not np.isfinite(c[i]) or len(out) >= 5:
+            break
+        if taken[i]:
+            continue
+        lo, hi = max(0, i - 1), min(len(c), i + 2)
+        if c[i] >= c[lo:hi].max():
+            out.append(int(i))
+        taken[max(0, i - sep) : i + sep + 1] = True
+    return out
+
+
+def _refine(evaluate, tau0, h, step=0.002, reach_s=0.0):
+    """The offset near `tau0` where `evaluate(tau)` (a score) peaks: the best of a grid of step h within
+    `reach_s`, then a fine grid of `step` within 1.5 h of it (moved on while the best is at its edge), then
+    the vertex of the parabola through the best point and its neighbours. None: no finite score."""
+    if reach_s > 0:
+        coarse = tau0 + h * np.arange(-int(round(reach_s / h)), int(round(reach_s / h)) + 1)
+        s = np.array([evaluate(t) for t in coarse])
+        if not np.isfinite(s).any():
+            return None
+        tau0 = float(coarse[int(np.nanargmax(s))])
+    for _ in range(10):
+        fine = np.arange(tau0 - 1.5 * h, tau0 + 1.5 * h + 1e-9, step)
+        s = np.array([evaluate(t) for t in fine])
+        if not np.isfinite(s).any():
+            return None
+        j = int(np.nanargmax(s))
+        if 0 < j < len(s) - 1:
+            break
+        tau0 = float(fine[j])
+    if 0 < j < len(s) - 1 and np.all(np.isfinite(s[j - 1 : j + 2])):
+        d = s[j - 1] - 2 * s[j] + s[j + 1]
+        if d < 0:
+            return float(fine[j] + 0.5 * step * (s[j - 1] - s[j + 1]) / d)
+    return float(fine[j])
+
+
+def _interp_log(t_log, values, valid=None):
+    """b_at(t) -> (values, usable) of a log series: linear interpolation inside the log's span (complex
+    values interpolated as they are); `valid` marks usable log samples (default all)."""
+    t_log = np.asarray(t_log, float)
+    v = np.asarray(values)
+    ok = np.ones(len(t_log), bool) if valid is None else np.asarray(valid, bool)
+
+    def at(t):
+        inside = (t >= t_log[0]) & (t <= t_log[-1])
+        if np.iscomplexobj(v):
+            out = np.interp(t, t_log, v.real) + 1j * np.interp(t, t_log, v.imag)
+        else:
+            out = np.interp(t, t_log, v)
+        if valid is not None:
+            inside &= np.interp(t, t_log, ok.astype(float)) > 0.999
+        return out, inside
+
+    return at
+
+
+def _log_on_lattice(b_at, tau_lo, g0, h, n_lattice):
+    """A log series sampled at the lattice times tau_lo + g0 + j h (j < n_lattice): (values, usable)."""
+    return b_at(tau_lo + g0 + h * np.arange(n_lattice))
+
+
+def _speed_on_grid(zg, mg, h, win_s=1.0):
+    """Horizontal speed [m/s] of the grid path, usable where the smoothing window holds no masked sample."""
+    w = max(5, int(round(win_s / h)) | 1)
+    idx = np.flatnonzero(mg)
+    if idx.size < w:
+        return np.zeros(len(zg)), np.zeros(len(zg), bool)
+    k = np.arange(len(zg))
+    zf = np.interp(k, idx, zg[idx].real) + 1j * np.interp(k, idx, zg[idx].imag)
+    w = min(w, len(zg) if len(zg) % 2 else len(zg) - 1)
+    s = np.abs(_savgol_slope(zf, w, h))
+    usable = np.convolve((~mg).astype(int), np.ones(w, int), "same") == 0
+    return s, usable
+
+
+def _rate_limited_heading(pg, mp, h, rate_limit, smooth_s=0.3, max_gap_s=1.0):
+    """The tracked heading (unit phasors on the grid, usable where `mp`) as a yaw-rate-limited IMU reports it.
+
+    The heading is smoothed over `smooth_s`, unwrapped (across a gap of at most `max_gap_s` the shorter
+    way round, interpolated inside it) and passed through the same rate limit as the IMU. A limiter's
+    output depends on where it started; the IMU's and this one's agree from the first sample at which
+    both have caught up with the heading, so the samples before the first catch-up after frame 0 and after
+    each longer gap are masked. Returns (phasors, usable, caught, broken): caught where the limiter is on the heading,
+    broken at the first usable sample after a long gap. `rate_limit` None: the heading as it is.
+    """
+    if rate_limit is None or not np.isfinite(rate_limit) or mp.sum() < 5:
+        return pg, mp, np.ones(len(mp), bool), np.zeros(len(mp), bool)
+    n = len(pg)
+    w = max(1, int(round(smooth_s / h)) | 1)
+    num = np.convolve(np.where(mp, pg, 0), np.ones(w), "same")
+    den = np.convolve(mp.astype(float), np.ones(w), "same")
+    idx = np.flatnonzero(mp)
+    ang = np.unwrap(np.angle(num[idx] / np.maximum(den[idx], 1e-9)))
+    a = np.interp(np.arange(n), idx, ang)
+    gap = np.diff(idx) * h > max_gap_s
+    broken = np.zeros(n, bool)  # the first usable sample after a long gap (and frame 0's)
+    broken[idx[0]] = True
+    broken[idx[1:][gap]] = True
+    step = rate_limit * h
+    out = np.empty(n)
+    caught = np.zeros(n, bool)
+    out[0], caught[0] = a[0], False
+    for k in range(1, n):
+        d = a[k] - out[k - 1]
+        caught[k] = abs(d) <= step
+        out[k] = a[k] if caught[k] else out[k - 1] + np.copysign(step, d)
+    return np.exp(1j * out), caught & mp, caught, broken
+
+
+def _since_caught(caught, broken):
+    """Samples from the first `caught` one after each `broken` one (and after the start) on."""
+    usable = np.zeros(len(caught), bool)
+    on = False
+    for k in range(len(caught)):
+        if broken[k]:
+            on = False
+        on = on or bool(caught[k])
+        usable[k] = on
+    return usable
+
+
+def _heading_at(ti, yaw, rate_limit, mp, caught, broken):
+    """b_at for the heading piece at the grid times tau + g: the IMU yaw phasor, usable from the first sample
+    at which both the IMU (its yaw turning slower than the limit) and the rate-limited track heading have
+    caught up with the true heading (after frame 0 and each long gap): from there on both limiters give
+    the same output."""
+    plain = _interp_log(ti, np.exp(1j * np.unwrap(yaw)))
+    follows = _interp_log(ti, _imu_follows(ti, yaw, rate_limit).astype(float))
+
+    def at(x):
+        b, inside = plain(x)
+        f = follows(x)[0] > 0.999
+        return b, inside & mp & f & caught
+
+    return at
+
+
+def _imu_follows(t, yaw, rate_limit, win_s=0.3):
+    """IMU samples whose yaw follows the true heading: the smoothed yaw rate below 0.8 of the rate limit."""
+    h = float(np.median(np.diff(t)))
+    w = max(5, int(round(win_s / h)) | 1)
+    if rate_limit is None or not np.isfinite(rate_limit) or len(t) < w:
+        return np.ones(len(t), bool)
+    rate = _savgol_slope(np.unwrap(yaw), w, h)
+    return np.abs(rate) < 0.8 * rate_limit
+
+
 def estimate_video_start(
     t_video,
     xy,
@@ -543,13 +853,30 @@ def estimate_video_start(
     window_s=8.0,
     lead_s=1.0,
     speed_search=None,
+    radius_px=None,
+    heading_rad=None,
+    imu=None,
+    min_overlap_s=None,
+    yaw_rate_limit_rad_s=YAW_RATE_LIMIT_RAD_S,
 ):
     """Estimate the vehicle-clock time of video frame 0 from a pool-frame track and the run's logs.
+
+    Every offset at which video and logs overlap by at least `min_overlap_s` is searched. The pieces of
+    evidence (:data:`EVIDENCE`) that can be made each give a correlation curve over those offsets on a
+    lattice of the frame interval (the track resampled onto a uniform grid, gaps masked, so that dropped
+    frames and a variable frame rate are handled): their peak-significance scores (a curve's value less its
+    median over all offsets, over its robust spread) are summed, and the best peak of the sum is the
+    estimate's neighbourhood. There each piece is refined to its own offset with a 1-sd uncertainty (from
+    the fit's residuals and the curvature of the signal, the model-based ones widened by their
+    drag-scaling spread), and the offsets are combined by inverse variance, the uncertainty inflated by
+    the scatter between them (Birge ratio). A piece disagrees when its offset is more than 3 sd from the
+    combination or its own best peak is elsewhere.
 
     Parameters
     ----------
     t_video : ndarray (n,)
-        Frame times on the video clock (k / fps) [s].
+        Each frame's own time on the video clock [s] (the container's timestamps), increasing; not
+        necessarily uniform.
     xy : ndarray (n, 2)
         Tracked pool position [m] (NaN where lost).
     ok : ndarray of bool (n,)
@@ -559,21 +886,32 @@ def estimate_video_start(
     params : VehicleParams
         The vehicle model the paths are predicted with.
     method : str, default "auto"
-        One of CLOCK_METHODS (:func:`speed_offset` for "speed"). "auto" takes the path fit when the model
-        predicts horizontal motion after the first command, searched within +-max(0.3 s, 3 x the speed
-        estimate's uncertainty) of the speed estimate, and the speed estimate otherwise; the motion onset
-        is used only when neither can be made, and the message says so.
-    speed_search : (float, float), optional
-        (centre, half width) [s] of the speed correlation's trial offsets (``track_run``'s later passes
-        search within 1 s of the previous pass's speed offset); default: all.
+        One of CLOCK_METHODS: "auto" combines every piece of evidence; "speed", "path", "onset" use that one
+        only (over the whole search range).
     window_s, lead_s : float, default 8, 1
-        Fit window after / before the first horizontal command [s]. The fit is made over windows of
-        0.5, 0.75 and 1 times `window_s` (those that fit in the video); the median offset is returned and
-        half their range is reported as ``details["uncertainty_s"]``.
+        The path fit's window after / before the first horizontal command [s] (refined over 0.5, 0.75 and
+        1 times `window_s`, half the range of those offsets added to its uncertainty).
+    speed_search : (float, float), optional
+        (centre, half width) [s]: search only these offsets (a later pass of ``track_run`` near the first
+        pass's estimate); the second-best peak is then the best within that span only.
+    radius_px : ndarray (n,), optional
+        The sphere's tracked image radius [px] per frame: the depth evidence.
+    heading_rad : ndarray (n,), optional
+        Tracked pool-frame heading [rad] per frame (NaN where unknown), with `imu`: the heading evidence.
+    imu : pandas.DataFrame or dict of arrays, optional
+        The IMU log (t_s, yaw_rad, ...).
+    min_overlap_s : float, optional
+        Least overlap of video and logs searched [s] (default: a quarter of the shorter of the two, at
+        least 5 s).
+    yaw_rate_limit_rad_s : float, default YAW_RATE_LIMIT_RAD_S
+        The IMU's yaw rate limit (None: the IMU follows any turn).
 
     Returns
     -------
     ClockEstimate
+        ``details`` has "evidence" ({name: {offset_s, uncertainty_s, peak, peak_offset_s, agrees}}),
+        "agree", "disagreeing", "uncertainty_s", "best_score", "second_peak_s", "second_score",
+        "ambiguous", and the onset's and the speed correlation's figures.
     """
     if method not in CLOCK_METHODS:
         raise ValueError(f"unknown clock method {method!r}; valid: {', '.join(CLOCK_METHODS)}")
@@ -582,113 +920,449 @@ def estimate_video_start(
     if t_cmd is None:
         return ClockEstimate(False, 1, "thrusters.csv has no horizontal thruster command to align with")
     t_video = np.asarray(t_video, float)
+    xy = np.asarray(xy, float)
+    if t_video.size > 1 and np.any(np.diff(t_video) < 0):
+        raise ValueError("frame times (t_video) must not decrease")
     ok = np.asarray(ok, bool) & np.all(np.isfinite(xy), axis=1)
+    ok &= np.concatenate([[True], np.diff(t_video) > 0])  # a repeated timestamp: the first frame only
     if ok.sum() < 10:
         return ClockEstimate(False, 2, "too few tracked frames")
     z = xy[:, 0] + 1j * xy[:, 1]
+    onset = _onset(t_video, z, ok)
+    if onset is None:
+        return ClockEstimate(False, 2, "the tracked vehicle never moves 3 cm from where it starts")
+    t_move, at_rest_s, move_m = onset
+    details = {
+        "first_command_s": t_cmd,
+        "motion_onset_video_s": t_move,
+        "onset_estimate_s": t_cmd - t_move,
+    }
+    t_thr = np.asarray(thr["t_s"], float)
+    depth0 = float(np.asarray(depth["depth_m"], float)[0])
+    h = float(np.median(np.diff(t_video[ok])))
+    g, zg, mg = _to_grid(t_video, z, ok, h, 2.5 * h)
+    span_v = g[-1] - g[0]
+    log_lo, log_hi = float(t_thr[0]), float(t_thr[-1])
+    span_l = log_hi - log_lo
+    if min_overlap_s is None:
+        min_overlap_s = max(5.0, 0.25 * min(span_v, span_l))
+    m_ov = min(min_overlap_s, 0.9 * span_v, 0.9 * span_l)
+    tau_lo, tau_hi = log_lo - g[-1] + m_ov, log_hi - g[0] - m_ov
+    if speed_search is not None:
+        tau_lo = max(tau_lo, speed_search[0] - speed_search[1])
+        tau_hi = min(tau_hi, speed_search[0] + speed_search[1])
+    if tau_hi < tau_lo:
+        return ClockEstimate(False, 3, "video and logs never overlap by enough", details=details)
+    L = int(np.floor((tau_hi - tau_lo) / h)) + 1
+    lattice = tau_lo + h * np.arange(L)
+    n_lat = L + len(g) - 1
+    details["search_s"] = [float(lattice[0]), float(lattice[-1])]
+    min_n = max(20, int(0.5 * m_ov / h))
+    use = EVIDENCE if method == "auto" else (method,)
+
+    curves, refine, errors, pairs = {}, {}, {}, {}
+    # -- speed
+    if "speed" in use:
+        try:
+            tm, pm = _cached_path(thr, params, log_lo, log_hi, depth0)
+            zm = pm[:, 0] + 1j * pm[:, 1]
+            if np.max(np.abs(zm)) < 0.05:
+                raise ValueError("the model predicts no horizontal motion")
+            sg, ms = _speed_on_grid(zg, mg, h)
+            sm_at = _interp_log(tm, _speed(tm, zm))
+            B, mb = _log_on_lattice(sm_at, tau_lo, g[0], h, n_lat)
+            curves["speed"], pairs["speed"] = _lattice_ncc(sg, ms, B, mb, min_n, return_n=True)
+            refine["speed"] = (sg, ms, sm_at, True)
+        except (ValueError, RuntimeError) as exc:
+            errors["speed"] = str(exc)
+    # -- depth against the apparent radius
+    if "depth" in use and radius_px is not None:
+        r = np.asarray(radius_px, float)
+        good = ok & np.isfinite(r) & (r > 0)
+        if good.sum() >= 20:
+            _, ig, mi = _to_grid(t_video, np.where(good, 1.0 / np.where(good, r, 1.0), 0.0), good, h, 2.5 * h)
+            d_at = _interp_log(np.asarray(depth["t_s"], float), np.asarray(depth["depth_m"], float))
+            B, mb = _log_on_lattice(d_at, tau_lo, g[0], h, n_lat)
+            curves["depth"], pairs["depth"] = _lattice_ncc(ig, mi, B, mb, min_n, return_n=True)
+            refine["depth"] = (ig, mi, d_at, True)
+    # -- heading against the IMU yaw
+    if "heading" in use and heading_rad is not None and imu is not None:
+        hd = np.asarray(heading_rad, float)
+        good = ok & np.isfinite(hd)
+        if good.sum() >= 20:
+            _, pg, mp = _to_grid(t_video, np.exp(1j * np.where(good, hd, 0.0)), good, h, 2.5 * h)
+            pg = np.where(mp, pg / np.maximum(np.abs(pg), 1e-9), 0)
+            pl, mu, caught, broken = _rate_limited_heading(pg, mp, h, yaw_rate_limit_rad_s)
+            ti, yaw = np.asarray(imu["t_s"], float), np.asarray(imu["yaw_rad"], float)
+            y_at = _interp_log(ti, np.exp(1j * np.unwrap(yaw)))
+            B, mb = _log_on_lattice(y_at, tau_lo, g[0], h, n_lat)
+            curves["heading"], pairs["heading"] = _lattice_ncc(pl, mu, B, mb, min_n, return_n=True)
+            refine["heading"] = (
+                pl,
+                mp,
+                _heading_at(ti, yaw, yaw_rate_limit_rad_s, mp, caught, broken),
+                False,
+            )
+    # -- the path after the first command
+    # the path fit and the onset need the first command inside the video: the video must show the vehicle
+    # at rest before it moves (a vehicle moving at frame 0 was commanded before it)
+    if "path" in use and at_rest_s < 0.5:
+        errors["path"] = "the vehicle is moving at frame 0: the first command is before the video"
+    elif "path" in use:
+        lo, hi = t_cmd - lead_s, t_cmd + window_s
+        try:
+            tmp, pmp = _cached_path(thr, params, lo - 1.0, hi + 1.0, depth0, rate_hz=100.0)
+            zmp = pmp[:, 0] + 1j * pmp[:, 1]
+            if np.max(np.abs(zmp)) < 0.05:
+                raise ValueError(
+                    "the model predicts no horizontal motion in the window after the first command"
+                )
+            w_fit = min(window_s, max(1.0, 0.9 * span_v - lead_s))
+            rms, var = _fit_residuals(
+                lattice, t_video[ok], z[ok], tmp, zmp, lo, t_cmd + w_fit, return_var=True
+            )
+            with np.errstate(invalid="ignore", divide="ignore"):
+                c = np.sqrt(np.clip(1.0 - rms**2 / var, 0.0, 1.0))
+            c[~np.isfinite(rms)] = np.nan
+            if np.isfinite(c).any():
+                curves["path"] = c
+            else:
+                errors["path"] = "the first command falls outside the video"
+        except (ValueError, RuntimeError) as exc:
+            errors["path"] = str(exc)
+
+    evidence = {}
+    usable = {}
+    for name, c in curves.items():
+        if not np.isfinite(c).any():
+            continue
+        i = int(np.nanargmax(c))
+        evidence[name] = {"peak": float(c[i]), "peak_offset_s": float(lattice[i])}
+        if c[i] >= MIN_PEAK[name]:
+            usable[name] = c
+        else:
+            evidence[name]["note"] = f"peak {c[i]:.2f} below {MIN_PEAK[name]}: not used"
+    # the onset counts when the video shows the vehicle at rest before it moves and the log rests before
+    # the first command
+    onset_ok = "onset" in use and at_rest_s >= 0.5 and t_cmd - log_lo >= 0.5
+    if method == "onset":
+        if not onset_ok:
+            return ClockEstimate(False, 3, "the motion onset is not in the video", details=details)
+    elif not usable:
+        why = "; ".join(f"{k}: {v}" for k, v in errors.items()) or "no correlation peak is clear enough"
+        return ClockEstimate(
+            False, 3, f"no clock evidence ({why})", details={**details, "evidence": evidence}
+        )
+
+    # the combined score over every offset
+    # the combined score over every offset: the sum of the whole-overlap correlations' Fisher z, each
+    # weighted by the square root of its share of pairs (a short overlap correlates well by chance) (the path
+    # fit only when it is the method asked for: it is local to the first command and refines below; the
+    # depth piece is a check near the peak: the apparent radius also changes off the camera axis, which
+    # follows the horizontal motion and gives it false peaks)
+    sep = max(3, int(round(1.0 / h)))
+    total = np.zeros(L)
+    global_ = [k for k in usable if k not in ("path", "depth") or k == method]
+    for name in global_:
+        weight = np.sqrt(pairs[name] / max(pairs[name].max(), 1.0)) if name in pairs else 1.0
+        total += weight * np.arctanh(np.clip(np.nan_to_num(usable[name], nan=0.0), 0.0, 0.999))
+    if global_:
+        pk = _peaks(total, sep)
+        i1 = pk[0]
+        i2 = pk[1] if len(pk) > 1 else None
+        tau1 = float(lattice[i1])
+    else:  # onset only
+        i1, i2, tau1 = None, None, None
+
+    def command_in_video(tau):
+        return g[0] + 0.2 <= t_cmd - tau <= g[-1] - 0.5 * window_s
+
+    # the onset's own offset: the model's time to move as far as the track's threshold, after the command
+    if onset_ok and (tau1 is None or command_in_video(tau1)):
+        on = _onset_offset(thr, params, depth0, t_cmd, t_move, move_m, h, lead_s, window_s)
+        if on is not None:
+            evidence["onset"] = on
+            if tau1 is None:
+                tau1 = on["offset_s"]
+    if tau1 is None:
+        return ClockEstimate(False, 3, "no clock evidence", details={**details, "evidence": evidence})
+
+    # each usable piece refined near the combined peak
+    for name in usable:
+        c = usable[name]
+        if name == "path" and not command_in_video(tau1):
+            evidence[name]["note"] = "the first command is outside the video at the combined peak"
+            continue
+        j0 = int(np.clip(np.searchsorted(lattice, tau1 - 0.5), 0, L - 1))
+        j1 = int(np.clip(np.searchsorted(lattice, tau1 + 0.5), 1, L))
+        seg = c[j0:j1]
+        if not np.isfinite(seg).any():
+            evidence[name]["note"] = "no correlation at the combined peak"
+            continue
+        jl = j0 + int(np.nanargmax(seg))
+        if name != "path":
+            jl = int(np.clip(np.searchsorted(lattice, tau1), 0, L - 1))
+        if name == "path":
+            res = _refine_path(
+                t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, float(lattice[jl]), h
+            )
+        else:
+            res = _refine_corr(name, refine[name], g, float(lattice[jl]), h, thr, params, depth0, zg, mg)
+        if res is None:
+            evidence[name]["note"] = "no fit at the combined peak"
+            continue
+        evidence[name].update(res)
+        evidence[name]["local_peak"] = float(c[jl])
+    # inverse-variance combination, agreement
+    for k in ("speed", "path", "onset"):
+        if "uncertainty_s" in evidence.get(k, {}):
+            evidence[k]["uncertainty_s"] = float(np.hypot(evidence[k]["uncertainty_s"], MODEL_ERROR_S))
+    for v in evidence.values():
+        if v.get("uncertainty_s", 0.0) > MAX_PIECE_SD_S:
+            v["note"] = f"too broad (+-{v['uncertainty_s']:.2f} s): not used"
+            v["offset_s_broad"] = v.pop("offset_s")
+    if "offset_s" in evidence.get("depth", {}):  # reported, not combined (see REPORT_ONLY)
+        evidence["depth"]["note"] = "reported only: not combined"
+    fitted = {
+        k: v
+        for k, v in evidence.items()
+        if k not in REPORT_ONLY and "offset_s" in v and np.isfinite(v.get("uncertainty_s", np.nan))
+    }
+    if not fitted:
+        return ClockEstimate(
+            False, 3, "no clock evidence could be refined", details={**details, "evidence": evidence}
+        )
+    off = np.array([v["offset_s"] for v in fitted.values()])
+    sd = np.array([max(v["uncertainty_s"], 1e-4) for v in fitted.values()])
+    wt = 1.0 / sd**2
+    tau = float(np.sum(wt * off) / np.sum(wt))
+    sd_mean = float(np.sqrt(1.0 / np.sum(wt)))
+    if len(off) > 1:
+        chi2 = float(np.sum(wt * (off - tau) ** 2))
+        birge = np.sqrt(chi2 / (len(off) - 1))
+        unc = sd_mean * max(1.0, birge)
+    else:
+        unc = sd_mean
+    if "heading" not in fitted:  # model-based pieces share the model's error
+        unc = max(unc, MODEL_ERROR_S)
+    disagree = []
+    for name, v in evidence.items():
+        if name in REPORT_ONLY:
+            continue
+        if "offset_s" in v and np.isfinite(v.get("uncertainty_s", np.nan)):
+            v["agrees"] = bool(abs(v["offset_s"] - tau) <= 3.0 * np.hypot(v["uncertainty_s"], unc))
+        # a strong piece whose own best peak lies elsewhere votes against
+        if name in global_ and abs(v["peak_offset_s"] - tau) > max(1.0, 3 * v.get("uncertainty_s", 0.0)):
+            lp = v.get("local_peak", 0.0)
+            if np.arctanh(min(v["peak"], 0.999)) - np.arctanh(np.clip(lp, 0.0, 0.999)) > 0.5:
+                v["agrees"] = False
+                v["note"] = f"its own best peak is at {v['peak_offset_s']:.3f} s ({v['peak']:.2f})"
+        if v.get("agrees") is False:
+            disagree.append(name)
+    best = float(total[i1]) if i1 is not None else float("nan")
+    second = float(total[i2]) if i2 is not None else float("nan")
+    ambiguous = bool(i2 is not None and second >= AMBIGUOUS_RATIO * best)
+    if "onset" in evidence and not usable:
+        ambiguous = False
+    details.update(
+        {
+            "evidence": evidence,
+            "agree": not disagree,
+            "disagreeing": disagree,
+            "uncertainty_s": float(unc),
+            "best_score": best,
+            "second_peak_s": float(lattice[i2]) if i2 is not None else None,
+            "second_score": second if i2 is not None else None,
+            "ambiguous": ambiguous,
+            "frame_interval_s": h,
+        }
+    )
+    if "speed" in evidence and "offset_s" in evidence["speed"]:
+        sp = evidence["speed"]
+        details.update(
+            {
+                "speed_offset_s": sp["offset_s"],
+                "ncc": sp.get("local_peak", sp["peak"]),
+                "speed_uncertainty_s": sp["uncertainty_s"],
+            }
+        )
+    used = ", ".join(f"{k} {v['offset_s']:.3f}+-{v['uncertainty_s']:.3f} s" for k, v in fitted.items())
+    msg = f"clock evidence combined ({used}): {tau:.3f} +- {unc:.3f} s"
+    if disagree:
+        msg += f"; disagreeing: {', '.join(disagree)}"
+    if ambiguous:
+        msg += f"; a second peak at {lattice[i2]:.3f} s scores {second / best:.0%} of the best"
+    return ClockEstimate(True, 0, msg, tau, method, best, details)
+
+
+def _onset(t_video, z, ok):
+    """(video time [s] of the motion onset, seconds at rest before it, the distance threshold [m]), or None.
+
+    The onset is the first frame from which the vehicle stays more than max(3 cm, 4 x the noise of its
+    first frames) away from where it rested for 5 frames in a row."""
     zs = z[ok]
     rest = zs[: max(10, int(ok.sum() * 0.02))]
     c0 = np.median(rest.real) + 1j * np.median(rest.imag)
     noise = 1.4826 * np.median(np.abs(rest - c0))
-    far = np.abs(z - c0) > max(0.03, 4.0 * noise)
-    far &= ok
-    # moved: the first frame from which the vehicle stays away for 5 frames in a row
+    thr = max(0.03, 4.0 * noise)
+    far = (np.abs(z - c0) > thr) & ok
     run5 = np.convolve(far.astype(int), np.ones(5, int), "full")[4:] == 5
     moved = run5 if run5.any() else far
     if not moved.any():
-        return ClockEstimate(False, 2, "the tracked vehicle never moves 3 cm from where it starts")
-    t_move = float(t_video[np.argmax(moved)])
-    onset = t_cmd - t_move  # the vehicle starts moving a little after the command: a first guess
-    details = {"first_command_s": t_cmd, "motion_onset_video_s": t_move, "onset_estimate_s": onset}
-    if method == "onset":
-        return ClockEstimate(
-            True, 0, "motion onset matched to the first thruster command", onset, "onset", details=details
+        return None
+    k = int(np.argmax(moved))
+    first = int(np.argmax(ok))
+    return float(t_video[k]), float(t_video[k] - t_video[first]), float(thr)
+
+
+def _onset_offset(thr, params, depth0, t_cmd, t_move, move_m, h, lead_s, window_s):
+    """The onset evidence: {offset_s, uncertainty_s} from the model's time to move `move_m` after t_cmd."""
+    try:
+        tm, pm = _cached_path(
+            thr, params, t_cmd - lead_s - 1.0, t_cmd + window_s + 1.0, depth0, rate_hz=100.0
         )
-    depth0 = float(np.asarray(depth["depth_m"], float)[0])
-    centre, half_width, sp = onset, max(3.0, 0.25 * (t_video[-1] - t_video[0])), None
-    if method in ("speed", "auto"):
-        try:
-            sp = speed_offset(t_video, z, ok, thr, params, depth0, search=speed_search)
-        except (ValueError, RuntimeError) as exc:
-            details["speed_error"] = str(exc)
-        if sp is not None:
-            details.update(
-                {
-                    "speed_offset_s": sp["tau_s"],
-                    "ncc": sp["ncc"],
-                    "speed_offsets_s": sp["offsets_s"],
-                    "drag_factors": sp["drag_factors"],
-                    "speed_uncertainty_s": sp["uncertainty_s"],
-                }
-            )
-            centre, half_width = sp["tau_s"], max(0.3, 3.0 * sp["uncertainty_s"])
-    speed_est = None
-    if sp is not None:
-        msg = (
-            f"tracked speed correlated with the model-predicted speed over the whole run (peak {sp['ncc']:.2f}, "
-            f"+-{sp['uncertainty_s']:.3f} s for a +-15 % drag error)"
-        )
-        if sp["ncc"] < 0.5:
-            msg += "; weak correlation: check the estimate or give --video-start"
-        speed_est = ClockEstimate(
-            True,
-            0,
-            msg,
-            sp["tau_s"],
-            "speed",
-            float("nan"),
-            {**details, "uncertainty_s": sp["uncertainty_s"]},
-        )
-        if method == "speed":
-            return speed_est
-    path = _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, centre, half_width)
+    except (ValueError, RuntimeError):
+        return None
+    d = np.abs((pm[:, 0] - pm[0, 0]) + 1j * (pm[:, 1] - pm[0, 1]))
+    far = np.flatnonzero((d > move_m) & (tm >= t_cmd))
+    if not far.size:
+        return None
+    delay = float(tm[far[0]] - t_cmd)
+    # a thrust error of 20 % changes the time to cover a distance from rest by ~10 %; the frame interval
+    # and the threshold crossing add a frame or so
+    sd = float(np.sqrt((0.1 * delay) ** 2 + h**2 + 0.02**2))
+    return {"offset_s": t_cmd + delay - t_move, "uncertainty_s": sd, "model_delay_s": delay}
+
+
+def _refine_corr(name, series, g, tau0, h, thr, params, depth0, zg, mg):
+    """A correlation piece refined near tau0: {offset_s, uncertainty_s, ncc} (the speed's uncertainty
+    widened by half the range of its offsets over SPEED_DRAG_FACTORS)."""
+    a, ma, b_at, _ = series
+
+    def score(t):
+        r = _shift_fit(t, g, a, ma, b_at, h, sigma=False)
+        return np.nan if r is None else (r[0] if np.isfinite(r[0]) else np.nan)
+
+    tau = _refine(score, tau0, h, reach_s=0.5)
+    if tau is None:
+        return None
+    fit = _shift_fit(tau, g, a, ma, b_at, h)
+    if fit is None:
+        return None
+    out = {"offset_s": tau, "uncertainty_s": fit[1], "ncc": fit[0], "fit_sd_s": fit[1]}
+    if name == "speed":
+        t_thr = np.asarray(thr["t_s"], float)
+        offs = []
+        for f in SPEED_DRAG_FACTORS:
+            if f == 1.0:
+                offs.append(tau)
+                continue
+            try:
+                tm, pm = _cached_path(thr, params, float(t_thr[0]), float(t_thr[-1]), depth0, drag_factor=f)
+            except (ValueError, RuntimeError):
+                continue
+            zm = pm[:, 0] + 1j * pm[:, 1]
+            bf = _interp_log(tm, _speed(tm, zm))
+
+            def sc(t, bf=bf):
+                r = _shift_fit(t, g, a, ma, bf, h, sigma=False)
+                return np.nan if r is None else r[0]
+
+            t_f = _refine(sc, tau, h)
+            if t_f is not None:
+                offs.append(t_f)
+        spread = 0.5 * (max(offs) - min(offs)) if len(offs) > 1 else 0.0
+        out.update({"offsets_s": offs, "drag_factors": list(SPEED_DRAG_FACTORS), "drag_spread_s": spread})
+        out["uncertainty_s"] = float(np.hypot(fit[1], spread))
+    return out
+
+
+def _refine_path(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, tau0, h):
+    """The path piece refined near tau0 over three windows: {offset_s, uncertainty_s, residual_m, ...}."""
+    path = _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, tau0, 2 * h)
     if isinstance(path, str):
-        if speed_est is not None:
-            return ClockEstimate(
-                True,
-                0,
-                speed_est.message + f" (path refinement skipped: {path})",
-                speed_est.video_start_s,
-                "speed",
-                float("nan"),
-                {**speed_est.details, "path_skipped": path},
-            )
-        details["path_error"] = path
-        if "outside the video" in path:
-            return ClockEstimate(False, 3, path, details=details)
-        return ClockEstimate(
-            True,
-            0,
-            f"{path}; motion onset used (uncertain by seconds: give --video-start if it is known)",
-            onset,
-            "onset",
-            details=details,
-        )
+        return None
     taus, fits, windows = path
     k = int(np.argsort(taus)[len(taus) // 2])
     tau = taus[k]
     w, rms, coef = fits[k]
-    spread = 0.5 * (max(taus) - min(taus)) if len(taus) > 1 else float("nan")
-    details.update(
-        {
-            "fit_windows_s": windows,
-            "offsets_s": taus,
-            "uncertainty_s": spread,
-            "scale": float(np.abs(coef[0])),
-            "start_yaw_rad": float(np.angle(coef[0])),
-            "residual_m": rms,
-        }
-    )
-    if len(taus) < 2:
-        msg = (
-            "model-predicted path fitted to the track over one short window only (a short run): the offset "
-            "is uncertain, give --video-start if it is known"
+    spread = 0.5 * (max(taus) - min(taus)) if len(taus) > 1 else 0.0
+    lo, hi = t_cmd - lead_s, t_cmd + w
+    tm, pm = _cached_path(thr, params, lo - 1.0, hi + 1.0 + (window_s - w), depth0, rate_hz=100.0)
+    zm = pm[:, 0] + 1j * pm[:, 1]
+    sd = _path_sigma(tau, t_video[ok], z[ok], tm, zm, lo, hi)
+    if sd is None:
+        return None
+    return {
+        "offset_s": tau,
+        "uncertainty_s": float(np.hypot(sd, spread)),
+        "fit_sd_s": sd,
+        "window_spread_s": spread,
+        "offsets_s": taus,
+        "fit_windows_s": windows,
+        "residual_m": rms,
+        "scale": float(np.abs(coef[0])),
+        "start_yaw_rad": float(np.angle(coef[0])),
+    }
+
+
+def _path_sigma(tau, tz, zz, tm, zm, lo, hi):
+    """1-sd of the path fit's offset at tau: residual variance x correlation length / (|c|^2 sum |z_m'|^2)."""
+    rms, coef = _fit_residual(tau, tz, zz, tm, zm, lo, hi)
+    if coef is None:
+        return None
+    tv = tau + tz
+    lo, hi = max(lo, tm[0]), min(hi, tm[-1])
+    m = (tv >= lo) & (tv <= hi)
+    zp = np.interp(tv[m], tm, zm.real) + 1j * np.interp(tv[m], tm, zm.imag)
+    r = zz[m] - coef[0] * zp - coef[1]
+    vm = np.gradient(zm, tm)
+    v = np.interp(tv[m], tm, vm.real) + 1j * np.interp(tv[m], tm, vm.imag)
+    s2 = float(np.sum(np.abs(v) ** 2)) * abs(coef[0]) ** 2
+    if s2 <= 0:
+        return None
+    kappa = _correlation_length(r, np.ones(len(r), bool))
+    return float(np.sqrt(np.mean(np.abs(r) ** 2) * kappa / s2))
+
+
+def clock_warnings(estimate, max_uncertainty_s=0.1):
+    """The "clock-uncertain" warnings of a clock estimate (a list, empty when it is sure).
+
+    One warning when the evidence disagrees, the uncertainty exceeds `max_uncertainty_s`, or the best peak
+    of the combined score is not clearly better than the second (:data:`AMBIGUOUS_RATIO`); the message
+    says which and names ``--video-start S`` and ``video.start_s`` in experiment.toml.
+    """
+    from odin_id.stage_warnings import stage_warning
+
+    if not estimate.success:
+        return []
+    d = estimate.details
+    why = []
+    if d.get("disagreeing"):
+        ev = d.get("evidence", {})
+        parts = [
+            f"{k} says {ev[k]['offset_s']:.3f} s" if "offset_s" in ev.get(k, {}) else k
+            for k in d["disagreeing"]
+        ]
+        why.append(f"the evidence disagrees ({', '.join(parts)})")
+    unc = d.get("uncertainty_s")
+    if unc is None or not np.isfinite(unc):
+        why.append("its uncertainty is unknown")
+    elif unc > max_uncertainty_s:
+        why.append(f"it is uncertain by +-{unc:.2f} s")
+    if d.get("ambiguous"):
+        why.append(
+            f"a second peak at {d['second_peak_s']:.3f} s scores {d['second_score'] / d['best_score']:.0%} of the best"
         )
-    else:
-        msg = f"model-predicted path fitted to the track over {len(taus)} windows (spread +-{spread:.3f} s)"
-    if sp is not None:
-        msg += f", searched within +-{half_width:.2f} s of the speed correlation's {sp['tau_s']:.3f} s"
-    return ClockEstimate(True, 0, msg, tau, "auto" if method == "auto" else "path", rms, details)
+    if not why:
+        return []
+    return [
+        stage_warning(
+            "clock-uncertain",
+            f"the video clock estimate {estimate.video_start_s:.3f} s (vehicle time of frame 0) is not sure: "
+            f"{'; '.join(why)}; give the video start with --video-start S or video.start_s in experiment.toml",
+        )
+    ]
 
 
 def _path_offsets(t_video, z, ok, thr, params, depth0, t_cmd, window_s, lead_s, centre, half_width):
