@@ -52,7 +52,7 @@ from odin_id.runs import (
 from odin_id.stage_warnings import stage_warning
 from odin_id.video.calibration import fit_surface_homography
 from odin_id.video.calibration_check import check_lens, check_points, check_pose
-from odin_id.video.clock import estimate_video_start
+from odin_id.video.clock import clock_warnings, estimate_video_start
 from odin_id.video.detect import to_gray
 from odin_id.video.frames import (
     frame_time_warnings,
@@ -239,7 +239,7 @@ def _track_run(run_dir, opts):
     n = px.n_frames
     uv = np.column_stack([px.u_px, px.v_px])
     t_video = ft.of_frames(n)  # each frame's presentation time [s] after frame 0's
-    clock = _clock(exp, opts, uv, ~px.lost, t_video, setup)
+    clock = _clock(exp, opts, uv, ~px.lost, t_video, setup, px, fps)
     columns, outside = _pool_track(exp, px, uv, clock["video_start_s"] + t_video, setup, opts, fps)
     info = _track_info(exp, info_v, ft, px, opts, clock, setup, outside, columns, calib)
     wall = marks.since()
@@ -491,7 +491,7 @@ def _check_frames(exp, px, n_expected):
         )
 
 
-def _clock(exp, opts, uv, ok, t_video, setup):
+def _clock(exp, opts, uv, ok, t_video, setup, px, fps):
     """track.json's clock: the given video start, or the estimate (several passes, see below)."""
     if opts.video_start_s is not None:
         return {"video_start_s": float(opts.video_start_s), "method": "given", "source": "--video-start"}
@@ -502,19 +502,37 @@ def _clock(exp, opts, uv, ok, t_video, setup):
             "source": "experiment.toml video.start_s",
         }
     # first with the median depth, then once more with the depth log read at the first estimate (a run
-    # with heave moves the vehicle's image as much as a horizontal motion would)
+    # with heave moves the vehicle's image as much as a horizontal motion would); the first pass searches
+    # every offset where video and logs overlap, later ones within 1 s of the combined estimate
     n_water = exp.pool.refractive_index
+    n_eff = n_water if opts.refraction == "snell" else 1.0
     depth, hom = setup.depth, setup.homography
     depth_v = np.full(len(t_video), setup.depth_median_m)
-    passes = []
-    near = None
+    try:
+        imu = read_imu(exp, as_frame=False)
+    except (ValueError, OSError):
+        imu = None
+    passes, near, first, heading = [], None, None, None
     for _ in range(4):  # converges in 2-4 passes on the example runs
         xy0 = image_to_pool(uv, depth_v, hom, exp.camera, opts.refraction, n_water, silhouette=False)
-        est = estimate_video_start(t_video, xy0, ok, setup.thrusters, depth, setup.params, speed_search=near)
-        if "speed_offset_s" in est.details:  # later passes: the speed peak is searched within 1 s of it
-            near = (est.details["speed_offset_s"], 1.0)
+        if imu is not None and heading is None:
+            heading, _ = track_heading(px, xy0, depth_v, None, hom, exp.camera, n_eff, fps, opts.settings)
+        est = estimate_video_start(
+            t_video,
+            xy0,
+            ok,
+            setup.thrusters,
+            depth,
+            setup.params,
+            speed_search=near,
+            radius_px=px.radius_px,
+            heading_rad=heading,
+            imu=imu,
+        )
+        first = first or est
         if not est.success or est.method == "onset":
             break
+        near = (est.video_start_s, 1.0)
         passes.append(est.video_start_s)
         if len(passes) > 1 and abs(passes[-1] - passes[-2]) < 0.005:
             break
@@ -524,9 +542,13 @@ def _clock(exp, opts, uv, ok, t_video, setup):
             f"cannot estimate the video clock offset: {est.message}; give it with --video-start S "
             "or video.start_s in experiment.toml"
         )
+    # the whole-range ambiguity is the first pass's (later passes search near the estimate only)
+    keys = ("second_peak_s", "second_score", "best_score", "ambiguous")
+    est = dataclasses.replace(est, details={**est.details, **{k: first.details.get(k) for k in keys}})
     unc = est.details.get("uncertainty_s")
     if len(passes) > 1 and unc is not None and np.isfinite(unc):
         unc = max(unc, abs(passes[-1] - passes[-2]))  # an unconverged last pass counts as uncertainty
+        est = dataclasses.replace(est, details={**est.details, "uncertainty_s": unc})
     return {
         "video_start_s": est.video_start_s,
         "method": est.method,
@@ -536,6 +558,7 @@ def _clock(exp, opts, uv, ok, t_video, setup):
         "message": est.message,
         "passes_s": passes,
         "details": est.details,
+        "warnings": clock_warnings(est),
     }
 
 
@@ -586,7 +609,9 @@ def _track_info(exp, info_v, ft, px, opts, clock, setup, outside, columns, calib
     return {
         "format": "odin-track/1",
         "run": exp.name,
-        "warnings": calib["warnings"] + frame_time_warnings(timing, exp.video_path),
+        "warnings": calib["warnings"]
+        + frame_time_warnings(timing, exp.video_path)
+        + clock.pop("warnings", []),
         "video": {
             "file": exp.video_path.name,
             "width": info_v.width,
