@@ -35,9 +35,11 @@ def read_numeric(path):
     return {n: data[:, i] for i, n in enumerate(names)}
 
 
-def csv_text(columns, float_format):
+def csv_text(columns, float_format, exact=()):
     """CSV text of a dict of 1-D numeric columns, as ``DataFrame.to_csv(index=False)`` writes them: floats
-    by `float_format`, NaN as an empty field, integers and booleans as they print."""
+    by `float_format` (None: the shortest text that reads back to the same float, as pandas writes them
+    without a format), NaN as an empty field, integers and booleans as they print; the float columns named
+    in `exact` always as with None."""
     columns = {name: np.asarray(a) for name, a in columns.items()}
     for name, a in columns.items():
         if a.ndim != 1:
@@ -52,7 +54,10 @@ def csv_text(columns, float_format):
     fields = []
     for name, a in columns.items():
         if a.dtype.kind == "f":
-            fields.append(["" if x != x else float_format % x for x in a.tolist()])
+            if float_format is None or name in exact:
+                fields.append(["" if x != x else repr(x) for x in a.tolist()])
+            else:
+                fields.append(["" if x != x else float_format % x for x in a.tolist()])
         elif a.dtype.kind in "iub":
             fields.append([str(x) for x in a.tolist()])
         else:

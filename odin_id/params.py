@@ -299,6 +299,20 @@ def _validate(p, where):
             )
 
 
+def _not_a_number(v):
+    """The first element of `v` (a number or nested lists) that is not a number: a bool, a string, a table,
+    None; else None. ``np.asarray(..., float)`` would read True as 1 and "1.5" as 1.5."""
+    if isinstance(v, (list, tuple)):
+        for x in v:
+            bad = _not_a_number(x)
+            if bad is not None:
+                return bad
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        return (v,)
+    return None
+
+
 def params_from_dict(d, where="<dict>"):
     """Build :class:`VehicleParams` from a params.toml-shaped dict; errors name `where` and the key."""
     if not isinstance(d, dict):
@@ -317,6 +331,10 @@ def params_from_dict(d, where="<dict>"):
         t = th.get(name)
         if not isinstance(t, dict) or "volts" not in t or "newtons" not in t:
             raise ValueError(f"{where}: missing `thrusters.{name}` table with `volts` and `newtons`")
+        for k in ("volts", "newtons"):
+            bad = _not_a_number(t[k]) if isinstance(t[k], list) else (t[k],)
+            if bad is not None:
+                raise ValueError(f"{where}: `thrusters.{name}.{k}` must be a list of numbers, got {bad[0]!r}")
         try:
             maps.append(
                 ThrusterMap(name, tuple(float(x) for x in t["volts"]), tuple(float(x) for x in t["newtons"]))
@@ -325,6 +343,10 @@ def params_from_dict(d, where="<dict>"):
             raise ValueError(f"{where}: `thrusters.{name}` breakpoints must be lists of numbers") from None
     kw = {}
     for k, (shape, unit, _) in _SCHEMA.items():
+        bad = _not_a_number(d[k])
+        if bad is not None:
+            want = "a number" if shape == () else f"an array of numbers of shape {shape}"
+            raise ValueError(f"{where}: key `{k}` must be {want} [{unit}], got {bad[0]!r}")
         try:
             a = np.asarray(d[k], dtype=float)
         except (TypeError, ValueError):

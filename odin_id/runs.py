@@ -46,6 +46,7 @@ import tomli_w
 from odin_id import _fastcsv
 from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir, read_toml
 from odin_id.lensfile import DISTORTION_MODELS, distortion_model, read_lens
+from odin_id.stage_warnings import stage_warning
 
 __all__ = [
     "TRUTH_COLUMNS",
@@ -55,6 +56,7 @@ __all__ = [
     "TRACK_COLUMNS",
     "read_log_csv",
     "write_csv",
+    "EXACT_COLUMNS",
     "write_trajectory_csv",
     "trajectory_frame",
     "Experiment",
@@ -68,6 +70,12 @@ __all__ = [
     "read_truth",
     "read_truth_info",
     "derived_dir",
+    "check_range",
+    "unknown_key_warnings",
+    "EXPERIMENT_KEYS",
+    "voltage_range_warnings",
+    "MIN_DEPTH_M",
+    "MAX_TILT_RAD",
     "EXPERIMENT_FILE",
     "DEFAULT_LOGS",
 ]
@@ -164,12 +172,19 @@ def _check_log(path, cols, columns, strictly_increasing, allow_nan):
         raise ValueError(f"{path}: the log has no data rows")
     for c in columns:
         a = cols[c]
-        if a.dtype.kind not in "fiub":
-            raise ValueError(f"{path}: column `{c}` must be numeric")
+        if a.dtype.kind not in "fiu":
+            got = "true/false values" if a.dtype.kind == "b" else "text"
+            raise ValueError(f"{path}: column `{c}` must be numeric, got {got}")
         nan = np.isnan(a) if a.dtype.kind == "f" else np.zeros(a.shape, bool)
         if not allow_nan and nan.any():
             raise ValueError(
                 f"{path}: column `{c}` has a NaN or empty value at data row {int(np.argmax(nan)) + 1}"
+            )
+        inf = np.isinf(a) if a.dtype.kind == "f" else np.zeros(a.shape, bool)
+        if inf.any():
+            k = int(np.argmax(inf))
+            raise ValueError(
+                f"{path}: column `{c}` has an infinite value ({a[k]}) at data row {k + 1}; expected a finite number"
             )
     if "t_s" in columns:
         t = np.asarray(cols["t_s"], float)
@@ -182,18 +197,30 @@ def _check_log(path, cols, columns, strictly_increasing, allow_nan):
             )
 
 
-def write_csv(table, path, float_format="%.9g"):
+EXACT_COLUMNS = ("t_s",)
+"""Columns written with every digit whatever the float format: times, which may be Unix-epoch clocks
+(t_s ~ 1.7e9 s, where ``%.9g`` keeps only 10 s)."""
+
+
+def write_csv(table, path, float_format=None):
     """Write a table as CSV atomically (no index).
 
     `table` is a pandas DataFrame (written by its ``to_csv``) or a dict of NumPy columns (numbers and
     booleans), written without pandas byte for byte as ``to_csv`` writes the same columns: floats by
-    `float_format`, NaN as an empty field, integers and booleans as they print (``odin track`` writes
-    track.csv so).
+    `float_format` (default None: the shortest text that reads back to the same number), NaN as an empty
+    field, integers and booleans as they print (``odin track`` writes track.csv so). The columns of
+    :data:`EXACT_COLUMNS` (the time ``t_s``) are always written in full, whatever `float_format`.
     """
     with atomic_path(path) as tmp:
         if isinstance(table, dict):
-            Path(tmp).write_text(_fastcsv.csv_text(table, float_format), encoding="utf-8")
+            Path(tmp).write_text(_fastcsv.csv_text(table, float_format, EXACT_COLUMNS), encoding="utf-8")
         else:
+            if float_format is not None:
+                exact = [c for c in EXACT_COLUMNS if c in table.columns and table[c].dtype.kind == "f"]
+                if exact:
+                    table = table.assign(
+                        **{c: ["" if x != x else repr(x) for x in table[c].tolist()] for c in exact}
+                    )
             table.to_csv(tmp, index=False, float_format=float_format)
 
 
@@ -285,7 +312,10 @@ class Experiment:
     truth_path : Path or None
         truth.csv of a synthetic run, when present.
     extra : dict
-        Unknown top-level sections, kept as read.
+        Unknown top-level sections, kept as read (documented extensions such as [synth] and [fusion]).
+    warnings : list of dict
+        ``unknown-key`` warnings (:func:`odin_id.stage_warnings.stage_warning`) for keys of the known
+        sections that the toolkit does not know, each naming the closest known key; for the stage's JSON.
     """
 
     run_dir: Path
@@ -301,10 +331,78 @@ class Experiment:
     log_paths: dict = field(default_factory=dict)
     truth_path: Path = None
     extra: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list, compare=False)
 
     @property
     def experiment_path(self):
         return self.run_dir / EXPERIMENT_FILE
+
+
+EXPERIMENT_KEYS = {
+    "run": ("name", "params", "plan", "plan_start_s"),
+    "video": ("file", "fps", "start_s"),
+    "camera": ("lens", "position_m", "points", "matrix", "distortion", "distortion_model"),
+    "pool": ("length_m", "width_m", "depth_m", "refractive_index"),
+    "logs": tuple(DEFAULT_LOGS),
+}
+"""The keys of experiment.toml's sections (docs/formats.md). Any other top-level TABLE is an extension
+kept in :attr:`Experiment.extra` (e.g. [synth], [fusion]); any other key is warned about."""
+_POINT_KEYS = ("pixel", "pool")
+
+
+def unknown_key_warnings(table, known, path, prefix=""):
+    """``unknown-key`` warnings for the keys of `table` not in `known`, each with the closest known one.
+
+    Parameters
+    ----------
+    table : dict
+    known : sequence of str
+    path : str or Path
+        The file, for the message.
+    prefix : str
+        The table's dotted name (e.g. ``"video."``), for the message.
+
+    Returns
+    -------
+    list of dict
+    """
+    import difflib
+
+    out = []
+    for k in table:
+        if k in known:
+            continue
+        close = difflib.get_close_matches(str(k), list(known), n=1, cutoff=0.6)
+        hint = f"did you mean `{prefix}{close[0]}`?" if close else f"known keys: {', '.join(known)}"
+        out.append(
+            stage_warning(
+                "unknown-key", f"{path}: unknown key `{prefix}{k}` is ignored ({hint}; docs/formats.md)"
+            )
+        )
+    return out
+
+
+def _experiment_warnings(d, path):
+    """The unknown-key warnings of an experiment.toml document `d`."""
+    import difflib
+
+    out = []
+    for name, value in d.items():
+        if name in EXPERIMENT_KEYS:
+            if isinstance(value, dict):
+                out += unknown_key_warnings(value, EXPERIMENT_KEYS[name], path, f"{name}.")
+            continue
+        close = difflib.get_close_matches(str(name), list(EXPERIMENT_KEYS), n=1, cutoff=0.75)
+        if not isinstance(value, dict) or close:  # a key, or a table named like a section: a typo
+            hint = f"did you mean [{close[0]}]?" if close else "keys belong in a [section]"
+            out.append(
+                stage_warning("unknown-key", f"{path}: unknown top-level key `{name}` is ignored ({hint})")
+            )
+    points = d.get("camera", {}).get("points") if isinstance(d.get("camera"), dict) else None
+    for i, pt in enumerate(points if isinstance(points, list) else []):
+        if isinstance(pt, dict):
+            out += unknown_key_warnings(pt, _POINT_KEYS, path, f"camera.points[{i}].")
+    return out
 
 
 class _Where:
@@ -339,7 +437,24 @@ def _number(sec, key, where, prefix, required=True, default=None, positive=False
     return float(v)
 
 
+def _non_number(v):
+    """The first element of `v` (a number or nested lists) that is not a number (a bool, a string, a
+    table), as a 1-tuple; None when all are numbers."""
+    if isinstance(v, list):
+        for x in v:
+            bad = _non_number(x)
+            if bad is not None:
+                return bad
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return (v,)
+    return None
+
+
 def _array(v, shape, where, key):
+    bad = _non_number(v)
+    if bad is not None:
+        raise where.err(key, f"must be an array of numbers of shape {shape}, got {bad[0]!r} in {v!r}")
     try:
         a = np.array(v, dtype=float)
     except (TypeError, ValueError):
@@ -351,11 +466,28 @@ def _array(v, shape, where, key):
     return a
 
 
+def _absolute(path):
+    """`path` made absolute and normalised lexically (``..`` removed; symbolic links are not followed: a
+    link the user put into the run folder is theirs to make)."""
+    return Path(os.path.normpath(os.path.abspath(path)))
+
+
 def _file(run_dir, value, where, key, must_exist=True):
+    """The path `value` of key `key`, relative to `run_dir`; it must lie inside the run folder or its
+    parent (the day folder, where a shared lens file lives)."""
     if not isinstance(value, str) or not value:
         raise where.err(key, f"must be a file name (string), got {value!r}")
     p = Path(value)
     p = p if p.is_absolute() else run_dir / p
+    day = _absolute(run_dir).parent
+    target = _absolute(p)
+    if target == day or not target.is_relative_to(day):
+        raise where.err(
+            key,
+            f"names {value!r}, which is outside the run folder and its parent folder {str(day)!r}: "
+            "files of a run must lie in the run folder (or, like a shared lens file, in the day folder "
+            "above it)",
+        )
     if must_exist and not p.is_file():
         raise where.err(key, f"names {value!r}, which does not exist in {run_dir}")
     return p
@@ -478,7 +610,7 @@ def read_experiment(run_dir, *, calibrated=True):
     for k, default in DEFAULT_LOGS.items():
         log_paths[k] = _file(run_dir, logs.get(k, default), w, f"logs.{k}", must_exist=False)
     truth = run_dir / "truth.csv"
-    known = {"run", "video", "camera", "pool", "logs"}
+    known = set(EXPERIMENT_KEYS)
     return Experiment(
         run_dir,
         name,
@@ -493,6 +625,7 @@ def read_experiment(run_dir, *, calibrated=True):
         log_paths,
         truth if truth.is_file() else None,
         {k: v for k, v in d.items() if k not in known},
+        _experiment_warnings(d, path),
     )
 
 
@@ -669,16 +802,117 @@ def _isna(a):
     return np.zeros(a.shape, bool)
 
 
+MIN_DEPTH_M = -0.05
+"""Shallowest depth a depth log may show [m] (z down: a little above the surface is sensor offset and
+waves; more is a sign error or a wrong unit)."""
+MAX_TILT_RAD = math.pi / 2
+"""Largest roll or pitch magnitude an IMU log may show [rad]: beyond it, degrees were written as radians."""
+
+
+def check_range(path, column, values, lo, hi, expected):
+    """Raise ValueError naming `path`, `column` and the first data row outside [lo, hi].
+
+    Parameters
+    ----------
+    path : str or Path
+        The file the values were read from (for the message).
+    column : str
+    values : array_like
+        The column's values (NaN is skipped: missing values are checked by :func:`read_log_csv`).
+    lo, hi : float
+        The physically possible range.
+    expected : str
+        What the range means, for the message (e.g. "between -0.05 m and the pool depth 5 m").
+    """
+    a = np.asarray(values, float)
+    with np.errstate(invalid="ignore"):
+        bad = (a < lo) | (a > hi)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        raise ValueError(
+            f"{path}: column `{column}` = {a[k]:.6g} at data row {k + 1} is out of range: {expected}"
+        )
+
+
 def read_imu(run, as_frame=True):
     """IMU log (t_s [s, vehicle clock], roll_rad, pitch_rad, yaw_rad) of a run (Experiment or folder);
-    ``as_frame=False``: a dict of arrays (:func:`read_log_csv`)."""
-    return _read_run_log(run, "imu", IMU_COLUMNS, as_frame)
+    ``as_frame=False``: a dict of arrays (:func:`read_log_csv`). Roll and pitch beyond +-pi/2 are refused
+    (degrees written as radians)."""
+    exp = _experiment(run)
+    log = _read_run_log(exp, "imu", IMU_COLUMNS, as_frame)
+    for c in ("roll_rad", "pitch_rad"):
+        check_range(
+            exp.log_paths["imu"],
+            c,
+            log[c],
+            -MAX_TILT_RAD,
+            MAX_TILT_RAD,
+            "expected radians within +-pi/2 (degrees written as radians?)",
+        )
+    return log
 
 
 def read_depth(run, as_frame=True):
     """Depth log (t_s [s, vehicle clock], depth_m) of a run (Experiment or folder);
-    ``as_frame=False``: a dict of arrays (:func:`read_log_csv`)."""
-    return _read_run_log(run, "depth", DEPTH_COLUMNS, as_frame)
+    ``as_frame=False``: a dict of arrays (:func:`read_log_csv`). Depths above :data:`MIN_DEPTH_M` or below
+    the pool's floor (``[pool] depth_m``) are refused."""
+    exp = _experiment(run)
+    log = _read_run_log(exp, "depth", DEPTH_COLUMNS, as_frame)
+    D = exp.pool.depth_m
+    check_range(
+        exp.log_paths["depth"],
+        "depth_m",
+        log["depth_m"],
+        MIN_DEPTH_M,
+        D,
+        f"expected metres, z down, between {MIN_DEPTH_M} m and the pool depth {D:g} m "
+        f"(experiment.toml [pool] depth_m)",
+    )
+    return log
+
+
+def voltage_range_warnings(thrusters, params, path="thrusters.csv"):
+    """Warnings (code ``voltage-outside-map``) for thruster commands outside the thruster maps' range.
+
+    The model saturates a command beyond a map's last breakpoint (its thrust is held at the end value),
+    so such samples say nothing the map knows: a few are a saturated command, many a wrong unit or map.
+
+    Parameters
+    ----------
+    thrusters : DataFrame or dict of arrays
+        The columns h1_V .. v4_V (:func:`read_thrusters`).
+    params : VehicleParams
+        Its ``thrusters`` maps give each thruster's voltage range.
+    path : str or Path
+        The log, for the message.
+
+    Returns
+    -------
+    list of dict
+        Empty, or one warning: the fraction of samples outside the range and the thrusters affected.
+    """
+    outside, n, names = None, 0, []
+    for m in params.thrusters:
+        col = f"{m.name}_V"
+        if col not in thrusters:
+            continue
+        v = np.asarray(thrusters[col], float)
+        with np.errstate(invalid="ignore"):
+            bad = (v < m.volts[0]) | (v > m.volts[-1])
+        outside = bad if outside is None else outside | bad
+        n = v.size
+        if bad.any():
+            names.append(f"{col} {bad.mean():.1%} (map {m.volts[0]:g} .. {m.volts[-1]:g} V)")
+    if outside is None or not outside.any():
+        return []
+    return [
+        stage_warning(
+            "voltage-outside-map",
+            f"{path}: {outside.mean():.1%} of the {n} samples command a voltage outside the thruster maps' "
+            f"range, which the model saturates: {', '.join(names)}; check the log's unit and the params "
+            f"file's [thrusters.NAME] maps",
+        )
+    ]
 
 
 def read_thrusters(run, as_frame=True):
@@ -715,7 +949,26 @@ def read_truth_info(run):
         raise ValueError(f"{path} is not valid JSON: {exc}") from None
 
 
-def derived_dir(run):
-    """RUN/derived/ (created if needed): the folder every toolkit output of a run goes to."""
+def derived_dir(run, create=True):
+    """RUN/derived/: the folder every toolkit output of a run goes to.
+
+    Parameters
+    ----------
+    run : Experiment or str or Path
+    create : bool, default True
+        Create it if needed (and check that it can be written); False: only return its path, for a
+        reader (which then finds its inputs missing if it does not exist).
+
+    Raises
+    ------
+    ValueError
+        If RUN/derived exists but is not a folder, or (`create`) cannot be created or written.
+    """
     exp_dir = run.run_dir if isinstance(run, Experiment) else Path(run)
-    return ensure_writable_dir(exp_dir / "derived")
+    path = exp_dir / "derived"
+    if path.exists() and not path.is_dir():
+        raise ValueError(
+            f"{path} is a file, not a folder: the toolkit writes a run's outputs into RUN/derived/; "
+            "move or rename that file"
+        )
+    return ensure_writable_dir(path) if create else path
