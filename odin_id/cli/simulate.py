@@ -27,8 +27,8 @@ def run(args):
     from odin_id.runs import write_trajectory_csv
     from odin_id.simulation import simulate
 
-    plan = read_plan(args.plan)
     params = load_params(args.params)
+    plan = read_plan(args.plan, params)
     res = simulate(plan.control_signal(), params, x0=plan.start, method=args.method)
     if args.out:
         write_trajectory_csv(res.t, res.x, args.out)
