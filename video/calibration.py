@@ -53,6 +53,7 @@ __all__ = [
     "distort_pixels",
     "distort_normalized",
     "fit_surface_homography",
+    "surface_orientation",
     "refine_marking_pixels",
     "leave_one_out_surface_errors",
     "pixels_to_surface",
@@ -422,6 +423,30 @@ def _check_correspondences(a, name):
                 )
 
 
+def surface_orientation(G, pool_xy):
+    """Sign of the pool -> pixel map's orientation at pool points: +1 where it keeps it, -1 where it
+    mirrors.
+
+    The Jacobian determinant of a homography G at (x, y) is det(G) / w^3, w the third row of
+    G @ [x, y, 1]. The pool frame (x along, y across, z down) and the image (u right, v down, the view
+    down into the water) are both right-handed about the same downward axis, so a camera sees the pool
+    unmirrored: +1 everywhere. -1 means the pool coordinates are a left-handed frame.
+
+    Parameters
+    ----------
+    G : ndarray, shape (3, 3)
+        Pool (x, y) -> undistorted pixel homography.
+    pool_xy : array_like, shape (n, 2)
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    xy = np.asarray(pool_xy, float).reshape(-1, 2)
+    w = np.column_stack([xy, np.ones(len(xy))]) @ np.asarray(G, float)[2]
+    return np.sign(np.linalg.det(G) * w**3)
+
+
 def fit_surface_homography(pixels, pool_xy, matrix=None, distortion=None, ransac_px=3.0):
     """Homography from image pixels to the water-surface plane, from >= 4 correspondences.
 
@@ -469,6 +494,12 @@ def fit_surface_homography(pixels, pool_xy, matrix=None, distortion=None, ransac
             "are listed in the same order)"
         )
     inl = mask.ravel().astype(bool)
+    if np.all(surface_orientation(G, pool[inl]) < 0):
+        raise ValueError(
+            "the [camera] points' pool coordinates are mirrored (a left-handed pool frame): with z down, "
+            "x runs along the pool's length and y across it so that, seen from above, y is x turned "
+            "90 degrees clockwise (docs/formats.md); measure y from the other side wall (y -> width - y)"
+        )
     proj = cv2.perspectiveTransform(pool.reshape(-1, 1, 2), G).reshape(-1, 2)
     res = np.linalg.norm(proj - und, axis=1)
     H = np.linalg.inv(G)

@@ -34,6 +34,8 @@ from odin_id.stage_warnings import stage_warning
 from odin_id.video.calibration import distort_pixels, leave_one_out_surface_errors, undistort_pixels
 
 __all__ = [
+    "check_camera_geometry",
+    "POOL_MARGIN_M",
     "MIN_VERIFIED_POINTS",
     "LOO_LIMIT_M",
     "SAGITTA_LIMIT_PX",
@@ -46,6 +48,9 @@ __all__ = [
     "check_pose",
 ]
 
+POOL_MARGIN_M = 3.0
+"""How far outside the pool's water rectangle [m] a calibration marking may lie (markings on the coping
+and the deck): beyond it, the pool coordinates are wrong (or are pixels)."""
 MIN_VERIFIED_POINTS = 6
 """Fewest correspondences whose leave-one-out errors test a homography (8 parameters)."""
 LOO_LIMIT_M = 0.02
@@ -513,3 +518,77 @@ def check_pose(pose, given_m=None):
                 )
             )
     return out
+
+
+def check_camera_geometry(camera, image_size, pool):
+    """Check a run's calibration against its video's frame size and its pool, before any decoding.
+
+    Catches in a moment what a tracking pass would otherwise report only as "vehicle not found" or a
+    wrong clock: pixel and pool columns swapped, pool coordinates far outside the pool, a video
+    re-encoded at another size than the lens file or the points were measured on, and marking pixels
+    outside the frame.
+
+    Parameters
+    ----------
+    camera : odin_id.runs.CameraSetup
+        ``points_pixel`` (n, 2) raw pixels, ``points_pool`` (n, 2) [m], ``image_size`` (the lens file's
+        (width, height), or None), ``lens_path``.
+    image_size : (int, int)
+        The video's (width, height) [px].
+    pool : odin_id.runs.PoolGeometry
+        ``length_m`` and ``width_m``.
+
+    Raises
+    ------
+    ValueError
+        One line naming the key of experiment.toml (or the lens file) and what was expected.
+    """
+    w, h = (int(v) for v in image_size)
+    px = np.asarray(camera.points_pixel, float).reshape(-1, 2)
+    xy = np.asarray(camera.points_pool, float).reshape(-1, 2)
+    L, W = float(pool.length_m), float(pool.width_m)
+    m = POOL_MARGIN_M
+
+    def in_pool(a):
+        return (a[:, 0] >= -m) & (a[:, 0] <= L + m) & (a[:, 1] >= -m) & (a[:, 1] <= W + m)
+
+    far = ~in_pool(xy)
+    if px.size and far.all() and in_pool(px).all():
+        raise ValueError(
+            "experiment.toml [camera] points: the `pixel` and `pool` values look swapped (every pool point "
+            f"is outside the {L:g} x {W:g} m pool, every pixel inside it): write "
+            "{ pixel = [u, v], pool = [x, y] } with u, v in pixels and x, y in metres"
+        )
+    if far.any():
+        i = int(np.argmax(far))
+        raise ValueError(
+            f"experiment.toml [camera] points[{i}].pool = {xy[i].tolist()} lies more than {m:g} m outside "
+            f"the {L:g} x {W:g} m pool ([pool] length_m, width_m): pool coordinates are metres from the "
+            "corner at the origin, x along the length, y across"
+        )
+    lens = getattr(camera, "image_size", None)
+    if lens is not None and (int(lens[0]), int(lens[1])) != (w, h):
+        scale = w / float(lens[0])
+        hint = (
+            f" (the video is {scale:g} times the lens's size: re-encoded or resized?)"
+            if abs(h / float(lens[1]) - scale) < 1e-3
+            else ""
+        )
+        raise ValueError(
+            f"the lens file {str(getattr(camera, 'lens_path', '') or 'camera.lens')!r} was measured on "
+            f"{int(lens[0])}x{int(lens[1])} frames but the video's are {w}x{h}{hint}: use the video the "
+            "camera recorded, or measure the lens at this size (`odin lens`)"
+        )
+    out = (px[:, 0] < 0) | (px[:, 0] > w) | (px[:, 1] < 0) | (px[:, 1] > h)
+    if out.any():
+        i = int(np.argmax(out))
+        big = px.max(axis=0)
+        hint = (
+            " (all of them fit a frame twice as large: was the video re-encoded at half size?)"
+            if big[0] <= 2 * w and big[1] <= 2 * h and (big[0] > w or big[1] > h) and px.min() >= 0
+            else ""
+        )
+        raise ValueError(
+            f"experiment.toml [camera] points[{i}].pixel = {px[i].tolist()} is outside the video's {w}x{h} "
+            f"frame{hint}: pixels are (u, v) from the top-left corner of the video's frames"
+        )

@@ -698,6 +698,7 @@ class VideoFrames:
         self.bgr = bool(bgr)
         self.nice = int(nice)
         self.frames_read = 0
+        self._last_time = None  # presentation time [s] of the last frame decoded (for the error message)
         self._thread = None
         self._closed = False
 
@@ -755,6 +756,7 @@ class VideoFrames:
         for k, frame in enumerate(frames):
             if left == 0 or self._stop.is_set():
                 break
+            self._last_time = frame.time
             if k < skip:
                 continue
             if not self._put(_convert(frame, colour, self.bgr)):
@@ -788,6 +790,24 @@ class VideoFrames:
         except queue.Full:
             pass
 
+    def _decoding_error(self, exc):
+        """One ValueError for an error of the decoding thread: ours as they are; FFmpeg's (PyAV's
+        InvalidDataError is a ValueError too) naming the file, where decoding stopped and that the rest
+        was not read."""
+        if isinstance(exc, ValueError) and not isinstance(exc, _av().FFmpegError):
+            return exc
+        n = self.start_frame + self.frames_read
+        if n == 0:
+            where = "before its first frame"
+        else:
+            t = self._last_time
+            at = f", at {t:.3f} s of the video" if t is not None else ""
+            where = f"after frame {n - 1}{at}"
+        return ValueError(
+            f"video file {str(self.path)!r}: a corrupt or unreadable packet {where}; decoding stopped and "
+            f"the rest of the video was not read ({_short(exc)})"
+        )
+
     def __iter__(self):
         self.start()
         q = self._q
@@ -796,13 +816,7 @@ class VideoFrames:
                 fr = q.get()
                 if fr is None:
                     if self._error:
-                        exc = self._error[0]
-                        if isinstance(exc, ValueError):
-                            raise exc
-                        raise ValueError(
-                            f"video file {str(self.path)!r}: decoding failed after {self.frames_read} "
-                            f"frames ({_short(exc)})"
-                        )
+                        raise self._decoding_error(self._error[0])
                     break
                 self.frames_read += 1
                 yield fr

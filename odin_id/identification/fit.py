@@ -99,7 +99,12 @@ def levenberg_marquardt(problem, z0, theta_full, max_iter=30, tol=1e-7, progress
     r, J = problem.residuals(z, theta_full, jac=True)
     cost = 0.5 * r @ r
     if not np.isfinite(cost):
-        raise RuntimeError("the fit's residuals at the start are not finite (NaN in a measurement or state)")
+        raise RuntimeError(
+            f"the fit's residuals at the start are not finite ({int(np.sum(~np.isfinite(r)))} of {r.size}, "
+            f"runs {', '.join(getattr(s, 'name', '?') for s in getattr(problem, 'sh', []))}): a NaN or "
+            "infinite value in a run's derived/state.csv or logs, or starting parameters whose model "
+            "diverges; re-run `odin fuse` on the runs and check the params file"
+        )
     lam = 1e-3
     it = 0
     for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported after the loop)
