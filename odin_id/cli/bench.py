@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from odin_id.cli._args import finite_float, whole
+
 
 def register(sub):
     p = sub.add_parser(
@@ -17,15 +19,19 @@ def register(sub):
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("which", choices=("table1", "stpp"), help="benchmark to run")
-    p.add_argument("--starts", type=int, default=8, help="STPP starts (default 8)")
-    p.add_argument("--nodes", type=int, default=1000, help="NLP grid intervals (default 1000)")
+    p.add_argument("--starts", type=whole(1, 1000), default=8, help="STPP starts (default 8)")
+    p.add_argument("--nodes", type=whole(10, 100000), default=1000, help="NLP grid intervals (default 1000)")
     p.add_argument(
-        "--switches", nargs="+", type=int, default=[2, 3, 4], help="table1: STPP switchings (default 2 3 4)"
+        "--switches",
+        nargs="+",
+        type=whole(0, 12),
+        default=[2, 3, 4],
+        help="table1: STPP switchings (default 2 3 4)",
     )
     p.add_argument(
         "--targets",
         nargs="+",
-        type=float,
+        type=finite_float,
         default=None,
         metavar="V",
         help="table1: targets as groups of 6 numbers (b1 b2 b3 phi theta psi ...)",

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from odin_id.cli._args import whole
+
 _EPILOG = """\
 examples:
   odin calibrate runs/r01                      pick the points on a local web page, Save writes them
@@ -36,14 +38,18 @@ def register(sub):
         help="no page: read the points (columns u_px, v_px, x_m, y_m), print the residuals, save them",
     )
     p.add_argument(
-        "--port", type=int, default=0, metavar="N", help="port of the page on 127.0.0.1 (default: a free one)"
+        "--port",
+        type=whole(0, 65535),
+        default=0,
+        metavar="N",
+        help="port of the page on 127.0.0.1 (default: a free one)",
     )
     p.add_argument(
         "--no-browser", action="store_true", help="print the page's address, do not open a browser"
     )
     p.add_argument(
         "--lanes",
-        type=int,
+        type=whole(1, 20),
         default=8,
         metavar="N",
         help="lanes of the pool template (default 8; the page can change it)",

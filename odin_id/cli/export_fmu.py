@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from odin_id.cli._args import number
+
 
 def register(sub):
     p = sub.add_parser(
@@ -34,7 +36,7 @@ def register(sub):
     )
     p.add_argument(
         "--step",
-        type=float,
+        type=number(1e-5, 1, unit="s"),
         default=0.01,
         metavar="S",
         help="default co-simulation RK4 step [s] (FMU parameter integrator_step_s; default 0.01)",

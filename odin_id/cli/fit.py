@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from odin_id.cli._args import number
+
 
 def register(sub):
     from odin_id.identification.layout import PARAM_GROUPS
@@ -36,14 +38,14 @@ def register(sub):
     )
     p.add_argument(
         "--window",
-        type=float,
+        type=number(2, 600, unit="s"),
         default=None,
         metavar="S",
         help="multiple-shooting window [s] (default 15, reached by continuation from 5 s windows)",
     )
     p.add_argument(
         "--holdout-window",
-        type=float,
+        type=number(3, 3600, unit="s"),
         default=None,
         metavar="S",
         help="hold-out prediction window [s] (default 30; the first 2 s of each window fix its "

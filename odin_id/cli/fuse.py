@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from odin_id.cli._args import number
+
 
 def register(sub):
     p = sub.add_parser(
@@ -18,7 +20,12 @@ def register(sub):
         "from the run itself by maximum likelihood over the filter's innovations (docs/fusion.md).",
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder with derived/track.csv (from `odin track`)")
-    p.add_argument("--rate", type=float, metavar="HZ", help="output rate [Hz] (default 50)")
+    p.add_argument(
+        "--rate",
+        type=number(0, 1000, low_open=True, unit="Hz"),
+        metavar="HZ",
+        help="output rate [Hz] (default 50; at most 1000)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--estimate-noise",

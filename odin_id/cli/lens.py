@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from odin_id.cli._args import number, whole
+
 _EPILOG = """\
 example:
   odin lens day/board.mp4 --board checkerboard:9x6:25 --out day/lens.toml
@@ -45,18 +47,22 @@ def register(sub):
         "--out", default="lens.toml", metavar="lens.toml", help="lens file to write (default lens.toml)"
     )
     p.add_argument(
-        "--max-views", type=int, default=30, metavar="N", help="most views the fit uses (default 30)"
+        "--max-views",
+        type=whole(8, 1000),
+        default=30,
+        metavar="N",
+        help="most views the fit uses (default 30)",
     )
     p.add_argument(
         "--stride",
-        type=int,
+        type=whole(1, 100000),
         default=None,
         metavar="K",
         help="search every K-th video frame (default: about 300 frames per video)",
     )
     p.add_argument(
         "--max-rms",
-        type=float,
+        type=number(0, 100, low_open=True, unit="px"),
         default=1.0,
         metavar="PX",
         help="refuse a fit whose RMS reprojection error is above PX (default 1)",

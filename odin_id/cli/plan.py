@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+
+from odin_id.cli._args import SEED_MAX, finite_float, number, whole
 
 _DESCRIPTION = """\
 Plan a rest-to-rest motion of ODIN from --start (default: rest at the origin) to --target and write
@@ -44,29 +47,43 @@ def register(sub):
     p.add_argument(
         "--target",
         nargs=6,
-        type=float,
+        type=finite_float,
         required=True,
         metavar=("B1", "B2", "B3", "PHI", "THETA", "PSI"),
         help="target pose at rest: position [m] (z down) and Z-Y-X Euler angles [rad]",
     )
     p.add_argument(
-        "--start", nargs=12, type=float, metavar="X", help="start state (12 values; default rest at 0)"
+        "--start", nargs=12, type=finite_float, metavar="X", help="start state (12 values; default rest at 0)"
     )
     p.add_argument(
         "--method", default="stpp", choices=("stpp", "nlp", "pure"), help="planning method (default stpp)"
     )
-    p.add_argument("--switches", type=int, default=4, help="STPP: number of switchings p (default 4)")
-    p.add_argument("--ramp", type=float, default=0.9, help="ramp at each change of control [s] (default 0.9)")
-    p.add_argument("--nodes", type=int, default=1000, help="NLP: grid intervals N (default 1000)")
+    p.add_argument(
+        "--switches", type=whole(0, 12), default=4, help="STPP: number of switchings p (default 4)"
+    )
+    p.add_argument(
+        "--ramp",
+        type=number(0, 10, unit="s"),
+        default=0.9,
+        help="ramp at each change of control [s] (default 0.9)",
+    )
+    p.add_argument(
+        "--nodes", type=whole(10, 100000), default=1000, help="NLP: grid intervals N (default 1000)"
+    )
     p.add_argument("--scheme", default="heun", help="NLP: integration scheme, heun (default) or rk4")
     p.add_argument(
-        "--starts", type=int, default=None, help="number of starts (default: 8 for stpp, 1 for nlp)"
+        "--starts",
+        type=whole(1, 1000),
+        default=None,
+        help="number of starts (default: 8 for stpp, 1 for nlp)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the perturbed starts (default 0)")
+    p.add_argument(
+        "--seed", type=whole(0, SEED_MAX), default=0, help="seed of the perturbed starts (default 0)"
+    )
     p.add_argument("--start-from-nlp", action="store_true", help="STPP: start from the NLP solution")
     p.add_argument(
         "--energy-weight",
-        type=float,
+        type=number(0, 1000),
         default=0.0,
         help="w in T + w * integral(sum of squared thrusts) [s/(N^2 s)] (default 0)",
     )
@@ -76,7 +93,7 @@ def register(sub):
     p.add_argument(
         "--energy-weights",
         nargs="+",
-        type=float,
+        type=number(0, 1000),
         default=None,
         metavar="W",
         help="weights of the --pareto sweep (default 0 0.001 0.003 0.01 0.03 0.1)",
@@ -84,7 +101,7 @@ def register(sub):
     p.add_argument(
         "--pool-box",
         nargs=6,
-        type=float,
+        type=finite_float,
         default=None,
         metavar=("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"),
         help="position box [m] (see above)",
@@ -92,15 +109,15 @@ def register(sub):
     p.add_argument(
         "--max-attitude",
         nargs=3,
-        type=float,
+        type=number(0, math.pi, unit="rad"),
         default=None,
         metavar=("PHI", "THETA", "PSI"),
         help="bounds on |phi|, |theta|, |psi| [rad]; 0 leaves an angle free",
     )
-    p.add_argument("--max-iter", type=int, default=None, help="IPOPT iteration limit per solve")
+    p.add_argument("--max-iter", type=whole(1, 100000), default=None, help="IPOPT iteration limit per solve")
     p.add_argument(
         "--workers",
-        type=int,
+        type=whole(1, 64),
         default=None,
         help="STPP: processes solving the starts (default 2 where possible; the result does not depend on it)",
     )

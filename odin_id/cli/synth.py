@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+from odin_id.cli._args import SEED_MAX, number, whole
+
 
 def _size(text):
     try:
@@ -66,16 +68,20 @@ def register(sub):
         metavar="P.toml",
         help="the true vehicle (default: Table 2 perturbed by the seed, written to truth_params.toml)",
     )
-    p.add_argument("--seed", type=int, default=0, help="random seed of every effect (default 0)")
+    p.add_argument(
+        "--seed", type=whole(0, SEED_MAX), default=0, help="random seed of every effect (default 0)"
+    )
     p.add_argument(
         "--seconds",
-        type=float,
+        type=number(0, 3600, low_open=True, unit="s"),
         help="run length [s] (default: the plan + 2 s before and after; 90 s of excitation)",
     )
     p.add_argument(
         "--size", type=_size, default=(1280, 720), metavar="WxH", help="video size (default 1280x720)"
     )
-    p.add_argument("--fps", type=float, default=30.0, help="video frame rate (default 30)")
+    p.add_argument(
+        "--fps", type=number(1, 240, unit="frames/s"), default=30.0, help="video frame rate (default 30)"
+    )
     p.add_argument("--codec", default="ffv1", help="ffv1 (lossless .mkv, default) or mp4v (.mp4, compressed)")
     p.add_argument("--no-video", action="store_true", help="logs and truth only (fast)")
     p.add_argument(

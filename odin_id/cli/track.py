@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+from odin_id.cli._args import finite_float, whole
+
 
 def register(sub):
     p = sub.add_parser(
@@ -22,7 +24,7 @@ def register(sub):
     p.add_argument("run_dir", metavar="RUN_DIR", help="run folder (experiment.toml, video, depth.csv, ...)")
     p.add_argument(
         "--video-start",
-        type=float,
+        type=finite_float,
         metavar="S",
         default=None,
         help="vehicle-clock time of video frame 0 [s] (overrides video.start_s and the estimate)",
@@ -46,7 +48,7 @@ def register(sub):
     )
     p.add_argument(
         "--parallel",
-        type=int,
+        type=whole(1, 64),
         default=2,
         metavar="N",
         help="decode and track the video in N consecutive parts at once, one decoder each (default 2, "
@@ -61,8 +63,6 @@ def run(args):
     from odin_id.stages.track import track_run, write_track
     from odin_id.video.track import TrackerSettings
 
-    if args.parallel < 1:
-        raise ValueError(f"--parallel must be at least 1, got {args.parallel}")
     res = track_run(
         args.run_dir,
         video_start_s=args.video_start,
