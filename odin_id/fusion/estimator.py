@@ -255,7 +255,10 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
     noise = noise or FusionNoise()
     base, meta = measurement_channels(track, depth, imu, noise, t_range=t_range)
     t0, t1 = meta["t_range"]
-    t_out = np.arange(t0, t1 + 1e-9, 1.0 / noise.rate_hz)
+    # t0 + k dt, not np.arange(t0, ...): arange's step is (t0 + dt) - t0, off by t0's rounding (1e-6 of a
+    # 20 ms step at a Unix-epoch t0 ~ 1.7e9 s, 10 us after 10 s)
+    dt = 1.0 / noise.rate_hz
+    t_out = t0 + dt * np.arange(int(np.floor((t1 - t0) / dt + 1e-9)) + 1)
     (
         (_, tx, xm, _, _, _),
         _,
