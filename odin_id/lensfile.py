@@ -119,7 +119,7 @@ def read_lens(path):
         return ValueError(f"{path}: key `lens.{key}` {what}")
 
     model = sec.get("model")
-    if model not in DISTORTION_MODELS:
+    if not isinstance(model, str) or model not in DISTORTION_MODELS:
         raise err("model", f"must be one of {', '.join(map(repr, DISTORTION_MODELS))}, got {model!r}")
     K = _numbers(sec.get("matrix"), (3, 3), err, "matrix")
     if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
@@ -160,8 +160,10 @@ def _numbers(v, shape, err, key):
         raise err(key, f"must be an array of numbers of shape {shape}, got {v!r}") from None
     if v is None or a.shape != shape:
         raise err(key, f"must have shape {shape}, got {None if v is None else a.shape}")
-    if any(isinstance(x, bool) for x in np.asarray(v, dtype=object).ravel()):
-        raise err(key, "must hold numbers, not booleans")
+    if any(
+        isinstance(x, bool) or not isinstance(x, (int, float)) for x in np.asarray(v, dtype=object).ravel()
+    ):
+        raise err(key, "must hold numbers, not booleans or strings")
     if not np.all(np.isfinite(a)):
         raise err(key, "contains NaN or infinite values")
     return a

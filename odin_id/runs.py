@@ -129,6 +129,7 @@ def read_log_csv(path, columns, *, strictly_increasing=True, allow_nan=False, as
     strictly_increasing : bool, default True
         Require ``t_s`` strictly increasing (False: non-decreasing, duplicates allowed).
     allow_nan : bool, default False
+        Accept NaN (empty fields) in the required columns but ``t_s`` (infinities are always refused).
     as_frame : bool, default True
         Return a pandas DataFrame; False: a dict of NumPy arrays, one per column in the file's order
         (the required columns as float64), read without pandas (``odin_id._fastcsv``) when every field
@@ -176,7 +177,7 @@ def _check_log(path, cols, columns, strictly_increasing, allow_nan):
             got = "true/false values" if a.dtype.kind == "b" else "text"
             raise ValueError(f"{path}: column `{c}` must be numeric, got {got}")
         nan = np.isnan(a) if a.dtype.kind == "f" else np.zeros(a.shape, bool)
-        if not allow_nan and nan.any():
+        if (not allow_nan or c == "t_s") and nan.any():  # a row without a time is never data
             raise ValueError(
                 f"{path}: column `{c}` has a NaN or empty value at data row {int(np.argmax(nan)) + 1}"
             )
@@ -536,7 +537,7 @@ def _intrinsics(sec, where, run_dir):
     if K is not None and (K[0, 0] <= 0 or K[1, 1] <= 0):
         raise where.err("camera.matrix", "must have positive focal lengths fx, fy")
     model = sec.get("distortion_model", "standard")
-    if model not in DISTORTION_MODELS:
+    if not isinstance(model, str) or model not in DISTORTION_MODELS:
         raise where.err(
             "camera.distortion_model",
             f"must be one of {', '.join(map(repr, DISTORTION_MODELS))}, got {model!r}",
