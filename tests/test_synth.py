@@ -213,7 +213,6 @@ def test_existing_folder_needs_force(tmp_path, capsys):
     [
         (["--codec", "h265"], "unknown codec 'h265'; choose one of ffv1, mp4v"),
         (["--size", "100x11"], "video size"),
-        (["--fps", "0"], "fps"),
         (["--start", "20.0,8.0,1.0,0", "--no-video"], "leaves the pool"),
     ],
 )

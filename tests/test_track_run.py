@@ -327,8 +327,10 @@ def test_parallel_segments_agree_with_one_pass(tracked, run, truth, monkeypatch)
 def test_cli_parallel_must_be_positive(run, capsys):
     from odin_id.cli.main import main
 
-    assert main(["track", str(run), "--parallel", "0", "--quiet"]) == 2
-    assert "--parallel" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # refused when the command line is parsed
+        main(["track", str(run), "--parallel", "0", "--quiet"])
+    assert exc.value.code == 2
+    assert "argument --parallel: must be a whole number in [1, 64], got 0" in capsys.readouterr().err
 
 
 @pytest.mark.slow
