@@ -559,6 +559,11 @@ MODEL_ERROR_S = 0.05
 drag and thrust differ from the model's by up to 20 % shifts their offsets by this much (tests/_clocksim.py
 runs measure it), which their residuals do not show."""
 
+CHECK_ONLY = ("heading", "onset")
+"""Pieces that vote on agreement but do not move the estimate: the tracked heading lags the IMU's
+rate-limited yaw in turns, and the motion onset carries the model's delay to move, so both are biased by
+a tenth of a second or more where the speed and path fits are not."""
+
 REPORT_ONLY = ("depth",)
 """Pieces reported in details["evidence"] but neither combined nor voting: the apparent radius also
 changes off the camera axis, which follows the horizontal motion, so the depth piece's offset can be
@@ -1128,6 +1133,8 @@ def estimate_video_start(
         for k, v in evidence.items()
         if k not in REPORT_ONLY and "offset_s" in v and np.isfinite(v.get("uncertainty_s", np.nan))
     }
+    if any(k not in CHECK_ONLY for k in fitted):  # the precise pieces set the estimate, the others check it
+        fitted = {k: v for k, v in fitted.items() if k not in CHECK_ONLY}
     if not fitted:
         return ClockEstimate(
             False, 3, "no clock evidence could be refined", details={**details, "evidence": evidence}
@@ -1143,7 +1150,7 @@ def estimate_video_start(
         unc = sd_mean * max(1.0, birge)
     else:
         unc = sd_mean
-    if "heading" not in fitted:  # model-based pieces share the model's error
+    if "heading" not in fitted:  # model-based pieces share the model's error (heading only checks)
         unc = max(unc, MODEL_ERROR_S)
     disagree = []
     for name, v in evidence.items():
