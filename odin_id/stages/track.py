@@ -47,11 +47,12 @@ from odin_id.runs import (
     read_experiment,
     read_imu,
     read_thrusters,
+    voltage_range_warnings,
     write_csv,
 )
 from odin_id.stage_warnings import stage_warning
 from odin_id.video.calibration import fit_surface_homography
-from odin_id.video.calibration_check import check_lens, check_points, check_pose
+from odin_id.video.calibration_check import check_camera_geometry, check_lens, check_points, check_pose
 from odin_id.video.clock import clock_warnings, estimate_video_start
 from odin_id.video.detect import to_gray
 from odin_id.video.frames import (
@@ -191,6 +192,8 @@ class _Setup:
         :func:`odin_id.video.calibration_check.check_lens` on the sampled frames' median.
     seconds : float
         The set-up's time since the start of the command [s].
+    log_warnings : list
+        Warnings about the logs read (thruster commands outside the maps).
     """
 
     depth: dict
@@ -201,6 +204,7 @@ class _Setup:
     background: dict
     lens_check: dict
     seconds: float
+    log_warnings: list
 
 
 class _Marks:
@@ -226,6 +230,7 @@ def _track_run(run_dir, opts):
     marks = _Marks()
     exp, hom = _read_run(run_dir)
     info_v = probe_video(exp.video_path, exp.video_fps)
+    check_camera_geometry(exp.camera, (info_v.width, info_v.height), exp.pool)
     _check_image_size(exp, info_v)
     ft = frame_times(exp.video_path, exp.video_fps)  # before the parts fork: they reuse its table
     _check_overlap(exp, opts, ft)
@@ -404,7 +409,10 @@ def _track_pixels(exp, info_v, ft, hom, opts, marks):
         marks("logs")
         d_med = float(np.median(depth["depth_m"]))
         bg, bg_info, mask, hints, hom, radius_at, lens = _background(exp, info_v, ft, hom, d_med, st, marks)
-        setup = _Setup(depth, thrusters, params, d_med, hom, bg_info, lens, marks("cleaned"))
+        log_warnings = (
+            [] if thrusters is None else voltage_range_warnings(thrusters, params, exp.log_paths["thrusters"])
+        )
+        setup = _Setup(depth, thrusters, params, d_med, hom, bg_info, lens, marks("cleaned"), log_warnings)
         if opts.progress:
             from tqdm import tqdm  # only for the bar (its import: ~25 ms of `odin track --quiet`)
 
