@@ -6,12 +6,14 @@ target is left as it was. Outputs get the permissions of any new file (0666 less
 under the usual 022), not ``tempfile.mkstemp``'s private 0600.
 
 :func:`read_toml` is the one TOML reader of the format modules (params.toml, experiment.toml): its
-errors are ``ValueError`` naming the file.
+errors are ``ValueError`` naming the file; a UTF-8 byte-order mark is skipped, as the CSV readers do.
+A full disk (ENOSPC, or EDQUOT) while writing is :class:`DiskFullError`, a ValueError naming the file.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import os
@@ -31,7 +33,25 @@ __all__ = [
     "save_figure",
     "ensure_writable_dir",
     "cache_dir",
+    "make_dir",
+    "DiskFullError",
 ]
+
+_FULL = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded"}
+
+
+class DiskFullError(ValueError):
+    """Writing `path` failed because its disk is full (ENOSPC) or the user's quota is used up (EDQUOT).
+
+    A ValueError, so the CLI prints its one line (naming the file) and exits 2."""
+
+    def __init__(self, path, why="the disk is full"):
+        self.path, self.why = Path(path), why
+        super().__init__(f"cannot write {self.path}: {why} (free some space and run the command again)")
+
+    def named(self, path):
+        """The same error naming `path` (e.g. the final name of a file written under a temporary one)."""
+        return DiskFullError(path, self.why)
 
 
 @contextlib.contextmanager
@@ -48,10 +68,19 @@ def atomic_path(target, suffix=None):
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _new_file(target.parent, f".{target.name}.", suffix or target.suffix + ".tmp")
+    try:
+        tmp = _new_file(target.parent, f".{target.name}.", suffix or target.suffix + ".tmp")
+    except OSError as exc:
+        if exc.errno in _FULL:
+            raise DiskFullError(target, _FULL[exc.errno]) from None
+        raise
     try:
         yield tmp
         os.replace(tmp, target)
+    except OSError as exc:
+        if exc.errno in _FULL:
+            raise DiskFullError(target, _FULL[exc.errno]) from None
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -67,6 +96,14 @@ def _new_file(folder, prefix, suffix):
             continue
         os.close(fd)
         return path
+
+
+def make_dir(path, exist_ok=True):
+    """Create folder `path` (and its parents) with mode 0777 less the umask, as mkdir(1) does; unlike
+    ``tempfile.mkdtemp``, whose folders are private (0700). Returns `path`."""
+    path = Path(path)
+    path.mkdir(mode=0o777, parents=True, exist_ok=exist_ok)
+    return path
 
 
 def atomic_write_text(target, text):
@@ -147,8 +184,14 @@ def read_toml(path, what, missing_hint=""):
     """
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            data = f.read()
     except FileNotFoundError:
         raise ValueError(f"{what} not found{missing_hint}") from None
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte-order mark (some Windows editors write one)
+        data = data[3:]
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{what} is not UTF-8 text (byte {exc.start})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{what} is not valid TOML: {exc}") from None

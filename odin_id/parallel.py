@@ -13,14 +13,28 @@ this way. STPP's multi-start (``odin_id.planning.stpp``) takes only the policy: 
 ``fork_context()`` pool (``ctx.Pool``), or in this process when that is None. A part's functions are plain
 module-level functions of their inputs (picklable), so that the same part can later run as a task of
 another scheduler.
+
+A forked part never outlives its parent: on Linux the child asks the kernel for SIGKILL when the parent
+dies (``prctl(PR_SET_PDEATHSIG)``), and takes SIGTERM's default action (it does not inherit the parent's
+handler); the parent stops every live part on its way out (:func:`stop_all`, called by the CLI on an
+interrupt, and at exit).
 """
 
 from __future__ import annotations
 
+import atexit
+import ctypes
 import multiprocessing
+import os
+import signal
 import sys
+import weakref
 
-__all__ = ["ForkedPart", "fork_context"]
+__all__ = ["ForkedPart", "fork_context", "stop_all"]
+
+_PR_SET_PDEATHSIG = 1
+_LIVE = weakref.WeakSet()
+"""The parts of this process not yet stopped."""
 
 
 def fork_context():
@@ -68,6 +82,9 @@ class ForkedPart:
     prepare_args : tuple
     what : str, default "a forked part"
         The part in the error raised when its process ends without a result.
+
+    Make parts from a thread that lives as long as they do (the main thread): the kernel's parent-death
+    signal follows the thread that forked.
     """
 
     def __init__(self, ctx, run, prepare=None, prepare_args=(), what="a forked part"):
@@ -75,11 +92,14 @@ class ForkedPart:
         self._conn, child = ctx.Pipe()
         self._count = ctx.Value("q", 0, lock=False)
         self.proc = ctx.Process(
-            target=_part_process, daemon=True, args=(child, self._count, run, prepare, prepare_args)
+            target=_part_process,
+            daemon=True,
+            args=(child, self._count, run, prepare, prepare_args, os.getpid()),
         )
         self.proc.start()
         child.close()
         self._sent = False
+        _LIVE.add(self)
 
     @property
     def count(self):
@@ -104,22 +124,52 @@ class ForkedPart:
             raise kind(msg[2])
         return msg[1]
 
-    def stop(self):
-        """End the process (idempotent)."""
+    def stop(self, wait_s=2.0):
+        """End the process (idempotent): ask it to end (a part not yet sent its inputs), wait up to
+        `wait_s`, then terminate it; the process is always joined (no zombie is left)."""
+        _LIVE.discard(self)
         if self.proc.is_alive() and not self._sent:
             try:
                 self._conn.send(None)
             except OSError:
                 pass
-        self.proc.join(2.0)
+        self.proc.join(wait_s)
         if self.proc.is_alive():
             self.proc.terminate()
             self.proc.join(1.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
         self._conn.close()
 
 
-def _part_process(conn, count, run, prepare, prepare_args):
+def stop_all():
+    """Terminate and join every forked part of this process still running (an interrupted job's)."""
+    for part in list(_LIVE):
+        part.stop(wait_s=0.0)
+
+
+atexit.register(stop_all)
+
+
+def _die_with_parent(parent_pid):
+    """In a forked child: SIGTERM's default action (not the parent's handler), and SIGKILL from the kernel
+    when the parent dies (Linux); exit now if the parent is already gone."""
+    _LIVE.clear()  # the parent's parts, copied by the fork: not this process's to stop
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _part_process(conn, count, run, prepare, prepare_args, parent_pid):
     """The forked process of a ForkedPart."""
+    _die_with_parent(parent_pid)
     prepared = None
     try:
         if prepare is not None:

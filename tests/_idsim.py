@@ -28,6 +28,7 @@ from odin_id.controls import thruster_voltage_control
 from odin_id.params import load_params
 from odin_id.runs import IMU_COLUMNS, THRUSTER_COLUMNS, trajectory_frame, write_csv
 from odin_id.simulation import simulate
+from odin_id.stage_outputs import record_outputs
 
 LOOP_DT = 0.03  # on-board loop [s] (33.3 Hz)
 VIDEO_DT = 1.0 / 30.0
@@ -198,6 +199,7 @@ def write_run(run, folder, with_track=True, with_truth=True):
     if with_track:
         write_csv(run.track, folder / "derived" / "track.csv")
         (folder / "derived" / "track.json").write_text(json.dumps({"clock_offset_s": 0.0}))
+        record_outputs(folder / "derived", "track", ["track.csv", "track.json"])
     return folder
 
 
@@ -265,4 +267,5 @@ def synth_run(folder, seconds=60, seed=0, tether=False, truth_params=None):
     (Path(folder) / "derived" / "track.json").write_text(
         json.dumps({"clock_offset_s": 0.0, "source": "truth + noise"})
     )
+    record_outputs(Path(folder) / "derived", "track", ["track.csv", "track.json"])
     return Path(folder)

@@ -200,6 +200,7 @@ _TRUE_SD = {
 @pytest.fixture(scope="module")
 def gen_run(tmp_path_factory):
     from odin_id.runs import read_truth, write_csv
+    from odin_id.stage_outputs import record_outputs
     from odin_id.stages.synth import SynthConfig, generate_run
 
     d = tmp_path_factory.mktemp("gen") / "run"
@@ -209,6 +210,7 @@ def gen_run(tmp_path_factory):
         force=True,
     )
     write_csv(_idsim.track_from_truth(read_truth(d), 1), d / "derived" / "track.csv")
+    record_outputs(d / "derived", "track", ["track.csv"])
     return d
 
 

@@ -73,6 +73,9 @@ def run(args):
     )
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)
+    from odin_id.stage_warnings import print_warnings
+
+    print_warnings(report["warnings"], "odin fit")
     tab = res.table
     print(
         f"refit from {len(args.runs)} run(s), {res.iterations} iterations -> {out}/params.toml, report.json"

@@ -68,6 +68,9 @@ def run(args):
             except ValueError as exc:
                 raise ValueError(f"--estimate-axes: {exc}") from None
     res = fuse_run(args.run_dir, noise, estimate_noise=args.estimate_noise)
+    from odin_id.stage_warnings import print_warnings
+
+    print_warnings(res.summary["warnings"], "odin fuse")
     s = res.summary
     if args.json:
         print(json.dumps(s, default=float))

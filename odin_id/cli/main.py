@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import atexit
+import contextlib
 import gc
 import importlib
 import pkgutil
+import signal
 import sys
+import threading
 
 import odin_id.cli
 
@@ -53,6 +56,29 @@ class CommandError(Exception):
     """An error a command reports as one line on stderr (exit status 2)."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt: the same clean-up runs (temporary
+    files removed, forked workers stopped, previous outputs kept); the command exits 143 (128 + 15)."""
+
+
+def _on_sigterm(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one clean-up: a second SIGTERM does not interrupt it
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """Handle SIGTERM like SIGINT for the block (main thread only; elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 class _VersionAction(argparse.Action):
     """`odin --version`: the package version, looked up only when asked for (importlib.metadata is slow)."""
 
@@ -64,6 +90,13 @@ class _VersionAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         print(f"odin {odin_id.__version__}")
         parser.exit()
+
+
+def _stop_forked_parts():
+    """Stop the forked workers a command left running (an interrupted one's); none if it made none."""
+    parallel = sys.modules.get("odin_id.parallel")
+    if parallel is not None:
+        parallel.stop_all()
 
 
 def build_parser(only=None):
@@ -96,7 +129,14 @@ def main(argv=None):
         parser.print_help()
         return 2
     try:
-        return int(args.func(args) or 0)
+        with _sigterm_as_interrupt():
+            try:
+                return int(args.func(args) or 0)
+            finally:
+                _stop_forked_parts()
+    except Terminated:
+        print(f"odin {args.command}: terminated (SIGTERM); unfinished outputs removed", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"odin {args.command}: interrupted", file=sys.stderr)
         return 130

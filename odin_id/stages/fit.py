@@ -3,18 +3,24 @@
 The standard call (what `odin fit RUN --holdout RUN2` does)::
 
     res, report = fit_runs(["RUN"], params, holdout="RUN2")   # FitResult and the report.json dict
+    report["warnings"]                                         # e.g. fit-worse-than-start, parameters-weak
     write_fit_outputs(res, report, "RUN/derived/fit")          # params.toml, report.json, PNGs
+
+The runs are read only through the fuse and track manifests (:func:`odin_id.stage_outputs.require_stage`):
+a state.csv whose track was re-made since, or a set left by an interrupted stage, is refused. The fit's
+files are one output set (FIT_FOLDER/fit.manifest.json, docs/outputs.md), recording every run's files.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from odin_id.fileio import atomic_write_text, ensure_writable_dir, save_figure
+from odin_id.fileio import ensure_writable_dir, save_figure, write_json
 from odin_id.fusion import ACCELERATION_COLUMNS, noise_from_config
 from odin_id.identification import (
     DEFAULT_WINDOW_S,
@@ -28,8 +34,13 @@ from odin_id.identification.data import MODEL_STATE_COLUMNS
 from odin_id.measurements import TRACK_REQUIRED_COLUMNS
 from odin_id.params import load_params, save_params
 from odin_id.runs import read_depth, read_experiment, read_imu, read_log_csv, read_thrusters, read_truth
+from odin_id.stage_outputs import require_stage, stage_outputs
+from odin_id.stage_warnings import stage_warning
 
-__all__ = ["load_fit_run", "fit_runs", "write_fit_outputs", "json_table"]
+__all__ = ["load_fit_run", "fit_runs", "write_fit_outputs", "json_table", "fit_warnings", "FIGURES"]
+
+FIGURES = ("residuals.png", "parameters.png", "holdout.png")
+"""The plots a fit may write (a refit without them moves an earlier fit's away, with the rest of its set)."""
 
 
 def load_fit_run(run_dir):
@@ -38,13 +49,13 @@ def load_fit_run(run_dir):
     Raises
     ------
     ValueError
-        Naming the missing file (run `odin fuse` first) or the invalid log.
+        Naming the missing, unrecorded or changed file and the stage to run (`odin fuse`, `odin track`),
+        or the invalid log.
     """
     exp = read_experiment(run_dir)
     der = Path(exp.run_dir) / "derived"
-    for f in ("state.csv", "fusion.json", "track.csv"):
-        if not (der / f).is_file():
-            raise ValueError(f"{der / f} not found: run `odin fuse {exp.run_dir}` first")
+    require_stage(exp.run_dir, "fuse")
+    require_stage(exp.run_dir, "track")
     state = read_log_csv(der / "state.csv", ("t_s",) + MODEL_STATE_COLUMNS + ACCELERATION_COLUMNS)
     try:
         summary = json.loads((der / "fusion.json").read_text())
@@ -105,6 +116,7 @@ def fit_runs(
     )
     report = {
         "format": "odin-fit-report/1",
+        "warnings": [],
         "runs": [str(d) for d in run_dirs],
         "start_params": {"name": params.name, "sha256": params.sha256},
         "refit_params_sha256": res.params.sha256,
@@ -145,7 +157,88 @@ def fit_runs(
             report["holdout"]["position_rmse_vs_truth_m"] = pair("position_rmse_truth_m")
             report["holdout"]["depth_rmse_vs_truth_m"] = pair("depth_rmse_truth_m")
         report["_holdout_series"] = (before, after)
+    report["warnings"] = fit_warnings(report)
+    data, config = _fit_inputs(list(run_dirs) + ([holdout] if holdout is not None else []))
+    options = {
+        "start_params_sha256": params.sha256,
+        "free": None if free is None else list(free),
+        "fix": list(fix),
+        "window_s": window_s,
+        "holdout": None if holdout is None else str(holdout),
+        "holdout_horizon_s": holdout_horizon_s if holdout is not None else None,
+    }
+    report["_record"] = {"data": data, "config": config, "options": options}
     return res, report
+
+
+def _fit_inputs(run_dirs):
+    """(data files, config files) a fit of these run folders read."""
+    data, config = [], []
+    for d in run_dirs:
+        exp = read_experiment(d)
+        der = Path(exp.run_dir) / "derived"
+        data += [der / "state.csv", der / "fusion.json", der / "track.csv"]
+        data += [exp.log_paths[k] for k in ("thrusters", "depth", "imu")]
+        if exp.truth_path is not None:
+            data.append(exp.truth_path)
+        config.append(exp.experiment_path)
+    return list(dict.fromkeys(data)), list(dict.fromkeys(config))
+
+
+def fit_warnings(report):
+    """The fit's warnings from its report (list of :func:`odin_id.stage_warnings.stage_warning`).
+
+    - ``fit-worse-than-start``: on the hold-out run the refit's open-loop position or depth RMSE (against
+      the fused state) is above the starting parameters';
+    - ``fit-windows-diverged``: windows of a run left out of the fit (most often: the simulation diverged);
+    - ``parameters-weak``: the parameters the data identify only weakly or not at all.
+    """
+    out = []
+    ho = report.get("holdout")
+    if ho:
+        worse = []
+        for key, what in (("position_rmse_fused_m", "position"), ("depth_rmse_fused_m", "depth")):
+            h = ho.get(key) or {}
+            r = h.get("refit_over_start")
+            if isinstance(r, float) and math.isfinite(r) and r > 1.0:
+                worse.append(
+                    f"{what} RMSE {100 * h['refit']:.2f} cm vs {100 * h['start']:.2f} cm at the start "
+                    f"(x{r:.2f})"
+                )
+        if worse:
+            out.append(
+                stage_warning(
+                    "fit-worse-than-start",
+                    f"the refit predicts the held-out run {ho['run']} worse than the starting parameters: "
+                    + "; ".join(worse)
+                    + ". Keep the starting parameters, or fit from more (or more exciting) runs",
+                )
+            )
+    for name, w in (report.get("windows") or {}).items():
+        if w.get("left_out"):
+            most = " (most of them: the fused state is probably wrong, check derived/fusion.json)"
+            out.append(
+                stage_warning(
+                    "fit-windows-diverged",
+                    f"run {name}: {w['left_out']} of {w['total']} fit windows left out, "
+                    f"{w.get('diverged', 0)} because the simulation diverged"
+                    + (most if w["left_out"] > w["total"] / 2 else ""),
+                )
+            )
+    weak, unid = report.get("weak") or [], report.get("unidentifiable") or []
+    if weak or unid:
+        parts = ([f"weak: {', '.join(weak)}"] if weak else []) + (
+            [f"unidentifiable: {', '.join(unid)}"] if unid else []
+        )
+        out.append(
+            stage_warning(
+                "parameters-weak",
+                "the runs identify these parameters poorly (wide intervals; see report.json parameters): "
+                + "; ".join(parts)
+                + ". Fix them (--fix) or add runs that excite them",
+            )
+        )
+    return out
 
 
 def json_table(table):
@@ -169,9 +262,14 @@ def json_table(table):
 
 
 def write_fit_outputs(res, report, out_dir):
-    """Write params.toml, report.json and the PNG plots into `out_dir` (atomically, each file)."""
+    """Write params.toml, report.json and the PNG plots into `out_dir` as one output set (with
+    OUT_DIR/fit.manifest.json, recording the runs' files the fit read: docs/outputs.md).
+
+    Raises ValueError when another `odin fit` is writing to `out_dir` (its lock), when a run's fuse or
+    track outputs changed during the fit, or when the disk is full."""
     out = ensure_writable_dir(Path(out_dir))
     series = report.pop("_holdout_series", None)
+    record = report.pop("_record", {})
     ho = report.get("holdout", {})
     win = f"{ho.get('horizon_s', HOLDOUT_HORIZON_S):g} s windows, first {ho.get('observe_s', HOLDOUT_OBSERVE_S):g} s observed"
     figs = {}
@@ -216,8 +314,13 @@ def write_fit_outputs(res, report, out_dir):
         axs[-1].set_xlabel("t [s]")
         fig.suptitle("held-out run: measured vs predicted")
         figs["holdout.png"] = fig
-    save_params(res.params, out / "params.toml")
-    atomic_write_text(out / "report.json", json.dumps(report, indent=2, default=float))
-    for name, fig in figs.items():
-        save_figure(fig, out / name, dpi=110)
+    for run in report.get("runs", []) + ([ho["run"]] if ho else []):  # not changed during the fit
+        require_stage(run, "fuse")
+        require_stage(run, "track")
+    data, config, options = record.get("data", []), record.get("config", []), record.get("options", {})
+    with stage_outputs(out, "fit", data, config, options, replaces=FIGURES) as files:
+        save_params(res.params, files.path("params.toml"))
+        write_json(files.path("report.json"), report)
+        for name, fig in figs.items():
+            save_figure(fig, files.path(name), dpi=110)
     return out

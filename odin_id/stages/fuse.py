@@ -2,18 +2,26 @@
 
 The standard call (what `odin fuse RUN` does)::
 
-    res = fuse_run("RUN")         # FusionResult of odin_id.fusion.fuse; files written atomically
+    res = fuse_run("RUN")         # FusionResult of odin_id.fusion.fuse; files written as one set
+    res.summary["warnings"]       # e.g. fusion-samples-rejected (also in fusion.json)
     res.summary["truth_rmse"]     # synthetic runs: the smoother and the filter against truth.csv
+
+The track is read only through its manifest (:func:`odin_id.stage_outputs.require_stage`): a track.csv
+left by an interrupted or older `odin track`, or changed since, is refused. state.csv and fusion.json are
+one output set (derived/fuse.manifest.json, docs/outputs.md) recording the logs and the track they were
+made from.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import json
 from pathlib import Path
 
 import numpy as np
 
-from odin_id.fileio import atomic_write_text
+from odin_id.fileio import write_json
 from odin_id.fusion import fuse, noise_from_config
 from odin_id.measurements import TRACK_REQUIRED_COLUMNS
 from odin_id.model import wrap_angle
@@ -26,10 +34,15 @@ from odin_id.runs import (
     read_truth,
     write_csv,
 )
+from odin_id.stage_outputs import require_stage, stage_outputs
+from odin_id.stage_warnings import stage_warning
 
-__all__ = ["fuse_run", "truth_errors"]
+__all__ = ["fuse_run", "truth_errors", "fusion_warnings"]
 
 _DEG = np.pi / 180.0
+
+REJECTED_WARN_FRACTION = 0.05
+"""A sensor whose samples the gate rejected above this fraction gets a ``fusion-samples-rejected`` warning."""
 
 
 def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
@@ -59,30 +72,60 @@ def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
     if noise is None:
         noise = noise_from_config(exp.extra.get("fusion"), where=f"{exp.experiment_path} [fusion]")
     imu, depth = read_imu(exp), read_depth(exp)
-    track_path = Path(exp.run_dir) / "derived" / "track.csv"
-    if not track_path.is_file():
-        raise ValueError(f"{track_path} not found: run `odin track {exp.run_dir}` first")
-    track = read_log_csv(track_path, TRACK_REQUIRED_COLUMNS, allow_nan=True)
-    res = fuse(track, depth, imu, noise, estimate_noise=estimate_noise)
-    tj = Path(exp.run_dir) / "derived" / "track.json"
-    if tj.is_file():
-        try:
-            info = json.loads(tj.read_text())
-            res.summary["track_clock"] = {k: v for k, v in info.items() if "clock" in k or "start" in k}
-        except json.JSONDecodeError:
-            pass
-    res.summary["run"] = str(exp.run_dir)
+    require_stage(exp.run_dir, "track")
+    der = Path(exp.run_dir) / "derived"
+    track_path, tj = der / "track.csv", der / "track.json"
+    data = [track_path] + ([tj] if tj.is_file() else []) + [exp.log_paths[k] for k in ("imu", "depth")]
     if exp.truth_path is not None:
-        truth = read_truth(exp)
-        res.summary["truth_rmse"] = {
-            "smoother": truth_errors(res.state, truth),
-            "filter": truth_errors(res.filtered, truth),
-        }
-    if write:
-        out = derived_dir(exp)
-        write_csv(res.state, out / "state.csv")
-        atomic_write_text(out / "fusion.json", json.dumps(res.summary, indent=2, default=float))
+        data.append(exp.truth_path)
+    options = {"noise": dataclasses.asdict(noise), "estimate_noise": estimate_noise}
+    with (
+        stage_outputs(derived_dir(exp), "fuse", data, [exp.experiment_path], options)
+        if write
+        else contextlib.nullcontext()
+    ) as out:
+        track = read_log_csv(track_path, TRACK_REQUIRED_COLUMNS, allow_nan=True)
+        res = fuse(track, depth, imu, noise, estimate_noise=estimate_noise)
+        if tj.is_file():
+            try:
+                info = json.loads(tj.read_text())
+                res.summary["track_clock"] = {k: v for k, v in info.items() if "clock" in k or "start" in k}
+            except json.JSONDecodeError:
+                pass
+        res.summary["run"] = str(exp.run_dir)
+        if exp.truth_path is not None:
+            truth = read_truth(exp)
+            res.summary["truth_rmse"] = {
+                "smoother": truth_errors(res.state, truth),
+                "filter": truth_errors(res.filtered, truth),
+            }
+        summary = {"format": res.summary.get("format"), "warnings": fusion_warnings(res.summary)}
+        summary.update({k: v for k, v in res.summary.items() if k not in summary})
+        res.summary.clear()
+        res.summary.update(summary)
+        if write:
+            write_csv(res.state, out.path("state.csv"))
+            write_json(out.path("fusion.json"), res.summary)
     return res
+
+
+def fusion_warnings(summary):
+    """The fusion's warnings (list of :func:`odin_id.stage_warnings.stage_warning`) from its summary:
+    ``fusion-samples-rejected`` for each sensor channel whose samples the gate rejected above
+    :data:`REJECTED_WARN_FRACTION`."""
+    out = []
+    for name, c in summary.get("sources", {}).items():
+        n = c.get("used", 0) + c.get("rejected_by_gate", 0)
+        if n and c.get("rejected_by_gate", 0) > REJECTED_WARN_FRACTION * n:
+            out.append(
+                stage_warning(
+                    "fusion-samples-rejected",
+                    f"the gate rejected {c['rejected_by_gate']} of {n} {name} samples "
+                    f"({100 * c['rejected_by_gate'] / n:.0f} %): that sensor disagrees with the others "
+                    "(check its log, the clock offset in track.json and the [fusion] noise levels)",
+                )
+            )
+    return out
 
 
 def truth_errors(state, truth):

@@ -32,6 +32,7 @@ import functools
 import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -49,6 +50,7 @@ from odin_id.runs import (
     read_thrusters,
     write_csv,
 )
+from odin_id.stage_outputs import stage_outputs
 from odin_id.stage_warnings import stage_warning
 from odin_id.video.calibration import fit_surface_homography
 from odin_id.video.calibration_check import check_lens, check_points, check_pose
@@ -657,12 +659,26 @@ def _track_info(exp, info_v, ft, px, opts, clock, setup, outside, columns, calib
 
 
 def write_track(result, run_dir):
-    """Write RUN/derived/track.csv and track.json atomically; returns their paths."""
+    """Write RUN/derived/track.csv and track.json as one output set (with derived/track.manifest.json,
+    recording the video, logs, lens and parameter files read: docs/outputs.md); returns their paths.
+
+    Raises ValueError when another `odin track` is writing to the run (its lock) or the disk is full."""
+    exp = read_experiment(run_dir)
     out = derived_dir(run_dir)
-    csv_path, json_path = out / "track.csv", out / "track.json"
-    write_csv({c: result.columns[c] for c in TRACK_COLUMNS}, csv_path)
-    write_json(json_path, result.info)
-    return csv_path, json_path
+    data = [exp.video_path] + [p for p in exp.log_paths.values() if p is not None]
+    config = [exp.experiment_path] + [
+        p for p in (exp.camera.lens_path if exp.camera else None, exp.params_path) if p is not None
+    ]
+    cal, clock = result.info.get("calibration", {}), result.info.get("clock", {})
+    options = {
+        "refraction": cal.get("refraction"),
+        "silhouette_correction": cal.get("silhouette_correction"),
+        "video_start_s": clock.get("video_start_s") if clock.get("source") != "estimated" else None,
+    }
+    with stage_outputs(out, "track", [p for p in data if Path(p).is_file()], config, options) as files:
+        write_csv({c: result.columns[c] for c in TRACK_COLUMNS}, files.path("track.csv"))
+        write_json(files.path("track.json"), result.info)
+    return out / "track.csv", out / "track.json"
 
 
 def write_overlay(result, run_dir, out_path, progress=True):
