@@ -34,6 +34,7 @@ __all__ = [
     "ensure_writable_dir",
     "cache_dir",
     "make_dir",
+    "make_temp_dir",
     "DiskFullError",
 ]
 
@@ -104,6 +105,16 @@ def make_dir(path, exist_ok=True):
     path = Path(path)
     path.mkdir(mode=0o777, parents=True, exist_ok=exist_ok)
     return path
+
+
+def make_temp_dir(parent, prefix):
+    """A new empty folder ``PARENT/PREFIX<hex>.tmp`` with the user's umask (what ``tempfile.mkdtemp``
+    does, but not private: it becomes an output, e.g. a run folder, by a rename)."""
+    while True:
+        try:
+            return make_dir(Path(parent) / f"{prefix}{secrets.token_hex(4)}.tmp", exist_ok=False)
+        except FileExistsError:
+            continue
 
 
 def atomic_write_text(target, text):

@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 import odin_id
-from odin_id.fileio import DiskFullError, jsonable, make_dir, write_json
+from odin_id.fileio import DiskFullError, jsonable, make_dir, make_temp_dir, write_json
 
 __all__ = [
     "MANIFEST_FORMAT",
@@ -563,7 +563,7 @@ def stage_outputs(folder, stage, inputs=(), config=(), options=None, replaces=()
     folder = make_dir(Path(folder))
     guard = StageLock(folder, stage) if lock else contextlib.nullcontext()
     with guard:
-        staging = make_dir(folder / f".{stage}.{os.urandom(4).hex()}.tmp", exist_ok=False)
+        staging = make_temp_dir(folder, f".{stage}.")
         try:
             out = OutputSet(folder, stage, staging, options, replaces)
             for p in inputs:

@@ -25,7 +25,6 @@ import json
 import os
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -277,7 +276,7 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
     if not ok:
         raise ValueError(f"the start pose {np.round(pose, 3).tolist()} is not inside the pool: {msg}")
 
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.resolve().parent))
+    tmp = fileio.make_temp_dir(out.resolve().parent, f".{out.name}.")  # the user's umask, not mkdtemp's 0700
     try:
         t0 = time.perf_counter()
         n_per = int(np.floor(seconds / period + 1e-9))
