@@ -103,7 +103,12 @@ def make_dir(path, exist_ok=True):
     """Create folder `path` (and its parents) with mode 0777 less the umask, as mkdir(1) does; unlike
     ``tempfile.mkdtemp``, whose folders are private (0700). Returns `path`."""
     path = Path(path)
-    path.mkdir(mode=0o777, parents=True, exist_ok=exist_ok)
+    try:
+        path.mkdir(mode=0o777, parents=True, exist_ok=exist_ok)
+    except OSError as exc:
+        if exc.errno in _FULL:
+            raise DiskFullError(path, _FULL[exc.errno]) from None
+        raise
     return path
 
 

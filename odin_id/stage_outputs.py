@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import errno
 import hashlib
 import json
 import os
@@ -353,8 +354,14 @@ class StageLock:
                     ) from None
                 self._break(holder)
                 continue
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
+            try:
+                with os.fdopen(fd, "w", encoding="utf-8") as f:
+                    f.write(text)
+            except OSError as exc:
+                self.path.unlink(missing_ok=True)
+                if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                    raise DiskFullError(self.path, "the disk is full") from None
+                raise
             self._mine = text
             return self
         raise ValueError(f"cannot take the lock {self.path}: another process keeps taking it")
