@@ -487,11 +487,6 @@ def test_lens_loader(tmp_path):
     prop()
 
 
-@pytest.mark.xfail(
-    reason="odin_id.fileio.read_toml lets a UnicodeDecodeError through (its fix is in the 'commit' branch)",
-    raises=AssertionError,
-    strict=False,
-)
 @pytest.mark.parametrize("loader", ["experiment", "params", "lens"])
 def test_latin1_toml_names_the_file(loader, tmp_path):
     """A TOML file saved as latin-1 (a non-ASCII comment) is refused naming the file (never a bare codec
