@@ -7,7 +7,13 @@ The standard call::
 
 Reads the plan, the measured state (derived/state.csv from `odin fuse`, or truth.csv of a synthetic
 run), thrusters.csv and the parameters; the comparison itself is :func:`odin_id.comparison.compare_run`.
-Writes metrics.json and channels.png, controls.png, path.png (:func:`odin_id.comparison.comparison_figures`).
+Writes (:func:`write_compare_outputs`) metrics.json (the headline "following" numbers, per-channel
+metrics, prediction RMSE, warnings), series.csv (every curve against time, plan frame and pool frame: what
+the report's interactive figures draw) and channels.png, controls.png, path.png
+(:func:`odin_id.comparison.comparison_figures`).
+
+"prescribed" is the plan's controls on the model the plan was made for: the parameter file named in
+plan.json's ``params`` when it exists and its sha256 matches, else the packaged Table 2 set.
 """
 
 from __future__ import annotations
@@ -17,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from odin_id.comparison import MEASURED_COLUMNS, compare_run, comparison_figures
+from odin_id.comparison import CHANNELS, MEASURED_COLUMNS, compare_run, comparison_figures
 from odin_id.fileio import atomic_write_text, save_figure
 from odin_id.params import load_params
 from odin_id.planning.plan import read_plan
-from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth
+from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth, write_csv
 
-__all__ = ["compare_run_folder", "write_comparison_figures"]
+__all__ = ["compare_run_folder", "write_comparison_figures", "write_compare_outputs", "comparison_series"]
 
 
 def write_comparison_figures(cmp, out_dir, pool_size_m=(25.0, 16.0)):
@@ -43,6 +49,61 @@ def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def comparison_series(cmp):
+    """Every curve of a comparison against time, as columns (series.csv).
+
+    Columns: t_s (from the plan start), then for each source (prescribed, measured, table2, refit; the
+    predictions when they exist) ``<source>_<channel>`` for b1 b2 b3 [m] phi theta psi [rad] (plan
+    frame) and ``<source>_pool_x_m``, ``<source>_pool_y_m`` (pool frame).
+    """
+    cols = {"t_s": cmp.t}
+    sources = {"prescribed": cmp.prescribed, "measured": cmp.measured}
+    sources.update({k: cmp.predicted[k] for k in ("table2", "refit") if k in cmp.predicted})
+    for src, poses in sources.items():
+        for k, ch in enumerate(CHANNELS):
+            cols[f"{src}_{ch}"] = poses[:, k]
+        xy = cmp.to_pool(poses)
+        cols[f"{src}_pool_x_m"], cols[f"{src}_pool_y_m"] = xy[:, 0], xy[:, 1]
+    return cols
+
+
+def write_compare_outputs(cmp, doc, out_dir, pool_size_m=(25.0, 16.0)):
+    """Write RUN/derived/compare/: the figures, series.csv and metrics.json (`doc` plus the figure paths).
+
+    Returns
+    -------
+    dict name -> path ("channels", "controls", "path", "series", "metrics").
+    """
+    out = Path(out_dir)
+    paths = write_comparison_figures(cmp, out, pool_size_m=pool_size_m)
+    paths["series"] = out / "series.csv"
+    write_csv(comparison_series(cmp), paths["series"])
+    doc = {**doc, "figures": {k: str(v) for k, v in paths.items()}}
+    paths["metrics"] = out / "metrics.json"
+    atomic_write_text(paths["metrics"], json.dumps(doc, indent=2, default=_json_default) + "\n")
+    return paths
+
+
+def _plan_model(plan, run_dir, table2):
+    """(VehicleParams, description) of the model the plan was made for (see the module docstring)."""
+    src, sha = plan.params.get("source"), plan.params.get("sha256")
+    if sha and sha == table2.sha256:
+        return table2, "table2"
+    if src and src != "table2":
+        f = Path(src) if Path(src).is_absolute() else Path(run_dir) / src
+        if f.is_file():
+            try:
+                p = load_params(f)
+            except ValueError:
+                p = None
+            if p is not None and (not sha or p.sha256 == sha):
+                return p, str(f)
+    return table2, "table2 (the plan's own parameter file was not found)" if src not in (
+        None,
+        "table2",
+    ) else "table2"
 
 
 def compare_run_folder(
@@ -97,28 +158,31 @@ def compare_run_folder(
     thr = read_thrusters(run)
     if plan_start_s is None:
         plan_start_s = run.plan_start_s
+    table2 = table2 if table2 is not None else load_params()
+    plan_model, plan_model_name = _plan_model(plan, run.run_dir, table2)
     cmp = compare_run(
         plan,
         meas,
         params,
         thrusters=thr,
         t0_vehicle_s=plan_start_s,
-        table2=table2 if table2 is not None else load_params(),
+        table2=table2,
+        plan_params=plan_model,
     )
-    out = derived_dir(run) / "compare"
     pool = (run.pool.length_m, run.pool.width_m) if run.pool else (25.0, 16.0)
-    paths = write_comparison_figures(cmp, out, pool_size_m=pool)
     doc = {
         "run": str(run.run_dir),
         "plan": str(plan_file),
         "measured": measured,
         "params": {"path": str(params_path) if params_path else "table2", "sha256": params.sha256},
+        "plan_params": {"path": plan_model_name, "sha256": plan_model.sha256},
         "plan_start_vehicle_s": cmp.t0_vehicle_s,
         "final_time_s": plan.final_time_s,
-        "channels": {k: v for k, v in cmp.metrics.items() if k != "prediction_rmse"},
+        "compared_s": float(cmp.t[-1]),
+        "following": cmp.metrics["following"],
+        "channels": {k: v for k, v in cmp.metrics.items() if k not in ("prediction_rmse", "following")},
         "prediction_rmse": cmp.metrics.get("prediction_rmse", {}),
-        "figures": {k: str(v) for k, v in paths.items()},
+        "warnings": list(cmp.warnings),
     }
-    paths["metrics"] = out / "metrics.json"
-    atomic_write_text(paths["metrics"], json.dumps(doc, indent=2, default=_json_default) + "\n")
+    paths = write_compare_outputs(cmp, doc, derived_dir(run) / "compare", pool_size_m=pool)
     return cmp, paths
