@@ -543,8 +543,8 @@ def describe_following(f):
 def describe_miss(miss):
     """A miss of :func:`miss_by_group` in words with units (angles in degrees)."""
     return (
-        f"position {miss['position_m']:.3f} m, attitude {np.degrees(miss['attitude_rad']):.2f} deg, "
-        f"velocity {miss['velocity_mps']:.3f} m/s, rates {np.degrees(miss['rates_radps']):.2f} deg/s"
+        f"position {miss['position_m']:.3g} m, attitude {np.degrees(miss['attitude_rad']):.3g} deg, "
+        f"velocity {miss['velocity_mps']:.3g} m/s, rates {np.degrees(miss['rates_radps']):.3g} deg/s"
     )
 
 

@@ -37,13 +37,40 @@ def test_replan_reaches_the_target_on_the_refit_model(run_dir):
     assert new.params["sha256"] == refit.sha256
     end = simulate(new.control_signal(), refit, x0=new.start).x_final
     np.testing.assert_allclose(end, new.target, atol=1e-3)  # independent re-simulation
-    assert res.new_end_error < 1e-3
-    # the original plan, made for Table 2, misses on the refit model
-    assert res.original_end_error > 10 * res.new_end_error
+    assert res.new_miss["position_m"] < 1e-3 and not res.warnings
+    # the original plan, made for Table 2, misses on the refit model: the split by group is that of an
+    # independent re-simulation of the original plan
+    orig = read_plan(d / "plan.json")
+    x = simulate(orig.control_signal(), refit, x0=orig.start).x_final - np.asarray(orig.target)
+    assert res.original_miss["position_m"] == pytest.approx(np.linalg.norm(x[:3]), rel=1e-6)
+    assert res.original_miss["velocity_mps"] == pytest.approx(np.linalg.norm(x[6:9]), rel=1e-6)
+    assert res.original_miss["position_m"] > 10 * res.new_miss["position_m"]
+    assert res.figure_path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     sched = pd.read_csv(res.schedule_path)
     assert np.diff(sched.t_s).max() == pytest.approx(0.03)
     summary = json.loads(res.summary_path.read_text())
     assert summary["new_time_s"] == pytest.approx(new.final_time_s)
+    assert set(summary["original_miss_on_refit_model"]) == {
+        "position_m",
+        "attitude_rad",
+        "velocity_mps",
+        "rates_radps",
+    }
+    assert summary["warnings"] == []
+
+
+def test_miss_is_split_by_units():
+    """An end state off by known amounts per group: each group's norm, angles wrapped, never mixed."""
+    from odin_id.comparison import describe_miss, miss_by_group
+
+    target = np.zeros(12)
+    x = np.array([3.0, 4.0, 0.0, 2 * np.pi + 0.1, 0.0, 0.0, 0.0, 0.0, 0.5, 0.0, np.radians(2.0), 0.0])
+    m = miss_by_group(x, target)
+    assert m["position_m"] == pytest.approx(5.0)
+    assert m["attitude_rad"] == pytest.approx(0.1)
+    assert m["velocity_mps"] == pytest.approx(0.5)
+    assert m["rates_radps"] == pytest.approx(np.radians(2.0))
+    assert describe_miss(m) == "position 5 m, attitude 5.73 deg, velocity 0.5 m/s, rates 2 deg/s"
 
 
 def test_replan_without_fit_or_with_infeasible_target_writes_nothing(run_dir, tmp_path, capsys, table2):

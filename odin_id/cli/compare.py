@@ -11,7 +11,8 @@ def register(sub):
         "yaw, report per channel (b1, b2, b3, phi, theta, psi) the RMSE, maximum deviation, "
         "deviation at the end and time to reach the target, and predict the run from the logged "
         "thruster commands with the refit model and with Table 2. Writes "
-        "RUN/derived/compare/metrics.json and channels.png, controls.png, path.png.",
+        "RUN/derived/compare/metrics.json, series.csv and channels.png, controls.png, path.png. A recording "
+        "that ends before the plan is compared over the overlap (with a warning).",
     )
     p.add_argument("run", metavar="RUN_DIR", help="run folder (experiment.toml, logs, plan.json)")
     p.add_argument(
@@ -38,6 +39,8 @@ def register(sub):
 
 
 def run(args):
+    from odin_id.comparison import describe_following
+    from odin_id.stage_warnings import print_warnings
     from odin_id.stages.compare import compare_run_folder
 
     cmp, paths = compare_run_folder(
@@ -49,8 +52,12 @@ def run(args):
     )
     if args.json:
         print(paths["metrics"].read_text().strip())
+        print_warnings(cmp.warnings, "odin compare")
         return 0
-    print(f"plan start at vehicle time {cmp.t0_vehicle_s:.3f} s, duration {cmp.t[-1]:.2f} s")
+    print(f"plan start at vehicle time {cmp.t0_vehicle_s:.3f} s, compared over {cmp.t[-1]:.2f} s")
+    print("did the vehicle follow the plan?")
+    for line in describe_following(cmp.metrics["following"]):
+        print(f"  {line}")
     print(f"{'channel':8s} {'RMSE':>10s} {'max':>10s} {'end':>10s} {'t_target':>9s}")
     for ch, m in cmp.metrics["measured"].items():
         scale, unit = (1.0, "m") if m["unit"] == "m" else (57.29577951308232, "deg")
@@ -60,7 +67,9 @@ def run(args):
             f"{reach:>9s}"
         )
     for name, v in cmp.metrics.get("prediction_rmse", {}).items():
-        print(f"position prediction RMSE from logged commands, {name}: {v:.4f} m")
+        label = {"refit": "predicted (refit)", "table2": "predicted (Table 2)"}.get(name, name)
+        print(f"position RMSE against the measurement from the logged commands, {label}: {v:.4f} m")
+    print_warnings(cmp.warnings, "odin compare")
     print(
         f"written: {paths['metrics']} and {', '.join(str(p.name) for k, p in paths.items() if k != 'metrics')}"
     )

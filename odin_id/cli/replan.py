@@ -11,7 +11,7 @@ def register(sub):
         "`odin fit`, or --params), with the original plan's method, switchings and ramp unless "
         "given. Reports the new plan's time against the original, and how the original plan would "
         "end on the refit model. Writes RUN/derived/replan/plan.json, schedule.csv (33 Hz: six DOF "
-        "controls, thrusts and thruster voltages) and replan.json.",
+        "controls, thrusts and thruster voltages), replan.json and plans.png (old against new plan).",
     )
     p.add_argument("run", metavar="RUN_DIR", help="run folder with a plan")
     p.add_argument(
@@ -32,6 +32,8 @@ def register(sub):
 
 
 def run(args):
+    from odin_id.comparison import describe_miss
+    from odin_id.stage_warnings import print_warnings
     from odin_id.stages.replan import replan_run
 
     res = replan_run(
@@ -46,15 +48,16 @@ def run(args):
         progress=True,
     )
     print(
-        f"original plan: {res.original_time_s:.2f} s; on the refit model it ends "
-        f"{res.original_end_error:.3f} off the target (max-norm over the 12 states)"
+        f"original plan: {res.original_time_s:.2f} s; on the refit model it misses the target by "
+        f"{describe_miss(res.original_miss)}"
     )
     if not res.success:
         raise RuntimeError(res.message)
     print(
-        f"replanned ({res.method}, {res.switches} switchings): {res.new_time_s:.2f} s "
-        f"({res.new_time_s - res.original_time_s:+.2f} s), end error {res.new_end_error:.2e}, "
-        f"solved in {res.wall_s:.1f} s"
+        f"new plan ({res.method}, {res.switches} switchings): {res.new_time_s:.2f} s "
+        f"({res.new_time_s - res.original_time_s:+.2f} s); on the refit model it misses by "
+        f"{describe_miss(res.new_miss)}; solved in {res.wall_s:.1f} s"
     )
-    print(f"written {res.plan_path}, {res.schedule_path}, {res.summary_path}")
+    print_warnings(res.warnings, "odin replan")
+    print(f"written {res.plan_path}, {res.schedule_path}, {res.summary_path}, {res.figure_path}")
     return 0

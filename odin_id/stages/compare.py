@@ -29,7 +29,13 @@ from odin_id.params import load_params
 from odin_id.planning.plan import read_plan
 from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth, write_csv
 
-__all__ = ["compare_run_folder", "write_comparison_figures", "write_compare_outputs", "comparison_series"]
+__all__ = [
+    "compare_run_folder",
+    "write_comparison_figures",
+    "write_compare_outputs",
+    "comparison_series",
+    "plan_model",
+]
 
 
 def write_comparison_figures(cmp, out_dir, pool_size_m=(25.0, 16.0)):
@@ -86,7 +92,7 @@ def write_compare_outputs(cmp, doc, out_dir, pool_size_m=(25.0, 16.0)):
     return paths
 
 
-def _plan_model(plan, run_dir, table2):
+def plan_model(plan, run_dir, table2):
     """(VehicleParams, description) of the model the plan was made for (see the module docstring)."""
     src, sha = plan.params.get("source"), plan.params.get("sha256")
     if sha and sha == table2.sha256:
@@ -159,7 +165,7 @@ def compare_run_folder(
     if plan_start_s is None:
         plan_start_s = run.plan_start_s
     table2 = table2 if table2 is not None else load_params()
-    plan_model, plan_model_name = _plan_model(plan, run.run_dir, table2)
+    prescribed_model, plan_model_name = plan_model(plan, run.run_dir, table2)
     cmp = compare_run(
         plan,
         meas,
@@ -167,7 +173,7 @@ def compare_run_folder(
         thrusters=thr,
         t0_vehicle_s=plan_start_s,
         table2=table2,
-        plan_params=plan_model,
+        plan_params=prescribed_model,
     )
     pool = (run.pool.length_m, run.pool.width_m) if run.pool else (25.0, 16.0)
     doc = {
@@ -175,7 +181,7 @@ def compare_run_folder(
         "plan": str(plan_file),
         "measured": measured,
         "params": {"path": str(params_path) if params_path else "table2", "sha256": params.sha256},
-        "plan_params": {"path": plan_model_name, "sha256": plan_model.sha256},
+        "plan_params": {"path": plan_model_name, "sha256": prescribed_model.sha256},
         "plan_start_vehicle_s": cmp.t0_vehicle_s,
         "final_time_s": plan.final_time_s,
         "compared_s": float(cmp.t[-1]),

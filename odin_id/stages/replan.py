@@ -3,11 +3,16 @@
 The standard call::
 
     res = replan_run("RUN", params_path="RUN/derived/fit/params.toml")   # -> RUN/derived/replan/
-    res.original_time_s, res.new_time_s, res.original_end_error
+    res.original_time_s, res.new_time_s, res.original_miss["position_m"]
 
 What users do after `odin fit`: the same start and target, the same kind of plan (method, switchings
 and ramp of the original unless asked otherwise), but planned on the refit model. The report also tells
-how the ORIGINAL plan would end on the refit model (the miss that replanning removes).
+how the ORIGINAL plan would end on the refit model (the miss that replanning removes), split by group
+(:func:`odin_id.comparison.miss_by_group`: position m, attitude rad, velocity m/s, rates rad/s).
+
+Writes (:func:`write_replan_outputs`) plan.json, schedule.csv, replan.json and plans.png (the old against
+the new plan: path and controls). A new plan that misses its target on the refit model by more than
+:data:`TARGET_TOLERANCE` gets a ``plan-constraints-unmet`` warning.
 """
 
 from __future__ import annotations
@@ -17,16 +22,29 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
-from odin_id.fileio import atomic_write_text
+from odin_id.comparison import SERIES, describe_miss, miss_by_group
+from odin_id.fileio import atomic_write_text, save_figure
+from odin_id.model import CONTROL_NAMES, CONTROL_UNITS
 from odin_id.params import load_params
 from odin_id.planning.methods import METHODS, solve_plan
 from odin_id.planning.plan import read_plan, write_plan
 from odin_id.planning.schedule import plan_schedule
 from odin_id.runs import derived_dir, read_experiment, write_csv
 from odin_id.simulation import simulate
+from odin_id.stage_warnings import stage_warning
+from odin_id.stages.compare import plan_model
 
-__all__ = ["ReplanResult", "replan_run"]
+__all__ = ["ReplanResult", "replan_run", "replan_figure", "write_replan_outputs", "TARGET_TOLERANCE"]
+
+TARGET_TOLERANCE = {
+    "position_m": 0.01,
+    "attitude_rad": np.radians(0.5),
+    "velocity_mps": 0.01,
+    "rates_radps": np.radians(0.5),
+}
+"""Largest miss per group of a new plan on the refit model that still counts as reaching the target."""
 
 
 @dataclass(frozen=True)
@@ -38,19 +56,82 @@ class ReplanResult:
     message: str
     original_time_s: float
     new_time_s: float
-    original_end_error: float
-    new_end_error: float
+    original_miss: dict
+    new_miss: dict
     method: str
     switches: int
     wall_s: float
     plan_path: Path = None
     schedule_path: Path = None
     summary_path: Path = None
+    figure_path: Path = None
+    warnings: tuple = ()
 
 
-def _end_error(plan, params):
+def _end_miss(plan, params):
     res = simulate(plan.control_signal(), params, x0=plan.start, t_eval=[0.0, plan.final_time_s])
-    return float(np.max(np.abs(res.x_final - np.asarray(plan.target))))
+    return miss_by_group(res.x_final, plan.target)
+
+
+def replan_figure(original, new_plan, original_model, refit):
+    """The old against the new plan: top view of the paths (plan frame) and the six DOF controls.
+
+    Curves: the old plan on the model it was made for ("prescribed"), the old plan on the refit model
+    ("predicted (refit)": where it would really end) and the new plan on the refit model.
+    """
+    fig = Figure(figsize=(11, 9))
+    grid = fig.add_gridspec(4, 2, height_ratios=(2.2, 1, 1, 1))
+    ax = fig.add_subplot(grid[0, :])
+    curves = [
+        ("prescribed", original, original_model, "old plan (its own model)"),
+        ("refit", original, refit, "old plan on the refit model"),
+        ("replanned", new_plan, refit, "new plan on the refit model"),
+    ]
+    for key, plan, model, label in curves:
+        T = plan.final_time_s
+        x = simulate(plan.control_signal(), model, x0=plan.start, t_eval=np.linspace(0, T, 301)).x
+        st = SERIES[key]
+        ax.plot(x[:, 0], x[:, 1], color=st["color"], linestyle=st["linestyle"], label=f"{label}, {T:.1f} s")
+    ax.plot(original.start[0], original.start[1], "o", color="k", label="start")
+    ax.plot(original.target[0], original.target[1], "x", color="k", ms=9, mew=2, label="target")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.invert_yaxis()
+    ax.set_xlabel("b1, plan frame [m] → (from the start, along its heading)")
+    ax.set_ylabel("b2, plan frame [m] ↓")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Top view of the old and the new plan")
+    axes = [fig.add_subplot(grid[1 + k // 2, k % 2]) for k in range(6)]
+    for k, ax in enumerate(axes):
+        for key, plan, label in (("prescribed", original, "old plan"), ("replanned", new_plan, "new plan")):
+            t = np.linspace(0, plan.final_time_s, 600)
+            st = SERIES[key]
+            ax.plot(
+                t, plan.control_signal()(t)[:, k], color=st["color"], linestyle=st["linestyle"], label=label
+            )
+        ax.set_ylabel(f"{CONTROL_NAMES[k]} [{CONTROL_UNITS[k]}]", fontsize=8)
+        ax.grid(alpha=0.3)
+    for ax in axes[-2:]:
+        ax.set_xlabel("time from plan start [s]")
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def write_replan_outputs(new_plan, schedule, summary, figure, out_dir):
+    """Write RUN/derived/replan/: plan.json, schedule.csv, replan.json, plans.png; returns the paths."""
+    out = Path(out_dir)
+    paths = {
+        "plan": out / "plan.json",
+        "schedule": out / "schedule.csv",
+        "summary": out / "replan.json",
+        "figure": out / "plans.png",
+    }
+    write_plan(new_plan, paths["plan"])
+    write_csv(schedule, paths["schedule"])
+    save_figure(figure, paths["figure"], format="png", dpi=90)
+    atomic_write_text(paths["summary"], json.dumps(summary, indent=2) + "\n")
+    return paths
 
 
 def replan_run(
@@ -112,7 +193,7 @@ def replan_run(
         nodes=nodes,
         progress=progress,
     )
-    original_err = _end_error(original, params)
+    original_miss = _end_miss(original, params)
     if not res.success:
         return ReplanResult(
             False,
@@ -120,19 +201,29 @@ def replan_run(
             f"replanning failed: {res.message}",
             original.final_time_s,
             float("nan"),
-            original_err,
-            float("nan"),
+            original_miss,
+            {},
             method,
             switches,
             res.wall_s,
         )
     new_plan = res.plan.replace(params={"source": str(params_path), "sha256": params.sha256})
     schedule = plan_schedule(new_plan, params)
-    out = derived_dir(run) / "replan"
-    plan_path, sched_path, summary_path = out / "plan.json", out / "schedule.csv", out / "replan.json"
-    new_err = _end_error(new_plan, params)
+    new_miss = _end_miss(new_plan, params)
+    warnings = []
+    over = [k for k, tol in TARGET_TOLERANCE.items() if new_miss[k] > tol]
+    if over:
+        warnings.append(
+            stage_warning(
+                "plan-constraints-unmet",
+                f"the new plan misses the target on the refit model ({describe_miss(new_miss)}); do not run "
+                "it as it is: replan with more multi-starts (--starts) or another method (--method nlp)",
+            )
+        )
+    original_model, original_model_name = plan_model(original, run.run_dir, load_params())
     summary = {
         "original_plan": str(plan_file),
+        "original_params": original_model_name,
         "params": str(params_path),
         "params_sha256": params.sha256,
         "method": method,
@@ -140,26 +231,29 @@ def replan_run(
         "ramp_s": ramp_s,
         "original_time_s": original.final_time_s,
         "new_time_s": new_plan.final_time_s,
-        "original_end_error_on_refit_model": original_err,
-        "new_end_error_on_refit_model": new_err,
+        "original_miss_on_refit_model": {k: v for k, v in original_miss.items() if k != "components"},
+        "new_miss_on_refit_model": {k: v for k, v in new_miss.items() if k != "components"},
+        "original_end_state_minus_target": original_miss["components"],
         "solver_wall_s": res.wall_s,
         "schedule_rows": len(schedule),
+        "warnings": warnings,
     }
-    write_plan(new_plan, plan_path)
-    write_csv(schedule, sched_path)
-    atomic_write_text(summary_path, json.dumps(summary, indent=2) + "\n")
+    fig = replan_figure(original, new_plan, original_model, params)
+    paths = write_replan_outputs(new_plan, schedule, summary, fig, derived_dir(run) / "replan")
     return ReplanResult(
         True,
         str(res.status),
         "replanned",
         original.final_time_s,
         new_plan.final_time_s,
-        original_err,
-        new_err,
+        original_miss,
+        new_miss,
         method,
         switches,
         res.wall_s,
-        plan_path,
-        sched_path,
-        summary_path,
+        paths["plan"],
+        paths["schedule"],
+        paths["summary"],
+        paths["figure"],
+        tuple(warnings),
     )
