@@ -186,6 +186,7 @@ def compare_run_folder(
         "final_time_s": plan.final_time_s,
         "compared_s": float(cmp.t[-1]),
         "following": cmp.metrics["following"],
+        "target_pool_m": [float(v) for v in cmp.to_pool(np.asarray(cmp.target)[None, :])[0]],
         "channels": {k: v for k, v in cmp.metrics.items() if k not in ("prediction_rmse", "following")},
         "prediction_rmse": cmp.metrics.get("prediction_rmse", {}),
         "warnings": list(cmp.warnings),
