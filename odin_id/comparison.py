@@ -54,6 +54,7 @@ __all__ = [
     "following_metrics",
     "miss_by_group",
     "describe_following",
+    "describe_final_offset",
     "describe_miss",
     "draw_pool",
     "SERIES",
@@ -512,11 +513,8 @@ def following_metrics(t, measured, prescribed, start, target, dpsi, plan_time_s,
     }
 
 
-def describe_following(f):
-    """The answer to "did the vehicle follow the plan?" in words, from :func:`following_metrics`'s dict."""
-    words = []
-    end = "at the end of the plan" if f["complete"] else f"when the recording ends ({f['compared_s']:.1f} s)"
-    pos = f"{end} the vehicle was {f['final_position_error_m']:.2f} m from the target"
+def describe_final_offset(f):
+    """Where the vehicle ended relative to the target, in words (along and across the way to it, depth)."""
     parts = []
     if f.get("final_along_travel_m") is not None:
         a, c = f["final_along_travel_m"], f["final_across_travel_m"]
@@ -524,7 +522,15 @@ def describe_following(f):
         parts.append(f"{abs(c):.2f} m to the {'right' if c >= 0 else 'left'}")
     dz = f["final_depth_error_m"]
     parts.append(f"{abs(dz):.2f} m {'deeper' if dz >= 0 else 'shallower'}")
-    words.append(pos + " (" + ", ".join(parts) + ")")
+    return ", ".join(parts)
+
+
+def describe_following(f):
+    """The answer to "did the vehicle follow the plan?" in words, from :func:`following_metrics`'s dict."""
+    words = []
+    end = "at the end of the plan" if f["complete"] else f"when the recording ends ({f['compared_s']:.1f} s)"
+    pos = f"{end} the vehicle was {f['final_position_error_m']:.2f} m from the target"
+    words.append(pos + " (" + describe_final_offset(f) + ")")
     words.append(f"final yaw error {np.degrees(f['final_yaw_error_rad']):+.1f} deg")
     words.append(
         f"path deviation from the prescribed trajectory: RMSE {f['path_deviation_rmse_m']:.2f} m, "

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from odin_id.comparison import describe_final_offset, describe_miss
 from odin_id.fileio import atomic_write_text, ensure_writable_dir
 from odin_id.fmu import check_fmu, export_fmu
 from odin_id.params import MODEL_PARAM_NAMES, load_params
@@ -41,7 +42,7 @@ from odin_id.stages.report import Section, build_run_report
 from odin_id.stages.synth import example_run
 from odin_id.stages.track import track_run, write_track
 
-__all__ = ["run_demo", "DemoSummary", "STAGES", "tracking_error"]
+__all__ = ["run_demo", "DemoSummary", "STAGES", "tracking_error", "answer_rows"]
 
 STAGES = ("synth-or-load", "track", "fuse", "fit", "replan", "compare", "export FMU", "report")
 
@@ -60,6 +61,13 @@ class DemoSummary:
     data: dict = field(default_factory=dict)
 
 
+def _read_json(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        return None
+
+
 def tracking_error(run):
     """Horizontal RMSE and max error [m] of derived/track.csv against truth.csv (synthetic runs).
 
@@ -76,6 +84,71 @@ def tracking_error(run):
     ey = track["y_m"].to_numpy()[ok][inside] - np.interp(t, truth["t_s"], truth["y_m"])
     e = np.hypot(ex, ey)
     return float(np.sqrt(np.mean(e**2))), float(e.max()), float(ok.mean())
+
+
+def answer_rows(compare_doc, replan_doc):
+    """The summary rows that answer "did the vehicle follow the plan?" and "what does the replan give?".
+
+    Parameters
+    ----------
+    compare_doc : dict or None
+        derived/compare/metrics.json.
+    replan_doc : dict or None
+        derived/replan/replan.json.
+
+    Returns
+    -------
+    list of {"quantity", "value", "note"}: the same words as the run report, a unit on every number
+    (angles in degrees).
+    """
+    rows = []
+    f = (compare_doc or {}).get("following")
+    if f:
+        reached = f["target_reached_s"]
+        rows += [
+            {
+                "quantity": "did the vehicle follow the plan? final position error",
+                "value": f"{f['final_position_error_m']:.2f} m",
+                "note": describe_final_offset(f)
+                + ("" if f["complete"] else f" (recording ends at {f['compared_s']:.1f} s)"),
+            },
+            {
+                "quantity": "final yaw error",
+                "value": f"{np.degrees(f['final_yaw_error_rad']):+.1f} deg",
+                "note": "measured minus target",
+            },
+            {
+                "quantity": "path deviation from the prescribed trajectory",
+                "value": f"RMSE {f['path_deviation_rmse_m']:.2f} m, max {f['path_deviation_max_m']:.2f} m",
+                "note": "3-D distance at the same time from the plan start",
+            },
+            {
+                "quantity": "target reached / plan time",
+                "value": ("not reached" if reached is None else f"{reached:.1f} s")
+                + f" / {f['plan_time_s']:.1f} s",
+                "note": f"within {f['target_tolerance_m']:.2f} m and "
+                f"{np.degrees(f['target_tolerance_rad']):.1f} deg of the target, to the end",
+            },
+        ]
+    if replan_doc:
+        t_old, t_new = replan_doc.get("original_time_s"), replan_doc.get("new_time_s")
+        rows.append(
+            {
+                "quantity": "what does the replan give? plan time: old / new",
+                "value": f"{t_old:.2f} s / {t_new:.2f} s" if t_new is not None else f"{t_old:.2f} s / failed",
+                "note": f"{t_new - t_old:+.2f} s" if t_new is not None else "",
+            }
+        )
+        old = replan_doc.get("original_miss_on_refit_model")
+        if old:
+            rows.append(
+                {
+                    "quantity": "old plan's miss on the refit model",
+                    "value": describe_miss(old),
+                    "note": "where the old plan would end on the refit model (the miss the replan removes)",
+                }
+            )
+    return rows
 
 
 def _say(msg):
@@ -161,11 +234,13 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
         if tr:
             rows.append(
                 {
-                    "quantity": f"fusion position RMSE, {name}",
-                    "value": ", ".join(f"{k} {v * 100:.2f} cm" for k, v in tr.items() if k.endswith("_m"))[
-                        :120
-                    ],
-                    "note": "smoother vs truth",
+                    "quantity": f"fusion RMSE against the truth, {name}",
+                    "value": ", ".join(
+                        f"{k[: -len('_m')].replace('_', ' ')} {v * 100:.2f} cm"
+                        for k, v in tr.items()
+                        if k.endswith("_m") and isinstance(v, float)
+                    ),
+                    "note": "smoother",
                 }
             )
     tab = fit.table.set_index("name")
@@ -174,26 +249,33 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     for name in _SHOWN:
         if name in tab.index:
             r = tab.loc[name]
-            se = f" +- {r.se:.3g}" if r.se == r.se else ""
-            truth = f"truth {tv[name]:.5g}"
+            u = r.unit
+            ci = f" (95 %: {r.ci_low:.4g} … {r.ci_high:.4g} {u})" if r.se == r.se else ""
+            truth = f"truth {tv[name]:.5g} {u}"
             if tether and name in ("drag_lin_1", "drag_lin_2"):
                 # the tether's -c v adds c to the drag's magnitude (drag coefficients are negative)
-                truth += f" ({tv[name] - tether:.5g} with the tether's {tether:g} N s/m)"
+                truth += f" ({tv[name] - tether:.5g} {u} with the tether's {tether:g} N s/m)"
             rows.append(
                 {
-                    "quantity": f"fit {name} [{r.unit}]",
-                    "value": f"{r.value:.5g}{se}",
-                    "note": f"{truth}, Table 2 {t2[name]:.5g}, {r.identifiability}",
+                    "quantity": f"refit {name}",
+                    "value": f"{r.value:.5g} {u}{ci}",
+                    "note": f"{truth}, Table 2 {t2[name]:.5g} {u}, {r.identifiability}",
                 }
             )
-    rows.append(
-        {
-            "quantity": "plan time: original / replanned",
-            "value": f"{replan.original_time_s:.2f} / {replan.new_time_s:.2f} s"
+    rows = (
+        answer_rows(
+            _read_json(plan_run / "derived" / "compare" / "metrics.json"),
+            _read_json(plan_run / "derived" / "replan" / "replan.json")
             if replan.success
-            else f"{replan.original_time_s:.2f} s / failed",
-            "note": f"original plan misses by {replan.original_end_error:.3f} on the refit model",
-        }
+            else {
+                "original_time_s": replan.original_time_s,
+                "new_time_s": None,
+                "original_miss_on_refit_model": {
+                    k: v for k, v in replan.original_miss.items() if k != "components"
+                },
+            },
+        )
+        + rows
     )
     ho = report.get("holdout", {})
     if ho:
@@ -211,15 +293,16 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     rows.append(
         {
             "quantity": "whole-plan prediction RMSE from logged commands",
-            "value": f"refit {100 * pr.get('refit', np.nan):.1f} cm, Table 2 {100 * pr.get('table2', np.nan):.1f} cm",
-            "note": f"open loop over the {cmp.t[-1]:.0f} s plan from the measured start",
+            "value": f"predicted (refit) {100 * pr.get('refit', np.nan):.1f} cm, "
+            f"predicted (Table 2) {100 * pr.get('table2', np.nan):.1f} cm",
+            "note": f"position, open loop over the {cmp.t[-1]:.0f} s plan from the measured start",
         }
     )
     diff = {k: float(np.max(v)) for k, v in fmu.max_abs_diff.items()}
     rows.append(
         {
             "quantity": "FMU check (fmpy vs native)",
-            "value": ", ".join(f"{k.upper()} {v:.1e}" for k, v in diff.items()),
+            "value": ", ".join(f"{k.upper()} {v:.1e} (state units)" for k, v in diff.items()),
             "note": "passed" if fmu.success else f"FAILED: {fmu.message}",
         }
     )
@@ -227,19 +310,25 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     sec = Section("Demo summary")
     sec.text(f"Everything below was produced by `odin demo {out}` from the packaged example runs.")
     sec.table(rows, ["quantity", "value", "note"])
-    page = build_run_report(plan_run, title="ODIN pool day (packaged example)", fit_dir=fit_dir)
-    page.sections.insert(0, sec)
+    page = build_run_report(
+        plan_run, title="ODIN pool day (packaged example)", fit_dir=fit_dir, extra_sections=[sec]
+    )
     summary.report = page.write(out / "report.html")
     summary.stage_s[STAGES[-1]] = time.perf_counter() - clock["t"]
     summary.data = {
-        "tracking": track,
+        "tracking": {k: {"rmse_m": v[0], "max_m": v[1], "tracked_fraction": v[2]} for k, v in track.items()},
+        "following": cmp.metrics.get("following"),
         "prediction_rmse": pr,
         "holdout": ho,
         "fmu": {"success": fmu.success, "max_abs_diff": diff},
         "replan": {
             "success": replan.success,
             "original_time_s": replan.original_time_s,
-            "new_time_s": replan.new_time_s,
+            "new_time_s": replan.new_time_s if replan.success else None,
+            "original_miss_on_refit_model": {
+                k: v for k, v in replan.original_miss.items() if k != "components"
+            },
+            "new_miss_on_refit_model": {k: v for k, v in replan.new_miss.items() if k != "components"},
         },
         "stage_s": summary.stage_s,
         "runs": {k: str(v) for k, v in runs.items()},
