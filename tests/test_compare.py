@@ -116,6 +116,43 @@ def test_prediction_with_true_parameters_explains_the_run(case, table2):
     assert cmp.metrics["measured"]["b1"]["rmse"] < 0.02
 
 
+@pytest.mark.slow
+def test_following_metrics_of_a_known_drift(case):
+    """A measurement that is the plan plus a drift of 0.4 m along pool x growing linearly in time."""
+    p, plan, thr, meas = case
+    df = _plan_as_measurement(p, plan)
+    s = (df["t_s"] - T0) / plan.final_time_s
+    df["x_m"] += 0.4 * s
+    cmp = compare_run(plan, df, p, t0_vehicle_s=T0)
+    f = cmp.metrics["following"]
+    assert f["final_position_error_m"] == pytest.approx(0.4, abs=1e-6)
+    np.testing.assert_allclose(f["final_position_error_pool_m"], [0.4, 0.0, 0.0], atol=1e-6)
+    # along the start -> target direction of the plan frame, which is the pool frame turned by -0.4 rad
+    e_plan = 0.4 * np.array([np.cos(-START_POOL[5]), np.sin(-START_POOL[5])])
+    u = np.asarray(plan.target[:2]) / np.linalg.norm(plan.target[:2])
+    assert f["final_along_travel_m"] == pytest.approx(e_plan @ u, abs=1e-6)
+    assert f["path_deviation_max_m"] == pytest.approx(0.4, abs=1e-6)
+    assert f["path_deviation_rmse_m"] == pytest.approx(
+        0.4 * np.sqrt(np.mean((cmp.t / cmp.t[-1]) ** 2)), rel=1e-6
+    )
+    assert f["target_reached_s"] is None and f["complete"] and not cmp.warnings
+
+
+@pytest.mark.slow
+def test_recording_shorter_than_plan_is_compared_over_the_overlap(case):
+    p, plan, thr, meas = case
+    df = _plan_as_measurement(p, plan)
+    stop = T0 + 0.6 * plan.final_time_s
+    cmp = compare_run(plan, df[df["t_s"] <= stop], p, t0_vehicle_s=T0)
+    assert [w["code"] for w in cmp.warnings] == ["recording-shorter-than-plan"]
+    assert cmp.t[-1] == pytest.approx(df["t_s"][df["t_s"] <= stop].iloc[-1] - T0)
+    f = cmp.metrics["following"]
+    assert not f["complete"] and f["plan_time_s"] == pytest.approx(plan.final_time_s)
+    assert f["path_deviation_max_m"] < 1e-9  # the part recorded follows the plan exactly
+    with pytest.raises(ValueError, match="covers only"):
+        compare_run(plan, df[df["t_s"] <= T0 + 0.5], p, t0_vehicle_s=T0)
+
+
 def test_plan_start_detection(case):
     p, plan, thr, meas = case
     assert plan_start_time(thr) == pytest.approx(T0, abs=1 / 33 + 1e-9)

@@ -727,7 +727,9 @@ def _figures(rep, d, cmp, replan, fit, fit_dir, pool):
             shown = True
     if not shown:
         sec.text(
-            "No stage has written a figure yet (the comparison, the replan and the fit make them).", "missing"
+            "No stage has written a figure yet: run `odin compare RUN`, `odin replan RUN` and `odin fit RUN` "
+            "to make them.",
+            "missing",
         )
 
 
