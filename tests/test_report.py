@@ -181,7 +181,28 @@ def _run(tmp_path, warn=True, stages=("track", "fusion", "fit", "compare", "repl
     if "replan" in stages:
         (d / "replan").mkdir()
         (d / "replan" / "replan.json").write_text(json.dumps(REPLAN))
+    _record(run)
     return run
+
+
+def _record(run):
+    """Manifests for the fixture files, as the stages write them (the report trusts a stage's files only
+    through its manifest)."""
+    from odin_id.stage_outputs import record_outputs
+
+    d = run / "derived"
+    sets = {
+        "track": (d, ["track.json"]),
+        "fuse": (d, ["fusion.json"]),
+        "fit": (d / "fit", ["report.json"]),
+        "compare": (d / "compare", None),
+        "replan": (d / "replan", ["replan.json"]),
+    }
+    for stage, (folder, names) in sets.items():
+        names = names or sorted(p.name for p in folder.glob("*") if p.is_file()) if folder.is_dir() else []
+        names = [n for n in names if (folder / n).is_file()]
+        if names:
+            record_outputs(folder, stage, names)
 
 
 _PROBE = """() => {
@@ -343,6 +364,7 @@ def test_report_renders_in_headless_chromium(tmp_path):
     )
     for name in ("channels.png", "controls.png", "path.png"):
         _png(run / "derived" / "compare" / name)
+    _record(run)
     page = build_run_report(run).write(run / "derived" / "report.html")
     check = """<script>window.addEventListener('load', function () {
       var imgs = Array.from(document.images);
@@ -408,3 +430,19 @@ def test_demo_summary_says_the_answers_with_units(tmp_path):
     for r in rows:
         for number in re.finditer(r"[-+]?\d+(\.\d+)?(e-?\d+)?", r["value"]):
             assert re.match(r"\s?(m|s|deg|m/s|deg/s)\b", r["value"][number.end() :]), r["value"]
+
+
+def test_report_treats_changed_or_unrecorded_outputs_as_not_run(tmp_path):
+    """A stage's JSON edited after it ran, or written without a manifest, is not shown as that stage's
+    result: the box at the top names it and the command to re-run (issue #18's stale outputs)."""
+    run = _run(tmp_path)
+    t = run / "derived" / "track.json"
+    t.write_text(t.read_text().replace('"warnings"', '"warnings" ', 1))
+    (run / "derived" / "replan.manifest.json").unlink() if (
+        run / "derived" / "replan.manifest.json"
+    ).exists() else None
+    (run / "derived" / "replan" / "replan.manifest.json").unlink()
+    text = build_run_report(run).to_html()
+    box = text.split("The answers")[0]
+    assert "not shown" in box and "odin track" in box and "odin replan" in box
+    assert "clock-uncertain" not in box  # the changed track.json's warning is not trusted

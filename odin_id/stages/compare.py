@@ -18,6 +18,7 @@ plan.json's ``params`` when it exists and its sha256 matches, else the packaged 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -26,8 +27,20 @@ import numpy as np
 from odin_id.comparison import CHANNELS, MEASURED_COLUMNS, compare_run, comparison_figures
 from odin_id.fileio import atomic_write_text, save_figure
 from odin_id.params import load_params
-from odin_id.planning.plan import read_plan
-from odin_id.runs import derived_dir, read_experiment, read_log_csv, read_thrusters, read_truth, write_csv
+from odin_id.planning.plan import check_plan_controls, read_plan
+from odin_id.runs import (
+    derived_dir,
+    read_experiment,
+    read_log_csv,
+    read_thrusters,
+    read_truth,
+    voltage_range_warnings,
+    write_csv,
+)
+from odin_id.stage_outputs import manifest_path, require_outputs, require_stage, stage_outputs
+
+FIGURE_FILES = ("channels.png", "controls.png", "path.png")
+"""The figures a comparison writes (an older set's are moved away with it)."""
 
 __all__ = [
     "compare_run_folder",
@@ -86,7 +99,7 @@ def write_compare_outputs(cmp, doc, out_dir, pool_size_m=(25.0, 16.0)):
     paths = write_comparison_figures(cmp, out, pool_size_m=pool_size_m)
     paths["series"] = out / "series.csv"
     write_csv(comparison_series(cmp), paths["series"])
-    doc = {**doc, "figures": {k: str(v) for k, v in paths.items()}}
+    doc = {**doc, "figures": {k: v.name for k, v in paths.items()}}  # beside metrics.json
     paths["metrics"] = out / "metrics.json"
     atomic_write_text(paths["metrics"], json.dumps(doc, indent=2, default=_json_default) + "\n")
     return paths
@@ -147,25 +160,26 @@ def compare_run_folder(
         )
     plan = read_plan(plan_file)
     if measured == "fused":
-        state = run.run_dir / "derived" / "state.csv"
-        if not state.exists():
-            raise ValueError(
-                f"{state} not found: run `odin fuse {run.run_dir}` first (or use --measured truth)"
-            )
+        require_stage(run.run_dir, "fuse")  # a state.csv whose inputs changed since is refused
+        state = derived_dir(run, create=False) / "state.csv"
         meas = read_log_csv(state, ("t_s",) + MEASURED_COLUMNS)
     elif measured == "truth":
+        state = run.truth_path
         meas = read_truth(run)
     else:
         raise ValueError(f"unknown measured source {measured!r}; choose 'fused' or 'truth'")
     if params_path is None:
         fit = run.run_dir / "derived" / "fit" / "params.toml"
         params_path = fit if fit.exists() else run.params_path
+    if params_path is not None and manifest_path(Path(params_path).parent, "fit").exists():
+        require_outputs(Path(params_path).parent, "fit")  # a refit whose runs changed since is refused
     params = load_params(params_path)
     thr = read_thrusters(run)
     if plan_start_s is None:
         plan_start_s = run.plan_start_s
     table2 = table2 if table2 is not None else load_params()
     prescribed_model, plan_model_name = plan_model(plan, run.run_dir, table2)
+    check_plan_controls(plan, prescribed_model, str(plan_file))
     cmp = compare_run(
         plan,
         meas,
@@ -189,7 +203,18 @@ def compare_run_folder(
         "target_pool_m": [float(v) for v in cmp.to_pool(np.asarray(cmp.target)[None, :])[0]],
         "channels": {k: v for k, v in cmp.metrics.items() if k not in ("prediction_rmse", "following")},
         "prediction_rmse": cmp.metrics.get("prediction_rmse", {}),
-        "warnings": list(cmp.warnings),
+        "warnings": list(run.warnings)
+        + list(plan.warnings)
+        + voltage_range_warnings(thr, params, run.log_paths["thrusters"])
+        + list(cmp.warnings),
     }
-    paths = write_compare_outputs(cmp, doc, derived_dir(run) / "compare", pool_size_m=pool)
-    return cmp, paths
+    folder = derived_dir(run) / "compare"
+    inputs = [p for p in (state, plan_file, run.log_paths["thrusters"]) if p is not None]
+    config = [p for p in (run.experiment_path, params_path) if p is not None]
+    options = {"measured": measured, "plan_start_s": plan_start_s, "params": str(params_path or "table2")}
+    with stage_outputs(folder, "compare", inputs, config, options, replaces=FIGURE_FILES) as out:
+        staged = write_compare_outputs(cmp, doc, out.staging, pool_size_m=pool)
+        for p in staged.values():
+            out.path(p.name)
+    cmp = dataclasses.replace(cmp, warnings=tuple(doc["warnings"]))
+    return cmp, {k: folder / p.name for k, p in staged.items()}

@@ -33,6 +33,7 @@ from odin_id.planning.plan import read_plan, write_plan
 from odin_id.planning.schedule import plan_schedule
 from odin_id.runs import derived_dir, read_experiment, write_csv
 from odin_id.simulation import simulate
+from odin_id.stage_outputs import manifest_path, require_outputs, stage_outputs
 from odin_id.stage_warnings import stage_warning
 from odin_id.stages.compare import plan_model
 
@@ -175,6 +176,8 @@ def replan_run(
         params_path = run.run_dir / "derived" / "fit" / "params.toml"
         if not params_path.exists():
             raise ValueError(f"{params_path} not found: run `odin fit` first, or give --params")
+    if manifest_path(Path(params_path).parent, "fit").exists():
+        require_outputs(Path(params_path).parent, "fit")  # a refit whose runs changed since is refused
     params = load_params(params_path)
     method = method or (original.method if original.method in METHODS else "stpp")
     switches = (
@@ -210,7 +213,7 @@ def replan_run(
     new_plan = res.plan.replace(params={"source": str(params_path), "sha256": params.sha256})
     schedule = plan_schedule(new_plan, params)
     new_miss = _end_miss(new_plan, params)
-    warnings = []
+    warnings = list(run.warnings) + list(original.warnings)
     over = [k for k, tol in TARGET_TOLERANCE.items() if new_miss[k] > tol]
     if over:
         warnings.append(
@@ -239,7 +242,14 @@ def replan_run(
         "warnings": warnings,
     }
     fig = replan_figure(original, new_plan, original_model, params)
-    paths = write_replan_outputs(new_plan, schedule, summary, fig, derived_dir(run) / "replan")
+    folder = derived_dir(run) / "replan"
+    options = {"method": method, "switches": switches, "ramp_s": ramp_s, "starts": starts, "seed": seed}
+    config = [run.experiment_path, params_path]
+    with stage_outputs(folder, "replan", [plan_file], config, options) as out:
+        staged = write_replan_outputs(new_plan, schedule, summary, fig, out.staging)
+        for p in staged.values():
+            out.path(p.name)
+    paths = {k: folder / p.name for k, p in staged.items()}
     return ReplanResult(
         True,
         str(res.status),

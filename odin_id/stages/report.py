@@ -38,6 +38,7 @@ import numpy as np
 
 from odin_id.comparison import POOL_AXES, SERIES, describe_following, describe_miss
 from odin_id.fileio import atomic_write_text
+from odin_id.stage_outputs import require_outputs
 from odin_id.stage_warnings import collect_warnings
 
 __all__ = ["Report", "Section", "Cell", "build_run_report", "WARNING_ADVICE", "FIGURE_CAPTIONS"]
@@ -322,13 +323,33 @@ def _missing(sec, what, command):
 # -- sections ---------------------------------------------------------------------------------------
 
 
-def _warnings_box(rep, documents):
-    """The first section: every stage's warnings (:func:`odin_id.stage_warnings.collect_warnings`)."""
+def _trusted(path, folder, stage, outdated):
+    """The stage's JSON document at `path`, or None when the stage did not run or its set is not to be
+    trusted (no manifest, or changed since: :func:`odin_id.stage_outputs.require_outputs`'s message is
+    added to `outdated`)."""
+    doc = _load_json(path)
+    if doc is None:
+        return None
+    try:
+        require_outputs(folder, stage)
+    except ValueError as exc:
+        outdated.append(" ".join(str(exc).split()))
+        return None
+    return doc
+
+
+def _warnings_box(rep, documents, outdated=()):
+    """The first section: every stage's warnings (:func:`odin_id.stage_warnings.collect_warnings`), and
+    the outputs not shown because they are out of date."""
     found = collect_warnings(documents)
-    if found:
-        sec = rep.section(f"Warnings ({len(found)})")
+    if found or outdated:
+        sec = rep.section(f"Warnings ({len(found) + len(outdated)})")
         sec.css_class = "warnings"
-        lis = []
+        lis = [
+            f'<li><b>not shown</b>: {html.escape(msg)}<span class="todo">What to do: re-run the command '
+            "it names; until then the page treats that stage as not run.</span></li>"
+            for msg in outdated
+        ]
         for w in found:
             todo = WARNING_ADVICE.get(w["code"], "")
             lis.append(
@@ -811,15 +832,18 @@ def build_run_report(run_dir, title=None, extra_sections=(), fit_dir=None):
     rep = Report(title or f"ODIN run report: {run.name}")
     fit_dir = Path(fit_dir) if fit_dir is not None else d / "fit"
     rep.subtitle = f"Run folder {run}; fit shown from {fit_dir}."
+    # a stage's JSON is shown only through its manifest: files without one, or whose inputs changed since,
+    # are treated as not run (odin_id.stage_outputs), and the box at the top says which and why
+    outdated = []
     docs = {
-        "track": _load_json(d / "track.json"),
-        "fusion": _load_json(d / "fusion.json"),
-        "fit": _load_json(fit_dir / "report.json"),
-        "compare": _load_json(d / "compare" / "metrics.json"),
-        "replan": _load_json(d / "replan" / "replan.json"),
+        "track": _trusted(d / "track.json", d, "track", outdated),
+        "fusion": _trusted(d / "fusion.json", d, "fuse", outdated),
+        "fit": _trusted(fit_dir / "report.json", fit_dir, "fit", outdated),
+        "compare": _trusted(d / "compare" / "metrics.json", d / "compare", "compare", outdated),
+        "replan": _trusted(d / "replan" / "replan.json", d / "replan", "replan", outdated),
     }
     track, fusion, fit, cmp, replan = docs.values()
-    _warnings_box(rep, docs)
+    _warnings_box(rep, docs, outdated)
 
     has_plan, pool = _run_facts(run)
     sec = rep.section("The answers")
