@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 
 def register(sub):
     p = sub.add_parser(
@@ -42,4 +44,6 @@ def run(args):
         + f" (total {sum(s.stage_s.values()):.0f} s)"
     )
     print(f"report: {s.report}")
+    for w in s.warnings:  # every stage's, as the report's box shows them
+        print(f"odin demo: warning [{w['code']}] ({w['stage']}): {w['message']}", file=sys.stderr)
     return 0

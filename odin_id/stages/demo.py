@@ -34,6 +34,7 @@ from odin_id.fileio import atomic_write_text, ensure_writable_dir
 from odin_id.fmu import check_fmu, export_fmu
 from odin_id.params import MODEL_PARAM_NAMES, load_params
 from odin_id.runs import TRACK_COLUMNS, read_log_csv, read_truth, read_truth_info
+from odin_id.stage_warnings import collect_warnings
 from odin_id.stages.compare import compare_run_folder
 from odin_id.stages.fit import fit_runs, write_fit_outputs
 from odin_id.stages.fuse import fuse_run
@@ -59,6 +60,7 @@ class DemoSummary:
     stage_s: dict = field(default_factory=dict)
     rows: list = field(default_factory=list)
     data: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
 
 
 def _read_json(path):
@@ -315,7 +317,20 @@ def run_demo(out_dir="odin-demo", progress=True, starts=8):
     )
     summary.report = page.write(out / "report.html")
     summary.stage_s[STAGES[-1]] = time.perf_counter() - clock["t"]
+    docs = {}
+    for name, run in runs.items():
+        docs[f"track {name}"] = _read_json(run / "derived" / "track.json")
+        docs[f"fuse {name}"] = _read_json(run / "derived" / "fusion.json")
+    docs.update(
+        {
+            "fit": report,
+            "replan": {"warnings": list(replan.warnings)},
+            "compare": {"warnings": list(cmp.warnings)},
+        }
+    )
+    summary.warnings = collect_warnings(docs)
     summary.data = {
+        "warnings": summary.warnings,
         "tracking": {k: {"rmse_m": v[0], "max_m": v[1], "tracked_fraction": v[2]} for k, v in track.items()},
         "following": cmp.metrics.get("following"),
         "prediction_rmse": pr,

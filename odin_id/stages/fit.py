@@ -33,7 +33,15 @@ from odin_id.identification import (
 from odin_id.identification.data import MODEL_STATE_COLUMNS
 from odin_id.measurements import TRACK_REQUIRED_COLUMNS
 from odin_id.params import load_params, save_params
-from odin_id.runs import read_depth, read_experiment, read_imu, read_log_csv, read_thrusters, read_truth
+from odin_id.runs import (
+    read_depth,
+    read_experiment,
+    read_imu,
+    read_log_csv,
+    read_thrusters,
+    read_truth,
+    voltage_range_warnings,
+)
 from odin_id.stage_outputs import require_stage, stage_outputs
 from odin_id.stage_warnings import stage_warning
 
@@ -157,7 +165,7 @@ def fit_runs(
             report["holdout"]["position_rmse_vs_truth_m"] = pair("position_rmse_truth_m")
             report["holdout"]["depth_rmse_vs_truth_m"] = pair("depth_rmse_truth_m")
         report["_holdout_series"] = (before, after)
-    report["warnings"] = fit_warnings(report)
+    report["warnings"] = _input_warnings(run_dirs, holdout, params) + fit_warnings(report)
     data, config = _fit_inputs(list(run_dirs) + ([holdout] if holdout is not None else []))
     options = {
         "start_params_sha256": params.sha256,
@@ -183,6 +191,16 @@ def _fit_inputs(run_dirs):
             data.append(exp.truth_path)
         config.append(exp.experiment_path)
     return list(dict.fromkeys(data)), list(dict.fromkeys(config))
+
+
+def _input_warnings(run_dirs, holdout, params):
+    """The runs' unknown-key warnings and their thruster commands outside the maps of `params`."""
+    out = []
+    for d in list(run_dirs) + ([holdout] if holdout is not None else []):
+        exp = read_experiment(d)
+        out += list(exp.warnings)
+        out += voltage_range_warnings(read_thrusters(exp), params, exp.log_paths["thrusters"])
+    return out
 
 
 def fit_warnings(report):

@@ -99,7 +99,10 @@ def fuse_run(run_dir, noise=None, write=True, estimate_noise=None):
                 "smoother": truth_errors(res.state, truth),
                 "filter": truth_errors(res.filtered, truth),
             }
-        summary = {"format": res.summary.get("format"), "warnings": fusion_warnings(res.summary)}
+        summary = {
+            "format": res.summary.get("format"),
+            "warnings": list(exp.warnings) + fusion_warnings(res.summary),
+        }
         summary.update({k: v for k, v in res.summary.items() if k not in summary})
         res.summary.clear()
         res.summary.update(summary)
