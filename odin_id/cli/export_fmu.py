@@ -26,7 +26,7 @@ def register(sub):
         "--kind",
         choices=("me", "cs", "both"),
         default="both",
-        help="Model Exchange, Co-Simulation (fixed-step RK4), or both (default)",
+        help="Model Exchange, Co-Simulation (RK4 with error-controlled sub-steps), or both (default)",
     )
     p.add_argument(
         "--inputs",

@@ -29,6 +29,9 @@ def run(args):
 
     params = load_params(args.params)
     plan = read_plan(args.plan, params)
+    from odin_id.stage_warnings import print_warnings
+
+    print_warnings(plan.warnings, "odin simulate")
     res = simulate(plan.control_signal(), params, x0=plan.start, method=args.method)
     if args.out:
         write_trajectory_csv(res.t, res.x, args.out)

@@ -149,4 +149,7 @@ def run(args):
         )
     )
     print("timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in res.wall_s.items()))
+    from odin_id.stage_warnings import print_warnings
+
+    print_warnings(res.warnings, "odin synth")
     return 0

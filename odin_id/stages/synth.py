@@ -165,6 +165,7 @@ class SynthResult:
     success: bool = True
     status: int = 0
     message: str = "run written"
+    warnings: tuple = ()
 
 
 def _validate(cfg):
@@ -434,7 +435,8 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     walls["total_s"] = time.perf_counter() - t_all
-    return SynthResult(out, float(truth.t[-1]), n_frames, video_start, walls)
+    warnings = tuple(plan.warnings) if plan is not None else ()
+    return SynthResult(out, float(truth.t[-1]), n_frames, video_start, walls, warnings=warnings)
 
 
 def _json_default(o):
