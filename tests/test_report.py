@@ -446,3 +446,13 @@ def test_report_treats_changed_or_unrecorded_outputs_as_not_run(tmp_path):
     box = text.split("The answers")[0]
     assert "not shown" in box and "odin track" in box and "odin replan" in box
     assert "clock-uncertain" not in box  # the changed track.json's warning is not trusted
+
+
+def test_report_refuses_a_fit_folder_that_is_not_there(tmp_path, capsys):
+    from odin_id.cli.main import main
+
+    run = _run(tmp_path)
+    assert main(["report", str(run), "--fit", str(tmp_path / "nonexistent")]) == 2
+    err = capsys.readouterr().err
+    assert "--fit" in err and "odin fit" in err and err.count("\n") == 1
+    assert not (run / "derived" / "report.html").exists()

@@ -399,3 +399,29 @@ def test_blas_on_one_thread_while_tracking(monkeypatch):
         after = [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
     assert seen and set(seen) == {1}
     assert set(after) == {2}
+
+
+def test_camera_geometry_is_checked_before_decoding(run, tmp_path, capsys, monkeypatch):
+    """Pixel and pool columns swapped in [camera] points: refused in one line before any frame is decoded
+    (the decoder is not even started)."""
+    import shutil
+
+    import tomlkit
+
+    import odin_id.stages.track as stage
+    from odin_id.cli.main import main
+
+    dst = tmp_path / "run"
+    shutil.copytree(run, dst, ignore=shutil.ignore_patterns("derived"))
+    doc = tomlkit.parse((dst / "experiment.toml").read_text())
+    for p in doc["camera"]["points"]:
+        p["pixel"], p["pool"] = list(p["pool"]), list(p["pixel"])
+    (dst / "experiment.toml").write_text(tomlkit.dumps(doc))
+
+    def no_decoding(*a, **k):
+        raise AssertionError("decoding started")
+
+    monkeypatch.setattr(stage, "start_parts", no_decoding)
+    assert main(["track", str(dst), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "[camera] points" in err and "swapped" in err

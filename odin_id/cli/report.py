@@ -29,6 +29,10 @@ def run(args):
     from odin_id.stages.report import build_run_report
 
     exp = read_experiment(args.run)
+    if args.fit is not None and not (Path(args.fit) / "report.json").is_file():
+        raise ValueError(
+            f"--fit {args.fit}: no fit there (expected a folder with report.json, written by `odin fit`)"
+        )
     out = Path(args.out) if args.out else derived_dir(exp) / "report.html"
     page = build_run_report(exp.run_dir, fit_dir=args.fit).write(out)
     print(f"report written to {page}")
