@@ -46,7 +46,7 @@ import tomli_w
 from odin_id import _fastcsv
 from odin_id.fileio import atomic_path, atomic_write_text, ensure_writable_dir, read_toml
 from odin_id.lensfile import DISTORTION_MODELS, distortion_model, read_lens
-from odin_id.stage_warnings import stage_warning
+from odin_id.stage_warnings import stage_warning, unknown_key_warnings
 
 __all__ = [
     "TRUTH_COLUMNS",
@@ -71,7 +71,6 @@ __all__ = [
     "read_truth_info",
     "derived_dir",
     "check_range",
-    "unknown_key_warnings",
     "EXPERIMENT_KEYS",
     "voltage_range_warnings",
     "MIN_DEPTH_M",
@@ -349,38 +348,6 @@ EXPERIMENT_KEYS = {
 """The keys of experiment.toml's sections (docs/formats.md). Any other top-level TABLE is an extension
 kept in :attr:`Experiment.extra` (e.g. [synth], [fusion]); any other key is warned about."""
 _POINT_KEYS = ("pixel", "pool")
-
-
-def unknown_key_warnings(table, known, path, prefix=""):
-    """``unknown-key`` warnings for the keys of `table` not in `known`, each with the closest known one.
-
-    Parameters
-    ----------
-    table : dict
-    known : sequence of str
-    path : str or Path
-        The file, for the message.
-    prefix : str
-        The table's dotted name (e.g. ``"video."``), for the message.
-
-    Returns
-    -------
-    list of dict
-    """
-    import difflib
-
-    out = []
-    for k in table:
-        if k in known:
-            continue
-        close = difflib.get_close_matches(str(k), list(known), n=1, cutoff=0.6)
-        hint = f"did you mean `{prefix}{close[0]}`?" if close else f"known keys: {', '.join(known)}"
-        out.append(
-            stage_warning(
-                "unknown-key", f"{path}: unknown key `{prefix}{k}` is ignored ({hint}; docs/formats.md)"
-            )
-        )
-    return out
 
 
 def _experiment_warnings(d, path):

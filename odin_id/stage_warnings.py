@@ -16,10 +16,11 @@ The standard calls::
 
 from __future__ import annotations
 
+import difflib
 import re
 import sys
 
-__all__ = ["CODES", "collect_warnings", "print_warnings", "stage_warning"]
+__all__ = ["CODES", "collect_warnings", "print_warnings", "stage_warning", "unknown_key_warnings"]
 
 CODES = {
     # calibration (odin track, odin calibrate)
@@ -73,6 +74,38 @@ def stage_warning(code, message):
     if not message:
         raise ValueError(f"warning {code!r} needs a message")
     return {"code": code, "message": message}
+
+
+def unknown_key_warnings(table, known, where, prefix="", fate="is ignored"):
+    """``unknown-key`` warnings for the keys of `table` not in `known`, each with the closest known one.
+
+    Parameters
+    ----------
+    table : dict
+    known : sequence of str
+    where : str or Path
+        The file, for the message.
+    prefix : str
+        The table's dotted name (e.g. ``"video."``), for the message.
+    fate : str
+        What happens to the key (e.g. "is kept but not used").
+
+    Returns
+    -------
+    list of dict
+    """
+    out = []
+    for k in table:
+        if k in known:
+            continue
+        close = difflib.get_close_matches(str(k), list(known), n=1, cutoff=0.6)
+        hint = f"did you mean `{prefix}{close[0]}`?" if close else f"known keys: {', '.join(known)}"
+        out.append(
+            stage_warning(
+                "unknown-key", f"{where}: unknown key `{prefix}{k}` {fate} ({hint}; docs/formats.md)"
+            )
+        )
+    return out
 
 
 def print_warnings(warnings, command, stream=None):

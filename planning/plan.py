@@ -12,7 +12,6 @@ Only this module touches the plan file format.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
 import math
 import re
@@ -23,7 +22,7 @@ import numpy as np
 
 from odin_id.controls import arcs_control, sampled_control
 from odin_id.fileio import atomic_write_text
-from odin_id.stage_warnings import stage_warning
+from odin_id.stage_warnings import unknown_key_warnings
 
 __all__ = [
     "Plan",
@@ -158,19 +157,6 @@ def _numbers(v):
     return _is_number(v)
 
 
-def _unknown_keys(d, known, where, prefix=""):
-    out = []
-    for k in d:
-        if k in known:
-            continue
-        close = difflib.get_close_matches(str(k), list(known), n=1, cutoff=0.6)
-        hint = f"did you mean `{prefix}{close[0]}`?" if close else f"known keys: {', '.join(known)}"
-        out.append(
-            stage_warning("unknown-key", f"{where}: unknown key `{prefix}{k}` is kept but not used ({hint})")
-        )
-    return out
-
-
 _TABLE_FORM = {
     "params": '{"source": "table2", "sha256": "..."}',
     "solver": '{"wall_s": 1.9, "starts": 8, "status": "optimal"}',
@@ -271,11 +257,13 @@ def plan_from_dict(d, where="<plan>"):
     sw = d.get("switches")
     if sw is not None and (not isinstance(sw, int) or isinstance(sw, bool) or sw < 0):
         raise ValueError(f"{where}: key `switches` must be a whole number >= 0 (STPP switchings), got {sw!r}")
-    warnings = _unknown_keys(d, PLAN_KEYS, where)
+    warnings = unknown_key_warnings(d, PLAN_KEYS, where, fate="is kept but not used")
     for k, a in enumerate(arcs_in):
-        warnings += _unknown_keys(a, _ARC_KEYS, where, f"arcs[{k}].")
+        warnings += unknown_key_warnings(a, _ARC_KEYS, where, f"arcs[{k}].", fate="is kept but not used")
     if isinstance(d.get("samples"), dict):
-        warnings += _unknown_keys(d["samples"], _SAMPLE_KEYS, where, "samples.")
+        warnings += unknown_key_warnings(
+            d["samples"], _SAMPLE_KEYS, where, "samples.", fate="is kept but not used"
+        )
     return Plan(
         method=str(d.get("method", "unknown")),
         start=start,
