@@ -35,6 +35,11 @@ __all__ = [
     "imu_yaw_channel",
     "imu_yaw_bias",
     "video_heading_channel",
+    "video_heading_gate",
+    "heading_gate_deg",
+    "HEADING_AGREE_MIN",
+    "HEADING_GATE_SIGMA",
+    "HEADING_GATE_MIN_DEG",
 ]
 
 _DEG = np.pi / 180.0
@@ -45,6 +50,15 @@ ANGLE_CHANNELS = ("imu_roll", "imu_pitch", "imu_yaw", "video_heading")
 TRACK_REQUIRED_COLUMNS = ("t_s", "x_m", "y_m")
 """The columns of derived/track.csv (runs.TRACK_COLUMNS) the channels need (heading_rad,
 heading_confidence, lost: optional)."""
+
+
+HEADING_AGREE_MIN = 0.5
+"""Fraction of the video headings (where the IMU can be compared) that must agree with the IMU within
+the heading gate for the heading to be used at all (and to tell the IMU's bias)."""
+HEADING_GATE_SIGMA = 3.0
+"""The heading gate: |heading - IMU yaw| above this many combined sd ..."""
+HEADING_GATE_MIN_DEG = 10.0
+"""... or above this [deg], whichever is larger, is a wrong heading."""
 
 
 def measurement_channels(track, depth, imu, noise, t_range=None):
@@ -180,16 +194,25 @@ def imu_yaw_channel(meta, noise, bias_t, bias_v, bias_estimated=True):
 
 
 def imu_yaw_bias(meta, th, heading, noise, block_s=5.0):
-    """IMU yaw bias (offset + drift), the video heading's offset and scatter, robustly.
+    """IMU yaw bias (offset + drift), the video heading's offset and scatter, robust to wrong headings.
 
-    The differences IMU yaw - video heading at the heading times where the IMU follows are
-    reduced to medians over `block_s` blocks (a wrong heading stretch moves one block, and the
-    heading errors are correlated in time, so blocks rather than samples are the independent
-    data). The block medians m_j are modelled as ``b0 + b1 (t_j - t_c) - h0 + e_j``: IMU bias b0
-    with the spec prior N(0, imu_yaw_bias_prior_deg), drift b1 with prior N(0,
-    imu_yaw_drift_prior_dpm), a constant heading offset h0 with a prior as wide as the blocks'
-    own robust scatter s (a heading that scatters by s cannot tell a bias below s), and
-    e_j ~ N(0, s) with Huber weights. The circular mean removes the wrap at +-pi before the medians.
+    The differences d = IMU yaw - video heading at the heading times where the IMU follows are
+    first located by their circular mode (a tracker that reads a bright patch as its marker gives
+    errors in several clusters, e.g. near 0, 90 and 180 deg, plus uniform ones: a mean or a median
+    of all of them lies between the clusters). The headings that agree with the IMU within the
+    heading gate of :func:`heading_gate_deg` around that mode are the candidates. If fewer than
+    ``HEADING_AGREE_MIN`` of the headings agree, the heading cannot tell the IMU's bias: nothing is
+    estimated from it, the IMU is trusted at its spec (bias 0, its prior mean) and the heading is
+    marked unusable (``heading_usable`` False: :func:`video_heading_gate` then rejects it all).
+
+    Otherwise the agreeing differences are reduced to medians over `block_s` blocks (the heading
+    errors are correlated in time, so blocks rather than samples are the independent data). The
+    block medians m_j are modelled as ``b0 + b1 (t_j - t_c) - h0 + e_j``: IMU bias b0 with the spec
+    prior N(0, imu_yaw_bias_prior_deg), drift b1 with prior N(0, imu_yaw_drift_prior_dpm), a constant
+    heading offset h0 with a prior as wide as the blocks' own robust scatter s (a heading that
+    scatters by s cannot tell a bias below s), and e_j ~ N(0, s) with Huber weights. A b0 beyond
+    4 prior sd is taken as the heading's offset, not the IMU's. The agreement is checked again
+    against the fitted bias and offset.
 
     Parameters
     ----------
@@ -201,16 +224,21 @@ def imu_yaw_bias(meta, th, heading, noise, block_s=5.0):
 
     Returns
     -------
-    dict: "t_s", "rad" (bias knots), "estimated", "heading_offset_rad" (h0: subtract it from the
-    heading), "heading_scatter_deg" (robust sd of the corrected heading against the corrected IMU,
-    per sample, never below the documented noise), "blocks", "mean_deg", "drift_deg".
+    dict: "t_s", "rad" (bias knots), "estimated" (the bias was fitted to the heading),
+    "heading_usable" (False: the heading disagrees with the IMU, reject it), "heading_agreement"
+    (fraction of the compared headings within the gate; None when not compared),
+    "heading_offset_rad" (h0: subtract it from the heading), "heading_scatter_deg" (robust sd of
+    the corrected heading against the corrected IMU over the agreeing headings, all of them when the
+    heading is unusable; never below the documented noise), "blocks", "mean_deg", "drift_deg".
     """
-    ti, yaw, lim = meta["imu_t"], meta["imu_yaw_raw"], meta["imu_yaw_rate_limited"]
+    ti, yaw = meta["imu_t"], meta["imu_yaw_raw"]
     t0, t1 = meta["t_range"]
     out = {
         "t_s": np.array([t0, t1]),
         "rad": np.zeros(2),
         "estimated": False,
+        "heading_usable": True,
+        "heading_agreement": None,
         "heading_offset_rad": 0.0,
         "heading_scatter_deg": float(noise.video_heading_deg),
         "blocks": 0,
@@ -218,20 +246,25 @@ def imu_yaw_bias(meta, th, heading, noise, block_s=5.0):
     th = np.asarray(th, float)
     if th.size < 30 or ti.size < 2:
         return out
-    j = np.clip(np.searchsorted(ti, th), 1, ti.size - 1)
-    near = (~lim[j]) & (~lim[j - 1]) & (ti[j] - ti[j - 1] < 0.2) & (th >= ti[0]) & (th <= ti[-1])
+    near = _imu_comparable(meta, th)
     if near.sum() < 30:
         return out
     yu = np.unwrap(yaw)
     y_at = np.interp(th[near], ti, yu)
-    d = wrap_angle(y_at - np.asarray(heading, float)[near])
+    hn = np.asarray(heading, float)[near]
+    d = wrap_angle(y_at - hn)
     tn = th[near]
-    c0 = float(np.arctan2(np.mean(np.sin(d)), np.mean(np.cos(d))))
+    tol = heading_gate_deg(noise.video_heading_deg, noise.imu_yaw_deg) * _DEG
+    c0 = _circular_mode(d, max(noise.video_heading_deg, 2.0) * _DEG)
+    agree = np.abs(wrap_angle(d - c0)) <= tol
+    out["heading_agreement"] = float(agree.mean())
+    if agree.mean() < HEADING_AGREE_MIN:
+        return _heading_unusable(out, d, noise)
     dd = wrap_angle(d - c0)
     edges = np.arange(tn[0], tn[-1] + block_s, block_s)
     bt, bm = [], []
     for a, b in zip(edges[:-1], edges[1:]):
-        m = (tn >= a) & (tn < b)
+        m = (tn >= a) & (tn < b) & agree
         if m.sum() >= 5:
             bt.append(float(np.mean(tn[m])))
             bm.append(float(np.median(dd[m])))
@@ -265,8 +298,13 @@ def imu_yaw_bias(meta, th, heading, noise, block_s=5.0):
         h0 = -float(np.median(bm))
     bias_t = np.array([t0, t1])
     bias_v = b0 + b1 * (bias_t - tc)
-    r = wrap_angle(np.asarray(heading, float)[near] - h0 - (y_at - (b0 + b1 * (tn - tc))))
-    scatter = max(1.4826 * float(np.median(np.abs(r - np.median(r)))) / _DEG, noise.video_heading_deg)
+    r = wrap_angle(hn - h0 - (y_at - (b0 + b1 * (tn - tc))))
+    ok = np.abs(r) <= tol
+    out["heading_agreement"] = float(ok.mean())
+    if ok.mean() < HEADING_AGREE_MIN:
+        return _heading_unusable(out, d, noise)
+    rk = r[ok]
+    scatter = max(1.4826 * float(np.median(np.abs(rk - np.median(rk)))) / _DEG, noise.video_heading_deg)
     out.update(
         t_s=bias_t,
         rad=bias_v,
@@ -276,6 +314,105 @@ def imu_yaw_bias(meta, th, heading, noise, block_s=5.0):
         blocks=int(bt.size),
         mean_deg=float(np.mean(bias_v) / _DEG),
         drift_deg=float((bias_v[1] - bias_v[0]) / _DEG),
+    )
+    return out
+
+
+def heading_gate_deg(heading_sd_deg, imu_sd_deg):
+    """Threshold [deg] of the heading gate: max(HEADING_GATE_SIGMA sqrt(sh^2 + si^2), HEADING_GATE_MIN_DEG).
+
+    Parameters
+    ----------
+    heading_sd_deg : float or ndarray
+        The heading's sd [deg] (per sample).
+    imu_sd_deg : float
+        The sd of the bias-corrected IMU yaw [deg] (with the bias prior when the bias is unknown).
+    """
+    comb = np.sqrt(np.square(heading_sd_deg) + imu_sd_deg**2)
+    return np.maximum(HEADING_GATE_SIGMA * comb, HEADING_GATE_MIN_DEG)
+
+
+def video_heading_gate(channel, meta, noise, bias_t, bias_v, bias_estimated=True, usable=True):
+    """The video heading gated against the bias-corrected IMU yaw: wrong headings removed.
+
+    At the heading times where the IMU follows (not rate limited, no log gap), a heading whose
+    difference to the IMU yaw (bias removed: `bias_t`, `bias_v`) exceeds :func:`heading_gate_deg`
+    of its own sd and the IMU's (``imu_yaw_deg``, with ``imu_yaw_bias_prior_deg`` added in
+    quadrature when the bias is not estimated) is rejected: a tracker that reads the wrong marking
+    cannot pull a good IMU off. Where the IMU cannot be compared the heading is kept (the Kalman
+    gate and the outlier screen of :func:`video_heading_channel` still apply). ``usable`` False
+    (:func:`imu_yaw_bias` found that most headings disagree with the IMU): every sample is rejected.
+
+    Parameters
+    ----------
+    channel : tuple
+        The video heading channel, its offset already removed (:func:`video_heading_channel`).
+    meta : dict
+        From :func:`measurement_channels`.
+    noise : FusionNoise
+    bias_t, bias_v : array_like
+        Knots of the IMU yaw bias [s], [rad].
+
+    Returns
+    -------
+    (channel, n_rejected, n_not_compared)
+    """
+    axis, t, z, sigma, wrap, name = channel
+    if t.size == 0:
+        return channel, 0, 0
+    if not usable:
+        return (axis, t[:0], z[:0], sigma[:0], wrap, name), int(t.size), 0
+    comp = _imu_comparable(meta, t)
+    imu = np.interp(t, meta["imu_t"], np.unwrap(meta["imu_yaw_raw"])) - np.interp(t, bias_t, bias_v)
+    s_imu = (
+        noise.imu_yaw_deg
+        if bias_estimated
+        else float(np.hypot(noise.imu_yaw_deg, noise.imu_yaw_bias_prior_deg))
+    )
+    thr = heading_gate_deg(np.asarray(sigma, float) / _DEG, s_imu) * _DEG
+    bad = comp & (np.abs(wrap_angle(np.asarray(z, float) - imu)) > thr)
+    keep = ~bad
+    return (axis, t[keep], z[keep], sigma[keep], wrap, name), int(bad.sum()), int((~comp).sum())
+
+
+def _imu_comparable(meta, t):
+    """Mask of the times `t` at which the IMU yaw follows the heading (not rate limited, no log gap)."""
+    ti, lim = meta["imu_t"], meta["imu_yaw_rate_limited"]
+    if ti.size < 2:
+        return np.zeros(np.size(t), bool)
+    j = np.clip(np.searchsorted(ti, t), 1, ti.size - 1)
+    return (~lim[j]) & (~lim[j - 1]) & (ti[j] - ti[j - 1] < 0.2) & (t >= ti[0]) & (t <= ti[-1])
+
+
+def _circular_mode(a, bandwidth):
+    """Circular mode of angles `a` [rad]: the maximum of a von Mises-like kernel density, refined
+    by the circular mean of the angles within 2 `bandwidth` of it."""
+    grid = np.linspace(-np.pi, np.pi, 720, endpoint=False)
+    hist = np.bincount(
+        ((wrap_angle(a) + np.pi) / (2 * np.pi) * grid.size).astype(int) % grid.size, minlength=grid.size
+    )
+    off = wrap_angle(grid - grid[0])
+    kern = np.exp(-0.5 * (off / bandwidth) ** 2)
+    dens = np.real(np.fft.ifft(np.fft.fft(hist) * np.fft.fft(kern)))
+    m = grid[int(np.argmax(dens))] + np.pi / grid.size
+    near = np.abs(wrap_angle(a - m)) <= 2 * bandwidth
+    e = wrap_angle(a[near] - m)
+    return float(wrap_angle(m + np.arctan2(np.mean(np.sin(e)), np.mean(np.cos(e)))))
+
+
+def _heading_unusable(out, d, noise):
+    """`out` for a heading that disagrees with the IMU: no bias from it, its offset and scatter
+    reported (circular median and robust sd of IMU - heading) for diagnosis only."""
+    c = np.arctan2(np.mean(np.sin(d)), np.mean(np.cos(d)))
+    med = float(wrap_angle(c + np.median(wrap_angle(d - c))))
+    r = wrap_angle(-d + med)
+    scatter = max(1.4826 * float(np.median(np.abs(r - np.median(r)))) / _DEG, noise.video_heading_deg)
+    out.update(
+        heading_usable=False,
+        heading_offset_rad=float(wrap_angle(-med)),
+        heading_scatter_deg=float(scatter),
+        mean_deg=0.0,
+        drift_deg=0.0,
     )
     return out
 

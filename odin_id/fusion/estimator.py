@@ -11,7 +11,10 @@ Each of the six earth-frame coordinates (x, y, z, roll, pitch, yaw) is a constan
 where the tracker sees the marker), the depth log and the IMU angles, each at its own times and with
 its own noise. All measurement and output times are merged into one time grid (variable steps);
 missing samples are simply absent (gaps, not zeros); innovations larger than ``gate_sigma`` standard
-deviations are rejected and counted; angle innovations are wrapped to (-pi, pi].
+deviations are rejected and counted; angle innovations are wrapped to (-pi, pi]. Before that, the video
+heading is gated against the bias-corrected IMU yaw (:func:`odin_id.measurements.video_heading_gate`),
+and not used at all when most headings disagree with the IMU (a wrong marking read as the marker
+cannot pull a good IMU off); those rejections are counted with the gate's.
 
 The channels, the IMU's rate limit and its yaw bias against the video heading are those of
 :mod:`odin_id.measurements`; the filter and smoother are :mod:`odin_id.fusion.smoother`.
@@ -44,6 +47,7 @@ from odin_id.measurements import (
     imu_yaw_channel,
     measurement_channels,
     video_heading_channel,
+    video_heading_gate,
 )
 from odin_id.model import jacobian_function, wrap_angle
 from odin_id.params import load_params
@@ -288,9 +292,18 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
 
     base = list(base)
     base[5], n_head_out = video_heading_channel(base[5], yb["heading_offset_rad"], yb["heading_scatter_deg"])
-    if bias_ok and not limited[0]:
+    # wrong headings (another marking read as the marker) gated against the bias-corrected IMU;
+    # a heading that mostly disagrees with the IMU is not used at all and the IMU is trusted
+    usable = yb["heading_usable"]
+    base[5], n_head_gate, n_head_nc = video_heading_gate(
+        base[5], meta, noise, bias_t, bias_v, bias_ok, usable
+    )
+    imu_known = bias_ok or not usable
+    if imu_known and not limited[0]:
         x0[5, 0] = wrap_angle(yaw_raw[0] - bias_v[0])
-    chans = base + [imu_yaw_channel(meta, noise, bias_t, bias_v, bias_ok)]
+    elif base[5][2].size:
+        x0[5, 0] = base[5][2][0]
+    chans = base + [imu_yaw_channel(meta, noise, bias_t, bias_v, imu_known)]
     if estimate_noise is None:
         estimate_noise = noise.estimate_noise
     est, jerk_steps = None, None
@@ -344,6 +357,13 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
     }
     counts["imu_yaw"]["not_used_rate_limited"] = int(limited.sum())
     counts["video_heading"]["outliers_removed"] = n_head_out
+    # every heading sample not used counts as rejected (the warning reads these counts): the
+    # Kalman gate's, the IMU gate's and the outlier screen's (wrong-end reads)
+    vh = counts["video_heading"]
+    vh["rejected_against_imu"] = n_head_gate
+    vh["not_compared_with_imu"] = n_head_nc
+    vh["samples"] += n_head_gate + n_head_out
+    vh["rejected_by_gate"] += n_head_gate + n_head_out
     summary = {
         "format": "odin-fusion/1",
         "method": "constant-acceleration Kalman filter + RTS smoother",
@@ -357,11 +377,13 @@ def fuse(track, depth, imu, noise=None, t_range=None, progress=False, estimate_n
         "imu_yaw_bias_knots": {
             "t_s": [float(v) for v in bias_t],
             "rad": [float(v) for v in bias_v],
-            "estimated": bool(bias_ok),
+            "estimated": bool(imu_known),
         },
         "video_heading": {
             "offset_rad": float(yb["heading_offset_rad"]),
             "scatter_deg": float(yb["heading_scatter_deg"]),
+            "usable": bool(usable),
+            "agreement_with_imu": yb["heading_agreement"],
         },
         "rejected_total": int(sum(c["rejected_by_gate"] for c in counts.values())),
         "gate_reopened": {a: int(v) for a, v in zip(AXES, r["reopened"])},
