@@ -101,7 +101,12 @@ def run(args):
             f"normalised innovation RMS {c['normalised_innovation_rms']:.2f}{extra}"
         )
     b, vh = s.get("imu_yaw_bias", {}), s.get("video_heading", {})
-    if b.get("estimated"):
+    if vh.get("usable") is False:
+        print(
+            f"  video heading not used: only {vh.get('agreement_with_imu', 0.0):.0%} of the headings agree "
+            "with the IMU within 10 deg; the IMU yaw is trusted at its specified noise"
+        )
+    elif b.get("estimated"):
         print(
             f"  IMU yaw bias {b['mean_deg']:+.2f} deg (drift {b['drift_deg']:+.2f} deg over the run); video heading "
             f"offset {vh['offset_rad'] * 57.29578:+.1f} deg, scatter {vh['scatter_deg']:.1f} deg"

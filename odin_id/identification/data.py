@@ -76,7 +76,11 @@ class FitRun:
         # the heading as the fusion used it: its offset against the IMU removed, its measured
         # scatter as noise, outliers (marker read as the wrong end) dropped
         vh = (fusion_summary or {}).get("video_heading")
-        if vh:
+        if vh and vh.get("usable") is False:  # the fusion's gate found them at odds with the IMU
+            axis, t, z, sigma, wrap, cname = chans[5]
+            none = np.zeros(0, bool)
+            chans[5] = (axis, t[none], np.asarray(z)[none], np.asarray(sigma)[none], wrap, cname)
+        elif vh:
             chans[5] = video_heading_channel(chans[5], vh["offset_rad"], vh["scatter_deg"])[0]
         else:
             chans[5] = video_heading_channel(chans[5])[0]
