@@ -191,3 +191,33 @@ def test_sigterm_handler_is_restored_after_main(tmp_path):
     old = signal.getsignal(signal.SIGTERM)
     main(["fuse", str(tmp_path / "nothing")])
     assert signal.getsignal(signal.SIGTERM) is old
+
+
+def test_pool_workers_stopped_by_their_pool_print_no_traceback(tmp_path):
+    """A multiprocessing pool forked inside a command (the planners' multi-start) inherits the command's
+    SIGTERM handler; when the pool stops its workers with SIGTERM they die quietly, as SIGTERM's default
+    would, instead of raising the command's Terminated and printing a traceback."""
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent(
+        """
+        import multiprocessing as mp, time
+        from odin_id.cli.main import _sigterm_as_interrupt
+
+        def slow(x):
+            time.sleep(30)
+
+        with _sigterm_as_interrupt():
+            pool = mp.get_context("fork").Pool(2)
+            pool.map_async(slow, range(2))
+            time.sleep(1.0)
+            pool.terminate()
+            pool.join()
+        print("done")
+        """
+    )
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.strip() == "done"
+    assert "Traceback" not in p.stderr and "Terminated" not in p.stderr, p.stderr

@@ -7,6 +7,7 @@ import atexit
 import contextlib
 import gc
 import importlib
+import os
 import pkgutil
 import signal
 import sys
@@ -61,7 +62,17 @@ class Terminated(KeyboardInterrupt):
     files removed, forked workers stopped, previous outputs kept); the command exits 143 (128 + 15)."""
 
 
+_COMMAND_PID = None
+"""The process whose SIGTERM is turned into :class:`Terminated` (set by :func:`_sigterm_as_interrupt`)."""
+
+
 def _on_sigterm(signum, frame):
+    if os.getpid() != _COMMAND_PID:
+        # a forked worker (a multiprocessing pool's, stopped by its pool with SIGTERM) inherits the handler:
+        # it dies as SIGTERM's default would, without a traceback
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return
     signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one clean-up: a second SIGTERM does not interrupt it
     raise Terminated()
 
@@ -72,6 +83,8 @@ def _sigterm_as_interrupt():
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    global _COMMAND_PID
+    _COMMAND_PID = os.getpid()
     old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         yield
