@@ -456,3 +456,11 @@ def test_report_refuses_a_fit_folder_that_is_not_there(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--fit" in err and "odin fit" in err and err.count("\n") == 1
     assert not (run / "derived" / "report.html").exists()
+
+
+def test_centre_of_buoyancy_change_is_shown_in_millimetres():
+    """A CB term's change is its shift in mm (a percentage of a value near zero says little)."""
+    from odin_id.stages.report import _change_text
+
+    assert _change_text({"group": "cb", "start": -0.007, "value": -0.00794}, -94.0) == "-0.94 mm"
+    assert _change_text({"group": "drag_lin", "start": -27.03, "value": -30.54}, 12.98) == "+13.0 %"

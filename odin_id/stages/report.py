@@ -435,6 +435,16 @@ def _answer_following(sec, cmp, has_plan, run):
     sec.table(rows, ["quantity", "value"])
 
 
+def _change_text(row, change_pct):
+    """The change column: percent of the Table 2 value; for the centre of buoyancy (values near zero,
+    where a percentage says little) the shift in millimetres."""
+    if change_pct is None:
+        return "–"
+    if row.get("group") == "cb" and row.get("value") is not None and row.get("start") is not None:
+        return f"{1e3 * (row['value'] - row['start']):+.2f} mm"
+    return f"{change_pct:+.1f} %"
+
+
 def _group_rows(params):
     """One row per model parameter (grouped) and one per thruster map, for the answers table."""
     from odin_id.stages.report_figures import relative_change
@@ -457,7 +467,7 @@ def _group_rows(params):
                 "Table 2": _fmt(r.get("start")),
                 "refit": _fmt(r.get("value")),
                 "95 % interval": interval,
-                "change": Cell("–" if c is None else f"{c:+.1f} %"),
+                "change": Cell(_change_text(r, c)),
                 "identifiability": Cell(
                     flag + (" (weak: do not rely on it)" if weak else ""), css_class="flag" if weak else None
                 ),
