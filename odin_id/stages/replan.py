@@ -145,6 +145,7 @@ def replan_run(
     seed=0,
     nodes=1000,
     progress=False,
+    workers=None,
 ):
     """Plan the run's start -> target again with refit parameters; write RUN/derived/replan/.
 
@@ -162,6 +163,9 @@ def replan_run(
         Ramp at each change of control [s]; default: the original plan's.
     starts, seed, nodes
         Multi-start count, seed, and NLP nodes (see `odin plan`).
+    workers : int, optional
+        Processes solving the STPP starts (default: the planner's own choice). ``workers=1`` solves
+        them in this process without forking, as required inside Dask worker processes (daemonic).
 
     Returns
     -------
@@ -195,6 +199,7 @@ def replan_run(
         seed=seed,
         nodes=nodes,
         progress=progress,
+        workers=workers,
     )
     original_miss = _end_miss(original, params)
     if not res.success:
