@@ -66,6 +66,7 @@ STAGE_FOLDERS = {
     "fit": "fit",
     "compare": "compare",
     "replan": "replan",
+    "montecarlo": "replan",
     "report": ".",
 }
 """Stage -> its output folder relative to RUN/derived (``odin fit --out`` may put a fit elsewhere)."""
@@ -76,6 +77,7 @@ _MAIN_FILE = {
     "fit": "params.toml",
     "compare": "metrics.json",
     "replan": "replan.json",
+    "montecarlo": "montecarlo.json",
     "report": "report.html",
 }
 """The file named when a stage has left nothing at all."""

@@ -54,6 +54,9 @@ class PlanResult:
         STPP: final time reached by each start (nan where IPOPT did not converge).
     start_status : tuple of str
         STPP: IPOPT status of each start.
+    start_plans : tuple of Plan or None
+        STPP: each start's local optimum on the multi-start mesh, unpolished (None where the start did
+        not converge); the distinct ones are the other local optima (odin_id.planning.robustness).
     infeasibility : float
         STPP: constraint violation of the best start [m, rad, m/s, rad/s].
     motions : tuple
@@ -93,6 +96,7 @@ class PlanResult:
     start_times_s: tuple = ()
     start_status: tuple = ()
     infeasibility: float = math.nan
+    start_plans: tuple = ()
     # pure motions
     motions: tuple = ()
     # the direct method's grid

@@ -744,6 +744,11 @@ def solve_stpp(
             start_status=stats,
             infeasibility=results[jbest][2],
         )
+    # each usable start's local optimum, on the multi-start mesh (before the polish replaces `tr`)
+    start_plans = tuple(
+        _plan_of(*tr.unpack(r[0]), ramp_s, params, start, target, p) if j in ok else None
+        for j, r in enumerate(results)
+    )
     # best start by objective (time + energy term), then polish on finer meshes until the check passes
     jbest = min(ok, key=lambda j: _objective(tr, results[j][0], energy_weight))
     w = results[jbest][0]
@@ -815,6 +820,7 @@ def solve_stpp(
         start_times_s=times,
         start_status=stats,
         infeasibility=viol,
+        start_plans=start_plans,
     )
 
 
