@@ -58,6 +58,11 @@ def test_fit_recovers_cb_and_rotational_drag_with_honest_intervals(run30):
         assert abs(tab.loc[name].value / tv[name] - 1) < 0.05
     assert res.params.fit["source_runs"] == ["r30"]
     assert "xB" in res.params.fit["standard_error"]
+    # the covariance the Monte Carlo draws from: its diagonal is the table's se, and it is symmetric
+    C = np.array(res.covariance["matrix"])
+    assert sorted(res.covariance["names"]) == sorted(tv)
+    np.testing.assert_allclose(np.sqrt(np.diag(C)), tab.loc[res.covariance["names"], "se"], rtol=1e-9)
+    np.testing.assert_allclose(C, C.T, rtol=1e-9, atol=0)
 
 
 @pytest.mark.slow
@@ -66,6 +71,10 @@ def test_unexcited_axis_is_flagged_not_returned(table2):
     run = _idsim.fit_run(r, "quiet")
     res = identify([run], r.truth_params, free=["thrusters.h1", "cb"], stage2=False)
     tab = res.table.set_index("name")
+    assert not any(
+        n.startswith("h1@") and tab.loc[n].identifiability == "unidentifiable"
+        for n in res.covariance["names"]
+    )
     for v in ("-5", "-3.5", "+5"):
         assert tab.loc[f"h1@{v}V"].identifiability == "unidentifiable"
         assert "not excited" in tab.loc[f"h1@{v}V"].note

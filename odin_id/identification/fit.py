@@ -74,6 +74,9 @@ class FitResult:
         Per run and channel: t, residual (physical units) of stage 2.
     channel_sigma : dict
         Per channel: documented, estimated and used noise.
+    covariance : dict
+        ``{"names": [...], "matrix": [[...]]}``: the covariance of the fitted parameters (the ``se`` of the
+        table are the roots of its diagonal), for drawing parameter sets (odin_id.planning.robustness).
     """
 
     success: bool
@@ -87,6 +90,7 @@ class FitResult:
     iterations: int = 0
     cost: float = float("nan")
     windows: dict = field(default_factory=dict)
+    covariance: dict = field(default_factory=dict)
 
 
 def levenberg_marquardt(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=None):
@@ -465,4 +469,20 @@ def identify(
         info2["iterations"] if info2 else 0,
         info2["cost"] if info2 else float("nan"),
         info2["windows"] if info2 else {},
+        _covariance_record(lay.names, cols, cov, ident),
     )
+
+
+def _covariance_record(names, cols, cov, ident):
+    """FitResult.covariance: the fitted parameters with a finite variance (unidentifiable ones, kept at
+    their starting value, are left out)."""
+    cov = np.asarray(cov, float)
+    keep = [
+        k
+        for k, c in enumerate(cols)
+        if ident[c] not in ("unidentifiable", "fixed") and np.isfinite(cov[k, k]) and cov[k, k] >= 0
+    ]
+    sub = cov[np.ix_(keep, keep)]
+    if not np.all(np.isfinite(sub)):
+        keep, sub = [], np.zeros((0, 0))
+    return {"names": [names[cols[k]] for k in keep], "matrix": sub.tolist()}

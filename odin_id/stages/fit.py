@@ -132,6 +132,7 @@ def fit_runs(
         "windows": res.windows,
         "channel_noise": res.channel_sigma,
         "parameters": json_table(res.table),
+        "covariance": res.covariance,
         "correlations_above_0.9": res.correlations,
         "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
         "weak": list(res.table.name[res.table.identifiability == "weak"]),
