@@ -67,6 +67,7 @@ STAGE_FOLDERS = {
     "compare": "compare",
     "replan": "replan",
     "report": ".",
+    "day": ".",
 }
 """Stage -> its output folder relative to RUN/derived (``odin fit --out`` may put a fit elsewhere)."""
 
@@ -77,6 +78,7 @@ _MAIN_FILE = {
     "compare": "metrics.json",
     "replan": "replan.json",
     "report": "report.html",
+    "day": "day.html",
 }
 """The file named when a stage has left nothing at all."""
 
