@@ -308,7 +308,7 @@ def _need_browser():
 _PROBE = """() => {
   const secs = Array.from(document.querySelectorAll('section > h2')).map(h => h.textContent);
   const runs = Array.from(document.querySelectorAll('section')).find(s => s.querySelector('h2').textContent === 'Runs');
-  const rows = Array.from(runs.querySelectorAll('tbody tr')).map(tr => ({
+  const rows = Array.from(runs.querySelectorAll('.day-runs tbody tr')).map(tr => ({
     name: tr.cells[0].textContent,
     link: (tr.cells[0].querySelector('a') || {}).getAttribute ? tr.cells[0].querySelector('a').getAttribute('href') : null,
     cells: Array.from(tr.querySelectorAll('td[data-key]')).map(c => ({key: c.dataset.key, scale: Number(c.dataset.scale), text: c.textContent})),

@@ -42,31 +42,51 @@ P_FLAG = 0.01
 
 _DEG = 180.0 / math.pi
 
-# (CSV column, heading in the page, decimals shown); the fusion columns are added per sensor
+# (CSV column, heading in the page, decimals shown, what it is); the fusion columns are added per sensor
 _COLUMNS = [
-    ("name", "run", None),
-    ("kind", "kind", None),
-    ("status", "status", None),
-    ("duration_s", "duration [s]", 1),
-    ("frames", "frames", 0),
-    ("tracked_fraction", "frames tracked [%]", 1),
-    ("mean_confidence", "mean detector confidence", 2),
-    ("loo_rmse_cm", "calibration leave-one-out RMSE [cm]", 2),
-    ("fusion", "fusion: normalised innovation RMS (rejected samples) per sensor", None),
-    ("warnings", "warnings", 0),
-    ("warning_codes", "warning codes", None),
-    ("plan_time_s", "plan time [s]", 2),
-    ("replanned_time_s", "replanned time [s]", 2),
-    ("final_position_error_m", "final position error [m]", 3),
-    ("final_yaw_error_deg", "final yaw error [deg]", 1),
-    ("holdout_position_rmse_m", "hold-out position RMSE, refit [m]", 3),
-    ("holdout_position_rmse_start_m", "hold-out position RMSE, start [m]", 3),
-    ("inconsistent_groups", "parameters disagreeing with the day", None),
-    ("error", "error", None),
+    ("name", "run", None, "the run folder's name, linked to its report"),
+    ("kind", "kind", None, "excitation (fitted) or plan (followed a plan)"),
+    ("status", "status", None, "failed: the run's chain stopped (its error in the last column)"),
+    ("duration_s", "duration [s]", 1, "the fused span on the vehicle clock"),
+    ("tracked_fraction", "tracked [%]", 1, "frames in which the tracker found the vehicle"),
+    ("mean_confidence", "conf.", 2, "the detector's mean confidence on tracked frames"),
+    ("loo_rmse_cm", "LOO [cm]", 2, "calibration: leave-one-out RMSE of the pool-surface points"),
+    (
+        "fusion",
+        "fusion NIS (rejected)",
+        None,
+        "per sensor: normalised innovation RMS (≈ 1 when the "
+        "noise settings fit) and the samples the gate rejected",
+    ),
+    ("warnings", "warn.", 0, "warnings of all the run's stages (listed in the box above)"),
+    ("warning_codes", "codes", None, "their codes"),
+    ("plan_time_s", "plan [s]", 2, "duration of the plan that was run"),
+    ("replanned_time_s", "replan [s]", 2, "duration of the replanned plan on the joint fit"),
+    ("final_position_error_m", "final pos. [m]", 3, "distance from the target at the end of the plan"),
+    ("final_yaw_error_deg", "final yaw [deg]", 1, "yaw minus the target's at the end of the plan"),
+    (
+        "holdout_position_rmse_m",
+        "hold-out [m]",
+        3,
+        "a fit that held this run out: open-loop position prediction RMSE with the refit parameters",
+    ),
+    ("holdout_position_rmse_start_m", "hold-out start [m]", 3, "the same with the starting parameters"),
+    (
+        "inconsistent_groups",
+        "disagrees in",
+        None,
+        "parameter groups in which the run's own fit disagrees with the day's (Parameter consistency below)",
+    ),
+    ("error", "error", None, "the one-line error of a failed run"),
 ]
 """The run table's columns; the percentage column is the CSV's fraction times 100."""
 
 _SCALE = {"tracked_fraction": 100.0}
+
+_TABLE_CSS = (
+    ".day-runs table { font-size: 0.78em; } .day-runs th, .day-runs td { padding: 2px 4px; } "
+    ".day-runs td:first-child { white-space: nowrap; }"
+)
 
 CAUSES = (
     "a tether caught, a thruster fouled or a loose part, a changed payload or trim, or a tracking or "
@@ -395,12 +415,13 @@ def _fmt(v, digits, scale=1.0):
 
 
 def _csv_columns(sensors):
-    cols = [c for c, _, _ in _COLUMNS if c != "fusion"]
+    cols = [c for c, *_ in _COLUMNS if c != "fusion"]
     i = cols.index("warnings")
     extra = [f"fusion_nis_{s}" for s in sensors] + [f"fusion_rejected_{s}" for s in sensors]
     extra.append("fusion_rejected_total")
     cols[i:i] = extra
-    cols.insert(cols.index("tracked_fraction"), "frames_tracked")
+    i = cols.index("tracked_fraction")
+    cols[i:i] = ["frames", "frames_tracked"]
     cols.append("report")
     return cols
 
@@ -426,7 +447,7 @@ def _csv_text(rows, sensors):
 
 def _page_row(r):
     out = {}
-    for col, head, digits in _COLUMNS:
+    for col, head, digits, _ in _COLUMNS:
         v = r.get(col)
         if col == "name":
             out[head] = (
@@ -439,7 +460,9 @@ def _page_row(r):
             ]
             out[head] = Cell("; ".join(parts), css_class="text")
         elif col == "status":
-            out[head] = Cell(v or "", css_class="flag" if v == "failed" else "text")
+            out[head] = Cell(v or "", css_class="text flag" if v == "failed" else "text")
+        elif col == "inconsistent_groups":
+            out[head] = Cell(v or "", css_class="text flag" if v else "text")
         elif digits is None:
             out[head] = Cell(v or "", css_class="text")
         elif v is None:
@@ -500,14 +523,15 @@ def _consistency_section(rep, tests, joint_fit, n_runs):
     )
     if n_runs == 2:
         sec.text(
-            "With two excitation runs the test says that the two disagree more than reliably which one is "
-            "off: the one farther from the joint estimate in its own standard errors is flagged."
+            "With two excitation runs the test shows reliably that they disagree, less reliably which one "
+            "is off: the one farther from the joint estimate in its own standard errors is flagged. A third "
+            "excitation run settles it."
         )
     flagged = [t for t in tests if t["flagged"]]
     if flagged:
         sec.items(
             f"{t['run']} disagrees in {t['group']} (chi-square {t['chi2']:.1f} on {t['dof']} degrees of "
-            f"freedom, p = {t['p']:.2g}): likely causes {CAUSES}. Check that run before trusting the joint fit."
+            f"freedom, p = {t['p']:.2g}). Likely causes: {CAUSES}. Check that run before trusting the joint fit."
             for t in flagged
         )
     else:
@@ -613,7 +637,13 @@ def write_day_report(day_dir, runs, joint_fit_dir, failures):
         "(odin compare); the hold-out error is the open-loop position prediction of the run a fit held out; "
         "an empty cell: that stage has not run for the run (or its outputs are out of date, see the warnings)."
     )
-    sec.table([_page_row(r) for r in rows], [h for _, h, _ in _COLUMNS])
+    sec.raw(f'<style>{_TABLE_CSS}</style><div class="day-runs">')
+    sec.table([_page_row(r) for r in rows], [c[1] for c in _COLUMNS])
+    sec.raw("</div>")
+    sec.details(
+        "What the columns are",
+        lambda s: s.table([{"column": h, "what": w} for _, h, _, w in _COLUMNS], ["column", "what"]),
+    )
     _consistency_section(rep, tests, joint_fit, len(run_fits))
 
     inputs = []
