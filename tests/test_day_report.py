@@ -31,6 +31,8 @@ GOOD_SE = [0.45, 0.70, 0.90]
 BAD_SE = [0.50, 0.70, 0.95]
 BAD_DRAG = [JOINT_DRAG[0] + 10 * BAD_SE[0], -41.6, -54.5]
 CUBIC = {"joint": (-6.1, 0.8), "excite-a": (-5.8, 1.2), "excite-b": (-6.5, 1.3)}
+VOLTS = (-5.0, -3.0, -1.0, 1.0, 3.0, 5.0)
+MAP = {"joint": 0.0, "excite-a": 0.05, "excite-b": -0.06}  # a thruster map, offset in N per run (consistent)
 
 
 def _param(name, group, value, se, unit="N.s/m", start=-27.0):
@@ -49,9 +51,10 @@ def _param(name, group, value, se, unit="N.s/m", start=-27.0):
     }
 
 
-def _fit_report(drag, se, cubic, runs, holdout=None, warnings=()):
+def _fit_report(drag, se, cubic, runs, holdout=None, warnings=(), map_offset=0.0):
     params = [_param(f"drag_lin_{i + 1}", "drag_lin", v, s) for i, (v, s) in enumerate(zip(drag, se))]
     params.append(_param("drag_cubic_1", "drag_cubic", cubic[0], cubic[1], "N.s3/m3", -5.0))
+    params += [_param(f"h1@{v:g}V", "thrusters.h1", 2.1 * v + map_offset, 0.1, "N", 2.0 * v) for v in VOLTS]
     params.append({**_param("rho_g_v", "buoyancy", 1.0, 0.0), "fitted": False, "identifiability": "fixed"})
     doc = {
         "format": "odin-fit-report/1",
@@ -115,9 +118,13 @@ def _day(tmp_path):
         (run / "derived").mkdir(parents=True)
         (run / "experiment.toml").write_text("[run]\n")
     _write(
-        a / "derived" / "fit" / "report.json", _fit_report(GOOD_DRAG, GOOD_SE, CUBIC["excite-a"], [str(a)])
+        a / "derived" / "fit" / "report.json",
+        _fit_report(GOOD_DRAG, GOOD_SE, CUBIC["excite-a"], [str(a)], map_offset=MAP["excite-a"]),
     )
-    _write(b / "derived" / "fit" / "report.json", _fit_report(BAD_DRAG, BAD_SE, CUBIC["excite-b"], [str(b)]))
+    _write(
+        b / "derived" / "fit" / "report.json",
+        _fit_report(BAD_DRAG, BAD_SE, CUBIC["excite-b"], [str(b)], map_offset=MAP["excite-b"]),
+    )
     joint = day / "derived" / "fit"
     _write(
         joint / "report.json",
@@ -221,7 +228,7 @@ def test_the_disagreeing_run_is_flagged_in_its_group_only(tmp_path):
     assert p_b < 0.01 < p_a
     page = html_path.read_text()
     table = re.findall(
-        r"<tr><td[^>]*>(drag_lin|drag_cubic)</td><td[^>]*>([\w-]+)</td><td[^>]*>[^<]*</td>"
+        r"<tr><td[^>]*>(drag_lin|drag_cubic|thrusters.h1)</td><td[^>]*>([\w-]+)</td><td[^>]*>[^<]*</td>"
         r'<td data-key="chi2"[^>]*>([\d.]+)</td><td>(\d+)</td><td>([^<]+)</td><td[^>]*>(\w+)</td>',
         page,
     )
@@ -236,6 +243,9 @@ def test_the_disagreeing_run_is_flagged_in_its_group_only(tmp_path):
         v, se = CUBIC[run]
         assert got[("drag_cubic", run)][0] == pytest.approx(((v - CUBIC["joint"][0]) / se) ** 2, abs=0.005)
         assert got[("drag_cubic", run)][3] == "consistent"
+        stat = 6 * (MAP[run] / 0.1) ** 2
+        assert got[("thrusters.h1", run)][:2] == (pytest.approx(stat, abs=0.005), 6)
+        assert got[("thrusters.h1", run)][3] == "consistent"
     assert "tether" in page and "excite-b disagrees in drag_lin" in page
 
 
@@ -349,7 +359,7 @@ def test_day_page_in_chromium_equals_day_csv(tmp_path):
     assert found["sections"][1:] == ["Runs", "Parameter consistency"]
     # plan-2 failed; plan-1's frames-dropped and plan-constraints-unmet; the joint fit's parameters-weak
     assert found["warningItems"] == 4
-    assert found["images"] and all(found["images"]) and len(found["images"]) == 2  # drag_lin, drag_cubic
+    assert all(found["images"]) and len(found["images"]) == 3  # drag_lin, drag_cubic, thrusters.h1
     csv_rows = _rows(csv_path)
     assert [r["name"] for r in found["rows"]] == list(csv_rows)
     link = next(r["link"] for r in found["rows"] if r["name"] == "plan-1")

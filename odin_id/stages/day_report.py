@@ -83,6 +83,9 @@ _COLUMNS = [
 
 _SCALE = {"tracked_fraction": 100.0}
 
+_RUN_COLORS = ("#246", "#2a7", "#75b", "#08c", "#593", "#888")
+"""Colours of the consistent runs in the group figures (a flagged run is orange)."""
+
 _TABLE_CSS = (
     ".day-runs table { font-size: 0.78em; } .day-runs th, .day-runs td { padding: 2px 4px; } "
     ".day-runs td:first-child { white-space: nowrap; }"
@@ -142,9 +145,11 @@ def _number(v):
 
 
 def _same_run(a, b):
-    """Whether run paths `a` and `b` name the same folder (hold-out runs are recorded as given)."""
+    """Whether run paths `a` and `b` name the same run: the same folder, or the same name (a fit records
+    its hold-out run's path as it was given, perhaps relative to another folder; names are unique in a
+    day)."""
     try:
-        return Path(a).resolve() == Path(b).resolve()
+        return Path(a).resolve() == Path(b).resolve() or Path(a).name == Path(b).name
     except (OSError, TypeError):
         return False
 
@@ -360,35 +365,83 @@ def consistency(run_fits, joint_fit=None, p_flag=P_FLAG):
 
 
 def _group_png(group, tests):
-    """PNG bytes: per parameter of `group`, each run's estimate with its 95 % interval and the day's."""
+    """PNG bytes: per parameter of `group`, each run's estimate with its 95 % interval and the day's.
+
+    Up to four parameters (a model group): one panel each, in the parameter's unit. More (a thruster
+    map, one term per voltage): one panel, the terms along x, so the map's shape shows."""
     names = list(dict.fromkeys(n for t in tests for n in t["parameters"]))
-    runs = [t["run"] for t in tests]
-    fig = Figure(figsize=(9, 0.6 + (0.35 * (len(runs) + 1) + 0.45) * len(names)))
-    axes = fig.subplots(len(names), 1, squeeze=False)[:, 0]
-    for ax, n in zip(axes, names):
-        labels = []
-        ref = None
+    ref_label = tests[0]["reference"]
+
+    def style(t):
+        k = [x["run"] for x in tests].index(t["run"])
+        color = "#c60" if t["flagged"] else _RUN_COLORS[k % len(_RUN_COLORS)]
+        return color, t["run"] + (" (disagrees)" if t["flagged"] else "")
+
+    def reference(n):
+        return next((t["values"][n] for t in tests if n in t["values"]), None)
+
+    if len(names) > 4:
+        fig = Figure(figsize=(9, 4.2))
+        ax = fig.subplots()
+        x = np.arange(len(names))
+        refs = [reference(n) for n in names]
+        ax.errorbar(
+            x,
+            np.zeros(len(names)),
+            yerr=[1.96 * r["reference_se"] for r in refs],
+            fmt="s",
+            ms=4,
+            color="k",
+            capsize=2,
+            label=ref_label,
+        )
+        ax.axhline(0.0, color="k", lw=0.6, ls=":")
         for k, t in enumerate(tests):
-            v = t["values"].get(n)
-            labels.append(t["run"] + (" (disagrees)" if t["flagged"] else ""))
-            if v is None:
-                continue
-            ref = v
-            color = "#c60" if t["flagged"] else "#246"
-            ax.errorbar(v["value"], k, xerr=1.96 * v["se"], fmt="o", ms=4, color=color, capsize=3)
-        if ref is not None:
-            k = len(tests)
+            have = [i for i, n in enumerate(names) if n in t["values"]]
+            color, label = style(t)
             ax.errorbar(
-                ref["reference"], k, xerr=1.96 * ref["reference_se"], fmt="s", ms=5, color="k", capsize=3
+                x[have] + 0.12 * (k + 1),
+                [t["values"][names[i]]["value"] - refs[i]["reference"] for i in have],
+                yerr=[1.96 * t["values"][names[i]]["se"] for i in have],
+                fmt="o",
+                ms=3,
+                color=color,
+                capsize=2,
+                label=label,
+            )
+        ax.set_xticks(x, names, fontsize=7, rotation=45, ha="right")
+        ax.set_ylabel(f"estimate minus the {ref_label} [{refs[0]['unit']}]", fontsize=8)
+        ax.tick_params(axis="y", labelsize=7)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    else:
+        fig = Figure(figsize=(9, 0.6 + (0.35 * (len(tests) + 1) + 0.45) * len(names)))
+        axes = fig.subplots(len(names), 1, squeeze=False)[:, 0]
+        for ax, n in zip(axes, names):
+            labels = []
+            for k, t in enumerate(tests):
+                color, label = style(t)
+                labels.append(label)
+                v = t["values"].get(n)
+                if v is not None:
+                    ax.errorbar(v["value"], k, xerr=1.96 * v["se"], fmt="o", ms=4, color=color, capsize=3)
+            ref = reference(n)
+            ax.errorbar(
+                ref["reference"],
+                len(tests),
+                xerr=1.96 * ref["reference_se"],
+                fmt="s",
+                ms=5,
+                color="k",
+                capsize=3,
             )
             ax.axvline(ref["reference"], color="k", lw=0.6, ls=":")
-            labels.append(tests[0]["reference"])
-        ax.set_yticks(range(len(labels)), labels, fontsize=7)
-        ax.set_ylim(len(labels) - 0.5, -0.5)
-        unit = ref["unit"] if ref else ""
-        ax.set_title(f"{n} [{unit}]", fontsize=8, loc="left")
-        ax.tick_params(axis="x", labelsize=7)
-        ax.grid(axis="x", alpha=0.3)
+            labels.append(ref_label)
+            ax.set_yticks(range(len(labels)), labels, fontsize=7)
+            ax.set_ylim(len(labels) - 0.5, -0.5)
+            ax.set_title(f"{n} [{ref['unit']}]", fontsize=8, loc="left")
+            ax.tick_params(axis="x", labelsize=7)
+            ax.grid(axis="x", alpha=0.3)
     fig.suptitle(f"group {group}: estimates with 95 % intervals", fontsize=9)
     fig.tight_layout()
     buf = io.BytesIO()
@@ -568,11 +621,17 @@ def _consistency_section(rep, tests, joint_fit, n_runs):
                 row[t["run"]] = "–" if v is None else f"{v['value']:.4g} ± {1.96 * v['se']:.2g}"
             rows.append(row)
         sec.table(rows, ["parameter", ref] + [t["run"] for t in gt])
+        if len(names) > 4:
+            how = (
+                f"each excitation run's estimate minus the {ref}'s (dots, beside each term) with its 95 % "
+                f"interval, and the {ref}'s own interval around zero (squares)"
+            )
+        else:
+            how = f"each excitation run's estimate (dot) with its 95 % interval and the {ref} (square, dotted line)"
         sec.image_bytes(
             _group_png(group, gt),
-            f"Group {group}: each excitation run's estimate (dot) with its 95 % interval and the {ref} "
-            "(square, dotted line). A run whose interval misses the reference by far, marked 'disagrees', "
-            "saw a different vehicle in that run.",
+            f"Group {group}: {how}. A run whose intervals miss the reference by far, marked 'disagrees', saw "
+            "a different vehicle in that run.",
             alt=f"group {group}",
         )
 
