@@ -299,6 +299,15 @@ def test_a_changed_stage_output_is_not_shown(tmp_path):
     assert "not shown" in box and "odin compare" in box
 
 
+def test_bad_arguments_give_one_line_and_write_nothing(tmp_path):
+    day, runs, joint, failures = _day(tmp_path)
+    with pytest.raises(ValueError, match="does not exist"):
+        write_day_report(tmp_path / "nope", runs, joint, failures)
+    with pytest.raises(ValueError, match="two runs are named excite-a"):
+        write_day_report(day, runs + [dict(runs[0])], joint, failures)
+    assert not (day / "derived" / "day.html").exists() and not (day / "derived" / "day.csv").exists()
+
+
 def _need_browser():
     """Chromium and Playwright, or skip; under CI=true a missing browser FAILS the test."""
     missing = None

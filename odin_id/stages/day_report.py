@@ -658,7 +658,7 @@ def write_day_report(day_dir, runs, joint_fit_dir, failures):
     Raises
     ------
     ValueError
-        `day_dir` is not a folder, or a run entry lacks "name" or "path".
+        `day_dir` is not a folder, a run entry lacks "name" or "path", or two runs have one name.
     """
     day = Path(day_dir)
     if not day.is_dir():
@@ -666,6 +666,10 @@ def write_day_report(day_dir, runs, joint_fit_dir, failures):
     for r in runs:
         if not isinstance(r, dict) or "name" not in r or "path" not in r:
             raise ValueError(f"day report: a run must be a dict with 'name' and 'path', got {r!r}")
+    names = [r["name"] for r in runs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"day report: two runs are named {', '.join(twice)} (run names must be unique)")
     derived = day / "derived"
     outdated = []
     joint_fit, joint_dir = None, None
