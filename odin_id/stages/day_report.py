@@ -144,6 +144,12 @@ def _number(v):
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
+def _count(v):
+    """A count from JSON as an int (None when absent)."""
+    v = _number(v)
+    return None if v is None else int(round(v))
+
+
 def _same_run(a, b):
     """Whether run paths `a` and `b` name the same run: the same folder, or the same name (a fit records
     its hold-out run's path as it was given, perhaps relative to another folder; names are unique in a
@@ -176,8 +182,8 @@ def _row(run, docs, fits, day_derived):
     elif _number(_get(track, "video", "frames")) and _number(_get(track, "video", "fps")):
         span = track["video"]["frames"] / track["video"]["fps"]
     row["duration_s"] = span
-    row["frames"] = _number(summ.get("frames"))
-    row["frames_tracked"] = _number(summ.get("tracked"))
+    row["frames"] = _count(summ.get("frames"))
+    row["frames_tracked"] = _count(summ.get("tracked"))
     row["tracked_fraction"] = _number(summ.get("tracked_fraction"))
     row["mean_confidence"] = _number(summ.get("mean_confidence"))
     row["loo_rmse_cm"] = _number(_get(track, "calibration", "leave_one_out", "loo_rmse_cm"))
@@ -188,9 +194,9 @@ def _row(run, docs, fits, day_derived):
             if isinstance(v, dict):
                 row["_sensors"][s] = (
                     _number(v.get("normalised_innovation_rms")),
-                    _number(v.get("rejected_by_gate")),
+                    _count(v.get("rejected_by_gate")),
                 )
-    row["fusion_rejected_total"] = _number(_get(fusion, "rejected_total"))
+    row["fusion_rejected_total"] = _count(_get(fusion, "rejected_total"))
     found = collect_warnings(docs)
     row["_warnings"] = found
     row["warnings"] = len(found)
