@@ -68,6 +68,7 @@ STAGE_FOLDERS = {
     "replan": "replan",
     "montecarlo": "replan",
     "report": ".",
+    "day": ".",
 }
 """Stage -> its output folder relative to RUN/derived (``odin fit --out`` may put a fit elsewhere)."""
 
@@ -79,6 +80,7 @@ _MAIN_FILE = {
     "replan": "replan.json",
     "montecarlo": "montecarlo.json",
     "report": "report.html",
+    "day": "day.html",
 }
 """The file named when a stage has left nothing at all."""
 
