@@ -72,6 +72,7 @@ __all__ = [
     "derived_dir",
     "check_range",
     "EXPERIMENT_KEYS",
+    "RUN_KINDS",
     "voltage_range_warnings",
     "MIN_DEPTH_M",
     "MAX_TILT_RAD",
@@ -300,6 +301,9 @@ class Experiment:
     plan_start_s : float or None
         ``[run] plan_start_s``: vehicle-clock time at which the plan's t = 0 was started [s] (None:
         not recorded; find it from the first thruster command).
+    kind : str or None
+        ``[run] kind``: "excitation" (an identification run) or "plan" (a run of a plan) for `odin day`;
+        None when not given (`odin day` then takes a run with a plan for a plan run).
     video_path : Path or None
         None when the run has no [video] section (log-only runs).
     video_fps : float or None
@@ -332,14 +336,18 @@ class Experiment:
     truth_path: Path = None
     extra: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list, compare=False)
+    kind: str = None
 
     @property
     def experiment_path(self):
         return self.run_dir / EXPERIMENT_FILE
 
 
+RUN_KINDS = ("excitation", "plan")
+"""The values of ``[run] kind`` (what a run of a pool day is for)."""
+
 EXPERIMENT_KEYS = {
-    "run": ("name", "params", "plan", "plan_start_s"),
+    "run": ("name", "params", "plan", "plan_start_s", "kind"),
     "video": ("file", "fps", "start_s"),
     "camera": ("lens", "position_m", "points", "matrix", "distortion", "distortion_model"),
     "pool": ("length_m", "width_m", "depth_m", "refractive_index"),
@@ -551,6 +559,9 @@ def read_experiment(run_dir, *, calibrated=True):
     params_path = _file(run_dir, run["params"], w, "run.params") if "params" in run else None
     plan_path = _file(run_dir, run["plan"], w, "run.plan") if "plan" in run else None
     plan_start = _number(run, "plan_start_s", w, "run", required=False)
+    kind = run.get("kind")
+    if kind is not None and kind not in RUN_KINDS:
+        raise w.err("run.kind", f"must be one of {', '.join(map(repr, RUN_KINDS))}, got {kind!r}")
 
     video = _section(d, "video", w, required=False)
     video_path = fps = start = None
@@ -594,6 +605,7 @@ def read_experiment(run_dir, *, calibrated=True):
         truth if truth.is_file() else None,
         {k: v for k, v in d.items() if k not in known},
         _experiment_warnings(d, path),
+        kind,
     )
 
 

@@ -30,6 +30,7 @@ ORDER = [
     "simulate",
     "compare",
     "report",
+    "day",
     "export_fmu",
     "check_fmu",
     "bench",
@@ -49,7 +50,8 @@ def command_modules():
 _EPILOG = """\
 A pool day: film a board once per camera, `odin lens board.mp4 --board ...`; film a run,
 `odin calibrate RUN`, `odin track RUN`, `odin fuse RUN`, `odin fit RUN`, `odin replan RUN`,
-run again, `odin compare RUN`. `odin demo` does all of it on the packaged example.
+run again, `odin compare RUN`; `odin day DAY_DIR` runs every stage of every run of a day (on Dask).
+`odin demo` does all of it on the packaged example.
 Run `odin COMMAND --help` for the options of each command."""
 
 
