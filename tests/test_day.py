@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -35,6 +34,8 @@ try:
 except ImportError:
     HAS_DAY_REPORT = False
 needs_day_report = pytest.mark.skipif(not HAS_DAY_REPORT, reason="odin_id.stages.day_report not merged yet")
+
+POOL = "[pool]\nlength_m = 25.0\nwidth_m = 16.0\ndepth_m = 5.0\n"
 
 TIME_KEYS = {"written", "seconds", "wall_s", "solver_wall_s", "tracking_fps", "overall_fps", "since"}
 
@@ -84,15 +85,15 @@ def _outputs(day):
         if not p.is_file() or "/.previous/" in str(p) or p.suffix not in (".csv", ".json", ".toml"):
             continue
         rel = str(p.relative_to(day))
+        text = p.read_text().replace(str(day.resolve()), "DAY").replace(str(day), "DAY")
         if p.suffix == ".json":
-            text = p.read_text().replace(str(day.resolve()), "DAY").replace(str(day), "DAY")
             doc = _strip(json.loads(text))
             if p.name.endswith(".manifest.json"):
                 doc = {k: v for k, v in doc.items() if k in ("stage", "options")}
                 doc["options"] = json.loads(json.dumps(doc.get("options")).replace(str(day.resolve()), "DAY"))
             out[rel] = doc
         else:
-            out[rel] = p.read_bytes()
+            out[rel] = text
     return out
 
 
@@ -140,11 +141,11 @@ def test_second_day_runs_no_stage(done_day, capsys):
 @pytest.mark.slow
 def test_edit_one_run_reruns_its_chain_only(done_day, tmp_path):
     """Touching plan2's experiment.toml with new content re-runs plan2's chain only (plan2 is not read by
-    the joint fit, which holds out plan1): the other runs' manifests stay byte-identical."""
+    the joint fit, which holds out plan1): the other runs' manifests stay byte-identical. (In place: the
+    fits and comparisons record absolute paths in their options, so a copied day would redo them.)"""
     from odin_id.stages.day import run_day
 
-    day = tmp_path / "day"
-    shutil.copytree(done_day[0], day, symlinks=True)
+    day = done_day[0]
     exp = day / "plan2" / "experiment.toml"
     exp.write_text(exp.read_text() + "\n# edited\n")
     before = _manifests(day / "exc1") | _manifests(day / "plan1")
@@ -183,12 +184,12 @@ def test_scheduler_outputs_equal_the_local_ones(done_day, raw_day, tmp_path, req
 
 
 @pytest.mark.slow
-def test_killed_worker_day_completes(done_day, tmp_path):
-    """One of two workers killed after the first tasks finish: Dask reruns its tasks, the day completes."""
+def test_killed_worker_day_completes(done_day):
+    """The worker tracking exc1 killed once plan1's track is written (`--force track`): Dask runs exc1's
+    track again on the other worker (taking over the dead worker's stage lock), the day completes."""
     from odin_id.stages.day import run_day
 
-    day = tmp_path / "day"
-    shutil.copytree(done_day[0], day)
+    day = done_day[0]
     cluster = distributed.LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=50
     )
@@ -196,11 +197,18 @@ def test_killed_worker_day_completes(done_day, tmp_path):
     try:
         pids = list(client.run(os.getpid).values())
         killer = subprocess.Popen(
-            [sys.executable, "-c", _KILLER, str(day / "exc1/derived/track.manifest.json"), str(pids[0])]
+            [
+                sys.executable,
+                "-c",
+                _KILLER,
+                str(day / "plan1/derived/track.manifest.json"),
+                str(day / "exc1/derived/track.lock"),
+                str(pids[0]),
+            ]
         )
         res = run_day(day, force=["track"], progress=False, client=client)
         killer.wait(timeout=60)
-        assert killer.returncode == 0, "the worker was not killed during the day"
+        assert killer.returncode == 0, "no worker was killed during the day"
     finally:
         client.close()
         cluster.close()
@@ -213,15 +221,19 @@ def test_killed_worker_day_completes(done_day, tmp_path):
 
 
 _KILLER = """
-import os, signal, sys, time
+import json, os, signal, sys, time
 from pathlib import Path
-m, pid = Path(sys.argv[1]), int(sys.argv[2])
+m, lock, pid = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
 t0 = m.stat().st_mtime_ns
-end = time.time() + 50
+end = time.time() + 100
 while time.time() < end and m.stat().st_mtime_ns == t0:
     time.sleep(0.05)
 if m.stat().st_mtime_ns == t0:
     sys.exit(1)
+try:  # the worker holding exc1's track lock, if it is still tracking
+    pid = json.loads(lock.read_text())["pid"]
+except (OSError, ValueError, KeyError):
+    pass
 os.kill(pid, signal.SIGKILL)
 """
 
@@ -275,14 +287,18 @@ def test_unreachable_scheduler(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_failing_run_stops_only_its_chain(done_day, tmp_path, capsys):
+def test_failing_run_stops_only_its_chain(done_day, capsys):
     """plan2's depth log broken: plan2 listed with its one-line error, exit 1, the others current, and
     plan2's earlier outputs still in place."""
-    day = tmp_path / "day"
-    shutil.copytree(done_day[0], day)
-    (day / "plan2" / "depth.csv").write_text("not,a\nlog\n")
+    day = done_day[0]
+    depth = day / "plan2" / "depth.csv"
+    good = depth.read_bytes()
+    depth.write_text("not,a\nlog\n")
     kept = (day / "plan2/derived/track.csv").read_bytes()
-    rc = main(["day", str(day), "--workers", "2", "--quiet"])
+    try:
+        rc = main(["day", str(day), "--workers", "2", "--quiet"])
+    finally:
+        depth.write_bytes(good)
     out, err = capsys.readouterr()
     assert rc == 1
     lines = [ln for ln in err.splitlines() if ln.strip().startswith("plan2:")]
@@ -291,5 +307,22 @@ def test_failing_run_stops_only_its_chain(done_day, tmp_path, capsys):
     assert (day / "plan2/derived/track.csv").read_bytes() == kept
 
 
-# silence the unused-import check of the signal module on platforms without SIGKILL
-_ = signal
+def test_run_kinds(tmp_path):
+    """[run] kind wins; without it a run with plan.json is a plan run, else an excitation run."""
+    from odin_id.stages.day import discover_runs
+
+    for name, toml, plan in (
+        ("a", '[run]\nkind = "excitation"\n', True),
+        ("b", "[run]\n", True),
+        ("c", "[run]\n", False),
+        ("d", '[run]\nkind = "plan"\n', False),
+    ):
+        (tmp_path / "x" / name).mkdir(parents=True)
+        (tmp_path / "x" / name / "experiment.toml").write_text(toml + POOL)
+        if plan:
+            shutil.copy(PLAN, tmp_path / "x" / name / "plan.json")
+    (tmp_path / "x" / "a" / "derived" / "inner").mkdir(parents=True)  # not a run: inside derived/
+    (tmp_path / "x" / "a" / "derived" / "inner" / "experiment.toml").write_text("[run]\n")
+    runs, broken = discover_runs(tmp_path)
+    assert not broken
+    assert {r.name: r.kind for r in runs} == {"a": "excitation", "b": "plan", "c": "excitation", "d": "plan"}

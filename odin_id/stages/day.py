@@ -382,7 +382,7 @@ def report_task(run, fit_dir, force, *upstream):
         from odin_id.stage_outputs import stage_outputs
 
         inputs = _report_inputs(run.path, fit_dir)
-        options = {"fit_dir": str(fit_dir)}
+        options = {"fit_dir": os.path.relpath(Path(fit_dir).resolve(), run.path)}
         if _current(force, "report", run.path, inputs, options):
             return False
         from odin_id.stages.report import build_run_report
@@ -490,6 +490,10 @@ def run_day(
         )
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
+    if monte_carlo:
+        # the Monte Carlo of the replanned schedules is its own stage (odin replan --monte-carlo); its task
+        # joins this graph after each plan run's replan once that stage exists
+        raise ValueError("--monte-carlo: not available in this version of `odin day` (see `odin replan`)")
     day = Path(day_dir).resolve()
     runs, broken = discover_runs(day)
     names = {r.name for r in runs}
@@ -521,8 +525,6 @@ def run_day(
         if t.status == "failed" and t.run not in result.failures:
             result.failures[t.run] = f"{t.stage}: {t.error}"
     result.day_report = _write_day_report(day, runs, result, force)
-    if monte_carlo:
-        result.failures.setdefault("(monte carlo)", "--monte-carlo is not available in this version")
     return result
 
 
