@@ -37,7 +37,19 @@ needs_day_report = pytest.mark.skipif(not HAS_DAY_REPORT, reason="odin_id.stages
 
 POOL = "[pool]\nlength_m = 25.0\nwidth_m = 16.0\ndepth_m = 5.0\n"
 
-TIME_KEYS = {"written", "seconds", "wall_s", "solver_wall_s", "tracking_fps", "overall_fps", "since"}
+TIME_KEYS = {
+    "written",
+    "date",
+    "setup_s",
+    "tracking_s",
+    "setup_marks_s",
+    "seconds",
+    "wall_s",
+    "solver_wall_s",
+    "tracking_fps",
+    "overall_fps",
+    "since",
+}
 
 
 def _make_day(root):
@@ -92,8 +104,8 @@ def _outputs(day):
                 doc = {k: v for k, v in doc.items() if k in ("stage", "options")}
                 doc["options"] = json.loads(json.dumps(doc.get("options")).replace(str(day.resolve()), "DAY"))
             out[rel] = doc
-        else:
-            out[rel] = text
+        else:  # params.toml's [fit] date is a wall time too
+            out[rel] = "\n".join(ln for ln in text.splitlines() if not ln.startswith("date = "))
     return out
 
 
