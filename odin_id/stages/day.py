@@ -532,28 +532,38 @@ def _submit(client, day, runs, broken, selected, force, starts, seed):
     """Submit the day's tasks; returns [(stage, run name, future or TaskResult)] in graph order."""
     tasks = []
 
-    def submit(fn, stage, name, *args):
-        f = client.submit(fn, *args, key=f"odin-{stage}-{uuid.uuid4().hex}", pure=False)
+    def submit(fn, stage, name, *args, priority=0):
+        f = client.submit(fn, *args, key=f"odin-{stage}-{uuid.uuid4().hex}", pure=False, priority=priority)
         tasks.append((stage, name, f))
         return f
 
     fuses = {}
     chosen = [r for r in runs if r.name in selected]
+    exc = [r for r in runs if r.kind == "excitation"]
+    plans = [r for r in runs if r.kind == "plan"]
     for r in chosen:
         if r.name in broken:
             fuses[r.name] = TaskResult("track", r.name, "failed", broken[r.name])
             tasks.append(("track", r.name, fuses[r.name]))
             continue
-        tr = submit(track_task, "track", r.name, r, force)
-        fuses[r.name] = submit(fuse_task, "fuse", r.name, r, force, tr)
-    exc = [r for r in runs if r.kind == "excitation"]
-    plans = [r for r in runs if r.kind == "plan"]
+        # the chains the joint fit reads lead to the day's longest path: they go first
+        first = 1 if r in exc or r in plans[:1] else 0
+        tr = submit(track_task, "track", r.name, r, force, priority=first)
+        fuses[r.name] = submit(fuse_task, "fuse", r.name, r, force, tr, priority=first)
     joint = None
     # with --only, the joint fit is redone only when every run it reads is selected
     if exc and all(r.name in fuses for r in exc + plans[:1]):
         used = exc + plans[:1]
         joint = submit(
-            joint_fit_task, "fit", "(joint)", day, exc, plans[:1], force, *[fuses[r.name] for r in used]
+            joint_fit_task,
+            "fit",
+            "(joint)",
+            day,
+            exc,
+            plans[:1],
+            force,
+            *[fuses[r.name] for r in used],
+            priority=2,
         )
     joint_dir = day / "derived" / "fit"
     for r in chosen:
