@@ -338,3 +338,31 @@ def test_run_kinds(tmp_path):
     runs, broken = discover_runs(tmp_path)
     assert not broken
     assert {r.name: r.kind for r in runs} == {"a": "excitation", "b": "plan", "c": "excitation", "d": "plan"}
+
+
+@pytest.mark.slow
+def test_day_monte_carlo_of_each_replanned_run(done_day):
+    """`odin day --monte-carlo N`: each plan run's replanned schedule is simulated on N parameter sets drawn
+    from the joint fit, the draws as tasks on the day's cluster. Where the draws can be made, the same seed
+    gives the same ellipse as `odin replan`'s own Monte Carlo without a cluster; where the joint fit is
+    too uncertain to draw valid parameter sets (this short synthetic excitation run), the run is listed as
+    failed with that reason and the rest of the day is unaffected."""
+    import json
+
+    from odin_id.stages.day import run_day
+    from odin_id.stages.replan import montecarlo_run
+
+    day, _ = done_day
+    res = run_day(day, workers=1, monte_carlo=3, seed=4, progress=False)
+    mc = {t.run: t for t in res.tasks if t.stage == "montecarlo"}
+    assert sorted(mc) == ["plan1", "plan2"]
+    assert all(t.ok for t in res.tasks if t.stage != "montecarlo")
+    for name, t in mc.items():
+        if t.status == "ran":
+            path = day / name / "derived" / "replan" / "montecarlo.json"
+            on_cluster = json.loads(path.read_text())
+            montecarlo_run(day / name, 3, seed=4)  # no client: a plain loop
+            assert on_cluster["arrival"]["xy"] == json.loads(path.read_text())["arrival"]["xy"]
+        else:
+            assert t.status == "failed" and "standard errors are too large to sample" in t.error
+            assert res.failures[name].startswith("montecarlo: ")

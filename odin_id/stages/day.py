@@ -351,7 +351,7 @@ def replan_task(run, day_dir, force, starts, seed, fuse, joint):
             return False
         from odin_id.stages.replan import replan_run
 
-        res = replan_run(run.path, params_path=params_path, starts=starts, seed=seed)
+        res = replan_run(run.path, params_path=params_path, starts=starts, seed=seed, workers=1)
         if not res.success:
             raise ValueError(res.message)
         return True
@@ -490,10 +490,8 @@ def run_day(
         )
     if workers is not None and int(workers) < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
-    if monte_carlo:
-        # the Monte Carlo of the replanned schedules is its own stage (odin replan --monte-carlo); its task
-        # joins this graph after each plan run's replan once that stage exists
-        raise ValueError("--monte-carlo: not available in this version of `odin day` (see `odin replan`)")
+    if monte_carlo is not None and int(monte_carlo) < 1:
+        raise ValueError(f"--monte-carlo must be at least 1 draw, got {monte_carlo}")
     day = Path(day_dir).resolve()
     runs, broken = discover_runs(day)
     names = {r.name for r in runs}
@@ -515,6 +513,8 @@ def run_day(
             print(f"odin day: Dask dashboard at {result.dashboard}", file=sys.stderr)
         futures = _submit(client, day, runs, broken, selected, force, replan_starts, seed)
         result.tasks = _gather(futures, progress)
+        if monte_carlo:
+            result.tasks += _monte_carlo(client, runs, selected, result.tasks, int(monte_carlo), seed)
     finally:
         if own:
             client.close()
@@ -526,6 +526,25 @@ def run_day(
             result.failures[t.run] = f"{t.stage}: {t.error}"
     result.day_report = _write_day_report(day, runs, result, force)
     return result
+
+
+def _monte_carlo(client, runs, selected, tasks, n, seed):
+    """The Monte Carlo of each replanned plan run (:func:`odin_id.stages.replan.montecarlo_run`, its draws
+    as tasks on `client`), after the graph: it is submitted from the client, not from a worker."""
+    from odin_id.stages.replan import montecarlo_run
+
+    replanned = {t.run for t in tasks if t.stage == "replan" and t.ok}
+    out = []
+    for r in runs:
+        if r.kind != "plan" or r.name not in selected or r.name not in replanned:
+            continue
+        t0 = time.perf_counter()
+        try:
+            montecarlo_run(r.path, n, seed=seed, client=client)
+            out.append(TaskResult("montecarlo", r.name, "ran", seconds=time.perf_counter() - t0))
+        except (ValueError, RuntimeError, OSError) as exc:
+            out.append(TaskResult("montecarlo", r.name, "failed", " ".join(str(exc).split())))
+    return out
 
 
 def _submit(client, day, runs, broken, selected, force, starts, seed):
