@@ -8,7 +8,6 @@ missing browser or Playwright fails the browser test instead of skipping it.
 """
 
 import json
-import os
 import shutil
 import threading
 import tomllib
@@ -26,9 +25,11 @@ from odin_id.stages.track import track_run
 from odin_id.video.calibration import CameraModel, project_surface_points
 from odin_id.video.markings import pool_template
 from odin_id.video.render import PoolScene
+from tests._browser import CHROMIUM, need_browser
+from tests._browser import IN_CI as CI
 
 PLAN = Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json"
-CI = os.environ.get("CI") == "true"
+
 NOTE = "# the user's note about this run\n"
 
 
@@ -124,18 +125,10 @@ def test_requests_without_the_token_are_refused(served):
 
 def _chromium():
     """Playwright and the system's chromium, or skip (fail under CI=true)."""
-    why = None
-    try:
-        from playwright.sync_api import sync_playwright
-    except ImportError:
-        why = "playwright is not installed"
-    exe = shutil.which("chromium")
-    if why is None and exe is None:
-        why = "no chromium on PATH"
-    if why:
-        if CI:
-            pytest.fail(f"the browser test must run under CI: {why}")
-        pytest.skip(why)
+    need_browser()
+    from playwright.sync_api import sync_playwright
+
+    exe = CHROMIUM
     pw = sync_playwright().start()
     try:
         return pw, pw.chromium.launch(executable_path=exe, args=["--no-sandbox"])

@@ -9,7 +9,6 @@ day.csv.
 
 import csv
 import json
-import os
 import re
 import shutil
 
@@ -19,9 +18,8 @@ from scipy.stats import chi2
 
 from odin_id.stage_outputs import read_manifest, record_outputs
 from odin_id.stages.day_report import write_day_report
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-IN_CI = os.environ.get("CI", "").lower() == "true"
+from tests._browser import CHROMIUM
+from tests._browser import need_browser as _need_browser
 
 # drag_lin of the joint fit and the consistent run; the other run is 10 se off in drag_lin_1
 JOINT_DRAG = [-30.5, -41.2, -55.0]
@@ -306,22 +304,6 @@ def test_bad_arguments_give_one_line_and_write_nothing(tmp_path):
     with pytest.raises(ValueError, match="two runs are named excite-a"):
         write_day_report(day, runs + [dict(runs[0])], joint, failures)
     assert not (day / "derived" / "day.html").exists() and not (day / "derived" / "day.csv").exists()
-
-
-def _need_browser():
-    """Chromium and Playwright, or skip; under CI=true a missing browser FAILS the test."""
-    missing = None
-    if CHROMIUM is None:
-        missing = "Chromium is not installed (.ci/run installs Debian's chromium)"
-    else:
-        try:
-            import playwright.sync_api  # noqa: F401
-        except ImportError:
-            missing = "playwright is not installed (pip install -e '.[test]')"
-    if missing:
-        if IN_CI:
-            pytest.fail(f"{missing}; CI=true requires the browser tests to run")
-        pytest.skip(missing)
 
 
 _PROBE = """() => {

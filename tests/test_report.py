@@ -6,9 +6,7 @@ the file it comes from.
 """
 
 import json
-import os
 import re
-import shutil
 import subprocess
 
 import numpy as np
@@ -18,25 +16,8 @@ from matplotlib.figure import Figure
 from odin_id.comparison import Comparison, following_metrics
 from odin_id.stages.compare import write_compare_outputs
 from odin_id.stages.report import Report, build_run_report
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-IN_CI = os.environ.get("CI", "").lower() == "true"
-
-
-def _need_browser():
-    """Chromium and Playwright, or skip; under CI=true a missing browser FAILS the test."""
-    missing = None
-    if CHROMIUM is None:
-        missing = "Chromium is not installed (.ci/run installs Debian's chromium)"
-    else:
-        try:
-            import playwright.sync_api  # noqa: F401
-        except ImportError:
-            missing = "playwright is not installed (pip install -e '.[test]')"
-    if missing:
-        if IN_CI:
-            pytest.fail(f"{missing}; CI=true requires the browser tests to run")
-        pytest.skip(missing)
+from tests._browser import CHROMIUM, IN_CI
+from tests._browser import need_browser as _need_browser
 
 
 def _png(path):
