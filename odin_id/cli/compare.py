@@ -4,6 +4,8 @@ from __future__ import annotations
 
 
 def register(sub):
+    from odin_id.cli._args import finite_float
+
     p = sub.add_parser(
         "compare",
         help="compare the prescribed plan with the measured run (metrics + figures)",
@@ -29,7 +31,7 @@ def register(sub):
     )
     p.add_argument(
         "--plan-start",
-        type=float,
+        type=finite_float,
         metavar="S",
         help="vehicle-clock time of the plan start (default: from experiment.toml or the first "
         "thruster command)",

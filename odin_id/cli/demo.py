@@ -6,6 +6,8 @@ import sys
 
 
 def register(sub):
+    from odin_id.cli._args import whole
+
     p = sub.add_parser(
         "demo",
         help="run the whole loop on the packaged example (synth, track, fuse, fit, replan, compare, "
@@ -24,7 +26,9 @@ def register(sub):
         metavar="OUT_DIR",
         help="output folder (default ./odin-demo); the example runs are cached in OUT_DIR/runs",
     )
-    p.add_argument("--starts", type=int, default=8, help="multi-starts of the replanning (default 8)")
+    p.add_argument(
+        "--starts", type=whole(1, 1000), default=8, help="multi-starts of the replanning (default 8)"
+    )
     p.add_argument("--quiet", action="store_true", help="no stage lines or progress bars")
     p.set_defaults(func=run)
 

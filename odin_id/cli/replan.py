@@ -6,6 +6,8 @@ import numpy as np
 
 
 def register(sub):
+    from odin_id.cli._args import SEED_MAX, number, whole
+
     p = sub.add_parser(
         "replan",
         help="plan the same target with the run's refit parameters (plan.json + 33 Hz schedule)",
@@ -20,21 +22,26 @@ def register(sub):
         "--params", metavar="P.toml", help="refit parameters (default: RUN/derived/fit/params.toml)"
     )
     p.add_argument("--method", help="planning method: stpp, pure or nlp (default: the original plan's)")
-    p.add_argument("--switches", type=int, metavar="p", help="STPP switchings (default: the original plan's)")
+    p.add_argument(
+        "--switches", type=whole(0, 12), metavar="p", help="STPP switchings (default: the original plan's)"
+    )
     p.add_argument(
         "--ramp",
-        type=float,
+        type=number(0.0, 10.0, unit="s"),
         metavar="S",
         help="ramp at each change of control [s] (default: the original plan's)",
     )
-    p.add_argument("--starts", type=int, default=8, help="multi-start count (default 8)")
+    p.add_argument("--starts", type=whole(1, 1000), default=8, help="multi-start count (default 8)")
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of the multi-start and of the Monte Carlo draws (default 0)"
+        "--seed",
+        type=whole(0, SEED_MAX),
+        default=0,
+        help="seed of the multi-start and of the Monte Carlo draws (default 0)",
     )
-    p.add_argument("--nodes", type=int, default=1000, help="NLP nodes (default 1000)")
+    p.add_argument("--nodes", type=whole(10, 100000), default=1000, help="NLP nodes (default 1000)")
     p.add_argument(
         "--monte-carlo",
-        type=int,
+        type=whole(1, 100000),
         metavar="N",
         help="also simulate the new 33 Hz schedule on N parameter sets drawn from the fit's covariance, "
         "and the multi-start's other local optima, ranked by expected miss and time "
@@ -42,7 +49,7 @@ def register(sub):
     )
     p.add_argument(
         "--radius",
-        type=float,
+        type=number(0.0, 100.0, low_open=True, unit="m"),
         default=0.25,
         metavar="R",
         help="radius [m] of the Monte Carlo's P(end within R of the target) (default 0.25)",
