@@ -43,6 +43,11 @@ CODES = {
     "fit-windows-diverged": "fit windows whose integration diverged were left out of the fit",
     "parameters-weak": "parameters the data identify only weakly (wide intervals) or not at all",
     "fit-worse-than-start": "the refit predicts the hold-out run worse than the starting parameters",
+    "model-mismatch": "the fit's residuals are structured or its windows disagree: the model does not "
+    "describe this vehicle, and the model-based standard errors are too small",
+    "map-extrapolated": "a thruster map is used at voltages the fitted data never reached",
+    # excitation design (odin excite)
+    "excitation-weak": "the designed excitation is predicted to leave parameters above their accuracy goal",
     # plan and comparison
     "plan-constraints-unmet": "the plan does not meet its constraints (target, pool box, control limits)",
     "recording-shorter-than-plan": "the recording ends before the plan does: compared over the overlap only",
