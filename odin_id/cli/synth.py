@@ -90,6 +90,19 @@ def register(sub):
         help="write the true video start time into experiment.toml (by default the tracker must estimate it)",
     )
     p.add_argument("--no-tether", action="store_true", help="switch the unmodelled tether drag off")
+    p.add_argument(
+        "--truth-model",
+        metavar="EFFECTS",
+        help="a true vehicle the fit cannot represent exactly: 'all' or a comma list of "
+        "curves (smooth power-law thruster curves past a dead band, forward/reverse apart; VALUE: the "
+        "dead band [V], drawn U(0.3, 0.5)), lag (first-order thrust lag; tau [s], drawn U(0.05, 0.3) per "
+        "thruster), quadratic (|v| v drag instead of cubic on one axis; VALUE surge|sway|heave, drawn), "
+        "added-mass (error e of every added mass; drawn U(-0.1, 0.1) per axis), current (a horizontal "
+        "pool current; speed [m/s], drawn U(0.01, 0.03), direction drawn), imu (IMU misalignment; angle "
+        "[deg], drawn U(0.25, 1), axis drawn). NAME=VALUE gives a size instead of drawing it from --seed, "
+        "e.g. --truth-model lag=0.3,current or --truth-model all,current=0.03. Everything drawn is in "
+        "truth.json; see docs/synth.md",
+    )
     p.add_argument("--no-effects", action="store_true", help="render without water/camera effects")
     p.add_argument(
         "--occlude",
@@ -138,6 +151,7 @@ def run(args):
         start_pose=args.start,
         effects=effects,
         progress=not args.quiet,
+        truth_model=args.truth_model,
     )
     res = generate_run(args.out_dir, cfg, force=args.force)
     print(

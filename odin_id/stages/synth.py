@@ -37,6 +37,7 @@ from tqdm import tqdm
 
 import odin_id
 import odin_id.identification.excitation
+import odin_id.synthesis.mismatch
 import odin_id.synthesis.placement
 import odin_id.synthesis.sensors
 import odin_id.synthesis.truth
@@ -63,6 +64,7 @@ from odin_id.runs import (
     write_trajectory_csv,
 )
 from odin_id.simulation import simulate
+from odin_id.synthesis.mismatch import draw_mismatch, parse_truth_model, simulate_mismatch_truth
 from odin_id.synthesis.placement import inside_pool, plan_initial_state, plan_start_pose, plan_to_pool
 from odin_id.synthesis.sensors import SensorSpec, depth_log, imu_log, log_glitches
 from odin_id.synthesis.truth import TetherDrag, TruthPerturbation, perturb_params, simulate_truth
@@ -127,6 +129,9 @@ class SynthConfig:
     start_pose : (x, y, z, yaw) or None
         Start pose in the pool [m, rad]; default: a plan's path centred in the pool at 0.6 m depth,
         or the pool centre at 2 m depth for the excitation.
+    truth_model : str, odin_id.synthesis.mismatch.TruthModel or None
+        Effects the estimator cannot represent (``--truth-model``: "all" or e.g. "lag=0.3,current";
+        odin_id.synthesis.mismatch). None: the default truth (the model's own structure).
     """
 
     plan_path: str = None
@@ -151,6 +156,7 @@ class SynthConfig:
     pre_roll_s: float = 2.0
     post_roll_s: float = 2.0
     progress: bool = True
+    truth_model: object = None
 
 
 @dataclass(frozen=True)
@@ -186,6 +192,7 @@ def _validate(cfg):
         raise ValueError(f"the tether drag coefficient must be >= 0, got {cfg.tether_N_s_per_m}")
     if int(cfg.seed) != cfg.seed or cfg.seed < 0:
         raise ValueError(f"`seed` must be a non-negative integer, got {cfg.seed}")
+    parse_truth_model(cfg.truth_model)
 
 
 def _prepare_out_dir(out_dir, force):
@@ -236,6 +243,8 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         truth_params = load_params(cfg.truth_params_path)
     else:
         truth_params = perturb_params(nominal, rng(1), cfg.perturbation)
+    truth_model = parse_truth_model(cfg.truth_model)
+    mismatch = draw_mismatch(truth_model, truth_params, seed) if truth_model else None
     period = cfg.sensors.period_s
     pre = round(cfg.pre_roll_s / period) * period
 
@@ -282,15 +291,27 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         t0 = time.perf_counter()
         n_per = int(np.floor(seconds / period + 1e-9))
         with tqdm(total=n_per, desc="truth", unit="step", disable=not cfg.progress, leave=False) as bar:
-            truth = simulate_truth(
-                commander,
-                truth_params,
-                x0,
-                seconds,
-                TetherDrag(cfg.tether_N_s_per_m),
-                period,
-                progress=lambda k: bar.update(1),
-            )
+            if mismatch is None:
+                truth = simulate_truth(
+                    commander,
+                    truth_params,
+                    x0,
+                    seconds,
+                    TetherDrag(cfg.tether_N_s_per_m),
+                    period,
+                    progress=lambda k: bar.update(1),
+                )
+            else:
+                truth = simulate_mismatch_truth(
+                    commander,
+                    truth_params,
+                    mismatch,
+                    x0,
+                    seconds,
+                    TetherDrag(cfg.tether_N_s_per_m),
+                    period,
+                    progress=lambda k: bar.update(1),
+                )
         walls["truth_s"] = time.perf_counter() - t0
         ok, k, msg = inside_pool(truth.x[:, :3], pool)
         if not ok:
@@ -301,7 +322,9 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
 
         # logs
         sens = cfg.sensors
-        imu = imu_log(truth.t, truth.x, sens, rng(3))
+        imu = imu_log(
+            truth.t, truth.x, sens, rng(3), misalignment=None if mismatch is None else mismatch.imu_rotation()
+        )
         depth = depth_log(truth.t, truth.x, sens, rng(4))
         cmd = pd.DataFrame(np.column_stack([truth.command_t, truth.volts]), columns=list(THRUSTER_COLUMNS))
         glitches = {}
@@ -314,7 +337,19 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         write_csv(logs["imu"], tmp / "imu.csv", float_format="%.7f")
         write_csv(logs["depth"], tmp / "depth.csv", float_format="%.4f")
         write_csv(logs["thrusters"], tmp / "thrusters.csv", float_format="%.3f")
-        save_params(truth_params, tmp / "truth_params.toml")
+        save_params(
+            truth_params if mismatch is None else mismatch.recorded_params(truth_params),
+            tmp / "truth_params.toml",
+        )
+        if mismatch is not None:
+            write_csv(
+                pd.DataFrame(
+                    np.column_stack([truth.t, truth.thrust]),
+                    columns=["t_s"] + [f"{c[:-2]}_N" for c in THRUSTER_COLUMNS[1:]],
+                ),
+                tmp / "truth_thrust.csv",
+                float_format="%.6f",
+            )
         if plan is not None:
             shutil.copyfile(cfg.plan_path, tmp / "plan.json")
 
@@ -399,6 +434,7 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
             else "table2 perturbed",
             "perturbation": cfg.perturbation.to_dict() if not cfg.truth_params_path else None,
             "tether_N_s_per_m": cfg.tether_N_s_per_m,
+            "truth_model": None if mismatch is None else mismatch.to_dict(truth_params),
             "sensors": sens.to_dict(),
             "log_glitches": glitches,
             "effects": effects.to_dict() if video_file else None,
@@ -489,6 +525,7 @@ EXAMPLES = ("example_run", "example_excite")
 _GENERATOR_MODULES = (
     sys.modules[__name__],
     odin_id.synthesis.truth,
+    odin_id.synthesis.mismatch,
     odin_id.synthesis.placement,
     odin_id.synthesis.sensors,
     odin_id.identification.excitation,

@@ -5,6 +5,8 @@ each imported from its module on first use; writing a run folder is odin_id.stag
 
 - ``synthesis.truth``      the truth vehicle: TruthPerturbation, perturb_params, TetherDrag,
                            simulate_truth (the 33 Hz closed loop) -> TruthRun
+- ``synthesis.mismatch``   a truth the estimator cannot represent (``odin synth --truth-model``):
+                           parse_truth_model, draw_mismatch -> Mismatch, simulate_mismatch_truth
 - ``synthesis.placement``  a plan's start pose in the pool, the pool-wall check
 - ``synthesis.sensors``    IMU, depth and log-glitch models (SensorSpec, imu_log, depth_log, log_glitches)
 - ``synthesis.board``      a checkerboard seen through a known lens (BoardLens, render_board,
@@ -21,6 +23,12 @@ _NAMES = {
     "TetherDrag": "truth",
     "TruthRun": "truth",
     "simulate_truth": "truth",
+    "TruthModel": "mismatch",
+    "parse_truth_model": "mismatch",
+    "draw_mismatch": "mismatch",
+    "Mismatch": "mismatch",
+    "ThrusterCurve": "mismatch",
+    "simulate_mismatch_truth": "mismatch",
     "plan_start_pose": "placement",
     "inside_pool": "placement",
     "SensorSpec": "sensors",

@@ -21,6 +21,7 @@ IMU yaw drift                 constant rate drawn U(-1, 1) deg/min + random walk
 IMU yaw rate limit            6 deg/s: the reported heading follows the true heading no faster
                               (ODIN's IMU cannot follow fast heading changes); roll/pitch follow
 depth white noise             3 mm (1 sigma), then quantised to 2 mm steps; no bias
+IMU misalignment              none (``odin synth --truth-model imu``: a fixed rotation <= 1 deg)
 dropped log lines             each line with probability 0.3 %
 duplicated log lines          each line with probability 0.2 % (written twice, identical)
 ============================  ==========================================================
@@ -33,7 +34,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-from odin_id.model import wrap_angle
+from odin_id.model import body_to_pool, wrap_angle
 from odin_id.runs import DEPTH_COLUMNS, IMU_COLUMNS
 
 __all__ = ["SensorSpec", "imu_log", "depth_log", "log_glitches", "sample_times", "rate_limited_angle"]
@@ -89,11 +90,22 @@ def rate_limited_angle(t, angle, max_rate):
     return out
 
 
+def _imu_frame_attitude(x, rotation):
+    """States `x` (n, 12) with the Z-Y-X Euler angles of the frame ``R_body_to_pool(x) @ rotation``."""
+    x = np.array(x, dtype=float, copy=True)
+    for k in range(x.shape[0]):
+        R = body_to_pool(x[k]) @ rotation
+        x[k, 3] = np.arctan2(R[2, 1], R[2, 2])
+        x[k, 4] = -np.arcsin(np.clip(R[2, 0], -1.0, 1.0))
+        x[k, 5] = np.arctan2(R[1, 0], R[0, 0])
+    return x
+
+
 def _at(t_log, t, x, cols):
     return np.column_stack([np.interp(t_log, t, x[:, c]) for c in cols])
 
 
-def imu_log(t, x, spec=SensorSpec(), rng=None):
+def imu_log(t, x, spec=SensorSpec(), rng=None, misalignment=None):
     """IMU log (roll, pitch, yaw) from truth samples.
 
     Parameters
@@ -104,6 +116,9 @@ def imu_log(t, x, spec=SensorSpec(), rng=None):
         Truth states (model order: position, Euler angles, body velocities, body rates).
     spec : SensorSpec
     rng : numpy.random.Generator
+    misalignment : ndarray, shape (3, 3), optional
+        Fixed rotation body -> IMU frame: the IMU reports the attitude of the frame
+        ``R_body_to_pool @ misalignment`` (default: aligned with the body).
 
     Returns
     -------
@@ -111,6 +126,8 @@ def imu_log(t, x, spec=SensorSpec(), rng=None):
     """
     rng = np.random.default_rng() if rng is None else rng
     t, x = np.asarray(t, float), np.asarray(x, float)
+    if misalignment is not None:
+        x = _imu_frame_attitude(x, np.asarray(misalignment, float))
     tl = sample_times(t[0], t[-1], spec.period_s)
     att = _at(tl, t, np.column_stack([x[:, 3], x[:, 4], np.unwrap(x[:, 5])]), (0, 1, 2))
     n = tl.size

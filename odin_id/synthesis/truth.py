@@ -90,12 +90,17 @@ class TetherDrag:
 
 @dataclass(frozen=True)
 class TruthRun:
-    """Truth of a run: states at 100 Hz and the commanded voltages at 33 Hz (both vehicle clock)."""
+    """Truth of a run: states at 100 Hz and the commanded voltages at 33 Hz (both vehicle clock).
+
+    ``thrust`` (n, 8): each thruster's thrust at the times `t` [N], given by the mismatched truth
+    (odin_id.synthesis.mismatch); None from :func:`simulate_truth`.
+    """
 
     t: np.ndarray
     x: np.ndarray
     command_t: np.ndarray
     volts: np.ndarray
+    thrust: np.ndarray = None
 
 
 def simulate_truth(
