@@ -1,10 +1,16 @@
 """Coverage study: do the fit's 95 % intervals cover the truth in at least 9 of 10 seeded runs?
 
     python benchmarks/fit_coverage.py [N_SEEDS] [SECONDS] [--tether] [--window=S] [--first=SEED]
+                                      [--truth-model=EFFECTS]
 
 For each seed (1..N_SEEDS, or from --first): `odin synth --excite --no-video` (the project's generator; tether drag off unless
---tether) with a track from truth + 1 cm noise, `odin fuse`, `odin fit` (all groups; --window: the
-multiple-shooting window, default the fit's). Prints, per parameter, in how many runs the interval
+--tether; --truth-model: a truth the model cannot represent, e.g. `--truth-model=all` or
+`--truth-model=lag=0.3`, docs/synth.md) with a track from truth + 1 cm noise, `odin fuse`, `odin fit`
+(all groups; --window: the multiple-shooting window, default the fit's). Each fitted parameter is judged
+against the run's truth by name: model parameters against truth_params.toml, a map point NAME@VOLTS
+against the true thruster's steady thrust at that voltage (truth.json `truth_model.thrust_at_knots`, or
+the true curve, or the true piecewise-linear map); parameters in `truth_model.undefined_truth` (the cubic
+term a quadratic drag replaces) are left out and counted. Prints, per parameter, in how many runs the interval
 covered the truth, the mean relative error, the rms and largest |z| = |estimate - truth| / se (rms z
 near 1: honest intervals; a large max with an rms near 1: one bad seed, a bias rather than a too
 small variance) and the mean z (a systematic bias shows as a mean z far from 0, ~ +-2 / sqrt(N) by
@@ -32,13 +38,30 @@ from odin_id.stages.fit import fit_runs  # noqa: E402
 from odin_id.stages.fuse import fuse_run  # noqa: E402
 
 
-def truth_vector(p):
-    return np.concatenate(
-        [
-            p.to_vector()[[15, 16, 17, 18, 19, 20, 21, 22, 23, 24, 25, 26, 3, 4, 5]],
-            np.concatenate(p.thruster_newtons),
-        ]
-    )
+def truth_by_name(run):
+    """{fitted parameter name: true value} of a synthetic run (NaN: no true value in this run)."""
+    from odin_id.params import MODEL_PARAM_NAMES
+    from odin_id.runs import read_truth_info
+    from odin_id.synthesis.mismatch import curve_thrust_from_info
+
+    p = load_params(run / "truth_params.toml")
+    info = read_truth_info(run)
+    tm = info.get("truth_model") or {}
+    out = dict(zip(MODEL_PARAM_NAMES, p.to_vector()))
+    for name in tm.get("undefined_truth", []):
+        out[name] = np.nan
+    maps = {t.name: t for t in p.thrusters}
+
+    def thruster(name):
+        th, volts = name.split("@")
+        v = float(volts.rstrip("V"))
+        knots = (tm.get("thrust_at_knots") or {}).get(th)
+        if knots is not None and v in knots["knots_V"]:
+            return knots["thrust_N"][knots["knots_V"].index(v)]
+        curve = curve_thrust_from_info(info, th, v)
+        return float(curve) if curve is not None else float(np.interp(v, maps[th].volts, maps[th].newtons))
+
+    return out, thruster
 
 
 def main():
@@ -51,14 +74,24 @@ def main():
     kw = {"window_s": win[0]} if win else {}
     first = [int(a.split("=", 1)[1]) for a in sys.argv[1:] if a.startswith("--first=")]
     first = first[0] if first else 1
+    tm = [a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--truth-model=")]
+    tm = tm[0] if tm else None
+    undefined, flagged, n_pairs = defaultdict(int), 0, 0
     with tempfile.TemporaryDirectory() as d:
         for seed in range(first, first + n):
-            run = _idsim.synth_run(Path(d) / f"s{seed}", seconds, seed, tether="--tether" in sys.argv)
+            run = _idsim.synth_run(
+                Path(d) / f"s{seed}", seconds, seed, tether="--tether" in sys.argv, truth_model=tm
+            )
             fuse_run(run)
             res, _ = fit_runs([run], load_params(), **kw)
-            tv = truth_vector(load_params(run / "truth_params.toml"))
+            model_truth, thruster_truth = truth_by_name(run)
             tab = res.table
-            ok = tab.fitted & tab.se.notna()
+            tv = np.array([model_truth[m] if m in model_truth else thruster_truth(m) for m in tab.name])
+            for i in np.flatnonzero(tab.fitted & ~np.isfinite(tv)):
+                undefined[tab.name[i]] += 1
+            flagged += int(np.sum(tab.fitted & tab.identifiability.isin(["weak", "unidentifiable"])))
+            n_pairs += int(np.sum(tab.fitted))
+            ok = tab.fitted & tab.se.notna() & np.isfinite(tv)
             for i in np.flatnonzero(ok):
                 name = tab.name[i]
                 n_fit[name] += 1
@@ -89,8 +122,11 @@ def main():
     print(
         f"\nparameters covered in >= 90 % of runs: {good}/{len(n_fit)}; intervals covering the truth: "
         f"{sum(cover.values())}/{sum(n_fit.values())}; rms z {np.sqrt(np.mean(allz**2)):.2f}; "
-        f"min se/CRLB = {min(ratio):.3f}"
+        f"min se/CRLB = {min(ratio):.3f}; flagged weak or unidentifiable: {flagged}/{n_pairs} "
+        f"(parameter, seed) pairs" + (f"; truth model: {tm}" if tm else "")
     )
+    if undefined:
+        print("left out, no true value: " + ", ".join(f"{k} ({v} runs)" for k, v in undefined.items()))
 
 
 if __name__ == "__main__":

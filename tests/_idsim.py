@@ -236,8 +236,12 @@ def track_from_truth(truth, seed=0, xy_sd=0.01, heading_sd_deg=2.0):
     )
 
 
-def synth_run(folder, seconds=60, seed=0, tether=False, truth_params=None):
-    """`odin synth --excite --no-video` (the project's generator) plus a track.csv from truth + noise."""
+def synth_run(folder, seconds=60, seed=0, tether=False, truth_params=None, truth_model=None):
+    """`odin synth --excite --no-video` (the project's generator) plus a track.csv from truth + noise.
+
+    truth_model: ``odin synth --truth-model`` text ("all", "lag=0.3,current", ...): a truth the model
+    cannot represent exactly (odin_id.synthesis.mismatch); None: the default truth.
+    """
     import subprocess
     import sys
 
@@ -260,6 +264,8 @@ def synth_run(folder, seconds=60, seed=0, tether=False, truth_params=None):
     ] + ([] if tether else ["--no-tether"])
     if truth_params:
         cmd += ["--truth-params", str(truth_params)]
+    if truth_model:
+        cmd += ["--truth-model", str(truth_model)]
     subprocess.run(cmd, check=True, capture_output=True)
     tr = track_from_truth(read_truth(folder), seed)
     (Path(folder) / "derived").mkdir(exist_ok=True)
