@@ -322,3 +322,10 @@ def test_each_effect_alone_and_the_default(tmp_path):
     cur = _run(tmp_path, "cur", "--truth-model", "current=0.03")
     t2 = pd.read_csv(cur / "truth.csv")
     assert np.max(np.abs(t2[["x_m", "y_m"]].to_numpy() - t0[["x_m", "y_m"]].to_numpy())) > 1e-3
+
+
+def test_help_names_every_effect(capsys):
+    with pytest.raises(SystemExit):
+        main(["synth", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(name in text for name in EFFECTS) and "--truth-model lag=0.3,current" in text
