@@ -106,11 +106,16 @@ class ThrusterMap:
         Strictly increasing breakpoints [V].
     newtons : tuple of float
         Thrust at each breakpoint [N], non-decreasing; ``newtons[0] <= 0 <= newtons[-1]``.
+    deadband_V : float or None
+        The dead band d [V]: thrust is 0 for ``|V| <= d`` and rises from there. When given, the knots next
+        to zero are at -d and +d with 0 N (the map itself holds the dead band, so every user of the map
+        follows it); None (a file without the key): the dead band is whatever the map's zero knots say.
     """
 
     name: str
     volts: tuple
     newtons: tuple
+    deadband_V: float = None
 
     @property
     def gmin(self):
@@ -190,9 +195,9 @@ class VehicleParams:
         return [np.array(t.newtons) for t in self.thrusters]
 
     def with_thruster_newtons(self, newtons):
-        """A copy with thrust values replaced (list of 8 sequences, breakpoints unchanged)."""
+        """A copy with thrust values replaced (list of 8 sequences, breakpoints and dead bands unchanged)."""
         maps = tuple(
-            ThrusterMap(t.name, t.volts, tuple(float(x) for x in n))
+            ThrusterMap(t.name, t.volts, tuple(float(x) for x in n), t.deadband_V)
             for t, n in zip(self.thrusters, newtons, strict=True)
         )
         return self.replace(thrusters=maps)
@@ -217,9 +222,7 @@ class VehicleParams:
     def physical_dict(self):
         """Everything that affects the physics, as plain Python types (the sha256 input)."""
         d = {k: _plain(getattr(self, k)) for k in _SCHEMA}
-        d["thrusters"] = {
-            t.name: {"volts": list(t.volts), "newtons": list(t.newtons)} for t in self.thrusters
-        }
+        d["thrusters"] = {t.name: _thruster_dict(t) for t in self.thrusters}
         return d
 
     @property
@@ -235,6 +238,14 @@ class VehicleParams:
         if self.fit:
             d["fit"] = self.fit
         return d
+
+
+def _thruster_dict(t):
+    """One [thrusters.NAME] table; the optional keys only when set (a file without them keeps its sha256)."""
+    d = {"volts": list(t.volts), "newtons": list(t.newtons)}
+    if t.deadband_V is not None:
+        d["deadband_V"] = float(t.deadband_V)
+    return d
 
 
 def _plain(v):
@@ -297,6 +308,17 @@ def _validate(p, where):
             raise ValueError(
                 f"{where}: `{key}.newtons` must go from negative to positive thrust, got {list(t.newtons)}"
             )
+        if t.deadband_V is not None:
+            d = t.deadband_V
+            if isinstance(d, bool) or not isinstance(d, (int, float)) or not (np.isfinite(d) and d > 0):
+                raise ValueError(f"{where}: `{key}.deadband_V` must be a number > 0 [V], got {d!r}")
+            at = [np.flatnonzero(np.abs(v - s * d) <= 1e-9 * max(1.0, d)) for s in (-1.0, 1.0)]
+            if any(a.size == 0 for a in at) or any(n[a[0]] != 0.0 for a in at):
+                raise ValueError(
+                    f"{where}: `{key}.deadband_V` = {d:g} V needs breakpoints at -{d:g} and +{d:g} V with "
+                    f"0 N (the knots next to zero sit at the dead band's edges), got volts {list(t.volts)} "
+                    f"and newtons {list(t.newtons)}"
+                )
 
 
 def _not_a_number(v):
@@ -335,9 +357,17 @@ def params_from_dict(d, where="<dict>"):
             bad = _not_a_number(t[k]) if isinstance(t[k], list) else (t[k],)
             if bad is not None:
                 raise ValueError(f"{where}: `thrusters.{name}.{k}` must be a list of numbers, got {bad[0]!r}")
+        db = t.get("deadband_V")
+        if db is not None and _not_a_number(db) is not None:
+            raise ValueError(f"{where}: `thrusters.{name}.deadband_V` must be a number [V], got {db!r}")
         try:
             maps.append(
-                ThrusterMap(name, tuple(float(x) for x in t["volts"]), tuple(float(x) for x in t["newtons"]))
+                ThrusterMap(
+                    name,
+                    tuple(float(x) for x in t["volts"]),
+                    tuple(float(x) for x in t["newtons"]),
+                    None if db is None else float(db),
+                )
             )
         except (TypeError, ValueError):
             raise ValueError(f"{where}: `thrusters.{name}` breakpoints must be lists of numbers") from None

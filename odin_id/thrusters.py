@@ -6,6 +6,7 @@ The standard calls::
     u = thrusts_to_control(g, params)       # eight thrusts -> six DOF control
     g = thrust_from_volts(volts, params)    # eight voltages -> eight thrusts (PL maps)
     volts = volts_from_thrust(g, params)    # inverse maps
+    m = resample_map(params.thrusters[0], [-4, -2, 2, 4], deadband_V=0.4)   # new knots, dead band
 
 Conventions (docs/model.md): (phi_nu1, phi_nu2, tau3) = TCM_h (h1..h4) and
 (phi_nu3, tau1, tau2) = TCM_v (v1..v4). Thrusters are ordered h1..h4, v1..v4.
@@ -13,11 +14,18 @@ Conventions (docs/model.md): (phi_nu1, phi_nu2, tau3) = TCM_h (h1..h4) and
 The PL map is written as a sum of "hat" basis functions, ``g(V) = sum_j newtons_j * hat_j(V)``, so it
 is linear in the thrust values (identification fits them by linear least squares) and the same
 formula serves NumPy and CasADi (model, FMU).
+
+The dead band is part of the map: its knots next to zero sit at -d and +d with 0 N (``ThrusterMap.
+deadband_V`` records d); a map without the key has the dead band its zero knots give (Table 2: 0.5 V).
+Beyond the end knots the map saturates (constant), so a map is only as good as the voltages it was fitted
+on (the fit records them, ``[fit] voltage_range_V``).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from odin_id.params import ThrusterMap
 
 __all__ = [
     "pl_basis",
@@ -28,6 +36,8 @@ __all__ = [
     "AllocationError",
     "control_from_volts",
     "thrust_effort_matrix",
+    "map_deadband",
+    "resample_map",
 ]
 
 # control components driven by each group: indices into the six DOF control
@@ -75,6 +85,62 @@ def pl_basis(v, volts, fmin=None, fmax=None):
             fall = (vb[j + 1] - v) / (vb[j + 1] - vb[j])
             out.append(fmax(fmin(rise, fall), 0.0))
     return out
+
+
+def map_deadband(tmap):
+    """The dead band d [V] of a thruster map: ``deadband_V`` when set, else half the width of the map's run
+    of zero-thrust knots (Table 2: 0.5 V); 0 when no knot is at 0 N."""
+    if tmap.deadband_V is not None:
+        return float(tmap.deadband_V)
+    v, n = np.asarray(tmap.volts, float), np.asarray(tmap.newtons, float)
+    zero = np.flatnonzero(n == 0.0)
+    return 0.5 * float(v[zero[-1]] - v[zero[0]]) if zero.size else 0.0
+
+
+def resample_map(tmap, knots, deadband_V=None):
+    """The map `tmap` re-sampled on new knots, with its dead band at +-`deadband_V`.
+
+    Parameters
+    ----------
+    tmap : ThrusterMap
+    knots : sequence of float
+        Knots outside the dead band [V]; knots with ``|v| <= deadband_V`` are dropped (the dead band's
+        edges -d and +d replace them). Needs at least one negative and one positive knot beyond d.
+    deadband_V : float, optional
+        Dead band d [V] (default: the map's own, :func:`map_deadband`).
+
+    Returns
+    -------
+    ThrusterMap with knots ``sorted(knots beyond d) + [-d, +d]``, thrust 0 N at +-d, and elsewhere the old
+    map's thrust at the new knot (linear interpolation, the old map's saturation beyond its ends), kept on
+    its side of zero (a knot moved out of the old dead band starts at 0 N or more, never negative).
+
+    Raises
+    ------
+    ValueError
+        If a side has no knot beyond d, or the re-sampled map has no negative or no positive thrust.
+    """
+    d = map_deadband(tmap) if deadband_V is None else float(deadband_V)
+    if not (np.isfinite(d) and d > 0):
+        raise ValueError(f"thruster {tmap.name}: the dead band must be > 0 V, got {d:g}")
+    k = np.unique(np.asarray(knots, float))
+    neg, pos = k[k < -d], k[k > d]
+    if neg.size == 0 or pos.size == 0:
+        raise ValueError(
+            f"thruster {tmap.name}: knots {list(map(float, k))} need at least one below -{d:g} V and one "
+            f"above +{d:g} V (the dead band's edges)"
+        )
+    volts = np.concatenate([neg, [-d, d], pos])
+    g = np.interp(volts, tmap.volts, tmap.newtons)
+    g[: neg.size] = np.minimum(g[: neg.size], 0.0)
+    g[neg.size : neg.size + 2] = 0.0
+    g[neg.size + 2 :] = np.maximum(g[neg.size + 2 :], 0.0)
+    if not (g[0] < 0 < g[-1]):
+        raise ValueError(
+            f"thruster {tmap.name}: re-sampled on knots {list(map(float, volts))} V the map has no "
+            f"{'negative' if g[0] >= 0 else 'positive'} thrust (the knots lie inside its old dead band)"
+        )
+    return ThrusterMap(tmap.name, tuple(map(float, volts)), tuple(map(float, g)), d)
 
 
 def thrust_from_volts(volts, params):

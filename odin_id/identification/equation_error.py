@@ -17,17 +17,26 @@ import numpy as np
 
 from odin_id.fusion import ACCELERATION_COLUMNS
 from odin_id.identification.data import MODEL_STATE_COLUMNS
-from odin_id.identification.layout import control_basis, zoh_index
+from odin_id.identification.layout import (
+    control_basis,
+    deadband_knots,
+    parameter_layout,
+    reknot_params,
+    zoh_index,
+)
 from odin_id.model import jacobian_function, rhs_function
-from odin_id.thrusters import pl_basis
+from odin_id.thrusters import map_deadband, pl_basis
 
-__all__ = ["equation_error_fit", "MIN_EXCITATION_S"]
+__all__ = ["equation_error_fit", "deadband_profile", "MIN_EXCITATION_S", "DEADBAND_GRID_V"]
 
 _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
 # A thruster map point the runs (almost) never reach carries no information and is held; every other
 # point is fitted (and flagged by its Cramer-Rao bound): holding a point the data do see at a wrong
 # start value biases its neighbours, the CB and the rotational drag (benchmarks/RESULTS.md).
 MIN_EXCITATION_S = 0.02  # basis weight x time [s] (less than one 30 ms command at the breakpoint)
+DEADBAND_GRID_V = tuple(round(0.05 * k, 2) for k in range(1, 21))
+"""Dead bands [V] the profile tries (0.05 .. 1 V; each thruster's capped below its first knot)."""
+_DEADBAND_KNOT_GAP_V = 0.1  # the dead band stays this far inside the first knot beyond it [V]
 
 
 @functools.cache
@@ -40,8 +49,12 @@ def _mapped_rhs(n):
     return rhs_function().map(n)
 
 
-def _regression(run, layout, params, theta):
-    """Integrated equation-error regression of one run: J (6m, n_cand), residual r (6m,), sd (6m,)."""
+def _regression(run, layout, params, theta, cache=None):
+    """Integrated equation-error regression of one run: J (6m, n_cand), residual r (6m,), sd (6m,).
+
+    `cache` (a dict, optional) keeps the run's model Jacobians between calls with other thruster maps (the
+    dead-band profile): d f / d x, d f / d u and d f / d p of the fitted groups do not depend on u (the
+    control enters the equations linearly), so they are reused exactly."""
     st = run.state
     t = st["t_s"].to_numpy(float)
     keep = t >= run.t_cmd[0]
@@ -55,7 +68,13 @@ def _regression(run, layout, params, theta):
     u = M @ nw
     n = t.size
     f = np.array(_mapped_rhs(n)(X.T, u.T, p))[6:12].T  # (n, 6)
-    A, B, P = (np.array(a) for a in _mapped_jac(n)(X.T, u.T, p))
+    key = (id(run), p.tobytes())
+    if cache is not None and key in cache:
+        A, B, P = cache[key]
+    else:
+        A, B, P = (np.array(a) for a in _mapped_jac(n)(X.T, u.T, p))
+        if cache is not None:
+            cache[key] = (A, B, P)
     A = A.reshape(12, n, 12).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 12)
     # equation-error variance: acceleration noise plus the state uncertainty through d f / d x
     sd = np.sqrt(sd**2 + np.einsum("nij,nj->ni", A**2, sdx**2))
@@ -85,7 +104,7 @@ def _regression(run, layout, params, theta):
     return Jw, r, sdw, M
 
 
-def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
+def equation_error_fit(runs, layout, params, huber=2.0, iterations=4, cache=None):
     """Stage 1: Huber-reweighted weighted linear least squares of the equation error.
 
     Returns
@@ -94,10 +113,11 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
         Candidate values (non-free ones unchanged).
     info : dict
         "excitation": per candidate, the time-integrated basis weight for thruster points [s]
-        (inf for model parameters), "rms": weighted residual RMS.
+        (inf for model parameters), "rms": weighted residual RMS, "n": residual count, "deadband": per
+        candidate, True for the map points held at 0 N in a dead band.
     """
     theta = layout.theta0.copy()
-    Js, rs, sds, Ms = zip(*(_regression(r, layout, params, theta) for r in runs))
+    Js, rs, sds, Ms = zip(*(_regression(r, layout, params, theta, cache) for r in runs))
     J, r, sd = np.vstack(Js), np.concatenate(rs), np.concatenate(sds)
     exc = np.full(len(layout.names), np.inf)
     ni = layout.newton_idx >= 0
@@ -114,7 +134,9 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
     free = layout.free & (exc >= MIN_EXCITATION_S)
     # dead band: the zero-thrust breakpoints stay at 0 N (a thrust offset along the null vector of a
     # TCM, e.g. the same offset on h1..h4, moves no force or torque and cannot be seen in motion)
-    free &= ~((layout.newton_idx >= 0) & (layout.theta0 == 0.0))
+    held = np.zeros(len(layout.names), bool)
+    held[ni] = deadband_knots(params)[layout.newton_idx[ni]]
+    free &= ~held
     colnorm = np.linalg.norm(J, axis=0)
     free &= colnorm > 1e-12 * max(colnorm.max(), 1.0)
     sd = np.maximum(sd, 1e-6)
@@ -140,4 +162,75 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4):
     # covariance of the weighted regression (residual variance from the fit)
     As = (Jf / sd[:, None]) / scale
     cov = np.linalg.pinv(As.T @ As) / np.outer(scale, scale) * max(rms, 1.0) ** 2
-    return theta, {"excitation": exc, "free": free, "rms": rms, "cov": cov}
+    return theta, {
+        "excitation": exc,
+        "free": free,
+        "rms": rms,
+        "cov": cov,
+        "n": int(r.size),
+        "deadband": held,
+    }
+
+
+def _beyond_deadband(tmap):
+    v = np.asarray(tmap.volts, float)
+    return v[np.abs(v) > map_deadband(tmap) + 1e-12]
+
+
+def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, sweeps=2):
+    """Each thruster's dead band d_i by a profile of the stage-1 cost (coordinate search over a grid).
+
+    The maps are linear in their thrust values but not in d: for each fitted thruster in turn, the map is
+    re-sampled with its dead band's edges at +-d for every d of `grid` below its first knot (others held),
+    the equation-error problem is solved, and d goes to the grid value of least weighted cost, refined by
+    the parabola through it and its neighbours; `sweeps` passes over the thrusters. The standard error
+    comes from that parabola's curvature (the chi-square rise of 1 with the residual variance of the best
+    fit), so it is a profile-likelihood error with the other parameters re-fitted, not a Gauss-Newton one.
+
+    Parameters
+    ----------
+    runs : list of FitRun
+    params : VehicleParams
+        Starting maps (their knots beyond the dead band stay).
+    free, fix
+        Parameter groups as for :func:`odin_id.identification.layout.parameter_layout`; the dead band of
+        a thruster whose map is not fitted stays.
+
+    Returns
+    -------
+    (VehicleParams with the fitted dead bands, dict name -> {"deadband_V", "se_V", "grid_V", "cost"})
+    """
+    cache, count = {}, [1]
+    lay0 = parameter_layout(params, free, fix)
+    fitted = {g.split(".", 1)[1] for g, f in zip(lay0.groups, lay0.free) if f and g.startswith("thrusters.")}
+    d = [map_deadband(t) for t in params.thrusters]
+    knots = [(_beyond_deadband(t), d[i]) for i, t in enumerate(params.thrusters)]
+
+    def cost(ds):
+        p = reknot_params(params, knots, ds)
+        _, info = equation_error_fit(runs, parameter_layout(p, free, fix), p, cache=cache)
+        count[0] = info["n"]
+        return info["n"] * info["rms"] ** 2
+
+    out = {}
+    for _ in range(sweeps):
+        for i, t in enumerate(params.thrusters):
+            if t.name not in fitted:
+                continue
+            inner = float(np.min(np.abs(knots[i][0])))
+            g = np.array([x for x in grid if x <= inner - _DEADBAND_KNOT_GAP_V])
+            if g.size == 0:
+                continue
+            c = np.array([cost([x if j == i else d[j] for j in range(8)]) for x in g])
+            k = int(np.argmin(c))
+            best, se = float(g[k]), float("nan")
+            if 0 < k < g.size - 1:
+                x3, c3 = g[k - 1 : k + 2], c[k - 1 : k + 2]
+                a2, a1, _ = np.polyfit(x3, c3, 2)
+                if a2 > 0:
+                    best = float(np.clip(-a1 / (2 * a2), x3[0], x3[2]))
+                    s2 = max(float(c.min()) / count[0], 1.0)  # residual variance, never below the model's
+                    se = float(np.sqrt(s2 / a2))
+            d[i] = round(best, 3)
+            out[t.name] = {"deadband_V": d[i], "se_V": se, "grid_V": g.tolist(), "cost": c.tolist()}
+    return reknot_params(params, knots, d), out

@@ -40,8 +40,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from odin_id.identification.equation_error import MIN_EXCITATION_S, equation_error_fit
-from odin_id.identification.layout import parameter_layout
+from odin_id.identification.equation_error import MIN_EXCITATION_S, deadband_profile, equation_error_fit
+from odin_id.identification.layout import parameter_layout, reknot_params, thruster_knots, voltage_coverage
 from odin_id.identification.shooting import ShootingProblem
 
 __all__ = [
@@ -299,6 +299,8 @@ def identify(
     stage2=True,
     progress=False,
     source=None,
+    knots=None,
+    fit_deadband=None,
 ):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
 
@@ -316,6 +318,13 @@ def identify(
         False: stop after the equation-error stage (its covariance is then reported).
     source : list of str, optional
         Run names/paths recorded in the [fit] section.
+    knots : str, optional
+        The thruster maps' knots (``odin fit --thruster-knots``, :func:`odin_id.identification.layout.
+        thruster_knots`): None keeps the params file's, "auto" places them where the runs have commands, or
+        a list; the fit starts from the params file's maps re-sampled on them.
+    fit_deadband : bool, optional
+        Fit each fitted thruster's dead band (:func:`odin_id.identification.equation_error.deadband_profile`,
+        before stage 1; stage 2 keeps it); default: when `knots` is given.
 
     Returns
     -------
@@ -323,23 +332,44 @@ def identify(
     """
     if not runs:
         raise ValueError("identify: give at least one run")
+    commands = [(r.t_cmd, r.volts) for r in runs]
+    if knots is not None:
+        params = reknot_params(params, thruster_knots(knots, params, commands))
+    deadbands = {}
+    if fit_deadband if fit_deadband is not None else knots is not None:
+        params, deadbands = deadband_profile(runs, params, free, fix)
     lay = parameter_layout(params, free, fix)
     if not lay.free.any():
         raise ValueError("identify: every parameter group is fixed; nothing to fit")
     th1, info1 = equation_error_fit(runs, lay, params)
     free = info1["free"]
+    coverage = voltage_coverage(commands)
     notes = {}
     for i in range(len(lay.names)):
-        if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and lay.theta0[i] == 0.0:
-            notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)"
+        if lay.newton_idx[i] >= 0:
+            name, at = lay.groups[i].split(".", 1)[1], lay.names[i].split("@")[1][:-1]
+            lo, hi = coverage[name]
+            if not lo <= float(at) <= hi:
+                notes[i] = f"extrapolated: beyond the commanded voltages [{lo:.3g}, {hi:.3g}] V"
+        if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and info1["deadband"][i]:
+            db = deadbands.get(lay.groups[i].split(".", 1)[1])
+            notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)" + (
+                f"; dead band {db['deadband_V']:.3g} V +- {db['se_V']:.2g} V (profile of stage 1)"
+                if db
+                else ""
+            )
         elif lay.free[i] and not free[i]:
             notes[i] = (
-                (
-                    f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
-                    f"(need {MIN_EXCITATION_S} s)"
+                notes.get(i, "")
+                + "; "
+                + (
+                    (
+                        f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
+                        f"(need {MIN_EXCITATION_S} s)"
+                    )
+                    if lay.newton_idx[i] >= 0
+                    else "not excited by the runs"
                 )
-                if lay.newton_idx[i] >= 0
-                else "not excited by the runs"
             )
     if stage2:
         # continuation: short windows first (nearly linear in the unknowns: a safe basin), then
@@ -377,7 +407,7 @@ def identify(
     # identifiability from the relative Cramer-Rao bound
     ident = []
     for i in range(len(lay.names)):
-        if not lay.free[i] or notes.get(i, "").startswith("dead band"):
+        if not lay.free[i] or info1["deadband"][i]:
             ident.append("fixed")
         elif not free[i]:
             ident.append("unidentifiable")
@@ -407,6 +437,12 @@ def identify(
     maps, k = [], 0
     for n in sizes:
         seg = nw[k : k + n]
+        tmap = params.thrusters[len(maps)]
+        if tmap.deadband_V is not None:  # each side keeps its sign: the dead band stays at 0 N
+            v = np.asarray(tmap.volts)
+            seg = np.where(
+                v > tmap.deadband_V, np.maximum(seg, 0.0), np.where(v < 0, np.minimum(seg, 0.0), seg)
+            )
         if np.any(np.diff(seg) < 0):
             wts = (
                 1.0
@@ -451,7 +487,14 @@ def identify(
         "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
         "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
         "weak": [n for n, s in zip(lay.names, ident) if s == "weak"],
+        "voltage_range_V": {n: list(r) for n, r in coverage.items()},
     }
+    if deadbands:
+        fit_section["deadband_V"] = {
+            n: {"value": b["deadband_V"], "se": b["se_V"]}
+            for n, b in deadbands.items()
+            if np.isfinite(b["se_V"])
+        } | {n: {"value": b["deadband_V"]} for n, b in deadbands.items() if not np.isfinite(b["se_V"])}
     desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
     newp = params.with_vector(p).with_thruster_newtons(maps)
     newp = newp.replace(name=f"{params.name}-refit", description=desc, fit=fit_section)
