@@ -31,6 +31,7 @@ __all__ = [
     "plan_schedule",
     "schedule_signal",
     "schedule_roundtrip",
+    "map_extrapolation",
     "SCHEDULE_COLUMNS",
     "LOOP_PERIOD_S",
     "CONTROL_COLUMNS",
@@ -145,3 +146,31 @@ def schedule_roundtrip(plan, params, period_s=LOOP_PERIOD_S, kind="volts"):
         "velocity_mps": float(e[6:9].max()),
         "rate_radps": float(e[9:].max()),
     }
+
+
+def map_extrapolation(schedule, params):
+    """The thrusters a schedule drives beyond the voltages their fitted maps were fitted on.
+
+    Parameters
+    ----------
+    schedule : DataFrame
+        :func:`plan_schedule`'s output (columns ``h1_V`` .. ``v4_V``).
+    params : VehicleParams
+        Its ``fit["voltage_range_V"]`` (written by ``odin fit``) gives each thruster's commanded range; a
+        params file without it (Table 2) is not checked.
+
+    Returns
+    -------
+    list of (name, (lowest, highest) scheduled V, (lowest, highest) fitted V), the thrusters out of range.
+    """
+    cover = (params.fit or {}).get("voltage_range_V") or {}
+    out = []
+    for name, col in zip(THRUSTER_NAMES, VOLT_COLUMNS):
+        if name not in cover or col not in schedule:
+            continue
+        lo, hi = (float(x) for x in cover[name])
+        v = schedule[col].to_numpy(float)
+        tol = 1e-6
+        if v.size and (v.min() < lo - tol or v.max() > hi + tol):
+            out.append((name, (float(v.min()), float(v.max())), (lo, hi)))
+    return out

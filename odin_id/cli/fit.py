@@ -51,6 +51,15 @@ def register(sub):
         help="hold-out prediction window [s] (default 30; the first 2 s of each window fix its "
         "initial state and are not scored)",
     )
+    p.add_argument(
+        "--thruster-knots",
+        metavar="SPEC",
+        default=None,
+        help="knots of the thruster maps: `auto` (where the runs have commands), a list "
+        '("-4,-2,-0.5,0.5,2,4"; the innermost pair are the dead band\'s edges) or per thruster '
+        '("h=auto;v1=-4,-2,-0.5,0.5,2,4"); the dead bands are then fitted too (default: the params '
+        "file's knots and dead bands)",
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
 
@@ -72,6 +81,7 @@ def run(args):
         window_s=args.window or DEFAULT_WINDOW_S,
         progress=True,
         holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S,
+        thruster_knots=args.thruster_knots,
     )
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)

@@ -52,9 +52,11 @@ def _mapped_rhs(n):
 def _regression(run, layout, params, theta, cache=None):
     """Integrated equation-error regression of one run: J (6m, n_cand), residual r (6m,), sd (6m,).
 
-    `cache` (a dict, optional) keeps the run's model Jacobians between calls with other thruster maps (the
-    dead-band profile): d f / d x, d f / d u and d f / d p of the fitted groups do not depend on u (the
-    control enters the equations linearly), so they are reused exactly."""
+    `cache` (a dict, optional): the run's linearisation is kept there and later calls with other thruster
+    maps (knots, dead bands: the dead-band profile) are assembled from it (:func:`_reassembled`)."""
+    lin = cache.get(id(run)) if cache is not None else None
+    if lin is not None and np.array_equal(lin["p"], layout.split(theta)[0]):
+        return _reassembled(lin, layout, params, theta)
     st = run.state
     t = st["t_s"].to_numpy(float)
     keep = t >= run.t_cmd[0]
@@ -68,13 +70,7 @@ def _regression(run, layout, params, theta, cache=None):
     u = M @ nw
     n = t.size
     f = np.array(_mapped_rhs(n)(X.T, u.T, p))[6:12].T  # (n, 6)
-    key = (id(run), p.tobytes())
-    if cache is not None and key in cache:
-        A, B, P = cache[key]
-    else:
-        A, B, P = (np.array(a) for a in _mapped_jac(n)(X.T, u.T, p))
-        if cache is not None:
-            cache[key] = (A, B, P)
+    A, B, P = (np.array(a) for a in _mapped_jac(n)(X.T, u.T, p))
     A = A.reshape(12, n, 12).transpose(1, 0, 2)[:, 6:12]  # (n, 6, 12)
     # equation-error variance: acceleration noise plus the state uncertainty through d f / d x
     sd = np.sqrt(sd**2 + np.einsum("nij,nj->ni", A**2, sdx**2))
@@ -101,7 +97,50 @@ def _regression(run, layout, params, theta, cache=None):
     r = ((cf[b] - cf[a]) - (vel[b] - vel[a])).reshape(-1)
     Jw = (cJ[b] - cJ[a]).reshape(a.size * 6, -1)
     sdw = np.sqrt(sdv[a] ** 2 + sdv[b] ** 2 + (var_int[b] - var_int[a])).reshape(-1)
+    if cache is not None and np.all(np.abs(B - B[0]) <= 1e-12 * np.abs(B[0]).max()):
+        # the control enters the equations linearly with a constant d f / d u (B), and d f / d p of the
+        # fitted groups does not depend on u: f = f0 + B u, and the thrust columns are B times the
+        # windowed integrals of the hat basis, whatever the knots
+        f0 = f - np.einsum("nij,nj->ni", B, u)
+        cf0 = np.concatenate([np.zeros((1, 6)), np.cumsum(0.5 * (f0[1:] + f0[:-1]) * dt, axis=0)])
+        cP = np.concatenate(
+            [np.zeros((1, 6, 27)), np.cumsum(0.5 * (P[1:] + P[:-1]) * dt[:, :, None], axis=0)]
+        )
+        cache[id(run)] = {
+            "p": p.copy(),
+            "V": V,
+            "dt": dt,
+            "a": a,
+            "b": b,
+            "B": B[0],
+            "r0": ((cf0[b] - cf0[a]) - (vel[b] - vel[a])).reshape(-1),
+            "JP": cP[b] - cP[a],
+            "sdw": sdw,
+        }
     return Jw, r, sdw, M
+
+
+def _reassembled(lin, layout, params, theta):
+    """:func:`_regression` from a run's cached linearisation, for any knots (the same J, r, sd)."""
+    _, nw = layout.split(theta)
+    V, dt, a, b, B = lin["V"], lin["dt"], lin["a"], lin["b"], lin["B"]
+    th, tv = np.array(params.tcm_h), np.array(params.tcm_v)
+    cols = []
+    for i, tmap in enumerate(params.thrusters):
+        basis = np.stack(pl_basis(V[:, i], tmap.volts), axis=1)  # (n, k_i)
+        c = np.concatenate(
+            [np.zeros((1, basis.shape[1])), np.cumsum(0.5 * (basis[1:] + basis[:-1]) * dt, axis=0)]
+        )
+        e = np.zeros(6)
+        e[[0, 1, 5] if i < 4 else [2, 3, 4]] = th[:, i] if i < 4 else tv[:, i - 4]
+        cols.append((c[b] - c[a])[:, None, :] * (B @ e)[None, :, None])  # (W, 6, k_i)
+    JN = np.concatenate(cols, axis=2)
+    r = lin["r0"] + (JN @ nw).reshape(-1)
+    J = np.zeros((a.size, 6, len(layout.names)))
+    mi, ni = layout.model_idx >= 0, layout.newton_idx >= 0
+    J[:, :, mi] = lin["JP"][:, :, layout.model_idx[mi]]
+    J[:, :, ni] = JN[:, :, layout.newton_idx[ni]]
+    return J.reshape(a.size * 6, -1), r, lin["sdw"], None
 
 
 def equation_error_fit(runs, layout, params, huber=2.0, iterations=4, cache=None):

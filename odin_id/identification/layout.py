@@ -176,8 +176,9 @@ def auto_knots(tmap, commands, per_side=AUTO_KNOTS_PER_SIDE):
 
     On each side of the dead band d (the map's, :func:`odin_id.thrusters.map_deadband`): the commanded
     voltages beyond d, in 0.05 V bins, that were held for 0.25 s or more in all are the excitation's levels;
-    the knots are the quantiles (k - 1/2) / (per_side - 1/2) (k = 1 .. per_side - 1) of those levels (each counted once) and
-    an outermost knot with KNOT_MIN_DWELL_S of commands at or beyond it; knots closer than KNOT_MIN_SPACING_V are merged (the
+    the knots are the quantiles (k - 1/2) / (per_side - 1/2) (k = 1 .. per_side - 1) of those levels (each
+    counted once) and the highest commanded voltage (no command lies beyond the last fitted knot); knots
+    closer than KNOT_MIN_SPACING_V are merged (the
     outer one kept) and rounded to 0.01 V. The params file's end knot stays when it lies further out (its
     thrust is then held where the runs do not reach it: the map keeps its range). A side with less than
     KNOT_MIN_DWELL_S of commands keeps the params file's knots.
@@ -209,19 +210,15 @@ def auto_knots(tmap, commands, per_side=AUTO_KNOTS_PER_SIDE):
         levels, inv = np.unique(bins, return_inverse=True)
         dwell = np.bincount(inv, weights=w[sel])
         held = dwell >= _LEVEL_DWELL_S
-        lv, dw = levels[held] * _LEVEL_BIN_V, dwell[held]
+        lv = levels[held] * _LEVEL_BIN_V
         if lv.size == 0:
             out.append(sgn * old_side)
             continue
-        beyond = np.cumsum(dw[::-1])[::-1]  # command time at or beyond each level
-        top = (
-            float(lv[np.flatnonzero(beyond >= KNOT_MIN_DWELL_S)[-1]])
-            if beyond[0] >= KNOT_MIN_DWELL_S
-            else lv[-1]
-        )
-        lv = lv[lv <= top]
-        qs = [float(np.quantile(lv, (k - 0.5) / (per_side - 0.5), method="nearest")) for k in range(1, per_side)]
-        kept = [round(top, 2)]
+        top = float(np.ceil(np.max(sgn * v[sel]) * 100 - 1e-9) / 100)  # no command beyond the last knot
+        qs = [
+            float(np.quantile(lv, (k - 0.5) / (per_side - 0.5), method="nearest")) for k in range(1, per_side)
+        ]
+        kept = [top]
         for q in sorted(qs, reverse=True):
             q = round(q, 2)
             if kept[-1] - q >= KNOT_MIN_SPACING_V and q - d >= KNOT_MIN_SPACING_V:

@@ -92,8 +92,11 @@ def fit_runs(
     window_s=DEFAULT_WINDOW_S,
     progress=False,
     holdout_horizon_s=HOLDOUT_HORIZON_S,
+    thruster_knots=None,
 ):
     """Fit from run folders; evaluate the prediction error on a held-out run.
+
+    `thruster_knots`: the maps' knots (``identify(knots=...)``, ``odin fit --thruster-knots``).
 
     The hold-out score (``report["holdout"]``, see :func:`predict_windows`) runs the starting
     and the refit model open loop over `holdout_horizon_s` windows of the held-out run and gives
@@ -121,6 +124,7 @@ def fit_runs(
         window_s=window_s,
         progress=progress,
         source=[str(d) for d in run_dirs],
+        knots=thruster_knots,
     )
     report = {
         "format": "odin-fit-report/1",
@@ -176,6 +180,8 @@ def fit_runs(
         "holdout": None if holdout is None else str(holdout),
         "holdout_horizon_s": holdout_horizon_s if holdout is not None else None,
     }
+    if thruster_knots is not None:
+        options["thruster_knots"] = str(thruster_knots)
     report["_record"] = {"data": data, "config": config, "options": options}
     return res, report
 

@@ -36,7 +36,7 @@ from odin_id.params import load_params
 from odin_id.planning.methods import METHODS, solve_plan
 from odin_id.planning.plan import plan_from_dict, read_plan, write_plan
 from odin_id.planning.robustness import distinct_optima
-from odin_id.planning.schedule import plan_schedule
+from odin_id.planning.schedule import map_extrapolation, plan_schedule
 from odin_id.runs import derived_dir, read_experiment, write_csv
 from odin_id.simulation import simulate
 from odin_id.stage_outputs import manifest_path, require_outputs, stage_outputs
@@ -265,6 +265,18 @@ def replan_run(
     schedule = plan_schedule(new_plan, params)
     new_miss = _end_miss(new_plan, params)
     warnings = list(run.warnings) + list(original.warnings)
+    beyond = map_extrapolation(schedule, params)
+    if beyond:
+        warnings.append(
+            stage_warning(
+                "map-extrapolated",
+                "the new schedule drives thrusters beyond the voltages their maps were fitted on: "
+                + "; ".join(
+                    f"{n} {a:.2f}..{b:.2f} V (fitted {c:.2f}..{d:.2f} V)" for n, (a, b), (c, d) in beyond
+                )
+                + ". Their thrust there is extrapolated: fit on runs that reach these voltages",
+            )
+        )
     over = [k for k, tol in TARGET_TOLERANCE.items() if new_miss[k] > tol]
     if over:
         warnings.append(
