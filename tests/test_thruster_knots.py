@@ -199,3 +199,50 @@ def test_knots_from_data_and_deadband_fit_a_power_law_thruster(power_law_run):
         assert lo == pytest.approx(run.volts[:, THRUSTER_NAMES.index(n)].min())
     tab = auto.table.set_index("name")
     assert any("extrapolated" in tab.loc[n].note for n in tab.index if n.startswith("v1@"))
+
+
+@pytest.mark.slow
+def test_fmu_thrust_with_a_deadband_is_the_native_map(table2, tmp_path, rng):
+    """The compiled FMU (fmpy, FMI 2 ME) with re-knotted maps and 0.4 V dead bands: its derivatives at
+    random states and voltages (many in and around the dead band) = odin_id.model.rhs of thrust_from_volts."""
+    import ctypes
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Model
+
+    from odin_id.fmu import export_fmu
+    from odin_id.model import rhs
+    from odin_id.thrusters import control_from_volts
+
+    knots = thruster_knots("h=-4.5,-2.5,-1,-0.4,0.4,1.2,3,4.8;v=-5,-2,-0.4,0.4,1,2.5,5", table2, [])
+    p = reknot_params(table2, knots)
+    assert [t.deadband_V for t in p.thrusters] == [0.4] * 8
+    path = export_fmu(p, tmp_path / "db.fmu", fmi_version=2, kind="me", inputs="thrusters").path
+    md = read_model_description(str(path))
+    fmu = FMU2Model(
+        guid=md.guid,
+        unzipDirectory=extract(str(path), str(tmp_path / "x")),
+        modelIdentifier="odin",
+        instanceName="d",
+    )
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.newDiscreteStates()
+    fmu.enterContinuousTimeMode()
+    worst = 0.0
+    for k in range(200):
+        x = rng.normal(0, 0.3, 12)
+        x[4] = rng.uniform(-1.0, 1.0)
+        volts = rng.uniform(-0.6, 0.6, 8) if k % 2 else rng.uniform(-6, 6, 8)
+        fmu.setContinuousStates((ctypes.c_double * 12)(*x), 12)
+        fmu.setReal([vr[n] for n in THRUSTER_NAMES], list(volts))
+        buf = (ctypes.c_double * 12)()
+        fmu.getDerivatives(buf, 12)
+        ref = rhs(x, control_from_volts(volts, p), p)
+        worst = max(worst, np.max(np.abs(np.array(buf) - ref) / (1.0 + np.abs(ref))))
+    assert worst < 1e-12
+    fmu.terminate()
+    fmu.freeInstance()

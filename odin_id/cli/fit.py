@@ -54,6 +54,7 @@ def register(sub):
     p.add_argument(
         "--thruster-knots",
         metavar="SPEC",
+        type=_knot_spec,
         default=None,
         help="knots of the thruster maps: `auto` (where the runs have commands), a list "
         '("-4,-2,-0.5,0.5,2,4"; the innermost pair are the dead band\'s edges) or per thruster '
@@ -62,6 +63,20 @@ def register(sub):
     )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
+
+
+def _knot_spec(text):
+    """argparse type of --thruster-knots: the spec's syntax checked when the command line is parsed."""
+    import argparse
+
+    from odin_id.identification.layout import thruster_knots
+    from odin_id.params import load_params
+
+    try:
+        thruster_knots(text, load_params(), [])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--thruster-knots").lstrip(": ")) from None
+    return text
 
 
 def run(args):

@@ -273,6 +273,27 @@ def _cov(J):
     return cov
 
 
+def _map_notes(notes, lay, coverage, deadbands):
+    """Add to the table's `notes` (index -> text): map points outside the commanded voltages of the runs
+    (`coverage`, name -> (lo, hi) V) are extrapolated; the dead-band points name the fitted dead band."""
+    for i in np.flatnonzero(lay.newton_idx >= 0):
+        name, at = lay.groups[i].split(".", 1)[1], float(lay.names[i].split("@")[1][:-1])
+        lo, hi = coverage[name]
+        db = deadbands.get(name)
+        if db and abs(at) <= db["deadband_V"] + 1e-9:
+            se = (
+                f" +- {db['se_V']:.2g} V"
+                if np.isfinite(db["se_V"])
+                else " (no profile minimum inside the grid)"
+            )
+            notes[i] = notes.get(i, "") + f"; dead band {db['deadband_V']:.3g} V{se} (profile of stage 1)"
+        if not lo <= at <= hi:
+            old = notes.get(i, "").lstrip("; ")
+            notes[i] = f"extrapolated: beyond the commanded voltages [{lo:.3g}, {hi:.3g}] V" + (
+                f"; {old}" if old else ""
+            )
+
+
 def _isotonic(y, w):
     """Pool-adjacent-violators: the non-decreasing sequence closest to y in weighted least squares."""
     blocks = [[float(y[i]), float(w[i]), 1] for i in range(len(y))]
@@ -346,31 +367,18 @@ def identify(
     coverage = voltage_coverage(commands)
     notes = {}
     for i in range(len(lay.names)):
-        if lay.newton_idx[i] >= 0:
-            name, at = lay.groups[i].split(".", 1)[1], lay.names[i].split("@")[1][:-1]
-            lo, hi = coverage[name]
-            if not lo <= float(at) <= hi:
-                notes[i] = f"extrapolated: beyond the commanded voltages [{lo:.3g}, {hi:.3g}] V"
         if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and info1["deadband"][i]:
-            db = deadbands.get(lay.groups[i].split(".", 1)[1])
-            notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)" + (
-                f"; dead band {db['deadband_V']:.3g} V +- {db['se_V']:.2g} V (profile of stage 1)"
-                if db
-                else ""
-            )
+            notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)"
         elif lay.free[i] and not free[i]:
             notes[i] = (
-                notes.get(i, "")
-                + "; "
-                + (
-                    (
-                        f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
-                        f"(need {MIN_EXCITATION_S} s)"
-                    )
-                    if lay.newton_idx[i] >= 0
-                    else "not excited by the runs"
+                (
+                    f"not excited: voltage breakpoint reached for {info1['excitation'][i]:.2g} s "
+                    f"(need {MIN_EXCITATION_S} s)"
                 )
+                if lay.newton_idx[i] >= 0
+                else "not excited by the runs"
             )
+    _map_notes(notes, lay, coverage, deadbands)
     if stage2:
         # continuation: short windows first (nearly linear in the unknowns: a safe basin), then
         # the full window length from there
@@ -441,7 +449,9 @@ def identify(
         if tmap.deadband_V is not None:  # each side keeps its sign: the dead band stays at 0 N
             v = np.asarray(tmap.volts)
             seg = np.where(
-                v > tmap.deadband_V, np.maximum(seg, 0.0), np.where(v < 0, np.minimum(seg, 0.0), seg)
+                v > tmap.deadband_V,
+                np.maximum(seg, 0.0),
+                np.where(v < -tmap.deadband_V, np.minimum(seg, 0.0), seg),
             )
         if np.any(np.diff(seg) < 0):
             wts = (

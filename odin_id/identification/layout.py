@@ -180,7 +180,8 @@ def auto_knots(tmap, commands, per_side=AUTO_KNOTS_PER_SIDE):
     counted once) and the highest commanded voltage (no command lies beyond the last fitted knot); knots
     closer than KNOT_MIN_SPACING_V are merged (the
     outer one kept) and rounded to 0.01 V. The params file's end knot stays when it lies further out (its
-    thrust is then held where the runs do not reach it: the map keeps its range). A side with less than
+    thrust is then held where the runs do not reach it: the map keeps its range; within KNOT_MIN_SPACING_V
+    of the highest command it replaces it). A side with less than
     KNOT_MIN_DWELL_S of commands keeps the params file's knots.
 
     Parameters
@@ -223,8 +224,11 @@ def auto_knots(tmap, commands, per_side=AUTO_KNOTS_PER_SIDE):
             q = round(q, 2)
             if kept[-1] - q >= KNOT_MIN_SPACING_V and q - d >= KNOT_MIN_SPACING_V:
                 kept.append(q)
-        if old_side.size and old_side[-1] - kept[0] >= KNOT_MIN_SPACING_V:
-            kept.insert(0, float(old_side[-1]))
+        if old_side.size and old_side[-1] > kept[0]:  # the map keeps its range
+            if old_side[-1] - kept[0] >= KNOT_MIN_SPACING_V:
+                kept.insert(0, float(old_side[-1]))
+            else:
+                kept[0] = float(old_side[-1])
         out.append(sgn * np.array(kept))
     return np.sort(np.concatenate(out))
 
@@ -298,7 +302,7 @@ def thruster_knots(spec, params, commands):
             cmds = [(np.asarray(V, float)[:, i], _commands_dt(t)) for t, V in commands]
             out.append((auto_knots(tmap, cmds), map_deadband(tmap)))
         else:
-            out.append(_parse_list(val, f"{where} ({tmap.name})"))
+            out.append(_parse_list(val, f"{where} ({tmap.name})" if "=" in text else where))
     return out
 
 

@@ -140,7 +140,10 @@ def fit_runs(
         "correlations_above_0.9": res.correlations,
         "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
         "weak": list(res.table.name[res.table.identifiability == "weak"]),
+        "voltage_range_V": res.params.fit.get("voltage_range_V"),
     }
+    if "deadband_V" in res.params.fit:
+        report["deadband_V"] = res.params.fit["deadband_V"]
     if holdout is not None:
         exp = read_experiment(holdout)
         truth = read_truth(exp) if exp.truth_path is not None else None
