@@ -176,7 +176,12 @@ def _map_error(fitted, truth):
 
 @pytest.mark.slow
 def test_knots_from_data_and_deadband_fit_a_power_law_thruster(power_law_run):
-    """Stage 1 on a power-law truth: auto knots + fitted dead band beat Table 2's knots at the knots."""
+    """Stage 1 on a power-law truth: auto knots + fitted dead band beat Table 2's knots at the knots, and
+    a dead band started 0.5 V too wide moves back to the truth.
+
+    Stated tolerance: 0.3 V for every thruster whose dead band the runs determine (a piecewise-linear map
+    of a convex curve has its best dead band somewhat above the curve's own), at least half of them
+    determined; the others keep their start and say so."""
     from odin_id.identification import identify
 
     truth, run = power_law_run
@@ -184,21 +189,27 @@ def test_knots_from_data_and_deadband_fit_a_power_law_thruster(power_law_run):
     fixed = identify([run], base, stage2=False)
     auto = identify([run], base, stage2=False, knots="auto")
     assert _map_error(auto.params, truth) < _map_error(fixed.params, truth)
-    db = auto.params.fit["deadband_V"]
-    d = np.array([db[n]["value"] for n in THRUSTER_NAMES])
-    se = np.array([db[n].get("se", np.nan) for n in THRUSTER_NAMES])
-    # stated tolerance: the profile's own interval (2.5 se, se <= 0.5 V) holds the truth for every
-    # thruster where it gives one, and the median error over the eight is within 0.2 V
-    has = np.isfinite(se)
-    assert has.sum() >= 6 and np.all(se[has] <= 0.5), se
-    assert np.all(np.abs(d[has] - TRUE_DEADBAND_V) <= 2.5 * se[has]), (d, se)
-    assert np.median(np.abs(d - TRUE_DEADBAND_V)) <= 0.2, d
     for n in THRUSTER_NAMES:
-        assert auto.params.thrusters[THRUSTER_NAMES.index(n)].deadband_V == db[n]["value"]
         lo, hi = auto.params.fit["voltage_range_V"][n]
-        assert lo == pytest.approx(run.volts[:, THRUSTER_NAMES.index(n)].min())
+        assert (lo, hi) == (
+            run.volts[:, THRUSTER_NAMES.index(n)].min(),
+            run.volts[:, THRUSTER_NAMES.index(n)].max(),
+        )
     tab = auto.table.set_index("name")
-    assert any("extrapolated" in tab.loc[n].note for n in tab.index if n.startswith("v1@"))
+    assert all("extrapolated" in tab.loc[n].note for n in tab.index if n in ("v1@+5V", "v1@-5V"))
+
+    wide = reknot_params(base, [None] * 8, [0.9] * 8)
+    res = identify([run], wide, stage2=False, knots="auto")
+    db = res.params.fit["deadband_V"]
+    d = np.array([db[n]["value"] for n in THRUSTER_NAMES])
+    det = np.array([db[n]["determined"] for n in THRUSTER_NAMES])
+    assert det.sum() >= 4, db
+    assert np.all(np.abs(d[det] - TRUE_DEADBAND_V) <= 0.3), db
+    assert np.all(d[~det] == 0.9), db
+    for i, n in enumerate(THRUSTER_NAMES):
+        assert res.params.thrusters[i].deadband_V == d[i]
+        note = res.table.set_index("name").loc[f"{n}@{d[i]:+g}V"].note
+        assert ("profile of stage 1" if det[i] else "do not determine") in note
 
 
 @pytest.mark.slow

@@ -225,6 +225,8 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
     the parabola through it and its neighbours; `sweeps` passes over the thrusters. The standard error
     comes from that parabola's curvature (the chi-square rise of 1 with the residual variance of the best
     fit), so it is a profile-likelihood error with the other parameters re-fitted, not a Gauss-Newton one.
+    A thruster whose starting dead band costs less than that chi-square of 1 more than the best keeps its
+    starting value (``determined`` False): the runs do not tell.
 
     Parameters
     ----------
@@ -237,7 +239,8 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
 
     Returns
     -------
-    (VehicleParams with the fitted dead bands, dict name -> {"deadband_V", "se_V", "grid_V", "cost"})
+    (VehicleParams with the fitted dead bands, dict name -> {"deadband_V", "se_V", "determined", "grid_V",
+    "cost"})
     """
     cache, count = {}, [1]
     lay0 = parameter_layout(params, free, fix)
@@ -251,6 +254,7 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
         count[0] = info["n"]
         return info["n"] * info["rms"] ** 2
 
+    start = list(d)
     out = {}
     for _ in range(sweeps):
         for i, t in enumerate(params.thrusters):
@@ -260,16 +264,26 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
             g = np.array([x for x in grid if x <= inner - _DEADBAND_KNOT_GAP_V])
             if g.size == 0:
                 continue
+            g = np.unique(np.append(g, start[i])) if start[i] < inner else g
             c = np.array([cost([x if j == i else d[j] for j in range(8)]) for x in g])
             k = int(np.argmin(c))
+            s2 = max(float(c.min()) / count[0], 1.0)  # residual variance, never below the model's
             best, se = float(g[k]), float("nan")
             if 0 < k < g.size - 1:
                 x3, c3 = g[k - 1 : k + 2], c[k - 1 : k + 2]
                 a2, a1, _ = np.polyfit(x3, c3, 2)
                 if a2 > 0:
                     best = float(np.clip(-a1 / (2 * a2), x3[0], x3[2]))
-                    s2 = max(float(c.min()) / count[0], 1.0)  # residual variance, never below the model's
                     se = float(np.sqrt(s2 / a2))
-            d[i] = round(best, 3)
-            out[t.name] = {"deadband_V": d[i], "se_V": se, "grid_V": g.tolist(), "cost": c.tolist()}
+            # the runs must say so: a dead band no better than the start by a chi-square of 1 stays there
+            at_start = np.flatnonzero(g == start[i])
+            determined = not (at_start.size and c[at_start[0]] - c[k] < s2)
+            d[i] = round(best, 3) if determined else start[i]
+            out[t.name] = {
+                "deadband_V": d[i],
+                "se_V": se,
+                "determined": bool(determined),
+                "grid_V": g.tolist(),
+                "cost": c.tolist(),
+            }
     return reknot_params(params, knots, d), out

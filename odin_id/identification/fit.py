@@ -286,7 +286,12 @@ def _map_notes(notes, lay, coverage, deadbands):
                 if np.isfinite(db["se_V"])
                 else " (no profile minimum inside the grid)"
             )
-            notes[i] = notes.get(i, "") + f"; dead band {db['deadband_V']:.3g} V{se} (profile of stage 1)"
+            how = (
+                "profile of stage 1"
+                if db["determined"]
+                else "kept at the start: the runs do not determine it"
+            )
+            notes[i] = notes.get(i, "") + f"; dead band {db['deadband_V']:.3g} V{se} ({how})"
         if not lo <= at <= hi:
             old = notes.get(i, "").lstrip("; ")
             notes[i] = f"extrapolated: beyond the commanded voltages [{lo:.3g}, {hi:.3g}] V" + (
@@ -501,10 +506,10 @@ def identify(
     }
     if deadbands:
         fit_section["deadband_V"] = {
-            n: {"value": b["deadband_V"], "se": b["se_V"]}
+            n: {"value": b["deadband_V"], "determined": b["determined"]}
+            | ({"se": b["se_V"]} if np.isfinite(b["se_V"]) else {})
             for n, b in deadbands.items()
-            if np.isfinite(b["se_V"])
-        } | {n: {"value": b["deadband_V"]} for n, b in deadbands.items() if not np.isfinite(b["se_V"])}
+        }
     desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
     newp = params.with_vector(p).with_thruster_newtons(maps)
     newp = newp.replace(name=f"{params.name}-refit", description=desc, fit=fit_section)
