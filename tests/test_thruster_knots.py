@@ -257,3 +257,26 @@ def test_fmu_thrust_with_a_deadband_is_the_native_map(table2, tmp_path, rng):
     assert worst < 1e-12
     fmu.terminate()
     fmu.freeInstance()
+
+
+@pytest.mark.slow
+def test_replan_warns_when_its_schedule_leaves_the_fitted_voltages(tmp_path, table2):
+    """A refit whose runs only reached +-1 V: the replanned 1.5 m surge needs more; the warning names the
+    thrusters, and the schedule's own voltages (read back from schedule.csv) are indeed beyond +-1 V."""
+    from odin_id.planning.plan import write_plan
+    from odin_id.planning.pure import solve_pure
+    from odin_id.runs import PoolGeometry, write_experiment
+    from odin_id.stages.replan import replan_run
+
+    pure = solve_pure(table2, np.zeros(12), np.r_[1.5, 0.0, 0.0, np.zeros(9)], ramp_s=0.9)
+    write_plan(pure.plan, tmp_path / "plan.json")
+    write_experiment(tmp_path, name="extrapolated", pool=PoolGeometry(25.0, 16.0, 5.0), plan="plan.json")
+    refit = table2.replace(fit={"voltage_range_V": {n: [-1.0, 1.0] for n in THRUSTER_NAMES}})
+    save_params(refit, tmp_path / "refit.toml")
+    res = replan_run(tmp_path, params_path=tmp_path / "refit.toml", method="stpp", switches=2, starts=2)
+    assert res.success, res.message
+    sched = pd.read_csv(res.schedule_path)
+    beyond = [n for n, c in zip(THRUSTER_NAMES, VOLT_COLUMNS) if np.abs(sched[c]).max() > 1.0]
+    warn = [w for w in res.warnings if w["code"] == "map-extrapolated"]
+    assert beyond and len(warn) == 1
+    assert all(f"{n} " in warn[0]["message"] for n in beyond)
