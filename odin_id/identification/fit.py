@@ -292,7 +292,7 @@ def _map_notes(notes, lay, coverage, deadbands):
                 else "kept at the start: the runs do not determine it"
             )
             notes[i] = notes.get(i, "") + f"; dead band {db['deadband_V']:.3g} V{se} ({how})"
-        if not lo <= at <= hi:
+        if not lo - 0.01 <= at <= hi + 0.01:  # (auto knots round the highest command up to 0.01 V)
             old = notes.get(i, "").lstrip("; ")
             notes[i] = f"extrapolated: beyond the commanded voltages [{lo:.3g}, {hi:.3g}] V" + (
                 f"; {old}" if old else ""
