@@ -198,6 +198,10 @@ def test_knots_from_data_and_deadband_fit_a_power_law_thruster(power_law_run):
     tab = auto.table.set_index("name")
     assert all("extrapolated" in tab.loc[n].note for n in tab.index if n in ("v1@+5V", "v1@-5V"))
 
+    # a fixed map keeps its knots and dead band exactly
+    held = identify([run], base, stage2=False, knots="auto", fix=["thrusters.h2"])
+    assert held.params.thrusters[1] == base.thrusters[1] and "h2" not in held.params.fit["deadband_V"]
+
     wide = reknot_params(base, [None] * 8, [0.9] * 8)
     res = identify([run], wide, stage2=False, knots="auto")
     db = res.params.fit["deadband_V"]

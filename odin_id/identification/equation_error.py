@@ -246,7 +246,13 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
     lay0 = parameter_layout(params, free, fix)
     fitted = {g.split(".", 1)[1] for g, f in zip(lay0.groups, lay0.free) if f and g.startswith("thrusters.")}
     d = [map_deadband(t) for t in params.thrusters]
-    knots = [(_beyond_deadband(t), d[i]) for i, t in enumerate(params.thrusters)]
+    # only the fitted maps are re-sampled: a fixed map stays exactly as given
+    knots = [
+        (_beyond_deadband(t), d[i]) if t.name in fitted else None for i, t in enumerate(params.thrusters)
+    ]
+
+    def with_d(i, x):
+        return [x if j == i else (d[j] if knots[j] is not None else None) for j in range(8)]
 
     def cost(ds):
         p = reknot_params(params, knots, ds)
@@ -265,7 +271,7 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
             if g.size == 0:
                 continue
             g = np.unique(np.append(g, start[i])) if start[i] < inner else g
-            c = np.array([cost([x if j == i else d[j] for j in range(8)]) for x in g])
+            c = np.array([cost(with_d(i, x)) for x in g])
             k = int(np.argmin(c))
             s2 = max(float(c.min()) / count[0], 1.0)  # residual variance, never below the model's
             best, se = float(g[k]), float("nan")
@@ -286,4 +292,4 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
                 "grid_V": g.tolist(),
                 "cost": c.tolist(),
             }
-    return reknot_params(params, knots, d), out
+    return reknot_params(params, knots, with_d(-1, None)), out

@@ -359,8 +359,12 @@ def identify(
     if not runs:
         raise ValueError("identify: give at least one run")
     commands = [(r.t_cmd, r.volts) for r in runs]
-    if knots is not None:
-        params = reknot_params(params, thruster_knots(knots, params, commands))
+    if knots is not None:  # only the fitted maps get new knots: a fixed map stays exactly as given
+        lay0 = parameter_layout(params, free, fix)
+        fitted = {g for g, f in zip(lay0.groups, lay0.free) if f}
+        kn = thruster_knots(knots, params, commands)
+        kn = [k if f"thrusters.{t.name}" in fitted else None for k, t in zip(kn, params.thrusters)]
+        params = reknot_params(params, kn)
     deadbands = {}
     if fit_deadband if fit_deadband is not None else knots is not None:
         params, deadbands = deadband_profile(runs, params, free, fix)
