@@ -40,8 +40,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from odin_id.identification.equation_error import MIN_EXCITATION_S, equation_error_fit
-from odin_id.identification.layout import parameter_layout
+from odin_id.identification.equation_error import MIN_EXCITATION_S, deadband_profile, equation_error_fit
+from odin_id.identification.layout import parameter_layout, reknot_params, thruster_knots, voltage_coverage
 from odin_id.identification.shooting import ShootingProblem
 
 __all__ = [
@@ -273,6 +273,32 @@ def _cov(J):
     return cov
 
 
+def _map_notes(notes, lay, coverage, deadbands):
+    """Add to the table's `notes` (index -> text): map points outside the commanded voltages of the runs
+    (`coverage`, name -> (lo, hi) V) are extrapolated; the dead-band points name the fitted dead band."""
+    for i in np.flatnonzero(lay.newton_idx >= 0):
+        name, at = lay.groups[i].split(".", 1)[1], float(lay.names[i].split("@")[1][:-1])
+        lo, hi = coverage[name]
+        db = deadbands.get(name)
+        if db and abs(at) <= db["deadband_V"] + 1e-9:
+            se = (
+                f" +- {db['se_V']:.2g} V"
+                if np.isfinite(db["se_V"])
+                else " (no profile minimum inside the grid)"
+            )
+            how = (
+                "profile of stage 1"
+                if db["determined"]
+                else "kept at the start: the runs do not determine it"
+            )
+            notes[i] = notes.get(i, "") + f"; dead band {db['deadband_V']:.3g} V{se} ({how})"
+        if not lo - 0.01 <= at <= hi + 0.01:  # (auto knots round the highest command up to 0.01 V)
+            old = notes.get(i, "").lstrip("; ")
+            notes[i] = f"extrapolated: beyond the commanded voltages [{lo:.3g}, {hi:.3g}] V" + (
+                f"; {old}" if old else ""
+            )
+
+
 def _isotonic(y, w):
     """Pool-adjacent-violators: the non-decreasing sequence closest to y in weighted least squares."""
     blocks = [[float(y[i]), float(w[i]), 1] for i in range(len(y))]
@@ -299,6 +325,8 @@ def identify(
     stage2=True,
     progress=False,
     source=None,
+    knots=None,
+    fit_deadband=None,
 ):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
 
@@ -316,6 +344,13 @@ def identify(
         False: stop after the equation-error stage (its covariance is then reported).
     source : list of str, optional
         Run names/paths recorded in the [fit] section.
+    knots : str, optional
+        The thruster maps' knots (``odin fit --thruster-knots``, :func:`odin_id.identification.layout.
+        thruster_knots`): None keeps the params file's, "auto" places them where the runs have commands, or
+        a list; the fit starts from the params file's maps re-sampled on them.
+    fit_deadband : bool, optional
+        Fit each fitted thruster's dead band (:func:`odin_id.identification.equation_error.deadband_profile`,
+        before stage 1; stage 2 keeps it); default: when `knots` is given.
 
     Returns
     -------
@@ -323,14 +358,25 @@ def identify(
     """
     if not runs:
         raise ValueError("identify: give at least one run")
+    commands = [(r.t_cmd, r.volts) for r in runs]
+    if knots is not None:  # only the fitted maps get new knots: a fixed map stays exactly as given
+        lay0 = parameter_layout(params, free, fix)
+        fitted = {g for g, f in zip(lay0.groups, lay0.free) if f}
+        kn = thruster_knots(knots, params, commands)
+        kn = [k if f"thrusters.{t.name}" in fitted else None for k, t in zip(kn, params.thrusters)]
+        params = reknot_params(params, kn)
+    deadbands = {}
+    if fit_deadband if fit_deadband is not None else knots is not None:
+        params, deadbands = deadband_profile(runs, params, free, fix)
     lay = parameter_layout(params, free, fix)
     if not lay.free.any():
         raise ValueError("identify: every parameter group is fixed; nothing to fit")
     th1, info1 = equation_error_fit(runs, lay, params)
     free = info1["free"]
+    coverage = voltage_coverage(commands)
     notes = {}
     for i in range(len(lay.names)):
-        if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and lay.theta0[i] == 0.0:
+        if lay.free[i] and not free[i] and lay.newton_idx[i] >= 0 and info1["deadband"][i]:
             notes[i] = "dead band: held at 0 N (a thrust offset along a TCM null vector is unobservable)"
         elif lay.free[i] and not free[i]:
             notes[i] = (
@@ -341,6 +387,7 @@ def identify(
                 if lay.newton_idx[i] >= 0
                 else "not excited by the runs"
             )
+    _map_notes(notes, lay, coverage, deadbands)
     if stage2:
         # continuation: short windows first (nearly linear in the unknowns: a safe basin), then
         # the full window length from there
@@ -377,7 +424,7 @@ def identify(
     # identifiability from the relative Cramer-Rao bound
     ident = []
     for i in range(len(lay.names)):
-        if not lay.free[i] or notes.get(i, "").startswith("dead band"):
+        if not lay.free[i] or info1["deadband"][i]:
             ident.append("fixed")
         elif not free[i]:
             ident.append("unidentifiable")
@@ -407,6 +454,14 @@ def identify(
     maps, k = [], 0
     for n in sizes:
         seg = nw[k : k + n]
+        tmap = params.thrusters[len(maps)]
+        if tmap.deadband_V is not None:  # each side keeps its sign: the dead band stays at 0 N
+            v = np.asarray(tmap.volts)
+            seg = np.where(
+                v > tmap.deadband_V,
+                np.maximum(seg, 0.0),
+                np.where(v < -tmap.deadband_V, np.minimum(seg, 0.0), seg),
+            )
         if np.any(np.diff(seg) < 0):
             wts = (
                 1.0
@@ -451,7 +506,14 @@ def identify(
         "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
         "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
         "weak": [n for n, s in zip(lay.names, ident) if s == "weak"],
+        "voltage_range_V": {n: list(r) for n, r in coverage.items()},
     }
+    if deadbands:
+        fit_section["deadband_V"] = {
+            n: {"value": b["deadband_V"], "determined": b["determined"]}
+            | ({"se": b["se_V"]} if np.isfinite(b["se_V"]) else {})
+            for n, b in deadbands.items()
+        }
     desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
     newp = params.with_vector(p).with_thruster_newtons(maps)
     newp = newp.replace(name=f"{params.name}-refit", description=desc, fit=fit_section)
