@@ -20,6 +20,7 @@ import odin_id.cli
 ORDER = [
     "demo",
     "synth",
+    "excite",
     "lens",
     "calibrate",
     "track",

@@ -63,6 +63,11 @@ def register(sub):
         help="seeded identification excitation (pushes to terminal "
         "speed, spins, heave/tilt steps, random per-thruster voltages, rests) with pool keeping",
     )
+    drv.add_argument(
+        "--excite-schedule",
+        metavar="excitation.csv",
+        help="replay this 33 Hz excitation schedule (`odin excite`) open loop, from its designed start pose",
+    )
     p.add_argument(
         "--truth-params",
         metavar="P.toml",
@@ -124,7 +129,8 @@ def run(args):
 
     cfg = SynthConfig(
         plan_path=args.plan,
-        excite=args.excite,
+        excite=args.excite or args.excite_schedule is not None,
+        excite_schedule=args.excite_schedule,
         truth_params_path=args.truth_params,
         seed=args.seed,
         seconds=args.seconds,

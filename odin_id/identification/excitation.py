@@ -66,6 +66,7 @@ from odin_id.thrusters import (
 
 __all__ = [
     "IdentificationExcitation",
+    "ExcitationSettings",
     "PlanCommander",
     "PHASE_KINDS",
     "volts_for_control",
@@ -87,6 +88,31 @@ _COAST_TAU_S = 5.0  # coast distance ~ speed x this [m]: the push stops that far
 _NULL_LEVEL = 0.35  # thrust along TCM_h's null vector during pushes and spins, of the full thrust
 _HEAVE_LEVEL = 0.95  # heave steps during a push: up to this fraction of the vertical thrust
 _DURATIONS = {"spin": (5.0, 8.0), "tilt": (5.0, 8.0), "random": (8.0, 12.0), "rest": (3.0, 4.0)}
+
+
+@dataclass(frozen=True)
+class ExcitationSettings:
+    """The excitation's tunable sizes (defaults: the table of the module docstring).
+
+    Ranges are (low, high) of a uniform draw; levels are fractions of the thrust available.
+    ``others`` is the set of non-push kinds shuffled into each round (a kind may appear twice).
+    The excitation designer (odin_id.identification.design) searches over these.
+    """
+
+    push_s: tuple = _PUSH_S
+    coast_s: tuple = _COAST_S
+    push_level: tuple = _PUSH_LEVEL
+    null_level: float = _NULL_LEVEL
+    heave_level: float = _HEAVE_LEVEL
+    spin_level: tuple = (0.4, 1.0)
+    spin_s: tuple = _DURATIONS["spin"]
+    tilt_s: tuple = _DURATIONS["tilt"]
+    random_s: tuple = _DURATIONS["random"]
+    rest_s: tuple = _DURATIONS["rest"]
+    others: tuple = _OTHERS
+
+    def durations(self):
+        return {"spin": self.spin_s, "tilt": self.tilt_s, "random": self.random_s, "rest": self.rest_s}
 
 
 @dataclass
@@ -113,12 +139,22 @@ class IdentificationExcitation:
         Depths the vehicle is kept within [m].
     start_rest_s : float, default 2.0
         Zero command at the start [s].
+    settings : ExcitationSettings, optional
+        Phase sizes (default: the module docstring's).
     """
 
     def __init__(
-        self, params, pool=(25.0, 16.0, 5.0), seed=0, margin_m=2.5, depth_band_m=(1.0, 3.5), start_rest_s=2.0
+        self,
+        params,
+        pool=(25.0, 16.0, 5.0),
+        seed=0,
+        margin_m=2.5,
+        depth_band_m=(1.0, 3.5),
+        start_rest_s=2.0,
+        settings=None,
     ):
         self.params = params
+        self.settings = settings or ExcitationSettings()
         self.L, self.W, self.D = (float(v) for v in pool)
         self.margin = float(margin_m)
         if 2 * self.margin >= min(self.L, self.W):
@@ -145,7 +181,7 @@ class IdentificationExcitation:
         if not self.phases or self.phases[-1][1] != "push":
             return "push"  # a run starts with a push, every other phase is one
         if not self._queue:
-            kinds = list(_OTHERS)
+            kinds = list(self.settings.others)
             self.rng.shuffle(kinds)
             if len(self.phases) == 1:  # the first round starts with a spin: short runs get the
                 kinds.remove("spin")  # yaw dynamics too
@@ -155,22 +191,24 @@ class IdentificationExcitation:
 
     def _start_phase(self, t, x):
         kind = self._next_kind()
-        dur = self.rng.uniform(*_DURATIONS[kind]) if kind in _DURATIONS else 0.0
+        st = self.settings
+        durations = st.durations()
+        dur = self.rng.uniform(*durations[kind]) if kind in durations else 0.0
         data = {
             "anchor": self._safe_point(x[:2]),
             "z_ref": float(np.clip(x[2], self.zlo + 0.3, self.zhi - 0.3)),
         }
         if kind == "push":
             data["target"] = self._push_target(x)
-            data["level"] = self.rng.uniform(*_PUSH_LEVEL)
-            data["push_s"] = self.rng.uniform(*_PUSH_S)
-            dur = data["push_s"] + self.rng.uniform(*_COAST_S)
+            data["level"] = self.rng.uniform(*st.push_level)
+            data["push_s"] = self.rng.uniform(*st.push_s)
+            dur = data["push_s"] + self.rng.uniform(*st.coast_s)
             data["coast_t"] = None
             data["steps"] = self._steps(t, dur, 1.0, 2.0, 1)
             data["heave_sign"] = {}
             data["null"] = self._steps(t, dur, 1.0, 2.0, 1)
         elif kind == "spin":
-            data["level"] = self.rng.uniform(0.4, 1.0)
+            data["level"] = self.rng.uniform(*st.spin_level)
             data["sign"] = self.rng.choice([-1.0, 1.0])
             data["switch"] = self.rng.uniform(2.0, 4.0)
             data["null"] = self._steps(t, dur, 1.0, 2.0, 1)
@@ -283,7 +321,7 @@ class IdentificationExcitation:
                 near = 1.0 if x[2] < self.zlo + 0.7 else (-1.0 if x[2] > self.zhi - 0.7 else 0.0)
                 d["heave_sign"][k] = near if near else np.sign(vals[k][0])
             s = d["heave_sign"][k] * abs(vals[k][0])
-            u[2] += _HEAVE_LEVEL * s * (self.heave_down if s > 0 else self.heave_up)
+            u[2] += self.settings.heave_level * s * (self.heave_down if s > 0 else self.heave_up)
         elif ph.kind == "spin":
             k = int((t - ph.t0) // d["switch"])
             u[5] = d["sign"] * (-1.0) ** k * d["level"] * self.tau3_max
@@ -336,7 +374,7 @@ class IdentificationExcitation:
         stay), but it puts the four thrusters at different voltages, which separates their maps."""
         p = self.params
         times, vals = steps
-        n = vals[np.searchsorted(times, t, side="right") - 1][0] * _NULL_LEVEL * self.g_h
+        n = vals[np.searchsorted(times, t, side="right") - 1][0] * self.settings.null_level * self.g_h
         g = thrust_from_volts(np.r_[vh, np.zeros(4)], p)[:4] + n
         g = np.clip(g, [tm.gmin for tm in p.thrusters[:4]], [tm.gmax for tm in p.thrusters[:4]])
         return volts_from_thrust(np.r_[g, np.zeros(4)], p)[:4]

@@ -106,6 +106,8 @@ class SynthConfig:
         Drive the vehicle open loop with this plan (plan.json), or
     excite : bool
         drive it with the seeded identification excitation (odin_id.identification.excitation).
+    excite_schedule : str or None
+        With `excite`: replay this 33 Hz schedule (``odin excite``'s excitation.csv) open loop instead.
     truth_params_path : str or None
         The true vehicle; default Table 2 perturbed (TruthPerturbation) with the seed.
     seed : int
@@ -131,6 +133,7 @@ class SynthConfig:
 
     plan_path: str = None
     excite: bool = False
+    excite_schedule: str = None
     truth_params_path: str = None
     seed: int = 0
     seconds: float = None
@@ -273,6 +276,8 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
         x0[:3], x0[5] = pose[:3], pose[3]
         commander = IdentificationExcitation(nominal, pool=pool, seed=seed, start_rest_s=pre)
         seconds = cfg.seconds if cfg.seconds is not None else 90.0
+        if cfg.excite_schedule is not None:
+            commander, seconds, pose, x0 = _replay_schedule(cfg, nominal, period, pose, x0)
     ok, _, msg = inside_pool(x0[None, :3], pool)
     if not ok:
         raise ValueError(f"the start pose {np.round(pose, 3).tolist()} is not inside the pool: {msg}")
@@ -437,6 +442,23 @@ def generate_run(out_dir, cfg=SynthConfig(), force=False):
     walls["total_s"] = time.perf_counter() - t_all
     warnings = tuple(plan.warnings) if plan is not None else ()
     return SynthResult(out, float(truth.t[-1]), n_frames, video_start, walls, warnings=warnings)
+
+
+def _replay_schedule(cfg, nominal, period, pose, x0):
+    """`--excite-schedule`: (commander, seconds, pose, x0) replaying a schedule CSV open loop from t = 0,
+    as the vehicle does; the start pose is the schedule's designed one (its JSON) unless given."""
+    from odin_id.stages.excite import read_excitation
+
+    volts, t_s, designed = read_excitation(cfg.excite_schedule)
+    if abs(float(np.median(np.diff(t_s))) - period) > 1e-6:
+        raise ValueError(f"{cfg.excite_schedule!r}: rows are not {period} s apart (the sensors' period)")
+    if cfg.start_pose is None and designed is not None:
+        pose = designed
+        x0 = np.zeros(12)
+        x0[:3], x0[5] = pose[:3], pose[3]
+    hold = volts_for_control(holding_control(nominal), nominal)
+    seconds = cfg.seconds if cfg.seconds is not None else t_s.size * period
+    return PlanCommander(volts, t0=0.0, period_s=period, hold_volts=hold), seconds, pose, x0
 
 
 def _json_default(o):
