@@ -1,9 +1,10 @@
 """The excitation designer against the fit: predicted standard errors vs what the fit reports.
 
-    python benchmarks/excite_design.py [SECONDS] [SEED]        # default 90 s, seed 0
+    python benchmarks/excite_design.py [SECONDS] [SEED] [--nominal-truth] [--candidates=K]
 
 `odin excite` (design time measured) in the box 1..24 x 1..15 x 0.4..4.6 m of the synthetic pool; then
-`odin synth --excite-schedule` (Table 2 perturbed by the seed, no tether, no video) with a track from truth
+`odin synth --excite-schedule` (Table 2 perturbed by the seed, or Table 2 itself with --nominal-truth; no
+tether, no video) with a track from truth
 + 1 cm noise, `odin fuse`, `odin fit`. Prints, per parameter, the designed (predicted) se, the fit's
 CRLB and se, their ratios, the error against the truth in se, the share of parameters whose predicted se
 is within 30 % of the fit's CRLB and of its se, and the goal check on the fitted run.
@@ -23,7 +24,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _idsim  # noqa: E402
 
-from odin_id.params import load_params  # noqa: E402
+from odin_id.params import default_params_path, load_params  # noqa: E402
 from odin_id.planning.constraints import PoolBox  # noqa: E402
 from odin_id.runs import read_truth, write_csv  # noqa: E402
 from odin_id.stage_outputs import record_outputs  # noqa: E402
@@ -35,12 +36,17 @@ BOX = PoolBox((1.0, 1.0, 0.4), (24.0, 15.0, 4.6))
 
 
 def main():
-    seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 90.0
-    seed = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+    pos = [a for a in sys.argv[1:] if not a.startswith("--")]
+    seconds = float(pos[0]) if pos else 90.0
+    seed = int(pos[1]) if len(pos) > 1 else 0
+    kk = [int(a.split("=", 1)[1]) for a in sys.argv[1:] if a.startswith("--candidates=")]
+    extra = ["--truth-params", str(default_params_path())] if "--nominal-truth" in sys.argv else []
     with tempfile.TemporaryDirectory() as d:
         d = Path(d)
         t0 = time.perf_counter()
-        des, info = design_excitation_file(d / "excitation.csv", seconds, BOX, seed=seed, progress=False)
+        des, info = design_excitation_file(
+            d / "excitation.csv", seconds, BOX, seed=seed, candidates=kk[0] if kk else 4, progress=False
+        )
         print(
             f"design: {time.perf_counter() - t0:.1f} s wall ({time.strftime('%H:%M')}), log det "
             f"{des.log_det:.1f} vs start {des.start_log_det:.1f}, weak {des.weak}",
@@ -62,7 +68,8 @@ def main():
                 str(seed + 1),
                 "--quiet",
                 "--force",
-            ],
+            ]
+            + extra,
             check=True,
         )
         tr = _idsim.track_from_truth(read_truth(run), seed)

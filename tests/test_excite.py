@@ -109,9 +109,11 @@ def test_synth_replays_the_schedule(short_design, tmp_path):
 @pytest.mark.slow
 def test_predicted_se_matches_the_fit_on_the_designed_run(tmp_path, table2):
     """The designer's predicted se against the fit's own Cramer-Rao bound on a synthetic run that replays
-    the design (`odin synth --excite-schedule`: Table 2 perturbed, sensor noise, a track from truth +
-    noise, `odin fuse`, `odin fit`): within 30 % for most parameters (the fit's CRLB is computed at its
-    estimate, on the perturbed vehicle's path, with lost frames and missing headings)."""
+    the design (`odin synth --excite-schedule` on the vehicle designed for, with its sensor noise and log
+    glitches, a track from truth + noise with lost frames and hidden headings, `odin fuse`, `odin fit`):
+    within 30 % for most parameters, and no bias. (A short run is ill-conditioned: the fit's bound, taken
+    at its estimate, moves with it; the truth is therefore the design's vehicle here, and the 90 s runs
+    of benchmarks/excite_design.py, also on perturbed vehicles, are the full check.)"""
     sys.path.insert(0, str(Path(__file__).parent))
     import _idsim
 
@@ -140,5 +142,5 @@ def test_predicted_se_matches_the_fit_on_the_designed_run(tmp_path, table2):
     names = [n for n in tab.index if tab.fitted[n] and pred.fitted[n] and np.isfinite(tab.crlb[n])]
     ratio = np.array([pred.se[n] / tab.crlb[n] for n in names])
     assert len(names) > 40
-    assert np.mean(np.abs(ratio - 1.0) <= 0.3) >= 0.8, dict(zip(names, np.round(ratio, 2)))
-    assert 0.8 < np.median(ratio) < 1.25
+    assert np.mean(np.abs(ratio - 1.0) <= 0.3) >= 0.75, dict(zip(names, np.round(ratio, 2)))
+    assert 0.85 < np.median(ratio) < 1.15

@@ -3,14 +3,14 @@
 The standard call::
 
     box = PoolBox(lower=(2, 2, 0.6), upper=(23, 14, 4.4))         # where the vehicle's centre may go [m]
-    des = design_excitation(params, 90.0, box, margin_m=1.0, seed=0, n_candidates=24)
+    des = design_excitation(params, 90.0, box, margin_m=1.0, seed=0, n_candidates=4)
     des.volts, des.t_cmd                  # the 33 Hz schedule (n, 8) [V] that the vehicle plays open loop
     des.table                             # predicted se and relative se of every parameter
     des.log_det, des.start_log_det        # information of the design and of the starting excitation
 
 The design space is that of the seeded identification excitation (``odin_id.identification.excitation``:
 pushes and coasts, spins, tilts, random voltages, rests, the TCM_h null-space thrust): its sizes
-(``ExcitationSettings``) and its seed. Each candidate is run closed loop, as the excitation runs it (its
+(``ExcitationSettings``), its phase mix and its seed. Each candidate is run closed loop, as the excitation runs it (its
 pool keeping sees the state), on the NOMINAL parameters (RK4, one step per 30 ms command: the fit's own
 integration); the voltages it commands are the schedule.
 
@@ -20,18 +20,21 @@ pitch and bias-corrected yaw at 33 Hz, the yaw dropped where the IMU's rate limi
 levels from :class:`odin_id.fusion.FusionNoise`), then the fit's own multiple-shooting Jacobian
 (:class:`odin_id.identification.shooting.ShootingProblem`, the fit's window length) and its covariance
 (``fit._cov``) give the Cramer-Rao bound of every parameter, with the windows' initial states and the
-IMU biases as nuisance unknowns. The criterion is log det of the parameters' Fisher information
-(D-optimal: independent of the parameters' units), over the unknowns the fit would free.
+IMU biases as nuisance unknowns. The criterion (:func:`criterion`) is log det of the parameters'
+Fisher information in relative units plus a 100 % prior (D-optimal), over every unknown but the
+dead-band points.
 
-Constraints of a candidate (a candidate that breaks one is refused):
+Constraints: the predicted path (nominal parameters) stays `margin_m` inside the box (x, y and depth;
+a continuation that leaves it is refused); every voltage within its thruster map's range (the
+excitation only commands such voltages; checked); every map point away from the dead band excited for
+at least `min_point_s` (the basis weight times time of the fit's stage 1; reported when not met).
 
-- the predicted path (nominal parameters) stays `margin_m` inside the box (x, y and depth);
-- every voltage within its thruster map's range;
-- every map point away from the dead band excited for at least `min_point_s` (the basis weight times
-  time of the fit's stage 1, ``info["excitation"]``).
-
-Search: the starting excitation (default settings, the given seed), then a (1+lambda) evolution
-strategy over the settings (normalised to [0, 1], step shrinking on failure) and the excitation's seed.
+Search, greedy by fit windows (the fit's windows are independent but for the two IMU biases, so the
+run's information is nearly the sum of its windows'): for each window, K continuations of the
+incumbent excitation (its own, and K - 1 with perturbed settings, sometimes another phase mix, and a
+fresh seed) are simulated from where the design has got to; the one whose window adds the most to the
+criterion is kept. The whole schedule is then evaluated as the fit would, beside the starting
+excitation (default settings, the seed), which is kept if it has more information.
 """
 
 from __future__ import annotations
@@ -108,7 +111,7 @@ class ExcitationDesign:
         log det of the Fisher information of the design and of the starting excitation.
     settings : ExcitationSettings
     seed : int
-        The excitation's seed of the chosen candidate.
+        The design's seed (the starting excitation's and the search's).
     candidates : list of dict
         Every candidate evaluated: log_det (None when refused), why refused, its settings and seed.
     weak : list of str
@@ -214,6 +217,16 @@ def design_fit_run(t, x, t_cmd, volts, params, noise=None, name="design"):
     return FitRun.from_frames(state, thr, track, depth, imu, summary, noise, name=name)
 
 
+def _jacobian(run, params, layout, free, window_s):
+    """The fit's shooting problem on a noise-free run at the nominal parameters and the true window
+    states, and its Jacobian (the channels' documented noise)."""
+    prob = ShootingProblem([run], layout, params, window_s)
+    prob.set_free(free)
+    z = prob.pack(layout.theta0, [s.x0_guess for s in prob.sh], np.zeros((1, 2)))
+    _, J = prob.residuals(z, layout.theta0, jac=True)
+    return prob, J
+
+
 def predicted_covariance(run, params, layout, free, window_s=DEFAULT_WINDOW_S):
     """Cramer-Rao covariance of the free parameters on a noise-free run, as the fit computes it.
 
@@ -227,20 +240,32 @@ def predicted_covariance(run, params, layout, free, window_s=DEFAULT_WINDOW_S):
     cols : ndarray (nf,)
         Candidate indices (into ``layout.names``) of the rows of `cov`.
     """
-    prob = ShootingProblem([run], layout, params, window_s)
-    prob.set_free(free)
-    z = prob.pack(layout.theta0, [s.x0_guess for s in prob.sh], np.zeros((1, 2)))
-    _, J = prob.residuals(z, layout.theta0, jac=True)
-    cov = _cov(J)
-    return cov[: prob.nth, : prob.nth], prob.cand_of_col
+    prob, J = _jacobian(run, params, layout, free, window_s)
+    return _cov(J)[: prob.nth, : prob.nth], prob.cand_of_col
 
 
-def _log_det_information(cov):
-    """log det of the information (the inverse of `cov`); -inf when a parameter has no information."""
-    if not np.all(np.isfinite(np.diag(cov))):
-        return -np.inf
-    sign, ld = np.linalg.slogdet(cov)
-    return float(-ld) if sign > 0 else -np.inf
+def _information(prob, J, layout):
+    """Fisher information of the parameters (relative units: |value|, the CB per 1 mm) from the fit's
+    Jacobian, the nuisance unknowns (window states, IMU yaw offsets and biases) eliminated."""
+    N, _ = J.normal()
+    k = prob.nth
+    Ntn, Nnn = N[:k, k:], N[k:, k:]
+    Nnn = Nnn + 1e-12 * np.trace(Nnn) / Nnn.shape[0] * np.eye(Nnn.shape[0])
+    info = N[:k, :k] - Ntn @ np.linalg.solve(Nnn, Ntn.T)
+    sc = _scale(layout)[prob.cand_of_col]
+    return info * np.outer(sc, sc)
+
+
+def design_unknowns(layout):
+    """The unknowns a design is judged on: every free candidate but the dead-band points (0 N), which the
+    fit always holds."""
+    return layout.free & ~((layout.newton_idx >= 0) & (layout.theta0 == 0.0))
+
+
+def criterion(info):
+    """The D-criterion: log det of information `info` (relative units) plus a 100 % prior (so that a
+    parameter a run does not excite counts, and the criterion stays finite)."""
+    return float(np.linalg.slogdet(info + np.eye(info.shape[0]))[1])
 
 
 def evaluate_schedule(t, x, t_cmd, volts, params, free_groups=None, window_s=DEFAULT_WINDOW_S, noise=None):
@@ -249,15 +274,21 @@ def evaluate_schedule(t, x, t_cmd, volts, params, free_groups=None, window_s=DEF
     Returns
     -------
     table : DataFrame
-        name, unit, group, value, se, rel_se, excitation_s, fitted.
+        name, unit, group, value, se, rel_se, excitation_s, fitted: the se is the fit's Cramer-Rao bound
+        over the unknowns the fit's stage 1 would free.
     log_det : float
-        log det of the Fisher information over the unknowns the fit would free (-inf: one has none).
+        The D-criterion (:func:`criterion`) over :func:`design_unknowns`, comparable between schedules.
     """
     run = design_fit_run(t, x, t_cmd, volts, params, noise)
     lay = parameter_layout(params, free_groups)
     _, info1 = equation_error_fit([run], lay, params, iterations=1)
     free = info1["free"]
-    cov, cols = predicted_covariance(run, params, lay, free, window_s)
+    design = design_unknowns(lay)
+    prob, J = _jacobian(run, params, lay, free, window_s)
+    cov, cols = _cov(J)[: prob.nth, : prob.nth], prob.cand_of_col
+    if not np.array_equal(free, design):
+        prob, J = _jacobian(run, params, lay, design, window_s)
+    log_det = criterion(_information(prob, J, lay))
     se = np.full(len(lay.names), np.nan)
     se[cols] = np.sqrt(np.maximum(np.diag(cov), 0.0))
     value = lay.theta0
@@ -274,7 +305,7 @@ def evaluate_schedule(t, x, t_cmd, volts, params, free_groups=None, window_s=DEF
             "fitted": free,
         }
     )
-    return table, _log_det_information(cov)
+    return table, log_det
 
 
 def goal_of(name, group, goal=DesignGoal()):
@@ -303,6 +334,16 @@ _SPACE = (
     ("tilt_s", 1, 5.0, 10.0),
     ("random_s", 1, 8.0, 16.0),
     ("rest_s", 1, 2.0, 5.0),
+)
+
+
+# the phase mixes of a round (the non-push kinds between pushes): today's, and more of the random
+# voltages (every thruster over its whole map) or of the spins
+_MIXES = (
+    ExcitationSettings().others,
+    ("spin", "tilt", "random", "random", "rest"),
+    ("spin", "random", "tilt", "random"),
+    ("spin", "random", "spin", "tilt", "random", "rest"),
 )
 
 
@@ -387,20 +428,10 @@ def _scale(layout):
 
 def _segment_information(t, x, tc, V, params, layout, free, noise):
     """Fisher information (relative units) of the free parameters from one fit window along a path
-    segment: the fit's shooting Jacobian of that window, its initial state, IMU yaw offset and IMU
-    biases eliminated (Schur complement)."""
+    segment (:func:`_information` of that window's Jacobian)."""
     run = design_fit_run(t, x, tc, V, params, noise, name="segment")
-    prob = ShootingProblem([run], layout, params, t[-1] - t[0] + 1.0)  # one window
-    prob.set_free(free)
-    z = prob.pack(layout.theta0, [s.x0_guess for s in prob.sh], np.zeros((1, 2)))
-    _, J = prob.residuals(z, layout.theta0, jac=True)
-    N, _ = J.normal()
-    k = prob.nth
-    Ntt, Ntn, Nnn = N[:k, :k], N[:k, k:], N[k:, k:]
-    Nnn = Nnn + 1e-12 * np.trace(Nnn) / Nnn.shape[0] * np.eye(Nnn.shape[0])
-    info = Ntt - Ntn @ np.linalg.solve(Nnn, Ntn.T)
-    sc = _scale(layout)[prob.cand_of_col]
-    return info * np.outer(sc, sc)
+    prob, J = _jacobian(run, params, layout, free, t[-1] - t[0] + 1.0)  # one window
+    return _information(prob, J, layout)
 
 
 def design_excitation(
@@ -484,7 +515,7 @@ def design_excitation(
     base = ExcitationSettings()
     pool, keep, band = _commander_frame(box, margin_m, 1.5)
     lay = parameter_layout(params)
-    free = lay.free & ~((lay.newton_idx >= 0) & (lay.theta0 == 0.0))  # the dead band stays at 0 N
+    free = design_unknowns(lay)
     n_steps = int(np.floor(seconds / PERIOD_S + 1e-9))
     seg = max(int(round(window_s / PERIOD_S)), 4)
     n_seg = -(-n_steps // seg)
@@ -506,8 +537,7 @@ def design_excitation(
     # greedy D-optimal by fit windows: each window, K continuations of the incumbent commander (its
     # own, and K - 1 with perturbed settings and a fresh seed); the one with the largest
     # log det(information so far + this window's + a 100 % prior) is kept
-    prior = np.eye(int(free.sum()))
-    acc = np.zeros_like(prior)
+    acc = np.zeros((int(free.sum()),) * 2)
     inc = commander(base, int(seed))
     z_inc = _to_unit(base)
     step = 0.2
@@ -522,7 +552,11 @@ def design_excitation(
             z = z_inc
             if c > 0:
                 z = np.clip(z_inc + step * rng.normal(size=z_inc.size), 0.0, 1.0)
-                cmd.settings = _from_unit(z, base)
+                mix = inc.settings.others
+                if rng.uniform() < 0.3:  # another phase mix, from the next phase on
+                    mix = _MIXES[int(rng.integers(len(_MIXES)))]
+                    cmd._queue = []
+                cmd.settings = dataclasses.replace(_from_unit(z, base), others=mix)
                 cmd.rng = np.random.default_rng(int(rng.integers(1 << 62)))
             rec = {"window": j, "candidate": c, "settings": dataclasses.asdict(cmd.settings)}
             t, x, tc, V = play(cmd, x_cur, k0, k1)
@@ -530,7 +564,7 @@ def design_excitation(
                 rec.update(log_det=None, refused="the predicted path leaves the box by the margin")
             else:
                 info = _segment_information(t, x, tc, V, params, lay, free, noise)
-                ld = float(np.linalg.slogdet(acc + info + prior)[1])
+                ld = criterion(acc + info)
                 rec.update(log_det=ld, refused=None)
                 if best is None or ld > best[0]:
                     best = (ld, cmd, z, t, x, tc, V, info)
