@@ -82,6 +82,7 @@ def test_design_has_more_information_than_the_starting_excitation(short_design, 
     assert info["log_det_information"] > info["start_log_det_information"]
     doc = json.loads((short_design[0] / "excitation.json").read_text())
     assert doc["format"] == "odin-excitation/1" and len(doc["parameters"]) == len(des.table)
+    assert doc["drift_check"]["vehicles"] == 3 and doc["drift_check"]["max_deviation_m"] > 0
     # a 20 s design cannot reach the 2 % goal: the warning names what misses it
     assert doc["weak"] and doc["warnings"][0]["code"] == "excitation-weak"
     assert doc["weak"][0] in doc["warnings"][0]["message"] or len(doc["weak"]) > 8

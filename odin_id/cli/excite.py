@@ -131,5 +131,10 @@ def run(args):
                 else ""
             )
         )
+        dc = info["drift_check"]
+        print(
+            f"open loop on {dc['vehicles']} perturbed vehicles: up to {dc['max_deviation_m']:.2f} m from the "
+            f"predicted path, {dc['closest_to_box_m']:.2f} m from the box at the closest"
+        )
     print_warnings(info["warnings"], "odin excite")
     return 0

@@ -21,11 +21,14 @@ from pathlib import Path
 import numpy as np
 
 import odin_id
+from odin_id.controls import thruster_voltage_control
 from odin_id.fileio import write_json
 from odin_id.identification.design import PERIOD_S, DesignGoal, design_excitation
 from odin_id.params import load_params
 from odin_id.runs import THRUSTER_COLUMNS, read_log_csv, write_csv
+from odin_id.simulation import simulate
 from odin_id.stage_warnings import stage_warning
+from odin_id.synthesis.truth import perturb_params
 
 __all__ = ["design_excitation_file", "read_excitation", "excitation_json_path", "EXCITATION_FORMAT"]
 
@@ -130,6 +133,7 @@ def design_excitation_file(
             "max": [float(v) for v in x[:, :3].max(axis=0)],
             "closest_to_box_m": float(min(np.min(x[:, :3] - lo), np.min(hi - x[:, :3]))),
         },
+        "drift_check": drift_check(des, params, box, seed),
         "goal": {"linear": goal.linear, "cubic": goal.cubic, "met": not des.weak},
         "weak": list(des.weak),
         "parameters": rows,
@@ -138,6 +142,36 @@ def design_excitation_file(
     write_csv(_schedule_frame(des.t_cmd, des.volts), out_csv, float_format="%.3f")
     write_json(excitation_json_path(out_csv), info)
     return des, info
+
+
+def drift_check(des, params, box, seed=0, n=3):
+    """The schedule played open loop on `n` vehicles near `params` (odin_id.synthesis.perturb_params:
+    drag +-15 %, CB, maps +-10 %), as the real vehicle will play it: how far each path ends up from the
+    nominal prediction, and how close it comes to the box (no margin). Tells whether `margin_m` covers
+    the real vehicle's drift.
+    """
+    rng = np.random.default_rng([int(seed), 23])
+    lo, hi = np.asarray(box.lower), np.asarray(box.upper)
+    t_eval = des.t[::10]
+    out = []
+    for _ in range(n):
+        tp = perturb_params(params, rng)
+        sig = thruster_voltage_control(des.t_cmd, des.volts, tp, t_end=des.t[-1])
+        x = simulate(sig, tp, x0=des.x[0], t_eval=t_eval).x
+        dev = np.linalg.norm(x[:, :3] - des.x[::10, :3], axis=1)
+        out.append(
+            {
+                "max_deviation_m": float(dev.max()),
+                "closest_to_box_m": float(min(np.min(x[:, :3] - lo), np.min(hi - x[:, :3]))),
+            }
+        )
+    return {
+        "vehicles": n,
+        "perturbation": "Table 2 style: drag +-15 %, CB +-0.6/0.6/1.5 mm, maps +-10 %",
+        "max_deviation_m": max(o["max_deviation_m"] for o in out),
+        "closest_to_box_m": min(o["closest_to_box_m"] for o in out),
+        "runs": out,
+    }
 
 
 def _weak_message(des, seconds, shown=8):
