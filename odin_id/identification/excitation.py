@@ -183,8 +183,9 @@ class IdentificationExcitation:
         if not self._queue:
             kinds = list(self.settings.others)
             self.rng.shuffle(kinds)
-            if len(self.phases) == 1:  # the first round starts with a spin: short runs get the
-                kinds.remove("spin")  # yaw dynamics too
+            # the first round starts with a spin: short runs get the yaw dynamics too
+            if len(self.phases) == 1 and "spin" in kinds:
+                kinds.remove("spin")
                 kinds.append("spin")
             self._queue = kinds
         return self._queue.pop()
