@@ -108,12 +108,14 @@ class ExcitationDesign:
         One row per parameter: name, unit, group, value (nominal), se, rel_se (CB: se / 1 mm),
         excitation_s (map points: basis weight x time), fitted (the fit would free it), goal, meets_goal.
     log_det, start_log_det : float
-        log det of the Fisher information of the design and of the starting excitation.
+        The D-criterion (:func:`criterion`) of the design and of the starting excitation.
     settings : ExcitationSettings
+        The settings of the last window's continuation.
     seed : int
         The design's seed (the starting excitation's and the search's).
     candidates : list of dict
-        Every candidate evaluated: log_det (None when refused), why refused, its settings and seed.
+        Every candidate evaluated: its window and number, settings, the criterion with it (log_det; None
+        when refused) and why it was refused.
     weak : list of str
         Parameters the design is predicted to leave above their goal.
     wall_s : float
@@ -618,7 +620,7 @@ def design_excitation(
         table,
         float(log_det),
         float(start_ld),
-        inc.settings,
+        base if kept_start else inc.settings,
         int(seed),
         cands,
         weak,
