@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from odin_id.video._kernels import stack_median
-from odin_id.video.detect import DetectorSettings, measure_sphere, to_gray
+from odin_id.video.detect import DetectorSettings, blob_candidates, measure_sphere, to_gray
 
 __all__ = [
     "BackgroundModel",
@@ -213,24 +213,11 @@ def find_resting_vehicle(
     H, W = bg.shape
     r_mid = float(radius_at(W / 2, H / 2))
     med = bg.median
-    # the blob filter on an image down-sampled to ~6 px per sphere radius (peaks are only start points)
-    s = max(1, min(8, int(round(r_mid / 6))))
-    small = cv2.resize(med, (W // s, H // s), interpolation=cv2.INTER_AREA) if s > 1 else med
-    rs = r_mid / s
-    dog = cv2.GaussianBlur(small, (0, 0), 0.5 * rs) - cv2.GaussianBlur(small, (0, 0), 1.6 * rs)
-    dog = np.abs(dog) if polarity == 0 else dog * float(np.sign(polarity))
-    k = max(3, int(2 * rs) | 1)
-    peaks = (dog >= cv2.dilate(dog, np.ones((k, k), np.uint8))) & (dog > 4.0)
-    if mask is not None:
-        peaks &= mask[s // 2 :: s, s // 2 :: s][: peaks.shape[0], : peaks.shape[1]]
-    ys, xs = np.nonzero(peaks)
-    order = np.argsort(-dog[ys, xs])[:max_candidates]
     best, best_score = None, 0.0
-    for i in order:
-        u, v = float(xs[i] * s + (s - 1) / 2), float(ys[i] * s + (s - 1) / 2)
-        r0 = float(radius_at(u, v))
-        d = measure_sphere(med, bg, u, v, r0, search_px=max(3.0, 0.45 * r0), settings=settings)
-        score = d.confidence * float(dog[ys[i], xs[i]])
+    for c in blob_candidates(med, r_mid, polarity, mask, max_candidates):
+        r0 = float(radius_at(c.u_px, c.v_px))
+        d = measure_sphere(med, bg, c.u_px, c.v_px, r0, search_px=max(3.0, 0.45 * r0), settings=settings)
+        score = d.confidence * c.score
         if d.success and d.confidence >= min_confidence and (best is None or score > best_score):
             best, best_score = d, score
     if best is None:

@@ -56,6 +56,7 @@ __all__ = [
     "PROFILES",
     "OUTLINES",
     "find_candidates",
+    "blob_candidates",
     "measure_sphere",
     "measure_heading_marker",
     "marker_response",
@@ -205,7 +206,7 @@ def to_gray(frame):
     return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
 
 
-def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidates=8, mask=None):
+def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidates=8, mask=None, polarity=0):
     """Foreground blobs of about the sphere's size in a whole grey frame.
 
     Parameters
@@ -219,6 +220,11 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
     max_candidates : int, default 8
     mask : ndarray (H, W) of bool, optional
         Where the vehicle can be (the water); candidates elsewhere are dropped.
+    polarity : int, default 0
+        +1: only what is brighter than the background is foreground (the vehicle in the "opponent"
+        channel: the yellow hull against blue water), -1 only darker, 0 either. Caustics and a passing
+        cloud darken the opponent channel's water as often as they brighten it, so +1 halves the blobs
+        that are not the vehicle.
 
     Returns
     -------
@@ -235,7 +241,7 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
         b, sp = _downscaled(bg, s)
     else:
         g, b, sp = gray.astype(np.float32), bg.median, bg.spread
-    z = cv2.absdiff(g, b)
+    z = cv2.absdiff(g, b) if polarity == 0 else (g - b if polarity > 0 else b - g)
     np.divide(z, sp, out=z)
     fg = (z > settings.foreground_sigma).view(np.uint8)  # (0/1, as astype would give, without a copy)
     rs = radius_px / s
@@ -274,6 +280,52 @@ def find_candidates(gray, bg, radius_px, settings=None, scale=None, max_candidat
         )
     out.sort(key=lambda c: -c.score)
     return out[:max_candidates]
+
+
+def blob_candidates(image, radius_px, polarity=0, mask=None, max_candidates=40, min_response=4.0):
+    """Places that look like the sphere in one image by appearance alone (no background, no motion).
+
+    A difference-of-Gaussians blob filter at the sphere's scale on the image down-sampled to ~6 px per
+    radius; its local maxima above `min_response` grey levels, strongest first. They are only start
+    points for :func:`measure_sphere` (a vehicle that rests, whose image the background holds too).
+
+    Parameters
+    ----------
+    image : ndarray (H, W), uint8 or float32
+    radius_px : float
+        Expected image radius [px].
+    polarity : int, default 0
+        +1: blobs brighter than their surroundings, -1 darker, 0 either.
+    mask : ndarray (H, W) of bool, optional
+        Where the vehicle can be.
+    max_candidates : int, default 40
+    min_response : float, default 4.0
+
+    Returns
+    -------
+    list of Candidate
+        ``score`` is the filter response [grey levels]; ``area_px`` the expected disc's.
+    """
+    H, W = image.shape
+    s = max(1, min(8, int(round(radius_px / 6))))
+    img = np.asarray(image, np.float32)
+    small = cv2.resize(img, (W // s, H // s), interpolation=cv2.INTER_AREA) if s > 1 else img
+    rs = radius_px / s
+    dog = cv2.GaussianBlur(small, (0, 0), 0.5 * rs) - cv2.GaussianBlur(small, (0, 0), 1.6 * rs)
+    dog = np.abs(dog) if polarity == 0 else dog * float(np.sign(polarity))
+    k = max(3, int(2 * rs) | 1)
+    peaks = (dog >= cv2.dilate(dog, np.ones((k, k), np.uint8))) & (dog > min_response)
+    if mask is not None:
+        peaks &= mask[s // 2 :: s, s // 2 :: s][: peaks.shape[0], : peaks.shape[1]]
+    ys, xs = np.nonzero(peaks)
+    order = np.argsort(-dog[ys, xs])[:max_candidates]
+    area = float(np.pi * radius_px**2)
+    return [
+        Candidate(
+            float(xs[i] * s + (s - 1) / 2), float(ys[i] * s + (s - 1) / 2), area, float(dog[ys[i], xs[i]])
+        )
+        for i in order
+    ]
 
 
 def _downscaled(bg, s):

@@ -17,7 +17,9 @@ The water is at deck level (the deck, coping and markings lie in the surface pla
 Effects (RenderEffects; default sizes in docs/synth.md): caustics on the floor and walls, a moving
 glare patch, surface ripples that shift what is seen through the water by a fraction of a pixel,
 bubble bursts, a person passing on the deck and optional vehicle occlusions, motion blur over the
-exposure, sensor noise. Frame k uses its own random stream (seed, k): frames are reproducible one by one.
+exposure, sensor noise; off by default, the conditions of a busy pool: swimmers crossing over the
+vehicle, a tether from its top to the deck, sun glitter on the surface and clouds dimming the light.
+Frame k uses its own random stream (seed, k): frames are reproducible one by one.
 """
 
 from __future__ import annotations
@@ -136,6 +138,28 @@ class RenderEffects:
         Exposure time for motion blur [s] (0: none).
     noise : float, default 1.5
         Sensor (luminance) noise, 1 sigma [grey levels].
+    swimmers : tuple of (t_start, duration), default ()
+        A swimmer (dark suit, skin-coloured head, arms and legs, about 1.8 m long, arms stroking) crosses
+        the surface over the vehicle in each interval [s, video clock]: halfway through it is right above
+        the vehicle's image, and it hides what is under it.
+    swimmer_travel_m : float, default 4.0
+        Distance a swimmer covers in its interval [m].
+    tether : bool, default False
+        A yellow cable from the vehicle's top to the deck point `tether_anchor_m`: it rises from the top
+        to the surface over a horizontal run of about twice the depth (a sagging curve that sways
+        sideways over time, refracted point by point), then floats to the anchor.
+    tether_anchor_m : (float, float), default (12.5, -0.4)
+        Pool (x, y) where the tether leaves the water onto the deck [m].
+    tether_diameter_m : float, default 0.03
+        Drawn thickness of the cable [m] (at least 1 px).
+    glitter : float, default 0.0
+        Mean number of sun glints per frame: small bright specular spots on the surface (new places every
+        frame), spread over a sun-glitter patch a fifth of the image across that drifts over the water.
+    clouds : tuple of (t_start, duration), default ()
+        Intervals [s] in which a cloud dims the whole image by `cloud_dimming` (a smooth ramp down over
+        the first third, back up over the last third).
+    cloud_dimming : float, default 0.3
+        Relative dimming at the cloud's darkest.
     """
 
     caustics: float = 0.12
@@ -147,6 +171,14 @@ class RenderEffects:
     occlusions: tuple = ()
     exposure_s: float = 1.0 / 60.0
     noise: float = 1.5
+    swimmers: tuple = ()
+    swimmer_travel_m: float = 4.0
+    tether: bool = False
+    tether_anchor_m: tuple = (12.5, -0.4)
+    tether_diameter_m: float = 0.03
+    glitter: float = 0.0
+    clouds: tuple = ()
+    cloud_dimming: float = 0.3
 
     @classmethod
     def none(cls):
@@ -349,6 +381,11 @@ class Renderer:
             (rng.uniform(0.2, 0.8) * T, rng.uniform(6.0, 10.0), rng.choice([0, 1])) if fx.passer else None
         )
         self._glare_path = rng.uniform(0, 2 * np.pi, 4)
+        # the busy-pool effects draw from a stream of their own: the default effects' draws are unchanged
+        brng = np.random.default_rng([self.seed, 11])
+        self._swim_dirs = brng.uniform(0, 2 * np.pi, len(fx.swimmers))
+        self._tether_phase = float(brng.uniform(0, 2 * np.pi))
+        self._glitter_path = brng.uniform(0, 2 * np.pi, 2)
 
     # -- per frame -------------------------------------------------------------------------------------
     def _window(self, centre_px, depth, grow=1.0):
@@ -361,13 +398,16 @@ class Renderer:
         return max(u0, 0), max(v0, 0), min(u1, w), min(v1, hh)
 
     def _vehicle(self, frame, poses):
-        """Ray-trace the sphere for each blur pose into `frame` (float32, in place)."""
+        """Ray-trace the sphere for each blur pose into `frame` (float32, in place).
+
+        Returns the image of the centre and the silhouette (u0, v0, bool mask of the pixels at least half
+        covered) or None."""
         p0 = poses[len(poses) // 2]
         centre = project_underwater_points(p0[None, :3], self.camera, self.scene.n_water)[0]
         for grow in (1.0, 1.6, 2.5):
             win = self._window(centre, p0[2], grow)
             if win[2] <= win[0] or win[3] <= win[1]:
-                return centre
+                return centre, None
             acc, cov, ss = self._trace(win, poses)
             # the silhouette must not touch the window's edge (unless that is the image's edge)
             w, h = self.size
@@ -386,7 +426,7 @@ class Renderer:
         nsub = ss * ss * len(poses)
         bg = frame[v0:v1, u0:u1]
         frame[v0:v1, u0:u1] = ((acc + (nsub - cov)[..., None] * bg) / nsub).astype(np.float32)
-        return centre
+        return centre, (u0, v0, cov >= 0.5 * nsub)
 
     def _trace(self, win, poses):
         """Supersampled colour sums and hit counts of the sphere over window `win` for the blur poses."""
@@ -493,7 +533,9 @@ class Renderer:
         -------
         frame : ndarray, (h, w, 3) uint8, BGR
         info : dict
-            ``centre_px`` (image of the sphere centre [px]), ``occluded`` (bool).
+            ``centre_px`` (image of the sphere centre [px]), ``occluded`` (bool: a board covers the
+            vehicle, or swimmers hide more than half of its silhouette), ``visible_fraction`` (the share of
+            the silhouette that no board or swimmer hides; 1 when nothing does).
         """
         fx = self.effects
         t = k / 30.0 if t_s is None else float(t_s)
@@ -509,8 +551,9 @@ class Renderer:
         if fx.caustics > 0:
             caus = cv2.resize(self._caustic[kb], (w, h), interpolation=cv2.INTER_LINEAR)
             frame[r0:r1, c0:c1] *= caus[r0:r1, c0:c1, None]
-        centre = np.full(2, np.nan) if empty else self._vehicle(frame, poses)
+        centre, silhouette = (np.full(2, np.nan), None) if empty else self._vehicle(frame, poses)
         occluded = False
+        cover = None  # what hides the vehicle (uint8 (h, w)), drawn only while a swimmer is in the frame
         for o0, od in fx.occlusions:
             if o0 <= t < o0 + od and not empty:
                 occluded = True
@@ -523,12 +566,26 @@ class Renderer:
                     -1,
                     cv2.LINE_AA,
                 )
+        if fx.tether and not empty:
+            self._draw_tether(frame, pose, t)
         if not empty:
             self._bubbles(frame, t, pose, rng)
+        if fx.glitter > 0:
+            self._add_glitter(frame, t, k)
+        if fx.swimmers:
+            cover = self._draw_swimmers(frame, t, centre)
         if fx.glare > 0:
             self._add_glare(frame, t, rng)
         if self._passer is not None:
             self._draw_passer(frame, t)
+        if fx.clouds:
+            frame *= np.float32(self._cloud_factor(t))
+        visible = 0.0 if occluded else 1.0
+        if cover is not None and silhouette is not None and not occluded:
+            u0, v0, sil = silhouette
+            hidden = cover[v0 : v0 + sil.shape[0], u0 : u0 + sil.shape[1]] > 0
+            visible = 1.0 - np.count_nonzero(hidden & sil) / max(np.count_nonzero(sil), 1)
+            occluded = visible < 0.5
         if self._noise is not None:
             i = int(rng.integers(len(self._noise)))
             oy, ox = (int(v) for v in rng.integers(0, 16, 2))
@@ -537,7 +594,104 @@ class Renderer:
         if fx.ripple_px > 0:
             m1, m2 = self._ripple_maps(int(phase * self._RIPPLE_BANK / self._BANK) % self._RIPPLE_BANK)
             img[r0:r1, c0:c1] = cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return img, {"centre_px": centre, "occluded": occluded}
+        return img, {"centre_px": centre, "occluded": occluded, "visible_fraction": visible}
+
+    def _cloud_factor(self, t):
+        """Global illumination at time t: 1 - cloud_dimming at a cloud's darkest (smooth ramps)."""
+        f = 1.0
+        for c0, cd in self.effects.clouds:
+            s = (t - c0) / max(cd, 1e-6)
+            if 0 < s < 1:
+                x = min(1.0, 3.0 * min(s, 1.0 - s))
+                f -= self.effects.cloud_dimming * x * x * (3 - 2 * x)
+        return f
+
+    def _draw_tether(self, frame, pose, t):
+        """The cable from the vehicle's top to the deck: a sagging rise to the surface, then afloat."""
+        fx, cam = self.effects, self.camera
+        p = np.asarray(pose[:3], float)
+        z0 = max(p[2] - HULL_RADIUS_M, 0.0)
+        anchor = np.asarray(fx.tether_anchor_m, float)
+        d = anchor - p[:2]
+        L = float(np.hypot(*d))
+        if L < 1e-6:
+            return
+        along = d / L
+        side = np.array([-along[1], along[0]])
+        run = min(max(1.0, 2.0 * z0), 0.8 * L)
+        s = np.linspace(0.0, 1.0, 25)
+        sway = 0.3 * np.sin(np.pi * s) * np.sin(0.5 * t + self._tether_phase)
+        xy = p[:2] + np.outer(s * run, along) + np.outer(sway, side)
+        depth = z0 * (1.0 - s) ** 2
+        under = project_underwater_points(np.column_stack([xy[:-1], depth[:-1]]), cam, self.scene.n_water)
+        q = np.linspace(0.0, 1.0, 16)
+        bow = 0.4 * np.sin(np.pi * q) * np.sin(0.3 * t + 2 * self._tether_phase)
+        afloat = xy[-1] + np.outer(q, anchor - xy[-1]) + np.outer(bow, side)
+        px = np.vstack([under, project_surface_points(afloat, cam)])
+        px = px[np.all(np.isfinite(px), axis=1)]
+        if len(px) < 2:
+            return
+        width = max(1, int(round(cam.matrix[0, 0] * fx.tether_diameter_m / cam.position_m[2])))
+        cv2.polylines(
+            frame, [np.round(px * 16).astype(np.int32)], False, (30.0, 200.0, 235.0), width, cv2.LINE_AA, 4
+        )
+
+    def _add_glitter(self, frame, t, k):
+        """Sun glints: small bright spots at new random places each frame, within a drifting patch."""
+        w, h = self.size
+        g = np.random.default_rng([self.seed, int(k), 3])
+        a = self._glitter_path
+        cx = w * (0.5 + 0.25 * np.sin(2 * np.pi * t / 20.0 + a[0]))
+        cy = h * (0.5 + 0.25 * np.sin(2 * np.pi * t / 27.0 + a[1]))
+        n = int(g.poisson(self.effects.glitter))
+        u = np.rint(g.normal(cx, 0.1 * w, n)).astype(int)
+        v = np.rint(g.normal(cy, 0.1 * w, n)).astype(int)
+        amp = g.uniform(60.0, 200.0, n)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        sigma = 0.7
+        layer = np.zeros((h, w), np.float32)
+        np.add.at(layer, (v[ok], u[ok]), (amp[ok] * 2 * np.pi * sigma**2).astype(np.float32))
+        layer = cv2.GaussianBlur(layer, (0, 0), sigma) * self.water_mask
+        frame += layer[..., None]
+
+    def _draw_swimmers(self, frame, t, centre):
+        """Swimmers crossing over the vehicle's image; returns the mask of what they hide (uint8 (h, w))."""
+        fx, cam = self.effects, self.camera
+        w, h = self.size
+        cover = np.zeros((h, w), np.uint8)
+        if np.all(np.isfinite(centre)):
+            over = surface_points_from_pixels(np.asarray(centre, float)[None], cam)[0]
+        else:
+            over = np.array([self.scene.length_m / 2, self.scene.width_m / 2])
+        suit, skin = (45.0, 40.0, 38.0), (120.0, 150.0, 200.0)
+        for i, (t0, dur) in enumerate(fx.swimmers):
+            s = (t - t0) / max(dur, 1e-6)
+            if not 0 <= s <= 1:
+                continue
+            a = self._swim_dirs[i]
+            fwd, left = np.array([np.cos(a), np.sin(a)]), np.array([-np.sin(a), np.cos(a)])
+            c = over + (s - 0.5) * fx.swimmer_travel_m * fwd
+            ph = 2 * np.pi * t / 1.4 + i
+            ring = np.linspace(0, 2 * np.pi, 28, endpoint=False)
+            parts = []
+            for sgn, legph in ((1, 0.0), (-1, np.pi)):  # legs (skin), under the suit
+                hip = c - 0.28 * fwd + sgn * 0.09 * left
+                tip = hip - 0.85 * fwd + (sgn * 0.06 + 0.05 * np.sin(4 * ph + legph)) * left
+                parts.append((_segment(hip, tip, 0.13), skin))
+            parts.append((c + np.outer(0.34 * np.cos(ring), fwd) + np.outer(0.2 * np.sin(ring), left), suit))
+            parts.append((c + 0.47 * fwd + 0.11 * np.column_stack([np.cos(ring), np.sin(ring)]), skin))
+            for sgn, armph in ((1, 0.0), (-1, np.pi)):  # arms: the crawl seen from above
+                sh = c + 0.25 * fwd + sgn * 0.2 * left
+                tip = sh + 0.65 * np.cos(ph + armph) * fwd + sgn * 0.2 * abs(np.sin(ph + armph)) * left
+                parts.append((_segment(sh, tip, 0.1), skin))
+            for xy, col in parts:
+                px = project_surface_points(xy, cam)
+                if not np.all(np.isfinite(px)):
+                    continue
+                poly = [np.round(px * 16).astype(np.int32)]
+                cv2.fillPoly(frame, poly, col, cv2.LINE_AA, 4)
+                cv2.fillPoly(cover, poly, 1, cv2.LINE_8, 4)
+        return cover
 
     def _add_glare(self, frame, t, rng):
         w, h = self.size
@@ -618,6 +772,17 @@ class Renderer:
             -1,
             cv2.LINE_AA,
         )
+
+
+def _segment(a, b, width):
+    """Polygon (pool x, y) of a limb: a band of `width` from a to b with rounded ends."""
+    d = np.asarray(b, float) - a
+    ang = np.arctan2(d[1], d[0])
+    half = np.linspace(-np.pi / 2, np.pi / 2, 7)
+    r = width / 2
+    end_b = b + r * np.column_stack([np.cos(ang + half), np.sin(ang + half)])
+    end_a = a + r * np.column_stack([np.cos(ang + np.pi + half), np.sin(ang + np.pi + half)])
+    return np.vstack([end_b, end_a])
 
 
 def measure_markers(renderer, rng, click_px=0.7):

@@ -37,6 +37,7 @@ from odin_id.video.background import background_model, clean_background, find_re
 from odin_id.video.detect import (
     DetectorSettings,
     SphereDetection,
+    blob_candidates,
     find_candidates,
     marker_centroid,
     marker_response,
@@ -432,7 +433,9 @@ def track_steps(
                         if len(tentative) >= st.confirm_frames:
                             tentative = []
             elif det is None and (colour or st.channel == "luma"):
-                det = _acquire(vehicle_channel(frame, st.channel), bg, radius_at, det_st, mask, hints)
+                det = _acquire(
+                    vehicle_channel(frame, st.channel), bg, radius_at, det_st, mask, hints, _polarity(st)
+                )
                 if det is not None:
                     kf = _CVKalman(det.u_px, det.v_px, st.accel_px, st.meas_px)
                     r_est = det.radius_px
@@ -540,18 +543,34 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
     return det
 
 
-def _acquire(gray, bg, radius_at, det_st, mask=None, hints=()):
+def _polarity(st):
+    """The vehicle is brighter than the pool in the "opponent" channel (+1); in grey levels either (0)."""
+    return 1 if st.channel == "opponent" else 0
+
+
+def _acquire(gray, bg, radius_at, det_st, mask=None, hints=(), polarity=0):
     """Whole-frame search: the most confident sphere among the hints and foreground candidates, or None."""
     H, W = gray.shape
     r_mid = radius_at(W / 2, H / 2)
     best = None
     starts = [(float(u), float(v)) for u, v in hints]
-    starts += [(c.u_px, c.v_px) for c in find_candidates(gray, bg, r_mid, det_st, mask=mask)]
+    starts += [
+        (c.u_px, c.v_px)
+        for c in find_candidates(gray, bg, r_mid, det_st, mask=mask, max_candidates=12, polarity=polarity)
+    ]
     for u, v in starts:
         r0 = radius_at(u, v)
         d = measure_sphere(gray, bg, u, v, r0, search_px=max(4.0, 0.45 * r0), settings=det_st)
         if d.success and (best is None or d.confidence > best.confidence):
             best = d
+    if best is None:
+        # nothing moved there: look for the sphere by its appearance alone (a vehicle at rest since the
+        # start is in the background too, and a cloud changes the whole frame's difference)
+        for c in blob_candidates(gray, r_mid, polarity, mask, max_candidates=8, min_response=8.0):
+            r0 = radius_at(c.u_px, c.v_px)
+            d = measure_sphere(gray, bg, c.u_px, c.v_px, r0, search_px=max(4.0, 0.45 * r0), settings=det_st)
+            if d.success and (best is None or d.confidence > best.confidence):
+                best = d
     return best
 
 
@@ -610,7 +629,7 @@ def setup_background(frames, sample_frames, cam, hom, pool, size, depth_m, setti
     veh = np.full((len(chans), 2), np.nan)
     rad = np.full(len(chans), np.nan)
     for i, fr in enumerate(chans):
-        d = _acquire(fr, bg, radius_at, st.detector, mask, hints)
+        d = _acquire(fr, bg, radius_at, st.detector, mask, hints, _polarity(st))
         if d is not None:
             veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
     if np.isfinite(rad).any():
