@@ -127,6 +127,21 @@ class TrackerSettings:
         The readers' threads run this many nice levels below the tracking (odin_id.video.frames.VideoFrames):
         the set-up on the main thread then gets a core of its own while the readers decode ahead on the other
         (under load from other processes the readers yield to those too).
+    radius_prior_tolerance : float, default 0.2
+        A measurement whose radius differs from the prior (the camera geometry's at the median depth) by
+        more than this fraction is not accepted, locked or not (the prior is good to ~10 %, the depth
+        changes it by up to ~10 % more).
+    radius_step_tolerance : float, default 0.08
+        ... or by more than this fraction from the lock's radius: the first accepted radius, then moved
+        towards each accepted one by at most `radius_slew` of itself a frame.
+    radius_slew : float, default 0.005
+        (0.5 % a frame: 15 % a second, several times what heave at 0.3 m/s does from 7-10 m.)
+    locked_inlier_fraction : float, default 0.55
+        Fraction of the limb rays that must agree for a locked measurement to be accepted.
+    locked_min_confidence : float, default 0.4
+        Lowest confidence (agreeing rays x fit residual x contrast) of an accepted locked measurement: a
+        fit that takes limb points from bubbles, glints or an occluder next to the limb has a larger
+        residual and fewer agreeing rays, and is off-centre by more than a clean one.
     detector : DetectorSettings
     """
 
@@ -151,6 +166,11 @@ class TrackerSettings:
     segment_processes: bool = True
     decoder_threads: int = 0
     decoder_nice: int = 4
+    radius_prior_tolerance: float = 0.2
+    radius_step_tolerance: float = 0.08
+    radius_slew: float = 0.005
+    locked_inlier_fraction: float = 0.55
+    locked_min_confidence: float = 0.4
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -324,6 +344,7 @@ def track_steps(
     responses = {}  # frame -> marker filter response (float16), x0, y0: re-read at the IMU tilt later
     kf = None
     r_est = None
+    r_ref = None  # the lock's radius, slew-limited (the check against walking off, see _plausible)
     misses = 0
     tentative = []  # frame indices of an unconfirmed lock
     acquisitions = 0
@@ -415,6 +436,8 @@ def track_steps(
                                     chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy)
                                 )
                                 det = d if d.success else None
+                if det is not None and not _plausible(det, radius_at, st, r_ref):
+                    det = None
                 if det is None:
                     misses += 1
                     if tentative:  # an unconfirmed lock that fails is dropped, its frames lost
@@ -427,6 +450,8 @@ def track_steps(
                 else:
                     kf.update((det.u_px, det.v_px))
                     r_est = 0.9 * r_est + 0.1 * det.radius_px
+                    step = st.radius_slew * r_ref
+                    r_ref += min(max(det.radius_px - r_ref, -step), step)
                     misses = 0
                     if tentative:
                         tentative.append(k)
@@ -438,7 +463,7 @@ def track_steps(
                 )
                 if det is not None:
                     kf = _CVKalman(det.u_px, det.v_px, st.accel_px, st.meas_px)
-                    r_est = det.radius_px
+                    r_est = r_ref = det.radius_px
                     tentative = [k] if st.confirm_frames > 1 else []
                     misses = 0
                     acquisitions += 1
@@ -541,6 +566,22 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
             min(det.confidence, max(d.confidence, 0.5 * det.confidence)),
         )
     return det
+
+
+def _plausible(det, radius_at, st, r_track):
+    """A locked measurement is kept only when its radius is within `radius_prior_tolerance` of the camera
+    geometry's prior there and within `radius_step_tolerance` of the tracked radius, and enough of its
+    limb rays agree (`locked_inlier_fraction`). The sphere's image radius changes by well under 1 % a
+    frame (heave), while a fit that takes part of its outline from a swimmer, a tether or a ring of
+    bubbles next to the limb is larger and off-centre: unchecked, the tracked radius would follow it
+    frame by frame and the lock walk off the sphere."""
+    prior = radius_at(det.u_px, det.v_px)
+    return (
+        abs(det.radius_px / prior - 1.0) <= st.radius_prior_tolerance
+        and abs(det.radius_px / r_track - 1.0) <= st.radius_step_tolerance
+        and det.inlier_fraction >= st.locked_inlier_fraction
+        and det.confidence >= st.locked_min_confidence
+    )
 
 
 def _polarity(st):
