@@ -170,7 +170,7 @@ class TrackerSettings:
     radius_step_tolerance: float = 0.08
     radius_slew: float = 0.005
     locked_inlier_fraction: float = 0.55
-    locked_min_confidence: float = 0.4
+    locked_min_confidence: float = 0.3
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
