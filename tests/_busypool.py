@@ -48,6 +48,20 @@ def render_clip(effects, seconds, seed=1, **kw):
     return SimpleNamespace(camera=cam, t=t, poses=poses, frames=frames, visible=visible)
 
 
+def encode_clip(clip, path, codec="mp4v"):
+    """The clip through a video file (mp4v: compressed, 4:2:0 chroma) and back through the toolkit's reader."""
+    from odin_id.video.frames import read_frames, video_writer
+    from odin_id.video.render import CODECS
+
+    wr = video_writer(path, FPS, SIZE, CODECS[codec][0])
+    try:
+        for f in clip.frames:
+            wr.write(f)
+    finally:
+        wr.release()
+    return SimpleNamespace(**{**vars(clip), "frames": list(read_frames(path))})
+
+
 def track_clip(clip, settings=None):
     """The tracker as `odin track` runs it (background set-up, then pixel tracking), and the pool error.
 
@@ -112,9 +126,15 @@ if __name__ == "__main__":
     import sys
     import time
 
-    names = sys.argv[1:] or list(CONDITIONS)
+    args = sys.argv[1:]
+    mp4 = "--mp4v" in args
+    names = [a for a in args if not a.startswith("--")] or list(CONDITIONS)
     for name in names:
         clip = render_clip(CONDITIONS[name], 8.0)
+        if mp4:
+            import tempfile
+
+            clip = encode_clip(clip, tempfile.mkdtemp() + "/clip.mp4")
         t0 = time.perf_counter()
         px, err = track_clip(clip)
         dt = time.perf_counter() - t0

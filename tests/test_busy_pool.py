@@ -7,7 +7,7 @@ and the true position."""
 
 import numpy as np
 import pytest
-from _busypool import CONDITIONS, FPS, figures, render_clip, track_clip
+from _busypool import CONDITIONS, FPS, encode_clip, figures, render_clip, track_clip
 
 from odin_id.video.render import RenderEffects
 
@@ -15,23 +15,29 @@ SECONDS = 8.0
 _CACHE = {}
 
 
-def _run(name):
+def _run(name, tmp_dir=None):
     if name not in _CACHE:
-        clip = render_clip(CONDITIONS[name], SECONDS)
+        clip = render_clip(CONDITIONS[name.removesuffix("-mp4v")], SECONDS)
+        if name.endswith("-mp4v"):
+            clip = encode_clip(clip, str(tmp_dir / "clip.mp4"))
         px, err = track_clip(clip)
         _CACHE[name] = clip, px, err, figures(clip, px, err)
     return _CACHE[name]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["swimmer", "tether", "glitter", "cloud", "occlusion", "busy"])
-def test_each_condition_and_all_together(name):
-    """Of the frames with >= 50 % of the sphere visible >= 85 % are tracked; RMSE <= 3 cm; no tracked
-    frame over 10 cm off; after each occlusion the lock is back within 0.5 s of the first frame with
-    half the sphere visible; frames mostly hidden are lost, not guessed."""
-    clip, px, err, f = _run(name)
+@pytest.mark.parametrize("name", ["swimmer", "tether", "glitter", "cloud", "occlusion", "busy", "busy-mp4v"])
+def test_each_condition_and_all_together(name, tmp_path):
+    """Of the frames with >= 50 % of the sphere visible >= 85 % are tracked (all conditions together:
+    >= 85 % of all frames, the swimmer hiding more than half of the sphere for ~0.7 s of the 8 s);
+    RMSE <= 3 cm; no tracked frame over 10 cm off; after each occlusion the lock is back within 0.5 s
+    of the first frame with half the sphere visible; frames mostly hidden are lost, not guessed.
+    "-mp4v": the clip through a compressed file and the toolkit's reader (4:2:0 chroma)."""
+    clip, px, err, f = _run(name, tmp_path)
     seen = clip.visible >= 0.5
     assert np.mean(~px.lost[seen]) >= 0.85
+    if name.startswith("busy"):
+        assert f["tracked"] >= 0.85
     assert f["rmse_cm"] <= 3.0
     assert f["max_cm"] <= 10.0
     assert f["reacquire_s"] <= 0.5

@@ -27,6 +27,7 @@ How it works
 
 from __future__ import annotations
 
+import collections
 import math
 import sys
 from dataclasses import dataclass, field
@@ -136,6 +137,12 @@ class TrackerSettings:
         towards each accepted one by at most `radius_slew` of itself a frame.
     radius_slew : float, default 0.005
         (0.5 % a frame: 15 % a second, several times what heave at 0.3 m/s does from 7-10 m.)
+    radius_rate : float, default 0.06
+        A new lock's radius must be within `radius_step_tolerance` plus this fraction per second since
+        the last confirmed frame of the radius the recent confirmed frames had (heave at 0.3 m/s changes it by ~2 % a second from
+        10 m).
+    reacquire_after_frames : int, default 2
+        From this many missed frames of a coasting lock on, the whole frame is searched too.
     locked_inlier_fraction : float, default 0.55
         Fraction of the limb rays that must agree for a locked measurement to be accepted.
     locked_min_confidence : float, default 0.4
@@ -169,6 +176,8 @@ class TrackerSettings:
     radius_prior_tolerance: float = 0.2
     radius_step_tolerance: float = 0.08
     radius_slew: float = 0.005
+    radius_rate: float = 0.06
+    reacquire_after_frames: int = 2
     locked_inlier_fraction: float = 0.55
     locked_min_confidence: float = 0.3
     detector: DetectorSettings = field(default_factory=DetectorSettings)
@@ -345,6 +354,9 @@ def track_steps(
     kf = None
     r_est = None
     r_ref = None  # the lock's radius, slew-limited (the check against walking off, see _plausible)
+    # measured radius / prior of the last 3 s of confirmed frames (its median: robust to a biased spell)
+    ratios = collections.deque(maxlen=max(10, int(3 * fps)))
+    k_last = 0  # the last confirmed frame
     misses = 0
     tentative = []  # frame indices of an unconfirmed lock
     acquisitions = 0
@@ -436,7 +448,7 @@ def track_steps(
                                     chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy)
                                 )
                                 det = d if d.success else None
-                if det is not None and not _plausible(det, radius_at, st, r_ref):
+                if det is not None and not _plausible(det, radius_at, st, r_ref, ratios):
                     det = None
                 if det is None:
                     misses += 1
@@ -457,11 +469,26 @@ def track_steps(
                         tentative.append(k)
                         if len(tentative) >= st.confirm_frames:
                             tentative = []
-            elif det is None and (colour or st.channel == "luma"):
-                det = _acquire(
+                    if not tentative:
+                        ratios.append(det.radius_px / radius_at(det.u_px, det.v_px))
+                        k_last = k
+            # whole-frame search: when not locked, and from the `reacquire_after_frames`-th missed frame of a
+            # coasting lock on (a vehicle that reappears after an occlusion is found at once, not only once
+            # the coasting ends)
+            coasting = kf is not None and not tentative and misses >= st.reacquire_after_frames
+            if det is None and (kf is None or coasting) and (colour or st.channel == "luma"):
+                cand = _acquire(
                     vehicle_channel(frame, st.channel), bg, radius_at, det_st, mask, hints, _polarity(st)
                 )
-                if det is not None:
+                if cand is not None and len(ratios) >= 10:
+                    # the radius the recent confirmed locks had (over the prior), changed at most at
+                    # `radius_rate` since: a fit on a half-hidden sphere that takes part of its outline from
+                    # the occluder is larger
+                    tol = st.radius_step_tolerance + st.radius_rate * (k - k_last) / fps
+                    if abs(cand.radius_px / (radius_at(cand.u_px, cand.v_px) * _median(ratios)) - 1.0) > tol:
+                        cand = None
+                if cand is not None:
+                    det = cand
                     kf = _CVKalman(det.u_px, det.v_px, st.accel_px, st.meas_px)
                     r_est = r_ref = det.radius_px
                     tentative = [k] if st.confirm_frames > 1 else []
@@ -568,17 +595,25 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
     return det
 
 
-def _plausible(det, radius_at, st, r_track):
+def _median(values):
+    v = sorted(values)
+    return v[len(v) // 2]
+
+
+def _plausible(det, radius_at, st, r_track, ratios=()):
     """A locked measurement is kept only when its radius is within `radius_prior_tolerance` of the camera
-    geometry's prior there and within `radius_step_tolerance` of the tracked radius, and enough of its
+    geometry's prior there, within `radius_step_tolerance` of the lock's radius and of the prior times the
+    median ratio of measured to prior radius over the last 3 s of confirmed frames, and enough of its
     limb rays agree (`locked_inlier_fraction`). The sphere's image radius changes by well under 1 % a
     frame (heave), while a fit that takes part of its outline from a swimmer, a tether or a ring of
     bubbles next to the limb is larger and off-centre: unchecked, the tracked radius would follow it
     frame by frame and the lock walk off the sphere."""
     prior = radius_at(det.u_px, det.v_px)
+    learned = prior * _median(ratios) if len(ratios) >= 10 else r_track
     return (
         abs(det.radius_px / prior - 1.0) <= st.radius_prior_tolerance
         and abs(det.radius_px / r_track - 1.0) <= st.radius_step_tolerance
+        and abs(det.radius_px / learned - 1.0) <= st.radius_step_tolerance
         and det.inlier_fraction >= st.locked_inlier_fraction
         and det.confidence >= st.locked_min_confidence
     )
