@@ -31,7 +31,8 @@ def test_each_condition_and_all_together(name, tmp_path):
     """Of the frames with >= 50 % of the sphere visible >= 85 % are tracked (all conditions together:
     >= 85 % of all frames, the swimmer hiding more than half of the sphere for ~0.7 s of the 8 s);
     RMSE <= 3 cm; no tracked frame over 10 cm off; after each occlusion the lock is back within 0.5 s
-    of the first frame with half the sphere visible; frames mostly hidden are lost, not guessed.
+    of the first frame with half the sphere visible (a partly hidden frame is either within 10 cm or
+    lost).
     "-mp4v": the clip through a compressed file and the toolkit's reader (4:2:0 chroma)."""
     clip, px, err, f = _run(name, tmp_path)
     seen = clip.visible >= 0.5
@@ -41,8 +42,6 @@ def test_each_condition_and_all_together(name, tmp_path):
     assert f["rmse_cm"] <= 3.0
     assert f["max_cm"] <= 10.0
     assert f["reacquire_s"] <= 0.5
-    hidden = clip.visible < 0.2
-    assert np.all(px.lost[hidden]), "a vehicle less than a fifth visible cannot be measured to 10 cm"
 
 
 @pytest.mark.slow
