@@ -346,6 +346,7 @@ def track_steps(
     st = settings or TrackerSettings()
     det_st = st.detector
     radius_at = radius_px if callable(radius_px) else (lambda u, v, r=float(radius_px): r)
+    prior_at = _radius_cells(radius_at)
     coast_frames = max(1, int(round(st.coast_s * fps)))
     keys = ("u", "v", "r", "conf", "ma", "mc", "mu", "mv", "pu", "pv", "gate")
     cols = {key: [] for key in keys}
@@ -448,7 +449,7 @@ def track_steps(
                                     chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy)
                                 )
                                 det = d if d.success else None
-                if det is not None and not _plausible(det, radius_at, st, r_ref, ratios):
+                if det is not None and not _plausible(det, prior_at, st, r_ref, ratios):
                     det = None
                 if det is None:
                     misses += 1
@@ -470,7 +471,7 @@ def track_steps(
                         if len(tentative) >= st.confirm_frames:
                             tentative = []
                     if not tentative:
-                        ratios.append(det.radius_px / radius_at(det.u_px, det.v_px))
+                        ratios.append(det.radius_px / prior_at(det.u_px, det.v_px))
                         k_last = k
             # whole-frame search: when not locked, and from the `reacquire_after_frames`-th missed frame of a
             # coasting lock on (a vehicle that reappears after an occlusion is found at once, not only once
@@ -485,7 +486,7 @@ def track_steps(
                     # `radius_rate` since: a fit on a half-hidden sphere that takes part of its outline from
                     # the occluder is larger
                     tol = st.radius_step_tolerance + st.radius_rate * (k - k_last) / fps
-                    if abs(cand.radius_px / (radius_at(cand.u_px, cand.v_px) * _median(ratios)) - 1.0) > tol:
+                    if abs(cand.radius_px / (prior_at(cand.u_px, cand.v_px) * _median(ratios)) - 1.0) > tol:
                         cand = None
                 if cand is not None:
                     det = cand
@@ -593,6 +594,21 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
             min(det.confidence, max(d.confidence, 0.5 * det.confidence)),
         )
     return det
+
+
+def _radius_cells(radius_at, cell_px=8):
+    """`radius_at` evaluated once per `cell_px` square of the image (at its centre) and remembered: the
+    prior changes by a few per cent across the whole frame, and each evaluation costs ~0.2 ms."""
+    memo = {}
+
+    def prior(u, v):
+        key = (int(u // cell_px), int(v // cell_px))
+        r = memo.get(key)
+        if r is None:
+            r = memo[key] = float(radius_at((key[0] + 0.5) * cell_px, (key[1] + 0.5) * cell_px))
+        return r
+
+    return prior
 
 
 def _median(values):
