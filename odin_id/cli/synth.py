@@ -30,9 +30,9 @@ def _occlusion(text):
     try:
         t0, dur = (float(v) for v in text.split(":"))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"occlusion must be T0:DURATION in seconds, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected T0:DURATION in seconds, got {text!r}") from None
     if t0 < 0 or dur <= 0:
-        raise argparse.ArgumentTypeError(f"occlusion needs T0 >= 0 and DURATION > 0, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected T0 >= 0 and DURATION > 0, got {text!r}")
     return t0, dur
 
 
@@ -118,6 +118,33 @@ def register(sub):
         "(repeatable)",
     )
     p.add_argument(
+        "--swimmer",
+        type=_occlusion,
+        action="append",
+        metavar="T0:DUR",
+        help="a swimmer crosses over the vehicle from video time T0 for DUR s, hiding it (repeatable)",
+    )
+    p.add_argument(
+        "--tether-cable",
+        action="store_true",
+        help="draw a yellow tether cable from the vehicle's top to the deck (the video only; the tether's "
+        "drag on the truth is --no-tether's business)",
+    )
+    p.add_argument(
+        "--glitter",
+        type=number(0, 5000, unit="glints per frame"),
+        default=0.0,
+        metavar="N",
+        help="sun glitter: about N small bright glints per frame on the surface (default 0)",
+    )
+    p.add_argument(
+        "--cloud",
+        type=_occlusion,
+        action="append",
+        metavar="T0:DUR",
+        help="a cloud dims the light by 30 %% from video time T0 for DUR s (repeatable)",
+    )
+    p.add_argument(
         "--start",
         type=_pose,
         metavar="X,Y,Z,YAW",
@@ -139,6 +166,13 @@ def run(args):
     effects = RenderEffects.none() if args.no_effects else RenderEffects()
     if args.occlude:
         effects = dataclasses.replace(effects, occlusions=tuple(args.occlude))
+    effects = dataclasses.replace(
+        effects,
+        swimmers=tuple(args.swimmer or ()),
+        tether=args.tether_cable,
+        glitter=float(args.glitter),
+        clouds=tuple(args.cloud or ()),
+    )
 
     cfg = SynthConfig(
         plan_path=args.plan,
