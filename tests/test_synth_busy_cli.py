@@ -31,7 +31,7 @@ def test_busy_pool_options_reach_the_renderer(tmp_path):
 
 def test_default_run_has_no_busy_pool_effects(tmp_path):
     out = tmp_path / "run"
-    assert main(["synth", str(out), "--plan", PLAN, "--seconds", "1", "--no-video"]) == 0
+    assert main(["synth", str(out), "--plan", PLAN, "--seconds", "1", "--size", "160x90", "--quiet"]) == 0
     fx = json.loads((out / "truth.json").read_text())["effects"]
     assert fx["swimmers"] == [] and fx["tether"] is False and fx["glitter"] == 0.0 and fx["clouds"] == []
 
