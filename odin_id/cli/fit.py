@@ -51,6 +51,13 @@ def register(sub):
         help="hold-out prediction window [s] (default 30; the first 2 s of each window fix its "
         "initial state and are not scored)",
     )
+    p.add_argument(
+        "--covariance",
+        choices=("larger", "model", "robust"),
+        default="larger",
+        help="standard errors of the intervals: per parameter the larger of the model-based and the "
+        "mismatch-robust (sandwich) one (default), or either; report.json has both",
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
 
@@ -72,6 +79,7 @@ def run(args):
         window_s=args.window or DEFAULT_WINDOW_S,
         progress=True,
         holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S,
+        covariance=args.covariance,
     )
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)

@@ -26,9 +26,12 @@ sparse Jacobian, assembled window by window (the problem has a few hundred unkno
 
 Uncertainty: channel noise is re-estimated from the residuals (never below the documented sensor
 noise; inflated for residual autocorrelation); standard errors from the Gauss-Newton covariance,
-the Cramer-Rao bound from the same Jacobian with the documented sensor noise. Parameters the runs
-do not excite are kept at their starting value and flagged "unidentifiable"; relative CRLB above
-1 % is "fair", above 10 % "weak", above 100 % "unidentifiable"; correlations above 0.9 are listed.
+the Cramer-Rao bound from the same Jacobian with the documented sensor noise; beside them a
+mismatch-robust sandwich covariance and the mismatch checks (:mod:`odin_id.identification.robust`),
+the larger of the two standard errors by default (``covariance``). Parameters the runs do not excite
+are kept at their starting value and flagged "unidentifiable"; relative CRLB (or reported se, the
+larger) above 1 % is "fair", above 10 % "weak", above 100 % "unidentifiable"; correlations above 0.9
+are listed.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from tqdm import tqdm
 
 from odin_id.identification.equation_error import MIN_EXCITATION_S, equation_error_fit
 from odin_id.identification.layout import parameter_layout
+from odin_id.identification.robust import inverse_information, mismatch_diagnostics
 from odin_id.identification.shooting import ShootingProblem
 
 __all__ = [
@@ -50,11 +54,15 @@ __all__ = [
     "output_error_fit",
     "levenberg_marquardt",
     "DEFAULT_WINDOW_S",
+    "COVARIANCE_CHOICES",
 ]
 
 _WINDOW_REJECT = 3.0  # windows with residual RMS above 3x the median (and above 3) are left out
 DEFAULT_WINDOW_S = 15.0  # multiple-shooting window of stage 2 [s] (reached by continuation from 5 s)
 _MIN_WINDOW_S = 5.0
+COVARIANCE_CHOICES = ("larger", "model", "robust")
+"""Which covariance gives the reported se, intervals and FitResult.covariance: the larger of the two per
+parameter (default), the Gauss-Newton (model-based) one, or the mismatch-robust sandwich."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +85,12 @@ class FitResult:
     covariance : dict
         ``{"names": [...], "matrix": [[...]]}``: the covariance of the fitted parameters (the ``se`` of the
         table are the roots of its diagonal), for drawing parameter sets (odin_id.planning.robustness).
+        It is the chosen one (``diagnostics["covariance_used"]``): with "larger", the model covariance
+        with each parameter's row and column scaled by max(1, se_robust / se_model).
+    diagnostics : dict
+        The mismatch checks of :func:`odin_id.identification.robust.mismatch_diagnostics` (whiteness per
+        channel, consistency of the run's parts, thruster-lag probes, ``mismatch``, ``likely_cause``) and
+        ``covariance_used``; empty without stage 2.
     """
 
     success: bool
@@ -91,6 +105,7 @@ class FitResult:
     cost: float = float("nan")
     windows: dict = field(default_factory=dict)
     covariance: dict = field(default_factory=dict)
+    diagnostics: dict = field(default_factory=dict)
 
 
 def levenberg_marquardt(problem, z0, theta_full, max_iter=30, tol=1e-7, progress=None, active=None):
@@ -178,10 +193,11 @@ def output_error_fit(
     # re-estimate the channel noise (never below the documented level), refit once
     theta, _, _ = prob.unpack(z, theta_start)
     _, phys = prob.residuals(z, theta_start, physical=True)
+    phys = _kept_residuals(prob, phys)  # a left-out window's residuals are not the sensors' noise
     est, infl = {}, {}
     for name in prob.sigma:
         e = np.concatenate([phys[run][name][1] for run in phys if name in phys[run]])
-        est[name] = float(np.sqrt(np.mean(e**2)))
+        est[name] = float(np.sqrt(np.mean(e**2))) if e.size else prob.nominal[name]
         es = [phys[run][name] for run in phys if name in phys[run]]
         rho = _lag1(es)
         infl[name] = float(np.sqrt((1 + rho) / (1 - rho))) if rho > 0 else 1.0
@@ -198,9 +214,25 @@ def output_error_fit(
     Jn = prob.rescaled(J, prob.sigma, prob.nominal)
     cov = _cov(Ju)
     crlb_cov = _cov(Jn)
+    # the mismatch-robust covariance and the checks, with the estimator's own weights
+    row_factor = np.array([1.0 if c is None else prob.sigma[c] / used[c] for c in prob.row_channel])
+    diag = mismatch_diagnostics(
+        prob,
+        z,
+        r,
+        J,
+        row_factor,
+        _cov(J),
+        theta_start,
+        params,
+        [layout.names[c] for c in prob.cand_of_col],
+        np.diag(cov)[: prob.nth],
+    )
     _, phys = prob.residuals(z, theta_start, physical=True)
     info = {
         "cov": cov[: prob.nth, : prob.nth],
+        "cov_robust": diag.pop("cov_robust"),
+        "diagnostics": diag,
         "crlb_cov": crlb_cov[: prob.nth, : prob.nth],
         "cand_of_col": prob.cand_of_col,
         "iterations": it1 + it2,
@@ -246,6 +278,17 @@ def _window_schedule(window_s):
     return ws
 
 
+def _kept_residuals(prob, phys):
+    """`phys` (run -> channel -> (t, e)) restricted to the windows the fit keeps."""
+    out = {}
+    for s, ok in zip(prob.sh, prob.window_ok):
+        for m in s.meas:
+            t, e = phys[s.name][m["name"]]
+            keep = ok[m["step"] // s.K]
+            out.setdefault(s.name, {})[m["name"]] = (t[keep], e[keep])
+    return out
+
+
 def _lag1(series):
     num = den = 0.0
     for _t, e in series:
@@ -256,21 +299,9 @@ def _lag1(series):
 
 
 def _cov(J):
-    """(J^T J)^-1 by a scaled eigen-decomposition; directions without information get a huge
-    variance (1e14 times the best-determined one) instead of being dropped, so parameters in a null
-    space of the data show up as unidentifiable rather than falsely precise."""
-    N, _ = J.normal()
-    dg = np.diag(N)
-    has = dg > 1e-300 * max(dg.max(), 1.0)  # unknowns without any data (left-out windows): inf
-    cov = np.zeros_like(N)
-    cov[np.diag_indices_from(cov)] = np.inf
-    if has.any():
-        Ns = N[np.ix_(has, has)]
-        d = np.sqrt(np.diag(Ns))
-        w, V = np.linalg.eigh(Ns / np.outer(d, d))
-        w = np.maximum(w, 1e-14 * w.max())
-        cov[np.ix_(has, has)] = (V / w) @ V.T / np.outer(d, d)
-    return cov
+    """(J^T J)^-1 (:func:`odin_id.identification.robust.inverse_information`: directions without
+    information get a huge variance instead of being dropped, unknowns without data an infinite one)."""
+    return inverse_information(J.normal()[0])
 
 
 def _isotonic(y, w):
@@ -299,6 +330,7 @@ def identify(
     stage2=True,
     progress=False,
     source=None,
+    covariance="larger",
 ):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
 
@@ -316,6 +348,11 @@ def identify(
         False: stop after the equation-error stage (its covariance is then reported).
     source : list of str, optional
         Run names/paths recorded in the [fit] section.
+    covariance : {"larger", "model", "robust"}, default "larger"
+        Which covariance gives ``se``, the intervals, the identifiability flags and
+        ``FitResult.covariance`` (:data:`COVARIANCE_CHOICES`): per parameter the larger of the
+        model-based (Gauss-Newton) and the mismatch-robust (sandwich) one, or either. The table has both
+        (``se_model``, ``se_robust``); without stage 2 there is only the model one.
 
     Returns
     -------
@@ -323,6 +360,10 @@ def identify(
     """
     if not runs:
         raise ValueError("identify: give at least one run")
+    if covariance not in COVARIANCE_CHOICES:
+        raise ValueError(
+            f"identify: covariance must be one of {', '.join(COVARIANCE_CHOICES)}, got {covariance!r}"
+        )
     lay = parameter_layout(params, free, fix)
     if not lay.free.any():
         raise ValueError("identify: every parameter group is fixed; nothing to fit")
@@ -358,15 +399,22 @@ def identify(
                 covariance=(w == window_s),
             )
         theta, info2 = theta_s, info_w
-        cov, crlb = info2["cov"], info2["crlb_cov"]
+        cov_model, crlb, cov_robust = info2["cov"], info2["crlb_cov"], info2["cov_robust"]
         cols = info2["cand_of_col"]
     else:
         theta, info2 = th1, None
         cols = np.flatnonzero(free)
-        cov = crlb = info1["cov"]
+        cov_model = crlb = info1["cov"]
+        cov_robust = None
+    cov, cov_used = _chosen_covariance(cov_model, cov_robust, covariance)
     se = np.full(len(lay.names), np.nan)
+    se_model = np.full(len(lay.names), np.nan)
+    se_robust = np.full(len(lay.names), np.nan)
     cr = np.full(len(lay.names), np.nan)
     se[cols] = np.sqrt(np.maximum(np.diag(cov), 0))
+    se_model[cols] = np.sqrt(np.maximum(np.diag(cov_model), 0))
+    if cov_robust is not None:
+        se_robust[cols] = np.sqrt(np.maximum(np.diag(cov_robust), 0))
     cr[cols] = np.sqrt(np.maximum(np.diag(crlb), 0))
     corr = cov / np.outer(se[cols], se[cols])
     pairs = []
@@ -374,7 +422,8 @@ def identify(
         for b in range(a + 1, cols.size):
             if abs(corr[a, b]) > 0.9:
                 pairs.append((lay.names[cols[a]], lay.names[cols[b]], float(corr[a, b])))
-    # identifiability from the relative Cramer-Rao bound
+    # identifiability from the relative Cramer-Rao bound or the reported se, whichever is larger (a
+    # parameter the model mismatch makes uncertain is flagged, not given a narrow interval)
     ident = []
     for i in range(len(lay.names)):
         if not lay.free[i] or notes.get(i, "").startswith("dead band"):
@@ -383,10 +432,15 @@ def identify(
             ident.append("unidentifiable")
         else:
             ref = abs(theta[i]) if lay.groups[i] != "cb" else 1e-3  # CB: relative to 1 mm
-            rel = cr[i] / max(ref, 1e-12)
+            rel = np.nanmax([cr[i], se[i]]) / max(ref, 1e-12)
             if not np.isfinite(rel) or rel > 1.0:
                 ident.append("unidentifiable")
-                notes.setdefault(i, "Cramer-Rao bound above 100 % of the value")
+                notes.setdefault(
+                    i,
+                    "Cramer-Rao bound above 100 % of the value"
+                    if cr[i] >= se[i] or not np.isfinite(se[i])
+                    else f"standard error ({cov_used}) above 100 % of the value",
+                )
             elif rel > 0.10:
                 ident.append("weak")
             elif rel > 0.01:
@@ -432,6 +486,8 @@ def identify(
             "stage1": th1,
             "value": np.concatenate([p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps)]),
             "se": se,
+            "se_model": se_model,
+            "se_robust": se_robust,
             "ci_low": theta - 1.96 * se,
             "ci_high": theta + 1.96 * se,
             "crlb": cr,
@@ -451,6 +507,7 @@ def identify(
         "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
         "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
         "weak": [n for n, s in zip(lay.names, ident) if s == "weak"],
+        "covariance_used": cov_used,
     }
     desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
     newp = params.with_vector(p).with_thruster_newtons(maps)
@@ -470,7 +527,24 @@ def identify(
         info2["cost"] if info2 else float("nan"),
         info2["windows"] if info2 else {},
         _covariance_record(lay.names, cols, cov, ident),
+        dict(info2["diagnostics"], covariance_used=cov_used) if info2 else {"covariance_used": cov_used},
     )
+
+
+def _chosen_covariance(cov_model, cov_robust, choice):
+    """(covariance, name of the one used) for `choice` in COVARIANCE_CHOICES.
+
+    "larger": the model covariance with each parameter's row and column scaled by max(1, se_robust /
+    se_model): its diagonal is the larger variance of the two, its correlations are the model's (a
+    well-conditioned matrix to draw parameter sets from, unlike a sandwich from few windows)."""
+    if cov_robust is None or choice == "model":
+        return cov_model, "model"
+    if choice == "robust":
+        return cov_robust, "robust"
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.sqrt(np.diag(cov_robust) / np.diag(cov_model))
+    f = np.where(np.isfinite(ratio), np.maximum(ratio, 1.0), 1.0)
+    return cov_model * np.outer(f, f), "larger"
 
 
 def _covariance_record(names, cols, cov, ident):

@@ -45,7 +45,16 @@ from odin_id.runs import (
 from odin_id.stage_outputs import require_stage, stage_outputs
 from odin_id.stage_warnings import stage_warning
 
-__all__ = ["load_fit_run", "fit_runs", "write_fit_outputs", "json_table", "fit_warnings", "FIGURES"]
+__all__ = [
+    "load_fit_run",
+    "fit_runs",
+    "write_fit_outputs",
+    "json_table",
+    "fit_warnings",
+    "uncertainty_summary",
+    "mismatch_summary",
+    "FIGURES",
+]
 
 FIGURES = ("residuals.png", "parameters.png", "holdout.png")
 """The plots a fit may write (a refit without them moves an earlier fit's away, with the rest of its set)."""
@@ -92,8 +101,15 @@ def fit_runs(
     window_s=DEFAULT_WINDOW_S,
     progress=False,
     holdout_horizon_s=HOLDOUT_HORIZON_S,
+    covariance="larger",
 ):
     """Fit from run folders; evaluate the prediction error on a held-out run.
+
+    `covariance` (:data:`odin_id.identification.fit.COVARIANCE_CHOICES`) chooses the standard errors
+    of the intervals: the larger of the model-based and the mismatch-robust one (default), or either
+    (``report["uncertainty"]``, each parameter's ``se_model`` and ``se_robust``). The mismatch checks
+    (residual whiteness per channel, consistency of the run's parts, thruster-lag probes) are
+    ``report["mismatch"]``; a ``model-mismatch`` warning when they find one.
 
     The hold-out score (``report["holdout"]``, see :func:`predict_windows`) runs the starting
     and the refit model open loop over `holdout_horizon_s` windows of the held-out run and gives
@@ -121,6 +137,7 @@ def fit_runs(
         window_s=window_s,
         progress=progress,
         source=[str(d) for d in run_dirs],
+        covariance=covariance,
     )
     report = {
         "format": "odin-fit-report/1",
@@ -133,6 +150,8 @@ def fit_runs(
         "channel_noise": res.channel_sigma,
         "parameters": json_table(res.table),
         "covariance": res.covariance,
+        "uncertainty": uncertainty_summary(res),
+        "mismatch": mismatch_summary(res),
         "correlations_above_0.9": res.correlations,
         "unidentifiable": list(res.table.name[res.table.identifiability == "unidentifiable"]),
         "weak": list(res.table.name[res.table.identifiability == "weak"]),
@@ -173,11 +192,48 @@ def fit_runs(
         "free": None if free is None else list(free),
         "fix": list(fix),
         "window_s": window_s,
+        "covariance": covariance,
         "holdout": None if holdout is None else str(holdout),
         "holdout_horizon_s": holdout_horizon_s if holdout is not None else None,
     }
     report["_record"] = {"data": data, "config": config, "options": options}
     return res, report
+
+
+def uncertainty_summary(res):
+    """report.json ``uncertainty``: which covariance the intervals use and how the two compare."""
+    tab = res.table[res.table.fitted]
+    ratio = (tab.se_robust / tab.se_model).to_numpy(float)
+    ratio = ratio[np.isfinite(ratio)]
+    return {
+        "covariance_used": res.diagnostics.get("covariance_used", "model"),
+        "robust_method": "sandwich: Newey-West over blocks of the fit windows "
+        "(odin_id.identification.robust)",
+        "robust_over_model_median": float(np.median(ratio)) if ratio.size else None,
+        "robust_over_model_max": float(np.max(ratio)) if ratio.size else None,
+        "robust_above_model": [
+            str(n) for n, a, b in zip(tab.name, tab.se_model, tab.se_robust) if np.isfinite(b) and b > a
+        ],
+    }
+
+
+def mismatch_summary(res):
+    """report.json ``mismatch``: the residual whiteness per channel, the consistency of the run's parts,
+    the thruster-lag probes, and the verdict (``detected``, ``message``); None without stage 2."""
+    from odin_id.identification.robust import mismatch_message
+
+    d = res.diagnostics
+    if "whiteness" not in d:
+        return None
+    return {
+        "detected": bool(d["mismatch"]),
+        "message": mismatch_message(d, list(res.windows)),
+        "structured_channels": d["structured_channels"],
+        "whiteness": d["whiteness"],
+        "consistency": d["consistency"],
+        "lag_probes": d["lag_probes"],
+        "likely_cause": d["likely_cause"],
+    }
 
 
 def _fit_inputs(run_dirs):
@@ -210,9 +266,13 @@ def fit_warnings(report):
     - ``fit-worse-than-start``: on the hold-out run the refit's open-loop position or depth RMSE (against
       the fused state) is above the starting parameters';
     - ``fit-windows-diverged``: windows of a run left out of the fit (most often: the simulation diverged);
-    - ``parameters-weak``: the parameters the data identify only weakly or not at all.
+    - ``parameters-weak``: the parameters the data identify only weakly or not at all;
+    - ``model-mismatch``: the residuals are structured or the run's parts disagree (``report["mismatch"]``).
     """
     out = []
+    mm = report.get("mismatch") or {}
+    if mm.get("detected") and mm.get("message"):
+        out.append(stage_warning("model-mismatch", mm["message"]))
     ho = report.get("holdout")
     if ho:
         worse = []
