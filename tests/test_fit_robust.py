@@ -10,10 +10,11 @@ import pytest
 
 from odin_id.identification.robust import (
     cochran_q,
+    deleted_block_change,
+    influence_covariance,
     lag1_autocorrelation,
     ljung_box,
     newey_west_meat,
-    sandwich_covariance,
 )
 
 
@@ -37,17 +38,22 @@ def _ols_and_sandwich(X, y, block, lags):
     beta = h_inv @ X.T @ y
     r = y - X @ beta
     nb = len(y) // block
-    S = np.array([X[b * block : (b + 1) * block].T @ r[b * block : (b + 1) * block] for b in range(nb)])
-    C = sandwich_covariance(h_inv, S, np.zeros(nb, int), lags)
+    cols = np.arange(X.shape[1])
+    deltas = []
+    for b in range(nb):
+        Xb, rb = X[b * block : (b + 1) * block], r[b * block : (b + 1) * block]
+        deltas.append(deleted_block_change(h_inv, cols, Xb.T @ rb, Xb.T @ Xb))
+    C = influence_covariance(np.array(deltas), np.zeros(nb, int), lags)
     model = h_inv * (r @ r) / (len(y) - X.shape[1])
     return beta, C, model
 
 
 @pytest.mark.parametrize("rho", [0.0, 0.8])
 def test_sandwich_matches_the_monte_carlo_spread_of_least_squares(rho):
-    """Linear regression with heteroscedastic AR(1) errors: the mean sandwich variance over the draws
-    equals the estimator's Monte Carlo variance; with white errors it equals the model covariance too,
-    with correlated errors the model covariance is far too small (the case the sandwich is for)."""
+    """Linear regression with heteroscedastic AR(1) errors: the mean robust variance (blocks' deletion
+    changes, Newey-West) over the draws equals the estimator's Monte Carlo variance; with white errors it
+    equals the model covariance too, with correlated errors the model covariance is far too small (the
+    case the sandwich is for)."""
     rng = np.random.default_rng(3)
     n = 2000
     X = _design(rng, n)
@@ -67,6 +73,25 @@ def test_sandwich_matches_the_monte_carlo_spread_of_least_squares(rho):
         assert np.all((model_ratio > 0.8) & (model_ratio < 1.25)), model_ratio
     else:
         assert np.all(model_ratio < 0.4), model_ratio
+
+
+def test_deleted_block_change_is_the_refit_without_the_block():
+    """Linear least squares: the Woodbury one-step change is the exact refit without the block's rows
+    (only the block's columns of a block-sparse problem enter)."""
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(60, 5))
+    X[:30, 3] = 0.0  # unknown 3 only in the second half, unknown 4 everywhere
+    y = rng.normal(size=60)
+    h_inv = np.linalg.inv(X.T @ X)
+    beta = h_inv @ X.T @ y
+    rows = np.arange(5, 15)
+    cols = np.array([0, 1, 2, 4])  # the block's nonzero columns
+    Xb, rb = X[rows][:, cols], (X @ beta - y)[rows]  # residual = model - data, as the fit's
+    keep = np.setdiff1d(np.arange(60), rows)
+    refit = np.linalg.lstsq(X[keep], y[keep], rcond=None)[0]
+    np.testing.assert_allclose(
+        beta + deleted_block_change(h_inv, cols, Xb.T @ rb, Xb.T @ Xb), refit, atol=1e-12
+    )
 
 
 def test_newey_west_has_no_cross_terms_between_groups():
@@ -102,3 +127,68 @@ def test_cochran_q_false_alarm_rate():
     p = [cochran_q(2.0 + rng.normal(size=3) * np.sqrt(v), v)[1] for _ in range(2000)]
     assert 0.035 < np.mean(np.array(p) < 0.05) < 0.065
     assert cochran_q([0.0, 10.0, 0.0], [1.0, 1.0, 1.0])[1] < 1e-10
+
+
+def test_larger_covariance_has_the_larger_variances_and_stays_positive_definite():
+    """The "larger" choice: diagonal max(model, robust) per parameter, the model's correlations."""
+    from odin_id.identification.fit import _chosen_covariance
+
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(4, 4))
+    model = A @ A.T + 0.1 * np.eye(4)
+    B = rng.normal(size=(4, 2))
+    robust = B @ B.T  # a sandwich from few blocks: rank-deficient
+    C, used = _chosen_covariance(model, robust, "larger")
+    assert used == "larger"
+    np.testing.assert_allclose(np.diag(C), np.maximum(np.diag(model), np.diag(robust)), rtol=1e-12)
+    d, dm = np.sqrt(np.diag(C)), np.sqrt(np.diag(model))
+    np.testing.assert_allclose(C / np.outer(d, d), model / np.outer(dm, dm), rtol=1e-12)
+    assert np.linalg.eigvalsh(C).min() > 0
+    assert _chosen_covariance(model, robust, "robust")[1] == "robust"
+    assert _chosen_covariance(model, None, "larger") == (model, "model")  # no stage 2: the model one
+
+
+def test_covariance_choice_is_checked_and_the_cli_offers_the_same(table2):
+    from odin_id.cli.main import main
+    from odin_id.identification import identify
+    from odin_id.identification.fit import COVARIANCE_CHOICES
+
+    with pytest.raises(ValueError, match="covariance must be one of larger, model, robust, got 'wide'"):
+        identify([object()], table2, covariance="wide")
+    with pytest.raises(SystemExit) as exc:
+        main(["fit", "RUN", "--covariance", "wide"])
+    assert exc.value.code == 2
+    import argparse
+
+    from odin_id.cli import fit as cli_fit
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    cli_fit.register(sub)
+    (act,) = [a for a in sub.choices["fit"]._actions if a.dest == "covariance"]
+    assert tuple(act.choices) == COVARIANCE_CHOICES and act.default == "larger"
+
+
+def test_mismatch_warning_text_names_channels_spans_parts_and_cause():
+    """The warning from the checks' record: what is structured where, which parameters disagree, the
+    likely cause and what to do; no warning when nothing is found."""
+    from odin_id.stage_warnings import CODES
+    from odin_id.stages.fit import fit_warnings
+
+    diag = {
+        "mismatch": True,
+        "structured_channels": ["depth"],
+        "whiteness": {
+            "depth": {"lag1_autocorrelation": 0.84, "spans": [{"run": 0, "t0_s": 15.0, "t1_s": 60.0}]}
+        },
+        "consistency": {"groups": 3, "disagree": ["zB", "drag_lin_3"]},
+        "likely_cause": {"probe": "v2", "tau_s": 0.27, "share": 0.4},
+    }
+    from odin_id.identification.robust import mismatch_message
+
+    msg = mismatch_message(diag, ["r1"])
+    for part in ("depth", "0.84", "15-60 s", "zB, drag_lin_3", "0.27 s", "v2", "robust intervals"):
+        assert part in msg, part
+    (w,) = fit_warnings({"mismatch": {"detected": True, "message": msg}})
+    assert w["code"] == "model-mismatch" and "model-mismatch" in CODES
+    assert fit_warnings({"mismatch": {"detected": False, "message": None}}) == []
+    assert mismatch_message(dict(diag, mismatch=False)) is None

@@ -109,6 +109,13 @@ def run(args):
                     f"  WARNING: most windows of run {name} were left out: the fused state is probably wrong "
                     "(check derived/fusion.json: yaw bias, heading scatter, rejections)"
                 )
+    unc = report.get("uncertainty") or {}
+    if unc.get("robust_over_model_median") is not None:
+        print(
+            f"  standard errors ({unc['covariance_used']}): the robust one is above the model-based one for "
+            f"{len(unc['robust_above_model'])} parameters (robust / model: median "
+            f"{unc['robust_over_model_median']:.2f}, max {unc['robust_over_model_max']:.2f})"
+        )
     if res.correlations:
         print(f"  {len(res.correlations)} parameter pairs correlated above 0.9 (see report.json)")
     if "holdout" in report:

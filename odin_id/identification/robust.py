@@ -5,12 +5,13 @@ the white sensor noise the weights assume. When the vehicle is not the model (th
 drag of another form), the residuals carry the model error: they are smooth, correlated over seconds,
 and the parameters are pulled by it. This module gives, at the fit's final point:
 
-- a sandwich (Huber-White) covariance ``H^-1 B H^-1``: H the fit's information, B the covariance of
-  the scores ``J_b^T r_b`` of blocks of the fit windows (each window cut in blocks of
-  :data:`SCORE_BLOCK_S`), their correlation between neighbouring blocks taken in by Newey-West
-  (Bartlett weights over :data:`SCORE_LAGS` blocks, so a window's blocks and the next window's are
-  tied). The window unknowns (initial state, IMU yaw offset) are part of z, so the sandwich of the
-  parameters is their profile over the window unknowns;
+- a sandwich (Huber-White) covariance: the fit windows cut in blocks of :data:`SCORE_BLOCK_S`, each
+  block's influence on the parameters (its score ``J_b^T r_b`` through the inverse information, corrected
+  for the block's own leverage: the one-step change when the block is deleted, a block jackknife), and
+  the Newey-West covariance of the influences over :data:`SCORE_LAGS` neighbouring blocks (Bartlett
+  weights), so that the correlation of the residuals within a window and across window boundaries is
+  taken in. The window unknowns (initial state, IMU yaw offset) are part of z, so it is the parameters'
+  profile over them;
 - a per-group parameter-consistency check: the fit windows in :data:`CONSISTENCY_GROUPS` consecutive
   groups (thirds of the run), one Gauss-Newton step from the final point on each group's data alone,
   and Cochran's Q of the groups' estimates per parameter against their model errors;
@@ -41,10 +42,12 @@ from odin_id.identification.shooting import WINDOW_UNKNOWNS, predict_measurement
 __all__ = [
     "inverse_information",
     "newey_west_meat",
-    "sandwich_covariance",
+    "deleted_block_change",
+    "influence_covariance",
     "ljung_box",
     "lag1_autocorrelation",
-    "score_blocks",
+    "block_influences",
+    "robust_covariance",
     "cochran_q",
     "mismatch_diagnostics",
     "mismatch_message",
@@ -55,8 +58,8 @@ __all__ = [
     "LAG_PROBE_S",
 ]
 
-SCORE_BLOCK_S = 5.0  # sandwich: scores summed over blocks of this length inside each fit window [s]
-SCORE_LAGS = 3  # ... and correlated over this many neighbouring blocks (Bartlett weights)
+SCORE_BLOCK_S = 1.0  # sandwich: the fit windows cut in blocks of this length [s] ...
+SCORE_LAGS = 10  # ... correlated over this many neighbouring blocks (Bartlett weights)
 WHITENESS_LAGS = 20  # Ljung-Box lags (samples; 0.6 s of the 33 Hz channels)
 WHITENESS_P = 1e-3  # a channel is structured when its Ljung-Box p-value is below this ...
 STRUCTURED_RHO = 0.5  # ... and half its residual variance (or more) is smooth (lag-1 autocorrelation)
@@ -110,13 +113,29 @@ def newey_west_meat(scores, groups, lags):
     return B
 
 
-def sandwich_covariance(h_inv, scores, groups, lags=SCORE_LAGS):
-    """H^-1 B H^-1 with B the Newey-West covariance of the block scores (:func:`newey_west_meat`).
+def deleted_block_change(h_inv, cols, score, info, out=slice(None)):
+    """The one-step change of a least-squares fit's unknowns when one block of its rows is deleted.
 
-    `h_inv` is the inverse information of the same weights the scores use (it and the residuals' scale
-    cancel: the sandwich does not depend on the assumed noise level)."""
-    B = newey_west_meat(scores, groups, lags)
-    C = h_inv @ B @ h_inv
+    (H - E N E^T)^-1 E s by the Woodbury identity, with H^-1 = `h_inv` the inverse information of all
+    rows, the block's score s = J_b^T r_b (`score`; residuals r = model - data) and information N = J_b^T J_b (`info`) in the columns
+    `cols` (E selects them): H^-1[:, L] (s + N (I - H^-1[L, L] N)^-1 H^-1[L, L] s). Exact for a linear
+    least-squares problem. `out`: the rows of the result to return (e.g. the parameters only)."""
+    HL = h_inv[np.ix_(cols, cols)]
+    A = np.eye(len(cols)) - HL @ info
+    try:
+        corr = np.linalg.solve(A, HL @ score)
+    except np.linalg.LinAlgError:
+        corr = np.linalg.lstsq(A, HL @ score, rcond=None)[0]
+    return h_inv[out][:, cols] @ (score + info @ corr)
+
+
+def influence_covariance(deltas, groups, lags=SCORE_LAGS):
+    """Covariance of an estimator from its blocks' deletion changes (:func:`deleted_block_change`):
+    their Newey-West sum (:func:`newey_west_meat`) times the jackknife factor (n - 1) / n (n: the blocks
+    with data). With `lags` = 0 it is the delete-one-block jackknife."""
+    d = np.asarray(deltas, float)
+    n = max(int(np.count_nonzero(np.any(d != 0, axis=1))), 2)
+    C = newey_west_meat(d, groups, lags) * (n - 1) / n
     return 0.5 * (C + C.T)
 
 
@@ -178,12 +197,21 @@ def _row_times(shooter):
     return np.concatenate([m["t"] for m in shooter.meas])
 
 
-def score_blocks(prob, J, r, block_s=SCORE_BLOCK_S):
-    """Scores J_b^T r_b (in z) of blocks of every fit window, in time order.
+def block_influences(prob, J, r, h_inv, block_s=SCORE_BLOCK_S):
+    """Each block's influence on the fitted parameters: the one-step change when the block is deleted.
 
-    Returns (S (n_blocks, nz), groups (n_blocks,) run index, window (n_blocks,) window index)."""
-    nth, nz = J.nth, J.shape[1]
-    out, grp, win_of = [], [], []
+    The fit windows are cut in blocks of about `block_s`; block b has the score s_b = J_b^T r_b and the
+    information N_b = J_b^T J_b (in its window's columns L of z). Deleting it moves the unknowns by
+    delta_b = (H - N_b)^-1 s_b (:func:`deleted_block_change`).
+    Unlike the plain score H^-1 s_b, this accounts for what the block's own data contribute to its fit
+    (its window's initial state is fitted partly from it), which otherwise makes the sandwich too small
+    when the blocks are few against the unknowns (a block jackknife, CR3).
+
+    Returns (deltas (n_blocks, nth): the parameter part, groups (n_blocks,) run index), in time order.
+    """
+    nth = J.nth
+    hi = np.where(np.isfinite(h_inv), h_inv, 0.0)
+    out, grp = [], []
     for ir, (s, (rows, win, D, xoff, bcol)) in enumerate(zip(prob.sh, J.blocks)):
         if J.row_scale is not None:
             D = D * J.row_scale[rows][:, None]
@@ -192,14 +220,28 @@ def score_blocks(prob, J, r, block_s=SCORE_BLOCK_S):
         nsub = max(1, int(round(length / block_s)))
         sub = np.clip(((t - s.t_win0[win]) / (length / nsub)).astype(int), 0, nsub - 1)
         b = win * nsub + sub
-        Sloc = _group_sum(D * r[rows][:, None], b, s.W * nsub)
-        Sg = np.zeros((s.W * nsub, nz))
-        for w in range(s.W):
-            Sg[w * nsub : (w + 1) * nsub, _window_cols(nth, xoff, bcol, w)] = Sloc[w * nsub : (w + 1) * nsub]
-        out.append(Sg)
+        order = np.argsort(b, kind="stable")
+        cuts = np.flatnonzero(np.diff(b[order])) + 1
+        deltas = np.zeros((s.W * nsub, nth))
+        for seg in np.split(order, cuts):
+            if seg.size == 0:
+                continue
+            Db = D[seg]
+            sb = Db.T @ r[rows[seg]]
+            if not np.any(sb):
+                continue  # a left-out window (zero weight)
+            L = _window_cols(nth, xoff, bcol, int(win[seg[0]]))
+            deltas[b[seg[0]]] = deleted_block_change(hi, L, sb, Db.T @ Db, slice(None, nth))
+        out.append(deltas)
         grp.append(np.full(s.W * nsub, ir))
-        win_of.append(np.repeat(np.arange(s.W), nsub))
-    return np.vstack(out), np.concatenate(grp), np.concatenate(win_of)
+    return np.vstack(out), np.concatenate(grp)
+
+
+def robust_covariance(prob, J, r, h_inv, block_s=SCORE_BLOCK_S, lags=SCORE_LAGS):
+    """The mismatch-robust covariance of the fitted parameters (nth, nth):
+    :func:`influence_covariance` of the blocks' influences (:func:`block_influences`)."""
+    deltas, grp = block_influences(prob, J, r, h_inv, block_s)
+    return influence_covariance(deltas, grp, lags)
 
 
 def _group_sum(values, index, n):
@@ -451,8 +493,7 @@ def mismatch_diagnostics(prob, z, r, J, row_factor, h_inv, theta_full, params, n
         are run only when there is a mismatch (structured channels or disagreeing parts).
     """
     nth = J.nth
-    S, grp, _ = score_blocks(prob, J, r)
-    cov_rob = sandwich_covariance(np.where(np.isfinite(h_inv), h_inv, 0.0), S, grp)[:nth, :nth]
+    cov_rob = robust_covariance(prob, J, r, h_inv)
     bad = ~np.isfinite(np.diag(h_inv)[:nth])
     cov_rob[bad, :] = cov_rob[:, bad] = 0.0
     cov_rob[bad, bad] = np.inf
@@ -499,16 +540,17 @@ def mismatch_message(diag, run_names=None):
             f"{c} (lag-1 autocorrelation {w['lag1_autocorrelation']:.2f}"
             + (f"; at {where})" if where else ")")
         )
-    msg = "the fit's residuals are structured, the model does not describe the vehicle"
-    if parts:
-        msg += ": " + "; ".join(parts)
     dis = diag["consistency"].get("disagree") or []
+    said = []
+    if parts:
+        said.append("the fit's residuals are structured in " + "; ".join(parts))
     if dis:
-        msg += (
-            f". The {diag['consistency']['groups']} parts of the run disagree on "
+        said.append(
+            f"the {diag['consistency']['groups']} parts of the run disagree beyond their errors on "
             + ", ".join(dis[:6])
             + (f" and {len(dis) - 6} more" if len(dis) > 6 else "")
         )
+    msg = "the model does not describe this vehicle: " + ", and ".join(said)
     cause = diag.get("likely_cause")
     if cause:
         msg += (
