@@ -60,7 +60,7 @@ def test_no_mismatch_on_the_models_own_truth(table2):
     assert set(mm["whiteness"]) >= {"video_x", "video_y", "depth", "imu_roll", "imu_pitch"}
     tab = res.table[res.table.fitted]
     ratio = (tab.se_robust / tab.se_model).to_numpy()
-    assert 0.6 < np.median(ratio) < 1.25, np.median(ratio)
+    assert 0.75 < np.median(ratio) < 1.3, np.median(ratio)
     np.testing.assert_allclose(tab.se, np.maximum(tab.se_model, tab.se_robust), rtol=1e-9)
 
 

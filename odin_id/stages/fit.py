@@ -202,13 +202,15 @@ def fit_runs(
 
 def uncertainty_summary(res):
     """report.json ``uncertainty``: which covariance the intervals use and how the two compare."""
+    from odin_id.identification.robust import SCORE_BLOCK_S, SCORE_LAGS
+
     tab = res.table[res.table.fitted]
     ratio = (tab.se_robust / tab.se_model).to_numpy(float)
     ratio = ratio[np.isfinite(ratio)]
     return {
         "covariance_used": res.diagnostics.get("covariance_used", "model"),
-        "robust_method": "sandwich: Newey-West over blocks of the fit windows "
-        "(odin_id.identification.robust)",
+        "robust_method": f"sandwich: {SCORE_BLOCK_S:g} s blocks' deletion changes, Newey-West over "
+        f"{SCORE_LAGS} blocks (odin_id.identification.robust)",
         "robust_over_model_median": float(np.median(ratio)) if ratio.size else None,
         "robust_over_model_max": float(np.max(ratio)) if ratio.size else None,
         "robust_above_model": [
