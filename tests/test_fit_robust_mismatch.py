@@ -42,6 +42,26 @@ def lagged_control(tau, dt=0.01):
     return control
 
 
+def one_lagged_control(thruster, tau, dt=0.01):
+    """As :func:`lagged_control`, the lag on one thruster's thrust only (index 0..7, h1..v4)."""
+
+    def control(t_s, volts, params, t_end=None):
+        V = np.asarray(volts, float)
+        alone = np.zeros_like(V)
+        alone[:, thruster] = V[:, thruster]
+        u, uk = control_from_volts(V, params), control_from_volts(alone, params)
+        tf = np.arange(t_s[0], t_end, dt)
+        i = np.clip(np.searchsorted(t_s, tf, side="right") - 1, 0, len(t_s) - 1)
+        a = np.exp(-dt / tau)
+        y = np.empty_like(uk[i])
+        y[0] = uk[i][0]
+        for k in range(1, len(tf)):
+            y[k] = a * y[k - 1] + (1 - a) * uk[i][k - 1]
+        return sampled_control(tf, u[i] - uk[i] + y, t_end=t_end)
+
+    return control
+
+
 def lagged_run(seconds, seed, tau, monkeypatch):
     with monkeypatch.context() as m:
         m.setattr(_idsim, "thruster_voltage_control", lagged_control(tau))
@@ -83,7 +103,7 @@ def test_mismatch_warning_names_the_thruster_lag(tmp_path, monkeypatch, capsys):
     cause = mm["likely_cause"]
     assert cause is not None and cause["probe"] == "all thrusters", mm["lag_probes"][:3]
     assert 0.15 < cause["tau_s"] < 0.45, cause
-    assert "thrust lag" in w["message"] and "robust" in w["message"]
+    assert "thrust lag" in w["message"] and "clock offset" in w["message"] and "robust" in w["message"]
     # both standard errors per parameter; the larger gives the interval and the covariance
     assert rep["uncertainty"]["covariance_used"] == "larger"
     fitted = [p for p in rep["parameters"] if p["fitted"] and p["se_model"] is not None]
@@ -95,3 +115,17 @@ def test_mismatch_warning_names_the_thruster_lag(tmp_path, monkeypatch, capsys):
     cov = rep["covariance"]
     se = {p["name"]: p["se"] for p in rep["parameters"]}
     np.testing.assert_allclose(np.sqrt(np.diag(cov["matrix"])), [se[n] for n in cov["names"]], rtol=1e-9)
+
+
+@pytest.mark.slow
+def test_a_lag_on_one_thruster_is_named(table2, monkeypatch):
+    """Truth with a 0.3 s lag on thruster h2 alone (data the model cannot represent): the warning names
+    h2 and its lag, not all thrusters."""
+    with monkeypatch.context() as m:
+        m.setattr(_idsim, "thruster_voltage_control", one_lagged_control(1, LAG_S))
+        r = _idsim.make_run(SECONDS, 0)
+    mm = mismatch_summary(identify([_idsim.fit_run(r, "h2-lag")], table2))
+    assert mm["detected"]
+    assert mm["likely_cause"]["probe"] == "h2", mm["lag_probes"][:3]
+    assert 0.15 < mm["likely_cause"]["tau_s"] < 0.45
+    assert "thruster h2" in mm["message"]

@@ -553,10 +553,14 @@ def mismatch_message(diag, run_names=None):
     msg = "the model does not describe this vehicle: " + ", and ".join(said)
     cause = diag.get("likely_cause")
     if cause:
+        what = (
+            "check the thrusters' response time and the clock offset of the thruster log"
+            if cause["probe"] == "all thrusters"
+            else f"check thruster {cause['probe']} (its response, its driver)"
+        )
         msg += (
             f". Likely cause: a thrust lag of about {cause['tau_s']:.2f} s ({cause['probe']}; it explains "
-            f"{100 * cause['share']:.0f} % of the residual variance): check the thruster lag and the clock "
-            "offset of the thruster log"
+            f"{100 * cause['share']:.0f} % of the residual variance): {what}"
         )
     else:
         msg += ". Check the thruster lag, the tether and the clock offsets"
