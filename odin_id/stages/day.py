@@ -13,8 +13,10 @@ The graph (docs/day.md):
 Every task calls the library function of the single-run command (:func:`odin_id.stages.track.track_run`,
 :func:`odin_id.stages.fuse.fuse_run`, ...), after asking :func:`odin_id.stage_outputs.stage_is_current`
 whether the stage's manifest already records the inputs and options it would run with: a task whose
-outputs are current does nothing. Inside Dask's worker processes nothing forks (they are daemonic): the
-tracker runs in one part (``TrackerSettings(segments=1)``) and the planner's starts in one process.
+outputs are current does nothing. Inside Dask's worker processes nothing forks (they are daemonic): a
+run's video is tracked in the parts ``odin track`` cuts it into, the parts after the first as Dask tasks
+of their own (:class:`TrackPartTask`) joined by the track task, and the planner's starts run in one
+process.
 
 A task never raises: it returns a :class:`TaskResult` with its status ("ran", "current", "failed",
 "skipped" when an upstream task failed), so a failing run stops only its own chain.
@@ -270,21 +272,99 @@ def _current(force, stage, run_dir, inputs, options, folder=None):
     return stage_is_current(run_dir, stage, inputs, options, folder=folder)
 
 
-def track_task(run, force):
-    """Track one run (``odin track RUN --parallel 1``) unless its track outputs are current."""
+def track_task(run, force, priority=0):
+    """Track one run as ``odin track RUN`` does (its video in the default parts), unless its track outputs
+    are current. The parts after the first are Dask tasks of their own (:class:`TrackPartTask`, at
+    `priority` + :data:`PART_PRIORITY`), tracked while this task tracks the first; their tracks are joined
+    by the same code as the forked parts' (:func:`odin_id.video.parts.track_segments`)."""
 
     def body():
         inputs, options = _track_record(run.path)
         if _current(force, "track", run.path, inputs, options):
             return False
         from odin_id.stages.track import track_run, write_track
-        from odin_id.video.track import TrackerSettings
 
-        res = track_run(run.path, progress=False, settings=TrackerSettings(segments=1))
+        runner = _part_runner(run.name, priority + PART_PRIORITY)
+        res = track_run(run.path, progress=False, part_runner=runner)
         write_track(res, run.path)
         return True
 
     return _task("track", run.name, [], body)
+
+
+PART_PRIORITY = 10
+"""Added to a run's track priority for its parts: a part is waited for by a running track task, so it
+goes before every task not yet started."""
+
+
+def _part_runner(run_name, priority):
+    """track_run's `part_runner` inside a Dask worker (:class:`TrackPartTask`), else None (the parts then
+    run in forked processes, or in turn in this process)."""
+    try:
+        from dask.distributed import get_worker
+
+        get_worker()
+    except (ImportError, ValueError):
+        return None
+    seceded = []
+
+    def runner(path, bounds, q_size, threads):
+        return TrackPartTask(run_name, priority, seceded, path, bounds, q_size, threads)
+
+    return runner
+
+
+class TrackPartTask:
+    """One part of a run's tracking as a Dask task (:func:`odin_id.stages.track.track_video_part`), with
+    the interface of :class:`odin_id.parallel.ForkedPart` that :func:`odin_id.video.parts.track_segments`
+    uses (``send``, ``result``, ``count``, ``stop``).
+
+    The task is submitted from the running track task (``send``: when the background is ready). Waiting
+    for it (``result``), the track task first secedes from its worker's thread pool, once: its slot may
+    then run this part, or another task, so that no two track tasks can wait for parts no worker is free
+    to run."""
+
+    count = 0  # no progress is read from a task
+
+    def __init__(self, run_name, priority, seceded, path, bounds, q_size, threads):
+        self._what = (run_name, tuple(bounds))
+        self._args = (path, tuple(bounds), q_size, threads)
+        self._priority = priority
+        self._seceded = seceded
+        self._future = None
+
+    def send(self, bounds, fps, settings, bg, radius_at, clock_logs=None, track_kw=None):
+        from dask.distributed import get_client
+
+        from odin_id.stages.track import track_video_part
+
+        self._future = get_client().submit(
+            track_video_part,
+            *self._args,
+            fps,
+            settings,
+            bg,
+            radius_at,
+            clock_logs,
+            track_kw,
+            key=f"odin-trackpart-{uuid.uuid4().hex}",
+            pure=False,
+            priority=self._priority,
+        )
+
+    def result(self):
+        if self._future is None:
+            raise RuntimeError(f"tracking part {self._what} was never sent")
+        if not self._seceded:
+            from dask.distributed import secede
+
+            secede()
+            self._seceded.append(True)
+        return self._future.result()
+
+    def stop(self):
+        if self._future is not None and not self._future.done():
+            self._future.cancel()
 
 
 def fuse_task(run, force, track):
@@ -567,7 +647,7 @@ def _submit(client, day, runs, broken, selected, force, starts, seed):
             continue
         # the chains the joint fit reads lead to the day's longest path: they go first
         first = 1 if r in exc or r in plans[:1] else 0
-        tr = submit(track_task, "track", r.name, r, force, priority=first)
+        tr = submit(track_task, "track", r.name, r, force, first, priority=first)
         fuses[r.name] = submit(fuse_task, "fuse", r.name, r, force, tr, priority=first)
     joint = None
     # with --only, the joint fit is redone only when every run it reads is selected

@@ -68,11 +68,11 @@ from odin_id.video.frames import (
 from odin_id.video.geometry import REFRACTION_MODELS, image_to_pool
 from odin_id.video.heading import imu_tilt, track_heading
 from odin_id.video.overlay import calibration_layer, draw_frame
-from odin_id.video.parts import segment_bounds, start_parts, track_segments
+from odin_id.video.parts import segment_bounds, start_parts, track_part, track_segments
 from odin_id.video.pose import estimate_pose
 from odin_id.video.track import PixelTrack, TrackerSettings, setup_background
 
-__all__ = ["TrackResult", "track_run", "write_overlay", "write_track"]
+__all__ = ["TrackResult", "track_run", "track_video_part", "write_overlay", "write_track"]
 
 
 @dataclass(frozen=True)
@@ -118,6 +118,7 @@ def track_run(
     settings=None,
     progress=True,
     params=None,
+    part_runner=None,
 ):
     """Track the vehicle in a run folder's video and express the track in the pool frame.
 
@@ -138,6 +139,11 @@ def track_run(
         Progress bar (frames per second) on stderr.
     params : VehicleParams, optional
         Vehicle model for the clock estimate (default: the run's params file or Table 2).
+    part_runner : callable, optional
+        ``part_runner(video_path, bounds, q_size, threads)`` -> an object with ForkedPart's ``send``,
+        ``result``, ``count`` and ``stop`` that tracks the part `bounds` elsewhere with
+        :func:`track_video_part` (e.g. as a task of another scheduler). Default: the parts after the
+        first run in forked processes (:func:`odin_id.parallel.fork_context`) or in this one.
 
     Returns
     -------
@@ -155,9 +161,30 @@ def track_run(
     # tiny and the parts already fill the cores, on which idle BLAS threads otherwise spin
     with threadpool_limits(limits=1, user_api="blas"):
         opts = _Options(
-            video_start_s, refraction, silhouette, settings or TrackerSettings(), progress, params
+            video_start_s,
+            refraction,
+            silhouette,
+            settings or TrackerSettings(),
+            progress,
+            params,
+            part_runner,
         )
         return _track_run(run_dir, opts)
+
+
+def track_video_part(
+    path, bounds, q_size, threads, fps, settings, bg, radius_at, clock_logs=None, track_kw=None
+):
+    """Track one part [b0, b1) of a video in this process, from its own reader: what a forked part of
+    :func:`track_run` does (:func:`odin_id.video.parts.track_part`), as a plain function of its inputs for
+    a `part_runner`'s task. Returns track_part's (PixelTrack, first frame's digest, extra last frame's
+    digest, clock model paths)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        (reader,), _ = start_parts(path, [tuple(bounds)], q_size, threads, fps, settings, None)
+        try:
+            return track_part(reader, False, bounds, fps, settings, bg, radius_at, clock_logs, track_kw)
+        finally:
+            reader.close()
 
 
 @dataclass(frozen=True)
@@ -170,6 +197,7 @@ class _Options:
     settings: TrackerSettings
     progress: bool
     params: object
+    part_runner: object = None
 
 
 @dataclass(frozen=True)
@@ -405,7 +433,11 @@ def _track_pixels(exp, info_v, ft, hom, opts, marks):
     ctx = fork_context() if st.segment_processes and len(bounds) > 1 else None
     readers, workers, bar = [], [], None
     try:
-        readers, workers = start_parts(exp.video_path, bounds, q_size, threads, fps, st, ctx)
+        if opts.part_runner is not None and len(bounds) > 1:  # the parts after the first elsewhere
+            workers = [opts.part_runner(exp.video_path, b, q_size, threads) for b in bounds[1:]]
+            readers, _ = start_parts(exp.video_path, bounds[:1], q_size, threads, fps, st, None)
+        else:
+            readers, workers = start_parts(exp.video_path, bounds, q_size, threads, fps, st, ctx)
         marks("decoding")
         depth, thrusters, params = _read_logs(exp, estimate_clock, opts.params)
         marks("logs")
