@@ -39,6 +39,7 @@ __all__ = [
     "arrival_summary",
     "distinct_optima",
     "rank_plans",
+    "RECOMMEND_Z",
 ]
 
 ELLIPSE_CHI2_95 = 5.991464547107979
@@ -282,15 +283,19 @@ def arrival_summary(ends, target, radius_m=0.25):
 def distinct_optima(result, rel_tol=1e-3):
     """The multi-start's local optima other than the chosen plan's: [(start index, Plan)], fastest first.
 
-    Starts whose final times agree within `rel_tol` (relative) are one optimum, also with the best's.
-    Uses ``PlanResult.start_plans`` (STPP); other methods give [].
+    Starts whose final times agree within `rel_tol` (relative) are one optimum; so are those within it of
+    the chosen plan's, polished (``result.final_time_s``) or as its start ended on the multi-start mesh
+    (``start_plans[best_start]``). Uses ``PlanResult.start_plans`` (STPP); other methods give [].
     """
     plans = getattr(result, "start_plans", ()) or ()
-    best_T = result.final_time_s
-    seen = [best_T] if math.isfinite(best_T) else []
+    best = [result.final_time_s]
+    jb = getattr(result, "best_start", -1)
+    if 0 <= jb < len(plans) and plans[jb] is not None:
+        best.append(plans[jb].final_time_s)
+    seen = [T for T in best if math.isfinite(T)]
     out = []
     order = sorted(
-        (j for j, pl in enumerate(plans) if pl is not None and j != result.best_start),
+        (j for j, pl in enumerate(plans) if pl is not None and j != jb),
         key=lambda j: plans[j].final_time_s,
     )
     for j in order:
@@ -301,18 +306,32 @@ def distinct_optima(result, rel_tol=1e-3):
     return out
 
 
-def rank_plans(rows):
-    """Rank candidate plans by expected miss, and flag the time / expected-miss Pareto front.
+RECOMMEND_Z = 2.0
+"""A plan counts as robust as the most robust one when its expected miss exceeds the lowest by at most
+this many standard errors of the paired difference (the same draws)."""
+
+
+def rank_plans(rows, misses=None, z=RECOMMEND_Z):
+    """Rank candidate plans by expected miss, flag the time / expected-miss Pareto front, recommend one.
 
     Parameters
     ----------
     rows : list of dict
         Each with ``time_s`` and ``expected_miss_m`` (other keys kept).
+    misses : list of array_like, optional
+        Each row's miss [m] on each parameter draw, the same draws for every row (NaN: a failed
+        simulation, left out of that pair).
+    z : float
+        See :data:`RECOMMEND_Z`.
 
     Returns
     -------
     list of dict: the rows sorted by expected miss, each with ``rank_by_miss`` (1 = most robust),
-    ``rank_by_time`` (1 = fastest) and ``pareto`` (no other plan is both faster and more robust).
+    ``rank_by_time`` (1 = fastest), ``pareto`` (no other plan is both faster and more robust) and
+    ``recommended``: True for one row, the fastest of the plans as robust as the most robust one (with
+    `misses`: within `z` standard errors of the mean paired difference; without them: equal expected miss),
+    and the row's ``miss_excess_se_m`` (the standard error of its paired difference from the most robust
+    plan, 0 for that one; None without `misses`).
     """
     rows = [dict(r) for r in rows]
     by_time = sorted(range(len(rows)), key=lambda i: rows[i]["time_s"])
@@ -325,7 +344,23 @@ def rank_plans(rows):
             and (o["time_s"] < r["time_s"] or o["expected_miss_m"] < r["expected_miss_m"])
             for o in rows
         )
-    rows.sort(key=lambda r: (r["expected_miss_m"], r["time_s"]))
+    order = sorted(range(len(rows)), key=lambda i: (rows[i]["expected_miss_m"], rows[i]["time_s"]))
+    best = order[0] if order else None
+    robust = []
+    for i in order:
+        excess = rows[i]["expected_miss_m"] - rows[best]["expected_miss_m"]
+        se = None
+        if misses is not None:
+            d = np.asarray(misses[i], float) - np.asarray(misses[best], float)
+            d = d[np.isfinite(d)]
+            se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
+        rows[i]["miss_excess_se_m"] = se
+        if excess <= (z * se if se is not None else 0.0):
+            robust.append(i)
+    pick = min(robust, key=lambda i: (rows[i]["time_s"], rows[i]["expected_miss_m"])) if robust else None
+    for i, r in enumerate(rows):
+        r["recommended"] = i == pick
+    rows = [rows[i] for i in order]
     for r, row in enumerate(rows, 1):
         row["rank_by_miss"] = r
     return rows

@@ -198,3 +198,121 @@ def test_cli_monte_carlo_without_standard_errors_is_one_line(mc_run, table2, cap
     )
     err = capsys.readouterr().err
     assert "standard_error" in err and "Traceback" not in err
+
+
+def test_rank_plans_recommends_the_fastest_as_robust_as_the_most_robust():
+    """Per-draw misses made up so that the answer is known: a slower plan whose misses are lower on every
+    draw by far more than the noise is recommended; one lower only within the noise of the paired
+    difference is not (the faster one is as robust), nor one slower and no more robust."""
+    rng = np.random.default_rng(0)
+    base = 0.3 + 0.05 * rng.standard_normal(400)
+    rows = [
+        {"plan": "fast", "time_s": 10.0, "expected_miss_m": base.mean()},
+        {"plan": "robust", "time_s": 11.0, "expected_miss_m": (base - 0.1).mean()},
+        {"plan": "same", "time_s": 12.0, "expected_miss_m": (base - 0.1 - 1e-4).mean()},
+    ]
+    noise = 0.01 * rng.standard_normal(400)  # "same" differs from "robust" by 1e-4 m with 1e-2 m noise
+    misses = [base, base - 0.1, base - 0.1 - 1e-4 + noise - noise.mean()]
+    out = {r["plan"]: r for r in R.rank_plans(rows, misses)}
+    assert [p for p, r in out.items() if r["recommended"]] == ["robust"]
+    se = np.std(misses[1] - misses[2], ddof=1) / np.sqrt(400)
+    assert out["robust"]["miss_excess_se_m"] == pytest.approx(se)
+    assert out["same"]["rank_by_miss"] == 1 and out["fast"]["rank_by_miss"] == 3
+    # without the draws' misses: the lowest expected miss (ties: the faster)
+    assert [r["plan"] for r in R.rank_plans(rows) if r["recommended"]] == ["same"]
+
+
+def test_distinct_optima_leave_out_the_chosen_starts_siblings():
+    """The chosen start's coarse time (before its polish) is the chosen optimum too: a start that ended
+    there is not another optimum, however far the polish moved the final time."""
+    pl = [SimpleNamespace(final_time_s=t) for t in (10.0, 10.000001, 12.0)]
+    res = SimpleNamespace(start_plans=tuple(pl), best_start=0, final_time_s=9.9)
+    assert [j for j, _ in R.distinct_optima(res)] == [2]
+
+
+@pytest.fixture()
+def two_optima_run(tmp_path, table2):
+    """A run whose replanning on the refit model (linear drag -30) finds more than one STPP optimum:
+    2 m of surge, 2 switchings, 8 starts of seed 0."""
+    d = tmp_path / "run"
+    d.mkdir()
+    target = np.r_[2.0, 0.0, 0.0, np.zeros(9)]
+    write_plan(solve_pure(table2, np.zeros(12), target, ramp_s=0.9).plan, d / "plan.json")
+    write_experiment(d, name="optima", pool=PoolGeometry(25.0, 16.0, 5.0), plan="plan.json")
+    se = {"drag_lin_1": 3.0, "h1@+2V": 0.3, "h2@+2V": 0.3}
+    refit = table2.replace(drag_lin=(-30.0, -30.0, -30.0), fit={"standard_error": se})
+    save_params(refit, d / "refit.toml")
+    return d, refit, se
+
+
+@pytest.mark.slow
+def test_local_optima_ranked_by_independently_simulated_misses(two_optima_run, capsys):
+    """`odin replan --monte-carlo`: every distinct local optimum is listed with its time and expected miss,
+    and the ranking and the recommended plan follow from misses recomputed here: the same seeded draws,
+    the parameters set through VehicleParams.replace / with_thruster_newtons (not the module's mapping),
+    each plan's schedule simulated with another integrator (RK45)."""
+    from odin_id.planning.plan import plan_from_dict, read_plan
+
+    d, refit, se = two_optima_run
+    n, seed = 6, 0
+    args = ["replan", str(d), "--params", str(d / "refit.toml"), "--method", "stpp", "--switches", "2"]
+    assert main(args + ["--monte-carlo", str(n), "--seed", str(seed)]) == 0
+    capsys.readouterr()
+    folder = d / "derived" / "replan"
+    rep = json.loads((folder / "replan.json").read_text())
+    s = json.loads((folder / "montecarlo.json").read_text())
+    assert len(rep["local_optima"]) >= 1 and len(s["plans"]) == 1 + len(rep["local_optima"])
+    plans = {"replanned": read_plan(folder / "plan.json")}
+    for opt in rep["local_optima"]:
+        plans[f"local optimum (start {opt['start']})"] = plan_from_dict(opt["plan"])
+    times = sorted(p.final_time_s for p in plans.values())
+    assert all(b > a * (1 + 1e-3) for a, b in zip(times, times[1:])), "distinct optima"
+
+    names = tuple(se)
+    values, _ = R.draw_parameter_sets(refit, names, np.diag([v**2 for v in se.values()]), n, seed)
+
+    def params_of(v):
+        p = refit.replace(drag_lin=(v[0],) + tuple(refit.drag_lin[1:]))
+        new = [list(t.newtons) for t in p.thrusters]
+        for k, name in ((1, "h1"), (2, "h2")):
+            i = [t.name for t in p.thrusters].index(name)
+            new[i][list(p.thrusters[i].volts).index(2.0)] = v[k]
+        return p.with_thruster_newtons(new)
+
+    misses = {}
+    for label, pl in plans.items():
+        sched = plan_schedule(pl, refit)
+        t_s, volts = sched["t_s"].to_numpy(), sched[list(VOLT_COLUMNS)].to_numpy()
+        T = pl.final_time_s
+        misses[label] = np.array(
+            [
+                np.linalg.norm(
+                    simulate(
+                        thruster_voltage_control(t_s, volts, params_of(v), t_end=T),
+                        params_of(v),
+                        x0=pl.start,
+                        t_eval=[0, T],
+                        method="RK45",
+                        rtol=1e-8,
+                        atol=1e-10,
+                    ).x_final[:3]
+                    - pl.target[:3]
+                )
+                for v in values
+            ]
+        )
+    rows = {r["plan"]: r for r in s["plans"]}
+    assert sorted(rows) == sorted(plans)
+    for label, m in misses.items():
+        assert rows[label]["time_s"] == pytest.approx(plans[label].final_time_s)
+        assert rows[label]["expected_miss_m"] == pytest.approx(m.mean(), rel=1e-4, abs=1e-6)
+    by_miss = sorted(misses, key=lambda k: (misses[k].mean(), plans[k].final_time_s))
+    assert [r["plan"] for r in s["plans"]] == by_miss
+    best = misses[by_miss[0]]
+    robust = [
+        k
+        for k in by_miss
+        if misses[k].mean() - best.mean() <= 2 * np.std(misses[k] - best, ddof=1) / np.sqrt(n)
+    ]
+    assert s["recommended"] == min(robust, key=lambda k: plans[k].final_time_s)
+    assert [r["plan"] for r in s["plans"] if r["recommended"]] == [s["recommended"]]

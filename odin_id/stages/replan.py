@@ -410,7 +410,8 @@ def montecarlo_run(run_dir, n, seed=0, radius_m=MONTECARLO_RADIUS_M, client=None
 
     Writes montecarlo.json (the arrival error distribution of the replanned schedule; ``plans``: the
     candidate plans, the replanned one and the other local optima, each with time, expected miss and
-    P(within `radius_m`), ranked) and montecarlo.png, as the output set "montecarlo".
+    P(within `radius_m`), ranked; ``recommended``: the fastest plan as robust as the most robust one,
+    :func:`odin_id.planning.robustness.rank_plans`) and montecarlo.png, as the output set "montecarlo".
 
     Returns
     -------
@@ -448,11 +449,12 @@ def montecarlo_run(run_dir, n, seed=0, radius_m=MONTECARLO_RADIUS_M, client=None
         candidates.append(
             (f"local optimum (start {opt['start']})", opt["start"], alt, plan_schedule(alt, params))
         )
-    rows, ends_main, arrival_main = [], None, None
+    rows, misses, ends_main, arrival_main = [], [], None, None
     for label, start_j, pl, sched in candidates:
         t_s, volts = _schedule_arrays(sched)
         ends = simulate_draws(t_s, volts, pl.final_time_s, pl.start, params, names, values, client=client)
         arr = arrival_summary(ends, pl.target, radius_m)
+        misses.append(np.linalg.norm(ends[:, :3] - np.asarray(pl.target)[:3], axis=1))
         nominal = simulate_draws(t_s, volts, pl.final_time_s, pl.start, params, (), np.zeros((1, 0)))[0]
         rows.append(
             {
@@ -481,9 +483,10 @@ def montecarlo_run(run_dir, n, seed=0, radius_m=MONTECARLO_RADIUS_M, client=None
         "radius_m": float(radius_m),
         "plan_time_s": plan.final_time_s,
         "arrival": arrival_main,
-        "plans": rank_plans(rows),
+        "plans": rank_plans(rows, misses),
         "warnings": [],
     }
+    summary["recommended"] = next(r["plan"] for r in summary["plans"] if r["recommended"])
     fig = montecarlo_figure(plan, ends_main, summary, rows)
     options = {"draws": int(n), "seed": int(seed), "radius_m": float(radius_m)}
     config = [run.experiment_path, params_path] + ([report_path] if report is not None else [])
