@@ -50,6 +50,25 @@ DAY_STAGES = ("track", "fuse", "fit", "replan", "compare", "report", "day-report
 SCHEDULER_TIMEOUT_S = 5.0
 """How long `odin day --scheduler` waits for the scheduler before giving up."""
 
+LOCAL_CLUSTER_CONFIG = {"distributed.scheduler.worker-saturation": 1.0}
+"""The LocalCluster's scheduler sends a worker a task without inputs (a run's track) only when it has
+none to do: one queued there in advance would start before a task that a finished one just made ready
+(a run's fuse after its track), whatever their priorities."""
+
+TASK_DURATIONS = {
+    "odin-track": "10s",
+    "odin-trackpart": "8s",
+    "odin-fuse": "1s",
+    "odin-fit": "30s",
+    "odin-replan": "2s",
+    "odin-compare": "2s",
+    "odin-report": "2s",
+}
+"""The scheduler's first estimates of the tasks' durations (a short run's, on one core), until it has
+timed some: a task waiting on a busy worker (Dask places a task where its inputs are) is stolen by an
+idle one only when the scheduler expects it to take long, and a fit takes ~30 s, not Dask's default
+0.5 s of an unknown task."""
+
 
 @dataclass(frozen=True)
 class DayRun:
@@ -272,11 +291,12 @@ def _current(force, stage, run_dir, inputs, options, folder=None):
     return stage_is_current(run_dir, stage, inputs, options, folder=folder)
 
 
-def track_task(run, force, priority=0):
+def track_task(run, force, priority=0, *after):
     """Track one run as ``odin track RUN`` does (its video in the default parts), unless its track outputs
     are current. The parts after the first are Dask tasks of their own (:class:`TrackPartTask`, at
     `priority` + :data:`PART_PRIORITY`), tracked while this task tracks the first; their tracks are joined
-    by the same code as the forked parts' (:func:`odin_id.video.parts.track_segments`)."""
+    by the same code as the forked parts' (:func:`odin_id.video.parts.track_segments`). `after`: tasks it
+    only waits for (their results are not read)."""
 
     def body():
         inputs, options = _track_record(run.path)
@@ -295,6 +315,30 @@ def track_task(run, force, priority=0):
 PART_PRIORITY = 10
 """Added to a run's track priority for its parts: a part is waited for by a running track task, so it
 goes before every task not yet started."""
+
+
+def _executing(future):
+    """Whether `future`'s task is executing on a worker now (not waiting in a worker's queue)."""
+    from dask.distributed import get_client
+
+    client = get_client()
+    where = client.run_on_scheduler(_processing_on, future.key)
+    if where is None:
+        return False
+    try:
+        return client.run(_worker_task_state, future.key, workers=[where]).get(where) == "executing"
+    except (OSError, TimeoutError, KeyError):  # the worker is gone
+        return False
+
+
+def _processing_on(key, dask_scheduler=None):
+    ts = dask_scheduler.tasks.get(key)
+    return None if ts is None or ts.processing_on is None else ts.processing_on.address
+
+
+def _worker_task_state(key, dask_worker=None):
+    ts = dask_worker.state.tasks.get(key)
+    return None if ts is None else ts.state
 
 
 def _part_runner(run_name, priority):
@@ -319,10 +363,11 @@ class TrackPartTask:
     the interface of :class:`odin_id.parallel.ForkedPart` that :func:`odin_id.video.parts.track_segments`
     uses (``send``, ``result``, ``count``, ``stop``).
 
-    The task is submitted from the running track task (``send``: when the background is ready). Waiting
-    for it (``result``), the track task first secedes from its worker's thread pool, once: its slot may
-    then run this part, or another task, so that no two track tasks can wait for parts no worker is free
-    to run."""
+    The task is submitted from the running track task (``send``: when the background is ready),
+    preferably to another worker than the track task's own. Waiting for it (``result``) while it is not
+    executing, the track task secedes from its worker's thread pool, once: its slot may then run this
+    part, or another task, so that no two track tasks can wait for parts no worker is free to run. It keeps its slot while the part is executing on another worker: the slot is then not
+    given to another task that the track's next stage would have to wait for."""
 
     count = 0  # no progress is read from a task
 
@@ -334,11 +379,16 @@ class TrackPartTask:
         self._future = None
 
     def send(self, bounds, fps, settings, bg, radius_at, clock_logs=None, track_kw=None):
-        from dask.distributed import get_client
+        from dask.distributed import get_client, get_worker
 
         from odin_id.stages.track import track_video_part
 
-        self._future = get_client().submit(
+        client = get_client()
+        # another worker's if there is one (this one is busy with the first part until it waits)
+        here = get_worker().address
+        others = [w for w in client.scheduler_info().get("workers", {}) if w != here]
+        where = {"workers": others, "allow_other_workers": True} if others else {}
+        self._future = client.submit(
             track_video_part,
             *self._args,
             fps,
@@ -350,17 +400,22 @@ class TrackPartTask:
             key=f"odin-trackpart-{uuid.uuid4().hex}",
             pure=False,
             priority=self._priority,
+            **where,
         )
 
     def result(self):
         if self._future is None:
             raise RuntimeError(f"tracking part {self._what} was never sent")
-        if not self._seceded:
-            from dask.distributed import secede
+        while True:
+            if not self._seceded and not self._future.done() and not _executing(self._future):
+                from dask.distributed import secede
 
-            secede()
-            self._seceded.append(True)
-        return self._future.result()
+                secede()
+                self._seceded.append(True)
+            try:
+                return self._future.result(timeout=None if self._seceded else 0.5)
+            except TimeoutError:  # still executing elsewhere, or its worker died and it waits again
+                continue
 
     def stop(self):
         if self._future is not None and not self._future.done():
@@ -395,8 +450,9 @@ def _fit(force, run_dirs, holdout, out_dir, record_dir):
     return True
 
 
-def run_fit_task(run, force, fuse):
-    """The fit of one excitation run alone (``odin fit RUN`` -> RUN/derived/fit)."""
+def run_fit_task(run, force, fuse, *after):
+    """The fit of one excitation run alone (``odin fit RUN`` -> RUN/derived/fit); `after`: tasks it only
+    waits for (their results are not read)."""
 
     def body():
         return _fit(force, [run.path], None, run.path / "derived" / "fit", run.path)
@@ -490,6 +546,7 @@ def _day_report_module():
 def _client(scheduler, workers):
     """(Client, cluster or None): the scheduler at `scheduler`, else a new LocalCluster of `workers`
     processes with one thread each."""
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -507,10 +564,19 @@ def _client(scheduler, workers):
         dash = ":0"
     except ImportError:
         dash = None
-    cluster = LocalCluster(
-        n_workers=n, threads_per_worker=1, processes=True, dashboard_address=dash, silence_logs=50
-    )
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        cluster = LocalCluster(
+            n_workers=n, threads_per_worker=1, processes=True, dashboard_address=dash, silence_logs=50
+        )
     return Client(cluster), cluster
+
+
+def _set_task_durations(durations):
+    """On the scheduler: `durations` (:data:`TASK_DURATIONS`) among its default task durations."""
+    import dask
+
+    known = dask.config.get("distributed.scheduler.default-task-durations", {})
+    dask.config.set({"distributed.scheduler.default-task-durations": {**durations, **known}})
 
 
 def _dashboard(client):
@@ -591,6 +657,7 @@ def run_day(
         result.dashboard = _dashboard(client)
         if progress and result.dashboard:
             print(f"odin day: Dask dashboard at {result.dashboard}", file=sys.stderr)
+        client.run_on_scheduler(_set_task_durations, TASK_DURATIONS)
         futures = _submit(client, day, runs, broken, selected, force, replan_starts, seed)
         result.tasks = _gather(futures, progress)
         if monte_carlo:
@@ -636,19 +703,27 @@ def _submit(client, day, runs, broken, selected, force, starts, seed):
         tasks.append((stage, name, f))
         return f
 
-    fuses = {}
+    fuses, plan_tracks = {}, []
     chosen = [r for r in runs if r.name in selected]
     exc = [r for r in runs if r.kind == "excitation"]
     plans = [r for r in runs if r.kind == "plan"]
-    for r in chosen:
+    # the chains the joint fit reads lead to the day's longest path: they go first, and the other runs'
+    # tracks wait for them (order only), so that no worker is busy with one when the next task of that
+    # path becomes ready (a running task is not pre-empted, whatever the priorities)
+    critical = [r for r in chosen if r in exc or r in plans[:1]]
+    gate = []
+    for r in critical + [r for r in chosen if r not in critical]:
         if r.name in broken:
             fuses[r.name] = TaskResult("track", r.name, "failed", broken[r.name])
             tasks.append(("track", r.name, fuses[r.name]))
             continue
-        # the chains the joint fit reads lead to the day's longest path: they go first
-        first = 1 if r in exc or r in plans[:1] else 0
-        tr = submit(track_task, "track", r.name, r, force, first, priority=first)
+        first = 1 if r in critical else 0
+        tr = submit(track_task, "track", r.name, r, force, first, *([] if first else gate), priority=first)
+        if r.kind == "plan":
+            plan_tracks.append(tr)
         fuses[r.name] = submit(fuse_task, "fuse", r.name, r, force, tr, priority=first)
+        if first:
+            gate.append(fuses[r.name])
     joint = None
     # with --only, the joint fit is redone only when every run it reads is selected
     if exc and all(r.name in fuses for r in exc + plans[:1]):
@@ -670,7 +745,9 @@ def _submit(client, day, runs, broken, selected, force, starts, seed):
             continue
         fu = fuses[r.name]
         if r.kind == "excitation":
-            own_fit = submit(run_fit_task, "fit", r.name, r, force, fu)
+            # after the plan runs' tracks (order only): the joint fit, on the day's longest path, then
+            # finds the worker its last input freed, not one a run's own fit took first
+            own_fit = submit(run_fit_task, "fit", r.name, r, force, fu, *plan_tracks)
             submit(report_task, "report", r.name, r, r.path / "derived" / "fit", force, fu, own_fit)
         else:
             rp = submit(replan_task, "replan", r.name, r, day, force, starts, seed, fu, joint)
