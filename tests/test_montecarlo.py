@@ -316,3 +316,41 @@ def test_local_optima_ranked_by_independently_simulated_misses(two_optima_run, c
     ]
     assert s["recommended"] == min(robust, key=lambda k: plans[k].final_time_s)
     assert [r["plan"] for r in s["plans"] if r["recommended"]] == [s["recommended"]]
+
+
+def test_cli_prints_the_recommended_plan(capsys):
+    """`odin replan --monte-carlo` names the plan the ranking recommends (a summary with known rows)."""
+    from odin_id.cli.replan import print_montecarlo
+
+    arrival = {
+        "draws": 10,
+        "failed": 0,
+        "xy": {"ellipse_95": {"semi_major_m": 0.1, "semi_minor_m": 0.05, "orientation_deg": 10.0}},
+        "depth_m": {"sd": 0.01, "range_95": [-0.02, 0.02]},
+        "yaw_rad": {"sd": 0.01, "range_95": [-0.02, 0.02]},
+        "p_within": 0.9,
+        "p_within_se": 0.05,
+    }
+    arrival["xy"]["mean_error_m"] = [0.01, -0.01]
+    rows = [
+        {"rank_by_miss": 1, "plan": "slow", "time_s": 17.0, "expected_miss_m": 0.05, "p_within": 1.0,
+         "pareto": True, "recommended": True},
+        {"rank_by_miss": 2, "plan": "fast", "time_s": 15.8, "expected_miss_m": 0.30, "p_within": 0.4,
+         "pareto": True, "recommended": False},
+    ]  # fmt: skip
+    summary = {
+        "arrival": arrival,
+        "covariance_kind": "full",
+        "draws": 10,
+        "seed": 0,
+        "parameters": ["a"],
+        "radius_m": 0.25,
+        "plans": rows,
+        "recommended": "slow",
+    }
+    print_montecarlo(summary)
+    out = capsys.readouterr().out
+    assert "recommended: slow" in out
+    assert [ln for ln in out.splitlines() if "<- recommended" in ln] == [
+        ln for ln in out.splitlines() if ". slow " in ln
+    ]

@@ -128,4 +128,10 @@ def print_montecarlo(s):
         print(
             f"  {r['rank_by_miss']}. {r['plan']:<24} {r['time_s']:8.2f}  {r['expected_miss_m']:17.3f}  "
             f"{r['p_within']:9.3f}  {'yes' if r['pareto'] else 'no'}"
+            + ("  <- recommended" if r.get("recommended") else "")
+        )
+    if s.get("recommended") and len(s["plans"]) > 1:
+        print(
+            f"  recommended: {s['recommended']} (the fastest plan whose expected miss is within 2 paired "
+            "standard errors of the most robust one's)"
         )
