@@ -72,6 +72,10 @@ __all__ = [
     "derived_dir",
     "check_range",
     "EXPERIMENT_KEYS",
+    "DEFAULT_MARKINGS",
+    "MARKING_KEYS",
+    "Marking",
+    "parse_markings",
     "RUN_KINDS",
     "voltage_range_warnings",
     "MIN_DEPTH_M",
@@ -301,6 +305,9 @@ class Experiment:
     plan_start_s : float or None
         ``[run] plan_start_s``: vehicle-clock time at which the plan's t = 0 was started [s] (None:
         not recorded; find it from the first thruster command).
+    markings : tuple of Marking or None
+        ``[[vehicle.markings]]``: what is painted on the hull; None when not documented (the tracker then
+        assumes ODIN's stripe, :data:`DEFAULT_MARKINGS`).
     kind : str or None
         ``[run] kind``: "excitation" (an identification run) or "plan" (a run of a plan) for `odin day`;
         None when not given (`odin day` then takes a run with a plan for a plan run).
@@ -337,6 +344,7 @@ class Experiment:
     extra: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list, compare=False)
     kind: str = None
+    markings: tuple = None
 
     @property
     def experiment_path(self):
@@ -352,10 +360,82 @@ EXPERIMENT_KEYS = {
     "camera": ("lens", "position_m", "points", "matrix", "distortion", "distortion_model"),
     "pool": ("length_m", "width_m", "depth_m", "refractive_index"),
     "logs": tuple(DEFAULT_LOGS),
+    "vehicle": ("markings",),
 }
 """The keys of experiment.toml's sections (docs/formats.md). Any other top-level TABLE is an extension
 kept in :attr:`Experiment.extra` (e.g. [synth], [fusion]); any other key is warned about."""
 _POINT_KEYS = ("pixel", "pool")
+
+
+@dataclass(frozen=True)
+class Marking:
+    """One marking painted on the hull, in body coordinates (``[[vehicle.markings]]``, docs/formats.md).
+
+    Attributes
+    ----------
+    kind : str
+        "stripe": along the meridian at `azimuth_deg`, from the top down to `elevation_deg`, `extent_deg`
+        either side; "patch": a disc of angular radius `extent_deg` centred at (`azimuth_deg`,
+        `elevation_deg`); "band": within `extent_deg` of the latitude `elevation_deg` all round (it gives
+        no heading).
+    polarity : str
+        "dark" or "bright": darker or brighter than the hull in grey levels.
+    azimuth_deg : float
+        From body +x (the front) towards +y [deg].
+    elevation_deg : float
+        Above the body equator [deg] (90: the top, -90: the bottom).
+    extent_deg : float
+        Half-width (stripe, band) or radius (patch) [deg], > 0.
+    """
+
+    kind: str
+    polarity: str
+    azimuth_deg: float = 0.0
+    elevation_deg: float = 0.0
+    extent_deg: float = 10.0
+
+
+MARKING_KEYS = ("kind", "polarity", "azimuth_deg", "elevation_deg", "extent_deg")
+MARKING_KINDS = ("stripe", "patch", "band")
+MARKING_POLARITIES = ("dark", "bright")
+
+DEFAULT_MARKINGS = (Marking("stripe", "dark", azimuth_deg=0.0, elevation_deg=9.0, extent_deg=8.0),)
+"""ODIN's own heading stripe (what the renderer paints by default): from the top towards the front
+(body +x) down to 9 deg above the equator, 8 deg either side of the x-z plane."""
+
+
+def parse_markings(value, where="vehicle.markings"):
+    """``[[vehicle.markings]]`` (a list of tables) as a tuple of :class:`Marking`.
+
+    Raises
+    ------
+    ValueError
+        One line naming the entry and key: not a list of tables, an unknown or missing key, a kind or
+        polarity not among the known ones, a number out of range.
+    """
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"{where}: must be a non-empty array of tables ([[vehicle.markings]])")
+    out = []
+    for i, e in enumerate(value):
+        at = f"{where}[{i}]"
+        if not isinstance(e, dict):
+            raise ValueError(f"{at}: must be a table with keys {', '.join(MARKING_KEYS)}")
+        for k in e:
+            if k not in MARKING_KEYS:
+                raise ValueError(f"{at}: unknown key `{k}` (expected {', '.join(MARKING_KEYS)})")
+        for k, allowed in (("kind", MARKING_KINDS), ("polarity", MARKING_POLARITIES)):
+            if e.get(k) not in allowed:
+                raise ValueError(f"{at}.{k}: must be one of {', '.join(allowed)}, got {e.get(k)!r}")
+        nums = {}
+        for k, lo, hi in (("azimuth_deg", -360, 360), ("elevation_deg", -90, 90), ("extent_deg", 0, 90)):
+            v = e.get(k, getattr(Marking, k))
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not lo <= v <= hi or v != v:
+                raise ValueError(f"{at}.{k}: must be a number in [{lo}, {hi}], got {v!r}")
+            nums[k] = float(v)
+        if nums["extent_deg"] <= 0:
+            raise ValueError(f"{at}.extent_deg: must be > 0, got {nums['extent_deg']}")
+        out.append(Marking(e["kind"], e["polarity"], **nums))
+    return tuple(out)
 
 
 def _experiment_warnings(d, path):
@@ -588,6 +668,10 @@ def read_experiment(run_dir, *, calibrated=True):
     log_paths = {}
     for k, default in DEFAULT_LOGS.items():
         log_paths[k] = _file(run_dir, logs.get(k, default), w, f"logs.{k}", must_exist=False)
+    vehicle = _section(d, "vehicle", w, required=False) or {}
+    markings = None
+    if "markings" in vehicle:
+        markings = parse_markings(vehicle["markings"], f"{path}: vehicle.markings")
     truth = run_dir / "truth.csv"
     known = set(EXPERIMENT_KEYS)
     return Experiment(
@@ -606,6 +690,7 @@ def read_experiment(run_dir, *, calibrated=True):
         {k: v for k, v in d.items() if k not in known},
         _experiment_warnings(d, path),
         kind,
+        markings,
     )
 
 

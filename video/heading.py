@@ -20,18 +20,30 @@ import math
 import numpy as np
 
 from odin_id.params import HULL_RADIUS_M
+from odin_id.runs import DEFAULT_MARKINGS
 from odin_id.video.calibration import pixels_to_surface, refracted_directions, surface_crossing
 from odin_id.video.detect import SphereDetection, marker_centroid
 from odin_id.video.geometry import project_hull_points
 
 __all__ = [
+    "MIN_MARKING_SCORE",
     "MOUNT_BAND_DEG",
+    "STRIPE",
+    "marking_heading",
+    "marking_mask",
+    "marking_polarity",
+    "marking_scores",
+    "yaw_markings",
     "heading_outliers",
     "imu_tilt",
     "pool_heading",
     "tilt_marker",
     "track_heading",
 ]
+
+
+STRIPE = DEFAULT_MARKINGS
+"""ODIN's own marking, assumed where none are documented (:data:`odin_id.runs.DEFAULT_MARKINGS`)."""
 
 
 def imu_tilt(imu, t_vehicle):
@@ -43,8 +55,22 @@ def imu_tilt(imu, t_vehicle):
     )
 
 
-def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, settings):
+MIN_MARKING_SCORE = 0.45
+"""Lowest normalised correlation (:func:`marking_scores`) of the marker response with the predicted image
+of the markings at the best yaw for a heading to be reported; and the best score at a yaw more than 30 deg
+away must stay below half the best (else the image is ambiguous)."""
+
+
+def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, settings, markings=None):
     """Pool-frame heading [rad] and its confidence (0..1) per frame of a pixel track.
+
+    Without `markings` (not documented), the hull is taken to carry ODIN's stripe: the heading is that
+    of the stripe centroid (:func:`pool_heading`), kept only where the stored marker response also
+    matches the stripe's predicted image at a yaw within `heading_outlier_deg` of it
+    (:func:`marking_heading`, :data:`MIN_MARKING_SCORE`): on a hull painted otherwise no heading is
+    reported rather than a wrong one. With documented `markings`, the heading is the yaw whose predicted
+    image of them matches the response best (:func:`marking_heading`); none where no stripe or patch
+    gives the yaw (a band does not), or where the match is poor or ambiguous.
 
     Parameters
     ----------
@@ -61,6 +87,9 @@ def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, s
         Frame rate [1/s] (the outlier window is +-1/3 s).
     settings : odin_id.video.track.TrackerSettings
         ``heading_sensitivity``, ``heading_tilt_deg``, ``min_heading_confidence``, ``heading_outlier_deg``.
+    markings : sequence of Marking, optional
+        What is painted on the hull (:class:`odin_id.runs.Marking`, ``[[vehicle.markings]]``); the
+        marker responses in `px` must be of their polarity (:func:`marking_polarity`).
 
     Returns
     -------
@@ -68,6 +97,9 @@ def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, s
         NaN and 0 where the heading is not trusted.
     """
     st = settings
+    centre = np.column_stack([xy, depth_m])
+    if markings is not None:
+        return _documented_heading(px, centre, tilt_rad, homography, camera, n_water, fps, st, markings)
     mu, mv, mconf = px.marker_u_px, px.marker_v_px, px.marker_confidence
     if tilt_rad is not None:  # the thruster mounts' band left out where tilted
         mu, mv, mconf = tilt_marker(px, np.column_stack([xy, depth_m]), tilt_rad, homography, camera, n_water)
@@ -92,6 +124,27 @@ def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, s
         tilt_deg = np.degrees(np.hypot(tilt_rad[:, 0], tilt_rad[:, 1]))
         hconf = hconf * np.clip((t_zero - tilt_deg) / max(t_zero - t_full, 1e-9), 0.0, 1.0)
     weak = hconf < st.min_heading_confidence  # flagged, not guessed
+    if px.marker_response is not None:  # the stripe must be what the response shows
+        th, best, rival = marking_heading(px, centre, tilt_rad, homography, camera, STRIPE, n_water)
+        agree = np.abs(np.angle(np.exp(1j * (th - heading)))) <= np.radians(st.heading_outlier_deg)
+        weak |= ~((best >= MIN_MARKING_SCORE) & (rival < 0.5 * best) & agree)
+    weak |= heading_outliers(
+        np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg
+    )
+    heading[weak] = np.nan
+    hconf[weak] = 0.0
+    return heading, hconf
+
+
+def _documented_heading(px, centre, tilt_rad, homography, camera, n_water, fps, st, markings):
+    """track_heading's heading from documented markings (see there)."""
+    n = px.n_frames
+    if px.marker_response is None or not yaw_markings(markings):
+        return np.full(n, np.nan), np.zeros(n)
+    heading, best, rival = marking_heading(px, centre, tilt_rad, homography, camera, markings, n_water)
+    ok = np.isfinite(heading) & (best >= MIN_MARKING_SCORE) & (rival < 0.5 * best)
+    hconf = np.where(ok, np.clip((best - rival) / 0.5, 0.0, 1.0), 0.0)
+    weak = ~ok | (hconf < st.min_heading_confidence)
     weak |= heading_outliers(
         np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg
     )
@@ -349,3 +402,207 @@ def pool_heading(
     step = np.linalg.norm(img[rows, (k + 1) % n_grid] - img[rows, (k - 1) % n_grid], axis=1)
     sens[m] = step / (2 * (2 * np.pi / n_grid))
     return out, sens
+
+
+def _body_rotation(tilt_rad):
+    """Ry(pitch) Rx(roll) per frame, (n, 3, 3): the body-to-level rotation (yaw left out)."""
+    roll, pitch = np.asarray(tilt_rad, float)[:, 0], np.asarray(tilt_rad, float)[:, 1]
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    R = np.empty((len(roll), 3, 3))
+    R[:, 0] = np.stack([cp, sp * sr, sp * cr], axis=1)
+    R[:, 1] = np.stack([np.zeros_like(cr), cr, -sr], axis=1)
+    R[:, 2] = np.stack([-sp, cp * sr, cp * cr], axis=1)
+    return R
+
+
+def marking_mask(nb, markings):
+    """Which body-frame unit normals `nb` (..., 3; z down) lie on one of `markings`.
+
+    Parameters
+    ----------
+    nb : ndarray (..., 3)
+    markings : sequence of Marking
+        Each with ``kind`` ("stripe": a meridian at ``azimuth_deg`` from the top down to ``elevation_deg``,
+        ``extent_deg`` either side; "patch": a disc of angular radius ``extent_deg`` around the direction
+        (``azimuth_deg``, ``elevation_deg``); "band": within ``extent_deg`` of the latitude
+        ``elevation_deg``). Azimuth from body +x towards +y, elevation above the body equator (90: top).
+
+    Returns
+    -------
+    ndarray of bool (...)
+    """
+    out = np.zeros(nb.shape[:-1], bool)
+    up = -nb[..., 2]  # sin(elevation)
+    for mk in markings:
+        az, el, ext = np.radians([mk.azimuth_deg, mk.elevation_deg, mk.extent_deg])
+        if mk.kind == "band":
+            lat = np.arcsin(np.clip(up, -1.0, 1.0))
+            out |= np.abs(lat - el) <= ext
+        elif mk.kind == "patch":
+            c = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), -np.sin(el)])
+            out |= nb @ c >= np.cos(ext)
+        elif mk.kind == "stripe":
+            across = -np.sin(az) * nb[..., 0] + np.cos(az) * nb[..., 1]  # out of the meridian's plane
+            along = np.cos(az) * nb[..., 0] + np.sin(az) * nb[..., 1]
+            out |= (np.abs(across) <= np.sin(ext)) & (along >= 0) & (up >= np.sin(el))
+        else:
+            raise ValueError(f"marking kind {mk.kind!r}: expected stripe, patch or band")
+    return out
+
+
+def yaw_markings(markings):
+    """The markings that tell the yaw: stripes and patches (a band about the yaw axis looks the same at
+    every heading, so it gives none)."""
+    return tuple(mk for mk in markings if mk.kind != "band")
+
+
+def marking_polarity(markings):
+    """-1 (dark) or +1 (bright): the polarity of the first yaw-giving marking, the one the marker filter
+    looks for (0 when no marking gives the yaw)."""
+    ym = yaw_markings(markings)
+    if not ym:
+        return 0
+    return -1 if ym[0].polarity == "dark" else 1
+
+
+def marking_scores(
+    resp,
+    x0,
+    y0,
+    centre_px,
+    radius_px,
+    centre_xyz,
+    tilt_rad,
+    homography,
+    camera,
+    markings,
+    psi,
+    n_water=1.333,
+    ring=0.9,
+    radius_m=HULL_RADIUS_M,
+):
+    """How well the marker filter response of one frame matches the predicted image of `markings`, per
+    trial yaw.
+
+    Every pixel of `resp` within `ring` radii of the outline centre is traced through the surface
+    (refraction) to the hull; its normal, turned into the body frame at the frame's roll, pitch and each
+    trial yaw, is on a marking or not (:func:`marking_mask`, the markings of the filter's polarity only).
+    The score is the normalised correlation of the response (its median removed, clipped at 0) with the
+    yaw-varying part of that predicted mask (the mask minus its mean over the trial yaws): what looks
+    the same at every yaw (a highlight, a band, a marking never seen) adds nothing.
+
+    Parameters
+    ----------
+    resp : ndarray (m, m)
+        Marker filter response (:func:`odin_id.video.detect.marker_response`); (x0, y0) its first pixel.
+    centre_px : (float, float)
+    radius_px : float
+    centre_xyz : ndarray (3,)
+        Sphere centre (pool x, y, depth) [m].
+    tilt_rad : (float, float)
+        Roll, pitch [rad].
+    homography, camera : as for :func:`image_to_pool`
+    markings : sequence of Marking
+        The yaw-giving markings of the response's polarity.
+    psi : ndarray (g,)
+        Trial yaws [rad].
+
+    Returns
+    -------
+    ndarray (g,) in [-1, 1], NaN where no marking is predicted to be seen at any trial yaw.
+    """
+    r = np.asarray(resp, float)
+    yy, xx = np.mgrid[y0 : y0 + r.shape[0], x0 : x0 + r.shape[1]]
+    disc = (xx - centre_px[0]) ** 2 + (yy - centre_px[1]) ** 2 < (ring * radius_px) ** 2
+    uv = np.column_stack([xx[disc], yy[disc]]).astype(float)
+    nan = np.full(len(psi), np.nan)
+    if len(uv) < 10:
+        return nan
+    S = pixels_to_surface(uv, homography, camera.matrix, camera.distortion)
+    d = refracted_directions(S, camera.position_m, n_water)
+    oc = np.column_stack([S, np.zeros(len(S))]) - np.asarray(centre_xyz, float)
+    b = np.einsum("ij,ij->i", d, oc)
+    dd = b * b - (np.einsum("ij,ij->i", oc, oc) - radius_m**2)
+    hit = dd >= 0
+    t = -b[hit] - np.sqrt(dd[hit])
+    n = (oc[hit] + t[:, None] * d[hit]) / radius_m  # pool-frame normals
+    val = r[disc][hit]
+    if len(val) < 10:
+        return nan
+    val = np.maximum(val - np.median(val), 0.0)
+    Rt = _body_rotation(np.asarray(tilt_rad, float)[None])[0].T
+    cs, sn = np.cos(psi), np.sin(psi)
+    # body normal at yaw psi: (Ry Rx)^T Rz(psi)^T n
+    nl = np.stack(
+        [cs[:, None] * n[:, 0] + sn[:, None] * n[:, 1], -sn[:, None] * n[:, 0] + cs[:, None] * n[:, 1]],
+        axis=-1,
+    )
+    nl = np.concatenate([nl, np.broadcast_to(n[:, 2], nl.shape[:2])[..., None]], axis=-1)  # (g, N, 3)
+    M = marking_mask(nl @ Rt.T, markings).astype(float)
+    T = M - M.mean(axis=0, keepdims=True)
+    tn = np.linalg.norm(T, axis=1)
+    vn = np.linalg.norm(val)
+    if vn <= 0 or not np.any(tn > 0):
+        return nan
+    s = (T @ val) / np.where(tn > 0, tn * vn, 1.0)
+    s[tn <= 0] = np.nan
+    return s
+
+
+def marking_heading(
+    px, centre_xyz, tilt_rad, homography, camera, markings, n_water=1.333, n_grid=72, ring=0.9
+):
+    """Pool-frame heading [rad] per frame from the documented `markings`, by matching the predicted image.
+
+    For every frame with a stored marker response (:attr:`PixelTrack.marker_response`, of the yaw-giving
+    markings' polarity), :func:`marking_scores` is evaluated on a grid of `n_grid` trial yaws; the
+    heading is the best one (refined by a parabola).
+
+    Returns
+    -------
+    heading : ndarray (n,) [rad], NaN where no score
+    best : ndarray (n,)
+        The best score (normalised correlation, 0 where none).
+    rival : ndarray (n,)
+        The best score further than 30 deg from the best yaw (how well another heading would do).
+    """
+    n = px.n_frames
+    heading, best, rival = np.full(n, np.nan), np.zeros(n), np.zeros(n)
+    pol = marking_polarity(markings)
+    ym = [mk for mk in yaw_markings(markings) if (-1 if mk.polarity == "dark" else 1) == pol]
+    resp = px.marker_response or [None] * n
+    if not ym:
+        return heading, best, rival
+    tilt = np.zeros((n, 2)) if tilt_rad is None else np.nan_to_num(np.asarray(tilt_rad, float))
+    psi = np.arange(n_grid) * (2 * np.pi / n_grid)
+    far = np.abs(np.angle(np.exp(1j * (psi[:, None] - psi[None, :])))) > np.radians(30.0)
+    for k in range(n):
+        if resp[k] is None or not np.all(np.isfinite(centre_xyz[k])):
+            continue
+        r, x0, y0 = resp[k]
+        s = marking_scores(
+            r,
+            x0,
+            y0,
+            (px.u_px[k], px.v_px[k]),
+            px.radius_px[k],
+            centre_xyz[k],
+            tilt[k],
+            homography,
+            camera,
+            ym,
+            psi,
+            n_water=n_water,
+            ring=ring,
+        )
+        if not np.any(np.isfinite(s)):
+            continue
+        s = np.nan_to_num(s, nan=-1.0)
+        j = int(np.argmax(s))
+        c0, c1, c2 = s[(j - 1) % n_grid], s[j], s[(j + 1) % n_grid]
+        den = c0 - 2 * c1 + c2
+        off = float(np.clip(0.5 * (c0 - c2) / den, -0.5, 0.5)) if den < 0 else 0.0
+        heading[k] = np.angle(np.exp(1j * (psi[j] + off * 2 * np.pi / n_grid)))
+        best[k] = c1
+        rival[k] = float(np.max(s[far[j]]))
+    return heading, best, rival

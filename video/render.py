@@ -47,6 +47,7 @@ __all__ = [
     "Renderer",
     "write_video",
     "CODECS",
+    "HULL_MARKINGS",
     "measure_markers",
     "pose_at",
 ]
@@ -64,6 +65,14 @@ _WATER = np.array([150.0, 118.0, 38.0])
 _HULL = np.array([40.0, 195.0, 238.0])
 _MOUNT = np.array([55.0, 55.0, 60.0])
 _HEADING = np.array([35.0, 35.0, 215.0])
+_PATCH = np.array([245.0, 248.0, 250.0])
+_BAND = np.array([30.0, 30.0, 35.0])
+
+_PATCH_DIR = np.array([np.cos(np.radians(40.0)), 0.0, -np.sin(np.radians(40.0))])  # body frame, z down
+HULL_MARKINGS = ("odin", "patch-band")
+"""Hull paints the renderer draws (RenderEffects.markings): "odin" the heading stripe from the top towards
+the front; "patch-band" other markings, a bright patch on the +x side (12 deg radius, centred 40 deg above
+the equator at azimuth 0) and a dark equatorial band (+-10 deg), without the stripe."""
 
 
 @dataclass(frozen=True)
@@ -160,6 +169,10 @@ class RenderEffects:
         the first third, back up over the last third).
     cloud_dimming : float, default 0.3
         Relative dimming at the cloud's darkest.
+    markings : str, default "odin"
+        What is painted on the hull (:data:`HULL_MARKINGS`): ODIN's heading stripe, or "patch-band" (a
+        bright patch on the +x side and a dark equatorial band: markings the tracker's default stripe
+        model was not built for).
     """
 
     caustics: float = 0.12
@@ -179,6 +192,7 @@ class RenderEffects:
     glitter: float = 0.0
     clouds: tuple = ()
     cloud_dimming: float = 0.3
+    markings: str = "odin"
 
     @classmethod
     def none(cls):
@@ -236,6 +250,8 @@ class Renderer:
     _RIPPLE_BANK = 16  # ripple frames whose remap tables are cached (~5.5 MB each at 1280x720)
 
     def __init__(self, camera, scene=PoolScene(), effects=RenderEffects(), seed=0, duration_s=60.0):
+        if effects.markings not in HULL_MARKINGS:
+            raise ValueError(f"RenderEffects.markings: {effects.markings!r}, expected one of {HULL_MARKINGS}")
         self.camera, self.scene, self.effects, self.seed = camera, scene, effects, int(seed)
         self.duration_s = float(duration_s)
         w, h = camera.size
@@ -460,8 +476,12 @@ class Renderer:
             col = np.tile(_HULL, (len(nb), 1))
             mount = (nb @ mounts.T).max(axis=1) > np.cos(np.radians(17))
             col[mount] = _MOUNT
-            head = (nb[:, 2] < -0.15) & (np.abs(nb[:, 1]) < 0.14) & (nb[:, 0] > 0)
-            col[head] = _HEADING
+            if self.effects.markings == "patch-band":
+                col[np.abs(nb[:, 2]) < np.sin(np.radians(10.0))] = _BAND
+                col[nb @ _PATCH_DIR > np.cos(np.radians(12.0))] = _PATCH
+            else:
+                head = (nb[:, 2] < -0.15) & (np.abs(nb[:, 1]) < 0.14) & (nb[:, 0] > 0)
+                col[head] = _HEADING
             diff = np.clip(n @ light, 0, None)
             hv = light - d[hit]
             hv /= np.linalg.norm(hv, axis=1, keepdims=True)

@@ -66,7 +66,7 @@ from odin_id.video.frames import (
     video_writer,
 )
 from odin_id.video.geometry import REFRACTION_MODELS, image_to_pool
-from odin_id.video.heading import imu_tilt, track_heading
+from odin_id.video.heading import imu_tilt, marking_polarity, track_heading
 from odin_id.video.overlay import calibration_layer, draw_frame
 from odin_id.video.parts import segment_bounds, start_parts, track_segments
 from odin_id.video.pose import estimate_pose
@@ -231,6 +231,9 @@ def _track_run(run_dir, opts):
         )
     marks = _Marks()
     exp, hom = _read_run(run_dir)
+    if exp.markings is not None and marking_polarity(exp.markings):  # the filter looks for their polarity
+        st = dataclasses.replace(opts.settings, marker_polarity=marking_polarity(exp.markings))
+        opts = dataclasses.replace(opts, settings=st)
     info_v = probe_video(exp.video_path, exp.video_fps)
     check_camera_geometry(exp.camera, (info_v.width, info_v.height), exp.pool)
     _check_image_size(exp, info_v)
@@ -433,7 +436,7 @@ def _track_pixels(exp, info_v, ft, hom, opts, marks):
             progress=bar if bar is not None else False,
             mask=mask,
             hints=hints,
-            marker_responses=exp.log_paths["imu"].is_file(),
+            marker_responses=exp.log_paths["imu"].is_file() or exp.markings is not None,
         )
         px = track_segments(
             readers,
@@ -526,7 +529,9 @@ def _clock(exp, opts, uv, ok, t_video, setup, px, fps):
     for _ in range(4):  # converges in 2-4 passes on the example runs
         xy0 = image_to_pool(uv, depth_v, hom, exp.camera, opts.refraction, n_water, silhouette=False)
         if imu is not None and heading is None:
-            heading, _ = track_heading(px, xy0, depth_v, None, hom, exp.camera, n_eff, fps, opts.settings)
+            heading, _ = track_heading(
+                px, xy0, depth_v, None, hom, exp.camera, n_eff, fps, opts.settings, exp.markings
+            )
         est = estimate_video_start(
             t_video,
             xy0,
@@ -592,7 +597,7 @@ def _pool_track(exp, px, uv, t_vehicle, setup, opts, fps):
     xy = image_to_pool(uv, depth_at, hom, cam, opts.refraction, n_water, silhouette=opts.silhouette)
     tilt = _read_tilt(exp, t_vehicle)
     n_eff = n_water if opts.refraction == "snell" else 1.0
-    heading, hconf = track_heading(px, xy, depth_at, tilt, hom, cam, n_eff, fps, opts.settings)
+    heading, hconf = track_heading(px, xy, depth_at, tilt, hom, cam, n_eff, fps, opts.settings, exp.markings)
     columns = {
         "t_s": t_vehicle,
         "frame": np.arange(px.n_frames),
