@@ -1,4 +1,4 @@
-"""ODIN's heading from the image of the stripe on its hull.
+"""ODIN's heading from the image of the markings on its hull (ODIN's stripe unless others are documented).
 
 The standard calls::
 
@@ -11,6 +11,13 @@ re-reads it at the IMU's tilt with the thruster mounts' band left out; :func:`po
 whose predicted stripe centroid lies nearest the measured one; :func:`heading_outliers` flags headings that
 depart from their neighbours'. A heading is left empty (NaN, confidence 0) where it cannot be trusted:
 flagged, not guessed.
+
+Markings documented in experiment.toml (``[[vehicle.markings]]``, :class:`odin_id.runs.Marking`) are
+matched as an image instead: :func:`marking_scores` correlates the marker response with the predicted
+image of the markings at each trial yaw (:func:`marking_mask` on the hull normals the pixels see), and
+:func:`marking_heading` takes the best yaw. The same match checks the stripe centroid's heading where no
+markings are documented, so a hull painted otherwise gives no heading rather than a wrong one
+(docs/tracking.md, "Markings").
 """
 
 from __future__ import annotations
