@@ -78,3 +78,19 @@ def test_marking_geometry_on_hand_placed_points():
     assert marking_mask(pts, stripe).tolist() == [True, True, False, False, False]
     assert yaw_markings(band) == () and marking_polarity(band) == 0
     assert marking_polarity(band + patch) == 1 and marking_polarity(stripe) == -1
+
+
+def test_synth_markings_option_reaches_the_renderer(tmp_path):
+    """`odin synth --markings patch-band`: recorded in truth.json's effects; the default stays ODIN's."""
+    import json
+    from pathlib import Path
+
+    from odin_id.cli.main import main
+
+    plan = str(Path(__file__).resolve().parents[1] / "data" / "plans" / "surge_6m.json")
+    for name, extra in (("a", ["--markings", "patch-band"]), ("b", [])):
+        out = tmp_path / name
+        args = ["synth", str(out), "--plan", plan, "--seconds", "1", "--size", "160x90", "--quiet"]
+        assert main(args + extra) == 0
+        fx = json.loads((out / "truth.json").read_text())["effects"]
+        assert fx["markings"] == ("patch-band" if extra else "odin")

@@ -145,6 +145,12 @@ def register(sub):
         help="a cloud dims the light by 30 %% from video time T0 for DUR s (repeatable)",
     )
     p.add_argument(
+        "--markings",
+        choices=("odin", "patch-band"),
+        default="odin",
+        help="hull paint: ODIN's stripe (default) or a bright +x patch and a dark equatorial band",
+    )
+    p.add_argument(
         "--start",
         type=_pose,
         metavar="X,Y,Z,YAW",
@@ -172,6 +178,7 @@ def run(args):
         tether=args.tether_cable,
         glitter=float(args.glitter),
         clouds=tuple(args.cloud or ()),
+        markings=args.markings,
     )
 
     cfg = SynthConfig(
