@@ -33,6 +33,8 @@ from odin_id.video.detect import SphereDetection, marker_centroid
 from odin_id.video.geometry import project_hull_points
 
 __all__ = [
+    "MARKING_ERROR_PX",
+    "MAX_MARKING_HEADING_DEG",
     "MIN_MARKING_SCORE",
     "MOUNT_BAND_DEG",
     "STRIPE",
@@ -66,6 +68,15 @@ MIN_MARKING_SCORE = 0.45
 """Lowest normalised correlation (:func:`marking_scores`) of the marker response with the predicted image
 of the markings at the best yaw for a heading to be reported; and the best score at a yaw more than 30 deg
 away must stay below half the best (else the image is ambiguous)."""
+
+
+MARKING_ERROR_PX = 0.6
+"""Error [px] assumed for the image of a documented marking (the filter's response is a few pixels wide,
+its centroid good to about half a pixel on a small sphere)."""
+
+MAX_MARKING_HEADING_DEG = 4.0
+"""A documented marking's heading is reported only where :data:`MARKING_ERROR_PX` moves it by at most
+this much (its predicted image moves at least MARKING_ERROR_PX per this many degrees of yaw)."""
 
 
 def track_heading(px, xy, depth_m, tilt_rad, homography, camera, n_water, fps, settings, markings=None):
@@ -148,9 +159,17 @@ def _documented_heading(px, centre, tilt_rad, homography, camera, n_water, fps, 
     n = px.n_frames
     if px.marker_response is None or not yaw_markings(markings):
         return np.full(n, np.nan), np.zeros(n)
-    heading, best, rival = marking_heading(px, centre, tilt_rad, homography, camera, markings, n_water)
+    heading, best, rival, sens = marking_heading(
+        px, centre, tilt_rad, homography, camera, markings, n_water, return_sensitivity=True
+    )
     ok = np.isfinite(heading) & (best >= MIN_MARKING_SCORE) & (rival < 0.5 * best)
+    # a centroid error of MARKING_ERROR_PX must not be more than MAX_MARKING_HEADING_DEG of heading
+    ok &= sens * np.radians(MAX_MARKING_HEADING_DEG) >= MARKING_ERROR_PX
     hconf = np.where(ok, np.clip((best - rival) / 0.5, 0.0, 1.0), 0.0)
+    if tilt_rad is not None:  # as for the stripe: tilted frames are noisier, none above ~37 deg
+        t_full, t_zero = st.heading_tilt_deg
+        tilt_deg = np.degrees(np.hypot(tilt_rad[:, 0], tilt_rad[:, 1]))
+        hconf = hconf * np.clip((t_zero - tilt_deg) / max(t_zero - t_full, 1e-9), 0.0, 1.0)
     weak = ~ok | (hconf < st.min_heading_confidence)
     weak |= heading_outliers(
         np.where(weak, np.nan, heading), max(1, int(round(fps / 3))), st.heading_outlier_deg
@@ -487,6 +506,8 @@ def marking_scores(
     n_water=1.333,
     ring=0.9,
     radius_m=HULL_RADIUS_M,
+    max_pixels=1600,
+    return_centroids=False,
 ):
     """How well the marker filter response of one frame matches the predicted image of `markings`, per
     trial yaw.
@@ -513,6 +534,10 @@ def marking_scores(
         The yaw-giving markings of the response's polarity.
     psi : ndarray (g,)
         Trial yaws [rad].
+    max_pixels : int, default 1600
+        At most about this many pixels are traced (a regular subgrid of the disc beyond).
+    return_centroids : bool, default False
+        Also return the predicted markings' image centroid per trial yaw, (g, 2) [px] (NaN where none).
 
     Returns
     -------
@@ -521,8 +546,13 @@ def marking_scores(
     r = np.asarray(resp, float)
     yy, xx = np.mgrid[y0 : y0 + r.shape[0], x0 : x0 + r.shape[1]]
     disc = (xx - centre_px[0]) ** 2 + (yy - centre_px[1]) ** 2 < (ring * radius_px) ** 2
+    step = int(np.ceil(np.sqrt(disc.sum() / max_pixels)))
+    if step > 1:  # a large sphere: a regular subgrid (the filter's features are a third of the radius)
+        disc &= ((yy - y0) % step == 0) & ((xx - x0) % step == 0)
     uv = np.column_stack([xx[disc], yy[disc]]).astype(float)
     nan = np.full(len(psi), np.nan)
+    if return_centroids:
+        nan = (nan, np.full((len(psi), 2), np.nan))
     if len(uv) < 10:
         return nan
     S = pixels_to_surface(uv, homography, camera.matrix, camera.distortion)
@@ -553,11 +583,25 @@ def marking_scores(
         return nan
     s = (T @ val) / np.where(tn > 0, tn * vn, 1.0)
     s[tn <= 0] = np.nan
-    return s
+    if not return_centroids:
+        return s
+    m = M.sum(axis=1)
+    cen = (M @ uv[hit]) / np.where(m > 0, m, 1.0)[:, None]
+    cen[m <= 0] = np.nan
+    return s, cen
 
 
 def marking_heading(
-    px, centre_xyz, tilt_rad, homography, camera, markings, n_water=1.333, n_grid=72, ring=0.9
+    px,
+    centre_xyz,
+    tilt_rad,
+    homography,
+    camera,
+    markings,
+    n_water=1.333,
+    n_grid=72,
+    ring=0.9,
+    return_sensitivity=False,
 ):
     """Pool-frame heading [rad] per frame from the documented `markings`, by matching the predicted image.
 
@@ -572,9 +616,13 @@ def marking_heading(
         The best score (normalised correlation, 0 where none).
     rival : ndarray (n,)
         The best score further than 30 deg from the best yaw (how well another heading would do).
+    sensitivity : ndarray (n,), only with `return_sensitivity`
+        How far the predicted markings' image centroid moves per radian of yaw at the best yaw [px/rad]
+        (0 where none): a centroid error of e px is a heading error of about e / sensitivity.
     """
     n = px.n_frames
     heading, best, rival = np.full(n, np.nan), np.zeros(n), np.zeros(n)
+    sens = np.zeros(n)
     pol = marking_polarity(markings)
     ym = [mk for mk in yaw_markings(markings) if (-1 if mk.polarity == "dark" else 1) == pol]
     resp = px.marker_response or [None] * n
@@ -601,7 +649,9 @@ def marking_heading(
             psi,
             n_water=n_water,
             ring=ring,
+            return_centroids=True,
         )
+        s, cen = s
         if not np.any(np.isfinite(s)):
             continue
         s = np.nan_to_num(s, nan=-1.0)
@@ -612,4 +662,8 @@ def marking_heading(
         heading[k] = np.angle(np.exp(1j * (psi[j] + off * 2 * np.pi / n_grid)))
         best[k] = c1
         rival[k] = float(np.max(s[far[j]]))
+        step = np.linalg.norm(cen[(j + 1) % n_grid] - cen[(j - 1) % n_grid])
+        sens[k] = step / (2 * (2 * np.pi / n_grid)) if np.isfinite(step) else 0.0
+    if return_sensitivity:
+        return heading, best, rival, sens
     return heading, best, rival
