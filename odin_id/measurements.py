@@ -37,6 +37,7 @@ __all__ = [
     "video_heading_channel",
     "video_heading_gate",
     "heading_gate_deg",
+    "rate_limited",
     "HEADING_AGREE_MIN",
     "HEADING_GATE_SIGMA",
     "HEADING_GATE_MIN_DEG",
@@ -469,3 +470,16 @@ def _rate_over(t, y, half_s):
     yh = np.interp(th, t, y)
     span = np.maximum(th - tl, 1e-9)
     return (yh - yl) / span
+
+
+def rate_limited(t, a, max_rate):
+    """Follow the samples `a` at times `t` no faster than `max_rate` [units/s], starting on a[0]: what an
+    IMU whose heading filter is rate-limited logs (the truth's IMU and the excitation design's both)."""
+    t = np.asarray(t, dtype=float)
+    a = np.asarray(a, dtype=float)
+    out = np.empty_like(a)
+    out[0] = a[0]
+    steps = np.diff(t) * max_rate
+    for k in range(1, a.size):
+        out[k] = out[k - 1] + np.clip(a[k] - out[k - 1], -steps[k - 1], steps[k - 1])
+    return out

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["finite_float", "number", "whole", "SEED_MAX"]
+__all__ = ["finite_float", "number", "whole", "pose", "SEED_MAX"]
 
 SEED_MAX = 2**32 - 1
 """Largest random seed (NumPy's seeds are 32-bit unsigned integers in the generators the toolkit seeds)."""
@@ -83,3 +83,14 @@ def whole(lo=None, hi=None, *, unit=""):
 
     parse.__name__ = "whole"
     return parse
+
+
+def pose(text):
+    """argparse type of a start pose ``X,Y,Z,YAW`` (m, m, m, rad): four finite numbers."""
+    try:
+        v = [float(s) for s in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 4 or not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"start pose must be X,Y,Z,YAW (m, m, m, rad), got {text!r}")
+    return tuple(v)

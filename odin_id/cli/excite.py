@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from odin_id.cli._args import SEED_MAX, finite_float, number, whole
+from odin_id.cli._args import SEED_MAX, finite_float, number, pose, whole
 
 _EPILOG = """\
 example:
@@ -15,16 +15,6 @@ example:
 then play day/excitation.csv on the vehicle (33 Hz, row k from t_s[k]; the designed start pose is in
 day/excitation.json), film it, and `odin track`, `odin fuse`, `odin fit` the run as usual. The
 predicted standard error of every parameter is in day/excitation.json. See docs/excitation.md."""
-
-
-def _pose(text):
-    try:
-        v = [float(s) for s in text.split(",")]
-    except ValueError:
-        v = []
-    if len(v) != 4:
-        raise argparse.ArgumentTypeError(f"start pose must be X,Y,Z,YAW (m, m, m, rad), got {text!r}")
-    return tuple(v)
 
 
 def register(sub):
@@ -71,7 +61,7 @@ def register(sub):
     )
     p.add_argument(
         "--start",
-        type=_pose,
+        type=pose,
         metavar="X,Y,Z,YAW",
         help="start pose [m, m, m, rad] (default: the box's centre at mid depth, yaw 0)",
     )

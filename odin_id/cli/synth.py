@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from odin_id.cli._args import SEED_MAX, number, whole
+from odin_id.cli._args import SEED_MAX, number, pose, whole
 
 
 def _size(text):
@@ -14,16 +14,6 @@ def _size(text):
     except ValueError:
         raise argparse.ArgumentTypeError(f"size must look like 1280x720, got {text!r}") from None
     return w, h
-
-
-def _pose(text):
-    try:
-        v = [float(s) for s in text.split(",")]
-    except ValueError:
-        v = []
-    if len(v) != 4:
-        raise argparse.ArgumentTypeError(f"start pose must be X,Y,Z,YAW (m, m, m, rad), got {text!r}")
-    return tuple(v)
 
 
 def _occlusion(text):
@@ -152,7 +142,7 @@ def register(sub):
     )
     p.add_argument(
         "--start",
-        type=_pose,
+        type=pose,
         metavar="X,Y,Z,YAW",
         help="start pose in the pool (default: a plan's "
         "path centred in the pool at 0.6 m depth; the pool centre at 2 m for --excite)",

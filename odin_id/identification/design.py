@@ -55,6 +55,7 @@ from odin_id.identification.excitation import ExcitationSettings, Identification
 from odin_id.identification.fit import DEFAULT_WINDOW_S, _cov
 from odin_id.identification.layout import parameter_layout
 from odin_id.identification.shooting import ShootingProblem, _step_functions
+from odin_id.measurements import rate_limited
 from odin_id.model import rhs_batch, wrap_angle
 from odin_id.params import THRUSTER_NAMES
 from odin_id.thrusters import control_from_volts
@@ -163,15 +164,6 @@ def simulate_commander(commander, params, x0, seconds, period_s=PERIOD_S):
     return np.append(t_cmd, n * period_s), X, t_cmd, V
 
 
-def _rate_limited(t, a, max_rate):
-    out = np.empty_like(a)
-    out[0] = a[0]
-    steps = np.diff(t) * max_rate
-    for k in range(1, a.size):
-        out[k] = out[k - 1] + np.clip(a[k] - out[k - 1], -steps[k - 1], steps[k - 1])
-    return out
-
-
 def design_fit_run(t, x, t_cmd, volts, params, noise=None, name="design"):
     """The FitRun the fit would see on a noise-free run along path (t, x) with commands (t_cmd, volts).
 
@@ -210,7 +202,7 @@ def design_fit_run(t, x, t_cmd, volts, params, noise=None, name="design"):
         }
     )
     depth = pd.DataFrame({"t_s": t, "depth_m": x[:, 2]})
-    imu_yaw = _rate_limited(t, yaw, noise.imu_yaw_rate_limit_dps * _DEG)
+    imu_yaw = rate_limited(t, yaw, noise.imu_yaw_rate_limit_dps * _DEG)
     imu = pd.DataFrame({"t_s": t, "roll_rad": x[:, 3], "pitch_rad": x[:, 4], "yaw_rad": wrap_angle(imu_yaw)})
     summary = {
         "video_heading": {"usable": True, "offset_rad": 0.0, "scatter_deg": noise.video_heading_deg},

@@ -52,7 +52,7 @@ import numpy as np
 
 from odin_id.model import body_to_pool
 from odin_id.params import THRUSTER_NAMES
-from odin_id.synthesis.truth import TetherDrag, TruthRun
+from odin_id.synthesis.truth import TetherDrag, TruthRun, control_periods
 from odin_id.thrusters import thrust_from_volts, thrusts_to_control
 
 __all__ = [
@@ -623,12 +623,7 @@ def simulate_mismatch_truth(
     """
     from scipy.integrate import solve_ivp
 
-    per = int(round(period_s * rate_hz))
-    if per < 1 or abs(per / rate_hz - period_s) > 1e-12:
-        raise ValueError(f"`period_s` ({period_s}) must be a whole number of truth samples at {rate_hz} Hz")
-    n_per = int(np.floor(seconds / period_s + 1e-9))
-    if n_per < 1:
-        raise ValueError(f"`seconds` must cover at least one control period, got {seconds}")
+    per, n_per = control_periods(seconds, period_s, rate_hz)
     tether = TetherDrag() if tether is None else tether
     c = _physics(truth_params, mismatch)
     maps = mismatch.vehicle(truth_params)

@@ -34,6 +34,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
+from odin_id.measurements import rate_limited
 from odin_id.model import body_to_pool, wrap_angle
 from odin_id.runs import DEPTH_COLUMNS, IMU_COLUMNS
 
@@ -80,14 +81,7 @@ def sample_times(t_start, t_end, period_s):
 
 def rate_limited_angle(t, angle, max_rate):
     """Follow `angle` (rad, unwrapped or wrapped) no faster than `max_rate` [rad/s], starting on it."""
-    t = np.asarray(t, dtype=float)
-    a = np.unwrap(np.asarray(angle, dtype=float))
-    out = np.empty_like(a)
-    out[0] = a[0]
-    steps = np.diff(t) * max_rate
-    for k in range(1, a.size):
-        out[k] = out[k - 1] + np.clip(a[k] - out[k - 1], -steps[k - 1], steps[k - 1])
-    return out
+    return rate_limited(t, np.unwrap(np.asarray(angle, dtype=float)), max_rate)
 
 
 def _imu_frame_attitude(x, rotation):

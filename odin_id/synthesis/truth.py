@@ -24,7 +24,14 @@ from odin_id.model import body_to_pool
 from odin_id.simulation import simulate
 from odin_id.thrusters import control_from_volts
 
-__all__ = ["TruthPerturbation", "perturb_params", "TetherDrag", "TruthRun", "simulate_truth"]
+__all__ = [
+    "TruthPerturbation",
+    "perturb_params",
+    "TetherDrag",
+    "TruthRun",
+    "control_periods",
+    "simulate_truth",
+]
 
 
 @dataclass(frozen=True)
@@ -88,6 +95,17 @@ class TetherDrag:
         return R.T @ np.array([-self.coefficient_N_s_per_m * v[0], -self.coefficient_N_s_per_m * v[1], 0.0])
 
 
+def control_periods(seconds, period_s, rate_hz):
+    """(truth samples per control period, control periods in `seconds`) of a closed-loop truth run."""
+    per = int(round(period_s * rate_hz))
+    if per < 1 or abs(per / rate_hz - period_s) > 1e-12:
+        raise ValueError(f"`period_s` ({period_s}) must be a whole number of truth samples at {rate_hz} Hz")
+    n_per = int(np.floor(seconds / period_s + 1e-9))
+    if n_per < 1:
+        raise ValueError(f"`seconds` must cover at least one control period, got {seconds}")
+    return per, n_per
+
+
 @dataclass(frozen=True)
 class TruthRun:
     """Truth of a run: states at 100 Hz and the commanded voltages at 33 Hz (both vehicle clock).
@@ -129,12 +147,7 @@ def simulate_truth(
     -------
     TruthRun
     """
-    per = int(round(period_s * rate_hz))
-    if per < 1 or abs(per / rate_hz - period_s) > 1e-12:
-        raise ValueError(f"`period_s` ({period_s}) must be a whole number of truth samples at {rate_hz} Hz")
-    n_per = int(np.floor(seconds / period_s + 1e-9))
-    if n_per < 1:
-        raise ValueError(f"`seconds` must cover at least one control period, got {seconds}")
+    per, n_per = control_periods(seconds, period_s, rate_hz)
     t_out = np.arange(n_per * per + 1) / rate_hz
     xs = np.empty((t_out.size, 12))
     x = np.asarray(x0, dtype=float).copy()
