@@ -203,19 +203,10 @@ def _fuse_record(run):
 
 
 def _fit_record(run_dirs, holdout, params):
-    from odin_id.identification import DEFAULT_WINDOW_S, HOLDOUT_HORIZON_S
-    from odin_id.stages.fit import _fit_inputs
+    from odin_id.stages.fit import _fit_inputs, fit_options
 
     data, config = _fit_inputs(list(run_dirs) + ([holdout] if holdout is not None else []))
-    options = {
-        "start_params_sha256": params.sha256,
-        "free": None,
-        "fix": [],
-        "window_s": DEFAULT_WINDOW_S,
-        "holdout": None if holdout is None else str(holdout),
-        "holdout_horizon_s": HOLDOUT_HORIZON_S if holdout is not None else None,
-    }
-    return data + config, options
+    return data + config, fit_options(params, holdout=holdout)
 
 
 def _plan_file(exp):

@@ -48,6 +48,7 @@ from odin_id.stage_warnings import stage_warning
 __all__ = [
     "load_fit_run",
     "fit_runs",
+    "fit_options",
     "write_fit_outputs",
     "json_table",
     "fit_warnings",
@@ -90,6 +91,32 @@ def load_fit_run(run_dir):
         noise,
         name=str(exp.run_dir),
     )
+
+
+def fit_options(
+    params,
+    free=None,
+    fix=(),
+    window_s=DEFAULT_WINDOW_S,
+    covariance="larger",
+    holdout=None,
+    holdout_horizon_s=HOLDOUT_HORIZON_S,
+    thruster_knots=None,
+):
+    """The options a fit's manifest records (:func:`fit_runs`'s arguments that change its result); `odin
+    day` asks whether a fit is current with the same record."""
+    options = {
+        "start_params_sha256": params.sha256,
+        "free": None if free is None else list(free),
+        "fix": list(fix),
+        "window_s": window_s,
+        "covariance": covariance,
+        "holdout": None if holdout is None else str(holdout),
+        "holdout_horizon_s": holdout_horizon_s if holdout is not None else None,
+    }
+    if thruster_knots is not None:
+        options["thruster_knots"] = str(thruster_knots)
+    return options
 
 
 def fit_runs(
@@ -194,17 +221,7 @@ def fit_runs(
         report["_holdout_series"] = (before, after)
     report["warnings"] = _input_warnings(run_dirs, holdout, params) + fit_warnings(report)
     data, config = _fit_inputs(list(run_dirs) + ([holdout] if holdout is not None else []))
-    options = {
-        "start_params_sha256": params.sha256,
-        "free": None if free is None else list(free),
-        "fix": list(fix),
-        "window_s": window_s,
-        "covariance": covariance,
-        "holdout": None if holdout is None else str(holdout),
-        "holdout_horizon_s": holdout_horizon_s if holdout is not None else None,
-    }
-    if thruster_knots is not None:
-        options["thruster_knots"] = str(thruster_knots)
+    options = fit_options(params, free, fix, window_s, covariance, holdout, holdout_horizon_s, thruster_knots)
     report["_record"] = {"data": data, "config": config, "options": options}
     return res, report
 
