@@ -1,7 +1,8 @@
 """Coverage study: do the fit's 95 % intervals cover the truth in at least 9 of 10 seeded runs?
 
     python benchmarks/fit_coverage.py [N_SEEDS] [SECONDS] [--tether] [--window=S] [--first=SEED]
-                                      [--truth-model=EFFECTS]
+                                      [--truth-model=EFFECTS] [--thruster-lag=auto|none|S]
+                                      [--free=GROUP,GROUP,...]
 
 For each seed (1..N_SEEDS, or from --first): `odin synth --excite --no-video` (the project's generator; tether drag off unless
 --tether; --truth-model: a truth the model cannot represent, e.g. `--truth-model=all` or
@@ -51,6 +52,9 @@ def truth_by_name(run):
     for name in tm.get("undefined_truth", []):
         out[name] = np.nan
     maps = {t.name: t for t in p.thrusters}
+    # the pool current (a fitted nuisance of the pool day): 0 without the `current` effect
+    cur = (tm.get("current") or {}).get("velocity_pool_mps", [0.0, 0.0])
+    out["current_x"], out["current_y"] = float(cur[0]), float(cur[1])
 
     def thruster(name):
         th, volts = name.split("@")
@@ -72,6 +76,11 @@ def main():
     zs = defaultdict(list)
     win = [float(a.split("=", 1)[1]) for a in sys.argv[1:] if a.startswith("--window=")]
     kw = {"window_s": win[0]} if win else {}
+    for a in sys.argv[1:]:
+        if a.startswith("--thruster-lag="):
+            kw["thruster_lag"] = a.split("=", 1)[1]
+        if a.startswith("--free="):  # e.g. the default groups plus added_mass
+            kw["free"] = a.split("=", 1)[1].split(",")
     first = [int(a.split("=", 1)[1]) for a in sys.argv[1:] if a.startswith("--first=")]
     first = first[0] if first else 1
     tm = [a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--truth-model=")]

@@ -110,12 +110,21 @@ class ThrusterMap:
         The dead band d [V]: thrust is 0 for ``|V| <= d`` and rises from there. When given, the knots next
         to zero are at -d and +d with 0 N (the map itself holds the dead band, so every user of the map
         follows it); None (a file without the key): the dead band is whatever the map's zero knots say.
+    lag_s : float or None
+        First-order time constant tau [s] of the thrust: ``tau dg/dt = g(V) - g`` (the thrust follows the
+        map's value at the commanded voltage with this lag). None (a file without the key) or 0: no lag.
     """
 
     name: str
     volts: tuple
     newtons: tuple
     deadband_V: float = None
+    lag_s: float = None
+
+    @property
+    def tau_s(self):
+        """The thrust's time constant [s] (0 without ``lag_s``)."""
+        return float(self.lag_s) if self.lag_s else 0.0
 
     @property
     def gmin(self):
@@ -197,7 +206,7 @@ class VehicleParams:
     def with_thruster_newtons(self, newtons):
         """A copy with thrust values replaced (list of 8 sequences, breakpoints and dead bands unchanged)."""
         maps = tuple(
-            ThrusterMap(t.name, t.volts, tuple(float(x) for x in n), t.deadband_V)
+            ThrusterMap(t.name, t.volts, tuple(float(x) for x in n), t.deadband_V, t.lag_s)
             for t, n in zip(self.thrusters, newtons, strict=True)
         )
         return self.replace(thrusters=maps)
@@ -245,6 +254,8 @@ def _thruster_dict(t):
     d = {"volts": list(t.volts), "newtons": list(t.newtons)}
     if t.deadband_V is not None:
         d["deadband_V"] = float(t.deadband_V)
+    if t.lag_s is not None:
+        d["lag_s"] = float(t.lag_s)
     return d
 
 
@@ -319,6 +330,10 @@ def _validate(p, where):
                     f"0 N (the knots next to zero sit at the dead band's edges), got volts {list(t.volts)} "
                     f"and newtons {list(t.newtons)}"
                 )
+        if t.lag_s is not None:
+            a = t.lag_s
+            if isinstance(a, bool) or not isinstance(a, (int, float)) or not (np.isfinite(a) and a >= 0):
+                raise ValueError(f"{where}: `{key}.lag_s` must be a number >= 0 [s], got {a!r}")
 
 
 def _not_a_number(v):
@@ -360,6 +375,9 @@ def params_from_dict(d, where="<dict>"):
         db = t.get("deadband_V")
         if db is not None and _not_a_number(db) is not None:
             raise ValueError(f"{where}: `thrusters.{name}.deadband_V` must be a number [V], got {db!r}")
+        lag = t.get("lag_s")
+        if lag is not None and _not_a_number(lag) is not None:
+            raise ValueError(f"{where}: `thrusters.{name}.lag_s` must be a number [s], got {lag!r}")
         try:
             maps.append(
                 ThrusterMap(
@@ -367,6 +385,7 @@ def params_from_dict(d, where="<dict>"):
                     tuple(float(x) for x in t["volts"]),
                     tuple(float(x) for x in t["newtons"]),
                     None if db is None else float(db),
+                    None if lag is None else float(lag),
                 )
             )
         except (TypeError, ValueError):

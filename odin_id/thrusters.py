@@ -7,6 +7,7 @@ The standard calls::
     g = thrust_from_volts(volts, params)    # eight voltages -> eight thrusts (PL maps)
     volts = volts_from_thrust(g, params)    # inverse maps
     m = resample_map(params.thrusters[0], [-4, -2, 2, 4], deadband_V=0.4)   # new knots, dead band
+    start, mean = lag_filter(g_held, h, tau)  # first-order lag of zero-order-hold values (exact)
 
 Conventions (docs/model.md): (phi_nu1, phi_nu2, tau3) = TCM_h (h1..h4) and
 (phi_nu3, tau1, tau2) = TCM_v (v1..v4). Thrusters are ordered h1..h4, v1..v4.
@@ -19,6 +20,10 @@ The dead band is part of the map: its knots next to zero sit at -d and +d with 0
 deadband_V`` records d); a map without the key has the dead band its zero knots give (Table 2: 0.5 V).
 Beyond the end knots the map saturates (constant), so a map is only as good as the voltages it was fitted
 on (the fit records them, ``[fit] voltage_range_V``).
+
+Thruster lag (``ThrusterMap.lag_s`` = tau): the thrust g follows the map's value at the commanded voltage
+through ``tau dg/dt = g(V) - g``. The map is linear in its thrust values, so lagging the thrust is lagging
+each hat basis value through the same filter (:func:`lag_filter`, exact for zero-order-hold commands).
 """
 
 from __future__ import annotations
@@ -38,6 +43,8 @@ __all__ = [
     "thrust_effort_matrix",
     "map_deadband",
     "resample_map",
+    "lag_filter",
+    "lag_times",
 ]
 
 # control components driven by each group: indices into the six DOF control
@@ -140,7 +147,7 @@ def resample_map(tmap, knots, deadband_V=None):
             f"thruster {tmap.name}: re-sampled on knots {list(map(float, volts))} V the map has no "
             f"{'negative' if g[0] >= 0 else 'positive'} thrust (the knots lie inside its old dead band)"
         )
-    return ThrusterMap(tmap.name, tuple(map(float, volts)), tuple(map(float, g)), d)
+    return ThrusterMap(tmap.name, tuple(map(float, volts)), tuple(map(float, g)), d, tmap.lag_s)
 
 
 def thrust_from_volts(volts, params):
@@ -317,3 +324,62 @@ def thrust_effort_matrix(params):
         P = np.linalg.pinv(T)  # g = P w for the group's demand w
         W[np.ix_(rows, rows)] = P.T @ P
     return W
+
+
+def lag_filter(values, h, tau, start=None):
+    """First-order lag ``tau dy/dt = x - y`` of a zero-order-hold input, exactly (no discretisation error).
+
+    Parameters
+    ----------
+    values : array_like, shape (n, ...)
+        Input x, held at ``values[j]`` over step j.
+    h : array_like, shape (n,)
+        Length of each step [s] (> 0).
+    tau : float or array_like broadcasting against ``values[0]``
+        Time constants [s]; 0 gives no lag (y = x).
+    start : array_like, optional
+        y at the start of step 0 (default ``values[0]``: at rest at the first input).
+
+    Returns
+    -------
+    (y_start (n + 1, ...), y_mean (n, ...)): y at each step's start (and the end of the last) and its mean
+    over each step. With ``a = exp(-h / tau)``: ``y_{j+1} = a y_j + (1 - a) x_j`` and
+    ``mean_j = x_j + (y_j - x_j) tau (1 - a) / h``.
+    """
+    x = np.asarray(values, float)
+    h = np.asarray(h, float)
+    tau = np.broadcast_to(np.asarray(tau, float), x.shape[1:])
+    shape = (h.size,) + (1,) * (x.ndim - 1)
+    lagged = tau > 0
+    ts = np.where(lagged, tau, 1.0)
+    a = np.where(lagged, np.exp(-h.reshape(shape) / ts), 0.0)  # (n, ...)
+    # mean factor tau (1 - a) / h (-> 0 without lag)
+    q = np.where(lagged, ts * (1.0 - a) / np.maximum(h.reshape(shape), 1e-300), 0.0)
+    y = np.empty((x.shape[0] + 1,) + x.shape[1:])
+    y[0] = x[0] if start is None else start
+    for j in range(x.shape[0]):
+        y[j + 1] = a[j] * y[j] + (1.0 - a[j]) * x[j]
+    return y, x + (y[:-1] - x) * q
+
+
+def lag_times(t_cmd, values, tau, t):
+    """The lagged value (:func:`lag_filter`, at rest at the first command) at times `t`.
+
+    Parameters
+    ----------
+    t_cmd : array_like, shape (n,)
+        Command times [s], strictly increasing; ``values[j]`` holds from ``t_cmd[j]`` to the next.
+    values : array_like, shape (n, ...)
+    tau : float or array_like
+    t : array_like, shape (m,)
+        Times [s] at or after ``t_cmd[0]``.
+    """
+    t_cmd = np.asarray(t_cmd, float)
+    x = np.asarray(values, float)
+    t = np.asarray(t, float)
+    y, _ = lag_filter(x[:-1], np.diff(t_cmd), tau) if t_cmd.size > 1 else (x[:1], None)
+    i = np.clip(np.searchsorted(t_cmd, t, side="right") - 1, 0, t_cmd.size - 1)
+    tau = np.broadcast_to(np.asarray(tau, float), x.shape[1:])
+    dt = (t - t_cmd[i]).reshape((t.size,) + (1,) * (x.ndim - 1))
+    a = np.where(tau > 0, np.exp(-dt / np.where(tau > 0, tau, 1.0)), 0.0)
+    return a * y[i] + (1.0 - a) * x[i]

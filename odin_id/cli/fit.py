@@ -61,8 +61,33 @@ def register(sub):
         '("h=auto;v1=-4,-2,-0.5,0.5,2,4"); the dead bands are then fitted too (default: the params '
         "file's knots and dead bands)",
     )
+    p.add_argument(
+        "--thruster-lag",
+        metavar="auto|none|SECONDS",
+        type=_lag_spec,
+        default="none",
+        help="first-order thrust lag of each thruster: `auto` fits one time constant per thruster (a "
+        "profile of the equation-error cost), `none` keeps the params file's `lag_s` (none without the "
+        "key), a number [s] sets it for every fitted thruster (default: none)",
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
+
+
+def _lag_spec(text):
+    """argparse type of --thruster-lag: auto, none or a time constant >= 0 [s]."""
+    import argparse
+    import math
+
+    if text in ("auto", "none"):
+        return text
+    try:
+        tau = float(text)
+    except ValueError:
+        tau = math.nan
+    if not (math.isfinite(tau) and tau >= 0):
+        raise argparse.ArgumentTypeError(f"expected auto, none or a time constant >= 0 [s], got {text!r}")
+    return text
 
 
 def _knot_spec(text):
@@ -97,6 +122,7 @@ def run(args):
         progress=True,
         holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S,
         thruster_knots=args.thruster_knots,
+        thruster_lag=args.thruster_lag,
     )
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)

@@ -11,6 +11,7 @@ linear PL-map basis) give the regression: a unique start for the output-error st
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import numpy as np
@@ -25,9 +26,17 @@ from odin_id.identification.layout import (
     zoh_index,
 )
 from odin_id.model import jacobian_function, rhs_function
-from odin_id.thrusters import map_deadband, pl_basis
+from odin_id.thrusters import lag_filter, map_deadband, pl_basis
 
-__all__ = ["equation_error_fit", "deadband_profile", "MIN_EXCITATION_S", "DEADBAND_GRID_V"]
+__all__ = [
+    "equation_error_fit",
+    "deadband_profile",
+    "lag_profile",
+    "with_lags",
+    "MIN_EXCITATION_S",
+    "DEADBAND_GRID_V",
+    "LAG_GRID_S",
+]
 
 _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
 # A thruster map point the runs (almost) never reach carries no information and is held; every other
@@ -36,6 +45,8 @@ _INTEGRAL_WINDOW_S = 0.5  # stage-1 integration window [s]
 MIN_EXCITATION_S = 0.02  # basis weight x time [s] (less than one 30 ms command at the breakpoint)
 DEADBAND_GRID_V = tuple(round(0.05 * k, 2) for k in range(1, 21))
 """Dead bands [V] the profile tries (0.05 .. 1 V; each thruster's capped below its first knot)."""
+LAG_GRID_S = tuple(round(0.025 * k, 3) for k in range(0, 21))
+"""Thruster time constants [s] the lag profile tries (0 .. 0.5 s)."""
 _DEADBAND_KNOT_GAP_V = 0.1  # the dead band stays this far inside the first knot beyond it [V]
 
 
@@ -65,7 +76,8 @@ def _regression(run, layout, params, theta, cache=None):
     sd = st.loc[keep, [c + "_sd" for c in ACCELERATION_COLUMNS]].to_numpy(float)
     sdx = st.loc[keep, [c + "_sd" for c in MODEL_STATE_COLUMNS]].to_numpy(float)
     V = run.volts[zoh_index(run.t_cmd, t)]
-    M = control_basis(V, params)
+    hs = np.append(np.diff(t), np.median(np.diff(t)))
+    M = control_basis(V, params, h=hs, at="start")  # thruster lag: the lagged thrust at each sample
     p, nw = layout.split(theta)
     u = M @ nw
     n = t.size
@@ -125,9 +137,13 @@ def _reassembled(lin, layout, params, theta):
     _, nw = layout.split(theta)
     V, dt, a, b, B = lin["V"], lin["dt"], lin["a"], lin["b"], lin["B"]
     th, tv = np.array(params.tcm_h), np.array(params.tcm_v)
+    bases = [np.stack(pl_basis(V[:, i], tmap.volts), axis=1) for i, tmap in enumerate(params.thrusters)]
+    taus = np.concatenate([np.full(b.shape[1], t.tau_s) for b, t in zip(bases, params.thrusters)])
+    if np.any(taus > 0):  # thruster lag: all map points at once (one pass of the filter)
+        allb = lag_filter(np.hstack(bases), np.append(dt[:, 0], dt[-1, 0]), taus)[0][:-1]
+        bases = np.split(allb, np.cumsum([b.shape[1] for b in bases])[:-1], axis=1)
     cols = []
-    for i, tmap in enumerate(params.thrusters):
-        basis = np.stack(pl_basis(V[:, i], tmap.volts), axis=1)  # (n, k_i)
+    for i, basis in enumerate(bases):
         c = np.concatenate(
             [np.zeros((1, basis.shape[1])), np.cumsum(0.5 * (basis[1:] + basis[:-1]) * dt, axis=0)]
         )
@@ -178,6 +194,8 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4, cache=None
     free &= ~held
     colnorm = np.linalg.norm(J, axis=0)
     free &= colnorm > 1e-12 * max(colnorm.max(), 1.0)
+    # the pool current is not in the equations of the body velocities: stage 2 fits it (from 0 m/s)
+    current = layout.free & (layout.current_idx >= 0)
     sd = np.maximum(sd, 1e-6)
     w = 1.0 / sd
     Jf = J[:, free]
@@ -201,11 +219,16 @@ def equation_error_fit(runs, layout, params, huber=2.0, iterations=4, cache=None
     # covariance of the weighted regression (residual variance from the fit)
     As = (Jf / sd[:, None]) / scale
     cov = np.linalg.pinv(As.T @ As) / np.outer(scale, scale) * max(rms, 1.0) ** 2
+    out_free = free | current
+    pos = np.flatnonzero(free[out_free])
+    full = np.zeros((out_free.sum(), out_free.sum()))
+    full[np.ix_(pos, pos)] = cov
+    full[np.flatnonzero(current[out_free]), np.flatnonzero(current[out_free])] = np.inf
     return theta, {
         "excitation": exc,
-        "free": free,
+        "free": out_free,
         "rms": rms,
-        "cov": cov,
+        "cov": full,
         "n": int(r.size),
         "deadband": held,
     }
@@ -293,3 +316,99 @@ def deadband_profile(runs, params, free=None, fix=(), grid=DEADBAND_GRID_V, swee
                 "cost": c.tolist(),
             }
     return reknot_params(params, knots, with_d(-1, None)), out
+
+
+def with_lags(params, lags):
+    """`params` with each thruster's ``lag_s`` set from `lags` (8 values [s]; None keeps the map's; a lag of
+    0 on a map without the key leaves it without the key)."""
+    maps = []
+    for t, x in zip(params.thrusters, lags, strict=True):
+        if x is None or (x == 0 and t.lag_s is None):
+            maps.append(t)
+        else:
+            maps.append(dataclasses.replace(t, lag_s=float(x)))
+    return params.replace(thrusters=tuple(maps), name=params.name, description=params.description)
+
+
+def _parabola(g, c, k, s2):
+    """Refined minimum and its profile standard error from the cost `c` on grid `g` around index k."""
+    if not 0 < k < g.size - 1:
+        return float(g[k]), float("nan")
+    x3, c3 = g[k - 1 : k + 2], c[k - 1 : k + 2]
+    a2, a1, _ = np.polyfit(x3, c3, 2)
+    if a2 <= 0:
+        return float(g[k]), float("nan")
+    return float(np.clip(-a1 / (2 * a2), x3[0], x3[2])), float(np.sqrt(s2 / a2))
+
+
+def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=True):
+    """The thrusters' first-order time constants by a profile of the stage-1 cost over a grid.
+
+    The model is linear in the thrust values for a given lag (the lagged hat basis,
+    :func:`odin_id.identification.layout.control_basis`) but not in the lag: first one common tau for all
+    fitted thrusters (the cost of the equation-error problem at every value of `grid`), then, with
+    `per_thruster`, each fitted thruster's own tau in turn (the others held), as in
+    :func:`deadband_profile`: the grid value of least cost refined by the parabola through it and its
+    neighbours, a profile standard error from the parabola's curvature. A lag the runs do not tell from
+    no lag (within a chi-square of 1) is 0 (``determined`` False).
+
+    Parameters
+    ----------
+    runs : list of FitRun
+    params : VehicleParams
+    free, fix
+        Parameter groups; the lag of a thruster whose map is not fitted stays at the map's.
+    grid : sequence of float
+        Time constants [s] to try (increasing, starting at 0).
+    per_thruster : bool
+        Also fit each thruster's own tau (else all fitted thrusters share one).
+
+    Returns
+    -------
+    (VehicleParams with the fitted lags, dict: "common" and each fitted thruster's name ->
+    {"lag_s", "se_s", "determined", "grid_s", "cost"})
+    """
+    cache, count = {}, [1]
+    lay0 = parameter_layout(params, free, fix)
+    fitted = [
+        i
+        for i, t in enumerate(params.thrusters)
+        if any(f and g == f"thrusters.{t.name}" for g, f in zip(lay0.groups, lay0.free))
+    ]
+    tau = [t.tau_s for t in params.thrusters]
+    g = np.asarray(grid, float)
+
+    def cost(taus):
+        p = with_lags(params, taus)
+        _, info = equation_error_fit(runs, parameter_layout(p, free, fix), p, cache=cache)
+        count[0] = info["n"]
+        return info["n"] * info["rms"] ** 2
+
+    def sweep(set_tau):
+        c = np.array([cost(set_tau(x)) for x in g])
+        k = int(np.argmin(c))
+        s2 = max(float(c.min()) / count[0], 1.0)
+        best, se = _parabola(g, c, k, s2)
+        zero = np.flatnonzero(g == 0.0)
+        determined = not (zero.size and c[zero[0]] - c[k] < s2)
+        return (best if determined else 0.0), se, determined, c
+
+    out = {}
+    if not fitted:
+        return params, out
+    best, se, det, c = sweep(lambda x: [x if i in fitted else tau[i] for i in range(8)])
+    out["common"] = {"lag_s": best, "se_s": se, "determined": det, "grid_s": g.tolist(), "cost": c.tolist()}
+    for i in fitted:
+        tau[i] = best
+    if per_thruster:
+        for i in fitted:
+            bi, si, di, ci = sweep(lambda x, i=i: [x if j == i else tau[j] for j in range(8)])
+            tau[i] = round(bi, 4)
+            out[params.thrusters[i].name] = {
+                "lag_s": tau[i],
+                "se_s": si,
+                "determined": di,
+                "grid_s": g.tolist(),
+                "cost": ci.tolist(),
+            }
+    return with_lags(params, [tau[i] if i in fitted else None for i in range(8)]), out

@@ -40,7 +40,13 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from odin_id.identification.equation_error import MIN_EXCITATION_S, deadband_profile, equation_error_fit
+from odin_id.identification.equation_error import (
+    MIN_EXCITATION_S,
+    deadband_profile,
+    equation_error_fit,
+    lag_profile,
+    with_lags,
+)
 from odin_id.identification.layout import parameter_layout, reknot_params, thruster_knots, voltage_coverage
 from odin_id.identification.shooting import ShootingProblem
 
@@ -327,6 +333,7 @@ def identify(
     source=None,
     knots=None,
     fit_deadband=None,
+    thruster_lag=None,
 ):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
 
@@ -351,6 +358,11 @@ def identify(
     fit_deadband : bool, optional
         Fit each fitted thruster's dead band (:func:`odin_id.identification.equation_error.deadband_profile`,
         before stage 1; stage 2 keeps it); default: when `knots` is given.
+    thruster_lag : None, "none", "auto" or float
+        The thrusters' first-order lag (``odin fit --thruster-lag``): None / "none" keeps the params file's
+        ``lag_s`` (none without the key); "auto" fits one time constant per fitted thruster
+        (:func:`odin_id.identification.equation_error.lag_profile`, before stage 1; stage 2 keeps it); a
+        number [s] sets it for every fitted thruster.
 
     Returns
     -------
@@ -368,6 +380,7 @@ def identify(
     deadbands = {}
     if fit_deadband if fit_deadband is not None else knots is not None:
         params, deadbands = deadband_profile(runs, params, free, fix)
+    params, lags = _thruster_lags(runs, params, free, fix, thruster_lag)
     lay = parameter_layout(params, free, fix)
     if not lay.free.any():
         raise ValueError("identify: every parameter group is fixed; nothing to fit")
@@ -429,7 +442,7 @@ def identify(
         elif not free[i]:
             ident.append("unidentifiable")
         else:
-            ref = abs(theta[i]) if lay.groups[i] != "cb" else 1e-3  # CB: relative to 1 mm
+            ref = {"cb": 1e-3, "current": 0.01}.get(lay.groups[i], abs(theta[i]))  # CB: 1 mm, current: 1 cm/s
             rel = cr[i] / max(ref, 1e-12)
             if not np.isfinite(rel) or rel > 1.0:
                 ident.append("unidentifiable")
@@ -445,6 +458,9 @@ def identify(
     for i in range(len(lay.names)):
         if ident[i] == "unidentifiable" and free[i]:
             notes[i] = notes.get(i, "") + "; kept at the starting value"
+            final[i] = lay.theta0[i]
+        if lay.groups[i] == "added_mass" and final[i] <= 0:
+            notes[i] = notes.get(i, "") + f"; fitted {final[i]:.4g} <= 0 kept at the starting value"
             final[i] = lay.theta0[i]
         if lay.groups[i].startswith(("drag", "rot_drag")) and final[i] > 0:
             notes[i] = notes.get(i, "") + f"; fitted {final[i]:.4g} > 0 (wrong sign) clipped to 0"
@@ -485,7 +501,9 @@ def identify(
             "group": lay.groups,
             "start": start,
             "stage1": th1,
-            "value": np.concatenate([p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps)]),
+            "value": np.concatenate(
+                [p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps), final[lay.current_idx >= 0]]
+            ),
             "se": se,
             "ci_low": theta - 1.96 * se,
             "ci_high": theta + 1.96 * se,
@@ -514,6 +532,20 @@ def identify(
             | ({"se": b["se_V"]} if np.isfinite(b["se_V"]) else {})
             for n, b in deadbands.items()
         }
+    if lags:
+        fit_section["lag_s"] = {
+            n: {"value": b["lag_s"], "determined": b["determined"]}
+            | ({"se": b["se_s"]} if np.isfinite(b["se_s"]) else {})
+            for n, b in lags.items()
+        }
+    ci = np.flatnonzero(lay.current_idx >= 0)
+    if free[ci].any():  # a property of the pool day, not of the vehicle: information only
+        fit_section["current_mps"] = {
+            "x": float(final[ci[0]]),
+            "y": float(final[ci[1]]),
+            "se_x": float(se[ci[0]]),
+            "se_y": float(se[ci[1]]),
+        }
     desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
     newp = params.with_vector(p).with_thruster_newtons(maps)
     newp = newp.replace(name=f"{params.name}-refit", description=desc, fit=fit_section)
@@ -533,6 +565,23 @@ def identify(
         info2["windows"] if info2 else {},
         _covariance_record(lay.names, cols, cov, ident),
     )
+
+
+def _thruster_lags(runs, params, free, fix, spec):
+    """(params with the thrusters' lags of `spec`, the lag profile's record or {}); see :func:`identify`."""
+    if spec is None or spec == "none":
+        return params, {}
+    if spec == "auto":
+        return lag_profile(runs, params, free, fix)
+    try:
+        tau = float(spec)
+    except (TypeError, ValueError):
+        tau = float("nan")
+    if not (np.isfinite(tau) and tau >= 0):
+        raise ValueError(f"--thruster-lag: expected auto, none or a time constant >= 0 [s], got {spec!r}")
+    lay = parameter_layout(params, free, fix)
+    fitted = {g for g, f in zip(lay.groups, lay.free) if f}
+    return with_lags(params, [tau if f"thrusters.{t.name}" in fitted else None for t in params.thrusters]), {}
 
 
 def _covariance_record(names, cols, cov, ident):

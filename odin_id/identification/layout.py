@@ -21,10 +21,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from odin_id.params import MODEL_PARAM_NAMES, MODEL_PARAM_UNITS, THRUSTER_NAMES
-from odin_id.thrusters import map_deadband, pl_basis, resample_map
+from odin_id.thrusters import lag_filter, map_deadband, pl_basis, resample_map
 
 __all__ = [
     "PARAM_GROUPS",
+    "DEFAULT_GROUPS",
+    "OPTIONAL_GROUPS",
+    "CURRENT_NAMES",
     "parameter_layout",
     "control_basis",
     "zoh_index",
@@ -53,9 +56,19 @@ _MODEL_GROUPS = {
     "rot_drag_lin": ("rot_drag_lin_1", "rot_drag_lin_2", "rot_drag_lin_3"),
     "rot_drag_cubic": ("rot_drag_cubic_1", "rot_drag_cubic_2", "rot_drag_cubic_3"),
     "cb": ("xB", "yB", "zB"),
+    "added_mass": ("Mf_1", "Mf_2", "Mf_3"),
 }
-PARAM_GROUPS = tuple(_MODEL_GROUPS) + ("thrusters",) + tuple(f"thrusters.{n}" for n in THRUSTER_NAMES)
-"""Groups for ``free``/``fix``: the model groups, all thruster maps, or one thruster's map."""
+CURRENT_NAMES = ("current_x", "current_y")
+"""The pool current's candidates: its pool-frame components cx, cy [m/s] (group ``current``)."""
+PARAM_GROUPS = (
+    tuple(_MODEL_GROUPS) + ("current", "thrusters") + tuple(f"thrusters.{n}" for n in THRUSTER_NAMES)
+)
+"""Groups for ``free``/``fix``: the model groups, the pool current, all thruster maps, or one thruster's map."""
+OPTIONAL_GROUPS = ("added_mass",)
+"""Groups fitted only when named in ``free``: a 90 s excitation does not determine the added masses
+(their Cramer-Rao bound, docs/identification.md)."""
+DEFAULT_GROUPS = tuple(g for g in PARAM_GROUPS if g not in OPTIONAL_GROUPS)
+"""The groups fitted by default (``free=None``)."""
 
 
 @dataclass(frozen=True)
@@ -68,12 +81,23 @@ class _Layout:
     free: np.ndarray  # bool per candidate
     p0: np.ndarray  # (27,)
     n0: np.ndarray  # (n_newtons,)
+    current_idx: np.ndarray = None  # for each candidate: index into the current (cx, cy) or -1
 
     @property
     def theta0(self):
         return np.array(
-            [self.p0[m] if m >= 0 else self.n0[k] for m, k in zip(self.model_idx, self.newton_idx)]
+            [
+                self.p0[m] if m >= 0 else (self.n0[k] if k >= 0 else 0.0)
+                for m, k in zip(self.model_idx, self.newton_idx)
+            ]
         )
+
+    def current(self, theta):
+        """The pool current (cx, cy) [m/s] from candidate values `theta` (all candidates)."""
+        c = np.zeros(2)
+        ci = self.current_idx >= 0
+        c[self.current_idx[ci]] = theta[ci]
+        return c
 
     def split(self, theta):
         """Full p (27) and newtons vectors from candidate values `theta` (all candidates)."""
@@ -91,14 +115,17 @@ def parameter_layout(params, free=None, fix=()):
     ----------
     params : VehicleParams
     free : sequence of str, optional
-        Groups to fit (default: all of PARAM_GROUPS).
+        Groups to fit (default: DEFAULT_GROUPS, every group but the OPTIONAL_GROUPS).
     fix : sequence of str
         Groups to keep at their value (applied after `free`).
+
+    The candidates are the model groups (in ``_MODEL_GROUPS`` order), the map points, then the current
+    (``CURRENT_NAMES``, starting at 0 m/s: a property of the pool day, not of the vehicle).
     """
     for g in list(free or ()) + list(fix):
         if g not in PARAM_GROUPS:
             raise ValueError(f"unknown parameter group {g!r} (valid: {', '.join(PARAM_GROUPS)})")
-    free_set = set(free) if free else set(PARAM_GROUPS)
+    free_set = set(free) if free else set(DEFAULT_GROUPS)
     if "thrusters" in free_set:
         free_set |= {f"thrusters.{n}" for n in THRUSTER_NAMES}
     for g in fix:
@@ -125,6 +152,15 @@ def parameter_layout(params, free=None, fix=()):
             ni.append(k)
             fr.append(f"thrusters.{t.name}" in free_set)
             k += 1
+    ci = [-1] * len(names)
+    for j, n in enumerate(CURRENT_NAMES):
+        names.append(n)
+        units.append("m/s")
+        groups.append("current")
+        mi.append(-1)
+        ni.append(-1)
+        ci.append(j)
+        fr.append("current" in free_set)
     return _Layout(
         tuple(names),
         tuple(units),
@@ -134,14 +170,19 @@ def parameter_layout(params, free=None, fix=()):
         np.array(fr),
         params.to_vector(),
         np.concatenate(params.thruster_newtons),
+        np.array(ci),
     )
 
 
-def control_basis(volts, params):
+def control_basis(volts, params, h=None, at="mean"):
     """Matrix M (n, 6, n_newtons) with six DOF control u = M @ newtons for voltages `volts` (n, 8).
 
     The PL maps are linear in their thrust values (hat basis, ``odin_id.thrusters.pl_basis``) and
-    the TCMs are linear in the thrusts, so this is exact.
+    the TCMs are linear in the thrusts, so this is exact. With thruster lag (``ThrusterMap.lag_s``) and
+    the hold times `h` (n,) [s] of the commands, each thruster's hat basis is lagged through its
+    first-order filter (:func:`odin_id.thrusters.lag_filter`, exact for zero-order-hold commands; at rest
+    at the first command): `at` = "mean" gives its mean over each step (the constant control of one
+    integration step), "start" its value at each step's start. Without `h` the lag is ignored.
     """
     volts = np.atleast_2d(np.asarray(volts, float))
     sizes = [len(t.volts) for t in params.thrusters]
@@ -151,6 +192,9 @@ def control_basis(volts, params):
     k = 0
     for i, t in enumerate(params.thrusters):
         basis = np.stack(pl_basis(volts[:, i], t.volts), axis=1)  # (n, n_i)
+        if h is not None and t.tau_s > 0:
+            start, mean = lag_filter(basis, h, t.tau_s)
+            basis = mean if at == "mean" else start[:-1]
         col = th[:, i] if i < 4 else tv[:, i - 4]
         rows = rows_h if i < 4 else rows_v
         for r, c in zip(rows, col):

@@ -69,7 +69,7 @@ class Shooter:
             raise ValueError(f"run {run.name}: the thruster log does not cover the fused interval")
         h = np.diff(grid)
         volts = run.volts[zoh_index(tc, grid[:-1])]
-        M = control_basis(volts, params)
+        M = control_basis(volts, params, h=h)  # thruster lag: the mean lagged thrust of each step
         hmed = np.median(h)
         K = max(int(round(window_s / hmed)), 4)
         # windows of K steps. A dropped thruster-log line (a step much longer than the loop period)
@@ -119,8 +119,19 @@ class Shooter:
                 continue
             i = np.clip(np.searchsorted(grid[:-1], t, side="right") - 1, 0, h.size - 1)
             a = np.clip((t - grid[i]) / np.maximum(h[i], 1e-12), 0.0, 1.0)
+            w = flat[i] // K
             self.meas.append(
-                dict(axis=axis, step=flat[i], alpha=a, z=z, sigma=sig, wrap=wrap, name=name, t=t)
+                dict(
+                    axis=axis,
+                    step=flat[i],
+                    alpha=a,
+                    z=z,
+                    sigma=sig,
+                    wrap=wrap,
+                    name=name,
+                    t=t,
+                    since=t - self.t_win0[w],
+                )
             )
 
     def simulate(self, x0, p, nw, with_sens=False, n_theta_cols=None):
@@ -220,12 +231,20 @@ def _physical(X):
     )
 
 
-def predict_measurement(X, m, K, bias, yaw_offset=None):
+def predict_measurement(X, m, K, bias, yaw_offset=None, current=None):
+    """Residual (prediction - measurement) of channel `m` from the windows' states X (W, K+1, 12).
+
+    With the pool current (cx, cy) [m/s], the states are relative to the water (an inertial frame: the
+    model holds there unchanged) and the measured pool-frame position drifts with the water:
+    x_pool = x + cx (t - t_window_start), the same for y.
+    """
     s = m["step"]
     w, j = s // K, s % K
     a = m["alpha"]
     ax = m["axis"]
     pred = (1 - a) * X[w, j, ax] + a * X[w, j + 1, ax]
+    if current is not None and ax in (0, 1):
+        pred = pred + current[ax] * m["since"]
     if m["name"] == "imu_roll":
         pred = pred + bias[0]
     elif m["name"] == "imu_pitch":
@@ -254,11 +273,12 @@ class ShootingProblem:
         th = self.unpack(z, theta_full)[0]
         p, nw = self.layout.split(th)
         out = []
+        cur = self.layout.current(th)
         for ir, (s, x0) in enumerate(zip(self.sh, x0s)):
             X = s.simulate(x0[:, :12], p, nw)
             ss, nn = np.zeros(s.W), np.zeros(s.W)
             for m in s.meas:
-                e = predict_measurement(X, m, s.K, biases[ir], x0[:, 12]) / self.sigma[m["name"]]
+                e = predict_measurement(X, m, s.K, biases[ir], x0[:, 12], cur) / self.sigma[m["name"]]
                 w = m["step"] // s.K
                 np.add.at(ss, w, e * e)
                 np.add.at(nn, w, 1)
@@ -272,11 +292,14 @@ class ShootingProblem:
         lay = self.layout
         fm = free & (lay.model_idx >= 0)
         fn = free & (lay.newton_idx >= 0)
+        fc = free & (lay.current_idx >= 0)
         self.mcols = lay.model_idx[fm]
         self.ncols = lay.newton_idx[fn]
-        # order of theta columns inside S: model first then newtons; map to candidate indices
-        self.cand_of_col = np.concatenate([np.flatnonzero(fm), np.flatnonzero(fn)])
+        self.ccols = lay.current_idx[fc]
+        # order of theta columns: model, newtons (inside S), then the current; map to candidate indices
+        self.cand_of_col = np.concatenate([np.flatnonzero(fm), np.flatnonzero(fn), np.flatnonzero(fc)])
         self.nth = self.cand_of_col.size
+        self.nsim = self.nth - self.ccols.size  # parameter columns of the simulation's sensitivities
         self.nx = WINDOW_UNKNOWNS * sum(s.W for s in self.sh)
         self.nz = self.nth + self.nx + 2 * len(self.sh)
 
@@ -303,6 +326,7 @@ class ShootingProblem:
         sigma = sigma or self.sigma
         th, x0s, biases = self.unpack(z, theta_full)
         p, nw = self.layout.split(th)
+        cur = self.layout.current(th)
         res, blocks, prior = [], [], []
         phys = {}
         row_ch = []
@@ -326,7 +350,7 @@ class ShootingProblem:
             ok = self.window_ok[ir]
             rows_r, win_r, D_r = [], [], []
             for m in s.meas:
-                e = predict_measurement(X, m, s.K, biases[ir], x0[:, 12])
+                e = predict_measurement(X, m, s.K, biases[ir], x0[:, 12], cur)
                 keep = ok[m["step"] // s.K]
                 sg = np.where(keep, sigma[m["name"]], np.inf)  # left-out windows: zero weight
                 res.append(e / sg)
@@ -338,9 +362,12 @@ class ShootingProblem:
                     a = m["alpha"][:, None]
                     # columns: window state (12), parameters (nth), run IMU biases (2), window IMU yaw offset
                     D = np.zeros((e.size, 15 + self.nth))
-                    D[:, : 12 + self.nth] = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[
+                    D[:, : 12 + self.nsim] = ((1 - a) * S[w, j, m["axis"]] + a * S[w, j + 1, m["axis"]]) / sg[
                         :, None
                     ]
+                    for k, c in enumerate(self.ccols):  # the current's drift of the position
+                        if c == m["axis"]:
+                            D[:, 12 + self.nsim + k] = m["since"] / sg
                     if m["name"] == "imu_roll":
                         D[:, -3] = 1.0 / sg
                     elif m["name"] == "imu_pitch":

@@ -93,10 +93,13 @@ def fit_runs(
     progress=False,
     holdout_horizon_s=HOLDOUT_HORIZON_S,
     thruster_knots=None,
+    thruster_lag=None,
 ):
     """Fit from run folders; evaluate the prediction error on a held-out run.
 
     `thruster_knots`: the maps' knots (``identify(knots=...)``, ``odin fit --thruster-knots``).
+    `thruster_lag`: "auto", "none" or a time constant [s] (``identify(thruster_lag=...)``,
+    ``odin fit --thruster-lag``).
 
     The hold-out score (``report["holdout"]``, see :func:`predict_windows`) runs the starting
     and the refit model open loop over `holdout_horizon_s` windows of the held-out run and gives
@@ -125,6 +128,7 @@ def fit_runs(
         progress=progress,
         source=[str(d) for d in run_dirs],
         knots=thruster_knots,
+        thruster_lag=thruster_lag,
     )
     report = {
         "format": "odin-fit-report/1",
@@ -142,8 +146,9 @@ def fit_runs(
         "weak": list(res.table.name[res.table.identifiability == "weak"]),
         "voltage_range_V": res.params.fit.get("voltage_range_V"),
     }
-    if "deadband_V" in res.params.fit:
-        report["deadband_V"] = res.params.fit["deadband_V"]
+    for key in ("deadband_V", "lag_s", "current_mps"):
+        if key in res.params.fit:
+            report[key] = res.params.fit[key]
     if holdout is not None:
         exp = read_experiment(holdout)
         truth = read_truth(exp) if exp.truth_path is not None else None
