@@ -8,7 +8,10 @@ vehicle schedules), so the semantics of docs/formats.md exist once:
   arc k+1) is a linear ramp that starts at the arc's start and reaches the arc's value after r
   seconds, inside that arc; every duration must be >= r;
 - samples hold their value until the next sample time (zero-order hold);
-- thruster voltages are held the same way and pass through the PL maps and the TCMs.
+- thruster voltages are held the same way and pass through the PL maps and the TCMs; a thruster with
+  a lag (``lag_s`` = tau in its map) follows its held thrust through ``tau dg/dt = g(V) - g`` from rest at
+  the first command: each command's interval is cut into pieces of at most tau / 10, exact at their
+  ends (:func:`odin_id.thrusters.lag_times`) and linear between (0.2 % of the thrust step at most).
 
 A signal is a :class:`ControlSignal`: pieces on which u is affine in t. Integrators step piece by
 piece, so no step straddles a kink.
@@ -26,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from odin_id.thrusters import control_from_volts
+from odin_id.thrusters import control_from_volts, lag_times, thrust_from_volts, thrusts_to_control
 
 __all__ = ["ControlSignal", "arcs_control", "sampled_control", "thruster_voltage_control"]
 
@@ -182,7 +185,20 @@ def thruster_voltage_control(t_s, volts, params, t_end=None):
     v = np.asarray(volts, dtype=float)
     if v.ndim != 2 or v.shape[1] != 8:
         raise ValueError(f"`volts` must have shape (n, 8) (h1..h4, v1..v4), got {v.shape}")
-    return sampled_control(t_s, control_from_volts(v, params), t_end=t_end)
+    tau = np.array([t.tau_s for t in params.thrusters])
+    if not np.any(tau > 0):
+        return sampled_control(t_s, control_from_volts(v, params), t_end=t_end)
+    # thruster lag: pieces of at most tau / 10 inside every command, exact at their ends
+    base = sampled_control(t_s, np.zeros((v.shape[0], 6)), t_end=t_end)
+    t_cmd = np.asarray(t_s, float).ravel()
+    step = 0.1 * float(tau[tau > 0].min())
+    knots = [base.knots[:1]]
+    for a, b in zip(base.knots[:-1], base.knots[1:]):
+        n = max(int(np.ceil((b - a) / step - 1e-9)), 1)
+        knots.append(a + (b - a) * np.arange(1, n + 1) / n)
+    knots = np.concatenate(knots)
+    u = thrusts_to_control(lag_times(t_cmd, thrust_from_volts(v, params), tau, knots), params)
+    return ControlSignal(knots, u[:-1], u[1:])  # the lagged thrust is continuous
 
 
 def _check_time(t, name):

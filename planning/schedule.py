@@ -15,6 +15,10 @@ t_s[k + 1] (the last row until the plan's final time). The voltage columns are e
 
 Sampling: each row is the average of the plan's control over its 30 ms interval (not the value at the
 interval start), so the impulse of every interval is exact and the zero-order hold adds no lag.
+
+Thruster lag (``lag_s`` = tau in a map): the voltage columns command ``g + tau dg/dt`` (the planned thrust
+g, its rate by central differences of the rows, clipped to the map's range), so the lagged thrust follows
+the plan; the thrust columns stay the planned thrusts. Where the clip acts the thrust falls behind.
 """
 
 from __future__ import annotations
@@ -97,10 +101,21 @@ def plan_schedule(plan, params, period_s=LOOP_PERIOD_S):
     except AllocationError as exc:
         bad = next(k for k in range(n) if not _allocatable(u[k], params))
         raise ValueError(f"schedule at t = {t[bad]:.3f} s: {exc}") from None
-    volts = volts_from_thrust(g, params)
+    volts = volts_from_thrust(_lead(g, t, params), params)
     df = pd.DataFrame(np.column_stack([t, u, g, volts]), columns=list(SCHEDULE_COLUMNS))
     df.attrs["t_end_s"] = float(T)
     return df
+
+
+def _lead(g, t, params):
+    """Thrust commands (n, 8) whose first-order lagged response follows the thrusts `g` (n, 8) at times
+    `t`: ``g + tau dg/dt`` per thruster, clipped to its map's range; `g` itself without lag."""
+    tau = np.array([m.tau_s for m in params.thrusters])
+    if not np.any(tau > 0) or g.shape[0] < 2:
+        return g
+    lo = np.array([m.gmin for m in params.thrusters])
+    hi = np.array([m.gmax for m in params.thrusters])
+    return np.clip(g + tau * np.gradient(g, t, axis=0), lo, hi)
 
 
 def _allocatable(u, params):

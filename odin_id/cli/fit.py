@@ -65,10 +65,10 @@ def register(sub):
         "--thruster-lag",
         metavar="auto|none|SECONDS",
         type=_lag_spec,
-        default="none",
+        default="auto",
         help="first-order thrust lag of each thruster: `auto` fits one time constant per thruster (a "
         "profile of the equation-error cost), `none` keeps the params file's `lag_s` (none without the "
-        "key), a number [s] sets it for every fitted thruster (default: none)",
+        "key), a number [s] sets it for every fitted thruster (default: auto)",
     )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
@@ -141,6 +141,10 @@ def run(args):
             f"  {r.name:18s} {r.value: .5g} {se:12s} [{r.unit}] {r.identifiability}"
             + (f"  ({r.note})" if r.note else "")
         )
+    for name, b in (report.get("lag_s") or {}).items():
+        se = f"+- {b['se']:.2g} s" if "se" in b else ""
+        how = "" if b["determined"] else " (not told from no lag by the runs)"
+        print(f"  lag {name:14s} {b['value']: .3g} s {se}{how}")
     for name, w in res.windows.items():
         if w.get("left_out") or w.get("diverged"):
             print(

@@ -156,11 +156,19 @@ def export_fmu(
     Raises
     ------
     ValueError
-        For an unknown `fmi_version`, `kind` or `inputs`, or a bad step.
+        For an unknown `fmi_version`, `kind` or `inputs`, or a bad step; with voltage inputs, for a
+        thruster map with a lag (``thrusters.NAME.lag_s`` > 0: the FMU has no thrust states).
     FmuBuildError
         If compilation fails; no file is written.
     """
     _check_args(fmi_version, kind, inputs, integrator_step_s)
+    lagged = [t for t in params.thrusters if t.tau_s > 0]
+    if lagged and inputs == "thrusters":
+        raise ValueError(
+            f"the FMU has no thruster lag: `thrusters.{lagged[0].name}.lag_s` = {lagged[0].tau_s:g} s "
+            f"(and {len(lagged) - 1} more) would be ignored; remove the `lag_s` keys from the params file or "
+            "export with force inputs (`--inputs forces`) and lag the thrusts outside"
+        )
     kinds = KINDS[kind]
     out = Path(out)
     if out.suffix.lower() != ".fmu":

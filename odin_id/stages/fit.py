@@ -93,7 +93,7 @@ def fit_runs(
     progress=False,
     holdout_horizon_s=HOLDOUT_HORIZON_S,
     thruster_knots=None,
-    thruster_lag=None,
+    thruster_lag="auto",
 ):
     """Fit from run folders; evaluate the prediction error on a held-out run.
 
