@@ -171,3 +171,15 @@ def test_lag_profile_recovers_the_drawn_time_constant(tmp_path):
     assert abs(c["lag_s"] - 0.2) <= 1.96 * c["se_s"] + 0.005  # (a 5 ms grid-refinement allowance)
     p, out = lag_profile([load_fit_run(_synth(tmp_path / "none", None))], p0, per_thruster=False)
     assert out["common"]["lag_s"] == 0.0 and all(t.lag_s is None for t in p.thrusters)
+
+
+def test_fit_cli_refuses_a_bad_lag_option(tmp_path, capsys):
+    """`odin fit --thruster-lag` takes auto, none or a time constant >= 0: anything else is one line, exit 2."""
+    from odin_id.cli.main import main
+
+    for bad in ("fast", "-0.1", "nan"):
+        with pytest.raises(SystemExit) as exc:
+            main(["fit", str(tmp_path), "--thruster-lag", bad])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "--thruster-lag" in err and "time constant >= 0" in err

@@ -521,7 +521,12 @@ def identify(
         if stage2
         else "equation error (weighted LS)",
         "fitted": [n for n, f in zip(lay.names, free) if f],
-        "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
+        # the vehicle's parameters (the pool current is in `current_mps`)
+        "standard_error": {
+            n: float(s)
+            for n, s, f, g in zip(lay.names, se, free, lay.groups)
+            if f and np.isfinite(s) and g != "current"
+        },
         "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
         "weak": [n for n, s in zip(lay.names, ident) if s == "weak"],
         "voltage_range_V": {n: list(r) for n, r in coverage.items()},
@@ -563,7 +568,10 @@ def identify(
         info2["iterations"] if info2 else 0,
         info2["cost"] if info2 else float("nan"),
         info2["windows"] if info2 else {},
-        _covariance_record(lay.names, cols, cov, ident),
+        # the vehicle's parameters only (drawn by odin_id.planning.robustness): the current is the pool's
+        _covariance_record(
+            lay.names, cols, cov, [s if g != "current" else "fixed" for s, g in zip(ident, lay.groups)]
+        ),
     )
 
 
