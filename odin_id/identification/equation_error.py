@@ -47,6 +47,10 @@ DEADBAND_GRID_V = tuple(round(0.05 * k, 2) for k in range(1, 21))
 """Dead bands [V] the profile tries (0.05 .. 1 V; each thruster's capped below its first knot)."""
 LAG_GRID_S = tuple(round(0.025 * k, 3) for k in range(0, 21))
 """Thruster time constants [s] the lag profile tries (0 .. 0.5 s)."""
+LAG_CHI2 = 9.0
+"""A lag is taken when it lowers the stage-1 cost below no lag by this chi-square (3 standard errors): the
+stage-1 residuals are not white, and on model truths (no lag) a 1-sigma test finds spurious lags of a few
+tens of ms that bias the heave drag."""
 _DEADBAND_KNOT_GAP_V = 0.1  # the dead band stays this far inside the first knot beyond it [V]
 
 
@@ -349,8 +353,8 @@ def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=T
     fitted thrusters (the cost of the equation-error problem at every value of `grid`), then, with
     `per_thruster`, each fitted thruster's own tau in turn (the others held), as in
     :func:`deadband_profile`: the grid value of least cost refined by the parabola through it and its
-    neighbours, a profile standard error from the parabola's curvature. A lag the runs do not tell from
-    no lag (within a chi-square of 1) is 0 (``determined`` False).
+    neighbours, a profile standard error from the parabola's curvature. A lag that does not lower the cost
+    below no lag by LAG_CHI2 (3 standard errors) is 0 (``determined`` False).
 
     Parameters
     ----------
@@ -390,7 +394,7 @@ def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=T
         s2 = max(float(c.min()) / count[0], 1.0)
         best, se = _parabola(g, c, k, s2)
         zero = np.flatnonzero(g == 0.0)
-        determined = not (zero.size and c[zero[0]] - c[k] < s2)
+        determined = not (zero.size and c[zero[0]] - c[k] < LAG_CHI2 * s2)
         return (best if determined else 0.0), se, determined, c
 
     out = {}
