@@ -139,6 +139,7 @@ def _synth(folder, truth_model, seconds=60, seed=3):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)  # synth, fuse and a full fit: minutes on a loaded machine
 def test_fit_recovers_the_pool_current(tmp_path):
     """A truth with a 2 cm/s current (drawn direction, truth.json): the fitted (cx, cy) within 1.5 mm/s and
     inside their 95 % intervals."""
@@ -158,6 +159,7 @@ def test_fit_recovers_the_pool_current(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_lag_profile_recovers_the_drawn_time_constant(tmp_path):
     """A lag-only truth with tau = 0.2 s on every thruster: the common time constant within 0.03 s and
     inside its 95 % interval; a model truth (no lag) gives no lag."""
