@@ -345,7 +345,7 @@ def _parabola(g, c, k, s2):
     return float(np.clip(-a1 / (2 * a2), x3[0], x3[2])), float(np.sqrt(s2 / a2))
 
 
-def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=True):
+def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=True, sweeps=2):
     """The thrusters' first-order time constants by a profile of the stage-1 cost over a grid.
 
     The model is linear in the thrust values for a given lag (the lagged hat basis,
@@ -353,8 +353,10 @@ def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=T
     fitted thrusters (the cost of the equation-error problem at every value of `grid`), then, with
     `per_thruster`, each fitted thruster's own tau in turn (the others held), as in
     :func:`deadband_profile`: the grid value of least cost refined by the parabola through it and its
-    neighbours, a profile standard error from the parabola's curvature. A lag that does not lower the cost
-    below no lag by LAG_CHI2 (3 standard errors) is 0 (``determined`` False).
+    neighbours, a profile standard error from the parabola's curvature. A common lag that does not lower
+    the cost below no lag by LAG_CHI2 (3 standard errors) is 0 (``determined`` False) and no thruster gets
+    its own; a thruster whose own profile has no inner minimum keeps the common tau (``determined``
+    False, the common standard error).
 
     Parameters
     ----------
@@ -366,6 +368,8 @@ def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=T
         Time constants [s] to try (increasing, starting at 0).
     per_thruster : bool
         Also fit each thruster's own tau (else all fitted thrusters share one).
+    sweeps : int
+        Coordinate passes over the thrusters.
 
     Returns
     -------
@@ -404,15 +408,19 @@ def lag_profile(runs, params, free=None, fix=(), grid=LAG_GRID_S, per_thruster=T
     out["common"] = {"lag_s": best, "se_s": se, "determined": det, "grid_s": g.tolist(), "cost": c.tolist()}
     for i in fitted:
         tau[i] = best
-    if per_thruster:
-        for i in fitted:
-            bi, si, di, ci = sweep(lambda x, i=i: [x if j == i else tau[j] for j in range(8)])
-            tau[i] = round(bi, 4)
-            out[params.thrusters[i].name] = {
-                "lag_s": tau[i],
-                "se_s": si,
-                "determined": di,
-                "grid_s": g.tolist(),
-                "cost": ci.tolist(),
-            }
+    # each thruster's own tau, where its profile has an inner minimum; `sweeps` passes
+    order = [i for _ in range(sweeps) for i in fitted] if per_thruster and det else []
+    for i in order:
+        c = np.array([cost([x if j == i else tau[j] for j in range(8)]) for x in g])
+        k = int(np.argmin(c))
+        bi, si = _parabola(g, c, k, max(float(c.min()) / count[0], 1.0))
+        own = bool(np.isfinite(si))
+        tau[i] = round(bi, 4) if own else tau[i]
+        out[params.thrusters[i].name] = {
+            "lag_s": tau[i],
+            "se_s": si if own else se,
+            "determined": own,
+            "grid_s": g.tolist(),
+            "cost": c.tolist(),
+        }
     return with_lags(params, [tau[i] if i in fitted else None for i in range(8)]), out
