@@ -33,10 +33,10 @@ def test_parameter_groups_and_errors(table2):
     lay = parameter_layout(table2, free=["cb"], fix=[])
     assert [n for n, f in zip(lay.names, lay.free) if f] == ["xB", "yB", "zB"]
     lay = parameter_layout(table2, fix=["thrusters"])
-    # the 15 default model parameters and the pool current (cx, cy); the added masses are optional
+    # the 15 drag and CB parameters, the added masses and the pool current (cx, cy)
     assert [n for n, f in zip(lay.names, lay.free) if f][-2:] == ["current_x", "current_y"]
-    assert lay.free.sum() == 15 + 2
-    assert not lay.free[[lay.names.index(f"Mf_{k}") for k in (1, 2, 3)]].any()
+    assert lay.free.sum() == 15 + 3 + 2
+    assert lay.free[[lay.names.index(f"Mf_{k}") for k in (1, 2, 3)]].all()
     lay = parameter_layout(table2, free=["added_mass"])
     assert [n for n, f in zip(lay.names, lay.free) if f] == ["Mf_1", "Mf_2", "Mf_3"]
     with pytest.raises(ValueError, match="unknown parameter group 'drag'"):

@@ -16,7 +16,7 @@ def register(sub):
         "output error against the measurements (video, depth, IMU). Writes "
         "FIRST_RUN/derived/fit/params.toml (with a [fit] section), report.json (value, standard "
         "error, 95 %% interval, Cramer-Rao bound and identifiability of every parameter, correlations "
-        "above 0.9) and PNG plots. Masses, inertias and added masses stay fixed "
+        "above 0.9) and PNG plots. Masses, inertias and added inertias stay fixed "
         "(docs/identification.md).",
     )
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="fused run folders")

@@ -9,10 +9,10 @@ The standard call::
 
 Unknowns (groups, see ``PARAM_GROUPS``): per-axis linear and cubic drag, translational and
 rotational (12), the CB (xB, yB, zB), and each thruster's thrust value at each of its voltage
-breakpoints. Masses, inertias, added masses, g and rho g V stay at the given parameter file: the
-equations contain them only as m_i nu_dot_i and J_i Omega_dot_i against thrust and drag, so a common
-scale of mass, drag and thrust is not identifiable from motion data (and the buoyancy comes from
-the vehicle's trim).
+breakpoints, the added masses M_f (with m and the trim fixed, the restoring terms set the scale), and
+the pool current (cx, cy). Masses, inertias, added inertias, g and rho g V stay at the given parameter
+file: a common scale of mass, drag and thrust is not identifiable from motion data (and the buoyancy
+comes from the vehicle's trim).
 
 Stage 1 (equation error, :mod:`odin_id.identification.equation_error`): with the smoothed states
 and accelerations of the fusion, the dynamic equations are affine in all unknowns; weighted (Huber-

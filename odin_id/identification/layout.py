@@ -64,9 +64,9 @@ PARAM_GROUPS = (
     tuple(_MODEL_GROUPS) + ("current", "thrusters") + tuple(f"thrusters.{n}" for n in THRUSTER_NAMES)
 )
 """Groups for ``free``/``fix``: the model groups, the pool current, all thruster maps, or one thruster's map."""
-OPTIONAL_GROUPS = ("added_mass",)
-"""Groups fitted only when named in ``free``: a 90 s excitation does not determine the added masses
-(their Cramer-Rao bound, docs/identification.md)."""
+OPTIONAL_GROUPS = ()
+"""Groups fitted only when named in ``free`` (none at present; the added masses are fitted by default: with
+the mass m and the trim fixed, a 90 s excitation determines them to ~1.5 %, docs/identification.md)."""
 DEFAULT_GROUPS = tuple(g for g in PARAM_GROUPS if g not in OPTIONAL_GROUPS)
 """The groups fitted by default (``free=None``)."""
 
