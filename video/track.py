@@ -27,6 +27,7 @@ How it works
 
 from __future__ import annotations
 
+import collections
 import math
 import sys
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ from odin_id.video.background import background_model, clean_background, find_re
 from odin_id.video.detect import (
     DetectorSettings,
     SphereDetection,
+    blob_candidates,
     find_candidates,
     marker_centroid,
     marker_response,
@@ -126,6 +128,27 @@ class TrackerSettings:
         The readers' threads run this many nice levels below the tracking (odin_id.video.frames.VideoFrames):
         the set-up on the main thread then gets a core of its own while the readers decode ahead on the other
         (under load from other processes the readers yield to those too).
+    radius_prior_tolerance : float, default 0.2
+        A measurement whose radius differs from the prior (the camera geometry's at the median depth) by
+        more than this fraction is not accepted, locked or not (the prior is good to ~10 %, the depth
+        changes it by up to ~10 % more).
+    radius_step_tolerance : float, default 0.08
+        ... or by more than this fraction from the lock's radius: the first accepted radius, then moved
+        towards each accepted one by at most `radius_slew` of itself a frame.
+    radius_slew : float, default 0.005
+        (0.5 % a frame: 15 % a second, several times what heave at 0.3 m/s does from 7-10 m.)
+    radius_rate : float, default 0.06
+        A new lock's radius must be within `radius_step_tolerance` plus this fraction per second since
+        the last confirmed frame of the radius the recent confirmed frames had (heave at 0.3 m/s changes it by ~2 % a second from
+        10 m).
+    reacquire_after_frames : int, default 2
+        From this many missed frames of a coasting lock on, the whole frame is searched too.
+    locked_inlier_fraction : float, default 0.55
+        Fraction of the limb rays that must agree for a locked measurement to be accepted.
+    locked_min_confidence : float, default 0.4
+        Lowest confidence (agreeing rays x fit residual x contrast) of an accepted locked measurement: a
+        fit that takes limb points from bubbles, glints or an occluder next to the limb has a larger
+        residual and fewer agreeing rays, and is off-centre by more than a clean one.
     detector : DetectorSettings
     """
 
@@ -150,6 +173,13 @@ class TrackerSettings:
     segment_processes: bool = True
     decoder_threads: int = 0
     decoder_nice: int = 4
+    radius_prior_tolerance: float = 0.2
+    radius_step_tolerance: float = 0.08
+    radius_slew: float = 0.005
+    radius_rate: float = 0.06
+    reacquire_after_frames: int = 2
+    locked_inlier_fraction: float = 0.55
+    locked_min_confidence: float = 0.3
     detector: DetectorSettings = field(default_factory=DetectorSettings)
 
 
@@ -316,6 +346,7 @@ def track_steps(
     st = settings or TrackerSettings()
     det_st = st.detector
     radius_at = radius_px if callable(radius_px) else (lambda u, v, r=float(radius_px): r)
+    prior_at = _radius_cells(radius_at)
     coast_frames = max(1, int(round(st.coast_s * fps)))
     keys = ("u", "v", "r", "conf", "ma", "mc", "mu", "mv", "pu", "pv", "gate")
     cols = {key: [] for key in keys}
@@ -323,6 +354,10 @@ def track_steps(
     responses = {}  # frame -> marker filter response (float16), x0, y0: re-read at the IMU tilt later
     kf = None
     r_est = None
+    r_ref = None  # the lock's radius, slew-limited (the check against walking off, see _plausible)
+    # measured radius / prior of the last 3 s of confirmed frames (its median: robust to a biased spell)
+    ratios = collections.deque(maxlen=max(10, int(3 * fps)))
+    k_last = 0  # the last confirmed frame
     misses = 0
     tentative = []  # frame indices of an unconfirmed lock
     acquisitions = 0
@@ -414,6 +449,8 @@ def track_steps(
                                     chan_crop, bg, pu, pv, r0, search_px=hw, settings=det_st, origin=(ox, oy)
                                 )
                                 det = d if d.success else None
+                if det is not None and not _plausible(det, prior_at, st, r_ref, ratios):
+                    det = None
                 if det is None:
                     misses += 1
                     if tentative:  # an unconfirmed lock that fails is dropped, its frames lost
@@ -426,16 +463,35 @@ def track_steps(
                 else:
                     kf.update((det.u_px, det.v_px))
                     r_est = 0.9 * r_est + 0.1 * det.radius_px
+                    step = st.radius_slew * r_ref
+                    r_ref += min(max(det.radius_px - r_ref, -step), step)
                     misses = 0
                     if tentative:
                         tentative.append(k)
                         if len(tentative) >= st.confirm_frames:
                             tentative = []
-            elif det is None and (colour or st.channel == "luma"):
-                det = _acquire(vehicle_channel(frame, st.channel), bg, radius_at, det_st, mask, hints)
-                if det is not None:
+                    if not tentative:
+                        ratios.append(det.radius_px / prior_at(det.u_px, det.v_px))
+                        k_last = k
+            # whole-frame search: when not locked, and from the `reacquire_after_frames`-th missed frame of a
+            # coasting lock on (a vehicle that reappears after an occlusion is found at once, not only once
+            # the coasting ends)
+            coasting = kf is not None and not tentative and misses >= st.reacquire_after_frames
+            if det is None and (kf is None or coasting) and (colour or st.channel == "luma"):
+                cand = _acquire(
+                    vehicle_channel(frame, st.channel), bg, radius_at, det_st, mask, hints, _polarity(st)
+                )
+                if cand is not None and len(ratios) >= 10:
+                    # the radius the recent confirmed locks had (over the prior), changed at most at
+                    # `radius_rate` since: a fit on a half-hidden sphere that takes part of its outline from
+                    # the occluder is larger
+                    tol = st.radius_step_tolerance + st.radius_rate * (k - k_last) / fps
+                    if abs(cand.radius_px / (prior_at(cand.u_px, cand.v_px) * _median(ratios)) - 1.0) > tol:
+                        cand = None
+                if cand is not None:
+                    det = cand
                     kf = _CVKalman(det.u_px, det.v_px, st.accel_px, st.meas_px)
-                    r_est = det.radius_px
+                    r_est = r_ref = det.radius_px
                     tentative = [k] if st.confirm_frames > 1 else []
                     misses = 0
                     acquisitions += 1
@@ -540,18 +596,73 @@ def _refine_luma(g, ox, oy, bg, det, det_st):
     return det
 
 
-def _acquire(gray, bg, radius_at, det_st, mask=None, hints=()):
+def _radius_cells(radius_at, cell_px=8):
+    """`radius_at` evaluated once per `cell_px` square of the image (at its centre) and remembered: the
+    prior changes by a few per cent across the whole frame, and each evaluation costs ~0.2 ms."""
+    memo = {}
+
+    def prior(u, v):
+        key = (int(u // cell_px), int(v // cell_px))
+        r = memo.get(key)
+        if r is None:
+            r = memo[key] = float(radius_at((key[0] + 0.5) * cell_px, (key[1] + 0.5) * cell_px))
+        return r
+
+    return prior
+
+
+def _median(values):
+    v = sorted(values)
+    return v[len(v) // 2]
+
+
+def _plausible(det, radius_at, st, r_track, ratios=()):
+    """A locked measurement is kept only when its radius is within `radius_prior_tolerance` of the camera
+    geometry's prior there, within `radius_step_tolerance` of the lock's radius and of the prior times the
+    median ratio of measured to prior radius over the last 3 s of confirmed frames, and enough of its
+    limb rays agree (`locked_inlier_fraction`). The sphere's image radius changes by well under 1 % a
+    frame (heave), while a fit that takes part of its outline from a swimmer, a tether or a ring of
+    bubbles next to the limb is larger and off-centre: unchecked, the tracked radius would follow it
+    frame by frame and the lock walk off the sphere."""
+    prior = radius_at(det.u_px, det.v_px)
+    learned = prior * _median(ratios) if len(ratios) >= 10 else r_track
+    return (
+        abs(det.radius_px / prior - 1.0) <= st.radius_prior_tolerance
+        and abs(det.radius_px / r_track - 1.0) <= st.radius_step_tolerance
+        and abs(det.radius_px / learned - 1.0) <= st.radius_step_tolerance
+        and det.inlier_fraction >= st.locked_inlier_fraction
+        and det.confidence >= st.locked_min_confidence
+    )
+
+
+def _polarity(st):
+    """The vehicle is brighter than the pool in the "opponent" channel (+1); in grey levels either (0)."""
+    return 1 if st.channel == "opponent" else 0
+
+
+def _acquire(gray, bg, radius_at, det_st, mask=None, hints=(), polarity=0):
     """Whole-frame search: the most confident sphere among the hints and foreground candidates, or None."""
     H, W = gray.shape
     r_mid = radius_at(W / 2, H / 2)
     best = None
     starts = [(float(u), float(v)) for u, v in hints]
-    starts += [(c.u_px, c.v_px) for c in find_candidates(gray, bg, r_mid, det_st, mask=mask)]
+    starts += [
+        (c.u_px, c.v_px)
+        for c in find_candidates(gray, bg, r_mid, det_st, mask=mask, max_candidates=12, polarity=polarity)
+    ]
     for u, v in starts:
         r0 = radius_at(u, v)
         d = measure_sphere(gray, bg, u, v, r0, search_px=max(4.0, 0.45 * r0), settings=det_st)
         if d.success and (best is None or d.confidence > best.confidence):
             best = d
+    if best is None:
+        # nothing moved there: look for the sphere by its appearance alone (a vehicle at rest since the
+        # start is in the background too, and a cloud changes the whole frame's difference)
+        for c in blob_candidates(gray, r_mid, polarity, mask, max_candidates=8, min_response=8.0):
+            r0 = radius_at(c.u_px, c.v_px)
+            d = measure_sphere(gray, bg, c.u_px, c.v_px, r0, search_px=max(4.0, 0.45 * r0), settings=det_st)
+            if d.success and (best is None or d.confidence > best.confidence):
+                best = d
     return best
 
 
@@ -610,7 +721,7 @@ def setup_background(frames, sample_frames, cam, hom, pool, size, depth_m, setti
     veh = np.full((len(chans), 2), np.nan)
     rad = np.full(len(chans), np.nan)
     for i, fr in enumerate(chans):
-        d = _acquire(fr, bg, radius_at, st.detector, mask, hints)
+        d = _acquire(fr, bg, radius_at, st.detector, mask, hints, _polarity(st))
         if d is not None:
             veh[i], rad[i] = (d.u_px, d.v_px), d.radius_px
     if np.isfinite(rad).any():

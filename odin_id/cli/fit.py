@@ -70,6 +70,13 @@ def register(sub):
         "profile of the equation-error cost), `none` keeps the params file's `lag_s` (none without the "
         "key), a number [s] sets it for every fitted thruster (default: auto)",
     )
+    p.add_argument(
+        "--covariance",
+        choices=("larger", "model", "robust"),
+        default="larger",
+        help="standard errors of the intervals: per parameter the larger of the model-based and the "
+        "mismatch-robust (sandwich) one (default), or either; report.json has both",
+    )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
 
@@ -123,6 +130,7 @@ def run(args):
         holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S,
         thruster_knots=args.thruster_knots,
         thruster_lag=args.thruster_lag,
+        covariance=args.covariance,
     )
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
     write_fit_outputs(res, report, out)
@@ -156,6 +164,13 @@ def run(args):
                     f"  WARNING: most windows of run {name} were left out: the fused state is probably wrong "
                     "(check derived/fusion.json: yaw bias, heading scatter, rejections)"
                 )
+    unc = report.get("uncertainty") or {}
+    if unc.get("robust_over_model_median") is not None:
+        print(
+            f"  standard errors ({unc['covariance_used']}): the robust one is above the model-based one for "
+            f"{len(unc['robust_above_model'])} parameters (robust / model: median "
+            f"{unc['robust_over_model_median']:.2f}, max {unc['robust_over_model_max']:.2f})"
+        )
     if res.correlations:
         print(f"  {len(res.correlations)} parameter pairs correlated above 0.9 (see report.json)")
     if "holdout" in report:
