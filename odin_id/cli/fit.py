@@ -16,7 +16,7 @@ def register(sub):
         "output error against the measurements (video, depth, IMU). Writes "
         "FIRST_RUN/derived/fit/params.toml (with a [fit] section), report.json (value, standard "
         "error, 95 %% interval, Cramer-Rao bound and identifiability of every parameter, correlations "
-        "above 0.9) and PNG plots. Masses, inertias and added masses stay fixed "
+        "above 0.9) and PNG plots. Masses, inertias and added inertias stay fixed "
         "(docs/identification.md).",
     )
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="fused run folders")
@@ -62,6 +62,15 @@ def register(sub):
         "file's knots and dead bands)",
     )
     p.add_argument(
+        "--thruster-lag",
+        metavar="auto|none|SECONDS",
+        type=_lag_spec,
+        default="auto",
+        help="first-order thrust lag of each thruster: `auto` fits one time constant per thruster (a "
+        "profile of the equation-error cost), `none` keeps the params file's `lag_s` (none without the "
+        "key), a number [s] sets it for every fitted thruster (default: auto)",
+    )
+    p.add_argument(
         "--covariance",
         choices=("larger", "model", "robust"),
         default="larger",
@@ -70,6 +79,22 @@ def register(sub):
     )
     p.add_argument("--out", metavar="DIR", help="output folder (default FIRST_RUN/derived/fit)")
     p.set_defaults(func=run)
+
+
+def _lag_spec(text):
+    """argparse type of --thruster-lag: auto, none or a time constant >= 0 [s]."""
+    import argparse
+    import math
+
+    if text in ("auto", "none"):
+        return text
+    try:
+        tau = float(text)
+    except ValueError:
+        tau = math.nan
+    if not (math.isfinite(tau) and tau >= 0):
+        raise argparse.ArgumentTypeError(f"expected auto, none or a time constant >= 0 [s], got {text!r}")
+    return text
 
 
 def _knot_spec(text):
@@ -104,6 +129,7 @@ def run(args):
         progress=True,
         holdout_horizon_s=args.holdout_window or HOLDOUT_HORIZON_S,
         thruster_knots=args.thruster_knots,
+        thruster_lag=args.thruster_lag,
         covariance=args.covariance,
     )
     out = Path(args.out) if args.out else Path(args.runs[0]) / "derived" / "fit"
@@ -123,6 +149,10 @@ def run(args):
             f"  {r.name:18s} {r.value: .5g} {se:12s} [{r.unit}] {r.identifiability}"
             + (f"  ({r.note})" if r.note else "")
         )
+    for name, b in (report.get("lag_s") or {}).items():
+        se = f"+- {b['se']:.2g} s" if "se" in b else ""
+        how = "" if b["determined"] else " (not told from no lag by the runs)"
+        print(f"  lag {name:14s} {b['value']: .3g} s {se}{how}")
     for name, w in res.windows.items():
         if w.get("left_out") or w.get("diverged"):
             print(

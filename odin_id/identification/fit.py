@@ -9,10 +9,10 @@ The standard call::
 
 Unknowns (groups, see ``PARAM_GROUPS``): per-axis linear and cubic drag, translational and
 rotational (12), the CB (xB, yB, zB), and each thruster's thrust value at each of its voltage
-breakpoints. Masses, inertias, added masses, g and rho g V stay at the given parameter file: the
-equations contain them only as m_i nu_dot_i and J_i Omega_dot_i against thrust and drag, so a common
-scale of mass, drag and thrust is not identifiable from motion data (and the buoyancy comes from
-the vehicle's trim).
+breakpoints, the added masses M_f (with m and the trim fixed, the restoring terms set the scale), and
+the pool current (cx, cy). Masses, inertias, added inertias, g and rho g V stay at the given parameter
+file: a common scale of mass, drag and thrust is not identifiable from motion data (and the buoyancy
+comes from the vehicle's trim).
 
 Stage 1 (equation error, :mod:`odin_id.identification.equation_error`): with the smoothed states
 and accelerations of the fusion, the dynamic equations are affine in all unknowns; weighted (Huber-
@@ -43,7 +43,13 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from odin_id.identification.equation_error import MIN_EXCITATION_S, deadband_profile, equation_error_fit
+from odin_id.identification.equation_error import (
+    MIN_EXCITATION_S,
+    deadband_profile,
+    equation_error_fit,
+    lag_profile,
+    with_lags,
+)
 from odin_id.identification.layout import parameter_layout, reknot_params, thruster_knots, voltage_coverage
 from odin_id.identification.robust import inverse_information, mismatch_diagnostics
 from odin_id.identification.shooting import ShootingProblem
@@ -358,6 +364,7 @@ def identify(
     source=None,
     knots=None,
     fit_deadband=None,
+    thruster_lag=None,
     covariance="larger",
 ):
     """Refit drag, CB and thruster maps from one or more runs (stage 1, then stage 2).
@@ -383,6 +390,11 @@ def identify(
     fit_deadband : bool, optional
         Fit each fitted thruster's dead band (:func:`odin_id.identification.equation_error.deadband_profile`,
         before stage 1; stage 2 keeps it); default: when `knots` is given.
+    thruster_lag : None, "none", "auto" or float
+        The thrusters' first-order lag (``odin fit --thruster-lag``): None / "none" keeps the params file's
+        ``lag_s`` (none without the key); "auto" fits one time constant per fitted thruster
+        (:func:`odin_id.identification.equation_error.lag_profile`, before stage 1; stage 2 keeps it); a
+        number [s] sets it for every fitted thruster.
     covariance : {"larger", "model", "robust"}, default "larger"
         Which covariance gives ``se``, the intervals, the identifiability flags and
         ``FitResult.covariance`` (:data:`COVARIANCE_CHOICES`): per parameter the larger of the
@@ -409,6 +421,7 @@ def identify(
     deadbands = {}
     if fit_deadband if fit_deadband is not None else knots is not None:
         params, deadbands = deadband_profile(runs, params, free, fix)
+    params, lags = _thruster_lags(runs, params, free, fix, thruster_lag)
     lay = parameter_layout(params, free, fix)
     if not lay.free.any():
         raise ValueError("identify: every parameter group is fixed; nothing to fit")
@@ -478,7 +491,7 @@ def identify(
         elif not free[i]:
             ident.append("unidentifiable")
         else:
-            ref = abs(theta[i]) if lay.groups[i] != "cb" else 1e-3  # CB: relative to 1 mm
+            ref = {"cb": 1e-3, "current": 0.01}.get(lay.groups[i], abs(theta[i]))  # CB: 1 mm, current: 1 cm/s
             rel = np.nanmax([cr[i], se[i]]) / max(ref, 1e-12)
             if not np.isfinite(rel) or rel > 1.0:
                 ident.append("unidentifiable")
@@ -499,6 +512,9 @@ def identify(
     for i in range(len(lay.names)):
         if ident[i] == "unidentifiable" and free[i]:
             notes[i] = notes.get(i, "") + "; kept at the starting value"
+            final[i] = lay.theta0[i]
+        if lay.groups[i] == "added_mass" and final[i] <= 0:
+            notes[i] = notes.get(i, "") + f"; fitted {final[i]:.4g} <= 0 kept at the starting value"
             final[i] = lay.theta0[i]
         if lay.groups[i].startswith(("drag", "rot_drag")) and final[i] > 0:
             notes[i] = notes.get(i, "") + f"; fitted {final[i]:.4g} > 0 (wrong sign) clipped to 0"
@@ -539,7 +555,9 @@ def identify(
             "group": lay.groups,
             "start": start,
             "stage1": th1,
-            "value": np.concatenate([p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps)]),
+            "value": np.concatenate(
+                [p[lay.model_idx[lay.model_idx >= 0]], np.concatenate(maps), final[lay.current_idx >= 0]]
+            ),
             "se": se,
             "se_model": se_model,
             "se_robust": se_robust,
@@ -559,7 +577,12 @@ def identify(
         if stage2
         else "equation error (weighted LS)",
         "fitted": [n for n, f in zip(lay.names, free) if f],
-        "standard_error": {n: float(s) for n, s, f in zip(lay.names, se, free) if f and np.isfinite(s)},
+        # the vehicle's parameters (the pool current is in `current_mps`)
+        "standard_error": {
+            n: float(s)
+            for n, s, f, g in zip(lay.names, se, free, lay.groups)
+            if f and np.isfinite(s) and g != "current"
+        },
         "unidentifiable": [n for n, s in zip(lay.names, ident) if s == "unidentifiable"],
         "weak": [n for n, s in zip(lay.names, ident) if s == "weak"],
         "voltage_range_V": {n: list(r) for n, r in coverage.items()},
@@ -570,6 +593,20 @@ def identify(
             n: {"value": b["deadband_V"], "determined": b["determined"]}
             | ({"se": b["se_V"]} if np.isfinite(b["se_V"]) else {})
             for n, b in deadbands.items()
+        }
+    if lags:
+        fit_section["lag_s"] = {
+            n: {"value": b["lag_s"], "determined": b["determined"]}
+            | ({"se": b["se_s"]} if np.isfinite(b["se_s"]) else {})
+            for n, b in lags.items()
+        }
+    ci = np.flatnonzero(lay.current_idx >= 0)
+    if free[ci].any():  # a property of the pool day, not of the vehicle: information only
+        fit_section["current_mps"] = {
+            "x": float(final[ci[0]]),
+            "y": float(final[ci[1]]),
+            "se_x": float(se[ci[0]]),
+            "se_y": float(se[ci[1]]),
         }
     desc = f"refit by odin fit from {', '.join(fit_section['source_runs'])}"
     newp = params.with_vector(p).with_thruster_newtons(maps)
@@ -588,9 +625,29 @@ def identify(
         info2["iterations"] if info2 else 0,
         info2["cost"] if info2 else float("nan"),
         info2["windows"] if info2 else {},
-        _covariance_record(lay.names, cols, cov, ident),
+        # the vehicle's parameters only (drawn by odin_id.planning.robustness): the current is the pool's
+        _covariance_record(
+            lay.names, cols, cov, [s if g != "current" else "fixed" for s, g in zip(ident, lay.groups)]
+        ),
         dict(info2["diagnostics"], covariance_used=cov_used) if info2 else {"covariance_used": cov_used},
     )
+
+
+def _thruster_lags(runs, params, free, fix, spec):
+    """(params with the thrusters' lags of `spec`, the lag profile's record or {}); see :func:`identify`."""
+    if spec is None or spec == "none":
+        return params, {}
+    if spec == "auto":
+        return lag_profile(runs, params, free, fix)
+    try:
+        tau = float(spec)
+    except (TypeError, ValueError):
+        tau = float("nan")
+    if not (np.isfinite(tau) and tau >= 0):
+        raise ValueError(f"--thruster-lag: expected auto, none or a time constant >= 0 [s], got {spec!r}")
+    lay = parameter_layout(params, free, fix)
+    fitted = {g for g, f in zip(lay.groups, lay.free) if f}
+    return with_lags(params, [tau if f"thrusters.{t.name}" in fitted else None for t in params.thrusters]), {}
 
 
 def _chosen_covariance(cov_model, cov_robust, choice):
