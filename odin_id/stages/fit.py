@@ -102,6 +102,7 @@ def fit_options(
     holdout=None,
     holdout_horizon_s=HOLDOUT_HORIZON_S,
     thruster_knots=None,
+    thruster_lag="auto",
 ):
     """The options a fit's manifest records (:func:`fit_runs`'s arguments that change its result); `odin
     day` asks whether a fit is current with the same record."""
@@ -116,6 +117,7 @@ def fit_options(
     }
     if thruster_knots is not None:
         options["thruster_knots"] = str(thruster_knots)
+    options["thruster_lag"] = str(thruster_lag)
     return options
 
 
@@ -226,7 +228,9 @@ def fit_runs(
         report["_holdout_series"] = (before, after)
     report["warnings"] = _input_warnings(run_dirs, holdout, params) + fit_warnings(report)
     data, config = _fit_inputs(list(run_dirs) + ([holdout] if holdout is not None else []))
-    options = fit_options(params, free, fix, window_s, covariance, holdout, holdout_horizon_s, thruster_knots)
+    options = fit_options(
+        params, free, fix, window_s, covariance, holdout, holdout_horizon_s, thruster_knots, thruster_lag
+    )
     report["_record"] = {"data": data, "config": config, "options": options}
     return res, report
 
