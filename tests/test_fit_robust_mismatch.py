@@ -91,7 +91,9 @@ def test_mismatch_warning_names_the_thruster_lag(tmp_path, monkeypatch, capsys):
     channels with their time spans, the lag of all thrusters and its size, and what to do."""
     d = _idsim.write_run(lagged_run(SECONDS, SEED, LAG_S, monkeypatch), tmp_path / "lag")
     assert main(["fuse", str(d)]) == 0
-    assert main(["fit", str(d)]) == 0
+    # the lag left unmodelled (`--thruster-lag none`): the probe then sees all of it (with the default
+    # `auto` the fit takes most of the lag into its model and the probe names what remains)
+    assert main(["fit", str(d), "--thruster-lag", "none"]) == 0
     rep = json.loads((d / "derived" / "fit" / "report.json").read_text())
     (w,) = [w for w in rep["warnings"] if w["code"] == "model-mismatch"]
     assert f"odin fit: warning [model-mismatch]: {w['message']}" in capsys.readouterr().err.splitlines()

@@ -238,6 +238,7 @@ def output_error_fit(
     info = {
         "cov": cov[: prob.nth, : prob.nth],
         "cov_robust": diag.pop("cov_robust"),
+        "extra_var": diag.pop("extra_var"),
         "diagnostics": diag,
         "crlb_cov": crlb_cov[: prob.nth, : prob.nth],
         "cand_of_col": prob.cand_of_col,
@@ -467,6 +468,9 @@ def identify(
         cov_model = crlb = info1["cov"]
         cov_robust = None
     cov, cov_used = _chosen_covariance(cov_model, cov_robust, covariance)
+    drag_law = info2["diagnostics"].get("drag_law_axes", []) if info2 else []
+    if drag_law and covariance != "model":  # the uncertainty of the drag law the residuals point to
+        cov = cov + np.diag(info2["extra_var"])
     se = np.full(len(lay.names), np.nan)
     se_model = np.full(len(lay.names), np.nan)
     se_robust = np.full(len(lay.names), np.nan)
@@ -501,8 +505,13 @@ def identify(
                     if cr[i] >= se[i] or not np.isfinite(se[i])
                     else f"standard error ({cov_used}) above 100 % of the value",
                 )
-            elif rel > 0.10:
+            elif rel > 0.10 or lay.names[i] in _drag_law_names(drag_law):
                 ident.append("weak")
+                if lay.names[i] in _drag_law_names(drag_law):
+                    notes[i] = (
+                        notes.get(i, "") + "; the residuals follow a quadratic drag on this axis: the "
+                        "linear/cubic split depends on the drag law"
+                    )
             elif rel > 0.01:
                 ident.append("fair")
             else:
@@ -648,6 +657,12 @@ def _thruster_lags(runs, params, free, fix, spec):
     lay = parameter_layout(params, free, fix)
     fitted = {g for g, f in zip(lay.groups, lay.free) if f}
     return with_lags(params, [tau if f"thrusters.{t.name}" in fitted else None for t in params.thrusters]), {}
+
+
+def _drag_law_names(axes):
+    """The drag parameters of the body axes (names from robust.DRAG_AXES) whose drag law is in doubt."""
+    idx = {"surge": 1, "sway": 2, "heave": 3}
+    return {f"drag_{k}_{idx[a]}" for a in axes for k in ("lin", "cubic")}
 
 
 def _chosen_covariance(cov_model, cov_robust, choice):

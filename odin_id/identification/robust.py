@@ -413,32 +413,23 @@ def _lag_changes(shooter, nw, thruster_cols, tau):
     return du
 
 
-def lag_probes(prob, z, theta_full, r, J, h_inv, params, tau=LAG_PROBE_S):
-    """Score tests of a first-order thruster lag: per thruster and all together.
-
-    Returns a list of dicts (probe, tau_s, share, lm) sorted by share: `tau_s` the lag time constant the
-    residuals point to (negative: the thrust leads the command), `share` the part of the residual sum of
-    squares it explains, `lm` the score statistic (chi-square, 1 dof, for white residuals)."""
+def _probe_sensitivities(prob, z, theta_full, r, J, changes, n_probes):
+    """The normalised output change of each probe (n_probes, n_rows): the runs re-simulated with the
+    control plus the probe's control change ``changes(shooter, X0)`` (n_probes, W, K, 6), X0 the states of
+    the fit's final point; also the residual sum of squares over the data rows and J^T r."""
     th, x0s, biases = prob.unpack(z, theta_full)
     p, nw = prob.layout.split(th)
-    sizes = [len(t.volts) for t in params.thrusters]
-    starts = np.concatenate([[0], np.cumsum(sizes)])
-    cols = [np.arange(starts[i], starts[i + 1]) for i in range(len(sizes))]
-    names = [t.name for t in params.thrusters] + ["all thrusters"]
     data_rows = np.zeros(r.size, bool)
     for rows, *_ in J.blocks:
         data_rows[rows] = True
     rr = float(r[data_rows] @ r[data_rows])
-    jr = _jt(J, r)
-    G = np.zeros((len(names), r.size))
+    G = np.zeros((n_probes, r.size))
     for ir, (s, x0, (rows, *_)) in enumerate(zip(prob.sh, x0s, J.blocks)):
         X0 = s.simulate(x0[:, :12], p, nw)
-        du = _lag_changes(s, nw, cols, tau)
-        du = np.concatenate([du, du.sum(axis=0, keepdims=True)])
-        for k, d_u in enumerate(du):
-            lagged = copy.copy(s)  # the same windows, the control plus the lag's change
-            lagged.M = np.concatenate([s.M, d_u[..., None]], axis=3)
-            X1 = lagged.simulate(x0[:, :12], p, np.concatenate([nw, [1.0]]))
+        for k, d_u in enumerate(changes(s, X0)):
+            probed = copy.copy(s)  # the same windows, the control plus the probe's change
+            probed.M = np.concatenate([s.M, d_u[..., None]], axis=3)
+            X1 = probed.simulate(x0[:, :12], p, np.concatenate([nw, [1.0]]))
             i = 0
             for m in s.meas:
                 d = predict_measurement(X1, m, s.K, biases[ir], x0[:, 12]) - predict_measurement(
@@ -447,6 +438,26 @@ def lag_probes(prob, z, theta_full, r, J, h_inv, params, tau=LAG_PROBE_S):
                 ok = prob.window_ok[ir][m["step"] // s.K]
                 G[k, rows[i : i + d.size]] = np.where(ok, d / prob.sigma[m["name"]], 0.0)
                 i += d.size
+    return G, rr, _jt(J, r)
+
+
+def lag_probes(prob, z, theta_full, r, J, h_inv, params, tau=LAG_PROBE_S):
+    """Score tests of a first-order thruster lag: per thruster and all together.
+
+    Returns a list of dicts (probe, tau_s, share, lm) sorted by share: `tau_s` the lag time constant the
+    residuals point to (negative: the thrust leads the command), `share` the part of the residual sum of
+    squares it explains, `lm` the score statistic (chi-square, 1 dof, for white residuals)."""
+    p, nw = prob.layout.split(prob.unpack(z, theta_full)[0])
+    sizes = [len(t.volts) for t in params.thrusters]
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    cols = [np.arange(starts[i], starts[i + 1]) for i in range(len(sizes))]
+    names = [t.name for t in params.thrusters] + ["all thrusters"]
+
+    def changes(s, X0):
+        du = _lag_changes(s, nw, cols, tau)
+        return np.concatenate([du, du.sum(axis=0, keepdims=True)])
+
+    G, rr, jr = _probe_sensitivities(prob, z, theta_full, r, J, changes, len(names))
     out = []
     for name, g in zip(names, G):
         jg = _jt(J, g)
@@ -460,6 +471,49 @@ def lag_probes(prob, z, theta_full, r, J, h_inv, params, tau=LAG_PROBE_S):
                 "tau_s": -tau * gr / gg,
                 "share": gr * gr / gg / max(rr, 1e-300),
                 "lm": gr * gr / gg,
+            }
+        )
+    return sorted(out, key=lambda x: -x["share"])
+
+
+DRAG_AXES = ("surge", "sway", "heave")
+
+
+def drag_law_probes(prob, z, theta_full, r, J, h_inv):
+    """Score tests of the drag law: per body axis, a quadratic drag force -|nu_i| nu_i (1 N s^2/m^2) that
+    the fit's linear + cubic law does not have, and what allowing it would do to the fitted parameters.
+
+    Returns a list of dicts (probe, axis, share, lm, extra_var) sorted by share: `share` the part of the
+    residual sum of squares the probe explains, `lm` the score statistic, `extra_var` (nth,) the variance
+    each fitted parameter gains when the quadratic coefficient is a nuisance parameter (the Schur
+    complement term) plus the square of the shift its estimate would make: the uncertainty of the
+    parameters under the wider drag law (only the first J.nth unknowns, the parameters)."""
+
+    def changes(s, X0):
+        nu = X0[:, :-1, 6:9]  # water-relative body velocity at the start of each step
+        du = np.zeros((3,) + s.M.shape[:3])
+        for a in range(3):
+            du[a, :, :, a] = -np.abs(nu[..., a]) * nu[..., a]
+        return du
+
+    G, rr, jr = _probe_sensitivities(prob, z, theta_full, r, J, changes, 3)
+    out = []
+    for a, g in enumerate(G):
+        jg = _jt(J, g)
+        hjg = h_inv @ jg
+        gg = float(g @ g - jg @ hjg)
+        gr = float(g @ r - jg @ h_inv @ jr)
+        if not (np.isfinite(gg) and gg > 0):
+            continue
+        beta = gr / gg
+        lead = hjg[: J.nth]
+        out.append(
+            {
+                "probe": f"quadratic drag, {DRAG_AXES[a]}",
+                "axis": a,
+                "share": gr * gr / gg / max(rr, 1e-300),
+                "lm": gr * gr / gg,
+                "extra_var": lead**2 * (1.0 / gg + beta**2),
             }
         )
     return sorted(out, key=lambda x: -x["share"])
@@ -501,9 +555,20 @@ def mismatch_diagnostics(prob, z, r, J, row_factor, h_inv, theta_full, params, n
     cons = consistency(prob, J.scaled(row_factor), r * row_factor, names, var_model)
     structured = [c for c, w in white.items() if w["structured"]]
     mismatch = bool(structured or cons["disagree"])
-    probes = []  # the lag probes cost a simulation per thruster: only to name the cause of a mismatch
+    probes, drag = [], []  # the probes cost a simulation each: only to name the cause of a mismatch
+    extra_var, drag_axes = np.zeros(nth), []
     if mismatch:
-        probes = lag_probes(prob, z, theta_full, r, J, np.where(np.isfinite(h_inv), h_inv, 0.0), params)
+        h_ok = np.where(np.isfinite(h_inv), h_inv, 0.0)
+        probes = lag_probes(prob, z, theta_full, r, J, h_ok, params)
+        drag = drag_law_probes(prob, z, theta_full, r, J, h_ok)
+        # a drag law the residuals point to widens every parameter's uncertainty by what allowing it
+        # would change (the split of linear and cubic drag on that axis above all)
+        for q in drag:
+            if q["share"] >= CAUSE_SHARE:
+                extra_var += np.where(bad, 0.0, q["extra_var"])
+                drag_axes.append(q["axis"])
+        for q in drag:
+            q.pop("extra_var")
     cause = None
     if mismatch and probes:
         best = probes[0]
@@ -517,6 +582,9 @@ def mismatch_diagnostics(prob, z, r, J, row_factor, h_inv, theta_full, params, n
         "whiteness": white,
         "consistency": cons,
         "lag_probes": probes,
+        "drag_probes": drag,
+        "drag_law_axes": [DRAG_AXES[a] for a in drag_axes],
+        "extra_var": extra_var,
         "structured_channels": structured,
         "mismatch": mismatch,
         "likely_cause": cause,
@@ -564,4 +632,11 @@ def mismatch_message(diag, run_names=None):
         )
     else:
         msg += ". Check the thruster lag, the tether and the clock offsets"
+    axes = diag.get("drag_law_axes") or []
+    if axes:
+        msg += (
+            f". The residuals also follow a quadratic (|v| v) drag in {', '.join(axes)}, which the fit's "
+            "linear + cubic law does not have: the intervals are widened by what such a term would change "
+            "(the linear and cubic drag of that axis most), and those drag terms are flagged weak"
+        )
     return msg + ". Use the robust intervals (--covariance larger or robust), not the model-based ones"

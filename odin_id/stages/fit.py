@@ -269,6 +269,8 @@ def mismatch_summary(res):
         "whiteness": d["whiteness"],
         "consistency": d["consistency"],
         "lag_probes": d["lag_probes"],
+        "drag_probes": d.get("drag_probes", []),
+        "drag_law_axes": d.get("drag_law_axes", []),
         "likely_cause": d["likely_cause"],
     }
 
