@@ -47,7 +47,7 @@ def test_bad_options_give_one_line(tmp_path, capsys, args, match):
 @pytest.fixture(scope="module")
 def short_design(tmp_path_factory):
     d = tmp_path_factory.mktemp("excite")
-    des, info = design_excitation_file(d / "excitation.csv", 20.0, BOX, seed=3, candidates=2, progress=False)
+    des, info = design_excitation_file(d / "excitation.csv", 20.0, BOX, seed=3, candidates=4, progress=False)
     return d, des, info
 
 
