@@ -51,7 +51,7 @@ from odin_id.identification.equation_error import (
     with_lags,
 )
 from odin_id.identification.layout import parameter_layout, reknot_params, thruster_knots, voltage_coverage
-from odin_id.identification.robust import inverse_information, mismatch_diagnostics
+from odin_id.identification.robust import DRAG_AXES, inverse_information, mismatch_diagnostics
 from odin_id.identification.shooting import ShootingProblem
 
 __all__ = [
@@ -469,6 +469,7 @@ def identify(
         cov_robust = None
     cov, cov_used = _chosen_covariance(cov_model, cov_robust, covariance)
     drag_law = info2["diagnostics"].get("drag_law_axes", []) if info2 else []
+    drag_law_names = _drag_law_names(drag_law)
     if drag_law and covariance != "model":  # the uncertainty of the drag law the residuals point to
         cov = cov + np.diag(info2["extra_var"])
     se = np.full(len(lay.names), np.nan)
@@ -505,9 +506,9 @@ def identify(
                     if cr[i] >= se[i] or not np.isfinite(se[i])
                     else f"standard error ({cov_used}) above 100 % of the value",
                 )
-            elif rel > 0.10 or lay.names[i] in _drag_law_names(drag_law):
+            elif rel > 0.10 or lay.names[i] in drag_law_names:
                 ident.append("weak")
-                if lay.names[i] in _drag_law_names(drag_law):
+                if lay.names[i] in drag_law_names:
                     notes[i] = (
                         notes.get(i, "") + "; the residuals follow a quadratic drag on this axis: the "
                         "linear/cubic split depends on the drag law"
@@ -661,8 +662,7 @@ def _thruster_lags(runs, params, free, fix, spec):
 
 def _drag_law_names(axes):
     """The drag parameters of the body axes (names from robust.DRAG_AXES) whose drag law is in doubt."""
-    idx = {"surge": 1, "sway": 2, "heave": 3}
-    return {f"drag_{k}_{idx[a]}" for a in axes for k in ("lin", "cubic")}
+    return {f"drag_{k}_{DRAG_AXES.index(a) + 1}" for a in axes for k in ("lin", "cubic")}
 
 
 def _chosen_covariance(cov_model, cov_robust, choice):
